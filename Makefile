@@ -1,0 +1,22 @@
+# fem-morph: the two quick-start commands are `make demo` and `make test`.
+PY := .venv/bin/python
+MPIRUN := mpirun --allow-run-as-root --oversubscribe
+OUT ?= output
+
+.PHONY: bootstrap demo test test-serial test-mpi bench clean
+
+bootstrap:
+	@bash scripts/bootstrap.sh
+
+demo: bootstrap
+	$(PY) demos/quickstart.py --out $(OUT)
+
+test: bootstrap
+	$(PY) -m pytest -q tests
+	$(MPIRUN) -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q -m mpi tests -p no:cacheprovider
+
+bench: bootstrap
+	$(PY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(OUT) .pytest_cache
