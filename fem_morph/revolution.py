@@ -216,8 +216,19 @@ def paraboloid_geodesic(a_i) -> GeodesicPolar:
         rho = np.asarray(rho, float)
         return 0.5 * (rho * np.sqrt(1 + a**2 * rho**2) + np.arcsinh(a * rho) / a)
 
+    memo = {}  # the λ integrator asks for ρ_i at one scalar r several times per step
+
     def rho(r):
-        r = np.asarray(r, float)
+        if np.ndim(r) == 0 and float(r) in memo:
+            return memo[float(r)]
+        x = _rho(np.asarray(r, float))
+        if np.ndim(r) == 0:
+            if len(memo) > 64:
+                memo.clear()
+            memo[float(r)] = x
+        return x
+
+    def _rho(r):
         x = np.minimum(r, np.sqrt(2 * r / a))  # below the root (r(ρ) ≥ ρ and ≥ aρ²/2)
         for _ in range(60):  # Newton on the convex increasing r(ρ)
             dx = (r_of_rho(x) - r) / np.sqrt(1 + a**2 * x**2)
@@ -432,7 +443,7 @@ def _scan_r_max(sin2_of_rho, rho_scale) -> float:
     bound = 1.0 if s2[j] > 1 else 0.0
     lo = rho[j - 1] if j > 0 else 0.0
     return brentq(lambda p: float(sin2_of_rho(np.float64(p))) - bound, lo, rho[j],
-                  xtol=1e-15, rtol=4e-16)
+                  xtol=1e-15, rtol=1e-15)
 
 
 def paraboloid_to_paraboloid_director(Lambda, nu, a_i, a_f) -> RevolutionDirector:
@@ -471,8 +482,8 @@ def design_director(z_prime, Lambda, nu, initial_z_prime=None, r_end=10.0,
     """Problem I for any target z(ρ) by integrating (★) at λ = Λ from ā_θθ(0) = 0 (eq. surface of
     rev solution; on a curved initial surface eq. inverse design curved to curved rev) and
     inverting ā_θθ = ρ_i² [Λ^-2ν − (Λ^-2ν − Λ²) sin²α]. Stops at r_max where sin²α leaves [0, 1]
-    (α = π/2 for Λ < 1) or at ``r_end`` (then r_max = inf up to r_end: evaluation beyond r_end
-    is an error)."""
+    (α = π/2 for Λ < 1) or at ``r_end`` (then ``r_max = r_end`` and ``params['r_max_found']`` is
+    False: the director may extend further)."""
     Lambda, nu = _director_params(Lambda, nu)
     k, D = Lambda ** (1 - nu), Lambda ** (-2 * nu) - Lambda**2
     geo = flat_coordinates() if initial_z_prime is None else geodesic_polar(initial_z_prime, r_end)
@@ -482,15 +493,17 @@ def design_director(z_prime, Lambda, nu, initial_z_prime=None, r_end=10.0,
         rho_t = math.sqrt(max(y[0], 0.0))
         return [2 * float(geo.rho(r)) * k / math.sqrt(1 + float(z_prime(rho_t)) ** 2)]
 
-    def leave(r, y):  # sin²α − bound, as ā_θθ − m ρ_i²
-        m = Lambda**2 if Lambda < 1 else Lambda ** (-2 * nu)
-        return y[0] - m * float(geo.rho(r)) ** 2 if r > 0 else -1.0
+    m = Lambda**2 if Lambda < 1 else Lambda ** (-2 * nu)
+
+    def leave(r, y):  # sin²α reaches its bound (1 if Λ < 1, 0 if Λ > 1) where ā_θθ/ρ_i² = m
+        ri = float(geo.rho(r))
+        return y[0] / ri**2 - m if ri > 1e-6 * r_end else k / W0 - m
     leave.terminal = True
     sol = solve_ivp(rhs, (0, r_end), [0.0], method="DOP853", rtol=1e-13, atol=1e-15,
                     dense_output=True, events=leave)
     hit = sol.t_events[0].size > 0
-    r_max = float(sol.t_events[0][0]) if hit else math.inf
-    r_top = r_max if hit else r_end
+    r_max = float(sol.t_events[0][0]) if hit else float(r_end)
+    r_top = r_max
     dense = sol.sol
 
     def q_of(r):
@@ -515,7 +528,7 @@ def design_director(z_prime, Lambda, nu, initial_z_prime=None, r_end=10.0,
         return np.where(ri > 0, -dq / D, 0.0)
 
     return RevolutionDirector(name, r_max, sin2, dsin2, geo, Lambda, nu, False,
-                              {"Lambda": Lambda, "nu": nu, "r_end": r_end})
+                              {"Lambda": Lambda, "nu": nu, "r_end": r_end, "r_max_found": hit})
 
 
 def azimuthal_director(r_max=math.inf, initial: GeodesicPolar | None = None) -> RevolutionDirector:
@@ -578,22 +591,39 @@ class _System:
     nu: float
     geo: GeodesicPolar
 
+    def __post_init__(self):
+        d = self.d
+        if isinstance(d, RevolutionDirector):  # unchecked formulas: radii are checked up front
+            self._s2 = lambda r: d.sin2_formula(r, np)
+            self._ds2 = d.dsin2_formula
+        else:
+            self._s2, self._ds2 = d.sin2, d.dsin2
+        self._flat = self.geo.flat
+
     def parts(self, lam, r):
-        """(λ F r/ρ_i, G) so that r λ' = f = λ F (r/ρ_i) / G; valid at r = 0 (limits)."""
+        """(λ F r/ρ_i, G, ...) so that r λ' = f = λ F (r/ρ_i) / G; valid at r = 0 (limits)."""
         nu = self.nu
-        s2 = self.d.sin2(r)
+        s2 = self._s2(r)
         c2 = 1 - s2
-        ds2 = self.d.dsin2(r)
-        ri, dri = self.geo.rho(r), self.geo.drho(r)
+        ds2 = self._ds2(r)
+        if self._flat:
+            ri, dri, r_over_ri, zi2 = r, 1.0, 1.0, 0.0
+        else:
+            ri, dri = self.geo.rho(r), self.geo.drho(r)
+            r_over_ri = 1 / self.geo.rho_over_r(r)
+            zi2 = self.geo.z_prime(ri) ** 2
         mu = lam ** (1 + nu)
         rho = ri * np.sqrt(lam**2 * s2 + lam ** (-2 * nu) * c2)
-        zp = np.asarray(self.z_prime(rho), float)
+        zp = self.z_prime(rho)
         if not np.all(np.isfinite(zp)):
             raise _TargetUndefined(float(np.max(rho)))
-        W = np.sqrt(1 + zp**2)
-        F = -mu / W + dri * (mu**2 * s2 + c2) + ri * (mu**2 - 1) * 0.5 * ds2
+        W, Wi = np.sqrt(1 + zp**2), np.sqrt(1 + zi2)
+        # F = −μ/W + ρ_i'(μ² s² + c²) + ρ_i (μ² − 1) ½ ds²/dr, rearranged with ρ_i' = 1/W_i so
+        # that λ ≡ 1 on the initial surface is exact and 1/W_i − 1/W has no cancellation:
+        F = (mu - 1) * (dri * (s2 * (mu + 1) - 1) + ri * (mu + 1) * 0.5 * ds2) \
+            + mu * (zp**2 - zi2) / (W * Wi * (W + Wi))
         G = nu * c2 - mu**2 * s2
-        return lam * F * self.geo.rho_over_r(r) ** -1, G, nu, c2, mu, s2
+        return lam * F * r_over_ri, G, nu, c2, mu, s2
 
     def f(self, lam, r):
         num, G, *_ = self.parts(lam, r)
@@ -1021,7 +1051,11 @@ def _metric_and_rates(d, geo, lam, dlam, r, nu):
     with np.errstate(divide="ignore", invalid="ignore"):
         drho = dri * np.sqrt(Q) + ri * dQ / (2 * np.sqrt(Q))
         dvarphi = art / att
-    return (arr, art, att), rho, drho, dvarphi, alpha, L
+    # dz² = ā_rr − ρ'² − ρ² varphi'² = det ā/ā_θθ − ρ'² = (s' − ρ')(s' + ρ'), s' = λ^(1−ν)/√Q,
+    # s' − ρ' = [λ^(1−ν) − ρ_i' Q − ρ_i Q'/2]/√Q: the residual of (★) appears undivided
+    ds = L ** (1 - nu) / np.sqrt(Q)
+    dz2 = (L ** (1 - nu) - dri * Q - 0.5 * ri * dQ) / np.sqrt(Q) * (ds + drho)
+    return (arr, art, att), rho, drho, dvarphi, alpha, L, dz2
 
 
 def rebuild_profile(director, lam, r, nu, dlam=None, initial_z_prime=None, z_start=0.0,
@@ -1047,8 +1081,7 @@ def rebuild_profile(director, lam, r, nu, dlam=None, initial_z_prime=None, z_sta
     xg, wg = np.polynomial.legendre.leggauss(nodes)
     a, b = r[:-1], r[1:]
     pts = (0.5 * (b - a)[:, None] * (xg[None, :] + 1) + a[:, None])
-    (arr, art, att), rho_g, drho_g, dvp_g, *_ = _metric_and_rates(d, geo, lam, dlam, pts, nu)
-    dz2 = arr - drho_g**2 - rho_g**2 * dvp_g**2
+    _, rho_g, drho_g, dvp_g, _, _, dz2 = _metric_and_rates(d, geo, lam, dlam, pts, nu)
     dzg = np.sqrt(np.maximum(dz2, 0))
     z = z_start + np.concatenate([[0.0], np.cumsum(0.5 * (b - a) * (dzg @ wg))])
     vp = np.concatenate([[0.0], np.cumsum(0.5 * (b - a) * (dvp_g @ wg))])
@@ -1057,8 +1090,8 @@ def rebuild_profile(director, lam, r, nu, dlam=None, initial_z_prime=None, z_sta
     if r[0] == 0:  # varphi' ~ 1/r at the defect when c s ≠ 0 there
         s0 = float(d.sin2(np.float64(0.0)))
         varphi[0] = -np.inf if s0 * (1 - s0) > 0 else varphi[0]
-    (arr_r, _, _), rho_r, drho_r, dvp_r, _, _ = _metric_and_rates(d, geo, lam, dlam, r, nu)
-    dz_r = np.sqrt(np.maximum(arr_r - drho_r**2 - rho_r**2 * dvp_r**2, 0))
+    _, rho_r, _, _, _, _, dz2_r = _metric_and_rates(d, geo, lam, dlam, r, nu)
+    dz_r = np.sqrt(np.maximum(dz2_r, 0))
     return Profile(r, rho_r, varphi, z, dz_r)
 
 
@@ -1074,7 +1107,7 @@ def pullback_target_metric(director, lam, dlam, r, z_prime, nu, initial_z_prime=
     if initial_z_prime is not None and geo.flat:
         geo = geodesic_polar(initial_z_prime, float(np.max(r)) * 1.001)
     r = np.asarray(r, float)
-    (arr, art, att), rho, drho, dvp, _, _ = _metric_and_rates(d, geo, lam, dlam, r, nu)
+    (arr, art, att), rho, drho, dvp, _, _, _ = _metric_and_rates(d, geo, lam, dlam, r, nu)
     phi = theta  # varphi(r) only shifts φ; any value gives the same metric
     zp = np.asarray(z_prime(rho), float)
     cphi, sphi = np.cos(phi), np.sin(phi)
