@@ -81,6 +81,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicHermiteSpline
 from scipy.optimize import brentq
 
 from . import directors
@@ -370,7 +371,8 @@ class RevolutionDirector:
 
             def alpha(r, lib):
                 s2 = _lib_max(_lib_min(f(r, lib), 1.0, lib), 0.0, lib)
-                return lib.asin(lib.sqrt(s2))
+                # numpy 1.24 has no np.asin (only numpy ≥ 2 does): pick the name per library
+                return (np.arcsin if lib is np else lib.asin)(lib.sqrt(s2))
         else:
             def alpha(r):
                 return self.alpha(r)
@@ -600,7 +602,7 @@ class _System:
             self._s2, self._ds2 = d.sin2, d.dsin2
         self._flat = self.geo.flat
 
-    def parts(self, lam, r):
+    def parts(self, lam, r, strict=True):
         """(λ F r/ρ_i, G, ...) so that r λ' = f = λ F (r/ρ_i) / G; valid at r = 0 (limits)."""
         nu = self.nu
         s2 = self._s2(r)
@@ -615,7 +617,7 @@ class _System:
         mu = lam ** (1 + nu)
         rho = ri * np.sqrt(lam**2 * s2 + lam ** (-2 * nu) * c2)
         zp = self.z_prime(rho)
-        if not np.all(np.isfinite(zp)):
+        if strict and not np.all(np.isfinite(zp)):
             raise _TargetUndefined(float(np.max(rho)))
         W, Wi = np.sqrt(1 + zp**2), np.sqrt(1 + zi2)
         # F = −μ/W + ρ_i'(μ² s² + c²) + ρ_i (μ² − 1) ½ ds²/dr, rearranged with ρ_i' = 1/W_i so
@@ -629,9 +631,13 @@ class _System:
         num, G, *_ = self.parts(lam, r)
         return num / G
 
+    last_r: float = float("nan")
+
     def rhs(self, r, y):
+        self.last_r = r
         lam = y[0]
-        num, G, *_ = self.parts(lam, r)
+        with np.errstate(invalid="ignore"):  # a trial stage may try λ < 0: NaN, step rejected
+            num, G, *_ = self.parts(lam, r)
         return [num / (G * r)]
 
     def g_norm(self, lam, r):
@@ -641,7 +647,8 @@ class _System:
     def dlam(self, lam, r):
         """λ'(r) from the ODE (at r = 0: the series slope)."""
         lam, r = np.asarray(lam, float), np.asarray(r, float)
-        num, G, *_ = self.parts(lam, np.where(r > 0, r, 1.0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            num, G, *_ = self.parts(lam, np.where(r > 0, r, 1.0), strict=False)
         return np.where(r > 0, num / (G * np.where(r > 0, r, 1.0)), np.nan)
 
 
@@ -763,7 +770,7 @@ class LambdaSolution:
                 "nfev": self.nfev}
 
 
-def _integrate(sysm: _System, r0, lam0, r1):
+def _integrate(sysm: _System, r0, lam0, r1, origin=None):
     """Integrate from (r0, lam0) to r1 (either direction) with breakdown events.
     Returns (dense callable, r_reached, Breakdown | None, nfev)."""
     sigma = math.copysign(1.0, float(sysm.g_norm(lam0, r0)))
@@ -780,18 +787,31 @@ def _integrate(sysm: _System, r0, lam0, r1):
     for e in (ev_collapse, ev_blow, ev_sing):
         e.terminal = True
     direction = "outward" if r1 > r0 else "inward"
+    origin = origin or f"r = {r0:.6g} (λ = {lam0:.6g})"
     try:
         # first_step: scipy's initial-step guess is unbounded when λ' ≈ 0 (e.g. λ ≡ Λ)
         first = 1e-3 * min(abs(r1 - r0), r0 if r0 > 0 else abs(r1 - r0))
-        sol = solve_ivp(sysm.rhs, (r0, r1), [lam0], method="DOP853", rtol=RTOL, atol=ATOL,
-                        dense_output=True, events=(ev_collapse, ev_blow, ev_sing),
-                        first_step=first)
+        kw = dict(method="DOP853", rtol=RTOL, atol=ATOL, events=(ev_collapse, ev_blow, ev_sing),
+                  first_step=first)
+        try:
+            sol = solve_ivp(sysm.rhs, (r0, r1), [lam0], dense_output=True, **kw)
+            dense = sol.sol
+        except ValueError:  # scipy 1.10: a stalled run cannot build its dense output
+            sol = solve_ivp(sysm.rhs, (r0, r1), [lam0], **kw)
+            t, y = sol.t, sol.y[0]
+            keep = np.concatenate([[True], np.diff(t) != 0])
+            t, y = t[keep], y[keep]
+            if t[0] > t[-1]:
+                t, y = t[::-1], y[::-1]
+            herm = CubicHermiteSpline(t, y, [sysm.rhs(ti, [yi])[0] for ti, yi in zip(t, y)]) \
+                if t.size > 1 else (lambda x: y[0] + 0 * np.asarray(x))
+            dense = lambda x: np.atleast_2d(herm(x))  # noqa: E731 (partial solution only)
     except _TargetUndefined as e:
-        # retry to locate: integrate with coarse output up to the failure is overkill; report
-        msg = (f"λ(r) integrated {direction} from r = {r0:.6g} (λ = {lam0:.6g}) leaves the domain "
-               f"of the target profile (z' undefined at ρ = {e.args[0]:.6g}) before r = {r1:.6g}")
-        return None, r0, Breakdown("target undefined", float("nan"), float("nan"), msg), 0
-    dense = sol.sol
+        rb = sysm.last_r
+        msg = (f"λ(r) integrated {direction} from {origin} leaves the domain "
+               f"of the target profile near r = {rb:.6g} (z' undefined at ρ = {e.args[0]:.6g}), "
+               f"before r = {r1:.6g}: the director cannot reach this member there")
+        return None, r0, Breakdown("target undefined", rb, float("nan"), msg), 0
     r_end = float(sol.t[-1])
     brk = None
     names = ("collapse", "blow-up", "singular denominator")
@@ -801,14 +821,14 @@ def _integrate(sysm: _System, r0, lam0, r1):
         if te.size:
             lam_b = float(sol.y_events[i][0][0])
             rb = float(te[0])
-            msg = (f"λ(r) integrated {direction} from r = {r0:.6g} (λ = {lam0:.6g}) "
+            msg = (f"λ(r) integrated {direction} from {origin} "
                    f"{what[names[i]]} at r = {rb:.8g} (λ = {lam_b:.6g}), before r = {r1:.6g}: "
                    "the director cannot reach this member with this anchor")
             brk = Breakdown(names[i], rb, lam_b, msg)
             break
     if brk is None and sol.status != 0:
         lam_b = float(sol.y[0, -1])
-        msg = (f"λ(r) integrated {direction} from r = {r0:.6g} (λ = {lam0:.6g}) stalls at "
+        msg = (f"λ(r) integrated {direction} from {origin} stalls at "
                f"r = {r_end:.8g} (λ = {lam_b:.6g}): {sol.message}")
         brk = Breakdown("stalled", r_end, lam_b, msg)
     return (lambda x: dense(x)[0]), r_end, brk, sol.nfev
@@ -870,7 +890,9 @@ def lambda_solution(director, z_prime, nu, r_anchor, lam_anchor, r,
         segments.append((0.0, r0, series))
         lo_cov, hi_cov = 0.0, r0
         if r.max() > r0:
-            fn, r_end, brk, n = _integrate(sysm, r0, float(series(r0)), float(r.max()))
+            fn, r_end, brk, n = _integrate(
+                sysm, r0, float(series(r0)), float(r.max()),
+                f"the centre (λ(0) = {lam_star:.6g}, series to r = {r0:.3g})")
             nfev += n
             if fn is not None:
                 segments.append((r0, r_end, fn))
