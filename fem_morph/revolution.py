@@ -617,7 +617,8 @@ class _System:
         mu = lam ** (1 + nu)
         rho = ri * np.sqrt(lam**2 * s2 + lam ** (-2 * nu) * c2)
         zp = self.z_prime(rho)
-        if strict and not np.all(np.isfinite(zp)):
+        if strict and not np.all(np.isfinite(zp) | ~np.isfinite(rho)):
+            # (a NaN ρ comes from a trial stage with λ < 0: the step is rejected, not an error)
             raise _TargetUndefined(float(np.max(rho)))
         W, Wi = np.sqrt(1 + zp**2), np.sqrt(1 + zi2)
         # F = −μ/W + ρ_i'(μ² s² + c²) + ρ_i (μ² − 1) ½ ds²/dr, rearranged with ρ_i' = 1/W_i so
