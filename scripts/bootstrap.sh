@@ -31,6 +31,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "bootstrap: installing fem-morph (editable) with pyvista and pytest into $venv"
   # Debian's numpy (1.24) must stay: petsc4py and dolfinx are built against it.
   "$venv/bin/python" -m pip install -q --disable-pip-version-check \
-      -c scripts/constraints.txt -e ".[dev]"
+      -c scripts/constraints.txt --config-settings editable_mode=compat -e ".[dev]"
   echo "$want" > "$stamp"
 fi

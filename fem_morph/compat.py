@@ -1,0 +1,45 @@
+"""Every dolfinx-version-dependent detail in one place (the project targets dolfinx 0.5.2).
+
+A later Debian brings a later dolfinx; the shims for it belong here, not scattered.
+"""
+from __future__ import annotations
+
+import logging
+
+import dolfinx
+import dolfinx.fem.petsc  # noqa: F401  (explicit submodule import needed on 0.5.2)
+from dolfinx.io import gmshio  # noqa: F401  (explicit import on 0.5.2)
+
+DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
+
+# Importing dolfinx sets the root logger to INFO on 0.5.2; set it back.
+logging.getLogger().setLevel(logging.WARNING)
+
+# JIT options: forms are compiled once per problem (cached on disk by ffcx/cffi).
+JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2"], "cffi_libraries": ["m"]}
+
+
+def form(expr, **kwargs):
+    """dolfinx.fem.form with the project's JIT options."""
+    return dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs)
+
+
+def function_space(mesh, family: str, degree: int, dim: int | None = None):
+    """Scalar (dim None) or vector Lagrange/DG space on ``mesh``."""
+    if dim is None:
+        return dolfinx.fem.FunctionSpace(mesh, (family, degree))
+    return dolfinx.fem.VectorFunctionSpace(mesh, (family, degree), dim=dim)
+
+
+def create_vtk_mesh(V_or_mesh):
+    return dolfinx.plot.create_vtk_mesh(V_or_mesh)
+
+
+def owned_cells(mesh) -> int:
+    tdim = mesh.topology.dim
+    return mesh.topology.index_map(tdim).size_local
+
+
+def cell_geometry_nodes(mesh):
+    """Geometry node indices (n_cells_local_incl_ghosts, 3) of P1 triangles."""
+    return mesh.geometry.dofmap.array.reshape(-1, 3)

@@ -1,0 +1,404 @@
+"""Flat domains and their triangle meshes (gmsh → distributed dolfinx mesh), mesh quality.
+
+A *domain* knows its shape: it can build itself in gmsh, and it knows its boundary curve
+(distance to it, in numpy and in UFL), which the inverse solver uses to pin a boundary.
+
+    mesh = meshing.disk(1.0, n_triangles=18000)        # distributed dolfinx mesh, gdim 2
+    mesh.facet_tags                                    # boundary tags (1 = outer, 2 = inner)
+    mesh.domain                                        # the Disk it was made from
+
+Sizes are given by ``h`` (target edge length) or by an approximate triangle count: for
+near-equilateral triangles n ≈ 4 A / (√3 h²); one correcting remesh brings the count within
+~10 % of the request.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import gmsh
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from . import compat
+from .compat import gmshio
+
+
+class MeshQualityError(ValueError):
+    """Degenerate (zero-area) or inverted triangles, or a mesh unusable for another reason."""
+
+
+# --------------------------------------------------------------------------- domains
+@dataclass
+class Domain:
+    """Base class: a planar region with a closed outer boundary curve."""
+
+    def area(self) -> float:
+        raise NotImplementedError
+
+    def build(self, occ) -> int:
+        """Add the surface to gmsh's OCC kernel; return its tag."""
+        raise NotImplementedError
+
+    def distance(self, xy) -> np.ndarray:
+        """Signed distance (negative inside) of points (n, 2) to the outer boundary curve."""
+        return self._distance(np.asarray(xy, float)[:, 0], np.asarray(xy, float)[:, 1], np)
+
+    def distance_ufl(self, u):
+        """The same signed distance as a UFL expression of a position vector ``u``."""
+        return self._distance(u[0], u[1], ufl)
+
+    def _distance(self, x, y, lib):
+        raise NotImplementedError
+
+
+def _max0(a, lib):
+    return ufl.max_value(a, 0.0) if lib is ufl else np.maximum(a, 0.0)
+
+
+@dataclass
+class Disk(Domain):
+    radius: float = 1.0
+    center: tuple = (0.0, 0.0)
+
+    def area(self):
+        return math.pi * self.radius**2
+
+    def build(self, occ):
+        return occ.addDisk(self.center[0], self.center[1], 0, self.radius, self.radius)
+
+    def _distance(self, x, y, lib):
+        return lib.sqrt((x - self.center[0]) ** 2 + (y - self.center[1]) ** 2) - self.radius
+
+
+@dataclass
+class Annulus(Domain):
+    r_in: float = 0.1
+    r_out: float = 1.0
+
+    def area(self):
+        return math.pi * (self.r_out**2 - self.r_in**2)
+
+    def build(self, occ):
+        outer = occ.addDisk(0, 0, 0, self.r_out, self.r_out)
+        inner = occ.addDisk(0, 0, 0, self.r_in, self.r_in)
+        out, _ = occ.cut([(2, outer)], [(2, inner)])
+        return out[0][1]
+
+    def _distance(self, x, y, lib):
+        return lib.sqrt(x**2 + y**2) - self.r_out
+
+    def distance_inner(self, xy):
+        xy = np.asarray(xy, float)
+        return self.r_in - np.hypot(xy[:, 0], xy[:, 1])
+
+
+@dataclass
+class Ellipse(Domain):
+    a: float = 1.0  # semi-axis along x
+    b: float = 0.5  # semi-axis along y
+
+    def area(self):
+        return math.pi * self.a * self.b
+
+    def build(self, occ):
+        if self.a >= self.b:
+            return occ.addDisk(0, 0, 0, self.a, self.b)
+        s = occ.addDisk(0, 0, 0, self.b, self.a)
+        occ.rotate([(2, s)], 0, 0, 0, 0, 0, 1, math.pi / 2)
+        return s
+
+    def _distance(self, x, y, lib):
+        # First-order (Sampson) distance: exact on the curve, with unit gradient there.
+        f = (x / self.a) ** 2 + (y / self.b) ** 2 - 1
+        g = 2 * lib.sqrt((x / self.a**2) ** 2 + (y / self.b**2) ** 2)
+        return f / g
+
+
+@dataclass
+class Rectangle(Domain):
+    length: float = 2.0  # along x
+    height: float = 1.0  # along y
+
+    def area(self):
+        return self.length * self.height
+
+    def build(self, occ):
+        return occ.addRectangle(-self.length / 2, -self.height / 2, 0, self.length, self.height)
+
+    def _distance(self, x, y, lib):
+        dx = abs(x) - self.length / 2
+        dy = abs(y) - self.height / 2
+        outside = lib.sqrt(_max0(dx, lib) ** 2 + _max0(dy, lib) ** 2)
+        inside = ufl.min_value(ufl.max_value(dx, dy), 0.0) if lib is ufl else \
+            np.minimum(np.maximum(dx, dy), 0.0)
+        return outside + inside
+
+
+@dataclass
+class Pill(Domain):
+    """A stadium along x: total length ``length``, height ``height`` (the paper's: 4 and 2)."""
+
+    length: float = 4.0
+    height: float = 2.0
+
+    def area(self):
+        r = self.height / 2
+        return (self.length - self.height) * self.height + math.pi * r**2
+
+    def build(self, occ):
+        r, c = self.height / 2, (self.length - self.height) / 2
+        rect = occ.addRectangle(-c, -r, 0, 2 * c, 2 * r)
+        d1, d2 = occ.addDisk(-c, 0, 0, r, r), occ.addDisk(c, 0, 0, r, r)
+        out, _ = occ.fuse([(2, rect)], [(2, d1), (2, d2)])
+        occ.synchronize()
+        return out[0][1]
+
+    def _distance(self, x, y, lib):
+        c = (self.length - self.height) / 2
+        return lib.sqrt(_max0(abs(x) - c, lib) ** 2 + y**2) - self.height / 2
+
+
+@dataclass
+class Polygon(Domain):
+    vertices: list = field(default_factory=lambda: [(0, 0), (1, 0), (0, 1)])
+
+    def __post_init__(self):
+        v = np.asarray(self.vertices, float)
+        if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3:
+            raise MeshQualityError(f"a polygon needs ≥ 3 vertices (x, y); got {self.vertices!r}")
+        signed = 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+        if abs(signed) < 1e-14:
+            raise MeshQualityError("polygon has zero area")
+        self._v = v if signed > 0 else v[::-1]
+
+    def area(self):
+        v = self._v
+        return 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
+
+    def build(self, occ):
+        pts = [occ.addPoint(p[0], p[1], 0) for p in self._v]
+        lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        return occ.addPlaneSurface([occ.addCurveLoop(lines)])
+
+    def _distance(self, x, y, lib):
+        # Unsigned distance to the nearest edge, signed by the inside test of a convex polygon
+        # (max of edge half-plane functions); exact for convex polygons, a bound otherwise.
+        d = None
+        half = None
+        v = self._v
+        for i in range(len(v)):
+            p, q = v[i], v[(i + 1) % len(v)]
+            e = q - p
+            L2 = float(e @ e)
+            t = ((x - p[0]) * e[0] + (y - p[1]) * e[1]) / L2
+            t = (ufl.min_value(ufl.max_value(t, 0.0), 1.0) if lib is ufl else np.clip(t, 0, 1))
+            di = lib.sqrt((x - p[0] - t * e[0]) ** 2 + (y - p[1] - t * e[1]) ** 2)
+            hi = ((x - p[0]) * e[1] - (y - p[1]) * e[0]) / math.sqrt(L2)  # outward normal
+            d = di if d is None else (ufl.min_value(d, di) if lib is ufl else np.minimum(d, di))
+            half = hi if half is None else (ufl.max_value(half, hi) if lib is ufl
+                                            else np.maximum(half, hi))
+        if lib is ufl:
+            return ufl.conditional(ufl.gt(half, 0.0), d, -d)
+        return np.where(half > 0, d, -d)
+
+
+# --------------------------------------------------------------------------- meshing
+def h_for_count(area: float, n_triangles: int) -> float:
+    """Edge length giving about ``n_triangles`` near-equilateral triangles on ``area``."""
+    if n_triangles is None or n_triangles < 2:
+        raise MeshQualityError(f"n_triangles must be ≥ 2; got {n_triangles!r}")
+    return math.sqrt(4 * area / (math.sqrt(3) * n_triangles))
+
+
+def _gmsh_mesh(domain: Domain, h: float, embed) -> int:
+    """Build and mesh the domain in the current gmsh model; return the triangle count."""
+    gmsh.model.add("fem_morph")
+    occ = gmsh.model.occ
+    surf = domain.build(occ)
+    occ.synchronize()
+    surfaces = [t for (d, t) in gmsh.model.getEntities(2)]
+    surf = surfaces[0] if surf not in surfaces else surf
+    pts = []
+    for p in embed:
+        pts.append(occ.addPoint(p[0], p[1], 0))
+    occ.synchronize()
+    if pts:
+        gmsh.model.mesh.embed(0, pts, 2, surf)
+    gmsh.model.addPhysicalGroup(2, [surf], 1)
+    curves = [abs(t) for (d, t) in gmsh.model.getBoundary([(2, surf)], oriented=False)]
+    outer, inner = [], []
+    for c in curves:
+        xmin, ymin, _, xmax, ymax, _ = gmsh.model.getBoundingBox(1, c)
+        # a curve whose bounding box is well inside the domain's is an inner (hole) boundary
+        (inner if isinstance(domain, Annulus) and max(abs(xmin), abs(xmax), abs(ymin), abs(ymax))
+         < 0.5 * (domain.r_in + domain.r_out) else outer).append(c)
+    gmsh.model.addPhysicalGroup(1, outer, 1)
+    if inner:
+        gmsh.model.addPhysicalGroup(1, inner, 2)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", 0.7 * h)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
+    gmsh.option.setNumber("Mesh.Algorithm", 6)  # Frontal-Delaunay: near-equilateral triangles
+    gmsh.model.mesh.generate(2)
+    types, tags, _ = gmsh.model.mesh.getElements(2)
+    return int(sum(len(t) for t in tags))
+
+
+_GMSH_READY = False
+
+
+def _gmsh_init():
+    global _GMSH_READY
+    if not _GMSH_READY:
+        gmsh.initialize()
+        _GMSH_READY = True
+
+
+def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None = None,
+                gdim: int = 2, embed=(), comm=MPI.COMM_WORLD):
+    """Mesh ``domain`` on rank 0 and distribute it. Give ``n_triangles`` or ``h``.
+
+    ``embed``: points that must be mesh nodes (e.g. a director defect, a pin point).
+    Returns a dolfinx mesh (gdim 2, or 3 with z = 0 for mapping to a surface) with the extra
+    attributes ``facet_tags``, ``domain`` and ``h``.
+    """
+    if (n_triangles is None) == (h is None):
+        raise MeshQualityError("give exactly one of n_triangles and h")
+    h_target = h if h is not None else h_for_count(domain.area(), n_triangles)
+    if not (h_target > 0 and math.isfinite(h_target)):
+        raise MeshQualityError(f"mesh size h must be finite and > 0; got {h_target!r}")
+    _gmsh_init()
+    gmsh.option.setNumber("General.Terminal", 0)
+    if comm.rank == 0:
+        count = _gmsh_mesh(domain, h_target, embed)
+        if n_triangles is not None and abs(count / n_triangles - 1) > 0.1:
+            h_target *= math.sqrt(count / n_triangles)
+            gmsh.model.remove()
+            _gmsh_mesh(domain, h_target, embed)
+    h_target = comm.bcast(h_target, root=0)
+    mesh, _, facet_tags = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
+    if comm.rank == 0:
+        gmsh.model.remove()
+    mesh.facet_tags = facet_tags
+    mesh.domain = domain
+    mesh.h = h_target
+    return mesh
+
+
+def disk(radius: float = 1.0, n_triangles: int | None = None, h: float | None = None,
+         embed_center: bool = True, **kw):
+    """A disk of ``radius`` about the origin, with a node at the centre (a defect's place)."""
+    embed = [(0.0, 0.0)] if embed_center else []
+    return mesh_domain(Disk(radius), n_triangles, h, embed=embed + list(kw.pop("embed", [])), **kw)
+
+
+def annulus(r_in: float, r_out: float, n_triangles=None, h=None, **kw):
+    if not 0 < r_in < r_out:
+        raise MeshQualityError(f"annulus needs 0 < r_in < r_out; got {r_in}, {r_out}")
+    return mesh_domain(Annulus(r_in, r_out), n_triangles, h, **kw)
+
+
+def ellipse(a: float, b: float, n_triangles=None, h=None, **kw):
+    return mesh_domain(Ellipse(a, b), n_triangles, h, **kw)
+
+
+def rectangle(length: float, height: float, n_triangles=None, h=None, **kw):
+    return mesh_domain(Rectangle(length, height), n_triangles, h, **kw)
+
+
+def pill(length: float = 4.0, height: float = 2.0, n_triangles=None, h=None, **kw):
+    """The paper's channel domain: a stadium of total length 4 and height 2 (Sec 7.2)."""
+    if not length > height > 0:
+        raise MeshQualityError(f"pill needs length > height > 0; got {length}, {height}")
+    return mesh_domain(Pill(length, height), n_triangles, h, **kw)
+
+
+def polygon(vertices, n_triangles=None, h=None, **kw):
+    return mesh_domain(Polygon(list(vertices)), n_triangles, h, **kw)
+
+
+# --------------------------------------------------------------------------- quality
+def cell_vertices(mesh) -> np.ndarray:
+    """Vertex coordinates (n_owned_cells, 3, gdim) of the owned P1 triangles."""
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    return mesh.geometry.x[nodes][:, :, : mesh.geometry.dim]
+
+
+def triangle_stats(P) -> dict:
+    """Areas, angles and aspect ratios of triangles with vertices P (n, 3, d), d = 2 or 3."""
+    P = np.asarray(P, float)
+    if P.shape[-1] == 2:
+        P = np.concatenate([P, np.zeros(P.shape[:-1] + (1,))], axis=-1)
+    e = [P[:, 1] - P[:, 0], P[:, 2] - P[:, 1], P[:, 0] - P[:, 2]]
+    L = np.stack([np.linalg.norm(x, axis=1) for x in e], axis=1)
+    cross = np.cross(e[0], -e[2])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cosang = np.stack([np.sum(-e[2] * e[0], 1) / (L[:, 2] * L[:, 0]),
+                           np.sum(-e[0] * e[1], 1) / (L[:, 0] * L[:, 1]),
+                           np.sum(-e[1] * e[2], 1) / (L[:, 1] * L[:, 2])], axis=1)
+        angles = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+        inradius = 2 * area / L.sum(1)
+        aspect = L.max(1) / (2 * math.sqrt(3) * inradius)  # 1 for equilateral
+    return {"area": area, "signed_area_z": 0.5 * cross[:, 2], "angles": angles, "aspect": aspect,
+            "edges": L}
+
+
+def quality(mesh, comm=None) -> dict:
+    """Global mesh-quality report: cell count, minimum angle (degrees), maximum aspect ratio,
+    smallest and largest area, (flat meshes) number of inverted cells."""
+    comm = comm or mesh.comm
+    s = triangle_stats(cell_vertices(mesh))
+    loc_min_angle = s["angles"].min() if len(s["area"]) else 180.0
+    rep = {
+        "n_cells": comm.allreduce(len(s["area"]), op=MPI.SUM),
+        "min_angle_deg": comm.allreduce(float(np.nan_to_num(loc_min_angle)), op=MPI.MIN),
+        "max_aspect": comm.allreduce(float(np.nan_to_num(s["aspect"], nan=np.inf).max(initial=1)),
+                                     op=MPI.MAX),
+        "min_area": comm.allreduce(float(s["area"].min(initial=np.inf)), op=MPI.MIN),
+        "max_area": comm.allreduce(float(s["area"].max(initial=0)), op=MPI.MAX),
+    }
+    if mesh.geometry.dim == 2:
+        rep["n_inverted"] = comm.allreduce(int(np.count_nonzero(s["signed_area_z"] < 0)),
+                                           op=MPI.SUM)
+    return rep
+
+
+def check_triangles(P, rel_tol: float = 1e-10, what: str = "mesh", orientation=None) -> None:
+    """Raise MeshQualityError for zero-area triangles (area < rel_tol · mean edge²) and, when
+    ``orientation`` (+1 or −1) is given for flat triangles (n, 3, 2), inverted ones."""
+    s = triangle_stats(P)
+    scale = np.mean(s["edges"]) ** 2 if s["edges"].size else 1.0
+    degenerate = ~(s["area"] > rel_tol * scale)
+    if np.any(degenerate):
+        idx = np.flatnonzero(degenerate)
+        raise MeshQualityError(f"{what} has {idx.size} degenerate (zero-area) triangles, first "
+                               f"local cell {idx[0]} with area {s['area'][idx[0]]:.3g}")
+    if orientation is not None:
+        inverted = np.sign(s["signed_area_z"]) != np.sign(orientation)
+        if np.any(inverted):
+            idx = np.flatnonzero(inverted)
+            raise MeshQualityError(f"{what} has {idx.size} inverted triangles (orientation "
+                                   f"opposite to the rest), first local cell {idx[0]}")
+
+
+def check_mesh(mesh) -> dict:
+    """Refuse degenerate triangles (any mesh) and inverted ones (flat meshes); return quality."""
+    P = cell_vertices(mesh)
+    err = None
+    try:
+        orient = None
+        if mesh.geometry.dim == 2:
+            n_pos = mesh.comm.allreduce(int(np.sum(triangle_stats(P)["signed_area_z"] > 0)))
+            n_all = mesh.comm.allreduce(len(P))
+            orient = 1 if 2 * n_pos >= n_all else -1
+        check_triangles(P, orientation=orient)
+    except MeshQualityError as e:
+        err = str(e)
+    errs = [e for e in mesh.comm.allgather(err) if e]
+    if errs:
+        raise MeshQualityError(errs[0])
+    return quality(mesh)
