@@ -110,7 +110,7 @@ def axisymmetric(alpha: Callable, r_max: float = math.inf, name: str = "axisymme
     try:
         alpha(np.array([0.5 * min(r_max, 1.0)]), np)
         two_args = True
-    except TypeError:
+    except (TypeError, AttributeError):  # a numpy-only alpha(r)
         two_args = False
 
     def formula(x, y, lib):

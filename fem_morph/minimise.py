@@ -1,0 +1,446 @@
+"""One energy-minimisation layer for every solver in fem-morph.
+
+A solver writes its energy Π(w) as a UFL form of one unknown Function ``w`` (a mixed space if it
+has several fields) and hands it to :class:`EnergyProblem`, which compiles Π, its gradient
+R = ∂Π/∂w and its Hessian H = ∂²Π/∂w² **once**; parameters are changed afterwards through
+dolfinx Constants/Functions, never by rebuilding forms. :func:`minimise` then runs one of
+
+``"newton"``       PETSc SNES ``newtonls`` with the energy as SNES objective, so the backtracking
+                   line search (``bt``) decreases Π itself, not the residual norm;
+``"newtontr"``     SNES trust-region Newton;
+``"tao"``          PETSc TAO ``bnls``: bound-constrained Newton line search, robust on
+                   indefinite Hessians (it falls back to gradient steps and shifts the Hessian);
+                   optional bounds on w;
+``"dynamics"``     the paper's baseline (Sec 6.2): lightly damped Newtonian dynamics with
+                   semi-implicit Euler steps and lumped masses, stopped when the velocities fall
+                   below a threshold;
+``"auto"``         (default) ``newton`` first; if it does not converge, restart from the same
+                   initial state with ``tao``. Measured on the λ-inverse energy: plain Newton is
+                   fastest from easy starts, TAO bnls is the one that survives poor starts.
+
+Every call returns a :class:`MinimiseResult` that says whether it converged, why it stopped,
+how many iterations it took, the energy, the gradient norm and the wall time. Linear systems
+are solved with a direct LU (MUMPS, so that it runs in parallel): the Hessians here are
+sparse, 2D, and moderate in size, where LU is the robust choice.
+
+:func:`follow_path` is the continuation driver shared by the forward activation (λ dialled from
+1 to its target) and by families of inverse problems: warm starts, adaptive steps that grow on
+easy steps and are cut back on failure, the last good state kept.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import dolfinx
+import numpy as np
+import ufl
+from dolfinx.fem.petsc import (apply_lifting, assemble_matrix, assemble_vector, create_matrix,
+                               create_vector, set_bc)
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat
+
+log = logging.getLogger("fem_morph.minimise")
+
+METHODS = ("auto", "newton", "newtontr", "tao", "dynamics")
+
+
+class MinimiseError(RuntimeError):
+    """Bad options, or a minimisation that failed where failure was not allowed."""
+
+
+@dataclass
+class MinimiseOptions:
+    method: str = "auto"
+    gtol: float = 1e-9          # stop when ‖∂Π/∂w‖₂ ≤ gtol (absolute) ...
+    rtol: float = 1e-10         # ... or ≤ rtol · the initial gradient norm
+    max_it: int = 100
+    linear_solver: str = "mumps"
+    # damped dynamics (baseline): time step, damping rate γ, stop when max |v| < vtol
+    dt: float = 0.05
+    damping: float = 1.0
+    vtol: float = 1e-6
+    max_steps: int = 200000
+    lower: object = None        # TAO bounds: Function/Vec or None
+    upper: object = None
+    verbose: bool = False
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise MinimiseError(f"unknown method '{self.method}'; choose from {', '.join(METHODS)}")
+        for name in ("gtol", "rtol", "dt", "vtol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise MinimiseError(f"option {name} must be a finite number ≥ 0; got {v!r}")
+        if int(self.max_it) < 1:
+            raise MinimiseError(f"max_it must be ≥ 1; got {self.max_it}")
+
+
+@dataclass
+class MinimiseResult:
+    converged: bool
+    reason: str
+    iterations: int
+    energy: float
+    grad_norm: float
+    time: float
+    method: str
+    attempts: list = field(default_factory=list)  # earlier tries (auto), as dicts
+
+    def summary(self) -> dict:
+        return {"converged": self.converged, "reason": self.reason, "iterations": self.iterations,
+                "energy": self.energy, "grad_norm": self.grad_norm, "time_s": self.time,
+                "method": self.method, "attempts": self.attempts}
+
+
+class EnergyProblem:
+    """Π(w) with gradient and Hessian forms compiled once.
+
+    ``energy``: a UFL scalar form in ``w`` (set quadrature degrees explicitly: UFL's estimate for
+    these energies is degree ~80); ``bcs``: dolfinx DirichletBCs that fix dofs of ``w`` (rigid
+    modes, clamps) at their values; ``admissible(w)`` (optional): returns None if the current
+    state is admissible, or a message (e.g. inverted triangles), which makes the objective +∞ so
+    line searches back off; it must be collective (same answer on every rank).
+    """
+
+    def __init__(self, energy, w: dolfinx.fem.Function, bcs=(), admissible: Callable = None,
+                 hessian=None):
+        self.w = w
+        self.bcs = list(bcs)
+        self.admissible = admissible
+        self.comm = w.function_space.mesh.comm
+        t0 = time.perf_counter()
+        dw = ufl.TestFunction(w.function_space)
+        ddw = ufl.TrialFunction(w.function_space)
+        grad = ufl.derivative(energy, w, dw)
+        hess = ufl.derivative(grad, w, ddw) if hessian is None else hessian
+        self.E = compat.form(energy)
+        self.R = compat.form(grad)
+        self.H = compat.form(hess)
+        self.compile_time = time.perf_counter() - t0
+        self.A = create_matrix(self.H)
+        self.b = create_vector(self.R)
+        self.n_energy = self.n_grad = self.n_hess = 0
+
+    # -- evaluation (collective) ---------------------------------------------------------
+    def set_state(self, x: PETSc.Vec) -> None:
+        x.copy(self.w.vector)
+        self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def energy(self) -> float:
+        self.n_energy += 1
+        if self.admissible is not None and self.admissible(self.w) is not None:
+            return math.inf
+        val = self.comm.allreduce(dolfinx.fem.assemble_scalar(self.E), op=MPI.SUM)
+        return val if math.isfinite(val) else math.inf
+
+    def gradient(self, b: PETSc.Vec) -> None:
+        self.n_grad += 1
+        with b.localForm() as loc:
+            loc.set(0.0)
+        assemble_vector(b, self.R)
+        apply_lifting(b, [self.H], bcs=[self.bcs], x0=[self.w.vector], scale=-1.0)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        set_bc(b, self.bcs, self.w.vector, -1.0)
+
+    def hessian(self, A: PETSc.Mat) -> None:
+        self.n_hess += 1
+        A.zeroEntries()
+        assemble_matrix(A, self.H, bcs=self.bcs)
+        A.assemble()
+
+    def state_vector(self) -> PETSc.Vec:
+        return self.w.vector.copy()
+
+    def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("lu")
+        if self.comm.size > 1 or solver == "mumps":
+            pc.setFactorSolverType(solver)
+
+
+# ----------------------------------------------------------------------------- methods
+_SNES_REASONS = {v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items()
+                 if not k.startswith("_")}
+_TAO_REASONS = {v: k for k, v in PETSc.TAO.Reason.__dict__.items() if not k.startswith("_")}
+
+
+def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseResult:
+    t0 = time.perf_counter()
+    snes = PETSc.SNES().create(problem.comm)
+    prefix = f"fm_snes_{id(snes)}_"
+    snes.setOptionsPrefix(prefix)
+    opts = PETSc.Options()
+    snes.setType(kind)
+    if kind == "newtonls":
+        opts[prefix + "snes_linesearch_type"] = "bt"
+        opts[prefix + "snes_linesearch_max_it"] = 40
+    x = problem.state_vector()
+
+    def objective(snes_, xv):
+        problem.set_state(xv)
+        return problem.energy()
+
+    def residual(snes_, xv, F):
+        problem.set_state(xv)
+        problem.gradient(F)
+
+    def jacobian(snes_, xv, J, P):
+        problem.set_state(xv)
+        problem.hessian(J)
+
+    snes.setObjective(objective)
+    snes.setFunction(residual, problem.b.duplicate())
+    snes.setJacobian(jacobian, problem.A)
+    snes.setTolerances(atol=opt.gtol, rtol=opt.rtol, stol=0.0, max_it=opt.max_it)
+    snes.setFromOptions()
+    problem._lu(snes.getKSP(), opt.linear_solver)
+    problem.set_state(x)
+    e0 = problem.energy()
+    if not math.isfinite(e0):
+        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
+        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, e0, math.nan,
+                              time.perf_counter() - t0, f"snes-{kind}")
+    try:
+        snes.solve(None, x)
+    except PETSc.Error as e:  # e.g. a factorisation failure
+        problem.set_state(x)
+        return MinimiseResult(False, f"PETSc error in SNES: {e}", snes.getIterationNumber(),
+                              problem.energy(), math.nan, time.perf_counter() - t0,
+                              f"snes-{kind}")
+    reason = snes.getConvergedReason()
+    problem.set_state(x)
+    F = problem.b.duplicate()
+    problem.gradient(F)
+    res = MinimiseResult(reason > 0, _SNES_REASONS.get(reason, str(reason)),
+                         snes.getIterationNumber(), problem.energy(), F.norm(),
+                         time.perf_counter() - t0, f"snes-{kind}")
+    for k in list(opts.getAll()):
+        if k.startswith(prefix):
+            del opts[k]
+    snes.destroy()
+    return res
+
+
+def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
+    t0 = time.perf_counter()
+    tao = PETSc.TAO().create(problem.comm)
+    tao.setType("bnls")
+    x = problem.state_vector()
+
+    def objgrad(tao_, xv, G):
+        problem.set_state(xv)
+        f = problem.energy()
+        problem.gradient(G)
+        return f
+
+    def hessian(tao_, xv, H, P):
+        problem.set_state(xv)
+        problem.hessian(H)
+
+    tao.setObjectiveGradient(objgrad, problem.b.duplicate())
+    tao.setHessian(hessian, problem.A)
+    tao.setTolerances(gatol=opt.gtol, grtol=0.0, gttol=opt.rtol)
+    tao.setMaximumIterations(opt.max_it)
+    if opt.lower is not None or opt.upper is not None:
+        lo = x.duplicate()
+        hi = x.duplicate()
+        lo.set(PETSc.NINFINITY)
+        hi.set(PETSc.INFINITY)
+        if opt.lower is not None:
+            (opt.lower.vector if hasattr(opt.lower, "vector") else opt.lower).copy(lo)
+        if opt.upper is not None:
+            (opt.upper.vector if hasattr(opt.upper, "vector") else opt.upper).copy(hi)
+        tao.setVariableBounds(lo, hi)
+    tao.setFromOptions()
+    problem._lu(tao.getKSP(), opt.linear_solver)
+    tao.getKSP().getPC().setReusePreconditioner(False)
+    problem.set_state(x)
+    if not math.isfinite(problem.energy()):
+        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
+        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, math.inf, math.nan,
+                              time.perf_counter() - t0, "tao-bnls")
+    try:
+        tao.solve(x)
+    except PETSc.Error as e:
+        problem.set_state(x)
+        return MinimiseResult(False, f"PETSc error in TAO: {e}", tao.getIterationNumber(),
+                              problem.energy(), math.nan, time.perf_counter() - t0, "tao-bnls")
+    reason = tao.getConvergedReason()
+    problem.set_state(x)
+    G = problem.b.duplicate()
+    problem.gradient(G)
+    res = MinimiseResult(reason > 0, _TAO_REASONS.get(reason, str(reason)),
+                         tao.getIterationNumber(), problem.energy(), G.norm(),
+                         time.perf_counter() - t0, "tao-bnls")
+    tao.destroy()
+    return res
+
+
+def _lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
+    """Diagonal masses: the row sums of |H| at the start (an energy-scaled mass that makes one
+    explicit time step dt meaningful for every field of a mixed unknown)."""
+    problem.hessian(problem.A)
+    m = problem.b.duplicate()
+    problem.A.getDiagonal(m)
+    m.abs()
+    arr = m.getArray()
+    floor = max(1e-12, 1e-8 * float(problem.comm.allreduce(arr.max(initial=0.0), op=MPI.MAX)))
+    arr[arr < floor] = floor
+    return m
+
+
+def _dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
+    """Semi-implicit (symplectic) Euler on  m v' = −∂Π/∂w − γ m v,  w' = v  (paper Sec 6.2)."""
+    t0 = time.perf_counter()
+    x = problem.state_vector()
+    v = x.duplicate()
+    v.set(0.0)
+    g = problem.b.duplicate()
+    m = _lumped_mass(problem)
+    g0 = None
+    for step in range(1, opt.max_steps + 1):
+        problem.set_state(x)
+        problem.gradient(g)
+        gn = g.norm()
+        g0 = gn if g0 is None else g0
+        if not math.isfinite(gn):
+            return MinimiseResult(False, "gradient became non-finite (time step too large?)",
+                                  step, math.inf, gn, time.perf_counter() - t0, "dynamics")
+        g.pointwiseDivide(g, m)
+        v.scale(1.0 - opt.damping * opt.dt)
+        v.axpy(-opt.dt, g)                    # v_{n+1} = (1 − γ dt) v_n − dt m⁻¹ ∂Π
+        x.axpy(opt.dt, v)                     # x_{n+1} = x_n + dt v_{n+1}
+        vmax = v.norm(PETSc.NormType.NORM_INFINITY)
+        if step > 10 and vmax < opt.vtol:
+            problem.set_state(x)
+            problem.gradient(g)
+            return MinimiseResult(True, f"max velocity {vmax:.3g} < vtol", step, problem.energy(),
+                                  g.norm(), time.perf_counter() - t0, "dynamics")
+        if opt.gtol > 0 and gn <= opt.gtol:
+            return MinimiseResult(True, "gradient below gtol", step, problem.energy(), gn,
+                                  time.perf_counter() - t0, "dynamics")
+    problem.set_state(x)
+    return MinimiseResult(False, f"max_steps {opt.max_steps} reached", opt.max_steps,
+                          problem.energy(), math.nan, time.perf_counter() - t0, "dynamics")
+
+
+def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
+             **kw) -> MinimiseResult:
+    """Minimise ``problem`` from its current state; the state is left at the result.
+
+    Keyword arguments override fields of ``options``. With ``method="auto"`` a failed Newton
+    run is retried with TAO bnls from the same initial state; the result lists both attempts.
+    """
+    opt = options or MinimiseOptions()
+    if kw:
+        opt = MinimiseOptions(**{**opt.__dict__, **kw})
+    if opt.method == "newton":
+        return _snes(problem, opt, "newtonls")
+    if opt.method == "newtontr":
+        return _snes(problem, opt, "newtontr")
+    if opt.method == "tao":
+        return _tao(problem, opt)
+    if opt.method == "dynamics":
+        return _dynamics(problem, opt)
+    start = problem.state_vector()
+    first = _snes(problem, opt, "newtonls")
+    if first.converged:
+        return first
+    log.info("newton did not converge (%s); retrying with TAO bnls", first.reason)
+    problem.set_state(start)
+    second = _tao(problem, opt)
+    second.attempts = [first.summary()]
+    second.time += first.time
+    return second
+
+
+# ----------------------------------------------------------------------------- continuation
+@dataclass
+class PathStep:
+    t: float
+    result: MinimiseResult
+    state: np.ndarray | None  # local array of w (owned + ghosts), if kept
+
+
+@dataclass
+class PathResult:
+    converged: bool
+    reason: str
+    t_reached: float
+    steps: list  # accepted PathStep
+    n_failed: int
+    time: float
+
+    @property
+    def iterations(self) -> int:
+        return sum(s.result.iterations for s in self.steps)
+
+
+def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_end: float = 1.0,
+                t_start: float = 0.0, dt: float = 0.1, dt_min: float = 1e-4,
+                dt_max: float = 0.5, easy_iterations: int = 6, keep_states: bool = False,
+                options: MinimiseOptions | None = None, on_step: Callable = None,
+                t_values=None) -> PathResult:
+    """Continuation in a parameter t from ``t_start`` to ``t_end``: at each step set t (through
+    ``set_param``, which updates Constants/Functions), minimise from the previous solution (warm
+    start), and accept; a failed step is undone (state restored) and retried with half the step;
+    a step that converges in ≤ ``easy_iterations`` grows the next one by 1.5×. Below ``dt_min``
+    the path stops, marked not converged, with the last good state kept in ``problem.w``.
+
+    ``t_values``: a fixed sequence instead (e.g. family members); a failure there is retried
+    through intermediate values between the last good t and the failed one.
+    """
+    t0 = time.perf_counter()
+    opt = options or MinimiseOptions()
+    steps: list[PathStep] = []
+    n_failed = 0
+    t = t_start
+    good = problem.state_vector()
+    targets = list(t_values) if t_values is not None else None
+    direction = 1.0 if t_end >= t_start else -1.0
+    while True:
+        if targets is not None:
+            if not targets:
+                break
+            t_next = targets[0]
+        else:
+            if direction * (t_end - t) <= 1e-14:
+                break
+            t_next = t + direction * min(dt, abs(t_end - t))
+        set_param(t_next)
+        res = minimise(problem, opt)
+        if res.converged:
+            good = problem.state_vector()
+            state = problem.w.x.array.copy() if keep_states else None
+            steps.append(PathStep(t_next, res, state))
+            if on_step is not None:
+                on_step(t_next, res)
+            if targets is not None and abs(t_next - targets[0]) < 1e-15:
+                targets.pop(0)
+            if targets is None and res.iterations <= easy_iterations:
+                dt = min(dt * 1.5, dt_max)
+            t = t_next
+            if targets is not None:
+                dt = abs(targets[0] - t) if targets else dt
+            continue
+        n_failed += 1
+        problem.set_state(good)
+        set_param(t)
+        step = abs(t_next - t) / 2
+        if step < dt_min:
+            return PathResult(False, f"step at t = {t:.6g} failed ({res.reason}) even at "
+                              f"dt = {2 * step:.3g} < dt_min; last good state kept", t, steps,
+                              n_failed, time.perf_counter() - t0)
+        if targets is not None:
+            targets.insert(0, t + direction * step if targets[0] != t else targets[0])
+        else:
+            dt = step
+    return PathResult(True, "reached the end of the path", t, steps, n_failed,
+                      time.perf_counter() - t0)
