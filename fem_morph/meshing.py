@@ -34,6 +34,12 @@ class MeshQualityError(ValueError):
 class Domain:
     """Base class: a planar region with a closed outer boundary curve."""
 
+    @property
+    def symmetries(self) -> tuple:
+        """Rigid motions of the plane that map the boundary curve onto itself ("rot": rotation
+        about the origin; "tx", "ty": translations)."""
+        return ()
+
     def area(self) -> float:
         raise NotImplementedError
 
@@ -62,6 +68,10 @@ class Disk(Domain):
     radius: float = 1.0
     center: tuple = (0.0, 0.0)
 
+    @property
+    def symmetries(self):
+        return ("rot",) if tuple(self.center) == (0.0, 0.0) else ()
+
     def area(self):
         return math.pi * self.radius**2
 
@@ -76,6 +86,10 @@ class Disk(Domain):
 class Annulus(Domain):
     r_in: float = 0.1
     r_out: float = 1.0
+
+    @property
+    def symmetries(self):
+        return ("rot",)
 
     def area(self):
         return math.pi * (self.r_out**2 - self.r_in**2)

@@ -5,6 +5,12 @@ has several fields) and hands it to :class:`EnergyProblem`, which compiles Π, i
 R = ∂Π/∂w and its Hessian H = ∂²Π/∂w² **once**; parameters are changed afterwards through
 dolfinx Constants/Functions, never by rebuilding forms. :func:`minimise` then runs one of
 
+``"lm"``           Newton with a Levenberg–Marquardt shift H + μ|diag H| (μ raised until the
+                   step is a descent direction, lowered after full steps) and an Armijo
+                   backtracking line search on Π, stopped on the gradient norm or when the
+                   Newton decrement g·H⁻¹g/2 falls to round-off; PETSc KSP/LU does the algebra.
+                   Needed because these energies have indefinite Hessians away from the
+                   minimiser (soft modes, defects), where plain Newton steps go uphill;
 ``"newton"``       PETSc SNES ``newtonls`` with the energy as SNES objective, so the backtracking
                    line search (``bt``) decreases Π itself, not the residual norm;
 ``"newtontr"``     SNES trust-region Newton;
@@ -14,9 +20,8 @@ dolfinx Constants/Functions, never by rebuilding forms. :func:`minimise` then ru
 ``"dynamics"``     the paper's baseline (Sec 6.2): lightly damped Newtonian dynamics with
                    semi-implicit Euler steps and lumped masses, stopped when the velocities fall
                    below a threshold;
-``"auto"``         (default) ``newton`` first; if it does not converge, restart from the same
-                   initial state with ``tao``. Measured on the λ-inverse energy: plain Newton is
-                   fastest from easy starts, TAO bnls is the one that survives poor starts.
+``"auto"``         (default) ``lm`` first; if it does not converge, restart from the same
+                   initial state with ``tao``.
 
 Every call returns a :class:`MinimiseResult` that says whether it converged, why it stopped,
 how many iterations it took, the energy, the gradient norm and the wall time. Linear systems
@@ -47,7 +52,7 @@ from . import compat
 
 log = logging.getLogger("fem_morph.minimise")
 
-METHODS = ("auto", "newton", "newtontr", "tao", "dynamics")
+METHODS = ("auto", "lm", "newton", "newtontr", "tao", "dynamics")
 
 
 class MinimiseError(RuntimeError):
@@ -58,7 +63,8 @@ class MinimiseError(RuntimeError):
 class MinimiseOptions:
     method: str = "auto"
     gtol: float = 1e-9          # stop when ‖∂Π/∂w‖₂ ≤ gtol (absolute) ...
-    rtol: float = 1e-10         # ... or ≤ rtol · the initial gradient norm
+    rtol: float = 1e-10         # ... or ≤ rtol · the initial gradient norm ...
+    dtol: float = 1e-14         # ... or (lm) Newton decrement² / 2 ≤ dtol · max(|Π|, tiny)
     max_it: int = 100
     linear_solver: str = "mumps"
     # damped dynamics (baseline): time step, damping rate γ, stop when max |v| < vtol
@@ -181,6 +187,9 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
     if kind == "newtonls":
         opts[prefix + "snes_linesearch_type"] = "bt"
         opts[prefix + "snes_linesearch_max_it"] = 40
+    if opt.verbose:
+        opts[prefix + "snes_monitor"] = ""
+        opts[prefix + "snes_linesearch_monitor"] = ""
     x = problem.state_vector()
 
     def objective(snes_, xv):
@@ -283,6 +292,97 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     return res
 
 
+def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
+    """Levenberg–Marquardt-shifted Newton with Armijo backtracking on the energy."""
+    t0 = time.perf_counter()
+    x = problem.state_vector()
+    problem.set_state(x)
+    E = problem.energy()
+    if not math.isfinite(E):
+        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
+        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, E, math.nan,
+                              time.perf_counter() - t0, "lm")
+    g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
+    ksp = PETSc.KSP().create(problem.comm)
+    problem._lu(ksp, opt.linear_solver)
+    A = problem.A
+    mu, mu_min, mu_max = 0.0, 1e-8, 1e12
+    problem.gradient(g)
+    gn = g0 = g.norm()
+    it = 0
+    reason, converged = f"max_it {opt.max_it} reached", False
+    while True:
+        if not math.isfinite(gn):
+            reason = "gradient not finite"
+            break
+        if gn <= opt.gtol or gn <= opt.rtol * g0:
+            reason, converged = "gradient norm below tolerance", True
+            break
+        if it >= opt.max_it:
+            break
+        it += 1
+        problem.hessian(A)
+        A.getDiagonal(diag)
+        absdiag = diag.copy()
+        absdiag.abs()
+        arr = absdiag.getArray()
+        arr[arr == 0] = 1.0
+        accepted = False
+        while mu <= mu_max:
+            if mu > 0:
+                shifted = diag.copy()
+                shifted.axpy(mu, absdiag)
+                A.setDiagonal(shifted)
+            ksp.setOperators(A)
+            try:
+                ksp.solve(g, d)
+                ok = ksp.getConvergedReason() >= 0
+            except PETSc.Error:
+                ok = False
+            d.scale(-1.0)
+            slope = g.dot(d) if ok else math.inf
+            if mu > 0:
+                A.setDiagonal(diag)
+            if not (ok and math.isfinite(slope) and slope < -1e-14 * gn * d.norm()):
+                mu = max(10 * mu, mu_min)
+                continue
+            if -0.5 * slope <= opt.dtol * max(abs(E), 1e-300):
+                accepted = True
+                reason, converged = "Newton decrement at round-off level", True
+                break
+            t = 1.0
+            while t > 1e-10:
+                x.copy(xt)
+                xt.axpy(t, d)
+                problem.set_state(xt)
+                Et = problem.energy()
+                if Et <= E + 1e-4 * t * slope:
+                    break
+                t *= 0.5
+            if t > 1e-10:
+                xt.copy(x)
+                E = Et
+                accepted = True
+                mu = 0.0 if (t == 1.0 and mu <= mu_min) else (mu / 10 if t == 1.0 else mu)
+                break
+            problem.set_state(x)
+            mu = max(10 * mu, mu_min)
+        if not accepted:
+            reason = "no descent step found even with the largest shift"
+            break
+        if converged:
+            break
+        problem.set_state(x)
+        problem.gradient(g)
+        gn = g.norm()
+        if opt.verbose and problem.comm.rank == 0:
+            print(f"  lm {it:3d}  E = {E:.12e}  |g| = {gn:.3e}  mu = {mu:.1e}  t = {t:.3g}",
+                  flush=True)
+    problem.set_state(x)
+    ksp.destroy()
+    return MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")
+
+
 def _lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
     """Diagonal masses: the row sums of |H| at the start (an energy-scaled mass that makes one
     explicit time step dt meaningful for every field of a mixed unknown)."""
@@ -341,6 +441,8 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     opt = options or MinimiseOptions()
     if kw:
         opt = MinimiseOptions(**{**opt.__dict__, **kw})
+    if opt.method == "lm":
+        return _lm(problem, opt)
     if opt.method == "newton":
         return _snes(problem, opt, "newtonls")
     if opt.method == "newtontr":
@@ -350,10 +452,10 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     if opt.method == "dynamics":
         return _dynamics(problem, opt)
     start = problem.state_vector()
-    first = _snes(problem, opt, "newtonls")
+    first = _lm(problem, opt)
     if first.converged:
         return first
-    log.info("newton did not converge (%s); retrying with TAO bnls", first.reason)
+    log.info("lm did not converge (%s); retrying with TAO bnls", first.reason)
     problem.set_state(start)
     second = _tao(problem, opt)
     second.attempts = [first.summary()]

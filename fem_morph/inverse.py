@@ -1,0 +1,362 @@
+"""The general λ-inverse problem (Problem III, paper Sec 6).
+
+Given a target surface (a triangle mesh in 3D), a director ψ(x, y) on the flat plane and ν,
+find flat positions u = (x, y) ∈ CG1 and λ ∈ DG0 on the target mesh minimising
+
+    Π = ∫_T ( W_s(∇u ∇uᵀ, ψ(u), λ, ν) + W_r(λ, Γ) ) dA  [ + (k/2) ∮ dist(u, curve)² ds ]
+
+(eqs. W_s and regularization_energy_density; the optional penalty pins the boundary onto a
+prescribed curve, Sec 7.2). With the tangential gradient on the target, F G⁻¹ Fᵀ = ∇u ∇uᵀ, so
+no parametrisation of the target is needed. The director is evaluated at the unknown flat
+position u, as the paper requires.
+
+Choices, each measured on this stack (see docs/inverse.md):
+- λ = exp(s) with s ∈ DG0: λ stays positive by construction, and Newton converges in a few
+  steps where Newton in λ wanders to λ < 0;
+- rigid zero modes are removed by fixing the fewest dofs that kill exactly the rigid motions
+  that leave both the director and the pin curve invariant (translations for a uniform
+  director, rotation about the defect for an axisymmetric one, y-shifts for ψ = b cos(cx));
+- the minimisation is the shared minimise layer (Newton with an energy line search, TAO bnls
+  as fallback); a state with folded flat triangles, or a flat sheet that wanders where the
+  director is undefined, is inadmissible (energy +∞), so the line search backs off.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import dolfinx
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat, meshing, metric
+from .directors import Director
+from .minimise import EnergyProblem, MinimiseOptions, minimise
+from .targets import Target
+
+
+class InverseInputError(ValueError):
+    """Bad input to the inverse solver (Γ < 0, non-finite ν, a pin the mesh cannot reach...)."""
+
+
+@dataclass
+class Pin:
+    """Pin the boundary facets tagged ``tags`` onto the outer curve of ``curve``."""
+
+    curve: meshing.Domain
+    tags: tuple = (1,)
+    stiffness: float = 1e4
+
+
+@dataclass
+class InverseResult:
+    converged: bool
+    reason: str
+    iterations: int
+    energy: float
+    time: float
+    lam_cells: np.ndarray            # λ per owned cell
+    ws_cells: np.ndarray             # cell-average W_s per owned cell
+    flat_centroids: np.ndarray       # (n_owned_cells, 2)
+    flat_positions: np.ndarray       # (n_local_geometry_nodes, 2): u at every geometry node
+    stats: dict = field(default_factory=dict)
+    minimiser: dict = field(default_factory=dict)
+    problem: object = None           # the InverseProblem, for reuse / output
+
+    def summary(self) -> dict:
+        return {"converged": self.converged, "reason": self.reason,
+                "iterations": self.iterations, "energy": self.energy, "time_s": self.time,
+                "stats": self.stats, "minimiser": self.minimiser}
+
+
+def _zero_mode_pins(director: Director, pin: Pin | None) -> tuple:
+    modes = set(director.zero_modes)
+    if pin is not None:
+        modes &= set(getattr(pin.curve, "symmetries", ()))
+    return tuple(sorted(modes))
+
+
+class InverseProblem:
+    """Forms for one target mesh, compiled once; solve repeatedly (warm starts, new Γ, or new
+    target positions on the same mesh for a family)."""
+
+    def __init__(self, target: Target, director: Director, nu: float, Gamma: float = 0.005,
+                 pin: Pin | None = None, quadrature_degree: int = 2):
+        nu = metric.check_nu(nu)
+        Gamma = metric.check_gamma(Gamma)
+        mesh = target.mesh
+        if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
+            raise InverseInputError("the target must be a triangle mesh in 3D (2D cells, gdim 3)")
+        self.target, self.director, self.nu, self.pin = target, director, nu, pin
+        self.mesh = mesh
+        cell = mesh.ufl_cell()
+        W = dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(
+            [ufl.VectorElement("CG", cell, 1, dim=2), ufl.FiniteElement("DG", cell, 0)]))
+        self.W = W
+        self.w = dolfinx.fem.Function(W, name="u_s")
+        self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
+        u, s = ufl.split(self.w)
+        lam = ufl.exp(s)
+        grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
+        C = grad_u * grad_u.T                      # = F G⁻¹ Fᵀ
+        if director.cell_values is not None:
+            self.psi_fn = compat_cell_function(mesh, director.cell_values, "psi")
+            psi = self.psi_fn
+        else:
+            psi = director.psi_ufl(u)
+        dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree})
+        self.Ws_expr = metric.W_s(C, psi, lam, nu)
+        energy = (self.Ws_expr + metric.W_r(lam, self.Gamma)) * dx
+        self.k_pin = None
+        if pin is not None:
+            if not pin.stiffness > 0:
+                raise InverseInputError(f"pin stiffness must be > 0; got {pin.stiffness}")
+            ft = getattr(mesh, "facet_tags", None)
+            if ft is None:
+                raise InverseInputError("pinning needs boundary tags on the target mesh")
+            n_tagged = mesh.comm.allreduce(int(np.isin(ft.values, pin.tags).sum()))
+            if n_tagged == 0:
+                raise InverseInputError(f"no boundary facets tagged {pin.tags} to pin")
+            self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
+            ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
+                             metadata={"quadrature_degree": 2})
+            d = pin.curve.distance_ufl(u)
+            energy += sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
+        self._dx = dx
+        self._setup_indices()
+        self.reset()
+        self.bcs = self._rigid_bcs(_zero_mode_pins(director, pin))
+        self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible)
+        # per-cell W_s averages: ∫ W_s v / ∫ v, v ∈ DG0
+        Q = compat.function_space(mesh, "DG", 0)
+        v = ufl.TestFunction(Q)
+        self._ws_form = compat.form(self.Ws_expr * v * dx)
+        self._area_form = compat.form(v * dx)
+        self._Q = Q
+
+    # -- dof bookkeeping ---------------------------------------------------------------------
+    def _setup_indices(self):
+        mesh, W = self.mesh, self.W
+        n_own = compat.owned_cells(mesh)
+        geom = compat.cell_geometry_nodes(mesh)
+        ux = W.sub(0).sub(0).dofmap.list.array.reshape(-1, 3)
+        uy = W.sub(0).sub(1).dofmap.list.array.reshape(-1, 3)
+        self._cell_ux, self._cell_uy = ux[:n_own], uy[:n_own]
+        self._cell_s = W.sub(1).dofmap.list.array.reshape(-1)[:n_own]
+        n_nodes = mesh.geometry.x.shape[0]
+        self._node_ux = np.full(n_nodes, -1, dtype=np.int64)
+        self._node_uy = np.full(n_nodes, -1, dtype=np.int64)
+        self._node_ux[geom.ravel()] = ux.ravel()
+        self._node_uy[geom.ravel()] = uy.ravel()
+        # orientation of each flat triangle in the reference (or initial) flattening
+        self._ref_sign = None
+
+    def node_positions(self) -> np.ndarray:
+        a = self.w.x.array
+        return np.column_stack([a[self._node_ux], a[self._node_uy]])
+
+    def _flat_triangles(self):
+        a = self.w.x.array
+        return np.stack([a[self._cell_ux], a[self._cell_uy]], axis=-1)  # (n, 3, 2)
+
+    @staticmethod
+    def _signed_areas(P):
+        e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+    def reset(self, flat_xy=None, lam=1.0) -> None:
+        """Initial state: u = reference X of the target (or ``flat_xy`` per geometry node, or a
+        projection on the best-fit plane for a user mesh), λ = ``lam``."""
+        X = flat_xy if flat_xy is not None else self.target.X
+        if X is None:
+            X = _plane_projection(self.mesh)
+        X = np.asarray(X, float)
+        a = self.w.x.array
+        a[self._node_ux] = X[:, 0]
+        a[self._node_uy] = X[:, 1]
+        lam_arr = metric.check_lam(lam, "initial λ")
+        a[self.W.sub(1).dofmap.list.array.reshape(-1)] = np.log(lam_arr)
+        self.w.x.scatter_forward()
+        areas = self._signed_areas(self._flat_triangles())
+        n_pos = self.mesh.comm.allreduce(int(np.sum(areas > 0)))
+        n_all = self.mesh.comm.allreduce(len(areas))
+        if self.mesh.comm.allreduce(int(np.sum(np.abs(areas) < 1e-300))) > 0:
+            raise InverseInputError("the initial flattening has zero-area triangles")
+        self._orientation = 1.0 if 2 * n_pos >= n_all else -1.0
+        n_bad = self.mesh.comm.allreduce(int(np.sum(np.sign(areas) != self._orientation)))
+        if n_bad:
+            raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
+                                    "flattening without folds (flat_xy)")
+
+    def _rigid_bcs(self, modes):
+        """Fix dofs that remove exactly the given rigid modes of u."""
+        if not modes:
+            return []
+        mesh, comm = self.mesh, self.mesh.comm
+        X = self.node_positions()
+        n_owned_nodes = mesh.geometry.index_map().size_local
+        Xo = X[:n_owned_nodes]
+        bcs = []
+        V0, _ = self.W.sub(0).collapse()
+        Vx, _ = V0.sub(0).collapse()
+
+        def pick(score):
+            """Globally best node by score: its 3D position (same on all ranks)."""
+            i = int(np.argmin(score)) if len(score) else -1
+            best = (float(score[i]) if i >= 0 else math.inf, comm.rank)
+            _, owner = comm.allreduce(best, op=MPI.MIN)
+            P = mesh.geometry.x[i].copy() if comm.rank == owner else None
+            return comm.bcast(P, root=owner)
+
+        def fix(component, P):
+            sub = self.W.sub(0).sub(component)
+            Vc, _ = sub.collapse()
+            tol = 1e-10 * max(1.0, float(np.abs(mesh.geometry.x).max(initial=1.0)))
+            dofs = dolfinx.fem.locate_dofs_geometrical(
+                (sub, Vc), lambda x: np.linalg.norm(x.T - P, axis=1) < tol)
+            if comm.allreduce(len(dofs[0])) == 0:
+                raise InverseInputError("rigid-mode pin matched no node")
+            g = dolfinx.fem.Function(Vc)
+            node_dofs = self._node_ux if component == 0 else self._node_uy
+            g.x.array[:] = 0.0
+            g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
+            bcs.append(dolfinx.fem.dirichletbc(g, dofs, sub))
+            del node_dofs
+
+        centre = Xo.mean(axis=0) if len(Xo) else np.zeros(2)
+        centre = np.array(comm.allreduce(np.append(Xo.sum(axis=0), len(Xo)) if len(Xo)
+                                         else np.zeros(3), op=MPI.SUM))
+        centre = centre[:2] / max(centre[2], 1)
+        if "tx" in modes or "ty" in modes:
+            P = pick(np.linalg.norm(Xo - centre, axis=1))
+            if "tx" in modes:
+                fix(0, P)
+            if "ty" in modes:
+                fix(1, P)
+        if "rot" in modes:
+            # fixing y of one node far from the origin and near the x axis removes rotation
+            r = np.hypot(Xo[:, 0], Xo[:, 1])
+            rmax = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
+            score = np.abs(Xo[:, 1]) + np.where(Xo[:, 0] > 0.5 * rmax, 0.0, 1e6)
+            fix(1, pick(score))
+        return bcs
+
+    def _admissible(self, w):
+        P = self._flat_triangles()
+        areas = self._signed_areas(P)
+        n_fold = self.mesh.comm.allreduce(int(np.sum(areas * self._orientation <= 0)))
+        if n_fold:
+            return f"{n_fold} flat triangles folded or degenerate"
+        if self.director.cell_values is None:
+            c = P.mean(axis=1)
+            n_out = self.mesh.comm.allreduce(
+                int(np.sum(self.director.undefined(c[:, 0], c[:, 1]))))
+            if n_out:
+                return (f"the flat sheet reaches where director '{self.director.name}' is "
+                        f"undefined ({self.director.domain}) in {n_out} cells")
+        return None
+
+    # -- solve -------------------------------------------------------------------------------
+    def set_Gamma(self, Gamma: float) -> None:
+        self.Gamma.value = metric.check_gamma(Gamma)
+
+    def solve(self, options: MinimiseOptions | None = None, **kw) -> InverseResult:
+        t0 = time.perf_counter()
+        res = minimise(self.problem, options, **kw)
+        out = self.result(res.converged, res.reason, res.iterations, res.energy)
+        out.minimiser = res.summary()
+        out.time = time.perf_counter() - t0
+        msg = self._admissible(self.w)
+        if msg is not None:
+            out.converged, out.reason = False, f"{out.reason}; final state not admissible: {msg}"
+        return out
+
+    def cell_values(self):
+        """(λ per owned cell, cell-average W_s per owned cell)."""
+        lam = np.exp(self.w.x.array[self._cell_s])
+        b = dolfinx.fem.petsc.assemble_vector(self._ws_form)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        a = dolfinx.fem.petsc.assemble_vector(self._area_form)
+        a.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        n = compat.owned_cells(self.mesh)
+        qdofs = self._Q.dofmap.list.array.reshape(-1)[:n]
+        bs, av = b.getArray(), a.getArray()
+        ws = bs[qdofs] / av[qdofs]
+        b.destroy()
+        a.destroy()
+        return lam, ws
+
+    def pin_distance(self) -> float:
+        """Largest |distance| of a pinned boundary node to the pin curve (0 if not pinned)."""
+        if self.pin is None:
+            return 0.0
+        ft = self.mesh.facet_tags
+        facets = ft.indices[np.isin(ft.values, self.pin.tags)]
+        self.mesh.topology.create_connectivity(1, 0)
+        verts = dolfinx.mesh.compute_incident_entities(self.mesh, facets, 1, 0)
+        nodes = dolfinx.mesh.entities_to_geometry(self.mesh, 0, verts, False).ravel()
+        xy = self.node_positions()[nodes]
+        d = np.abs(self.pin.curve.distance(xy)) if len(xy) else np.zeros(0)
+        return self.mesh.comm.allreduce(float(d.max(initial=0.0)), op=MPI.MAX)
+
+    def result(self, converged, reason, iterations, energy) -> InverseResult:
+        lam, ws = self.cell_values()
+        P = self._flat_triangles()
+        stats = ws_statistics(ws, lam, self.mesh.comm)
+        stats["pin_distance_max"] = self.pin_distance()
+        return InverseResult(converged, reason, iterations, energy, 0.0, lam, ws,
+                             P.mean(axis=1), self.node_positions(), stats, {}, self)
+
+
+def ws_statistics(ws, lam, comm=MPI.COMM_WORLD) -> dict:
+    """Fractions of cells with W_s < 0.01 and < 0.001, max and percentiles of W_s, λ range."""
+    n = comm.allreduce(len(ws))
+    all_ws = comm.gather(np.asarray(ws), root=0)
+    pct = None
+    if comm.rank == 0:
+        a = np.concatenate(all_ws)
+        pct = {f"p{p}": float(np.percentile(a, p)) for p in (50, 90, 99, 99.9)}
+    pct = comm.bcast(pct, root=0)
+    return {
+        "n_cells": n,
+        "frac_ws_lt_1e-2": comm.allreduce(int(np.sum(ws < 1e-2))) / n,
+        "frac_ws_lt_1e-3": comm.allreduce(int(np.sum(ws < 1e-3))) / n,
+        "ws_max": comm.allreduce(float(np.max(ws, initial=0.0)), op=MPI.MAX),
+        "ws_percentiles": pct,
+        "lam_min": comm.allreduce(float(np.min(lam, initial=np.inf)), op=MPI.MIN),
+        "lam_max": comm.allreduce(float(np.max(lam, initial=0.0)), op=MPI.MAX),
+    }
+
+
+def _plane_projection(mesh) -> np.ndarray:
+    """Project the surface on its best-fit plane (PCA): an initial flattening for user meshes."""
+    x = mesh.geometry.x
+    n = mesh.geometry.index_map().size_local
+    comm = mesh.comm
+    s = np.array(comm.allreduce(np.append(x[:n].sum(0), n), op=MPI.SUM))
+    c = s[:3] / s[3]
+    cov = comm.allreduce((x[:n] - c).T @ (x[:n] - c), op=MPI.SUM)
+    _, vecs = np.linalg.eigh(cov)
+    e1, e2 = vecs[:, 2], vecs[:, 1]
+    return np.column_stack([(x - c) @ e1, (x - c) @ e2])
+
+
+def compat_cell_function(mesh, values, name):
+    from .io import cell_function
+
+    return cell_function(mesh, values, name)
+
+
+def solve(target: Target, director: Director, nu: float, Gamma: float = 0.005,
+          pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
+          quadrature_degree: int = 2, **kw) -> InverseResult:
+    """Solve Problem III for one target (see module docstring). ``pin``: a meshing.Domain (pin
+    the outer boundary onto its curve) or a :class:`Pin`. Keyword arguments go to the
+    minimiser (e.g. ``method="tao"``)."""
+    if isinstance(pin, meshing.Domain):
+        pin = Pin(pin)
+    prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree)
+    return prob.solve(options, **kw)

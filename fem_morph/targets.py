@@ -1,0 +1,157 @@
+"""Target surfaces as triangle meshes with 2D cells in 3D (gdim 3).
+
+An analytic target is built by meshing a planar reference domain (coordinates X) and mapping
+its nodes by R(X) into 3D; the reference coordinates are kept on the target (``target.X``, one
+row per geometry node) because they are a natural initial flattening for the inverse solver.
+A user's own surface mesh (gmsh .msh) works the same way, with no X.
+
+    target = targets.cone(0.85, 0.5, n_triangles=18000)   # the azimuthal-disk cone
+    target = targets.twister(tau=0.75)                      # eq. twister, Fig 6
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from mpi4py import MPI
+
+from . import meshing
+from .metric import MetricInputError, check_lam, check_nu
+
+
+class TargetError(ValueError):
+    """A target that cannot be built (bad parameters, unreadable file, bad triangles)."""
+
+
+@dataclass
+class Target:
+    mesh: object                      # dolfinx mesh, 2D cells, gdim 3
+    name: str
+    params: dict = field(default_factory=dict)
+    X: np.ndarray | None = None       # reference flat coordinates per geometry node (n, 2)
+    reference: object = None          # the meshing.Domain of X, if any
+
+    def summary(self) -> dict:
+        q = meshing.quality(self.mesh)
+        return {"name": self.name, "params": self.params, "n_cells": q["n_cells"],
+                "min_angle_deg": q["min_angle_deg"]}
+
+
+def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None,
+             h: float | None = None, name: str = "mapped", params: dict | None = None,
+             embed=(), comm=MPI.COMM_WORLD) -> Target:
+    """Mesh ``domain`` in the plane and map every node by ``R(X) -> (n, 3)``."""
+    mesh = meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed, comm=comm)
+    X = mesh.geometry.x[:, :2].copy()
+    Y = np.asarray(R(X), dtype=float)
+    if Y.shape != (len(X), 3) or not np.all(np.isfinite(Y)):
+        raise TargetError(f"target map for '{name}' must return finite (n, 3) positions; got "
+                          f"shape {Y.shape}")
+    mesh.geometry.x[:] = Y
+    meshing.check_mesh(mesh)
+    return Target(mesh, name, dict(params or {}), X, domain)
+
+
+def _polar(X):
+    return np.hypot(X[:, 0], X[:, 1]), np.arctan2(X[:, 1], X[:, 0])
+
+
+def _cylindrical(rho, phi, z):
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+
+
+def cone_semi_angle(Lambda: float, nu: float) -> float:
+    """β = arcsin(Λ^(1+ν)) of the cone an azimuthal disk makes at uniform λ = Λ."""
+    nu = check_nu(nu)
+    check_lam(Lambda, "Λ")
+    s = Lambda ** (1 + nu)
+    if not 0 < s < 1:
+        raise MetricInputError(f"an azimuthal disk at Λ = {Lambda}, ν = {nu} has Λ^(1+ν) = {s:.4g}"
+                               " ≥ 1: it makes no cone (it would need a saddle-like excess cone)")
+    return math.asin(s)
+
+
+def cone(Lambda: float, nu: float, n_triangles: int = 4000, radius: float = 1.0,
+         **kw) -> Target:
+    """The cone that a disk of ``radius`` with the azimuthal director takes at λ = Λ:
+    ρ = Λ R, z = −Λ R / tan β, φ = Θ, β = arcsin Λ^(1+ν) (Sec 7.1, eqs. below eq. twister)."""
+    return twister(0.0, Lambda, nu, n_triangles, radius=radius, **kw)
+
+
+def twister(tau: float, Lambda: float = 0.85, nu: float = 0.5, n_triangles: int = 4000,
+            radius: float = 1.0, lobes: int = 3, embed_center: bool = True, **kw) -> Target:
+    """The twister family of Fig 6 (eq. twister) on the reference disk R ≤ radius:
+
+        ρ = Λ R (1 + 0.3 τ² sin(lobes Θ)),  z = −(Λ R / tan β)(1 + τ² R),  φ = Θ + τ π z / 3.
+
+    τ = 0 is the cone; ``lobes`` = 6 gives the counter-example of Supplementary Fig S2."""
+    beta = cone_semi_angle(Lambda, nu)
+    if not math.isfinite(tau):
+        raise TargetError(f"τ must be finite; got {tau}")
+
+    def R(X):
+        Rr, Th = _polar(X)
+        rho = Lambda * Rr * (1 + 0.3 * tau**2 * np.sin(lobes * Th))
+        z = -(Lambda * Rr / math.tan(beta)) * (1 + tau**2 * Rr)
+        return _cylindrical(rho, Th + tau * math.pi * z / 3, z)
+
+    name = "cone" if tau == 0 and lobes == 3 else "twister"
+    return from_map(meshing.Disk(radius), R, n_triangles, name=name,
+                    params={"tau": tau, "Lambda": Lambda, "nu": nu, "lobes": lobes,
+                            "beta": beta, "radius": radius},
+                    embed=[(0.0, 0.0)] if embed_center else [], **kw)
+
+
+def surface_of_revolution(z: Callable, rho_max: float, n_triangles: int = 4000, name="revolution",
+                          params=None, **kw) -> Target:
+    """The graph z(ρ) over the disk ρ ≤ rho_max (reference X = (x, y) of the graph)."""
+    def R(X):
+        rho, _ = _polar(X)
+        return np.column_stack([X, z(rho)])
+
+    return from_map(meshing.Disk(rho_max), R, n_triangles, name=name, params=params or {},
+                    embed=[(0.0, 0.0)], **kw)
+
+
+def paraboloid(a: float, rho_max: float, n_triangles: int = 4000, **kw) -> Target:
+    """z = a ρ² / 2 for ρ ≤ rho_max (focal length 1/(2a))."""
+    return surface_of_revolution(lambda rho: 0.5 * a * rho**2, rho_max, n_triangles,
+                                 name="paraboloid", params={"a": a, "rho_max": rho_max}, **kw)
+
+
+def sphere_cap(radius: float, s_max: float, n_triangles: int = 4000, **kw) -> Target:
+    """A cap of the sphere of ``radius`` out to geodesic radius ``s_max`` from its pole, meshed in
+    geodesic polar coordinates (reference X has |X| = geodesic radius): z = R(1 − cos(s/R))."""
+    if not 0 < s_max < math.pi * radius:
+        raise TargetError(f"sphere cap needs 0 < s_max < π R; got s_max = {s_max}, R = {radius}")
+
+    def R(X):
+        s, th = _polar(X)
+        return _cylindrical(radius * np.sin(s / radius), th, radius * (1 - np.cos(s / radius)))
+
+    return from_map(meshing.Disk(s_max), R, n_triangles, name="sphere_cap",
+                    params={"radius": radius, "s_max": s_max}, embed=[(0.0, 0.0)], **kw)
+
+
+def from_file(path, comm=MPI.COMM_WORLD) -> Target:
+    """A user's triangle surface mesh (gmsh .msh, 2D cells, gdim 3)."""
+    from .compat import gmshio
+
+    path = Path(path)
+    if not path.exists():
+        raise TargetError(f"target mesh file not found: {path}")
+    if path.suffix.lower() != ".msh":
+        raise TargetError(f"unsupported target mesh format '{path.suffix}' ({path}); use .msh")
+    try:
+        mesh, _, facet_tags = gmshio.read_from_msh(str(path), comm, 0, gdim=3)
+    except Exception as e:  # gmsh's own message is not always clear: say which file
+        raise TargetError(f"could not read target mesh {path}: {e}") from None
+    if mesh.topology.dim != 2:
+        raise TargetError(f"{path}: target mesh must have triangle cells; got dim "
+                          f"{mesh.topology.dim}")
+    mesh.facet_tags = facet_tags
+    meshing.check_mesh(mesh)
+    return Target(mesh, path.stem, {"file": str(path)})
