@@ -43,3 +43,18 @@ def owned_cells(mesh) -> int:
 def cell_geometry_nodes(mesh):
     """Geometry node indices (n_cells_local_incl_ghosts, 3) of P1 triangles."""
     return mesh.geometry.dofmap.array.reshape(-1, 3)
+
+
+
+def vertex_to_node(mesh):
+    """Geometry node index of every local vertex (P1 geometry: same local order per cell)."""
+    import numpy as np
+
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim, 0)
+    c2v = mesh.topology.connectivity(tdim, 0).array.reshape(-1, 3)
+    geom = cell_geometry_nodes(mesh)
+    n_vert = mesh.topology.index_map(0).size_local + mesh.topology.index_map(0).num_ghosts
+    out = np.full(n_vert, -1, dtype=np.int64)
+    out[c2v.ravel()] = geom.ravel()
+    return out

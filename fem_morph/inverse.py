@@ -49,6 +49,7 @@ class Pin:
     curve: meshing.Domain
     tags: tuple = (1,)
     stiffness: float = 1e4
+    tol: float = 1e-3  # a solve whose boundary ends farther than this from the curve failed
 
 
 @dataclass
@@ -72,8 +73,11 @@ class InverseResult:
                 "stats": self.stats, "minimiser": self.minimiser}
 
 
-def _zero_mode_pins(director: Director, pin: Pin | None) -> tuple:
-    modes = set(director.zero_modes)
+def _zero_mode_pins(director: Director, nu: float, pin: Pin | None) -> tuple:
+    """Rigid motions of u that leave Π invariant: those of the director (for ν = −1, ā = λ² I
+    ignores the director, so all of them), restricted to those that map the pin curve onto
+    itself."""
+    modes = {"tx", "ty", "rot"} if nu == -1 else set(director.zero_modes)
     if pin is not None:
         modes &= set(getattr(pin.curve, "symmetries", ()))
     return tuple(sorted(modes))
@@ -128,7 +132,7 @@ class InverseProblem:
         self._dx = dx
         self._setup_indices()
         self.reset()
-        self.bcs = self._rigid_bcs(_zero_mode_pins(director, pin))
+        self.bcs = self._rigid_bcs(_zero_mode_pins(director, nu, pin))
         self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible)
         # per-cell W_s averages: ∫ W_s v / ∫ v, v ∈ DG0
         Q = compat.function_space(mesh, "DG", 0)
@@ -200,8 +204,6 @@ class InverseProblem:
         n_owned_nodes = mesh.geometry.index_map().size_local
         Xo = X[:n_owned_nodes]
         bcs = []
-        V0, _ = self.W.sub(0).collapse()
-        Vx, _ = V0.sub(0).collapse()
 
         def pick(score):
             """Globally best node by score: its 3D position (same on all ranks)."""
@@ -220,16 +222,11 @@ class InverseProblem:
             if comm.allreduce(len(dofs[0])) == 0:
                 raise InverseInputError("rigid-mode pin matched no node")
             g = dolfinx.fem.Function(Vc)
-            node_dofs = self._node_ux if component == 0 else self._node_uy
-            g.x.array[:] = 0.0
             g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
             bcs.append(dolfinx.fem.dirichletbc(g, dofs, sub))
-            del node_dofs
 
-        centre = Xo.mean(axis=0) if len(Xo) else np.zeros(2)
-        centre = np.array(comm.allreduce(np.append(Xo.sum(axis=0), len(Xo)) if len(Xo)
-                                         else np.zeros(3), op=MPI.SUM))
-        centre = centre[:2] / max(centre[2], 1)
+        total = comm.allreduce(np.append(Xo.sum(axis=0), len(Xo)), op=MPI.SUM)
+        centre = total[:2] / max(total[2], 1)
         if "tx" in modes or "ty" in modes:
             P = pick(np.linalg.norm(Xo - centre, axis=1))
             if "tx" in modes:
@@ -272,6 +269,10 @@ class InverseProblem:
         msg = self._admissible(self.w)
         if msg is not None:
             out.converged, out.reason = False, f"{out.reason}; final state not admissible: {msg}"
+        if self.pin is not None and out.stats["pin_distance_max"] > self.pin.tol:
+            out.converged = False
+            out.reason = (f"{out.reason}; the boundary did not reach the pin curve: max distance "
+                          f"{out.stats['pin_distance_max']:.3g} > tol {self.pin.tol:g}")
         return out
 
     def cell_values(self):
@@ -297,7 +298,7 @@ class InverseProblem:
         facets = ft.indices[np.isin(ft.values, self.pin.tags)]
         self.mesh.topology.create_connectivity(1, 0)
         verts = dolfinx.mesh.compute_incident_entities(self.mesh, facets, 1, 0)
-        nodes = dolfinx.mesh.entities_to_geometry(self.mesh, 0, verts, False).ravel()
+        nodes = compat.vertex_to_node(self.mesh)[verts]
         xy = self.node_positions()[nodes]
         d = np.abs(self.pin.curve.distance(xy)) if len(xy) else np.zeros(0)
         return self.mesh.comm.allreduce(float(d.max(initial=0.0)), op=MPI.MAX)

@@ -363,7 +363,12 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 xt.copy(x)
                 E = Et
                 accepted = True
-                mu = 0.0 if (t == 1.0 and mu <= mu_min) else (mu / 10 if t == 1.0 else mu)
+                # the line search measures how good the quadratic model was: full steps relax
+                # the shift, short ones raise it (trust-region-like control of μ)
+                if t == 1.0:
+                    mu = 0.0 if mu <= mu_min else mu / 4
+                elif t < 0.5:
+                    mu = max(4 * mu, 1e-4)
                 break
             problem.set_state(x)
             mu = max(10 * mu, mu_min)

@@ -106,14 +106,17 @@ def twister(tau: float, Lambda: float = 0.85, nu: float = 0.5, n_triangles: int 
 
 
 def surface_of_revolution(z: Callable, rho_max: float, n_triangles: int = 4000, name="revolution",
-                          params=None, **kw) -> Target:
-    """The graph z(ρ) over the disk ρ ≤ rho_max (reference X = (x, y) of the graph)."""
+                          params=None, embed_center: bool = True, **kw) -> Target:
+    """The graph z(ρ) over the disk ρ ≤ rho_max (reference X = (x, y) of the graph).
+
+    ``embed_center``: put a node on the axis. For a director with a defect there, measured:
+    the inverse solve converges in far fewer iterations with no node at the defect."""
     def R(X):
         rho, _ = _polar(X)
         return np.column_stack([X, z(rho)])
 
     return from_map(meshing.Disk(rho_max), R, n_triangles, name=name, params=params or {},
-                    embed=[(0.0, 0.0)], **kw)
+                    embed=[(0.0, 0.0)] if embed_center else [], **kw)
 
 
 def paraboloid(a: float, rho_max: float, n_triangles: int = 4000, **kw) -> Target:

@@ -1,0 +1,150 @@
+"""λ-inverse solver (Problem III) against exact solutions, and its refusals of bad input."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fem_morph import directors, inverse, meshing, metric, revolution, targets
+
+LAMBDA, NU = 0.85, 0.5
+COMM = MPI.COMM_WORLD
+
+
+def _global(values, op=MPI.SUM):
+    return COMM.allreduce(values, op=op)
+
+
+def _mean_abs_err_outside(res, value, r_min):
+    c = res.flat_centroids
+    keep = np.hypot(c[:, 0], c[:, 1]) > r_min
+    err = np.abs(res.lam_cells[keep] - value)
+    return _global(float(err.sum())) / _global(int(keep.sum()))
+
+
+@pytest.fixture(scope="module")
+def cone_problem():
+    target = targets.cone(LAMBDA, NU, n_triangles=3000, embed_center=False)
+    return inverse.InverseProblem(target, directors.azimuthal(), NU, Gamma=0.005)
+
+
+def test_cone_lambda_recovers_Lambda_and_error_shrinks_with_Gamma(cone_problem):
+    """The cone was built from the unit disk at λ = Λ, so (u = X, λ = Λ) has W_s = 0 up to
+    discretisation; W_r pulls λ towards 1 by O(Γ). Away from the tip (r > 0.3) the mean error
+    must fall as Γ falls, and be below 0.02 at Γ = 5e-3 (paper's Γ)."""
+    errors = []
+    for Gamma in (0.05, 0.005, 0.0005):
+        cone_problem.reset()
+        cone_problem.set_Gamma(Gamma)
+        res = cone_problem.solve()
+        assert res.converged, res.reason
+        errors.append(_mean_abs_err_outside(res, LAMBDA, 0.3))
+    assert errors[0] > errors[1] > errors[2], errors
+    assert errors[1] < 0.02, errors
+    # W_s is the mismatch of the metric: nearly every cell must be nearly isometric
+    assert res.stats["frac_ws_lt_1e-2"] > 0.999
+
+
+@pytest.mark.mpi
+def test_parallel_cone_equals_serial():
+    """The same gmsh mesh solved on COMM_WORLD and on COMM_SELF must give the same energy and
+    the same multiset of λ values (partitioning only reorders cells): relative 1e-8, far above
+    round-off differences of a converged Newton solve."""
+    t_world = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False)
+    r_world = inverse.solve(t_world, directors.azimuthal(), NU, Gamma=0.005)
+    t_self = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False, comm=MPI.COMM_SELF)
+    r_self = inverse.InverseProblem(t_self, directors.azimuthal(), NU, 0.005).solve()
+    assert r_world.converged and r_self.converged
+    assert r_world.energy == pytest.approx(r_self.energy, rel=1e-8)
+    lam_world = np.sort(np.concatenate(COMM.allgather(r_world.lam_cells)))
+    assert lam_world.size == r_self.lam_cells.size
+    assert np.allclose(lam_world, np.sort(r_self.lam_cells), rtol=1e-7, atol=1e-9)
+
+
+def test_pinned_cone_recovers_its_disk():
+    """Pinning the boundary of the cone's flattening to the unit circle: the exact solution
+    (u = X, λ = Λ) satisfies the pin, so the boundary must end on the circle (penalty leaves a
+    distance ~ force / k, tolerance 1e-3) and λ ≈ Λ away from the tip."""
+    target = targets.cone(LAMBDA, NU, n_triangles=2000, embed_center=False)
+    res = inverse.solve(target, directors.azimuthal(), NU, Gamma=0.0005,
+                        pin=meshing.Disk(1.0))
+    assert res.converged, res.reason
+    assert res.stats["pin_distance_max"] < 1e-3
+    assert _mean_abs_err_outside(res, LAMBDA, 0.3) < 0.01
+
+
+def _paraboloid_target(Lambda, nu, a, frac, n):
+    design = revolution.paraboloid_director(Lambda, nu, a)
+    r = design.r_max
+    abar_tt = (((1.5 * a**2) * Lambda ** (1 - nu) * r**2 + 1) ** (2 / 3) - 1) / a**2
+    rho_cap = frac * math.sqrt(abar_tt)  # stay well inside the director's disk r ≤ r_max
+    return design, rho_cap
+
+
+def test_paraboloid_design_member_gives_uniform_Lambda():
+    """With the paraboloid director (Λ = 0.8, ν = 1/2, a = 1) the design paraboloid is encoded
+    by λ ≡ Λ exactly (Sec 4); away from the defect the FE λ must be Λ to the O(Γ) bias."""
+    Lam = 0.8
+    design, rho_cap = _paraboloid_target(Lam, NU, 1.0, 0.6, None)
+    target = targets.paraboloid(1.0, rho_cap, n_triangles=2500)
+    res = inverse.solve(target, design.director(), NU, Gamma=0.0005)
+    assert res.converged, res.reason
+    assert _mean_abs_err_outside(res, Lam, 0.3 * rho_cap) < 0.01
+
+
+def test_isotropic_sphere_cap_is_conformal():
+    """ν = −1 on a unit-sphere cap: λ(r) must be the conformal factor 2c/(1 + c² r²) of a
+    (scaled) stereographic flattening. Fit c by least squares; the fit residual measures the
+    discretisation (P1/DG0 on 2.5k cells: a few 1e-3)."""
+    target = targets.sphere_cap(1.0, 1.0, n_triangles=2500)
+    res = inverse.solve(target, directors.uniform(0.0), -1.0, Gamma=1e-4)
+    assert res.converged, res.reason
+    c = res.flat_centroids
+    r = np.hypot(c[:, 0], c[:, 1])
+    lam = res.lam_cells
+    r_all = np.concatenate(COMM.allgather(r))
+    lam_all = np.concatenate(COMM.allgather(lam))
+    cs = np.linspace(0.3, 3, 2701)
+    resid = [np.sqrt(np.mean((lam_all - 2 * k / (1 + k**2 * r_all**2)) ** 2)) for k in cs]
+    best = int(np.argmin(resid))
+    assert 0 < best < len(cs) - 1, "fitted c at the edge of the search range"
+    assert resid[best] < 5e-3, resid[best]
+    # and it is far from a uniform λ (which would be wrong): residual of the best constant
+    assert np.std(lam_all) > 10 * resid[best]
+
+
+# ------------------------------------------------------------------ bad input
+def test_bad_Gamma_and_nu_are_refused(cone_problem):
+    target = cone_problem.target
+    with pytest.raises(metric.MetricInputError, match="Gamma"):
+        inverse.solve(target, directors.azimuthal(), NU, Gamma=-1.0)
+    with pytest.raises(metric.MetricInputError, match="finite"):
+        inverse.solve(target, directors.azimuthal(), float("nan"))
+
+
+def test_degenerate_target_triangles_are_refused():
+    def squash(X):  # collapse the half-plane x > 0 onto the y axis: zero-area triangles there
+        return np.column_stack([np.minimum(X[:, 0], 0.0), X[:, 1], 0 * X[:, 0]])
+
+    with pytest.raises(meshing.MeshQualityError, match="degenerate"):
+        targets.from_map(meshing.Disk(1.0), squash, n_triangles=500)
+
+
+def test_director_undefined_where_sheet_goes_is_not_converged():
+    """A paraboloid cap larger than the paraboloid director's disk r ≤ r_max: the flat sheet
+    must go beyond r_max, where that director is undefined; the result must say so."""
+    design, rho_cap = _paraboloid_target(0.8, NU, 1.0, 1.4, None)
+    target = targets.paraboloid(1.0, rho_cap, n_triangles=800)
+    res = inverse.solve(target, design.director(), NU, Gamma=0.005, max_it=30)
+    assert not res.converged
+    assert "undefined" in res.reason
+
+
+def test_unreachable_pin_curve_is_not_converged():
+    """A pin circle of radius 3 for a sheet whose flattening has radius ~1 and a pull towards
+    λ = 1: the penalty cannot bring the boundary there, and the result must say so."""
+    target = targets.cone(LAMBDA, NU, n_triangles=800, embed_center=False)
+    res = inverse.solve(target, directors.azimuthal(), NU, Gamma=0.005,
+                        pin=inverse.Pin(meshing.Disk(3.0), stiffness=10.0))
+    assert not res.converged
+    assert "pin curve" in res.reason
