@@ -106,15 +106,22 @@ def twister(tau: float, Lambda: float = 0.85, nu: float = 0.5, n_triangles: int 
 
 
 def surface_of_revolution(z: Callable, rho_max: float, n_triangles: int = 4000, name="revolution",
-                          params=None, embed_center: bool = True, **kw) -> Target:
+                          params=None, embed_center: bool = True, hole: float = 0.0,
+                          **kw) -> Target:
     """The graph z(ρ) over the disk ρ ≤ rho_max (reference X = (x, y) of the graph).
 
     ``embed_center``: put a node on the axis. For a director with a defect there, measured:
-    the inverse solve converges in far fewer iterations with no node at the defect."""
+    the inverse solve converges in far fewer iterations with no node at the defect.
+    ``hole`` > 0: an annular patch ``hole`` ≤ ρ ≤ rho_max instead (the paper's annular
+    solutions, Fig 4d, which avoid the defect: there a spiral director twists material circles
+    without bound, varphi ~ log r, which no mesh resolves)."""
     def R(X):
         rho, _ = _polar(X)
         return np.column_stack([X, z(rho)])
 
+    if hole > 0:
+        return from_map(meshing.Annulus(hole, rho_max), R, n_triangles, name=name,
+                        params=dict(params or {}, hole=hole), **kw)
     return from_map(meshing.Disk(rho_max), R, n_triangles, name=name, params=params or {},
                     embed=[(0.0, 0.0)] if embed_center else [], **kw)
 
@@ -123,6 +130,7 @@ def paraboloid(a: float, rho_max: float, n_triangles: int = 4000, **kw) -> Targe
     """z = a ρ² / 2 for ρ ≤ rho_max (focal length 1/(2a))."""
     return surface_of_revolution(lambda rho: 0.5 * a * rho**2, rho_max, n_triangles,
                                  name="paraboloid", params={"a": a, "rho_max": rho_max}, **kw)
+
 
 
 def sphere_cap(radius: float, s_max: float, n_triangles: int = 4000, **kw) -> Target:

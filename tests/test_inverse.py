@@ -81,15 +81,37 @@ def _paraboloid_target(Lambda, nu, a, frac, n):
     return design, rho_cap
 
 
-def test_paraboloid_design_member_gives_uniform_Lambda():
-    """With the paraboloid director (Λ = 0.8, ν = 1/2, a = 1) the design paraboloid is encoded
-    by λ ≡ Λ exactly (Sec 4); away from the defect the FE λ must be Λ to the O(Γ) bias."""
-    Lam = 0.8
+def _fe_lambda_vs_ode(tau, n_triangles, Lam=0.8, Gamma=0.005):
+    """Solve the inverse problem on an annular patch of z = τρ²/2 with the paraboloid
+    director, then integrate the λ(r, τ) ODE of revolution.py from the FE λ at one radius and
+    return the max difference over interior radii (binned cell averages of the FE λ)."""
     design, rho_cap = _paraboloid_target(Lam, NU, 1.0, 0.6, None)
-    target = targets.paraboloid(1.0, rho_cap, n_triangles=2500)
-    res = inverse.solve(target, design.director(), NU, Gamma=0.0005)
+    target = targets.paraboloid(tau, rho_cap, n_triangles=n_triangles, hole=0.15)
+    res = inverse.solve(target, design.director(), NU, Gamma=Gamma)
     assert res.converged, res.reason
-    assert _mean_abs_err_outside(res, Lam, 0.3 * rho_cap) < 0.01
+    c = np.concatenate(COMM.allgather(res.flat_centroids))
+    lam = np.concatenate(COMM.allgather(res.lam_cells))
+    r = np.hypot(c[:, 0], c[:, 1])
+    lo, hi = np.quantile(r, 0.2), np.quantile(r, 0.8)   # stay away from both free boundaries
+    edges = np.linspace(lo, hi, 9)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    fe = np.array([lam[(r >= a) & (r < b)].mean() for a, b in zip(edges[:-1], edges[1:])])
+    ode = revolution.solve_lambda(design, lambda rho: tau * rho, NU, mid[0], fe[0], mid)
+    return float(np.max(np.abs(fe - ode))), res
+
+
+@pytest.mark.parametrize("tau", [1.0, 0.5])
+def test_paraboloid_family_member_solves_the_lambda_ode(tau):
+    """The FE λ of an axisymmetric target must be axisymmetric and solve the λ(r, τ) ODE
+    (Problem II) through its own value at one radius; the difference is discretisation error
+    (P1/DG0, binned averages) and must fall under refinement. τ = 1 is the design member
+    (λ ≡ Λ is one of its solutions), τ = 0.5 a member reached only by patterned λ. An annular
+    patch avoids the spiral twist at the defect that no mesh resolves (targets docstring)."""
+    coarse, _ = _fe_lambda_vs_ode(tau, 1200)
+    fine, res = _fe_lambda_vs_ode(tau, 4800)
+    assert fine < coarse, (coarse, fine)
+    assert fine < 0.01, fine
+    assert res.stats["frac_ws_lt_1e-2"] > 0.99
 
 
 def test_isotropic_sphere_cap_is_conformal():
