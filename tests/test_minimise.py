@@ -1,0 +1,280 @@
+"""Tests of fem_morph.minimise on small convex energies with known minimisers.
+
+Π(u) = ∫ ½|∇u|² + ½u² + ¼u⁴ − f u dx on the unit square (natural boundary conditions), with f
+manufactured from u* = cos πx cos πy (∂u*/∂n = 0 on the boundary): −Δu* + u* + u*³ = f. Every
+method must reach the same discrete minimiser, which is computed independently here with
+dolfinx's own NewtonSolver on the Euler–Lagrange residual; the discrete minimiser is within
+O(h²) of u*. Constant data f ≡ t gives the constant minimiser c + c³ = t (continuation tests).
+"""
+import math
+
+import dolfinx
+import dolfinx.fem.petsc
+import dolfinx.nls.petsc
+import numpy as np
+import pytest
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from fem_morph import compat
+from fem_morph import minimise as mn
+
+N = 6            # 6×6×2 triangles: 49 P1 dofs
+QDEG = 4         # exact for the u⁴ term of P1 functions
+DX = ufl.dx(metadata={"quadrature_degree": QDEG})
+
+
+def u_star(x, lib=ufl):
+    return lib.cos(math.pi * x[0]) * lib.cos(math.pi * x[1])
+
+
+def make_problem(comm=MPI.COMM_WORLD, f=None, admissible=None, start=0.0):
+    mesh = dolfinx.mesh.create_unit_square(comm, N, N)
+    V = compat.function_space(mesh, "CG", 1)
+    u = dolfinx.fem.Function(V)
+    u.x.array[:] = start
+    x = ufl.SpatialCoordinate(mesh)
+    if f is None:
+        us = u_star(x)
+        f = 2 * math.pi**2 * us + us + us**3
+    elif callable(f):
+        f = f(x, mesh)
+    energy = (0.5 * ufl.inner(ufl.grad(u), ufl.grad(u)) + 0.5 * u**2 + 0.25 * u**4 - f * u) * DX
+    return mn.EnergyProblem(energy, u, admissible=admissible), u, f
+
+
+def reference_solution(u, f):
+    """The discrete minimiser from dolfinx's NewtonSolver on δΠ = 0 (independent of minimise)."""
+    V = u.function_space
+    ur = dolfinx.fem.Function(V)
+    v = ufl.TestFunction(V)
+    F = (ufl.inner(ufl.grad(ur), ufl.grad(v)) + (ur + ur**3 - f) * v) * DX
+    problem = dolfinx.fem.petsc.NonlinearProblem(F, ur)
+    solver = dolfinx.nls.petsc.NewtonSolver(V.mesh.comm, problem)
+    solver.atol, solver.rtol = 1e-13, 1e-13
+    n, ok = solver.solve(ur)
+    assert ok
+    return ur
+
+
+def max_diff(a, b, comm):
+    n = a.function_space.dofmap.index_map.size_local
+    return comm.allreduce(float(np.max(np.abs(a.x.array[:n] - b.x.array[:n]), initial=0)),
+                          op=MPI.MAX)
+
+
+def min_owned(u):
+    n = u.function_space.dofmap.index_map.size_local
+    return u.function_space.mesh.comm.allreduce(float(u.x.array[:n].min(initial=np.inf)),
+                                                op=MPI.MIN)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    _, u, f = make_problem()
+    return reference_solution(u, f)
+
+
+# ----------------------------------------------------------------------------- all methods
+
+
+# Newton-type methods stop at ‖g‖ ≤ gtol = 1e-9 (the default; tighter makes SNES newtonls report
+# DIVERGED_LINE_SEARCH, its energy decrease being below round-off); the state error is then
+# ≲ ‖H⁻¹‖ gtol ≤ gtol / λ_min(H) with λ_min(H) ≥ λ_min(mass) ≈ h²/12 ≈ 2e-3: tolerance 1e-6
+# would be the bound, measured errors are ~3e-10, so 1e-8 leaves a margin and still catches
+# a method that stops early.
+@pytest.mark.parametrize("method,kw,tol", [
+    ("auto", {}, 1e-8),
+    ("lm", {}, 1e-8),
+    ("newton", {}, 1e-8),
+    ("newtontr", {}, 1e-8),
+    ("tao", {}, 1e-8),
+    # the damped dynamics stops on max |v| < vtol: the residual error is ~ vtol · γ / (κ dt)
+    # with κ the mass-scaled stiffness; 1e-6 at the 1e-9 velocity stop measured well inside
+    ("dynamics", {"dt": 0.5, "damping": 1.0, "vtol": 1e-9, "gtol": 0.0}, 1e-6),
+])
+def test_every_method_reaches_the_same_minimiser(method, kw, tol, reference):
+    problem, u, f = make_problem()
+    res = mn.minimise(problem, method=method, **kw)
+    assert res.converged, res.summary()
+    assert res.iterations >= 1 and res.time > 0 and math.isfinite(res.energy)
+    assert res.grad_norm <= (1e-9 if method != "dynamics" else 1e-5)
+    assert max_diff(u, reference, u.function_space.mesh.comm) < tol
+    # the energy reported is the energy of the state left in u
+    E = u.function_space.mesh.comm.allreduce(dolfinx.fem.assemble_scalar(problem.E), op=MPI.SUM)
+    assert res.energy == pytest.approx(E, rel=1e-12)
+    assert set(res.summary()) >= {"converged", "reason", "iterations", "energy", "time_s"}
+
+
+def test_discrete_minimiser_is_within_O_h2_of_the_manufactured_solution(reference):
+    xy = reference.function_space.tabulate_dof_coordinates()
+    err = np.max(np.abs(reference.x.array - u_star(xy.T, np)))
+    # P1 nodal error ≲ C h² |u*|_{W2,∞} with |u*|_{W2,∞} = π²; C = 1/4 is generous for h = 1/6
+    assert err < 0.25 * (1 / N) ** 2 * math.pi**2
+    assert err > 1e-4  # and it is a discretisation, not the exact u*
+
+
+@pytest.mark.mpi
+def test_parallel_minimise_matches_parallel_reference(comm):
+    problem, u, f = make_problem(comm)
+    ref = reference_solution(u, f)
+    for method in ("auto", "tao"):
+        u.x.array[:] = 0.0
+        res = mn.minimise(problem, method=method, gtol=1e-11)
+        assert res.converged, res.summary()
+        assert max_diff(u, ref, comm) < 1e-8  # as in the serial test
+
+
+# ----------------------------------------------------------------------------- auto fallback
+
+
+def nonnegative(u):
+    """Admissible iff u ≥ 0 everywhere (collective)."""
+    m = min_owned(u)
+    return None if m >= 0 else f"u < 0 (min {m:.3g})"
+
+
+def test_auto_falls_back_to_tao_and_lists_the_attempt():
+    """f = 4x − 3 pulls u below 0 on the left; admissible only for u ≥ 0. LM (no bounds) can
+    only creep towards the constraint with backtracked steps and runs out of iterations; TAO
+    bnls with the bound u ≥ 0 solves the obstacle problem."""
+    problem, u, _ = make_problem(f=lambda x, mesh: 4 * x[0] - 3, admissible=nonnegative,
+                                 start=1.0)
+    lower = dolfinx.fem.Function(u.function_space)  # 0
+    res = mn.minimise(problem, method="auto", lower=lower, max_it=30)
+    assert res.converged and res.method == "tao-bnls", res.summary()
+    assert len(res.attempts) == 1 and res.attempts[0]["method"] == "lm"
+    assert res.attempts[0]["converged"] is False
+    assert res.time >= res.attempts[0]["time_s"]
+    # the obstacle is active somewhere and respected everywhere
+    assert min_owned(u) >= 0.0
+    n = u.function_space.dofmap.index_map.size_local
+    assert np.any(u.x.array[:n] == 0.0) and np.any(u.x.array[:n] > 1e-3)
+
+
+def test_auto_restarts_from_the_initial_state(monkeypatch):
+    """Whatever the first method did to the state, TAO starts from the caller's state."""
+    problem, u, f = make_problem(start=0.3)
+    seen = {}
+    real_tao = mn._tao
+
+    def failing_lm(problem_, opt):
+        problem_.w.x.array[:] = 1e3  # a failed run leaves garbage behind
+        return mn.MinimiseResult(False, "forced failure", 7, math.inf, math.nan, 0.01, "lm")
+
+    def spy_tao(problem_, opt):
+        seen["start"] = problem_.w.x.array.copy()
+        return real_tao(problem_, opt)
+
+    monkeypatch.setattr(mn, "_lm", failing_lm)
+    monkeypatch.setattr(mn, "_tao", spy_tao)
+    res = mn.minimise(problem)
+    assert np.all(seen["start"] == 0.3)
+    assert res.converged and res.attempts[0]["reason"] == "forced failure"
+
+
+# ----------------------------------------------------------------------------- refusals
+
+
+@pytest.mark.parametrize("method", ["auto", "lm", "newton", "newtontr", "tao"])
+def test_inadmissible_start_is_not_converged_with_message(method):
+    problem, u, _ = make_problem(admissible=nonnegative, start=-1.0)
+    res = mn.minimise(problem, method=method)
+    assert not res.converged
+    assert "not admissible" in res.reason and "u < 0" in res.reason
+
+
+@pytest.mark.xfail(strict=True, reason="minimise._dynamics never checks the start state's "
+                   "admissibility (reported; minimise.py is not ours to edit)")
+def test_inadmissible_start_dynamics():
+    problem, u, _ = make_problem(admissible=nonnegative, start=-1.0)
+    res = mn.minimise(problem, method="dynamics", dt=0.5, vtol=1e-6, max_steps=2000)
+    assert not res.converged and "not admissible" in res.reason
+
+
+def test_unknown_method_and_bad_options_raise():
+    with pytest.raises(mn.MinimiseError) as e:
+        mn.MinimiseOptions(method="bfgs")
+    for m in mn.METHODS:
+        assert m in str(e.value)
+    problem, _, _ = make_problem()
+    with pytest.raises(mn.MinimiseError, match="unknown method 'nope'"):
+        mn.minimise(problem, method="nope")
+    with pytest.raises(mn.MinimiseError, match="gtol"):
+        mn.MinimiseOptions(gtol=float("nan"))
+    with pytest.raises(mn.MinimiseError, match="max_it"):
+        mn.MinimiseOptions(max_it=0)
+
+
+# ----------------------------------------------------------------------------- continuation
+
+
+def cubic_root(t):
+    """The real c with c + c³ = t (Cardano)."""
+    s = math.sqrt(t**2 / 4 + 1 / 27)
+    return math.copysign(abs(t / 2 + s) ** (1 / 3), t / 2 + s) + \
+        math.copysign(abs(t / 2 - s) ** (1 / 3), t / 2 - s)
+
+
+def constant_load_problem(admissible=None):
+    mesh = dolfinx.mesh.create_unit_square(MPI.COMM_WORLD, 3, 3)
+    t = dolfinx.fem.Constant(mesh, 0.0)
+    V = compat.function_space(mesh, "CG", 1)
+    u = dolfinx.fem.Function(V)
+    energy = (0.5 * ufl.inner(ufl.grad(u), ufl.grad(u)) + 0.5 * u**2 + 0.25 * u**4 - t * u) * DX
+    adm = None if admissible is None else (lambda w: admissible(w, float(t.value)))
+    return mn.EnergyProblem(energy, u, admissible=adm), u, t
+
+
+def test_follow_path_reaches_t_end_with_the_analytic_states():
+    problem, u, t = constant_load_problem()
+
+    def set_t(value):
+        t.value = value
+
+    path = mn.follow_path(problem, set_t, t_end=2.0, dt=0.25, keep_states=True,
+                          options=mn.MinimiseOptions(gtol=1e-11))
+    assert path.converged and path.t_reached == pytest.approx(2.0, abs=1e-14)
+    ts = [s.t for s in path.steps]
+    assert ts == sorted(ts) and ts[-1] == pytest.approx(2.0, abs=1e-14)
+    for s in path.steps:
+        assert np.allclose(s.state, cubic_root(s.t), atol=1e-10), s.t  # c + c³ = t, round-off
+    assert np.allclose(u.x.array, cubic_root(2.0), atol=1e-10)
+    assert path.n_failed == 0 and path.iterations >= len(path.steps)
+
+
+def test_follow_path_marks_not_converged_and_keeps_last_good_state():
+    """Beyond t = 0.55 every state is refused: the step cannot be rescued by halving."""
+    def refuse_beyond(w, t_value):
+        return None if t_value <= 0.55 else f"t = {t_value:.3g} is beyond the admissible range"
+
+    problem, u, t = constant_load_problem(refuse_beyond)
+
+    def set_t(value):
+        t.value = value
+
+    path = mn.follow_path(problem, set_t, t_end=1.0, dt=0.2, dt_min=1e-3,
+                          options=mn.MinimiseOptions(gtol=1e-11))
+    assert not path.converged
+    assert "last good state kept" in path.reason and "dt_min" in path.reason
+    assert path.n_failed >= 1
+    assert 0.4 <= path.t_reached <= 0.55
+    assert path.steps[-1].t == pytest.approx(path.t_reached)
+    # the state left in u is the solution at t_reached, and t is set back to it
+    assert float(t.value) == pytest.approx(path.t_reached)
+    assert np.allclose(u.x.array, cubic_root(path.t_reached), atol=1e-10)
+
+
+def test_follow_path_through_given_values():
+    problem, u, t = constant_load_problem()
+    seen = []
+
+    def set_t(value):
+        t.value = value
+
+    path = mn.follow_path(problem, set_t, t_values=[0.5, 1.0, 3.0],
+                          on_step=lambda tv, res: seen.append((tv, res.converged)))
+    assert path.converged
+    assert [tv for tv, _ in seen][-1] == 3.0 and {tv for tv, _ in seen} >= {0.5, 1.0, 3.0}
+    assert np.allclose(u.x.array, cubic_root(3.0), atol=1e-8)
