@@ -1,0 +1,542 @@
+r"""Forward activation: a discrete Kirchhoff shell that dials λ from 1 to its target.
+
+A flat sheet (the reference mesh, gdim 2, coordinates x = (x, y)) is mapped to 3D by the
+positions φ(x) ∈ P1³ (one 3-vector per mesh node; the unknown). Its actual metric is
+a = ∇φᵀ∇φ (2x2, constant per triangle), its unit normal n = φ,x × φ,y / |φ,x × φ,y| (constant
+per triangle). The energy, per unit flat area and in units of μ t (μ the shear modulus, t the
+thickness), is
+
+    Π/(μ t) = ∫ ½ W(a, ā) dA  +  c_b t² Σ_interior edges e ∫_e |n⁺ − n⁻|² / d_e ds,
+
+    W(a, ā) = tr(ā⁻¹ a) + det ā / det a − 3                       (metric.W_membrane)
+
+with ā = ā(ψ, λ, ν) per cell (eq. nematic metric) and b̄ = 0. The first term is exactly the
+incompressible neo-Hookean sheet, (μt/2) W per unit area. The second is the hinge ("normal
+jump") bending energy of a P1 surface: the angle θ_e ≈ |n⁺ − n⁻| between the two triangles of
+an edge is the curvature across the edge times the distance d_e = 2(A⁺ + A⁻)/(3|e|) between
+the two centroids (measured normal to the edge), so |[n]|²/d_e · |e| ≈ κ_⊥² · (2 × the area of
+the edge's centroid diamond). For near-equilateral meshes the three edge directions average
+κ_⊥² to ¾ (κ₁² + κ₂² + ⅔ κ₁κ₂) per unit area, i.e. Koiter's form with an effective bending
+Poisson ratio 1/3. We choose c_b = 2/9 so that this equals (t³/6)(κ₁² + κ₂² + ⅔κ₁κ₂) μ: the
+incompressible Koiter bending energy (μt³/12)(tr κ² + (tr κ)²) = (μt³/6)(κ₁² + κ₂² + κ₁κ₂) with
+its Poisson ratio ½ replaced by ⅓. Bend/stretch is ∝ t², as in a physical plate. Lengths in
+the bending term are flat-reference lengths (the bending modulus is not rescaled by the local
+activation; this changes the bend energy of a curved state by O(1 − λ) factors, not the
+isometry it selects). MorphoShell's stretch is 4× the standard Koiter form, so its t matches
+t/2 here (see DESIGN.md).
+
+Every integrand is piecewise constant for P1 positions, so quadrature degree 0 is exact; it
+is set explicitly on every form (UFL would otherwise estimate degree ~80).
+
+Rigid motions are removed by six Dirichlet pins at three nodes near the sheet's centre (A fully
+fixed; B, a node ~2h along +x from A: its y and z; C, ~2h along +y: its z). Any configuration is
+congruent to one satisfying these pins, so they do not change the equilibrium shape; they fix
+where it sits (the plane of A, B, C stays horizontal). Use :func:`analysis.axis_frame` to
+orient a surface of revolution for plotting.
+
+Activation path: t ∈ [0, 1], λ(t) = 1 + t (λ_target − 1) per cell (or a user path λ(t), e.g.
+λ(r, τ) of revolution.py), followed by :func:`minimise.follow_path` (warm starts, adaptive
+steps, cut back on failure, last good state kept). The flat state is a saddle for every
+curved target; the start is the flat sheet plus a small smooth out-of-plane perturbation fixed
+by ``seed`` (a function of the flat position, so the same on any number of MPI ranks).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from numbers import Real
+from typing import Callable
+
+import dolfinx
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat, meshing
+from .metric import MetricInputError, W_membrane, abar, check_lam, check_nu
+from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
+
+C_BEND = 2.0 / 9.0  # c_b: hinge-bending constant matching Koiter's (1 − ν_b) part (see above)
+QUAD_DEGREE = 0  # exact for P1 positions (all integrands piecewise constant)
+
+
+class ShellInputError(ValueError):
+    """Bad input to the forward shell (t ≤ 0, a λ field of the wrong size or ≤ 0, ...)."""
+
+
+# ----------------------------------------------------------------------------- results
+@dataclass
+class ActivationResult:
+    """Result of :func:`activate` or :func:`relax`.
+
+    ``positions``: (n_owned, 3) positions of the nodes owned by this rank, ``reference`` their
+    flat (x, y); ``t_reached`` the path parameter of the last good state (1 = target);
+    ``states``: [(t, positions (n_owned, 3))] if kept (t = 0 is the perturbed start);
+    ``steps``: one dict per accepted step; energies in units of μ (Π itself, not Π/(μt)).
+    """
+
+    converged: bool
+    reason: str
+    positions: np.ndarray
+    reference: np.ndarray
+    t_reached: float
+    steps: list
+    n_failed: int
+    iterations: int
+    time: float
+    energy: float
+    stretch_energy: float
+    bend_energy: float
+    states: list = field(default_factory=list)
+    shell: "Shell" = None
+
+    @property
+    def stretch_fraction(self) -> float:
+        tot = self.stretch_energy + self.bend_energy
+        return self.stretch_energy / tot if tot > 0 else 0.0
+
+    def summary(self) -> dict:
+        return {"converged": self.converged, "reason": self.reason, "t_reached": self.t_reached,
+                "n_steps": len(self.steps), "n_failed": self.n_failed,
+                "iterations": self.iterations, "time_s": self.time, "energy": self.energy,
+                "stretch_energy": self.stretch_energy, "bend_energy": self.bend_energy,
+                "n_nodes": None if self.shell is None else self.shell.n_nodes_global,
+                "n_cells": None if self.shell is None else self.shell.n_cells_global}
+
+
+# ----------------------------------------------------------------------------- the shell
+def _check_thickness(t) -> float:
+    if isinstance(t, bool) or not isinstance(t, (Real, np.floating)) or not math.isfinite(t) \
+            or t <= 0:
+        raise ShellInputError(f"thickness t must be a finite number > 0; got {t!r}")
+    return float(t)
+
+
+class Shell:
+    """The discrete shell on one flat mesh: unknown φ ∈ P1³, per-cell ā, thickness Constant;
+    energy, gradient and Hessian compiled once (:class:`minimise.EnergyProblem`)."""
+
+    def __init__(self, flat_mesh, thickness: float, quadrature_degree: int = QUAD_DEGREE,
+                 pin_distance: float | None = None):
+        if flat_mesh.geometry.dim != 2 or flat_mesh.topology.dim != 2:
+            raise ShellInputError("the flat mesh must be 2D triangles with gdim 2 (got gdim "
+                                  f"{flat_mesh.geometry.dim}); build it with meshing.disk(...)")
+        self.mesh = flat_mesh
+        self.comm = flat_mesh.comm
+        t0 = time.perf_counter()
+        self.V = compat.function_space(flat_mesh, "CG", 1, dim=3)
+        self.w = dolfinx.fem.Function(self.V, name="phi")
+        self.Q = compat.function_space(flat_mesh, "DG", 0)
+        self.abar_fn = [dolfinx.fem.Function(self.Q, name=n) for n in ("abar11", "abar12",
+                                                                        "abar22")]
+        self.t = dolfinx.fem.Constant(flat_mesh, PETSc.ScalarType(_check_thickness(thickness)))
+        self.n_cells = compat.owned_cells(flat_mesh)
+        self.n_cells_global = self.comm.allreduce(self.n_cells, op=MPI.SUM)
+        imap = self.V.dofmap.index_map
+        self.n_nodes = imap.size_local
+        self.n_nodes_global = imap.size_global
+        self.X = self.V.tabulate_dof_coordinates()[:, :2].copy()  # flat (x, y), incl. ghosts
+        self.cell_dofs = self.V.dofmap.list.array.reshape(-1, 3)  # node (block) dofs per cell
+        self._dg0 = self.Q.dofmap.list.array.reshape(-1)[: self.n_cells]
+        P = self.X[self.cell_dofs[: self.n_cells]]
+        self.centroids = P.mean(axis=1)
+        self._E1, self._E2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        self._flat_area2 = np.abs(self._E1[:, 0] * self._E2[:, 1] - self._E1[:, 1] * self._E2[:, 0])
+        # geometry node -> dof (for plotting with the mesh's own node numbering)
+        geo = compat.cell_geometry_nodes(flat_mesh)
+        self.node_to_dof = np.empty(flat_mesh.geometry.x.shape[0], dtype=np.int64)
+        self.node_to_dof[geo.ravel()] = self.cell_dofs.ravel()
+        self.set_abar(np.broadcast_to(np.eye(2), (self.n_cells, 2, 2)))
+        self.set_positions(None)
+        self._build_forms(quadrature_degree)
+        self._pins = self._make_pins(pin_distance)
+        self.problem = EnergyProblem(self.energy_form, self.w, bcs=[b for b, _, _ in self._pins],
+                                     admissible=self.admissible)
+        self.setup_time = time.perf_counter() - t0
+
+    # -- forms -----------------------------------------------------------------------
+    def _build_forms(self, q):
+        w = self.w
+        F = ufl.grad(w)  # 3x2: columns φ,x and φ,y
+        a = F.T * F  # actual metric (eq. metric_of_general_target)
+        a11, a12, a22 = self.abar_fn
+        abar_ = ufl.as_matrix([[a11, a12], [a12, a22]])
+        g1 = ufl.as_vector([F[i, 0] for i in range(3)])
+        g2 = ufl.as_vector([F[i, 1] for i in range(3)])
+        N = ufl.cross(g1, g2)
+        n = N / ufl.sqrt(ufl.dot(N, N))
+        jump = n("+") - n("-")
+        A, e = ufl.CellVolume(self.mesh), ufl.FacetArea(self.mesh)
+        d_e = 2.0 * (A("+") + A("-")) / (3.0 * e)  # centroid-to-centroid distance across e
+        md = {"quadrature_degree": q}
+        dx, dS = ufl.dx(metadata=md), ufl.dS(metadata=md)
+        self.stretch_form = 0.5 * W_membrane(a, abar_) * dx  # ½ W (eq. neohookean_membrane)
+        self.bend_form = C_BEND * self.t**2 * ufl.dot(jump, jump) / d_e * dS  # hinge bending
+        self.energy_form = self.stretch_form + self.bend_form
+        self._Es = compat.form(self.stretch_form)
+        self._Eb = compat.form(self.bend_form)
+
+    def _make_pins(self, pin_distance):
+        """Six pins at nodes A (x, y, z), B (y, z), C (z) near the sheet's centre."""
+        own = self.X[: self.n_nodes]
+        c = self.comm.allreduce(own.sum(axis=0), op=MPI.SUM) / self.n_nodes_global
+        if pin_distance is None:
+            h = getattr(self.mesh, "h", None)
+            if h is None:
+                h = math.sqrt(2 * self.comm.allreduce(self._flat_area2.sum() / 2, op=MPI.SUM)
+                              / self.n_cells_global)
+            pin_distance = 2.0 * h
+
+        def nearest(p):
+            d = np.hypot(own[:, 0] - p[0], own[:, 1] - p[1]) if len(own) else np.array([np.inf])
+            i = int(np.argmin(d))
+            best = (float(d[i]), self.comm.rank, tuple(own[i]) if len(own) else None)
+            return min(self.comm.allgather(best))[2]
+
+        A = nearest(c)
+        B = nearest((A[0] + pin_distance, A[1]))
+        C = nearest((A[0], A[1] + pin_distance))
+        if len({A, B, C}) < 3:
+            raise ShellInputError("could not find three distinct pin nodes near the centre; "
+                                  "the mesh is too coarse")
+        pins = []
+        for P, comps in ((A, (0, 1, 2)), (B, (1, 2)), (C, (2,))):
+            verts = dolfinx.mesh.locate_entities(
+                self.mesh, 0, lambda x, P=P: np.isclose(x[0], P[0], rtol=0, atol=1e-12)
+                & np.isclose(x[1], P[1], rtol=0, atol=1e-12))
+            for i in comps:
+                dofs = dolfinx.fem.locate_dofs_topological(self.V.sub(i), 0, verts)
+                val = dolfinx.fem.Constant(self.mesh, PETSc.ScalarType(0.0))
+                pins.append((dolfinx.fem.dirichletbc(val, dofs, self.V.sub(i)), val, (dofs, i)))
+        self.pin_nodes = (A, B, C)
+        self._refresh_pins()
+        return pins
+
+    def _refresh_pins(self):
+        """Pin values := the current positions of the pinned dofs (call after changing w)."""
+        for bc, val, (dofs, i) in getattr(self, "_pins", []):
+            arr = self.w.x.array
+            loc = arr[dofs] if len(dofs) else np.array([])
+            v = self.comm.allgather(float(loc[0]) if len(loc) else None)
+            val.value = next(x for x in v if x is not None)
+
+    # -- state -----------------------------------------------------------------------
+    def set_abar(self, A) -> None:
+        """ā per owned cell, (n_cells, 2, 2) symmetric positive definite."""
+        A = np.asarray(A, float)
+        for f, (i, j) in zip(self.abar_fn, ((0, 0), (0, 1), (1, 1))):
+            f.x.array[self._dg0] = A[:, i, j]
+            f.x.scatter_forward()
+
+    def set_positions(self, positions=None, perturbation: float = 0.0, seed: int = 0) -> None:
+        """φ := ``positions``: None (flat), a callable R(xy (n, 2)) → (n, 3), or an array
+        (n_owned, 3) in this rank's node order; plus a smooth out-of-plane perturbation of size
+        ``perturbation`` (see :func:`perturbation_field`)."""
+        X = self.X
+        if positions is None:
+            P = np.column_stack([X, np.zeros(len(X))])
+        elif callable(positions):
+            P = np.asarray(positions(X.copy()), float)
+            if P.shape != (len(X), 3):
+                raise ShellInputError(f"a start map must return (n, 3) positions; got {P.shape}")
+        else:
+            Pown = np.asarray(positions, float)
+            if Pown.shape != (self.n_nodes, 3):
+                raise ShellInputError(f"start positions must be (n_owned, 3) = ({self.n_nodes}, 3)"
+                                      f" on rank {self.comm.rank}; got {Pown.shape}")
+            P = np.zeros((len(X), 3))
+            P[: self.n_nodes] = Pown
+        if perturbation:
+            P = P.copy()
+            P[:, 2] += perturbation_field(X, perturbation, seed, self._size())
+        if not np.all(np.isfinite(P)):
+            raise ShellInputError("start positions contain non-finite values")
+        self.w.x.array[:] = P.ravel()
+        self.w.x.scatter_forward()
+        self._refresh_pins()
+
+    def _size(self) -> float:
+        own = self.X[: self.n_nodes]
+        r = np.hypot(*(own - own.mean(0)).T).max(initial=0.0) if len(own) else 0.0
+        return self.comm.allreduce(float(r), op=MPI.MAX)
+
+    def positions(self, ghosts: bool = False) -> np.ndarray:
+        """Node positions (n_owned, 3) (or with ghosts, in dof order)."""
+        P = self.w.x.array.reshape(-1, 3)
+        return P.copy() if ghosts else P[: self.n_nodes].copy()
+
+    def geometry_positions(self) -> np.ndarray:
+        """Positions per geometry node of the mesh (for plotting.surface_png)."""
+        return self.w.x.array.reshape(-1, 3)[self.node_to_dof]
+
+    def cell_metric(self) -> np.ndarray:
+        """Actual metric a = ∇φᵀ∇φ per owned cell (n_cells, 2, 2), from the P1 positions."""
+        P = self.w.x.array.reshape(-1, 3)[self.cell_dofs[: self.n_cells]]
+        e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        E = np.stack([self._E1, self._E2], axis=2)  # (n, 2, 2): columns flat edges
+        Finv = np.linalg.inv(E)
+        G = np.stack([e1, e2], axis=2) @ Finv  # (n, 3, 2) = ∇φ
+        return np.swapaxes(G, 1, 2) @ G
+
+    def cell_stretch(self) -> np.ndarray:
+        """W(a, ā) per owned cell (eq. W_s for the forward shell)."""
+        A = np.stack([np.stack([f.x.array[self._dg0] for f in self.abar_fn[:2]], -1),
+                      np.stack([self.abar_fn[1].x.array[self._dg0],
+                                self.abar_fn[2].x.array[self._dg0]], -1)], -2)
+        return W_membrane(self.cell_metric(), A)
+
+    def admissible(self, w) -> str | None:
+        """None, or a message when a triangle is degenerate (det a ≤ 0 relative to flat)."""
+        P = w.x.array.reshape(-1, 3)[self.cell_dofs[: self.n_cells]]
+        cr = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+        ratio = np.linalg.norm(cr, axis=1) / self._flat_area2
+        bad = int(np.count_nonzero(~(ratio > 1e-8)))
+        bad = self.comm.allreduce(bad, op=MPI.SUM)
+        return None if bad == 0 else f"{bad} degenerate triangles (det a ≤ 0)"
+
+    def energies(self) -> tuple[float, float]:
+        """(stretch, bend) energies in units of μ (Π, not Π/(μt))."""
+        t = float(self.t.value)
+        es = self.comm.allreduce(dolfinx.fem.assemble_scalar(self._Es), op=MPI.SUM)
+        eb = self.comm.allreduce(dolfinx.fem.assemble_scalar(self._Eb), op=MPI.SUM)
+        return t * es, t * eb
+
+    def set_thickness(self, t) -> None:
+        self.t.value = _check_thickness(t)
+
+
+def perturbation_field(X, amplitude, seed=0, size=1.0):
+    """z = A [ρ² + Σ_m c_m ρ^m cos(mθ + φ_m)], ρ = r/size, m = 1..4, c_m ∈ [−½, ½], φ_m from
+    ``np.random.default_rng(seed)``: smooth, reproducible, partition-independent. The ρ² bowl
+    selects one of the two mirror images; the other modes break the remaining symmetries."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-0.5, 0.5, 4)
+    ph = rng.uniform(0, 2 * np.pi, 4)
+    size = size or 1.0
+    x, y = X[:, 0] / size, X[:, 1] / size
+    rho, th = np.hypot(x, y), np.arctan2(y, x)
+    z = rho**2 + sum(c[m - 1] * rho**m * np.cos(m * th + ph[m - 1]) for m in range(1, 5))
+    return amplitude * size * z
+
+
+# ----------------------------------------------------------------------------- inputs
+def _lam_cells(lam, xy, comm, what="λ"):
+    """λ per owned cell from a number, a per-cell array, or a callable λ(xy) of centroids."""
+    n_cells = len(xy)
+    arr = np.asarray(lam(xy.copy()) if callable(lam) else lam, float)
+    if arr.ndim == 0:
+        arr = np.full(n_cells, float(arr))
+    elif arr.shape != (n_cells,):
+        raise ShellInputError(f"{what} field has {arr.size} values on rank {comm.rank}; it must "
+                              f"have one per owned cell ({n_cells})")
+    err = None
+    try:
+        check_lam(arr, what)
+    except MetricInputError as e:
+        err = str(e)
+    errs = [e for e in comm.allgather(err) if e]
+    if errs:
+        raise ShellInputError(errs[0])
+    return arr
+
+
+def _psi_cells(director, shell):
+    if getattr(director, "cell_values", None) is not None:
+        v = np.asarray(director.cell_values, float)
+        if v.shape != (shell.n_cells,):
+            raise ShellInputError(f"per-cell director has {v.size} values; need {shell.n_cells}")
+        return v
+    return director.psi(shell.centroids)
+
+
+def _coarse_mesh(flat_mesh, n_triangles):
+    dom = getattr(flat_mesh, "domain", None)
+    if dom is None:
+        raise ShellInputError("coarse=n needs a mesh from fem_morph.meshing (with .domain); or "
+                              "pass coarse=<a coarse dolfinx mesh of the same domain>")
+    embed = [(0.0, 0.0)] if isinstance(dom, meshing.Disk) else []
+    return meshing.mesh_domain(dom, n_triangles=int(n_triangles), embed=embed,
+                               comm=flat_mesh.comm)
+
+
+def prolong(result: "ActivationResult", xy, comm=MPI.COMM_WORLD) -> np.ndarray:
+    """Positions of a (coarse) result at flat points ``xy`` (n, 2): piecewise-linear
+    interpolation on a Delaunay triangulation of the result's nodes (gathered on every rank);
+    outside their convex hull (curved boundaries) the affine map of a triangle at the nearest
+    node is extrapolated."""
+    from scipy.spatial import Delaunay, cKDTree
+
+    X = np.vstack(comm.allgather(result.reference))
+    P = np.vstack(comm.allgather(result.positions))
+    tri = Delaunay(X)
+    s = tri.find_simplex(xy)
+    out = np.isfinite(s) & (s < 0)
+    if np.any(out):
+        k = cKDTree(X).query(xy[out])[1]
+        s[out] = tri.vertex_to_simplex[k]
+    T = tri.transform[s]  # (n, 3, 2): inverse affine map and reference vertex
+    b = np.einsum("nij,nj->ni", T[:, :2], xy - T[:, 2])
+    bary = np.column_stack([b, 1 - b.sum(1)])
+    return np.einsum("ni,nij->nj", bary, P[tri.simplices[s]])
+
+
+# ----------------------------------------------------------------------------- activation
+def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = None,
+             start=None, perturbation: float = 0.01, seed: int = 0, keep_states: bool = False,
+             dt: float = 0.25, dt_min: float = 1e-3, dt_max: float = 0.5, t_values=None,
+             method: str = "auto", max_it: int = 40, gtol: float = 1e-10, rtol: float = 1e-8,
+             easy_iterations: int = 8, predictor: bool = True, coarse=None,
+             shell: Shell | None = None, on_step: Callable = None) -> ActivationResult:
+    """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
+    centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
+    cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness`` (a length in
+    units of the mesh), dialling λ from 1 to ``lam``.
+
+    Options: ``lam_path(t, xy)`` → λ at path parameter t ∈ [0, 1] at the centroids xy, instead
+    of the linear 1 + t(λ − 1) (``lam`` is then only checked); ``start`` a start shape (callable
+    R(xy) → (n, 3) or an (n_owned, 3) array) instead of flat; ``perturbation``/``seed`` the
+    symmetry-breaking z perturbation added to the start (0 to disable); ``keep_states``
+    keeps every accepted state; ``dt``/``dt_min``/``dt_max`` the adaptive step in t,
+    ``t_values`` a fixed list of t instead; ``predictor`` extrapolates the last two accepted
+    states to the next t (secant predictor); ``method`` is passed to
+    :func:`minimise.minimise`; ``coarse`` (a triangle count, or a coarse mesh of the same
+    domain) first follows the path on a coarse mesh and starts the fine mesh from the
+    interpolated coarse solution at t = 1 (falling back to the full fine path if that fails);
+    ``shell`` reuses a built :class:`Shell` (same mesh; forms not recompiled).
+
+    Returns an :class:`ActivationResult`; a path that cannot be continued returns
+    converged=False with the last good state.
+    """
+    t_start_clock = time.perf_counter()
+    nu = check_nu(nu)
+    thickness = _check_thickness(thickness)
+    sh = shell if shell is not None else Shell(flat_mesh, thickness)
+    sh.set_thickness(thickness)
+    psi = _psi_cells(director, sh)
+    lam_target = _lam_cells(lam, sh.centroids, sh.comm)
+    if lam_path is not None:
+        for tt in (0.0, 1.0):
+            _lam_cells(lam_path(tt, sh.centroids.copy()), sh.centroids, sh.comm,
+                       f"λ(t = {tt:g})")
+
+    def lam_at(t):
+        if lam_path is None:
+            return 1.0 + t * (lam_target - 1.0)
+        return _lam_cells(lam_path(t, sh.centroids.copy()), sh.centroids, sh.comm,
+                          f"λ(t = {t:.4g})")
+
+    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
+    kw = dict(lam_path=lam_path, start=start, perturbation=perturbation, seed=seed, dt=dt,
+              dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method, max_it=max_it,
+              gtol=gtol, rtol=rtol, easy_iterations=easy_iterations, predictor=predictor)
+    if coarse is not None:
+        cmesh = coarse if hasattr(coarse, "topology") else _coarse_mesh(flat_mesh, coarse)
+        lam_c = lam if (np.ndim(lam) == 0 or callable(lam)) else None
+        if lam_c is None:
+            raise ShellInputError("coarse=... needs λ as a number or a callable λ(xy); a "
+                                  "per-cell array belongs to one mesh")
+        cres = activate(cmesh, director, nu, lam_c, thickness, keep_states=keep_states,
+                        on_step=on_step, **kw)
+        if cres.converged:
+            sh.set_abar(abar(psi, lam_at(1.0), nu))
+            sh.set_positions(lambda xy: prolong(cres, xy, sh.comm))
+            res = minimise(sh.problem, opt)
+            if res.converged:
+                es, eb = sh.energies()
+                step = {"t": 1.0, "iterations": res.iterations, "method": res.method,
+                        "time_s": res.time, "energy": res.energy, "level": "fine"}
+                out = ActivationResult(
+                    True, f"coarse path ({cres.shell.n_cells_global} cells) then fine Newton",
+                    sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0,
+                    [dict(s, level="coarse") for s in cres.steps] + [step], cres.n_failed,
+                    res.iterations, time.perf_counter() - t_start_clock, es + eb, es, eb,
+                    cres.states, sh)
+                out.coarse = cres
+                out.fine_iterations = res.iterations
+                return out
+
+    def set_abar_at(t):
+        sh.set_abar(abar(psi, lam_at(t), nu))
+
+    set_abar_at(0.0)
+    sh.set_positions(start, perturbation, seed)
+    return _run_path(sh, set_abar_at, keep_states, t_start_clock, dict(
+        dt=dt, dt_min=dt_min, dt_max=dt_max, t_values=t_values, easy_iterations=easy_iterations,
+        on_step=on_step), opt, predictor)
+
+
+def _run_path(sh, set_param, keep_states, t0, path_kw, opt, predictor=False) -> ActivationResult:
+    states = [(0.0, sh.positions())] if keep_states else []
+    inner = path_kw.pop("on_step", None)
+    hist = []  # the last two accepted (t, local state) for the secant predictor
+
+    def on_step(t, res):
+        hist.append((t, sh.w.x.array.copy()))
+        del hist[:-2]
+        if keep_states:
+            states.append((t, sh.positions()))
+        if inner is not None:
+            inner(t, res)
+
+    def set_and_predict(t):
+        set_param(t)
+        if predictor and len(hist) == 2 and t > hist[-1][0] + 1e-14:
+            (ta, wa), (tb, wb) = hist
+            sh.w.x.array[:] = wb + (t - tb) / (tb - ta) * (wb - wa)
+
+    path = follow_path(sh.problem, set_and_predict, t_end=1.0, options=opt, on_step=on_step,
+                       **path_kw)
+    es, eb = sh.energies()
+    steps = [{"t": s.t, "iterations": s.result.iterations, "method": s.result.method,
+              "time_s": s.result.time, "energy": s.result.energy} for s in path.steps]
+    return ActivationResult(path.converged, path.reason, sh.positions(), sh.X[: sh.n_nodes].copy(),
+                            path.t_reached, steps, path.n_failed, path.iterations,
+                            time.perf_counter() - t0, es + eb, es, eb, states, sh)
+
+
+def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 50,
+          gtol: float = 1e-9, rtol: float = 1e-9, thickness_path=None,
+          shell: Shell | None = None) -> ActivationResult:
+    """Bend relaxation of a target surface (Figs 6–7, row 2): program the target's own metric
+    (ā := the metric of the P1 target, per cell) and relax from the target to the nearest
+    bend-minimising isometry.
+
+    ``target``: a map R(xy (n, 2)) → (n, 3) of the flat mesh's nodes, an (n_owned, 3) array of
+    node positions, or an :class:`ActivationResult` on the same mesh. ``thickness_path``: an
+    optional increasing list of thicknesses ending at ``thickness`` to relax through (stiffer
+    first), else one minimisation.
+    """
+    t_clock = time.perf_counter()
+    thickness = _check_thickness(thickness)
+    sh = shell if shell is not None else Shell(flat_mesh, thickness)
+    if isinstance(target, ActivationResult):
+        target = target.positions
+    sh.set_positions(target)
+    A = sh.cell_metric()
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
+    nbad = sh.comm.allreduce(int(np.count_nonzero(~(det > 1e-14))), op=MPI.SUM)
+    if nbad:
+        raise ShellInputError(f"target has {nbad} degenerate triangles (det a ≤ 0); a target "
+                              "must be an immersion of the flat mesh")
+    sh.set_abar(A)
+    ts = list(thickness_path) if thickness_path is not None else [thickness]
+    if abs(ts[-1] - thickness) > 1e-15:
+        ts.append(thickness)
+    for t in ts:
+        _check_thickness(t)
+
+    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
+    tvals = np.linspace(0, 1, len(ts) + 1)[1:]
+
+    def set_param(s):
+        i = int(np.argmin(np.abs(tvals - s)))
+        sh.set_thickness(ts[i] if s > 0 else ts[0])
+
+    return _run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt)
+
+
+def stretch_energy_fraction(result: ActivationResult) -> float:
+    """E_stretch / (E_stretch + E_bend) of a result: small when the state is near-isometric."""
+    return result.stretch_fraction
