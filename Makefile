@@ -13,7 +13,7 @@ demo: bootstrap
 
 test: bootstrap
 	$(PY) -m pytest -q tests
-	$(MPIRUN) -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q -m mpi tests -p no:cacheprovider
+	$(MPIRUN) --timeout 900 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q -m mpi tests -p no:cacheprovider
 
 bench: bootstrap
 	$(PY) benchmarks/run_all.py
