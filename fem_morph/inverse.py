@@ -34,7 +34,7 @@ from petsc4py import PETSc
 
 from . import compat, meshing, metric
 from .directors import Director
-from .minimise import EnergyProblem, MinimiseOptions, minimise
+from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
 from .targets import Target
 
 
@@ -273,6 +273,60 @@ class InverseProblem:
             out.converged = False
             out.reason = (f"{out.reason}; the boundary did not reach the pin curve: max distance "
                           f"{out.stats['pin_distance_max']:.3g} > tol {self.pin.tol:g}")
+        return out
+
+    def solve_family(self, set_member, taus, tau_start: float = 0.0, dt: float = 0.25,
+                     options: MinimiseOptions | None = None, on_member=None) -> list:
+        """Solve a family of targets by continuation: ``set_member(τ)`` moves the target (e.g.
+        ``targets.remap``); starting from the solved member at ``tau_start`` (solved here
+        first), each requested τ is reached from the previous one in adaptive steps with
+        warm starts (``minimise.follow_path``). Members are visited outward from
+        ``tau_start`` on each side. Returns one InverseResult per requested τ, in the order
+        given. A member whose path fails is returned with converged=False and the reason."""
+        results = {}
+        set_member(tau_start)
+        self.reset()
+        base = self.solve(options)
+        start_state = self.problem.state_vector()
+        results_start = base
+        if on_member is not None and tau_start in taus:
+            on_member(tau_start, base)
+        for side in (+1, -1):
+            self.problem.set_state(start_state)
+            set_member(tau_start)
+            t_prev = tau_start
+            alive = True
+            for tau in sorted((t for t in taus if side * (t - tau_start) > 0),
+                              key=lambda t: abs(t - tau_start)):
+                if not alive:
+                    results[tau] = None
+                    continue
+                t0 = time.perf_counter()
+                path = follow_path(self.problem, set_member, t_end=tau, t_start=t_prev, dt=dt,
+                                   dt_max=dt, options=options)
+                res = self.result(path.converged and path.steps[-1].result.converged
+                                  if path.steps else False, path.reason, path.iterations,
+                                  self.problem.energy())
+                res.time = time.perf_counter() - t0
+                res.minimiser = {"path_steps": len(path.steps), "failed_steps": path.n_failed,
+                                 "taus": [st.t for st in path.steps]}
+                msg = self._admissible(self.w)
+                if msg is not None:
+                    res.converged, res.reason = False, f"{res.reason}; {msg}"
+                results[tau] = res
+                if on_member is not None:
+                    on_member(tau, res)
+                alive, t_prev = path.converged, tau
+        if tau_start in taus:
+            results[tau_start] = results_start
+        out = []
+        for tau in taus:
+            r = results.get(tau)
+            if r is None:
+                r = InverseResult(False, f"not reached: an earlier member on the path to τ = {tau}"
+                                  " failed", 0, math.nan, 0.0, np.zeros(0), np.zeros(0),
+                                  np.zeros((0, 2)), np.zeros((0, 2)))
+            out.append(r)
         return out
 
     def cell_values(self):

@@ -81,13 +81,13 @@ def cone(Lambda: float, nu: float, n_triangles: int = 4000, radius: float = 1.0,
     return twister(0.0, Lambda, nu, n_triangles, radius=radius, **kw)
 
 
-def twister(tau: float, Lambda: float = 0.85, nu: float = 0.5, n_triangles: int = 4000,
-            radius: float = 1.0, lobes: int = 3, embed_center: bool = True, **kw) -> Target:
-    """The twister family of Fig 6 (eq. twister) on the reference disk R ≤ radius:
+def twister_map(tau: float, Lambda: float = 0.85, nu: float = 0.5, lobes: int = 3) -> Callable:
+    """R(X) of the twister family of Fig 6 (eq. twister) on the reference disk:
 
         ρ = Λ R (1 + 0.3 τ² sin(lobes Θ)),  z = −(Λ R / tan β)(1 + τ² R),  φ = Θ + τ π z / 3.
 
-    τ = 0 is the cone; ``lobes`` = 6 gives the counter-example of Supplementary Fig S2."""
+    τ = 0 is the cone of semi-angle β = arcsin Λ^(1+ν); ``lobes`` = 6 gives the counter-example
+    of Supplementary Fig S2."""
     beta = cone_semi_angle(Lambda, nu)
     if not math.isfinite(tau):
         raise TargetError(f"τ must be finite; got {tau}")
@@ -98,11 +98,34 @@ def twister(tau: float, Lambda: float = 0.85, nu: float = 0.5, n_triangles: int 
         z = -(Lambda * Rr / math.tan(beta)) * (1 + tau**2 * Rr)
         return _cylindrical(rho, Th + tau * math.pi * z / 3, z)
 
+    return R
+
+
+def twister(tau: float, Lambda: float = 0.85, nu: float = 0.5, n_triangles: int = 4000,
+            radius: float = 1.0, lobes: int = 3, embed_center: bool = True, **kw) -> Target:
+    """A member of the twister family (see :func:`twister_map`) as a target mesh."""
+    R = twister_map(tau, Lambda, nu, lobes)
     name = "cone" if tau == 0 and lobes == 3 else "twister"
     return from_map(meshing.Disk(radius), R, n_triangles, name=name,
                     params={"tau": tau, "Lambda": Lambda, "nu": nu, "lobes": lobes,
-                            "beta": beta, "radius": radius},
+                            "beta": cone_semi_angle(Lambda, nu), "radius": radius},
                     embed=[(0.0, 0.0)] if embed_center else [], **kw)
+
+
+def remap(target: Target, R: Callable, name: str | None = None, params: dict | None = None):
+    """Move ``target`` in place to R(X) of its reference coordinates (same mesh, same cells):
+    a new member of a family whose solver forms need no recompiling."""
+    if target.X is None:
+        raise TargetError("remap needs a target with reference coordinates X")
+    Y = np.asarray(R(target.X), dtype=float)
+    if Y.shape != (len(target.X), 3) or not np.all(np.isfinite(Y)):
+        raise TargetError("remap: R must return finite (n, 3) positions")
+    target.mesh.geometry.x[:] = Y
+    meshing.check_mesh(target.mesh)
+    if name:
+        target.name = name
+    target.params.update(params or {})
+    return target
 
 
 def surface_of_revolution(z: Callable, rho_max: float, n_triangles: int = 4000, name="revolution",
