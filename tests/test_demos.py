@@ -1,0 +1,43 @@
+"""Every demo runs top to bottom (small sizes) and writes the files it promises; the quick-start
+demo also under mpirun -n 2. A demo that rots fails here."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMOS = sorted(p.name for p in (ROOT / "demos").glob("*.py"))
+
+
+def _run(cmd, out, timeout=600):
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    pngs = list(Path(out).rglob("*.png"))
+    assert pngs, f"{cmd[-3]} wrote no PNG"
+    assert all(p.stat().st_size > 1000 for p in pngs), "an empty PNG"
+    return proc
+
+
+def _supports_quick(name):
+    return "--quick" in (ROOT / "demos" / name).read_text()
+
+
+@pytest.mark.parametrize("name", DEMOS)
+def test_demo_runs(name, tmp_path):
+    cmd = [sys.executable, f"demos/{name}", "--out", str(tmp_path)]
+    if _supports_quick(name):
+        cmd.append("--quick")
+    _run(cmd, tmp_path)
+
+
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_quickstart_demo_under_mpi(tmp_path):
+    cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable,
+           "demos/quickstart.py", "--out", str(tmp_path), "--quick"]
+    proc = _run(cmd, tmp_path)
+    assert "converged=True" in proc.stdout
+    assert (tmp_path / "cone_summary.json").exists()
