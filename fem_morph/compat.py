@@ -20,8 +20,14 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2"], "cffi_libraries": ["m"]}
 
 
 def form(expr, **kwargs):
-    """dolfinx.fem.form with the project's JIT options."""
-    return dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs)
+    """dolfinx.fem.form with the project's JIT options (and the compiler's INFO chatter off)."""
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.WARNING)
+    try:
+        return dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs)
+    finally:
+        root.setLevel(max(level, logging.WARNING))
 
 
 def function_space(mesh, family: str, degree: int, dim: int | None = None):

@@ -405,6 +405,11 @@ def _dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     """Semi-implicit (symplectic) Euler on  m v' = −∂Π/∂w − γ m v,  w' = v  (paper Sec 6.2)."""
     t0 = time.perf_counter()
     x = problem.state_vector()
+    problem.set_state(x)
+    if not math.isfinite(problem.energy()):
+        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
+        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, math.inf,
+                              math.nan, time.perf_counter() - t0, "dynamics")
     v = x.duplicate()
     v.set(0.0)
     g = problem.b.duplicate()
@@ -412,6 +417,11 @@ def _dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     g0 = None
     for step in range(1, opt.max_steps + 1):
         problem.set_state(x)
+        msg = problem.admissible(problem.w) if problem.admissible else None
+        if msg is not None:
+            return MinimiseResult(False, f"state became inadmissible at step {step} ({msg}); "
+                                  "time step too large?", step, math.inf, math.nan,
+                                  time.perf_counter() - t0, "dynamics")
         problem.gradient(g)
         gn = g.norm()
         g0 = gn if g0 is None else g0

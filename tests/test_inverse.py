@@ -50,10 +50,12 @@ def test_parallel_cone_equals_serial():
     """The same gmsh mesh solved on COMM_WORLD and on COMM_SELF must give the same energy and
     the same multiset of λ values (partitioning only reorders cells): relative 1e-8, far above
     round-off differences of a converged Newton solve."""
+    # Solve to gtol = 1e-12 (the decrement test stops at round-off): the soft modes make λ
+    # sensitive to the stopping point, and 1e-9 left differences ~1e-7 between the two runs.
     t_world = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False)
-    r_world = inverse.solve(t_world, directors.azimuthal(), NU, Gamma=0.005)
+    r_world = inverse.solve(t_world, directors.azimuthal(), NU, Gamma=0.005, gtol=1e-12)
     t_self = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False, comm=MPI.COMM_SELF)
-    r_self = inverse.InverseProblem(t_self, directors.azimuthal(), NU, 0.005).solve()
+    r_self = inverse.InverseProblem(t_self, directors.azimuthal(), NU, 0.005).solve(gtol=1e-12)
     assert r_world.converged and r_self.converged
     assert r_world.energy == pytest.approx(r_self.energy, rel=1e-8)
     lam_world = np.sort(np.concatenate(COMM.allgather(r_world.lam_cells)))

@@ -185,9 +185,6 @@ def test_inadmissible_start_is_not_converged_with_message(method):
     assert "not admissible" in res.reason and "u < 0" in res.reason
 
 
-@pytest.mark.xfail(strict=True, reason="minimise._dynamics never checks admissibility: from "
-                   "this start it returns converged=True with energy=inf (reported; "
-                   "minimise.py is not ours to edit)")
 def test_inadmissible_start_dynamics():
     problem, u, _ = make_problem(admissible=nonnegative, start=-1.0)
     res = mn.minimise(problem, method="dynamics", dt=0.5, vtol=1e-6, max_steps=2000)
