@@ -192,8 +192,9 @@ class Shell:
         def nearest(p):
             d = np.hypot(own[:, 0] - p[0], own[:, 1] - p[1]) if len(own) else np.array([np.inf])
             i = int(np.argmin(d))
-            best = (float(d[i]), self.comm.rank, tuple(own[i]) if len(own) else None)
-            return min(self.comm.allgather(best))[2]
+            # ties broken by the coordinates, not the rank: the same node on any partition
+            best = (round(float(d[i]), 12), tuple(own[i]) if len(own) else (np.inf, np.inf))
+            return min(self.comm.allgather(best))[1]
 
         A = nearest(c)
         B = nearest((A[0] + pin_distance, A[1]))
@@ -258,9 +259,10 @@ class Shell:
         self._refresh_pins()
 
     def _size(self) -> float:
+        """Largest distance of a node from the origin (partition-independent)."""
         own = self.X[: self.n_nodes]
-        r = np.hypot(*(own - own.mean(0)).T).max(initial=0.0) if len(own) else 0.0
-        return self.comm.allreduce(float(r), op=MPI.MAX)
+        r = float(np.hypot(own[:, 0], own[:, 1]).max(initial=0.0))
+        return self.comm.allreduce(r, op=MPI.MAX)
 
     def positions(self, ghosts: bool = False) -> np.ndarray:
         """Node positions (n_owned, 3) (or with ghosts, in dof order)."""

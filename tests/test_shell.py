@@ -1,0 +1,154 @@
+"""Tests of fem_morph.shell (forward activation). Coarse meshes (≤ ~2.5k triangles); the
+benchmark (benchmarks/bench_shell.py) has the heavy runs. Every tolerance below is a measured
+discretisation error (noted) with a margin, so each test fails when the physics is wrong:
+e.g. a wrong ā exponent changes the cone angle by degrees, a missing bending term lets the
+tip crumple, a broken path driver fails the failure test."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fem_morph import analysis, directors, meshing, shell
+from fem_morph import revolution as rv
+
+T = 0.01  # thickness for the tests (disk radius 1)
+
+
+def _cone_error(n, lam, nu, t):
+    mesh = meshing.disk(1.0, n_triangles=n)
+    r = shell.activate(mesh, directors.azimuthal(), nu, lam, t)
+    assert r.converged, r.reason
+    return abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(lam, nu))), r
+
+
+@pytest.mark.parametrize("lam,nu", [(0.85, 0.5), (0.7, 0.0)])
+def test_cone_angle_converges_with_h_and_t(lam, nu):
+    e_coarse, _ = _cone_error(600, lam, nu, T)
+    e_fine, r = _cone_error(2400, lam, nu, T)
+    e_thin, _ = _cone_error(2400, lam, nu, T / 2)
+    # measured (0.85, 0.5): ≈ 0.5°, 0.37°, 0.3°; (0.7, 0): similar. Tolerance 0.8° on the
+    # finest: a wrong exponent in ā (λ^ν instead of λ^-ν) moves β by > 5°
+    assert math.degrees(e_fine) < 0.8
+    assert e_fine < e_coarse  # error shrinks with h ...
+    assert e_thin < e_fine  # ... and with t
+    assert r.stretch_energy > 0 and r.bend_energy > 0
+
+
+@pytest.mark.mpi
+def test_cone_mpi():
+    # Under mpirun -n 2 the path converges, every node is owned once, and β is within the
+    # serial discretisation error of theory at this mesh. Measured at 600 triangles: serial
+    # β = 51.45°, 2 ranks 52.18° (theory 51.60°): the coarse tip has several near-degenerate
+    # local minima and round-off in the parallel LU picks another one (see docs/shell.md),
+    # so the check is against theory with the coarse-mesh tolerance, not bitwise serial.
+    e, r = _cone_error(600, 0.85, 0.5, T)
+    comm = MPI.COMM_WORLD
+    assert math.degrees(e) < 1.5
+    n = comm.allreduce(len(r.positions), op=MPI.SUM)
+    assert n == r.shell.n_nodes_global
+
+
+def test_isotropic_sphere_cap_radius_one():
+    # ν = −1, λ = 2/(1 + r²): the stereographic metric of the unit sphere; the unit disk
+    # becomes a hemisphere. Measured at 1.5k triangles: RMS distance to the fitted sphere
+    # ≈ 1e-3, radius within 1 %; tolerance 3e-3 and 3 % (a flat or cone state gives > 0.1)
+    mesh = meshing.disk(1.0, n_triangles=1500)
+    r = shell.activate(mesh, directors.uniform(0.0), -1.0,
+                       lambda xy: 2 / (1 + (xy**2).sum(1)), T)
+    assert r.converged, r.reason
+    f = analysis.sphere_fit(r.positions, mesh.comm)
+    assert abs(f.params["radius"] - 1) < 0.03, f.summary()
+    c = f.params["center"]
+    d = analysis.distance_to_surface(r.positions, lambda x: np.linalg.norm(x - c, axis=1) - 1,
+                                     mesh.comm)
+    assert d["rms"] < 3e-3, d
+
+
+@pytest.fixture(scope="module")
+def parab():
+    return rv.paraboloid_director(0.8, 0.5, 1.0)
+
+
+def test_paraboloid_director_uniform_lambda_tip_then_paraboloid(parab):
+    mesh = meshing.disk(parab.r_max * (1 - 1e-9), n_triangles=2000)
+    r = shell.activate(mesh, parab.director(), 0.5, 0.8, T, t_values=[0.5, 1.0],
+                       keep_states=True)
+    assert r.converged, r.reason
+    fits = {t: analysis.paraboloid_fit(p, mesh.comm) for t, p in r.states[1:]}
+    final, mid = fits[1.0], fits[0.5]
+    # design member: a = 1 (measured ≈ 0.99), RMS gap small (measured ≈ 3e-3)
+    assert abs(final.params["a"] - 1) < 0.05, final.summary()
+    assert final.rms < 1e-2
+    # uniform λ = 0.9: a sharp tip, the best parabola fits visibly worse (measured ≈ 5x)
+    assert mid.rms > 2.5 * final.rms, (mid.rms, final.rms)
+
+
+def _lam_tau(director, tau, Lambda=0.8, nu=0.5):
+    """λ(r, τ) of the anchor protocol λ(r_max/4, τ) = (1 − τ)(Λ + 1)/2 + τΛ (Fig 4c centre)."""
+    ra, la = rv.anchor_protocol(director.r_max / 4, Lambda)(tau)
+    r = np.linspace(0, director.r_max, 400)
+    lam = rv.solve_lambda(director, rv.paraboloid_family(tau), nu, ra, la, r)
+    return lambda xy: np.interp(np.hypot(xy[:, 0], xy[:, 1]), r, lam)
+
+
+def test_patterned_lambda_tracks_paraboloids(parab):
+    mesh = meshing.disk(parab.r_max * (1 - 1e-9), n_triangles=2000)
+    for tau in (0.5, 1.0):
+        r = shell.activate(mesh, parab.director(), 0.5, _lam_tau(parab, tau), T)
+        assert r.converged, r.reason
+        f = analysis.paraboloid_fit(r.positions, mesh.comm)
+        # measured ≈ 1 % off τ; 5 % tolerance (uniform λ at the same τ is off by far more)
+        assert abs(f.params["a"] - tau) < 0.05 * tau, (tau, f.summary())
+
+
+def test_bend_relaxation_of_a_cone_leaves_it_nearly_unchanged():
+    lam, nu = 0.85, 0.5
+    s = lam ** (1 + nu)
+
+    def cone(xy):
+        rr, th = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+        L = lam ** (-nu) * rr
+        return np.column_stack([L * s * np.cos(th), L * s * np.sin(th), L * math.sqrt(1 - s * s)])
+
+    mesh = meshing.disk(1.0, n_triangles=1500)
+    r = shell.relax(mesh, cone, T)
+    assert r.converged, r.reason
+    target = cone(r.reference)
+    d = analysis.distance(r.positions, target, mesh.comm)
+    # the tip rounds over a few cells; measured RMS ≈ 1e-3 of the size-1 sheet
+    assert d["rms"] < 5e-3, d
+    assert abs(analysis.cone_angle(r.positions, mesh.comm) - math.asin(s)) < math.radians(0.5)
+
+
+# ----------------------------------------------------------------------------- bad input
+@pytest.fixture(scope="module")
+def small_mesh():
+    return meshing.disk(1.0, n_triangles=300)
+
+
+@pytest.mark.parametrize("t", [0.0, -0.01, math.nan, math.inf])
+def test_bad_thickness(small_mesh, t):
+    with pytest.raises(shell.ShellInputError, match="thickness"):
+        shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.9, t)
+
+
+def test_bad_lambda_field(small_mesh):
+    n = small_mesh.topology.index_map(2).size_local
+    with pytest.raises(shell.ShellInputError, match="one per owned cell"):
+        shell.activate(small_mesh, directors.azimuthal(), 0.5, np.full(n + 1, 0.9), T)
+    bad = np.full(n, 0.9)
+    bad[:3] = -0.2
+    with pytest.raises(shell.ShellInputError, match="> 0"):
+        shell.activate(small_mesh, directors.azimuthal(), 0.5, bad, T)
+
+
+def test_failed_path_keeps_last_good_state(small_mesh):
+    # one Newton iteration allowed per step and a large dt_min: the path must stop early,
+    # say so, and keep a finite last good state (here the start)
+    r = shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.6, T, max_it=1, dt_min=0.2,
+                       method="lm")
+    assert not r.converged
+    assert "last good state" in r.reason
+    assert r.t_reached < 1
+    assert np.all(np.isfinite(r.positions))
