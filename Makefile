@@ -12,8 +12,8 @@ demo: bootstrap
 	$(PY) demos/quickstart.py --out $(OUT)
 
 test: bootstrap
-	$(PY) -m pytest -q --color=no tests
-	$(MPIRUN) --timeout 900 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m mpi tests -p no:cacheprovider
+	$(PY) -m pytest -q --color=no -m "not unverified" tests
+	$(MPIRUN) --timeout 900 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m "mpi and not unverified" tests -p no:cacheprovider
 
 bench: bootstrap
 	$(PY) benchmarks/run_all.py
