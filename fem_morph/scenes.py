@@ -1,0 +1,1430 @@
+"""Scenes: one declarative case in a TOML file, built with only what it needs, run to one folder.
+
+A scene names a target (an analytic family with parameters, or a user's surface mesh), a
+director (named, with parameters, or per-cell / sampled data from a file), the material (ν, Λ,
+Γ), the flat domain and mesh size, what to solve, the solver options and the outputs::
+
+    name = "cone"
+    solve = ["inverse", "activate"]      # or "revolution", "inverse", "activate", "relax"
+    [material]
+    nu = 0.5
+    Lambda = 0.85
+    [target]
+    kind = "cone"                        # cone | twister | paraboloid | sphere_cap | file
+    [director]
+    name = "azimuthal"
+    [domain]
+    n_triangles = 2000
+    [output]
+    lambda_grid = 200
+
+:func:`load` validates a file into a :class:`Scene` (an unknown key, a wrong type, a missing
+file or an unknown name is a :class:`SceneError` naming it and listing what is allowed);
+:func:`run` executes it and writes ``summary.json``, XDMF, PNGs, ``lambda_grid.csv``/``.png``
+and (forward runs) ``positions.npz`` into one folder. Families (``[family] values = [...]``)
+write each finished member atomically under ``members/<parameter>=<value>/``; a rerun skips
+finished members. See ``docs/scenes.md`` for every key.
+
+Building only what is needed: the target mesh only for "inverse" (and its chain), the pin
+penalty only with ``[inverse] pin = true``, the shell only for "activate"/"relax", no
+finite-element objects at all for "revolution"; ``summary.json`` lists what was built.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import os
+import shutil
+import sys
+import time
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"))
+TARGET_KINDS = {  # kind -> allowed params (Λ, ν come from [material])
+    "cone": ("radius",),
+    "twister": ("tau", "lobes", "radius"),
+    "paraboloid": ("a", "rho_max", "hole"),
+    "sphere_cap": ("radius", "s_max"),
+    "file": (),
+}
+DOMAIN_SHAPES = ("disk", "annulus", "ellipse", "rectangle", "pill")
+REV_DIRECTORS = ("paraboloid", "paraboloid_to_paraboloid", "azimuthal")
+REV_PROTOCOLS = ("centre", "anchor", "piecewise", "annulus")
+POSITIONS_FORMATS = ("npz", "csv", "none")
+STOP_ENV = "FEM_MORPH_STOP_AFTER"
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used: the message names the key/file and what is allowed."""
+
+
+class StopRequested(RuntimeError):
+    """The run stopped on request (``stop_after`` members); finished members are on disk."""
+
+
+# ----------------------------------------------------------------------------- schema
+@dataclass
+class Material:
+    nu: float = 0.5          # ν, the optothermal Poisson ratio
+    Lambda: float = 0.85     # Λ, the activation (uniform λ of a forward run, cone Λ)
+    Gamma: float = 0.005     # Γ, the inverse problem's regularisation
+
+
+@dataclass
+class DomainSpec:
+    shape: str = "disk"       # flat domain of a forward-only scene (analytic targets bring theirs)
+    radius: float = 1.0
+    r_in: float = 0.1
+    r_out: float = 1.0
+    a: float = 1.0
+    b: float = 0.5
+    length: float = 2.0
+    height: float = 1.0
+    n_triangles: int | None = 2000
+    h: float | None = None
+    embed_center: bool = False
+
+
+@dataclass
+class TargetSpec:
+    kind: str = ""
+    params: dict = field(default_factory=dict)
+    file: str = ""
+
+
+@dataclass
+class DirectorSpec:
+    name: str = "azimuthal"   # directors.by_name names, or "paraboloid" (revolution design)
+    params: dict = field(default_factory=dict)
+    file: str = ""            # per-cell ψ (one column) or sampled ψ (x, y, ψ), radians
+
+
+@dataclass
+class FamilySpec:
+    parameter: str = "tau"
+    values: list = field(default_factory=list)
+    start: float = 0.0        # the member solved from scratch; the others by continuation
+    dt: float = 0.25          # continuation step between members
+
+
+@dataclass
+class InverseSpec:
+    method: str = "auto"
+    max_it: int = 100
+    gtol: float = 1e-9
+    rtol: float = 1e-10
+    pin: bool = False         # pin the outer boundary onto the reference domain's curve
+    pin_stiffness: float = 1e4
+    quadrature_degree: int = 2
+
+
+@dataclass
+class ActivateSpec:
+    thickness: float = 0.01   # t, in units of the mesh
+    lam: str = "Lambda"       # "Lambda" (uniform Λ), "inverse" (the chain's λ), or "file"
+    lam_file: str = ""        # per-cell λ (one column) or sampled λ (x, y, λ), e.g. lambda_grid.csv
+    method: str = "auto"
+    max_it: int = 40
+    dt: float = 0.25
+    dt_min: float = 1e-3
+    dt_max: float = 0.5
+    perturbation: float = 0.01
+    seed: int = 0
+    keep_states: bool = True
+
+
+@dataclass
+class RelaxSpec:
+    thickness: float = 0.01
+    method: str = "auto"
+    max_it: int = 50
+
+
+@dataclass
+class RevolutionSpec:
+    director: str = "paraboloid"   # paraboloid | paraboloid_to_paraboloid | azimuthal
+    a: float = 1.0                 # design paraboloid z = a ρ²/2
+    a_i: float = 0.5               # curved → curved: initial and final paraboloids
+    a_f: float = 1.0
+    r_max: float = 0.0             # azimuthal only: disk radius
+    protocol: str = "piecewise"    # centre | anchor | piecewise | annulus
+    lam0: float = 1.0              # centre: λ(0, τ)
+    r_anchor: float = 0.0          # anchor/piecewise: anchor radius (0: r_max / 4)
+    tau_switch: float = 0.55
+    eps: float = 0.05              # annulus: inner radius
+    n_r: int = 200
+
+
+@dataclass
+class OutputSpec:
+    xdmf: bool = True
+    png: bool = True
+    lambda_grid: int = 200         # grid points along the longer side; 0: no grid
+    positions: str = "npz"         # forward runs: npz | csv (one file per step) | none
+
+
+@dataclass
+class Scene:
+    name: str = "scene"
+    description: str = ""
+    solve: list = field(default_factory=lambda: ["inverse"])
+    material: Material = field(default_factory=Material)
+    domain: DomainSpec = field(default_factory=DomainSpec)
+    target: TargetSpec = field(default_factory=TargetSpec)
+    director: DirectorSpec = field(default_factory=DirectorSpec)
+    family: FamilySpec | None = None
+    inverse: InverseSpec = field(default_factory=InverseSpec)
+    activate: ActivateSpec = field(default_factory=ActivateSpec)
+    relax: RelaxSpec = field(default_factory=RelaxSpec)
+    revolution: RevolutionSpec = field(default_factory=RevolutionSpec)
+    output: OutputSpec = field(default_factory=OutputSpec)
+    base_dir: str = "."               # folder relative file names are resolved against
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("base_dir")
+        return {k: v for k, v in d.items() if v is not None}
+
+
+def _type_name(tp) -> str:
+    names = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
+             list: "a list", dict: "a table"}
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if args:
+        return names.get(args[0], str(args[0]))
+    return names.get(tp, str(tp))
+
+
+def _check_value(value, tp, where):
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    base = args[0] if args else tp
+    ok = {float: isinstance(value, (int, float)) and not isinstance(value, bool),
+          int: isinstance(value, int) and not isinstance(value, bool),
+          bool: isinstance(value, bool), str: isinstance(value, str),
+          list: isinstance(value, list), dict: isinstance(value, dict)}.get(base, True)
+    if not ok:
+        raise SceneError(f"{where} must be {_type_name(tp)}; got {value!r} "
+                         f"({type(value).__name__})")
+    if base is float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise SceneError(f"{where} must be finite; got {value}")
+    return value
+
+
+def _unknown(key, allowed, where):
+    near = difflib.get_close_matches(key, allowed, n=1)
+    hint = f" (did you mean '{near[0]}'?)" if near else ""
+    return SceneError(f"{where}: unknown key '{key}'{hint}; allowed: {', '.join(allowed)}")
+
+
+def _section(cls, data, where):
+    if not isinstance(data, dict):
+        raise SceneError(f"{where} must be a table ([{where.strip('[]')}]); got {data!r}")
+    hints = typing.get_type_hints(cls)
+    allowed = [f.name for f in dataclasses.fields(cls)]
+    kw = {}
+    for k, v in data.items():
+        if k not in allowed:
+            raise _unknown(k, allowed, where)
+        kw[k] = _check_value(v, hints[k], f"{where} {k}")
+    return cls(**kw)
+
+
+def _choice(value, allowed, where):
+    if value not in allowed:
+        near = difflib.get_close_matches(str(value), list(allowed), n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        raise SceneError(f"{where} '{value}' is not known{hint}; allowed: {', '.join(allowed)}")
+
+
+def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
+    """Validate a parsed scene (a dict as read from TOML) into a :class:`Scene`."""
+    top = {"name": str, "description": str, "solve": list}
+    allowed = list(top) + [f.name for f in dataclasses.fields(Scene) if f.name not in top
+                           and f.name != "base_dir"]
+    kw = {"base_dir": str(base_dir)}
+    for k, v in data.items():
+        if k not in allowed:
+            raise _unknown(k, allowed, where)
+        if k in top:
+            if k == "solve" and isinstance(v, str):
+                v = [v]
+            kw[k] = _check_value(v, top[k], f"{where}: {k}")
+        else:
+            hints = typing.get_type_hints(Scene)
+            cls = [a for a in typing.get_args(hints[k]) if a is not type(None)] or [hints[k]]
+            kw[k] = _section(cls[0], v, f"[{k}]")
+    scene = Scene(**kw)
+    _validate(scene, where)
+    return scene
+
+
+def _resolve(scene: Scene, name: str, where: str) -> Path:
+    p = Path(name).expanduser()
+    if not p.is_absolute():
+        p = Path(scene.base_dir) / p
+    if not p.exists():
+        raise SceneError(f"{where}: file '{name}' not found (looked for {p}; relative names are "
+                         "relative to the scene file's folder)")
+    return p
+
+
+def _validate(s: Scene, where):
+    solve = tuple(s.solve)
+    if solve not in SOLVE_CHAINS:
+        for step in solve:
+            if step not in {x for c in SOLVE_CHAINS for x in c}:
+                _choice(step, sorted({x for c in SOLVE_CHAINS for x in c}), f"{where}: solve step")
+        raise SceneError(f"{where}: solve = {list(solve)} is not a supported chain; allowed: "
+                         + ", ".join(str(list(c)) for c in SOLVE_CHAINS))
+    m = s.material
+    if not m.nu >= -1:
+        raise SceneError(f"[material] nu must be ≥ −1; got {m.nu}")
+    if not m.Lambda > 0:
+        raise SceneError(f"[material] Lambda must be > 0; got {m.Lambda}")
+    if not m.Gamma >= 0:
+        raise SceneError(f"[material] Gamma must be ≥ 0; got {m.Gamma}")
+    d = s.domain
+    _choice(d.shape, DOMAIN_SHAPES, "[domain] shape")
+    if d.h is None and (d.n_triangles is None or d.n_triangles < 2):
+        raise SceneError(f"[domain]: give n_triangles ≥ 2 or h > 0 (h wins if both); got "
+                         f"n_triangles = {d.n_triangles}")
+    if d.h is not None and not d.h > 0:
+        raise SceneError(f"[domain] h must be > 0; got {d.h}")
+    needs_target = "inverse" in solve or "relax" in solve
+    if needs_target:
+        if not s.target.kind:
+            raise SceneError(f"{where}: solve {list(solve)} needs a [target] with kind; allowed "
+                             f"kinds: {', '.join(TARGET_KINDS)}")
+        _choice(s.target.kind, list(TARGET_KINDS), "[target] kind")
+        for k in s.target.params:
+            if k not in TARGET_KINDS[s.target.kind]:
+                raise _unknown(k, list(TARGET_KINDS[s.target.kind]) or ["(none)"],
+                               f"[target] params for kind '{s.target.kind}'")
+            _check_value(s.target.params[k], float, f"[target] params {k}")
+        if s.target.kind == "file":
+            if not s.target.file:
+                raise SceneError("[target] kind = 'file' needs file = 'surface.stl' (formats: "
+                                 ".msh, .stl, .obj)")
+            p = _resolve(s, s.target.file, "[target] file")
+            if p.suffix.lower() not in (".msh", ".stl", ".obj"):
+                raise SceneError(f"[target] file '{s.target.file}': unsupported format "
+                                 f"'{p.suffix}'; allowed: .msh, .stl, .obj")
+            if "relax" in solve:
+                raise SceneError("solve 'relax' needs an analytic [target] (a map of the flat "
+                                 "domain); a mesh file has no flat reference")
+        elif s.target.file:
+            raise SceneError(f"[target] file is only for kind = 'file'; got kind "
+                             f"'{s.target.kind}'")
+    if "inverse" in solve or "activate" in solve:
+        from . import directors
+
+        names = sorted(directors.NAMED) + ["paraboloid", "file"]
+        _choice(s.director.name, names, "[director] name")
+        if s.director.name == "file":
+            if not s.director.file:
+                raise SceneError("[director] name = 'file' needs file = 'psi.csv' (.csv/.npy)")
+            _resolve(s, s.director.file, "[director] file")
+        else:
+            import inspect
+
+            fn = directors.NAMED.get(s.director.name)
+            allowed = list(inspect.signature(fn).parameters) if fn else ["a"]
+            for k, v in s.director.params.items():
+                if k not in allowed:
+                    raise _unknown(k, allowed or ["(none)"],
+                                   f"[director] params for '{s.director.name}'")
+                _check_value(v, float, f"[director] params {k}")
+    if s.inverse.pin and s.target.kind == "file":
+        raise SceneError("[inverse] pin = true needs an analytic target (its reference domain's "
+                         "boundary curve); a mesh-file target has none")
+    from .minimise import METHODS
+
+    for sec in ("inverse", "activate", "relax"):
+        _choice(getattr(s, sec).method, METHODS, f"[{sec}] method")
+    a = s.activate
+    _choice(a.lam, ("Lambda", "inverse", "file"), "[activate] lam")
+    if "activate" in solve:
+        if a.lam == "inverse" and solve != ("inverse", "activate"):
+            raise SceneError("[activate] lam = 'inverse' needs solve = ['inverse', 'activate']")
+        if a.lam == "file":
+            if not a.lam_file:
+                raise SceneError("[activate] lam = 'file' needs lam_file = 'lambda.csv'")
+            _resolve(s, a.lam_file, "[activate] lam_file")
+        if not a.thickness > 0:
+            raise SceneError(f"[activate] thickness must be > 0; got {a.thickness}")
+    r = s.revolution
+    _choice(r.director, REV_DIRECTORS, "[revolution] director")
+    _choice(r.protocol, REV_PROTOCOLS, "[revolution] protocol")
+    if solve == ("revolution",) and r.director == "azimuthal" and not r.r_max > 0:
+        raise SceneError("[revolution] director = 'azimuthal' needs r_max > 0")
+    _choice(s.output.positions, POSITIONS_FORMATS, "[output] positions")
+    if s.output.lambda_grid < 0 or s.output.lambda_grid == 1:
+        raise SceneError(f"[output] lambda_grid must be 0 (off) or ≥ 2; got {s.output.lambda_grid}")
+    f = s.family
+    if f is not None:
+        if not f.values:
+            raise SceneError("[family] values must list the members, e.g. values = [0.0, 0.5]")
+        for i, v in enumerate(f.values):
+            _check_value(v, float, f"[family] values[{i}]")
+        if solve == ("revolution",):
+            if f.parameter != "tau":
+                raise SceneError(f"[family] parameter for 'revolution' is 'tau' (z_τ = τρ²/2); "
+                                 f"got '{f.parameter}'")
+        elif solve == ("inverse",):
+            fam = {"cone": "tau", "twister": "tau", "paraboloid": "a", "sphere_cap": "radius"}
+            want = fam.get(s.target.kind)
+            if want is None or f.parameter != want:
+                raise SceneError(f"[family] parameter '{f.parameter}' is not a family of target "
+                                 f"'{s.target.kind}'; allowed: " + ", ".join(
+                                     f"{k}: {v}" for k, v in fam.items()))
+        else:
+            raise SceneError(f"[family] is supported for solve = ['revolution'] or ['inverse']; "
+                             f"got {list(solve)}")
+        if not f.dt > 0:
+            raise SceneError(f"[family] dt must be > 0; got {f.dt}")
+    elif solve == ("revolution",):
+        raise SceneError("solve = ['revolution'] needs a [family] with values = [τ, ...]")
+
+
+def parse_override(text: str):
+    """'section.key=value' (value in TOML syntax, bare words as strings) → (path, value)."""
+    if "=" not in text:
+        raise SceneError(f"--set needs KEY=VALUE (e.g. domain.n_triangles=1000); got '{text}'")
+    key, val = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {val}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = val
+    return key.strip().split("."), value
+
+
+def load(path, overrides=()) -> Scene:
+    """Read and validate a scene file; ``overrides``: 'section.key=value' strings."""
+    path = Path(path)
+    if not path.exists():
+        raise SceneError(f"scene file not found: {path} (bundled scenes: fem-morph list)")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{path}: not valid TOML: {e}") from None
+    for o in overrides:
+        keys, value = parse_override(o)
+        d = data
+        for k in keys[:-1]:
+            d = d.setdefault(k, {})
+            if not isinstance(d, dict):
+                raise SceneError(f"--set {o}: '{k}' is not a table")
+        d[keys[-1]] = value
+    return from_dict(data, path.resolve().parent, where=str(path))
+
+
+def bundled() -> dict:
+    """Bundled scenes: name → path (fem_morph/scenes/*.toml)."""
+    here = Path(__file__).resolve().parent / "scenes"
+    return {p.stem: p for p in sorted(here.glob("*.toml"))}
+
+
+def find(name_or_path) -> Path:
+    """A scene file path, or the path of a bundled scene of that name."""
+    p = Path(name_or_path)
+    if p.exists() or p.suffix == ".toml":
+        return p
+    b = bundled()
+    if str(name_or_path) in b:
+        return b[str(name_or_path)]
+    raise SceneError(f"no scene file '{name_or_path}' and no bundled scene of that name; "
+                     f"bundled: {', '.join(b)}")
+
+
+# ----------------------------------------------------------------------------- progress
+class Progress:
+    """Progress lines on rank 0 (stderr) and in ``run.log``: level 0 quiet, 1 normal, 2 verbose."""
+
+    def __init__(self, comm, level=1, log_path=None):
+        self.comm, self.level, self.log_path, self.t0 = comm, level, log_path, time.perf_counter()
+
+    def _emit(self, msg, level):
+        if self.comm.rank != 0:
+            return
+        line = f"[{time.perf_counter() - self.t0:7.1f} s] {msg}"
+        if self.log_path is not None:
+            Path(self.log_path).parent.mkdir(parents=True, exist_ok=True)
+            with open(self.log_path, "a") as f:
+                f.write(line + "\n")
+        if self.level >= level:
+            print(line, file=sys.stderr, flush=True)
+
+    def info(self, msg):
+        self._emit(msg, 1)
+
+    def detail(self, msg):
+        self._emit(msg, 2)
+
+    def bar(self, i, n, msg):
+        width = 20
+        k = int(round(width * i / max(n, 1)))
+        self._emit(f"[{'#' * k}{'.' * (width - k)}] {i}/{n} {msg}", 1)
+
+
+# ----------------------------------------------------------------------------- helpers
+def versions(comm) -> dict:
+    import dolfinx
+    import petsc4py
+    from petsc4py import PETSc
+
+    import fem_morph
+
+    v = {"fem_morph": fem_morph.__version__, "dolfinx": dolfinx.__version__,
+         "petsc4py": petsc4py.__version__,
+         "petsc": ".".join(str(x) for x in PETSc.Sys.getVersion()),
+         "numpy": np.__version__, "python": sys.version.split()[0], "mpi_ranks": comm.size}
+    try:
+        import subprocess
+
+        root = Path(fem_morph.__file__).resolve().parents[1]
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            v["git"] = out.stdout.strip()
+    except Exception:
+        pass
+    return v
+
+
+def _member_dir(param, value) -> str:
+    return f"{param}={value:+.4f}"
+
+
+def _owned_flat_triangles(mesh, flat_positions):
+    from . import compat
+
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    return np.asarray(flat_positions, float)[nodes]
+
+
+def _gather_rows(comm, a):
+    parts = comm.gather(np.asarray(a), root=0)
+    return np.concatenate(parts) if comm.rank == 0 else None
+
+
+def write_lambda_grid(out, triangles, values, n, comm, title="λ on the flat sheet",
+                      label="lambda"):
+    """``lambda_grid.csv`` (x, y, λ; NaN outside the sheet) and ``lambda_grid.png`` (a raster)
+    from the owned flat triangles (n, 3, 2) and their λ on every rank; rank 0 writes."""
+    from .userdata import sample_grid
+
+    tri = _gather_rows(comm, triangles)
+    val = _gather_rows(comm, values)
+    if comm.rank != 0 or n <= 0:
+        return []
+    xs, ys, V = sample_grid(tri, val, n)
+    return _write_grid(out, xs, ys, V, title, label)
+
+
+def _write_grid(out, xs, ys, V, title, label):
+    from .io import atomic_write_text
+
+    X, Y = np.meshgrid(xs, ys)
+    rows = np.column_stack([X.ravel(), Y.ravel(), V.ravel()])
+    lines = [f"x,y,{label}"] + [f"{x:.9g},{y:.9g},{v:.9g}" if np.isfinite(v) else
+                                f"{x:.9g},{y:.9g},nan" for x, y, v in rows]
+    atomic_write_text(Path(out) / "lambda_grid.csv", "\n".join(lines) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.8))
+    step = xs[1] - xs[0] if len(xs) > 1 else 1.0
+    im = ax.imshow(np.ma.masked_invalid(V), origin="lower", cmap="viridis", extent=(
+        xs[0] - step / 2, xs[-1] + step / 2, ys[0] - step / 2, ys[-1] + step / 2))
+    fig.colorbar(im, ax=ax, label=label)
+    ax.set(xlabel="x", ylabel="y", title=f"{title} ({len(xs)}×{len(ys)} grid)")
+    fig.tight_layout()
+    fig.savefig(Path(out) / "lambda_grid.png", dpi=130)
+    plt.close(fig)
+    return ["lambda_grid.csv", "lambda_grid.png"]
+
+
+class _MemberWriter:
+    """Write one member's files into ``members/.NAME.partial`` and rename to ``members/NAME``
+    when complete (atomic: an interrupted run leaves no half-written member)."""
+
+    def __init__(self, root, name, comm):
+        self.final = Path(root) / "members" / name
+        self.tmp = Path(root) / "members" / f".{name}.partial"
+        self.comm = comm
+        if comm.rank == 0:
+            if self.tmp.exists():
+                shutil.rmtree(self.tmp)
+            self.tmp.mkdir(parents=True)
+        comm.barrier()
+
+    def commit(self):
+        self.comm.barrier()
+        if self.comm.rank == 0:
+            if self.final.exists():
+                shutil.rmtree(self.final)
+            os.replace(self.tmp, self.final)
+        self.comm.barrier()
+
+
+def finished(root, name) -> bool:
+    return (Path(root) / "members" / name / "summary.json").exists()
+
+
+# ----------------------------------------------------------------------------- building
+def _target_map(kind, p, m: Material):
+    """(reference domain, R(X)) of an analytic target with params ``p``."""
+    from . import meshing, targets
+
+    if kind in ("cone", "twister"):
+        tau = p.get("tau", 0.0) if kind == "twister" else 0.0
+        return (meshing.Disk(p.get("radius", 1.0)),
+                targets.twister_map(tau, m.Lambda, m.nu, int(p.get("lobes", 3))))
+    if kind == "paraboloid":
+        a, hole, rho_max = p.get("a", 1.0), p.get("hole", 0.0), p.get("rho_max", 1.0)
+        dom = meshing.Annulus(hole, rho_max) if hole > 0 else meshing.Disk(rho_max)
+        return dom, lambda X: np.column_stack([X, 0.5 * a * (X[:, 0]**2 + X[:, 1]**2)])
+    if kind == "sphere_cap":
+        R, s_max = p.get("radius", 1.0), p.get("s_max", 1.0)
+
+        def Rmap(X):
+            s, th = np.hypot(X[:, 0], X[:, 1]), np.arctan2(X[:, 1], X[:, 0])
+            rr = R * np.sin(s / R)
+            return np.column_stack([rr * np.cos(th), rr * np.sin(th), R * (1 - np.cos(s / R))])
+
+        return meshing.Disk(s_max), Rmap
+    raise SceneError(f"target kind '{kind}' has no map")
+
+
+def _size_kw(scene):
+    d = scene.domain
+    return {"n_triangles": d.n_triangles} if d.h is None else {"n_triangles": None, "h": d.h}
+
+
+def build_target(scene: Scene, comm, params=None):
+    """The target mesh of the scene (analytic: meshed reference domain mapped by R(X))."""
+    from . import targets, userdata
+
+    t = scene.target
+    if t.kind == "file":
+        return userdata.target_from_file(_resolve(scene, t.file, "[target] file"), comm)
+    p = dict(t.params, **(params or {}))
+    dom, R = _target_map(t.kind, p, scene.material)
+    embed = [(0.0, 0.0)] if scene.domain.embed_center and not getattr(dom, "r_in", 0) else []
+    tg = targets.from_map(dom, R, name=t.kind, embed=embed, comm=comm, params=dict(
+        p, Lambda=scene.material.Lambda, nu=scene.material.nu), **_size_kw(scene))
+    return tg
+
+
+def build_director(scene: Scene, mesh=None, flat_centroids=None):
+    """The scene's director. File data: per-cell values (a mesh-file target, in the file's
+    triangle order) or a sampled ψ(x, y) evaluated at ``flat_centroids`` → per-cell values."""
+    from . import directors, revolution, userdata
+
+    d, m = scene.director, scene.material
+    if d.name == "paraboloid":
+        return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).director()
+    if d.name != "file":
+        return directors.by_name(d.name, **d.params)
+    path = _resolve(scene, d.file, "[director] file")
+    table = userdata._load_table(path, "director")
+    if table.ndim == 1:
+        if mesh is None or scene.target.kind != "file":
+            raise SceneError(f"[director] file {d.file}: per-cell ψ (one column) needs a mesh-"
+                             "file target (values in its triangle order); for an analytic "
+                             "target give columns x, y, psi")
+        n_glob = mesh.comm.allreduce(mesh.topology.index_map(2).size_local)
+        v = userdata.load_cell_values(path, "director", n_glob)
+        from . import compat
+
+        return directors.from_cells(v[mesh.topology.original_cell_index[
+            : compat.owned_cells(mesh)]])
+    f = userdata.load_point_field(path, "director")
+    return directors.from_cells(f(flat_centroids))
+
+
+def _options(spec):
+    from .minimise import MinimiseOptions
+
+    kw = {"method": spec.method, "max_it": spec.max_it}
+    for k in ("gtol", "rtol"):
+        if hasattr(spec, k):
+            kw[k] = getattr(spec, k)
+    return MinimiseOptions(**kw)
+
+
+# ----------------------------------------------------------------------------- running
+@dataclass
+class RunContext:
+    scene: Scene
+    out: Path
+    comm: object
+    progress: Progress
+    stop_after: int | None = None
+    timings: dict = field(default_factory=dict)
+    built: dict = field(default_factory=dict)
+    results: dict = field(default_factory=dict)
+    files: list = field(default_factory=list)
+    computed: int = 0
+
+    def timed(self, key, t0):
+        self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t0
+
+    def member_done(self):
+        self.computed += 1
+        if self.stop_after is not None and self.computed >= self.stop_after:
+            raise StopRequested(f"stopped after {self.computed} member(s) as requested; rerun "
+                                "to resume")
+
+
+def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=None) -> dict:
+    """Run a scene into folder ``out``; returns the summary (also in ``out/summary.json``)."""
+    from mpi4py import MPI
+
+    from . import io
+
+    comm = comm or MPI.COMM_WORLD
+    out = Path(comm.bcast(str(Path(out).resolve()), root=0))
+    if comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    comm.barrier()
+    if stop_after is None and os.environ.get(STOP_ENV):
+        stop_after = int(os.environ[STOP_ENV])
+    ctx = RunContext(scene, out, comm, Progress(comm, verbosity, out / "run.log"), stop_after)
+    t_all = time.perf_counter()
+    ctx.progress.info(f"scene '{scene.name}': solve {scene.solve} on {comm.size} rank(s) → {out}")
+    summary = {"scene": scene.as_dict(), "scene_file": str(scene_file) if scene_file else None,
+               "versions": versions(comm), "status": "running"}
+    status = "finished"
+    try:
+        chain = tuple(scene.solve)
+        if chain == ("revolution",):
+            run_revolution(ctx)
+        elif chain[0] == "inverse" and scene.family is not None:
+            run_inverse_family(ctx)
+        elif chain[0] == "inverse":
+            run_inverse(ctx, then_activate=len(chain) > 1)
+        elif chain == ("activate",):
+            run_activate(ctx)
+        elif chain == ("relax",):
+            run_relax(ctx)
+    except StopRequested as e:
+        status = "stopped"
+        ctx.progress.info(str(e))
+        summary["stop_reason"] = str(e)
+    finally:
+        ctx.timings["total"] = time.perf_counter() - t_all
+        converged = _all_converged(ctx.results)
+        summary.update(status=status if converged is not None or status != "finished"
+                       else status, converged=converged, timings_s=ctx.timings, built=ctx.built,
+                       results=ctx.results, files=sorted(set(ctx.files)))
+        io.write_json(out / "summary.json", summary, comm)
+    ctx.progress.info(f"{status}: converged={summary['converged']}, {ctx.timings['total']:.1f} s;"
+                      f" summary in {out / 'summary.json'}")
+    if status == "stopped":
+        raise StopRequested(summary["stop_reason"])
+    return summary
+
+
+def _all_converged(results):
+    flags = []
+
+    def walk(x):
+        if isinstance(x, dict):
+            if "converged" in x and isinstance(x["converged"], (bool, np.bool_)):
+                flags.append(bool(x["converged"]))
+            if "ok" in x and isinstance(x["ok"], (bool, np.bool_)):
+                flags.append(bool(x["ok"]))
+            for k, v in x.items():
+                if k not in ("minimiser",):
+                    walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+
+    walk(results)
+    return all(flags) if flags else None
+
+
+# -- inverse -------------------------------------------------------------------------------
+def _make_inverse(ctx, target):
+    from . import inverse
+
+    s = ctx.scene
+    t0 = time.perf_counter()
+    flat_c = None
+    if s.director.name == "file":
+        mesh = target.mesh
+        X = target.X if target.X is not None else inverse._plane_projection(mesh)
+        flat_c = _owned_flat_triangles(mesh, X).mean(axis=1)
+    director = build_director(s, target.mesh, flat_c)
+    pin = None
+    if s.inverse.pin:
+        pin = inverse.Pin(target.reference, stiffness=s.inverse.pin_stiffness)
+    prob = inverse.InverseProblem(target, director, s.material.nu, s.material.Gamma, pin,
+                                  s.inverse.quadrature_degree)
+    ctx.timed("build_inverse_forms", t0)
+    ctx.built.update(inverse_forms=True, pin_form=prob.k_pin is not None,
+                     director=director.name)
+    return prob, director
+
+
+def _inverse_outputs(ctx, folder, target, res, label=""):
+    """λ and W_s on the target and on the flat sheet: XDMF, PNGs, lambda_grid."""
+    from . import io, plotting
+
+    s, comm = ctx.scene, ctx.comm
+    mesh = target.mesh
+    files = []
+    tri = _owned_flat_triangles(mesh, res.flat_positions)
+    if s.output.xdmf:
+        io.write_xdmf(folder / "target.xdmf", mesh, {"lambda": res.lam_cells, "W_s": res.ws_cells})
+        x_saved = mesh.geometry.x.copy()
+        mesh.geometry.x[:, :2] = res.flat_positions
+        mesh.geometry.x[:, 2] = 0.0
+        try:
+            io.write_xdmf(folder / "flat.xdmf", mesh, {"lambda": res.lam_cells,
+                                                       "W_s": res.ws_cells})
+        finally:
+            mesh.geometry.x[:] = x_saved
+        files += ["target.xdmf", "flat.xdmf"]
+    if s.output.png:
+        from . import compat
+
+        nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+        z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
+        plotting.surface_png(folder / "target.png", mesh, z, title=f"target {label}",
+                             scalar_name="z")
+        flat = np.column_stack([res.flat_positions, np.zeros(len(res.flat_positions))])
+        plotting.surface_png(folder / "lambda_flat.png", mesh, res.lam_cells, positions=flat,
+                             title=f"lambda(x, y) {label}", scalar_name="lambda", view="xy")
+        plotting.surface_png(folder / "ws_flat.png", mesh,
+                             np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
+                             title=f"log10 W_s {label}", scalar_name="log10 W_s", view="xy",
+                             cmap="magma")
+        files += ["target.png", "lambda_flat.png", "ws_flat.png"]
+    files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
+                               title=f"λ(x, y) {label}")
+    return files
+
+
+def _inverse_summary(res, target):
+    out = res.summary()
+    out["n_cells"] = res.stats.get("n_cells")
+    out["target"] = {"name": target.name, "params": target.params}
+    return out
+
+
+def run_inverse(ctx, then_activate=False):
+    s, comm = ctx.scene, ctx.comm
+    t0 = time.perf_counter()
+    target = build_target(s, comm)
+    ctx.timed("build_target", t0)
+    n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
+    ctx.built["target_cells"] = n
+    ctx.progress.info(f"target '{target.name}': {n} triangles")
+    prob, director = _make_inverse(ctx, target)
+    ctx.progress.info("inverse solve ...")
+    t0 = time.perf_counter()
+    res = prob.solve(_options(s.inverse))
+    ctx.timed("inverse", t0)
+    ctx.progress.info(f"inverse: converged={res.converged} ({res.reason}), {res.iterations} "
+                      f"iterations, {res.time:.2f} s; W_s<0.01 in "
+                      f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} % of cells")
+    ctx.results["inverse"] = _inverse_summary(res, target)
+    t0 = time.perf_counter()
+    ctx.files += _inverse_outputs(ctx, ctx.out, target, res)
+    ctx.timed("outputs", t0)
+    if then_activate:
+        flat_mesh, lam_cells, Y_of = _flat_mesh_from_inverse(target, res, comm)
+        ctx.built["flat_mesh_from_inverse"] = True
+        if s.director.name == "file":
+            director = _director_on(flat_mesh, target, director, comm)
+        run_activate(ctx, flat_mesh=flat_mesh, lam=lam_cells, director=director,
+                     target_positions=Y_of)
+
+
+def _global_node_ids(mesh):
+    return np.asarray(mesh.geometry.input_global_indices, np.int64)
+
+
+def _flat_mesh_from_inverse(target, res, comm):
+    """The flat sheet of an inverse solution as a gdim-2 mesh (same triangles), λ per owned
+    cell of it, and a function giving the target position of flat points (exact at nodes)."""
+    from scipy.spatial import cKDTree
+
+    from . import compat, userdata
+
+    mesh = target.mesh
+    n_own = compat.owned_cells(mesh)
+    gid = _global_node_ids(mesh)
+    cells = gid[compat.cell_geometry_nodes(mesh)[:n_own]]
+    ocell = np.asarray(mesh.topology.original_cell_index[:n_own], np.int64)
+    n_own_nodes = mesh.geometry.index_map().size_local
+    ids = _gather_rows(comm, gid[:n_own_nodes])
+    U = _gather_rows(comm, res.flat_positions[:n_own_nodes])
+    Y = _gather_rows(comm, mesh.geometry.x[:n_own_nodes])
+    C = _gather_rows(comm, cells)
+    L = _gather_rows(comm, res.lam_cells)
+    O = _gather_rows(comm, ocell)
+    if comm.rank == 0:
+        n_nodes = int(ids.max()) + 1
+        P = np.zeros((n_nodes, 2))
+        P[ids] = U
+        Yg = np.zeros((n_nodes, 3))
+        Yg[ids] = Y
+        order = np.argsort(O)
+        T, lam_g = C[order], L[order]
+    else:
+        P = T = lam_g = Yg = None
+    flat = userdata.mesh_from_arrays(P, T, comm)
+    lam_g = comm.bcast(lam_g, root=0)
+    P, Yg = comm.bcast(P, root=0), comm.bcast(Yg, root=0)
+    lam = lam_g[np.asarray(flat.topology.original_cell_index[: compat.owned_cells(flat)])]
+    tree = cKDTree(P)
+
+    def target_of(xy):
+        return Yg[tree.query(np.asarray(xy, float))[1]]
+
+    return flat, lam, target_of
+
+
+def _director_on(flat_mesh, target, director, comm):
+    """A per-cell director moved from the target mesh's cells to the flat mesh's (same order)."""
+    from . import compat, directors
+
+    mesh = target.mesh
+    n_own = compat.owned_cells(mesh)
+    O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
+    V = _gather_rows(comm, director.cell_values)
+    g = None
+    if comm.rank == 0:
+        g = np.zeros(len(O))
+        g[O] = V
+    g = comm.bcast(g, root=0)
+    return directors.from_cells(g[np.asarray(flat_mesh.topology.original_cell_index[
+        : compat.owned_cells(flat_mesh)])])
+
+
+# -- inverse family (resumable) ------------------------------------------------------------
+def _save_state(path, prob, comm):
+    """u per geometry node and λ per cell, indexed by the mesh's input numbering (independent of
+    the number of ranks)."""
+    mesh = prob.mesh
+    from . import compat
+
+    n_own_nodes = mesh.geometry.index_map().size_local
+    n_own = compat.owned_cells(mesh)
+    ids = _gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
+    U = _gather_rows(comm, prob.node_positions()[:n_own_nodes])
+    O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
+    lam, _ = prob.cell_values()
+    L = _gather_rows(comm, lam)
+    if comm.rank == 0:
+        u = np.zeros((int(ids.max()) + 1, 2))
+        u[ids] = U
+        lg = np.zeros(int(O.max()) + 1)
+        lg[O] = L
+        np.savez(path, u=u, lam=lg)
+
+
+def _load_state(path, prob, comm):
+    mesh = prob.mesh
+    data = None
+    if comm.rank == 0:
+        z = np.load(path)
+        data = (z["u"], z["lam"])
+    u, lam = comm.bcast(data, root=0)
+    xy = u[_global_node_ids(mesh)]
+    lam_local = lam[np.asarray(mesh.topology.original_cell_index)]
+    prob.reset(flat_xy=xy, lam=lam_local)
+
+
+def run_inverse_family(ctx):
+    from . import targets
+    from .minimise import follow_path
+
+    s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
+    values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
+    t0 = time.perf_counter()
+    target = build_target(s, comm, {fam.parameter: fam.start})
+    ctx.timed("build_target", t0)
+    n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
+    ctx.built["target_cells"] = n
+    prob, _ = _make_inverse(ctx, target)
+    base_params = dict(s.target.params)
+
+    def set_member(v):
+        _, R = _target_map(s.target.kind, dict(base_params, **{fam.parameter: v}), s.material)
+        targets.remap(target, R, params={fam.parameter: v})
+
+    opt = _options(s.inverse)
+    names = {v: _member_dir(fam.parameter, v) for v in values}
+    n_total, n_done = len(values), sum(finished(ctx.out, names[v]) for v in values)
+    ctx.progress.info(f"family {fam.parameter} ∈ {values}: {n} triangles, {n_done} of "
+                      f"{n_total} members already finished")
+    i_member = [n_done]
+
+    def record(v, res, extra):
+        """Write one finished member atomically."""
+        from . import io
+
+        t0 = time.perf_counter()
+        w = _MemberWriter(ctx.out, names[v], comm)
+        label = f"{fam.parameter} = {v:+.3f}"
+        files = _inverse_outputs(ctx, w.tmp, target, res, label)
+        _save_state(w.tmp / "state.npz", prob, comm)
+        summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"])
+        io.write_json(w.tmp / "summary.json", summ, comm)
+        w.commit()
+        ctx.timed("outputs", t0)
+        i_member[0] += 1
+        ctx.progress.bar(i_member[0], n_total, f"{label}: converged={res.converged}, "
+                         f"{res.iterations} its, {res.time:.2f} s, W_s<0.01 in "
+                         f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} %")
+        ctx.member_done()
+
+    start = float(fam.start)
+    t0 = time.perf_counter()
+    try:
+        if finished(ctx.out, names[start]):
+            ctx.progress.info(f"{names[start]}: finished before, skipped (state loaded)")
+            set_member(start)
+            _load_state(ctx.out / "members" / names[start] / "state.npz", prob, comm)
+        else:
+            set_member(start)
+            prob.reset()
+            res = prob.solve(opt)
+            record(start, res, {"path": "solved from the reference flattening"})
+        start_state = prob.problem.state_vector()
+        for side in (+1, -1):
+            prob.problem.set_state(start_state)
+            set_member(start)
+            prev, alive, state_from = start, True, None
+            for v in sorted((x for x in values if side * (x - start) > 0),
+                            key=lambda x: abs(x - start)):
+                if finished(ctx.out, names[v]):
+                    ctx.progress.info(f"{names[v]}: finished before, skipped")
+                    prev, state_from = v, v
+                    continue
+                if not alive:
+                    ctx.progress.info(f"{names[v]}: not reached (an earlier member failed)")
+                    continue
+                if state_from is not None:
+                    set_member(state_from)
+                    _load_state(ctx.out / "members" / names[state_from] / "state.npz", prob,
+                                comm)
+                    state_from = None
+                ctx.progress.detail(f"continuation {fam.parameter}: {prev:+.4f} → {v:+.4f}")
+                t1 = time.perf_counter()
+                path = follow_path(prob.problem, set_member, t_end=v, t_start=prev, dt=fam.dt,
+                                   dt_max=fam.dt, options=opt)
+                ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
+                res = prob.result(ok, path.reason, path.iterations, prob.problem.energy())
+                res.time = time.perf_counter() - t1
+                msg = prob._admissible(prob.w)
+                if msg is not None:
+                    res.converged, res.reason = False, f"{res.reason}; {msg}"
+                record(v, res, {"path": {"from": prev, "steps": [st.t for st in path.steps],
+                                         "failed_steps": path.n_failed}})
+                alive, prev = res.converged, v
+    finally:
+        ctx.timed("inverse", t0)
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
+    if ctx.scene.output.png and comm.rank == 0:
+        _family_table(ctx, values, names)
+
+
+def _collect_members(root, names):
+    import json
+
+    out = []
+    for nm in names:
+        p = Path(root) / "members" / nm / "summary.json"
+        if p.exists():
+            d = json.loads(p.read_text())
+            d.pop("minimiser", None)
+            out.append(dict(d, dir=f"members/{nm}"))
+        else:
+            out.append({"dir": f"members/{nm}", "status": "not finished"})
+    return out
+
+
+def _family_table(ctx, values, names):
+    from .io import atomic_write_text
+
+    rows = ["| member | converged | iterations | time (s) | W_s<0.01 | max W_s | λ min | λ max |",
+            "|---|---|---|---|---|---|---|---|"]
+    for m in ctx.results["family"]:
+        st = m.get("stats", {})
+        if not st:
+            rows.append(f"| {m['dir']} | not finished | | | | | | |")
+            continue
+        rows.append(f"| {m['dir']} | {m['converged']} | {m['iterations']} | "
+                    f"{m['time_s']:.2f} | {100 * st['frac_ws_lt_1e-2']:.2f} % | "
+                    f"{st['ws_max']:.3g} | {st['lam_min']:.3f} | {st['lam_max']:.3f} |")
+    atomic_write_text(ctx.out / "family_table.md", "\n".join(rows) + "\n")
+    ctx.files.append("family_table.md")
+
+
+# -- forward activation ---------------------------------------------------------------------
+def _flat_domain(scene):
+    from . import meshing
+
+    d = scene.domain
+    return {"disk": lambda: meshing.Disk(d.radius), "annulus": lambda: meshing.Annulus(d.r_in,
+                                                                                      d.r_out),
+            "ellipse": lambda: meshing.Ellipse(d.a, d.b),
+            "rectangle": lambda: meshing.Rectangle(d.length, d.height),
+            "pill": lambda: meshing.Pill(d.length, d.height)}[d.shape]()
+
+
+def run_activate(ctx, flat_mesh=None, lam=None, director=None, target_positions=None):
+    from . import meshing, shell, userdata
+
+    s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
+    t0 = time.perf_counter()
+    if flat_mesh is None:
+        dom = _flat_domain(s)
+        embed = [(0.0, 0.0)] if s.domain.embed_center and s.domain.shape == "disk" else []
+        flat_mesh = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+    ctx.timed("build_flat_mesh", t0)
+    from . import compat
+
+    n_own = compat.owned_cells(flat_mesh)
+    nodes = compat.cell_geometry_nodes(flat_mesh)[:n_own]
+    centroids = flat_mesh.geometry.x[nodes][:, :, :2].mean(axis=1)
+    if director is None:
+        director = build_director(s, None, centroids)
+    if lam is None:
+        if a.lam == "file":
+            path = _resolve(s, a.lam_file, "[activate] lam_file")
+            table = userdata._load_table(path, "λ")
+            if table.ndim == 1:
+                raise SceneError(f"[activate] lam_file {a.lam_file}: give columns x, y, lambda "
+                                 "(e.g. a lambda_grid.csv); a per-cell column has no mesh to "
+                                 "belong to here")
+            lam = userdata.load_point_field(path, "λ", positive=True)(centroids)
+        else:
+            lam = s.material.Lambda
+    t0 = time.perf_counter()
+    sh = shell.Shell(flat_mesh, a.thickness)
+    ctx.timed("build_shell", t0)
+    n = comm.allreduce(n_own)
+    ctx.built.update(shell=True, shell_cells=n)
+    ctx.progress.info(f"activation: {n} triangles, t = {a.thickness}, λ: "
+                      f"{'uniform Λ = %g' % lam if np.ndim(lam) == 0 else 'per cell'}")
+
+    def on_step(t, res):
+        ctx.progress.bar(int(round(100 * t)), 100, f"activation t = {t:.3f}: {res.iterations} "
+                         f"its ({res.method}), {res.time:.2f} s")
+
+    t0 = time.perf_counter()
+    res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh,
+                         keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
+                         method=a.method, max_it=a.max_it, perturbation=a.perturbation,
+                         seed=a.seed, on_step=on_step)
+    ctx.timed("activate", t0)
+    summ = res.summary()
+    ctx.progress.info(f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} "
+                      f"steps, {res.iterations} its, {res.time:.1f} s")
+    summ.update(_shape_checks(s, res, director, lam, target_positions, comm))
+    ctx.results["activate"] = summ
+    t0 = time.perf_counter()
+    lam_cells = np.broadcast_to(np.asarray(lam, float), (n_own,)).copy()
+    ctx.files += _forward_outputs(ctx, sh, res, lam_cells, "activated")
+    ctx.timed("outputs", t0)
+
+
+def _shape_checks(s, res, director, lam, target_positions, comm):
+    from . import analysis, revolution
+
+    out = {}
+    if target_positions is not None:
+        Q = target_positions(res.reference)
+        out["distance_to_target"] = analysis.distance(res.positions, Q, comm)
+        P = np.vstack(comm.allgather(np.asarray(Q)))
+        out["distance_to_target"]["target_size"] = float(np.ptp(P, axis=0).max())
+    if director.name == "azimuthal" and np.ndim(lam) == 0:
+        try:
+            beta = analysis.cone_angle(res.positions, comm)
+            out["cone_angle_deg"] = math.degrees(beta)
+            out["cone_angle_theory_deg"] = math.degrees(float(revolution.cone_angle(
+                float(lam), s.material.nu)))
+        except Exception as e:  # a fit on a far-from-conical shape: report, do not fail
+            out["cone_angle_error"] = str(e)
+    return out
+
+
+def _forward_outputs(ctx, sh, res, lam_cells, stem):
+    """Final shape (XDMF displacement, PNG), λ grid, and every kept state's positions."""
+    import dolfinx
+
+    from . import io, plotting
+
+    s, comm, out = ctx.scene, ctx.comm, ctx.out
+    files = []
+    if s.output.xdmf:
+        disp = dolfinx.fem.Function(sh.V, name="displacement")
+        X3 = np.column_stack([sh.X, np.zeros(len(sh.X))])
+        disp.x.array[:] = sh.w.x.array - X3.ravel()
+        io.write_xdmf(out / f"{stem}.xdmf", sh.mesh, {"lambda": lam_cells,
+                                                     "W": sh.cell_stretch()}, functions=[disp])
+        files.append(f"{stem}.xdmf")
+    if s.output.png:
+        plotting.surface_png(out / f"{stem}.png", sh.mesh, sh.cell_stretch(),
+                             positions=sh.geometry_positions(),
+                             title=f"{stem}: {res.reason[:60]}", scalar_name="W")
+        files.append(f"{stem}.png")
+    from . import compat
+
+    nodes = compat.cell_geometry_nodes(sh.mesh)[: sh.n_cells]
+    tri = sh.mesh.geometry.x[nodes][:, :, :2]
+    files += write_lambda_grid(out, tri, lam_cells, s.output.lambda_grid, comm,
+                               title="programmed λ")
+    files += _write_positions(ctx, sh, res)
+    return files
+
+
+def _write_positions(ctx, sh, res):
+    """Every material point's 3D position at every kept step, nodes sorted by flat (x, y)."""
+    fmt = ctx.scene.output.positions
+    if fmt == "none":
+        return []
+    comm = ctx.comm
+    states = res.states if res.states else [(res.t_reached, res.positions)]
+    imap = sh.V.dofmap.index_map
+    g_own = imap.local_range[0] + np.arange(sh.n_nodes)
+    g_cells = np.asarray(imap.local_to_global(sh.cell_dofs[: sh.n_cells].ravel())).reshape(-1, 3)
+    G = _gather_rows(comm, g_own)
+    X = _gather_rows(comm, sh.X[: sh.n_nodes])
+    C = _gather_rows(comm, g_cells)
+    Ps = [_gather_rows(comm, p) for _, p in states]
+    if comm.rank != 0:
+        return []
+    order = np.lexsort((X[:, 1], X[:, 0]))
+    rank_of = np.empty(int(G.max()) + 1, dtype=np.int64)
+    rank_of[G[order]] = np.arange(len(order))
+    t = np.array([tt for tt, _ in states])
+    P = np.stack([p[order] for p in Ps])
+    cells = rank_of[C]
+    if fmt == "npz":
+        import tempfile
+
+        fd, tmp = tempfile.mkstemp(dir=ctx.out, suffix=".npz")
+        os.close(fd)
+        np.savez(tmp, t=t, reference=X[order], positions=P, cells=cells)
+        os.replace(tmp, ctx.out / "positions.npz")
+        return ["positions.npz"]
+    from .io import atomic_write_text
+
+    names = []
+    folder = ctx.out / "positions"
+    for k, (tt, Pk) in enumerate(zip(t, P)):
+        rows = np.column_stack([X[order], Pk])
+        text = "x,y,X,Y,Z\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows) + "\n"
+        nm = f"step{k:03d}_t={tt:.4f}.csv"
+        atomic_write_text(folder / nm, text)
+        names.append(f"positions/{nm}")
+    return names
+
+
+# -- bend relaxation -----------------------------------------------------------------------
+def run_relax(ctx):
+    from . import meshing, shell
+
+    s, comm = ctx.scene, ctx.comm
+    dom, R = _target_map(s.target.kind, s.target.params, s.material)
+    t0 = time.perf_counter()
+    embed = [(0.0, 0.0)] if s.domain.embed_center and not getattr(dom, "r_in", 0) else []
+    flat = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+    ctx.timed("build_flat_mesh", t0)
+    t0 = time.perf_counter()
+    sh = shell.Shell(flat, s.relax.thickness)
+    ctx.timed("build_shell", t0)
+    ctx.built.update(shell=True, shell_cells=sh.n_cells_global)
+    ctx.progress.info(f"bend relaxation of target '{s.target.kind}': {sh.n_cells_global} "
+                      f"triangles, t = {s.relax.thickness}")
+    t0 = time.perf_counter()
+    res = shell.relax(flat, R, s.relax.thickness, method=s.relax.method,
+                      max_it=s.relax.max_it, shell=sh)
+    ctx.timed("relax", t0)
+    summ = res.summary()
+    from . import analysis
+
+    summ["distance_to_target"] = analysis.distance(res.positions, R(res.reference), comm)
+    ctx.results["relax"] = summ
+    ctx.progress.info(f"relax: converged={res.converged} ({res.reason}); distance to target "
+                      f"rms {summ['distance_to_target']['rms']:.3g}")
+    t0 = time.perf_counter()
+    ctx.files += _forward_outputs(ctx, sh, res, np.full(sh.n_cells, np.nan), "relaxed")
+    ctx.timed("outputs", t0)
+
+
+# -- axisymmetric ODE family ----------------------------------------------------------------
+def _rev_setup(s):
+    from . import revolution as rv
+
+    r, m = s.revolution, s.material
+    z0 = None
+    tau0, tau1 = 0.0, 1.0
+    if r.director == "paraboloid":
+        d = rv.paraboloid_director(m.Lambda, m.nu, r.a)
+    elif r.director == "paraboloid_to_paraboloid":
+        d = rv.paraboloid_to_paraboloid_director(m.Lambda, m.nu, r.a_i, r.a_f)
+        z0, tau0, tau1 = (lambda rho: r.a_i * np.asarray(rho, float)), r.a_i, r.a_f
+    else:
+        d = rv.azimuthal_director(r.r_max)
+    if not math.isfinite(d.r_max):
+        raise SceneError(f"[revolution] director '{r.director}' at Λ = {m.Lambda} has r_max = ∞;"
+                         " choose a milder Λ")
+    ra = r.r_anchor or d.r_max / 4
+    prot = {"centre": lambda: rv.centre_protocol(r.lam0),
+            "anchor": lambda: rv.anchor_protocol(ra, m.Lambda),
+            "piecewise": lambda: rv.piecewise_protocol(ra, m.Lambda, r.tau_switch),
+            "annulus": lambda: rv.annulus_protocol(r.eps, m.Lambda, tau0, tau1)}[r.protocol]()
+    r_lo = r.eps if r.protocol == "annulus" else 0.0
+    return d, prot, np.linspace(r_lo, d.r_max, r.n_r), z0
+
+
+def run_revolution(ctx):
+    """λ(r, τ) per family member (pure numpy/scipy: no mesh, no forms), each member written
+    atomically; the λ pattern on the flat disk as a grid; the rebuilt profile's distance."""
+    from . import io
+    from . import revolution as rv
+
+    s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
+    t0 = time.perf_counter()
+    d, prot, r, z0 = _rev_setup(s)
+    ctx.built.update(finite_elements=False, director=d.name, r_max=d.r_max)
+    names = {float(v): _member_dir("tau", float(v)) for v in fam.values}
+    n_total = len(names)
+    n_done = sum(finished(ctx.out, nm) for nm in names.values())
+    ctx.progress.info(f"revolution family: director '{d.name}', r_max = {d.r_max:.6g}, "
+                      f"protocol '{s.revolution.protocol}', {n_total} members ({n_done} "
+                      "finished before)")
+    i = n_done
+    try:
+        for tau, nm in names.items():
+            if finished(ctx.out, nm):
+                ctx.progress.info(f"{nm}: finished before, skipped")
+                continue
+            t1 = time.perf_counter()
+            ra, la = prot(tau)
+            sol = rv.lambda_solution(d, rv.paraboloid_family(tau), s.material.nu, ra, la, r, z0)
+            summ = {"member": tau, "r_anchor": ra, "lam_anchor": la, **sol.summary()}
+            if sol.ok:
+                P = rv.rebuild_profile(d, sol.lam_at, r, s.material.nu, dlam=sol.dlam_at)
+                summ["profile_distance"] = P.distance_to(lambda p: 0.5 * tau * p**2)
+                summ["profile"] = P.summary()
+            summ["time_s"] = time.perf_counter() - t1
+            w = _MemberWriter(ctx.out, nm, comm)
+            if comm.rank == 0:
+                text = "r,lambda\n" + "".join(f"{a:.12g},{b:.12g}\n" for a, b in zip(r, sol.lam))
+                io.atomic_write_text(w.tmp / "lambda_r.csv", text)
+                files = ["lambda_r.csv"]
+                if s.output.lambda_grid:
+                    files += _revolution_grid(w.tmp, r, sol.lam, s.output.lambda_grid, tau)
+                summ["files"] = files
+            io.write_json(w.tmp / "summary.json", summ, comm)
+            w.commit()
+            i += 1
+            ctx.progress.bar(i, n_total, f"τ = {tau:+.3f}: ok={sol.ok}, λ in "
+                             f"[{summ['lam_min']}, {summ['lam_max']}]")
+            ctx.member_done()
+    finally:
+        ctx.timed("revolution", t0)
+        ctx.results["family"] = _collect_members(ctx.out, list(names.values()))
+    if comm.rank == 0 and s.output.png:
+        _revolution_plot(ctx, names)
+
+
+def _revolution_grid(folder, r, lam, n, tau):
+    """λ(r) of one member on the flat disk (x, y) grid: NaN outside r_lo ≤ r ≤ r_max."""
+    R = float(r[-1])
+    xs = np.linspace(-R, R, n)
+    X, Y = np.meshgrid(xs, xs)
+    rr = np.hypot(X, Y)
+    ok = np.isfinite(lam)
+    V = np.interp(rr, r[ok], lam[ok], left=np.nan, right=np.nan) if ok.sum() > 1 else \
+        np.full(rr.shape, np.nan)
+    V[(rr < r[0]) | (rr > R)] = np.nan
+    return _write_grid(folder, xs, xs, V, f"λ(x, y), τ = {tau:+.3f}", "lambda")
+
+
+def _revolution_plot(ctx, names):
+    from . import plotting
+
+    curves = []
+    for tau, nm in names.items():
+        p = ctx.out / "members" / nm / "lambda_r.csv"
+        if p.exists():
+            a = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
+            curves.append((a[:, 0], a[:, 1], f"τ = {tau:.2f}"))
+    if curves:
+        plotting.line_plot(ctx.out / "lambda_family.png", curves, xlabel="r", ylabel="λ(r, τ)",
+                           title=f"{ctx.scene.name}: λ(r, τ)")
+        ctx.files.append("lambda_family.png")
+
+
+# ----------------------------------------------------------------------------- results
+def show(result_dir) -> str:
+    """A text summary of a finished (or stopped) run folder."""
+    import json
+
+    p = Path(result_dir) / "summary.json"
+    if not p.exists():
+        raise SceneError(f"{result_dir}: no summary.json (not a fem-morph run folder, or the "
+                         "run has not written it yet)")
+    d = json.loads(p.read_text())
+    sc = d.get("scene", {})
+    v = d.get("versions", {})
+    lines = [f"scene: {sc.get('name')}  ({d.get('scene_file')})",
+             f"solve: {sc.get('solve')}   status: {d.get('status')}   converged: "
+             f"{d.get('converged')}",
+             f"versions: fem_morph {v.get('fem_morph')}, dolfinx {v.get('dolfinx')}, petsc "
+             f"{v.get('petsc')}, {v.get('mpi_ranks')} rank(s)"
+             + (f", git {v['git']}" if v.get("git") else ""),
+             "timings (s): " + ", ".join(f"{k} {t:.2f}" for k, t in d.get("timings_s", {}).items()
+                                         if t is not None),
+             "built: " + ", ".join(f"{k}={val}" for k, val in d.get("built", {}).items())]
+    res = d.get("results", {})
+    for key in ("inverse", "activate", "relax"):
+        if key in res:
+            r = res[key]
+            line = f"{key}: converged={r.get('converged')} ({r.get('reason')})"
+            if "iterations" in r:
+                line += f", {r['iterations']} iterations"
+            if r.get("stats"):
+                st = r["stats"]
+                line += (f"; {st['n_cells']} cells, W_s<0.01 in {100 * st['frac_ws_lt_1e-2']:.2f} %"
+                         f", λ in [{st['lam_min']:.4f}, {st['lam_max']:.4f}]")
+            for k in ("cone_angle_deg", "cone_angle_theory_deg"):
+                if r.get(k) is not None:
+                    line += f"; {k} {r[k]:.3f}"
+            if r.get("distance_to_target"):
+                line += f"; distance to target rms {r['distance_to_target']['rms']:.3g}"
+            lines.append(line)
+    for m in res.get("family", []):
+        if "stats" in m:
+            st = m["stats"]
+            lines.append(f"  {m['dir']}: converged={m['converged']}, {m['iterations']} its, "
+                         f"W_s<0.01 in {100 * st['frac_ws_lt_1e-2']:.2f} %, λ in "
+                         f"[{st['lam_min']:.3f}, {st['lam_max']:.3f}]")
+        elif "ok" in m:
+            lines.append(f"  {m['dir']}: ok={m['ok']}, λ in [{m.get('lam_min')}, "
+                         f"{m.get('lam_max')}], profile distance {m.get('profile_distance')}")
+        else:
+            lines.append(f"  {m['dir']}: {m.get('status')}")
+    lines.append("files: " + ", ".join(d.get("files", [])))
+    return "\n".join(lines)

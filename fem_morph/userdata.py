@@ -1,0 +1,393 @@
+"""A user's own data: surface meshes (STL, OBJ, gmsh .msh) and fields (CSV, NPY), checked on load.
+
+Readers return plain numpy arrays (points (n, 3), triangles (m, 3)); :func:`check_surface`
+refuses what the solvers cannot use, with the file and the first offending item named:
+
+- degenerate triangles (area < 1e-12 · mean edge², or a repeated vertex);
+- non-manifold edges (an edge in more than two triangles);
+- inconsistent orientation (an interior edge must be used once in each direction by its two
+  triangles; the same direction twice means a neighbour is flipped).
+
+:func:`mesh_from_arrays` builds the distributed dolfinx mesh (2D cells in 3D) from data on rank
+0 with ``dolfinx.mesh.create_mesh``; :func:`target_from_file` wraps it as a ``targets.Target``.
+
+Fields: a per-cell column (CSV, one value a line, or a 1D .npy) in the file's triangle order,
+or a point-sampled field with columns x, y, value (CSV with a header, or an (n, 3) .npy), e.g.
+a ``lambda_grid.csv`` written by a previous run (NaN rows are dropped).
+"""
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+
+class UserDataError(ValueError):
+    """A user file that cannot be read or used (format, bad triangles, bad values)."""
+
+
+MESH_FORMATS = (".msh", ".stl", ".obj")
+FIELD_FORMATS = (".csv", ".npy")
+
+
+# ----------------------------------------------------------------------------- readers
+def _merge_points(P, tris, path, tol=1e-9):
+    """Merge coincident vertices (STL stores a triangle soup): points closer than
+    ``tol`` × bounding-box size become one."""
+    from scipy.spatial import cKDTree
+
+    size = float(np.ptp(P, axis=0).max()) if len(P) else 1.0
+    tree = cKDTree(P)
+    pairs = tree.query_pairs(max(tol * size, 1e-300), output_type="ndarray")
+    parent = np.arange(len(P))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in pairs:
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
+    roots = np.array([find(i) for i in range(len(P))])
+    uniq, inv = np.unique(roots, return_inverse=True)
+    return P[uniq], inv[tris]
+
+
+def read_stl(path):
+    """ASCII or binary STL → (points, triangles), coincident vertices merged."""
+    path = Path(path)
+    data = path.read_bytes()
+    P = None
+    if len(data) >= 84:
+        n = struct.unpack_from("<I", data, 80)[0]
+        if 84 + 50 * n == len(data):  # binary: the size says so exactly
+            rec = np.frombuffer(data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
+                                                      ("a", "<u2")]), count=n, offset=84)
+            P = rec["v"].reshape(-1, 3).astype(float)
+    if P is None:
+        text = data.decode("ascii", errors="replace")
+        if not text.lstrip().lower().startswith("solid"):
+            raise UserDataError(f"{path}: not an STL file (no 'solid' header, and the size "
+                                "does not match a binary STL)")
+        verts = []
+        for ln, line in enumerate(text.splitlines(), 1):
+            w = line.split()
+            if w and w[0].lower() == "vertex":
+                try:
+                    verts.append([float(v) for v in w[1:4]])
+                except ValueError:
+                    raise UserDataError(f"{path}:{ln}: bad vertex line {line.strip()!r}") from None
+        if len(verts) % 3 or not verts:
+            raise UserDataError(f"{path}: {len(verts)} vertices is not a whole number of "
+                                "triangles (3 vertex lines per facet)")
+        P = np.array(verts, float)
+    if not np.all(np.isfinite(P)):
+        raise UserDataError(f"{path}: non-finite vertex coordinates")
+    return _merge_points(P, np.arange(len(P)).reshape(-1, 3), path)
+
+
+def read_obj(path):
+    """Wavefront OBJ: ``v x y z`` and ``f a b c [d ...]`` lines (1-based or negative indices,
+    ``a/t/n`` forms); polygons are fanned into triangles; other lines ignored."""
+    path = Path(path)
+    verts, faces = [], []
+    for ln, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+        w = line.split()
+        if not w:
+            continue
+        try:
+            if w[0] == "v":
+                verts.append([float(x) for x in w[1:4]])
+            elif w[0] == "f":
+                idx = []
+                for tok in w[1:]:
+                    i = int(tok.split("/")[0])
+                    idx.append(i - 1 if i > 0 else len(verts) + i)
+                if len(idx) < 3:
+                    raise ValueError
+                faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+        except (ValueError, IndexError):
+            raise UserDataError(f"{path}:{ln}: cannot read {line.strip()!r}") from None
+    if not verts or not faces:
+        raise UserDataError(f"{path}: no vertices ('v') or no faces ('f') found")
+    P, T = np.array(verts, float), np.array(faces, np.int64)
+    if T.min() < 0 or T.max() >= len(P):
+        raise UserDataError(f"{path}: a face refers to vertex {T.max() + 1 if T.max() >= len(P) else T.min() + 1}"
+                            f" but there are {len(P)} vertices")
+    return P, T
+
+
+def read_msh(path):
+    """gmsh .msh → (points, triangles) of its triangle elements (gmsh Python API, rank 0)."""
+    import gmsh
+
+    from . import meshing
+
+    meshing._gmsh_init()
+    gmsh.option.setNumber("General.Terminal", 0)
+    try:
+        gmsh.open(str(path))
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        _, elem_nodes = gmsh.model.mesh.getElementsByType(2)
+    except Exception as e:
+        raise UserDataError(f"could not read {path}: {e}") from None
+    finally:
+        try:
+            gmsh.model.remove()
+        except Exception:
+            pass
+    if len(elem_nodes) == 0:
+        raise UserDataError(f"{path}: no triangles (gmsh element type 2) in the file")
+    P = np.asarray(coords, float).reshape(-1, 3)
+    lookup = np.full(int(np.max(tags)) + 1, -1, dtype=np.int64)
+    lookup[np.asarray(tags, np.int64)] = np.arange(len(tags))
+    T = lookup[np.asarray(elem_nodes, np.int64).reshape(-1, 3)]
+    used = np.unique(T)
+    remap = np.full(len(P), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return P[used], remap[T]
+
+
+def read_surface(path):
+    """(points, triangles) from a .stl, .obj or .msh file, checked (:func:`check_surface`)."""
+    path = Path(path)
+    if not path.exists():
+        raise UserDataError(f"mesh file not found: {path}")
+    ext = path.suffix.lower()
+    readers = {".stl": read_stl, ".obj": read_obj, ".msh": read_msh}
+    if ext not in readers:
+        raise UserDataError(f"unsupported mesh format '{ext}' ({path}); supported: "
+                            f"{', '.join(MESH_FORMATS)}")
+    P, T = readers[ext](path)
+    check_surface(P, T, str(path))
+    return P, T
+
+
+# ----------------------------------------------------------------------------- checks
+def check_surface(P, T, what="mesh", rel_tol=1e-12) -> dict:
+    """Refuse degenerate triangles, non-manifold edges and inconsistent orientation; return
+    counts (triangles, vertices, boundary edges)."""
+    P, T = np.asarray(P, float), np.asarray(T, np.int64)
+    if P.ndim != 2 or P.shape[1] != 3 or T.ndim != 2 or T.shape[1] != 3 or len(T) == 0:
+        raise UserDataError(f"{what}: need points (n, 3) and triangles (m, 3); got {P.shape}, "
+                            f"{T.shape}")
+    rep = T[:, 0] == T[:, 1]
+    rep |= (T[:, 1] == T[:, 2]) | (T[:, 0] == T[:, 2])
+    e1, e2 = P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]
+    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    L2 = np.concatenate([np.sum(e1**2, 1), np.sum(e2**2, 1), np.sum((e2 - e1) ** 2, 1)])
+    bad = rep | ~(area > rel_tol * max(float(L2.mean()), 1e-300))
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise UserDataError(f"{what}: {int(bad.sum())} degenerate triangles (zero area or a "
+                            f"repeated vertex), first triangle {i} with vertices "
+                            f"{T[i].tolist()}, area {area[i]:.3g}")
+    directed = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+    und = np.sort(directed, axis=1)
+    key, inv, count = np.unique(und, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    if np.any(count > 2):
+        k = int(np.flatnonzero(count > 2)[0])
+        tris = np.flatnonzero(inv == k) % len(T)
+        raise UserDataError(f"{what}: {int((count > 2).sum())} non-manifold edges (in more than "
+                            f"two triangles), first edge {key[k].tolist()} shared by triangles "
+                            f"{sorted(tris.tolist())}")
+    forward = directed[:, 0] < directed[:, 1]
+    n_fwd = np.bincount(inv, weights=forward, minlength=len(key))
+    interior = count == 2
+    clash = interior & (n_fwd != 1)
+    if np.any(clash):
+        k = int(np.flatnonzero(clash)[0])
+        tris = np.flatnonzero(inv == k) % len(T)
+        raise UserDataError(f"{what}: inconsistent orientation: {int(clash.sum())} interior edges "
+                            "are used twice in the same direction (each must be used once in "
+                            f"each direction), first edge {key[k].tolist()} in triangles "
+                            f"{sorted(tris.tolist())}; flip those triangles' vertex order")
+    return {"n_triangles": len(T), "n_vertices": len(P), "n_boundary_edges": int((count == 1).sum())}
+
+
+# ----------------------------------------------------------------------------- meshes
+def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
+    """A distributed dolfinx triangle mesh (gdim = P.shape[1]) from points and triangles given
+    on rank 0 (other ranks' arguments are ignored). ``mesh.topology.original_cell_index`` maps
+    local cells to rows of T."""
+    import dolfinx
+    import ufl
+
+    gdim = comm.bcast(np.asarray(P).shape[1] if comm.rank == 0 else None, root=0)
+    if comm.rank == 0:
+        x, cells = np.asarray(P, float), np.asarray(T, np.int64)
+    else:
+        x, cells = np.zeros((0, gdim)), np.zeros((0, 3), np.int64)
+    domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.triangle, 1, dim=gdim))
+    return dolfinx.mesh.create_mesh(comm, cells, x, domain)
+
+
+def target_from_file(path, comm=MPI.COMM_WORLD):
+    """A user's surface mesh (.stl, .obj, .msh) as a ``targets.Target`` (checked on rank 0; the
+    error is raised on every rank)."""
+    from . import meshing, targets
+
+    data, err = None, None
+    if comm.rank == 0:
+        try:
+            data = read_surface(path)
+        except UserDataError as e:
+            err = str(e)
+    err = comm.bcast(err, root=0)
+    if err:
+        raise UserDataError(err)
+    P, T = data if comm.rank == 0 else (None, None)
+    mesh = mesh_from_arrays(P, T, comm)
+    meshing.check_mesh(mesh)
+    n = comm.bcast(len(T) if comm.rank == 0 else None, root=0)
+    return targets.Target(mesh, Path(path).stem, {"file": str(path), "n_file_triangles": n})
+
+
+# ----------------------------------------------------------------------------- fields
+def _load_table(path, what):
+    path = Path(path)
+    if not path.exists():
+        raise UserDataError(f"{what} file not found: {path}")
+    ext = path.suffix.lower()
+    if ext not in FIELD_FORMATS:
+        raise UserDataError(f"unsupported {what} file format '{ext}' ({path}); supported: "
+                            f"{', '.join(FIELD_FORMATS)}")
+    try:
+        if ext == ".npy":
+            a = np.load(path, allow_pickle=False)
+        else:
+            a = np.genfromtxt(path, delimiter=",", comments="#", names=None,
+                              skip_header=_header_lines(path))
+    except Exception as e:
+        raise UserDataError(f"could not read {what} file {path}: {e}") from None
+    a = np.asarray(a, float)
+    if a.ndim == 2 and a.shape[1] == 1:
+        a = a[:, 0]
+    if a.ndim not in (1, 2) or (a.ndim == 2 and a.shape[1] != 3) or a.size == 0:
+        raise UserDataError(f"{what} file {path}: need one value per cell (one column) or "
+                            f"columns x, y, value; got an array of shape {a.shape}")
+    return a
+
+
+def _header_lines(path) -> int:
+    with open(path) as f:
+        first = f.readline()
+    try:
+        [float(v) for v in first.replace(",", " ").split()]
+        return 0
+    except ValueError:
+        return 1
+
+
+def load_cell_values(path, what, n_cells=None, positive=False) -> np.ndarray:
+    """Per-cell values from a one-column CSV or a 1D .npy (length ``n_cells`` if given)."""
+    a = _load_table(path, what)
+    if a.ndim != 1:
+        raise UserDataError(f"{what} file {path}: expected one value per cell (one column); got "
+                            "columns x, y, value (use it as a sampled field instead)")
+    _check_values(a, path, what, positive)
+    if n_cells is not None and a.size != n_cells:
+        raise UserDataError(f"{what} file {path} has {a.size} values; the mesh has {n_cells} "
+                            "cells (one value per cell, in the mesh file's triangle order)")
+    return a
+
+
+def _check_values(v, path, what, positive):
+    bad = ~np.isfinite(v)
+    if np.any(bad):
+        raise UserDataError(f"{what} file {path}: {int(bad.sum())} non-finite values, first at "
+                            f"row {int(np.flatnonzero(bad)[0])}")
+    if positive and np.any(v <= 0):
+        i = int(np.flatnonzero(v <= 0)[0])
+        raise UserDataError(f"{what} file {path}: λ must be > 0; got {v[i]:g} at row {i} "
+                            f"({int((v <= 0).sum())} rows ≤ 0)")
+
+
+def load_point_field(path, what, positive=False):
+    """A sampled field (x, y, value) → a callable f(xy (n, 2)) → values: linear interpolation
+    on the samples' Delaunay triangulation, nearest sample outside it. NaN rows are dropped."""
+    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+
+    a = _load_table(path, what)
+    if a.ndim != 2:
+        raise UserDataError(f"{what} file {path}: expected columns x, y, value; got one column "
+                            "(a per-cell field: use it with a mesh-file target)")
+    a = a[np.isfinite(a[:, 2])]
+    if len(a) < 3:
+        raise UserDataError(f"{what} file {path}: fewer than 3 finite samples")
+    _check_values(a[:, :2].ravel(), path, f"{what} (x, y)", False)
+    _check_values(a[:, 2], path, what, positive)
+    lin = LinearNDInterpolator(a[:, :2], a[:, 2])
+    near = NearestNDInterpolator(a[:, :2], a[:, 2])
+
+    def f(xy):
+        xy = np.asarray(xy, float)
+        v = lin(xy)
+        m = ~np.isfinite(v)
+        if np.any(m):
+            v[m] = near(xy[m])
+        return v
+
+    return f
+
+
+# ----------------------------------------------------------------------------- sampling
+def locate(triangles, points, k=16):
+    """Index of the triangle (n, 3, 2) containing each point (m, 2), or −1: nearest centroids
+    (cKDTree) tested by barycentric coordinates (edges count as inside)."""
+    from scipy.spatial import cKDTree
+
+    tri = np.asarray(triangles, float)
+    pts = np.asarray(points, float)
+    out = np.full(len(pts), -1, dtype=np.int64)
+    if len(tri) == 0 or len(pts) == 0:
+        return out
+    cent = tri.mean(axis=1)
+    reach = float(np.max(np.linalg.norm(tri - cent[:, None], axis=2)))
+    tree = cKDTree(cent)
+    todo = np.arange(len(pts))
+    for kk in (min(k, len(tri)), min(8 * k, len(tri))):
+        if len(todo) == 0:
+            break
+        d, idx = tree.query(pts[todo], k=kk)
+        idx = idx.reshape(len(todo), -1)
+        d = d.reshape(len(todo), -1)
+        found = np.full(len(todo), -1, dtype=np.int64)
+        for j in range(idx.shape[1]):
+            cand = idx[:, j]
+            T = tri[cand]
+            v0, v1, v2 = T[:, 0], T[:, 1], T[:, 2]
+            det = (v1[:, 0] - v0[:, 0]) * (v2[:, 1] - v0[:, 1]) - \
+                (v2[:, 0] - v0[:, 0]) * (v1[:, 1] - v0[:, 1])
+            p = pts[todo] - v0
+            b1 = (p[:, 0] * (v2[:, 1] - v0[:, 1]) - p[:, 1] * (v2[:, 0] - v0[:, 0])) / det
+            b2 = ((v1[:, 0] - v0[:, 0]) * p[:, 1] - (v1[:, 1] - v0[:, 1]) * p[:, 0]) / det
+            eps = -1e-12
+            inside = (b1 >= eps) & (b2 >= eps) & (1 - b1 - b2 >= eps) & (found < 0)
+            found[inside] = cand[inside]
+        out[todo] = found
+        # points farther than any triangle's reach from the nearest centroid are outside
+        todo = todo[(found < 0) & (d[:, 0] <= reach)]
+    return out
+
+
+def sample_grid(triangles, values, n=200, bbox=None):
+    """λ on a regular grid over the flat triangles: (xs (nx,), ys (ny,), V (ny, nx)) with NaN
+    outside the sheet; ``n`` points along the longer side of the bounding box."""
+    tri = np.asarray(triangles, float)
+    lo, hi = (tri.reshape(-1, 2).min(0), tri.reshape(-1, 2).max(0)) if bbox is None else bbox
+    size = float(max(hi - lo))
+    step = size / max(n - 1, 1)
+    nx = int(round((hi[0] - lo[0]) / step)) + 1
+    ny = int(round((hi[1] - lo[1]) / step)) + 1
+    xs, ys = lo[0] + step * np.arange(nx), lo[1] + step * np.arange(ny)
+    X, Y = np.meshgrid(xs, ys)
+    idx = locate(tri, np.column_stack([X.ravel(), Y.ravel()]))
+    V = np.where(idx >= 0, np.asarray(values, float)[np.maximum(idx, 0)], np.nan)
+    return xs, ys, V.reshape(ny, nx)
