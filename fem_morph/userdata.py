@@ -224,7 +224,8 @@ def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
         x, cells = np.asarray(P, float), np.asarray(T, np.int64)
     else:
         x, cells = np.zeros((0, gdim)), np.zeros((0, 3), np.int64)
-    domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.triangle, 1, dim=gdim))
+    cell = ufl.Cell("triangle", geometric_dimension=gdim)
+    domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1, dim=gdim))
     return dolfinx.mesh.create_mesh(comm, cells, x, domain)
 
 
