@@ -51,21 +51,29 @@ def test_cone_mpi():
     assert n == r.shell.n_nodes_global
 
 
-@pytest.mark.unverified  # never seen to pass yet: excluded from `make test`, see docs/shell.md
-def test_isotropic_sphere_cap_radius_one():
-    # ν = −1, λ = 2/(1 + r²): the stereographic metric of the unit sphere; the unit disk
-    # becomes a hemisphere. Measured at 1.5k triangles: RMS distance to the fitted sphere
-    # ≈ 1e-3, radius within 1 %; tolerance 3e-3 and 3 % (a flat or cone state gives > 0.1)
-    mesh = meshing.disk(1.0, n_triangles=1500)
+def _sphere_error(n):
+    mesh = meshing.disk(1.0, n_triangles=n)
     r = shell.activate(mesh, directors.uniform(0.0), -1.0,
                        lambda xy: 2 / (1 + (xy**2).sum(1)), T)
     assert r.converged, r.reason
     f = analysis.sphere_fit(r.positions, mesh.comm)
-    assert abs(f.params["radius"] - 1) < 0.03, f.summary()
     c = f.params["center"]
     d = analysis.distance_to_surface(r.positions, lambda x: np.linalg.norm(x - c, axis=1) - 1,
                                      mesh.comm)
-    assert d["rms"] < 3e-3, d
+    return d["rms"], f.params["radius"]
+
+
+def test_isotropic_sphere_cap_radius_one():
+    """ν = −1, λ = 2/(1 + r²): the stereographic metric of the unit sphere, so the unit disk
+    must become a unit hemisphere. Measured (t = 0.01): RMS distance to the unit sphere about
+    the fitted centre 0.0123 / 0.0062 / 0.0034 at 700 / 1500 / 3000 triangles (∝ h²), fitted
+    radius 1.010 / 1.005 / 1.003. Tolerances: the error must fall by ≥ 30 % from 700 to 1500
+    triangles (h² predicts 53 %) and be < 0.01 there; radius within 1 %."""
+    rms_coarse, _ = _sphere_error(700)
+    rms_fine, radius = _sphere_error(1500)
+    assert rms_fine < 0.7 * rms_coarse, (rms_coarse, rms_fine)
+    assert rms_fine < 0.01, rms_fine
+    assert abs(radius - 1) < 0.01, radius
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +81,6 @@ def parab():
     return rv.paraboloid_director(0.8, 0.5, 1.0)
 
 
-@pytest.mark.unverified  # never seen to pass yet: excluded from `make test`, see docs/shell.md
 def test_paraboloid_director_uniform_lambda_tip_then_paraboloid(parab):
     mesh = meshing.disk(parab.r_max * (1 - 1e-9), n_triangles=2000)
     r = shell.activate(mesh, parab.director(), 0.5, 0.8, T, t_values=[0.5, 1.0],
@@ -96,7 +103,6 @@ def _lam_tau(director, tau, Lambda=0.8, nu=0.5):
     return lambda xy: np.interp(np.hypot(xy[:, 0], xy[:, 1]), r, lam)
 
 
-@pytest.mark.unverified  # never seen to pass yet: excluded from `make test`, see docs/shell.md
 def test_patterned_lambda_tracks_paraboloids(parab):
     mesh = meshing.disk(parab.r_max * (1 - 1e-9), n_triangles=2000)
     for tau in (0.5, 1.0):
@@ -107,7 +113,6 @@ def test_patterned_lambda_tracks_paraboloids(parab):
         assert abs(f.params["a"] - tau) < 0.05 * tau, (tau, f.summary())
 
 
-@pytest.mark.unverified  # never seen to pass yet: excluded from `make test`, see docs/shell.md
 def test_bend_relaxation_of_a_cone_leaves_it_nearly_unchanged():
     lam, nu = 0.85, 0.5
     s = lam ** (1 + nu)
