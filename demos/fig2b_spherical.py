@@ -154,22 +154,20 @@ for name, (d, radius, has_defect) in sheets.items():
 for name, rec in records.items():
     sh = rec["shell"]
     nodes = compat.cell_geometry_nodes(meshes[name])[: compat.owned_cells(meshes[name])]
-    chosen = [s for s in rec["states"][1:]]
-    chosen = chosen[:: max(1, len(chosen) // 4)][-4:] if len(chosen) > 4 else chosen
-    if rec["states"][-1] is not chosen[-1]:
-        chosen[-1] = rec["states"][-1]
+    states = rec["states"][1:]
+    chosen = [min(states, key=lambda st: abs(st[0] - tt)) for tt in (0.25, 0.5, 0.75, 1.0)]
     soups, vals, x0 = [], [], 0.0
     for tt, pos in chosen:
         P = analysis.axis_frame(pos, comm=MPI.COMM_SELF)[sh.node_to_dof]
         P = P - [P[:, 0].min() - x0, 0, 0]
-        if P[:, 2].mean() < P[:, 2][np.argmin(np.hypot(*meshes[name].geometry.x[:, :2].T))]:
-            P[:, 2] *= -1  # dome up
+        if P[:, 2][np.argmin(np.hypot(*meshes[name].geometry.x[:, :2].T))] < P[:, 2].mean():
+            P[:, 2] *= -1  # dome up: the centre above the mean height
         x0 = P[:, 0].max() + 0.3 * R
         soups.append(P[nodes].reshape(-1, 3))
         vals.append(np.full(len(nodes), 1 + tt * (Lambda - 1)))
     plotting.soup_png(out / f"fig2b_path_{name}.png", np.vstack(soups), np.concatenate(vals),
                       title=f"{name} design, lambda 1 -> {Lambda} (left to right)",
-                      scalar_name="lambda", view="xz", window=(1400, 500))
+                      scalar_name="lambda", view="xz", window=(1600, 600))
 lam_fine = np.linspace(Lambda, 1 - 1e-3, 200)
 curves = [(lam_fine, curvature.sphere_radius_along_path(lam_fine, R, Lambda, nu),
            "encoded R(λ) (both designs)")]
