@@ -1,0 +1,335 @@
+"""Scenes (validation, building only what is needed, bundled scenes) and a user's own data
+(STL/OBJ readers, surface checks, field files, grid sampling)."""
+import json
+import math
+import struct
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fem_morph import cli, scenes, userdata
+
+SMALL = """
+[output]
+png = false
+xdmf = false
+lambda_grid = 30
+"""
+
+
+def write_scene(folder, text, name="scene.toml"):
+    p = Path(folder) / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def square_mesh(n=3):
+    """A flat n×n grid of the unit square in 3D, consistently oriented (counter-clockwise)."""
+    xs = np.linspace(0, 1, n + 1)
+    P = np.array([[x, y, 0.0] for y in xs for x in xs])
+    T = []
+    for j in range(n):
+        for i in range(n):
+            a, b = j * (n + 1) + i, j * (n + 1) + i + 1
+            c, d = a + n + 1, b + n + 1
+            T += [[a, b, d], [a, d, c]]
+    return P, np.array(T)
+
+
+def write_stl_ascii(path, P, T):
+    lines = ["solid test"]
+    for t in T:
+        lines += ["facet normal 0 0 1", "outer loop"] + \
+            [f"vertex {P[i][0]} {P[i][1]} {P[i][2]}" for i in t] + ["endloop", "endfacet"]
+    Path(path).write_text("\n".join(lines + ["endsolid test"]) + "\n")
+
+
+def write_stl_binary(path, P, T):
+    with open(path, "wb") as f:
+        f.write(b"binary".ljust(80, b"\0") + struct.pack("<I", len(T)))
+        for t in T:
+            f.write(struct.pack("<12fH", 0, 0, 1, *np.asarray(P[t], float).ravel(), 0))
+
+
+def write_obj(path, P, T):
+    Path(path).write_text("# test\n" + "".join(f"v {p[0]} {p[1]} {p[2]}\n" for p in P)
+                          + "".join(f"f {t[0] + 1}/1 {t[1] + 1} {t[2] + 1}\n" for t in T))
+
+
+# ----------------------------------------------------------------------------- validation
+BAD_SCENES = [
+    ("colour = 'red'\n", ["unknown key 'colour'", "allowed:", "solve"]),
+    ("[material]\nnuu = 0.5\n", ["[material]", "unknown key 'nuu'", "did you mean 'nu'",
+                                 "Lambda"]),
+    ("[material]\nnu = 'half'\n", ["[material] nu must be a number", "'half'"]),
+    ("[domain]\nn_triangles = 1000.5\n", ["[domain] n_triangles must be an integer"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cylinder'\n",
+     ["[target] kind 'cylinder' is not known", "cone", "twister", "file"]),
+    ("solve = ['inverse']\n[target]\nkind = 'file'\nfile = 'nowhere.stl'\n",
+     ["[target] file", "'nowhere.stl' not found"]),
+    ("solve = ['inverse']\n[target]\nkind = 'file'\nfile = 'scene.toml'\n",
+     ["unsupported format '.toml'", ".msh, .stl, .obj"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\nparams = {tau = 0.5}\n",
+     ["params for kind 'cone'", "unknown key 'tau'", "radius"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\n[director]\nname = 'spiral'\n",
+     ["[director] name 'spiral' is not known", "azimuthal", "log_spiral"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\n[director]\nname = 'cosine'\n"
+     "params = {k = 1}\n", ["params for 'cosine'", "unknown key 'k'", "b, c"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\n[director]\nname = 'file'\n"
+     "file = 'psi.csv'\n", ["[director] file", "'psi.csv' not found"]),
+    ("solve = ['activate', 'inverse']\n", ["not a supported chain", "['inverse', 'activate']"]),
+    ("solve = ['inverse', 'bake']\n", ["solve step 'bake' is not known", "relax"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\n[family]\nparameter = 'a'\nvalues = [0.1]\n",
+     ["[family] parameter 'a' is not a family of target 'cone'", "twister: tau"]),
+    ("solve = ['revolution']\n", ["needs a [family]"]),
+    ("solve = ['inverse']\n", ["needs a [target]", "cone"]),
+    ("solve = ['activate']\n[activate]\nlam = 'file'\n", ["lam = 'file' needs lam_file"]),
+    ("solve = ['activate']\n[activate]\nlam = 'ramp'\n", ["[activate] lam 'ramp' is not known",
+                                                           "Lambda, inverse, file"]),
+    ("solve = ['activate']\n[output]\npositions = 'vtk'\n", ["[output] positions 'vtk'",
+                                                              "npz, csv, none"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\n[inverse]\nmethod = 'bfgs'\n",
+     ["[inverse] method 'bfgs' is not known", "lm", "tao"]),
+    ("material = 3\n", ["[material] must be a table"]),
+    ("solve = ['inverse'\n", ["not valid TOML"]),
+]
+
+
+@pytest.mark.parametrize("text,expected", BAD_SCENES, ids=[t[1][0][:40] for t in BAD_SCENES])
+def test_bad_scene_message(tmp_path, text, expected):
+    p = write_scene(tmp_path, text)
+    with pytest.raises(scenes.SceneError) as e:
+        scenes.load(p)
+    for s in expected:
+        assert s in str(e.value), f"{s!r} not in message: {e.value}"
+
+
+def test_missing_scene_file(tmp_path):
+    with pytest.raises(scenes.SceneError, match="scene file not found"):
+        scenes.load(tmp_path / "none.toml")
+
+
+def test_override_and_defaults(tmp_path):
+    p = write_scene(tmp_path, "solve = ['inverse']\n[target]\nkind = 'cone'\n")
+    s = scenes.load(p, ["domain.n_triangles=500", "material.Lambda=0.9", "director.name=radial"])
+    assert (s.domain.n_triangles, s.material.Lambda, s.director.name) == (500, 0.9, "radial")
+    assert s.material.nu == 0.5 and s.inverse.pin is False and s.family is None
+    with pytest.raises(scenes.SceneError, match="unknown key 'n_tri'"):
+        scenes.load(p, ["domain.n_tri=5"])
+
+
+def test_bundled_scenes_one_per_figure():
+    b = scenes.bundled()
+    assert set(b) == {"quickstart_cone", "twister_family", "paraboloid_family",
+                      "curved_to_curved", "cone_activation"}
+    for name, path in b.items():
+        s = scenes.load(path)
+        assert s.name == name and s.description
+
+
+# ----------------------------------------------------------------------------- building
+def test_inverse_builds_only_what_it_needs(tmp_path):
+    """No pin form unless pinned, no shell in an inverse scene, the mesh size asked for."""
+    p = write_scene(tmp_path, """
+        solve = ["inverse"]
+        [target]
+        kind = "cone"
+        [domain]
+        n_triangles = 400
+    """ + SMALL)
+    out = scenes.run(scenes.load(p), tmp_path / "a", MPI.COMM_SELF, verbosity=0)
+    assert out["built"]["pin_form"] is False and "shell" not in out["built"]
+    assert abs(out["built"]["target_cells"] / 400 - 1) < 0.15
+    assert out["converged"] is True
+    lam = out["results"]["inverse"]["stats"]
+    assert 0.8 < lam["lam_min"] < 0.86 and lam["frac_ws_lt_1e-2"] > 0.95
+    pinned = scenes.run(scenes.load(p, ["inverse.pin=true", "domain.h=0.07"]), tmp_path / "b",
+                        MPI.COMM_SELF, verbosity=0)
+    assert pinned["built"]["pin_form"] is True
+    assert pinned["built"]["target_cells"] != out["built"]["target_cells"]  # h was used
+    assert pinned["converged"] is True  # the boundary reached the pin curve (tol 1e-3)
+    assert pinned["results"]["inverse"]["stats"]["pin_distance_max"] < 1e-3
+
+
+def test_revolution_builds_no_finite_elements(tmp_path):
+    b = scenes.bundled()["paraboloid_family"]
+    out = scenes.run(scenes.load(b, ["family.values=[0.0, 1.0]", "revolution.n_r=60",
+                                     "output.lambda_grid=40", "output.png=false"]),
+                     tmp_path, MPI.COMM_SELF, verbosity=0)
+    assert out["built"]["finite_elements"] is False and "target_cells" not in out["built"]
+    m = {d["member"]: d for d in out["results"]["family"]}
+    assert m[1.0]["lam_min"] == pytest.approx(0.8, abs=1e-6)   # τ = a: uniform Λ
+    assert m[0.0]["lam_max"] == pytest.approx(1.0, abs=1e-6)   # τ = 0: flat, λ = 1
+    grid = np.genfromtxt(tmp_path / "members/tau=+1.0000/lambda_grid.csv", delimiter=",",
+                         skip_header=1)
+    r = np.hypot(grid[:, 0], grid[:, 1]) / out["built"]["r_max"]
+    assert np.all(np.isfinite(grid[r < 1 - 1e-9, 2])) and np.all(np.isnan(grid[r > 1 + 1e-9, 2]))
+    assert np.sum(r > 1 + 1e-9) > 0.1 * len(r)
+
+
+def test_bundled_scenes_run_small(tmp_path):
+    """Every bundled (figure) scene runs through the CLI entry point at a small size."""
+    small = {"quickstart_cone": ["domain.n_triangles=300"],
+             "twister_family": ["domain.n_triangles=300", "family.values=[0.0, 0.25]"],
+             "paraboloid_family": ["family.values=[0.0, 0.6, 1.0]", "revolution.n_r=50"],
+             "curved_to_curved": ["family.values=[0.5, 1.0]", "revolution.n_r=50"],
+             "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"]}
+    for name, sets in small.items():
+        args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
+                "--set", "output.lambda_grid=20"]
+        for s in sets:
+            args += ["--set", s]
+        assert cli.main(args) == 0, name
+        d = json.loads((tmp_path / name / "summary.json").read_text())
+        assert d["converged"] is True and d["status"] == "finished", name
+    act = json.loads((tmp_path / "cone_activation/summary.json").read_text())["results"]
+    assert abs(act["activate"]["cone_angle_deg"] - act["activate"]["cone_angle_theory_deg"]) < 2
+
+
+# ----------------------------------------------------------------------------- user meshes
+def test_stl_ascii_binary_obj_agree(tmp_path):
+    P, T = square_mesh(3)
+    write_stl_ascii(tmp_path / "a.stl", P, T)
+    write_stl_binary(tmp_path / "b.stl", P, T)
+    write_obj(tmp_path / "c.obj", P, T)
+    for f in ("a.stl", "b.stl", "c.obj"):
+        Q, S = userdata.read_surface(tmp_path / f)
+        assert Q.shape == P.shape and S.shape == T.shape, f
+        # same triangles up to vertex renumbering
+        got = np.sort([tuple(sorted(map(tuple, np.round(Q[s], 6)))) for s in S], axis=0)
+        want = np.sort([tuple(sorted(map(tuple, np.round(P[t], 6)))) for t in T], axis=0)
+        assert np.array_equal(got, want), f
+
+
+def test_surface_checks(tmp_path):
+    P, T = square_mesh(2)
+    assert userdata.check_surface(P, T)["n_boundary_edges"] == 8
+    flipped = T.copy()
+    flipped[3] = flipped[3][::-1]
+    with pytest.raises(userdata.UserDataError, match="inconsistent orientation.*triangles"):
+        userdata.check_surface(P, flipped, "m")
+    degenerate = np.vstack([T, [[0, 1, 2]]])  # collinear points on the bottom edge
+    with pytest.raises(userdata.UserDataError, match="1 degenerate triangles"):
+        userdata.check_surface(P, degenerate, "m")
+    P2 = np.vstack([P, [[0.5, 0.5, 1.0]]])
+    fin = np.vstack([T, [[0, 4, 9]]])  # a fin on edge (0, 4), which is already interior
+    with pytest.raises(userdata.UserDataError, match=r"non-manifold edges.*\[0, 4\]"):
+        userdata.check_surface(P2, fin, "m")
+    write_obj(tmp_path / "flip.obj", P, flipped)
+    with pytest.raises(userdata.UserDataError, match="flip.obj: inconsistent orientation"):
+        userdata.read_surface(tmp_path / "flip.obj")
+
+
+def test_bad_mesh_files(tmp_path):
+    (tmp_path / "x.ply").write_text("ply\n")
+    with pytest.raises(userdata.UserDataError, match="unsupported mesh format '.ply'.*.stl"):
+        userdata.read_surface(tmp_path / "x.ply")
+    with pytest.raises(userdata.UserDataError, match="mesh file not found"):
+        userdata.read_surface(tmp_path / "none.stl")
+    (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 x\n")
+    with pytest.raises(userdata.UserDataError, match=r"bad.obj:4: cannot read 'f 1 2 x'"):
+        userdata.read_obj(tmp_path / "bad.obj")
+    (tmp_path / "far.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n")
+    with pytest.raises(userdata.UserDataError, match="refers to vertex 7 but there are 3"):
+        userdata.read_obj(tmp_path / "far.obj")
+    (tmp_path / "bad.stl").write_text("hello\n")
+    with pytest.raises(userdata.UserDataError, match="not an STL file"):
+        userdata.read_stl(tmp_path / "bad.stl")
+    (tmp_path / "short.stl").write_text("solid s\nvertex 0 0 0\nvertex 1 0 0\nendsolid\n")
+    with pytest.raises(userdata.UserDataError, match="not a whole number of triangles"):
+        userdata.read_stl(tmp_path / "short.stl")
+
+
+def test_bad_field_files(tmp_path):
+    np.savetxt(tmp_path / "five.csv", np.ones(5))
+    with pytest.raises(userdata.UserDataError, match="has 5 values; the mesh has 8 cells"):
+        userdata.load_cell_values(tmp_path / "five.csv", "director", 8)
+    (tmp_path / "nan.csv").write_text("1\n2\nnan\n")
+    with pytest.raises(userdata.UserDataError, match="1 non-finite values, first at row 2"):
+        userdata.load_cell_values(tmp_path / "nan.csv", "director")
+    np.save(tmp_path / "neg.npy", np.array([[0, 0, 1.0], [1, 0, -0.5], [0, 1, 1.0]]))
+    with pytest.raises(userdata.UserDataError, match="λ must be > 0; got -0.5 at row 1"):
+        userdata.load_point_field(tmp_path / "neg.npy", "λ", positive=True)
+    np.save(tmp_path / "wide.npy", np.ones((4, 5)))
+    with pytest.raises(userdata.UserDataError, match="shape \\(4, 5\\)"):
+        userdata.load_cell_values(tmp_path / "wide.npy", "director")
+    (tmp_path / "f.txt").write_text("1\n")
+    with pytest.raises(userdata.UserDataError, match="unsupported director file format '.txt'"):
+        userdata.load_cell_values(tmp_path / "f.txt", "director")
+
+
+def test_bad_field_in_scene_is_reported(tmp_path):
+    P, T = square_mesh(2)
+    write_obj(tmp_path / "sq.obj", P, T)
+    np.savetxt(tmp_path / "psi.csv", np.ones(3))
+    p = write_scene(tmp_path, """
+        solve = ["inverse"]
+        [target]
+        kind = "file"
+        file = "sq.obj"
+        [director]
+        name = "file"
+        file = "psi.csv"
+    """ + SMALL)
+    assert cli.main(["run", str(p), "--out", str(tmp_path / "o"), "-q"]) == 1
+    with pytest.raises(userdata.UserDataError, match="psi.csv has 3 values; the mesh has 8"):
+        scenes.run(scenes.load(p), tmp_path / "o2", MPI.COMM_SELF, verbosity=0)
+
+
+def test_point_field_reads_lambda_grid(tmp_path):
+    """A lambda_grid.csv from a run is a valid λ file: linear data is reproduced."""
+    xs = np.linspace(-1, 1, 11)
+    X, Y = np.meshgrid(xs, xs)
+    V = np.where(np.hypot(X, Y) <= 1, 1 + 0.1 * X - 0.2 * Y, np.nan)
+    scenes._write_grid(tmp_path, xs, xs, V, "t", "lambda")
+    f = userdata.load_point_field(tmp_path / "lambda_grid.csv", "λ", positive=True)
+    q = np.array([[0.13, -0.27], [0.5, 0.1]])
+    assert np.allclose(f(q), 1 + 0.1 * q[:, 0] - 0.2 * q[:, 1])
+
+
+def test_locate_and_sample_grid():
+    P, T = square_mesh(4)
+    tri = P[T][:, :, :2]
+    vals = np.arange(len(T), dtype=float)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.2, 1.2, (500, 2))
+    idx = userdata.locate(tri, pts)
+    inside = np.all((pts >= 0) & (pts <= 1), axis=1)
+    assert np.array_equal(idx >= 0, inside)
+    for i, p in zip(idx[inside], pts[inside]):  # the found triangle contains the point
+        a, b, c = tri[i]
+        M = np.column_stack([b - a, c - a])
+        l1, l2 = np.linalg.solve(M, p - a)
+        assert min(l1, l2, 1 - l1 - l2) > -1e-9
+    xs, ys, V = userdata.sample_grid(tri, vals, 9)
+    assert V.shape == (9, 9) and np.all(np.isfinite(V))
+    assert V[0, 0] == vals[userdata.locate(tri, [[0.0, 0.0]])[0]]
+
+
+@pytest.mark.mpi
+def test_user_mesh_inverse_same_on_any_ranks(tmp_path):
+    """A user STL (rank-0 data → distributed mesh) solves to the serial answer under MPI."""
+    from fem_morph import compat, targets
+
+    comm = MPI.COMM_WORLD
+    folder = Path(comm.bcast(str(tmp_path), root=0))
+    if comm.rank == 0:
+        tg = targets.cone(0.85, 0.5, n_triangles=300, embed_center=False, comm=MPI.COMM_SELF)
+        write_stl_binary(folder / "cone.stl", tg.mesh.geometry.x,
+                         compat.cell_geometry_nodes(tg.mesh))
+    comm.barrier()
+    p = folder / "u.toml"
+    if comm.rank == 0:
+        write_scene(folder, 'solve = ["inverse"]\n[target]\nkind = "file"\nfile = "cone.stl"\n'
+                    + SMALL, "u.toml")
+    comm.barrier()
+    sc = scenes.load(p)
+    par = scenes.run(sc, folder / "par", comm, verbosity=0)
+    ser = scenes.run(sc, folder / f"ser{comm.rank}", MPI.COMM_SELF, verbosity=0)
+    a, b = par["results"]["inverse"]["stats"], ser["results"]["inverse"]["stats"]
+    assert a["n_cells"] == b["n_cells"] and par["converged"] and ser["converged"]
+    assert math.isclose(a["lam_min"], b["lam_min"], rel_tol=1e-6)
+    assert math.isclose(a["lam_max"], b["lam_max"], rel_tol=1e-6)
