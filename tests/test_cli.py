@@ -1,0 +1,217 @@
+"""The fem-morph command line end to end (subprocesses): a small scene serially and under
+mpirun -n 2 with every promised output, list/show, bad scenes, and a family run that is
+interrupted and resumed without recomputing finished members."""
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "fem_morph.cli"]
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+
+CHAIN = """
+name = "small_chain"
+solve = ["inverse", "activate"]
+[material]
+nu = 0.5
+Lambda = 0.85
+[target]
+kind = "cone"
+[director]
+name = "azimuthal"
+[domain]
+n_triangles = 300
+[activate]
+lam = "inverse"
+thickness = 0.05
+[output]
+lambda_grid = 41
+positions = "npz"
+"""
+
+FAMILY = """
+name = "small_family"
+solve = ["inverse"]
+[target]
+kind = "twister"
+[domain]
+n_triangles = 300
+[family]
+values = [0.0, 0.25, 0.5]
+[output]
+png = false
+xdmf = false
+lambda_grid = 20
+"""
+
+
+def run(args, timeout=300, cwd=ROOT, env=ENV):
+    return subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          env=env)
+
+
+def scene(tmp_path, text, name="scene.toml"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def check_chain_outputs(out):
+    d = json.loads((out / "summary.json").read_text())
+    assert d["status"] == "finished" and d["converged"] is True
+    assert {"fem_morph", "dolfinx", "petsc", "mpi_ranks"} <= set(d["versions"])
+    assert d["versions"]["dolfinx"] == "0.5.2"
+    assert {"inverse", "activate", "outputs", "total"} <= set(d["timings_s"])
+    inv, act = d["results"]["inverse"], d["results"]["activate"]
+    assert inv["converged"] and inv["stats"]["frac_ws_lt_1e-2"] > 0.9
+    assert act["converged"] and act["distance_to_target"]["rms"] < 0.05
+    for f in ("target.xdmf", "flat.xdmf", "activated.xdmf", "target.png", "lambda_flat.png",
+              "activated.png", "lambda_grid.png", "lambda_grid.csv", "positions.npz"):
+        assert (out / f).exists() and (out / f).stat().st_size > 0, f
+        assert f in d["files"], f
+    g = np.genfromtxt(out / "lambda_grid.csv", delimiter=",", skip_header=1)
+    assert g.shape[1] == 3 and len(g) == 41 * 41
+    r = np.hypot(g[:, 0], g[:, 1])
+    assert np.all(np.isnan(g[r > 1.05, 2]))          # outside the (about unit-disk) sheet
+    assert np.sum(np.isnan(g[:, 2])) > 0.15 * len(g)
+    assert np.all(np.isfinite(g[r < 0.9, 2]))        # inside it
+    inner = g[(r > 0.4) & (r < 0.9), 2]
+    assert np.all(np.abs(inner - 0.85) < 0.05)       # λ ≈ Λ away from the tip
+    z = np.load(out / "positions.npz")
+    n = z["reference"].shape[0]
+    assert z["positions"].shape == (len(z["t"]), n, 3) and z["t"][-1] == 1.0
+    assert z["cells"].shape[1] == 3 and z["cells"].max() == n - 1
+    assert np.allclose(z["positions"][0][:, :2], z["reference"], atol=0.05)  # near-flat start
+    return d
+
+
+def test_list_names_every_bundled_scene():
+    p = run(CLI + ["list"])
+    assert p.returncode == 0, p.stderr
+    for name in ("quickstart_cone", "twister_family", "paraboloid_family", "curved_to_curved",
+                 "cone_activation"):
+        assert name in p.stdout
+
+
+def test_small_scene_end_to_end_serial(tmp_path):
+    s = scene(tmp_path, CHAIN)
+    out = tmp_path / "out"
+    p = run(CLI + ["run", str(s), "--out", str(out)])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "activation t = 1.000" in p.stderr and "INFO" not in p.stderr
+    d = check_chain_outputs(out)
+    assert d["versions"]["mpi_ranks"] == 1
+    shown = run(CLI + ["show", str(out)])
+    assert shown.returncode == 0
+    assert "small_chain" in shown.stdout and "inverse: converged=True" in shown.stdout
+    assert "activate: converged=True" in shown.stdout
+    q = run(CLI + ["run", str(s), "--out", str(tmp_path / "q"), "--quiet",
+                   "--set", "output.png=false"])
+    assert q.returncode == 0 and q.stderr == ""
+
+
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_small_scene_end_to_end_mpi(tmp_path):
+    s = scene(tmp_path, CHAIN)
+    out = tmp_path / "out"
+    p = run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2"] + CLI
+            + ["run", str(s), "--out", str(out)], timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stderr.count("inverse: converged=True") == 1   # progress from rank 0 only
+    d = check_chain_outputs(out)
+    assert d["versions"]["mpi_ranks"] == 2
+    ser = run(CLI + ["run", str(s), "--out", str(tmp_path / "ser"), "-q", "--set",
+                     "output.png=false"])
+    assert ser.returncode == 0, ser.stderr
+    e = json.loads((tmp_path / "ser/summary.json").read_text())
+    for k in ("lam_min", "lam_max", "frac_ws_lt_1e-2"):
+        assert abs(d["results"]["inverse"]["stats"][k] - e["results"]["inverse"]["stats"][k]) \
+            < 1e-6, k
+    assert abs(d["results"]["activate"]["distance_to_target"]["rms"]
+               - e["results"]["activate"]["distance_to_target"]["rms"]) < 1e-4
+
+
+def test_family_interrupted_and_resumed(tmp_path):
+    s = scene(tmp_path, FAMILY)
+    out = tmp_path / "out"
+    p1 = run(CLI + ["run", str(s), "--out", str(out), "--stop-after", "2"])
+    assert p1.returncode == 3, p1.stderr[-2000:]
+    assert "stopped after 2 member(s)" in p1.stderr
+    done = sorted(d.name for d in (out / "members").iterdir() if not d.name.startswith("."))
+    assert done == ["tau=+0.0000", "tau=+0.2500"]
+    first = json.loads((out / "summary.json").read_text())
+    assert first["status"] == "stopped"
+    assert [m.get("status") for m in first["results"]["family"]][2] == "not finished"
+    stamps = {n: (out / "members" / n / "summary.json").stat().st_mtime_ns for n in done}
+    # a member interrupted half-way leaves only a .partial folder, which does not count
+    (out / "members" / ".tau=+0.5000.partial").mkdir()
+    (out / "members" / ".tau=+0.5000.partial" / "junk").write_text("half-written")
+    p2 = run(CLI + ["run", str(s), "--out", str(out)], env=dict(ENV, FEM_MORPH_STOP_AFTER=""))
+    assert p2.returncode == 0, p2.stderr[-2000:]
+    assert "tau=+0.0000: finished before, skipped" in p2.stderr
+    assert "tau=+0.2500: finished before, skipped" in p2.stderr
+    assert len(re.findall(r"\] \d/3 tau", p2.stderr)) == 1   # only τ = 0.5 was solved
+    assert "3/3 tau = +0.500: converged=True" in p2.stderr
+    for n, t in stamps.items():                              # finished members untouched
+        assert (out / "members" / n / "summary.json").stat().st_mtime_ns == t
+    last = json.loads((out / "summary.json").read_text())
+    assert last["status"] == "finished" and last["converged"] is True
+    assert [m["member"] for m in last["results"]["family"]] == [0.0, 0.25, 0.5]
+    assert not (out / "members" / ".tau=+0.5000.partial").exists()
+    m = json.loads((out / "members/tau=+0.5000/summary.json").read_text())
+    assert m["path"]["from"] == 0.25                        # continued from the loaded member
+    log = (out / "run.log").read_text()
+    assert log.count("scene 'small_family'") == 2
+
+
+def test_family_killed_mid_run_keeps_finished_members(tmp_path):
+    """SIGKILL after the first member: the rerun finds it complete and skips it."""
+    s = scene(tmp_path, FAMILY.replace("[0.0, 0.25, 0.5]", "[0.0, 0.25]"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen(CLI + ["run", str(s), "--out", str(out)], cwd=ROOT, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if "1/2" in line:
+            proc.kill()
+            break
+    proc.wait(timeout=60)
+    assert proc.returncode != 0, "".join(seen)
+    assert (out / "members/tau=+0.0000/summary.json").exists()
+    p2 = run(CLI + ["run", str(s), "--out", str(out)])
+    assert p2.returncode == 0, p2.stderr[-2000:]
+    assert "tau=+0.0000: finished before, skipped" in p2.stderr
+
+
+@pytest.mark.parametrize("text,message", [
+    ("[material]\nLamda = 0.8\n", "unknown key 'Lamda' (did you mean 'Lambda'?)"),
+    ("solve = ['inverse']\n[target]\nkind = 'file'\nfile = 'missing.obj'\n",
+     "file 'missing.obj' not found"),
+])
+def test_bad_scene_exits_1_with_message(tmp_path, text, message):
+    s = scene(tmp_path, text)
+    p = run(CLI + ["run", str(s), "--out", str(tmp_path / "o")])
+    assert p.returncode == 1
+    assert message in p.stderr and "Traceback" not in p.stderr
+
+
+def test_bad_data_file_exits_1_with_message(tmp_path):
+    (tmp_path / "flip.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 4 3\n")
+    s = scene(tmp_path, "solve = ['inverse']\n[target]\nkind = 'file'\nfile = 'flip.obj'\n")
+    p = run(CLI + ["run", str(s), "--out", str(tmp_path / "o")])
+    assert p.returncode == 1
+    assert "inconsistent orientation" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_show_refuses_a_non_run_folder(tmp_path):
+    p = run(CLI + ["show", str(tmp_path)])
+    assert p.returncode == 1 and "no summary.json" in p.stderr
