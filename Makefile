@@ -13,7 +13,7 @@ demo: bootstrap
 
 test: bootstrap
 	$(PY) -m pytest -q --color=no -m "not unverified" tests
-	$(MPIRUN) --timeout 900 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m "mpi and not unverified" tests -p no:cacheprovider
+	$(MPIRUN) --timeout 900 -x OPENBLAS_NUM_THREADS=1 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m "mpi and not unverified" tests -p no:cacheprovider
 
 bench: bootstrap
 	$(PY) benchmarks/run_all.py

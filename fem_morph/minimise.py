@@ -67,6 +67,8 @@ class MinimiseOptions:
     dtol: float = 1e-14         # ... or (lm) Newton decrement² / 2 ≤ dtol · max(|Π|, tiny)
     max_it: int = 100
     linear_solver: str = "mumps"
+    lag: int = 1                # lm: refactorise the Hessian every `lag` iterations; between,
+                                # GMRES preconditioned by the last LU (cheap when H varies slowly)
     # damped dynamics (baseline): time step, damping rate γ, stop when max |v| < vtol
     dt: float = 0.05
     damping: float = 1.0
@@ -292,6 +294,39 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     return res
 
 
+def _lm_solve(ksp, A, g, d, lagged) -> bool:
+    """Solve A d = g: a fresh LU (lagged None), or GMRES preconditioned by the LU of an
+    earlier Hessian, refactorising when that LU is too old or GMRES does not converge."""
+    def attempt(refactor):
+        if lagged is None:
+            ksp.setOperators(A)
+        else:
+            if refactor:
+                if lagged["P"] is None:
+                    lagged["P"] = A.copy()
+                else:
+                    A.copy(lagged["P"], structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+                lagged["age"] = 0
+                lagged["factorisations"] += 1
+            ksp.setOperators(A, lagged["P"])
+            ksp.getPC().setReusePreconditioner(not refactor)
+        try:
+            ksp.solve(g, d)
+            return ksp.getConvergedReason() > 0 or (lagged is None and
+                                                    ksp.getConvergedReason() >= 0)
+        except PETSc.Error:
+            return False
+
+    if lagged is None:
+        return attempt(True)
+    fresh = lagged["P"] is None or lagged["age"] >= lagged["lag"]
+    ok = attempt(fresh)
+    if not ok and not fresh:
+        ok = attempt(True)
+    lagged["age"] += 1
+    return ok
+
+
 def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     """Levenberg–Marquardt-shifted Newton with Armijo backtracking on the energy."""
     t0 = time.perf_counter()
@@ -306,6 +341,11 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     ksp = PETSc.KSP().create(problem.comm)
     problem._lu(ksp, opt.linear_solver)
     A = problem.A
+    lagged = None
+    if opt.lag > 1:
+        ksp.setType("gmres")
+        ksp.setTolerances(rtol=1e-10, atol=0.0, max_it=40)
+        lagged = {"P": None, "age": 0, "lag": int(opt.lag), "factorisations": 0}
     mu, mu_min, mu_max = 0.0, 1e-8, 1e12
     problem.gradient(g)
     gn = g0 = g.norm()
@@ -333,12 +373,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 shifted = diag.copy()
                 shifted.axpy(mu, absdiag)
                 A.setDiagonal(shifted)
-            ksp.setOperators(A)
-            try:
-                ksp.solve(g, d)
-                ok = ksp.getConvergedReason() >= 0
-            except PETSc.Error:
-                ok = False
+            ok = _lm_solve(ksp, A, g, d, lagged)
             d.scale(-1.0)
             slope = g.dot(d) if ok else math.inf
             if mu > 0:

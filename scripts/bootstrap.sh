@@ -8,7 +8,8 @@ cd "$here"
 
 debs=(python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-mpi4py
       python3-scipy python3-matplotlib python3-venv openmpi-bin libopenmpi-dev
-      libgl1 libegl1 libgl1-mesa-dri libxrender1 libosmesa6)
+      libgl1 libegl1 libgl1-mesa-dri libxrender1 libosmesa6
+      libopenblas0-pthread)  # OpenBLAS: MUMPS factorisations ~3x faster than reference BLAS
 missing=()
 for p in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -87,6 +87,7 @@ def reference():
 @pytest.mark.parametrize("method,kw,tol", [
     ("auto", {}, 1e-8),
     ("lm", {}, 1e-8),
+    ("lm", {"lag": 4}, 1e-8),  # GMRES preconditioned by a lagged LU: same minimiser
     ("newton", {}, 1e-8),
     ("newtontr", {}, 1e-8),
     ("tao", {}, 1e-8),
