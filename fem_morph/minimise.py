@@ -174,6 +174,29 @@ class EnergyProblem:
 
 
 # ----------------------------------------------------------------------------- methods
+def _inadmissible_start(problem: EnergyProblem, t0: float, method: str):
+    """A not-converged result if the current state has no finite energy, else None."""
+    if math.isfinite(problem.energy()):
+        return None
+    msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
+    return MinimiseResult(False, f"initial state not admissible: {msg}", 0, math.inf, math.nan,
+                          time.perf_counter() - t0, method)
+
+
+def _finish(problem: EnergyProblem, x, converged: bool, reason: str, iterations: int,
+            t0: float, method: str, grad: bool = True) -> MinimiseResult:
+    """Leave the problem at state ``x`` and report it (energy, gradient norm, time)."""
+    problem.set_state(x)
+    gn = math.nan
+    if grad:
+        G = problem.b.duplicate()
+        problem.gradient(G)
+        gn = G.norm()
+        G.destroy()
+    return MinimiseResult(converged, reason, iterations, problem.energy(), gn,
+                          time.perf_counter() - t0, method)
+
+
 _SNES_REASONS = {v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items()
                  if not k.startswith("_")}
 _TAO_REASONS = {v: k for k, v in PETSc.TAO.Reason.__dict__.items() if not k.startswith("_")}
@@ -213,25 +236,17 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
     snes.setFromOptions()
     problem._lu(snes.getKSP(), opt.linear_solver)
     problem.set_state(x)
-    e0 = problem.energy()
-    if not math.isfinite(e0):
-        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
-        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, e0, math.nan,
-                              time.perf_counter() - t0, f"snes-{kind}")
+    bad = _inadmissible_start(problem, t0, f"snes-{kind}")
+    if bad is not None:
+        return bad
     try:
         snes.solve(None, x)
+        reason = snes.getConvergedReason()
+        res = _finish(problem, x, reason > 0, _SNES_REASONS.get(reason, str(reason)),
+                      snes.getIterationNumber(), t0, f"snes-{kind}")
     except PETSc.Error as e:  # e.g. a factorisation failure
-        problem.set_state(x)
-        return MinimiseResult(False, f"PETSc error in SNES: {e}", snes.getIterationNumber(),
-                              problem.energy(), math.nan, time.perf_counter() - t0,
-                              f"snes-{kind}")
-    reason = snes.getConvergedReason()
-    problem.set_state(x)
-    F = problem.b.duplicate()
-    problem.gradient(F)
-    res = MinimiseResult(reason > 0, _SNES_REASONS.get(reason, str(reason)),
-                         snes.getIterationNumber(), problem.energy(), F.norm(),
-                         time.perf_counter() - t0, f"snes-{kind}")
+        res = _finish(problem, x, False, f"PETSc error in SNES: {e}",
+                      snes.getIterationNumber(), t0, f"snes-{kind}", grad=False)
     for k in list(opts.getAll()):
         if k.startswith(prefix):
             del opts[k]
@@ -273,23 +288,17 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     problem._lu(tao.getKSP(), opt.linear_solver)
     tao.getKSP().getPC().setReusePreconditioner(False)
     problem.set_state(x)
-    if not math.isfinite(problem.energy()):
-        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
-        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, math.inf, math.nan,
-                              time.perf_counter() - t0, "tao-bnls")
+    bad = _inadmissible_start(problem, t0, "tao-bnls")
+    if bad is not None:
+        return bad
     try:
         tao.solve(x)
+        reason = tao.getConvergedReason()
+        res = _finish(problem, x, reason > 0, _TAO_REASONS.get(reason, str(reason)),
+                      tao.getIterationNumber(), t0, "tao-bnls")
     except PETSc.Error as e:
-        problem.set_state(x)
-        return MinimiseResult(False, f"PETSc error in TAO: {e}", tao.getIterationNumber(),
-                              problem.energy(), math.nan, time.perf_counter() - t0, "tao-bnls")
-    reason = tao.getConvergedReason()
-    problem.set_state(x)
-    G = problem.b.duplicate()
-    problem.gradient(G)
-    res = MinimiseResult(reason > 0, _TAO_REASONS.get(reason, str(reason)),
-                         tao.getIterationNumber(), problem.energy(), G.norm(),
-                         time.perf_counter() - t0, "tao-bnls")
+        res = _finish(problem, x, False, f"PETSc error in TAO: {e}", tao.getIterationNumber(),
+                      t0, "tao-bnls", grad=False)
     tao.destroy()
     return res
 
@@ -332,11 +341,10 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     t0 = time.perf_counter()
     x = problem.state_vector()
     problem.set_state(x)
+    bad = _inadmissible_start(problem, t0, "lm")
+    if bad is not None:
+        return bad
     E = problem.energy()
-    if not math.isfinite(E):
-        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
-        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, E, math.nan,
-                              time.perf_counter() - t0, "lm")
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
     ksp = PETSc.KSP().create(problem.comm)
     problem._lu(ksp, opt.linear_solver)
@@ -441,10 +449,9 @@ def _dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     t0 = time.perf_counter()
     x = problem.state_vector()
     problem.set_state(x)
-    if not math.isfinite(problem.energy()):
-        msg = problem.admissible(problem.w) if problem.admissible else "energy is not finite"
-        return MinimiseResult(False, f"initial state not admissible: {msg}", 0, math.inf,
-                              math.nan, time.perf_counter() - t0, "dynamics")
+    bad = _inadmissible_start(problem, t0, "dynamics")
+    if bad is not None:
+        return bad
     v = x.duplicate()
     v.set(0.0)
     g = problem.b.duplicate()
