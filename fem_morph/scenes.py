@@ -725,8 +725,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     finally:
         ctx.timings["total"] = time.perf_counter() - t_all
         converged = _all_converged(ctx.results)
-        summary.update(status=status if converged is not None or status != "finished"
-                       else status, converged=converged, timings_s=ctx.timings, built=ctx.built,
+        summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
                        results=ctx.results, files=sorted(set(ctx.files)))
         io.write_json(out / "summary.json", summary, comm)
     ctx.progress.info(f"{status}: converged={summary['converged']}, {ctx.timings['total']:.1f} s;"
@@ -1190,8 +1189,9 @@ def _forward_outputs(ctx, sh, res, lam_cells, stem):
 
     nodes = compat.cell_geometry_nodes(sh.mesh)[: sh.n_cells]
     tri = sh.mesh.geometry.x[nodes][:, :, :2]
-    files += write_lambda_grid(out, tri, lam_cells, s.output.lambda_grid, comm,
-                               title="programmed λ")
+    if np.all(np.isfinite(lam_cells)):  # (a bend relaxation programs a metric, not a λ)
+        files += write_lambda_grid(out, tri, lam_cells, s.output.lambda_grid, comm,
+                                   title="programmed λ")
     files += _write_positions(ctx, sh, res)
     return files
 
