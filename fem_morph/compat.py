@@ -15,19 +15,37 @@ DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
 # Importing dolfinx sets the root logger to INFO on 0.5.2; set it back.
 logging.getLogger().setLevel(logging.WARNING)
 
+
+class _CompilerChatter(logging.Filter):
+    """Drop the INFO lines setuptools logs to the root logger while cffi compiles JIT code
+    (setuptools resets the root level to INFO each time, so a level alone does not hold)."""
+
+    def filter(self, record):
+        return record.levelno >= logging.WARNING or not any(
+            k in record.pathname for k in ("distutils", "setuptools"))
+
+
+logging.getLogger().addFilter(_CompilerChatter())
+
 # JIT options: forms are compiled once per problem (cached on disk by ffcx/cffi).
 JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2"], "cffi_libraries": ["m"]}
 
 
 def form(expr, **kwargs):
     """dolfinx.fem.form with the project's JIT options (and the compiler's INFO chatter off)."""
+    # setuptools (which cffi calls to compile) sets the root logger to INFO while it runs, so
+    # the handlers, not just the logger, are held at WARNING for the duration
     root = logging.getLogger()
-    level = root.level
+    level, handlers = root.level, [(h, h.level) for h in root.handlers]
     root.setLevel(logging.WARNING)
+    for h, _ in handlers:
+        h.setLevel(max(h.level, logging.WARNING))
     try:
         return dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs)
     finally:
         root.setLevel(max(level, logging.WARNING))
+        for h, lv in handlers:
+            h.setLevel(lv)
 
 
 def function_space(mesh, family: str, degree: int, dim: int | None = None):
