@@ -1,0 +1,495 @@
+"""Hard cases for the λ-inverse solver (issue 6 item 3): where it must converge to a checked
+answer, and where it must say clearly that it did not find an exact solution.
+
+One row per case: converged, iterations, time, W_s fractions, λ range, pin distance, the
+reason the result carries (what the user is told) and a check against the expected answer.
+
+    .venv/bin/python benchmarks/bench_hard_cases.py --quick      # ~1200 triangles
+    .venv/bin/python benchmarks/bench_hard_cases.py              # ~4000 triangles
+    .venv/bin/python benchmarks/bench_hard_cases.py --only a,b   # some groups
+
+Writes bench-results/hard_cases.md (the table) and bench-results/hard_cases.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
+import numpy as np
+import ufl
+
+from fem_morph import directors, inverse, meshing, targets
+
+ROOT = Path(__file__).resolve().parents[1]
+LAMBDA, NU = 0.85, 0.5
+
+
+# ----------------------------------------------------------------------------- helpers
+@dataclass
+class TwoCircles(meshing.Domain):
+    """Pin curve for an annulus with *both* boundaries pinned: the circles r = r_in and r_out.
+    "distance" is (r − r_in)(r − r_out)/(r_out − r_in): zero on both circles, unit slope there,
+    so the penalty is (k/2) dist² to whichever circle a node is near."""
+
+    r_in: float = 0.3
+    r_out: float = 1.0
+
+    @property
+    def symmetries(self):
+        return ("rot",)
+
+    def area(self):
+        return math.pi * (self.r_out**2 - self.r_in**2)
+
+    def _distance(self, x, y, lib):
+        r = lib.sqrt(x**2 + y**2)
+        return (r - self.r_in) * (r - self.r_out) / (self.r_out - self.r_in)
+
+
+def cone_lambda_closed_form(r, beta, nu, c):
+    """λ(r) from λ^(1+ν) = sin β + c / r^(1+ν) (paper Sec 7.2, pinned cone)."""
+    return np.power(np.sin(beta) + c / np.power(r, 1 + nu), 1.0 / (1 + nu))
+
+
+def cone_c_for_pin(Lambda, nu, r_pin, rho_b=None):
+    """c fixed by the pinned flat radius: λ(r_p) r_p = ρ_b (the target's boundary radius,
+    Λ for the unit-disk cone) and sin β = Λ^(1+ν)."""
+    rho_b = Lambda if rho_b is None else rho_b
+    s = Lambda ** (1 + nu)
+    return r_pin ** (1 + nu) * ((rho_b / r_pin) ** (1 + nu) - s)
+
+
+def lam_err(res, Lambda, r_min=0.3):
+    r = np.hypot(*res.flat_centroids.T)
+    m = r > r_min
+    e = np.abs(res.lam_cells[m] - Lambda)
+    return float(e.max()), float(e.mean())
+
+
+def poor_mesh_cone(n, min_angle_target, seed=0, Lambda=LAMBDA, nu=NU):
+    """A cone target whose reference nodes are moved at random (interior nodes only) until the
+    minimum angle drops below ``min_angle_target`` without inverting a flat triangle; the 3D
+    nodes are the cone map of the moved X, so u = X, λ = Λ is still exact."""
+    t = targets.cone(Lambda, nu, n_triangles=n, embed_center=False)
+    X0 = t.X.copy()
+    R = targets.twister_map(0.0, Lambda, nu)
+    rng = np.random.default_rng(seed)
+    interior = np.hypot(*X0.T) < 1 - 1e-8
+    h = t.mesh.h
+    cells = meshing.compat.cell_geometry_nodes(t.mesh)
+    amp = 0.02
+    best = None
+    for _ in range(200):
+        d = rng.uniform(-1, 1, X0.shape) * amp * h
+        d[~interior] = 0
+        X = X0 + d
+        P = X[cells]
+        s = meshing.triangle_stats(P)
+        if np.any(s["signed_area_z"] <= 0) or np.any(np.hypot(*X.T)[interior] < 1e-3):
+            amp *= 0.9
+            continue
+        best = X
+        if s["angles"].min() < min_angle_target:
+            break
+        amp *= 1.05
+    t.X[:] = best
+    t.mesh.geometry.x[:] = R(best)
+    return t, meshing.quality(t.mesh)
+
+
+def row_from(res, case, group, expect, check, extra=None, n_cells=None):
+    s = res.stats
+    row = {
+        "group": group, "case": case, "cells": s.get("n_cells", n_cells),
+        "converged": bool(res.converged), "iterations": int(res.iterations),
+        "time_s": float(res.time), "ws_lt_1e-2": s["frac_ws_lt_1e-2"],
+        "ws_lt_1e-3": s["frac_ws_lt_1e-3"], "ws_max": s["ws_max"],
+        "lam_min": s["lam_min"], "lam_max": s["lam_max"],
+        "pin_distance_max": s.get("pin_distance_max", 0.0),
+        "reason": res.reason, "expect": expect, "check": check,
+        "method": res.minimiser.get("method", ""),
+    }
+    att = res.minimiser.get("attempts") or []
+    if att:
+        row["check"] = f"[{att[0]['method']} first: {att[0]['reason']}, {att[0]['iterations']} it] " \
+            + row["check"]
+    row.update(extra or {})
+    return row
+
+
+def row_refused(case, group, expect, exc):
+    return {"group": group, "case": case, "cells": None, "converged": False, "iterations": 0,
+            "time_s": 0.0, "ws_lt_1e-2": None, "ws_lt_1e-3": None, "ws_max": None,
+            "lam_min": None, "lam_max": None, "pin_distance_max": None,
+            "reason": f"refused: {type(exc).__name__}: {exc}", "expect": expect,
+            "check": "refused before solving", "method": ""}
+
+
+def verdict(res, tol_frac=0.99):
+    """What the W_s statistics say, in words (the user's reading of the result)."""
+    f3 = res.stats["frac_ws_lt_1e-3"]
+    if not res.converged:
+        return "not converged"
+    if f3 >= tol_frac:
+        return f"exact to W_s<1e-3 in {100 * f3:.1f}% of cells"
+    return f"minimum is NOT an exact solution (W_s<1e-3 in only {100 * f3:.1f}%)"
+
+
+# ----------------------------------------------------------------------------- cases
+def case_a(n):
+    """Pinned boundary, ν > 0 (no solution expected) vs ν < 0 (solvable). Target: a paraboloid
+    cap z = ρ²/2, ρ ≤ 1, uniform director, boundary pinned to the unit circle."""
+    rows = []
+    for nu in (0.5, -0.5):
+        t = targets.paraboloid(1.0, 1.0, n_triangles=n)
+        free = inverse.solve(t, directors.uniform(0.0), nu, Gamma=0.005, max_it=200)
+        rows.append(row_from(free, f"paraboloid a=1, uniform ψ=0, ν={nu:+g}, free boundary",
+                             "a", "solvable (no pin)", verdict(free)))
+        t = targets.paraboloid(1.0, 1.0, n_triangles=n)
+        res = inverse.solve(t, directors.uniform(0.0), nu, Gamma=0.005, max_it=200,
+                            pin=meshing.Disk(1.0))
+        exp = "no exact solution (hyperbolic, ν>0)" if nu > 0 else "solvable (elliptic, ν<0)"
+        rows.append(row_from(res, f"paraboloid a=1, uniform ψ=0, ν={nu:+g}, pinned to r=1",
+                             "a", exp, verdict(res)))
+    # the twister of the brief: τ = 0.75 pinned to the unit circle, ν = ±1/2
+    for nu in (0.5, -0.5):
+        t = targets.twister(0.75, LAMBDA, nu, n_triangles=n, embed_center=False)
+        res = inverse.solve(t, directors.azimuthal(), nu, Gamma=0.005, max_it=300,
+                            pin=meshing.Disk(1.0))
+        exp = "no exact solution expected (ν>0)" if nu > 0 else "solvable? (ν<0; defect)"
+        rows.append(row_from(res, f"twister τ=0.75, azimuthal, ν={nu:+g}, pinned to r=1",
+                             "a", exp, verdict(res)))
+    return rows
+
+
+def case_b(n):
+    """Cone pinned to a circle of radius r_p ≠ 1 (natural radius 1): λ must follow
+    λ^(1+ν) = sin β + c/r^(1+ν), c from r_p; divergence at the defect cut off by h and Γ."""
+    rows = []
+    for nu, r_p, Gamma, nn in ((0.5, 0.9, 0.0005, n), (-0.5, 0.9, 0.005, n),
+                               (-0.5, 0.9, 0.0005, n), (-0.5, 0.9, 0.0005, 3 * n),
+                               (-0.5, 0.8, 0.0005, n)):
+        beta = targets.cone_semi_angle(LAMBDA, nu)
+        t = targets.cone(LAMBDA, nu, n_triangles=nn, embed_center=False)
+        res = inverse.solve(t, directors.azimuthal(), nu, Gamma=Gamma, max_it=200,
+                            pin=meshing.Disk(r_p))
+        c = cone_c_for_pin(LAMBDA, nu, r_p)
+        r = np.hypot(*res.flat_centroids.T)
+        lam_cf = cone_lambda_closed_form(r, beta, nu, c)
+        m = r > 0.3
+        rel = np.abs(res.lam_cells[m] / lam_cf[m] - 1)
+        rel0 = np.abs(LAMBDA / lam_cf[m] - 1).mean()   # the unpinned answer λ = Λ, for scale
+        # least-squares c from the FE λ(r) over r > 0.3 (linear in c)
+        A = r[m] ** -(1 + nu)
+        bvec = res.lam_cells[m] ** (1 + nu) - math.sin(beta)
+        c_fit = float(A @ bvec / (A @ A))
+        inner = r < 2 * t.mesh.h
+        lam_tip = float(res.lam_cells[inner].max()) if inner.any() else math.nan
+        cf_tip = float(cone_lambda_closed_form(np.array([r[inner].min()]), beta, nu, c)[0]) \
+            if inner.any() else math.nan
+        check = (f"c={c:.4f}, fitted {c_fit:.4f}; r>0.3: max/mean |λ/λ_cf−1| = "
+                 f"{rel.max():.3f}/{rel.mean():.4f} (λ=Λ would give mean {rel0:.3f}); tip: FE "
+                 f"λ_max {lam_tip:.2f} vs closed form {cf_tip:.2f} at r={r[inner].min():.3f} "
+                 f"(h={t.mesh.h:.3f})")
+        exp = ("closed form exists; ν>0: hyperbolic" if nu > 0 else
+               "solvable; λ → ∞ at the tip (cut off)")
+        rows.append(row_from(res, f"cone Λ={LAMBDA}, ν={nu:+g}, pinned to r={r_p}, Γ={Gamma:g}",
+                             "b", exp, check,
+                             extra={"c": c, "c_fit": c_fit, "rel_err_max": float(rel.max()),
+                                    "rel_err_mean": float(rel.mean()), "lam_tip": lam_tip}))
+    return rows
+
+
+def case_c(n):
+    """Annular target (truncated cone Λ = 0.85, 0.3 ≤ R ≤ 1): one or both boundaries pinned.
+    ν = −1/2 (elliptic, where a single pin works) isolates the two-boundary effect."""
+    rows = []
+    for nu, label, pin, exp in [
+        (-0.5, "outer pinned to r=1 (natural)", inverse.Pin(meshing.Disk(1.0)),
+         "solvable: λ = Λ"),
+        (-0.5, "outer pinned to r=0.9", inverse.Pin(meshing.Disk(0.9)),
+         "solvable: closed form, c from r_out"),
+        (+0.5, "outer pinned to r=0.9", inverse.Pin(meshing.Disk(0.9)),
+         "closed form exists; ν>0: hyperbolic"),
+        (-0.5, "both pinned, natural radii 0.3 & 1", inverse.Pin(TwoCircles(0.3, 1.0),
+                                                                 tags=(1, 2)),
+         "solvable: λ = Λ (compatible radii)"),
+        (-0.5, "both pinned, natural radii, k=1e5",
+         inverse.Pin(TwoCircles(0.3, 1.0), tags=(1, 2), stiffness=1e5),
+         "solvable: λ = Λ (compatible radii)"),
+        (-0.5, "both pinned, natural radii, tol=h²/(4 r_in)",
+         inverse.Pin(TwoCircles(0.3, 1.0), tags=(1, 2), tol=meshing.h_for_count(
+             meshing.Annulus(0.3, 1.0).area(), n) ** 2 / 1.2),
+         "solvable: λ = Λ (compatible radii)"),
+        (-0.5, "both pinned, r_in 0.3→0.25, r_out 1", inverse.Pin(TwoCircles(0.25, 1.0),
+                                                                  tags=(1, 2)),
+         "no exact solution (c fixed by outer)"),
+    ]:
+        t = targets.from_map(meshing.Annulus(0.3, 1.0), targets.twister_map(0.0, LAMBDA, nu), n,
+                             name="truncated cone")
+        res = inverse.solve(t, directors.azimuthal(), nu, Gamma=0.0005, max_it=200, pin=pin)
+        r = np.hypot(*res.flat_centroids.T)
+        c = cone_c_for_pin(LAMBDA, nu, pin.curve.radius) if isinstance(pin.curve,
+                                                                       meshing.Disk) else 0.0
+        cf = cone_lambda_closed_form(r, targets.cone_semi_angle(LAMBDA, nu), nu, c)
+        rel = np.abs(res.lam_cells / cf - 1)
+        rows.append(row_from(res, f"annulus 0.3–1 truncated cone, ν={nu:+g}, {label}", "c", exp,
+                             f"{verdict(res)}; vs closed form (c={c:.4f}): max/mean "
+                             f"|λ/λ_cf−1| {rel.max():.3f}/{rel.mean():.4f}; flat r range "
+                             f"{r.min():.3f}–{r.max():.3f}",
+                             extra={"rel_err_max": float(rel.max()),
+                                    "rel_err_mean": float(rel.mean())}))
+    return rows
+
+
+@dataclass
+class SmoothRectangle(meshing.Rectangle):
+    """meshing.Rectangle with the sqrt regularised: the UFL derivative of sqrt(0) is NaN, so
+    with meshing.Rectangle any pinned node inside the square makes the gradient NaN."""
+
+    def _distance(self, x, y, lib):
+        dx = abs(x) - self.length / 2
+        dy = abs(y) - self.height / 2
+        mx = ufl.max_value(dx, 0.0) if lib is ufl else np.maximum(dx, 0.0)
+        my = ufl.max_value(dy, 0.0) if lib is ufl else np.maximum(dy, 0.0)
+        eps = 1e-9
+        outside = lib.sqrt(mx**2 + my**2 + eps**2) - eps
+        inside = (ufl.min_value(ufl.max_value(dx, dy), 0.0) if lib is ufl else
+                  np.minimum(np.maximum(dx, dy), 0.0))
+        return outside + inside
+
+
+def case_d(n):
+    """Sharp corners in the pin curve, ν = −1/2 (the case where pinning is expected to work)."""
+    rows = []
+    nu = -0.5
+    side = math.sqrt(math.pi)  # the square of the unit disk's area
+    R = targets.twister_map(0.0, LAMBDA, nu)
+    hexr = math.sqrt(2 * math.pi / (3 * math.sqrt(3)))
+    hexagon = meshing.Polygon([(hexr * math.cos(k * math.pi / 3), hexr * math.sin(k * math.pi / 3))
+                               for k in range(6)])
+    # 1: disk cone pinned to a square / hexagon (corners only in the flat pinned state)
+    for label, curve in (("square side √π (meshing.Rectangle)", meshing.Rectangle(side, side)),
+                         ("square side √π (smooth-sqrt Rectangle)", SmoothRectangle(side, side)),
+                         ("regular hexagon, same area (meshing.Polygon)", hexagon)):
+        t = targets.cone(LAMBDA, nu, n_triangles=n, embed_center=False)
+        res = inverse.solve(t, directors.azimuthal(), nu, Gamma=0.005, max_it=200,
+                            pin=curve)
+        rows.append(row_from(res, f"disk cone ν={nu:+g} pinned to {label}", "d",
+                             "unknown (corners only in the flat state)", verdict(res)))
+    # 2: square patch of the cone, pinned to its own square (corners in both; exact u = X)
+    sq = [(-0.8, -0.8), (0.8, -0.8), (0.8, 0.8), (-0.8, 0.8)]
+    for label, curve in (("own square (meshing.Rectangle)", meshing.Rectangle(1.6, 1.6)),
+                         ("own square (meshing.Polygon)", meshing.Polygon(sq)),
+                         ("own square (smooth-sqrt Rectangle)", SmoothRectangle(1.6, 1.6)),
+                         ("0.9× square (smooth-sqrt Rectangle)", SmoothRectangle(1.44, 1.44))):
+        t = targets.from_map(meshing.Rectangle(1.6, 1.6), R, n, name="square cone patch")
+        res = inverse.solve(t, directors.azimuthal(), nu, Gamma=0.005, max_it=200, pin=curve)
+        emax, emean = lam_err(res, LAMBDA, 0.3)
+        rows.append(row_from(res, f"square cone patch ν={nu:+g} pinned to {label}", "d",
+                             "solvable: u = X, λ = Λ" if "own" in label else "unknown",
+                             f"{verdict(res)}; |λ−Λ| (r>0.3) max/mean {emax:.3f}/{emean:.4f}"))
+    return rows
+
+
+def radial_cone_map(Lambda, nu):
+    """The cone a disk with the radial director makes at λ = Λ > 1: circles scale by Λ^(−ν),
+    radii by Λ, so ρ = Λ^(−ν) R, slant s = Λ R, sin β = Λ^(−(1+ν))."""
+    s = Lambda ** (-(1 + nu))
+    if not 0 < s < 1:
+        raise ValueError(f"radial director at Λ = {Lambda}, ν = {nu}: Λ^-(1+ν) = {s:.3g} ≥ 1")
+    beta = math.asin(s)
+
+    def R(X):
+        Rr, Th = np.hypot(*X.T), np.arctan2(X[:, 1], X[:, 0])
+        rho = Lambda**(-nu) * Rr
+        return np.stack([rho * np.cos(Th), rho * np.sin(Th), -Lambda * Rr * math.cos(beta)], 1)
+
+    return R, beta
+
+
+def case_e(n):
+    """Extreme λ: cones from Λ far from 1."""
+    rows = []
+    for Lam, G in ((0.5, 0.005), (0.5, 5e-5), (0.2, 0.005), (0.2, 5e-5)):
+        t = targets.cone(Lam, NU, n_triangles=n, embed_center=False)
+        res = inverse.solve(t, directors.azimuthal(), NU, Gamma=G, max_it=200)
+        emax, emean = lam_err(res, Lam, 0.3)
+        beta = math.degrees(targets.cone_semi_angle(Lam, NU))
+        rows.append(row_from(res, f"cone Λ={Lam} (β={beta:.1f}°), azimuthal, ν={NU}, Γ={G:g}", "e",
+                             f"solvable: λ = {Lam}",
+                             f"{verdict(res)}; |λ−Λ| (r>0.3) max/mean {emax:.3f}/{emean:.4f}",
+                             extra={"err_max": emax, "err_mean": emean}))
+    try:
+        targets.cone(1.8, NU, n_triangles=n, embed_center=False)
+        rows.append({"group": "e", "case": "cone Λ=1.8 azimuthal", "reason": "built (!)"})
+    except Exception as e:  # noqa: BLE001 — the message is the row
+        rows.append(row_refused(f"cone Λ=1.8, azimuthal, ν={NU} (Λ^(1+ν) ≥ 1)", "e",
+                                "no such cone: must be refused", e))
+    for Lam, G in ((1.8, 0.005), (1.8, 5e-5)):
+        R, beta = radial_cone_map(Lam, NU)
+        t = targets.from_map(meshing.Disk(1.0), R, n, name="radial cone")
+        res = inverse.solve(t, directors.radial(), NU, Gamma=G, max_it=200)
+        emax, emean = lam_err(res, Lam, 0.3)
+        rows.append(row_from(res, f"cone Λ={Lam} (β={math.degrees(beta):.1f}°), radial "
+                             f"director, ν={NU}, Γ={G:g}", "e", f"solvable: λ = {Lam}",
+                             f"{verdict(res)}; |λ−Λ| (r>0.3) max/mean {emax:.3f}/{emean:.4f}",
+                             extra={"err_max": emax, "err_mean": emean}))
+    return rows
+
+
+def case_f(n):
+    """Poor meshes: reference nodes moved at random until the minimum angle is < 10°."""
+    rows = []
+    for target_angle, seed in ((9.0, 1), (3.0, 2)):
+        t, q = poor_mesh_cone(n, target_angle, seed)
+        res = inverse.solve(t, directors.azimuthal(), NU, Gamma=0.005, max_it=200)
+        emax, emean = lam_err(res, LAMBDA, 0.3)
+        rows.append(row_from(res, f"cone, perturbed mesh: min angle {q['min_angle_deg']:.1f}°,"
+                             f" max aspect {q['max_aspect']:.1f}", "f", "solvable: λ = Λ",
+                             f"{verdict(res)}; |λ−Λ| (r>0.3) max/mean {emax:.3f}/{emean:.4f}",
+                             extra={"min_angle_deg": q["min_angle_deg"],
+                                    "max_aspect": q["max_aspect"], "err_max": emax,
+                                    "err_mean": emean}))
+    return rows
+
+
+def smooth_field(X, amp, rng, modes=4):
+    """A smooth random displacement of sup-norm ≈ amp (a few random Fourier modes)."""
+    d = np.zeros_like(X)
+    for _ in range(modes):
+        k = rng.normal(0, 2.0, 2)
+        ph = rng.uniform(0, 2 * math.pi, 2)
+        a = rng.normal(0, 1, 2)
+        arg = X @ k
+        d[:, 0] += a[0] * np.sin(arg + ph[0])
+        d[:, 1] += a[1] * np.sin(arg + ph[1])
+    return amp * d / np.abs(d).max()
+
+
+def case_g(n):
+    """Perturbed starts on the cone (free boundary): u = X + δ, λ ~ U[0.7, 1.3] per cell;
+    lm vs tao vs auto from the same start."""
+    rows = []
+    t = targets.cone(LAMBDA, NU, n_triangles=n, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), NU, Gamma=0.005)
+    ncell = len(prob.W.sub(1).dofmap.list.array)
+    # iid nodal noise of size 0.05 on a mesh with h ≈ 0.08 folds triangles: refused
+    rng = np.random.default_rng(0)
+    try:
+        prob.reset(flat_xy=t.X + rng.uniform(-0.05, 0.05, t.X.shape), lam=1.0)
+        rows.append({"group": "g", "case": "iid noise 0.05", "reason": "accepted"})
+    except Exception as e:  # noqa: BLE001
+        rows.append(row_refused(f"cone, start u = X + iid U[−0.05, 0.05] per node "
+                                f"(h={t.mesh.h:.3f})", "g",
+                                "folded start must be refused", e))
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        du = smooth_field(t.X, 0.05, rng)
+        lam0 = rng.uniform(0.7, 1.3, ncell)
+        for method in ("lm", "tao", "auto"):
+            prob.reset(flat_xy=t.X + du, lam=lam0)
+            res = prob.solve(method=method, max_it=200)
+            emax, emean = lam_err(res, LAMBDA, 0.3)
+            rows.append(row_from(res, f"cone, smooth δu (|δu|∞=0.05) + λ₀~U[0.7,1.3], "
+                                 f"seed {seed}, method={method}", "g", "solvable: λ = Λ",
+                                 f"E={res.energy:.6e}; |λ−Λ| (r>0.3) max/mean "
+                                 f"{emax:.3f}/{emean:.4f}",
+                                 extra={"energy": res.energy, "err_max": emax}))
+    return rows
+
+
+def case_h(n):
+    """Γ from 1e-6 to 1e-1 on the cone (free boundary)."""
+    rows = []
+    t = targets.cone(LAMBDA, NU, n_triangles=n, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), NU, Gamma=0.005)
+    for G in (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1):
+        prob.set_Gamma(G)
+        prob.reset()
+        res = prob.solve(max_it=200)
+        emax, emean = lam_err(res, LAMBDA, 0.3)
+        rows.append(row_from(res, f"cone Λ={LAMBDA}, ν={NU}, Γ={G:g}", "h", "solvable: λ = Λ",
+                             f"|λ−Λ| (r>0.3) max/mean {emax:.4f}/{emean:.5f}",
+                             extra={"Gamma": G, "err_max": emax, "err_mean": emean}))
+    return rows
+
+
+CASES = {"a": case_a, "b": case_b, "c": case_c, "d": case_d, "e": case_e, "f": case_f,
+         "g": case_g, "h": case_h}
+
+
+# ----------------------------------------------------------------------------- output
+def _pct(v):
+    return "–" if v is None else f"{100 * v:.1f}"
+
+
+def _num(v, fmt="{:.3g}"):
+    return "–" if v is None else fmt.format(v)
+
+
+def table(rows) -> str:
+    head = ("| # | case | cells | conv | it | time s | W_s<1e-2 % | W_s<1e-3 % | max W_s | λ range "
+            "| pin dist | expected | what the user is told (reason) | check |")
+    lines = [head, "|" + "---|" * 14]
+    for i, r in enumerate(rows):
+        lam = ("–" if r.get("lam_min") is None else f"{r['lam_min']:.3f}–{r['lam_max']:.3f}")
+        lines.append("| " + " | ".join([
+            f"{r['group']}{i}", r["case"], _num(r.get("cells"), "{}"),
+            "yes" if r.get("converged") else "**no**", str(r.get("iterations", "")),
+            _num(r.get("time_s"), "{:.2f}"), _pct(r.get("ws_lt_1e-2")),
+            _pct(r.get("ws_lt_1e-3")), _num(r.get("ws_max")), lam,
+            _num(r.get("pin_distance_max"), "{:.1e}"), r.get("expect", ""),
+            " ".join(str(r.get("reason", "")).split()).replace("|", "\\|"),
+            " ".join(str(r.get("check", "")).split()).replace("|", "\\|"),
+        ]) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="~1200 triangles (default ~4000)")
+    ap.add_argument("--only", default="", help="comma-separated groups, e.g. a,b")
+    ap.add_argument("--out", default=str(ROOT / "bench-results" / "hard_cases.md"))
+    args = ap.parse_args(argv)
+    n = 1200 if args.quick else 4000
+    groups = [g for g in (args.only.split(",") if args.only else CASES) if g]
+    rows = []
+    t0 = time.perf_counter()
+    for g in groups:
+        tg = time.perf_counter()
+        try:
+            new = CASES[g](n)
+        except Exception as e:  # noqa: BLE001 — a crashing case is a row, not a lost run
+            traceback.print_exc()
+            new = [{"group": g, "case": f"group {g} crashed", "reason": f"{type(e).__name__}: "
+                    f"{e}", "check": "benchmark error"}]
+        rows += new
+        print(f"[{g}] {len(new)} rows in {time.perf_counter() - tg:.1f} s", flush=True)
+        for r in new:
+            print(f"   {r['case']}: conv={r.get('converged')} it={r.get('iterations')} "
+                  f"W<1e-3={r.get('ws_lt_1e-3')} λ=({r.get('lam_min')}, {r.get('lam_max')}) "
+                  f"reason={r.get('reason')} | {r.get('check')}", flush=True)
+    total = time.perf_counter() - t0
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = "benchmarks/bench_hard_cases.py" + (" --quick" if args.quick else "") + \
+        (f" --only {args.only}" if args.only else "")
+    md = (f"# Hard cases for the λ-inverse solver\n\nCommand: `.venv/bin/python {cmd}` "
+          f"(target ~{n} triangles; serial, 2 shared cores, times noisy); total "
+          f"{total:.0f} s.\n\n" + table(rows) + "\n")
+    out.write_text(md)
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
