@@ -398,7 +398,7 @@ def case_g(n):
             prob.reset(flat_xy=t.X + du, lam=lam0)
             res = prob.solve(method=method, max_it=200)
             emax, emean = lam_err(res, LAMBDA, 0.3)
-            rows.append(row_from(res, f"cone, smooth δu (|δu|∞=0.05) + λ₀~U[0.7,1.3], "
+            rows.append(row_from(res, f"cone, smooth δu (‖δu‖∞=0.05) + λ₀~U[0.7,1.3], "
                                  f"seed {seed}, method={method}", "g", "solvable: λ = Λ",
                                  f"E={res.energy:.6e}; |λ−Λ| (r>0.3) max/mean "
                                  f"{emax:.3f}/{emean:.4f}",
