@@ -1,0 +1,106 @@
+# # The active channel of Sec 7.2 (τ = 0): a ribbed half-tube from a cosine director
+#
+# ψ = π cos(6x)/4 on a pill (length 4, height 2), uniform Λ = 0.7, ν = −½ (Sec 7.2,
+# Fig 7 row 1, τ = 0): the sheet curls about the x axis into a channel with ribs across it, a
+# partial surface of revolution with an oscillating profile. It carries Gauss curvature, so
+# unlike a Gauss-flat half-cylinder it cannot bend back flat without stretching. It is the
+# central member of the bending-channel family whose other members need patterned λ(x, y)
+# (the inverse solver); this demo only activates the uniform design.
+#
+# This demo emphasizes:
+# - a director that is translation invariant along y and oscillates along x
+#   (`directors.cosine(b, c)`, ψ = b cos(cx)) on the stadium `meshing.pill`;
+# - `shell.activate` at uniform λ from 1 to Λ;
+# - measuring the activated shape: axis, envelope radius (circle fit to the cross section),
+#   the angle it wraps, and the rib amplitude.
+#
+# ## Maths
+# ā = λ² n⊗n + λ^(-2ν) n⊥⊗n⊥ (eq. nematic metric) with ν = −½: along n the sheet shrinks by λ,
+# across by λ^½ (both shrink). For ψ = ψ(x), K = (λ^(2ν) − λ^(-2)) · ¼ (cos 2ψ)''
+# (docs/curvature.md): K alternates in sign with x (period π/6), the ribs. The shell (shell.py)
+# minimises Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e.
+
+# +
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from fem_morph import analysis, directors, meshing, plotting, shell
+
+Lambda = 0.7  # Λ: final uniform activation
+nu = -0.5  # ν: optothermal Poisson ratio of the channel design
+b = math.pi / 4  # b: amplitude of ψ = b cos(c x)
+c = 6.0  # c: wavenumber of ψ along x
+length, height = 4.0, 2.0  # pill: total length (along x) and height (along y)
+t = 0.01  # t: sheet thickness
+n_triangles = 5000  # mesh size (quick: 800)
+# -
+
+parser = argparse.ArgumentParser(description="Sec 7.2: the τ = 0 active channel")
+parser.add_argument("--out", default="output", help="output folder")
+parser.add_argument("--quick", action="store_true", help="a small fast version (tests)")
+args = parser.parse_args()
+out = Path(args.out) / "channel"
+if args.quick:
+    n_triangles = 800
+comm = MPI.COMM_WORLD
+
+# ## Activate
+
+# +
+mesh = meshing.pill(length, height, n_triangles=n_triangles)
+res = shell.activate(mesh, directors.cosine(b, c), nu, Lambda, t)
+if comm.rank == 0:
+    print(f"converged={res.converged} ({res.reason}), {len(res.steps)} steps, {res.iterations} "
+          f"Newton iterations, {res.time:.1f} s, stretch fraction {res.stretch_fraction:.3f}")
+# -
+
+# ## Measure: the channel axis is the principal direction of largest extent; a circle fitted to
+# the projection on the plane normal to it gives the envelope radius and the wrap angle; the
+# ribs are the oscillation of the distance from that circle's centre along the axis.
+
+# +
+P = analysis._all(res.positions, comm)
+X = np.vstack(comm.allgather(res.reference))
+c0, ev, V = analysis.principal_axes(P, comm=MPI.COMM_SELF)
+Q = (P - c0) @ V[:, ::-1]  # columns: along the axis, then the two transverse directions
+A = np.column_stack([2 * Q[:, 1], 2 * Q[:, 2], np.ones(len(Q))])
+sol = np.linalg.lstsq(A, Q[:, 1] ** 2 + Q[:, 2] ** 2, rcond=None)[0]
+centre = sol[:2]
+R_env = math.sqrt(sol[2] + centre @ centre)
+rho = np.hypot(Q[:, 1] - centre[0], Q[:, 2] - centre[1])
+phi = np.arctan2(Q[:, 2] - centre[1], Q[:, 1] - centre[0])
+mid = np.abs(X[:, 0]) < 0.5 * (length - height)  # the straight part of the pill
+phi_mean = np.angle(np.mean(np.exp(1j * phi[mid])))
+wrap = np.degrees(np.ptp(np.angle(np.exp(1j * (phi[mid] - phi_mean)))))
+ribs = rho[mid & (np.abs(X[:, 1]) < 0.1)]  # along the centre line y = 0
+rib_amp = 0.5 * float(np.ptp(ribs))
+summary = {"Lambda": Lambda, "nu": nu, "b": b, "c": c, "pill": [length, height], "t": t,
+           "n_cells": res.shell.n_cells_global, "extent": np.ptp(Q, axis=0).tolist(),
+           "envelope_radius": R_env, "wrap_deg": float(wrap), "rib_amplitude": rib_amp,
+           **res.summary()}
+if comm.rank == 0:
+    print(f"extent along the axis / across: {np.ptp(Q[:, 0]):.3f} / {np.ptp(Q[:, 1]):.3f} / "
+          f"{np.ptp(Q[:, 2]):.3f}; envelope radius {R_env:.3f}, wraps {wrap:.0f}° (straight "
+          f"part), rib amplitude {rib_amp:.3f} on the centre line")
+# -
+
+# ## Pictures: iso view and end view, coloured by the stretch density W
+
+# +
+G = res.shell.geometry_positions()
+G = (G - c0) @ V[:, ::-1]
+W = res.shell.cell_stretch()
+plotting.surface_png(out / "channel.png", mesh, W, positions=G, scalar_name="W",
+                     title=f"channel: psi = pi cos(6x)/4, Lambda = {Lambda}, nu = {nu}")
+plotting.surface_png(out / "channel_end.png", mesh, W, positions=G[:, [1, 2, 0]], scalar_name="W",
+                     view="xy",
+                     title=f"end view: envelope radius {R_env:.2f}, wraps {wrap:.0f} deg")
+if comm.rank == 0:
+    (out / "channel.json").write_text(json.dumps(summary, indent=2, default=float))
+    print(f"wrote {out}")
+# -
