@@ -50,6 +50,10 @@ class Pin:
     tags: tuple = (1,)
     stiffness: float = 1e4
     tol: float = 1e-3  # a solve whose boundary ends farther than this from the curve failed
+    # The straight P1 boundary edges cannot lie on a curved pin curve: their nodes settle off
+    # it by about the chord sagitta h²/(8R), whatever the stiffness (measured: 1.46e-3 on a
+    # circle of radius 0.3 at h ≈ 0.078, the same for k = 1e4 … 1e6). The check therefore
+    # allows max(tol, h_b²), h_b the longest pinned boundary edge (the sagitta bound for R ≥ 1/8).
 
 
 @dataclass
@@ -269,10 +273,13 @@ class InverseProblem:
         msg = self._admissible(self.w)
         if msg is not None:
             out.converged, out.reason = False, f"{out.reason}; final state not admissible: {msg}"
-        if self.pin is not None and out.stats["pin_distance_max"] > self.pin.tol:
-            out.converged = False
-            out.reason = (f"{out.reason}; the boundary did not reach the pin curve: max distance "
-                          f"{out.stats['pin_distance_max']:.3g} > tol {self.pin.tol:g}")
+        if self.pin is not None:
+            tol = self.pin_tolerance()
+            out.stats["pin_tolerance"] = tol
+            if out.stats["pin_distance_max"] > tol:
+                out.converged = False
+                out.reason = (f"{out.reason}; the boundary did not reach the pin curve: max "
+                              f"distance {out.stats['pin_distance_max']:.3g} > tol {tol:.3g}")
         return out
 
     def solve_family(self, set_member, taus, tau_start: float = 0.0, dt: float = 0.25,
@@ -344,18 +351,30 @@ class InverseProblem:
         a.destroy()
         return lam, ws
 
+    def _pinned_facet_nodes(self):
+        ft = self.mesh.facet_tags
+        facets = ft.indices[np.isin(ft.values, self.pin.tags)]
+        self.mesh.topology.create_connectivity(1, 0)
+        f2v = self.mesh.topology.connectivity(1, 0)
+        v2n = compat.vertex_to_node(self.mesh)
+        return np.array([v2n[f2v.links(f)] for f in facets]).reshape(-1, 2)
+
     def pin_distance(self) -> float:
         """Largest |distance| of a pinned boundary node to the pin curve (0 if not pinned)."""
         if self.pin is None:
             return 0.0
-        ft = self.mesh.facet_tags
-        facets = ft.indices[np.isin(ft.values, self.pin.tags)]
-        self.mesh.topology.create_connectivity(1, 0)
-        verts = dolfinx.mesh.compute_incident_entities(self.mesh, facets, 1, 0)
-        nodes = compat.vertex_to_node(self.mesh)[verts]
+        nodes = np.unique(self._pinned_facet_nodes())
         xy = self.node_positions()[nodes]
         d = np.abs(self.pin.curve.distance(xy)) if len(xy) else np.zeros(0)
         return self.mesh.comm.allreduce(float(d.max(initial=0.0)), op=MPI.MAX)
+
+    def pin_tolerance(self) -> float:
+        """max(Pin.tol, h_b²), h_b the longest pinned boundary edge in the flat state (see Pin)."""
+        edges = self._pinned_facet_nodes()
+        xy = self.node_positions()
+        h = np.linalg.norm(xy[edges[:, 0]] - xy[edges[:, 1]], axis=1) if len(edges) else [0.0]
+        h_b = self.mesh.comm.allreduce(float(np.max(h)), op=MPI.MAX)
+        return max(self.pin.tol, h_b**2)
 
     def result(self, converged, reason, iterations, energy) -> InverseResult:
         lam, ws = self.cell_values()

@@ -63,6 +63,15 @@ def _max0(a, lib):
     return ufl.max_value(a, 0.0) if lib is ufl else np.maximum(a, 0.0)
 
 
+_EPS = 1e-9  # regularises the UFL sqrt at 0, whose derivative is NaN there (a node inside a
+             # corner region or on a polygon edge); shifts UFL distances by at most _EPS
+
+
+def _norm(q, lib):
+    """sqrt(q) for q ≥ 0; in UFL sqrt(q + ε²) − ε, whose derivative is finite at q = 0."""
+    return ufl.sqrt(q + _EPS**2) - _EPS if lib is ufl else np.sqrt(q)
+
+
 @dataclass
 class Disk(Domain):
     radius: float = 1.0
@@ -144,7 +153,7 @@ class Rectangle(Domain):
     def _distance(self, x, y, lib):
         dx = abs(x) - self.length / 2
         dy = abs(y) - self.height / 2
-        outside = lib.sqrt(_max0(dx, lib) ** 2 + _max0(dy, lib) ** 2)
+        outside = _norm(_max0(dx, lib) ** 2 + _max0(dy, lib) ** 2, lib)
         inside = ufl.min_value(ufl.max_value(dx, dy), 0.0) if lib is ufl else \
             np.minimum(np.maximum(dx, dy), 0.0)
         return outside + inside
@@ -171,7 +180,7 @@ class Pill(Domain):
 
     def _distance(self, x, y, lib):
         c = (self.length - self.height) / 2
-        return lib.sqrt(_max0(abs(x) - c, lib) ** 2 + y**2) - self.height / 2
+        return _norm(_max0(abs(x) - c, lib) ** 2 + y**2, lib) - self.height / 2
 
 
 @dataclass
@@ -208,7 +217,7 @@ class Polygon(Domain):
             L2 = float(e @ e)
             t = ((x - p[0]) * e[0] + (y - p[1]) * e[1]) / L2
             t = (ufl.min_value(ufl.max_value(t, 0.0), 1.0) if lib is ufl else np.clip(t, 0, 1))
-            di = lib.sqrt((x - p[0] - t * e[0]) ** 2 + (y - p[1] - t * e[1]) ** 2)
+            di = _norm((x - p[0] - t * e[0]) ** 2 + (y - p[1] - t * e[1]) ** 2, lib)
             hi = ((x - p[0]) * e[1] - (y - p[1]) * e[0]) / math.sqrt(L2)  # outward normal
             d = di if d is None else (ufl.min_value(d, di) if lib is ufl else np.minimum(d, di))
             half = hi if half is None else (ufl.max_value(half, hi) if lib is ufl

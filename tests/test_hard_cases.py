@@ -100,16 +100,18 @@ def test_annulus_both_boundaries_incompatible_is_reported():
     assert not (bad.converged and bad.stats["frac_ws_lt_1e-3"] > 0.9)
 
 
-def test_pin_tolerance_is_below_the_chord_error_of_a_small_circle():
-    """Documents a false negative: the inner circle r = 0.25 of a solvable single-pin case
-    ends 1.2e-3 from the curve whatever the stiffness (1e4 and 1e6 measured the same: the P1
-    chords' sagitta h²/(8r), not the penalty), above Pin.tol = 1e-3, so the result says "did
-    not reach the pin curve". If Pin.tol becomes mesh-aware this test fails: update the docs."""
+def test_pin_tolerance_allows_the_chord_error_of_a_small_circle():
+    """The inner circle r = 0.25 of a solvable single-pin case ends ≈1.2e-3 from the curve
+    whatever the stiffness (1e4 and 1e6 measured the same): the P1 chords' sagitta h²/(8r), not
+    the penalty. Pin.tol alone (1e-3) used to call this a failure; the check now allows
+    max(tol, h_b²). The distance must still be the chord error (> 1e-3, < h_b²), and the solve
+    must be accepted because it is exact (W_s < 1e-3 in > 99 % of cells)."""
     res = inverse.solve(_annulus_cone(n=1200), directors.azimuthal(), -0.5, Gamma=0.0005,
                         max_it=100, pin=inverse.Pin(meshing.Disk(0.25), tags=(2,),
                                                     stiffness=1e6))
     assert res.stats["frac_ws_lt_1e-3"] > 0.99
-    assert not res.converged and "pin curve" in res.reason
+    assert 1e-3 < res.stats["pin_distance_max"] <= res.stats["pin_tolerance"]
+    assert res.converged, res.reason
 
 
 # ---------------------------------------------------------------- (d) corners in the pin curve
@@ -125,9 +127,9 @@ def test_square_pin_with_smooth_distance_solves_own_square():
     assert _mean_abs_err(res, LAMBDA) < 0.005
 
 
-@pytest.mark.xfail(strict=True, reason="meshing.Rectangle/Polygon distance_ufl: d sqrt(0) = NaN "
-                   "for nodes inside the square or on an edge (docs/hard-cases.md)")
 def test_square_pin_with_meshing_rectangle_solves_own_square():
+    """meshing.Rectangle's UFL distance had sqrt(0) (NaN derivative) for nodes inside the
+    square or on an edge; regularised now, the exact u = X, λ = Λ is found."""
     t = targets.from_map(meshing.Rectangle(1.6, 1.6), targets.twister_map(0.0, LAMBDA, -0.5),
                          800)
     res = inverse.solve(t, directors.azimuthal(), -0.5, Gamma=0.005, max_it=30,

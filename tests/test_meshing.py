@@ -241,7 +241,9 @@ def test_distance_ufl_agrees_with_numpy(probe_space, domain):
     # the ellipse's first-order (Sampson) distance is 0/0 at its centre: compare elsewhere
     keep = np.hypot(xy[:, 0], xy[:, 1]) > 1e-9 if isinstance(domain, meshing.Ellipse) else ...
     err = np.max(np.abs(f.x.array[keep] - domain.distance(xy[keep])), initial=0.0)
-    assert V.mesh.comm.allreduce(err, op=MPI.MAX) < 1e-13  # same formula, round-off
+    # same formula, except that UFL regularises sqrt at 0 as sqrt(q + ε²) − ε (ε =
+    # meshing._EPS = 1e-9, for a finite derivative), which shifts it by at most ε
+    assert V.mesh.comm.allreduce(err, op=MPI.MAX) < meshing._EPS + 1e-13
 
 
 @pytest.mark.parametrize("build", [
