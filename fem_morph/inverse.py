@@ -273,6 +273,12 @@ class InverseProblem:
         msg = self._admissible(self.w)
         if msg is not None:
             out.converged, out.reason = False, f"{out.reason}; final state not admissible: {msg}"
+        frac = out.stats["frac_ws_lt_1e-2"]
+        if frac < 0.99:
+            # the minimisation may have converged, but a minimiser with W_s ≫ 0 in many cells
+            # does not solve the inverse problem: say so (paper Sec 7.2: pinned ν > 0, ...)
+            out.reason = (f"{out.reason}; minimum is not an exact solution: W_s ≥ 0.01 in "
+                          f"{100 * (1 - frac):.1f} % of cells")
         if self.pin is not None:
             tol = self.pin_tolerance()
             out.stats["pin_tolerance"] = tol
