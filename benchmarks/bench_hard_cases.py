@@ -23,7 +23,6 @@ from pathlib import Path
 
 import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
 import numpy as np
-import ufl
 
 from fem_morph import directors, inverse, meshing, targets
 
@@ -249,21 +248,9 @@ def case_c(n):
     return rows
 
 
-@dataclass
-class SmoothRectangle(meshing.Rectangle):
-    """meshing.Rectangle with the sqrt regularised: the UFL derivative of sqrt(0) is NaN, so
-    with meshing.Rectangle any pinned node inside the square makes the gradient NaN."""
-
-    def _distance(self, x, y, lib):
-        dx = abs(x) - self.length / 2
-        dy = abs(y) - self.height / 2
-        mx = ufl.max_value(dx, 0.0) if lib is ufl else np.maximum(dx, 0.0)
-        my = ufl.max_value(dy, 0.0) if lib is ufl else np.maximum(dy, 0.0)
-        eps = 1e-9
-        outside = lib.sqrt(mx**2 + my**2 + eps**2) - eps
-        inside = (ufl.min_value(ufl.max_value(dx, dy), 0.0) if lib is ufl else
-                  np.minimum(np.maximum(dx, dy), 0.0))
-        return outside + inside
+# meshing.Rectangle used to take sqrt(0) in UFL (NaN gradient for nodes inside the square);
+# the regularisation this study wrote here now lives in meshing itself.
+SmoothRectangle = meshing.Rectangle
 
 
 def case_d(n):
