@@ -11,6 +11,7 @@ from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, shell
 from fem_morph import revolution as rv
+from fem_morph.minimise import minimise
 
 T = 0.01  # thickness for the tests (disk radius 1)
 
@@ -28,7 +29,14 @@ def _cone_error(n, lam, nu, t):
 def test_cone_angle_converges_with_h_and_t(lam, nu):
     e_coarse, _ = _cone_error(600, lam, nu, T)
     e_fine, r = _cone_error(2400, lam, nu, T)
-    e_thin, _ = _cone_error(2400, lam, nu, T / 2)
+    # thinner sheet on the same branch: continue in t from the converged state. (A fresh
+    # activation at t/2 can pick another of the near-degenerate tip minima — seen once with
+    # OpenBLAS's rounding: 3.7° off with the tip popped — which says nothing about t.)
+    sh = r.shell
+    sh.set_thickness(T / 2)
+    thin = minimise(sh.problem, method="auto", max_it=60)
+    assert thin.converged, thin.reason
+    e_thin = abs(analysis.cone_angle(sh.positions(), sh.comm) - float(rv.cone_angle(lam, nu)))
     # measured (0.85, 0.5): ≈ 0.5°, 0.37°, 0.3°; (0.7, 0): similar. Tolerance 0.8° on the
     # finest: a wrong exponent in ā (λ^ν instead of λ^-ν) moves β by > 5°
     assert math.degrees(e_fine) < 0.8
