@@ -124,7 +124,7 @@ def test_override_and_defaults(tmp_path):
 def test_bundled_scenes_one_per_figure():
     b = scenes.bundled()
     assert set(b) == {"quickstart_cone", "twister_family", "paraboloid_family",
-                      "curved_to_curved", "cone_activation"}
+                      "curved_to_curved", "cone_activation", "channel", "fig2a_ellipse"}
     for name, path in b.items():
         s = scenes.load(path)
         assert s.name == name and s.description
@@ -176,7 +176,9 @@ def test_bundled_scenes_run_small(tmp_path):
              "twister_family": ["domain.n_triangles=300", "family.values=[0.0, 0.25]"],
              "paraboloid_family": ["family.values=[0.0, 0.6, 1.0]", "revolution.n_r=50"],
              "curved_to_curved": ["family.values=[0.5, 1.0]", "revolution.n_r=50"],
-             "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"]}
+             "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"],
+             "channel": ["domain.n_triangles=400", "activate.thickness=0.05"],
+             "fig2a_ellipse": ["domain.n_triangles=400", "activate.thickness=0.05"]}
     for name, sets in small.items():
         args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
                 "--set", "output.lambda_grid=20"]
@@ -187,6 +189,13 @@ def test_bundled_scenes_run_small(tmp_path):
         assert d["converged"] is True and d["status"] == "finished", name
     act = json.loads((tmp_path / "cone_activation/summary.json").read_text())["results"]
     assert abs(act["activate"]["cone_angle_deg"] - act["activate"]["cone_angle_theory_deg"]) < 2
+    # the uniform-director ellipse (1/Λ × Λ^ν) must become the flat unit disk: every material
+    # point at the last state lies within the coarse-mesh error of the plane and of r ≤ 1
+    z = np.load(tmp_path / "fig2a_ellipse/positions.npz")
+    assert z["t"][-1] == pytest.approx(1.0)
+    final = z["positions"][-1] - z["positions"][-1].mean(axis=0)
+    assert np.ptp(final[:, 2]) < 0.05
+    assert abs(np.hypot(final[:, 0], final[:, 1]).max() - 1) < 0.02
 
 
 # ----------------------------------------------------------------------------- user meshes
