@@ -124,7 +124,8 @@ def test_override_and_defaults(tmp_path):
 def test_bundled_scenes_one_per_figure():
     b = scenes.bundled()
     assert set(b) == {"quickstart_cone", "twister_family", "paraboloid_family",
-                      "curved_to_curved", "cone_activation", "channel", "fig2a_ellipse"}
+                      "curved_to_curved", "cone_activation", "channel", "fig2a_ellipse",
+                      "fig2a_spiral"}
     for name, path in b.items():
         s = scenes.load(path)
         assert s.name == name and s.description
@@ -178,7 +179,8 @@ def test_bundled_scenes_run_small(tmp_path):
              "curved_to_curved": ["family.values=[0.5, 1.0]", "revolution.n_r=50"],
              "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"],
              "channel": ["domain.n_triangles=400", "activate.thickness=0.05"],
-             "fig2a_ellipse": ["domain.n_triangles=400", "activate.thickness=0.05"]}
+             "fig2a_ellipse": ["domain.n_triangles=400", "activate.thickness=0.05"],
+             "fig2a_spiral": ["domain.n_triangles=400", "activate.thickness=0.05"]}
     for name, sets in small.items():
         args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
                 "--set", "output.lambda_grid=20"]
@@ -191,11 +193,19 @@ def test_bundled_scenes_run_small(tmp_path):
     assert abs(act["activate"]["cone_angle_deg"] - act["activate"]["cone_angle_theory_deg"]) < 2
     # the uniform-director ellipse (1/Λ × Λ^ν) must become the flat unit disk: every material
     # point at the last state lies within the coarse-mesh error of the plane and of r ≤ 1
-    z = np.load(tmp_path / "fig2a_ellipse/positions.npz")
-    assert z["t"][-1] == pytest.approx(1.0)
-    final = z["positions"][-1] - z["positions"][-1].mean(axis=0)
-    assert np.ptp(final[:, 2]) < 0.05
-    assert abs(np.hypot(final[:, 0], final[:, 1]).max() - 1) < 0.02
+    # Fig 2a: both designs end as the flat unit disk (coarse mesh, t = 0.05: measured heights
+    # ≤ 0.011, rim radius 1.004); on the way the spiral rises into cones (measured peak height
+    # 0.176; an ideal cone at λ = 0.9 has 0.172) while the ellipse stays flat (≤ 0.019, the
+    # start perturbation). Tolerances: flat < 0.05, rim within 0.02 of 1, peak > 0.08.
+    heights = {}
+    for name in ("fig2a_ellipse", "fig2a_spiral"):
+        z = np.load(tmp_path / name / "positions.npz")
+        assert z["t"][-1] == pytest.approx(1.0)
+        final = z["positions"][-1] - z["positions"][-1].mean(axis=0)
+        assert np.ptp(final[:, 2]) < 0.05, name
+        assert abs(np.hypot(final[:, 0], final[:, 1]).max() - 1) < 0.02, name
+        heights[name] = max(np.ptp(P[:, 2]) for P in z["positions"])
+    assert heights["fig2a_spiral"] > 0.08 and heights["fig2a_ellipse"] < 0.05, heights
 
 
 # ----------------------------------------------------------------------------- user meshes
