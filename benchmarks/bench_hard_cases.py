@@ -32,20 +32,14 @@ LAMBDA, NU = 0.85, 0.5
 
 # ----------------------------------------------------------------------------- helpers
 @dataclass
-class TwoCircles(meshing.Domain):
+class TwoCircles(meshing.Annulus):
     """Pin curve for an annulus with *both* boundaries pinned: the circles r = r_in and r_out.
     "distance" is (r − r_in)(r − r_out)/(r_out − r_in): zero on both circles, unit slope there,
-    so the penalty is (k/2) dist² to whichever circle a node is near."""
+    so the penalty is (k/2) dist² to whichever circle a node is near. (Area and rotation
+    symmetry are the annulus's.)"""
 
     r_in: float = 0.3
     r_out: float = 1.0
-
-    @property
-    def symmetries(self):
-        return ("rot",)
-
-    def area(self):
-        return math.pi * (self.r_out**2 - self.r_in**2)
 
     def _distance(self, x, y, lib):
         r = lib.sqrt(x**2 + y**2)

@@ -1081,6 +1081,16 @@ def _metric_and_rates(d, geo, lam, dlam, r, nu):
     return (arr, art, att), rho, drho, dvarphi, alpha, L, dz2
 
 
+def _director_and_geometry(director, initial_z_prime, r):
+    """The director object and its initial surface: the director's own, or the geodesic polar
+    coordinates of ``initial_z_prime`` (out to just past max r) for a flat-designed director."""
+    d = _as_director(director)
+    geo = d.initial
+    if initial_z_prime is not None and geo.flat:
+        geo = geodesic_polar(initial_z_prime, float(np.max(r)) * 1.001)
+    return d, geo
+
+
 def rebuild_profile(director, lam, r, nu, dlam=None, initial_z_prime=None, z_start=0.0,
                     nodes=12) -> Profile:
     """Rebuild the surface of revolution encoded by (α(r), λ(r)): ρ = √ā_θθ, varphi' =
@@ -1090,10 +1100,7 @@ def rebuild_profile(director, lam, r, nu, dlam=None, initial_z_prime=None, z_sta
     h = 1e-3).
     ``r`` sorted increasing; z(r[0]) = z_start."""
     nu = _check_nu(nu)
-    d = _as_director(director)
-    geo = d.initial
-    if initial_z_prime is not None and geo.flat:
-        geo = geodesic_polar(initial_z_prime, float(np.max(r)) * 1.001)
+    d, geo = _director_and_geometry(director, initial_z_prime, r)
     r = np.asarray(r, float)
     if np.any(np.diff(r) <= 0):
         raise RevolutionError("rebuild_profile: r must be strictly increasing")
@@ -1125,10 +1132,7 @@ def pullback_target_metric(director, lam, dlam, r, z_prime, nu, initial_z_prime=
     (r, θ) coordinates at the radii ``r``; returns (a, ā) as (..., 2, 2) arrays with ā from
     metric.abar_polar (ρ_i in place of r on a curved initial surface)."""
     nu = _check_nu(nu)
-    d = _as_director(director)
-    geo = d.initial
-    if initial_z_prime is not None and geo.flat:
-        geo = geodesic_polar(initial_z_prime, float(np.max(r)) * 1.001)
+    d, geo = _director_and_geometry(director, initial_z_prime, r)
     r = np.asarray(r, float)
     (arr, art, att), rho, drho, dvp, _, _, _ = _metric_and_rates(d, geo, lam, dlam, r, nu)
     phi = theta  # varphi(r) only shifts φ; any value gives the same metric
