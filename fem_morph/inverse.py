@@ -34,6 +34,7 @@ from petsc4py import PETSc
 
 from . import compat, meshing, metric
 from .directors import Director
+from .io import cell_function
 from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
 from .targets import Target
 
@@ -111,7 +112,7 @@ class InverseProblem:
         grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
         C = grad_u * grad_u.T                      # = F G⁻¹ Fᵀ
         if director.cell_values is not None:
-            self.psi_fn = compat_cell_function(mesh, director.cell_values, "psi")
+            self.psi_fn = cell_function(mesh, director.cell_values, "psi")
             psi = self.psi_fn
         else:
             psi = director.psi_ufl(u)
@@ -159,8 +160,6 @@ class InverseProblem:
         self._node_uy = np.full(n_nodes, -1, dtype=np.int64)
         self._node_ux[geom.ravel()] = ux.ravel()
         self._node_uy[geom.ravel()] = uy.ravel()
-        # orientation of each flat triangle in the reference (or initial) flattening
-        self._ref_sign = None
 
     def node_positions(self) -> np.ndarray:
         a = self.w.x.array
@@ -422,12 +421,6 @@ def _plane_projection(mesh) -> np.ndarray:
     _, vecs = np.linalg.eigh(cov)
     e1, e2 = vecs[:, 2], vecs[:, 1]
     return np.column_stack([(x - c) @ e1, (x - c) @ e2])
-
-
-def compat_cell_function(mesh, values, name):
-    from .io import cell_function
-
-    return cell_function(mesh, values, name)
 
 
 def solve(target: Target, director: Director, nu: float, Gamma: float = 0.005,

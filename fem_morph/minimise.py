@@ -236,18 +236,17 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
     snes.setFromOptions()
     problem._lu(snes.getKSP(), opt.linear_solver)
     problem.set_state(x)
-    bad = _inadmissible_start(problem, t0, f"snes-{kind}")
-    if bad is not None:
-        return bad
-    try:
-        snes.solve(None, x)
-        reason = snes.getConvergedReason()
-        res = _finish(problem, x, reason > 0, _SNES_REASONS.get(reason, str(reason)),
-                      snes.getIterationNumber(), t0, f"snes-{kind}")
-    except PETSc.Error as e:  # e.g. a factorisation failure
-        res = _finish(problem, x, False, f"PETSc error in SNES: {e}",
-                      snes.getIterationNumber(), t0, f"snes-{kind}", grad=False)
-    for k in list(opts.getAll()):
+    res = _inadmissible_start(problem, t0, f"snes-{kind}")
+    if res is None:
+        try:
+            snes.solve(None, x)
+            reason = snes.getConvergedReason()
+            res = _finish(problem, x, reason > 0, _SNES_REASONS.get(reason, str(reason)),
+                          snes.getIterationNumber(), t0, f"snes-{kind}")
+        except PETSc.Error as e:  # e.g. a factorisation failure
+            res = _finish(problem, x, False, f"PETSc error in SNES: {e}",
+                          snes.getIterationNumber(), t0, f"snes-{kind}", grad=False)
+    for k in list(opts.getAll()):  # this solver's options only; the SNES is freed either way
         if k.startswith(prefix):
             del opts[k]
     snes.destroy()
@@ -290,6 +289,7 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     problem.set_state(x)
     bad = _inadmissible_start(problem, t0, "tao-bnls")
     if bad is not None:
+        tao.destroy()
         return bad
     try:
         tao.solve(x)
@@ -316,7 +316,6 @@ def _lm_solve(ksp, A, g, d, lagged) -> bool:
                 else:
                     A.copy(lagged["P"], structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
                 lagged["age"] = 0
-                lagged["factorisations"] += 1
             ksp.setOperators(A, lagged["P"])
             ksp.getPC().setReusePreconditioner(not refactor)
         try:
@@ -353,7 +352,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     if opt.lag > 1:
         ksp.setType("gmres")
         ksp.setTolerances(rtol=1e-10, atol=0.0, max_it=40)
-        lagged = {"P": None, "age": 0, "lag": int(opt.lag), "factorisations": 0}
+        lagged = {"P": None, "age": 0, "lag": int(opt.lag)}
     mu, mu_min, mu_max = 0.0, 1e-8, 1e12
     problem.gradient(g)
     gn = g0 = g.norm()

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -171,21 +170,9 @@ def sphere_cap(radius: float, s_max: float, n_triangles: int = 4000, **kw) -> Ta
 
 
 def from_file(path, comm=MPI.COMM_WORLD) -> Target:
-    """A user's triangle surface mesh (gmsh .msh, 2D cells, gdim 3)."""
-    from .compat import gmshio
+    """A user's triangle surface mesh (.msh, .stl, .obj) as a target, checked on load
+    (degenerate triangles, non-manifold edges, orientation): the one loader is
+    :func:`userdata.target_from_file`."""
+    from .userdata import target_from_file
 
-    path = Path(path)
-    if not path.exists():
-        raise TargetError(f"target mesh file not found: {path}")
-    if path.suffix.lower() != ".msh":
-        raise TargetError(f"unsupported target mesh format '{path.suffix}' ({path}); use .msh")
-    try:
-        mesh, _, facet_tags = gmshio.read_from_msh(str(path), comm, 0, gdim=3)
-    except Exception as e:  # gmsh's own message is not always clear: say which file
-        raise TargetError(f"could not read target mesh {path}: {e}") from None
-    if mesh.topology.dim != 2:
-        raise TargetError(f"{path}: target mesh must have triangle cells; got dim "
-                          f"{mesh.topology.dim}")
-    mesh.facet_tags = facet_tags
-    meshing.check_mesh(mesh)
-    return Target(mesh, path.stem, {"file": str(path)})
+    return target_from_file(path, comm)
