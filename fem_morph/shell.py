@@ -273,6 +273,10 @@ class Shell:
         """Positions per geometry node of the mesh (for plotting.surface_png)."""
         return self.w.x.array.reshape(-1, 3)[self.node_to_dof]
 
+    def cell_vertices(self) -> np.ndarray:
+        """Flat vertices (n_cells, 3, 2) of the owned cells."""
+        return self.X[self.cell_dofs[: self.n_cells]].copy()
+
     def cell_metric(self) -> np.ndarray:
         """Actual metric a = ∇φᵀ∇φ per owned cell (n_cells, 2, 2), from the P1 positions."""
         P = self.w.x.array.reshape(-1, 3)[self.cell_dofs[: self.n_cells]]
@@ -353,35 +357,115 @@ def _psi_cells(director, shell):
     return director.psi(shell.centroids)
 
 
-def _coarse_mesh(flat_mesh, n_triangles):
-    dom = getattr(flat_mesh, "domain", None)
-    if dom is None:
-        raise ShellInputError("coarse=n needs a mesh from fem_morph.meshing (with .domain); or "
-                              "pass coarse=<a coarse dolfinx mesh of the same domain>")
-    embed = [(0.0, 0.0)] if isinstance(dom, meshing.Disk) else []
-    return meshing.mesh_domain(dom, n_triangles=int(n_triangles), embed=embed,
-                               comm=flat_mesh.comm)
+AUTO_LEVELS_ABOVE = 4000  # coarse="auto": mesh sequencing for sheets with more cells than this
+AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
+AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
 
 
-def prolong(result: "ActivationResult", xy, comm=MPI.COMM_WORLD) -> np.ndarray:
-    """Positions of a (coarse) result at flat points ``xy`` (n, 2): piecewise-linear
-    interpolation on a Delaunay triangulation of the result's nodes (gathered on every rank);
-    outside their convex hull (curved boundaries) the affine map of a triangle at the nearest
-    node is extrapolated."""
+def auto_levels(n_cells: int) -> list[int]:
+    """Triangle counts of the coarse levels that ``coarse="auto"`` runs before a mesh of
+    ``n_cells`` cells: none up to AUTO_LEVELS_ABOVE cells, else a geometric sequence from
+    AUTO_COARSEST with ratio ≤ AUTO_RATIO (18k → [600, 3286]; 70k → [600, 2930, 14309])."""
+    if n_cells <= AUTO_LEVELS_ABOVE:
+        return []
+    k = math.ceil(math.log(n_cells / AUTO_COARSEST) / math.log(AUTO_RATIO))
+    return [int(round(AUTO_COARSEST * (n_cells / AUTO_COARSEST) ** (i / k))) for i in range(k)]
+
+
+def _level_meshes(flat_mesh, coarse, n_cells) -> list:
+    """The coarse meshes of a ``coarse=`` argument, coarsest first."""
+    if isinstance(coarse, str):
+        if coarse != "auto":
+            raise ShellInputError(f"coarse must be None, 'auto', a triangle count, a mesh or a "
+                                  f"list of them; got {coarse!r}")
+        levels = auto_levels(n_cells)
+        if getattr(flat_mesh, "domain", None) is None:
+            return []  # a mesh not from fem_morph.meshing: no domain to remesh, no levels
+    else:
+        levels = list(coarse) if isinstance(coarse, (list, tuple)) else [coarse]
+    out = []
+    for c in levels:
+        if hasattr(c, "topology"):
+            out.append(c)
+            continue
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 50:
+            raise ShellInputError(f"a coarse level must be a mesh or a triangle count ≥ 50; "
+                                  f"got {c!r}")
+        dom = getattr(flat_mesh, "domain", None)
+        if dom is None:
+            raise ShellInputError("coarse=n needs a mesh from fem_morph.meshing (with .domain); "
+                                  "or pass coarse=<a coarse dolfinx mesh of the same domain>")
+        embed = [(0.0, 0.0)] if isinstance(dom, meshing.Disk) else []
+        out.append(meshing.mesh_domain(dom, n_triangles=int(c), embed=embed,
+                                       comm=flat_mesh.comm))
+    return out
+
+
+def prolong(result: "ActivationResult", xy, comm=None, smooth: bool = True) -> np.ndarray:
+    """Positions of a (coarse) result at flat points ``xy`` (n, 2), the same on any number of
+    ranks (the coarse cells are gathered on every rank).
+
+    ``smooth``: the C¹ Clough–Tocher interpolant of the three coordinates over the coarse
+    nodes, so that a fine mesh does not inherit the coarse hinge angles concentrated on its
+    own, shorter edges (the linear interpolant's hinge energy is ≈ h_coarse/h_fine too big:
+    at 2k → 18k triangles it starts the fine Newton at 2.5× the final energy, the smooth one
+    at 1.3×). Points outside the coarse triangles (curved boundaries) or in a Delaunay
+    triangle that is not a coarse cell (across a hole) take the piecewise-linear value of the
+    nearest coarse cell, extrapolated; ``smooth=False`` uses that everywhere."""
+    from scipy.interpolate import CloughTocher2DInterpolator
     from scipy.spatial import Delaunay, cKDTree
 
+    sh = result.shell
+    comm = comm or (sh.comm if sh is not None else MPI.COMM_WORLD)
+    xy = np.asarray(xy, float)
     X = np.vstack(comm.allgather(result.reference))
-    P = np.vstack(comm.allgather(result.positions))
+    P = np.vstack(comm.allgather(np.asarray(result.positions, float)))
+    TX = np.vstack(comm.allgather(sh.cell_vertices()))
+    o = np.lexsort((X[:, 1], X[:, 0]))  # a partition-independent order of nodes and cells
+    X, P = X[o], P[o]
+    c = TX.mean(axis=1)
+    TX = TX[np.lexsort((c[:, 1], c[:, 0]))]
+    ids = cKDTree(X).query(TX.reshape(-1, 2))[1].reshape(-1, 3)  # cell -> global node row
+    out = _linear_on_cells(TX, P[ids], xy)
+    if not smooth:
+        return out
     tri = Delaunay(X)
+    n = len(X)
+
+    def key(c):
+        c = np.sort(c, axis=1).astype(np.int64)
+        return (c[:, 0] * n + c[:, 1]) * n + c[:, 2]
+
+    own_cell = np.isin(key(tri.simplices), key(ids))
     s = tri.find_simplex(xy)
-    out = np.isfinite(s) & (s < 0)
-    if np.any(out):
-        k = cKDTree(X).query(xy[out])[1]
-        s[out] = tri.vertex_to_simplex[k]
-    T = tri.transform[s]  # (n, 3, 2): inverse affine map and reference vertex
-    b = np.einsum("nij,nj->ni", T[:, :2], xy - T[:, 2])
-    bary = np.column_stack([b, 1 - b.sum(1)])
-    return np.einsum("ni,nij->nj", bary, P[tri.simplices[s]])
+    ok = s >= 0
+    ok[ok] = own_cell[s[ok]]
+    if np.any(ok):
+        out[ok] = CloughTocher2DInterpolator(tri, P)(xy[ok])
+    bad = ~np.all(np.isfinite(out), axis=1)
+    if np.any(bad):
+        out[bad] = _linear_on_cells(TX, P[ids], xy[bad])
+    return out
+
+
+def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
+    """Piecewise-linear interpolation of cell-vertex values TP (m, 3, 3) on triangles TX
+    (m, 3, 2) at points xy: of the k cells with the nearest centroids, the one the point is
+    most inside (largest smallest barycentric coordinate; extrapolated outside the mesh)."""
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(TX))
+    cand = cKDTree(TX.mean(axis=1)).query(xy, k=k)[1].reshape(len(xy), k)
+    A = TX[cand]  # (n, k, 3, 2)
+    e1, e2 = A[..., 1, :] - A[..., 0, :], A[..., 2, :] - A[..., 0, :]
+    d = xy[:, None, :] - A[..., 0, :]
+    det = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
+    b1 = (d[..., 0] * e2[..., 1] - d[..., 1] * e2[..., 0]) / det
+    b2 = (e1[..., 0] * d[..., 1] - e1[..., 1] * d[..., 0]) / det
+    bary = np.stack([1 - b1 - b2, b1, b2], axis=-1)  # (n, k, 3)
+    best = np.argmax(bary.min(axis=-1), axis=1)
+    rows = np.arange(len(xy))
+    return np.einsum("ni,nij->nj", bary[rows, best], TP[cand[rows, best]])
 
 
 # ----------------------------------------------------------------------------- activation
@@ -389,7 +473,7 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
              start=None, perturbation: float = 0.01, seed: int = 0, keep_states: bool = False,
              dt: float = 0.25, dt_min: float = 1e-3, dt_max: float = 0.5, t_values=None,
              method: str = "auto", max_it: int = 40, gtol: float = 1e-10, rtol: float = 1e-8,
-             easy_iterations: int = 8, predictor: bool = True, coarse=None,
+             easy_iterations: int = 8, predictor: bool = True, coarse="auto",
              shell: Shell | None = None, on_step: Callable = None) -> ActivationResult:
     """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
     centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
@@ -403,10 +487,19 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
     keeps every accepted state; ``dt``/``dt_min``/``dt_max`` the adaptive step in t,
     ``t_values`` a fixed list of t instead; ``predictor`` extrapolates the last two accepted
     states to the next t (secant predictor); ``method`` is passed to
-    :func:`minimise.minimise`; ``coarse`` (a triangle count, or a coarse mesh of the same
-    domain) first follows the path on a coarse mesh and starts the fine mesh from the
-    interpolated coarse solution at t = 1 (falling back to the full fine path if that fails);
-    ``shell`` reuses a built :class:`Shell` (same mesh; forms not recompiled).
+    :func:`minimise.minimise`; ``shell`` reuses a built :class:`Shell` (same mesh; forms not
+    recompiled).
+
+    ``coarse`` (mesh sequencing): the path is followed on a coarse mesh of the same domain,
+    and each finer level, up to ``flat_mesh``, starts Newton at the target from the smooth
+    interpolant of the level below (:func:`prolong`). ``None``: the whole path on
+    ``flat_mesh``. A triangle count, a coarse mesh, or a list of them (coarsest first): these
+    levels. ``"auto"`` (default): :func:`auto_levels` (none up to AUTO_LEVELS_ABOVE cells;
+    18k cells → [600, 3286]) — but none when states are kept (kept states are equilibria of
+    ``flat_mesh`` itself), when ``start`` is an array, or when λ or ψ are per-cell arrays
+    (they belong to one mesh). With explicit levels, kept states are the coarse path's,
+    interpolated onto ``flat_mesh``. A level that does not converge falls back to the whole
+    path on ``flat_mesh`` (the result's reason says so).
 
     Returns an :class:`ActivationResult`; a path that cannot be continued returns
     converged=False with the last good state.
@@ -430,43 +523,104 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
                           f"λ(t = {t:.4g})")
 
     opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
-    kw = dict(lam_path=lam_path, start=start, perturbation=perturbation, seed=seed, dt=dt,
-              dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method, max_it=max_it,
-              gtol=gtol, rtol=rtol, easy_iterations=easy_iterations, predictor=predictor)
+    path_kw = dict(lam_path=lam_path, perturbation=perturbation, seed=seed, dt=dt,
+                   dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method,
+                   max_it=max_it, gtol=gtol, rtol=rtol, easy_iterations=easy_iterations,
+                   predictor=predictor)
+    one_mesh = (np.ndim(lam) != 0 and not callable(lam)) or \
+        getattr(director, "cell_values", None) is not None or \
+        (start is not None and not callable(start))
+    fallback = ""
     if coarse is not None:
-        cmesh = coarse if hasattr(coarse, "topology") else _coarse_mesh(flat_mesh, coarse)
-        lam_c = lam if (np.ndim(lam) == 0 or callable(lam)) else None
-        if lam_c is None:
-            raise ShellInputError("coarse=... needs λ as a number or a callable λ(xy); a "
-                                  "per-cell array belongs to one mesh")
-        cres = activate(cmesh, director, nu, lam_c, thickness, keep_states=keep_states,
-                        on_step=on_step, **kw)
-        if cres.converged:
-            sh.set_abar(abar(psi, lam_at(1.0), nu))
-            sh.set_positions(lambda xy: prolong(cres, xy, sh.comm))
-            res = minimise(sh.problem, opt)
-            if res.converged:
-                es, eb = sh.energies()
-                step = {"t": 1.0, "iterations": res.iterations, "method": res.method,
-                        "time_s": res.time, "energy": res.energy, "level": "fine"}
-                out = ActivationResult(
-                    True, f"coarse path ({cres.shell.n_cells_global} cells) then fine Newton",
-                    sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0,
-                    [dict(s, level="coarse") for s in cres.steps] + [step], cres.n_failed,
-                    res.iterations, time.perf_counter() - t_start_clock, es + eb, es, eb,
-                    cres.states, sh)
-                out.coarse = cres
-                out.fine_iterations = res.iterations
+        if isinstance(coarse, str) and coarse == "auto":
+            levels = [] if (keep_states or one_mesh) else \
+                _level_meshes(flat_mesh, coarse, sh.n_cells_global)
+        elif one_mesh:
+            raise ShellInputError("coarse=... needs λ as a number or a callable λ(xy), a "
+                                  "director that is not per-cell data, and a callable start: "
+                                  "per-cell arrays belong to one mesh")
+        else:
+            levels = _level_meshes(flat_mesh, coarse, sh.n_cells_global)
+        if levels:
+            out = _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at,
+                                   opt, keep_states, on_step, path_kw, t_start_clock)
+            if out.converged:
                 return out
+            fallback = f"mesh sequencing failed ({out.reason}); whole path on the fine mesh: "
 
     def set_abar_at(t):
         sh.set_abar(abar(psi, lam_at(t), nu))
 
     set_abar_at(0.0)
     sh.set_positions(start, perturbation, seed)
-    return _run_path(sh, set_abar_at, keep_states, t_start_clock, dict(
+    res = _run_path(sh, set_abar_at, keep_states, t_start_clock, dict(
         dt=dt, dt_min=dt_min, dt_max=dt_max, t_values=t_values, easy_iterations=easy_iterations,
         on_step=on_step), opt, predictor)
+    res.reason = fallback + res.reason
+    return res
+
+
+def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, opt,
+                     keep_states, on_step, path_kw, t_clock) -> ActivationResult:
+    """Mesh sequencing (see :func:`activate`): the path on levels[0], then one Newton solve at
+    the target on each finer level and on ``sh``, each from the smooth interpolant below."""
+    cres = activate(levels[0], director, nu, lam, thickness, start=start, coarse=None,
+                    keep_states=keep_states, on_step=on_step, **path_kw)
+    info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
+             "time_s": cres.time, "converged": cres.converged}]
+    steps = [dict(st, level=cres.shell.n_cells_global) for st in cres.steps]
+    prev, n_failed, its = cres, cres.n_failed, cres.iterations
+    if not cres.converged:
+        prev = None
+    for m in levels[1:] + [None]:
+        if prev is None:
+            break
+        t0 = time.perf_counter()
+        s = sh if m is None else Shell(m, thickness)
+        lam1 = lam_at(1.0) if m is None else (
+            _lam_cells(path_kw["lam_path"](1.0, s.centroids.copy()), s.centroids, s.comm)
+            if path_kw["lam_path"] is not None else _lam_cells(lam, s.centroids, s.comm))
+        s.set_abar(abar(_psi_cells(director, s), lam1, nu))
+        s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))
+        r = minimise(s.problem, opt)
+        its += r.iterations
+        es, eb = s.energies()
+        steps.append({"t": 1.0, "iterations": r.iterations, "method": r.method,
+                      "time_s": r.time, "energy": r.energy, "level": s.n_cells_global})
+        info.append({"n_cells": s.n_cells_global, "path": False, "iterations": r.iterations,
+                     "time_s": time.perf_counter() - t0, "converged": r.converged})
+        if on_step is not None:
+            on_step(1.0, r)
+        if not r.converged:
+            n_failed += 1
+            prev = None
+            failed = f"Newton on the {s.n_cells_global}-cell level: {r.reason}"
+            break
+        prev = ActivationResult(True, "", s.positions(), s.X[: s.n_nodes].copy(), 1.0, [], 0,
+                                r.iterations, 0.0, es + eb, es, eb, shell=s)
+    if prev is None:
+        reason = failed if cres.converged else f"coarse path: {cres.reason}"
+        return ActivationResult(False, reason, sh.positions(), sh.X[: sh.n_nodes].copy(), 0.0,
+                                steps, n_failed, its, time.perf_counter() - t_clock, math.nan,
+                                math.nan, math.nan, shell=sh)
+    states = []
+    if keep_states:
+        states = [(t, prolong(_as_result(cres, P), sh.X[: sh.n_nodes], sh.comm))
+                  for t, P in cres.states]
+    out = ActivationResult(
+        True, "reached the end of the path (mesh sequencing: path on "
+        f"{info[0]['n_cells']} cells, Newton on " + ", ".join(str(d["n_cells"]) for d in info[1:])
+        + " cells)", sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, steps, n_failed, its,
+        time.perf_counter() - t_clock, prev.energy, prev.stretch_energy, prev.bend_energy,
+        states, sh)
+    out.levels = info
+    return out
+
+
+def _as_result(res: ActivationResult, positions) -> ActivationResult:
+    """``res`` with other positions (a kept state), for :func:`prolong`."""
+    return ActivationResult(True, "", positions, res.reference, 1.0, [], 0, 0, 0.0, 0.0, 0.0,
+                            0.0, shell=res.shell)
 
 
 def _run_path(sh, set_param, keep_states, t0, path_kw, opt, predictor=False) -> ActivationResult:
