@@ -46,17 +46,77 @@ def test_cone_angle_converges_with_h_and_t(lam, nu):
 
 
 @pytest.mark.mpi
-def test_cone_mpi():
-    # Under mpirun -n 2 the path converges, every node is owned once, and β is within the
-    # serial discretisation error of theory at this mesh. Measured at 600 triangles: serial
-    # β = 51.45°, 2 ranks 52.18° (theory 51.60°): the coarse tip has several near-degenerate
-    # local minima and round-off in the parallel LU picks another one (see docs/shell.md),
-    # so the check is against theory with the coarse-mesh tolerance, not bitwise serial.
-    e, r = _cone_error(600, 0.85, 0.5, T)
+def test_cone_mpi_matches_serial():
+    # Under mpirun -n 2: the 2-rank activation (mesh sequencing, 5k cells: path on 600, Newton
+    # on 1.7k and 5k) and a serial one of the same mesh on COMM_SELF, in the same run, reach
+    # the same state. Measured: energies equal to 2e-14 relative, β to 1e-11°; tolerances 1e-6
+    # and 1e-3° leave room for the LU's round-off on other machines (another local minimum of
+    # the tip differs by > 0.1° and 1e-3 in energy).
     comm = MPI.COMM_WORLD
-    assert math.degrees(e) < 1.5
+    out = {}
+    for name, c in (("world", comm), ("self", MPI.COMM_SELF)):
+        mesh = meshing.disk(1.0, n_triangles=5000, comm=c)
+        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T)
+        assert r.converged, r.reason
+        assert len(r.levels) == 3, r.levels
+        out[name] = (r.energy, analysis.cone_angle(r.positions, c), r)
+    (e_w, b_w, r), (e_s, b_s, _) = out["world"], out["self"]
+    assert abs(e_w - e_s) < 1e-6 * e_s, (e_w, e_s)
+    assert abs(math.degrees(b_w - b_s)) < 1e-3, (math.degrees(b_w), math.degrees(b_s))
+    assert math.degrees(abs(b_w - float(rv.cone_angle(0.85, 0.5)))) < 0.8
     n = comm.allreduce(len(r.positions), op=MPI.SUM)
     assert n == r.shell.n_nodes_global
+
+
+def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
+    """coarse=[600] (path on 600 cells, Newton on 2.4k from the smooth interpolant) against the
+    whole path on 2.4k cells: the same minimum (measured: energies equal to 2e-14 relative, β
+    to 1e-11°; tolerance 1e-6 relative and 1e-3°, far below the 0.1° and 1e-3 relative energy
+    gap to the nearest other tip state), with far fewer iterations on the fine mesh (measured
+    7 vs 72: the test asks for fewer than a third)."""
+    mesh = meshing.disk(1.0, n_triangles=2400)
+    whole = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=None)
+    seq = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=[600])
+    assert whole.converged and seq.converged, (whole.reason, seq.reason)
+    assert "mesh sequencing" in seq.reason and not hasattr(whole, "levels")
+    assert abs(seq.energy - whole.energy) < 1e-6 * whole.energy, (seq.energy, whole.energy)
+    b_w, b_s = (analysis.cone_angle(r.positions, mesh.comm) for r in (whole, seq))
+    assert abs(math.degrees(b_w - b_s)) < 1e-3
+    assert seq.levels[-1]["iterations"] * 3 < whole.iterations, (seq.levels, whole.iterations)
+
+
+def test_prolong_reproduces_a_smooth_surface():
+    """The smooth interpolant of a coarse shape is O(h³) on a smooth surface and beats the
+    linear one (the point of using it); nodes outside the coarse polygon are extrapolated
+    from the nearest cell, not NaN."""
+    coarse = meshing.disk(1.0, n_triangles=600)
+    sh = shell.Shell(coarse, T)
+    f = lambda xy: np.column_stack([xy, 0.5 * np.sin(2 * xy[:, 0]) * np.cos(xy[:, 1])])
+    sh.set_positions(f)
+    res = shell.ActivationResult(True, "", sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, [],
+                                 0, 0, 0.0, 0.0, 0.0, 0.0, shell=sh)
+    fine = meshing.disk(1.0, n_triangles=5000)
+    xy = fine.geometry.x[:, :2]
+    ct, lin = shell.prolong(res, xy), shell.prolong(res, xy, smooth=False)
+    assert np.all(np.isfinite(ct))
+    e_ct, e_lin = (np.abs(p - f(xy)).max() for p in (ct, lin))
+    # measured max errors: 1.2e-3 (smooth) vs 3.7e-3 (linear) at h ≈ 0.11
+    assert e_ct < 0.5 * e_lin, (e_ct, e_lin)
+    assert e_lin < 0.02
+
+
+def test_auto_levels():
+    assert shell.auto_levels(3000) == []
+    lv = shell.auto_levels(18000)
+    assert lv[0] == shell.AUTO_COARSEST and len(lv) == 2
+    ratios = np.diff(np.log(lv + [18000]))
+    assert np.all(ratios <= math.log(shell.AUTO_RATIO) + 1e-12)
+    mesh = meshing.disk(1.0, n_triangles=300)
+    n = mesh.topology.index_map(2).size_local
+    with pytest.raises(shell.ShellInputError, match="per-cell arrays belong to one mesh"):
+        shell.activate(mesh, directors.azimuthal(), 0.5, np.full(n, 0.9), T, coarse=[100])
+    with pytest.raises(shell.ShellInputError, match="triangle count"):
+        shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, coarse=[10])
 
 
 def _sphere_error(n):
