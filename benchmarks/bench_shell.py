@@ -1,5 +1,8 @@
 """Benchmark: forward activation of the cone (Λ = 0.85, ν = 1/2, t = 0.01) from 2k to ~70k
 triangles: wall time, path steps, Newton iterations, cone-angle error; a convergence rate in h.
+Each size then continues in thickness (t = 0.005, 0.0025, warm-started on the same branch), to
+separate the mesh error from the finite-thickness error. ``--compare-direct N`` also runs the
+whole path on the N-cell mesh (no mesh sequencing) for the speed ratio in the same run.
 
     .venv/bin/python benchmarks/bench_shell.py [--sizes 2000 4500 9000 18000 36000 70000]
 
@@ -15,6 +18,7 @@ import numpy as np
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, plotting, shell
+from fem_morph.minimise import minimise
 from fem_morph.revolution import cone_angle
 
 Lambda, nu, t = 0.85, 0.5, 0.01  # Λ, ν, thickness (disk radius 1)
@@ -22,6 +26,10 @@ Lambda, nu, t = 0.85, 0.5, 0.01  # Λ, ν, thickness (disk radius 1)
 p = argparse.ArgumentParser()
 p.add_argument("--sizes", type=int, nargs="+", default=[2000, 4500, 9000, 18000])
 p.add_argument("--out", default="bench-results")
+p.add_argument("--thin", type=float, nargs="*", default=[0.005, 0.0025])
+p.add_argument("--compare-direct", type=int, nargs="*", default=[])
+p.add_argument("--sphere", type=int, nargs="*", default=[],
+               help="also the isotropic sphere (ν = −1, λ = 2/(1 + r²)) at these sizes")
 args = p.parse_args()
 comm = MPI.COMM_WORLD
 beta_exact = float(cone_angle(Lambda, nu))
@@ -35,21 +43,62 @@ for n in args.sizes:
     t_setup = time.perf_counter() - t1
     r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t, shell=sh)
     beta = analysis.cone_angle(r.positions, comm)
+    levels = "+".join(str(lv["n_cells"]) for lv in getattr(r, "levels", [])) or "-"
+    thin = {}
+    for tt in args.thin:  # same branch, thinner sheet
+        sh.set_thickness(tt)
+        m = minimise(sh.problem, method="auto", max_it=60)
+        thin[tt] = {"converged": m.converged, "iterations": m.iterations,
+                    "error_deg": math.degrees(abs(analysis.cone_angle(sh.positions(), comm)
+                                                  - beta_exact))}
     row = {"n_cells": sh.n_cells_global, "n_dofs": 3 * sh.n_nodes_global, "h": mesh.h,
            "converged": r.converged, "steps": len(r.steps), "failed_steps": r.n_failed,
            "newton_iterations": r.iterations, "time_solve_s": r.time, "time_setup_s": t_setup,
            "time_mesh_s": t_mesh, "beta_deg": math.degrees(beta),
            "error_deg": math.degrees(abs(beta - beta_exact)),
            "s_per_iteration": r.time / max(r.iterations, 1),
-           "stretch_fraction": r.stretch_fraction}
+           "stretch_fraction": r.stretch_fraction, "levels": levels,
+           "thin": {str(k): v for k, v in thin.items()}}
     rows.append(row)
     if comm.rank == 0:
         print(json.dumps(row), flush=True)
 
+direct = []
+for n in args.compare_direct:
+    mesh = meshing.disk(1.0, n_triangles=n)
+    runs = {}
+    for mode in ("sequenced", "direct"):
+        r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t,
+                           coarse="auto" if mode == "sequenced" else None)
+        runs[mode] = {"converged": r.converged, "its": r.iterations, "time_s": r.time,
+                      "energy": r.energy,
+                      "beta_deg": math.degrees(analysis.cone_angle(r.positions, comm))}
+    direct.append({"n_cells": r.shell.n_cells_global, **runs})
+    if comm.rank == 0:
+        print(json.dumps(direct[-1]), flush=True)
+
+sphere = []
+for n in args.sphere:  # exact answer: the unit hemisphere (clean h-convergence)
+    mesh = meshing.disk(1.0, n_triangles=n)
+    r = shell.activate(mesh, directors.uniform(0.0), -1.0, lambda xy: 2 / (1 + (xy**2).sum(1)),
+                       t)
+    f = analysis.sphere_fit(r.positions, comm)
+    c = f.params["center"]
+    d = analysis.distance_to_surface(r.positions, lambda x: np.linalg.norm(x - c, axis=1) - 1,
+                                     comm)
+    sphere.append({"n_cells": r.shell.n_cells_global, "h": mesh.h, "converged": r.converged,
+                   "its": r.iterations, "time_s": r.time, "rms": d["rms"], "max": d["max"],
+                   "radius": f.params["radius"],
+                   "levels": "+".join(str(lv["n_cells"]) for lv in getattr(r, "levels", []))
+                   or "-"})
+    if comm.rank == 0:
+        print(json.dumps(sphere[-1]), flush=True)
+
 if comm.rank == 0:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "shell.json").write_text(json.dumps(rows, indent=2))
+    (out / "shell.json").write_text(json.dumps({"cone": rows, "direct": direct, "sphere": sphere},
+                                               indent=2))
     h = np.array([r["h"] for r in rows])
     e = np.array([r["error_deg"] for r in rows])
     rate = float(np.polyfit(np.log(h), np.log(e), 1)[0]) if len(rows) > 1 else math.nan
@@ -57,14 +106,51 @@ if comm.rank == 0:
              "", f"MPI ranks: {comm.size}; exact β = arcsin(Λ^(1+ν)) = "
              f"{math.degrees(beta_exact):.4f}°; method auto (LM-Newton, TAO fallback), "
              "path dt 0.25 adaptive.", "",
-             "| triangles | dofs | h | conv | steps (failed) | Newton its | solve s | setup s "
-             "| s/it | β (°) | error (°) |", "|" + "---|" * 11]
+             "| triangles | dofs | h | levels | conv | steps (failed) | Newton its | solve s | "
+             "setup s | s/it | β (°) | error (°) | "
+             + " | ".join(f"error t={tt:g} (its)" for tt in args.thin) + " |",
+             "|" + "---|" * (12 + len(args.thin))]
     for r in rows:
-        lines.append(f"| {r['n_cells']} | {r['n_dofs']} | {r['h']:.4f} | {r['converged']} | "
+        thin_cols = "".join(f" {v['error_deg']:.4f} ({v['iterations']}{'' if v['converged'] else ', NOT converged'}) |"
+                            for v in r["thin"].values())
+        lines.append(f"| {r['n_cells']} | {r['n_dofs']} | {r['h']:.4f} | {r['levels']} | "
+                     f"{r['converged']} | "
                      f"{r['steps']} ({r['failed_steps']}) | {r['newton_iterations']} | "
                      f"{r['time_solve_s']:.1f} | {r['time_setup_s']:.1f} | "
-                     f"{r['s_per_iteration']:.3f} | {r['beta_deg']:.4f} | {r['error_deg']:.4f} |")
-    lines += ["", f"Observed rate: error ∝ h^{rate:.2f} (least squares over all sizes).", ""]
+                     f"{r['s_per_iteration']:.3f} | {r['beta_deg']:.4f} | {r['error_deg']:.4f} |"
+                     + thin_cols)
+    lines += ["", f"Observed rate at t = {t}: error ∝ h^{rate:.2f} (least squares over all sizes).",
+              "Levels: the mesh-sequencing chain (path on the first, one Newton solve on each "
+              "finer one); Newton its and s/it count every level.", ""]
+    for tt in args.thin:
+        et = np.array([r["thin"][str(tt)]["error_deg"] for r in rows])
+        if len(rows) > 1 and np.all(et > 0):
+            lines.append(f"Observed rate at t = {tt}: error ∝ h^"
+                         f"{float(np.polyfit(np.log(h), np.log(et), 1)[0]):.2f}.")
+    if direct:
+        lines += ["", "Mesh sequencing against the whole path on the fine mesh (same run):", "",
+                  "| triangles | sequenced its / s | direct its / s | speed-up | "
+                  "ΔΠ/Π | Δβ (°) |", "|---|---|---|---|---|---|"]
+        for d in direct:
+            q, w = d["sequenced"], d["direct"]
+            lines.append(f"| {d['n_cells']} | {q['its']} / {q['time_s']:.1f} | {w['its']} / "
+                         f"{w['time_s']:.1f} | {w['time_s'] / q['time_s']:.1f}× | "
+                         f"{abs(q['energy'] - w['energy']) / w['energy']:.1e} | "
+                         f"{abs(q['beta_deg'] - w['beta_deg']):.2e} |")
+    if sphere:
+        hs = np.array([r["h"] for r in sphere])
+        es = np.array([r["rms"] for r in sphere])
+        rs = float(np.polyfit(np.log(hs), np.log(es), 1)[0]) if len(sphere) > 1 else math.nan
+        lines += ["", f"Isotropic sphere (ν = −1, λ = 2/(1 + r²), t = {t}): distance to the unit "
+                  "sphere about the fitted centre:", "",
+                  "| triangles | h | levels | conv | Newton its | solve s | RMS | max | fitted R |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in sphere:
+            lines.append(f"| {r['n_cells']} | {r['h']:.4f} | {r['levels']} | {r['converged']} | "
+                         f"{r['its']} | {r['time_s']:.1f} | {r['rms']:.2e} | {r['max']:.2e} | "
+                         f"{r['radius']:.4f} |")
+        lines += ["", f"Observed rate: RMS ∝ h^{rs:.2f}."]
+    lines.append("")
     (out / "shell.md").write_text("\n".join(lines))
     plotting.line_plot(out / "shell_speed_error.png",
                        [([r["time_solve_s"] for r in rows], e, "fem-morph shell (P1 + hinge)")],

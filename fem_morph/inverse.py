@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import dolfinx
 import numpy as np
@@ -433,3 +434,68 @@ def solve(target: Target, director: Director, nu: float, Gamma: float = 0.005,
         pin = Pin(pin)
     prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree)
     return prob.solve(options, **kw)
+
+
+# ----------------------------------------------------------------------------- the flat sheet
+@dataclass
+class FlatSheet:
+    """The flat sheet an inverse solution prescribes, ready for :func:`shell.activate`:
+    ``mesh`` (gdim 2, the target's triangles at the flat positions u), ``lam`` (λ per owned
+    cell of it), ``director`` (the director on it: the same analytic field, or per-cell data
+    moved to its cells), ``target_of(xy)`` (the target position of flat points; exact at the
+    nodes, which is where it is meant to be called)."""
+
+    mesh: object
+    lam: np.ndarray
+    director: Director
+    target_of: Callable
+
+
+def flat_sheet(target: Target, result: InverseResult, director: Director | None = None,
+               comm=None) -> FlatSheet:
+    """Build the :class:`FlatSheet` of ``result`` (an inverse solution on ``target``).
+    Collective; the mesh is rebuilt on rank 0 from the gathered triangles and distributed."""
+    from scipy.spatial import cKDTree
+
+    from . import directors as _directors
+    from . import userdata
+
+    mesh = target.mesh
+    comm = comm or mesh.comm
+    n_own = compat.owned_cells(mesh)
+    gid = np.asarray(mesh.geometry.input_global_indices, np.int64)
+    n_own_nodes = mesh.geometry.index_map().size_local
+
+    def gather(a):
+        parts = comm.gather(np.asarray(a), root=0)
+        return np.concatenate(parts) if comm.rank == 0 else None
+
+    ids = gather(gid[:n_own_nodes])
+    U = gather(result.flat_positions[:n_own_nodes])
+    Y = gather(mesh.geometry.x[:n_own_nodes])
+    C = gather(gid[compat.cell_geometry_nodes(mesh)[:n_own]])
+    O = gather(np.asarray(mesh.topology.original_cell_index[:n_own], np.int64))
+    L = gather(result.lam_cells)
+    per_cell = director is not None and getattr(director, "cell_values", None) is not None
+    V = gather(director.cell_values) if per_cell else None
+    P = Yg = T = lam_g = psi_g = None
+    if comm.rank == 0:
+        P = np.zeros((int(ids.max()) + 1, 2))
+        P[ids] = U
+        Yg = np.zeros((len(P), 3))
+        Yg[ids] = Y
+        order = np.argsort(O)  # cells in the target's input order
+        T, lam_g = C[order], L[order]
+        psi_g = V[order] if per_cell else None
+    flat = userdata.mesh_from_arrays(P, T, comm)
+    P, Yg, lam_g, psi_g = (comm.bcast(a, root=0) for a in (P, Yg, lam_g, psi_g))
+    oc = np.asarray(flat.topology.original_cell_index[: compat.owned_cells(flat)])
+    d = director
+    if per_cell:
+        d = _directors.from_cells(psi_g[oc])
+    tree = cKDTree(P)
+
+    def target_of(xy):
+        return Yg[tree.query(np.asarray(xy, float))[1]]
+
+    return FlatSheet(flat, lam_g[oc], d, target_of)

@@ -343,6 +343,72 @@ def polygon(vertices, n_triangles=None, h=None, **kw):
     return mesh_domain(Polygon(list(vertices)), n_triangles, h, **kw)
 
 
+def boundary_loops(mesh) -> list[np.ndarray]:
+    """The boundary of a 2D triangle mesh as closed loops of vertex coordinates (each (m, 2),
+    counter-clockwise for an outer boundary), the same on every rank (boundary edges are
+    gathered). Raises :class:`MeshQualityError` if a boundary vertex has more than two
+    boundary edges (a pinch point)."""
+    import dolfinx
+
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    mesh.topology.create_connectivity(tdim - 1, 0)
+    facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+    n_own = mesh.topology.index_map(tdim - 1).size_local
+    facets = facets[facets < n_own]
+    f2v = mesh.topology.connectivity(tdim - 1, 0)
+    verts = np.array([f2v.links(f) for f in facets], dtype=np.int32).reshape(-1, 2)
+    x = mesh.geometry.x[:, :2]
+    # vertex -> geometry node (P1: vertices are nodes)
+    v2n = compat.vertex_to_node(mesh)
+    E = x[v2n[verts]] if len(verts) else np.zeros((0, 2, 2))
+    E = np.vstack(mesh.comm.allgather(E.reshape(-1, 4))).reshape(-1, 2, 2)
+    if len(E) == 0:
+        return []
+    pts, idx = np.unique(np.round(E.reshape(-1, 2), 12), axis=0, return_inverse=True)
+    edges = idx.reshape(-1, 2)
+    nbr = [[] for _ in range(len(pts))]
+    for a, b in edges:
+        nbr[a].append(b)
+        nbr[b].append(a)
+    if any(len(n) != 2 for n in nbr):
+        raise MeshQualityError("the mesh boundary is not a set of simple closed curves (a "
+                               "boundary vertex with more than two boundary edges)")
+    seen = np.zeros(len(pts), bool)
+    loops = []
+    for s0 in range(len(pts)):
+        if seen[s0]:
+            continue
+        loop, prev, cur = [s0], -1, s0
+        seen[s0] = True
+        while True:
+            nxt = nbr[cur][0] if nbr[cur][0] != prev else nbr[cur][1]
+            if nxt == s0:
+                break
+            loop.append(nxt)
+            seen[nxt] = True
+            prev, cur = cur, nxt
+        P = pts[loop]
+        signed = 0.5 * np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
+        loops.append(P if signed > 0 else P[::-1])
+    loops.sort(key=lambda P: -abs(Polygon(list(P)).area()))
+    return loops
+
+
+def outline(mesh, spacing: float) -> Polygon:
+    """The region of a mesh with one boundary loop as a :class:`Polygon`, its boundary
+    resampled to vertices about ``spacing`` apart (for coarse meshes of the same sheet)."""
+    loops = boundary_loops(mesh)
+    if len(loops) != 1:
+        raise MeshQualityError(f"the mesh has {len(loops)} boundary loops; outline() needs one")
+    P = loops[0]
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    n = max(12, int(round(s[-1] / spacing)))
+    keep = np.unique(np.searchsorted(s[:-1], np.linspace(0, s[-1], n, endpoint=False)))
+    return Polygon([tuple(p) for p in P[np.minimum(keep, len(P) - 1)]])
+
+
 # --------------------------------------------------------------------------- quality
 def cell_vertices(mesh) -> np.ndarray:
     """Vertex coordinates (n_owned_cells, 3, gdim) of the owned P1 triangles."""

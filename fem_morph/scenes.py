@@ -130,7 +130,7 @@ class ActivateSpec:
     lam: str = "Lambda"       # "Lambda" (uniform Λ), "inverse" (the chain's λ), or "file"
     lam_file: str = ""        # per-cell λ (one column) or sampled λ (x, y, λ), e.g. lambda_grid.csv
     method: str = "auto"
-    max_it: int = 40
+    max_it: int = 100
     dt: float = 0.25
     dt_min: float = 1e-3
     dt_max: float = 0.5
@@ -845,74 +845,16 @@ def run_inverse(ctx, then_activate=False):
     ctx.files += _inverse_outputs(ctx, ctx.out, target, res)
     ctx.timed("outputs", t0)
     if then_activate:
-        flat_mesh, lam_cells, Y_of = _flat_mesh_from_inverse(target, res, comm)
+        from .inverse import flat_sheet
+
+        sheet = flat_sheet(target, res, director)
         ctx.built["flat_mesh_from_inverse"] = True
-        if s.director.name == "file":
-            director = _director_on(flat_mesh, target, director, comm)
-        run_activate(ctx, flat_mesh=flat_mesh, lam=lam_cells, director=director,
-                     target_positions=Y_of)
+        run_activate(ctx, flat_mesh=sheet.mesh, lam=sheet.lam, director=sheet.director,
+                     target_positions=sheet.target_of)
 
 
 def _global_node_ids(mesh):
     return np.asarray(mesh.geometry.input_global_indices, np.int64)
-
-
-def _flat_mesh_from_inverse(target, res, comm):
-    """The flat sheet of an inverse solution as a gdim-2 mesh (same triangles), λ per owned
-    cell of it, and a function giving the target position of flat points (exact at nodes)."""
-    from scipy.spatial import cKDTree
-
-    from . import compat, userdata
-
-    mesh = target.mesh
-    n_own = compat.owned_cells(mesh)
-    gid = _global_node_ids(mesh)
-    cells = gid[compat.cell_geometry_nodes(mesh)[:n_own]]
-    ocell = np.asarray(mesh.topology.original_cell_index[:n_own], np.int64)
-    n_own_nodes = mesh.geometry.index_map().size_local
-    ids = _gather_rows(comm, gid[:n_own_nodes])
-    U = _gather_rows(comm, res.flat_positions[:n_own_nodes])
-    Y = _gather_rows(comm, mesh.geometry.x[:n_own_nodes])
-    C = _gather_rows(comm, cells)
-    L = _gather_rows(comm, res.lam_cells)
-    O = _gather_rows(comm, ocell)
-    if comm.rank == 0:
-        n_nodes = int(ids.max()) + 1
-        P = np.zeros((n_nodes, 2))
-        P[ids] = U
-        Yg = np.zeros((n_nodes, 3))
-        Yg[ids] = Y
-        order = np.argsort(O)
-        T, lam_g = C[order], L[order]
-    else:
-        P = T = lam_g = Yg = None
-    flat = userdata.mesh_from_arrays(P, T, comm)
-    lam_g = comm.bcast(lam_g, root=0)
-    P, Yg = comm.bcast(P, root=0), comm.bcast(Yg, root=0)
-    lam = lam_g[np.asarray(flat.topology.original_cell_index[: compat.owned_cells(flat)])]
-    tree = cKDTree(P)
-
-    def target_of(xy):
-        return Yg[tree.query(np.asarray(xy, float))[1]]
-
-    return flat, lam, target_of
-
-
-def _director_on(flat_mesh, target, director, comm):
-    """A per-cell director moved from the target mesh's cells to the flat mesh's (same order)."""
-    from . import compat, directors
-
-    mesh = target.mesh
-    n_own = compat.owned_cells(mesh)
-    O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
-    V = _gather_rows(comm, director.cell_values)
-    g = None
-    if comm.rank == 0:
-        g = np.zeros(len(O))
-        g[O] = V
-    g = comm.bcast(g, root=0)
-    return directors.from_cells(g[np.asarray(flat_mesh.topology.original_cell_index[
-        : compat.owned_cells(flat_mesh)])])
 
 
 # -- inverse family (resumable) ------------------------------------------------------------

@@ -54,7 +54,7 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, meshing
+from . import compat, directors, meshing
 from .metric import MetricInputError, W_membrane, abar, check_lam, check_nu
 from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
 
@@ -360,6 +360,7 @@ def _psi_cells(director, shell):
 AUTO_LEVELS_ABOVE = 4000  # coarse="auto": mesh sequencing for sheets with more cells than this
 AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
+COARSE_DT, COARSE_DT_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
 
 
 def auto_levels(n_cells: int) -> list[int]:
@@ -373,16 +374,18 @@ def auto_levels(n_cells: int) -> list[int]:
 
 
 def _level_meshes(flat_mesh, coarse, n_cells) -> list:
-    """The coarse meshes of a ``coarse=`` argument, coarsest first."""
-    if isinstance(coarse, str):
+    """The coarse meshes of a ``coarse=`` argument, coarsest first. Triangle counts mesh the
+    sheet's domain again: its ``meshing.Domain`` if it came from fem_morph.meshing, else its
+    outline (:func:`meshing.outline`; one boundary loop needed)."""
+    auto = isinstance(coarse, str)
+    if auto:
         if coarse != "auto":
             raise ShellInputError(f"coarse must be None, 'auto', a triangle count, a mesh or a "
                                   f"list of them; got {coarse!r}")
         levels = auto_levels(n_cells)
-        if getattr(flat_mesh, "domain", None) is None:
-            return []  # a mesh not from fem_morph.meshing: no domain to remesh, no levels
     else:
         levels = list(coarse) if isinstance(coarse, (list, tuple)) else [coarse]
+    dom = getattr(flat_mesh, "domain", None)
     out = []
     for c in levels:
         if hasattr(c, "topology"):
@@ -391,14 +394,38 @@ def _level_meshes(flat_mesh, coarse, n_cells) -> list:
         if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 50:
             raise ShellInputError(f"a coarse level must be a mesh or a triangle count ≥ 50; "
                                   f"got {c!r}")
-        dom = getattr(flat_mesh, "domain", None)
         if dom is None:
-            raise ShellInputError("coarse=n needs a mesh from fem_morph.meshing (with .domain); "
-                                  "or pass coarse=<a coarse dolfinx mesh of the same domain>")
+            area = flat_mesh.comm.allreduce(float(np.sum(_cell_areas(flat_mesh))), op=MPI.SUM)
+            try:
+                d = meshing.outline(flat_mesh, 1.3 * meshing.h_for_count(area, int(c)))
+            except meshing.MeshQualityError as e:
+                if auto:
+                    return []
+                raise ShellInputError(f"coarse={c}: cannot remesh this sheet ({e}); pass "
+                                      "coarse meshes instead") from e
+            out.append(meshing.mesh_domain(d, n_triangles=int(c), comm=flat_mesh.comm))
+            continue
         embed = [(0.0, 0.0)] if isinstance(dom, meshing.Disk) else []
         out.append(meshing.mesh_domain(dom, n_triangles=int(c), embed=embed,
                                        comm=flat_mesh.comm))
     return out
+
+
+def _cell_areas(mesh) -> np.ndarray:
+    P = meshing.cell_vertices(mesh)
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def sample_cells(values, centroids, xy, comm) -> np.ndarray:
+    """Per-cell ``values`` of a mesh (owned cells with ``centroids``) at the points ``xy``:
+    the value of the cell with the nearest centroid (cells gathered on every rank). Moves a
+    per-cell λ or ψ to a coarse mesh of the same sheet."""
+    from scipy.spatial import cKDTree
+
+    C = np.vstack(comm.allgather(np.asarray(centroids, float)))
+    V = np.concatenate(comm.allgather(np.asarray(values, float)))
+    return V[cKDTree(C).query(np.asarray(xy, float))[1]]
 
 
 def prolong(result: "ActivationResult", xy, comm=None, smooth: bool = True) -> np.ndarray:
@@ -472,7 +499,7 @@ def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
 def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = None,
              start=None, perturbation: float = 0.01, seed: int = 0, keep_states: bool = False,
              dt: float = 0.25, dt_min: float = 1e-3, dt_max: float = 0.5, t_values=None,
-             method: str = "auto", max_it: int = 40, gtol: float = 1e-10, rtol: float = 1e-8,
+             method: str = "auto", max_it: int = 100, gtol: float = 1e-10, rtol: float = 1e-8,
              easy_iterations: int = 8, predictor: bool = True, coarse="auto",
              shell: Shell | None = None, on_step: Callable = None) -> ActivationResult:
     """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
@@ -496,9 +523,10 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
     ``flat_mesh``. A triangle count, a coarse mesh, or a list of them (coarsest first): these
     levels. ``"auto"`` (default): :func:`auto_levels` (none up to AUTO_LEVELS_ABOVE cells;
     18k cells → [600, 3286]) — but none when states are kept (kept states are equilibria of
-    ``flat_mesh`` itself), when ``start`` is an array, or when λ or ψ are per-cell arrays
-    (they belong to one mesh). With explicit levels, kept states are the coarse path's,
-    interpolated onto ``flat_mesh``. A level that does not converge falls back to the whole
+    ``flat_mesh`` itself) or when ``start`` is an array. Per-cell λ and ψ are moved to the
+    coarse levels by :func:`sample_cells`; a sheet not made by fem_morph.meshing is remeshed
+    from its outline. With explicit levels, kept states are the coarse path's, interpolated
+    onto ``flat_mesh``. A level that does not converge falls back to the whole
     path on ``flat_mesh`` (the result's reason says so).
 
     Returns an :class:`ActivationResult`; a path that cannot be continued returns
@@ -527,18 +555,15 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
                    dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method,
                    max_it=max_it, gtol=gtol, rtol=rtol, easy_iterations=easy_iterations,
                    predictor=predictor)
-    one_mesh = (np.ndim(lam) != 0 and not callable(lam)) or \
-        getattr(director, "cell_values", None) is not None or \
-        (start is not None and not callable(start))
+    one_mesh = start is not None and not callable(start)
     fallback = ""
     if coarse is not None:
         if isinstance(coarse, str) and coarse == "auto":
             levels = [] if (keep_states or one_mesh) else \
                 _level_meshes(flat_mesh, coarse, sh.n_cells_global)
         elif one_mesh:
-            raise ShellInputError("coarse=... needs λ as a number or a callable λ(xy), a "
-                                  "director that is not per-cell data, and a callable start: "
-                                  "per-cell arrays belong to one mesh")
+            raise ShellInputError("coarse=... needs the start shape as a callable R(xy), not "
+                                  "an array: an array of positions belongs to one mesh")
         else:
             levels = _level_meshes(flat_mesh, coarse, sh.n_cells_global)
         if levels:
@@ -564,8 +589,28 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
                      keep_states, on_step, path_kw, t_clock) -> ActivationResult:
     """Mesh sequencing (see :func:`activate`): the path on levels[0], then one Newton solve at
     the target on each finer level and on ``sh``, each from the smooth interpolant below."""
-    cres = activate(levels[0], director, nu, lam, thickness, start=start, coarse=None,
-                    keep_states=keep_states, on_step=on_step, **path_kw)
+    lam_fine = lam_at(1.0) if path_kw["lam_path"] is None else None
+
+    def on_level(m):
+        """(director, λ) for the level mesh m: per-cell data sampled from the fine cells."""
+        cent = meshing.cell_vertices(m).mean(axis=1)
+        d = director
+        if getattr(director, "cell_values", None) is not None:
+            d = directors.from_cells(sample_cells(_psi_cells(director, sh), sh.centroids, cent,
+                                                  sh.comm))
+        lm = lam
+        if np.ndim(lam) != 0 and not callable(lam):
+            lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
+        return d, lm
+
+    d0, lam0 = on_level(levels[0])
+    # the branch is chosen on the coarse path, and steps there are cheap: take them short
+    # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
+    # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
+    coarse_kw = dict(path_kw, dt=min(path_kw["dt"], COARSE_DT),
+                     dt_max=min(path_kw["dt_max"], COARSE_DT_MAX))
+    cres = activate(levels[0], d0, nu, lam0, thickness, start=start, coarse=None,
+                    keep_states=keep_states, on_step=on_step, **coarse_kw)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]
     steps = [dict(st, level=cres.shell.n_cells_global) for st in cres.steps]
@@ -577,10 +622,11 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
             break
         t0 = time.perf_counter()
         s = sh if m is None else Shell(m, thickness)
+        dm, lm = (director, lam) if m is None else on_level(m)
         lam1 = lam_at(1.0) if m is None else (
             _lam_cells(path_kw["lam_path"](1.0, s.centroids.copy()), s.centroids, s.comm)
-            if path_kw["lam_path"] is not None else _lam_cells(lam, s.centroids, s.comm))
-        s.set_abar(abar(_psi_cells(director, s), lam1, nu))
+            if path_kw["lam_path"] is not None else _lam_cells(lm, s.centroids, s.comm))
+        s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))
         r = minimise(s.problem, opt)
         its += r.iterations

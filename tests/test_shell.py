@@ -112,11 +112,35 @@ def test_auto_levels():
     ratios = np.diff(np.log(lv + [18000]))
     assert np.all(ratios <= math.log(shell.AUTO_RATIO) + 1e-12)
     mesh = meshing.disk(1.0, n_triangles=300)
-    n = mesh.topology.index_map(2).size_local
-    with pytest.raises(shell.ShellInputError, match="per-cell arrays belong to one mesh"):
-        shell.activate(mesh, directors.azimuthal(), 0.5, np.full(n, 0.9), T, coarse=[100])
+    n = mesh.topology.index_map(0).size_local
+    with pytest.raises(shell.ShellInputError, match="array of positions belongs to one mesh"):
+        shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, coarse=[100],
+                       start=np.zeros((n, 3)))
     with pytest.raises(shell.ShellInputError, match="triangle count"):
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, coarse=[10])
+
+
+def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
+    """A sheet given as bare arrays (no meshing.Domain: coarse levels are meshed from its
+    outline), ψ and λ as per-cell data (sampled onto the coarse level): the azimuthal disk
+    with λ = 0.85 + 0.05 r² reaches the same state as with ψ and λ as functions on the
+    fem_morph disk (measured: energies equal to 1e-13 relative; tolerance 1e-6, while another
+    tip state or an unconverged Newton differs by > 1e-3)."""
+    from fem_morph import userdata
+
+    ref = meshing.disk(1.0, n_triangles=2400)
+    P = np.vstack(MPI.COMM_WORLD.allgather(meshing.cell_vertices(ref).reshape(-1, 2)))
+    pts, T_ = np.unique(np.round(P, 12), axis=0, return_inverse=True)
+    bare = userdata.mesh_from_arrays(pts, T_.reshape(-1, 3))
+    assert getattr(bare, "domain", None) is None
+    lam_fn = lambda xy: 0.85 + 0.05 * (xy**2).sum(1)
+    a = shell.activate(ref, directors.azimuthal(), 0.5, lam_fn, T, coarse=[600])
+    cent = meshing.cell_vertices(bare).mean(axis=1)
+    b = shell.activate(bare, directors.from_cells(directors.azimuthal().psi(cent)), 0.5,
+                       lam_fn(cent), T, coarse=[600])
+    assert a.converged and b.converged, (a.reason, b.reason)
+    assert "mesh sequencing" in b.reason, b.reason
+    assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
 
 
 def _sphere_error(n):
