@@ -1,5 +1,5 @@
-"""Hard cases for the λ-inverse solver (issue 6 item 3): where it must converge to a checked
-answer, and where it must say clearly that it did not find an exact solution.
+"""Hard cases for the λ-inverse solver and the forward shell (issue 6 item 3): where they
+must converge to a checked answer, and where they must say clearly that they did not.
 
 One row per case: converged, iterations, time, W_s fractions, λ range, pin distance, the
 reason the result carries (what the user is told) and a check against the expected answer.
@@ -24,7 +24,9 @@ from pathlib import Path
 import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
 import numpy as np
 
-from fem_morph import directors, inverse, meshing, targets
+from fem_morph import analysis, directors, inverse, meshing, shell, targets
+from fem_morph.minimise import minimise
+from fem_morph.revolution import cone_angle
 
 ROOT = Path(__file__).resolve().parents[1]
 LAMBDA, NU = 0.85, 0.5
@@ -403,8 +405,94 @@ def case_h(n):
     return rows
 
 
+def _shell_row(case, expect, r=None, beta=None, exact=None, exc=None, extra=None):
+    if exc is not None:
+        return {"kind": "shell", "case": case, "converged": False, "iterations": 0,
+                "time_s": 0.0, "reason": f"refused: {type(exc).__name__}: {exc}",
+                "expect": expect, "check": "refused before solving"}
+    err = (math.degrees(abs(beta - exact)) if beta is not None and exact is not None
+           else None)
+    row = {"kind": "shell", "case": case, "cells": r.shell.n_cells_global if r.shell else None,
+           "converged": bool(r.converged), "iterations": int(r.iterations),
+           "time_s": float(r.time), "stretch_fraction": r.stretch_fraction,
+           "n_failed": r.n_failed, "t_reached": r.t_reached, "reason": r.reason,
+           "expect": expect, "check": "" if err is None else f"β error {err:.3f}°",
+           "beta_error_deg": err}
+    row.update(extra or {})
+    return row
+
+
+def case_s(n):
+    """Forward shell: thin sheets down to t = 0.001, extreme λ, ν = 0, a poor mesh, an
+    exactly flat start, bad input."""
+    rows = []
+    az = directors.azimuthal()
+    mesh = meshing.disk(1.0, n_triangles=n)
+    for t, tp in ((0.01, None), (0.003, None), (0.001, None), (0.003, "auto"), (0.001, "auto")):
+        r = shell.activate(mesh, az, NU, LAMBDA, t, thickness_path=tp)
+        b = analysis.cone_angle(r.positions) if r.converged else None
+        how = "λ path at t" if tp is None else "default: λ path at 0.01, then thinned"
+        rows.append(_shell_row(f"cone Λ={LAMBDA}, ν={NU}, t={t:g} ({how})",
+                               "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(LAMBDA, NU))))
+        if t == 0.01:
+            ref = r
+    sh = ref.shell  # the same branch, thinner: continuation in t
+    its, t0 = 0, time.perf_counter()
+    for t in (0.003, 0.001):
+        sh.set_thickness(t)
+        m = minimise(sh.problem, method="auto", max_it=100)
+        its += m.iterations
+        b = analysis.cone_angle(sh.positions())
+        rows.append({"kind": "shell", "case": f"cone t=0.01 → {t:g} (continued in t)",
+                     "cells": sh.n_cells_global, "converged": m.converged, "iterations": its,
+                     "time_s": time.perf_counter() - t0, "stretch_fraction": None,
+                     "reason": m.reason, "expect": "β = arcsin Λ^(1+ν)",
+                     "check": f"β error {math.degrees(abs(b - float(cone_angle(LAMBDA, NU)))):.3f}°"})
+    for lam, nu in ((0.5, NU), (0.7, 0.0)):
+        r = shell.activate(mesh, az, nu, lam, 0.01)
+        b = analysis.cone_angle(r.positions) if r.converged else None
+        rows.append(_shell_row(f"cone Λ={lam}, ν={nu:g}, t=0.01", "β = arcsin Λ^(1+ν)", r, b,
+                               float(cone_angle(lam, nu))))
+    # a poor mesh: interior nodes moved at random until the smallest angle is below 10°
+    poor = meshing.disk(1.0, n_triangles=n)
+    X = poor.geometry.x
+    rng = np.random.default_rng(1)
+    inner = np.hypot(X[:, 0], X[:, 1]) < 0.98
+    inner &= np.hypot(X[:, 0], X[:, 1]) > 1e-9  # keep the centre node (the defect)
+    X[inner, :2] += rng.uniform(-0.36, 0.36, (int(inner.sum()), 2)) * poor.h
+    q = meshing.quality(poor)
+    r = shell.activate(poor, az, NU, LAMBDA, 0.01)
+    b = analysis.cone_angle(r.positions) if r.converged else None
+    rows.append(_shell_row(f"cone on a poor mesh (min angle {q['min_angle_deg']:.1f}°)",
+                           "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(LAMBDA, NU))))
+    for case, kw in (("exactly flat start (perturbation 0)", {"perturbation": 0}),
+                     ("thickness t = 0", {"thickness": 0.0}),
+                     ("λ = −0.1", {"lam": -0.1})):
+        args = {"lam": LAMBDA, "thickness": 0.01, **kw}
+        try:
+            r = shell.activate(mesh, az, NU, args.pop("lam"), args.pop("thickness"), **args)
+            rows.append(_shell_row(case, "refused", r))
+        except shell.ShellInputError as e:
+            rows.append(_shell_row(case, "refused", exc=e))
+    return rows
+
+
+def shell_table(rows) -> str:
+    head = ("| # | case | cells | conv | it | time s | stretch fraction | expected | "
+            "what the user is told (reason) | check |")
+    lines = [head, "|" + "---|" * 10]
+    for i, r in enumerate(rows):
+        lines.append("| " + " | ".join([
+            f"s{i}", r["case"], _num(r.get("cells"), "{}"),
+            "yes" if r.get("converged") else "**no**", str(r.get("iterations", "")),
+            _num(r.get("time_s"), "{:.1f}"), _num(r.get("stretch_fraction"), "{:.2f}"),
+            r.get("expect", ""), " ".join(str(r.get("reason", "")).split()).replace("|", "\\|"),
+            r.get("check", "")]) + " |")
+    return "\n".join(lines)
+
+
 CASES = {"a": case_a, "b": case_b, "c": case_c, "d": case_d, "e": case_e, "f": case_f,
-         "g": case_g, "h": case_h}
+         "g": case_g, "h": case_h, "s": case_s}
 
 
 # ----------------------------------------------------------------------------- output
@@ -465,7 +553,11 @@ def main(argv=None):
         (f" --only {args.only}" if args.only else "")
     md = (f"# Hard cases for the λ-inverse solver\n\nCommand: `.venv/bin/python {cmd}` "
           f"(target ~{n} triangles; serial, 2 shared cores, times noisy); total "
-          f"{total:.0f} s.\n\n" + table(rows) + "\n")
+          f"{total:.0f} s.\n\n" + table([r for r in rows if r.get("kind") != "shell"]) + "\n")
+    srows = [r for r in rows if r.get("kind") == "shell"]
+    if srows:
+        md += ("\n## Forward shell\n\nCone from an azimuthal disk unless stated; β fitted "
+               "with the tip (r < 0.15) excluded.\n\n" + shell_table(srows) + "\n")
     out.write_text(md)
     out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
     print(md)

@@ -41,7 +41,10 @@ n_triangles = 5000
 parser = argparse.ArgumentParser()
 parser.add_argument("--out", default="output")
 parser.add_argument("--quick", action="store_true", help="800 triangles, τ = 0, 1: for tests")
+parser.add_argument("--n", type=int, default=n_triangles, help="triangles of the pill")
+parser.add_argument("--taus", type=float, nargs="+", default=taus)
 args = parser.parse_args()
+n_triangles, taus = args.n, args.taus
 if args.quick:
     n_triangles, taus = 800, [0.0, 1.0]
 out = Path(args.out)

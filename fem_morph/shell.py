@@ -501,7 +501,8 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
              dt: float = 0.25, dt_min: float = 1e-3, dt_max: float = 0.5, t_values=None,
              method: str = "auto", max_it: int = 100, gtol: float = 1e-10, rtol: float = 1e-8,
              easy_iterations: int = 8, predictor: bool = True, coarse="auto",
-             shell: Shell | None = None, on_step: Callable = None) -> ActivationResult:
+             thickness_path="auto", shell: Shell | None = None,
+             on_step: Callable = None) -> ActivationResult:
     """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
     centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
     cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness`` (a length in
@@ -516,6 +517,14 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
     states to the next t (secant predictor); ``method`` is passed to
     :func:`minimise.minimise`; ``shell`` reuses a built :class:`Shell` (same mesh; forms not
     recompiled).
+
+    ``thickness_path``: thicknesses to pass through, thickest first, ending at ``thickness``:
+    the λ path is followed at the first, then the state is relaxed at each thinner one (a
+    fresh path on a thin sheet can end on a crumpled branch: at t = 0.003 and 0.001 the cone
+    of a 1.2k-cell disk came out 6° off, continued in t from 0.01 it is 0.4° and 0.3° off).
+    ``"auto"`` (default): :func:`auto_thickness_path` (from THIN_START = 0.01 down by ≤ 3× per
+    step when t < 0.01); ``None``: the whole path at ``thickness``. Kept states are those of
+    the λ path (at the first thickness).
 
     ``coarse`` (mesh sequencing): the path is followed on a coarse mesh of the same domain,
     and each finer level, up to ``flat_mesh``, starts Newton at the target from the smooth
@@ -535,6 +544,22 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
     t_start_clock = time.perf_counter()
     nu = check_nu(nu)
     thickness = _check_thickness(thickness)
+    ts = _thickness_list(thickness_path, thickness)
+    if len(ts) > 1:
+        res = activate(flat_mesh, director, nu, lam, ts[0], lam_path=lam_path, start=start,
+                       perturbation=perturbation, seed=seed, keep_states=keep_states, dt=dt,
+                       dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method,
+                       max_it=max_it, gtol=gtol, rtol=rtol, easy_iterations=easy_iterations,
+                       predictor=predictor, coarse=coarse, thickness_path=None, shell=shell,
+                       on_step=on_step)
+        return _thin_down(res, ts, MinimiseOptions(method=method, max_it=max_it, gtol=gtol,
+                                                   rtol=rtol), t_start_clock)
+    if start is None and not perturbation:
+        # exactly flat: ∂Π/∂z = 0 and ∂²Π/∂z∂(x, y) = 0 there, so Newton never leaves the
+        # plane and would report the flat saddle as converged
+        raise ShellInputError("perturbation = 0 with a flat start: the sheet cannot leave the "
+                              "plane (the flat state is a saddle that Newton would report as "
+                              "converged); give perturbation ≠ 0 or a start shape")
     sh = shell if shell is not None else Shell(flat_mesh, thickness)
     sh.set_thickness(thickness)
     psi = _psi_cells(director, sh)
@@ -582,6 +607,65 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
         dt=dt, dt_min=dt_min, dt_max=dt_max, t_values=t_values, easy_iterations=easy_iterations,
         on_step=on_step), opt, predictor)
     res.reason = fallback + res.reason
+    return res
+
+
+THIN_START = 0.01  # thickness_path="auto": sheets thinner than this follow the λ path here
+THIN_RATIO = 3.0  # ... and are thinned by at most this factor per step
+
+
+def auto_thickness_path(t: float) -> list[float]:
+    """[t] for t ≥ THIN_START, else THIN_START, ..., t in geometric steps of ≤ THIN_RATIO
+    (0.001 → [0.01, 0.00464, 0.00215, 0.001])."""
+    if t >= THIN_START:
+        return [t]
+    k = math.ceil(math.log(THIN_START / t) / math.log(THIN_RATIO) - 1e-12)
+    return [THIN_START * (t / THIN_START) ** (i / k) for i in range(k)] + [t]
+
+
+def _thickness_list(path, t) -> list[float]:
+    if path is None:
+        return [t]
+    if isinstance(path, str):
+        if path != "auto":
+            raise ShellInputError(f"thickness_path must be None, 'auto' or a list of "
+                                  f"thicknesses; got {path!r}")
+        return auto_thickness_path(t)
+    ts = [_check_thickness(x) for x in path]
+    if not ts or abs(ts[-1] - t) > 1e-15 * t:
+        ts.append(t)
+    if any(b >= a for a, b in zip(ts, ts[1:])):
+        raise ShellInputError(f"thickness_path must decrease to the thickness {t:g}; got {ts}")
+    return ts
+
+
+def _thin_down(res: ActivationResult, ts, opt, t_clock) -> ActivationResult:
+    """Relax a converged activation at each thinner thickness of ``ts`` in turn (warm
+    starts); a failure keeps the last good state and says at which thickness."""
+    if not res.converged:
+        res.reason = f"at thickness {ts[0]:g} (before thinning to {ts[-1]:g}): {res.reason}"
+        return res
+    sh = res.shell
+    for tk in ts[1:]:
+        good = sh.problem.state_vector()
+        sh.set_thickness(tk)
+        m = minimise(sh.problem, opt)
+        res.iterations += m.iterations
+        res.steps.append({"t": 1.0, "thickness": tk, "iterations": m.iterations,
+                          "method": m.method, "time_s": m.time, "energy": m.energy})
+        if not m.converged:
+            sh.problem.set_state(good)
+            res.converged = False
+            res.reason = (f"thinning {ts[0]:g} → {ts[-1]:g}: the relaxation at t = {tk:g} did "
+                          f"not converge ({m.reason}); last good state (t = {ts[ts.index(tk) - 1]:g}) "
+                          "kept")
+            break
+    else:
+        res.reason += f"; then thinned {' → '.join(f'{x:g}' for x in ts)}"
+    res.positions = sh.positions()
+    es, eb = sh.energies()
+    res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
+    res.time = time.perf_counter() - t_clock
     return res
 
 

@@ -23,9 +23,7 @@ def _cone_error(n, lam, nu, t):
     return abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(lam, nu))), r
 
 
-@pytest.mark.parametrize("lam,nu", [(0.85, 0.5), pytest.param(0.7, 0.0, marks=pytest.mark.xfail(
-    reason="known: the path stalls at t ≈ 0.13 (LM and TAO both fail, 2.4k triangles); "
-    "see docs/shell.md", strict=False))])
+@pytest.mark.parametrize("lam,nu", [(0.85, 0.5), (0.7, 0.0)])
 def test_cone_angle_converges_with_h_and_t(lam, nu):
     e_coarse, _ = _cone_error(600, lam, nu, T)
     e_fine, r = _cone_error(2400, lam, nu, T)
@@ -244,6 +242,28 @@ def test_bad_lambda_field(small_mesh):
     bad[:3] = -0.2
     with pytest.raises(shell.ShellInputError, match="> 0"):
         shell.activate(small_mesh, directors.azimuthal(), 0.5, bad, T)
+
+
+def test_thin_sheet_follows_the_path_thick_then_thins():
+    """t = 0.002: by default the λ path runs at t = 0.01 and the state is then relaxed at
+    0.0046 and 0.002 (thickness_path="auto"). Measured on 1.2k cells: β error 0.33°; the λ
+    path followed at t = 0.002 itself ends 6.0° off (a crumpled branch; see
+    bench-results/hard_cases.md), so the 1° tolerance separates the two."""
+    mesh = meshing.disk(1.0, n_triangles=1200)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.002)
+    assert r.converged, r.reason
+    assert [s.get("thickness") for s in r.steps[-2:]] == pytest.approx([0.01 * 0.2**0.5, 0.002])
+    err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
+    assert math.degrees(err) < 1.0, math.degrees(err)
+    with pytest.raises(shell.ShellInputError, match="decrease"):
+        shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.002,
+                       thickness_path=[0.001, 0.01])
+
+
+def test_flat_start_without_perturbation_is_refused(small_mesh):
+    # from exactly flat Newton cannot leave the plane: the flat saddle would be "converged"
+    with pytest.raises(shell.ShellInputError, match="cannot leave the plane"):
+        shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.9, T, perturbation=0)
 
 
 def test_failed_path_keeps_last_good_state(small_mesh):
