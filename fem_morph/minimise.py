@@ -430,6 +430,35 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     return MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")
 
 
+def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
+    """Number of negative eigenvalues of the Hessian at the current state (the inertia of
+    its LDLᵀ factorisation by MUMPS, with H shifted by ``shift`` × mean |diag H| so that
+    round-off on exactly singular directions is not counted). 0 at a minimum; > 0 at a saddle,
+    where a minimiser that stops on a small gradient would otherwise report success.
+    Collective. Costs one symmetric factorisation."""
+    A = problem.A
+    problem.hessian(A)
+    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    diag = A.getDiagonal()
+    n = problem.comm.allreduce(diag.getLocalSize(), op=MPI.SUM)
+    mean = problem.comm.allreduce(float(np.abs(diag.getArray()).sum()), op=MPI.SUM) / max(n, 1)
+    shifted = diag.copy()
+    shifted.shift(shift * mean)
+    A.setDiagonal(shifted)
+    ksp = PETSc.KSP().create(problem.comm)
+    try:
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        ksp.setOperators(A)
+        ksp.setUp()
+        return int(pc.getFactorMatrix().getMumpsInfog(12))
+    finally:
+        A.setDiagonal(diag)
+        ksp.destroy()
+
+
 def _lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
     """Diagonal masses: the row sums of |H| at the start (an energy-scaled mass that makes one
     explicit time step dt meaningful for every field of a mixed unknown)."""

@@ -56,7 +56,8 @@ from petsc4py import PETSc
 
 from . import compat, directors, meshing
 from .metric import MetricInputError, W_membrane, abar, check_lam, check_nu
-from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
+from .minimise import (EnergyProblem, MinimiseOptions, follow_path, minimise,
+                       negative_curvature)
 
 C_BEND = 2.0 / 9.0  # c_b: hinge-bending constant matching Koiter's (1 − ν_b) part (see above)
 QUAD_DEGREE = 0  # exact for P1 positions (all integrands piecewise constant)
@@ -496,19 +497,69 @@ def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- activation
-def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = None,
+SADDLE_TRIES = 3  # perturbed restarts when an activation ends at a saddle point
+
+
+def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = True,
+             **kw) -> ActivationResult:
+    """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
+    centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
+    cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness``, dialling λ
+    from 1 to ``lam``; the options are those of :func:`activate_path`.
+
+    ``check_minimum`` (default): the final state's Hessian must have no negative eigenvalue
+    (:func:`minimise.negative_curvature`). A Newton solve that stops on a small gradient can
+    stop at a saddle — measured: a 2k-cell disk of radius 0.44 with the smooth spherical
+    design stayed flat, "converged", with 7 negative directions. Then the state is perturbed
+    out of plane (a smooth field of amplitude 1 % of the sheet's size, new seeds) and relaxed,
+    up to SADDLE_TRIES times; if it is still a saddle the result is marked not converged.
+    """
+    res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
+    if check_minimum and res.converged:
+        _ensure_minimum(res, kw.get("seed", 0), kw.get("method", "auto"),
+                        kw.get("max_it", 100), kw.get("gtol", 1e-10), kw.get("rtol", 1e-8))
+    return res
+
+
+def _ensure_minimum(res: ActivationResult, seed, method, max_it, gtol, rtol) -> None:
+    """Leave ``res`` at a minimum (see :func:`activate`), or mark it not converged."""
+    sh = res.shell
+    n_neg = negative_curvature(sh.problem)
+    res.negative_curvature = n_neg
+    if n_neg == 0:
+        return
+    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
+    found = n_neg
+    for k in range(1, SADDLE_TRIES + 1):
+        sh.set_positions(sh.positions(), perturbation=0.01, seed=seed + 1000 + k)
+        m = minimise(sh.problem, opt)
+        res.iterations += m.iterations
+        n_neg = negative_curvature(sh.problem) if m.converged else -1
+        if m.converged and n_neg == 0:
+            es, eb = sh.energies()
+            res.positions = sh.positions()
+            res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
+            res.negative_curvature = 0
+            res.reason += (f"; it ended at a saddle ({found} negative directions) and was "
+                           f"perturbed off it ({k} restart{'s' if k > 1 else ''})")
+            return
+    res.converged = False
+    res.positions = sh.positions()
+    res.negative_curvature = n_neg
+    res.reason = (f"ended at a saddle point ({found} directions of negative curvature) and "
+                  f"{SADDLE_TRIES} perturbed restarts did not reach a minimum")
+
+
+def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = None,
              start=None, perturbation: float = 0.01, seed: int = 0, keep_states: bool = False,
              dt: float = 0.25, dt_min: float = 1e-3, dt_max: float = 0.5, t_values=None,
              method: str = "auto", max_it: int = 100, gtol: float = 1e-10, rtol: float = 1e-8,
              easy_iterations: int = 8, predictor: bool = True, coarse="auto",
              thickness_path="auto", shell: Shell | None = None,
              on_step: Callable = None) -> ActivationResult:
-    """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
-    centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
-    cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness`` (a length in
-    units of the mesh), dialling λ from 1 to ``lam``.
+    """:func:`activate` without the final saddle check: the λ path itself.
 
-    Options: ``lam_path(t, xy)`` → λ at path parameter t ∈ [0, 1] at the centroids xy, instead
+    ``thickness`` is a length in units of the mesh. Options: ``lam_path(t, xy)`` → λ at path parameter t ∈ [0, 1] at the centroids xy, instead
     of the linear 1 + t(λ − 1) (``lam`` is then only checked); ``start`` a start shape (callable
     R(xy) → (n, 3) or an (n_owned, 3) array) instead of flat; ``perturbation``/``seed`` the
     symmetry-breaking z perturbation added to the start (0 to disable); ``keep_states``
@@ -546,7 +597,7 @@ def activate(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = No
     thickness = _check_thickness(thickness)
     ts = _thickness_list(thickness_path, thickness)
     if len(ts) > 1:
-        res = activate(flat_mesh, director, nu, lam, ts[0], lam_path=lam_path, start=start,
+        res = activate_path(flat_mesh, director, nu, lam, ts[0], lam_path=lam_path, start=start,
                        perturbation=perturbation, seed=seed, keep_states=keep_states, dt=dt,
                        dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method,
                        max_it=max_it, gtol=gtol, rtol=rtol, easy_iterations=easy_iterations,
@@ -693,7 +744,7 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
     # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
     coarse_kw = dict(path_kw, dt=min(path_kw["dt"], COARSE_DT),
                      dt_max=min(path_kw["dt_max"], COARSE_DT_MAX))
-    cres = activate(levels[0], d0, nu, lam0, thickness, start=start, coarse=None,
+    cres = activate_path(levels[0], d0, nu, lam0, thickness, start=start, coarse=None,
                     keep_states=keep_states, on_step=on_step, **coarse_kw)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]
