@@ -120,10 +120,14 @@ class Shell:
     energy, gradient and Hessian compiled once (:class:`minimise.EnergyProblem`)."""
 
     def __init__(self, flat_mesh, thickness: float, quadrature_degree: int = QUAD_DEGREE,
-                 pin_distance: float | None = None):
+                 pin_distance: float | None = None, bend_lengths: str = "programmed"):
         if flat_mesh.geometry.dim != 2 or flat_mesh.topology.dim != 2:
             raise ShellInputError("the flat mesh must be 2D triangles with gdim 2 (got gdim "
                                   f"{flat_mesh.geometry.dim}); build it with meshing.disk(...)")
+        if bend_lengths not in ("programmed", "flat"):
+            raise ShellInputError(f"bend_lengths must be 'programmed' or 'flat'; got "
+                                  f"{bend_lengths!r}")
+        self.bend_lengths = bend_lengths
         self.mesh = flat_mesh
         self.comm = flat_mesh.comm
         t0 = time.perf_counter()
@@ -170,11 +174,24 @@ class Shell:
         n = N / ufl.sqrt(ufl.dot(N, N))
         jump = n("+") - n("-")
         A, e = ufl.CellVolume(self.mesh), ufl.FacetArea(self.mesh)
-        d_e = 2.0 * (A("+") + A("-")) / (3.0 * e)  # centroid-to-centroid distance across e
         md = {"quadrature_degree": q}
         dx, dS = ufl.dx(metadata=md), ufl.dS(metadata=md)
         self.stretch_form = 0.5 * W_membrane(a, abar_) * dx  # ½ W (eq. neohookean_membrane)
-        self.bend_form = C_BEND * self.t**2 * ufl.dot(jump, jump) / d_e * dS  # hinge bending
+        if self.bend_lengths == "flat":
+            d_e = 2.0 * (A("+") + A("-")) / (3.0 * e)  # centroid distance across e (flat)
+            self.bend_form = C_BEND * self.t**2 * ufl.dot(jump, jump) / d_e * dS
+        else:
+            # the edge length and the centroid distance measured in the programmed metric:
+            # |e|_ā = |e| √(τ·ā τ) (τ the flat unit tangent, ā averaged over the two cells),
+            # areas A √det ā. Flat lengths would make the bending stiffness anisotropic
+            # wherever ā is (by (λ/λ^(−ν))² between n and n⊥) and select another isometry.
+            nF = ufl.FacetNormal(self.mesh)("+")
+            tau = ufl.as_vector([-nF[1], nF[0]])
+            ab = 0.5 * (abar_("+") + abar_("-"))
+            e_ratio = ufl.sqrt(ufl.dot(tau, ab * tau))  # |e|_ā / |e|
+            Aa = A("+") * ufl.sqrt(ufl.det(abar_("+"))) + A("-") * ufl.sqrt(ufl.det(abar_("-")))
+            d_abar = 2.0 * Aa / (3.0 * e * e_ratio)
+            self.bend_form = C_BEND * self.t**2 * ufl.dot(jump, jump) * e_ratio / d_abar * dS
         self.energy_form = self.stretch_form + self.bend_form
         self._Es = compat.form(self.stretch_form)
         self._Eb = compat.form(self.bend_form)
@@ -497,7 +514,7 @@ def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- activation
-SADDLE_TRIES = 3  # perturbed restarts when an activation ends at a saddle point
+SADDLE_TRIES = 2  # path restarts (new perturbation) when an activation ends at a saddle
 
 
 def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = True,
@@ -508,46 +525,38 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     from 1 to ``lam``; the options are those of :func:`activate_path`.
 
     ``check_minimum`` (default): the final state's Hessian must have no negative eigenvalue
-    (:func:`minimise.negative_curvature`). A Newton solve that stops on a small gradient can
-    stop at a saddle — measured: a 2k-cell disk of radius 0.44 with the smooth spherical
-    design stayed flat, "converged", with 7 negative directions. Then the state is perturbed
-    out of plane (a smooth field of amplitude 1 % of the sheet's size, new seeds) and relaxed,
-    up to SADDLE_TRIES times; if it is still a saddle the result is marked not converged.
+    (:func:`minimise.negative_curvature`, one LDLᵀ factorisation). Newton stops on a small
+    gradient, so it can stop at a saddle — measured: a 600-cell azimuthal disk started with a
+    perturbation of 1e-9 stays on the flat saddle (121 negative directions) and "converges".
+    Then the path is run again from flat with a perturbation of at least 0.01 and a new seed,
+    up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
     """
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
-    if check_minimum and res.converged:
-        _ensure_minimum(res, kw.get("seed", 0), kw.get("method", "auto"),
-                        kw.get("max_it", 100), kw.get("gtol", 1e-10), kw.get("rtol", 1e-8))
+    if not (check_minimum and res.converged):
+        return res
+    n_neg = negative_curvature(res.shell.problem)
+    found, tries = n_neg, 0
+    while n_neg > 0 and tries < SADDLE_TRIES:
+        tries += 1
+        p = kw.get("perturbation", 0.01)
+        kw2 = dict(kw, perturbation=math.copysign(max(abs(p), 0.01), p or 1.0),
+                   seed=kw.get("seed", 0) + 1000 * tries, shell=res.shell)
+        iterations = res.iterations
+        res = activate_path(flat_mesh, director, nu, lam, thickness, **kw2)
+        res.iterations += iterations
+        if not res.converged:
+            break
+        n_neg = negative_curvature(res.shell.problem)
+    res.negative_curvature = n_neg
+    if tries and res.converged:
+        if n_neg == 0:
+            res.reason += (f"; the first path ended at a saddle ({found} negative directions): "
+                           f"restarted from flat with a new perturbation ({tries}×)")
+        else:
+            res.converged = False
+            res.reason = (f"ended at a saddle point ({n_neg} directions of negative curvature) "
+                          f"after {tries} restarts from flat with new perturbations")
     return res
-
-
-def _ensure_minimum(res: ActivationResult, seed, method, max_it, gtol, rtol) -> None:
-    """Leave ``res`` at a minimum (see :func:`activate`), or mark it not converged."""
-    sh = res.shell
-    n_neg = negative_curvature(sh.problem)
-    res.negative_curvature = n_neg
-    if n_neg == 0:
-        return
-    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
-    found = n_neg
-    for k in range(1, SADDLE_TRIES + 1):
-        sh.set_positions(sh.positions(), perturbation=0.01, seed=seed + 1000 + k)
-        m = minimise(sh.problem, opt)
-        res.iterations += m.iterations
-        n_neg = negative_curvature(sh.problem) if m.converged else -1
-        if m.converged and n_neg == 0:
-            es, eb = sh.energies()
-            res.positions = sh.positions()
-            res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
-            res.negative_curvature = 0
-            res.reason += (f"; it ended at a saddle ({found} negative directions) and was "
-                           f"perturbed off it ({k} restart{'s' if k > 1 else ''})")
-            return
-    res.converged = False
-    res.positions = sh.positions()
-    res.negative_curvature = n_neg
-    res.reason = (f"ended at a saddle point ({found} directions of negative curvature) and "
-                  f"{SADDLE_TRIES} perturbed restarts did not reach a minimum")
 
 
 def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable = None,

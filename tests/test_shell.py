@@ -261,23 +261,22 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
 
 
 def test_a_saddle_is_not_reported_as_a_minimum():
-    """The smooth spherical design (curvature.sphere_smooth_director, Λ = 0.85) on a disk of
-    radius 0.6 x_max, 2k cells: the λ path ends on the flat saddle (measured: 7 negative
-    Hessian eigenvalues, height 0.002, energy 1.45e-6). activate() must find that out and
-    leave it: measured, one perturbed restart reaches a curved minimum (height 0.106, energy
-    2.4e-7). The test asks for no negative direction, a height > 0.05 and a lower energy."""
-    from fem_morph import curvature
+    """A 600-cell azimuthal disk started with a perturbation of 1e-9: the λ path stays on
+    the flat saddle (measured: 121 negative Hessian eigenvalues, height 7e-4) and Newton
+    reports convergence. activate() must find that out (inertia of the final Hessian) and
+    restart: measured, the restarted path reaches the cone (β error 0.59°, as from the
+    default start). The test asks for no negative direction and β within 1°."""
     from fem_morph.minimise import negative_curvature
 
-    sm = curvature.sphere_smooth_director(1.0, 0.85, 0.5)
-    mesh = meshing.disk(0.6 * sm.params["x_max"], n_triangles=2000, embed_center=False)
-    raw = shell.activate(mesh, sm, 0.5, 0.85, T, check_minimum=False)
+    mesh = meshing.disk(1.0, n_triangles=600)
+    raw = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, perturbation=1e-9,
+                         check_minimum=False)
     assert raw.converged and negative_curvature(raw.shell.problem) > 0
-    r = shell.activate(mesh, sm, 0.5, 0.85, T)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, perturbation=1e-9)
     assert r.converged and r.negative_curvature == 0, r.reason
     assert "saddle" in r.reason
-    z = np.concatenate(MPI.COMM_WORLD.allgather(r.positions[:, 2]))
-    assert np.ptp(z) > 0.05 and r.energy < raw.energy, (np.ptp(z), r.energy, raw.energy)
+    err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
+    assert math.degrees(err) < 1.0, math.degrees(err)
 
 
 def test_flat_start_without_perturbation_is_refused(small_mesh):
