@@ -81,7 +81,12 @@ sheets = {
 lam_mid = 0.5 * (1 + Lambda)
 meshes, encoded = {}, {}
 for name, (d, radius, has_defect) in sheets.items():
-    mesh = meshing.disk(radius, n_triangles=n_triangles, embed_center=has_defect)
+    # the smooth design's ā is close to diag(Λ², Λ^(−2ν)) over most of the sheet: mesh it with
+    # triangles equilateral in that metric, on which the hinge bending is isotropic in ā
+    # (docs/shell.md; on an isotropic mesh the sphere comes out 5 % too large)
+    mesh = (meshing.disk(radius, n_triangles=n_triangles, embed_center=True) if has_defect
+            else meshing.disk_in_metric(radius, Lambda**2, Lambda**(-2 * nu),
+                                        n_triangles=n_triangles))
     meshes[name] = mesh
     for lam in (lam_mid, Lambda):
         c = curvature.mesh_K(mesh, d, lam, nu, defect=(0, 0) if has_defect else None)

@@ -318,6 +318,22 @@ def disk(radius: float = 1.0, n_triangles: int | None = None, h: float | None = 
     return mesh_domain(Disk(radius), n_triangles, h, embed=embed + list(kw.pop("embed", [])), **kw)
 
 
+def disk_in_metric(radius: float, a11: float, a22: float, n_triangles=None, h=None, **kw):
+    """A disk of ``radius`` whose triangles are near-equilateral in the constant metric
+    diag(a11, a22) rather than in the plane: the ellipse (r√a11, r√a22) is meshed with
+    isotropic triangles and mapped back onto the disk (x/√a11, y/√a22). For sheets whose
+    programmed metric ā is nearly that everywhere: the hinge bending energy (shell.py) is
+    isotropic only on triangles equilateral in ā. ``h`` is measured in the metric."""
+    if not (a11 > 0 and a22 > 0):
+        raise MeshQualityError(f"the metric diag({a11}, {a22}) must be positive definite")
+    sx, sy = math.sqrt(a11), math.sqrt(a22)
+    mesh = mesh_domain(Ellipse(radius * sx, radius * sy), n_triangles, h, **kw)
+    mesh.geometry.x[:, 0] /= sx
+    mesh.geometry.x[:, 1] /= sy
+    mesh.domain = Disk(radius)
+    return mesh
+
+
 def annulus(r_in: float, r_out: float, n_triangles=None, h=None, **kw):
     if not 0 < r_in < r_out:
         raise MeshQualityError(f"annulus needs 0 < r_in < r_out; got {r_in}, {r_out}")

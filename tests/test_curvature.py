@@ -244,3 +244,29 @@ def test_heat_map_png(disks, tmp_path):
     c = cv.mesh_K(disks[1000], directors.azimuthal(), LAM, NU, defect=(0, 0))
     p = cv.heat_map_png(tmp_path / "k.png", disks[1000], c.cell_K, title="K", clim=(-0.5, 0.5))
     assert p.exists() and p.stat().st_size > 5000
+
+
+def test_spherical_designs_activate_to_spheres_of_radius_R():
+    """Fig 2b, both designs (R = 1, Λ = 0.85, ν = ½, t = 0.01, ~1.5k triangles) activated by the
+    forward shell: fitted sphere radius. Measured: defect design 1.009 (1.0065 at 3k; the tip
+    r < 0.3 r_disk left out of the fit), smooth design on a mesh equilateral in diag(Λ²,
+    Λ^(−2ν)) 1.023 (1.018 at 3k). Tolerances 2 % and 4 %: a wrong exponent in the design
+    (e.g. x_max from Λ^(−ν)) or the flat-length hinge (1.08) fails them."""
+    from fem_morph import analysis, shell
+
+    R, L, nu = 1.0, 0.85, 0.5
+    sm = cv.sphere_smooth_director(R, L, nu)
+    mesh = meshing.disk_in_metric(0.9 * sm.params["x_max"], L**2, L**(-2 * nu),
+                                  n_triangles=1500)
+    r = shell.activate(mesh, sm, nu, L, 0.01)
+    assert r.converged, r.reason
+    R_smooth = analysis.sphere_fit(r.positions, mesh.comm).params["radius"]
+    A = cv.sphere_defect_director(R, L, nu)
+    rim = 0.9 * A.r_max
+    mesh = meshing.disk(rim, n_triangles=1500)
+    r = shell.activate(mesh, A.director(), nu, L, 0.01)
+    assert r.converged, r.reason
+    keep = np.hypot(*r.reference.T) > 0.3 * rim
+    R_defect = analysis.sphere_fit(r.positions[keep], mesh.comm).params["radius"]
+    assert abs(R_defect - R) < 0.02 * R, R_defect
+    assert abs(R_smooth - R) < 0.04 * R, R_smooth

@@ -325,3 +325,19 @@ def test_flat_gdim3_mesh_mapped_to_paraboloid_cap_has_its_area(comm):
     # inscribed triangles and chords under-estimate; the error is O(h²): ×4 cells ⇒ ÷4 error
     assert 0 < errs[1] < errs[0] < 0.02
     assert 2.5 < errs[0] / errs[1] < 6
+
+
+def test_disk_in_metric_is_the_disk():
+    # the ellipse mesh mapped back: every node in the closed disk, the boundary on the circle
+    # (to the gmsh curve's round-off), area of the disk (chords: −O(h²))
+    from mpi4py import MPI
+
+    m = meshing.disk_in_metric(0.7, 0.7225, 1.176, n_triangles=800)
+    X = m.geometry.x[:, :2]
+    r = np.hypot(X[:, 0], X[:, 1])
+    assert r.max() <= 0.7 + 1e-9
+    P = meshing.cell_vertices(m)
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    area = MPI.COMM_WORLD.allreduce(float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()))
+    assert abs(area - np.pi * 0.49) < 0.01 * np.pi * 0.49
+    assert isinstance(m.domain, meshing.Disk) and m.domain.radius == 0.7
