@@ -152,8 +152,12 @@ if comm.rank == 0:
         lines += ["", f"Observed rate: RMS ∝ h^{rs:.2f}."]
     lines.append("")
     (out / "shell.md").write_text("\n".join(lines))
-    plotting.line_plot(out / "shell_speed_error.png",
-                       [([r["time_solve_s"] for r in rows], e, "fem-morph shell (P1 + hinge)")],
-                       xlabel="wall time (s)", ylabel="cone-angle error (deg)", logx=True,
-                       logy=True, markers=True, title="cone Λ=0.85, ν=1/2, t=0.01")
+    order = np.argsort([r["n_cells"] for r in rows])
+    tt = [rows[i]["time_solve_s"] for i in order]
+    curves = [(tt, e[order], f"t = {t}")] + [
+        (tt, [rows[i]["thin"][str(x)]["error_deg"] for i in order], f"t = {x} (continued in t)")
+        for x in args.thin]
+    plotting.line_plot(out / "shell_speed_error.png", curves,
+                       xlabel="wall time of the activation (s)", ylabel="cone-angle error (deg)",
+                       logx=True, logy=True, markers=True, title="cone Λ=0.85, ν=1/2")
     print("\n".join(lines))
