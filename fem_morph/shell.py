@@ -153,6 +153,7 @@ class Shell:
         geo = compat.cell_geometry_nodes(flat_mesh)
         self.node_to_dof = np.empty(flat_mesh.geometry.x.shape[0], dtype=np.int64)
         self.node_to_dof[geo.ravel()] = self.cell_dofs.ravel()
+        self.min_angle_deg = meshing.quality(flat_mesh)["min_angle_deg"]
         self.set_abar(np.broadcast_to(np.eye(2), (self.n_cells, 2, 2)))
         self.set_positions(None)
         self._build_forms(quadrature_degree)
@@ -514,6 +515,7 @@ def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- activation
+POOR_ANGLE_DEG = 10.0  # activate() warns (in the reason) on flat meshes with smaller angles
 SADDLE_TRIES = 2  # path restarts (new perturbation) when an activation ends at a saddle
 
 
@@ -532,6 +534,10 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
     """
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
+    if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
+        res.reason += (f"; warning: the flat mesh has angles down to "
+                       f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°), where the hinge "
+                       "bending is inaccurate: a cone on such a mesh came out 6° off")
     if not (check_minimum and res.converged):
         return res
     n_neg = negative_curvature(res.shell.problem)

@@ -279,6 +279,20 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert math.degrees(err) < 1.0, math.degrees(err)
 
 
+def test_poor_flat_mesh_is_flagged():
+    # interior nodes moved at random (seed fixed) until angles below 10° appear: the result
+    # says so (on such a mesh the 1.2k-cell cone came out 6° off; bench_hard_cases row s9)
+    mesh = meshing.disk(1.0, n_triangles=400)
+    X = mesh.geometry.x
+    r = np.hypot(X[:, 0], X[:, 1])
+    inner = (r < 0.98) & (r > 1e-9)
+    X[inner, :2] += np.random.default_rng(1).uniform(-0.36, 0.36, (int(inner.sum()), 2)) * mesh.h
+    q = meshing.quality(mesh)
+    assert q["min_angle_deg"] < 10 and q["min_area"] > 0, q
+    res = shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T)
+    assert "warning" in res.reason and "angles down to" in res.reason, res.reason
+
+
 def test_flat_start_without_perturbation_is_refused(small_mesh):
     # from exactly flat Newton cannot leave the plane: the flat saddle would be "converged"
     with pytest.raises(shell.ShellInputError, match="cannot leave the plane"):
