@@ -310,13 +310,15 @@ def _validate(s: Scene, where):
                                f"[target] params for kind '{s.target.kind}'")
             _check_value(s.target.params[k], float, f"[target] params {k}")
         if s.target.kind == "file":
+            from . import userdata
+
             if not s.target.file:
                 raise SceneError("[target] kind = 'file' needs file = 'surface.stl' (formats: "
-                                 ".msh, .stl, .obj)")
+                                 f"{', '.join(userdata.MESH_FORMATS)})")
             p = _resolve(s, s.target.file, "[target] file")
-            if p.suffix.lower() not in (".msh", ".stl", ".obj"):
+            if p.suffix.lower() not in userdata.MESH_FORMATS:
                 raise SceneError(f"[target] file '{s.target.file}': unsupported format "
-                                 f"'{p.suffix}'; allowed: .msh, .stl, .obj")
+                                 f"'{p.suffix}'; allowed: {', '.join(userdata.MESH_FORMATS)}")
             if "relax" in solve:
                 raise SceneError("solve 'relax' needs an analytic [target] (a map of the flat "
                                  "domain); a mesh file has no flat reference")

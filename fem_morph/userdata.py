@@ -1,4 +1,4 @@
-"""A user's own data: surface meshes (STL, OBJ, gmsh .msh) and fields (CSV, NPY), checked on load.
+"""A user's own data: surface meshes (STL, OBJ, gmsh .msh, VTK .vtu/.vtp) and fields (CSV, NPY), checked on load.
 
 Readers return plain numpy arrays (points (n, 3), triangles (m, 3)); :func:`check_surface`
 refuses what the solvers cannot use, with the file and the first offending item named:
@@ -28,7 +28,7 @@ class UserDataError(ValueError):
     """A user file that cannot be read or used (format, bad triangles, bad values)."""
 
 
-MESH_FORMATS = (".msh", ".stl", ".obj")
+MESH_FORMATS = (".msh", ".stl", ".obj", ".vtu", ".vtp")
 FIELD_FORMATS = (".csv", ".npy")
 
 
@@ -153,13 +153,43 @@ def read_msh(path):
     return P[used], remap[T]
 
 
+def read_vtk(path):
+    """VTK XML unstructured grid (.vtu) or polydata (.vtp) → (points, triangles). Every cell
+    must be a triangle (VTK type 5); the first other cell is named in the error."""
+    import vtk
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    path = Path(path)
+    reader = (vtk.vtkXMLUnstructuredGridReader() if path.suffix.lower() == ".vtu"
+              else vtk.vtkXMLPolyDataReader())
+    reader.SetFileName(str(path))
+    reader.Update()
+    data = reader.GetOutput()
+    if data is None or data.GetNumberOfPoints() == 0 or data.GetNumberOfCells() == 0:
+        raise UserDataError(f"{path}: no points or no cells (not a VTK XML "
+                            f"{'UnstructuredGrid' if path.suffix.lower() == '.vtu' else 'PolyData'} file?)")
+    P = vtk_to_numpy(data.GetPoints().GetData()).astype(float)
+    if P.shape[1] == 2:
+        P = np.column_stack([P, np.zeros(len(P))])
+    T = np.empty((data.GetNumberOfCells(), 3), np.int64)
+    for i in range(data.GetNumberOfCells()):
+        c = data.GetCell(i)
+        if c.GetCellType() != 5:
+            raise UserDataError(f"{path}: cell {i} is a {c.GetClassName()} (VTK type "
+                                f"{c.GetCellType()}); only triangles (type 5) are accepted")
+        T[i] = [c.GetPointId(k) for k in range(3)]
+    return P, T
+
+
 def read_surface(path):
-    """(points, triangles) from a .stl, .obj or .msh file, checked (:func:`check_surface`)."""
+    """(points, triangles) from a .stl, .obj, .msh, .vtu or .vtp file, checked
+    (:func:`check_surface`)."""
     path = Path(path)
     if not path.exists():
         raise UserDataError(f"mesh file not found: {path}")
     ext = path.suffix.lower()
-    readers = {".stl": read_stl, ".obj": read_obj, ".msh": read_msh}
+    readers = {".stl": read_stl, ".obj": read_obj, ".msh": read_msh, ".vtu": read_vtk,
+               ".vtp": read_vtk}
     if ext not in readers:
         raise UserDataError(f"unsupported mesh format '{ext}' ({path}); supported: "
                             f"{', '.join(MESH_FORMATS)}")
@@ -230,7 +260,7 @@ def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
 
 
 def target_from_file(path, comm=MPI.COMM_WORLD):
-    """A user's surface mesh (.stl, .obj, .msh) as a ``targets.Target`` (checked on rank 0; the
+    """A user's surface mesh (.stl, .obj, .msh, .vtu, .vtp) as a ``targets.Target`` (checked on rank 0; the
     error is raised on every rank)."""
     from . import meshing, targets
 

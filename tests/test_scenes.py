@@ -223,6 +223,24 @@ def test_stl_ascii_binary_obj_agree(tmp_path):
         assert np.array_equal(got, want), f
 
 
+def test_vtu_and_vtp_read_like_obj(tmp_path):
+    # written with pyvista (the VTK that the readers use), read back: the same triangles; a
+    # quad cell is refused by name
+    import pyvista as pv
+
+    P, T = square_mesh(3)
+    cells = np.column_stack([np.full(len(T), 3), T]).ravel()
+    pv.UnstructuredGrid(cells, np.full(len(T), 5, np.uint8), P).save(tmp_path / "m.vtu")
+    pv.PolyData(P, cells).save(tmp_path / "m.vtp")
+    for f in ("m.vtu", "m.vtp"):
+        Q, S = userdata.read_surface(tmp_path / f)
+        assert np.allclose(Q, P) and np.array_equal(S, T), f
+    quad = np.array([4, 0, 1, 5, 4])
+    pv.UnstructuredGrid(quad, np.array([9], np.uint8), P).save(tmp_path / "q.vtu")
+    with pytest.raises(userdata.UserDataError, match="cell 0 is a vtkQuad.*only triangles"):
+        userdata.read_surface(tmp_path / "q.vtu")
+
+
 def test_surface_checks(tmp_path):
     P, T = square_mesh(2)
     assert userdata.check_surface(P, T)["n_boundary_edges"] == 8
