@@ -101,6 +101,10 @@ def record(tau, res):
     plotting.surface_png(out / f"channel_lambda_tau{tau:+.2f}.png", target.mesh, res.lam_cells,
                          positions=flat, title=f"lambda(x, y), tau = {tau:+.2f}",
                          scalar_name="lambda", view="xy")
+    plotting.surface_png(out / f"channel_ws_tau{tau:+.2f}.png", target.mesh,
+                         np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
+                         title=f"log10 W_s, tau = {tau:+.2f}", scalar_name="log10 W_s",
+                         view="xy", cmap="magma", clim=(-6, -1))
     if res.converged:
         sheet = inverse.flat_sheet(target, res, director)
         relaxed = shell.relax(sheet.mesh, sheet.target_of, t)
