@@ -136,7 +136,9 @@ class ActivateSpec:
     dt_max: float = 0.5
     perturbation: float = 0.01
     seed: int = 0
-    keep_states: bool = True
+    keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
+    coarse: str = "auto"      # mesh sequencing: "auto" (above 4000 cells, no kept states) | "none"
+    thickness_path: str = "auto"  # "auto": path at t = 0.01, then thinned | "none"
 
 
 @dataclass
@@ -353,6 +355,8 @@ def _validate(s: Scene, where):
         _choice(getattr(s, sec).method, METHODS, f"[{sec}] method")
     a = s.activate
     _choice(a.lam, ("Lambda", "inverse", "file"), "[activate] lam")
+    _choice(a.coarse, ("auto", "none"), "[activate] coarse")
+    _choice(a.thickness_path, ("auto", "none"), "[activate] thickness_path")
     if "activate" in solve:
         if a.lam == "inverse" and solve != ("inverse", "activate"):
             raise SceneError("[activate] lam = 'inverse' needs solve = ['inverse', 'activate']")
@@ -1075,6 +1079,8 @@ def run_activate(ctx, flat_mesh=None, lam=None, director=None, target_positions=
     t0 = time.perf_counter()
     res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh,
                          keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
+                         coarse=None if a.coarse == "none" else "auto",
+                         thickness_path=None if a.thickness_path == "none" else "auto",
                          method=a.method, max_it=a.max_it, perturbation=a.perturbation,
                          seed=a.seed, on_step=on_step)
     ctx.timed("activate", t0)

@@ -89,6 +89,10 @@ BAD_SCENES = [
     ("solve = ['activate']\n[activate]\nlam = 'file'\n", ["lam = 'file' needs lam_file"]),
     ("solve = ['activate']\n[activate]\nlam = 'ramp'\n", ["[activate] lam 'ramp' is not known",
                                                            "Lambda, inverse, file"]),
+    ("solve = ['activate']\n[activate]\ncoarse = 'fine'\n", ["[activate] coarse 'fine' is not "
+                                                             "known", "auto, none"]),
+    ("solve = ['activate']\n[activate]\nthickness_path = 0.001\n",
+     ["[activate] thickness_path must be"]),
     ("solve = ['activate']\n[output]\npositions = 'vtk'\n", ["[output] positions 'vtk'",
                                                               "npz, csv, none"]),
     ("solve = ['inverse']\n[target]\nkind = 'cone'\n[inverse]\nmethod = 'bfgs'\n",
