@@ -130,7 +130,7 @@ for tau, m in members.items():
                          positions=act.shell.geometry_positions(), scalar_name="lambda",
                          title=f"cookie cutter r = {r_cookie:.3f}, tau = {tau:+.2f}")
     if tau == 1.0:
-        loop_shell, loop_lam, loop_start = act.shell, lam, act
+        loop_shell, loop_start = act.shell, act
 
 # ## 3. The non-reciprocal loop: the τ = 1 pattern rotated through one period
 #

@@ -534,12 +534,18 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
     """
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
+    if check_minimum and res.converged:
+        res = _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw)
     if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
         res.reason += (f"; warning: the flat mesh has angles down to "
                        f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°), where the hinge "
                        "bending is inaccurate: a cone on such a mesh came out 6° off")
-    if not (check_minimum and res.converged):
-        return res
+    return res
+
+
+def _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw) -> ActivationResult:
+    """``res`` if its final Hessian has no negative eigenvalue; else the path rerun from flat
+    with new perturbations (see :func:`activate`)."""
     n_neg = negative_curvature(res.shell.problem)
     found, tries = n_neg, 0
     while n_neg > 0 and tries < SADDLE_TRIES:
