@@ -119,9 +119,7 @@ for tau, m in members.items():
     # the member's flat sheet
     sh_flat = shell.Shell(m["sheet"].mesh, t)
     sh_flat.set_positions(m["sheet"].target_of)
-    tgt = shell.ActivationResult(True, "", sh_flat.positions(), sh_flat.X[: sh_flat.n_nodes],
-                                 1.0, [], 0, 0, 0.0, 0.0, 0.0, 0.0, shell=sh_flat)
-    Y = shell.prolong(tgt, act.reference, comm, smooth=False)
+    Y = shell.prolong(sh_flat, act.reference, comm, smooth=False)
     d = analysis.distance(act.positions, Y, comm, allow_reflection=False)
     report["cookie"]["members"][tau] = {"converged": act.converged, "its": act.iterations,
                                         "target_area_lost": 1 - covered, "rms_to_target":

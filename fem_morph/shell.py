@@ -447,9 +447,11 @@ def sample_cells(values, centroids, xy, comm) -> np.ndarray:
     return V[cKDTree(C).query(np.asarray(xy, float))[1]]
 
 
-def prolong(result: "ActivationResult", xy, comm=None, smooth: bool = True) -> np.ndarray:
-    """Positions of a (coarse) result at flat points ``xy`` (n, 2), the same on any number of
-    ranks (the coarse cells are gathered on every rank).
+def prolong(source, xy, comm=None, smooth: bool = True, positions=None) -> np.ndarray:
+    """Positions of a (coarse) sheet at flat points ``xy`` (n, 2), the same on any number of
+    ranks (the coarse cells are gathered on every rank). ``source``: a :class:`Shell` (its
+    current state) or an :class:`ActivationResult`; ``positions`` (n_owned, 3) replaces the
+    source's own (e.g. a kept state).
 
     ``smooth``: the C¹ Clough–Tocher interpolant of the three coordinates over the coarse
     nodes, so that a fine mesh does not inherit the coarse hinge angles concentrated on its
@@ -461,36 +463,37 @@ def prolong(result: "ActivationResult", xy, comm=None, smooth: bool = True) -> n
     from scipy.interpolate import CloughTocher2DInterpolator
     from scipy.spatial import Delaunay, cKDTree
 
-    sh = result.shell
-    comm = comm or (sh.comm if sh is not None else MPI.COMM_WORLD)
+    sh = source if isinstance(source, Shell) else source.shell
+    if positions is None:
+        positions = source.positions() if isinstance(source, Shell) else source.positions
+    comm = comm or sh.comm
     xy = np.asarray(xy, float)
-    X = np.vstack(comm.allgather(result.reference))
-    P = np.vstack(comm.allgather(np.asarray(result.positions, float)))
+    X = np.vstack(comm.allgather(sh.X[: sh.n_nodes]))
+    P = np.vstack(comm.allgather(np.asarray(positions, float)))
     TX = np.vstack(comm.allgather(sh.cell_vertices()))
     o = np.lexsort((X[:, 1], X[:, 0]))  # a partition-independent order of nodes and cells
     X, P = X[o], P[o]
     c = TX.mean(axis=1)
     TX = TX[np.lexsort((c[:, 1], c[:, 0]))]
     ids = cKDTree(X).query(TX.reshape(-1, 2))[1].reshape(-1, 3)  # cell -> global node row
-    out = _linear_on_cells(TX, P[ids], xy)
-    if not smooth:
-        return out
-    tri = Delaunay(X)
-    n = len(X)
+    out = np.full((len(xy), 3), np.nan)
+    if smooth:
+        tri = Delaunay(X)
+        n = len(X)
 
-    def key(c):
-        c = np.sort(c, axis=1).astype(np.int64)
-        return (c[:, 0] * n + c[:, 1]) * n + c[:, 2]
+        def key(cells):
+            cells = np.sort(cells, axis=1).astype(np.int64)
+            return (cells[:, 0] * n + cells[:, 1]) * n + cells[:, 2]
 
-    own_cell = np.isin(key(tri.simplices), key(ids))
-    s = tri.find_simplex(xy)
-    ok = s >= 0
-    ok[ok] = own_cell[s[ok]]
-    if np.any(ok):
-        out[ok] = CloughTocher2DInterpolator(tri, P)(xy[ok])
-    bad = ~np.all(np.isfinite(out), axis=1)
-    if np.any(bad):
-        out[bad] = _linear_on_cells(TX, P[ids], xy[bad])
+        own_cell = np.isin(key(tri.simplices), key(ids))
+        simplex = tri.find_simplex(xy)
+        ok = simplex >= 0
+        ok[ok] = own_cell[simplex[ok]]
+        if np.any(ok):
+            out[ok] = CloughTocher2DInterpolator(tri, P)(xy[ok])
+    rest = ~np.all(np.isfinite(out), axis=1)
+    if np.any(rest):
+        out[rest] = _linear_on_cells(TX, P[ids], xy[rest])
     return out
 
 
@@ -783,7 +786,7 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
             _lam_cells(path_kw["lam_path"](1.0, s.centroids.copy()), s.centroids, s.comm)
             if path_kw["lam_path"] is not None else _lam_cells(lm, s.centroids, s.comm))
         s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
-        s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))
+        s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         r = minimise(s.problem, opt)
         its += r.iterations
         es, eb = s.energies()
@@ -798,8 +801,7 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
             prev = None
             failed = f"Newton on the {s.n_cells_global}-cell level: {r.reason}"
             break
-        prev = ActivationResult(True, "", s.positions(), s.X[: s.n_nodes].copy(), 1.0, [], 0,
-                                r.iterations, 0.0, es + eb, es, eb, shell=s)
+        prev = s
     if prev is None:
         reason = failed if cres.converged else f"coarse path: {cres.reason}"
         return ActivationResult(False, reason, sh.positions(), sh.X[: sh.n_nodes].copy(), 0.0,
@@ -807,22 +809,15 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
                                 math.nan, math.nan, shell=sh)
     states = []
     if keep_states:
-        states = [(t, prolong(_as_result(cres, P), sh.X[: sh.n_nodes], sh.comm))
+        states = [(t, prolong(cres, sh.X[: sh.n_nodes], sh.comm, positions=P))
                   for t, P in cres.states]
     out = ActivationResult(
         True, "reached the end of the path (mesh sequencing: path on "
         f"{info[0]['n_cells']} cells, Newton on " + ", ".join(str(d["n_cells"]) for d in info[1:])
         + " cells)", sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, steps, n_failed, its,
-        time.perf_counter() - t_clock, prev.energy, prev.stretch_energy, prev.bend_energy,
-        states, sh)
+        time.perf_counter() - t_clock, es + eb, es, eb, states, sh)
     out.levels = info
     return out
-
-
-def _as_result(res: ActivationResult, positions) -> ActivationResult:
-    """``res`` with other positions (a kept state), for :func:`prolong`."""
-    return ActivationResult(True, "", positions, res.reference, 1.0, [], 0, 0, 0.0, 0.0, 0.0,
-                            0.0, shell=res.shell)
 
 
 def _run_path(sh, set_param, keep_states, t0, path_kw, opt, predictor=False) -> ActivationResult:

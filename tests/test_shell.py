@@ -91,11 +91,9 @@ def test_prolong_reproduces_a_smooth_surface():
     sh = shell.Shell(coarse, T)
     f = lambda xy: np.column_stack([xy, 0.5 * np.sin(2 * xy[:, 0]) * np.cos(xy[:, 1])])
     sh.set_positions(f)
-    res = shell.ActivationResult(True, "", sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, [],
-                                 0, 0, 0.0, 0.0, 0.0, 0.0, shell=sh)
     fine = meshing.disk(1.0, n_triangles=5000)
     xy = fine.geometry.x[:, :2]
-    ct, lin = shell.prolong(res, xy), shell.prolong(res, xy, smooth=False)
+    ct, lin = shell.prolong(sh, xy), shell.prolong(sh, xy, smooth=False)
     assert np.all(np.isfinite(ct))
     e_ct, e_lin = (np.abs(p - f(xy)).max() for p in (ct, lin))
     # measured max errors: 1.2e-3 (smooth) vs 3.7e-3 (linear) at h ≈ 0.11
