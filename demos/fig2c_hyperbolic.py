@@ -42,7 +42,7 @@ n_triangles = 1500  # mesh size (quick: 700)
 dt_max = 0.1  # largest path step in t (resolves the switches between shapes)
 rim_band = 0.02  # nodes with r > R (1 − rim_band) form the rim
 k_max = 8  # Fourier modes of the rim height analysed
-max_it = 150  # Newton iterations allowed per path step (40, the default, fails at K ≈ −0.25:
+max_it = 150  # Newton iterations allowed per path step (40 per step failed at K ≈ −0.25:
 #               near flat the disk has soft buckling modes and steps take 80–150 iterations)
 # -
 

@@ -39,6 +39,9 @@ Activation path: t ∈ [0, 1], λ(t) = 1 + t (λ_target − 1) per cell (or a us
 steps, cut back on failure, last good state kept). The flat state is a saddle for every
 curved target; the start is the flat sheet plus a small smooth out-of-plane perturbation fixed
 by ``seed`` (a function of the flat position, so the same on any number of MPI ranks).
+By default :func:`activate` follows the path on a coarse mesh and solves once on each finer
+level (mesh sequencing), follows it at t ≥ 0.01 and thins afterwards (thickness path), and
+checks that the final state is a minimum, not a saddle (docs/shell.md).
 """
 from __future__ import annotations
 
