@@ -86,27 +86,16 @@ def plane_frame(P):
     return (P - c) @ V[:, ::-1]
 
 
-X = res.reference
-theta = np.arctan2(X[:, 1], X[:, 0])
-rim = np.hypot(*X.T) > R * (1 - rim_band)
-order = np.argsort(theta[rim])
 energy_at = {s["t"]: s["energy"] for s in res.steps}
 rows = []
 for tt, pos in res.states[1:]:
-    Q = plane_frame(pos)
-    h = Q[rim, 2][order] - Q[rim, 2].mean()
-    th = theta[rim][order]
-    amp = np.array([np.hypot(np.mean(h * np.cos(k * th)), np.mean(h * np.sin(k * th))) * 2
-                    for k in range(k_max + 1)])
-    lobes = int(np.argmax(amp[2:]) + 2)
-    sign_changes = int(np.count_nonzero(np.sign(h) != np.sign(np.roll(h, 1))))
-    rows.append({"t": tt, "K": tt * K_final, "height": float(np.ptp(Q[:, 2])),
-                 "rim_height_range": float(np.ptp(h)), "lobes": lobes,
-                 "rim_sign_changes": sign_changes, "mode_amplitudes": amp.tolist(),
-                 "energy": energy_at.get(tt)})
-    print(f"  K = {tt * K_final:+.3f}: height {np.ptp(Q[:, 2]):.4f}, rim height range "
-          f"{np.ptp(h):.4f}, {lobes} lobes (amplitude of k = 2, 3, 4: "
-          f"{amp[2]:.3f}, {amp[3]:.3f}, {amp[4]:.3f}), {sign_changes} sign changes on the rim")
+    m = analysis.rim_modes(pos, res.reference, R, comm=MPI.COMM_SELF, band=rim_band, k_max=k_max)
+    amp = m["mode_amplitudes"]
+    rows.append({"t": tt, "K": tt * K_final, **m, "energy": energy_at.get(tt)})
+    print(f"  K = {tt * K_final:+.3f}: height {m['height']:.4f}, rim height range "
+          f"{m['rim_height_range']:.4f}, {m['lobes']} lobes (amplitude of k = 2, 3, 4: "
+          f"{amp[2]:.3f}, {amp[3]:.3f}, {amp[4]:.3f}), {m['rim_sign_changes']} sign changes on "
+          "the rim")
 switches = [(rows[i - 1]["K"], rows[i]["K"], rows[i - 1]["lobes"], rows[i]["lobes"])
             for i in range(1, len(rows)) if rows[i]["lobes"] != rows[i - 1]["lobes"]]
 for a, b, la, lb in switches:

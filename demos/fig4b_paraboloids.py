@@ -70,25 +70,10 @@ print(f"paraboloid director: r_max = {director.r_max:.4f}; {mesh.topology.index_
 
 # +
 r_grid = np.linspace(0, director.r_max, n_r)
-_cache = {}
-
-
-def lam_profile(tau):
-    if tau not in _cache:
-        if tau == 0:
-            _cache[tau] = np.ones_like(r_grid)  # the flat member: λ ≡ 1
-        else:
-            _cache[tau] = rv.solve_lambda(director, rv.paraboloid_family(tau), nu, 0.0,
-                                          lam_centre, r_grid)
-    return _cache[tau]
-
-
-def lam_path(tau, xy):
-    return np.interp(np.hypot(xy[:, 0], xy[:, 1]), r_grid, lam_profile(float(tau)))
-
+lam_path = rv.lambda_path(director, nu, rv.centre_protocol(lam_centre), r_grid)
 
 for tau in t_values:
-    lp = lam_profile(tau)
+    lp = lam_path(tau, np.column_stack([r_grid, 0 * r_grid]))
     print(f"  τ = {tau:.2f}: λ(r) ∈ [{lp.min():.4f}, {lp.max():.4f}]")
 # -
 

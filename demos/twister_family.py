@@ -69,15 +69,11 @@ def set_member(tau):
 def forward(tau, res):
     """Rows 2 and 3 on the flat sheet of the solution, and their distance."""
     sheet = inverse.flat_sheet(target, res, director)
-    relaxed = shell.relax(sheet.mesh, sheet.target_of, t)
     # the target's rim hangs below its tip: start the activation bending the same way (a
     # downward bowl), as an experiment would bias it; the mirror image has the other twist
-    active = shell.activate(sheet.mesh, sheet.director, nu, sheet.lam, t, perturbation=-0.01)
-    d = analysis.distance(active.positions, relaxed.positions, comm, allow_reflection=False)
+    check = shell.check_design(sheet, nu, t, perturbation=-0.01)
+    relaxed, active = check.relaxed, check.activated
     dm = analysis.distance(active.positions, relaxed.positions, comm, allow_reflection=True)
-    to_target = analysis.distance(relaxed.positions, sheet.target_of(relaxed.reference), comm,
-                                  allow_reflection=False)
-    size = float(np.ptp(np.vstack(comm.allgather(relaxed.positions)), axis=0).max())
     Rm, c = analysis.kabsch(active.positions, relaxed.positions, comm)  # draw row 3 on row 2
     for name, r, (Rr, cc) in (("relaxed", relaxed, (np.eye(3), 0.0)), ("activated", active,
                                                                        (Rm, c))):
@@ -86,11 +82,11 @@ def forward(tau, res):
         plotting.surface_png(out / f"twister_{name}_tau{tau:+.2f}.png", sheet.mesh, z,
                              positions=P, scalar_name="z", title=f"{name}, tau = {tau:+.2f}")
     return {"relax_converged": relaxed.converged, "relax_its": relaxed.iterations,
-            "relax_time_s": relaxed.time, "relax_to_target_rms": to_target["rms"],
+            "relax_time_s": relaxed.time, "relax_to_target_rms": check.relax_to_target["rms"],
             "act_converged": active.converged, "act_reason": active.reason,
             "act_its": active.iterations, "act_time_s": active.time,
-            "rms_3v2": d["rms"], "max_3v2": d["max"], "rms_3v2_mirror": dm["rms"],
-            "size": size}
+            "rms_3v2": check.distance["rms"], "max_3v2": check.distance["max"],
+            "rms_3v2_mirror": dm["rms"], "size": check.size}
 
 
 def record(tau, res):

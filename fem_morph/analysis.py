@@ -239,6 +239,27 @@ def sphere_fit(P, comm=MPI.COMM_WORLD) -> Fit:
                float(np.sqrt(np.mean(r**2))), float(np.abs(r).max()), len(P))
 
 
+def rim_modes(P, reference, radius, comm=MPI.COMM_WORLD, band: float = 0.02,
+              k_max: int = 8) -> dict:
+    """The rim height of a disk sheet in Fourier modes (Fig 2c). P is put in its principal-axes
+    frame (best-fit plane z = 0); the nodes with flat radius > radius (1 − band) form the rim;
+    their height h(θ), mean removed, has amplitudes 2 |mean(h e^(ikθ))|, k = 0..k_max. Returns
+    ``height`` (the shape's z range), ``rim_height_range``, ``mode_amplitudes``, ``lobes`` (the
+    dominant k ≥ 2: a saddle is 2) and ``rim_sign_changes`` (2 × lobes for a clean wave)."""
+    P, X = _all(P, comm), np.vstack(comm.allgather(np.asarray(reference, float)))
+    c, _, V = principal_axes(P, MPI.COMM_SELF)
+    Q = (P - c) @ V[:, ::-1]
+    rim = np.hypot(X[:, 0], X[:, 1]) > radius * (1 - band)
+    th = np.arctan2(X[rim, 1], X[rim, 0])
+    order = np.argsort(th)
+    th, h = th[order], Q[rim, 2][order] - Q[rim, 2].mean()
+    amp = np.array([2 * np.hypot(np.mean(h * np.cos(k * th)), np.mean(h * np.sin(k * th)))
+                    for k in range(k_max + 1)])
+    return {"height": float(np.ptp(Q[:, 2])), "rim_height_range": float(np.ptp(h)),
+            "mode_amplitudes": amp.tolist(), "lobes": int(np.argmax(amp[2:]) + 2),
+            "rim_sign_changes": int(np.count_nonzero(np.sign(h) != np.sign(np.roll(h, 1))))}
+
+
 # ----------------------------------------------------------------------------- curvature
 def gauss_curvature(shell, positions=None):
     """Gauss curvature per owned node by angle deficit: K = (2π − Σ angles)/(Σ areas/3);

@@ -270,6 +270,13 @@ class InverseProblem:
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
         out.time = time.perf_counter() - t0
+        return self.judge(out)
+
+    def judge(self, out: InverseResult) -> InverseResult:
+        """What a converged minimisation does not guarantee, checked on the current state and
+        written into ``out``: the flat sheet admissible (no folded triangle, the director
+        defined), W_s small (else the reason says the minimum is not an exact solution), and a
+        pinned boundary on its curve (else converged=False)."""
         msg = self._admissible(self.w)
         if msg is not None:
             out.converged, out.reason = False, f"{out.reason}; final state not admissible: {msg}"
@@ -323,10 +330,7 @@ class InverseProblem:
                 res.time = time.perf_counter() - t0
                 res.minimiser = {"path_steps": len(path.steps), "failed_steps": path.n_failed,
                                  "taus": [st.t for st in path.steps]}
-                msg = self._admissible(self.w)
-                if msg is not None:
-                    res.converged, res.reason = False, f"{res.reason}; {msg}"
-                results[tau] = res
+                results[tau] = self.judge(res)
                 if on_member is not None:
                     on_member(tau, res)
                 alive, t_prev = path.converged, tau

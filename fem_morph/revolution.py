@@ -983,6 +983,34 @@ def paraboloid_family(tau):
     return lambda rho: tau * np.asarray(rho, float)
 
 
+def lambda_path(director, nu, protocol, r, tau_end=1.0, tau_start=0.0,
+                z_prime_of_tau=paraboloid_family, initial_z_prime=None):
+    """The activation path λ(|xy|, τ(t)) of a patterned sheet, for ``shell.activate(...,
+    lam_path=...)``: τ(t) = τ_start + t (τ_end − τ_start), the profile λ(r, τ) of Problem II
+    through ``protocol(τ)`` = (r_anchor, λ_anchor), solved when first asked for on the radii
+    ``r`` (cached) and interpolated linearly in r. The flat member of a flat sheet (τ = 0, no
+    ``initial_z_prime``) is λ ≡ 1. A profile that breaks down raises :class:`LambdaBreakdown`
+    (a path through it cannot be simulated)."""
+    r = np.asarray(r, float)
+    cache = {}
+
+    def profile(tau):
+        if tau not in cache:
+            if tau == 0 and initial_z_prime is None:
+                cache[tau] = np.ones_like(r)
+            else:
+                ra, la = protocol(tau)
+                cache[tau] = solve_lambda(director, z_prime_of_tau(tau), nu, ra, la, r,
+                                          initial_z_prime)
+        return cache[tau]
+
+    def lam_path(t, xy):
+        tau = float(tau_start + t * (tau_end - tau_start))
+        return np.interp(np.hypot(xy[:, 0], xy[:, 1]), r, profile(tau))
+
+    return lam_path
+
+
 @dataclass
 class FamilySolution:
     taus: np.ndarray

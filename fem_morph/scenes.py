@@ -45,14 +45,18 @@ from pathlib import Path
 
 import numpy as np
 
-SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"))
+SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"),
+                ("inverse", "relax", "activate"))
 TARGET_KINDS = {  # kind -> allowed params (Λ, ν come from [material])
     "cone": ("radius",),
     "twister": ("tau", "lobes", "radius"),
     "paraboloid": ("a", "rho_max", "hole"),
     "sphere_cap": ("radius", "s_max"),
+    "bent_channel": ("tau", "c"),
     "file": (),
 }
+DESIGN_DIRECTORS = {"paraboloid": ("a",), "sphere_defect": ("R",), "sphere_smooth": ("R",)}
+ACTIVATE_LAMS = ("auto", "Lambda", "inverse", "file", "hyperbolic", "revolution")
 DOMAIN_SHAPES = ("disk", "annulus", "ellipse", "rectangle", "pill")
 REV_DIRECTORS = ("paraboloid", "paraboloid_to_paraboloid", "azimuthal")
 REV_PROTOCOLS = ("centre", "anchor", "piecewise", "annulus")
@@ -89,6 +93,8 @@ class DomainSpec:
     n_triangles: int | None = 2000
     h: float | None = None
     embed_center: bool = False
+    rim: float = 0.0          # > 0: a disk of rim × the design director's radius (r_max, x_max)
+    mesh_in_metric: bool = False  # disk triangles equilateral in diag(Λ², Λ^(−2ν))
 
 
 @dataclass
@@ -127,8 +133,12 @@ class InverseSpec:
 @dataclass
 class ActivateSpec:
     thickness: float = 0.01   # t, in units of the mesh
-    lam: str = "Lambda"       # "Lambda" (uniform Λ), "inverse" (the chain's λ), or "file"
+    lam: str = "auto"         # auto: inverse in a chain, else Lambda | Lambda (uniform Λ) |
+    #                           inverse (the chain's λ) | file | hyperbolic
+    #                           (λ = 4/(4 − |K t| r²)) | revolution (λ(r, τ) of the paraboloids)
     lam_file: str = ""        # per-cell λ (one column) or sampled λ (x, y, λ), e.g. lambda_grid.csv
+    K: float = -2.0           # lam = "hyperbolic": the encoded curvature at the end of the path
+    t_values: list = field(default_factory=list)  # fixed path parameters (empty: adaptive)
     method: str = "auto"
     max_it: int = 100
     dt: float = 0.25
@@ -321,16 +331,25 @@ def _validate(s: Scene, where):
             if p.suffix.lower() not in userdata.MESH_FORMATS:
                 raise SceneError(f"[target] file '{s.target.file}': unsupported format "
                                  f"'{p.suffix}'; allowed: {', '.join(userdata.MESH_FORMATS)}")
-            if "relax" in solve:
-                raise SceneError("solve 'relax' needs an analytic [target] (a map of the flat "
-                                 "domain); a mesh file has no flat reference")
+            if solve == ("relax",):
+                raise SceneError("solve = ['relax'] needs an analytic [target] (a map of the "
+                                 "flat domain); a mesh file has no flat reference (relax it "
+                                 "through solve = ['inverse', 'relax', 'activate'], which "
+                                 "relaxes it on the inverse's flat sheet)")
         elif s.target.file:
             raise SceneError(f"[target] file is only for kind = 'file'; got kind "
                              f"'{s.target.kind}'")
+        if s.target.kind == "bent_channel":
+            if s.director.name in ("file",) + tuple(DESIGN_DIRECTORS):
+                raise SceneError("[target] kind = 'bent_channel' activates the scene's [director]"
+                                 " on its [domain] first: give a named analytic director (e.g. "
+                                 f"'cosine'); got '{s.director.name}'")
+            if s.target.params.get("c", 1.5) == 0:
+                raise SceneError("[target] params c (ρ_m = c/τ) must be ≠ 0")
     if "inverse" in solve or "activate" in solve:
         from . import directors
 
-        names = sorted(directors.NAMED) + ["paraboloid", "file"]
+        names = sorted(directors.NAMED) + list(DESIGN_DIRECTORS) + ["file"]
         _choice(s.director.name, names, "[director] name")
         if s.director.name == "file":
             if not s.director.file:
@@ -340,7 +359,8 @@ def _validate(s: Scene, where):
             import inspect
 
             fn = directors.NAMED.get(s.director.name)
-            allowed = list(inspect.signature(fn).parameters) if fn else ["a"]
+            allowed = (list(inspect.signature(fn).parameters) if fn
+                       else list(DESIGN_DIRECTORS[s.director.name]))
             for k, v in s.director.params.items():
                 if k not in allowed:
                     raise _unknown(k, allowed or ["(none)"],
@@ -353,13 +373,42 @@ def _validate(s: Scene, where):
 
     for sec in ("inverse", "activate", "relax"):
         _choice(getattr(s, sec).method, METHODS, f"[{sec}] method")
+    if d.rim < 0 or d.rim > 1:
+        raise SceneError(f"[domain] rim must be in (0, 1] (a fraction of the design's radius; "
+                         f"0: off); got {d.rim}")
+    if d.rim > 0 and s.director.name not in DESIGN_DIRECTORS:
+        raise SceneError(f"[domain] rim (a fraction of the director's own radius) needs a "
+                         f"design director: {', '.join(DESIGN_DIRECTORS)}; got "
+                         f"'{s.director.name}'")
+    if (d.rim > 0 or d.mesh_in_metric) and d.shape != "disk":
+        raise SceneError(f"[domain] rim and mesh_in_metric are for shape = 'disk'; got "
+                         f"'{d.shape}'")
     a = s.activate
-    _choice(a.lam, ("Lambda", "inverse", "file"), "[activate] lam")
+    _choice(a.lam, ACTIVATE_LAMS, "[activate] lam")
+    for i, v in enumerate(a.t_values):
+        v = _check_value(v, float, f"[activate] t_values[{i}]")
+        if not 0 < v <= 1 or (i and v <= a.t_values[i - 1]):
+            raise SceneError(f"[activate] t_values must increase within (0, 1]; got "
+                             f"{a.t_values}")
+    if a.t_values and a.t_values[-1] != 1:
+        raise SceneError(f"[activate] t_values must end at 1 (the target); got {a.t_values}")
+    if a.lam == "hyperbolic" and not a.K < 0:
+        raise SceneError(f"[activate] K must be < 0 for lam = 'hyperbolic'; got {a.K}")
+    if a.lam == "revolution":
+        if s.director.name != "paraboloid":
+            raise SceneError("[activate] lam = 'revolution' (λ(r, τ) of the paraboloid family) "
+                             f"needs [director] name = 'paraboloid'; got '{s.director.name}'")
+        _choice(s.revolution.protocol, ("centre", "anchor", "piecewise"),
+                "[revolution] protocol (for lam = 'revolution')")
     _choice(a.coarse, ("auto", "none"), "[activate] coarse")
     _choice(a.thickness_path, ("auto", "none"), "[activate] thickness_path")
     if "activate" in solve:
-        if a.lam == "inverse" and solve != ("inverse", "activate"):
-            raise SceneError("[activate] lam = 'inverse' needs solve = ['inverse', 'activate']")
+        if solve[0] == "inverse" and a.lam not in ("auto", "inverse"):
+            raise SceneError(f"solve = {list(solve)} activates the inverse's λ: set [activate] "
+                             f"lam = 'inverse' (or leave it out); got '{a.lam}'")
+        if a.lam == "inverse" and solve[0] != "inverse":
+            raise SceneError("[activate] lam = 'inverse' needs solve = ['inverse', 'activate'] "
+                             "or ['inverse', 'relax', 'activate']")
         if a.lam == "file":
             if not a.lam_file:
                 raise SceneError("[activate] lam = 'file' needs lam_file = 'lambda.csv'")
@@ -384,16 +433,17 @@ def _validate(s: Scene, where):
             if f.parameter != "tau":
                 raise SceneError(f"[family] parameter for 'revolution' is 'tau' (z_τ = τρ²/2); "
                                  f"got '{f.parameter}'")
-        elif solve == ("inverse",):
-            fam = {"cone": "tau", "twister": "tau", "paraboloid": "a", "sphere_cap": "radius"}
+        elif solve[0] == "inverse":
+            fam = {"cone": "tau", "twister": "tau", "paraboloid": "a", "sphere_cap": "radius",
+                   "bent_channel": "tau"}
             want = fam.get(s.target.kind)
             if want is None or f.parameter != want:
                 raise SceneError(f"[family] parameter '{f.parameter}' is not a family of target "
                                  f"'{s.target.kind}'; allowed: " + ", ".join(
                                      f"{k}: {v}" for k, v in fam.items()))
         else:
-            raise SceneError(f"[family] is supported for solve = ['revolution'] or ['inverse']; "
-                             f"got {list(solve)}")
+            raise SceneError(f"[family] is supported for solve = ['revolution'] or a chain "
+                             f"starting with 'inverse'; got {list(solve)}")
         if not f.dt > 0:
             raise SceneError(f"[family] dt must be > 0; got {f.dt}")
     elif solve == ("revolution",):
@@ -588,9 +638,13 @@ def finished(root, name) -> bool:
 
 
 # ----------------------------------------------------------------------------- building
-def _target_map(kind, p, m: Material):
-    """(reference domain, R(X)) of an analytic target with params ``p``."""
+def _target_map(kind, p, m: Material, ctx=None):
+    """(reference domain, R(X)) of an analytic target with params ``p`` (``bent_channel``: the
+    run context, whose scene's channel is activated once and cached)."""
     from . import meshing, targets
+
+    if kind == "bent_channel":
+        return _flat_domain(ctx.scene), _bent_channel(ctx, p.get("c", 1.5)).map(p.get("tau", 0.0))
 
     if kind in ("cone", "twister"):
         tau = p.get("tau", 0.0) if kind == "twister" else 0.0
@@ -612,12 +666,35 @@ def _target_map(kind, p, m: Material):
     raise SceneError(f"target kind '{kind}' has no map")
 
 
+def _bent_channel(ctx, c):
+    """Fig 7: the τ = 0 channel — the scene's [director] on its [domain] at uniform Λ,
+    activated once at [activate] thickness — as a :class:`targets.BentChannel` family."""
+    from . import shell, targets
+
+    if ("channel", c) not in ctx.cache:
+        s, a = ctx.scene, ctx.scene.activate
+        mesh = _flat_mesh(ctx)
+        ctx.progress.info(f"bent channel: activating the τ = 0 channel ({s.director.name}, "
+                          f"Λ = {s.material.Lambda:g}, ν = {s.material.nu:g})")
+        t0 = time.perf_counter()
+        kw = dict(_activate_kw(ctx), keep_states=False)
+        res = shell.activate(mesh, build_director(s), s.material.nu, s.material.Lambda,
+                             a.thickness, **kw)
+        ctx.timed("activate_channel", t0)
+        ctx.results["channel"] = res.summary()
+        if not res.converged:
+            raise RuntimeError(f"the τ = 0 channel did not activate ({res.reason}); its "
+                               "family cannot be built")
+        ctx.cache[("channel", c)] = targets.BentChannel(res, ctx.comm, c)
+    return ctx.cache[("channel", c)]
+
+
 def _size_kw(scene):
     d = scene.domain
     return {"n_triangles": d.n_triangles} if d.h is None else {"n_triangles": None, "h": d.h}
 
 
-def build_target(scene: Scene, comm, params=None):
+def build_target(scene: Scene, comm, params=None, ctx=None):
     """The target mesh of the scene (analytic: meshed reference domain mapped by R(X))."""
     from . import targets, userdata
 
@@ -625,7 +702,7 @@ def build_target(scene: Scene, comm, params=None):
     if t.kind == "file":
         return userdata.target_from_file(_resolve(scene, t.file, "[target] file"), comm)
     p = dict(t.params, **(params or {}))
-    dom, R = _target_map(t.kind, p, scene.material)
+    dom, R = _target_map(t.kind, p, scene.material, ctx)
     embed = [(0.0, 0.0)] if scene.domain.embed_center and not getattr(dom, "r_in", 0) else []
     tg = targets.from_map(dom, R, name=t.kind, embed=embed, comm=comm, params=dict(
         p, Lambda=scene.material.Lambda, nu=scene.material.nu), **_size_kw(scene))
@@ -640,6 +717,15 @@ def build_director(scene: Scene, mesh=None, flat_centroids=None):
     d, m = scene.director, scene.material
     if d.name == "paraboloid":
         return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).director()
+    if d.name == "sphere_defect":
+        from . import curvature
+
+        return curvature.sphere_defect_director(d.params.get("R", 1.0), m.Lambda,
+                                                m.nu).director()
+    if d.name == "sphere_smooth":
+        from . import curvature
+
+        return curvature.sphere_smooth_director(d.params.get("R", 1.0), m.Lambda, m.nu)
     if d.name != "file":
         return directors.by_name(d.name, **d.params)
     path = _resolve(scene, d.file, "[director] file")
@@ -682,6 +768,7 @@ class RunContext:
     results: dict = field(default_factory=dict)
     files: list = field(default_factory=list)
     computed: int = 0
+    cache: dict = field(default_factory=dict)   # built once per run (e.g. Fig 7's channel)
 
     def timed(self, key, t0):
         self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t0
@@ -719,7 +806,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         elif chain[0] == "inverse" and scene.family is not None:
             run_inverse_family(ctx)
         elif chain[0] == "inverse":
-            run_inverse(ctx, then_activate=len(chain) > 1)
+            run_inverse(ctx)
         elif chain == ("activate",):
             run_activate(ctx)
         elif chain == ("relax",):
@@ -830,10 +917,30 @@ def _inverse_summary(res, target):
     return out
 
 
-def run_inverse(ctx, then_activate=False):
+def _forward_after_inverse(ctx, folder, target, res, director):
+    """The rest of the chain after an inverse solve: 'activate' (the λ pattern on its flat
+    sheet, compared with the target) or 'relax', 'activate' (shell.check_design); None when
+    the chain ends at the inverse or the solve failed (nothing to simulate)."""
+    chain = tuple(ctx.scene.solve)
+    if len(chain) == 1:
+        return None
+    if not res.converged:
+        ctx.progress.info("inverse did not converge: its pattern is not simulated")
+        return {"skipped": "the inverse solve did not converge"}
+    if chain == ("inverse", "relax", "activate"):
+        return run_check(ctx, folder, target, res, director)
+    from .inverse import flat_sheet
+
+    sheet = flat_sheet(target, res, director)
+    ctx.built["flat_mesh_from_inverse"] = True
+    return run_activate(ctx, folder, flat_mesh=sheet.mesh, lam=sheet.lam,
+                        director=sheet.director, target_positions=sheet.target_of)
+
+
+def run_inverse(ctx):
     s, comm = ctx.scene, ctx.comm
     t0 = time.perf_counter()
-    target = build_target(s, comm)
+    target = build_target(s, comm, ctx=ctx)
     ctx.timed("build_target", t0)
     n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
     ctx.built["target_cells"] = n
@@ -850,13 +957,10 @@ def run_inverse(ctx, then_activate=False):
     t0 = time.perf_counter()
     ctx.files += _inverse_outputs(ctx, ctx.out, target, res)
     ctx.timed("outputs", t0)
-    if then_activate:
-        from .inverse import flat_sheet
-
-        sheet = flat_sheet(target, res, director)
-        ctx.built["flat_mesh_from_inverse"] = True
-        run_activate(ctx, flat_mesh=sheet.mesh, lam=sheet.lam, director=sheet.director,
-                     target_positions=sheet.target_of)
+    fwd = _forward_after_inverse(ctx, ctx.out, target, res, director)
+    if fwd is not None and tuple(s.solve) == ("inverse", "relax", "activate"):
+        ctx.results["check"] = fwd
+        ctx.files += fwd.get("files", [])
 
 
 def _global_node_ids(mesh):
@@ -904,15 +1008,16 @@ def run_inverse_family(ctx):
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
     t0 = time.perf_counter()
-    target = build_target(s, comm, {fam.parameter: fam.start})
+    target = build_target(s, comm, {fam.parameter: fam.start}, ctx=ctx)
     ctx.timed("build_target", t0)
     n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
     ctx.built["target_cells"] = n
-    prob, _ = _make_inverse(ctx, target)
+    prob, director = _make_inverse(ctx, target)
     base_params = dict(s.target.params)
 
     def set_member(v):
-        _, R = _target_map(s.target.kind, dict(base_params, **{fam.parameter: v}), s.material)
+        _, R = _target_map(s.target.kind, dict(base_params, **{fam.parameter: v}), s.material,
+                           ctx)
         targets.remap(target, R, params={fam.parameter: v})
 
     opt = _options(s.inverse)
@@ -932,6 +1037,10 @@ def run_inverse_family(ctx):
         files = _inverse_outputs(ctx, w.tmp, target, res, label)
         _save_state(w.tmp / "state.npz", prob, comm)
         summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"])
+        fwd = _forward_after_inverse(ctx, w.tmp, target, res, director)
+        if fwd is not None:
+            summ["check" if len(s.solve) == 3 else "activate"] = fwd
+            summ["files"] += fwd.get("files", [])
         io.write_json(w.tmp / "summary.json", summ, comm)
         w.commit()
         ctx.timed("outputs", t0)
@@ -979,9 +1088,7 @@ def run_inverse_family(ctx):
                 ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
                 res = prob.result(ok, path.reason, path.iterations, prob.problem.energy())
                 res.time = time.perf_counter() - t1
-                msg = prob._admissible(prob.w)
-                if msg is not None:
-                    res.converged, res.reason = False, f"{res.reason}; {msg}"
+                prob.judge(res)
                 record(v, res, {"path": {"from": prev, "steps": [st.t for st in path.steps],
                                          "failed_steps": path.n_failed}})
                 alive, prev = res.converged, v
@@ -1008,18 +1115,37 @@ def _collect_members(root, names):
 
 
 def _family_table(ctx, values, names):
+    """``family_table.md``: per member the inverse solve's convergence and W_s statistics, and
+    (chains that simulate the pattern) the activation's distance to the target or to the
+    target's bend relaxation, relative to the shape's size."""
     from .io import atomic_write_text
 
-    rows = ["| member | converged | iterations | time (s) | W_s<0.01 | max W_s | λ min | λ max |",
-            "|---|---|---|---|---|---|---|---|"]
+    checked = any("check" in m or "activate" in m for m in ctx.results["family"])
+    head = ("| member | converged | iterations | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min "
+            "| λ max |")
+    if checked:
+        head += " simulated | RMS activation↔relaxation | relaxation↔target |"
+    rows = [head, "|---" * (head.count("|") - 1) + "|"]
     for m in ctx.results["family"]:
         st = m.get("stats", {})
         if not st:
-            rows.append(f"| {m['dir']} | not finished | | | | | | |")
+            rows.append(f"| {m['dir']} | not finished |" + " |" * (head.count("|") - 3))
             continue
-        rows.append(f"| {m['dir']} | {m['converged']} | {m['iterations']} | "
-                    f"{m['time_s']:.2f} | {100 * st['frac_ws_lt_1e-2']:.2f} % | "
-                    f"{st['ws_max']:.3g} | {st['lam_min']:.3f} | {st['lam_max']:.3f} |")
+        row = (f"| {m['dir']} | {m['converged']} | {m['iterations']} | {m['time_s']:.2f} | "
+               f"{100 * st['frac_ws_lt_1e-2']:.2f} % | {100 * st['frac_ws_lt_1e-3']:.2f} % | "
+               f"{st['ws_max']:.3g} | {st['lam_min']:.3f} | {st['lam_max']:.3f} |")
+        if checked:
+            c = m.get("check") or {}
+            a = m.get("activate") or {}
+            if "rms_activation_to_relaxation" in c:
+                row += (f" {c['converged']} | {c['rms_activation_to_relaxation']:.2e} | "
+                        f"{c['rms_relaxation_to_target']:.2e} |")
+            elif "distance_to_target" in a:
+                d = a["distance_to_target"]
+                row += f" {a['converged']} | (to target) {d['rms'] / d['target_size']:.2e} | |"
+            else:
+                row += f" {c.get('skipped') or a.get('skipped') or '-'} | | |"
+        rows.append(row)
     atomic_write_text(ctx.out / "family_table.md", "\n".join(rows) + "\n")
     ctx.files.append("family_table.md")
 
@@ -1029,6 +1155,8 @@ def _flat_domain(scene):
     from . import meshing
 
     d = scene.domain
+    if d.rim > 0:
+        return meshing.Disk(d.rim * _natural_radius(scene))
     return {"disk": lambda: meshing.Disk(d.radius), "annulus": lambda: meshing.Annulus(d.r_in,
                                                                                       d.r_out),
             "ellipse": lambda: meshing.Ellipse(d.a, d.b),
@@ -1036,66 +1164,151 @@ def _flat_domain(scene):
             "pill": lambda: meshing.Pill(d.length, d.height)}[d.shape]()
 
 
-def run_activate(ctx, flat_mesh=None, lam=None, director=None, target_positions=None):
-    from . import meshing, shell, userdata
+def _natural_radius(scene) -> float:
+    """The radius of the disk a design director is defined on: r_max of a revolution design,
+    x_max of the smooth sphere design ([domain] rim is a fraction of it)."""
+    from . import curvature, revolution
 
-    s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
+    d, m = scene.director, scene.material
+    if d.name == "paraboloid":
+        return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).r_max
+    if d.name == "sphere_defect":
+        return curvature.sphere_defect_director(d.params.get("R", 1.0), m.Lambda, m.nu).r_max
+    return curvature.sphere_smooth_x_max(d.params.get("R", 1.0), m.Lambda, m.nu)
+
+
+def _flat_mesh(ctx):
+    """The flat sheet of a forward-only scene: [domain] at the asked size; a disk with
+    ``mesh_in_metric`` gets triangles equilateral in diag(Λ², Λ^(−2ν)) (meshing.disk_in_metric:
+    the hinge bending is isotropic in ā only on those)."""
+    from . import meshing
+
+    s, comm = ctx.scene, ctx.comm
     t0 = time.perf_counter()
-    if flat_mesh is None:
-        dom = _flat_domain(s)
-        embed = [(0.0, 0.0)] if s.domain.embed_center and s.domain.shape == "disk" else []
-        flat_mesh = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+    dom = _flat_domain(s)
+    if s.domain.mesh_in_metric:
+        m = s.material
+        mesh = meshing.disk_in_metric(dom.radius, m.Lambda**2, m.Lambda**(-2 * m.nu),
+                                      comm=comm, **_size_kw(s))
+    else:
+        embed = ([(0.0, 0.0)] if s.domain.embed_center and isinstance(dom, meshing.Disk)
+                 else [])
+        mesh = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
     ctx.timed("build_flat_mesh", t0)
+    ctx.built["flat_domain"] = f"{type(dom).__name__}" + (
+        f"(radius {dom.radius:.6g})" if isinstance(dom, meshing.Disk) else "")
+    return mesh
+
+
+def _activation_lam(ctx, centroids):
+    """(λ per cell or uniform, lam_path or None, a label) of [activate] lam."""
+    from . import revolution as rv
+    from . import userdata
+
+    s, a = ctx.scene, ctx.scene.activate
+    if a.lam == "file":
+        path = _resolve(s, a.lam_file, "[activate] lam_file")
+        table = userdata._load_table(path, "λ")
+        if table.ndim == 1:
+            raise SceneError(f"[activate] lam_file {a.lam_file}: give columns x, y, lambda "
+                             "(e.g. a lambda_grid.csv); a per-cell column has no mesh to "
+                             "belong to here")
+        return userdata.load_point_field(path, "λ", positive=True)(centroids), None, "from file"
+    if a.lam == "hyperbolic":
+        def lam_path(t, xy):  # λ = 4/(4 − |K t| r²): the hyperbolic plane of curvature K t
+            if t == 0:
+                return np.ones(len(xy))
+            return rv.conformal_factor_hyperbolic(np.hypot(xy[:, 0], xy[:, 1]), t * a.K)
+        return lam_path(1.0, centroids), lam_path, f"hyperbolic, K = 0 → {a.K:g}"
+    if a.lam == "revolution":
+        r = s.revolution
+        d = rv.paraboloid_director(s.material.Lambda, s.material.nu,
+                                   s.director.params.get("a", 1.0))
+        tau_end = s.director.params.get("a", 1.0)
+        ra = r.r_anchor or d.r_max / 4
+        prot = {"centre": lambda: rv.centre_protocol(r.lam0),
+                "anchor": lambda: rv.anchor_protocol(ra, s.material.Lambda),
+                "piecewise": lambda: rv.piecewise_protocol(ra, s.material.Lambda,
+                                                           r.tau_switch)}[r.protocol]()
+        lam_path = rv.lambda_path(d, s.material.nu, prot, np.linspace(0, d.r_max, r.n_r),
+                                  tau_end=tau_end)
+        return (lam_path(1.0, centroids), lam_path,
+                f"λ(r, τ) of z_τ = τρ²/2, τ = 0 → {tau_end:g} ({r.protocol} protocol)")
+    return s.material.Lambda, None, f"uniform Λ = {s.material.Lambda:g}"
+
+
+def _activate_kw(ctx, folder_label=""):
+    """The options of [activate] for shell.activate, with a progress bar over the path."""
+    a = ctx.scene.activate
+
+    def on_step(t, res):
+        ctx.progress.bar(int(round(100 * t)), 100, f"activation{folder_label} t = {t:.3f}: "
+                         f"{res.iterations} its ({res.method}), {res.time:.2f} s")
+
+    kw = dict(keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
+              coarse=None if a.coarse == "none" else "auto",
+              thickness_path=None if a.thickness_path == "none" else "auto",
+              method=a.method, max_it=a.max_it, perturbation=a.perturbation, seed=a.seed,
+              on_step=on_step)
+    if a.t_values:
+        kw["t_values"] = [float(v) for v in a.t_values]
+    return kw
+
+
+def _centroids(mesh):
     from . import compat
 
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    return mesh.geometry.x[nodes][:, :, :2].mean(axis=1)
+
+
+def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
+                 target_positions=None):
+    """Activate a flat sheet ([domain], or the flat sheet of an inverse solution) and write
+    the results into ``folder`` (default: the run folder); returns the summary."""
+    from . import compat, shell
+
+    s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
+    folder = ctx.out if folder is None else Path(folder)
+    if flat_mesh is None:
+        flat_mesh = _flat_mesh(ctx)
     n_own = compat.owned_cells(flat_mesh)
-    nodes = compat.cell_geometry_nodes(flat_mesh)[:n_own]
-    centroids = flat_mesh.geometry.x[nodes][:, :, :2].mean(axis=1)
+    centroids = _centroids(flat_mesh)
     if director is None:
         director = build_director(s, None, centroids)
+    lam_path, label = None, "per cell (inverse)"
     if lam is None:
-        if a.lam == "file":
-            path = _resolve(s, a.lam_file, "[activate] lam_file")
-            table = userdata._load_table(path, "λ")
-            if table.ndim == 1:
-                raise SceneError(f"[activate] lam_file {a.lam_file}: give columns x, y, lambda "
-                                 "(e.g. a lambda_grid.csv); a per-cell column has no mesh to "
-                                 "belong to here")
-            lam = userdata.load_point_field(path, "λ", positive=True)(centroids)
-        else:
-            lam = s.material.Lambda
+        lam, lam_path, label = _activation_lam(ctx, centroids)
     t0 = time.perf_counter()
     sh = shell.Shell(flat_mesh, a.thickness)
     ctx.timed("build_shell", t0)
     n = comm.allreduce(n_own)
     ctx.built.update(shell=True, shell_cells=n)
-    ctx.progress.info(f"activation: {n} triangles, t = {a.thickness}, λ: "
-                      f"{'uniform Λ = %g' % lam if np.ndim(lam) == 0 else 'per cell'}")
-
-    def on_step(t, res):
-        ctx.progress.bar(int(round(100 * t)), 100, f"activation t = {t:.3f}: {res.iterations} "
-                         f"its ({res.method}), {res.time:.2f} s")
-
+    ctx.progress.info(f"activation: {n} triangles, t = {a.thickness}, λ: {label}")
     t0 = time.perf_counter()
     res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh,
-                         keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
-                         coarse=None if a.coarse == "none" else "auto",
-                         thickness_path=None if a.thickness_path == "none" else "auto",
-                         method=a.method, max_it=a.max_it, perturbation=a.perturbation,
-                         seed=a.seed, on_step=on_step)
+                         lam_path=lam_path, **_activate_kw(ctx))
     ctx.timed("activate", t0)
     summ = res.summary()
     ctx.progress.info(f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} "
                       f"steps, {res.iterations} its, {res.time:.1f} s")
-    summ.update(_shape_checks(s, res, director, lam, target_positions, comm))
-    ctx.results["activate"] = summ
+    summ.update(_shape_checks(s, res, director, lam, lam_path, target_positions, comm))
     t0 = time.perf_counter()
     lam_cells = np.broadcast_to(np.asarray(lam, float), (n_own,)).copy()
-    ctx.files += _forward_outputs(ctx, sh, res, lam_cells, "activated")
+    summ["files"] = _forward_outputs(ctx, folder, sh, res, lam_cells, "activated")
     ctx.timed("outputs", t0)
+    if folder == ctx.out:
+        ctx.results["activate"] = summ
+        ctx.files += summ["files"]
+    return summ
 
 
-def _shape_checks(s, res, director, lam, target_positions, comm):
+def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
+    """What the scene's design predicts, measured on the activated shape: the target (inverse
+    chain), the cone angle (azimuthal, uniform λ), the sphere radius (sphere designs), the
+    paraboloid (paraboloid design), the rim's lobes (hyperbolic path)."""
+    from mpi4py import MPI
+
     from . import analysis, revolution
 
     out = {}
@@ -1104,34 +1317,54 @@ def _shape_checks(s, res, director, lam, target_positions, comm):
         out["distance_to_target"] = analysis.distance(res.positions, Q, comm)
         P = np.vstack(comm.allgather(np.asarray(Q)))
         out["distance_to_target"]["target_size"] = float(np.ptp(P, axis=0).max())
-    if director.name == "azimuthal" and np.ndim(lam) == 0:
-        try:
-            beta = analysis.cone_angle(res.positions, comm)
-            out["cone_angle_deg"] = math.degrees(beta)
+    name, uniform = s.director.name, np.ndim(lam) == 0 and lam_path is None
+    try:
+        if name == "azimuthal" and uniform:
+            out["cone_angle_deg"] = math.degrees(analysis.cone_angle(res.positions, comm))
             out["cone_angle_theory_deg"] = math.degrees(float(revolution.cone_angle(
                 float(lam), s.material.nu)))
-        except Exception as e:  # a fit on a far-from-conical shape: report, do not fail
-            out["cone_angle_error"] = str(e)
+        elif name in ("sphere_defect", "sphere_smooth") and uniform:
+            # the defect design's tip (a spindle's apex off λ = Λ) is left out of the fit
+            r = np.hypot(res.reference[:, 0], res.reference[:, 1])
+            r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
+            keep = r > 0.3 * r_disk if name == "sphere_defect" else np.ones(len(r), bool)
+            fit = analysis.sphere_fit(res.positions[keep], comm)
+            R = s.director.params.get("R", 1.0)
+            out["sphere_fit"] = {"radius": fit.params["radius"], "rms": fit.rms,
+                                 "design_radius": R,
+                                 "relative_error": fit.params["radius"] / R - 1}
+        elif name == "paraboloid" and (uniform or s.activate.lam == "revolution"):
+            fit = analysis.paraboloid_fit(res.positions, comm)
+            a = s.director.params.get("a", 1.0)
+            out["paraboloid_fit"] = {"a": fit.params["a"], "rms": fit.rms, "design_a": a,
+                                     "relative_error": fit.params["a"] / a - 1}
+        elif s.activate.lam == "hyperbolic":
+            r = np.hypot(res.reference[:, 0], res.reference[:, 1])
+            r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
+            out["rim_modes"] = analysis.rim_modes(res.positions, res.reference, r_disk, comm)
+    except Exception as e:  # a fit on a far-from-predicted shape: report, do not fail
+        out["shape_check_error"] = str(e)
     return out
 
 
-def _forward_outputs(ctx, sh, res, lam_cells, stem):
+def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
     """Final shape (XDMF displacement, PNG), λ grid, and every kept state's positions."""
     import dolfinx
 
     from . import io, plotting
 
-    s, comm, out = ctx.scene, ctx.comm, ctx.out
+    s, comm = ctx.scene, ctx.comm
     files = []
     if s.output.xdmf:
         disp = dolfinx.fem.Function(sh.V, name="displacement")
         X3 = np.column_stack([sh.X, np.zeros(len(sh.X))])
         disp.x.array[:] = sh.w.x.array - X3.ravel()
-        io.write_xdmf(out / f"{stem}.xdmf", sh.mesh, {"lambda": lam_cells,
-                                                     "W": sh.cell_stretch()}, functions=[disp])
+        io.write_xdmf(folder / f"{stem}.xdmf", sh.mesh, {"lambda": lam_cells,
+                                                        "W": sh.cell_stretch()},
+                      functions=[disp])
         files.append(f"{stem}.xdmf")
     if s.output.png:
-        plotting.surface_png(out / f"{stem}.png", sh.mesh, sh.cell_stretch(),
+        plotting.surface_png(folder / f"{stem}.png", sh.mesh, sh.cell_stretch(),
                              positions=sh.geometry_positions(),
                              title=f"{stem}: {res.reason[:60]}", scalar_name="W")
         files.append(f"{stem}.png")
@@ -1140,13 +1373,14 @@ def _forward_outputs(ctx, sh, res, lam_cells, stem):
     nodes = compat.cell_geometry_nodes(sh.mesh)[: sh.n_cells]
     tri = sh.mesh.geometry.x[nodes][:, :, :2]
     if np.all(np.isfinite(lam_cells)):  # (a bend relaxation programs a metric, not a λ)
-        files += write_lambda_grid(out, tri, lam_cells, s.output.lambda_grid, comm,
+        files += write_lambda_grid(folder, tri, lam_cells, s.output.lambda_grid, comm,
                                    title="programmed λ")
-    files += _write_positions(ctx, sh, res)
+    if positions:
+        files += _write_positions(ctx, folder, sh, res)
     return files
 
 
-def _write_positions(ctx, sh, res):
+def _write_positions(ctx, folder, sh, res):
     """Every material point's 3D position at every kept step, nodes sorted by flat (x, y)."""
     fmt = ctx.scene.output.positions
     if fmt == "none":
@@ -1171,30 +1405,62 @@ def _write_positions(ctx, sh, res):
     if fmt == "npz":
         import tempfile
 
-        fd, tmp = tempfile.mkstemp(dir=ctx.out, suffix=".npz")
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz")
         os.close(fd)
         np.savez(tmp, t=t, reference=X[order], positions=P, cells=cells)
-        os.replace(tmp, ctx.out / "positions.npz")
+        os.replace(tmp, folder / "positions.npz")
         return ["positions.npz"]
     from .io import atomic_write_text
 
     names = []
-    folder = ctx.out / "positions"
     for k, (tt, Pk) in enumerate(zip(t, P)):
         rows = np.column_stack([X[order], Pk])
         text = "x,y,X,Y,Z\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows) + "\n"
         nm = f"step{k:03d}_t={tt:.4f}.csv"
-        atomic_write_text(folder / nm, text)
+        atomic_write_text(folder / "positions" / nm, text)
         names.append(f"positions/{nm}")
     return names
 
 
+# -- the design checked by simulation (Figs 6–7, rows 2–3) ----------------------------------
+def run_check(ctx, folder, target, res, director) -> dict:
+    """Relax the target on the flat sheet of an inverse solution and activate its λ pattern
+    (shell.check_design), both at [activate] thickness; write both shapes into ``folder``."""
+    from . import shell
+    from .inverse import flat_sheet
+
+    s, a = ctx.scene, ctx.scene.activate
+    t0 = time.perf_counter()
+    sheet = flat_sheet(target, res, director)
+    ctx.built["flat_mesh_from_inverse"] = True
+    ctx.progress.info(f"check: relax the target and activate the λ pattern, t = {a.thickness}")
+    kw = _activate_kw(ctx)
+    check = shell.check_design(sheet, s.material.nu, a.thickness, relax_kw=dict(
+        method=s.relax.method, max_it=s.relax.max_it), **kw)
+    ctx.timed("check", t0)
+    summ = check.summary()
+    ctx.built.update(shell=True, shell_cells=check.activated.shell.n_cells_global)
+    ctx.progress.info(f"check: relax converged={check.relaxed.converged}, activation "
+                      f"converged={check.activated.converged} ({check.activated.reason}); "
+                      f"activation ↔ relaxation RMS {summ['rms_activation_to_relaxation']:.2e} "
+                      f"of the size {check.size:.3g}")
+    t0 = time.perf_counter()
+    n_own = check.activated.shell.n_cells
+    files = _forward_outputs(ctx, folder, check.relaxed.shell, check.relaxed,
+                             np.full(n_own, np.nan), "relaxed", positions=False)
+    files += _forward_outputs(ctx, folder, check.activated.shell, check.activated,
+                              np.asarray(sheet.lam, float), "activated")
+    ctx.timed("outputs", t0)
+    summ["files"] = files
+    return summ
+
+
 # -- bend relaxation -----------------------------------------------------------------------
 def run_relax(ctx):
-    from . import meshing, shell
+    from . import analysis, meshing, shell
 
     s, comm = ctx.scene, ctx.comm
-    dom, R = _target_map(s.target.kind, s.target.params, s.material)
+    dom, R = _target_map(s.target.kind, s.target.params, s.material, ctx)
     t0 = time.perf_counter()
     embed = [(0.0, 0.0)] if s.domain.embed_center and not getattr(dom, "r_in", 0) else []
     flat = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
@@ -1210,14 +1476,17 @@ def run_relax(ctx):
                       max_it=s.relax.max_it, shell=sh)
     ctx.timed("relax", t0)
     summ = res.summary()
-    from . import analysis
-
-    summ["distance_to_target"] = analysis.distance(res.positions, R(res.reference), comm)
+    summ["distance_to_target"] = analysis.distance(res.positions, R(res.reference), comm,
+                                                   allow_reflection=False)
+    P = np.vstack(comm.allgather(np.asarray(res.positions)))
+    summ["distance_to_target"]["size"] = float(np.ptp(P, axis=0).max())
+    if isinstance(dom, meshing.Disk):
+        summ["rim_modes"] = analysis.rim_modes(res.positions, res.reference, dom.radius, comm)
     ctx.results["relax"] = summ
     ctx.progress.info(f"relax: converged={res.converged} ({res.reason}); distance to target "
                       f"rms {summ['distance_to_target']['rms']:.3g}")
     t0 = time.perf_counter()
-    ctx.files += _forward_outputs(ctx, sh, res, np.full(sh.n_cells, np.nan), "relaxed")
+    ctx.files += _forward_outputs(ctx, ctx.out, sh, res, np.full(sh.n_cells, np.nan), "relaxed")
     ctx.timed("outputs", t0)
 
 

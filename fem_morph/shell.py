@@ -19,10 +19,11 @@ the edge's centroid diamond). For near-equilateral meshes the three edge directi
 κ_⊥² to ¾ (κ₁² + κ₂² + ⅔ κ₁κ₂) per unit area, i.e. Koiter's form with an effective bending
 Poisson ratio 1/3. We choose c_b = 2/9 so that this equals (t³/6)(κ₁² + κ₂² + ⅔κ₁κ₂) μ: the
 incompressible Koiter bending energy (μt³/12)(tr κ² + (tr κ)²) = (μt³/6)(κ₁² + κ₂² + κ₁κ₂) with
-its Poisson ratio ½ replaced by ⅓. Bend/stretch is ∝ t², as in a physical plate. Lengths in
-the bending term are flat-reference lengths (the bending modulus is not rescaled by the local
-activation; this changes the bend energy of a curved state by O(1 − λ) factors, not the
-isometry it selects). MorphoShell's stretch is 4× the standard Koiter form, so its t matches
+its Poisson ratio ½ replaced by ⅓. Bend/stretch is ∝ t², as in a physical plate. Lengths and
+areas in the bending term are measured in the programmed metric ā (``bend_lengths=
+"programmed"``, the default): with flat lengths the bending stiffness would be anisotropic by
+(λ/λ^(−ν))² wherever ā is, and select a non-spherical isometry of a spherical design
+(docs/curvature.md). MorphoShell's stretch is 4× the standard Koiter form, so its t matches
 t/2 here (see DESIGN.md).
 
 Every integrand is piecewise constant for P1 positions, so quadrature degree 0 is exact; it
@@ -891,6 +892,54 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 5
         sh.set_thickness(ts[i] if s > 0 else ts[0])
 
     return _run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt)
+
+
+@dataclass
+class DesignCheck:
+    """A design checked by simulation (Figs 6–7, rows 2 and 3): ``relaxed`` the bend relaxation
+    of the target on the sheet, ``activated`` the activation of the sheet's λ, ``distance``
+    their RMS/max node distance after rigid alignment, ``relax_to_target`` the relaxation's
+    distance to the target itself, ``size`` the relaxed shape's largest extent (for relative
+    figures)."""
+
+    relaxed: ActivationResult
+    activated: ActivationResult
+    distance: dict
+    relax_to_target: dict
+    size: float
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.relaxed.converged and self.activated.converged)
+
+    def summary(self) -> dict:
+        """Both solves and the distances, absolute and relative to ``size``."""
+        return {"converged": self.converged, "relax": self.relaxed.summary(),
+                "activate": self.activated.summary(), "size": self.size,
+                "rms_activation_to_relaxation": self.distance["rms"] / self.size,
+                "max_activation_to_relaxation": self.distance["max"] / self.size,
+                "rms_relaxation_to_target": self.relax_to_target["rms"] / self.size,
+                "distance": self.distance, "relax_to_target": self.relax_to_target}
+
+
+def check_design(sheet, nu, thickness, *, allow_reflection: bool = False,
+                 relax_kw: dict | None = None, **activate_kw) -> DesignCheck:
+    """Simulate a design: relax the target on ``sheet`` (an :class:`inverse.FlatSheet`) and
+    activate the sheet's λ pattern (``activate_kw`` go to :func:`activate`, e.g. a
+    ``perturbation`` sign that biases the bending direction, or a ``start`` and ``lam_path``),
+    then compare the two after rigid alignment (a reflection allowed only with
+    ``allow_reflection``: a twister and its mirror image are different shapes). Collective."""
+    from . import analysis
+
+    comm = sheet.mesh.comm
+    relaxed = relax(sheet.mesh, sheet.target_of, thickness, **(relax_kw or {}))
+    activated = activate(sheet.mesh, sheet.director, nu, sheet.lam, thickness, **activate_kw)
+    d = analysis.distance(activated.positions, relaxed.positions, comm,
+                          allow_reflection=allow_reflection)
+    to_target = analysis.distance(relaxed.positions, sheet.target_of(relaxed.reference), comm,
+                                  allow_reflection=False)
+    size = float(np.ptp(np.vstack(comm.allgather(relaxed.positions)), axis=0).max())
+    return DesignCheck(relaxed, activated, d, to_target, size)
 
 
 def stretch_energy_fraction(result: ActivationResult) -> float:

@@ -127,6 +127,52 @@ def remap(target: Target, R: Callable, name: str | None = None, params: dict | N
     return target
 
 
+class BentChannel:
+    """Fig 7's family (Sec 7.2), built from a simulation: an activated channel (a shell
+    result on the flat sheet, e.g. ψ = π cos(6x)/4 on the pill at Λ = 0.7, ν = −½) in its own
+    frame — x̃ along its axis (the largest principal extent), ỹ across its opening, z̃ its
+    depth — with the axis bent into an arc of radius ρ_m = ``c``/τ:
+
+        ρ = ρ_m − ỹ,   φ = x̃/ρ_m − π/2,   z = z̃
+
+    written as (ρ_m − ỹ) sin(x̃/ρ_m), ρ_m − (ρ_m − ỹ) cos(x̃/ρ_m), z̃: the same map shifted and
+    rotated so that τ → 0 is the channel itself (x̃, ỹ, z̃). ``map(tau)`` is a map R(X) of flat
+    points (the channel's shape at X is the C¹ interpolant ``shell.prolong``, evaluated once
+    per set of points and cached). Collective (the interpolant gathers the channel)."""
+
+    def __init__(self, channel, comm=MPI.COMM_WORLD, c: float = 1.5):
+        from . import analysis
+
+        self.channel, self.comm, self.c = channel, comm, float(c)
+        P = np.vstack(comm.allgather(np.asarray(channel.positions, float)))
+        self.center, _, V = analysis.principal_axes(P, MPI.COMM_SELF)
+        self.frame = V[:, ::-1]  # columns: x̃ (largest extent), ỹ, z̃ (smallest: the depth)
+        self._cache = (None, None)
+
+    def channel_at(self, X) -> np.ndarray:
+        """The activated channel at flat points X (n, 2), in its own frame (x̃, ỹ, z̃)."""
+        from . import shell
+
+        X = np.asarray(X, float)
+        key = (X.shape, X.tobytes())
+        if not self.comm.allreduce(self._cache[0] == key, op=MPI.LAND):  # collective
+            Q = (shell.prolong(self.channel, X, self.comm) - self.center) @ self.frame
+            self._cache = (key, Q)
+        return self._cache[1]
+
+    def bend(self, Q, tau: float) -> np.ndarray:
+        """Points Q (x̃, ỹ, z̃) of the channel bent to the member τ."""
+        if tau == 0:
+            return np.array(Q, float)
+        rm = self.c / tau
+        x, y, z = np.asarray(Q, float).T
+        return np.column_stack([(rm - y) * np.sin(x / rm), rm - (rm - y) * np.cos(x / rm), z])
+
+    def map(self, tau: float) -> Callable:
+        """R(X) of the member τ."""
+        return lambda X: self.bend(self.channel_at(X), float(tau))
+
+
 def surface_of_revolution(z: Callable, rho_max: float, n_triangles: int = 4000, name="revolution",
                           params=None, embed_center: bool = True, hole: float = 0.0,
                           **kw) -> Target:

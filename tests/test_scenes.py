@@ -97,6 +97,33 @@ BAD_SCENES = [
                                                               "npz, csv, none"]),
     ("solve = ['inverse']\n[target]\nkind = 'cone'\n[inverse]\nmethod = 'bfgs'\n",
      ["[inverse] method 'bfgs' is not known", "lm", "tao"]),
+    ("solve = ['activate']\n[domain]\nrim = 0.9\n",
+     ["[domain] rim", "needs a design director", "paraboloid, sphere_defect, sphere_smooth"]),
+    ("solve = ['activate']\n[director]\nname = 'paraboloid'\n[domain]\nrim = 1.5\n",
+     ["[domain] rim must be in (0, 1]"]),
+    ("solve = ['activate']\n[domain]\nshape = 'pill'\nmesh_in_metric = true\n",
+     ["mesh_in_metric are for shape = 'disk'", "'pill'"]),
+    ("solve = ['activate']\n[director]\nname = 'sphere_defect'\nparams = {a = 1}\n",
+     ["params for 'sphere_defect'", "unknown key 'a'", "allowed: R"]),
+    ("solve = ['activate']\n[activate]\nlam = 'hyperbolic'\nK = 1.0\n",
+     ["[activate] K must be < 0"]),
+    ("solve = ['activate']\n[activate]\nlam = 'revolution'\n",
+     ["lam = 'revolution'", "needs [director] name = 'paraboloid'", "'azimuthal'"]),
+    ("solve = ['activate']\n[director]\nname = 'paraboloid'\n[activate]\nlam = 'revolution'\n"
+     "[revolution]\nprotocol = 'annulus'\n",
+     ["protocol (for lam = 'revolution') 'annulus' is not known", "centre, anchor, piecewise"]),
+    ("solve = ['activate']\n[activate]\nt_values = [0.5, 0.25, 1.0]\n",
+     ["t_values must increase within (0, 1]"]),
+    ("solve = ['activate']\n[activate]\nt_values = [0.5]\n", ["t_values must end at 1"]),
+    ("solve = ['inverse', 'relax', 'activate']\n[target]\nkind = 'cone'\n[activate]\n"
+     "lam = 'Lambda'\n", ["activates the inverse's λ", "lam = 'inverse'", "got 'Lambda'"]),
+    ("solve = ['activate']\n[activate]\nlam = 'inverse'\n",
+     ["lam = 'inverse' needs solve = ['inverse', 'activate']"]),
+    ("solve = ['inverse']\n[target]\nkind = 'bent_channel'\n[director]\n"
+     "name = 'sphere_smooth'\n", ["kind = 'bent_channel' activates the scene's [director]",
+                                  "got 'sphere_smooth'"]),
+    ("solve = ['relax']\n[target]\nkind = 'file'\nfile = 'm.stl'\n",
+     ["solve = ['relax'] needs an analytic [target]", "['inverse', 'relax', 'activate']"]),
     ("material = 3\n", ["[material] must be a table"]),
     ("solve = ['inverse'\n", ["not valid TOML"]),
 ]
@@ -104,6 +131,8 @@ BAD_SCENES = [
 
 @pytest.mark.parametrize("text,expected", BAD_SCENES, ids=[t[1][0][:40] for t in BAD_SCENES])
 def test_bad_scene_message(tmp_path, text, expected):
+    P, T = square_mesh(2)
+    write_stl_ascii(tmp_path / "m.stl", P, T)  # an existing mesh file, for the relax case
     p = write_scene(tmp_path, text)
     with pytest.raises(scenes.SceneError) as e:
         scenes.load(p)
@@ -126,13 +155,16 @@ def test_override_and_defaults(tmp_path):
 
 
 def test_bundled_scenes_one_per_figure():
+    """Every demo (one per figure of the paper) has a bundled scene that names it."""
     b = scenes.bundled()
-    assert set(b) == {"quickstart_cone", "twister_family", "paraboloid_family",
-                      "curved_to_curved", "cone_activation", "channel", "fig2a_ellipse",
-                      "fig2a_spiral"}
     for name, path in b.items():
         s = scenes.load(path)
         assert s.name == name and s.description
+    demos = sorted(p.name for p in (Path(__file__).parents[1] / "demos").glob("*.py"))
+    assert len(demos) >= 12
+    text = {name: path.read_text() for name, path in b.items()}
+    for d in demos:
+        assert any(f"demos/{d}" in t for t in text.values()), f"no bundled scene for {d}"
 
 
 # ----------------------------------------------------------------------------- building
@@ -184,7 +216,14 @@ def test_bundled_scenes_run_small(tmp_path):
              "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"],
              "channel": ["domain.n_triangles=400", "activate.thickness=0.05"],
              "fig2a_ellipse": ["domain.n_triangles=400", "activate.thickness=0.05"],
-             "fig2a_spiral": ["domain.n_triangles=400", "activate.thickness=0.05"]}
+             "fig2a_spiral": ["domain.n_triangles=400", "activate.thickness=0.05"],
+             "fig2b_sphere_defect": ["domain.n_triangles=800"],
+             "fig2b_sphere_smooth": ["domain.n_triangles=800"],
+             "fig2c_hyperbolic": ["domain.n_triangles=700"],
+             "fig4b_uniform": ["domain.n_triangles=700"],
+             "fig4b_patterned": ["domain.n_triangles=700"],
+             "twister_six_lobes": ["domain.n_triangles=700"],
+             "fig7_channel_family": ["domain.n_triangles=600", "family.values=[0.0, 1.0]"]}
     for name, sets in small.items():
         args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
                 "--set", "output.lambda_grid=20"]
@@ -210,6 +249,44 @@ def test_bundled_scenes_run_small(tmp_path):
         assert abs(np.hypot(final[:, 0], final[:, 1]).max() - 1) < 0.02, name
         heights[name] = max(np.ptp(P[:, 2]) for P in z["positions"])
     assert heights["fig2a_spiral"] > 0.08 and heights["fig2a_ellipse"] < 0.05, heights
+
+    def result(name, key):
+        return json.loads((tmp_path / name / "summary.json").read_text())["results"][key]
+
+    # Fig 2b: both designs are caps of the unit sphere at Λ. The fit's error is mesh error
+    # (O(h²); measured at 800 cells +1.4 % defect, +3.3 % smooth); 5 % still catches the
+    # hinge lengths measured flat instead of in ā, which made the smooth sphere 8 % too large
+    for name in ("fig2b_sphere_defect", "fig2b_sphere_smooth"):
+        fit = result(name, "activate")["sphere_fit"]
+        assert abs(fit["relative_error"]) < 0.05 and fit["rms"] < 0.01, (name, fit)
+    # Fig 4b: uniform λ = Λ and the patterned path both end at the design z = ρ²/2 (measured
+    # a = 0.989 and 0.990 at 700 cells; 3 %: coarse mesh); the patterned path's λ(r, 1) = Λ
+    for name in ("fig4b_uniform", "fig4b_patterned"):
+        fit = result(name, "activate")["paraboloid_fit"]
+        assert abs(fit["relative_error"]) < 0.03, (name, fit)
+    # Fig 2c: at K = −2 the disk is far from flat (measured height 1.70: a saddle at 700 cells)
+    rim = result("fig2c_hyperbolic", "activate")["rim_modes"]
+    assert rim["height"] > 0.5 and rim["lobes"] >= 2, rim
+    # Fig S2: the six-lobe target keeps its six lobes but its relaxation moves far from it
+    # (measured RMS 9.9 % of the size at 700 cells, 21 % at 6k; three lobes: 1.6–2.2 %)
+    rel = result("twister_six_lobes", "relax")
+    assert rel["rim_modes"]["lobes"] == 6
+    assert rel["distance_to_target"]["rms"] / rel["distance_to_target"]["size"] > 0.05
+    # Fig 7: the boundary stays on the pill (within the solver's own pin tolerance max(1e-3,
+    # h_b²), h_b the longest pinned edge); the τ = 0 member is the channel's own uniform
+    # Λ = 0.7 pattern, whose activation returns to the channel (measured
+    # RMS 3.2 % of the size at 600 cells, 0.03 % at 24k) within 5 %
+    fam = {m["member"]: m for m in result("fig7_channel_family", "family")}
+    for m in fam.values():
+        st = m["stats"]
+        assert st["pin_distance_max"] <= st["pin_tolerance"] and m["check"]["converged"], m["dir"]
+    assert fam[0.0]["check"]["rms_activation_to_relaxation"] < 0.05
+    assert abs(fam[0.0]["stats"]["lam_min"] - 0.7) < 0.1 and abs(
+        fam[0.0]["stats"]["lam_max"] - 0.7) < 0.1
+    # Fig 6 rows 2–3: the twister's τ = 0 pattern activates onto its relaxation (measured
+    # RMS 1.1 % of the size at 400 cells; 0.06 % at 18k)
+    tw = {m["member"]: m for m in result("twister_family", "family")}
+    assert tw[0.0]["check"]["rms_activation_to_relaxation"] < 0.03
 
 
 # ----------------------------------------------------------------------------- user meshes
