@@ -55,6 +55,10 @@ TARGET_KINDS = {  # kind -> allowed params (Λ, ν come from [material])
     "bent_channel": ("tau", "c"),
     "file": (),
 }
+CHECK_TOL = {"cone_deg": 2.0, "relative": 0.05}  # shape checks beyond these are warned of
+#   (the cone at 2k–70k cells, t ≤ 0.01, is 0.1–0.6° off; sphere and paraboloid fits ≤ 3.5 %
+#   at ≥ 700 cells: docs/shell.md, docs/curvature.md)
+FORWARD_FAMILY = {"Lambda": "material", "thickness": "activate", "K": "activate"}
 DESIGN_DIRECTORS = {"paraboloid": ("a",), "sphere_defect": ("R",), "sphere_smooth": ("R",)}
 ACTIVATE_LAMS = ("auto", "Lambda", "inverse", "file", "hyperbolic", "revolution")
 DOMAIN_SHAPES = ("disk", "annulus", "ellipse", "rectangle", "pill")
@@ -441,9 +445,22 @@ def _validate(s: Scene, where):
                 raise SceneError(f"[family] parameter '{f.parameter}' is not a family of target "
                                  f"'{s.target.kind}'; allowed: " + ", ".join(
                                      f"{k}: {v}" for k, v in fam.items()))
+        elif solve == ("activate",):
+            if f.parameter not in FORWARD_FAMILY:
+                raise SceneError(f"[family] parameter '{f.parameter}' cannot vary in a family of "
+                                 f"activations; allowed: {', '.join(FORWARD_FAMILY)}")
+            if f.parameter == "K" and s.activate.lam != "hyperbolic":
+                raise SceneError("[family] parameter 'K' needs [activate] lam = 'hyperbolic'")
+            for i, v in enumerate(f.values):
+                if f.parameter == "thickness" and not v > 0:
+                    raise SceneError(f"[family] values[{i}]: thickness must be > 0; got {v}")
+                if f.parameter == "Lambda" and not v > 0:
+                    raise SceneError(f"[family] values[{i}]: Lambda must be > 0; got {v}")
+                if f.parameter == "K" and not v < 0:
+                    raise SceneError(f"[family] values[{i}]: K must be < 0; got {v}")
         else:
-            raise SceneError(f"[family] is supported for solve = ['revolution'] or a chain "
-                             f"starting with 'inverse'; got {list(solve)}")
+            raise SceneError(f"[family] is supported for solve = ['revolution'], ['activate'] "
+                             f"or a chain starting with 'inverse'; got {list(solve)}")
         if not f.dt > 0:
             raise SceneError(f"[family] dt must be > 0; got {f.dt}")
     elif solve == ("revolution",):
@@ -807,6 +824,8 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
             run_inverse_family(ctx)
         elif chain[0] == "inverse":
             run_inverse(ctx)
+        elif chain == ("activate",) and scene.family is not None:
+            run_activate_family(ctx)
         elif chain == ("activate",):
             run_activate(ctx)
         elif chain == ("relax",):
@@ -819,13 +838,32 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         ctx.timings["total"] = time.perf_counter() - t_all
         converged = _all_converged(ctx.results)
         summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
-                       results=ctx.results, files=sorted(set(ctx.files)))
+                       results=ctx.results, files=sorted(set(ctx.files)),
+                       warnings=_all_warnings(ctx.results))
         io.write_json(out / "summary.json", summary, comm)
     ctx.progress.info(f"{status}: converged={summary['converged']}, {ctx.timings['total']:.1f} s;"
                       f" summary in {out / 'summary.json'}")
     if status == "stopped":
         raise StopRequested(summary["stop_reason"])
     return summary
+
+
+def _all_warnings(results) -> list:
+    """Every shape-check warning of the run (members prefixed with their folder)."""
+    out = []
+
+    def walk(x, where):
+        if isinstance(x, dict):
+            out.extend(f"{where}{w}" for w in x.get("warnings", []))
+            for k, v in x.items():
+                if k != "warnings":
+                    walk(v, f"{x['dir']}: " if "dir" in x else where)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v, where)
+
+    walk(results, "")
+    return out
 
 
 def _all_converged(results):
@@ -1293,6 +1331,8 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     ctx.progress.info(f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} "
                       f"steps, {res.iterations} its, {res.time:.1f} s")
     summ.update(_shape_checks(s, res, director, lam, lam_path, target_positions, comm))
+    for w in summ.get("warnings", []):
+        ctx.progress.info(f"WARNING: {w}")
     t0 = time.perf_counter()
     lam_cells = np.broadcast_to(np.asarray(lam, float), (n_own,)).copy()
     summ["files"] = _forward_outputs(ctx, folder, sh, res, lam_cells, "activated")
@@ -1301,6 +1341,70 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
         ctx.results["activate"] = summ
         ctx.files += summ["files"]
     return summ
+
+
+def run_activate_family(ctx):
+    """A family of activations: one [material] or [activate] value varied (FORWARD_FAMILY),
+    each member activated from flat into its own folder, written atomically and skipped on a
+    rerun once finished."""
+    import copy
+
+    from . import io
+
+    s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
+    values = list(dict.fromkeys(float(v) for v in fam.values))
+    names = {v: _member_dir(fam.parameter, v) for v in values}
+    n_done = sum(finished(ctx.out, nm) for nm in names.values())
+    ctx.progress.info(f"family of activations, {fam.parameter} ∈ {values}: {n_done} of "
+                      f"{len(values)} members finished before")
+    i = n_done
+    try:
+        for v in values:
+            if finished(ctx.out, names[v]):
+                ctx.progress.info(f"{names[v]}: finished before, skipped")
+                continue
+            member = copy.deepcopy(s)
+            setattr(getattr(member, FORWARD_FAMILY[fam.parameter]), fam.parameter, v)
+            w = _MemberWriter(ctx.out, names[v], comm)
+            summ = run_activate(dataclasses.replace(ctx, scene=member), w.tmp)
+            io.write_json(w.tmp / "summary.json", dict(summ, member=v), comm)
+            w.commit()
+            i += 1
+            ctx.progress.bar(i, len(values), f"{fam.parameter} = {v:g}: converged="
+                             f"{summ['converged']}, {summ['iterations']} its, "
+                             f"{summ['time_s']:.1f} s")
+            ctx.member_done()
+    finally:
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
+    if comm.rank == 0:
+        _forward_family_table(ctx)
+
+
+def _check_line(m) -> str:
+    """The shape check of a forward member, in a few words."""
+    if m.get("cone_angle_deg") is not None:
+        return (f"cone β {m['cone_angle_deg']:.3f}° (theory {m['cone_angle_theory_deg']:.3f}°)")
+    for key, q in (("sphere_fit", "radius"), ("paraboloid_fit", "a")):
+        if key in m:
+            return f"{key} {q} {m[key][q]:.4f} (error {100 * m[key]['relative_error']:+.2f} %)"
+    if "rim_modes" in m:
+        return f"{m['rim_modes']['lobes']} lobes, height {m['rim_modes']['height']:.3f}"
+    return m.get("shape_check_error", "")
+
+
+def _forward_family_table(ctx):
+    from .io import atomic_write_text
+
+    rows = ["| member | converged | steps | iterations | time (s) | check |",
+            "|---|---|---|---|---|---|"]
+    for m in ctx.results["family"]:
+        if "converged" not in m:
+            rows.append(f"| {m['dir']} | not finished | | | | |")
+            continue
+        rows.append(f"| {m['dir']} | {m['converged']} | {m['n_steps']} | {m['iterations']} | "
+                    f"{m['time_s']:.1f} | {_check_line(m)} |")
+    atomic_write_text(ctx.out / "family_table.md", "\n".join(rows) + "\n")
+    ctx.files.append("family_table.md")
 
 
 def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
@@ -1344,6 +1448,20 @@ def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
             out["rim_modes"] = analysis.rim_modes(res.positions, res.reference, r_disk, comm)
     except Exception as e:  # a fit on a far-from-predicted shape: report, do not fail
         out["shape_check_error"] = str(e)
+    warn = []
+    if "cone_angle_deg" in out and abs(out["cone_angle_deg"] - out["cone_angle_theory_deg"]) > \
+            CHECK_TOL["cone_deg"]:
+        warn.append(f"the cone's semi-angle {out['cone_angle_deg']:.2f}° is "
+                    f"{out['cone_angle_deg'] - out['cone_angle_theory_deg']:+.2f}° off "
+                    f"arcsin Λ^(1+ν) = {out['cone_angle_theory_deg']:.2f}°")
+    for key, q, what in (("sphere_fit", "radius", "sphere radius"),
+                         ("paraboloid_fit", "a", "paraboloid's a")):
+        if key in out and abs(out[key]["relative_error"]) > CHECK_TOL["relative"]:
+            warn.append(f"the fitted {what} {out[key][q]:.4f} is "
+                        f"{100 * out[key]['relative_error']:+.1f} % off the design")
+    if warn:
+        out["warnings"] = [w + ": another branch (a metastable shape) or an under-resolved "
+                           "mesh; refine, or change the start (perturbation, seed)" for w in warn]
     return out
 
 
@@ -1597,6 +1715,14 @@ def _revolution_plot(ctx, names):
 
 
 # ----------------------------------------------------------------------------- results
+def _simulated_line(c) -> str:
+    if not c or "rms_activation_to_relaxation" not in c:
+        return ""
+    return (f"; simulated: converged={c['converged']}, activation ↔ relaxation RMS "
+            f"{c['rms_activation_to_relaxation']:.2e}, relaxation ↔ target "
+            f"{c['rms_relaxation_to_target']:.2e} (of the size)")
+
+
 def show(result_dir) -> str:
     """A text summary of a finished (or stopped) run folder."""
     import json
@@ -1634,16 +1760,26 @@ def show(result_dir) -> str:
             if r.get("distance_to_target"):
                 line += f"; distance to target rms {r['distance_to_target']['rms']:.3g}"
             lines.append(line)
+            lines += [f"  WARNING: {w}" for w in r.get("warnings", [])]
+    if "check" in res:
+        lines.append("check:" + _simulated_line(res["check"]))
     for m in res.get("family", []):
         if "stats" in m:
             st = m["stats"]
             lines.append(f"  {m['dir']}: converged={m['converged']}, {m['iterations']} its, "
                          f"W_s<0.01 in {100 * st['frac_ws_lt_1e-2']:.2f} %, λ in "
-                         f"[{st['lam_min']:.3f}, {st['lam_max']:.3f}]")
+                         f"[{st['lam_min']:.3f}, {st['lam_max']:.3f}]"
+                         + _simulated_line(m.get("check")))
         elif "ok" in m:
             lines.append(f"  {m['dir']}: ok={m['ok']}, λ in [{m.get('lam_min')}, "
                          f"{m.get('lam_max')}], profile distance {m.get('profile_distance')}")
+        elif "n_steps" in m:
+            lines.append(f"  {m['dir']}: converged={m['converged']}, {m['iterations']} its, "
+                         f"{m['time_s']:.1f} s; {_check_line(m)}"
+                         + "".join(f"\n    WARNING: {w}" for w in m.get("warnings", [])))
         else:
             lines.append(f"  {m['dir']}: {m.get('status')}")
+    if d.get("warnings"):
+        lines.append(f"{len(d['warnings'])} warning(s): see above")
     lines.append("files: " + ", ".join(d.get("files", [])))
     return "\n".join(lines)

@@ -289,6 +289,35 @@ def test_bundled_scenes_run_small(tmp_path):
     assert tw[0.0]["check"]["rms_activation_to_relaxation"] < 0.03
 
 
+def test_forward_family_cone_angles_and_resume(tmp_path):
+    """A family of activations over Λ: each member's cone semi-angle against arcsin Λ^(1+ν),
+    never silently off (a member more than 2° off carries a warning, also in summary.json),
+    and a rerun skips the finished members."""
+    b = scenes.bundled()["cone_angle_family"]
+    sets = ["domain.n_triangles=800", "family.values=[0.9, 0.8, 0.7]", "output.png=false",
+            "output.xdmf=false"]
+    out = tmp_path / "cf"
+    with pytest.raises(scenes.StopRequested):
+        scenes.run(scenes.load(b, sets), out, MPI.COMM_SELF, verbosity=0, stop_after=1)
+    first = (out / "members/Lambda=+0.9000/summary.json").stat().st_mtime_ns
+    d = scenes.run(scenes.load(b, sets), out, MPI.COMM_SELF, verbosity=0)
+    assert (out / "members/Lambda=+0.9000/summary.json").stat().st_mtime_ns == first
+    assert "Lambda=+0.9000: finished before, skipped" in (out / "run.log").read_text()
+    members = {m["member"]: m for m in d["results"]["family"]}
+    assert sorted(members) == [0.7, 0.8, 0.9]
+    for lam, m in members.items():
+        theory = math.degrees(math.asin(lam ** 1.5))
+        assert m["cone_angle_theory_deg"] == pytest.approx(theory, abs=1e-9)
+        off = abs(m["cone_angle_deg"] - theory) > 2.0
+        assert off == ("warnings" in m), (lam, m["cone_angle_deg"], theory)
+        assert off == any(w.startswith(f"members/Lambda={lam:+.4f}") for w in d["warnings"])
+    # Λ = 0.9 and 0.8 are within the coarse mesh's error (measured 0.46° and ≤ 1°); at 830
+    # cells Λ = 0.7 lands on an oval cone 7.3° off (4k cells: 0.23°), which is warned of
+    assert abs(members[0.9]["cone_angle_deg"] - math.degrees(math.asin(0.9 ** 1.5))) < 1.0
+    table = (out / "family_table.md").read_text()
+    assert table.count("| members/Lambda=") == 3 and "theory" in table
+
+
 # ----------------------------------------------------------------------------- user meshes
 def test_stl_ascii_binary_obj_agree(tmp_path):
     P, T = square_mesh(3)
