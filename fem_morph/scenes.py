@@ -153,6 +153,7 @@ class ActivateSpec:
     keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
     coarse: str = "auto"      # mesh sequencing: "auto" (above 4000 cells, no kept states) | "none"
     thickness_path: str = "auto"  # "auto": path at t = 0.01, then thinned | "none"
+    path_thickness: float = 0.0   # > 0: follow the λ path at this thickness, then thin to t
 
 
 @dataclass
@@ -396,6 +397,10 @@ def _validate(s: Scene, where):
                              f"{a.t_values}")
     if a.t_values and a.t_values[-1] != 1:
         raise SceneError(f"[activate] t_values must end at 1 (the target); got {a.t_values}")
+    if a.path_thickness < 0 or (a.path_thickness > 0 and a.thickness_path == "none"):
+        raise SceneError(f"[activate] path_thickness must be > 0 (0: the default path) and "
+                         f"needs thickness_path = 'auto'; got {a.path_thickness} with "
+                         f"thickness_path = '{a.thickness_path}'")
     if a.lam == "hyperbolic" and not a.K < 0:
         raise SceneError(f"[activate] K must be < 0 for lam = 'hyperbolic'; got {a.K}")
     if a.lam == "revolution":
@@ -1064,24 +1069,28 @@ def run_inverse_family(ctx):
     ctx.progress.info(f"family {fam.parameter} ∈ {values}: {n} triangles, {n_done} of "
                       f"{n_total} members already finished")
     i_member = [n_done]
+    spent = [0.0]  # time in record(): outputs and simulations, not the inverse solves
 
     def record(v, res, extra):
         """Write one finished member atomically."""
         from . import io
 
-        t0 = time.perf_counter()
+        t_rec = t0 = time.perf_counter()
         w = _MemberWriter(ctx.out, names[v], comm)
         label = f"{fam.parameter} = {v:+.3f}"
         files = _inverse_outputs(ctx, w.tmp, target, res, label)
         _save_state(w.tmp / "state.npz", prob, comm)
         summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"])
-        fwd = _forward_after_inverse(ctx, w.tmp, target, res, director)
+        ctx.timed("outputs", t0)
+        fwd = _forward_after_inverse(ctx, w.tmp, target, res, director)  # timed inside
         if fwd is not None:
             summ["check" if len(s.solve) == 3 else "activate"] = fwd
             summ["files"] += fwd.get("files", [])
+        t0 = time.perf_counter()
         io.write_json(w.tmp / "summary.json", summ, comm)
         w.commit()
         ctx.timed("outputs", t0)
+        spent[0] += time.perf_counter() - t_rec
         i_member[0] += 1
         ctx.progress.bar(i_member[0], n_total, f"{label}: converged={res.converged}, "
                          f"{res.iterations} its, {res.time:.2f} s, W_s<0.01 in "
@@ -1131,7 +1140,8 @@ def run_inverse_family(ctx):
                                          "failed_steps": path.n_failed}})
                 alive, prev = res.converged, v
     finally:
-        ctx.timed("inverse", t0)
+        ctx.timings["inverse"] = ctx.timings.get("inverse", 0.0) + (
+            time.perf_counter() - t0 - spent[0])
         ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
     if ctx.scene.output.png and comm.rank == 0:
         _family_table(ctx, values, names)
@@ -1277,6 +1287,8 @@ def _activation_lam(ctx, centroids):
 
 def _activate_kw(ctx, folder_label=""):
     """The options of [activate] for shell.activate, with a progress bar over the path."""
+    from . import shell
+
     a = ctx.scene.activate
 
     def on_step(t, res):
@@ -1285,7 +1297,9 @@ def _activate_kw(ctx, folder_label=""):
 
     kw = dict(keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
               coarse=None if a.coarse == "none" else "auto",
-              thickness_path=None if a.thickness_path == "none" else "auto",
+              thickness_path=None if a.thickness_path == "none" else (
+                  shell.auto_thickness_path(a.thickness, start=a.path_thickness)
+                  if a.path_thickness > 0 else "auto"),
               method=a.method, max_it=a.max_it, perturbation=a.perturbation, seed=a.seed,
               on_step=on_step)
     if a.t_values:
@@ -1762,7 +1776,7 @@ def show(result_dir) -> str:
             lines.append(line)
             lines += [f"  WARNING: {w}" for w in r.get("warnings", [])]
     if "check" in res:
-        lines.append("check:" + _simulated_line(res["check"]))
+        lines.append("check" + _simulated_line(res["check"]))
     for m in res.get("family", []):
         if "stats" in m:
             st = m["stats"]

@@ -693,13 +693,21 @@ THIN_START = 0.01  # thickness_path="auto": sheets thinner than this follow the 
 THIN_RATIO = 3.0  # ... and are thinned by at most this factor per step
 
 
-def auto_thickness_path(t: float) -> list[float]:
-    """[t] for t ≥ THIN_START, else THIN_START, ..., t in geometric steps of ≤ THIN_RATIO
-    (0.001 → [0.01, 0.00464, 0.00215, 0.001])."""
-    if t >= THIN_START:
+def auto_thickness_path(t: float, start: float = THIN_START) -> list[float]:
+    """[t] for t ≥ ``start``, else start, ..., t in geometric steps of ≤ THIN_RATIO
+    (0.001 → [0.01, 0.00464, 0.00215, 0.001]).
+
+    Where to start is a choice of branch, not only of robustness. A thicker start can select
+    a lower-energy branch: an 830-cell azimuthal disk at Λ = 0.7 (ν = ½) followed at t = 0.01
+    ends on an oval cone (β 7.3° too large, Π 14 % above the circular cone), followed at
+    0.03 and thinned it ends on the circular cone (0.36°). It can also lose the buckled state
+    altogether: the 4 × 2 pill of Fig 7 followed at 0.03 stays flat, a saddle Newton converges
+    to (docs/hard-cases.md). Hence the default 0.01, and ``start`` for the cases that need it."""
+    start = _check_thickness(start)
+    if t >= start:
         return [t]
-    k = math.ceil(math.log(THIN_START / t) / math.log(THIN_RATIO) - 1e-12)
-    return [THIN_START * (t / THIN_START) ** (i / k) for i in range(k)] + [t]
+    k = math.ceil(math.log(start / t) / math.log(THIN_RATIO) - 1e-12)
+    return [start * (t / start) ** (i / k) for i in range(k)] + [t]
 
 
 def _thickness_list(path, t) -> list[float]:

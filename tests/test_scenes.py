@@ -115,6 +115,8 @@ BAD_SCENES = [
     ("solve = ['activate']\n[activate]\nt_values = [0.5, 0.25, 1.0]\n",
      ["t_values must increase within (0, 1]"]),
     ("solve = ['activate']\n[activate]\nt_values = [0.5]\n", ["t_values must end at 1"]),
+    ("solve = ['activate']\n[activate]\npath_thickness = 0.03\nthickness_path = 'none'\n",
+     ["path_thickness must be > 0", "needs thickness_path = 'auto'"]),
     ("solve = ['inverse', 'relax', 'activate']\n[target]\nkind = 'cone'\n[activate]\n"
      "lam = 'Lambda'\n", ["activates the inverse's λ", "lam = 'inverse'", "got 'Lambda'"]),
     ("solve = ['activate']\n[activate]\nlam = 'inverse'\n",
@@ -311,9 +313,15 @@ def test_forward_family_cone_angles_and_resume(tmp_path):
         off = abs(m["cone_angle_deg"] - theory) > 2.0
         assert off == ("warnings" in m), (lam, m["cone_angle_deg"], theory)
         assert off == any(w.startswith(f"members/Lambda={lam:+.4f}") for w in d["warnings"])
-    # Λ = 0.9 and 0.8 are within the coarse mesh's error (measured 0.46° and ≤ 1°); at 830
-    # cells Λ = 0.7 lands on an oval cone 7.3° off (4k cells: 0.23°), which is warned of
-    assert abs(members[0.9]["cone_angle_deg"] - math.degrees(math.asin(0.9 ** 1.5))) < 1.0
+    # the scene follows the λ path at t = 0.03 and thins (path_thickness): at 830 cells all
+    # three are then within the coarse mesh's error (measured 0.46°, 0.43°, 0.36°; with the
+    # path at 0.01, Λ = 0.8 and 0.7 land on oval cones 7.6° and 7.3° off, which are warned of)
+    for lam, m in members.items():
+        assert abs(m["cone_angle_deg"] - math.degrees(math.asin(lam ** 1.5))) < 1.5, lam
+    d01 = scenes.run(scenes.load(b, sets + ["activate.path_thickness=0.0",
+                                            "family.values=[0.7]"]), tmp_path / "cf01",
+                     MPI.COMM_SELF, verbosity=0)
+    assert d01["warnings"] and "off arcsin" in d01["warnings"][0]
     table = (out / "family_table.md").read_text()
     assert table.count("| members/Lambda=") == 3 and "theory" in table
 
@@ -456,6 +464,26 @@ def test_locate_and_sample_grid():
     assert V[0, 0] == vals[userdata.locate(tri, [[0.0, 0.0]])[0]]
 
 
+def test_user_mesh_checked_by_simulation(tmp_path):
+    """A user's STL target through inverse → relax → activate: the relaxation happens on the
+    inverse's flat sheet (a mesh file has no flat reference of its own). The target is the
+    Λ = 0.85 cone, an exact isometry of its azimuthal pattern, so relaxation and activation
+    both stay on it up to mesh and thickness error (measured at 638 cells: relaxation ↔
+    target 9.2e-4, activation ↔ relaxation 1.7e-3 of the size; tolerance 1e-2)."""
+    from fem_morph import compat, targets
+
+    tg = targets.cone(0.85, 0.5, n_triangles=600, embed_center=False, comm=MPI.COMM_SELF)
+    write_stl_binary(tmp_path / "cone.stl", tg.mesh.geometry.x,
+                     compat.cell_geometry_nodes(tg.mesh))
+    p = write_scene(tmp_path, 'solve = ["inverse", "relax", "activate"]\n[target]\n'
+                    'kind = "file"\nfile = "cone.stl"\n' + SMALL)
+    d = scenes.run(scenes.load(p), tmp_path / "out", MPI.COMM_SELF, verbosity=0)
+    c = d["results"]["check"]
+    assert d["converged"] and c["converged"] and d["built"]["flat_mesh_from_inverse"]
+    assert c["rms_relaxation_to_target"] < 1e-2 and c["rms_activation_to_relaxation"] < 1e-2
+    assert "simulated: converged=True" in scenes.show(tmp_path / "out")
+
+
 @pytest.mark.mpi
 def test_user_mesh_inverse_same_on_any_ranks(tmp_path):
     """A user STL (rank-0 data → distributed mesh) solves to the serial answer under MPI."""
@@ -480,3 +508,27 @@ def test_user_mesh_inverse_same_on_any_ranks(tmp_path):
     assert a["n_cells"] == b["n_cells"] and par["converged"] and ser["converged"]
     assert math.isclose(a["lam_min"], b["lam_min"], rel_tol=1e-6)
     assert math.isclose(a["lam_max"], b["lam_max"], rel_tol=1e-6)
+
+
+@pytest.mark.mpi
+def test_checked_family_scene_same_on_any_ranks(tmp_path):
+    """The twister scene (inverse family, relaxation, activation of each pattern) gives the
+    serial answer under MPI: the inverse statistics to 1e-6, the simulated distances to 1e-3
+    relative (the shell's Newton iterates differ in the last digits across partitions).
+    Fig 7's channel is not used here: its activation from flat is sensitive to those digits
+    (600 cells: 61 vs 72 Newton iterations in the first path step, different end states;
+    docs/hard-cases.md)."""
+    comm = MPI.COMM_WORLD
+    folder = Path(comm.bcast(str(tmp_path), root=0))
+    sets = ["domain.n_triangles=400", "family.values=[0.0, 0.25]", "output.png=false",
+            "output.xdmf=false", "output.lambda_grid=0", "output.positions=none"]
+    sc = scenes.load(scenes.bundled()["twister_family"], sets)
+    par = scenes.run(sc, folder / "par", comm, verbosity=0)
+    ser = scenes.run(sc, folder / f"ser{comm.rank}", MPI.COMM_SELF, verbosity=0)
+    assert par["converged"] and ser["converged"]
+    for a, b in zip(par["results"]["family"], ser["results"]["family"]):
+        assert a["member"] == b["member"]
+        for k in ("lam_min", "lam_max", "frac_ws_lt_1e-2"):
+            assert math.isclose(a["stats"][k], b["stats"][k], rel_tol=1e-6, abs_tol=1e-9), k
+        for k in ("rms_activation_to_relaxation", "rms_relaxation_to_target"):
+            assert math.isclose(a["check"][k], b["check"][k], rel_tol=1e-3), k

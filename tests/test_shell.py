@@ -258,6 +258,36 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
                        thickness_path=[0.001, 0.01])
 
 
+@pytest.mark.parametrize("Lambda", [0.8, 0.7])
+def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
+    """An azimuthal disk (830 cells) at Λ = 0.8 or 0.7, ν = ½, t = 0.01. The λ path followed
+    at t = 0.01 itself (the default) ends on an oval cone: measured β 7.6° / 7.3° above
+    arcsin Λ^(3/2), Π 23 % / 14 % above the circular cone's — a metastable branch, a local
+    minimum that the saddle check cannot see (docs/hard-cases.md). Followed at t = 0.03 and
+    thinned (``auto_thickness_path(0.01, start=0.03)``) it ends 0.43° / 0.36° off, at the
+    energy Newton keeps when started on the exact cone. Tolerances: 1.5° (the oval is 7° off)
+    and 1 % in Π (the oval is ≥ 14 % above)."""
+    mesh = meshing.disk(1.0, n_triangles=800, embed_center=True)
+    beta = float(rv.cone_angle(Lambda, 0.5))
+    assert shell.auto_thickness_path(0.01, start=0.03) == pytest.approx([0.03, 0.01])
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01,
+                       thickness_path=shell.auto_thickness_path(0.01, start=0.03))
+    assert r.converged, r.reason
+    err = math.degrees(abs(analysis.cone_angle(r.positions, mesh.comm) - beta))
+    assert err < 1.5, err
+    s_r = Lambda ** -0.5  # radial stretch: the exact cone has slant length s_r r
+
+    def cone(xy):
+        rr, th = s_r * np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+        return np.column_stack([rr * math.sin(beta) * np.cos(th),
+                                rr * math.sin(beta) * np.sin(th), -rr * math.cos(beta)])
+
+    exact = shell.activate_path(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, start=cone,
+                                t_values=[1.0], perturbation=0.0, coarse=None,
+                                thickness_path=None)
+    assert exact.converged and r.energy == pytest.approx(exact.energy, rel=0.01)
+
+
 def test_a_saddle_is_not_reported_as_a_minimum():
     """A 600-cell azimuthal disk started with a perturbation of 1e-9: the λ path stays on
     the flat saddle (measured: 121 negative Hessian eigenvalues, height 7e-4) and Newton
