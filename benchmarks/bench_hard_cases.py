@@ -453,6 +453,19 @@ def case_s(n):
         b = analysis.cone_angle(r.positions) if r.converged else None
         rows.append(_shell_row(f"cone Λ={lam}, ν={nu:g}, t=0.01", "β = arcsin Λ^(1+ν)", r, b,
                                float(cone_angle(lam, nu))))
+    # strong cones on a coarse disk: the default path (at t = 0.01) against a thicker path
+    # (t = 0.03, then thinned), which can choose another branch (oval cones: docs/hard-cases.md)
+    coarse = meshing.disk(1.0, n_triangles=800, embed_center=True)
+    for lam in (0.8, 0.7):
+        for how, tp in (("default path at 0.01", "auto"),
+                        ("path at 0.03, thinned", shell.auto_thickness_path(0.01, start=0.03))):
+            r = shell.activate(coarse, az, NU, lam, 0.01, thickness_path=tp)
+            b = analysis.cone_angle(r.positions) if r.converged else None
+            row = _shell_row(f"strong cone Λ={lam}, ν={NU}, t=0.01 ({how})",
+                             "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(lam, NU)),
+                             extra={"energy": r.energy})
+            row["check"] += f"; Π = {r.energy:.4g}"
+            rows.append(row)
     # a poor mesh: interior nodes moved at random until the smallest angle is below 10°
     poor = meshing.disk(1.0, n_triangles=n)
     X = poor.geometry.x

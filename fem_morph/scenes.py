@@ -130,6 +130,7 @@ class InverseSpec:
     gtol: float = 1e-9
     rtol: float = 1e-10
     pin: bool = False         # pin the outer boundary onto the reference domain's curve
+    pin_outline: str = ""     # ... or onto this polygon (CSV/NPY of x, y vertices; mesh files)
     pin_stiffness: float = 1e4
     quadrature_degree: int = 2
 
@@ -371,9 +372,14 @@ def _validate(s: Scene, where):
                     raise _unknown(k, allowed or ["(none)"],
                                    f"[director] params for '{s.director.name}'")
                 _check_value(v, float, f"[director] params {k}")
-    if s.inverse.pin and s.target.kind == "file":
-        raise SceneError("[inverse] pin = true needs an analytic target (its reference domain's "
-                         "boundary curve); a mesh-file target has none")
+    if s.inverse.pin and s.target.kind == "file" and not s.inverse.pin_outline:
+        raise SceneError("[inverse] pin = true with a mesh-file target needs pin_outline = "
+                         "'outline.csv' (the flat polygon to pin its boundary onto: x, y "
+                         "vertices); only analytic targets have a reference domain of their own")
+    if s.inverse.pin_outline:
+        if not s.inverse.pin:
+            raise SceneError("[inverse] pin_outline is used only with pin = true")
+        _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
     from .minimise import METHODS
 
     for sec in ("inverse", "activate", "relax"):
@@ -905,7 +911,18 @@ def _make_inverse(ctx, target):
     director = build_director(s, target.mesh, flat_c)
     pin = None
     if s.inverse.pin:
-        pin = inverse.Pin(target.reference, stiffness=s.inverse.pin_stiffness)
+        curve = target.reference
+        if s.inverse.pin_outline:
+            from . import meshing, userdata
+
+            path = _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
+            curve = meshing.Polygon(userdata.read_outline(path).tolist())
+            ctx.built["pin_outline"] = str(path)
+        loops = target.params.get("boundary_loops", 1)
+        if loops != 1:
+            raise SceneError(f"[inverse] pin: the target has {loops} boundary loops; pinning "
+                             "onto one outline needs a sheet with a single boundary")
+        pin = inverse.Pin(curve, stiffness=s.inverse.pin_stiffness)
     prob = inverse.InverseProblem(target, director, s.material.nu, s.material.Gamma, pin,
                                   s.inverse.quadrature_degree)
     ctx.timed("build_inverse_forms", t0)

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from . import compat
+
 
 class UserDataError(ValueError):
     """A user file that cannot be read or used (format, bad triangles, bad values)."""
@@ -277,11 +279,74 @@ def target_from_file(path, comm=MPI.COMM_WORLD):
     mesh = mesh_from_arrays(P, T, comm)
     meshing.check_mesh(mesh)
     n = comm.bcast(len(T) if comm.rank == 0 else None, root=0)
-    return targets.Target(mesh, Path(path).stem, {"file": str(path), "n_file_triangles": n})
+    n_loops = tag_boundary(mesh)
+    return targets.Target(mesh, Path(path).stem, {"file": str(path), "n_file_triangles": n,
+                                                  "boundary_loops": n_loops})
+
+
+def tag_boundary(mesh) -> int:
+    """Tag every exterior facet of a user's mesh 1 (``mesh.facet_tags``, as meshing does for
+    an outer boundary), so that its boundary can be pinned; returns the number of boundary
+    loops (connected components of the boundary edges, counted by global node number)."""
+    import dolfinx
+
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    mesh.topology.create_connectivity(tdim - 1, 0)
+    facets = np.sort(dolfinx.mesh.exterior_facet_indices(mesh.topology)).astype(np.int32)
+    mesh.facet_tags = dolfinx.mesh.meshtags(mesh, tdim - 1, facets,
+                                            np.ones(len(facets), dtype=np.int32))
+    n_own = mesh.topology.index_map(tdim - 1).size_local
+    f2v = mesh.topology.connectivity(tdim - 1, 0)
+    v2n = compat.vertex_to_node(mesh)
+    gid = np.asarray(mesh.geometry.input_global_indices, np.int64)
+    E = np.array([gid[v2n[f2v.links(f)]] for f in facets[facets < n_own]],
+                 dtype=np.int64).reshape(-1, 2)
+    parts = mesh.comm.gather(E, root=0)
+    n_loops = None
+    if mesh.comm.rank == 0:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        E = np.vstack(parts)
+        if len(E):
+            ids, inv = np.unique(E, return_inverse=True)
+            inv = inv.reshape(-1, 2)
+            g = coo_matrix((np.ones(len(inv)), (inv[:, 0], inv[:, 1])),
+                           shape=(len(ids), len(ids)))
+            n_loops = int(connected_components(g, directed=False)[0])
+        else:
+            n_loops = 0
+    return mesh.comm.bcast(n_loops, root=0)
+
+
+def read_outline(path) -> np.ndarray:
+    """A closed flat outline: the vertices (x, y) of a polygon, one per row (CSV with an
+    optional header, or an (n, 2) .npy); at least 3 finite, distinct vertices."""
+    a = _read_array(path, "outline")
+    if a.ndim != 2 or a.shape[1] != 2 or len(a) < 3:
+        raise UserDataError(f"outline file {path}: give ≥ 3 rows of x, y (the polygon's "
+                            f"vertices); got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise UserDataError(f"outline file {path}: non-finite vertex")
+    if np.allclose(a[0], a[-1]):
+        a = a[:-1]  # a closed list repeats its first vertex
+    return a
 
 
 # ----------------------------------------------------------------------------- fields
 def _load_table(path, what):
+    a = _read_array(path, what)
+    if a.ndim == 2 and a.shape[1] == 1:
+        a = a[:, 0]
+    if a.ndim not in (1, 2) or (a.ndim == 2 and a.shape[1] != 3) or a.size == 0:
+        raise UserDataError(f"{what} file {path}: need one value per cell (one column) or "
+                            f"columns x, y, value; got an array of shape {a.shape}")
+    return a
+
+
+def _read_array(path, what):
+    """A numeric array from a CSV (comma-separated, optional header line, # comments) or .npy."""
     path = Path(path)
     if not path.exists():
         raise UserDataError(f"{what} file not found: {path}")
@@ -297,13 +362,7 @@ def _load_table(path, what):
                               skip_header=_header_lines(path))
     except Exception as e:
         raise UserDataError(f"could not read {what} file {path}: {e}") from None
-    a = np.asarray(a, float)
-    if a.ndim == 2 and a.shape[1] == 1:
-        a = a[:, 0]
-    if a.ndim not in (1, 2) or (a.ndim == 2 and a.shape[1] != 3) or a.size == 0:
-        raise UserDataError(f"{what} file {path}: need one value per cell (one column) or "
-                            f"columns x, y, value; got an array of shape {a.shape}")
-    return a
+    return np.asarray(a, float)
 
 
 def _header_lines(path) -> int:

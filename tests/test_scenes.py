@@ -484,6 +484,54 @@ def test_user_mesh_checked_by_simulation(tmp_path):
     assert "simulated: converged=True" in scenes.show(tmp_path / "out")
 
 
+def test_user_mesh_pinned_onto_an_outline(tmp_path):
+    """A user's STL target pinned onto a flat outline (pin_outline, a polygon): the boundary
+    reaches it within the solver's tolerance and λ stays near Λ. The target is the Λ = 0.85
+    cone over the unit disk, pinned onto the regular 32-gon inscribed in the unit circle
+    (64-gon, measured at 638 cells: pin distance 1.4e-3 ≤ tol 1.5e-2, W_s < 0.01 in 99.2 %,
+    λ in [0.76, 1.01], the extremes at the rim, where the polygon cuts the disk by up to
+    1 − cos(π/64) = 1.2e-3; a 32-gon, 4.8e-3 off the circle, leaves only 93.7 % < 0.01)."""
+    from fem_morph import compat, targets
+
+    tg = targets.cone(0.85, 0.5, n_triangles=600, embed_center=False, comm=MPI.COMM_SELF)
+    write_stl_binary(tmp_path / "cone.stl", tg.mesh.geometry.x,
+                     compat.cell_geometry_nodes(tg.mesh))
+    th = np.linspace(0, 2 * np.pi, 65)[:-1]
+    np.savetxt(tmp_path / "outline.csv", np.column_stack([np.cos(th), np.sin(th)]),
+               delimiter=",", header="x,y", comments="")
+    p = write_scene(tmp_path, 'solve = ["inverse"]\n[target]\nkind = "file"\n'
+                    'file = "cone.stl"\n[inverse]\npin = true\npin_outline = "outline.csv"\n'
+                    + SMALL)
+    d = scenes.run(scenes.load(p), tmp_path / "out", MPI.COMM_SELF, verbosity=0)
+    st = d["results"]["inverse"]["stats"]
+    assert d["converged"] and d["built"]["pin_form"] and "pin_outline" in d["built"]
+    assert st["pin_distance_max"] <= st["pin_tolerance"] and st["frac_ws_lt_1e-2"] > 0.98
+    lam = np.genfromtxt(tmp_path / "out/lambda_grid.csv", delimiter=",", skip_header=1)[:, 2]
+    assert np.median(lam[np.isfinite(lam)]) == pytest.approx(0.85, abs=0.02)
+    # what is refused, and how: no outline, an outline without pin, a bad outline, a sheet
+    # with two boundaries (an annulus) pinned onto one outline
+    for text, msg in (
+            ('[inverse]\npin = true\n', "needs pin_outline = 'outline.csv'"),
+            ('[inverse]\npin_outline = "outline.csv"\n', "pin_outline is used only with pin"),
+            ('[inverse]\npin = true\npin_outline = "bad.csv"\n', "≥ 3 rows of x, y")):
+        (tmp_path / "bad.csv").write_text("x,y,z\n0,0,0\n1,0,0\n0,1,0\n")
+        q = write_scene(tmp_path, 'solve = ["inverse"]\n[target]\nkind = "file"\n'
+                        'file = "cone.stl"\n' + text + SMALL, "q.toml")
+        with pytest.raises((scenes.SceneError, userdata.UserDataError), match=msg):
+            scenes.run(scenes.load(q), tmp_path / "q", MPI.COMM_SELF, verbosity=0)
+    from fem_morph import meshing
+
+    ann = targets.from_map(meshing.Annulus(0.3, 1.0), lambda X: np.column_stack(
+        [X, 0 * X[:, 0]]), n_triangles=300, comm=MPI.COMM_SELF)
+    write_stl_binary(tmp_path / "ann.stl", ann.mesh.geometry.x,
+                     compat.cell_geometry_nodes(ann.mesh))
+    q = write_scene(tmp_path, 'solve = ["inverse"]\n[target]\nkind = "file"\nfile = "ann.stl"'
+                    '\n[director]\nname = "uniform"\n[inverse]\npin = true\n'
+                    'pin_outline = "outline.csv"\n' + SMALL, "q.toml")
+    with pytest.raises(scenes.SceneError, match="2 boundary loops"):
+        scenes.run(scenes.load(q), tmp_path / "q2", MPI.COMM_SELF, verbosity=0)
+
+
 @pytest.mark.mpi
 def test_user_mesh_inverse_same_on_any_ranks(tmp_path):
     """A user STL (rank-0 data → distributed mesh) solves to the serial answer under MPI."""
