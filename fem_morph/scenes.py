@@ -153,6 +153,9 @@ class ActivateSpec:
     seed: int = 0
     keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
     coarse: str = "auto"      # mesh sequencing: "auto" (above 4000 cells, no kept states) | "none"
+    start: str = "flat"       # after an inverse: "flat" (λ dialled 1 → λ) or "base": from the
+    #                           base shape (the [director] activated at uniform Λ on the target's
+    #                           reference domain: Fig 7's channel), λ dialled Λ → λ
     thickness_path: str = "auto"  # "auto": path at t = 0.01, then thinned | "none"
     path_thickness: float = 0.0   # > 0: follow the λ path at this thickness, then thin to t
 
@@ -403,6 +406,14 @@ def _validate(s: Scene, where):
                              f"{a.t_values}")
     if a.t_values and a.t_values[-1] != 1:
         raise SceneError(f"[activate] t_values must end at 1 (the target); got {a.t_values}")
+    _choice(a.start, ("flat", "base"), "[activate] start")
+    if a.start == "base" and "activate" in solve:
+        if solve[0] != "inverse":
+            raise SceneError("[activate] start = 'base' (the uniform-Λ activation of the "
+                             "target's reference domain) is for chains after an inverse solve")
+        if s.target.kind == "file" or s.director.name == "file":
+            raise SceneError("[activate] start = 'base' needs an analytic target and director "
+                             "(a reference domain to activate at uniform Λ)")
     if a.path_thickness < 0 or (a.path_thickness > 0 and a.thickness_path == "none"):
         raise SceneError(f"[activate] path_thickness must be > 0 (0: the default path) and "
                          f"needs thickness_path = 'auto'; got {a.path_thickness} with "
@@ -717,6 +728,47 @@ def _bent_channel(ctx, c):
     return ctx.cache[("channel", c)]
 
 
+def _base_activation(ctx, target):
+    """The base shape of a family: the scene's [director] on the target's reference domain
+    activated at uniform Λ (for ``bent_channel`` the channel itself), once per run."""
+    from . import meshing, shell
+
+    s = ctx.scene
+    if s.target.kind == "bent_channel":
+        return _bent_channel(ctx, s.target.params.get("c", 1.5)).channel
+    if "base" not in ctx.cache:
+        mesh = meshing.mesh_domain(target.reference, comm=ctx.comm, **_size_kw(s))
+        ctx.progress.info(f"base shape: activating the reference domain at uniform Λ = "
+                          f"{s.material.Lambda:g}")
+        t0 = time.perf_counter()
+        res = shell.activate(mesh, build_director(s), s.material.nu, s.material.Lambda,
+                             s.activate.thickness, **dict(_activate_kw(ctx), keep_states=False))
+        ctx.timed("activate_base", t0)
+        ctx.results["base"] = res.summary()
+        if not res.converged:
+            raise RuntimeError(f"the base shape did not activate ({res.reason})")
+        ctx.cache["base"] = res
+    return ctx.cache["base"]
+
+
+def _from_base_kw(ctx, target, sheet) -> dict:
+    """shell.activate options for [activate] start = 'base': start from the base shape at the
+    sheet's flat points and dial λ = Λ + s (λ_pattern − Λ), s = 0 → 1 (the pattern per cell,
+    sampled by nearest centroid on the coarse levels of mesh sequencing)."""
+    from . import shell
+
+    comm, Lam = ctx.comm, ctx.scene.material.Lambda
+    base = _base_activation(ctx, target)
+    C = _centroids(sheet.mesh)
+    lam = np.asarray(sheet.lam, float)
+
+    def lam_of(xy):
+        return shell.sample_cells(lam, C, xy, comm)
+
+    return dict(start=lambda xy: shell.prolong(base, xy, comm), perturbation=0.0,
+                lam_path=lambda t, xy: Lam + t * (lam_of(xy) - Lam))
+
+
 def _size_kw(scene):
     d = scene.domain
     return {"n_triangles": d.n_triangles} if d.h is None else {"n_triangles": None, "h": d.h}
@@ -993,8 +1045,10 @@ def _forward_after_inverse(ctx, folder, target, res, director):
 
     sheet = flat_sheet(target, res, director)
     ctx.built["flat_mesh_from_inverse"] = True
+    extra = _from_base_kw(ctx, target, sheet) if ctx.scene.activate.start == "base" else {}
     return run_activate(ctx, folder, flat_mesh=sheet.mesh, lam=sheet.lam,
-                        director=sheet.director, target_positions=sheet.target_of)
+                        director=sheet.director, target_positions=sheet.target_of,
+                        extra_kw=extra)
 
 
 def run_inverse(ctx):
@@ -1332,7 +1386,7 @@ def _centroids(mesh):
 
 
 def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
-                 target_positions=None):
+                 target_positions=None, extra_kw=None):
     """Activate a flat sheet ([domain], or the flat sheet of an inverse solution) and write
     the results into ``folder`` (default: the run folder); returns the summary."""
     from . import compat, shell
@@ -1355,8 +1409,9 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     ctx.built.update(shell=True, shell_cells=n)
     ctx.progress.info(f"activation: {n} triangles, t = {a.thickness}, λ: {label}")
     t0 = time.perf_counter()
-    res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh,
-                         lam_path=lam_path, **_activate_kw(ctx))
+    kw = dict(_activate_kw(ctx), lam_path=lam_path)
+    kw.update(extra_kw or {})
+    res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh, **kw)
     ctx.timed("activate", t0)
     summ = res.summary()
     ctx.progress.info(f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} "
@@ -1584,8 +1639,11 @@ def run_check(ctx, folder, target, res, director) -> dict:
     ctx.built["flat_mesh_from_inverse"] = True
     ctx.progress.info(f"check: relax the target and activate the λ pattern, t = {a.thickness}")
     kw = _activate_kw(ctx)
+    if a.start == "base":
+        kw.update(_from_base_kw(ctx, target, sheet))
     check = shell.check_design(sheet, s.material.nu, a.thickness, relax_kw=dict(
         method=s.relax.method, max_it=s.relax.max_it), **kw)
+    ctx.built["activation_start"] = a.start
     ctx.timed("check", t0)
     summ = check.summary()
     ctx.built.update(shell=True, shell_cells=check.activated.shell.n_cells_global)

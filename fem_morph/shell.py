@@ -567,14 +567,15 @@ def _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw) -> Activatio
             break
         n_neg = negative_curvature(res.shell.problem)
     res.negative_curvature = n_neg
+    where = "the start shape" if kw.get("start") is not None else "flat"
     if tries and res.converged:
         if n_neg == 0:
             res.reason += (f"; the first path ended at a saddle ({found} negative directions): "
-                           f"restarted from flat with a new perturbation ({tries}×)")
+                           f"restarted from {where} with a new perturbation ({tries}×)")
         else:
             res.converged = False
             res.reason = (f"ended at a saddle point ({n_neg} directions of negative curvature) "
-                          f"after {tries} restarts from flat with new perturbations")
+                          f"after {tries} restarts from {where} with new perturbations")
     return res
 
 

@@ -147,6 +147,9 @@ class BentChannel:
         P = np.vstack(comm.allgather(np.asarray(channel.positions, float)))
         self.center, _, V = analysis.principal_axes(P, MPI.COMM_SELF)
         self.frame = V[:, ::-1]  # columns: x̃ (largest extent), ỹ, z̃ (smallest: the depth)
+        if np.linalg.det(self.frame) < 0:
+            self.frame[:, 2] *= -1  # a rotation, not a reflection: the family is of the channel
+            #                         itself, not of its mirror image (another isometry)
         self._cache = (None, None)
 
     def channel_at(self, X) -> np.ndarray:

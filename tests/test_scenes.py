@@ -115,6 +115,8 @@ BAD_SCENES = [
     ("solve = ['activate']\n[activate]\nt_values = [0.5, 0.25, 1.0]\n",
      ["t_values must increase within (0, 1]"]),
     ("solve = ['activate']\n[activate]\nt_values = [0.5]\n", ["t_values must end at 1"]),
+    ("solve = ['activate']\n[activate]\nstart = 'base'\n",
+     ["start = 'base'", "for chains after an inverse solve"]),
     ("solve = ['activate']\n[activate]\npath_thickness = 0.03\nthickness_path = 'none'\n",
      ["path_thickness must be > 0", "needs thickness_path = 'auto'"]),
     ("solve = ['inverse', 'relax', 'activate']\n[target]\nkind = 'cone'\n[activate]\n"
@@ -275,14 +277,16 @@ def test_bundled_scenes_run_small(tmp_path):
     assert rel["rim_modes"]["lobes"] == 6
     assert rel["distance_to_target"]["rms"] / rel["distance_to_target"]["size"] > 0.05
     # Fig 7: the boundary stays on the pill (within the solver's own pin tolerance max(1e-3,
-    # h_b²), h_b the longest pinned edge); the τ = 0 member is the channel's own uniform
-    # Λ = 0.7 pattern, whose activation returns to the channel (measured
-    # RMS 3.2 % of the size at 600 cells, 0.03 % at 24k) within 5 %
+    # h_b²), h_b the longest pinned edge). The activation is spatiotemporal (start = "base":
+    # from the activated channel, λ dialled Λ → λ_τ), measured at 600 cells: RMS activation ↔
+    # relaxation 2.4e-3 (τ = 0) and 1.8e-2 (τ = 1) of the size; from flat 3.2e-2 and 4.6e-2
+    # (another branch; 8.5e-2 at τ = 1 and 5k cells). Tolerances 1e-2 and 3e-2 separate them.
     fam = {m["member"]: m for m in result("fig7_channel_family", "family")}
     for m in fam.values():
         st = m["stats"]
         assert st["pin_distance_max"] <= st["pin_tolerance"] and m["check"]["converged"], m["dir"]
-    assert fam[0.0]["check"]["rms_activation_to_relaxation"] < 0.05
+    assert fam[0.0]["check"]["rms_activation_to_relaxation"] < 1e-2
+    assert fam[1.0]["check"]["rms_activation_to_relaxation"] < 3e-2
     assert abs(fam[0.0]["stats"]["lam_min"] - 0.7) < 0.1 and abs(
         fam[0.0]["stats"]["lam_max"] - 0.7) < 0.1
     # Fig 6 rows 2–3: the twister's τ = 0 pattern activates onto its relaxation (measured
