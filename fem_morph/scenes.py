@@ -1214,7 +1214,7 @@ def run_inverse_family(ctx):
         ctx.timings["inverse"] = ctx.timings.get("inverse", 0.0) + (
             time.perf_counter() - t0 - spent[0])
         ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
-    if ctx.scene.output.png and comm.rank == 0:
+    if comm.rank == 0:  # (a table, not a picture: written whatever [output] png says)
         _family_table(ctx, values, names)
 
 
