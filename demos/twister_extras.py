@@ -93,36 +93,25 @@ def set_member(tau):
 
 
 def keep(tau, res):
-    """Each member's flat sheet, λ, and the target positions over it (for the distance)."""
+    """Each member's flat sheet (λ and the target over it) and the inner radius of its rim."""
     sheet = inverse.flat_sheet(target, res, directors.azimuthal())
     loop = meshing.boundary_loops(sheet.mesh)[0]
-    cells = meshing.cell_vertices(target.mesh)  # target triangles (3D), owned cells
-    area = 0.5 * np.linalg.norm(np.cross(cells[:, 1] - cells[:, 0], cells[:, 2] - cells[:, 0]),
-                                axis=1)
-    members[tau] = {"res": res, "sheet": sheet, "r_edge": float(np.hypot(*loop.T).min()),
-                    "area": area, "centroids": res.flat_centroids.copy(),
-                    "lam": res.lam_cells.copy(), "converged": res.converged}
+    members[tau] = {"sheet": sheet, "r_edge": float(np.hypot(*loop.T).min()),
+                    "converged": res.converged}
 
 
 problem.solve_family(set_member, taus, on_member=keep)
 r_cookie = min(m["r_edge"] for m in members.values())
 cookie = meshing.disk(r_cookie, n_triangles=n_triangles // 2)
-cc = meshing.cell_vertices(cookie).mean(axis=1)
 report["cookie"] = {"radius": r_cookie, "members": {}}
 for tau, m in members.items():
-    inside = np.hypot(*m["centroids"].T) < r_cookie
-    covered = comm.allreduce(float(m["area"][inside].sum())) / comm.allreduce(
-        float(m["area"].sum()))
-    lam = shell.sample_cells(m["lam"], m["centroids"], cc, comm)
+    cut = inverse.carry_pattern(m["sheet"], cookie, meshing.Disk(r_cookie))
+    lam = cut.lam
     act = shell.activate(cookie, directors.azimuthal(), nu, lam, t, perturbation=-0.01)
-    # the target over the cookie: the target position of each cookie node, interpolated on
-    # the member's flat sheet
-    sh_flat = shell.Shell(m["sheet"].mesh, t)
-    sh_flat.set_positions(m["sheet"].target_of)
-    Y = shell.prolong(sh_flat, act.reference, comm, smooth=False)
-    d = analysis.distance(act.positions, Y, comm, allow_reflection=False)
+    d = analysis.distance(act.positions, cut.target_of(act.reference), comm,
+                          allow_reflection=False)
     report["cookie"]["members"][tau] = {"converged": act.converged, "its": act.iterations,
-                                        "target_area_lost": 1 - covered, "rms_to_target":
+                                        "target_area_lost": 1 - cut.coverage, "rms_to_target":
                                         d["rms"], "max_to_target": d["max"]}
     plotting.surface_png(out / f"cookie_tau{tau:+.2f}.png", cookie, lam,
                          positions=act.shell.geometry_positions(), scalar_name="lambda",

@@ -503,3 +503,41 @@ def flat_sheet(target: Target, result: InverseResult, director: Director | None 
         return Yg[tree.query(np.asarray(xy, float))[1]]
 
     return FlatSheet(flat, lam_g[oc], d, target_of)
+
+
+@dataclass
+class CarriedPattern:
+    """An inverse solution's pattern carried onto another flat mesh (:func:`carry_pattern`):
+    ``lam`` per owned cell of it, ``target_of(xy)`` the target at its flat points (linear on
+    the solution's flat sheet), ``coverage`` the fraction of the target's area whose flat
+    cells have their centroid inside the new domain."""
+
+    lam: np.ndarray
+    target_of: Callable
+    coverage: float
+
+
+def carry_pattern(sheet: FlatSheet, mesh, domain: meshing.Domain) -> CarriedPattern:
+    """Carry the λ pattern of a flat sheet (an inverse solution, :func:`flat_sheet`) onto the
+    flat ``mesh`` of ``domain`` — e.g. the "cookie cutter" of Sec 7.1, the largest disk common
+    to a family's flat domains, cut from each member's pattern. λ goes to the new cells by
+    nearest centroid (``shell.sample_cells``), the target positions by linear interpolation on
+    the sheet; the coverage counts the target area of the sheet's cells whose flat centroid
+    lies in ``domain``. Uses only ``sheet`` (a family's target may have moved on). Collective."""
+    from . import shell
+
+    comm = mesh.comm
+    carrier = shell.Shell(sheet.mesh, 1.0)  # carries the target positions; never solved
+    carrier.set_positions(sheet.target_of)
+    flat = carrier.cell_vertices()
+    P = carrier.w.x.array.reshape(-1, 3)[carrier.cell_dofs[: carrier.n_cells]]
+    area = 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+    inside = domain.distance(flat.mean(axis=1)) <= 0
+    coverage = comm.allreduce(float(area[inside].sum())) / comm.allreduce(float(area.sum()))
+    lam = shell.sample_cells(np.asarray(sheet.lam, float), flat.mean(axis=1),
+                             meshing.cell_vertices(mesh).mean(axis=1), comm)
+
+    def target_of(xy):
+        return shell.prolong(carrier, xy, comm, smooth=False)
+
+    return CarriedPattern(lam, target_of, coverage)

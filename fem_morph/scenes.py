@@ -153,6 +153,8 @@ class ActivateSpec:
     seed: int = 0
     keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
     coarse: str = "auto"      # mesh sequencing: "auto" (above 4000 cells, no kept states) | "none"
+    sheet: str = "inverse"    # after an inverse: activate its flat sheet, or "domain": the
+    #                           pattern carried onto the [domain] (the cookie cutter, Sec 7.1)
     start: str = "flat"       # after an inverse: "flat" (λ dialled 1 → λ) or "base": from the
     #                           base shape (the [director] activated at uniform Λ on the target's
     #                           reference domain: Fig 7's channel), λ dialled Λ → λ
@@ -407,6 +409,12 @@ def _validate(s: Scene, where):
     if a.t_values and a.t_values[-1] != 1:
         raise SceneError(f"[activate] t_values must end at 1 (the target); got {a.t_values}")
     _choice(a.start, ("flat", "base"), "[activate] start")
+    _choice(a.sheet, ("inverse", "domain"), "[activate] sheet")
+    if a.sheet == "domain" and solve != ("inverse", "activate"):
+        raise SceneError("[activate] sheet = 'domain' (the inverse's pattern carried onto the "
+                         "[domain]) needs solve = ['inverse', 'activate']")
+    if a.sheet == "domain" and a.start == "base":
+        raise SceneError("[activate] sheet = 'domain' activates from flat (start = 'flat')")
     if a.start == "base" and "activate" in solve:
         if solve[0] != "inverse":
             raise SceneError("[activate] start = 'base' (the uniform-Λ activation of the "
@@ -1045,6 +1053,15 @@ def _forward_after_inverse(ctx, folder, target, res, director):
 
     sheet = flat_sheet(target, res, director)
     ctx.built["flat_mesh_from_inverse"] = True
+    if ctx.scene.activate.sheet == "domain":
+        from .inverse import carry_pattern
+
+        mesh = _flat_mesh(ctx)
+        cut = carry_pattern(sheet, mesh, _flat_domain(ctx.scene))
+        summ = run_activate(ctx, folder, flat_mesh=mesh, lam=cut.lam,
+                            director=build_director(ctx.scene), target_positions=cut.target_of)
+        summ["coverage"] = cut.coverage  # of the target's area, by the [domain]
+        return summ
     extra = _from_base_kw(ctx, target, sheet) if ctx.scene.activate.start == "base" else {}
     return run_activate(ctx, folder, flat_mesh=sheet.mesh, lam=sheet.lam,
                         director=sheet.director, target_positions=sheet.target_of,
@@ -1242,8 +1259,10 @@ def _family_table(ctx, values, names):
     checked = any("check" in m or "activate" in m for m in ctx.results["family"])
     head = ("| member | converged | iterations | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min "
             "| λ max |")
-    if checked:
+    if any("check" in m for m in ctx.results["family"]):
         head += " simulated | RMS activation↔relaxation | relaxation↔target |"
+    elif checked:
+        head += " simulated | RMS activation↔target | coverage of the target |"
     rows = [head, "|---" * (head.count("|") - 1) + "|"]
     for m in ctx.results["family"]:
         st = m.get("stats", {})
@@ -1261,7 +1280,8 @@ def _family_table(ctx, values, names):
                         f"{c['rms_relaxation_to_target']:.2e} |")
             elif "distance_to_target" in a:
                 d = a["distance_to_target"]
-                row += f" {a['converged']} | (to target) {d['rms'] / d['target_size']:.2e} | |"
+                cov = f"coverage {100 * a['coverage']:.1f} %" if "coverage" in a else ""
+                row += f" {a['converged']} | {d['rms'] / d['target_size']:.2e} | {cov} |"
             else:
                 row += f" {c.get('skipped') or a.get('skipped') or '-'} | | |"
         rows.append(row)

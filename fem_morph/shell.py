@@ -771,7 +771,9 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
             d = directors.from_cells(sample_cells(_psi_cells(director, sh), sh.centroids, cent,
                                                   sh.comm))
         lm = lam
-        if np.ndim(lam) != 0 and not callable(lam):
+        if path_kw["lam_path"] is not None:
+            lm = path_kw["lam_path"](1.0, cent.copy())  # (only checked: the path gives λ)
+        elif np.ndim(lam) != 0 and not callable(lam):
             lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
         return d, lm
 

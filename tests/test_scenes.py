@@ -115,6 +115,8 @@ BAD_SCENES = [
     ("solve = ['activate']\n[activate]\nt_values = [0.5, 0.25, 1.0]\n",
      ["t_values must increase within (0, 1]"]),
     ("solve = ['activate']\n[activate]\nt_values = [0.5]\n", ["t_values must end at 1"]),
+    ("solve = ['inverse']\n[target]\nkind = 'cone'\n[activate]\nsheet = 'domain'\n",
+     ["sheet = 'domain'", "needs solve = ['inverse', 'activate']"]),
     ("solve = ['activate']\n[activate]\nstart = 'base'\n",
      ["start = 'base'", "for chains after an inverse solve"]),
     ("solve = ['activate']\n[activate]\npath_thickness = 0.03\nthickness_path = 'none'\n",
@@ -227,7 +229,8 @@ def test_bundled_scenes_run_small(tmp_path):
              "fig4b_uniform": ["domain.n_triangles=700"],
              "fig4b_patterned": ["domain.n_triangles=700"],
              "twister_six_lobes": ["domain.n_triangles=700"],
-             "fig7_channel_family": ["domain.n_triangles=600", "family.values=[0.0, 1.0]"]}
+             "fig7_channel_family": ["domain.n_triangles=600", "family.values=[0.0, 1.0]"],
+             "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"]}
     for name, sets in small.items():
         args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
                 "--set", "output.lambda_grid=20"]
@@ -289,6 +292,13 @@ def test_bundled_scenes_run_small(tmp_path):
     assert fam[1.0]["check"]["rms_activation_to_relaxation"] < 3e-2
     assert abs(fam[0.0]["stats"]["lam_min"] - 0.7) < 0.1 and abs(
         fam[0.0]["stats"]["lam_max"] - 0.7) < 0.1
+    # the cookie cutter: the τ = 0 disk (the cone) is covered by the cookie and activates onto
+    # its target; the τ = 1 member loses about half its area (measured 0.0 % and 52.2 % lost at
+    # 6k cells, 48.0 % covered at 1.5k) and is far from its target (6.5e-2 of the size)
+    ck = {m["member"]: m["activate"] for m in result("twister_cookie_cutter", "family")}
+    assert ck[0.0]["coverage"] > 0.99 and 0.35 < ck[1.0]["coverage"] < 0.6, ck
+    d0 = ck[0.0]["distance_to_target"]
+    assert d0["rms"] / d0["target_size"] < 1e-2
     # Fig 6 rows 2–3: the twister's τ = 0 pattern activates onto its relaxation (measured
     # RMS 1.1 % of the size at 400 cells; 0.06 % at 18k)
     tw = {m["member"]: m for m in result("twister_family", "family")}

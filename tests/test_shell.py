@@ -139,6 +139,22 @@ def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
     assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
 
 
+def test_sequencing_with_per_cell_lambda_and_a_path():
+    """λ given per cell *and* a λ path (as Fig 7's spatiotemporal activation passes them): the
+    coarse levels take λ from the path (this used to crash: no per-cell λ to sample). The
+    path 1 + t(λ − 1), written out, must reach the state of the default path (measured:
+    energies equal to ~1e-13 relative; tolerance 1e-6, another state differs by > 1e-3)."""
+    mesh = meshing.disk(1.0, n_triangles=2400)
+    cent = meshing.cell_vertices(mesh).mean(axis=1)
+    lam_fn = lambda xy: 0.85 + 0.05 * (xy**2).sum(1)
+    a = shell.activate(mesh, directors.azimuthal(), 0.5, lam_fn(cent), T, coarse=[600])
+    b = shell.activate(mesh, directors.azimuthal(), 0.5, lam_fn(cent), T, coarse=[600],
+                       lam_path=lambda t, xy: 1 + t * (lam_fn(xy) - 1))
+    assert a.converged and b.converged, (a.reason, b.reason)
+    assert "mesh sequencing" in b.reason, b.reason
+    assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
+
+
 def _sphere_error(n):
     mesh = meshing.disk(1.0, n_triangles=n)
     r = shell.activate(mesh, directors.uniform(0.0), -1.0,
