@@ -97,7 +97,8 @@ def keep(tau, res):
     sheet = inverse.flat_sheet(target, res, directors.azimuthal())
     loop = meshing.boundary_loops(sheet.mesh)[0]
     members[tau] = {"sheet": sheet, "r_edge": float(np.hypot(*loop.T).min()),
-                    "converged": res.converged}
+                    "converged": res.converged, "lam": np.asarray(sheet.lam),
+                    "centroids": meshing.cell_vertices(sheet.mesh).mean(axis=1)}
 
 
 problem.solve_family(set_member, taus, on_member=keep)
