@@ -11,12 +11,20 @@
 # that one physical sample serves the whole family), its W_s statistics (the paper: W_s <
 # 0.001 in ≥ 99.8 % of cells; λ extremes ≈ 0.05 and ≈ 2 at |τ| = 1), the target's bend
 # relaxation and the activation of the λ pattern, and the distance between the two.
-# Writes PNGs per member, `channel_family_table.md` and `channel_family.json`.
+# The activation is spatiotemporal, as in the paper's concept: the one sample starts as the
+# activated τ = 0 channel and λ is dialled from the uniform Λ to λ_τ in every cell. Activated
+# from flat instead (λ dialled 1 → λ_τ; `--from-flat` adds those columns), the bent members
+# land on another branch, 10–19 % higher in energy: a broad trough, 7–9 % (RMS) from the
+# relaxation at 5k cells. Writes PNGs per member, `channel_family_table.md` and
+# `channel_family.json`. Also a bundled scene: `fem-morph run fig7_channel_family`.
 #
 # This demo emphasizes
-# - a target built from a simulation (`shell.prolong` of the activated channel), not a formula;
+# - a target built from a simulation (`targets.BentChannel`: the activated channel, bent), not
+#   a formula;
 # - `inverse.Pin` onto the pill: the flat sheet keeps its outline across the family;
-# - the same check as Fig 6: activation of each pattern against the target's bend relaxation.
+# - the same check as Fig 6 (`shell.check_design`): activation of each pattern against the
+#   target's bend relaxation;
+# - `shell.activate(start=..., lam_path=...)`: activation along a λ path from a curved shape.
 
 import argparse
 import math
@@ -26,8 +34,8 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import analysis, compat, directors, inverse, io, meshing, plotting, shell
-from fem_morph import targets
+from fem_morph import (analysis, compat, directors, inverse, io, meshing, plotting, shell,
+                       targets)
 
 # ## Parameters (the paper's)
 Lambda, nu = 0.7, -0.5               # Λ, ν
@@ -43,6 +51,8 @@ parser.add_argument("--out", default="output")
 parser.add_argument("--quick", action="store_true", help="800 triangles, τ = 0, 1: for tests")
 parser.add_argument("--n", type=int, default=n_triangles, help="triangles of the pill")
 parser.add_argument("--taus", type=float, nargs="+", default=taus)
+parser.add_argument("--from-flat", action="store_true",
+                    help="also activate each pattern from flat (1 → λ_τ), for comparison")
 args = parser.parse_args()
 n_triangles, taus = args.n, args.taus
 if args.quick:
@@ -52,43 +62,34 @@ comm = MPI.COMM_WORLD
 director = directors.cosine(b, c)
 pill = meshing.Pill(length, height)
 
-# ## τ = 0: activate the channel, and find its own frame
+# ## τ = 0: activate the channel; the family bends it (targets.BentChannel)
 t0 = time.perf_counter()
 mesh = meshing.mesh_domain(pill, n_triangles=n_triangles)
 channel = shell.activate(mesh, director, nu, Lambda, t)
 if not channel.converged:
     raise SystemExit(f"the τ = 0 channel did not activate: {channel.reason}")
-P = np.vstack(comm.allgather(channel.positions))
-c0, _, V = analysis.principal_axes(P, MPI.COMM_SELF)
-frame = V[:, ::-1]  # columns: x̃ along the axis (largest extent), ỹ across, z̃ depth
+family = targets.BentChannel(channel, comm, c=1.5)  # ρ_m = 1.5/τ, in the channel's own frame
 if comm.rank == 0:
     print(f"τ = 0 channel: {channel.iterations} Newton its, {channel.time:.1f} s", flush=True)
 
-
-def channel_at(X):
-    """The activated channel at reference points X of the pill, in its own frame (x̃, ỹ, z̃)."""
-    return (shell.prolong(channel, X, comm) - c0) @ frame
-
-
-def bend(Q, tau):
-    """ρ = ρ_m − ỹ, φ = x̃/ρ_m − π/2, z = z̃ with ρ_m = 1.5/τ, shifted so that τ = 0 is Q."""
-    if tau == 0:
-        return Q.copy()
-    rm = 1.5 / tau
-    x, y, z = Q.T
-    return np.column_stack([(rm - y) * np.sin(x / rm), rm - (rm - y) * np.cos(x / rm), z])
-
-
 # ## The family of targets on one mesh, solved by continuation in τ with the pill pinned
-target = targets.from_map(pill, channel_at, n_triangles=n_triangles, name="channel")
-Q0 = channel_at(target.X)
-problem = inverse.InverseProblem(target, director, nu, Gamma=Gamma,
-                                 pin=inverse.Pin(pill))
+target = targets.from_map(pill, family.map(0.0), n_triangles=n_triangles, name="channel")
+problem = inverse.InverseProblem(target, director, nu, Gamma=Gamma, pin=inverse.Pin(pill))
 rows = []
 
 
 def set_member(tau):
-    targets.remap(target, lambda X: bend(Q0, tau), params={"tau": tau})
+    targets.remap(target, family.map(tau), params={"tau": tau})
+
+
+def spatiotemporal(sheet):
+    """Row 3's protocol: the one sample starts as the activated channel (at the sheet's flat
+    points) and λ is dialled from Λ to λ_τ, cell by cell (nearest sheet cell: the coarse levels
+    of mesh sequencing evaluate the path on their own cells)."""
+    C = meshing.cell_vertices(sheet.mesh).mean(axis=1)
+    lam_tau = lambda xy: shell.sample_cells(sheet.lam, C, xy, comm)  # noqa: E731
+    return dict(start=lambda xy: shell.prolong(channel, xy, comm), perturbation=0.0,
+                lam_path=lambda s, xy: Lambda + s * (lam_tau(xy) - Lambda))
 
 
 def record(tau, res):
@@ -107,18 +108,28 @@ def record(tau, res):
                          view="xy", cmap="magma", clim=(-6, -1))
     if res.converged:
         sheet = inverse.flat_sheet(target, res, director)
-        relaxed = shell.relax(sheet.mesh, sheet.target_of, t)
-        active = shell.activate(sheet.mesh, sheet.director, nu, sheet.lam, t)
-        d = analysis.distance(active.positions, relaxed.positions, comm)
-        size = float(np.ptp(np.vstack(comm.allgather(relaxed.positions)), axis=0).max())
-        row.update(relax_converged=relaxed.converged, relax_its=relaxed.iterations,
-                   act_converged=active.converged, act_its=active.iterations,
-                   act_time_s=active.time, rms_3v2=d["rms"] / size, max_3v2=d["max"] / size)
-        Rm, cc = analysis.kabsch(active.positions, relaxed.positions, comm)
-        for name, r, (Rr, ct) in (("target", relaxed, (np.eye(3), 0.0)),
-                                  ("activated", active, (Rm, cc))):
-            G = (r.shell.geometry_positions() @ Rr.T + ct) if name != "target" else \
-                np.asarray(sheet.target_of(r.shell.X))[r.shell.node_to_dof]
+        check = shell.check_design(sheet, nu, t, **spatiotemporal(sheet))  # rows 2 and 3
+        row.update(relax_converged=check.relaxed.converged, relax_its=check.relaxed.iterations,
+                   act_converged=check.activated.converged, act_its=check.activated.iterations,
+                   act_time_s=check.activated.time, act_energy=check.activated.energy,
+                   rms_3v2=check.distance["rms"] / check.size,
+                   max_3v2=check.distance["max"] / check.size)
+        shapes = {"target": check.relaxed, "activated": check.activated}
+        if args.from_flat:  # the same pattern dialled 1 → λ_τ from flat: another branch
+            flat_act = shell.activate(sheet.mesh, sheet.director, nu, sheet.lam, t)
+            d = analysis.distance(flat_act.positions, check.relaxed.positions, comm,
+                                  allow_reflection=False)
+            row.update(flat_act_converged=flat_act.converged, flat_act_its=flat_act.iterations,
+                       flat_act_energy=flat_act.energy, flat_rms_3v2=d["rms"] / check.size,
+                       flat_max_3v2=d["max"] / check.size)
+            shapes["from_flat"] = flat_act
+        goal = np.asarray(sheet.target_of(check.relaxed.reference))  # pictures: target frame
+        for name, r in shapes.items():
+            if name == "target":
+                G = np.asarray(sheet.target_of(r.shell.X))[r.shell.node_to_dof]
+            else:
+                Rm, cc = analysis.kabsch(r.positions, goal, comm)
+                G = r.shell.geometry_positions() @ Rm.T + cc
             z = G[compat.cell_geometry_nodes(sheet.mesh)[: r.shell.n_cells]][:, :, 2].mean(1)
             plotting.surface_png(out / f"channel_{name}_tau{tau:+.2f}.png", sheet.mesh, z,
                                  positions=G, scalar_name="z",
@@ -135,14 +146,16 @@ def _fmt(x):
 
 
 table = ("| τ | converged | its | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min | λ max | "
-         "pin dist | act its | RMS act↔relax | max act↔relax |\n" + "|---" * 13 + "|\n")
+         "pin dist | act its | RMS act↔relax | max act↔relax | from flat: RMS | max |\n"
+         + "|---" * 15 + "|\n")
 for r in rows:
     table += (f"| {r['tau']:+.2f} | {r['converged']} | {r['iterations']} | {r['time_s']:.1f} | "
               f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
               f"{r['ws_max']:.3g} | {r['lam_min']:.3f} | {r['lam_max']:.3f} | "
               f"{_fmt(r['pin_distance_max'])} | "
               f"{r.get('act_its', '-')} | {r.get('rms_3v2', math.nan):.2e} | "
-              f"{r.get('max_3v2', math.nan):.2e} |\n")
+              f"{r.get('max_3v2', math.nan):.2e} | {r.get('flat_rms_3v2', math.nan):.2e} | "
+              f"{r.get('flat_max_3v2', math.nan):.2e} |\n")
 if comm.rank == 0:
     io.atomic_write_text(out / "channel_family_table.md", table)
     print(table)
