@@ -14,7 +14,7 @@
 # The activation is spatiotemporal, as in the paper's concept: the one sample starts as the
 # activated τ = 0 channel and λ is dialled from the uniform Λ to λ_τ in every cell. Activated
 # from flat instead (λ dialled 1 → λ_τ; `--from-flat` adds those columns), the bent members
-# land on another branch, 10–19 % higher in energy: a broad trough, 7–9 % (RMS) from the
+# land on another branch, 10–24 % higher in energy: a broad trough, 7–9 % (RMS) from the
 # relaxation at 5k cells. Writes PNGs per member, `channel_family_table.md` and
 # `channel_family.json`. Also a bundled scene: `fem-morph run fig7_channel_family`.
 #
