@@ -160,6 +160,7 @@ class ActivateSpec:
     #                           reference domain: Fig 7's channel), λ dialled Λ → λ
     thickness_path: str = "auto"  # "auto": path at t = 0.01, then thinned | "none"
     path_thickness: float = 0.0   # > 0: follow the λ path at this thickness, then thin to t
+    branches: int = 0         # paths from flat compared (shell.activate): 0 auto, 1, or 2
 
 
 @dataclass
@@ -262,9 +263,10 @@ def _section(cls, data, where):
 
 def _choice(value, allowed, where):
     if value not in allowed:
-        near = difflib.get_close_matches(str(value), list(allowed), n=1)
+        names = [str(a) for a in allowed]
+        near = difflib.get_close_matches(str(value), names, n=1)
         hint = f" (did you mean '{near[0]}'?)" if near else ""
-        raise SceneError(f"{where} '{value}' is not known{hint}; allowed: {', '.join(allowed)}")
+        raise SceneError(f"{where} '{value}' is not known{hint}; allowed: {', '.join(names)}")
 
 
 def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
@@ -409,6 +411,7 @@ def _validate(s: Scene, where):
     if a.t_values and a.t_values[-1] != 1:
         raise SceneError(f"[activate] t_values must end at 1 (the target); got {a.t_values}")
     _choice(a.start, ("flat", "base"), "[activate] start")
+    _choice(a.branches, (0, 1, 2), "[activate] branches")
     _choice(a.sheet, ("inverse", "domain"), "[activate] sheet")
     if a.sheet == "domain" and solve != ("inverse", "activate"):
         raise SceneError("[activate] sheet = 'domain' (the inverse's pattern carried onto the "
@@ -1392,7 +1395,7 @@ def _activate_kw(ctx, folder_label=""):
                   shell.auto_thickness_path(a.thickness, start=a.path_thickness)
                   if a.path_thickness > 0 else "auto"),
               method=a.method, max_it=a.max_it, perturbation=a.perturbation, seed=a.seed,
-              on_step=on_step)
+              branches=a.branches or "auto", on_step=on_step)
     if a.t_values:
         kw["t_values"] = [float(v) for v in a.t_values]
     return kw

@@ -96,6 +96,7 @@ class ActivationResult:
     bend_energy: float
     states: list = field(default_factory=list)
     shell: "Shell" = None
+    branches: dict = field(default_factory=dict)  # activate(branches=2): the two paths' Π
 
     @property
     def stretch_fraction(self) -> float:
@@ -108,7 +109,8 @@ class ActivationResult:
                 "iterations": self.iterations, "time_s": self.time, "energy": self.energy,
                 "stretch_energy": self.stretch_energy, "bend_energy": self.bend_energy,
                 "n_nodes": None if self.shell is None else self.shell.n_nodes_global,
-                "n_cells": None if self.shell is None else self.shell.n_cells_global}
+                "n_cells": None if self.shell is None else self.shell.n_cells_global,
+                **({"branches": self.branches} if self.branches else {})}
 
 
 # ----------------------------------------------------------------------------- the shell
@@ -526,8 +528,12 @@ POOR_ANGLE_DEG = 10.0  # activate() warns (in the reason) on flat meshes with sm
 SADDLE_TRIES = 2  # path restarts (new perturbation) when an activation ends at a saddle
 
 
+BRANCH_START = 0.03   # branches=2: the second path is followed at this thickness, then thinned
+BRANCH_MARGIN = 0.01  # ... and its state kept only if its Π is lower by more than this fraction
+
+
 def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = True,
-             **kw) -> ActivationResult:
+             branches="auto", **kw) -> ActivationResult:
     """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
     centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
     cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness``, dialling λ
@@ -539,15 +545,67 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     perturbation of 1e-9 stays on the flat saddle (121 negative directions) and "converges".
     Then the path is run again from flat with a perturbation of at least 0.01 and a new seed,
     up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
+
+    ``branches``: the path from flat can end on a metastable branch, a true minimum that the
+    saddle check cannot see — measured: oval cones 7° off with Π 14–23 % above the circular
+    cone (830-cell disk, Λ = 0.7, 0.8), a trough 10–24 % above the bent channel (Fig 7 from
+    flat). With 2, a second path is followed at t = BRANCH_START = 0.03 and thinned to
+    ``thickness`` (only for a flat start, the default thickness path and t < 0.03); its state
+    replaces the first when it is a minimum whose Π is lower by more than BRANCH_MARGIN = 1 %
+    (mirror images, equal in Π, never swap). The thicker path finds the circular cones, but
+    alone it would lose other shapes (the Fig 7 pill stays flat at 0.03), hence both; it costs
+    about one more activation. ``"auto"`` (default): 2 when the path runs on ``flat_mesh``
+    itself (no mesh sequencing: up to AUTO_LEVELS_ABOVE cells, or ``coarse=None``), 1 when it
+    runs on a coarse level, whose short steps found the circular cone where the direct path
+    did not (18k cells, Λ = 0.7: 0.25° off either way; the second path cost 4× the first).
+    ``1``: one path. The result's ``branches`` says what was compared.
     """
+    t_clock = time.perf_counter()
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
     if check_minimum and res.converged:
         res = _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw)
+    if branches == "auto":
+        branches = 1 if getattr(res, "levels", None) else 2  # (levels: mesh sequencing ran)
+    if branches not in (1, 2):
+        raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {branches!r}")
+    if branches > 1 and res.converged and kw.get("start") is None and \
+            kw.get("thickness_path", "auto") == "auto" and thickness < BRANCH_START:
+        res = _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock)
     if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
         res.reason += (f"; warning: the flat mesh has angles down to "
                        f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°), where the hinge "
                        "bending is inaccurate: a cone on such a mesh came out 6° off")
     return res
+
+
+def _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock):
+    """The second path of ``branches=2`` (see :func:`activate`): followed at BRANCH_START and
+    thinned, on the same Shell; the lower-energy minimum of the two is returned."""
+    sh = res.shell
+    first = res.shell.problem.state_vector().copy()
+    kw2 = dict(kw, thickness_path=auto_thickness_path(thickness, start=BRANCH_START), shell=sh)
+    alt = activate_path(flat_mesh, director, nu, lam, thickness, **kw2)
+    lower = alt.converged and alt.energy < (1 - BRANCH_MARGIN) * res.energy
+    if lower and negative_curvature(sh.problem) > 0:
+        lower = False  # a lower saddle is not a better answer
+    info = {"first": {"path_thickness": auto_thickness_path(thickness)[0], "energy": res.energy},
+            "second": {"path_thickness": BRANCH_START, "energy": alt.energy,
+                       "converged": alt.converged}, "kept": "second" if lower else "first"}
+    its = res.iterations + alt.iterations
+    if lower:
+        alt.reason += (f"; of two paths (at t = {info['first']['path_thickness']:g} and "
+                       f"{BRANCH_START:g}, thinned), this one's Π = {alt.energy:.6g} is "
+                       f"{100 * (1 - alt.energy / res.energy):.1f} % below the other's "
+                       f"({res.energy:.6g}): kept")
+        out = alt
+    else:
+        sh.problem.set_state(first)
+        sh.set_thickness(thickness)
+        out = res
+    out.iterations = its
+    out.branches = info
+    out.time = time.perf_counter() - t_clock
+    return out
 
 
 def _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw) -> ActivationResult:

@@ -119,6 +119,8 @@ BAD_SCENES = [
      ["sheet = 'domain'", "needs solve = ['inverse', 'activate']"]),
     ("solve = ['activate']\n[activate]\nstart = 'base'\n",
      ["start = 'base'", "for chains after an inverse solve"]),
+    ("solve = ['activate']\n[activate]\nbranches = 3\n", ["[activate] branches '3' is not "
+                                                           "known", "0, 1, 2"]),
     ("solve = ['activate']\n[activate]\npath_thickness = 0.03\nthickness_path = 'none'\n",
      ["path_thickness must be > 0", "needs thickness_path = 'auto'"]),
     ("solve = ['inverse', 'relax', 'activate']\n[target]\nkind = 'cone'\n[activate]\n"
@@ -327,14 +329,13 @@ def test_forward_family_cone_angles_and_resume(tmp_path):
         off = abs(m["cone_angle_deg"] - theory) > 2.0
         assert off == ("warnings" in m), (lam, m["cone_angle_deg"], theory)
         assert off == any(w.startswith(f"members/Lambda={lam:+.4f}") for w in d["warnings"])
-    # the scene follows the λ path at t = 0.03 and thins (path_thickness): at 830 cells all
-    # three are then within the coarse mesh's error (measured 0.46°, 0.43°, 0.36°; with the
-    # path at 0.01, Λ = 0.8 and 0.7 land on oval cones 7.6° and 7.3° off, which are warned of)
+    # two paths are compared by default (830 cells: no mesh sequencing): all three are then
+    # within the coarse mesh's error (measured 0.46°, 0.43°, 0.36°); with one path
+    # (branches = 1) Λ = 0.8 and 0.7 land on oval cones 7.6° and 7.3° off, which are warned of
     for lam, m in members.items():
         assert abs(m["cone_angle_deg"] - math.degrees(math.asin(lam ** 1.5))) < 1.5, lam
-    d01 = scenes.run(scenes.load(b, sets + ["activate.path_thickness=0.0",
-                                            "family.values=[0.7]"]), tmp_path / "cf01",
-                     MPI.COMM_SELF, verbosity=0)
+    d01 = scenes.run(scenes.load(b, sets + ["activate.branches=1", "family.values=[0.7]"]),
+                     tmp_path / "cf01", MPI.COMM_SELF, verbosity=0)
     assert d01["warnings"] and "off arcsin" in d01["warnings"][0]
     table = (out / "family_table.md").read_text()
     assert table.count("| members/Lambda=") == 3 and "theory" in table

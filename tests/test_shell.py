@@ -277,12 +277,13 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
 @pytest.mark.parametrize("Lambda", [0.8, 0.7])
 def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     """An azimuthal disk (830 cells) at Λ = 0.8 or 0.7, ν = ½, t = 0.01. The λ path followed
-    at t = 0.01 itself (the default) ends on an oval cone: measured β 7.6° / 7.3° above
+    at t = 0.01 itself (``branches=1``) ends on an oval cone: measured β 7.6° / 7.3° above
     arcsin Λ^(3/2), Π 23 % / 14 % above the circular cone's — a metastable branch, a local
     minimum that the saddle check cannot see (docs/hard-cases.md). Followed at t = 0.03 and
     thinned (``auto_thickness_path(0.01, start=0.03)``) it ends 0.43° / 0.36° off, at the
-    energy Newton keeps when started on the exact cone. Tolerances: 1.5° (the oval is 7° off)
-    and 1 % in Π (the oval is ≥ 14 % above)."""
+    energy Newton keeps when started on the exact cone; the default follows both and keeps
+    the lower. Tolerances: 1.5° (the oval is 7° off) and 1 % in Π (the oval is ≥ 14 % above);
+    the one-path run is asserted > 5° off so that the test sees the oval it guards against."""
     mesh = meshing.disk(1.0, n_triangles=800, embed_center=True)
     beta = float(rv.cone_angle(Lambda, 0.5))
     assert shell.auto_thickness_path(0.01, start=0.03) == pytest.approx([0.03, 0.01])
@@ -291,6 +292,13 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     assert r.converged, r.reason
     err = math.degrees(abs(analysis.cone_angle(r.positions, mesh.comm) - beta))
     assert err < 1.5, err
+    # the default (branches="auto" → 2 on a direct path) follows both and keeps the lower
+    d = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01)
+    assert d.converged and d.branches["kept"] == "second", (d.reason, d.branches)
+    assert d.branches["first"]["energy"] > 1.1 * d.branches["second"]["energy"]
+    assert math.degrees(abs(analysis.cone_angle(d.positions, mesh.comm) - beta)) < 1.5
+    one = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=1)
+    assert math.degrees(abs(analysis.cone_angle(one.positions, mesh.comm) - beta)) > 5  # oval
     s_r = Lambda ** -0.5  # radial stretch: the exact cone has slant length s_r r
 
     def cone(xy):
