@@ -457,9 +457,11 @@ def case_s(n):
     # (t = 0.03, then thinned), which can choose another branch (oval cones: docs/hard-cases.md)
     coarse = meshing.disk(1.0, n_triangles=800, embed_center=True)
     for lam in (0.8, 0.7):
-        for how, tp in (("default path at 0.01", "auto"),
-                        ("path at 0.03, thinned", shell.auto_thickness_path(0.01, start=0.03))):
-            r = shell.activate(coarse, az, NU, lam, 0.01, thickness_path=tp)
+        for how, kw in (("one path, at 0.01: branches=1", {"branches": 1}),
+                        ("one path, at 0.03, thinned",
+                         {"thickness_path": shell.auto_thickness_path(0.01, start=0.03)}),
+                        ("default: both paths, the lower kept", {})):
+            r = shell.activate(coarse, az, NU, lam, 0.01, **kw)
             b = analysis.cone_angle(r.positions) if r.converged else None
             row = _shell_row(f"strong cone Λ={lam}, ν={NU}, t=0.01 ({how})",
                              "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(lam, NU)),

@@ -574,7 +574,8 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
         res.reason += (f"; warning: the flat mesh has angles down to "
                        f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°), where the hinge "
-                       "bending is inaccurate: a cone on such a mesh came out 6° off")
+                       "bending is inaccurate (a cone on a 5°-mesh: 6° off with one path, "
+                       "0.7° with two)")
     return res
 
 

@@ -333,7 +333,7 @@ def test_a_saddle_is_not_reported_as_a_minimum():
 
 def test_poor_flat_mesh_is_flagged():
     # interior nodes moved at random (seed fixed) until angles below 10° appear: the result
-    # says so (on such a mesh the 1.2k-cell cone came out 6° off; bench_hard_cases row s9)
+    # says so (on such a mesh the 1.2k-cell cone came out 6° off with one path; bench row s15)
     mesh = meshing.disk(1.0, n_triangles=400)
     X = mesh.geometry.x
     r = np.hypot(X[:, 0], X[:, 1])
