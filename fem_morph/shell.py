@@ -557,15 +557,17 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     about one more activation. ``"auto"`` (default): 2 when the path runs on ``flat_mesh``
     itself (no mesh sequencing: up to AUTO_LEVELS_ABOVE cells, or ``coarse=None``), 1 when it
     runs on a coarse level, whose short steps found the circular cone where the direct path
-    did not (18k cells, Λ = 0.7: 0.25° off either way; the second path cost 4× the first).
-    ``1``: one path. The result's ``branches`` says what was compared.
+    did not (18k cells, Λ = 0.7: 0.25° off either way; the second path cost 4× the first), and
+    1 when states are kept (the path at the thickness asked for is then the result; the second
+    path's states would be at t = 0.03). ``1``: one path. The result's ``branches`` says what
+    was compared.
     """
     t_clock = time.perf_counter()
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
     if check_minimum and res.converged:
         res = _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw)
-    if branches == "auto":
-        branches = 1 if getattr(res, "levels", None) else 2  # (levels: mesh sequencing ran)
+    if branches == "auto":  # (levels: mesh sequencing ran; kept states: the path is the result)
+        branches = 1 if getattr(res, "levels", None) or kw.get("keep_states") else 2
     if branches not in (1, 2):
         raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {branches!r}")
     if branches > 1 and res.converged and kw.get("start") is None and \
