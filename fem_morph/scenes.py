@@ -1141,6 +1141,13 @@ def run_inverse_family(ctx):
 
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
+    names = {v: _member_dir(fam.parameter, v) for v in values}
+    if all(finished(ctx.out, nm) for nm in names.values()):  # nothing to solve, nothing built
+        ctx.progress.info(f"family {fam.parameter} ∈ {values}: every member finished before")
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
+        if comm.rank == 0:
+            _family_table(ctx, values, names)
+        return
     t0 = time.perf_counter()
     target = build_target(s, comm, {fam.parameter: fam.start}, ctx=ctx)
     ctx.timed("build_target", t0)
@@ -1155,7 +1162,6 @@ def run_inverse_family(ctx):
         targets.remap(target, R, params={fam.parameter: v})
 
     opt = _options(s.inverse)
-    names = {v: _member_dir(fam.parameter, v) for v in values}
     n_total, n_done = len(values), sum(finished(ctx.out, names[v]) for v in values)
     ctx.progress.info(f"family {fam.parameter} ∈ {values}: {n} triangles, {n_done} of "
                       f"{n_total} members already finished")

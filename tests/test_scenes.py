@@ -341,6 +341,20 @@ def test_forward_family_cone_angles_and_resume(tmp_path):
     assert table.count("| members/Lambda=") == 3 and "theory" in table
 
 
+def test_finished_inverse_family_rerun_builds_nothing(tmp_path):
+    """A rerun of a family whose members are all finished solves and builds nothing (Fig 7's
+    would otherwise activate its channel again) and still reports every member."""
+    sets = ["domain.n_triangles=300", "family.values=[0.0, 0.25]", "solve=['inverse']",
+            "output.png=false", "output.xdmf=false"]
+    sc = scenes.load(scenes.bundled()["twister_family"], sets)
+    first = scenes.run(sc, tmp_path / "f", MPI.COMM_SELF, verbosity=0)
+    again = scenes.run(sc, tmp_path / "f", MPI.COMM_SELF, verbosity=0)
+    assert "target_cells" in first["built"] and "target_cells" not in again["built"]
+    assert [m["member"] for m in again["results"]["family"]] == [0.0, 0.25]
+    assert again["converged"] is True
+    assert "every member finished before" in (tmp_path / "f/run.log").read_text()
+
+
 # ----------------------------------------------------------------------------- user meshes
 def test_stl_ascii_binary_obj_agree(tmp_path):
     P, T = square_mesh(3)
