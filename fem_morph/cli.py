@@ -87,6 +87,9 @@ def main(argv=None) -> int:
     except scenes.StopRequested as e:
         _err(e)
         return 3
+    except scenes.SolveFailed as e:
+        _err(e)
+        return 2
     except (scenes.SceneError, UserDataError, MetricInputError) as e:
         _err(e)
         return 1

@@ -72,6 +72,11 @@ class SceneError(ValueError):
     """A scene file that cannot be used: the message names the key/file and what is allowed."""
 
 
+class SolveFailed(RuntimeError):
+    """A solve that the rest of the scene depends on did not converge (e.g. the channel a
+    bent_channel family is built from): the run stops with this message (CLI exit status 2)."""
+
+
 class StopRequested(RuntimeError):
     """The run stopped on request (``stop_after`` members); finished members are on disk."""
 
@@ -431,6 +436,15 @@ def _validate(s: Scene, where):
                          f"thickness_path = '{a.thickness_path}'")
     if a.lam == "hyperbolic" and not a.K < 0:
         raise SceneError(f"[activate] K must be < 0 for lam = 'hyperbolic'; got {a.K}")
+    if a.lam == "hyperbolic" and d.rim == 0:
+        R = _domain_extent(d)
+        Ks = [a.K] + ([float(v) for v in s.family.values] if s.family is not None
+                      and s.family.parameter == "K" else [])
+        for K in Ks:
+            if K < 0 and abs(K) * R**2 >= 4:
+                raise SceneError(f"[activate] K = {K:g}: λ = 4/(4 − |K| r²) is defined for "
+                                 f"r < 2/√|K| = {2 / math.sqrt(abs(K)):.4g}, but the [domain] "
+                                 f"reaches r = {R:.4g}; need |K| < {4 / R**2:.4g}")
     if a.lam == "revolution":
         if s.director.name != "paraboloid":
             raise SceneError("[activate] lam = 'revolution' (λ(r, τ) of the paraboloid family) "
@@ -498,6 +512,13 @@ def _validate(s: Scene, where):
             raise SceneError(f"[family] dt must be > 0; got {f.dt}")
     elif solve == ("revolution",):
         raise SceneError("solve = ['revolution'] needs a [family] with values = [τ, ...]")
+
+
+def _domain_extent(d: DomainSpec) -> float:
+    """The largest distance from the origin of the [domain] shape (all are centred there)."""
+    return {"disk": d.radius, "annulus": d.r_out, "ellipse": max(d.a, d.b),
+            "rectangle": math.hypot(d.length, d.height) / 2,
+            "pill": d.length / 2}[d.shape]
 
 
 def parse_override(text: str):
@@ -733,8 +754,8 @@ def _bent_channel(ctx, c):
         ctx.timed("activate_channel", t0)
         ctx.results["channel"] = res.summary()
         if not res.converged:
-            raise RuntimeError(f"the τ = 0 channel did not activate ({res.reason}); its "
-                               "family cannot be built")
+            raise SolveFailed(f"the τ = 0 channel did not activate ({res.reason}); its "
+                              "family cannot be built")
         ctx.cache[("channel", c)] = targets.BentChannel(res, ctx.comm, c)
     return ctx.cache[("channel", c)]
 
@@ -757,7 +778,8 @@ def _base_activation(ctx, target):
         ctx.timed("activate_base", t0)
         ctx.results["base"] = res.summary()
         if not res.converged:
-            raise RuntimeError(f"the base shape did not activate ({res.reason})")
+            raise SolveFailed(f"the base shape did not activate ({res.reason}); the "
+                              "activations from it cannot start")
         ctx.cache["base"] = res
     return ctx.cache["base"]
 
@@ -1062,7 +1084,8 @@ def _forward_after_inverse(ctx, folder, target, res, director):
         mesh = _flat_mesh(ctx)
         cut = carry_pattern(sheet, mesh, _flat_domain(ctx.scene))
         summ = run_activate(ctx, folder, flat_mesh=mesh, lam=cut.lam,
-                            director=build_director(ctx.scene), target_positions=cut.target_of)
+                            director=build_director(ctx.scene, None, _centroids(mesh)),
+                            target_positions=cut.target_of)
         summ["coverage"] = cut.coverage  # of the target's area, by the [domain]
         return summ
     extra = _from_base_kw(ctx, target, sheet) if ctx.scene.activate.start == "base" else {}
@@ -1561,9 +1584,12 @@ def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
             r = np.hypot(res.reference[:, 0], res.reference[:, 1])
             r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
             out["rim_modes"] = analysis.rim_modes(res.positions, res.reference, r_disk, comm)
-    except Exception as e:  # a fit on a far-from-predicted shape: report, do not fail
-        out["shape_check_error"] = str(e)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+        # a fit that fails on a shape far from the prediction: report it, do not fail the run
+        out["shape_check_error"] = f"{type(e).__name__}: {e}"
     warn = []
+    if "shape_check_error" in out:
+        warn.append(f"the shape check failed ({out['shape_check_error']})")
     if "cone_angle_deg" in out and abs(out["cone_angle_deg"] - out["cone_angle_theory_deg"]) > \
             CHECK_TOL["cone_deg"]:
         warn.append(f"the cone's semi-angle {out['cone_angle_deg']:.2f}° is "

@@ -356,16 +356,16 @@ def perturbation_field(X, amplitude, seed=0, size=1.0):
 def _lam_cells(lam, xy, comm, what="λ"):
     """λ per owned cell from a number, a per-cell array, or a callable λ(xy) of centroids."""
     n_cells = len(xy)
-    arr = np.asarray(lam(xy.copy()) if callable(lam) else lam, float)
-    if arr.ndim == 0:
-        arr = np.full(n_cells, float(arr))
-    elif arr.shape != (n_cells,):
-        raise ShellInputError(f"{what} field has {arr.size} values on rank {comm.rank}; it must "
-                              f"have one per owned cell ({n_cells})")
     err = None
-    try:
+    try:  # every rank learns of an error raised on any (a rank-local raise would deadlock)
+        arr = np.asarray(lam(xy.copy()) if callable(lam) else lam, float)
+        if arr.ndim == 0:
+            arr = np.full(n_cells, float(arr))
+        elif arr.shape != (n_cells,):
+            raise ShellInputError(f"{what} field has {arr.size} values on rank {comm.rank}; it "
+                                  f"must have one per owned cell ({n_cells})")
         check_lam(arr, what)
-    except MetricInputError as e:
+    except (ValueError, ArithmeticError) as e:  # MetricInputError, RevolutionError, ...
         err = str(e)
     errs = [e for e in comm.allgather(err) if e]
     if errs:
@@ -379,7 +379,15 @@ def _psi_cells(director, shell):
         if v.shape != (shell.n_cells,):
             raise ShellInputError(f"per-cell director has {v.size} values; need {shell.n_cells}")
         return v
-    return director.psi(shell.centroids)
+    err, psi = None, None
+    try:  # a director undefined at some cells raises on their rank only: tell every rank
+        psi = director.psi(shell.centroids)
+    except ValueError as e:
+        err = str(e)
+    errs = [e for e in shell.comm.allgather(err) if e]
+    if errs:
+        raise ShellInputError(errs[0])
+    return psi
 
 
 AUTO_LEVELS_ABOVE = 4000  # coarse="auto": mesh sequencing for sheets with more cells than this
@@ -586,6 +594,7 @@ def _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock):
     thinned, on the same Shell; the lower-energy minimum of the two is returned."""
     sh = res.shell
     first = res.shell.problem.state_vector().copy()
+    abar_first = [f.x.array.copy() for f in sh.abar_fn]  # (a failed path leaves ā at its t)
     kw2 = dict(kw, thickness_path=auto_thickness_path(thickness, start=BRANCH_START), shell=sh)
     alt = activate_path(flat_mesh, director, nu, lam, thickness, **kw2)
     lower = alt.converged and alt.energy < (1 - BRANCH_MARGIN) * res.energy
@@ -603,6 +612,8 @@ def _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock):
         out = alt
     else:
         sh.problem.set_state(first)
+        for f, a in zip(sh.abar_fn, abar_first):
+            f.x.array[:] = a
         sh.set_thickness(thickness)
         out = res
     out.iterations = its
@@ -707,13 +718,13 @@ def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable
     lam_target = _lam_cells(lam, sh.centroids, sh.comm)
     if lam_path is not None:
         for tt in (0.0, 1.0):
-            _lam_cells(lam_path(tt, sh.centroids.copy()), sh.centroids, sh.comm,
+            _lam_cells(lambda xy, tt=tt: lam_path(tt, xy), sh.centroids, sh.comm,
                        f"λ(t = {tt:g})")
 
     def lam_at(t):
         if lam_path is None:
             return 1.0 + t * (lam_target - 1.0)
-        return _lam_cells(lam_path(t, sh.centroids.copy()), sh.centroids, sh.comm,
+        return _lam_cells(lambda xy: lam_path(t, xy), sh.centroids, sh.comm,
                           f"λ(t = {t:.4g})")
 
     opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
@@ -833,7 +844,8 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
                                                   sh.comm))
         lm = lam
         if path_kw["lam_path"] is not None:
-            lm = path_kw["lam_path"](1.0, cent.copy())  # (only checked: the path gives λ)
+            lm = _lam_cells(lambda xy: path_kw["lam_path"](1.0, xy), cent, sh.comm)
+            #   (only checked: the path gives λ)
         elif np.ndim(lam) != 0 and not callable(lam):
             lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
         return d, lm
@@ -859,7 +871,7 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
         s = sh if m is None else Shell(m, thickness)
         dm, lm = (director, lam) if m is None else on_level(m)
         lam1 = lam_at(1.0) if m is None else (
-            _lam_cells(path_kw["lam_path"](1.0, s.centroids.copy()), s.centroids, s.comm)
+            _lam_cells(lambda xy: path_kw["lam_path"](1.0, xy), s.centroids, s.comm)
             if path_kw["lam_path"] is not None else _lam_cells(lm, s.centroids, s.comm))
         s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell

@@ -107,6 +107,9 @@ BAD_SCENES = [
      ["params for 'sphere_defect'", "unknown key 'a'", "allowed: R"]),
     ("solve = ['activate']\n[activate]\nlam = 'hyperbolic'\nK = 1.0\n",
      ["[activate] K must be < 0"]),
+    ("solve = ['activate']\n[activate]\nlam = 'hyperbolic'\nK = -5.0\n",
+     ["K = -5: λ = 4/(4 − |K| r²) is defined for r < 2/√|K| = 0.8944", "reaches r = 1",
+      "need |K| < 4"]),
     ("solve = ['activate']\n[activate]\nlam = 'revolution'\n",
      ["lam = 'revolution'", "needs [director] name = 'paraboloid'", "'azimuthal'"]),
     ("solve = ['activate']\n[director]\nname = 'paraboloid'\n[activate]\nlam = 'revolution'\n"

@@ -360,3 +360,24 @@ def test_failed_path_keeps_last_good_state(small_mesh):
     assert "last good state" in r.reason
     assert r.t_reached < 1
     assert np.all(np.isfinite(r.positions))
+
+
+@pytest.mark.mpi
+def test_an_error_on_one_rank_is_raised_on_every_rank():
+    """A director undefined, or a λ path failing, only at the rim x > 0.95 (cells that one
+    rank of a partition may hold alone): every rank raises ShellInputError naming it, instead
+    of one rank raising while the others wait in a collective (a deadlock under mpirun)."""
+    mesh = meshing.disk(1.0, n_triangles=600)
+    d = directors.Director("half", lambda x, y, lib: 0 * x, lambda x, y: x > 0.95,
+                           "for x ≤ 0.95")
+    with pytest.raises(shell.ShellInputError, match="x ≤ 0.95"):
+        shell.activate(mesh, d, 0.5, 0.9, T)
+
+    def path(t, xy):
+        if np.any(xy[:, 0] > 0.95):
+            raise ValueError("λ path undefined beyond x = 0.95")
+        return np.full(len(xy), 1 + t * (0.9 - 1))
+
+    with pytest.raises(shell.ShellInputError, match="beyond x = 0.95"):
+        shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, lam_path=path)
+
