@@ -430,6 +430,12 @@ def _validate(s: Scene, where):
         if s.target.kind == "file" or s.director.name == "file":
             raise SceneError("[activate] start = 'base' needs an analytic target and director "
                              "(a reference domain to activate at uniform Λ)")
+    if not a.thickness > 0:  # (also the thickness of a bent_channel's or base activation)
+        raise SceneError(f"[activate] thickness must be > 0; got {a.thickness}")
+    if 0 < a.path_thickness <= a.thickness:
+        raise SceneError(f"[activate] path_thickness ({a.path_thickness:g}) must exceed the "
+                         f"thickness ({a.thickness:g}): the path is followed there, then "
+                         "thinned")
     if a.path_thickness < 0 or (a.path_thickness > 0 and a.thickness_path == "none"):
         raise SceneError(f"[activate] path_thickness must be > 0 (0: the default path) and "
                          f"needs thickness_path = 'auto'; got {a.path_thickness} with "
@@ -464,8 +470,7 @@ def _validate(s: Scene, where):
             if not a.lam_file:
                 raise SceneError("[activate] lam = 'file' needs lam_file = 'lambda.csv'")
             _resolve(s, a.lam_file, "[activate] lam_file")
-        if not a.thickness > 0:
-            raise SceneError(f"[activate] thickness must be > 0; got {a.thickness}")
+
     r = s.revolution
     _choice(r.director, REV_DIRECTORS, "[revolution] director")
     _choice(r.protocol, REV_PROTOCOLS, "[revolution] protocol")

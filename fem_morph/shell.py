@@ -570,14 +570,14 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     path's states would be at t = 0.03). ``1``: one path. The result's ``branches`` says what
     was compared.
     """
+    if branches not in (1, 2, "auto"):
+        raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {branches!r}")
     t_clock = time.perf_counter()
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
     if check_minimum and res.converged:
         res = _leave_saddle(res, flat_mesh, director, nu, lam, thickness, kw)
     if branches == "auto":  # (levels: mesh sequencing ran; kept states: the path is the result)
         branches = 1 if getattr(res, "levels", None) or kw.get("keep_states") else 2
-    if branches not in (1, 2):
-        raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {branches!r}")
     if branches > 1 and res.converged and kw.get("start") is None and \
             kw.get("thickness_path", "auto") == "auto" and thickness < BRANCH_START:
         res = _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock)

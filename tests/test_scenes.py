@@ -122,6 +122,10 @@ BAD_SCENES = [
      ["sheet = 'domain'", "needs solve = ['inverse', 'activate']"]),
     ("solve = ['activate']\n[activate]\nstart = 'base'\n",
      ["start = 'base'", "for chains after an inverse solve"]),
+    ("solve = ['inverse']\n[target]\nkind = 'bent_channel'\n[director]\nname = 'cosine'\n"
+     "[activate]\nthickness = 0.0\n", ["[activate] thickness must be > 0"]),
+    ("solve = ['activate']\n[activate]\npath_thickness = 0.005\n",
+     ["path_thickness (0.005) must exceed the thickness (0.01)"]),
     ("solve = ['activate']\n[activate]\nbranches = 3\n", ["[activate] branches '3' is not "
                                                            "known", "0, 1, 2"]),
     ("solve = ['activate']\n[activate]\npath_thickness = 0.03\nthickness_path = 'none'\n",

@@ -297,6 +297,8 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     assert d.converged and d.branches["kept"] == "second", (d.reason, d.branches)
     assert d.branches["first"]["energy"] > 1.1 * d.branches["second"]["energy"]
     assert math.degrees(abs(analysis.cone_angle(d.positions, mesh.comm) - beta)) < 1.5
+    with pytest.raises(shell.ShellInputError, match="branches must be 1, 2 or 'auto'"):
+        shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=3)
     one = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=1)
     assert math.degrees(abs(analysis.cone_angle(one.positions, mesh.comm) - beta)) > 5  # oval
     s_r = Lambda ** -0.5  # radial stretch: the exact cone has slant length s_r r
