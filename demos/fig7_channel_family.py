@@ -82,16 +82,6 @@ def set_member(tau):
     targets.remap(target, family.map(tau), params={"tau": tau})
 
 
-def spatiotemporal(sheet):
-    """Row 3's protocol: the one sample starts as the activated channel (at the sheet's flat
-    points) and λ is dialled from Λ to λ_τ, cell by cell (nearest sheet cell: the coarse levels
-    of mesh sequencing evaluate the path on their own cells)."""
-    C = meshing.cell_vertices(sheet.mesh).mean(axis=1)
-    lam_tau = lambda xy: shell.sample_cells(sheet.lam, C, xy, comm)  # noqa: E731
-    return dict(start=lambda xy: shell.prolong(channel, xy, comm), perturbation=0.0,
-                lam_path=lambda s, xy: Lambda + s * (lam_tau(xy) - Lambda))
-
-
 def record(tau, res):
     s = res.stats
     row = {"tau": tau, "converged": res.converged, "reason": res.reason,
@@ -108,7 +98,9 @@ def record(tau, res):
                          view="xy", cmap="magma", clim=(-6, -1))
     if res.converged:
         sheet = inverse.flat_sheet(target, res, director)
-        check = shell.check_design(sheet, nu, t, **spatiotemporal(sheet))  # rows 2 and 3
+        # rows 2 and 3; row 3 spatiotemporal: from the activated channel, λ dialled Λ → λ_τ
+        check = shell.check_design(sheet, nu, t, **shell.path_from(channel, sheet.mesh,
+                                                                   sheet.lam, Lambda))
         row.update(relax_converged=check.relaxed.converged, relax_its=check.relaxed.iterations,
                    act_converged=check.activated.converged, act_its=check.activated.iterations,
                    act_time_s=check.activated.time, act_energy=check.activated.energy,

@@ -742,69 +742,59 @@ def _target_map(kind, p, m: Material, ctx=None):
     raise SceneError(f"target kind '{kind}' has no map")
 
 
-def _bent_channel(ctx, c):
-    """Fig 7: the τ = 0 channel — the scene's [director] on its [domain] at uniform Λ,
-    activated once at [activate] thickness — as a :class:`targets.BentChannel` family."""
-    from . import shell, targets
+def _uniform_activation(ctx, key, mesh_of, what):
+    """The scene's [director] activated at uniform Λ and [activate] thickness on the mesh
+    ``mesh_of()`` builds — once per run (cached under ``key``, timed as ``activate_<key>``,
+    its summary in ``results[key]``); a failure stops the run (:class:`SolveFailed`)."""
+    from . import shell
 
-    if ("channel", c) not in ctx.cache:
-        s, a = ctx.scene, ctx.scene.activate
-        mesh = _flat_mesh(ctx)
-        ctx.progress.info(f"bent channel: activating the τ = 0 channel ({s.director.name}, "
-                          f"Λ = {s.material.Lambda:g}, ν = {s.material.nu:g})")
+    if key not in ctx.cache:
+        s = ctx.scene
+        mesh = mesh_of()
+        ctx.progress.info(f"{what}: activating the [director] '{s.director.name}' at uniform "
+                          f"Λ = {s.material.Lambda:g}, ν = {s.material.nu:g}")
         t0 = time.perf_counter()
-        kw = dict(_activate_kw(ctx), keep_states=False)
         res = shell.activate(mesh, build_director(s), s.material.nu, s.material.Lambda,
-                             a.thickness, **kw)
-        ctx.timed("activate_channel", t0)
-        ctx.results["channel"] = res.summary()
+                             s.activate.thickness, **dict(_activate_kw(ctx), keep_states=False))
+        ctx.timed(f"activate_{key}", t0)
+        ctx.results[key] = res.summary()
         if not res.converged:
-            raise SolveFailed(f"the τ = 0 channel did not activate ({res.reason}); its "
-                              "family cannot be built")
-        ctx.cache[("channel", c)] = targets.BentChannel(res, ctx.comm, c)
-    return ctx.cache[("channel", c)]
+            raise SolveFailed(f"the {what} did not activate ({res.reason}); the rest of the "
+                              "scene starts from it")
+        ctx.cache[key] = res
+    return ctx.cache[key]
+
+
+def _bent_channel(ctx, c):
+    """Fig 7: the τ = 0 channel — the scene's [director] on its [domain] at uniform Λ — as a
+    :class:`targets.BentChannel` family with ρ_m = c/τ."""
+    from . import targets
+
+    if ("bent", c) not in ctx.cache:
+        channel = _uniform_activation(ctx, "channel", lambda: _flat_mesh(ctx), "τ = 0 channel")
+        ctx.cache[("bent", c)] = targets.BentChannel(channel, ctx.comm, c)
+    return ctx.cache[("bent", c)]
 
 
 def _base_activation(ctx, target):
     """The base shape of a family: the scene's [director] on the target's reference domain
     activated at uniform Λ (for ``bent_channel`` the channel itself), once per run."""
-    from . import meshing, shell
+    from . import meshing
 
     s = ctx.scene
     if s.target.kind == "bent_channel":
         return _bent_channel(ctx, s.target.params.get("c", 1.5)).channel
-    if "base" not in ctx.cache:
-        mesh = meshing.mesh_domain(target.reference, comm=ctx.comm, **_size_kw(s))
-        ctx.progress.info(f"base shape: activating the reference domain at uniform Λ = "
-                          f"{s.material.Lambda:g}")
-        t0 = time.perf_counter()
-        res = shell.activate(mesh, build_director(s), s.material.nu, s.material.Lambda,
-                             s.activate.thickness, **dict(_activate_kw(ctx), keep_states=False))
-        ctx.timed("activate_base", t0)
-        ctx.results["base"] = res.summary()
-        if not res.converged:
-            raise SolveFailed(f"the base shape did not activate ({res.reason}); the "
-                              "activations from it cannot start")
-        ctx.cache["base"] = res
-    return ctx.cache["base"]
+    return _uniform_activation(ctx, "base", lambda: meshing.mesh_domain(
+        target.reference, comm=ctx.comm, **_size_kw(s)), "base shape")
 
 
 def _from_base_kw(ctx, target, sheet) -> dict:
-    """shell.activate options for [activate] start = 'base': start from the base shape at the
-    sheet's flat points and dial λ = Λ + s (λ_pattern − Λ), s = 0 → 1 (the pattern per cell,
-    sampled by nearest centroid on the coarse levels of mesh sequencing)."""
+    """shell.activate options for [activate] start = 'base': from the base shape, λ dialled
+    from Λ to the sheet's pattern (:func:`shell.path_from`)."""
     from . import shell
 
-    comm, Lam = ctx.comm, ctx.scene.material.Lambda
-    base = _base_activation(ctx, target)
-    C = _centroids(sheet.mesh)
-    lam = np.asarray(sheet.lam, float)
-
-    def lam_of(xy):
-        return shell.sample_cells(lam, C, xy, comm)
-
-    return dict(start=lambda xy: shell.prolong(base, xy, comm), perturbation=0.0,
-                lam_path=lambda t, xy: Lam + t * (lam_of(xy) - Lam))
+    return shell.path_from(_base_activation(ctx, target), sheet.mesh, sheet.lam,
+                           ctx.scene.material.Lambda)
 
 
 def _size_kw(scene):
@@ -1401,11 +1391,7 @@ def _activation_lam(ctx, centroids):
         d = rv.paraboloid_director(s.material.Lambda, s.material.nu,
                                    s.director.params.get("a", 1.0))
         tau_end = s.director.params.get("a", 1.0)
-        ra = r.r_anchor or d.r_max / 4
-        prot = {"centre": lambda: rv.centre_protocol(r.lam0),
-                "anchor": lambda: rv.anchor_protocol(ra, s.material.Lambda),
-                "piecewise": lambda: rv.piecewise_protocol(ra, s.material.Lambda,
-                                                           r.tau_switch)}[r.protocol]()
+        prot = _rev_protocol(r, d, s.material.Lambda)
         lam_path = rv.lambda_path(d, s.material.nu, prot, np.linspace(0, d.r_max, r.n_r),
                                   tau_end=tau_end)
         return (lam_path(1.0, centroids), lam_path,
@@ -1774,13 +1760,19 @@ def _rev_setup(s):
     if not math.isfinite(d.r_max):
         raise SceneError(f"[revolution] director '{r.director}' at Λ = {m.Lambda} has r_max = ∞;"
                          " choose a milder Λ")
-    ra = r.r_anchor or d.r_max / 4
-    prot = {"centre": lambda: rv.centre_protocol(r.lam0),
-            "anchor": lambda: rv.anchor_protocol(ra, m.Lambda),
-            "piecewise": lambda: rv.piecewise_protocol(ra, m.Lambda, r.tau_switch),
-            "annulus": lambda: rv.annulus_protocol(r.eps, m.Lambda, tau0, tau1)}[r.protocol]()
     r_lo = r.eps if r.protocol == "annulus" else 0.0
-    return d, prot, np.linspace(r_lo, d.r_max, r.n_r), z0
+    return d, _rev_protocol(r, d, m.Lambda, tau0, tau1), np.linspace(r_lo, d.r_max, r.n_r), z0
+
+
+def _rev_protocol(r: RevolutionSpec, d, Lambda, tau0=0.0, tau1=1.0):
+    """The [revolution] protocol τ → (r_anchor, λ_anchor) for the director ``d``."""
+    from . import revolution as rv
+
+    ra = r.r_anchor or d.r_max / 4
+    return {"centre": lambda: rv.centre_protocol(r.lam0),
+            "anchor": lambda: rv.anchor_protocol(ra, Lambda),
+            "piecewise": lambda: rv.piecewise_protocol(ra, Lambda, r.tau_switch),
+            "annulus": lambda: rv.annulus_protocol(r.eps, Lambda, tau0, tau1)}[r.protocol]()
 
 
 def run_revolution(ctx):

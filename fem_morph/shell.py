@@ -353,11 +353,25 @@ def perturbation_field(X, amplitude, seed=0, size=1.0):
 
 
 # ----------------------------------------------------------------------------- inputs
+def _on_every_rank(fn, comm):
+    """``fn()``, with an input error raised on any rank raised on every rank as a
+    ShellInputError (a rank-local raise would leave the others waiting in a collective)."""
+    out, err = None, None
+    try:
+        out = fn()
+    except (ValueError, ArithmeticError) as e:  # MetricInputError, DirectorDomainError, ...
+        err = str(e)
+    errs = [e for e in comm.allgather(err) if e]
+    if errs:
+        raise ShellInputError(errs[0])
+    return out
+
+
 def _lam_cells(lam, xy, comm, what="λ"):
     """λ per owned cell from a number, a per-cell array, or a callable λ(xy) of centroids."""
     n_cells = len(xy)
-    err = None
-    try:  # every rank learns of an error raised on any (a rank-local raise would deadlock)
+
+    def values():
         arr = np.asarray(lam(xy.copy()) if callable(lam) else lam, float)
         if arr.ndim == 0:
             arr = np.full(n_cells, float(arr))
@@ -365,12 +379,9 @@ def _lam_cells(lam, xy, comm, what="λ"):
             raise ShellInputError(f"{what} field has {arr.size} values on rank {comm.rank}; it "
                                   f"must have one per owned cell ({n_cells})")
         check_lam(arr, what)
-    except (ValueError, ArithmeticError) as e:  # MetricInputError, RevolutionError, ...
-        err = str(e)
-    errs = [e for e in comm.allgather(err) if e]
-    if errs:
-        raise ShellInputError(errs[0])
-    return arr
+        return arr
+
+    return _on_every_rank(values, comm)
 
 
 def _psi_cells(director, shell):
@@ -379,15 +390,7 @@ def _psi_cells(director, shell):
         if v.shape != (shell.n_cells,):
             raise ShellInputError(f"per-cell director has {v.size} values; need {shell.n_cells}")
         return v
-    err, psi = None, None
-    try:  # a director undefined at some cells raises on their rank only: tell every rank
-        psi = director.psi(shell.centroids)
-    except ValueError as e:
-        err = str(e)
-    errs = [e for e in shell.comm.allgather(err) if e]
-    if errs:
-        raise ShellInputError(errs[0])
-    return psi
+    return _on_every_rank(lambda: director.psi(shell.centroids), shell.comm)
 
 
 AUTO_LEVELS_ABOVE = 4000  # coarse="auto": mesh sequencing for sheets with more cells than this
@@ -511,6 +514,24 @@ def prolong(source, xy, comm=None, smooth: bool = True, positions=None) -> np.nd
     return out
 
 
+def path_from(shape, mesh, lam, lam_start) -> dict:
+    """:func:`activate` options that start from a curved ``shape`` (a Shell or a result, at
+    the flat points of ``mesh``) and dial λ per cell from ``lam_start`` (the λ that made it, a
+    number) to ``lam`` (per owned cell of ``mesh``): λ(s) = λ_start + s (λ − λ_start). The
+    spatiotemporal protocol of Fig 7 (the one sample, activated at τ = 0, driven to member τ).
+    λ is sampled by nearest cell, so the path also serves the coarse levels of mesh
+    sequencing."""
+    comm = mesh.comm
+    C = meshing.cell_vertices(mesh).mean(axis=1)
+    lam = np.asarray(lam, float)
+
+    def lam_of(xy):
+        return sample_cells(lam, C, xy, comm)
+
+    return dict(start=lambda xy: prolong(shape, xy, comm), perturbation=0.0,
+                lam_path=lambda t, xy: lam_start + t * (lam_of(xy) - lam_start))
+
+
 def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
     """Piecewise-linear interpolation of cell-vertex values TP (m, 3, 3) on triangles TX
     (m, 3, 2) at points xy: of the k cells with the nearest centroids, the one the point is
@@ -593,7 +614,7 @@ def _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock):
     """The second path of ``branches=2`` (see :func:`activate`): followed at BRANCH_START and
     thinned, on the same Shell; the lower-energy minimum of the two is returned."""
     sh = res.shell
-    first = res.shell.problem.state_vector().copy()
+    first = sh.problem.state_vector()  # (a copy)
     abar_first = [f.x.array.copy() for f in sh.abar_fn]  # (a failed path leaves ā at its t)
     kw2 = dict(kw, thickness_path=auto_thickness_path(thickness, start=BRANCH_START), shell=sh)
     alt = activate_path(flat_mesh, director, nu, lam, thickness, **kw2)
