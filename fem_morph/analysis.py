@@ -12,9 +12,17 @@ rank gets the same answer as a serial run. Fits:
   focal length 1/(2a);
 - sphere: algebraic fit |x|² = 2c·x + k (linear), refined by Σ (|x − c| − R)².
 
+Every fit centres the points on their centroid and scales them to unit RMS size, starts from
+moments or a linear (algebraic) fit rather than from a node, and refines with
+Levenberg–Marquardt on analytic Jacobians (no finite-difference steps, which are relative to
+each parameter and vanish for a parameter at ~0, e.g. a start at a node pinned at 1e-18). The
+cone and paraboloid fits start once from each of the three principal axes and keep the lowest
+sum of squares. So a fit does not depend on the order of the nodes, on rigid motions of the
+shape, or on how it is partitioned over ranks (to round-off).
+
 Initial axes come from the principal axes of the point cloud: a surface of revolution has two
 equal second moments about its axis, so the axis is the principal direction whose eigenvalue
-is most distinct from the other two.
+is most distinct from the other two; the other two are tried as well.
 """
 from __future__ import annotations
 
@@ -138,57 +146,147 @@ class Fit:
                 "rms": self.rms, "max": self.max, "n_used": self.n_used}
 
 
-def _unit(th, ph):
-    return np.array([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+def _normalised(P, what):
+    """(Y, c, L): the points centred on their centroid c and divided by their RMS distance L
+    from it, so that every fit works on O(1) coordinates wherever and however large the shape."""
+    P = np.asarray(P, float).reshape(-1, 3)
+    if len(P) == 0 or not np.all(np.isfinite(P)):
+        raise ValueError(f"{what}: need finite points; got {len(P)} points"
+                         + ("" if len(P) == 0 else " with non-finite coordinates"))
+    c = P.mean(0)
+    L = math.sqrt(float(np.mean(np.sum((P - c) ** 2, 1))))
+    if not L > 0:
+        raise ValueError(f"{what}: the points all coincide")
+    return (P - c) / L, c, L
 
 
-def _angles(e):
-    e = e / np.linalg.norm(e)
-    return math.acos(np.clip(e[2], -1, 1)), math.atan2(e[1], e[0])
+def _tangent_basis(e):
+    u = np.cross(e, [1.0, 0, 0] if abs(e[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    return u, np.cross(e, u)
 
 
-def _frame_start(P, comm):
-    """Initial axis (pointing into the surface's bulk) and apex (the point nearest the axis)."""
-    c, e = _symmetry_axis(P, comm)
-    v = P - c
-    perp = np.linalg.norm(v - np.outer(v @ e, e), axis=1)
-    apex = P[int(np.argmin(perp))]
-    if np.mean((P - apex) @ e) < 0:
-        e = -e
-    return apex, e
+def _candidate_axes(Y):
+    """The three principal axes of the (centred) points, the most distinct eigenvalue first
+    (a surface of revolution has two equal second moments about its axis)."""
+    ev, V = np.linalg.eigh(Y.T @ Y / len(Y))
+    gaps = [abs(ev[i] - ev[j]) + abs(ev[i] - ev[k]) - abs(ev[j] - ev[k])
+            for i, j, k in ((0, 1, 2), (1, 0, 2), (2, 0, 1))]
+    return [V[:, i] for i in np.argsort(gaps, kind="stable")[::-1]]
+
+
+def _solve(res, jac, x0):
+    """Levenberg–Marquardt (MINPACK lmder) with the analytic Jacobian ``jac`` and column
+    scaling by the Jacobian, so no finite-difference step depends on a parameter's size."""
+    return least_squares(res, x0, jac=jac, method="lm", x_scale="jac", xtol=1e-15,
+                         ftol=1e-15, gtol=1e-15, max_nfev=2000).x
+
+
+def _axis_param(e0):
+    """Axis e(α, β) = (e0 + α u + β w)/|·| around e0 ((u, w) ⊥ e0) and de/d(α, β) applied to a
+    gradient g ⊥ e: (g·u, g·w)/|·|."""
+    u, w = _tangent_basis(e0)
+
+    def axis(a, b):
+        n = e0 + a * u + b * w
+        N = float(np.linalg.norm(n))
+        return n / N, N
+    return axis, u, w
+
+
+def _cone_lsq(Y, p0, e0, beta0):
+    """Least-squares cone through the points Y from the start (apex p0, axis e0, angle β0):
+    residual |v_⊥| cos β − (v·e) sin β, v = y − p; returns (apex, axis, β)."""
+    axis, u, w = _axis_param(e0)
+
+    def parts(x):
+        e, N = axis(x[3], x[4])
+        v = Y - x[:3]
+        s = v @ e
+        q = v - np.outer(s, e)
+        rho = np.linalg.norm(q, axis=1)
+        return e, N, s, q, rho
+
+    def res(x):
+        _, _, s, _, rho = parts(x)
+        return rho * math.cos(x[5]) - s * math.sin(x[5])
+
+    def jac(x):
+        e, N, s, q, rho = parts(x)
+        cb, sb = math.cos(x[5]), math.sin(x[5])
+        qh = np.divide(q, rho[:, None], out=np.zeros_like(q), where=rho[:, None] > 0)
+        J = np.empty((len(Y), 6))
+        J[:, :3] = -cb * qh + sb * e                      # ∂r/∂p
+        g = -cb * s[:, None] * qh - sb * q                # (I − e eᵀ) ∂r/∂e
+        J[:, 3], J[:, 4] = g @ u / N, g @ w / N
+        J[:, 5] = -rho * sb - s * cb
+        return J
+
+    x = _solve(res, jac, np.r_[p0, 0.0, 0.0, beta0])
+    e, _ = axis(x[3], x[4])
+    beta = float(x[5]) % math.pi  # β + π: the same cone (residual sign flipped)
+    if beta > math.pi / 2:        # π − β about −e: the same cone
+        beta, e = math.pi - beta, -e
+    return x[:3].copy(), e, beta
+
+
+def _cone_residual(Y, p, e, beta):
+    v = Y - p
+    s = v @ e
+    return np.linalg.norm(v - np.outer(s, e), axis=1) * math.cos(beta) - s * math.sin(beta)
+
+
+def _cone_starts(Y):
+    """Deterministic starts from the moments: for each principal axis e (through the
+    centroid), the line |v_⊥| = α (v·e) + γ fitted by linear least squares gives the opening
+    direction (sign of α), the semi-angle atan |α| and the apex at v·e = −γ/α."""
+    starts = []
+    for e in _candidate_axes(Y):
+        s = Y @ e
+        rho = np.linalg.norm(Y - np.outer(s, e), axis=1)
+        A = np.column_stack([s, np.ones_like(s)])
+        (al, ga), *_ = np.linalg.lstsq(A, rho, rcond=None)
+        if al < 0:
+            e, al = -e, -al
+        if al < 1e-8:  # a cylinder about this axis: no apex to start from
+            continue
+        starts.append((-(ga / al) * e, e, math.atan(al)))
+    return starts
 
 
 def cone_fit(P, comm=MPI.COMM_WORLD, exclude_tip: float = 0.15, exclude_rim: float = 0.0) -> Fit:
-    """Fit a cone (apex, axis, semi-angle β) to the points; see the module docstring."""
+    """Fit a cone (apex, axis, semi-angle β) to the points; see the module docstring.
+
+    The points are centred and scaled to unit RMS size; each principal axis gives a start
+    (:func:`_cone_starts`), every start is fitted to all points with the analytic Jacobian and
+    the lowest sum of squares is kept; then the tip (``exclude_tip`` × the largest distance to
+    the apex) and rim (``exclude_rim``) are left out and the fit repeated until the set of
+    points used no longer changes. The result does not depend on node order, position or
+    orientation (to round-off). ``axis`` points from the apex into the cone."""
     P = _all(P, comm)
-    apex, e = _frame_start(P, comm=MPI.COMM_SELF)
-    v = P - apex
-    along = v @ e
-    perp = np.linalg.norm(v - np.outer(along, e), axis=1)
-    beta0 = math.atan2(np.median(perp), max(np.median(along), 1e-12))
-
-    def res(x, Pts):
-        p, ee, b = x[:3], _unit(x[3], x[4]), x[5]
-        vv = Pts - p
-        al = vv @ ee
-        pe = np.linalg.norm(vv - np.outer(al, ee), axis=1)
-        return pe * math.cos(b) - al * math.sin(b)
-
-    x0 = np.r_[apex, _angles(e), beta0]
-    sel = np.ones(len(P), bool)
-    for _ in range(3):
-        x = least_squares(res, x0, args=(P[sel],), method="lm", xtol=1e-14, ftol=1e-14).x
-        d = np.linalg.norm(P - x[:3], axis=1)
+    Y, c, L = _normalised(P, "cone_fit")
+    best = None
+    for p0, e0, b0 in _cone_starts(Y):
+        p, e, b = _cone_lsq(Y, p0, e0, b0)
+        cost = float(np.sum(_cone_residual(Y, p, e, b) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, p, e, b)
+    if best is None:
+        raise ValueError("cone_fit: the points lie on a cylinder or a line; no cone to fit")
+    _, p, e, b = best
+    sel = np.ones(len(Y), bool)
+    for _ in range(20):
+        d = np.linalg.norm(Y - p, axis=1)
         dmax = d.max()
         new = (d >= exclude_tip * dmax) & (d <= (1 - exclude_rim) * dmax)
         if np.array_equal(new, sel):
             break
-        sel, x0 = new, x
-    r = res(x, P[sel])
-    beta = float(x[5]) % math.pi
-    if beta > math.pi / 2:  # the same cone with the axis reversed
-        beta = math.pi - beta
-    return Fit("cone", {"apex": x[:3], "axis": _unit(x[3], x[4]), "beta": beta},
+        if new.sum() < 6:
+            raise ValueError(f"cone_fit: only {int(new.sum())} points outside the tip/rim bands")
+        sel = new
+        p, e, b = _cone_lsq(Y[sel], p, e, b)
+    r = L * _cone_residual(Y[sel], p, e, b)
+    return Fit("cone", {"apex": c + L * p, "axis": e, "beta": b},
                float(np.sqrt(np.mean(r**2))), float(np.abs(r).max()), int(sel.sum()))
 
 
@@ -197,45 +295,105 @@ def cone_angle(positions, comm=MPI.COMM_WORLD, exclude_tip: float = 0.15) -> flo
     return cone_fit(positions, comm, exclude_tip).params["beta"]
 
 
-def paraboloid_fit(P, comm=MPI.COMM_WORLD) -> Fit:
-    """Fit z = a ρ²/2 in a free frame (apex, axis): curvature a, focal length 1/(2a)."""
-    P = _all(P, comm)
-    apex, e = _frame_start(P, comm=MPI.COMM_SELF)
-    v = P - apex
-    al = v @ e
-    pe2 = np.sum(v**2, 1) - al**2
-    a0 = 2 * np.sum(al * pe2) / max(np.sum(pe2**2), 1e-300)
+def _paraboloid_lsq(Y, p0, e0, a0):
+    """Least-squares paraboloid (apex p, axis e, curvature a) from a start: residual
+    (v·e) − a |v_⊥|²/2, v = y − p."""
+    axis, u, w = _axis_param(e0)
+
+    def parts(x):
+        e, N = axis(x[3], x[4])
+        v = Y - x[:3]
+        s = v @ e
+        q = v - np.outer(s, e)
+        return e, N, s, q, np.sum(q * q, 1)
 
     def res(x):
-        ee = _unit(x[3], x[4])
-        vv = P - x[:3]
-        a_ = vv @ ee
-        p2 = np.sum(vv**2, 1) - a_**2
-        return a_ - 0.5 * x[5] * p2
+        _, _, s, _, r2 = parts(x)
+        return s - 0.5 * x[5] * r2
 
-    x = least_squares(res, np.r_[apex, _angles(e), a0], method="lm", xtol=1e-14,
-                      ftol=1e-14).x
-    r = res(x)
-    a = float(x[5])
-    return Fit("paraboloid", {"apex": x[:3], "axis": _unit(x[3], x[4]), "a": abs(a),
-                              "focal_length": 1 / (2 * abs(a)) if a else math.inf},
+    def jac(x):
+        e, N, s, q, r2 = parts(x)
+        J = np.empty((len(Y), 6))
+        J[:, :3] = -e + x[5] * q                           # ∂r/∂p
+        g = (1 + x[5] * s)[:, None] * q                    # (I − e eᵀ) ∂r/∂e
+        J[:, 3], J[:, 4] = g @ u / N, g @ w / N
+        J[:, 5] = -0.5 * r2
+        return J
+
+    x = _solve(res, jac, np.r_[p0, 0.0, 0.0, a0])
+    e, _ = axis(x[3], x[4])
+    return x[:3].copy(), e, float(x[5]), res(x)
+
+
+def _paraboloid_starts(Y):
+    """For each principal axis e, the algebraic fit z = c0 + c1 x + c2 y + c3 (x² + y²) in a
+    frame with z along e (linear least squares) gives the apex and a = 2 c3."""
+    starts = []
+    for e in _candidate_axes(Y):
+        u, w = _tangent_basis(e)
+        x1, x2, z = Y @ u, Y @ w, Y @ e
+        A = np.column_stack([np.ones_like(z), x1, x2, x1**2 + x2**2])
+        c0, c1, c2, c3 = np.linalg.lstsq(A, z, rcond=None)[0]
+        if abs(c3) < 1e-8:  # a plane: apex anywhere, start at the centroid
+            starts.append((c0 * e, e, 0.0))
+            continue
+        x0, y0 = -c1 / (2 * c3), -c2 / (2 * c3)
+        starts.append((x0 * u + y0 * w + (c0 - c3 * (x0**2 + y0**2)) * e, e, 2 * c3))
+    return starts
+
+
+def paraboloid_fit(P, comm=MPI.COMM_WORLD) -> Fit:
+    """Fit z = a ρ²/2 in a free frame (apex, axis): curvature a, focal length 1/(2a).
+
+    Residual: the gap along the axis, (x − apex)·e − a |(x − apex)_⊥|²/2. Points centred and
+    scaled to unit RMS size; each principal axis gives an algebraic start
+    (:func:`_paraboloid_starts`), each is refined with the analytic Jacobian and the lowest sum
+    of squares is kept, so the fit does not depend on node order, position or orientation.
+    ``axis`` points to the concave side (a > 0)."""
+    P = _all(P, comm)
+    Y, c, L = _normalised(P, "paraboloid_fit")
+    best = None
+    for p0, e0, a0 in _paraboloid_starts(Y):
+        p, e, a, r = _paraboloid_lsq(Y, p0, e0, a0)
+        cost = float(np.sum(r**2))
+        if best is None or cost < best[0]:
+            best = (cost, p, e, a, r)
+    _, p, e, a, r = best
+    if a < 0:  # the same paraboloid about −e
+        a, e = -a, -e
+    a, r = a / L, L * r
+    return Fit("paraboloid", {"apex": c + L * p, "axis": e, "a": a,
+                              "focal_length": 1 / (2 * a) if a else math.inf},
                float(np.sqrt(np.mean(r**2))), float(np.abs(r).max()), len(P))
 
 
 def sphere_fit(P, comm=MPI.COMM_WORLD) -> Fit:
-    """Fit a sphere (centre, radius R) to the points."""
+    """Fit a sphere (centre, radius R) to the points: minimises Σ (|x − c| − R)².
+
+    Points centred and scaled to unit RMS size; the algebraic fit |y|² = 2 c·y + k (linear,
+    unique) is the start, refined by Levenberg–Marquardt with the analytic Jacobian; so the fit
+    does not depend on node order, position or orientation."""
     P = _all(P, comm)
-    A = np.column_stack([2 * P, np.ones(len(P))])
-    sol = np.linalg.lstsq(A, np.sum(P**2, 1), rcond=None)[0]
+    Y, c, L = _normalised(P, "sphere_fit")
+    A = np.column_stack([2 * Y, np.ones(len(Y))])
+    sol = np.linalg.lstsq(A, np.sum(Y**2, 1), rcond=None)[0]
     c0 = sol[:3]
     R0 = math.sqrt(max(sol[3] + c0 @ c0, 1e-300))
 
     def res(x):
-        return np.linalg.norm(P - x[:3], axis=1) - x[3]
+        return np.linalg.norm(Y - x[:3], axis=1) - x[3]
 
-    x = least_squares(res, np.r_[c0, R0], method="lm", xtol=1e-14, ftol=1e-14).x
-    r = res(x)
-    return Fit("sphere", {"center": x[:3], "radius": float(abs(x[3]))},
+    def jac(x):
+        v = Y - x[:3]
+        d = np.linalg.norm(v, axis=1)
+        J = np.empty((len(Y), 4))
+        J[:, :3] = -np.divide(v, d[:, None], out=np.zeros_like(v), where=d[:, None] > 0)
+        J[:, 3] = -1.0
+        return J
+
+    x = _solve(res, jac, np.r_[c0, R0])
+    r = L * res(x)
+    return Fit("sphere", {"center": c + L * x[:3], "radius": float(L * abs(x[3]))},
                float(np.sqrt(np.mean(r**2))), float(np.abs(r).max()), len(P))
 
 
@@ -250,9 +408,9 @@ def rim_modes(P, reference, radius, comm=MPI.COMM_WORLD, band: float = 0.02,
     c, _, V = principal_axes(P, MPI.COMM_SELF)
     Q = (P - c) @ V[:, ::-1]
     rim = np.hypot(X[:, 0], X[:, 1]) > radius * (1 - band)
-    th = np.arctan2(X[rim, 1], X[rim, 0])
-    order = np.argsort(th)
-    th, h = th[order], Q[rim, 2][order] - Q[rim, 2].mean()
+    th, z = np.arctan2(X[rim, 1], X[rim, 0]), Q[rim, 2]
+    order = np.lexsort((z, th))  # by angle, ties by height: independent of node order
+    th, h = th[order], z[order] - z.mean()
     amp = np.array([2 * np.hypot(np.mean(h * np.cos(k * th)), np.mean(h * np.sin(k * th)))
                     for k in range(k_max + 1)])
     return {"height": float(np.ptp(Q[:, 2])), "rim_height_range": float(np.ptp(h)),
