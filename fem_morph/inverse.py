@@ -33,11 +33,10 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, meshing, metric
+from . import compat, meshing, metric, targets
 from .directors import Director
 from .io import cell_function
 from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
-from .targets import Target
 
 
 class InverseInputError(ValueError):
@@ -59,7 +58,29 @@ class Pin:
 
 
 @dataclass
+class SolvedCriteria:
+    """When an inverse minimum counts as a solution of Problem III: W_s < ``ws_tol`` in at least
+    ``min_fraction`` of the cells (the paper's measure of an exact solution, Sec 6.3), and a
+    pinned boundary within its tolerance (:class:`Pin`). The defaults separate the converged
+    minima of the bundled targets (≥ 99.3 % of cells below 1e-2) from minima that solve nothing
+    (docs/inverse.md, "verdict")."""
+
+    ws_tol: float = 1e-2
+    min_fraction: float = 0.99
+
+    def __post_init__(self):
+        if not (math.isfinite(self.ws_tol) and self.ws_tol > 0):
+            raise InverseInputError(f"ws_tol must be > 0; got {self.ws_tol}")
+        if not (0 < self.min_fraction <= 1):
+            raise InverseInputError(f"min_fraction must be in (0, 1]; got {self.min_fraction}")
+
+
+@dataclass
 class InverseResult:
+    """``converged``: the minimiser reached a stationary point (an admissible one, with the pin
+    reached); ``solved``: that minimum is a solution of the inverse problem by
+    :class:`SolvedCriteria` (``reason`` names the criterion that fails)."""
+
     converged: bool
     reason: str
     iterations: int
@@ -72,11 +93,36 @@ class InverseResult:
     stats: dict = field(default_factory=dict)
     minimiser: dict = field(default_factory=dict)
     problem: object = None           # the InverseProblem, for reuse / output
+    solved: bool = False
+    ws_cells_1pt: np.ndarray | None = None  # W_s with ψ at the flat centroid (the paper's rule)
 
     def summary(self) -> dict:
-        return {"converged": self.converged, "reason": self.reason,
+        return {"converged": self.converged, "solved": self.solved, "reason": self.reason,
                 "iterations": self.iterations, "energy": self.energy, "time_s": self.time,
                 "stats": self.stats, "minimiser": self.minimiser}
+
+
+OPPOSITE_STEP = 0.05     # solve(starts="auto"): also λ₀ = 1 ± this, on the other side of 1
+SEQUENCE_ABOVE = 4000    # solve(coarse="auto") sequences targets with more cells than this
+COARSE_CELLS = 600       # cells of the coarsest level
+LEVEL_FACTOR = 6         # cell-count ratio between levels
+
+
+def sequence_levels(n_cells: int, coarse: int = COARSE_CELLS,
+                    factor: int = LEVEL_FACTOR) -> list:
+    """Cell counts of the coarse levels below a mesh of ``n_cells``: ``coarse``, ×``factor``,
+    … while a further level would leave less than 1.5× to the fine mesh."""
+    levels = [coarse]
+    while levels[-1] * factor * 1.5 < n_cells:
+        levels.append(levels[-1] * factor)
+    return levels
+
+
+def _better(a, b) -> bool:
+    """Is minimisation result ``a`` a better minimum than ``b`` (converged first, then lower)?"""
+    if a.converged != b.converged:
+        return a.converged
+    return math.isfinite(a.energy) and (not math.isfinite(b.energy) or a.energy < b.energy)
 
 
 def _zero_mode_pins(director: Director, nu: float, pin: Pin | None) -> tuple:
@@ -93,9 +139,11 @@ class InverseProblem:
     """Forms for one target mesh, compiled once; solve repeatedly (warm starts, new Γ, or new
     target positions on the same mesh for a family)."""
 
-    def __init__(self, target: Target, director: Director, nu: float, Gamma: float = 0.005,
-                 pin: Pin | None = None, quadrature_degree: int = 2):
+    def __init__(self, target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
+                 pin: Pin | None = None, quadrature_degree: int = 2,
+                 criteria: SolvedCriteria | None = None):
         nu = metric.check_nu(nu)
+        self.criteria = criteria if criteria is not None else SolvedCriteria()
         Gamma = metric.check_gamma(Gamma)
         mesh = target.mesh
         if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
@@ -136,6 +184,8 @@ class InverseProblem:
             d = pin.curve.distance_ufl(u)
             energy += sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
         self._dx = dx
+        self.quadrature_degree = quadrature_degree
+        self._bc_values = []
         self._setup_indices()
         self.reset()
         self.bcs = self._rigid_bcs(_zero_mode_pins(director, nu, pin))
@@ -145,6 +195,7 @@ class InverseProblem:
         v = ufl.TestFunction(Q)
         self._ws_form = compat.form(self.Ws_expr * v * dx)
         self._area_form = compat.form(v * dx)
+        self._one_form = compat.form(dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0)) * dx)
         self._Q = Q
 
     # -- dof bookkeeping ---------------------------------------------------------------------
@@ -155,7 +206,8 @@ class InverseProblem:
         ux = W.sub(0).sub(0).dofmap.list.array.reshape(-1, 3)
         uy = W.sub(0).sub(1).dofmap.list.array.reshape(-1, 3)
         self._cell_ux, self._cell_uy = ux[:n_own], uy[:n_own]
-        self._cell_s = W.sub(1).dofmap.list.array.reshape(-1)[:n_own]
+        self._all_s = W.sub(1).dofmap.list.array.reshape(-1)
+        self._cell_s = self._all_s[:n_own]
         n_nodes = mesh.geometry.x.shape[0]
         self._node_ux = np.full(n_nodes, -1, dtype=np.int64)
         self._node_uy = np.full(n_nodes, -1, dtype=np.int64)
@@ -198,12 +250,16 @@ class InverseProblem:
         if n_bad:
             raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
                                     "flattening without folds (flat_xy)")
+        for g, dofs in self._bc_values:  # the rigid-mode pins hold the new start's values
+            g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
+        self._fresh = flat_xy is None and np.isscalar(lam) and float(lam) == 1.0
 
     def _rigid_bcs(self, modes):
         """Fix dofs that remove exactly the given rigid modes of u."""
         if not modes:
             return []
         mesh, comm = self.mesh, self.mesh.comm
+        self._bc_values = []
         X = self.node_positions()
         n_owned_nodes = mesh.geometry.index_map().size_local
         Xo = X[:n_owned_nodes]
@@ -227,6 +283,7 @@ class InverseProblem:
                 raise InverseInputError("rigid-mode pin matched no node")
             g = dolfinx.fem.Function(Vc)
             g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
+            self._bc_values.append((g, dofs))
             bcs.append(dolfinx.fem.dirichletbc(g, dofs, sub))
 
         total = comm.allreduce(np.append(Xo.sum(axis=0), len(Xo)), op=MPI.SUM)
@@ -264,35 +321,199 @@ class InverseProblem:
     def set_Gamma(self, Gamma: float) -> None:
         self.Gamma.value = metric.check_gamma(Gamma)
 
-    def solve(self, options: MinimiseOptions | None = None, **kw) -> InverseResult:
+    def area_matched_lambda(self) -> float:
+        """The uniform λ whose programmed area matches the target's on the current flat state:
+        √det ā = λ^(1−ν) (eq. nematic metric), so λ = (A_target / A_flat)^(1/(1−ν))."""
+        comm = self.mesh.comm
+        A_t = comm.allreduce(dolfinx.fem.assemble_scalar(self._one_form), op=MPI.SUM)
+        A_f = comm.allreduce(float(np.abs(self._signed_areas(self._flat_triangles())).sum()))
+        return float((A_t / A_f) ** (1.0 / (1.0 - self.nu)))
+
+    def _start_lams(self, starts) -> list:
+        """λ₀ of the extra starts (same flat start u, uniform λ₀) for ``starts``."""
+        if starts in (1, None, False):
+            return []
+        if starts == "auto":
+            lam_a = self.area_matched_lambda()
+            extra = [lam_a]
+            if abs(lam_a - 1) > 1e-3:
+                extra.append(1 + math.copysign(OPPOSITE_STEP, 1 - lam_a))
+        else:
+            extra = [float(v) for v in starts]
+        lam_now = np.exp(self.w.x.array[self._cell_s])
+        return [v for v in extra
+                if not np.allclose(lam_now, v, rtol=1e-3, atol=0)]
+
+    def solve(self, options: MinimiseOptions | None = None, starts="auto", coarse="auto",
+              **kw) -> InverseResult:
+        """Minimise Π and judge the minimum (:meth:`judge`).
+
+        ``coarse``: mesh sequencing. ``"auto"`` (default): an analytic target (one with a
+        reference domain and map, :func:`targets.at_resolution`) of more than
+        ``SEQUENCE_ABOVE`` cells, solved from the default start (:meth:`reset` without
+        arguments), is first solved on coarser meshes of the same target
+        (:func:`sequence_levels`: ``COARSE_CELLS``, then ×``LEVEL_FACTOR``), each level started
+        from the previous one's u and λ, the finest from the last coarse level; the
+        multistart (``starts``) runs on the coarsest level only. A list of cell counts gives
+        the levels; ``None`` solves on this mesh only. If the fine Newton does not converge
+        from the transferred start, the direct solve is run and the reason says so.
+        ``stats["levels"]`` records every level (cells, iterations, energy, time)."""
+        levels = self._levels(coarse)
+        if levels:
+            return self._solve_sequenced(levels, options, starts, **kw)
+        return self._solve_here(options, starts, **kw)
+
+    def _levels(self, coarse) -> list:
+        if coarse is None or coarse is False:
+            return []
+        t = self.target
+        if t.R is None or t.reference is None or self.director.cell_values is not None:
+            if coarse == "auto":
+                return []
+            raise InverseInputError("mesh sequencing needs an analytic target (a reference "
+                                    "domain and map) and an analytic director")
+        n = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
+        if coarse == "auto":
+            return sequence_levels(n) if (self._fresh and n > SEQUENCE_ABOVE) else []
+        levels = [int(c) for c in coarse]
+        if any(c < 10 or c >= n for c in levels) or levels != sorted(levels):
+            raise InverseInputError(f"coarse levels must increase and lie in [10, {n}) cells; "
+                                    f"got {levels}")
+        return levels
+
+    def _solve_sequenced(self, levels, options, starts, **kw) -> InverseResult:
         t0 = time.perf_counter()
+        info, state, note = [], None, ""
+        for i, n in enumerate(levels):
+            coarse = InverseProblem(targets.at_resolution(self.target, n), self.director,
+                                    self.nu, float(self.Gamma.value), self.pin,
+                                    self.quadrature_degree, self.criteria)
+            if state is not None:
+                coarse.start_from(state)
+            r = coarse.solve(options, starts=starts if i == 0 else 1, coarse=None, **kw)
+            info.append({"n_cells": r.stats["n_cells"], "iterations": r.iterations,
+                         "energy": r.energy, "converged": r.converged, "time_s": r.time,
+                         **({"starts": r.stats["starts"]} if "starts" in r.stats else {})})
+            if not r.converged:
+                note = f"level of {r.stats['n_cells']} cells did not converge ({r.reason})"
+                break
+            state = coarse.transfer_state()
+        out = None
+        if not note:
+            self.start_from(state)
+            out = self._solve_here(options, 1, **kw)
+            if not out.converged:
+                note = f"the fine Newton from the coarse levels did not converge ({out.reason})"
+        if note:
+            self.reset()
+            out = self._solve_here(options, starts, **kw)
+            out.reason = f"{out.reason} (direct solve: {note})"
+        else:
+            out.reason = (f"{out.reason} (mesh sequencing: "
+                          f"{' → '.join(str(d['n_cells']) for d in info)} → "
+                          f"{out.stats['n_cells']} cells)")
+        out.stats["levels"] = info
+        out.time = time.perf_counter() - t0
+        return out
+
+    def transfer_state(self) -> tuple:
+        """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)
+        reference X of the owned cells' vertices, TU (m, 3, 2) u there, S (m, 3, 1) log λ per
+        cell), for :meth:`start_from` of another mesh of the same target. Collective."""
+        n = compat.owned_cells(self.mesh)
+        geom = compat.cell_geometry_nodes(self.mesh)[:n]
+        comm = self.mesh.comm
+        TX = np.vstack(comm.allgather(self.target.X[geom]))
+        TU = np.vstack(comm.allgather(self.node_positions()[geom]))
+        S = np.concatenate(comm.allgather(self.w.x.array[self._cell_s]))
+        return TX, TU, np.repeat(S[:, None, None], 3, axis=1)
+
+    def start_from(self, state) -> None:
+        """Start from another mesh's state (:meth:`transfer_state`): u linear on its cells at
+        this mesh's reference nodes, λ of the cell holding each centroid."""
+        TX, TU, S = state
+        X = self.target.X
+        u = meshing.linear_on_cells(TX, TU, X)
+        C = X[compat.cell_geometry_nodes(self.mesh)].mean(axis=1)
+        s = meshing.linear_on_cells(TX, S, C)[:, 0]
+        self.reset(flat_xy=u, lam=np.exp(s))
+
+    def _solve_here(self, options: MinimiseOptions | None = None, starts="auto",
+                    **kw) -> InverseResult:
+        """Minimise Π from the current state (see :meth:`reset`) and judge the minimum.
+
+        Problem III is not convex: at λ = 1 the programmed metric ā = I does not see the
+        director, and the flat sheet's offset from a defect is a soft mode with several local
+        minima. ``starts="auto"`` therefore also solves from the same flat start with uniform
+        λ₀ = the area-matched λ (:meth:`area_matched_lambda`) and λ₀ = 1 ± ``OPPOSITE_STEP``
+        (the degeneracy of λ = 1 broken the other way), and keeps the lowest admissible
+        converged minimum; ``stats["starts"]`` lists every
+        start's energy, and ``stats["start_spread"]`` the relative gap between the lowest and
+        highest converged minimum (docs/inverse.md, "minima"). ``starts=1``: the current state
+        only; a list: these uniform λ₀ as extra starts."""
+        t0 = time.perf_counter()
+        extra = self._start_lams(starts)
+        x0 = self.problem.state_vector() if extra else None
         res = minimise(self.problem, options, **kw)
+        runs = [("given", res)]
+        best_x = self.problem.state_vector() if extra else None
+        for lam0 in extra:
+            self.problem.set_state(x0)
+            self.w.x.array[self._all_s] = math.log(lam0)
+            self.w.x.scatter_forward()
+            r = minimise(self.problem, options, **kw)
+            runs.append((f"λ₀={lam0:.4g}", r))
+            if _better(r, res):
+                res, best_x = r, self.problem.state_vector()
+        if extra:
+            self.problem.set_state(best_x)
+            x0.destroy()
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
+        if extra:
+            conv = [r.energy for _, r in runs if r.converged and math.isfinite(r.energy)]
+            out.iterations = sum(r.iterations for _, r in runs)
+            out.stats["starts"] = [{"start": n, "energy": r.energy, "converged": r.converged,
+                                    "iterations": r.iterations} for n, r in runs]
+            out.stats["start_spread"] = ((max(conv) - min(conv)) / abs(min(conv))
+                                         if len(conv) > 1 and min(conv) != 0 else 0.0)
+            best = [n for n, r in runs if r is res][0]
+            out.reason = f"{out.reason} (lowest of {len(runs)} starts: {best})"
         out.time = time.perf_counter() - t0
+        self._fresh = False
         return self.judge(out)
 
     def judge(self, out: InverseResult) -> InverseResult:
         """What a converged minimisation does not guarantee, checked on the current state and
         written into ``out``: the flat sheet admissible (no folded triangle, the director
-        defined), W_s small (else the reason says the minimum is not an exact solution), and a
-        pinned boundary on its curve (else converged=False)."""
+        defined) and a pinned boundary on its curve (else ``converged=False``); W_s below
+        ``criteria.ws_tol`` in ``criteria.min_fraction`` of the cells (else the minimum is not a
+        solution). ``out.solved`` is True only when it converged and every criterion holds;
+        ``out.reason`` names each criterion that fails."""
+        crit = self.criteria
         msg = self._admissible(self.w)
         if msg is not None:
             out.converged, out.reason = False, f"{out.reason}; final state not admissible: {msg}"
-        frac = out.stats["frac_ws_lt_1e-2"]
-        if frac < 0.99:
-            # the minimisation may have converged, but a minimiser with W_s ≫ 0 in many cells
-            # does not solve the inverse problem: say so (paper Sec 7.2: pinned ν > 0, ...)
-            out.reason = (f"{out.reason}; minimum is not an exact solution: W_s ≥ 0.01 in "
-                          f"{100 * (1 - frac):.1f} % of cells")
+        n = out.stats["n_cells"]
+        frac = self.mesh.comm.allreduce(int(np.sum(out.ws_cells < crit.ws_tol))) / max(n, 1)
+        out.stats["frac_ws_lt_tol"] = frac
+        out.stats["solved_criteria"] = {"ws_tol": crit.ws_tol, "min_fraction": crit.min_fraction}
+        failed = []
+        if frac < crit.min_fraction:
+            # a stationary point with W_s ≫ 0 in many cells does not solve the inverse problem
+            # (paper Sec 7.2: pinned ν > 0, incompatible targets)
+            failed.append(f"not solved: W_s < {crit.ws_tol:g} in only {100 * frac:.2f} % of "
+                          f"cells (needs {100 * crit.min_fraction:g} %)")
         if self.pin is not None:
             tol = self.pin_tolerance()
             out.stats["pin_tolerance"] = tol
             if out.stats["pin_distance_max"] > tol:
                 out.converged = False
-                out.reason = (f"{out.reason}; the boundary did not reach the pin curve: max "
-                              f"distance {out.stats['pin_distance_max']:.3g} > tol {tol:.3g}")
+                failed.append(f"the boundary did not reach the pin curve: max distance "
+                              f"{out.stats['pin_distance_max']:.3g} > tol {tol:.3g}")
+        if failed:
+            out.reason = "; ".join([out.reason, *failed])
+        out.solved = bool(out.converged and not failed)
         return out
 
     def solve_family(self, set_member, taus, tau_start: float = 0.0, dt: float = 0.25,
@@ -386,13 +607,41 @@ class InverseProblem:
         h_b = self.mesh.comm.allreduce(float(np.max(h)), op=MPI.MAX)
         return max(self.pin.tol, h_b**2)
 
+    def ws_one_point(self) -> np.ndarray:
+        """W_s per owned cell by the paper's one-point rule: ψ at the cell's flat centroid
+        (``ws_cells`` integrates ψ(u) at the quadrature points). On P1 u, ∇u and so
+        C = ∇u ∇uᵀ = Du G⁻¹ Duᵀ are constant per cell (Du = [u₁−u₀, u₂−u₀],
+        G = EᵀE with E the target edges), so only ψ differs between the two rules."""
+        n = compat.owned_cells(self.mesh)
+        geom = compat.cell_geometry_nodes(self.mesh)[:n]
+        Y = self.mesh.geometry.x[geom]                       # (n, 3, 3) target vertices
+        P = self._flat_triangles()[:n]                       # (n, 3, 2) flat vertices
+        E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)    # (n, 3, 2)
+        Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)   # (n, 2, 2)
+        G = np.einsum("nki,nkj->nij", E, E)
+        C = Du @ np.linalg.inv(G) @ np.swapaxes(Du, 1, 2)
+        lam = np.exp(self.w.x.array[self._cell_s])
+        if self.director.cell_values is not None:
+            return metric.W_s(C, np.asarray(self.director.cell_values, float)[:n], lam,
+                              self.nu)
+        c = P.mean(axis=1)
+        out = np.full(n, np.nan)   # NaN where the centroid lies outside the director's domain
+        ok = ~self.director.undefined(c[:, 0], c[:, 1])
+        out[ok] = metric.W_s(C[ok], self.director.psi(c[ok]), lam[ok], self.nu)
+        return out
+
     def result(self, converged, reason, iterations, energy) -> InverseResult:
         lam, ws = self.cell_values()
         P = self._flat_triangles()
         stats = ws_statistics(ws, lam, self.mesh.comm)
+        ws1 = self.ws_one_point()
+        one = ws_statistics(ws1, lam, self.mesh.comm)
+        stats["one_point"] = {k: one[k] for k in ("frac_ws_lt_1e-2", "frac_ws_lt_1e-3",
+                                                  "ws_max", "ws_percentiles")}
         stats["pin_distance_max"] = self.pin_distance()
         return InverseResult(converged, reason, iterations, energy, 0.0, lam, ws,
-                             P.mean(axis=1), self.node_positions(), stats, {}, self)
+                             P.mean(axis=1), self.node_positions(), stats, {}, self,
+                             ws_cells_1pt=ws1)
 
 
 def ws_statistics(ws, lam, comm=MPI.COMM_WORLD) -> dict:
@@ -428,15 +677,17 @@ def _plane_projection(mesh) -> np.ndarray:
     return np.column_stack([(x - c) @ e1, (x - c) @ e2])
 
 
-def solve(target: Target, director: Director, nu: float, Gamma: float = 0.005,
+def solve(target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
           pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
-          quadrature_degree: int = 2, **kw) -> InverseResult:
+          quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
+          **kw) -> InverseResult:
     """Solve Problem III for one target (see module docstring). ``pin``: a meshing.Domain (pin
-    the outer boundary onto its curve) or a :class:`Pin`. Keyword arguments go to the
-    minimiser (e.g. ``method="tao"``)."""
+    the outer boundary onto its curve) or a :class:`Pin`; ``criteria``: when the minimum counts
+    as solved (:class:`SolvedCriteria`). Keyword arguments go to the minimiser (e.g.
+    ``method="tao"``)."""
     if isinstance(pin, meshing.Domain):
         pin = Pin(pin)
-    prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree)
+    prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree, criteria)
     return prob.solve(options, **kw)
 
 
@@ -455,7 +706,7 @@ class FlatSheet:
     target_of: Callable
 
 
-def flat_sheet(target: Target, result: InverseResult, director: Director | None = None,
+def flat_sheet(target: targets.Target, result: InverseResult, director: Director | None = None,
                comm=None) -> FlatSheet:
     """Build the :class:`FlatSheet` of ``result`` (an inverse solution on ``target``).
     Collective; the mesh is rebuilt on rank 0 from the gathered triangles and distributed."""

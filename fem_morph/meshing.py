@@ -432,6 +432,27 @@ def cell_vertices(mesh) -> np.ndarray:
     return mesh.geometry.x[nodes][:, :, : mesh.geometry.dim]
 
 
+def linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
+    """Piecewise-linear interpolation of cell-vertex values TP (m, 3, d) on triangles TX
+    (m, 3, 2) at points xy (n, 2): of the k cells with the nearest centroids, the one the point
+    is most inside (largest smallest barycentric coordinate; extrapolated outside the mesh).
+    Transfers fields between two meshes of one domain (mesh sequencing)."""
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(TX))
+    cand = cKDTree(TX.mean(axis=1)).query(xy, k=k)[1].reshape(len(xy), k)
+    A = TX[cand]  # (n, k, 3, 2)
+    e1, e2 = A[..., 1, :] - A[..., 0, :], A[..., 2, :] - A[..., 0, :]
+    d = xy[:, None, :] - A[..., 0, :]
+    det = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
+    b1 = (d[..., 0] * e2[..., 1] - d[..., 1] * e2[..., 0]) / det
+    b2 = (e1[..., 0] * d[..., 1] - e1[..., 1] * d[..., 0]) / det
+    bary = np.stack([1 - b1 - b2, b1, b2], axis=-1)  # (n, k, 3)
+    best = np.argmax(bary.min(axis=-1), axis=1)
+    rows = np.arange(len(xy))
+    return np.einsum("ni,nij->nj", bary[rows, best], TP[cand[rows, best]])
+
+
 def triangle_stats(P) -> dict:
     """Areas, angles and aspect ratios of triangles with vertices P (n, 3, d), d = 2 or 3."""
     P = np.asarray(P, float)

@@ -32,6 +32,8 @@ class Target:
     params: dict = field(default_factory=dict)
     X: np.ndarray | None = None       # reference flat coordinates per geometry node (n, 2)
     reference: object = None          # the meshing.Domain of X, if any
+    R: Callable | None = None         # the map X -> 3D position, if analytic
+    embed: tuple = ()                 # points of the reference domain meshed as nodes
 
     def summary(self) -> dict:
         q = meshing.quality(self.mesh)
@@ -51,7 +53,16 @@ def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None
                           f"shape {Y.shape}")
     mesh.geometry.x[:] = Y
     meshing.check_mesh(mesh)
-    return Target(mesh, name, dict(params or {}), X, domain)
+    return Target(mesh, name, dict(params or {}), X, domain, R, tuple(map(tuple, embed)))
+
+
+def at_resolution(target: Target, n_triangles: int, comm=None) -> Target:
+    """The same analytic target (reference domain, map R, embedded points) meshed with about
+    ``n_triangles`` cells: the levels of mesh sequencing."""
+    if target.R is None or target.reference is None:
+        raise TargetError(f"target '{target.name}' has no reference domain and map to re-mesh")
+    return from_map(target.reference, target.R, n_triangles, name=target.name,
+                    params=target.params, embed=target.embed, comm=comm or target.mesh.comm)
 
 
 def _polar(X):
@@ -121,6 +132,7 @@ def remap(target: Target, R: Callable, name: str | None = None, params: dict | N
         raise TargetError("remap: R must return finite (n, 3) positions")
     target.mesh.geometry.x[:] = Y
     meshing.check_mesh(target.mesh)
+    target.R = R
     if name:
         target.name = name
     target.params.update(params or {})

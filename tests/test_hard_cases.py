@@ -35,11 +35,13 @@ def test_pinned_positive_nu_reveals_no_solution_through_ws():
     free = inverse.solve(targets.paraboloid(1.0, 1.0, n_triangles=800), directors.uniform(0.0),
                          0.5, Gamma=0.005, max_it=100)
     assert free.converged and free.stats["frac_ws_lt_1e-3"] > 0.99
+    assert free.solved, free.reason
     pinned = inverse.solve(targets.paraboloid(1.0, 1.0, n_triangles=800),
                            directors.uniform(0.0), 0.5, Gamma=0.005, max_it=100,
                            pin=meshing.Disk(1.0))
     assert pinned.stats["frac_ws_lt_1e-2"] < 0.5, pinned.stats
     assert not (pinned.converged and pinned.stats["frac_ws_lt_1e-3"] > 0.9)
+    assert not pinned.solved and "not solved: W_s < 0.01" in pinned.reason, pinned.reason
 
 
 # ---------------------------------------------------------------- (b) pinned cone, defect
@@ -77,6 +79,7 @@ def test_pinned_cone_positive_nu_is_not_an_exact_solution():
     res = inverse.solve(t, directors.azimuthal(), 0.5, Gamma=0.0005, max_it=100,
                         pin=meshing.Disk(0.9))
     assert res.stats["frac_ws_lt_1e-2"] < 0.5, res.stats
+    assert not res.solved, res.reason
 
 
 # ---------------------------------------------------------------- (c) two boundaries

@@ -172,3 +172,86 @@ def test_unreachable_pin_curve_is_not_converged():
                         pin=inverse.Pin(meshing.Disk(3.0), stiffness=10.0))
     assert not res.converged
     assert "pin curve" in res.reason
+
+
+# ------------------------------------------------------------------ verdict, minima, sequencing
+def test_solved_is_separate_from_converged(cone_problem):
+    """A converged minimiser whose W_s misses the criteria is not `solved`, and the reason
+    names the criterion. With W_s < 1e-12 demanded in every cell the Γ-regularised cone
+    (W_s ~ Γ² near the tip) cannot pass; with the default criteria it does (W_s < 1e-2 in
+    > 99.9 % of cells, measured)."""
+    cone_problem.reset()
+    cone_problem.set_Gamma(0.005)
+    ok = cone_problem.solve()
+    assert ok.converged and ok.solved, ok.reason
+    strict = inverse.InverseProblem(cone_problem.target, directors.azimuthal(), NU, 0.005,
+                                    criteria=inverse.SolvedCriteria(ws_tol=1e-12,
+                                                                    min_fraction=1.0))
+    res = strict.solve()
+    assert res.converged and not res.solved
+    assert "not solved: W_s < 1e-12" in res.reason, res.reason
+    assert res.summary()["solved"] is False
+    with pytest.raises(inverse.InverseInputError, match="min_fraction"):
+        inverse.SolvedCriteria(min_fraction=1.5)
+
+
+def test_multistart_keeps_the_lowest_minimum():
+    """Cone Λ = 0.85, ν = 0, Γ = 1e-4 at 2k cells: from λ = 1 alone (where ā = I does not see
+    the director) Newton stops on a minimum 4.0 % above the one the area-matched start
+    reaches (measured, bench_inverse_minima). The default solve must return the lowest of its
+    starts, record them, and lie > 1 % below the single λ = 1 start."""
+    t = targets.cone(0.85, 0.0, n_triangles=2000, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.0, Gamma=1e-4)
+    single = prob.solve(starts=1)
+    prob.reset()
+    multi = prob.solve()
+    energies = [s["energy"] for s in multi.stats["starts"]]
+    assert len(energies) >= 2 and multi.energy == pytest.approx(min(energies), rel=1e-12)
+    assert multi.stats["starts"][0]["energy"] == pytest.approx(single.energy, rel=1e-10)
+    assert multi.energy < 0.99 * single.energy, (multi.energy, single.energy)
+    assert multi.stats["start_spread"] > 0.01
+
+
+def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast():
+    """Above SEQUENCE_ABOVE cells an analytic target is solved coarse to fine. On the cone
+    (Λ = 0.85, ν = ½: one minimum, every start reaches it) the sequenced energy must equal the
+    direct one to 1e-9 (Newton to gtol 1e-9 on both). The twister τ = 1 from the flat start:
+    directly 303 Newton iterations at 4.5k cells (measured); sequenced, the fine level needs
+    < 60. The two land on neighbouring minima (measured 0.05 % apart): the sequenced energy
+    must be within 0.5 % of the direct one (the goal of bench_inverse_minima)."""
+    cone = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False)
+    seq = inverse.solve(cone, directors.azimuthal(), 0.5, Gamma=0.005)
+    direct = inverse.solve(cone, directors.azimuthal(), 0.5, Gamma=0.005, coarse=None,
+                           starts=1)
+    assert "mesh sequencing" in seq.reason and len(seq.stats["levels"]) >= 1
+    assert seq.solved and direct.solved
+    assert seq.energy == pytest.approx(direct.energy, rel=1e-9)
+    tw = targets.twister(1.0, 0.85, 0.5, n_triangles=4500, embed_center=False)
+    fast = inverse.solve(tw, directors.azimuthal(), 0.5, Gamma=0.005)
+    assert fast.converged and "mesh sequencing" in fast.reason, fast.reason
+    fine_its = fast.minimiser["iterations"]
+    assert fine_its < 60, fine_its
+    slow = inverse.solve(tw, directors.azimuthal(), 0.5, Gamma=0.005, coarse=None, starts=1,
+                         max_it=400)
+    assert slow.converged and slow.iterations > 150, slow.iterations
+    assert fast.energy <= slow.energy * (1 + 5e-3), (fast.energy, slow.energy)
+    with pytest.raises(inverse.InverseInputError, match="coarse levels"):
+        inverse.solve(cone, directors.azimuthal(), 0.5, coarse=[5000])
+
+
+def test_one_point_ws_is_the_paper_rule():
+    """ws_cells_1pt evaluates W_s with ψ at each flat centroid (the paper's rule), computed
+    in numpy from the flat and target vertices: an independent code path from the UFL
+    integral. For a uniform director ψ is the same at every point, so the two rules must agree
+    to round-off (1e-10); for the azimuthal director ψ varies inside a cell, so they differ,
+    most where the cells are near the defect."""
+    t = targets.paraboloid(1.0, 1.0, n_triangles=600)
+    res = inverse.solve(t, directors.uniform(0.3), 0.5, Gamma=0.005)
+    assert np.allclose(res.ws_cells_1pt, res.ws_cells, rtol=1e-8, atol=1e-10)
+    assert res.stats["one_point"]["frac_ws_lt_1e-2"] == res.stats["frac_ws_lt_1e-2"]
+    cone = targets.cone(0.7, 0.5, n_triangles=600, embed_center=False)
+    r2 = inverse.solve(cone, directors.azimuthal(), 0.5, Gamma=0.005)
+    d = np.abs(r2.ws_cells_1pt - r2.ws_cells)
+    rr = np.hypot(*r2.flat_centroids.T)
+    assert d.max() > 1e-6
+    assert d[rr < 0.2].mean() > d[rr > 0.6].mean()

@@ -1,0 +1,159 @@
+"""Benchmark: does the default λ-inverse solve land on the lowest minimum?
+
+Problem III is not convex: the flat sheet's offset from the director's defect is a soft mode
+with mesh-scale local minima, and the tip cells' λ has several local minima. For each case this
+study solves the same InverseProblem from many starts (uniform λ₀, the flat reference shifted by
+d, Γ-continuation from a large Γ) and compares the default solve with the lowest energy any of
+them reached.
+
+Cases: cones Λ ∈ {0.95, 0.85, 0.7, 0.5} × ν ∈ {−½, 0, ½} × Γ ∈ {5e-3, 1e-4} (ν = −1 makes no
+cone: an isotropic azimuthal disk stays flat; its row is the sphere cap), the twister τ = 1 and
+paraboloid family members (annulus, the Fig 4d patch).
+
+Writes bench-results/inverse_minima.md and .json (and --doc if given).
+
+  .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000
+  .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000 --only cone --quick
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fem_morph import directors, inverse, meshing, revolution, targets
+
+
+def parse():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--n", type=int, default=2000, help="triangles per target")
+    p.add_argument("--only", default="cone,sphere,twister,paraboloid")
+    p.add_argument("--quick", action="store_true", help="cones at Λ = 0.85, 0.5 only")
+    p.add_argument("--max-it", type=int, default=300)
+    p.add_argument("--doc", default=None, help="also write the table here")
+    return p.parse_args()
+
+
+def _probe(prob, flat_xy, lam0, Gamma=None, **kw):
+    """One solve from (flat_xy, λ₀) with the single given start (no multistart)."""
+    t0 = time.perf_counter()
+    try:
+        prob.reset(flat_xy=flat_xy, lam=lam0)
+    except inverse.InverseInputError as e:
+        return {"energy": math.inf, "converged": False, "its": 0, "s": 0.0, "note": str(e)}
+    if Gamma is not None:
+        prob.set_Gamma(Gamma)
+    r = prob.solve(starts=1, **kw)
+    return {"energy": r.energy, "converged": r.converged, "its": r.iterations,
+            "s": time.perf_counter() - t0}
+
+
+def explore(prob, Gamma, max_it):
+    """Energies from every start / strategy; returns {name: dict}."""
+    X = prob.target.X
+    out = {}
+    lam_a = prob.area_matched_lambda()
+    for lam0 in sorted({1.0, round(lam_a, 6), 0.9, 0.95, 1.05}):
+        out[f"λ₀={lam0:g}"] = _probe(prob, X, lam0, Gamma, max_it=max_it)
+    for d in (0.05, 0.2):
+        out[f"λ₀={lam_a:.3g}, shift {d:g}"] = _probe(prob, X + [d, 0.0], lam_a, Gamma,
+                                                     max_it=max_it)
+    # Γ-continuation: 100Γ → 10Γ → Γ from the default start
+    t0 = time.perf_counter()
+    prob.reset()
+    its, r = 0, None
+    for G in (100 * Gamma, 10 * Gamma, Gamma):
+        prob.set_Gamma(G)
+        r = prob.solve(starts=1, max_it=max_it)
+        its += r.iterations
+    out["Γ-continuation"] = {"energy": r.energy, "converged": r.converged, "its": its,
+                             "s": time.perf_counter() - t0}
+    prob.set_Gamma(Gamma)
+    t0 = time.perf_counter()
+    prob.reset()
+    r = prob.solve(max_it=max_it)
+    out["default"] = {"energy": r.energy, "converged": r.converged, "its": r.iterations,
+                      "s": time.perf_counter() - t0, "solved": r.solved,
+                      "starts": r.stats.get("starts")}
+    return out
+
+
+def cases(args):
+    n = args.n
+    only = args.only.split(",")
+    if "cone" in only:
+        lams = (0.85, 0.5) if args.quick else (0.95, 0.85, 0.7, 0.5)
+        for Lam in lams:
+            for nu in (-0.5, 0.0, 0.5):
+                t = targets.cone(Lam, nu, n_triangles=n, embed_center=False)
+                for G in (5e-3, 1e-4):
+                    yield (f"cone Λ={Lam:g} ν={nu:g} Γ={G:g}",
+                           lambda t=t, nu=nu, G=G: inverse.InverseProblem(
+                               t, directors.azimuthal(), nu, Gamma=G), G)
+    if "sphere" in only:
+        t = targets.sphere_cap(1.0, 0.8, n_triangles=n) if hasattr(targets, "sphere_cap") else None
+        if t is not None:
+            for G in (5e-3, 1e-4):
+                yield (f"sphere cap ν=−1 Γ={G:g}",
+                       lambda t=t, G=G: inverse.InverseProblem(t, directors.uniform(0.0), -1.0,
+                                                               Gamma=G), G)
+    if "twister" in only:
+        t = targets.twister(1.0, 0.85, 0.5, n_triangles=n, embed_center=False)
+        yield ("twister τ=1 Λ=0.85 ν=½ Γ=0.005",
+               lambda: inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3), 5e-3)
+    if "paraboloid" in only:
+        for nu in (0.5, 0.0):
+            d = revolution.paraboloid_director(0.8, nu, 1.0)
+            yield (f"paraboloid a=1, full disk, ν={nu:g}",
+                   lambda d=d, nu=nu: inverse.InverseProblem(
+                       targets.paraboloid(1.0, paraboloid_cap(d, nu), n_triangles=n),
+                       d.director(), nu, Gamma=5e-3), 5e-3)
+
+
+def paraboloid_cap(design, nu, a=1.0, Lambda=0.8, frac=0.6):
+    """ρ of the target cap whose flat image stays at ``frac`` of the director's disk r ≤ r_max."""
+    r = design.r_max
+    abar_tt = (((1.5 * a**2) * Lambda ** (1 - nu) * r**2 + 1) ** (2 / 3) - 1) / a**2
+    return frac * math.sqrt(abar_tt)
+
+
+def main():
+    args = parse()
+    logging.getLogger().setLevel(logging.WARNING)
+    rows = []
+    for name, make, G in cases(args):
+        prob = make()
+        out = explore(prob, G, args.max_it)
+        E_best = min(v["energy"] for v in out.values())
+        for v in out.values():
+            v["gap"] = (v["energy"] - E_best) / abs(E_best) if math.isfinite(v["energy"]) else math.inf
+        rows.append({"case": name, "E_best": E_best, "runs": out})
+        worst = max((v["gap"] for k, v in out.items() if k != "default"), default=0)
+        print(f"{name}: default gap {100 * out['default']['gap']:.3f} % "
+              f"({out['default']['its']} its, {out['default']['s']:.1f} s); worst start "
+              f"{100 * worst:.1f} %", flush=True)
+    names = list(rows[0]["runs"]) if rows else []
+    md = ["| case | E_best | default gap | default its | default s | worst other start | "
+          "default λ₀=1 alone |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        d = r["runs"]["default"]
+        others = [v["gap"] for k, v in r["runs"].items() if k != "default"]
+        one = r["runs"].get("λ₀=1", {}).get("gap", math.nan)
+        md.append(f"| {r['case']} | {r['E_best']:.5e} | {100 * d['gap']:.3f} % | {d['its']} | "
+                  f"{d['s']:.1f} | {100 * max(others):.1f} % | {100 * one:.2f} % |")
+    text = "\n".join(md) + "\n"
+    Path("bench-results").mkdir(exist_ok=True)
+    Path("bench-results/inverse_minima.md").write_text(text)
+    Path("bench-results/inverse_minima.json").write_text(json.dumps(rows, indent=1, default=str))
+    if args.doc:
+        Path(args.doc).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
