@@ -175,11 +175,14 @@ def _candidate_axes(Y):
     return [V[:, i] for i in np.argsort(gaps, kind="stable")[::-1]]
 
 
-def _solve(res, jac, x0):
+_SCREEN_NFEV = 60  # evaluations per start when comparing starts (a good start needs < 15)
+
+
+def _solve(res, jac, x0, max_nfev=2000):
     """Levenberg–Marquardt (MINPACK lmder) with the analytic Jacobian ``jac`` and column
     scaling by the Jacobian, so no finite-difference step depends on a parameter's size."""
     return least_squares(res, x0, jac=jac, method="lm", x_scale="jac", xtol=1e-15,
-                         ftol=1e-15, gtol=1e-15, max_nfev=2000).x
+                         ftol=1e-15, gtol=1e-15, max_nfev=max_nfev).x
 
 
 def _axis_param(e0):
@@ -194,7 +197,7 @@ def _axis_param(e0):
     return axis, u, w
 
 
-def _cone_lsq(Y, p0, e0, beta0):
+def _cone_lsq(Y, p0, e0, beta0, max_nfev=2000):
     """Least-squares cone through the points Y from the start (apex p0, axis e0, angle β0):
     residual |v_⊥| cos β − (v·e) sin β, v = y − p; returns (apex, axis, β)."""
     axis, u, w = _axis_param(e0)
@@ -222,7 +225,7 @@ def _cone_lsq(Y, p0, e0, beta0):
         J[:, 5] = -rho * sb - s * cb
         return J
 
-    x = _solve(res, jac, np.r_[p0, 0.0, 0.0, beta0])
+    x = _solve(res, jac, np.r_[p0, 0.0, 0.0, beta0], max_nfev)
     e, _ = axis(x[3], x[4])
     beta = float(x[5]) % math.pi  # β + π: the same cone (residual sign flipped)
     if beta > math.pi / 2:        # π − β about −e: the same cone
@@ -258,8 +261,8 @@ def cone_fit(P, comm=MPI.COMM_WORLD, exclude_tip: float = 0.15, exclude_rim: flo
     """Fit a cone (apex, axis, semi-angle β) to the points; see the module docstring.
 
     The points are centred and scaled to unit RMS size; each principal axis gives a start
-    (:func:`_cone_starts`), every start is fitted to all points with the analytic Jacobian and
-    the lowest sum of squares is kept; then the tip (``exclude_tip`` × the largest distance to
+    (:func:`_cone_starts`), every start is fitted to all points with the analytic Jacobian (at
+    most 60 evaluations each) and the one with the lowest sum of squares is converged; then the tip (``exclude_tip`` × the largest distance to
     the apex) and rim (``exclude_rim``) are left out and the fit repeated until the set of
     points used no longer changes. The result does not depend on node order, position or
     orientation (to round-off). ``axis`` points from the apex into the cone."""
@@ -267,13 +270,13 @@ def cone_fit(P, comm=MPI.COMM_WORLD, exclude_tip: float = 0.15, exclude_rim: flo
     Y, c, L = _normalised(P, "cone_fit")
     best = None
     for p0, e0, b0 in _cone_starts(Y):
-        p, e, b = _cone_lsq(Y, p0, e0, b0)
+        p, e, b = _cone_lsq(Y, p0, e0, b0, _SCREEN_NFEV)
         cost = float(np.sum(_cone_residual(Y, p, e, b) ** 2))
         if best is None or cost < best[0]:
             best = (cost, p, e, b)
     if best is None:
         raise ValueError("cone_fit: the points lie on a cylinder or a line; no cone to fit")
-    _, p, e, b = best
+    p, e, b = _cone_lsq(Y, *best[1:])  # the best start, converged
     sel = np.ones(len(Y), bool)
     for _ in range(20):
         d = np.linalg.norm(Y - p, axis=1)
@@ -295,7 +298,7 @@ def cone_angle(positions, comm=MPI.COMM_WORLD, exclude_tip: float = 0.15) -> flo
     return cone_fit(positions, comm, exclude_tip).params["beta"]
 
 
-def _paraboloid_lsq(Y, p0, e0, a0):
+def _paraboloid_lsq(Y, p0, e0, a0, max_nfev=2000):
     """Least-squares paraboloid (apex p, axis e, curvature a) from a start: residual
     (v·e) − a |v_⊥|²/2, v = y − p."""
     axis, u, w = _axis_param(e0)
@@ -320,7 +323,7 @@ def _paraboloid_lsq(Y, p0, e0, a0):
         J[:, 5] = -0.5 * r2
         return J
 
-    x = _solve(res, jac, np.r_[p0, 0.0, 0.0, a0])
+    x = _solve(res, jac, np.r_[p0, 0.0, 0.0, a0], max_nfev)
     e, _ = axis(x[3], x[4])
     return x[:3].copy(), e, float(x[5]), res(x)
 
@@ -347,18 +350,18 @@ def paraboloid_fit(P, comm=MPI.COMM_WORLD) -> Fit:
 
     Residual: the gap along the axis, (x − apex)·e − a |(x − apex)_⊥|²/2. Points centred and
     scaled to unit RMS size; each principal axis gives an algebraic start
-    (:func:`_paraboloid_starts`), each is refined with the analytic Jacobian and the lowest sum
-    of squares is kept, so the fit does not depend on node order, position or orientation.
+    (:func:`_paraboloid_starts`), each is refined with the analytic Jacobian (at most 60
+    evaluations) and the one with the lowest sum of squares is converged, so the fit does not depend on node order, position or orientation.
     ``axis`` points to the concave side (a > 0)."""
     P = _all(P, comm)
     Y, c, L = _normalised(P, "paraboloid_fit")
     best = None
     for p0, e0, a0 in _paraboloid_starts(Y):
-        p, e, a, r = _paraboloid_lsq(Y, p0, e0, a0)
+        p, e, a, r = _paraboloid_lsq(Y, p0, e0, a0, _SCREEN_NFEV)
         cost = float(np.sum(r**2))
         if best is None or cost < best[0]:
-            best = (cost, p, e, a, r)
-    _, p, e, a, r = best
+            best = (cost, p, e, a)
+    p, e, a, r = _paraboloid_lsq(Y, *best[1:])  # the best start, converged
     if a < 0:  # the same paraboloid about −e
         a, e = -a, -e
     a, r = a / L, L * r
