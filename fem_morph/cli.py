@@ -1,13 +1,14 @@
-"""The ``fem-morph`` command line: run a scene, list the bundled scenes, show a finished run.
+"""The ``fem-morph`` command line: run or check a scene, list the bundled scenes, show a run.
 
-    fem-morph run SCENE [--out DIR] [--quiet | --verbose] [--set KEY=VALUE ...] [--stop-after K]
+    fem-morph run SCENE [--out DIR] [--quiet | --verbose] [--set KEY=VALUE ...]
+                        [--stop-after K] [--overwrite]
+    fem-morph check SCENE [--set KEY=VALUE ...]
     fem-morph list
     fem-morph show RESULT_DIR
+    fem-morph --version
 
 SCENE is a TOML file or the name of a bundled scene (``fem-morph list``). ``run`` works under
-``mpirun -n N fem-morph run ...`` (progress and messages from rank 0 only). Exit status: 0 all
-solves converged, 1 a bad scene/data file (message on stderr), 2 a solve did not converge
-(outputs still written), 3 stopped by ``--stop-after`` (rerun to resume a family).
+``mpirun -n N fem-morph run ...`` (progress and messages from rank 0 only).
 """
 from __future__ import annotations
 
@@ -17,15 +18,41 @@ from pathlib import Path
 
 import fem_morph  # noqa: F401  (first: VTK's OpenGL before dolfinx; see fem_morph/__init__)
 
+EXIT_OK = 0            # finished; every solve converged and every inverse result is a solution
+EXIT_INPUT = 1         # bad scene, data file, command line or output folder; nothing was solved
+#                        (or the run stopped on it: summary.json says status = failed)
+EXIT_NOT_CONVERGED = 2  # a solve did not converge (outputs written), or a solve the rest of
+#                        the scene starts from failed (status = failed)
+EXIT_STOPPED = 3       # stopped by --stop-after / FEM_MORPH_STOP_AFTER (rerun to resume)
+EXIT_NOT_SOLVED = 4    # finished and converged, but an inverse minimum is not a solution
+#                        (W_s ≥ 0.01 in more than 1 % of the cells): summary.json → steps
+EXIT_INTERNAL = 5      # an unexpected error (a bug): the traceback is in run.log
+
+EPILOG = """exit status:
+  0  finished: every solve converged and every inverse result is a solution
+  1  bad scene, data file, command line or output folder (e.g. a folder holding another
+     scene's results without --overwrite); message on stderr, no traceback
+  2  a solve did not converge (outputs still written), or a solve the rest of the scene
+     starts from failed (summary.json: status = failed)
+  3  stopped by --stop-after K / FEM_MORPH_STOP_AFTER (rerun the same command to resume)
+  4  finished, but an inverse minimum is not a solution (W_s >= 0.01 in more than 1 % of the
+     cells): the run's summary.json names it under warnings and steps
+  5  an unexpected internal error; the traceback is in the folder's run.log
+"""
+
 
 def _parser():
-    p = argparse.ArgumentParser(prog="fem-morph", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="fem-morph", description=__doc__.split("\n\n")[0],
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"fem-morph {fem_morph.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scene file (or a bundled scene by name)")
+    r = sub.add_parser("run", help="run a scene file (or a bundled scene by name)", epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("scene", help="scene .toml file, or a bundled scene name")
     r.add_argument("--out", default=None, help="output folder (default output/<scene name>)")
     g = r.add_mutually_exclusive_group()
-    g.add_argument("--quiet", "-q", action="store_true", help="no progress, only errors")
+    g.add_argument("--quiet", "-q", action="store_true", help="no progress, only errors and the "
+                   "final verdict when it is not a clean finish")
     g.add_argument("--verbose", "-v", action="store_true", help="more detail")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene value, e.g. --set domain.n_triangles=1000 "
@@ -33,17 +60,55 @@ def _parser():
     r.add_argument("--stop-after", type=int, default=None, metavar="K",
                    help="stop after K family members computed in this run (resume by rerunning;"
                    " also FEM_MORPH_STOP_AFTER=K)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the results of another scene in --out (family members made "
+                   "with the same parameters are kept)")
+    c = sub.add_parser("check", help="validate a scene: print the resolved scene and the chain "
+                       "it would run (exit 1 on errors)")
+    c.add_argument("scene", help="scene .toml file, or a bundled scene name")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     sub.add_parser("list", help="list the bundled scenes")
-    s = sub.add_parser("show", help="summary of a finished run folder")
-    s.add_argument("result", help="a run folder (with summary.json)")
+    s = sub.add_parser("show", help="summary of a run folder (finished, stopped, failed or "
+                       "interrupted)")
+    s.add_argument("result", help="a run folder")
     return p
 
 
-def _err(msg):
+def _rank():
     from mpi4py import MPI
 
-    if MPI.COMM_WORLD.rank == 0:
+    return MPI.COMM_WORLD.rank
+
+
+def _err(msg):
+    if _rank() == 0:
         print(f"fem-morph: error: {msg}", file=sys.stderr, flush=True)
+
+
+def _say(msg):
+    if _rank() == 0:
+        print(f"fem-morph: {msg}", file=sys.stderr, flush=True)
+
+
+def exit_status(summary: dict) -> int:
+    """The exit status of a finished run from its summary (see EPILOG)."""
+    if summary.get("converged") is False:
+        return EXIT_NOT_CONVERGED
+    if summary.get("solved") is False:
+        return EXIT_NOT_SOLVED
+    return EXIT_OK
+
+
+def _not_clean(summary) -> str:
+    """The steps that are not converged / not solutions, in one line."""
+    bad = []
+    for key, v in (summary.get("steps") or {}).items():
+        if isinstance(v, str) and v not in ("solved", "converged"):
+            bad.append(f"{key}: {v}")
+        elif isinstance(v, dict) and v.get("ok") != v.get("of"):
+            bad += [f"{key} {m}" for m in v.get("members", [])
+                    if m.split(": ", 1)[-1] not in ("solved", "converged")][:3]
+    return "; ".join(bad)
 
 
 def main(argv=None) -> int:
@@ -60,21 +125,28 @@ def main(argv=None) -> int:
             print(f"{name:28s} {d.get('description', '')}")
         print(f"\n(files in {Path(scenes.__file__).parent / 'scenes'}; run one with "
               "`fem-morph run NAME --out DIR`)")
-        return 0
+        return EXIT_OK
     if args.command == "show":
         try:
             print(scenes.show(args.result))
         except scenes.SceneError as e:
             print(f"fem-morph: error: {e}", file=sys.stderr)
-            return 1
-        return 0
-    # run
+            return EXIT_INPUT
+        return EXIT_OK
     try:
         path = scenes.find(args.scene)
         scene = scenes.load(path, args.set)
     except scenes.SceneError as e:
         _err(e)
-        return 1
+        return EXIT_INPUT
+    if args.command == "check":
+        try:
+            text = scenes.describe(scene, path)
+        except (scenes.SceneError, UserDataError) as e:
+            _err(e)
+            return EXIT_INPUT
+        print(text)
+        return EXIT_OK
     out = args.out or str(Path("output") / scene.name)
     level = 0 if args.quiet else (2 if args.verbose else 1)
     if level < 2:  # the JIT's build chatter (distutils lowers the root logger to INFO)
@@ -83,20 +155,27 @@ def main(argv=None) -> int:
         logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
     try:
         summary = scenes.run(scene, out, verbosity=level, stop_after=args.stop_after,
-                             scene_file=path)
+                             scene_file=path, overwrite=args.overwrite)
     except scenes.StopRequested as e:
         _err(e)
-        return 3
+        return EXIT_STOPPED
     except scenes.SolveFailed as e:
         _err(e)
-        return 2
+        return EXIT_NOT_CONVERGED
     except (scenes.SceneError, UserDataError, MetricInputError) as e:
         _err(e)
-        return 1
-    except ValueError as e:  # the library's input errors (TargetError, ShellInputError, ...)
-        _err(f"{type(e).__name__}: {e}")
-        return 1
-    return 0 if summary.get("converged") in (True, None) else 2
+        return EXIT_INPUT
+    except Exception as e:  # a bug: the run recorded it (summary.json, run.log)
+        _err(f"internal error ({type(e).__name__}: {e}); the traceback is in "
+             f"{Path(out) / 'run.log'}")
+        return EXIT_INTERNAL
+    status = exit_status(summary)
+    if status == EXIT_NOT_CONVERGED:
+        _say(f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)")
+    elif status == EXIT_NOT_SOLVED:
+        _say(f"finished, but an inverse result is not a solution: {_not_clean(summary)} "
+             "(exit 4)")
+    return status
 
 
 if __name__ == "__main__":

@@ -87,6 +87,7 @@ class Material:
     nu: float = 0.5          # ν, the optothermal Poisson ratio
     Lambda: float = 0.85     # Λ, the activation (uniform λ of a forward run, cone Λ)
     Gamma: float = 0.005     # Γ, the inverse problem's regularisation
+    nu_outside_range: bool = False  # true: ν outside [−1, ½] is meant (refused otherwise)
 
 
 @dataclass
@@ -315,8 +316,9 @@ def _validate(s: Scene, where):
         raise SceneError(f"{where}: solve = {list(solve)} is not a supported chain; allowed: "
                          + ", ".join(str(list(c)) for c in SOLVE_CHAINS))
     m = s.material
-    if not m.nu >= -1:
-        raise SceneError(f"[material] nu must be ≥ −1; got {m.nu}")
+    if not -1 <= m.nu <= 0.5 and not m.nu_outside_range:
+        raise SceneError(f"[material] nu = {m.nu:g} is outside [−1, ½] (gels −1, baromorphs 0, "
+                         "LCEs ½); set [material] nu_outside_range = true if that is meant")
     if not m.Lambda > 0:
         raise SceneError(f"[material] Lambda must be > 0; got {m.Lambda}")
     if not m.Gamma >= 0:
@@ -440,6 +442,10 @@ def _validate(s: Scene, where):
         raise SceneError(f"[activate] path_thickness must be > 0 (0: the default path) and "
                          f"needs thickness_path = 'auto'; got {a.path_thickness} with "
                          f"thickness_path = '{a.thickness_path}'")
+    if a.perturbation == 0 and ("activate" in solve or s.target.kind == "bent_channel"):
+        raise SceneError("[activate] perturbation = 0: a sheet activated from flat cannot leave "
+                         "the plane (flat is a saddle of its energy); give a small "
+                         "perturbation, e.g. 0.01 (its sign picks the side it bends to)")
     if a.lam == "hyperbolic" and not a.K < 0:
         raise SceneError(f"[activate] K must be < 0 for lam = 'hyperbolic'; got {a.K}")
     if a.lam == "hyperbolic" and d.rim == 0:
@@ -543,8 +549,18 @@ def load(path, overrides=()) -> Scene:
     path = Path(path)
     if not path.exists():
         raise SceneError(f"scene file not found: {path} (bundled scenes: fem-morph list)")
+    if path.is_dir():
+        raise SceneError(f"{path} is a folder, not a scene file (give a .toml file or a "
+                         "bundled scene's name)")
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}: not a text scene file (not UTF-8: byte {e.start} is "
+                         f"0x{e.object[e.start]:02x})") from None
+    except OSError as e:
+        raise SceneError(f"{path}: cannot read the scene file ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{path}: not valid TOML: {e}") from None
     for o in overrides:
@@ -567,7 +583,7 @@ def bundled() -> dict:
 def find(name_or_path) -> Path:
     """A scene file path, or the path of a bundled scene of that name."""
     p = Path(name_or_path)
-    if p.exists() or p.suffix == ".toml":
+    if p.exists() or p.suffix == ".toml" or len(p.parts) > 1:
         return p
     b = bundled()
     if str(name_or_path) in b:
@@ -632,7 +648,9 @@ def versions(comm) -> dict:
 
 
 def _member_dir(param, value) -> str:
-    return f"{param}={value:+.4f}"
+    """A member's folder name: the parameter and its exact value (``repr``: distinct values
+    give distinct folders, e.g. ``tau=0.9`` and ``tau=0.90001``)."""
+    return f"{param}={float(value)!r}"
 
 
 def _owned_flat_triangles(mesh, flat_positions):
@@ -709,8 +727,162 @@ class _MemberWriter:
         self.comm.barrier()
 
 
-def finished(root, name) -> bool:
-    return (Path(root) / "members" / name / "summary.json").exists()
+def finished(root, name, fingerprint=None) -> bool:
+    """A member folder with its ``summary.json`` (and, when ``fingerprint`` is given, made
+    with those parameters)."""
+    p = Path(root) / "members" / name / "summary.json"
+    if not p.exists():
+        return False
+    if fingerprint is None:
+        return True
+    return _read_json(p).get("fingerprint") == fingerprint
+
+
+# ----------------------------------------------------------------------------- run store
+MANIFEST = "manifest.json"
+_FILE_KEYS = (("target", "file"), ("director", "file"), ("activate", "lam_file"),
+              ("inverse", "pin_outline"))
+
+
+class RunConflict(SceneError):
+    """The output folder holds results of another scene (or is not a run folder): the
+    message names the differing keys; ``overwrite`` replaces them."""
+
+
+def _read_json(path) -> dict:
+    import json
+
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _canonical(x) -> str:
+    import json
+
+    from .io import _jsonable
+
+    return json.dumps(_jsonable(x), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def _sha256_file(path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def resolved(scene: Scene) -> dict:
+    """What determines a run's results: the validated scene with every default filled in
+    (without name and description), the content hash of every data file it reads, and the
+    fem-morph version."""
+    import fem_morph
+
+    d = scene.as_dict()
+    d.pop("name", None)
+    d.pop("description", None)
+    inputs = {}
+    for sec, key in _FILE_KEYS:
+        name = getattr(getattr(scene, sec), key)
+        if name:
+            p = Path(name).expanduser()
+            p = p if p.is_absolute() else Path(scene.base_dir) / p
+            if p.is_file():
+                inputs[f"{sec}.{key}"] = {"path": str(p.resolve()), "sha256": _sha256_file(p)}
+    return {"scene": d, "inputs": inputs, "fem_morph": fem_morph.__version__}
+
+
+def fingerprint(data) -> str:
+    """SHA-256 of the canonical JSON of ``data`` (e.g. :func:`resolved`)."""
+    import hashlib
+
+    return hashlib.sha256(_canonical(data).encode()).hexdigest()
+
+
+def _flatten(d, prefix="") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def differences(old: dict, new: dict) -> list:
+    """'key: old → new' for every differing leaf of two :func:`resolved` dicts (inputs by
+    their content hash)."""
+    def flat(r):
+        f = _flatten(r.get("scene", {}))
+        f.update({f"{k} (contents)": v.get("sha256") for k, v in r.get("inputs", {}).items()})
+        f["fem_morph version"] = r.get("fem_morph")
+        return f
+
+    a, b = flat(old), flat(new)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if _canonical(a.get(k)) != _canonical(b.get(k)):
+            if k.endswith("(contents)"):
+                out.append(f"{k}: changed")
+            else:
+                out.append(f"{k}: {a.get(k, '(unset)')!r} → {b.get(k, '(unset)')!r}")
+    return out
+
+
+def _family_base(res: dict) -> dict:
+    """The resolved scene of a family without its list of members (a member's fingerprint
+    depends on its own value and path, not on the other members)."""
+    import copy
+
+    base = copy.deepcopy(res)
+    base["scene"].get("family", {}).pop("values", None)
+    return base
+
+
+def member_fingerprint(res: dict, value, path=None) -> str:
+    """A family member's fingerprint: the family's resolved scene without its values, the
+    member's value and (continuation families) the values its path went through."""
+    return fingerprint({"family": _family_base(res), "member": float(value),
+                        "path": [float(v) for v in path] if path is not None else None})
+
+
+def _check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
+    """Refuse a folder that holds another scene's results (RunConflict naming the differing
+    keys) unless ``overwrite``; refuse a non-empty folder that is not a run folder, and a
+    file. Returns the folder's previous manifest (None if there is none)."""
+    err, old = None, None
+    if comm.rank == 0:
+        old = _read_json(out / MANIFEST) if (out / MANIFEST).exists() else None
+        blocked = next((q for q in [out, *out.parents] if q.exists() and not q.is_dir()), None)
+        if blocked is not None:
+            err = (f"--out {out}: {blocked} is a file, not a folder" if blocked != out else
+                   f"--out {out} is a file, not a folder")
+        elif out.exists() and old is None:
+            left = [p.name for p in out.iterdir() if p.name != "run.log"]
+            if left and ((out / "summary.json").exists() or (out / "members").exists()):
+                if not overwrite:
+                    err = (f"{out} holds results without a manifest (an older fem-morph); pass "
+                           "--overwrite to replace them, or choose another --out")
+            elif left:
+                err = (f"{out} is not empty and is not a fem-morph run folder (it holds "
+                       f"{', '.join(sorted(left)[:5])}{', ...' if len(left) > 5 else ''}); "
+                       "choose an empty or new folder")
+        elif old is not None and old.get("fingerprint") != fingerprint(res) and not overwrite:
+            diff = differences(old.get("resolved", {}), res)
+            shown = "; ".join(diff[:10]) + (f"; ... ({len(diff)} in all)" if len(diff) > 10
+                                             else "")
+            err = (f"{out} holds results of another scene ({shown or 'fingerprints differ'}); "
+                   "pass --overwrite to replace them (family members made with the same "
+                   "parameters are kept), or choose another --out")
+    err = comm.bcast(err, root=0)
+    if err:
+        raise RunConflict(err)
+    return comm.bcast(old, root=0)
 
 
 # ----------------------------------------------------------------------------- building
@@ -750,6 +922,7 @@ def _uniform_activation(ctx, key, mesh_of, what):
 
     if key not in ctx.cache:
         s = ctx.scene
+        step, ctx.step = ctx.step, what
         mesh = mesh_of()
         ctx.progress.info(f"{what}: activating the [director] '{s.director.name}' at uniform "
                           f"Λ = {s.material.Lambda:g}, ν = {s.material.nu:g}")
@@ -762,6 +935,7 @@ def _uniform_activation(ctx, key, mesh_of, what):
             raise SolveFailed(f"the {what} did not activate ({res.reason}); the rest of the "
                               "scene starts from it")
         ctx.cache[key] = res
+        ctx.step = step
     return ctx.cache[key]
 
 
@@ -867,7 +1041,7 @@ def _options(spec):
 @dataclass
 class RunContext:
     scene: Scene
-    out: Path
+    out: Path                  # where this run writes (single runs: a temporary folder)
     comm: object
     progress: Progress
     stop_after: int | None = None
@@ -877,6 +1051,11 @@ class RunContext:
     files: list = field(default_factory=list)
     computed: int = 0
     cache: dict = field(default_factory=dict)   # built once per run (e.g. Fig 7's channel)
+    resolved: dict = field(default_factory=dict)
+    overwrite: bool = False
+    step: str = "setup"        # what the run is doing (named in a failure)
+    members: dict = field(default_factory=dict)  # folder name → {fingerprint, parameters}
+    replacing: bool = False    # --overwrite over another scene's results
 
     def timed(self, key, t0):
         self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t0
@@ -887,26 +1066,161 @@ class RunContext:
             raise StopRequested(f"stopped after {self.computed} member(s) as requested; rerun "
                                 "to resume")
 
+    def add_member(self, name, parameter, value, path=None):
+        """Register a family member: its folder, exact parameters and fingerprint."""
+        self.members[name] = {
+            "fingerprint": member_fingerprint(self.resolved, value, path),
+            "parameters": {parameter: float(value)},
+            **({"path_values": [float(v) for v in path]} if path is not None else {})}
+        return name
 
-def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=None) -> dict:
-    """Run a scene into folder ``out``; returns the summary (also in ``out/summary.json``)."""
+    def is_finished(self, name) -> bool:
+        """The member's folder is complete and was made with this run's parameters."""
+        fp = self.members[name]["fingerprint"] if name in self.members else None
+        ok = finished(self.out, name, fp) if self.comm.rank == 0 else None
+        return self.comm.bcast(ok, root=0)
+
+    def member_record(self, name) -> dict:
+        return dict(self.members[name])
+
+
+def _prepare_family_folder(ctx):
+    """Once a family's members are registered, before it runs: remove leftovers of
+    interrupted members (``.NAME.partial``); when ``--overwrite`` replaces another scene's
+    results, remove every member not made with this run's parameters (logged)."""
+    out, comm = ctx.out, ctx.comm
+    if comm.rank == 0:
+        members = out / "members"
+        if members.exists():
+            for p in members.iterdir():
+                if p.name.startswith("."):
+                    shutil.rmtree(p, ignore_errors=True)
+                elif ctx.replacing and not finished(
+                        out, p.name, ctx.members.get(p.name, {}).get("fingerprint", "-")):
+                    shutil.rmtree(p)
+                    ctx.progress.info(f"{p.name}: made with other parameters, removed "
+                                      "(--overwrite)")
+    comm.barrier()
+
+
+def _publish(work: Path, out: Path, status: str, comm) -> str | None:
+    """Move a single run's temporary folder ``work`` into place at ``out`` (rank 0). A
+    finished run replaces the previous folder whole (no stale file survives); a failed run
+    keeps the last finished results in ``out/previous/``. Returns where previous results
+    went (or None)."""
+    note = None
+    if comm.rank == 0:
+        old = out.parent / f".{out.name}.old"
+        if old.exists():
+            shutil.rmtree(old)
+        if out.exists():
+            os.replace(out, old)
+            if status != "finished":
+                prev = old / "previous" if (old / "previous").is_dir() else (
+                    old if _read_json(old / "summary.json").get("status") == "finished"
+                    else None)
+                if prev is not None:
+                    os.replace(prev, work / "previous")
+                    note = "previous/"
+        os.replace(work, out)
+        if old.exists():
+            shutil.rmtree(old)
+    return comm.bcast(note, root=0)
+
+
+_API_WORDS = (  # library wording → the scene's
+    ("; give a flattening without folds (flat_xy)", " (the target's projection on its best-fit "
+     "plane folds: the surface overhangs every plane; a mesh-file target must be a graph over "
+     "some plane to start the inverse solve)"),
+    ("thickness t must", "[activate] thickness must"),
+)
+
+
+def _scene_message(e) -> str:
+    msg = str(e)
+    for a, b in _API_WORDS:
+        msg = msg.replace(a, b)
+    return msg
+
+
+def _library_input_error(e) -> bool:
+    from .metric import MetricInputError
+    from .userdata import UserDataError
+
+    return isinstance(e, (SceneError, UserDataError, MetricInputError, ValueError))
+
+
+def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=None,
+        overwrite=False) -> dict:
+    """Run a scene into folder ``out``; returns the summary (also in ``out/summary.json``).
+
+    The folder holds ``manifest.json`` (the resolved scene and its fingerprint). A folder
+    holding another scene's results is refused (:class:`RunConflict`, the differing keys
+    named) unless ``overwrite``. A single run is written into a temporary folder beside
+    ``out`` and moved into place when done; a family writes members into ``out/members``
+    one by one (a rerun reuses members made with the same parameters). A run that fails
+    records ``status: failed``, the error and the step in ``summary.json`` and ``run.log``,
+    and re-raises (a library input error as a :class:`SceneError` in the scene's words)."""
     from mpi4py import MPI
 
     from . import io
 
     comm = comm or MPI.COMM_WORLD
     out = Path(comm.bcast(str(Path(out).resolve()), root=0))
-    if comm.rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-    comm.barrier()
     if stop_after is None and os.environ.get(STOP_ENV):
-        stop_after = int(os.environ[STOP_ENV])
-    ctx = RunContext(scene, out, comm, Progress(comm, verbosity, out / "run.log"), stop_after)
+        try:
+            stop_after = int(os.environ[STOP_ENV])
+        except ValueError:
+            raise SceneError(f"{STOP_ENV} must be a whole number; got "
+                             f"'{os.environ[STOP_ENV]}'") from None
+    res_scene = resolved(scene)
+    fp = fingerprint(res_scene)
+    if comm.rank == 0:  # an interrupted swap: the previous folder is still beside
+        old = out.parent / f".{out.name}.old"
+        if old.exists() and not out.exists():
+            os.replace(old, out)
+    comm.barrier()
+    previous = _check_folder(out, res_scene, overwrite, comm)
+    single = scene.family is None
+    work = out.parent / f".{out.name}.partial" if single else out
+    replacing = None
+    if comm.rank == 0:
+        replacing = overwrite and out.is_dir() and (
+            previous.get("fingerprint") != fp if previous is not None
+            else any(p.name != "run.log" for p in out.iterdir()))
+        if replacing and not single:  # another scene's top-level outputs go
+            for p in out.iterdir():
+                if p.name not in ("members", "run.log"):
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        if single:
+            # the log runs on across reruns, an interrupted one's (left in work) included
+            log = None
+            if (work / "run.log").is_file():
+                log = (work / "run.log").read_text(errors="replace") + \
+                    "(the run above was interrupted before it finished)\n"
+            elif (out / "run.log").is_file():
+                log = (out / "run.log").read_text(errors="replace")
+            if work.exists():
+                shutil.rmtree(work)
+            work.mkdir(parents=True)
+            if log is not None:
+                (work / "run.log").write_text(log)
+        else:
+            out.mkdir(parents=True, exist_ok=True)
+    replacing = comm.bcast(replacing, root=0)
+    ctx = RunContext(scene, work, comm, Progress(comm, verbosity, work / "run.log"), stop_after,
+                     resolved=res_scene, overwrite=overwrite, replacing=replacing)
     t_all = time.perf_counter()
-    ctx.progress.info(f"scene '{scene.name}': solve {scene.solve} on {comm.size} rank(s) → {out}")
-    summary = {"scene": scene.as_dict(), "scene_file": str(scene_file) if scene_file else None,
-               "versions": versions(comm), "status": "running"}
-    status = "finished"
+    ctx.progress.info(f"scene '{scene.name}': solve {scene.solve} on {comm.size} rank(s) → {out}"
+                      f" (fingerprint {fp[:12]})")
+    manifest = {"name": scene.name, "fingerprint": fp, "resolved": res_scene,
+                "scene_file": str(scene_file) if scene_file else None,
+                "kind": "single" if single else "family"}
+    summary = {"scene": scene.as_dict(), "scene_file": manifest["scene_file"],
+               "versions": versions(comm), "fingerprint": fp, "status": "running"}
+    io.write_json(work / MANIFEST, manifest, comm)
+    io.write_json(work / "summary.json", summary, comm)  # (a killed run leaves "running")
+    status, failure = "finished", None
     try:
         chain = tuple(scene.solve)
         if chain == ("revolution",):
@@ -925,18 +1239,111 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         status = "stopped"
         ctx.progress.info(str(e))
         summary["stop_reason"] = str(e)
+    except BaseException as e:  # noqa: B902 (recorded, then raised again)
+        status, failure = "failed", e
+        known = isinstance(e, SolveFailed) or _library_input_error(e)
+        msg = _scene_message(e) if known else f"{type(e).__name__}: {e}"
+        summary["error"] = {"step": ctx.step, "message": msg, "type": type(e).__name__}
+        ctx.progress.info(f"FAILED in step '{ctx.step}': {msg}")
+        if not known and comm.rank == 0:
+            import traceback
+
+            with open(work / "run.log", "a") as f:
+                f.write(traceback.format_exc())
     finally:
         ctx.timings["total"] = time.perf_counter() - t_all
         converged = _all_converged(ctx.results)
         summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
                        results=ctx.results, files=sorted(set(ctx.files)),
                        warnings=_all_warnings(ctx.results))
-        io.write_json(out / "summary.json", summary, comm)
-    ctx.progress.info(f"{status}: converged={summary['converged']}, {ctx.timings['total']:.1f} s;"
-                      f" summary in {out / 'summary.json'}")
+        summary.update(_verdict(ctx.results))
+        ctx.progress.info(f"{status}: converged={summary['converged']}, solved="
+                          f"{summary['solved']}, {ctx.timings['total']:.1f} s; summary in "
+                          f"{out / 'summary.json'}")
+        if single:
+            # where the last finished results go is known before the move: say it first
+            prev = None
+            if status == "failed" and comm.rank == 0 and out.exists():
+                if (out / "previous").is_dir() or _read_json(out / "summary.json").get(
+                        "status") == "finished":
+                    prev = "previous/"
+            summary["previous_results"] = comm.bcast(prev, root=0)
+        io.write_json(work / "summary.json", summary, comm)
+        comm.barrier()
+        if single:
+            _publish(work, out, status, comm)
+            comm.barrier()
     if status == "stopped":
         raise StopRequested(summary["stop_reason"])
+    if failure is not None:
+        from .metric import MetricInputError
+        from .userdata import UserDataError
+
+        if isinstance(failure, (SceneError, SolveFailed, UserDataError, MetricInputError)) \
+                or not _library_input_error(failure):
+            raise failure
+        raise SceneError(f"{ctx.step}: {_scene_message(failure)}") from failure
     return summary
+
+
+def inverse_solved(res) -> bool:
+    """Whether an inverse result is a solution (``InverseResult.solved``: W_s < 1e-2 in
+    ≥ 99 % of the cells and the pin reached); results without that field are judged here by
+    the same default criteria."""
+    s = getattr(res, "solved", None)
+    if s is None:
+        return bool(res.converged and res.stats.get("frac_ws_lt_1e-2", 0.0) >= 0.99)
+    return bool(s)
+
+
+def _step_verdict(r: dict) -> str:
+    """One step's verdict from its summary: solved / not a solution / converged / not
+    converged / skipped."""
+    if "skipped" in r:
+        return "skipped: " + str(r["skipped"])
+    if not r.get("converged"):
+        return f"not converged ({r.get('reason')})"
+    if "solved" in r:
+        return "solved" if r["solved"] else f"not a solution ({r.get('reason')})"
+    return "converged"
+
+
+def _verdict(results: dict) -> dict:
+    """``solved`` (every inverse result a solution; None without an inverse step) and
+    ``steps``: per step of the chain its verdict (families: counted over the members)."""
+    steps, inv = {}, []
+
+    def one(key, r, where=""):
+        if not isinstance(r, dict) or not r:
+            return
+        v = _step_verdict(r)
+        steps.setdefault(key, []).append(f"{where}{v}")
+        if key == "inverse" and r.get("converged") is not None:
+            inv.append(bool(r.get("solved", False)) and bool(r.get("converged")))
+
+    for key in ("inverse", "activate", "relax", "check"):
+        if key in results:
+            one(key, results[key])
+    for m in results.get("family", []):
+        if m.get("status") == "not finished":
+            steps.setdefault("members", []).append(f"{m['dir']}: not finished")
+            continue
+        if "stats" in m:
+            one("inverse", m, f"{m['dir']}: ")
+            for key in ("activate", "check"):
+                if key in m:
+                    one(key, m[key], f"{m['dir']}: ")
+        elif "n_steps" in m or "ok" in m:
+            one("activate" if "n_steps" in m else "revolution",
+                dict(m, converged=m.get("converged", m.get("ok"))), f"{m['dir']}: ")
+    out = {}
+    for key, vs in steps.items():
+        if len(vs) == 1 and not vs[0].startswith("members/"):
+            out[key] = vs[0]
+        else:
+            good = sum(v.split(": ", 1)[-1] in ("solved", "converged") for v in vs)
+            out[key] = {"ok": good, "of": len(vs), "members": vs}
+    return {"solved": (all(inv) if inv else None), "steps": out}
 
 
 def _all_warnings(results) -> list:
@@ -945,10 +1352,11 @@ def _all_warnings(results) -> list:
 
     def walk(x, where):
         if isinstance(x, dict):
+            where = f"{x['dir']}: " if "dir" in x else where
             out.extend(f"{where}{w}" for w in x.get("warnings", []))
             for k, v in x.items():
                 if k != "warnings":
-                    walk(v, f"{x['dir']}: " if "dir" in x else where)
+                    walk(v, where)
         elif isinstance(x, list):
             for v in x:
                 walk(v, where)
@@ -1054,6 +1462,12 @@ def _inverse_summary(res, target):
     out = res.summary()
     out["n_cells"] = res.stats.get("n_cells")
     out["target"] = {"name": target.name, "params": target.params}
+    out["solved"] = inverse_solved(res)
+    if res.converged and not out["solved"]:
+        frac = res.stats.get("frac_ws_lt_1e-2", float("nan"))
+        out.setdefault("warnings", []).append(
+            f"the inverse minimum is not a solution: W_s < 0.01 in only {100 * frac:.1f} % of "
+            f"the cells (a solution needs ≥ 99 %) — {res.reason}")
     return out
 
 
@@ -1091,13 +1505,16 @@ def _forward_after_inverse(ctx, folder, target, res, director):
 
 def run_inverse(ctx):
     s, comm = ctx.scene, ctx.comm
+    ctx.step = "build target"
     t0 = time.perf_counter()
     target = build_target(s, comm, ctx=ctx)
     ctx.timed("build_target", t0)
     n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
     ctx.built["target_cells"] = n
     ctx.progress.info(f"target '{target.name}': {n} triangles")
+    ctx.step = "build inverse forms"
     prob, director = _make_inverse(ctx, target)
+    ctx.step = "inverse"
     ctx.progress.info("inverse solve ...")
     t0 = time.perf_counter()
     res = prob.solve(_options(s.inverse))
@@ -1106,9 +1523,13 @@ def run_inverse(ctx):
                       f"iterations, {res.time:.2f} s; W_s<0.01 in "
                       f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} % of cells")
     ctx.results["inverse"] = _inverse_summary(res, target)
+    for w in ctx.results["inverse"].get("warnings", []):
+        ctx.progress.info(f"WARNING: {w}")
+    ctx.step = "inverse outputs"
     t0 = time.perf_counter()
     ctx.files += _inverse_outputs(ctx, ctx.out, target, res)
     ctx.timed("outputs", t0)
+    ctx.step = "/".join(s.solve[1:]) or "inverse outputs"
     fwd = _forward_after_inverse(ctx, ctx.out, target, res, director)
     if fwd is not None and tuple(s.solve) == ("inverse", "relax", "activate"):
         ctx.results["check"] = fwd
@@ -1121,8 +1542,9 @@ def _global_node_ids(mesh):
 
 # -- inverse family (resumable) ------------------------------------------------------------
 def _save_state(path, prob, comm):
-    """u per geometry node and λ per cell, indexed by the mesh's input numbering (independent of
-    the number of ranks)."""
+    """The solver's state exactly: u per geometry node and s = log λ per cell (the state
+    vector's values, not λ: exp/log would not round-trip bit for bit), indexed by the mesh's
+    input numbering (independent of the number of ranks)."""
     mesh = prob.mesh
     from . import compat
 
@@ -1131,46 +1553,73 @@ def _save_state(path, prob, comm):
     ids = _gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
     U = _gather_rows(comm, prob.node_positions()[:n_own_nodes])
     O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
-    lam, _ = prob.cell_values()
-    L = _gather_rows(comm, lam)
+    s_dofs = prob.W.sub(1).dofmap.list.array.reshape(-1)[:n_own]
+    S = _gather_rows(comm, prob.w.x.array[s_dofs].copy())
     if comm.rank == 0:
         u = np.zeros((int(ids.max()) + 1, 2))
         u[ids] = U
-        lg = np.zeros(int(O.max()) + 1)
-        lg[O] = L
-        np.savez(path, u=u, lam=lg)
+        sg = np.zeros(int(O.max()) + 1)
+        sg[O] = S
+        np.savez(path, u=u, s=sg, lam=np.exp(sg))
 
 
 def _load_state(path, prob, comm):
+    """Restore a state saved by :func:`_save_state` exactly (every rank's owned and ghost
+    values)."""
     mesh = prob.mesh
     data = None
     if comm.rank == 0:
         z = np.load(path)
-        data = (z["u"], z["lam"])
-    u, lam = comm.bcast(data, root=0)
+        data = (z["u"], z["s"] if "s" in z.files else np.log(z["lam"]))
+    u, sg = comm.bcast(data, root=0)
     xy = u[_global_node_ids(mesh)]
-    lam_local = lam[np.asarray(mesh.topology.original_cell_index)]
-    prob.reset(flat_xy=xy, lam=lam_local)
+    prob.reset(flat_xy=xy, lam=1.0)
+    n_loc = len(mesh.topology.original_cell_index)
+    s_dofs = prob.W.sub(1).dofmap.list.array.reshape(-1)[:n_loc]
+    prob.w.x.array[s_dofs] = sg[np.asarray(mesh.topology.original_cell_index)]
+    prob.w.x.scatter_forward()
+
+
+def _continuation_paths(values, start) -> dict:
+    """value → the values a continuation family passes through from ``start`` to it."""
+    paths = {start: [start]}
+    for side in (+1, -1):
+        chain = [start]
+        for v in sorted((x for x in values if side * (x - start) > 0),
+                        key=lambda x: abs(x - start)):
+            chain = chain + [v]
+            paths[v] = chain
+    return paths
 
 
 def run_inverse_family(ctx):
+    """An inverse family by continuation from ``[family] start``, outward on each side; each
+    member written atomically with its exact solver state, so that a resumed family continues
+    from the state an uninterrupted run would have (bit for bit on the same ranks)."""
     from . import targets
     from .minimise import follow_path
 
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
-    names = {v: _member_dir(fam.parameter, v) for v in values}
-    if all(finished(ctx.out, nm) for nm in names.values()):  # nothing to solve, nothing built
+    paths = _continuation_paths(values, float(fam.start))
+    names = {v: ctx.add_member(_member_dir(fam.parameter, v), fam.parameter, v, paths[v])
+             for v in values}
+    _prepare_family_folder(ctx)
+    done = {v: ctx.is_finished(names[v]) for v in values}
+    if all(done.values()):  # nothing to solve, nothing built
         ctx.progress.info(f"family {fam.parameter} ∈ {values}: every member finished before")
-        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+                                                 ctx.members)
         if comm.rank == 0:
             _family_table(ctx, values, names)
         return
+    ctx.step = "build target"
     t0 = time.perf_counter()
     target = build_target(s, comm, {fam.parameter: fam.start}, ctx=ctx)
     ctx.timed("build_target", t0)
     n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
     ctx.built["target_cells"] = n
+    ctx.step = "build inverse forms"
     prob, director = _make_inverse(ctx, target)
     base_params = dict(s.target.params)
 
@@ -1179,8 +1628,13 @@ def run_inverse_family(ctx):
                            ctx)
         targets.remap(target, R, params={fam.parameter: v})
 
+    def member_converged(v):
+        ok = _read_json(ctx.out / "members" / names[v] / "summary.json").get("converged") \
+            if comm.rank == 0 else None
+        return bool(comm.bcast(ok, root=0))
+
     opt = _options(s.inverse)
-    n_total, n_done = len(values), sum(finished(ctx.out, names[v]) for v in values)
+    n_total, n_done = len(values), sum(done.values())
     ctx.progress.info(f"family {fam.parameter} ∈ {values}: {n} triangles, {n_done} of "
                       f"{n_total} members already finished")
     i_member = [n_done]
@@ -1191,12 +1645,15 @@ def run_inverse_family(ctx):
         from . import io
 
         t_rec = t0 = time.perf_counter()
+        ctx.step = f"{names[v]}: outputs"
         w = _MemberWriter(ctx.out, names[v], comm)
         label = f"{fam.parameter} = {v:+.3f}"
         files = _inverse_outputs(ctx, w.tmp, target, res, label)
         _save_state(w.tmp / "state.npz", prob, comm)
-        summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"])
+        summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"],
+                    **ctx.member_record(names[v]))
         ctx.timed("outputs", t0)
+        ctx.step = f"{names[v]}: {'/'.join(s.solve[1:]) or 'outputs'}"
         fwd = _forward_after_inverse(ctx, w.tmp, target, res, director)  # timed inside
         if fwd is not None:
             summ["check" if len(s.solve) == 3 else "activate"] = fwd
@@ -1207,7 +1664,8 @@ def run_inverse_family(ctx):
         ctx.timed("outputs", t0)
         spent[0] += time.perf_counter() - t_rec
         i_member[0] += 1
-        ctx.progress.bar(i_member[0], n_total, f"{label}: converged={res.converged}, "
+        verdict = "" if summ["solved"] or not res.converged else " (not a solution)"
+        ctx.progress.bar(i_member[0], n_total, f"{label}: converged={res.converged}{verdict}, "
                          f"{res.iterations} its, {res.time:.2f} s, W_s<0.01 in "
                          f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} %")
         ctx.member_done()
@@ -1215,34 +1673,39 @@ def run_inverse_family(ctx):
     start = float(fam.start)
     t0 = time.perf_counter()
     try:
-        if finished(ctx.out, names[start]):
+        ctx.step = f"{names[start]}: inverse"
+        if done[start]:
             ctx.progress.info(f"{names[start]}: finished before, skipped (state loaded)")
             set_member(start)
             _load_state(ctx.out / "members" / names[start] / "state.npz", prob, comm)
+            start_ok = member_converged(start)
         else:
             set_member(start)
             prob.reset()
             res = prob.solve(opt)
+            start_ok = res.converged
             record(start, res, {"path": "solved from the reference flattening"})
         start_state = prob.problem.state_vector()
         for side in (+1, -1):
             prob.problem.set_state(start_state)
             set_member(start)
-            prev, alive, state_from = start, True, None
+            prev, alive, state_from = start, start_ok, None
             for v in sorted((x for x in values if side * (x - start) > 0),
                             key=lambda x: abs(x - start)):
-                if finished(ctx.out, names[v]):
-                    ctx.progress.info(f"{names[v]}: finished before, skipped")
-                    prev, state_from = v, v
-                    continue
                 if not alive:
                     ctx.progress.info(f"{names[v]}: not reached (an earlier member failed)")
+                    continue
+                if done[v]:
+                    ctx.progress.info(f"{names[v]}: finished before, skipped")
+                    prev, state_from = v, v
+                    alive = member_converged(v)
                     continue
                 if state_from is not None:
                     set_member(state_from)
                     _load_state(ctx.out / "members" / names[state_from] / "state.npz", prob,
                                 comm)
                     state_from = None
+                ctx.step = f"{names[v]}: inverse"
                 ctx.progress.detail(f"continuation {fam.parameter}: {prev:+.4f} → {v:+.4f}")
                 t1 = time.perf_counter()
                 path = follow_path(prob.problem, set_member, t_end=v, t_start=prev, dt=fam.dt,
@@ -1257,23 +1720,26 @@ def run_inverse_family(ctx):
     finally:
         ctx.timings["inverse"] = ctx.timings.get("inverse", 0.0) + (
             time.perf_counter() - t0 - spent[0])
-        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
-    if comm.rank == 0:  # (a table, not a picture: written whatever [output] png says)
-        _family_table(ctx, values, names)
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+                                                 ctx.members)
+        if comm.rank == 0:  # (a table, not a picture: written whatever [output] png says)
+            _family_table(ctx, values, names)
 
 
-def _collect_members(root, names):
-    import json
-
+def _collect_members(root, names, members=None):
+    """Every member's summary (``members``: folder → record; a member made with other
+    parameters counts as not finished)."""
     out = []
     for nm in names:
         p = Path(root) / "members" / nm / "summary.json"
-        if p.exists():
-            d = json.loads(p.read_text())
+        d = _read_json(p) if p.exists() else {}
+        fp = (members or {}).get(nm, {}).get("fingerprint")
+        if d and (fp is None or d.get("fingerprint") == fp):
             d.pop("minimiser", None)
             out.append(dict(d, dir=f"members/{nm}"))
         else:
-            out.append({"dir": f"members/{nm}", "status": "not finished"})
+            out.append({"dir": f"members/{nm}", "status": "not finished",
+                        **(members or {}).get(nm, {})})
     return out
 
 
@@ -1436,6 +1902,8 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
 
     s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
     folder = ctx.out if folder is None else Path(folder)
+    if folder == ctx.out:
+        ctx.step = "activate"
     if flat_mesh is None:
         flat_mesh = _flat_mesh(ctx)
     n_own = compat.owned_cells(flat_mesh)
@@ -1482,21 +1950,30 @@ def run_activate_family(ctx):
 
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = list(dict.fromkeys(float(v) for v in fam.values))
-    names = {v: _member_dir(fam.parameter, v) for v in values}
-    n_done = sum(finished(ctx.out, nm) for nm in names.values())
+    names = {v: ctx.add_member(_member_dir(fam.parameter, v), fam.parameter, v)
+             for v in values}
+    _prepare_family_folder(ctx)
+    done = {v: ctx.is_finished(names[v]) for v in values}
+    n_done = sum(done.values())
     ctx.progress.info(f"family of activations, {fam.parameter} ∈ {values}: {n_done} of "
                       f"{len(values)} members finished before")
     i = n_done
     try:
         for v in values:
-            if finished(ctx.out, names[v]):
+            if done[v]:
                 ctx.progress.info(f"{names[v]}: finished before, skipped")
                 continue
+            ctx.step = f"{names[v]}: activate"
             member = copy.deepcopy(s)
             setattr(getattr(member, FORWARD_FAMILY[fam.parameter]), fam.parameter, v)
             w = _MemberWriter(ctx.out, names[v], comm)
-            summ = run_activate(dataclasses.replace(ctx, scene=member), w.tmp)
-            io.write_json(w.tmp / "summary.json", dict(summ, member=v), comm)
+            sub = dataclasses.replace(ctx, scene=member)
+            try:
+                summ = run_activate(sub, w.tmp)
+            finally:
+                ctx.step = sub.step
+            io.write_json(w.tmp / "summary.json", dict(summ, member=v,
+                                                       **ctx.member_record(names[v])), comm)
             w.commit()
             i += 1
             ctx.progress.bar(i, len(values), f"{fam.parameter} = {v:g}: converged="
@@ -1504,9 +1981,10 @@ def run_activate_family(ctx):
                              f"{summ['time_s']:.1f} s")
             ctx.member_done()
     finally:
-        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values])
-    if comm.rank == 0:
-        _forward_family_table(ctx)
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+                                                 ctx.members)
+        if comm.rank == 0:
+            _forward_family_table(ctx)
 
 
 def _check_line(m) -> str:
@@ -1713,6 +2191,7 @@ def run_relax(ctx):
     from . import analysis, meshing, shell
 
     s, comm = ctx.scene, ctx.comm
+    ctx.step = "relax"
     dom, R = _target_map(s.target.kind, s.target.params, s.material, ctx)
     t0 = time.perf_counter()
     embed = [(0.0, 0.0)] if s.domain.embed_center and not getattr(dom, "r_in", 0) else []
@@ -1785,22 +2264,27 @@ def run_revolution(ctx):
     t0 = time.perf_counter()
     d, prot, r, z0 = _rev_setup(s)
     ctx.built.update(finite_elements=False, director=d.name, r_max=d.r_max)
-    names = {float(v): _member_dir("tau", float(v)) for v in fam.values}
+    names = {float(v): ctx.add_member(_member_dir("tau", float(v)), "tau", float(v))
+             for v in fam.values}
+    _prepare_family_folder(ctx)
     n_total = len(names)
-    n_done = sum(finished(ctx.out, nm) for nm in names.values())
+    done = {nm: ctx.is_finished(nm) for nm in names.values()}
+    n_done = sum(done.values())
     ctx.progress.info(f"revolution family: director '{d.name}', r_max = {d.r_max:.6g}, "
                       f"protocol '{s.revolution.protocol}', {n_total} members ({n_done} "
                       "finished before)")
     i = n_done
     try:
         for tau, nm in names.items():
-            if finished(ctx.out, nm):
+            if done[nm]:
                 ctx.progress.info(f"{nm}: finished before, skipped")
                 continue
+            ctx.step = f"{nm}: revolution"
             t1 = time.perf_counter()
             ra, la = prot(tau)
             sol = rv.lambda_solution(d, rv.paraboloid_family(tau), s.material.nu, ra, la, r, z0)
-            summ = {"member": tau, "r_anchor": ra, "lam_anchor": la, **sol.summary()}
+            summ = {"member": tau, "r_anchor": ra, "lam_anchor": la, **sol.summary(),
+                    **ctx.member_record(nm)}
             if sol.ok:
                 P = rv.rebuild_profile(d, sol.lam_at, r, s.material.nu, dlam=sol.dlam_at)
                 summ["profile_distance"] = P.distance_to(lambda p: 0.5 * tau * p**2)
@@ -1822,9 +2306,9 @@ def run_revolution(ctx):
             ctx.member_done()
     finally:
         ctx.timed("revolution", t0)
-        ctx.results["family"] = _collect_members(ctx.out, list(names.values()))
-    if comm.rank == 0 and s.output.png:
-        _revolution_plot(ctx, names)
+        ctx.results["family"] = _collect_members(ctx.out, list(names.values()), ctx.members)
+        if comm.rank == 0 and s.output.png:
+            _revolution_plot(ctx, names)
 
 
 def _revolution_grid(folder, r, lam, n, tau):
@@ -1864,37 +2348,181 @@ def _simulated_line(c) -> str:
             f"{c['rms_relaxation_to_target']:.2e} (of the size)")
 
 
-def show(result_dir) -> str:
-    """A text summary of a finished (or stopped) run folder."""
+def chain_description(scene: Scene) -> list:
+    """The steps a scene runs, one line each (``fem-morph check``)."""
+    s, m, a = scene, scene.material, scene.activate
+    size = f"h = {s.domain.h:g}" if s.domain.h is not None else \
+        f"{s.domain.n_triangles} triangles"
+    lines = []
+    chain = tuple(s.solve)
+    fam = s.family
+    if fam is not None:
+        vals = [float(v) for v in fam.values]
+        how = (f"by continuation from {fam.parameter} = {fam.start:g} (dt {fam.dt:g})"
+               if chain[0] == "inverse" else "each member on its own")
+        if chain[0] == "inverse":
+            vals = sorted(set(vals) | {float(fam.start)})
+        lines.append(f"family: {fam.parameter} ∈ {vals}, {how}; member folders "
+                     + ", ".join(f"members/{_member_dir(fam.parameter, v)}" for v in vals))
+    for step in chain:
+        if step == "revolution":
+            r = s.revolution
+            lines.append(f"revolution: λ(r, τ) of the '{r.director}' director, protocol "
+                         f"'{r.protocol}', {r.n_r} radii (no finite elements)")
+        elif step == "inverse":
+            t = s.target
+            what = f"file {t.file}" if t.kind == "file" else f"{t.kind} {t.params or ''}"
+            onto = (f"the outline {s.inverse.pin_outline}" if s.inverse.pin_outline
+                    else "the reference domain")
+            pin = f", pinned onto {onto}" if s.inverse.pin else ""
+            lines.append(f"inverse: λ(x, y) for the target {what.strip()}, director "
+                         f"'{s.director.name}', ν = {m.nu:g}, Γ = {m.Gamma:g}, {size}{pin}; "
+                         "a solution needs W_s < 0.01 in ≥ 99 % of the cells")
+        elif step == "relax":
+            lines.append(f"relax: the target's bend relaxation on the flat sheet, t = "
+                         f"{a.thickness if chain[0] == 'inverse' else s.relax.thickness:g}")
+        elif step == "activate":
+            lam = a.lam if a.lam != "auto" else ("inverse" if chain[0] == "inverse"
+                                                 else "Lambda")
+            sheet = ("the inverse's flat sheet" if a.sheet == "inverse" else "the [domain]") \
+                if chain[0] == "inverse" else f"the [domain] {s.domain.shape}, {size}"
+            lines.append(f"activate: λ = {lam}{f' (Λ = {m.Lambda:g})' if lam == 'Lambda' else ''}"
+                         f" on {sheet}, director '{s.director.name}', ν = {m.nu:g}, t = "
+                         f"{a.thickness:g}, from {a.start}")
+    return lines
+
+
+def check_inputs(scene: Scene) -> list:
+    """Read and check every data file the scene uses, as a run would (a mesh's degenerate
+    triangles, orientation, pieces; a field's values; a pin outline): a UserDataError names
+    the first problem. Returns one line per file."""
+    from . import userdata
+
+    lines = []
+    chain = tuple(scene.solve)
+    if scene.target.kind == "file" and ("inverse" in chain or "relax" in chain):
+        path = _resolve(scene, scene.target.file, "[target] file")
+        P, T = userdata.read_surface(path)
+        info = userdata.check_surface(P, T, str(path))
+        lines.append(f"[target] file {scene.target.file}: {info['n_triangles']} triangles, "
+                     f"{info['n_vertices']} vertices, one piece")
+    if scene.director.name == "file":
+        path = _resolve(scene, scene.director.file, "[director] file")
+        table = userdata._load_table(path, "director")
+        what = "per cell" if table.ndim == 1 else "samples x, y, psi"
+        if table.ndim == 1:
+            userdata.load_cell_values(path, "director")
+        else:
+            userdata.load_point_field(path, "director")
+        lines.append(f"[director] file {scene.director.file}: {len(table)} values ({what})")
+    if scene.activate.lam == "file" and "activate" in chain:
+        path = _resolve(scene, scene.activate.lam_file, "[activate] lam_file")
+        userdata.load_point_field(path, "λ", positive=True)
+        lines.append(f"[activate] lam_file {scene.activate.lam_file}: samples x, y, lambda")
+    if scene.inverse.pin_outline:
+        path = _resolve(scene, scene.inverse.pin_outline, "[inverse] pin_outline")
+        lines.append(f"[inverse] pin_outline {scene.inverse.pin_outline}: "
+                     f"{len(userdata.read_outline(path))} vertices")
+    return lines
+
+
+def describe(scene: Scene, path=None) -> str:
+    """The validated scene, resolved (every default filled in), its fingerprint and the chain
+    it would run (``fem-morph check``)."""
     import json
 
-    p = Path(result_dir) / "summary.json"
-    if not p.exists():
+    r = resolved(scene)
+    lines = [f"scene '{scene.name}'" + (f" ({path})" if path else "") + ": valid",
+             f"fingerprint: {fingerprint(r)} (fem-morph {r['fem_morph']})", "chain:"]
+    lines += [f"  {x}" for x in chain_description(scene)]
+    for k, v in r["inputs"].items():
+        lines.append(f"input {k}: {v['path']} (sha256 {v['sha256'][:12]})")
+    lines += [f"checked {x}" for x in check_inputs(scene)]
+    lines.append("resolved scene:")
+    lines += ["  " + x for x in json.dumps(r["scene"], indent=2, ensure_ascii=False,
+                                           sort_keys=True).splitlines()]
+    return "\n".join(lines)
+
+
+def _fmt(x, spec):
+    try:
+        return format(x, spec)
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def _member_line(m) -> str:
+    if m.get("status") == "not finished":
+        return f"  {m['dir']}: not finished"
+    if "stats" in m:
+        st = m["stats"]
+        verdict = "" if m.get("solved", True) or not m.get("converged") else \
+            ", NOT A SOLUTION"
+        return (f"  {m['dir']}: converged={m.get('converged')}{verdict}, {m.get('iterations')} "
+                f"its, W_s<0.01 in {_fmt(100 * st.get('frac_ws_lt_1e-2', float('nan')), '.2f')} "
+                f"%, λ in [{_fmt(st.get('lam_min'), '.3f')}, {_fmt(st.get('lam_max'), '.3f')}]"
+                + _simulated_line(m.get("check")))
+    if "ok" in m:
+        return (f"  {m['dir']}: ok={m['ok']}, λ in [{m.get('lam_min')}, {m.get('lam_max')}], "
+                f"profile distance {m.get('profile_distance')}")
+    if "n_steps" in m:
+        return (f"  {m['dir']}: converged={m.get('converged')}, {m.get('iterations')} its, "
+                f"{_fmt(m.get('time_s'), '.1f')} s; {_check_line(m)}")
+    return f"  {m['dir']}: {m.get('status')}"
+
+
+def show(result_dir) -> str:
+    """A text summary of a run folder: finished, stopped, failed, or interrupted (a killed
+    family: its members are read from ``members/``)."""
+    folder = Path(result_dir)
+    p, mp = folder / "summary.json", folder / MANIFEST
+    if not folder.is_dir():
+        raise SceneError(f"{result_dir}: no such folder")
+    if not p.exists() and not mp.exists():
         raise SceneError(f"{result_dir}: no summary.json (not a fem-morph run folder, or the "
                          "run has not written it yet)")
-    d = json.loads(p.read_text())
-    sc = d.get("scene", {})
+    d = _read_json(p) if p.exists() else {}
+    man = _read_json(mp) if mp.exists() else {}
+    if p.exists() and not d:
+        d = {"status": "unreadable summary.json"}
+    sc = d.get("scene") or dict(man.get("resolved", {}).get("scene", {}), name=man.get("name"))
     v = d.get("versions", {})
-    lines = [f"scene: {sc.get('name')}  ({d.get('scene_file')})",
-             f"solve: {sc.get('solve')}   status: {d.get('status')}   converged: "
-             f"{d.get('converged')}",
-             f"versions: fem_morph {v.get('fem_morph')}, dolfinx {v.get('dolfinx')}, petsc "
-             f"{v.get('petsc')}, {v.get('mpi_ranks')} rank(s)"
-             + (f", git {v['git']}" if v.get("git") else ""),
-             "timings (s): " + ", ".join(f"{k} {t:.2f}" for k, t in d.get("timings_s", {}).items()
-                                         if t is not None),
-             "built: " + ", ".join(f"{k}={val}" for k, val in d.get("built", {}).items())]
+    status = d.get("status", "interrupted (no summary.json)")
+    if status == "running":
+        status = "running, or interrupted (killed before it could finish)"
+    lines = [f"scene: {sc.get('name')}  ({d.get('scene_file') or man.get('scene_file')})",
+             f"solve: {sc.get('solve')}   status: {status}   converged: "
+             f"{d.get('converged')}   solved: {d.get('solved')}"]
+    if man.get("fingerprint"):
+        lines.append(f"fingerprint: {man['fingerprint'][:12]}")
+    if d.get("error"):
+        e = d["error"]
+        lines.append(f"FAILED in step '{e.get('step')}': {e.get('message')}")
+    if d.get("previous_results"):
+        lines.append(f"the last finished results are in {d['previous_results']}")
+    if v:
+        lines.append(f"versions: fem_morph {v.get('fem_morph')}, dolfinx {v.get('dolfinx')}, "
+                     f"petsc {v.get('petsc')}, {v.get('mpi_ranks')} rank(s)"
+                     + (f", git {v['git']}" if v.get("git") else ""))
+    if d.get("timings_s"):
+        lines.append("timings (s): " + ", ".join(
+            f"{k} {_fmt(t, '.2f')}" for k, t in d["timings_s"].items() if t is not None))
+    if d.get("built"):
+        lines.append("built: " + ", ".join(f"{k}={val}" for k, val in d["built"].items()))
     res = d.get("results", {})
     for key in ("inverse", "activate", "relax"):
         if key in res:
             r = res[key]
             line = f"{key}: converged={r.get('converged')} ({r.get('reason')})"
+            if "solved" in r:
+                line += f", solved={r['solved']}"
             if "iterations" in r:
                 line += f", {r['iterations']} iterations"
             if r.get("stats"):
                 st = r["stats"]
-                line += (f"; {st['n_cells']} cells, W_s<0.01 in {100 * st['frac_ws_lt_1e-2']:.2f} %"
-                         f", λ in [{st['lam_min']:.4f}, {st['lam_max']:.4f}]")
+                line += (f"; {st.get('n_cells')} cells, W_s<0.01 in "
+                         f"{_fmt(100 * st.get('frac_ws_lt_1e-2', float('nan')), '.2f')} %, λ in "
+                         f"[{_fmt(st.get('lam_min'), '.4f')}, {_fmt(st.get('lam_max'), '.4f')}]")
             for k in ("cone_angle_deg", "cone_angle_theory_deg"):
                 if r.get(k) is not None:
                     line += f"; {k} {r[k]:.3f}"
@@ -1904,23 +2532,27 @@ def show(result_dir) -> str:
             lines += [f"  WARNING: {w}" for w in r.get("warnings", [])]
     if "check" in res:
         lines.append("check" + _simulated_line(res["check"]))
-    for m in res.get("family", []):
-        if "stats" in m:
-            st = m["stats"]
-            lines.append(f"  {m['dir']}: converged={m['converged']}, {m['iterations']} its, "
-                         f"W_s<0.01 in {100 * st['frac_ws_lt_1e-2']:.2f} %, λ in "
-                         f"[{st['lam_min']:.3f}, {st['lam_max']:.3f}]"
-                         + _simulated_line(m.get("check")))
-        elif "ok" in m:
-            lines.append(f"  {m['dir']}: ok={m['ok']}, λ in [{m.get('lam_min')}, "
-                         f"{m.get('lam_max')}], profile distance {m.get('profile_distance')}")
-        elif "n_steps" in m:
-            lines.append(f"  {m['dir']}: converged={m['converged']}, {m['iterations']} its, "
-                         f"{m['time_s']:.1f} s; {_check_line(m)}"
-                         + "".join(f"\n    WARNING: {w}" for w in m.get("warnings", [])))
-        else:
-            lines.append(f"  {m['dir']}: {m.get('status')}")
+    family = res.get("family")
+    if (folder / "members").is_dir():  # what is on disk now (a killed run's summary lags)
+        listed = {m.get("dir"): m for m in family or []}
+        for q in sorted((folder / "members").iterdir()):
+            key = f"members/{q.name}"
+            if q.name.startswith(".") or (key in listed and listed[key].get("status")
+                                          != "not finished"):
+                continue
+            m = _read_json(q / "summary.json")
+            if m:
+                m.pop("minimiser", None)
+                listed[key] = dict(m, dir=key)
+        family = list(listed.values())
+    for m in family or []:
+        lines.append(_member_line(m))
+        lines += [f"    WARNING: {w}" for w in m.get("warnings", [])]
     if d.get("warnings"):
         lines.append(f"{len(d['warnings'])} warning(s): see above")
+    for key, verdict in (d.get("steps") or {}).items():
+        if isinstance(verdict, dict):
+            verdict = f"{verdict.get('ok')} of {verdict.get('of')} ok"
+        lines.append(f"step {key}: {verdict}")
     lines.append("files: " + ", ".join(d.get("files", [])))
     return "\n".join(lines)

@@ -208,6 +208,15 @@ def check_surface(P, T, what="mesh", rel_tol=1e-12) -> dict:
     if P.ndim != 2 or P.shape[1] != 3 or T.ndim != 2 or T.shape[1] != 3 or len(T) == 0:
         raise UserDataError(f"{what}: need points (n, 3) and triangles (m, 3); got {P.shape}, "
                             f"{T.shape}")
+    if T.min() < 0 or T.max() >= len(P):
+        raise UserDataError(f"{what}: a triangle refers to vertex {int(T.max())} but there are "
+                            f"{len(P)} vertices")
+    used = np.unique(T)
+    nonfinite = used[~np.all(np.isfinite(P[used]), axis=1)]
+    if len(nonfinite):
+        i = int(nonfinite[0])
+        raise UserDataError(f"{what}: {len(nonfinite)} vertices with non-finite coordinates "
+                            f"(NaN or infinity), first vertex {i} at {P[i].tolist()}")
     rep = T[:, 0] == T[:, 1]
     rep |= (T[:, 1] == T[:, 2]) | (T[:, 0] == T[:, 2])
     e1, e2 = P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]
@@ -240,7 +249,27 @@ def check_surface(P, T, what="mesh", rel_tol=1e-12) -> dict:
                             "are used twice in the same direction (each must be used once in "
                             f"each direction), first edge {key[k].tolist()} in triangles "
                             f"{sorted(tris.tolist())}; flip those triangles' vertex order")
+    n_comp, label = _components(T, len(P))
+    if n_comp > 1:
+        sizes = np.bincount(label[T[:, 0]], minlength=n_comp)
+        raise UserDataError(f"{what}: {n_comp} separate pieces (connected components of "
+                            f"{', '.join(str(int(k)) for k in sorted(sizes, reverse=True)[:5])}"
+                            f"{', ...' if n_comp > 5 else ''} triangles); a sheet must be one "
+                            "piece: remove the others or give them as separate files")
     return {"n_triangles": len(T), "n_vertices": len(P), "n_boundary_edges": int((count == 1).sum())}
+
+
+def _components(T, n_points):
+    """(number of connected components, label per point) of the triangles ``T`` (points
+    joined by an edge; points in no triangle are not counted)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+    g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_points, n_points))
+    _, label = connected_components(g, directed=False)
+    used = np.unique(T)
+    return len(np.unique(label[used])), label
 
 
 # ----------------------------------------------------------------------------- meshes

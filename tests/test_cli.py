@@ -28,7 +28,7 @@ kind = "cone"
 [director]
 name = "azimuthal"
 [domain]
-n_triangles = 300
+n_triangles = 800
 [activate]
 lam = "inverse"
 thickness = 0.05
@@ -51,6 +51,10 @@ png = false
 xdmf = false
 lambda_grid = 20
 """
+# The 300-cell twister members converge but are not solutions: W_s ≥ 0.01 in 2.3 % of the
+# cells (the tip), a solution needs ≤ 1 % (measured 97.7 % below 0.01 at τ = 0, 0.25, 0.5);
+# at 800 cells the cone has 99.3 % (CHAIN). Such a family run exits 4.
+FAMILY_EXIT = 4
 
 
 def run(args, timeout=300, cwd=ROOT, env=ENV):
@@ -146,27 +150,28 @@ def test_family_interrupted_and_resumed(tmp_path):
     assert p1.returncode == 3, p1.stderr[-2000:]
     assert "stopped after 2 member(s)" in p1.stderr
     done = sorted(d.name for d in (out / "members").iterdir() if not d.name.startswith("."))
-    assert done == ["tau=+0.0000", "tau=+0.2500"]
+    assert done == ["tau=0.0", "tau=0.25"]
     first = json.loads((out / "summary.json").read_text())
     assert first["status"] == "stopped"
     assert [m.get("status") for m in first["results"]["family"]][2] == "not finished"
     stamps = {n: (out / "members" / n / "summary.json").stat().st_mtime_ns for n in done}
     # a member interrupted half-way leaves only a .partial folder, which does not count
-    (out / "members" / ".tau=+0.5000.partial").mkdir()
-    (out / "members" / ".tau=+0.5000.partial" / "junk").write_text("half-written")
+    (out / "members" / ".tau=0.5.partial").mkdir()
+    (out / "members" / ".tau=0.5.partial" / "junk").write_text("half-written")
     p2 = run(CLI + ["run", str(s), "--out", str(out)], env=dict(ENV, FEM_MORPH_STOP_AFTER=""))
-    assert p2.returncode == 0, p2.stderr[-2000:]
-    assert "tau=+0.0000: finished before, skipped" in p2.stderr
-    assert "tau=+0.2500: finished before, skipped" in p2.stderr
+    assert p2.returncode == FAMILY_EXIT, p2.stderr[-2000:]
+    assert "tau=0.0: finished before, skipped" in p2.stderr
+    assert "tau=0.25: finished before, skipped" in p2.stderr
     assert len(re.findall(r"\] \d/3 tau", p2.stderr)) == 1   # only τ = 0.5 was solved
-    assert "3/3 tau = +0.500: converged=True" in p2.stderr
+    assert "3/3 tau = +0.500: converged=True (not a solution)" in p2.stderr
     for n, t in stamps.items():                              # finished members untouched
         assert (out / "members" / n / "summary.json").stat().st_mtime_ns == t
     last = json.loads((out / "summary.json").read_text())
     assert last["status"] == "finished" and last["converged"] is True
     assert [m["member"] for m in last["results"]["family"]] == [0.0, 0.25, 0.5]
-    assert not (out / "members" / ".tau=+0.5000.partial").exists()
-    m = json.loads((out / "members/tau=+0.5000/summary.json").read_text())
+    assert last["solved"] is False and last["steps"]["inverse"]["ok"] == 0
+    assert not (out / "members" / ".tau=0.5.partial").exists()
+    m = json.loads((out / "members/tau=0.5/summary.json").read_text())
     assert m["path"]["from"] == 0.25                        # continued from the loaded member
     log = (out / "run.log").read_text()
     assert log.count("scene 'small_family'") == 2
@@ -186,10 +191,10 @@ def test_family_killed_mid_run_keeps_finished_members(tmp_path):
             break
     proc.wait(timeout=60)
     assert proc.returncode != 0, "".join(seen)
-    assert (out / "members/tau=+0.0000/summary.json").exists()
+    assert (out / "members/tau=0.0/summary.json").exists()
     p2 = run(CLI + ["run", str(s), "--out", str(out)])
-    assert p2.returncode == 0, p2.stderr[-2000:]
-    assert "tau=+0.0000: finished before, skipped" in p2.stderr
+    assert p2.returncode == FAMILY_EXIT, p2.stderr[-2000:]
+    assert "tau=0.0: finished before, skipped" in p2.stderr
 
 
 @pytest.mark.parametrize("text,message", [

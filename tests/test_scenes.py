@@ -215,11 +215,33 @@ def test_revolution_builds_no_finite_elements(tmp_path):
     m = {d["member"]: d for d in out["results"]["family"]}
     assert m[1.0]["lam_min"] == pytest.approx(0.8, abs=1e-6)   # τ = a: uniform Λ
     assert m[0.0]["lam_max"] == pytest.approx(1.0, abs=1e-6)   # τ = 0: flat, λ = 1
-    grid = np.genfromtxt(tmp_path / "members/tau=+1.0000/lambda_grid.csv", delimiter=",",
+    grid = np.genfromtxt(tmp_path / "members/tau=1.0/lambda_grid.csv", delimiter=",",
                          skip_header=1)
     r = np.hypot(grid[:, 0], grid[:, 1]) / out["built"]["r_max"]
     assert np.all(np.isfinite(grid[r < 1 - 1e-9, 2])) and np.all(np.isnan(grid[r > 1 + 1e-9, 2]))
     assert np.sum(r > 1 + 1e-9) > 0.1 * len(r)
+
+
+# The bundled inverse scenes at test sizes (300-800 cells): converged minima that are not
+# solutions (measured: W_s < 0.01 in 97.7 % of the cells for the 300-cell cone and twisters,
+# 80 % for the 800-cell twister at τ = 1 of the cookie cutter; the 600-cell pinned channel
+# family also falls short), so they exit 4.
+NOT_SOLVED_SMALL = {"quickstart_cone", "twister_family", "fig7_channel_family",
+                    "twister_cookie_cutter"}
+
+
+def test_member_folders_keep_exact_values(tmp_path):
+    """Distinct member values get distinct folders (the value written exactly: 0.9 and
+    0.90001 were one folder, ``tau=+0.9000``), each recording its exact parameters."""
+    b = scenes.bundled()["paraboloid_family"]
+    out = scenes.run(scenes.load(b, ["family.values=[0.9, 0.90001]", "revolution.n_r=40",
+                                     "output.lambda_grid=0", "output.png=false"]),
+                     tmp_path / "r", MPI.COMM_SELF, verbosity=0)
+    assert sorted(p.name for p in (tmp_path / "r/members").iterdir()) == ["tau=0.9",
+                                                                          "tau=0.90001"]
+    fam = out["results"]["family"]
+    assert [m["parameters"] for m in fam] == [{"tau": 0.9}, {"tau": 0.90001}]
+    assert fam[0]["fingerprint"] != fam[1]["fingerprint"]
 
 
 def test_bundled_scenes_run_small(tmp_path):
@@ -240,14 +262,19 @@ def test_bundled_scenes_run_small(tmp_path):
              "twister_six_lobes": ["domain.n_triangles=700"],
              "fig7_channel_family": ["domain.n_triangles=600", "family.values=[0.0, 1.0]"],
              "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"]}
+    # at these sizes some inverse results are not solutions (exit 4: W_s ≥ 0.01 in more than
+    # 1 % of the cells); measured: NOT_SOLVED_SMALL, the others exit 0
+    statuses = {}
     for name, sets in small.items():
         args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
                 "--set", "output.lambda_grid=20"]
         for s in sets:
             args += ["--set", s]
-        assert cli.main(args) == 0, name
+        statuses[name] = cli.main(args)
         d = json.loads((tmp_path / name / "summary.json").read_text())
         assert d["converged"] is True and d["status"] == "finished", name
+        assert (d["solved"] is False) == (statuses[name] == 4), name
+    assert statuses == {n: 4 if n in NOT_SOLVED_SMALL else 0 for n in small}, statuses
     act = json.loads((tmp_path / "cone_activation/summary.json").read_text())["results"]
     assert abs(act["activate"]["cone_angle_deg"] - act["activate"]["cone_angle_theory_deg"]) < 2
     # the uniform-director ellipse (1/Λ × Λ^ν) must become the flat unit disk: every material
@@ -314,7 +341,7 @@ def test_bundled_scenes_run_small(tmp_path):
     assert tw[0.0]["check"]["rms_activation_to_relaxation"] < 0.03
 
 
-def test_forward_family_cone_angles_and_resume(tmp_path):
+def test_forward_family_cone_angles_and_resume(tmp_path, monkeypatch):
     """A family of activations over Λ: each member's cone semi-angle against arcsin Λ^(1+ν),
     never silently off (a member more than 2° off carries a warning, also in summary.json),
     and a rerun skips the finished members."""
@@ -324,10 +351,10 @@ def test_forward_family_cone_angles_and_resume(tmp_path):
     out = tmp_path / "cf"
     with pytest.raises(scenes.StopRequested):
         scenes.run(scenes.load(b, sets), out, MPI.COMM_SELF, verbosity=0, stop_after=1)
-    first = (out / "members/Lambda=+0.9000/summary.json").stat().st_mtime_ns
+    first = (out / "members/Lambda=0.9/summary.json").stat().st_mtime_ns
     d = scenes.run(scenes.load(b, sets), out, MPI.COMM_SELF, verbosity=0)
-    assert (out / "members/Lambda=+0.9000/summary.json").stat().st_mtime_ns == first
-    assert "Lambda=+0.9000: finished before, skipped" in (out / "run.log").read_text()
+    assert (out / "members/Lambda=0.9/summary.json").stat().st_mtime_ns == first
+    assert "Lambda=0.9: finished before, skipped" in (out / "run.log").read_text()
     members = {m["member"]: m for m in d["results"]["family"]}
     assert sorted(members) == [0.7, 0.8, 0.9]
     for lam, m in members.items():
@@ -335,15 +362,19 @@ def test_forward_family_cone_angles_and_resume(tmp_path):
         assert m["cone_angle_theory_deg"] == pytest.approx(theory, abs=1e-9)
         off = abs(m["cone_angle_deg"] - theory) > 2.0
         assert off == ("warnings" in m), (lam, m["cone_angle_deg"], theory)
-        assert off == any(w.startswith(f"members/Lambda={lam:+.4f}") for w in d["warnings"])
-    # two paths are compared by default (830 cells: no mesh sequencing): all three are then
-    # within the coarse mesh's error (measured 0.46°, 0.43°, 0.36°); with one path
-    # (branches = 1) Λ = 0.8 and 0.7 land on oval cones 7.6° and 7.3° off, which are warned of
+        assert off == any(w.startswith(f"members/Lambda={lam!r}") for w in d["warnings"])
+    # all three within the coarse mesh's error (docs/hard-cases.md, with the corrected cone
+    # fit: 830 cells, β errors 0.1-0.2° with one path or two)
     for lam, m in members.items():
         assert abs(m["cone_angle_deg"] - math.degrees(math.asin(lam ** 1.5))) < 1.5, lam
+    # a member off by more than the tolerance is warned of, in its summary and the run's: with
+    # the tolerance lowered to 0.001° the Λ = 0.7 member (one path) is off
+    monkeypatch.setitem(scenes.CHECK_TOL, "cone_deg", 0.001)
     d01 = scenes.run(scenes.load(b, sets + ["activate.branches=1", "family.values=[0.7]"]),
                      tmp_path / "cf01", MPI.COMM_SELF, verbosity=0)
     assert d01["warnings"] and "off arcsin" in d01["warnings"][0]
+    assert d01["warnings"][0].startswith("members/Lambda=0.7: ")
+    assert "warnings" in d01["results"]["family"][0]
     table = (out / "family_table.md").read_text()
     assert table.count("| members/Lambda=") == 3 and "theory" in table
 
@@ -616,3 +647,51 @@ def test_checked_family_scene_same_on_any_ranks(tmp_path):
             assert math.isclose(a["stats"][k], b["stats"][k], rel_tol=1e-6, abs_tol=1e-9), k
         for k in ("rms_activation_to_relaxation", "rms_relaxation_to_target"):
             assert math.isclose(a["check"][k], b["check"][k], rel_tol=1e-3), k
+
+
+@pytest.mark.mpi
+def test_saved_inverse_state_restores_exactly(tmp_path):
+    """A family member's state.npz restores the solver state bit for bit on any number of
+    ranks (u per node and s = log λ per cell in the mesh's input numbering): a resumed family
+    continues from exactly the state an uninterrupted run had. Two uninterrupted runs under
+    mpirun -n 2 are not bit-identical (measured 1e-11 at τ = 0, 800 cells: assembly order), so
+    exactness under MPI is checked here, on the restored state itself."""
+    comm = MPI.COMM_WORLD
+    folder = Path(comm.bcast(str(tmp_path), root=0))
+    p = folder / "t.toml"
+    if comm.rank == 0:
+        write_scene(folder, 'solve = ["inverse"]\n[target]\nkind = "twister"\n'
+                    'params = {tau = 0.5}\n[domain]\nn_triangles = 200\n' + SMALL, "t.toml")
+    comm.barrier()
+    sc = scenes.load(p)
+    ctx = scenes.RunContext(sc, folder, comm, scenes.Progress(comm, 0))
+    target = scenes.build_target(sc, comm, ctx=ctx)
+    prob, _ = scenes._make_inverse(ctx, target)
+    prob.solve(scenes._options(sc.inverse))
+    solved = prob.w.x.array.copy()
+    scenes._save_state(folder / "a.npz", prob, comm)
+    prob.reset()                                      # another state ...
+    assert not np.array_equal(prob.w.x.array, solved)
+    scenes._load_state(folder / "a.npz", prob, comm)  # ... and back, exactly
+    assert np.array_equal(prob.w.x.array, solved)
+    scenes._save_state(folder / "b.npz", prob, comm)
+    if comm.rank == 0:
+        a, b = np.load(folder / "a.npz"), np.load(folder / "b.npz")
+        assert np.array_equal(a["s"], b["s"]) and np.array_equal(a["u"], b["u"])
+    if comm.size > 1:  # the file written on 2 ranks restores the same values on one
+        solo = scenes.build_target(sc, MPI.COMM_SELF, ctx=ctx)
+        prob1, _ = scenes._make_inverse(dataclasses_replace(ctx, comm=MPI.COMM_SELF), solo)
+        scenes._load_state(folder / "a.npz", prob1, MPI.COMM_SELF)
+        lam1, _ = prob1.cell_values()
+        lam, _ = prob.cell_values()
+        o1 = np.asarray(solo.mesh.topology.original_cell_index)[: len(lam1)]
+        o = np.asarray(target.mesh.topology.original_cell_index)[: len(lam)]
+        by_input = np.full(int(max(o1.max(), o.max())) + 1, np.nan)
+        by_input[o1] = lam1
+        assert np.array_equal(by_input[o], lam)
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
