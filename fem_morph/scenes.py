@@ -1465,9 +1465,9 @@ def _inverse_summary(res, target):
     out["solved"] = inverse_solved(res)
     if res.converged and not out["solved"]:
         frac = res.stats.get("frac_ws_lt_1e-2", float("nan"))
-        out.setdefault("warnings", []).append(
-            f"the inverse minimum is not a solution: W_s < 0.01 in only {100 * frac:.1f} % of "
-            f"the cells (a solution needs ≥ 99 %) — {res.reason}")
+        why = res.reason.split("not solved: ", 1)[1] if "not solved: " in res.reason else (
+            f"W_s < 0.01 in only {100 * frac:.2f} % of cells (needs 99 %)")
+        out.setdefault("warnings", []).append(f"the inverse minimum is not a solution: {why}")
     return out
 
 

@@ -282,6 +282,19 @@ def test_unsolved_inverse_does_not_exit_0(tmp_path):
     assert "solved=False" in shown and "WARNING: the inverse minimum is not a solution" in shown
 
 
+def test_unconverged_solve_says_so_under_quiet(tmp_path):
+    """An inverse solve stopped after one iteration: exit 2, and one line on stderr even with
+    -q (a run that did not converge used to print nothing under -q)."""
+    s = scene(tmp_path, FAMILY.replace("[family]\nvalues = [0.0, 0.25]\n", "")
+              + "[inverse]\nmethod = 'lm'\nmax_it = 1\n")
+    out = tmp_path / "out"
+    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    assert p.returncode == 2, p.stderr
+    assert "a solve did not converge: inverse: not converged (max_it 1 reached" in p.stderr
+    d = summary(out)
+    assert d["converged"] is False and d["steps"]["inverse"].startswith("not converged")
+
+
 def test_help_documents_exit_statuses_and_version():
     p = run(CLI + ["--help"])
     assert p.returncode == 0
