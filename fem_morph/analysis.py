@@ -186,8 +186,8 @@ def _solve(res, jac, x0, max_nfev=2000):
 
 
 def _axis_param(e0):
-    """Axis e(α, β) = (e0 + α u + β w)/|·| around e0 ((u, w) ⊥ e0) and de/d(α, β) applied to a
-    gradient g ⊥ e: (g·u, g·w)/|·|."""
+    """(axis, u, w): axis(α, β) = (e, N) with e = n/N, n = e0 + α u + β w, N = |n|, (u, w) ⊥ e0.
+    For a gradient g ⊥ e with respect to e, the derivatives in α and β are g·u/N and g·w/N."""
     u, w = _tangent_basis(e0)
 
     def axis(a, b):
