@@ -410,13 +410,17 @@ def _shell_row(case, expect, r=None, beta=None, exact=None, exc=None, extra=None
         return {"kind": "shell", "case": case, "converged": False, "iterations": 0,
                 "time_s": 0.0, "reason": f"refused: {type(exc).__name__}: {exc}",
                 "expect": expect, "check": "refused before solving"}
-    err = (math.degrees(abs(beta - exact)) if beta is not None and exact is not None
+    rms = None
+    if isinstance(beta, analysis.Fit):
+        beta, rms = beta.params["beta"], beta.rms
+    err = (math.degrees(beta - exact) if beta is not None and exact is not None
            else None)
     row = {"kind": "shell", "case": case, "cells": r.shell.n_cells_global if r.shell else None,
            "converged": bool(r.converged), "iterations": int(r.iterations),
            "time_s": float(r.time), "stretch_fraction": r.stretch_fraction,
            "n_failed": r.n_failed, "t_reached": r.t_reached, "reason": r.reason,
-           "expect": expect, "check": "" if err is None else f"β error {err:.3f}°",
+           "expect": expect,
+           "check": "" if err is None else f"β error {err:+.3f}° (fit RMS {rms:.1e})",
            "beta_error_deg": err}
     row.update(extra or {})
     return row
@@ -430,7 +434,7 @@ def case_s(n):
     mesh = meshing.disk(1.0, n_triangles=n)
     for t, tp in ((0.01, None), (0.003, None), (0.001, None), (0.003, "auto"), (0.001, "auto")):
         r = shell.activate(mesh, az, NU, LAMBDA, t, thickness_path=tp)
-        b = analysis.cone_angle(r.positions) if r.converged else None
+        b = analysis.cone_fit(r.positions) if r.converged else None
         how = "λ path at t" if tp is None else "default: λ path at 0.01, then thinned"
         rows.append(_shell_row(f"cone Λ={LAMBDA}, ν={NU}, t={t:g} ({how})",
                                "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(LAMBDA, NU))))
@@ -442,15 +446,16 @@ def case_s(n):
         sh.set_thickness(t)
         m = minimise(sh.problem, method="auto", max_it=100)
         its += m.iterations
-        b = analysis.cone_angle(sh.positions())
+        f = analysis.cone_fit(sh.positions())
+        err = math.degrees(f.params["beta"] - float(cone_angle(LAMBDA, NU)))
         rows.append({"kind": "shell", "case": f"cone t=0.01 → {t:g} (continued in t)",
                      "cells": sh.n_cells_global, "converged": m.converged, "iterations": its,
                      "time_s": time.perf_counter() - t0, "stretch_fraction": None,
                      "reason": m.reason, "expect": "β = arcsin Λ^(1+ν)",
-                     "check": f"β error {math.degrees(abs(b - float(cone_angle(LAMBDA, NU)))):.3f}°"})
+                     "check": f"β error {err:+.3f}° (fit RMS {f.rms:.1e})"})
     for lam, nu in ((0.5, NU), (0.7, 0.0)):
         r = shell.activate(mesh, az, nu, lam, 0.01)
-        b = analysis.cone_angle(r.positions) if r.converged else None
+        b = analysis.cone_fit(r.positions) if r.converged else None
         rows.append(_shell_row(f"cone Λ={lam}, ν={nu:g}, t=0.01", "β = arcsin Λ^(1+ν)", r, b,
                                float(cone_angle(lam, nu))))
     # strong cones on a coarse disk: the default path (at t = 0.01) against a thicker path
@@ -462,7 +467,7 @@ def case_s(n):
                          {"thickness_path": shell.auto_thickness_path(0.01, start=0.03)}),
                         ("default: both paths, the lower kept", {})):
             r = shell.activate(coarse, az, NU, lam, 0.01, **kw)
-            b = analysis.cone_angle(r.positions) if r.converged else None
+            b = analysis.cone_fit(r.positions) if r.converged else None
             row = _shell_row(f"strong cone Λ={lam}, ν={NU}, t=0.01 ({how})",
                              "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(lam, NU)),
                              extra={"energy": r.energy})
@@ -477,7 +482,7 @@ def case_s(n):
     X[inner, :2] += rng.uniform(-0.36, 0.36, (int(inner.sum()), 2)) * poor.h
     q = meshing.quality(poor)
     r = shell.activate(poor, az, NU, LAMBDA, 0.01)
-    b = analysis.cone_angle(r.positions) if r.converged else None
+    b = analysis.cone_fit(r.positions) if r.converged else None
     rows.append(_shell_row(f"cone on a poor mesh (min angle {q['min_angle_deg']:.1f}°)",
                            "β = arcsin Λ^(1+ν)", r, b, float(cone_angle(LAMBDA, NU))))
     for case, kw in (("exactly flat start (perturbation 0)", {"perturbation": 0}),
