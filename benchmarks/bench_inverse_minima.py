@@ -1,10 +1,11 @@
 """Benchmark: does the default λ-inverse solve land on the lowest minimum?
 
-Problem III is not convex: the flat sheet's offset from the director's defect is a soft mode
-with mesh-scale local minima, and the tip cells' λ has several local minima. For each case this
-study solves the same InverseProblem from many starts (uniform λ₀, the flat reference shifted by
-d, Γ-continuation from a large Γ) and compares the default solve with the lowest energy any of
-them reached.
+Problem III is not convex: at λ = 1 the programmed metric does not see the director, and the
+flat sheet's offset from the director's defect is a soft mode with local minima. For each case
+this study solves the same InverseProblem from probe starts that the default solve does not
+use (other uniform λ₀, other rigid shifts of the flat reference, a shorter Γ-continuation),
+each on the target mesh itself, and compares the default solve with the lowest energy reached
+by any of them or by the default.
 
 Cases: cones Λ ∈ {0.95, 0.85, 0.7, 0.5} × ν ∈ {−½, 0, ½} × Γ ∈ {5e-3, 1e-4} (ν = −1 makes no
 cone: an isotropic azimuthal disk stays flat; its row is the sphere cap), the twister τ = 1 and
@@ -48,38 +49,39 @@ def _probe(prob, flat_xy, lam0, Gamma=None, **kw):
         return {"energy": math.inf, "converged": False, "its": 0, "s": 0.0, "note": str(e)}
     if Gamma is not None:
         prob.set_Gamma(Gamma)
-    r = prob.solve(starts=1, **kw)
+    r = prob.solve(starts=1, coarse=None, **kw)
     return {"energy": r.energy, "converged": r.converged, "its": r.iterations,
             "s": time.perf_counter() - t0}
 
 
 def explore(prob, Gamma, max_it):
-    """Energies from every start / strategy; returns {name: dict}."""
+    """Energies from probe starts / strategies that the default does not use (other λ₀,
+    other shifts of the sheet, a shorter Γ-continuation), then the default; {name: dict}."""
     X = prob.target.X
     out = {}
     lam_a = prob.area_matched_lambda()
-    for lam0 in sorted({1.0, round(lam_a, 6), 0.9, 0.95, 1.05}):
+    for lam0 in (0.8, 0.9, 0.95, 1.1):
         out[f"λ₀={lam0:g}"] = _probe(prob, X, lam0, Gamma, max_it=max_it)
-    for d in (0.05, 0.2):
-        out[f"λ₀={lam_a:.3g}, shift {d:g}"] = _probe(prob, X + [d, 0.0], lam_a, Gamma,
-                                                     max_it=max_it)
-    # Γ-continuation: 100Γ → 10Γ → Γ from the default start
+    size = prob._flat_size()
+    for dx, dy in ((0.05, 0), (0.1, 0), (-0.2, 0), (0.3, 0), (0, 0.1)):
+        out[f"λ₀={lam_a:.3g}, shift ({dx:g}, {dy:g})·R"] = _probe(
+            prob, X + [dx * size, dy * size], lam_a, Gamma, max_it=max_it)
     t0 = time.perf_counter()
     prob.reset()
-    its, r = 0, None
-    for G in (100 * Gamma, 10 * Gamma, Gamma):
-        prob.set_Gamma(G)
-        r = prob.solve(starts=1, max_it=max_it)
-        its += r.iterations
-    out["Γ-continuation"] = {"energy": r.energy, "converged": r.converged, "its": its,
-                             "s": time.perf_counter() - t0}
+    prob.set_Gamma(10 * Gamma)
+    r1 = prob.solve(starts=1, coarse=None, max_it=max_it)
     prob.set_Gamma(Gamma)
+    r = prob.solve(starts=1, coarse=None, max_it=max_it)
+    out["Γ-continuation 10Γ → Γ"] = {"energy": r.energy, "converged": r.converged,
+                                     "its": r1.iterations + r.iterations,
+                                     "s": time.perf_counter() - t0}
     t0 = time.perf_counter()
     prob.reset()
     r = prob.solve(max_it=max_it)
     out["default"] = {"energy": r.energy, "converged": r.converged, "its": r.iterations,
                       "s": time.perf_counter() - t0, "solved": r.solved,
-                      "starts": r.stats.get("starts")}
+                      "spread": r.stats.get("start_spread"), "starts": r.stats.get("starts"),
+                      "levels": r.stats.get("levels")}
     return out
 
 

@@ -36,7 +36,8 @@ from petsc4py import PETSc
 from . import compat, meshing, metric, targets
 from .directors import Director
 from .io import cell_function
-from .minimise import EnergyProblem, MinimiseOptions, follow_path, minimise
+from .minimise import (EnergyProblem, MinimiseOptions, escape_saddle, follow_path,
+                       minimise, negative_curvature)
 
 
 class InverseInputError(ValueError):
@@ -103,6 +104,17 @@ class InverseResult:
 
 
 OPPOSITE_STEP = 0.05     # solve(starts="auto"): also λ₀ = 1 ± this, on the other side of 1
+GAMMA_STEPS = (100.0, 10.0)  # ... a start through Γ-continuation 100Γ → 10Γ → Γ
+SHIFT = 0.2              # ... and starts with the sheet shifted by SHIFT × its size
+SADDLE_TRIES = 2         # perturbed restarts when a minimisation ends at a saddle
+AGREE = 1e-6             # the multistart stops after two starts whose energies agree to this
+SPREAD_WARN = 5e-3       # the reason warns when the starts' minima differ by more than this
+
+
+def _same_minimum(a, b) -> bool:
+    """Two converged minimisations that ended at the same energy (to ``AGREE``, relative)."""
+    return (a.converged and b.converged and math.isfinite(a.energy)
+            and abs(a.energy - b.energy) <= AGREE * max(abs(a.energy), abs(b.energy)))
 SEQUENCE_ABOVE = 4000    # solve(coarse="auto") sequences targets with more cells than this
 COARSE_CELLS = 600       # cells of the coarsest level
 LEVEL_FACTOR = 6         # cell-count ratio between levels
@@ -250,8 +262,7 @@ class InverseProblem:
         if n_bad:
             raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
                                     "flattening without folds (flat_xy)")
-        for g, dofs in self._bc_values:  # the rigid-mode pins hold the new start's values
-            g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
+        self._refresh_bcs()
         self._fresh = flat_xy is None and np.isscalar(lam) and float(lam) == 1.0
 
     def _rigid_bcs(self, modes):
@@ -329,20 +340,87 @@ class InverseProblem:
         A_f = comm.allreduce(float(np.abs(self._signed_areas(self._flat_triangles())).sum()))
         return float((A_t / A_f) ** (1.0 / (1.0 - self.nu)))
 
-    def _start_lams(self, starts) -> list:
-        """λ₀ of the extra starts (same flat start u, uniform λ₀) for ``starts``."""
+    def _starts(self, starts) -> list:
+        """The extra starts of a multistart, as (name, λ₀ or None, shift (2,) or None, Γ
+        schedule): every start begins at the given flat state, λ₀ uniform (None: the given
+        λ), u shifted rigidly, and is minimised at each Γ of the schedule, the last being
+        the problem's Γ."""
         if starts in (1, None, False):
             return []
-        if starts == "auto":
-            lam_a = self.area_matched_lambda()
-            extra = [lam_a]
-            if abs(lam_a - 1) > 1e-3:
-                extra.append(1 + math.copysign(OPPOSITE_STEP, 1 - lam_a))
-        else:
-            extra = [float(v) for v in starts]
-        lam_now = np.exp(self.w.x.array[self._cell_s])
-        return [v for v in extra
-                if not np.allclose(lam_now, v, rtol=1e-3, atol=0)]
+        G = float(self.Gamma.value)
+        if starts != "auto":
+            return [(f"λ₀={float(v):.4g}", float(v), None, ()) for v in starts]
+        lam_a = self.area_matched_lambda()
+        out = [(f"λ₀={lam_a:.4g} (area-matched)", lam_a, None, ())]
+        if abs(lam_a - 1) > 1e-3:
+            lam_o = 1 + math.copysign(OPPOSITE_STEP, 1 - lam_a)
+            out.append((f"λ₀={lam_o:g}", lam_o, None, ()))
+        if G > 0:
+            out.append(("Γ-continuation", None, None, tuple(f * G for f in GAMMA_STEPS)))
+        modes = set(_zero_mode_pins(self.director, self.nu, self.pin))
+        if not {"tx", "ty"} & modes and self.pin is None:
+            d = SHIFT * self._flat_size()
+            shifts = [(d, 0.0)] if "rot" in modes else [(d, 0.0), (0.0, d)]
+            out += [(f"shift ({sx:.3g}, {sy:.3g})", lam_a, np.array([sx, sy]), ())
+                    for sx, sy in shifts]
+        return out
+
+    def _minimise(self, options, **kw):
+        """One minimisation from the current state that ends at a minimum, not a saddle.
+
+        Newton stops on a small gradient, so it can stop at a saddle — measured on the
+        800-cell cone Λ = 0.85, ν = −½, Γ = 5e-3 from λ = 1: "converged" with one Hessian
+        eigenvalue −4.9e-4. A converged state is therefore checked for negative curvature
+        (:func:`minimise.negative_curvature`, one LDLᵀ factorisation); a saddle is left along
+        its direction of negative curvature (:func:`minimise.escape_saddle`) and minimised
+        again, up to ``SADDLE_TRIES`` times; a state still at a saddle is reported not
+        converged."""
+        r = minimise(self.problem, options, **kw)
+        if not r.converged:
+            return r
+        n_neg = negative_curvature(self.problem)
+        tries = 0
+        while n_neg > 0 and tries < SADDLE_TRIES:
+            tries += 1
+            if not escape_saddle(self.problem):
+                break
+            self._refresh_bcs()
+            r2 = minimise(self.problem, options, **kw)
+            r2.iterations += r.iterations
+            r = r2
+            if not r.converged:
+                break
+            n_neg = negative_curvature(self.problem)
+        if r.converged and n_neg > 0:
+            r.converged = False
+            r.reason = (f"{r.reason}, but at a saddle ({n_neg} negative Hessian directions) "
+                        f"after {tries} attempt(s) to leave it")
+        elif tries:
+            r.reason = f"{r.reason} (left {tries} saddle(s) along negative curvature)"
+        return r
+
+    def _flat_size(self) -> float:
+        """√(area / π) of the current flat state: the radius of a disk of its area."""
+        A = self.mesh.comm.allreduce(
+            float(np.abs(self._signed_areas(self._flat_triangles()[: compat.owned_cells(
+                self.mesh)])).sum()))
+        return math.sqrt(A / math.pi)
+
+    def _apply_start(self, x0, lam0, shift) -> None:
+        self.problem.set_state(x0)
+        a = self.w.x.array
+        if lam0 is not None:
+            a[self._all_s] = math.log(lam0)
+        if shift is not None:
+            a[self._node_ux] += shift[0]
+            a[self._node_uy] += shift[1]
+        self.w.x.scatter_forward()
+        self._refresh_bcs()
+
+    def _refresh_bcs(self) -> None:
+        """The rigid-mode pins hold the current state's values (a new start, a shift)."""
+        for g, dofs in self._bc_values:
+            g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
 
     def solve(self, options: MinimiseOptions | None = None, starts="auto", coarse="auto",
               **kw) -> InverseResult:
@@ -393,7 +471,7 @@ class InverseProblem:
             r = coarse.solve(options, starts=starts if i == 0 else 1, coarse=None, **kw)
             info.append({"n_cells": r.stats["n_cells"], "iterations": r.iterations,
                          "energy": r.energy, "converged": r.converged, "time_s": r.time,
-                         **({"starts": r.stats["starts"]} if "starts" in r.stats else {})})
+                         **{k: r.stats[k] for k in ("starts", "start_spread") if k in r.stats}})
             if not r.converged:
                 note = f"level of {r.stats['n_cells']} cells did not converge ({r.reason})"
                 break
@@ -412,6 +490,12 @@ class InverseProblem:
             out.reason = (f"{out.reason} (mesh sequencing: "
                           f"{' → '.join(str(d['n_cells']) for d in info)} → "
                           f"{out.stats['n_cells']} cells)")
+            spread = info[0].get("start_spread", 0.0)
+            if spread > SPREAD_WARN:
+                out.reason += (f"; on the coarsest level the starts reached minima up to "
+                               f"{100 * spread:.2g} % apart in energy: the lowest was refined, "
+                               "a lower one may exist")
+            out.stats["start_spread"] = spread
         out.stats["levels"] = info
         out.time = time.perf_counter() - t0
         return out
@@ -445,29 +529,46 @@ class InverseProblem:
         Problem III is not convex: at λ = 1 the programmed metric ā = I does not see the
         director, and the flat sheet's offset from a defect is a soft mode with several local
         minima. ``starts="auto"`` therefore also solves from the same flat start with uniform
-        λ₀ = the area-matched λ (:meth:`area_matched_lambda`) and λ₀ = 1 ± ``OPPOSITE_STEP``
-        (the degeneracy of λ = 1 broken the other way), and keeps the lowest admissible
-        converged minimum; ``stats["starts"]`` lists every
-        start's energy, and ``stats["start_spread"]`` the relative gap between the lowest and
-        highest converged minimum (docs/inverse.md, "minima"). ``starts=1``: the current state
-        only; a list: these uniform λ₀ as extra starts."""
+        λ₀ = the area-matched λ (:meth:`area_matched_lambda`), λ₀ = 1 ± ``OPPOSITE_STEP`` (the
+        degeneracy of λ = 1 broken the other way), through a Γ-continuation (``GAMMA_STEPS``
+        × Γ, then Γ) and, where translations are not rigid modes and nothing is pinned, with
+        the sheet shifted by ``SHIFT`` × its size off the director's features; it keeps the
+        lowest admissible converged minimum. The starts after the area-matched one run only
+        when it and the given start end at different energies (``AGREE``): a landscape where
+        they agree has, in every case measured, one minimum. ``stats["starts"]`` lists every
+        start's energy, ``stats["start_spread"]`` is the relative gap between the lowest and
+        highest converged minimum, and the reason warns when it exceeds ``SPREAD_WARN``
+        (docs/inverse.md, "Minima"). ``starts=1``: the current state only; a list: these
+        uniform λ₀ as extra starts."""
         t0 = time.perf_counter()
-        extra = self._start_lams(starts)
+        extra = self._starts(starts)
         x0 = self.problem.state_vector() if extra else None
-        res = minimise(self.problem, options, **kw)
+        res = self._minimise(options, **kw)
         runs = [("given", res)]
         best_x = self.problem.state_vector() if extra else None
-        for lam0 in extra:
-            self.problem.set_state(x0)
-            self.w.x.array[self._all_s] = math.log(lam0)
-            self.w.x.scatter_forward()
-            r = minimise(self.problem, options, **kw)
-            runs.append((f"λ₀={lam0:.4g}", r))
+        G = float(self.Gamma.value)
+        for k, (name, lam0, shift, gammas) in enumerate(extra):
+            if (k == 1 and starts == "auto" and len(runs) == 2
+                    and _same_minimum(runs[0][1], runs[1][1])):
+                break  # the given and the area-matched start agree: a benign landscape
+            self._apply_start(x0, lam0, shift)
+            if not math.isfinite(self.problem.energy()):
+                continue  # a shift that leaves the director's domain
+            its = 0
+            for g in gammas:
+                self.Gamma.value = g
+                its += minimise(self.problem, options, **kw).iterations
+            self.Gamma.value = G
+            r = self._minimise(options, **kw)
+            r.iterations += its
+            runs.append((name, r))
             if _better(r, res):
                 res, best_x = r, self.problem.state_vector()
         if extra:
             self.problem.set_state(best_x)
+            self._refresh_bcs()
             x0.destroy()
+            best_x.destroy()
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
         if extra:
@@ -479,6 +580,10 @@ class InverseProblem:
                                          if len(conv) > 1 and min(conv) != 0 else 0.0)
             best = [n for n, r in runs if r is res][0]
             out.reason = f"{out.reason} (lowest of {len(runs)} starts: {best})"
+            if out.stats["start_spread"] > SPREAD_WARN:
+                out.reason += (f"; the starts reached minima up to "
+                               f"{100 * out.stats['start_spread']:.2g} % apart in energy: the "
+                               "lowest is kept, a lower one may exist")
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)

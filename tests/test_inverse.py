@@ -196,20 +196,22 @@ def test_solved_is_separate_from_converged(cone_problem):
 
 
 def test_multistart_keeps_the_lowest_minimum():
-    """Cone Λ = 0.85, ν = 0, Γ = 1e-4 at 2k cells: from λ = 1 alone (where ā = I does not see
-    the director) Newton stops on a minimum 4.0 % above the one the area-matched start
-    reaches (measured, bench_inverse_minima). The default solve must return the lowest of its
-    starts, record them, and lie > 1 % below the single λ = 1 start."""
-    t = targets.cone(0.85, 0.0, n_triangles=2000, embed_center=False)
-    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.0, Gamma=1e-4)
-    single = prob.solve(starts=1)
+    """Cone Λ = 0.85, ν = −½, Γ = 5e-3 at 800 cells has several true minima (no negative
+    Hessian eigenvalue at any): from λ = 1 alone Newton ends at Π = 4.51e-4, from λ₀ = 0.8 at
+    5.20e-4, through the Γ-continuation start at 4.31e-4 (measured). The default solve must
+    return the lowest of its starts, record them, lie > 1 % below the single λ = 1 start, and
+    warn in the reason that the starts disagree."""
+    t = targets.cone(0.85, -0.5, n_triangles=800, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), -0.5, Gamma=5e-3)
+    single = prob.solve(starts=1, max_it=300)
     prob.reset()
-    multi = prob.solve()
+    multi = prob.solve(max_it=300)
     energies = [s["energy"] for s in multi.stats["starts"]]
-    assert len(energies) >= 2 and multi.energy == pytest.approx(min(energies), rel=1e-12)
+    assert len(energies) >= 3 and multi.energy == pytest.approx(min(energies), rel=1e-12)
     assert multi.stats["starts"][0]["energy"] == pytest.approx(single.energy, rel=1e-10)
     assert multi.energy < 0.99 * single.energy, (multi.energy, single.energy)
     assert multi.stats["start_spread"] > 0.01
+    assert "a lower one may exist" in multi.reason
 
 
 def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast():
@@ -255,3 +257,20 @@ def test_one_point_ws_is_the_paper_rule():
     rr = np.hypot(*r2.flat_centroids.T)
     assert d.max() > 1e-6
     assert d[rr < 0.2].mean() > d[rr > 0.6].mean()
+
+
+def test_a_saddle_is_not_reported_as_a_minimum():
+    """Cone Λ = 0.85, ν = −½, Γ = 5e-3 at 800 cells from λ = 1: Newton alone stops on a small
+    gradient at a saddle (one negative Hessian eigenvalue, −4.9e-4 measured). The solver must
+    detect it, leave it along the negative curvature and end at a minimum of lower energy
+    (the LDLᵀ inertia then has no negative pivot)."""
+    from fem_morph.minimise import minimise, negative_curvature
+    t = targets.cone(0.85, -0.5, n_triangles=800, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), -0.5, Gamma=5e-3)
+    bare = minimise(prob.problem, max_it=300)
+    assert bare.converged and negative_curvature(prob.problem) > 0
+    prob.reset()
+    res = prob.solve(starts=1, coarse=None, max_it=300)
+    assert res.converged and "saddle" in res.reason, res.reason
+    assert negative_curvature(prob.problem) == 0
+    assert res.energy < bare.energy * (1 - 1e-3), (res.energy, bare.energy)
