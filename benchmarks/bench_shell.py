@@ -30,6 +30,7 @@ p.add_argument("--thin", type=float, nargs="*", default=[0.005, 0.0025])
 p.add_argument("--compare-direct", type=int, nargs="*", default=[])
 p.add_argument("--sphere", type=int, nargs="*", default=[],
                help="also the isotropic sphere (ν = −1, λ = 2/(1 + r²)) at these sizes")
+p.add_argument("--bending", default=None, help="koiter or hinge (default: shell.BENDING)")
 args = p.parse_args()
 comm = MPI.COMM_WORLD
 beta_exact = float(cone_angle(Lambda, nu))
@@ -39,7 +40,7 @@ for n in args.sizes:
     mesh = meshing.disk(1.0, n_triangles=n)
     t_mesh = time.perf_counter() - t0
     t1 = time.perf_counter()
-    sh = shell.Shell(mesh, t)
+    sh = shell.Shell(mesh, t, bending=args.bending)
     t_setup = time.perf_counter() - t1
     r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t, shell=sh)
     beta = analysis.cone_angle(r.positions, comm)
@@ -69,7 +70,8 @@ for n in args.compare_direct:
     runs = {}
     for mode in ("sequenced", "direct"):
         r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t,
-                           coarse="auto" if mode == "sequenced" else None)
+                           coarse="auto" if mode == "sequenced" else None,
+                           bending=args.bending)
         runs[mode] = {"converged": r.converged, "its": r.iterations, "time_s": r.time,
                       "energy": r.energy,
                       "beta_deg": math.degrees(analysis.cone_angle(r.positions, comm))}
@@ -81,7 +83,7 @@ sphere = []
 for n in args.sphere:  # exact answer: the unit hemisphere (clean h-convergence)
     mesh = meshing.disk(1.0, n_triangles=n)
     r = shell.activate(mesh, directors.uniform(0.0), -1.0, lambda xy: 2 / (1 + (xy**2).sum(1)),
-                       t)
+                       t, bending=args.bending)
     f = analysis.sphere_fit(r.positions, comm)
     c = f.params["center"]
     d = analysis.distance_to_surface(r.positions, lambda x: np.linalg.norm(x - c, axis=1) - 1,

@@ -62,8 +62,13 @@ from . import compat, directors, meshing
 from .metric import MetricInputError, W_membrane, abar, check_lam, check_nu
 from .minimise import (EnergyProblem, MinimiseOptions, follow_path, minimise,
                        negative_curvature)
+from .patch_bending import (PatchBending, PatchEnergyProblem, koiter_bending_density,
+                            koiter_stretch_density)
 
 C_BEND = 2.0 / 9.0  # c_b: hinge-bending constant matching Koiter's (1 − ν_b) part (see above)
+BENDINGS = ("koiter", "hinge")
+STRETCHES = ("koiter", "neohookean")
+BENDING = "hinge"  # the default bending model of Shell / activate / relax (docs/shell.md)
 QUAD_DEGREE = 0  # exact for P1 positions (all integrands piecewise constant)
 
 
@@ -126,13 +131,25 @@ class Shell:
     energy, gradient and Hessian compiled once (:class:`minimise.EnergyProblem`)."""
 
     def __init__(self, flat_mesh, thickness: float, quadrature_degree: int = QUAD_DEGREE,
-                 pin_distance: float | None = None, bend_lengths: str = "programmed"):
+                 pin_distance: float | None = None, bend_lengths: str = "programmed",
+                 bending: str | None = None, stretch: str | None = None):
         if flat_mesh.geometry.dim != 2 or flat_mesh.topology.dim != 2:
             raise ShellInputError("the flat mesh must be 2D triangles with gdim 2 (got gdim "
                                   f"{flat_mesh.geometry.dim}); build it with meshing.disk(...)")
         if bend_lengths not in ("programmed", "flat"):
             raise ShellInputError(f"bend_lengths must be 'programmed' or 'flat'; got "
                                   f"{bend_lengths!r}")
+        bending = BENDING if bending is None else bending
+        if bending not in BENDINGS:
+            raise ShellInputError(f"bending must be one of {BENDINGS}; got {bending!r}")
+        self.bending = bending
+        stretch = ("koiter" if bending == "koiter" else "neohookean") if stretch is None \
+            else stretch
+        if stretch not in STRETCHES:
+            raise ShellInputError(f"stretch must be one of {STRETCHES}; got {stretch!r}")
+        if bending == "hinge" and stretch != "neohookean":
+            raise ShellInputError("bending='hinge' goes with stretch='neohookean' only")
+        self.stretch = stretch
         self.bend_lengths = bend_lengths
         self.mesh = flat_mesh
         self.comm = flat_mesh.comm
@@ -162,10 +179,16 @@ class Shell:
         self.min_angle_deg = meshing.quality(flat_mesh)["min_angle_deg"]
         self.set_abar(np.broadcast_to(np.eye(2), (self.n_cells, 2, 2)))
         self.set_positions(None)
-        self._build_forms(quadrature_degree)
         self._pins = self._make_pins(pin_distance)
-        self.problem = EnergyProblem(self.energy_form, self.w, bcs=[b for b, _, _ in self._pins],
-                                     admissible=self.admissible)
+        bcs = [b for b, _, _ in self._pins]
+        if bending == "koiter":
+            self._build_koiter_forms(quadrature_degree)
+            self.problem = PatchEnergyProblem(self.stretch_form, self.bend_form, self.w,
+                                              self.patches, bcs=bcs, admissible=self.admissible)
+        else:
+            self._build_forms(quadrature_degree)
+            self.problem = EnergyProblem(self.energy_form, self.w, bcs=bcs,
+                                         admissible=self.admissible)
         self.setup_time = time.perf_counter() - t0
 
     # -- forms -----------------------------------------------------------------------
@@ -200,6 +223,31 @@ class Shell:
             d_abar = 2.0 * Aa / (3.0 * e * e_ratio)
             self.bend_form = C_BEND * self.t**2 * ufl.dot(jump, jump) * e_ratio / d_abar * dS
         self.energy_form = self.stretch_form + self.bend_form
+        self._Es = compat.form(self.stretch_form)
+        self._Eb = compat.form(self.bend_form)
+
+    def _build_koiter_forms(self, q):
+        """Koiter's shell (bending="koiter"), per unit area of ā (dA_ā = √det ā dA):
+
+            Π/(μt) = ∫ {½ W(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,  κ = ā⁻¹ b,
+
+        b from the quadratic patch of each triangle (:mod:`patch_bending`)."""
+        F = ufl.grad(self.w)
+        a = F.T * F
+        a11, a12, a22 = self.abar_fn
+        abar_ = ufl.as_matrix([[a11, a12], [a12, a22]])
+        area = ufl.sqrt(ufl.det(abar_))
+        dx = ufl.dx(metadata={"quadrature_degree": q})
+        bc_dofs = np.unique(np.concatenate([np.asarray(d, np.int64).reshape(-1)
+                                            for _, _, (d, _) in self._pins] or [[]]))
+        self.patches = PatchBending(self.mesh, self.V, bc_dofs.astype(np.int64))
+        b, _ = self.patches.second_form()
+        if self.stretch == "koiter":
+            self.stretch_form = 0.5 * koiter_stretch_density(a, abar_) * area * dx
+        else:
+            self.stretch_form = 0.5 * W_membrane(a, abar_) * area * dx
+        self.bend_form = self.t**2 / 12.0 * koiter_bending_density(b, abar_) * area * dx
+        self.energy_form = None  # two forms (of φ and of the patch field), see PatchEnergyProblem
         self._Es = compat.form(self.stretch_form)
         self._Eb = compat.form(self.bend_form)
 
@@ -330,6 +378,8 @@ class Shell:
     def energies(self) -> tuple[float, float]:
         """(stretch, bend) energies in units of μ (Π, not Π/(μt))."""
         t = float(self.t.value)
+        if self.bending == "koiter":
+            self.patches.update(self.w)
         es = self.comm.allreduce(dolfinx.fem.assemble_scalar(self._Es), op=MPI.SUM)
         eb = self.comm.allreduce(dolfinx.fem.assemble_scalar(self._Eb), op=MPI.SUM)
         return t * es, t * eb
@@ -678,7 +728,8 @@ def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable
              method: str = "auto", max_it: int = 100, gtol: float = 1e-10, rtol: float = 1e-8,
              easy_iterations: int = 8, predictor: bool = True, coarse="auto",
              thickness_path="auto", shell: Shell | None = None,
-             on_step: Callable = None) -> ActivationResult:
+             on_step: Callable = None, bending: str | None = None,
+             stretch: str | None = None) -> ActivationResult:
     """:func:`activate` without the final saddle check: the λ path itself.
 
     ``thickness`` is a length in units of the mesh. Options: ``lam_path(t, xy)`` → λ at path parameter t ∈ [0, 1] at the centroids xy, instead
@@ -724,7 +775,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable
                        dt_min=dt_min, dt_max=dt_max, t_values=t_values, method=method,
                        max_it=max_it, gtol=gtol, rtol=rtol, easy_iterations=easy_iterations,
                        predictor=predictor, coarse=coarse, thickness_path=None, shell=shell,
-                       on_step=on_step)
+                       on_step=on_step, bending=bending, stretch=stretch)
         return _thin_down(res, ts, MinimiseOptions(method=method, max_it=max_it, gtol=gtol,
                                                    rtol=rtol), t_start_clock)
     if start is None and not perturbation:
@@ -733,7 +784,8 @@ def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable
         raise ShellInputError("perturbation = 0 with a flat start: the sheet cannot leave the "
                               "plane (the flat state is a saddle that Newton would report as "
                               "converged); give perturbation ≠ 0 or a start shape")
-    sh = shell if shell is not None else Shell(flat_mesh, thickness)
+    sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=bending,
+                                               stretch=stretch)
     sh.set_thickness(thickness)
     psi = _psi_cells(director, sh)
     lam_target = _lam_cells(lam, sh.centroids, sh.comm)
@@ -878,7 +930,8 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
     coarse_kw = dict(path_kw, dt=min(path_kw["dt"], COARSE_DT),
                      dt_max=min(path_kw["dt_max"], COARSE_DT_MAX))
     cres = activate_path(levels[0], d0, nu, lam0, thickness, start=start, coarse=None,
-                    keep_states=keep_states, on_step=on_step, **coarse_kw)
+                         keep_states=keep_states, on_step=on_step, bending=sh.bending,
+                         stretch=sh.stretch, **coarse_kw)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]
     steps = [dict(st, level=cres.shell.n_cells_global) for st in cres.steps]
@@ -889,7 +942,7 @@ def _activate_levels(levels, sh, director, nu, lam, thickness, start, lam_at, op
         if prev is None:
             break
         t0 = time.perf_counter()
-        s = sh if m is None else Shell(m, thickness)
+        s = sh if m is None else Shell(m, thickness, bending=sh.bending, stretch=sh.stretch)
         dm, lm = (director, lam) if m is None else on_level(m)
         lam1 = lam_at(1.0) if m is None else (
             _lam_cells(lambda xy: path_kw["lam_path"](1.0, xy), s.centroids, s.comm)
@@ -960,7 +1013,8 @@ def _run_path(sh, set_param, keep_states, t0, path_kw, opt, predictor=False) -> 
 
 def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 50,
           gtol: float = 1e-9, rtol: float = 1e-9, thickness_path=None,
-          shell: Shell | None = None) -> ActivationResult:
+          shell: Shell | None = None, bending: str | None = None,
+          stretch: str | None = None) -> ActivationResult:
     """Bend relaxation of a target surface (Figs 6–7, row 2): program the target's own metric
     (ā := the metric of the P1 target, per cell) and relax from the target to the nearest
     bend-minimising isometry.
@@ -972,7 +1026,8 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 5
     """
     t_clock = time.perf_counter()
     thickness = _check_thickness(thickness)
-    sh = shell if shell is not None else Shell(flat_mesh, thickness)
+    sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=bending,
+                                               stretch=stretch)
     if isinstance(target, ActivationResult):
         target = target.positions
     sh.set_positions(target)

@@ -1,0 +1,354 @@
+r"""Koiter bending of a P1 surface by per-triangle quadratic patches.
+
+For every triangle T of the flat mesh a *patch* of K nodes is chosen: T's three vertices and
+the vertex opposite each of its edges in the neighbouring triangle (6 nodes, interpolated
+exactly), or, where that set is short (free edge) or ill-conditioned, T's vertices, the
+opposite vertices it has, and the nearest further nodes of the triangles around T's vertices
+(up to K_MAX = 9 nodes, fitted by least squares). The quadratic
+
+    φ(x) ≈ c₀ + c₁ ξ + c₂ η + c₃ ξ²/2 + c₄ ξη + c₅ η²/2,   (ξ, η) = x − x_T (x_T the centroid),
+
+fitted to the patch positions gives, as fixed linear combinations of the K node positions,
+the tangents φ,ₓ, φ,ᵧ and the second derivatives φ,ᵢⱼ at the centroid (exact for any quadratic
+φ, so b below is consistent on any triangulation). With n = φ,ₓ × φ,ᵧ / |·|,
+
+    b_ij = n · φ,ᵢⱼ,      κ = ā⁻¹ (b − b̄),  b̄ = 0,
+
+and the incompressible (ν = ½) Koiter bending energy per unit area of ā is
+
+    (μ t³/12) [tr(κ)² + tr(κ²)]  = (μt³/6)(κ₁² + κ₂² + κ₁κ₂) for principal curvatures κᵢ.
+
+The energy is a UFL form of a cell-wise (DG0) field q = (φ,ₓ, φ,ᵧ, φ,ₓₓ, φ,ₓᵧ, φ,ᵧᵧ) of 15
+components per triangle, q = Q φ with Q the sparse matrix of the patch operators. So energy,
+gradient and Hessian are exact derivatives from UFL: g_φ = Qᵀ g_q and H_φ = Qᵀ H_q Q, and
+:class:`PatchEnergyProblem` hands them to the shared Newton layer (:mod:`minimise`) through the
+three methods it calls (energy, gradient, hessian). Pinned dofs are left out of Q's columns
+for the gradient and Hessian (Q_f), so the bending adds nothing to their rows.
+"""
+from __future__ import annotations
+
+import math
+
+import dolfinx
+import numpy as np
+import ufl
+from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_matrix, create_vector
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat
+from .minimise import EnergyProblem
+
+K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
+K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes
+COND_MAX = 1e3  # 6-node patches with a scaled Vandermonde condition number above this are refitted
+TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
+
+
+def _vandermonde(xi):
+    """Rows [1, ξ, η, ξ²/2, ξη, η²/2] at the points xi (k, 2)."""
+    x, y = xi[:, 0], xi[:, 1]
+    return np.column_stack([np.ones_like(x), x, y, 0.5 * x * x, x * y, 0.5 * y * y])
+
+
+def patch_operators(X, cells, which=None):
+    """Patches and their derivative operators for the triangles ``which`` (default all) of the
+    flat mesh (X (N, 2) node coordinates, cells (M, 3) node ids, any numbering).
+
+    Returns ``nodes`` (m, K_MAX) patch node ids (−1 for an unused slot) and ``ops`` (m, 5,
+    K_MAX): rows ∂ₓ, ∂ᵧ, ∂ₓₓ, ∂ₓᵧ, ∂ᵧᵧ at the centroid, so that e.g. φ,ₓᵧ = Σ_k ops[:, 3, k]
+    φ(nodes[:, k]); zero for unused slots. Also ``kind`` (m,): 0 exact 6-node patch,
+    1 least-squares patch."""
+    X = np.asarray(X, float)
+    cells = np.asarray(cells, np.int64)
+    M = len(cells)
+    which = np.arange(M) if which is None else np.asarray(which, np.int64)
+    # edge -> the (up to two) cells and their opposite vertices
+    e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
+    opp = np.concatenate([cells[:, 0], cells[:, 1], cells[:, 2]])
+    owner = np.concatenate([np.arange(M)] * 3)
+    e.sort(axis=1)
+    key = e[:, 0] * (int(cells.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    # partner of each half-edge (same key, other cell), −1 on the boundary
+    partner = np.full(len(key), -1, np.int64)
+    same = ks[1:] == ks[:-1]
+    i0, i1 = order[:-1][same], order[1:][same]
+    partner[i0], partner[i1] = i1, i0
+    opposite = np.where(partner >= 0, opp[np.maximum(partner, 0)], -1).reshape(3, M).T  # (M, 3)
+    # node -> cells (for the larger patches)
+    node_cells = [[] for _ in range(int(cells.max()) + 1)]
+    for c, tri in enumerate(cells):
+        for v in tri:
+            node_cells[v].append(c)
+
+    m = len(which)
+    nodes = np.full((m, K_MAX), -1, np.int64)
+    ops = np.zeros((m, 5, K_MAX))
+    kind = np.zeros(m, np.int8)
+    for r, c in enumerate(which):
+        tri = cells[c]
+        cen = X[tri].mean(axis=0)
+        h = math.sqrt(np.mean(np.sum((X[tri] - cen) ** 2, axis=1)))
+        base = list(tri) + [int(o) for o in opposite[c] if o >= 0]
+        sel = None
+        if len(base) == K_EXACT:
+            V = _vandermonde((X[base] - cen) / h)
+            if np.linalg.cond(V) < COND_MAX:
+                sel = base
+        if sel is None:
+            kind[r] = 1
+            ring = {int(v) for t in tri for cc in node_cells[t] for v in cells[cc]}
+            ring |= {int(v) for t in ring for cc in node_cells[t] for v in cells[cc]}
+            rest = sorted(ring - set(base), key=lambda v: float(np.sum((X[v] - cen) ** 2)))
+            sel = base + rest[: K_MAX - len(base)]
+        xi = X[sel] - cen
+        S = np.diag([1.0, 1 / h, 1 / h, 1 / h**2, 1 / h**2, 1 / h**2])
+        pinv = S @ np.linalg.pinv(_vandermonde(xi / h))  # (6, k): coefficients c = pinv φ
+        k = len(sel)
+        nodes[r, :k] = sel
+        ops[r, :, :k] = pinv[1:]
+        if TANGENTS == "triangle":  # the P1 gradient: rows 1, 2 of [1 ξ η]⁻¹ on the vertices
+            L = np.linalg.inv(np.column_stack([np.ones(3), X[tri] - cen]))
+            ops[r, :2, :] = 0.0
+            ops[r, :2, :3] = L[1:]
+    return nodes, ops, kind
+
+
+NQ = 15  # per cell: φ,ₓ, φ,ᵧ, φ,ₓₓ, φ,ₓᵧ, φ,ᵧᵧ (3 components each)
+
+
+class PatchBending:
+    """The per-cell field q = (φ,ₓ, φ,ᵧ, φ,ₓₓ, φ,ₓᵧ, φ,ᵧᵧ) of the patch fits (DG0, 15
+    components), q = Q φ with Q the sparse patch-operator matrix, and b(q) in UFL.
+
+    ``V``: the P1³ position space, ``bc_dofs``: local (unrolled) pinned dofs of V; Q_f is Q
+    without the pinned columns (used for the gradient and Hessian)."""
+
+    def __init__(self, mesh, V, bc_dofs):
+        comm = mesh.comm
+        self.comm = comm
+        n_cells = compat.owned_cells(mesh)
+        imap = V.dofmap.index_map
+        n_own = imap.size_local
+        cell_dofs = V.dofmap.list.array.reshape(-1, 3)
+        X_loc = V.tabulate_dof_coordinates()[:, :2]
+        g_all = imap.local_to_global(np.arange(n_own + imap.num_ghosts, dtype=np.int32))
+        # the whole flat mesh on every rank, in global node numbers (patches cross partitions)
+        gid = np.concatenate(comm.allgather(g_all[:n_own]))
+        Xg = np.empty((imap.size_global, 2))
+        Xg[gid] = np.vstack(comm.allgather(X_loc[:n_own]))
+        own_cells = g_all[cell_dofs[:n_cells]]
+        all_cells = np.vstack(comm.allgather(own_cells))
+        offset = comm.exscan(n_cells) or 0
+        nodes, ops, kind = patch_operators(Xg, all_cells, offset + np.arange(n_cells))
+        self.nodes, self.ops, self.kind = nodes, ops, kind
+        self.n_least_squares = comm.allreduce(int(np.count_nonzero(kind)), op=MPI.SUM)
+        self.Vq = compat.function_space(mesh, "DG", 0, dim=NQ)
+        self.q = dolfinx.fem.Function(self.Vq, name="patch_derivatives")
+        qmap = self.Vq.dofmap.index_map
+        qblk = self.Vq.dofmap.list.array.reshape(-1)[:n_cells]  # DG0: one block per cell
+        # entry (cell, j, i, k): row NQ·cell + 3j + i, column 3·node_k + i, value ops[cell, j, k]
+        K = nodes.shape[1]
+        rows = ((qmap.local_range[0] + qblk)[:, None, None, None] * NQ
+                + 3 * np.arange(5)[None, :, None, None] + np.arange(3)[None, None, :, None])
+        rows = np.broadcast_to(rows, (n_cells, 5, 3, K))
+        cols = np.broadcast_to(3 * nodes[:, None, None, :] + np.arange(3)[None, None, :, None],
+                               (n_cells, 5, 3, K))
+        vals = np.broadcast_to(ops[:, :, None, :], (n_cells, 5, 3, K))
+        used = np.broadcast_to(nodes[:, None, None, :] >= 0, (n_cells, 5, 3, K))
+        bc = np.asarray(bc_dofs, np.int64)
+        bc_glob = np.unique(np.concatenate(comm.allgather(3 * g_all[bc // 3] + bc % 3)))
+        r_, c_, v_ = rows[used], cols[used], vals[used]
+        free = ~np.isin(c_, bc_glob)
+        sizes = ((NQ * n_cells, NQ * qmap.size_global), (3 * n_own, 3 * imap.size_global))
+        self.bc_local = np.asarray(bc_dofs, np.int64)
+        self.Q = self._matrix(sizes, r_, c_, v_)
+        self.Qf = self._matrix(sizes, r_[free], c_[free], v_[free])
+
+    def _matrix(self, sizes, rows, cols, vals):
+        """AIJ matrix from (global row, global column, value) triplets (rows owned here)."""
+        r0 = int(self.comm.exscan(sizes[0][0]) or 0)
+        order = np.lexsort((cols, rows))
+        rows, cols, vals = rows[order], cols[order], vals[order]
+        indptr = np.searchsorted(rows - r0, np.arange(sizes[0][0] + 1)).astype(PETSc.IntType)
+        P = PETSc.Mat().createAIJ(sizes, csr=(indptr, cols.astype(PETSc.IntType),
+                                              vals.astype(PETSc.ScalarType)), comm=self.comm)
+        P.assemble()
+        return P
+
+    def update(self, w) -> None:
+        """q := Q φ (the patch derivatives of every owned triangle)."""
+        self.Q.mult(w.vector, self.q.vector)
+        self.q.x.scatter_forward()
+
+    def second_form(self):
+        """(b (2x2 UFL), n): b_ij = n·φ,ᵢⱼ, n = φ,ₓ × φ,ᵧ / |·| from the patch fit."""
+        q = self.q
+        g1, g2, h11, h12, h22 = (ufl.as_vector([q[3 * j + i] for i in range(3)])
+                                 for j in range(5))
+        N = ufl.cross(g1, g2)
+        n = N / ufl.sqrt(ufl.dot(N, N))
+        b11, b12, b22 = ufl.dot(n, h11), ufl.dot(n, h12), ufl.dot(n, h22)
+        return ufl.as_matrix([[b11, b12], [b12, b22]]), n
+
+
+def koiter_bending_density(b, abar_):
+    """tr(κ)² + tr(κ²) with κ = ā⁻¹ b (2x2 UFL): (12/(μt³)) × the incompressible Koiter
+    bending energy per unit area of ā."""
+    k = ufl.inv(abar_) * b
+    return ufl.tr(k) ** 2 + ufl.tr(k * k)
+
+
+def koiter_stretch_density(a, abar_):
+    """½ [tr(ε)² + tr(ε²)] with ε = ā⁻¹ a − I (2x2 UFL): Koiter's quadratic stretch density of
+    the incompressible sheet, (1/(μt)) × 2 × (μt/4)[tr(ε)² + tr(ε²)], so that ½ × this equals
+    the standard (t/8) Q(ā⁻¹(a − ā)) with Q = 2μ[tr² + tr(·²)]. It is the small-strain limit
+    of the neo-Hookean W (metric.W_membrane): W = ½[tr(ε)² + tr(ε²)] + O(ε³)."""
+    e = ufl.inv(abar_) * a - ufl.Identity(2)
+    return 0.5 * (ufl.tr(e) ** 2 + ufl.tr(e * e))
+
+
+class PatchEnergyProblem(EnergyProblem):
+    """Π(φ) = Π_cell(φ) + Π_patch(Q φ): the first a UFL form of φ (stretch), the second a UFL
+    form of the patch field q (bending), combined with the exact chain rule (see the module
+    docstring). Used by :func:`minimise.minimise` like any :class:`EnergyProblem`.
+
+    Hessian: H = H_cell + Q_fᵀ H_q Q_f. In serial, H_q's 15x15 cell blocks are contracted with
+    each cell's patch operator (numpy) and summed into a fixed CSR pattern (2-3× faster than a
+    PETSc PtAP); in parallel, PtAP. Linear solves: MUMPS LDLᵀ with the SCOTCH ordering (the
+    patch stencil couples two rings of nodes; at 18k cells one factorisation took 0.47 s
+    against 0.96 s for MUMPS LU with its default ordering)."""
+
+    def __init__(self, cell_energy, patch_energy, w, patches: PatchBending, bcs=(),
+                 admissible=None):
+        super().__init__(cell_energy, w, bcs=bcs, admissible=admissible)
+        self.patches = patches
+        q = patches.q
+        dq, ddq = ufl.TestFunction(q.function_space), ufl.TrialFunction(q.function_space)
+        g = ufl.derivative(patch_energy, q, dq)
+        self.Ep = compat.form(patch_energy)
+        self.Rp = compat.form(g)
+        self.Hp_form = compat.form(ufl.derivative(g, q, ddq))
+        self.Hp = create_matrix(self.Hp_form)
+        self.bp = create_vector(self.Rp)
+        self.As = self.A  # the cell form's matrix (its sparsity)
+        self._assemble_parts()
+        self.serial = self.comm.size == 1
+        if self.serial:
+            self._setup_serial()
+        else:
+            # union sparsity: Q_fᵀ H_q Q_f covers every pair of nodes in one patch (each
+            # triangle is in its own patch, so it contains the cell form's pattern too)
+            self.Hb = self.Hp.PtAP(patches.Qf)
+            A = self.Hb.duplicate(copy=True)
+            A.axpy(1.0, self.As, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+            self.A = A
+
+    def _setup_serial(self):
+        pt = self.patches
+        n = self.As.getSize()[0]
+        free = np.ones(n, bool)
+        free[pt.bc_local] = False
+        si, sj, _ = self.As.getValuesCSR()
+        s_rows = np.repeat(np.arange(n), np.diff(si))
+        groups = []
+        K = pt.nodes.shape[1]
+        short = np.all(pt.nodes[:, K_EXACT:] < 0, axis=1)
+        for cells, k in ((np.flatnonzero(short), K_EXACT), (np.flatnonzero(~short), K)):
+            if len(cells) == 0:
+                continue
+            nd = pt.nodes[cells, :k]
+            dof = 3 * nd[:, :, None] + np.arange(3)[None, None, :]  # (c, k, 3)
+            ok = (nd[:, :, None] >= 0) & free[np.maximum(dof, 0)]
+            r = np.broadcast_to(dof[:, :, :, None, None], (len(cells), k, 3, k, 3))
+            c = np.broadcast_to(dof[:, None, None, :, :], (len(cells), k, 3, k, 3))
+            m = ok[:, :, :, None, None] & ok[:, None, None, :, :]
+            groups.append([cells, k, r, c, m])
+        key_s = s_rows.astype(np.int64) * n + sj
+        keys = np.unique(np.concatenate([key_s] + [(g[2][g[4]].astype(np.int64) * n
+                                                    + g[3][g[4]]) for g in groups]))
+        rows, cols = keys // n, keys % n
+        indptr = np.searchsorted(rows, np.arange(n + 1)).astype(PETSc.IntType)
+        self._csr = (indptr, cols.astype(PETSc.IntType))
+        self._pos_s = np.searchsorted(keys, key_s)
+        self._groups = []
+        for cells, k, r, c, m in groups:
+            pos = np.searchsorted(keys, r.astype(np.int64) * n + c)
+            pos[~m] = len(keys)  # dropped (pinned or unused): into a spare bin
+            self._groups.append((cells, k, pos.ravel()))
+        self._nnz = len(keys)
+        A = PETSc.Mat().createAIJ((n, n), csr=(indptr, self._csr[1], np.zeros(len(keys))),
+                                  comm=self.comm)
+        A.assemble()
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self.A = A
+        blk = pt.Vq.dofmap.list.array.reshape(-1)[: len(pt.nodes)]
+        self._qblk = blk
+
+    def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
+        if solver != "mumps":
+            return super()._lu(ksp, solver)
+        ksp.setType("preonly")
+        prefix = f"fem_morph_patch_{id(self)}_"
+        ksp.setOptionsPrefix(prefix)
+        PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_7", 3)  # SCOTCH ordering
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+
+    def _assemble_parts(self):
+        self.As.zeroEntries()
+        assemble_matrix(self.As, self.H, bcs=self.bcs)
+        self.As.assemble()
+        self.patches.update(self.w)
+        self.Hp.zeroEntries()
+        assemble_matrix(self.Hp, self.Hp_form)
+        self.Hp.assemble()
+
+    def patch_energy(self) -> float:
+        self.patches.update(self.w)
+        return self.comm.allreduce(dolfinx.fem.assemble_scalar(self.Ep), op=MPI.SUM)
+
+    def energy(self) -> float:
+        self.n_energy += 1
+        if self.admissible is not None and self.admissible(self.w) is not None:
+            return math.inf
+        val = self.comm.allreduce(dolfinx.fem.assemble_scalar(self.E), op=MPI.SUM) \
+            + self.patch_energy()
+        return val if math.isfinite(val) else math.inf
+
+    def gradient(self, b: PETSc.Vec) -> None:
+        super().gradient(b)
+        self.patches.update(self.w)
+        with self.bp.localForm() as loc:
+            loc.set(0.0)
+        assemble_vector(self.bp, self.Rp)
+        self.bp.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self.patches.Qf.multTransposeAdd(self.bp, b, b)
+
+    def hessian(self, A: PETSc.Mat) -> None:
+        self.n_hess += 1
+        self._assemble_parts()
+        if not self.serial:
+            self.Hp.PtAP(self.patches.Qf, result=self.Hb)
+            A.zeroEntries()
+            A.axpy(1.0, self.Hb, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+            A.axpy(1.0, self.As, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+            A.assemble()
+            return
+        _, _, hv = self.Hp.getValuesCSR()
+        H = hv.reshape(-1, NQ, NQ)[self._qblk].reshape(-1, 5, 3, 5, 3)  # per owned cell
+        _, _, sv = self.As.getValuesCSR()
+        data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
+        for cells, k, pos in self._groups:
+            S = self.patches.ops[cells, :, :k]  # (c, 5, k)
+            T = np.einsum("cjk,cjilm->ckilm", S, H[cells], optimize=True)
+            Hc = np.einsum("ckilm,clq->ckiqm", T, S, optimize=True)  # (c, k, 3, k, 3)
+            data += np.bincount(pos, weights=Hc.ravel(), minlength=self._nnz + 1)
+        indptr, indices = self._csr
+        A.zeroEntries()
+        A.setValuesCSR(indptr, indices, data[: self._nnz])
+        A.assemble()

@@ -1,0 +1,140 @@
+"""Koiter bending of the forward shell (bending="koiter", fem_morph/patch_bending.py): the
+energy of exact isometric bendings against the continuum value on meshes that are irregular
+and anisotropic in ā, thickness scaling, exact derivatives, a small activation. Meshes of
+≤ 1.5k triangles."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fem_morph import analysis, directors, meshing, metric, shell
+from fem_morph import revolution as rv
+from fem_morph.patch_bending import patch_operators
+
+
+def _aniso_mesh(n=1200):
+    # triangles stretched 3:1 along y in the flat plane (a disk meshed in the metric diag(9, 1))
+    return meshing.disk_in_metric(1.0, 9.0, 1.0, n_triangles=n)
+
+
+def test_patch_operators_exact_for_quadratics():
+    rng = np.random.default_rng(0)
+    mesh = meshing.disk(1.0, n_triangles=300)
+    cells = meshing.cell_vertices(mesh)
+    X = mesh.geometry.x[:, :2]
+    tri = np.array([[int(np.argmin(np.sum((X - p) ** 2, axis=1))) for p in c] for c in cells])
+    nodes, ops, kind = patch_operators(X, tri)
+    assert np.any(kind == 1) and np.any(kind == 0)  # free-edge patches are least squares
+    c = rng.standard_normal(6)
+
+    def f(x):
+        return c[0] + c[1] * x[..., 0] + c[2] * x[..., 1] + 0.5 * c[3] * x[..., 0] ** 2 \
+            + c[4] * x[..., 0] * x[..., 1] + 0.5 * c[5] * x[..., 1] ** 2
+
+    vals = np.where(nodes >= 0, f(X[np.maximum(nodes, 0)]), 0.0)
+    d = np.einsum("mjk,mk->mj", ops, vals)
+    cen = X[tri].mean(axis=1)
+    assert np.allclose(d[:, 0], c[1] + c[3] * cen[:, 0] + c[4] * cen[:, 1], atol=1e-9)
+    assert np.allclose(d[:, 1], c[2] + c[4] * cen[:, 0] + c[5] * cen[:, 1], atol=1e-9)
+    assert np.allclose(d[:, 2:], c[3:], atol=1e-8)  # second derivatives: exact on every patch
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.8])
+def test_cylinder_bending_energy_matches_koiter(lam):
+    # the cylinder of radius R over ā = diag(λ², λ^-1) (director along x), an exact isometry:
+    # κ = ā⁻¹b = diag(1/R, 0), so E_b = (μt³/12)(tr κ² + (tr κ)²) A_ā = (μt³/6) A_ā / R².
+    # Measured on the 3:1-anisotropic mesh: 0.999 (the chord error of the P1 interpolant);
+    # the hinge model is off by its mesh-dependent averaging (0.75–0.85 here).
+    mesh = _aniso_mesh()
+    t, R, nu = 0.01, 0.7, 0.5
+    out = {}
+    for bending in ("koiter", "hinge"):
+        sh = shell.Shell(mesh, t, bending=bending)
+        sh.set_abar(metric.abar(np.zeros(sh.n_cells), lam, nu))
+
+        def cyl(xy):
+            u, v = lam * xy[:, 0], lam ** (-nu) * xy[:, 1]
+            return np.column_stack([R * np.sin(u / R), v, R * (1 - np.cos(u / R))])
+
+        sh.set_positions(cyl)
+        es, eb = sh.energies()
+        area = math.pi * lam * lam ** (-nu)
+        out[bending] = eb / (t**3 / 6 * area / R**2)
+        assert es < 1e-2 * eb  # an isometry: stretch only from the P1 chords (measured 2e-3)
+    assert abs(out["koiter"] - 1) < 0.01, out
+    assert abs(out["hinge"] - 1) > 2 * abs(out["koiter"] - 1), out
+
+
+def test_sphere_bending_energy_and_thickness_scaling():
+    # isotropic ā = λ² I, λ = 2/(1 + r²): the unit disk is the unit hemisphere (inverse
+    # stereographic projection), κ = I, tr κ² + (tr κ)² = 6, A_ā = 2π:
+    # E_b = (μt³/12)·6·2π = π μ t³. Stretch ∝ t and bend ∝ t³ at a fixed shape.
+    mesh = _aniso_mesh()
+    sh = shell.Shell(mesh, 0.01, bending="koiter")
+    lam = 2 / (1 + np.sum(sh.centroids**2, axis=1))
+    sh.set_abar(metric.abar(np.zeros(sh.n_cells), lam, -1.0))
+
+    def sphere(xy):
+        r2 = np.sum(xy**2, axis=1)[:, None]
+        return np.column_stack([2 * xy / (1 + r2), (1 - r2) / (1 + r2)])
+
+    sh.set_positions(sphere)
+    es, eb = sh.energies()
+    assert abs(eb / (math.pi * 0.01**3) - 1) < 0.02, eb / (math.pi * 0.01**3)  # measured 1.005
+    sh.set_thickness(0.02)
+    es2, eb2 = sh.energies()
+    assert es2 / es == pytest.approx(2.0, rel=1e-12)
+    assert eb2 / eb == pytest.approx(8.0, rel=1e-12)
+
+
+def test_koiter_gradient_and_hessian_are_exact():
+    mesh = meshing.disk(1.0, n_triangles=300)
+    sh = shell.Shell(mesh, 0.05, bending="koiter")
+    sh.set_abar(metric.abar(directors.azimuthal().psi(sh.centroids), 0.85, 0.5))
+    sh.set_positions(None, 0.2)
+    rng = np.random.default_rng(1)
+    sh.w.x.array[:] += 0.01 * rng.standard_normal(sh.w.x.array.size)
+    sh._refresh_pins()
+    pr = sh.problem
+    pr.hessian(pr.A)
+    H = pr.A.convert("dense").getDenseArray()
+    g = pr.b.duplicate()
+    pr.gradient(g)
+    g0 = g.getArray().copy()
+    x0 = sh.w.x.array.copy()
+    bc = pr.patches.bc_local
+    assert np.all(g0[bc] == 0) and np.all(H[bc, bc] == 1)
+    free = np.setdiff1d(np.arange(len(x0)), bc)
+    eps = 1e-6
+    for i in rng.choice(free, 3, replace=False):
+        res = []
+        for s in (1, -1):
+            sh.w.x.array[:] = x0
+            sh.w.x.array[i] += s * eps
+            e = pr.energy()
+            pr.gradient(g)
+            res.append((e, g.getArray().copy()))
+        assert (res[0][0] - res[1][0]) / (2 * eps) == pytest.approx(g0[i], rel=1e-6, abs=1e-9)
+        col = (res[0][1] - res[1][1]) / (2 * eps)
+        assert np.abs(col - H[:, i])[free].max() < 1e-6 * np.abs(H[:, i]).max()
+    sh.w.x.array[:] = x0
+
+
+def test_koiter_cone_small():
+    # 1.2k-cell azimuthal disk, Λ = 0.85, ν = ½, t = 0.01: measured 0.07° from arcsin Λ^(3/2)
+    # (the hinge model: 0.4°); the rim flares outward from the bulk cone, as in Koiter's model
+    mesh = meshing.disk(1.0, n_triangles=1200)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01, bending="koiter")
+    assert r.converged, r.reason
+    beta = analysis.cone_angle(r.positions, mesh.comm)
+    assert abs(math.degrees(beta - float(rv.cone_angle(0.85, 0.5)))) < 0.25
+    assert r.shell.bending == "koiter" and r.bend_energy > 0
+
+
+def test_bending_option_checked():
+    mesh = meshing.disk(1.0, n_triangles=200)
+    with pytest.raises(shell.ShellInputError):
+        shell.Shell(mesh, 0.01, bending="plate")
+    with pytest.raises(shell.ShellInputError):
+        shell.Shell(mesh, 0.01, bending="hinge", stretch="koiter")
