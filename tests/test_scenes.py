@@ -695,3 +695,19 @@ def dataclasses_replace(obj, **kw):
     import dataclasses
 
     return dataclasses.replace(obj, **kw)
+
+
+def test_a_failed_alternative_is_not_a_failed_step():
+    """An inverse solve's failed start or an activation's unchosen path does not make the run
+    unconverged: only the steps' own flags count."""
+    from fem_morph.scene import report
+
+    res = {"inverse": {"converged": True, "stats": {"starts": [{"converged": False}]},
+                       "minimiser": {"converged": False}},
+           "channel": {"converged": True, "branches": {"second": {"converged": False}}},
+           "family": [{"dir": "members/tau=0.0", "converged": True,
+                       "check": {"converged": True, "activate": {"converged": True}}}]}
+    assert report._all_converged(res) is True
+    res["family"][0]["check"]["activate"]["converged"] = False
+    assert report._all_converged(res) is False
+    assert report._all_converged({}) is None

@@ -1,0 +1,50 @@
+"""Scenes: one declarative case in a TOML file, built with only what it needs, run to one folder.
+
+A scene names a target (an analytic family with parameters, or a user's surface mesh), a
+director (named, with parameters, or per-cell / sampled data from a file), the material (ν, Λ,
+Γ), the flat domain and mesh size, what to solve, the solver options and the outputs::
+
+    name = "cone"
+    solve = ["inverse", "activate"]      # or "revolution", "inverse", "activate", "relax"
+    [material]
+    nu = 0.5
+    Lambda = 0.85
+    [target]
+    kind = "cone"                        # cone | twister | paraboloid | sphere_cap | file
+    [director]
+    name = "azimuthal"
+    [domain]
+    n_triangles = 2000
+    [output]
+    lambda_grid = 200
+
+:func:`load` validates a file into a :class:`Scene` (an unknown key, a wrong type, a missing
+file or an unknown name is a :class:`SceneError` naming it and listing what is allowed);
+:func:`run` executes it and writes ``summary.json``, XDMF, PNGs, ``lambda_grid.csv``/``.png``
+and (forward runs) ``positions.npz`` into one folder. Families (``[family] values = [...]``)
+write each finished member atomically under ``members/<parameter>=<value>/``; a rerun skips
+finished members. See ``docs/scenes.md`` for every key.
+
+Building only what is needed: the target mesh only for "inverse" (and its chain), the pin
+penalty only with ``[inverse] pin = true``, the shell only for "activate"/"relax", no
+finite-element objects at all for "revolution"; ``summary.json`` lists what was built.
+
+The package's modules: :mod:`.schema` (the sections, validation, reading a scene),
+:mod:`.build` (what a scene builds), :mod:`.store` (manifests, fingerprints, member folders,
+atomic runs), :mod:`.report` (verdicts, tables, ``show``, ``check``), :mod:`.chains`
+(:func:`run` and the chains). ``fem_morph.scenes`` re-exports all of it.
+"""
+from .schema import (ACTIVATE_LAMS, CHECK_TOL, DESIGN_DIRECTORS, DOMAIN_SHAPES, FORWARD_FAMILY,
+                     POSITIONS_FORMATS, REV_DIRECTORS, REV_PROTOCOLS, SOLVE_CHAINS, STOP_ENV,
+                     TARGET_KINDS, ActivateSpec, DirectorSpec, DomainSpec, FamilySpec,
+                     InverseSpec, Material, OutputSpec, RelaxSpec, RevolutionSpec, Scene,
+                     SceneError, SolveFailed, StopRequested, TargetSpec, bundled, find,
+                     from_dict, load, parse_override)
+from .build import Progress, build_director, build_target, versions, write_lambda_grid
+from .store import (MANIFEST, RunConflict, differences, fingerprint, finished,
+                    member_fingerprint, resolved)
+from .report import check_inputs, chain_description, describe, inverse_solved, show
+from .chains import RunContext, run
+
+__all__ = [n for n in dir() if not n.startswith("_") and n not in ("schema", "build", "store",
+                                                                    "report", "chains")]

@@ -1,0 +1,413 @@
+"""What a scene builds, and only that: target meshes, directors, flat sheets, λ fields, solver
+options; progress lines and the λ grid writer."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .schema import Material, RevolutionSpec, Scene, SceneError, SolveFailed, _resolve
+
+
+class Progress:
+    """Progress lines on rank 0 (stderr) and in ``run.log``: level 0 quiet, 1 normal, 2 verbose."""
+
+    def __init__(self, comm, level=1, log_path=None):
+        self.comm, self.level, self.log_path, self.t0 = comm, level, log_path, time.perf_counter()
+
+    def _emit(self, msg, level):
+        if self.comm.rank != 0:
+            return
+        line = f"[{time.perf_counter() - self.t0:7.1f} s] {msg}"
+        if self.log_path is not None:
+            Path(self.log_path).parent.mkdir(parents=True, exist_ok=True)
+            with open(self.log_path, "a") as f:
+                f.write(line + "\n")
+        if self.level >= level:
+            print(line, file=sys.stderr, flush=True)
+
+    def info(self, msg):
+        self._emit(msg, 1)
+
+    def detail(self, msg):
+        self._emit(msg, 2)
+
+    def bar(self, i, n, msg):
+        width = 20
+        k = int(round(width * i / max(n, 1)))
+        self._emit(f"[{'#' * k}{'.' * (width - k)}] {i}/{n} {msg}", 1)
+
+
+def versions(comm) -> dict:
+    import dolfinx
+    import petsc4py
+    from petsc4py import PETSc
+
+    import fem_morph
+
+    v = {"fem_morph": fem_morph.__version__, "dolfinx": dolfinx.__version__,
+         "petsc4py": petsc4py.__version__,
+         "petsc": ".".join(str(x) for x in PETSc.Sys.getVersion()),
+         "numpy": np.__version__, "python": sys.version.split()[0], "mpi_ranks": comm.size}
+    try:
+        import subprocess
+
+        root = Path(fem_morph.__file__).resolve().parents[1]
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            v["git"] = out.stdout.strip()
+    except Exception:
+        pass
+    return v
+
+
+def _owned_flat_triangles(mesh, flat_positions):
+    from .. import compat
+
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    return np.asarray(flat_positions, float)[nodes]
+
+
+def _gather_rows(comm, a):
+    parts = comm.gather(np.asarray(a), root=0)
+    return np.concatenate(parts) if comm.rank == 0 else None
+
+
+def write_lambda_grid(out, triangles, values, n, comm, title="λ on the flat sheet",
+                      label="lambda"):
+    """``lambda_grid.csv`` (x, y, λ; NaN outside the sheet) and ``lambda_grid.png`` (a raster)
+    from the owned flat triangles (n, 3, 2) and their λ on every rank; rank 0 writes."""
+    from ..userdata import sample_grid
+
+    tri = _gather_rows(comm, triangles)
+    val = _gather_rows(comm, values)
+    if comm.rank != 0 or n <= 0:
+        return []
+    xs, ys, V = sample_grid(tri, val, n)
+    return _write_grid(out, xs, ys, V, title, label)
+
+
+def _write_grid(out, xs, ys, V, title, label):
+    from ..io import atomic_write_text
+
+    X, Y = np.meshgrid(xs, ys)
+    rows = np.column_stack([X.ravel(), Y.ravel(), V.ravel()])
+    lines = [f"x,y,{label}"] + [f"{x:.9g},{y:.9g},{v:.9g}" if np.isfinite(v) else
+                                f"{x:.9g},{y:.9g},nan" for x, y, v in rows]
+    atomic_write_text(Path(out) / "lambda_grid.csv", "\n".join(lines) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.8))
+    step = xs[1] - xs[0] if len(xs) > 1 else 1.0
+    im = ax.imshow(np.ma.masked_invalid(V), origin="lower", cmap="viridis", extent=(
+        xs[0] - step / 2, xs[-1] + step / 2, ys[0] - step / 2, ys[-1] + step / 2))
+    fig.colorbar(im, ax=ax, label=label)
+    ax.set(xlabel="x", ylabel="y", title=f"{title} ({len(xs)}×{len(ys)} grid)")
+    fig.tight_layout()
+    fig.savefig(Path(out) / "lambda_grid.png", dpi=130)
+    plt.close(fig)
+    return ["lambda_grid.csv", "lambda_grid.png"]
+
+
+def _target_map(kind, p, m: Material, ctx=None):
+    """(reference domain, R(X)) of an analytic target with params ``p`` (``bent_channel``: the
+    run context, whose scene's channel is activated once and cached)."""
+    from .. import meshing, targets
+
+    if kind == "bent_channel":
+        return _flat_domain(ctx.scene), _bent_channel(ctx, p.get("c", 1.5)).map(p.get("tau", 0.0))
+
+    if kind in ("cone", "twister"):
+        tau = p.get("tau", 0.0) if kind == "twister" else 0.0
+        return (meshing.Disk(p.get("radius", 1.0)),
+                targets.twister_map(tau, m.Lambda, m.nu, int(p.get("lobes", 3))))
+    if kind == "paraboloid":
+        a, hole, rho_max = p.get("a", 1.0), p.get("hole", 0.0), p.get("rho_max", 1.0)
+        dom = meshing.Annulus(hole, rho_max) if hole > 0 else meshing.Disk(rho_max)
+        return dom, lambda X: np.column_stack([X, 0.5 * a * (X[:, 0]**2 + X[:, 1]**2)])
+    if kind == "sphere_cap":
+        R, s_max = p.get("radius", 1.0), p.get("s_max", 1.0)
+
+        def Rmap(X):
+            s, th = np.hypot(X[:, 0], X[:, 1]), np.arctan2(X[:, 1], X[:, 0])
+            rr = R * np.sin(s / R)
+            return np.column_stack([rr * np.cos(th), rr * np.sin(th), R * (1 - np.cos(s / R))])
+
+        return meshing.Disk(s_max), Rmap
+    raise SceneError(f"target kind '{kind}' has no map")
+
+
+def _uniform_activation(ctx, key, mesh_of, what):
+    """The scene's [director] activated at uniform Λ and [activate] thickness on the mesh
+    ``mesh_of()`` builds — once per run (cached under ``key``, timed as ``activate_<key>``,
+    its summary in ``results[key]``); a failure stops the run (:class:`SolveFailed`)."""
+    from .. import shell
+
+    if key not in ctx.cache:
+        s = ctx.scene
+        step, ctx.step = ctx.step, what
+        mesh = mesh_of()
+        ctx.progress.info(f"{what}: activating the [director] '{s.director.name}' at uniform "
+                          f"Λ = {s.material.Lambda:g}, ν = {s.material.nu:g}")
+        t0 = time.perf_counter()
+        res = shell.activate(mesh, build_director(s), s.material.nu, s.material.Lambda,
+                             s.activate.thickness, **dict(_activate_kw(ctx), keep_states=False))
+        ctx.timed(f"activate_{key}", t0)
+        ctx.results[key] = res.summary()
+        if not res.converged:
+            raise SolveFailed(f"the {what} did not activate ({res.reason}); the rest of the "
+                              "scene starts from it")
+        ctx.cache[key] = res
+        ctx.step = step
+    return ctx.cache[key]
+
+
+def _bent_channel(ctx, c):
+    """Fig 7: the τ = 0 channel — the scene's [director] on its [domain] at uniform Λ — as a
+    :class:`targets.BentChannel` family with ρ_m = c/τ."""
+    from .. import targets
+
+    if ("bent", c) not in ctx.cache:
+        channel = _uniform_activation(ctx, "channel", lambda: _flat_mesh(ctx), "τ = 0 channel")
+        ctx.cache[("bent", c)] = targets.BentChannel(channel, ctx.comm, c)
+    return ctx.cache[("bent", c)]
+
+
+def _base_activation(ctx, target):
+    """The base shape of a family: the scene's [director] on the target's reference domain
+    activated at uniform Λ (for ``bent_channel`` the channel itself), once per run."""
+    from .. import meshing
+
+    s = ctx.scene
+    if s.target.kind == "bent_channel":
+        return _bent_channel(ctx, s.target.params.get("c", 1.5)).channel
+    return _uniform_activation(ctx, "base", lambda: meshing.mesh_domain(
+        target.reference, comm=ctx.comm, **_size_kw(s)), "base shape")
+
+
+def _from_base_kw(ctx, target, sheet) -> dict:
+    """shell.activate options for [activate] start = 'base': from the base shape, λ dialled
+    from Λ to the sheet's pattern (:func:`shell.path_from`)."""
+    from .. import shell
+
+    return shell.path_from(_base_activation(ctx, target), sheet.mesh, sheet.lam,
+                           ctx.scene.material.Lambda)
+
+
+def _size_kw(scene):
+    d = scene.domain
+    return {"n_triangles": d.n_triangles} if d.h is None else {"n_triangles": None, "h": d.h}
+
+
+def build_target(scene: Scene, comm, params=None, ctx=None):
+    """The target mesh of the scene (analytic: meshed reference domain mapped by R(X))."""
+    from .. import targets, userdata
+
+    t = scene.target
+    if t.kind == "file":
+        return userdata.target_from_file(_resolve(scene, t.file, "[target] file"), comm)
+    p = dict(t.params, **(params or {}))
+    dom, R = _target_map(t.kind, p, scene.material, ctx)
+    embed = [(0.0, 0.0)] if scene.domain.embed_center and not getattr(dom, "r_in", 0) else []
+    tg = targets.from_map(dom, R, name=t.kind, embed=embed, comm=comm, params=dict(
+        p, Lambda=scene.material.Lambda, nu=scene.material.nu), **_size_kw(scene))
+    return tg
+
+
+def build_director(scene: Scene, mesh=None, flat_centroids=None):
+    """The scene's director. File data: per-cell values (a mesh-file target, in the file's
+    triangle order) or a sampled ψ(x, y) evaluated at ``flat_centroids`` → per-cell values."""
+    from .. import directors, revolution, userdata
+
+    d, m = scene.director, scene.material
+    if d.name == "paraboloid":
+        return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).director()
+    if d.name == "sphere_defect":
+        from .. import curvature
+
+        return curvature.sphere_defect_director(d.params.get("R", 1.0), m.Lambda,
+                                                m.nu).director()
+    if d.name == "sphere_smooth":
+        from .. import curvature
+
+        return curvature.sphere_smooth_director(d.params.get("R", 1.0), m.Lambda, m.nu)
+    if d.name != "file":
+        return directors.by_name(d.name, **d.params)
+    path = _resolve(scene, d.file, "[director] file")
+    table = userdata._load_table(path, "director")
+    if table.ndim == 1:
+        if mesh is None or scene.target.kind != "file":
+            raise SceneError(f"[director] file {d.file}: per-cell ψ (one column) needs a mesh-"
+                             "file target (values in its triangle order); for an analytic "
+                             "target give columns x, y, psi")
+        n_glob = mesh.comm.allreduce(mesh.topology.index_map(2).size_local)
+        v = userdata.load_cell_values(path, "director", n_glob)
+        from .. import compat
+
+        return directors.from_cells(v[mesh.topology.original_cell_index[
+            : compat.owned_cells(mesh)]])
+    f = userdata.load_point_field(path, "director")
+    return directors.from_cells(f(flat_centroids))
+
+
+def _options(spec):
+    from ..minimise import MinimiseOptions
+
+    kw = {"method": spec.method, "max_it": spec.max_it}
+    for k in ("gtol", "rtol"):
+        if hasattr(spec, k):
+            kw[k] = getattr(spec, k)
+    return MinimiseOptions(**kw)
+
+
+def _global_node_ids(mesh):
+    return np.asarray(mesh.geometry.input_global_indices, np.int64)
+
+
+def _flat_domain(scene):
+    from .. import meshing
+
+    d = scene.domain
+    if d.rim > 0:
+        return meshing.Disk(d.rim * _natural_radius(scene))
+    return {"disk": lambda: meshing.Disk(d.radius), "annulus": lambda: meshing.Annulus(d.r_in,
+                                                                                      d.r_out),
+            "ellipse": lambda: meshing.Ellipse(d.a, d.b),
+            "rectangle": lambda: meshing.Rectangle(d.length, d.height),
+            "pill": lambda: meshing.Pill(d.length, d.height)}[d.shape]()
+
+
+def _natural_radius(scene) -> float:
+    """The radius of the disk a design director is defined on: r_max of a revolution design,
+    x_max of the smooth sphere design ([domain] rim is a fraction of it)."""
+    from .. import curvature, revolution
+
+    d, m = scene.director, scene.material
+    if d.name == "paraboloid":
+        return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).r_max
+    if d.name == "sphere_defect":
+        return curvature.sphere_defect_director(d.params.get("R", 1.0), m.Lambda, m.nu).r_max
+    return curvature.sphere_smooth_x_max(d.params.get("R", 1.0), m.Lambda, m.nu)
+
+
+def _flat_mesh(ctx):
+    """The flat sheet of a forward-only scene: [domain] at the asked size; a disk with
+    ``mesh_in_metric`` gets triangles equilateral in diag(Λ², Λ^(−2ν)) (meshing.disk_in_metric:
+    the hinge bending is isotropic in ā only on those)."""
+    from .. import meshing
+
+    s, comm = ctx.scene, ctx.comm
+    t0 = time.perf_counter()
+    dom = _flat_domain(s)
+    if s.domain.mesh_in_metric:
+        m = s.material
+        mesh = meshing.disk_in_metric(dom.radius, m.Lambda**2, m.Lambda**(-2 * m.nu),
+                                      comm=comm, **_size_kw(s))
+    else:
+        embed = ([(0.0, 0.0)] if s.domain.embed_center and isinstance(dom, meshing.Disk)
+                 else [])
+        mesh = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+    ctx.timed("build_flat_mesh", t0)
+    ctx.built["flat_domain"] = f"{type(dom).__name__}" + (
+        f"(radius {dom.radius:.6g})" if isinstance(dom, meshing.Disk) else "")
+    return mesh
+
+
+def _activation_lam(ctx, centroids):
+    """(λ per cell or uniform, lam_path or None, a label) of [activate] lam."""
+    from .. import revolution as rv
+    from .. import userdata
+
+    s, a = ctx.scene, ctx.scene.activate
+    if a.lam == "file":
+        path = _resolve(s, a.lam_file, "[activate] lam_file")
+        table = userdata._load_table(path, "λ")
+        if table.ndim == 1:
+            raise SceneError(f"[activate] lam_file {a.lam_file}: give columns x, y, lambda "
+                             "(e.g. a lambda_grid.csv); a per-cell column has no mesh to "
+                             "belong to here")
+        return userdata.load_point_field(path, "λ", positive=True)(centroids), None, "from file"
+    if a.lam == "hyperbolic":
+        def lam_path(t, xy):  # λ = 4/(4 − |K t| r²): the hyperbolic plane of curvature K t
+            if t == 0:
+                return np.ones(len(xy))
+            return rv.conformal_factor_hyperbolic(np.hypot(xy[:, 0], xy[:, 1]), t * a.K)
+        return lam_path(1.0, centroids), lam_path, f"hyperbolic, K = 0 → {a.K:g}"
+    if a.lam == "revolution":
+        r = s.revolution
+        d = rv.paraboloid_director(s.material.Lambda, s.material.nu,
+                                   s.director.params.get("a", 1.0))
+        tau_end = s.director.params.get("a", 1.0)
+        prot = _rev_protocol(r, d, s.material.Lambda)
+        lam_path = rv.lambda_path(d, s.material.nu, prot, np.linspace(0, d.r_max, r.n_r),
+                                  tau_end=tau_end)
+        return (lam_path(1.0, centroids), lam_path,
+                f"λ(r, τ) of z_τ = τρ²/2, τ = 0 → {tau_end:g} ({r.protocol} protocol)")
+    return s.material.Lambda, None, f"uniform Λ = {s.material.Lambda:g}"
+
+
+def _activate_kw(ctx, folder_label=""):
+    """The options of [activate] for shell.activate, with a progress bar over the path."""
+    from .. import shell
+
+    a = ctx.scene.activate
+
+    def on_step(t, res):
+        ctx.progress.bar(int(round(100 * t)), 100, f"activation{folder_label} t = {t:.3f}: "
+                         f"{res.iterations} its ({res.method}), {res.time:.2f} s")
+
+    kw = dict(keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
+              coarse=None if a.coarse == "none" else "auto",
+              thickness_path=None if a.thickness_path == "none" else (
+                  shell.auto_thickness_path(a.thickness, start=a.path_thickness)
+                  if a.path_thickness > 0 else "auto"),
+              method=a.method, max_it=a.max_it, perturbation=a.perturbation, seed=a.seed,
+              branches=a.branches or "auto", on_step=on_step)
+    if a.t_values:
+        kw["t_values"] = [float(v) for v in a.t_values]
+    return kw
+
+
+def _centroids(mesh):
+    from .. import compat
+
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    return mesh.geometry.x[nodes][:, :, :2].mean(axis=1)
+
+
+def _rev_setup(s):
+    from .. import revolution as rv
+
+    r, m = s.revolution, s.material
+    z0 = None
+    tau0, tau1 = 0.0, 1.0
+    if r.director == "paraboloid":
+        d = rv.paraboloid_director(m.Lambda, m.nu, r.a)
+    elif r.director == "paraboloid_to_paraboloid":
+        d = rv.paraboloid_to_paraboloid_director(m.Lambda, m.nu, r.a_i, r.a_f)
+        z0, tau0, tau1 = (lambda rho: r.a_i * np.asarray(rho, float)), r.a_i, r.a_f
+    else:
+        d = rv.azimuthal_director(r.r_max)
+    if not math.isfinite(d.r_max):
+        raise SceneError(f"[revolution] director '{r.director}' at Λ = {m.Lambda} has r_max = ∞;"
+                         " choose a milder Λ")
+    r_lo = r.eps if r.protocol == "annulus" else 0.0
+    return d, _rev_protocol(r, d, m.Lambda, tau0, tau1), np.linspace(r_lo, d.r_max, r.n_r), z0
+
+
+def _rev_protocol(r: RevolutionSpec, d, Lambda, tau0=0.0, tau1=1.0):
+    """The [revolution] protocol τ → (r_anchor, λ_anchor) for the director ``d``."""
+    from .. import revolution as rv
+
+    ra = r.r_anchor or d.r_max / 4
+    return {"centre": lambda: rv.centre_protocol(r.lam0),
+            "anchor": lambda: rv.anchor_protocol(ra, Lambda),
+            "piecewise": lambda: rv.piecewise_protocol(ra, Lambda, r.tau_switch),
+            "annulus": lambda: rv.annulus_protocol(r.eps, Lambda, tau0, tau1)}[r.protocol]()

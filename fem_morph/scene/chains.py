@@ -1,0 +1,909 @@
+"""Running a scene: :func:`run` and the chains (revolution, inverse, inverse families, activation
+and its families, relaxation, the design checked by simulation)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .schema import (CHECK_TOL, FORWARD_FAMILY, Scene, SceneError, SolveFailed, STOP_ENV,
+                     StopRequested, _resolve)
+from .build import (build_director, build_target, Progress, versions, write_lambda_grid,
+                    _activate_kw, _activation_lam, _centroids, _flat_domain, _flat_mesh,
+                    _from_base_kw, _gather_rows, _options, _owned_flat_triangles, _rev_setup,
+                    _size_kw, _target_map, _write_grid)
+from .store import (fingerprint, finished, MANIFEST, member_fingerprint, resolved, _check_folder,
+                    _collect_members, _load_state, _member_dir, _MemberWriter,
+                    _prepare_family_folder, _publish, _read_json, _save_state)
+from .report import (inverse_solved, _all_converged, _all_warnings, _family_table,
+                     _forward_family_table, _verdict)
+
+
+@dataclass
+class RunContext:
+    scene: Scene
+    out: Path                  # where this run writes (single runs: a temporary folder)
+    comm: object
+    progress: Progress
+    stop_after: int | None = None
+    timings: dict = field(default_factory=dict)
+    built: dict = field(default_factory=dict)
+    results: dict = field(default_factory=dict)
+    files: list = field(default_factory=list)
+    computed: int = 0
+    cache: dict = field(default_factory=dict)   # built once per run (e.g. Fig 7's channel)
+    resolved: dict = field(default_factory=dict)
+    overwrite: bool = False
+    step: str = "setup"        # what the run is doing (named in a failure)
+    members: dict = field(default_factory=dict)  # folder name → {fingerprint, parameters}
+    replacing: bool = False    # --overwrite over another scene's results
+
+    def timed(self, key, t0):
+        self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t0
+
+    def member_done(self):
+        self.computed += 1
+        if self.stop_after is not None and self.computed >= self.stop_after:
+            raise StopRequested(f"stopped after {self.computed} member(s) as requested; rerun "
+                                "to resume")
+
+    def add_member(self, name, parameter, value, path=None):
+        """Register a family member: its folder, exact parameters and fingerprint."""
+        self.members[name] = {
+            "fingerprint": member_fingerprint(self.resolved, value, path),
+            "parameters": {parameter: float(value)},
+            **({"path_values": [float(v) for v in path]} if path is not None else {})}
+        return name
+
+    def is_finished(self, name) -> bool:
+        """The member's folder is complete and was made with this run's parameters."""
+        fp = self.members[name]["fingerprint"] if name in self.members else None
+        ok = finished(self.out, name, fp) if self.comm.rank == 0 else None
+        return self.comm.bcast(ok, root=0)
+
+    def member_record(self, name) -> dict:
+        return dict(self.members[name])
+
+
+_API_WORDS = (  # library wording → the scene's
+    ("; give a flattening without folds (flat_xy)", " (the target's projection on its best-fit "
+     "plane folds: the surface overhangs every plane; a mesh-file target must be a graph over "
+     "some plane to start the inverse solve)"),
+    ("thickness t must", "[activate] thickness must"),
+)
+
+
+def _scene_message(e) -> str:
+    msg = str(e)
+    for a, b in _API_WORDS:
+        msg = msg.replace(a, b)
+    return msg
+
+
+def _library_input_error(e) -> bool:
+    from ..metric import MetricInputError
+    from ..userdata import UserDataError
+
+    return isinstance(e, (SceneError, UserDataError, MetricInputError, ValueError))
+
+
+def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=None,
+        overwrite=False) -> dict:
+    """Run a scene into folder ``out``; returns the summary (also in ``out/summary.json``).
+
+    The folder holds ``manifest.json`` (the resolved scene and its fingerprint). A folder
+    holding another scene's results is refused (:class:`RunConflict`, the differing keys
+    named) unless ``overwrite``. A single run is written into a temporary folder beside
+    ``out`` and moved into place when done; a family writes members into ``out/members``
+    one by one (a rerun reuses members made with the same parameters). A run that fails
+    records ``status: failed``, the error and the step in ``summary.json`` and ``run.log``,
+    and re-raises (a library input error as a :class:`SceneError` in the scene's words)."""
+    from mpi4py import MPI
+
+    from .. import io
+
+    comm = comm or MPI.COMM_WORLD
+    out = Path(comm.bcast(str(Path(out).resolve()), root=0))
+    if stop_after is None and os.environ.get(STOP_ENV):
+        try:
+            stop_after = int(os.environ[STOP_ENV])
+        except ValueError:
+            raise SceneError(f"{STOP_ENV} must be a whole number; got "
+                             f"'{os.environ[STOP_ENV]}'") from None
+    res_scene = resolved(scene)
+    fp = fingerprint(res_scene)
+    if comm.rank == 0:  # an interrupted swap: the previous folder is still beside
+        old = out.parent / f".{out.name}.old"
+        if old.exists() and not out.exists():
+            os.replace(old, out)
+    comm.barrier()
+    previous = _check_folder(out, res_scene, overwrite, comm)
+    single = scene.family is None
+    work = out.parent / f".{out.name}.partial" if single else out
+    replacing = None
+    if comm.rank == 0:
+        replacing = overwrite and out.is_dir() and (
+            previous.get("fingerprint") != fp if previous is not None
+            else any(p.name != "run.log" for p in out.iterdir()))
+        if replacing and not single:  # another scene's top-level outputs go
+            for p in out.iterdir():
+                if p.name not in ("members", "run.log"):
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        if single:
+            # the log runs on across reruns, an interrupted one's (left in work) included
+            log = None
+            if (work / "run.log").is_file():
+                log = (work / "run.log").read_text(errors="replace") + \
+                    "(the run above was interrupted before it finished)\n"
+            elif (out / "run.log").is_file():
+                log = (out / "run.log").read_text(errors="replace")
+            if work.exists():
+                shutil.rmtree(work)
+            work.mkdir(parents=True)
+            if log is not None:
+                (work / "run.log").write_text(log)
+        else:
+            out.mkdir(parents=True, exist_ok=True)
+    replacing = comm.bcast(replacing, root=0)
+    ctx = RunContext(scene, work, comm, Progress(comm, verbosity, work / "run.log"), stop_after,
+                     resolved=res_scene, overwrite=overwrite, replacing=replacing)
+    t_all = time.perf_counter()
+    ctx.progress.info(f"scene '{scene.name}': solve {scene.solve} on {comm.size} rank(s) → {out}"
+                      f" (fingerprint {fp[:12]})")
+    manifest = {"name": scene.name, "fingerprint": fp, "resolved": res_scene,
+                "scene_file": str(scene_file) if scene_file else None,
+                "kind": "single" if single else "family"}
+    summary = {"scene": scene.as_dict(), "scene_file": manifest["scene_file"],
+               "versions": versions(comm), "fingerprint": fp, "status": "running"}
+    io.write_json(work / MANIFEST, manifest, comm)
+    io.write_json(work / "summary.json", summary, comm)  # (a killed run leaves "running")
+    status, failure = "finished", None
+    try:
+        chain = tuple(scene.solve)
+        if chain == ("revolution",):
+            run_revolution(ctx)
+        elif chain[0] == "inverse" and scene.family is not None:
+            run_inverse_family(ctx)
+        elif chain[0] == "inverse":
+            run_inverse(ctx)
+        elif chain == ("activate",) and scene.family is not None:
+            run_activate_family(ctx)
+        elif chain == ("activate",):
+            run_activate(ctx)
+        elif chain == ("relax",):
+            run_relax(ctx)
+    except StopRequested as e:
+        status = "stopped"
+        ctx.progress.info(str(e))
+        summary["stop_reason"] = str(e)
+    except BaseException as e:  # noqa: B902 (recorded, then raised again)
+        status, failure = "failed", e
+        known = isinstance(e, SolveFailed) or _library_input_error(e)
+        msg = _scene_message(e) if known else f"{type(e).__name__}: {e}"
+        summary["error"] = {"step": ctx.step, "message": msg, "type": type(e).__name__}
+        ctx.progress.info(f"FAILED in step '{ctx.step}': {msg}")
+        if not known and comm.rank == 0:
+            import traceback
+
+            with open(work / "run.log", "a") as f:
+                f.write(traceback.format_exc())
+    finally:
+        ctx.timings["total"] = time.perf_counter() - t_all
+        converged = _all_converged(ctx.results)
+        summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
+                       results=ctx.results, files=sorted(set(ctx.files)),
+                       warnings=_all_warnings(ctx.results))
+        summary.update(_verdict(ctx.results))
+        ctx.progress.info(f"{status}: converged={summary['converged']}, solved="
+                          f"{summary['solved']}, {ctx.timings['total']:.1f} s; summary in "
+                          f"{out / 'summary.json'}")
+        if single:
+            # where the last finished results go is known before the move: say it first
+            prev = None
+            if status == "failed" and comm.rank == 0 and out.exists():
+                if (out / "previous").is_dir() or _read_json(out / "summary.json").get(
+                        "status") == "finished":
+                    prev = "previous/"
+            summary["previous_results"] = comm.bcast(prev, root=0)
+        io.write_json(work / "summary.json", summary, comm)
+        comm.barrier()
+        if single:
+            _publish(work, out, status, comm)
+            comm.barrier()
+    if status == "stopped":
+        raise StopRequested(summary["stop_reason"])
+    if failure is not None:
+        from ..metric import MetricInputError
+        from ..userdata import UserDataError
+
+        if isinstance(failure, (SceneError, SolveFailed, UserDataError, MetricInputError)) \
+                or not _library_input_error(failure):
+            raise failure
+        raise SceneError(f"{ctx.step}: {_scene_message(failure)}") from failure
+    return summary
+
+
+def _make_inverse(ctx, target):
+    from .. import inverse
+
+    s = ctx.scene
+    t0 = time.perf_counter()
+    flat_c = None
+    if s.director.name == "file":
+        mesh = target.mesh
+        X = target.X if target.X is not None else inverse._plane_projection(mesh)
+        flat_c = _owned_flat_triangles(mesh, X).mean(axis=1)
+    director = build_director(s, target.mesh, flat_c)
+    pin = None
+    if s.inverse.pin:
+        curve = target.reference
+        if s.inverse.pin_outline:
+            from .. import meshing, userdata
+
+            path = _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
+            curve = meshing.Polygon(userdata.read_outline(path).tolist())
+            ctx.built["pin_outline"] = str(path)
+        loops = target.params.get("boundary_loops", 1)
+        if loops != 1:
+            raise SceneError(f"[inverse] pin: the target has {loops} boundary loops; pinning "
+                             "onto one outline needs a sheet with a single boundary")
+        pin = inverse.Pin(curve, stiffness=s.inverse.pin_stiffness)
+    prob = inverse.InverseProblem(target, director, s.material.nu, s.material.Gamma, pin,
+                                  s.inverse.quadrature_degree)
+    ctx.timed("build_inverse_forms", t0)
+    ctx.built.update(inverse_forms=True, pin_form=prob.k_pin is not None,
+                     director=director.name)
+    return prob, director
+
+
+def _inverse_outputs(ctx, folder, target, res, label=""):
+    """λ and W_s on the target and on the flat sheet: XDMF, PNGs, lambda_grid."""
+    from .. import io, plotting
+
+    s, comm = ctx.scene, ctx.comm
+    mesh = target.mesh
+    files = []
+    tri = _owned_flat_triangles(mesh, res.flat_positions)
+    if s.output.xdmf:
+        io.write_xdmf(folder / "target.xdmf", mesh, {"lambda": res.lam_cells, "W_s": res.ws_cells})
+        x_saved = mesh.geometry.x.copy()
+        mesh.geometry.x[:, :2] = res.flat_positions
+        mesh.geometry.x[:, 2] = 0.0
+        try:
+            io.write_xdmf(folder / "flat.xdmf", mesh, {"lambda": res.lam_cells,
+                                                       "W_s": res.ws_cells})
+        finally:
+            mesh.geometry.x[:] = x_saved
+        files += ["target.xdmf", "flat.xdmf"]
+    if s.output.png:
+        from .. import compat
+
+        nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+        z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
+        plotting.surface_png(folder / "target.png", mesh, z, title=f"target {label}",
+                             scalar_name="z")
+        flat = np.column_stack([res.flat_positions, np.zeros(len(res.flat_positions))])
+        plotting.surface_png(folder / "lambda_flat.png", mesh, res.lam_cells, positions=flat,
+                             title=f"lambda(x, y) {label}", scalar_name="lambda", view="xy")
+        plotting.surface_png(folder / "ws_flat.png", mesh,
+                             np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
+                             title=f"log10 W_s {label}", scalar_name="log10 W_s", view="xy",
+                             cmap="magma")
+        files += ["target.png", "lambda_flat.png", "ws_flat.png"]
+    files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
+                               title=f"λ(x, y) {label}")
+    return files
+
+
+def _inverse_summary(res, target):
+    out = res.summary()
+    out["n_cells"] = res.stats.get("n_cells")
+    out["target"] = {"name": target.name, "params": target.params}
+    out["solved"] = inverse_solved(res)
+    if res.converged and not out["solved"]:
+        frac = res.stats.get("frac_ws_lt_1e-2", float("nan"))
+        why = res.reason.split("not solved: ", 1)[1] if "not solved: " in res.reason else (
+            f"W_s < 0.01 in only {100 * frac:.2f} % of cells (needs 99 %)")
+        out.setdefault("warnings", []).append(f"the inverse minimum is not a solution: {why}")
+    return out
+
+
+def _forward_after_inverse(ctx, folder, target, res, director):
+    """The rest of the chain after an inverse solve: 'activate' (the λ pattern on its flat
+    sheet, compared with the target) or 'relax', 'activate' (shell.check_design); None when
+    the chain ends at the inverse or the solve failed (nothing to simulate)."""
+    chain = tuple(ctx.scene.solve)
+    if len(chain) == 1:
+        return None
+    if not res.converged:
+        ctx.progress.info("inverse did not converge: its pattern is not simulated")
+        return {"skipped": "the inverse solve did not converge"}
+    if chain == ("inverse", "relax", "activate"):
+        return run_check(ctx, folder, target, res, director)
+    from ..inverse import flat_sheet
+
+    sheet = flat_sheet(target, res, director)
+    ctx.built["flat_mesh_from_inverse"] = True
+    if ctx.scene.activate.sheet == "domain":
+        from ..inverse import carry_pattern
+
+        mesh = _flat_mesh(ctx)
+        cut = carry_pattern(sheet, mesh, _flat_domain(ctx.scene))
+        summ = run_activate(ctx, folder, flat_mesh=mesh, lam=cut.lam,
+                            director=build_director(ctx.scene, None, _centroids(mesh)),
+                            target_positions=cut.target_of)
+        summ["coverage"] = cut.coverage  # of the target's area, by the [domain]
+        return summ
+    extra = _from_base_kw(ctx, target, sheet) if ctx.scene.activate.start == "base" else {}
+    return run_activate(ctx, folder, flat_mesh=sheet.mesh, lam=sheet.lam,
+                        director=sheet.director, target_positions=sheet.target_of,
+                        extra_kw=extra)
+
+
+def run_inverse(ctx):
+    s, comm = ctx.scene, ctx.comm
+    ctx.step = "build target"
+    t0 = time.perf_counter()
+    target = build_target(s, comm, ctx=ctx)
+    ctx.timed("build_target", t0)
+    n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
+    ctx.built["target_cells"] = n
+    ctx.progress.info(f"target '{target.name}': {n} triangles")
+    ctx.step = "build inverse forms"
+    prob, director = _make_inverse(ctx, target)
+    ctx.step = "inverse"
+    ctx.progress.info("inverse solve ...")
+    t0 = time.perf_counter()
+    res = prob.solve(_options(s.inverse))
+    ctx.timed("inverse", t0)
+    ctx.progress.info(f"inverse: converged={res.converged} ({res.reason}), {res.iterations} "
+                      f"iterations, {res.time:.2f} s; W_s<0.01 in "
+                      f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} % of cells")
+    ctx.results["inverse"] = _inverse_summary(res, target)
+    for w in ctx.results["inverse"].get("warnings", []):
+        ctx.progress.info(f"WARNING: {w}")
+    ctx.step = "inverse outputs"
+    t0 = time.perf_counter()
+    ctx.files += _inverse_outputs(ctx, ctx.out, target, res)
+    ctx.timed("outputs", t0)
+    ctx.step = "/".join(s.solve[1:]) or "inverse outputs"
+    fwd = _forward_after_inverse(ctx, ctx.out, target, res, director)
+    if fwd is not None and tuple(s.solve) == ("inverse", "relax", "activate"):
+        ctx.results["check"] = fwd
+        ctx.files += fwd.get("files", [])
+
+
+def _continuation_paths(values, start) -> dict:
+    """value → the values a continuation family passes through from ``start`` to it."""
+    paths = {start: [start]}
+    for side in (+1, -1):
+        chain = [start]
+        for v in sorted((x for x in values if side * (x - start) > 0),
+                        key=lambda x: abs(x - start)):
+            chain = chain + [v]
+            paths[v] = chain
+    return paths
+
+
+def run_inverse_family(ctx):
+    """An inverse family by continuation from ``[family] start``, outward on each side; each
+    member written atomically with its exact solver state, so that a resumed family continues
+    from the state an uninterrupted run would have (bit for bit on the same ranks)."""
+    from .. import targets
+    from ..minimise import follow_path
+
+    s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
+    values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
+    paths = _continuation_paths(values, float(fam.start))
+    names = {v: ctx.add_member(_member_dir(fam.parameter, v), fam.parameter, v, paths[v])
+             for v in values}
+    _prepare_family_folder(ctx)
+    done = {v: ctx.is_finished(names[v]) for v in values}
+    if all(done.values()):  # nothing to solve, nothing built
+        ctx.progress.info(f"family {fam.parameter} ∈ {values}: every member finished before")
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+                                                 ctx.members)
+        if comm.rank == 0:
+            _family_table(ctx, values, names)
+        return
+    ctx.step = "build target"
+    t0 = time.perf_counter()
+    target = build_target(s, comm, {fam.parameter: fam.start}, ctx=ctx)
+    ctx.timed("build_target", t0)
+    n = comm.allreduce(target.mesh.topology.index_map(2).size_local)
+    ctx.built["target_cells"] = n
+    ctx.step = "build inverse forms"
+    prob, director = _make_inverse(ctx, target)
+    base_params = dict(s.target.params)
+
+    def set_member(v):
+        _, R = _target_map(s.target.kind, dict(base_params, **{fam.parameter: v}), s.material,
+                           ctx)
+        targets.remap(target, R, params={fam.parameter: v})
+
+    def member_converged(v):
+        ok = _read_json(ctx.out / "members" / names[v] / "summary.json").get("converged") \
+            if comm.rank == 0 else None
+        return bool(comm.bcast(ok, root=0))
+
+    opt = _options(s.inverse)
+    n_total, n_done = len(values), sum(done.values())
+    ctx.progress.info(f"family {fam.parameter} ∈ {values}: {n} triangles, {n_done} of "
+                      f"{n_total} members already finished")
+    i_member = [n_done]
+    spent = [0.0]  # time in record(): outputs and simulations, not the inverse solves
+
+    def record(v, res, extra):
+        """Write one finished member atomically."""
+        from .. import io
+
+        t_rec = t0 = time.perf_counter()
+        ctx.step = f"{names[v]}: outputs"
+        w = _MemberWriter(ctx.out, names[v], comm)
+        label = f"{fam.parameter} = {v:+.3f}"
+        files = _inverse_outputs(ctx, w.tmp, target, res, label)
+        _save_state(w.tmp / "state.npz", prob, comm)
+        summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"],
+                    **ctx.member_record(names[v]))
+        ctx.timed("outputs", t0)
+        ctx.step = f"{names[v]}: {'/'.join(s.solve[1:]) or 'outputs'}"
+        fwd = _forward_after_inverse(ctx, w.tmp, target, res, director)  # timed inside
+        if fwd is not None:
+            summ["check" if len(s.solve) == 3 else "activate"] = fwd
+            summ["files"] += fwd.get("files", [])
+        t0 = time.perf_counter()
+        io.write_json(w.tmp / "summary.json", summ, comm)
+        w.commit()
+        ctx.timed("outputs", t0)
+        spent[0] += time.perf_counter() - t_rec
+        i_member[0] += 1
+        verdict = "" if summ["solved"] or not res.converged else " (not a solution)"
+        ctx.progress.bar(i_member[0], n_total, f"{label}: converged={res.converged}{verdict}, "
+                         f"{res.iterations} its, {res.time:.2f} s, W_s<0.01 in "
+                         f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} %")
+        ctx.member_done()
+
+    start = float(fam.start)
+    t0 = time.perf_counter()
+    try:
+        ctx.step = f"{names[start]}: inverse"
+        if done[start]:
+            ctx.progress.info(f"{names[start]}: finished before, skipped (state loaded)")
+            set_member(start)
+            _load_state(ctx.out / "members" / names[start] / "state.npz", prob, comm)
+            start_ok = member_converged(start)
+        else:
+            set_member(start)
+            prob.reset()
+            res = prob.solve(opt)
+            start_ok = res.converged
+            record(start, res, {"path": "solved from the reference flattening"})
+        start_state = prob.problem.state_vector()
+        for side in (+1, -1):
+            prob.problem.set_state(start_state)
+            set_member(start)
+            prev, alive, state_from = start, start_ok, None
+            for v in sorted((x for x in values if side * (x - start) > 0),
+                            key=lambda x: abs(x - start)):
+                if not alive:
+                    ctx.progress.info(f"{names[v]}: not reached (an earlier member failed)")
+                    continue
+                if done[v]:
+                    ctx.progress.info(f"{names[v]}: finished before, skipped")
+                    prev, state_from = v, v
+                    alive = member_converged(v)
+                    continue
+                if state_from is not None:
+                    set_member(state_from)
+                    _load_state(ctx.out / "members" / names[state_from] / "state.npz", prob,
+                                comm)
+                    state_from = None
+                ctx.step = f"{names[v]}: inverse"
+                ctx.progress.detail(f"continuation {fam.parameter}: {prev:+.4f} → {v:+.4f}")
+                t1 = time.perf_counter()
+                path = follow_path(prob.problem, set_member, t_end=v, t_start=prev, dt=fam.dt,
+                                   dt_max=fam.dt, options=opt)
+                ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
+                res = prob.result(ok, path.reason, path.iterations, prob.problem.energy())
+                res.time = time.perf_counter() - t1
+                prob.judge(res)
+                record(v, res, {"path": {"from": prev, "steps": [st.t for st in path.steps],
+                                         "failed_steps": path.n_failed}})
+                alive, prev = res.converged, v
+    finally:
+        ctx.timings["inverse"] = ctx.timings.get("inverse", 0.0) + (
+            time.perf_counter() - t0 - spent[0])
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+                                                 ctx.members)
+        if comm.rank == 0:  # (a table, not a picture: written whatever [output] png says)
+            _family_table(ctx, values, names)
+
+
+def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
+                 target_positions=None, extra_kw=None):
+    """Activate a flat sheet ([domain], or the flat sheet of an inverse solution) and write
+    the results into ``folder`` (default: the run folder); returns the summary."""
+    from .. import compat, shell
+
+    s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
+    folder = ctx.out if folder is None else Path(folder)
+    if folder == ctx.out:
+        ctx.step = "activate"
+    if flat_mesh is None:
+        flat_mesh = _flat_mesh(ctx)
+    n_own = compat.owned_cells(flat_mesh)
+    centroids = _centroids(flat_mesh)
+    if director is None:
+        director = build_director(s, None, centroids)
+    lam_path, label = None, "per cell (inverse)"
+    if lam is None:
+        lam, lam_path, label = _activation_lam(ctx, centroids)
+    t0 = time.perf_counter()
+    sh = shell.Shell(flat_mesh, a.thickness)
+    ctx.timed("build_shell", t0)
+    n = comm.allreduce(n_own)
+    ctx.built.update(shell=True, shell_cells=n)
+    ctx.progress.info(f"activation: {n} triangles, t = {a.thickness}, λ: {label}")
+    t0 = time.perf_counter()
+    kw = dict(_activate_kw(ctx), lam_path=lam_path)
+    kw.update(extra_kw or {})
+    res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh, **kw)
+    ctx.timed("activate", t0)
+    summ = res.summary()
+    ctx.progress.info(f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} "
+                      f"steps, {res.iterations} its, {res.time:.1f} s")
+    summ.update(_shape_checks(s, res, director, lam, lam_path, target_positions, comm))
+    for w in summ.get("warnings", []):
+        ctx.progress.info(f"WARNING: {w}")
+    t0 = time.perf_counter()
+    lam_cells = np.broadcast_to(np.asarray(lam, float), (n_own,)).copy()
+    summ["files"] = _forward_outputs(ctx, folder, sh, res, lam_cells, "activated")
+    ctx.timed("outputs", t0)
+    if folder == ctx.out:
+        ctx.results["activate"] = summ
+        ctx.files += summ["files"]
+    return summ
+
+
+def run_activate_family(ctx):
+    """A family of activations: one [material] or [activate] value varied (FORWARD_FAMILY),
+    each member activated from flat into its own folder, written atomically and skipped on a
+    rerun once finished."""
+    import copy
+
+    from .. import io
+
+    s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
+    values = list(dict.fromkeys(float(v) for v in fam.values))
+    names = {v: ctx.add_member(_member_dir(fam.parameter, v), fam.parameter, v)
+             for v in values}
+    _prepare_family_folder(ctx)
+    done = {v: ctx.is_finished(names[v]) for v in values}
+    n_done = sum(done.values())
+    ctx.progress.info(f"family of activations, {fam.parameter} ∈ {values}: {n_done} of "
+                      f"{len(values)} members finished before")
+    i = n_done
+    try:
+        for v in values:
+            if done[v]:
+                ctx.progress.info(f"{names[v]}: finished before, skipped")
+                continue
+            ctx.step = f"{names[v]}: activate"
+            member = copy.deepcopy(s)
+            setattr(getattr(member, FORWARD_FAMILY[fam.parameter]), fam.parameter, v)
+            w = _MemberWriter(ctx.out, names[v], comm)
+            sub = dataclasses.replace(ctx, scene=member)
+            try:
+                summ = run_activate(sub, w.tmp)
+            finally:
+                ctx.step = sub.step
+            io.write_json(w.tmp / "summary.json", dict(summ, member=v,
+                                                       **ctx.member_record(names[v])), comm)
+            w.commit()
+            i += 1
+            ctx.progress.bar(i, len(values), f"{fam.parameter} = {v:g}: converged="
+                             f"{summ['converged']}, {summ['iterations']} its, "
+                             f"{summ['time_s']:.1f} s")
+            ctx.member_done()
+    finally:
+        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+                                                 ctx.members)
+        if comm.rank == 0:
+            _forward_family_table(ctx)
+
+
+def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
+    """What the scene's design predicts, measured on the activated shape: the target (inverse
+    chain), the cone angle (azimuthal, uniform λ), the sphere radius (sphere designs), the
+    paraboloid (paraboloid design), the rim's lobes (hyperbolic path)."""
+    from mpi4py import MPI
+
+    from .. import analysis, revolution
+
+    out = {}
+    if target_positions is not None:
+        Q = target_positions(res.reference)
+        out["distance_to_target"] = analysis.distance(res.positions, Q, comm)
+        P = np.vstack(comm.allgather(np.asarray(Q)))
+        out["distance_to_target"]["target_size"] = float(np.ptp(P, axis=0).max())
+    name, uniform = s.director.name, np.ndim(lam) == 0 and lam_path is None
+    try:
+        if name == "azimuthal" and uniform:
+            out["cone_angle_deg"] = math.degrees(analysis.cone_angle(res.positions, comm))
+            out["cone_angle_theory_deg"] = math.degrees(float(revolution.cone_angle(
+                float(lam), s.material.nu)))
+        elif name in ("sphere_defect", "sphere_smooth") and uniform:
+            # the defect design's tip (a spindle's apex off λ = Λ) is left out of the fit
+            r = np.hypot(res.reference[:, 0], res.reference[:, 1])
+            r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
+            keep = r > 0.3 * r_disk if name == "sphere_defect" else np.ones(len(r), bool)
+            fit = analysis.sphere_fit(res.positions[keep], comm)
+            R = s.director.params.get("R", 1.0)
+            out["sphere_fit"] = {"radius": fit.params["radius"], "rms": fit.rms,
+                                 "design_radius": R,
+                                 "relative_error": fit.params["radius"] / R - 1}
+        elif name == "paraboloid" and (uniform or s.activate.lam == "revolution"):
+            fit = analysis.paraboloid_fit(res.positions, comm)
+            a = s.director.params.get("a", 1.0)
+            out["paraboloid_fit"] = {"a": fit.params["a"], "rms": fit.rms, "design_a": a,
+                                     "relative_error": fit.params["a"] / a - 1}
+        elif s.activate.lam == "hyperbolic":
+            r = np.hypot(res.reference[:, 0], res.reference[:, 1])
+            r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
+            out["rim_modes"] = analysis.rim_modes(res.positions, res.reference, r_disk, comm)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+        # a fit that fails on a shape far from the prediction: report it, do not fail the run
+        out["shape_check_error"] = f"{type(e).__name__}: {e}"
+    warn = []
+    if "shape_check_error" in out:
+        warn.append(f"the shape check failed ({out['shape_check_error']})")
+    if "cone_angle_deg" in out and abs(out["cone_angle_deg"] - out["cone_angle_theory_deg"]) > \
+            CHECK_TOL["cone_deg"]:
+        warn.append(f"the cone's semi-angle {out['cone_angle_deg']:.2f}° is "
+                    f"{out['cone_angle_deg'] - out['cone_angle_theory_deg']:+.2f}° off "
+                    f"arcsin Λ^(1+ν) = {out['cone_angle_theory_deg']:.2f}°")
+    for key, q, what in (("sphere_fit", "radius", "sphere radius"),
+                         ("paraboloid_fit", "a", "paraboloid's a")):
+        if key in out and abs(out[key]["relative_error"]) > CHECK_TOL["relative"]:
+            warn.append(f"the fitted {what} {out[key][q]:.4f} is "
+                        f"{100 * out[key]['relative_error']:+.1f} % off the design")
+    if warn:
+        out["warnings"] = [w + ": another branch (a metastable shape) or an under-resolved "
+                           "mesh; refine, or change the start (perturbation, seed)" for w in warn]
+    return out
+
+
+def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
+    """Final shape (XDMF displacement, PNG), λ grid, and every kept state's positions."""
+    import dolfinx
+
+    from .. import io, plotting
+
+    s, comm = ctx.scene, ctx.comm
+    files = []
+    if s.output.xdmf:
+        disp = dolfinx.fem.Function(sh.V, name="displacement")
+        X3 = np.column_stack([sh.X, np.zeros(len(sh.X))])
+        disp.x.array[:] = sh.w.x.array - X3.ravel()
+        io.write_xdmf(folder / f"{stem}.xdmf", sh.mesh, {"lambda": lam_cells,
+                                                        "W": sh.cell_stretch()},
+                      functions=[disp])
+        files.append(f"{stem}.xdmf")
+    if s.output.png:
+        plotting.surface_png(folder / f"{stem}.png", sh.mesh, sh.cell_stretch(),
+                             positions=sh.geometry_positions(),
+                             title=f"{stem}: {res.reason[:60]}", scalar_name="W")
+        files.append(f"{stem}.png")
+    from .. import compat
+
+    nodes = compat.cell_geometry_nodes(sh.mesh)[: sh.n_cells]
+    tri = sh.mesh.geometry.x[nodes][:, :, :2]
+    if np.all(np.isfinite(lam_cells)):  # (a bend relaxation programs a metric, not a λ)
+        files += write_lambda_grid(folder, tri, lam_cells, s.output.lambda_grid, comm,
+                                   title="programmed λ")
+    if positions:
+        files += _write_positions(ctx, folder, sh, res)
+    return files
+
+
+def _write_positions(ctx, folder, sh, res):
+    """Every material point's 3D position at every kept step, nodes sorted by flat (x, y)."""
+    fmt = ctx.scene.output.positions
+    if fmt == "none":
+        return []
+    comm = ctx.comm
+    states = res.states if res.states else [(res.t_reached, res.positions)]
+    imap = sh.V.dofmap.index_map
+    g_own = imap.local_range[0] + np.arange(sh.n_nodes)
+    g_cells = np.asarray(imap.local_to_global(sh.cell_dofs[: sh.n_cells].ravel())).reshape(-1, 3)
+    G = _gather_rows(comm, g_own)
+    X = _gather_rows(comm, sh.X[: sh.n_nodes])
+    C = _gather_rows(comm, g_cells)
+    Ps = [_gather_rows(comm, p) for _, p in states]
+    if comm.rank != 0:
+        return []
+    order = np.lexsort((X[:, 1], X[:, 0]))
+    rank_of = np.empty(int(G.max()) + 1, dtype=np.int64)
+    rank_of[G[order]] = np.arange(len(order))
+    t = np.array([tt for tt, _ in states])
+    P = np.stack([p[order] for p in Ps])
+    cells = rank_of[C]
+    if fmt == "npz":
+        import tempfile
+
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz")
+        os.close(fd)
+        np.savez(tmp, t=t, reference=X[order], positions=P, cells=cells)
+        os.replace(tmp, folder / "positions.npz")
+        return ["positions.npz"]
+    from ..io import atomic_write_text
+
+    names = []
+    for k, (tt, Pk) in enumerate(zip(t, P)):
+        rows = np.column_stack([X[order], Pk])
+        text = "x,y,X,Y,Z\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows) + "\n"
+        nm = f"step{k:03d}_t={tt:.4f}.csv"
+        atomic_write_text(folder / "positions" / nm, text)
+        names.append(f"positions/{nm}")
+    return names
+
+
+def run_check(ctx, folder, target, res, director) -> dict:
+    """Relax the target on the flat sheet of an inverse solution and activate its λ pattern
+    (shell.check_design), both at [activate] thickness; write both shapes into ``folder``."""
+    from .. import shell
+    from ..inverse import flat_sheet
+
+    s, a = ctx.scene, ctx.scene.activate
+    t0 = time.perf_counter()
+    sheet = flat_sheet(target, res, director)
+    ctx.built["flat_mesh_from_inverse"] = True
+    ctx.progress.info(f"check: relax the target and activate the λ pattern, t = {a.thickness}")
+    kw = _activate_kw(ctx)
+    if a.start == "base":
+        kw.update(_from_base_kw(ctx, target, sheet))
+    check = shell.check_design(sheet, s.material.nu, a.thickness, relax_kw=dict(
+        method=s.relax.method, max_it=s.relax.max_it), **kw)
+    ctx.built["activation_start"] = a.start
+    ctx.timed("check", t0)
+    summ = check.summary()
+    ctx.built.update(shell=True, shell_cells=check.activated.shell.n_cells_global)
+    ctx.progress.info(f"check: relax converged={check.relaxed.converged}, activation "
+                      f"converged={check.activated.converged} ({check.activated.reason}); "
+                      f"activation ↔ relaxation RMS {summ['rms_activation_to_relaxation']:.2e} "
+                      f"of the size {check.size:.3g}")
+    t0 = time.perf_counter()
+    n_own = check.activated.shell.n_cells
+    files = _forward_outputs(ctx, folder, check.relaxed.shell, check.relaxed,
+                             np.full(n_own, np.nan), "relaxed", positions=False)
+    files += _forward_outputs(ctx, folder, check.activated.shell, check.activated,
+                              np.asarray(sheet.lam, float), "activated")
+    ctx.timed("outputs", t0)
+    summ["files"] = files
+    return summ
+
+
+def run_relax(ctx):
+    from .. import analysis, meshing, shell
+
+    s, comm = ctx.scene, ctx.comm
+    ctx.step = "relax"
+    dom, R = _target_map(s.target.kind, s.target.params, s.material, ctx)
+    t0 = time.perf_counter()
+    embed = [(0.0, 0.0)] if s.domain.embed_center and not getattr(dom, "r_in", 0) else []
+    flat = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+    ctx.timed("build_flat_mesh", t0)
+    t0 = time.perf_counter()
+    sh = shell.Shell(flat, s.relax.thickness)
+    ctx.timed("build_shell", t0)
+    ctx.built.update(shell=True, shell_cells=sh.n_cells_global)
+    ctx.progress.info(f"bend relaxation of target '{s.target.kind}': {sh.n_cells_global} "
+                      f"triangles, t = {s.relax.thickness}")
+    t0 = time.perf_counter()
+    res = shell.relax(flat, R, s.relax.thickness, method=s.relax.method,
+                      max_it=s.relax.max_it, shell=sh)
+    ctx.timed("relax", t0)
+    summ = res.summary()
+    summ["distance_to_target"] = analysis.distance(res.positions, R(res.reference), comm,
+                                                   allow_reflection=False)
+    P = np.vstack(comm.allgather(np.asarray(res.positions)))
+    summ["distance_to_target"]["size"] = float(np.ptp(P, axis=0).max())
+    if isinstance(dom, meshing.Disk):
+        summ["rim_modes"] = analysis.rim_modes(res.positions, res.reference, dom.radius, comm)
+    ctx.results["relax"] = summ
+    ctx.progress.info(f"relax: converged={res.converged} ({res.reason}); distance to target "
+                      f"rms {summ['distance_to_target']['rms']:.3g}")
+    t0 = time.perf_counter()
+    ctx.files += _forward_outputs(ctx, ctx.out, sh, res, np.full(sh.n_cells, np.nan), "relaxed")
+    ctx.timed("outputs", t0)
+
+
+def run_revolution(ctx):
+    """λ(r, τ) per family member (pure numpy/scipy: no mesh, no forms), each member written
+    atomically; the λ pattern on the flat disk as a grid; the rebuilt profile's distance."""
+    from .. import io
+    from .. import revolution as rv
+
+    s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
+    t0 = time.perf_counter()
+    d, prot, r, z0 = _rev_setup(s)
+    ctx.built.update(finite_elements=False, director=d.name, r_max=d.r_max)
+    names = {float(v): ctx.add_member(_member_dir("tau", float(v)), "tau", float(v))
+             for v in fam.values}
+    _prepare_family_folder(ctx)
+    n_total = len(names)
+    done = {nm: ctx.is_finished(nm) for nm in names.values()}
+    n_done = sum(done.values())
+    ctx.progress.info(f"revolution family: director '{d.name}', r_max = {d.r_max:.6g}, "
+                      f"protocol '{s.revolution.protocol}', {n_total} members ({n_done} "
+                      "finished before)")
+    i = n_done
+    try:
+        for tau, nm in names.items():
+            if done[nm]:
+                ctx.progress.info(f"{nm}: finished before, skipped")
+                continue
+            ctx.step = f"{nm}: revolution"
+            t1 = time.perf_counter()
+            ra, la = prot(tau)
+            sol = rv.lambda_solution(d, rv.paraboloid_family(tau), s.material.nu, ra, la, r, z0)
+            summ = {"member": tau, "r_anchor": ra, "lam_anchor": la, **sol.summary(),
+                    **ctx.member_record(nm)}
+            if sol.ok:
+                P = rv.rebuild_profile(d, sol.lam_at, r, s.material.nu, dlam=sol.dlam_at)
+                summ["profile_distance"] = P.distance_to(lambda p: 0.5 * tau * p**2)
+                summ["profile"] = P.summary()
+            summ["time_s"] = time.perf_counter() - t1
+            w = _MemberWriter(ctx.out, nm, comm)
+            if comm.rank == 0:
+                text = "r,lambda\n" + "".join(f"{a:.12g},{b:.12g}\n" for a, b in zip(r, sol.lam))
+                io.atomic_write_text(w.tmp / "lambda_r.csv", text)
+                files = ["lambda_r.csv"]
+                if s.output.lambda_grid:
+                    files += _revolution_grid(w.tmp, r, sol.lam, s.output.lambda_grid, tau)
+                summ["files"] = files
+            io.write_json(w.tmp / "summary.json", summ, comm)
+            w.commit()
+            i += 1
+            ctx.progress.bar(i, n_total, f"τ = {tau:+.3f}: ok={sol.ok}, λ in "
+                             f"[{summ['lam_min']}, {summ['lam_max']}]")
+            ctx.member_done()
+    finally:
+        ctx.timed("revolution", t0)
+        ctx.results["family"] = _collect_members(ctx.out, list(names.values()), ctx.members)
+        if comm.rank == 0 and s.output.png:
+            _revolution_plot(ctx, names)
+
+
+def _revolution_grid(folder, r, lam, n, tau):
+    """λ(r) of one member on the flat disk (x, y) grid: NaN outside r_lo ≤ r ≤ r_max."""
+    R = float(r[-1])
+    xs = np.linspace(-R, R, n)
+    X, Y = np.meshgrid(xs, xs)
+    rr = np.hypot(X, Y)
+    ok = np.isfinite(lam)
+    V = np.interp(rr, r[ok], lam[ok], left=np.nan, right=np.nan) if ok.sum() > 1 else \
+        np.full(rr.shape, np.nan)
+    V[(rr < r[0]) | (rr > R)] = np.nan
+    return _write_grid(folder, xs, xs, V, f"λ(x, y), τ = {tau:+.3f}", "lambda")
+
+
+def _revolution_plot(ctx, names):
+    from .. import plotting
+
+    curves = []
+    for tau, nm in names.items():
+        p = ctx.out / "members" / nm / "lambda_r.csv"
+        if p.exists():
+            a = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
+            curves.append((a[:, 0], a[:, 1], f"τ = {tau:.2f}"))
+    if curves:
+        plotting.line_plot(ctx.out / "lambda_family.png", curves, xlabel="r", ylabel="λ(r, τ)",
+                           title=f"{ctx.scene.name}: λ(r, τ)")
+        ctx.files.append("lambda_family.png")

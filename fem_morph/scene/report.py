@@ -1,0 +1,400 @@
+"""Verdicts and reports: which steps converged or solved, warnings, family tables, ``fem-morph
+show`` and ``fem-morph check``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .schema import Scene, SceneError, _resolve
+from .store import fingerprint, MANIFEST, resolved, _member_dir, _read_json
+
+
+def inverse_solved(res) -> bool:
+    """Whether an inverse result is a solution (``InverseResult.solved``: W_s < 1e-2 in
+    ≥ 99 % of the cells and the pin reached); results without that field are judged here by
+    the same default criteria."""
+    s = getattr(res, "solved", None)
+    if s is None:
+        return bool(res.converged and res.stats.get("frac_ws_lt_1e-2", 0.0) >= 0.99)
+    return bool(s)
+
+
+def _step_verdict(r: dict) -> str:
+    """One step's verdict from its summary: solved / not a solution / converged / not
+    converged / skipped."""
+    if "skipped" in r:
+        return "skipped: " + str(r["skipped"])
+    if not r.get("converged"):
+        return f"not converged ({r.get('reason')})"
+    if "solved" in r:
+        return "solved" if r["solved"] else f"not a solution ({r.get('reason')})"
+    return "converged"
+
+
+def _verdict(results: dict) -> dict:
+    """``solved`` (every inverse result a solution; None without an inverse step) and
+    ``steps``: per step of the chain its verdict (families: counted over the members)."""
+    steps, inv = {}, []
+
+    def one(key, r, where=""):
+        if not isinstance(r, dict) or not r:
+            return
+        v = _step_verdict(r)
+        steps.setdefault(key, []).append(f"{where}{v}")
+        if key == "inverse" and r.get("converged") is not None:
+            inv.append(bool(r.get("solved", False)) and bool(r.get("converged")))
+
+    for key in ("inverse", "activate", "relax", "check"):
+        if key in results:
+            one(key, results[key])
+    for m in results.get("family", []):
+        if m.get("status") == "not finished":
+            steps.setdefault("members", []).append(f"{m['dir']}: not finished")
+            continue
+        if "stats" in m:
+            one("inverse", m, f"{m['dir']}: ")
+            for key in ("activate", "check"):
+                if key in m:
+                    one(key, m[key], f"{m['dir']}: ")
+        elif "n_steps" in m or "ok" in m:
+            one("activate" if "n_steps" in m else "revolution",
+                dict(m, converged=m.get("converged", m.get("ok"))), f"{m['dir']}: ")
+    out = {}
+    for key, vs in steps.items():
+        if len(vs) == 1 and not vs[0].startswith("members/"):
+            out[key] = vs[0]
+        else:
+            good = sum(v.split(": ", 1)[-1] in ("solved", "converged") for v in vs)
+            out[key] = {"ok": good, "of": len(vs), "members": vs}
+    return {"solved": (all(inv) if inv else None), "steps": out}
+
+
+def _all_warnings(results) -> list:
+    """Every shape-check warning of the run (members prefixed with their folder)."""
+    out = []
+
+    def walk(x, where):
+        if isinstance(x, dict):
+            where = f"{x['dir']}: " if "dir" in x else where
+            out.extend(f"{where}{w}" for w in x.get("warnings", []))
+            for k, v in x.items():
+                if k != "warnings":
+                    walk(v, where)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v, where)
+
+    walk(results, "")
+    return out
+
+
+_ALTERNATIVES = ("minimiser", "stats", "branches", "attempts", "starts")
+#   (the minimiser's own attempts, an inverse solve's starts, the paths an activation compared:
+#    alternatives to the result kept; the result's own converged flag is the verdict)
+
+
+def _all_converged(results):
+    """Every step's result converged (True), one did not (False), no step ran (None): the
+    steps' own flags, not those of the alternatives a step tried (_ALTERNATIVES)."""
+    flags = []
+
+    def walk(x):
+        if isinstance(x, dict):
+            if "converged" in x and isinstance(x["converged"], (bool, np.bool_)):
+                flags.append(bool(x["converged"]))
+            if "ok" in x and isinstance(x["ok"], (bool, np.bool_)):
+                flags.append(bool(x["ok"]))
+            for k, v in x.items():
+                if k not in _ALTERNATIVES:
+                    walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+
+    walk(results)
+    return all(flags) if flags else None
+
+
+def _family_table(ctx, values, names):
+    """``family_table.md``: per member the inverse solve's convergence and W_s statistics, and
+    (chains that simulate the pattern) the activation's distance to the target or to the
+    target's bend relaxation, relative to the shape's size."""
+    from ..io import atomic_write_text
+
+    checked = any("check" in m or "activate" in m for m in ctx.results["family"])
+    head = ("| member | converged | iterations | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min "
+            "| λ max |")
+    if any("check" in m for m in ctx.results["family"]):
+        head += " simulated | RMS activation↔relaxation | relaxation↔target |"
+    elif checked:
+        head += " simulated | RMS activation↔target | coverage of the target |"
+    rows = [head, "|---" * (head.count("|") - 1) + "|"]
+    for m in ctx.results["family"]:
+        st = m.get("stats", {})
+        if not st:
+            rows.append(f"| {m['dir']} | not finished |" + " |" * (head.count("|") - 3))
+            continue
+        row = (f"| {m['dir']} | {m['converged']} | {m['iterations']} | {m['time_s']:.2f} | "
+               f"{100 * st['frac_ws_lt_1e-2']:.2f} % | {100 * st['frac_ws_lt_1e-3']:.2f} % | "
+               f"{st['ws_max']:.3g} | {st['lam_min']:.3f} | {st['lam_max']:.3f} |")
+        if checked:
+            c = m.get("check") or {}
+            a = m.get("activate") or {}
+            if "rms_activation_to_relaxation" in c:
+                row += (f" {c['converged']} | {c['rms_activation_to_relaxation']:.2e} | "
+                        f"{c['rms_relaxation_to_target']:.2e} |")
+            elif "distance_to_target" in a:
+                d = a["distance_to_target"]
+                cov = f"coverage {100 * a['coverage']:.1f} %" if "coverage" in a else ""
+                row += f" {a['converged']} | {d['rms'] / d['target_size']:.2e} | {cov} |"
+            else:
+                row += f" {c.get('skipped') or a.get('skipped') or '-'} | | |"
+        rows.append(row)
+    atomic_write_text(ctx.out / "family_table.md", "\n".join(rows) + "\n")
+    ctx.files.append("family_table.md")
+
+
+def _check_line(m) -> str:
+    """The shape check of a forward member, in a few words."""
+    if m.get("cone_angle_deg") is not None:
+        return (f"cone β {m['cone_angle_deg']:.3f}° (theory {m['cone_angle_theory_deg']:.3f}°)")
+    for key, q in (("sphere_fit", "radius"), ("paraboloid_fit", "a")):
+        if key in m:
+            return f"{key} {q} {m[key][q]:.4f} (error {100 * m[key]['relative_error']:+.2f} %)"
+    if "rim_modes" in m:
+        return f"{m['rim_modes']['lobes']} lobes, height {m['rim_modes']['height']:.3f}"
+    return m.get("shape_check_error", "")
+
+
+def _forward_family_table(ctx):
+    from ..io import atomic_write_text
+
+    rows = ["| member | converged | steps | iterations | time (s) | check |",
+            "|---|---|---|---|---|---|"]
+    for m in ctx.results["family"]:
+        if "converged" not in m:
+            rows.append(f"| {m['dir']} | not finished | | | | |")
+            continue
+        rows.append(f"| {m['dir']} | {m['converged']} | {m['n_steps']} | {m['iterations']} | "
+                    f"{m['time_s']:.1f} | {_check_line(m)} |")
+    atomic_write_text(ctx.out / "family_table.md", "\n".join(rows) + "\n")
+    ctx.files.append("family_table.md")
+
+
+def _simulated_line(c) -> str:
+    if not c or "rms_activation_to_relaxation" not in c:
+        return ""
+    return (f"; simulated: converged={c['converged']}, activation ↔ relaxation RMS "
+            f"{c['rms_activation_to_relaxation']:.2e}, relaxation ↔ target "
+            f"{c['rms_relaxation_to_target']:.2e} (of the size)")
+
+
+def chain_description(scene: Scene) -> list:
+    """The steps a scene runs, one line each (``fem-morph check``)."""
+    s, m, a = scene, scene.material, scene.activate
+    size = f"h = {s.domain.h:g}" if s.domain.h is not None else \
+        f"{s.domain.n_triangles} triangles"
+    lines = []
+    chain = tuple(s.solve)
+    fam = s.family
+    if fam is not None:
+        vals = [float(v) for v in fam.values]
+        how = (f"by continuation from {fam.parameter} = {fam.start:g} (dt {fam.dt:g})"
+               if chain[0] == "inverse" else "each member on its own")
+        if chain[0] == "inverse":
+            vals = sorted(set(vals) | {float(fam.start)})
+        lines.append(f"family: {fam.parameter} ∈ {vals}, {how}; member folders "
+                     + ", ".join(f"members/{_member_dir(fam.parameter, v)}" for v in vals))
+    for step in chain:
+        if step == "revolution":
+            r = s.revolution
+            lines.append(f"revolution: λ(r, τ) of the '{r.director}' director, protocol "
+                         f"'{r.protocol}', {r.n_r} radii (no finite elements)")
+        elif step == "inverse":
+            t = s.target
+            what = f"file {t.file}" if t.kind == "file" else f"{t.kind} {t.params or ''}"
+            onto = (f"the outline {s.inverse.pin_outline}" if s.inverse.pin_outline
+                    else "the reference domain")
+            pin = f", pinned onto {onto}" if s.inverse.pin else ""
+            lines.append(f"inverse: λ(x, y) for the target {what.strip()}, director "
+                         f"'{s.director.name}', ν = {m.nu:g}, Γ = {m.Gamma:g}, {size}{pin}; "
+                         "a solution needs W_s < 0.01 in ≥ 99 % of the cells")
+        elif step == "relax":
+            lines.append(f"relax: the target's bend relaxation on the flat sheet, t = "
+                         f"{a.thickness if chain[0] == 'inverse' else s.relax.thickness:g}")
+        elif step == "activate":
+            lam = a.lam if a.lam != "auto" else ("inverse" if chain[0] == "inverse"
+                                                 else "Lambda")
+            sheet = ("the inverse's flat sheet" if a.sheet == "inverse" else "the [domain]") \
+                if chain[0] == "inverse" else f"the [domain] {s.domain.shape}, {size}"
+            lines.append(f"activate: λ = {lam}{f' (Λ = {m.Lambda:g})' if lam == 'Lambda' else ''}"
+                         f" on {sheet}, director '{s.director.name}', ν = {m.nu:g}, t = "
+                         f"{a.thickness:g}, from {a.start}")
+    return lines
+
+
+def check_inputs(scene: Scene) -> list:
+    """Read and check every data file the scene uses, as a run would (a mesh's degenerate
+    triangles, orientation, pieces; a field's values; a pin outline): a UserDataError names
+    the first problem. Returns one line per file."""
+    from .. import userdata
+
+    lines = []
+    chain = tuple(scene.solve)
+    if scene.target.kind == "file" and ("inverse" in chain or "relax" in chain):
+        path = _resolve(scene, scene.target.file, "[target] file")
+        P, T = userdata.read_surface(path)
+        info = userdata.check_surface(P, T, str(path))
+        lines.append(f"[target] file {scene.target.file}: {info['n_triangles']} triangles, "
+                     f"{info['n_vertices']} vertices, one piece")
+    if scene.director.name == "file":
+        path = _resolve(scene, scene.director.file, "[director] file")
+        table = userdata._load_table(path, "director")
+        what = "per cell" if table.ndim == 1 else "samples x, y, psi"
+        if table.ndim == 1:
+            userdata.load_cell_values(path, "director")
+        else:
+            userdata.load_point_field(path, "director")
+        lines.append(f"[director] file {scene.director.file}: {len(table)} values ({what})")
+    if scene.activate.lam == "file" and "activate" in chain:
+        path = _resolve(scene, scene.activate.lam_file, "[activate] lam_file")
+        userdata.load_point_field(path, "λ", positive=True)
+        lines.append(f"[activate] lam_file {scene.activate.lam_file}: samples x, y, lambda")
+    if scene.inverse.pin_outline:
+        path = _resolve(scene, scene.inverse.pin_outline, "[inverse] pin_outline")
+        lines.append(f"[inverse] pin_outline {scene.inverse.pin_outline}: "
+                     f"{len(userdata.read_outline(path))} vertices")
+    return lines
+
+
+def describe(scene: Scene, path=None) -> str:
+    """The validated scene, resolved (every default filled in), its fingerprint and the chain
+    it would run (``fem-morph check``)."""
+    import json
+
+    r = resolved(scene)
+    lines = [f"scene '{scene.name}'" + (f" ({path})" if path else "") + ": valid",
+             f"fingerprint: {fingerprint(r)} (fem-morph {r['fem_morph']})", "chain:"]
+    lines += [f"  {x}" for x in chain_description(scene)]
+    for k, v in r["inputs"].items():
+        lines.append(f"input {k}: {v['path']} (sha256 {v['sha256'][:12]})")
+    lines += [f"checked {x}" for x in check_inputs(scene)]
+    lines.append("resolved scene:")
+    lines += ["  " + x for x in json.dumps(r["scene"], indent=2, ensure_ascii=False,
+                                           sort_keys=True).splitlines()]
+    return "\n".join(lines)
+
+
+def _fmt(x, spec):
+    try:
+        return format(x, spec)
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def _member_line(m) -> str:
+    if m.get("status") == "not finished":
+        return f"  {m['dir']}: not finished"
+    if "stats" in m:
+        st = m["stats"]
+        verdict = "" if m.get("solved", True) or not m.get("converged") else \
+            ", NOT A SOLUTION"
+        return (f"  {m['dir']}: converged={m.get('converged')}{verdict}, {m.get('iterations')} "
+                f"its, W_s<0.01 in {_fmt(100 * st.get('frac_ws_lt_1e-2', float('nan')), '.2f')} "
+                f"%, λ in [{_fmt(st.get('lam_min'), '.3f')}, {_fmt(st.get('lam_max'), '.3f')}]"
+                + _simulated_line(m.get("check")))
+    if "ok" in m:
+        return (f"  {m['dir']}: ok={m['ok']}, λ in [{m.get('lam_min')}, {m.get('lam_max')}], "
+                f"profile distance {m.get('profile_distance')}")
+    if "n_steps" in m:
+        return (f"  {m['dir']}: converged={m.get('converged')}, {m.get('iterations')} its, "
+                f"{_fmt(m.get('time_s'), '.1f')} s; {_check_line(m)}")
+    return f"  {m['dir']}: {m.get('status')}"
+
+
+def show(result_dir) -> str:
+    """A text summary of a run folder: finished, stopped, failed, or interrupted (a killed
+    family: its members are read from ``members/``)."""
+    folder = Path(result_dir)
+    p, mp = folder / "summary.json", folder / MANIFEST
+    if not folder.is_dir():
+        raise SceneError(f"{result_dir}: no such folder")
+    if not p.exists() and not mp.exists():
+        raise SceneError(f"{result_dir}: no summary.json (not a fem-morph run folder, or the "
+                         "run has not written it yet)")
+    d = _read_json(p) if p.exists() else {}
+    man = _read_json(mp) if mp.exists() else {}
+    if p.exists() and not d:
+        d = {"status": "unreadable summary.json"}
+    sc = d.get("scene") or dict(man.get("resolved", {}).get("scene", {}), name=man.get("name"))
+    v = d.get("versions", {})
+    status = d.get("status", "interrupted (no summary.json)")
+    if status == "running":
+        status = "running, or interrupted (killed before it could finish)"
+    lines = [f"scene: {sc.get('name')}  ({d.get('scene_file') or man.get('scene_file')})",
+             f"solve: {sc.get('solve')}   status: {status}   converged: "
+             f"{d.get('converged')}   solved: {d.get('solved')}"]
+    if man.get("fingerprint"):
+        lines.append(f"fingerprint: {man['fingerprint'][:12]}")
+    if d.get("error"):
+        e = d["error"]
+        lines.append(f"FAILED in step '{e.get('step')}': {e.get('message')}")
+    if d.get("previous_results"):
+        lines.append(f"the last finished results are in {d['previous_results']}")
+    if v:
+        lines.append(f"versions: fem_morph {v.get('fem_morph')}, dolfinx {v.get('dolfinx')}, "
+                     f"petsc {v.get('petsc')}, {v.get('mpi_ranks')} rank(s)"
+                     + (f", git {v['git']}" if v.get("git") else ""))
+    if d.get("timings_s"):
+        lines.append("timings (s): " + ", ".join(
+            f"{k} {_fmt(t, '.2f')}" for k, t in d["timings_s"].items() if t is not None))
+    if d.get("built"):
+        lines.append("built: " + ", ".join(f"{k}={val}" for k, val in d["built"].items()))
+    res = d.get("results", {})
+    for key in ("inverse", "activate", "relax"):
+        if key in res:
+            r = res[key]
+            line = f"{key}: converged={r.get('converged')} ({r.get('reason')})"
+            if "solved" in r:
+                line += f", solved={r['solved']}"
+            if "iterations" in r:
+                line += f", {r['iterations']} iterations"
+            if r.get("stats"):
+                st = r["stats"]
+                line += (f"; {st.get('n_cells')} cells, W_s<0.01 in "
+                         f"{_fmt(100 * st.get('frac_ws_lt_1e-2', float('nan')), '.2f')} %, λ in "
+                         f"[{_fmt(st.get('lam_min'), '.4f')}, {_fmt(st.get('lam_max'), '.4f')}]")
+            for k in ("cone_angle_deg", "cone_angle_theory_deg"):
+                if r.get(k) is not None:
+                    line += f"; {k} {r[k]:.3f}"
+            if r.get("distance_to_target"):
+                line += f"; distance to target rms {r['distance_to_target']['rms']:.3g}"
+            lines.append(line)
+            lines += [f"  WARNING: {w}" for w in r.get("warnings", [])]
+    if "check" in res:
+        lines.append("check" + _simulated_line(res["check"]))
+    family = res.get("family")
+    if (folder / "members").is_dir():  # what is on disk now (a killed run's summary lags)
+        listed = {m.get("dir"): m for m in family or []}
+        for q in sorted((folder / "members").iterdir()):
+            key = f"members/{q.name}"
+            if q.name.startswith(".") or (key in listed and listed[key].get("status")
+                                          != "not finished"):
+                continue
+            m = _read_json(q / "summary.json")
+            if m:
+                m.pop("minimiser", None)
+                listed[key] = dict(m, dir=key)
+        family = list(listed.values())
+    for m in family or []:
+        lines.append(_member_line(m))
+        lines += [f"    WARNING: {w}" for w in m.get("warnings", [])]
+    if d.get("warnings"):
+        lines.append(f"{len(d['warnings'])} warning(s): see above")
+    for key, verdict in (d.get("steps") or {}).items():
+        if isinstance(verdict, dict):
+            verdict = f"{verdict.get('ok')} of {verdict.get('of')} ok"
+        lines.append(f"step {key}: {verdict}")
+    lines.append("files: " + ", ".join(d.get("files", [])))
+    return "\n".join(lines)

@@ -1,0 +1,300 @@
+"""The run store: manifests and fingerprints, member folders written atomically, the conflict check
+of a rerun, a single run moved into place, a family member's exact solver state."""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .schema import Scene, SceneError
+from .build import _gather_rows, _global_node_ids
+
+
+def _member_dir(param, value) -> str:
+    """A member's folder name: the parameter and its exact value (``repr``: distinct values
+    give distinct folders, e.g. ``tau=0.9`` and ``tau=0.90001``)."""
+    return f"{param}={float(value)!r}"
+
+
+class _MemberWriter:
+    """Write one member's files into ``members/.NAME.partial`` and rename to ``members/NAME``
+    when complete (atomic: an interrupted run leaves no half-written member)."""
+
+    def __init__(self, root, name, comm):
+        self.final = Path(root) / "members" / name
+        self.tmp = Path(root) / "members" / f".{name}.partial"
+        self.comm = comm
+        if comm.rank == 0:
+            if self.tmp.exists():
+                shutil.rmtree(self.tmp)
+            self.tmp.mkdir(parents=True)
+        comm.barrier()
+
+    def commit(self):
+        self.comm.barrier()
+        if self.comm.rank == 0:
+            if self.final.exists():
+                shutil.rmtree(self.final)
+            os.replace(self.tmp, self.final)
+        self.comm.barrier()
+
+
+def finished(root, name, fingerprint=None) -> bool:
+    """A member folder with its ``summary.json`` (and, when ``fingerprint`` is given, made
+    with those parameters)."""
+    p = Path(root) / "members" / name / "summary.json"
+    if not p.exists():
+        return False
+    if fingerprint is None:
+        return True
+    return _read_json(p).get("fingerprint") == fingerprint
+
+
+MANIFEST = "manifest.json"
+
+
+_FILE_KEYS = (("target", "file"), ("director", "file"), ("activate", "lam_file"),
+              ("inverse", "pin_outline"))
+
+
+class RunConflict(SceneError):
+    """The output folder holds results of another scene (or is not a run folder): the
+    message names the differing keys; ``overwrite`` replaces them."""
+
+
+def _read_json(path) -> dict:
+    import json
+
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _canonical(x) -> str:
+    import json
+
+    from ..io import _jsonable
+
+    return json.dumps(_jsonable(x), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def _sha256_file(path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def resolved(scene: Scene) -> dict:
+    """What determines a run's results: the validated scene with every default filled in
+    (without name and description), the content hash of every data file it reads, and the
+    fem-morph version."""
+    import fem_morph
+
+    d = scene.as_dict()
+    d.pop("name", None)
+    d.pop("description", None)
+    inputs = {}
+    for sec, key in _FILE_KEYS:
+        name = getattr(getattr(scene, sec), key)
+        if name:
+            p = Path(name).expanduser()
+            p = p if p.is_absolute() else Path(scene.base_dir) / p
+            if p.is_file():
+                inputs[f"{sec}.{key}"] = {"path": str(p.resolve()), "sha256": _sha256_file(p)}
+    return {"scene": d, "inputs": inputs, "fem_morph": fem_morph.__version__}
+
+
+def fingerprint(data) -> str:
+    """SHA-256 of the canonical JSON of ``data`` (e.g. :func:`resolved`)."""
+    import hashlib
+
+    return hashlib.sha256(_canonical(data).encode()).hexdigest()
+
+
+def _flatten(d, prefix="") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def differences(old: dict, new: dict) -> list:
+    """'key: old → new' for every differing leaf of two :func:`resolved` dicts (inputs by
+    their content hash)."""
+    def flat(r):
+        f = _flatten(r.get("scene", {}))
+        f.update({f"{k} (contents)": v.get("sha256") for k, v in r.get("inputs", {}).items()})
+        f["fem_morph version"] = r.get("fem_morph")
+        return f
+
+    a, b = flat(old), flat(new)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if _canonical(a.get(k)) != _canonical(b.get(k)):
+            if k.endswith("(contents)"):
+                out.append(f"{k}: changed")
+            else:
+                out.append(f"{k}: {a.get(k, '(unset)')!r} → {b.get(k, '(unset)')!r}")
+    return out
+
+
+def _family_base(res: dict) -> dict:
+    """The resolved scene of a family without its list of members (a member's fingerprint
+    depends on its own value and path, not on the other members)."""
+    import copy
+
+    base = copy.deepcopy(res)
+    base["scene"].get("family", {}).pop("values", None)
+    return base
+
+
+def member_fingerprint(res: dict, value, path=None) -> str:
+    """A family member's fingerprint: the family's resolved scene without its values, the
+    member's value and (continuation families) the values its path went through."""
+    return fingerprint({"family": _family_base(res), "member": float(value),
+                        "path": [float(v) for v in path] if path is not None else None})
+
+
+def _check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
+    """Refuse a folder that holds another scene's results (RunConflict naming the differing
+    keys) unless ``overwrite``; refuse a non-empty folder that is not a run folder, and a
+    file. Returns the folder's previous manifest (None if there is none)."""
+    err, old = None, None
+    if comm.rank == 0:
+        old = _read_json(out / MANIFEST) if (out / MANIFEST).exists() else None
+        blocked = next((q for q in [out, *out.parents] if q.exists() and not q.is_dir()), None)
+        if blocked is not None:
+            err = (f"--out {out}: {blocked} is a file, not a folder" if blocked != out else
+                   f"--out {out} is a file, not a folder")
+        elif out.exists() and old is None:
+            left = [p.name for p in out.iterdir() if p.name != "run.log"]
+            if left and ((out / "summary.json").exists() or (out / "members").exists()):
+                if not overwrite:
+                    err = (f"{out} holds results without a manifest (an older fem-morph); pass "
+                           "--overwrite to replace them, or choose another --out")
+            elif left:
+                err = (f"{out} is not empty and is not a fem-morph run folder (it holds "
+                       f"{', '.join(sorted(left)[:5])}{', ...' if len(left) > 5 else ''}); "
+                       "choose an empty or new folder")
+        elif old is not None and old.get("fingerprint") != fingerprint(res) and not overwrite:
+            diff = differences(old.get("resolved", {}), res)
+            shown = "; ".join(diff[:10]) + (f"; ... ({len(diff)} in all)" if len(diff) > 10
+                                             else "")
+            err = (f"{out} holds results of another scene ({shown or 'fingerprints differ'}); "
+                   "pass --overwrite to replace them (family members made with the same "
+                   "parameters are kept), or choose another --out")
+    err = comm.bcast(err, root=0)
+    if err:
+        raise RunConflict(err)
+    return comm.bcast(old, root=0)
+
+
+def _prepare_family_folder(ctx):
+    """Once a family's members are registered, before it runs: remove leftovers of
+    interrupted members (``.NAME.partial``); when ``--overwrite`` replaces another scene's
+    results, remove every member not made with this run's parameters (logged)."""
+    out, comm = ctx.out, ctx.comm
+    if comm.rank == 0:
+        members = out / "members"
+        if members.exists():
+            for p in members.iterdir():
+                if p.name.startswith("."):
+                    shutil.rmtree(p, ignore_errors=True)
+                elif ctx.replacing and not finished(
+                        out, p.name, ctx.members.get(p.name, {}).get("fingerprint", "-")):
+                    shutil.rmtree(p)
+                    ctx.progress.info(f"{p.name}: made with other parameters, removed "
+                                      "(--overwrite)")
+    comm.barrier()
+
+
+def _publish(work: Path, out: Path, status: str, comm) -> str | None:
+    """Move a single run's temporary folder ``work`` into place at ``out`` (rank 0). A
+    finished run replaces the previous folder whole (no stale file survives); a failed run
+    keeps the last finished results in ``out/previous/``. Returns where previous results
+    went (or None)."""
+    note = None
+    if comm.rank == 0:
+        old = out.parent / f".{out.name}.old"
+        if old.exists():
+            shutil.rmtree(old)
+        if out.exists():
+            os.replace(out, old)
+            if status != "finished":
+                prev = old / "previous" if (old / "previous").is_dir() else (
+                    old if _read_json(old / "summary.json").get("status") == "finished"
+                    else None)
+                if prev is not None:
+                    os.replace(prev, work / "previous")
+                    note = "previous/"
+        os.replace(work, out)
+        if old.exists():
+            shutil.rmtree(old)
+    return comm.bcast(note, root=0)
+
+
+def _save_state(path, prob, comm):
+    """The solver's state exactly: u per geometry node and s = log λ per cell (the state
+    vector's values, not λ: exp/log would not round-trip bit for bit), indexed by the mesh's
+    input numbering (independent of the number of ranks)."""
+    mesh = prob.mesh
+    from .. import compat
+
+    n_own_nodes = mesh.geometry.index_map().size_local
+    n_own = compat.owned_cells(mesh)
+    ids = _gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
+    U = _gather_rows(comm, prob.node_positions()[:n_own_nodes])
+    O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
+    s_dofs = prob.W.sub(1).dofmap.list.array.reshape(-1)[:n_own]
+    S = _gather_rows(comm, prob.w.x.array[s_dofs].copy())
+    if comm.rank == 0:
+        u = np.zeros((int(ids.max()) + 1, 2))
+        u[ids] = U
+        sg = np.zeros(int(O.max()) + 1)
+        sg[O] = S
+        np.savez(path, u=u, s=sg, lam=np.exp(sg))
+
+
+def _load_state(path, prob, comm):
+    """Restore a state saved by :func:`_save_state` exactly (every rank's owned and ghost
+    values)."""
+    mesh = prob.mesh
+    data = None
+    if comm.rank == 0:
+        z = np.load(path)
+        data = (z["u"], z["s"] if "s" in z.files else np.log(z["lam"]))
+    u, sg = comm.bcast(data, root=0)
+    xy = u[_global_node_ids(mesh)]
+    prob.reset(flat_xy=xy, lam=1.0)
+    n_loc = len(mesh.topology.original_cell_index)
+    s_dofs = prob.W.sub(1).dofmap.list.array.reshape(-1)[:n_loc]
+    prob.w.x.array[s_dofs] = sg[np.asarray(mesh.topology.original_cell_index)]
+    prob.w.x.scatter_forward()
+
+
+def _collect_members(root, names, members=None):
+    """Every member's summary (``members``: folder → record; a member made with other
+    parameters counts as not finished)."""
+    out = []
+    for nm in names:
+        p = Path(root) / "members" / nm / "summary.json"
+        d = _read_json(p) if p.exists() else {}
+        fp = (members or {}).get(nm, {}).get("fingerprint")
+        if d and (fp is None or d.get("fingerprint") == fp):
+            d.pop("minimiser", None)
+            out.append(dict(d, dir=f"members/{nm}"))
+        else:
+            out.append({"dir": f"members/{nm}", "status": "not finished",
+                        **(members or {}).get(nm, {})})
+    return out
