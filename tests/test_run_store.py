@@ -203,6 +203,7 @@ def test_single_run_is_atomic(tmp_path):
     kill_when(CLI + ["run", str(s), "--out", str(out), "--overwrite"], "activation:")
     assert stamps(out) == before
     assert (tmp_path / ".out.partial").is_dir()
+    assert "a later run into this folder was interrupted" in run(CLI + ["show", str(out)]).stdout
     p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite"])
     assert p.returncode in (0, NOT_SOLVED), p.stderr[-2000:]
     assert not (tmp_path / ".out.partial").exists() and (out / "activated.xdmf").exists()

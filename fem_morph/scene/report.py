@@ -342,6 +342,10 @@ def show(result_dir) -> str:
         lines.append(f"FAILED in step '{e.get('step')}': {e.get('message')}")
     if d.get("previous_results"):
         lines.append(f"the last finished results are in {d['previous_results']}")
+    partial = folder.resolve().parent / f".{folder.resolve().name}.partial"
+    if partial.is_dir():
+        lines.append(f"a later run into this folder was interrupted: its partial outputs are in "
+                     f"{partial} (removed by the next run); the results here are unchanged")
     if v:
         lines.append(f"versions: fem_morph {v.get('fem_morph')}, dolfinx {v.get('dolfinx')}, "
                      f"petsc {v.get('petsc')}, {v.get('mpi_ranks')} rank(s)"
