@@ -15,6 +15,7 @@ Writes bench-results/inverse_minima.md and .json (and --doc if given).
 
   .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000
   .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000 --only cone --quick
+  .venv/bin/python benchmarks/bench_inverse_minima.py --speed 18000   # cone vs twister
 """
 from __future__ import annotations
 
@@ -37,6 +38,11 @@ def parse():
     p.add_argument("--quick", action="store_true", help="cones at Λ = 0.85, 0.5 only")
     p.add_argument("--max-it", type=int, default=300)
     p.add_argument("--doc", default=None, help="also write the table here")
+    p.add_argument("--speed", type=int, default=0, metavar="N",
+                   help="instead: the default solve of the cone and the twister τ = ±1 at N "
+                        "cells side by side, and the cone's bare single direct solve")
+    p.add_argument("--direct-twister", action="store_true",
+                   help="with --speed: also the twister's bare direct solve (slow)")
     return p.parse_args()
 
 
@@ -124,9 +130,49 @@ def paraboloid_cap(design, nu, a=1.0, Lambda=0.8, frac=0.6):
     return frac * math.sqrt(abar_tt)
 
 
+def speed(args):
+    """Default solves side by side in one run: wall time, Newton iterations (all levels and
+    starts), energy, verdict."""
+    n = args.speed
+    cone = targets.cone(0.85, 0.5, n_triangles=n, embed_center=False)
+    rows = []
+
+    def run(name, t, **kw):
+        t0 = time.perf_counter()
+        r = inverse.solve(t, directors.azimuthal(), 0.5, Gamma=5e-3, **kw)
+        s = time.perf_counter() - t0
+        lv = r.stats.get("levels") or []
+        its = sum(d["iterations"] for d in lv) + r.iterations
+        rows.append({"case": name, "n": r.stats["n_cells"], "s": s, "its": its,
+                     "fine_its": r.minimiser.get("iterations"), "E": r.energy,
+                     "solved": r.solved, "ws": r.stats["frac_ws_lt_1e-2"], "reason": r.reason})
+        print(rows[-1], flush=True)
+
+    run("cone, default", cone)
+    run("cone, single start, no sequencing", cone, starts=1, coarse=None)
+    for tau in (1.0, -1.0):
+        tw = targets.twister(tau, 0.85, 0.5, n_triangles=n, embed_center=False)
+        run(f"twister τ={tau:+g}, default", tw)
+        if args.direct_twister:
+            run(f"twister τ={tau:+g}, single start, no sequencing", tw, starts=1, coarse=None,
+                max_it=3000)
+    base = rows[0]["s"]
+    md = ["| case | cells | s | s / cone default | Newton its (all levels, starts) | fine its | "
+          "Π | solved | W_s<0.01 |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['case']} | {r['n']} | {r['s']:.1f} | {r['s'] / base:.1f} | {r['its']} "
+                  f"| {r['fine_its']} | {r['E']:.6e} | {r['solved']} | {100 * r['ws']:.2f} % |")
+    text = "\n".join(md) + "\n"
+    Path("bench-results").mkdir(exist_ok=True)
+    Path(f"bench-results/inverse_speed_{n}.md").write_text(text)
+    print(text)
+
+
 def main():
     args = parse()
     logging.getLogger().setLevel(logging.WARNING)
+    if args.speed:
+        return speed(args)
     rows = []
     for name, make, G in cases(args):
         prob = make()

@@ -650,9 +650,14 @@ class InverseProblem:
                 t0 = time.perf_counter()
                 path = follow_path(self.problem, set_member, t_end=tau, t_start=t_prev, dt=dt,
                                    dt_max=dt, options=options)
-                res = self.result(path.converged and path.steps[-1].result.converged
-                                  if path.steps else False, path.reason, path.iterations,
-                                  self.problem.energy())
+                ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
+                reason, its = path.reason, path.iterations
+                if ok:  # the member's state checked for negative curvature (see _minimise)
+                    end = self._minimise(options)
+                    ok, its = end.converged, its + end.iterations
+                    if "saddle" in end.reason:
+                        reason = f"{reason}; {end.reason}"
+                res = self.result(ok, reason, its, self.problem.energy())
                 res.time = time.perf_counter() - t0
                 res.minimiser = {"path_steps": len(path.steps), "failed_steps": path.n_failed,
                                  "taus": [st.t for st in path.steps]}

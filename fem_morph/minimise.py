@@ -445,27 +445,28 @@ def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
     shifted = diag.copy()
     shifted.shift(shift * mean)
     A.setDiagonal(shifted)
-    ksp = PETSc.KSP().create(problem.comm)
+    ksp = None
     try:
-        ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
-        ksp.setOperators(A)
-        ksp.setUp()
-        return int(pc.getFactorMatrix().getMumpsInfog(12))
+        ksp = _mumps_cholesky(problem, A)
+        return int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
     finally:
         A.setDiagonal(diag)
-        ksp.destroy()
+        if ksp is not None:
+            ksp.destroy()
 
 
 def _mumps_cholesky(problem: EnergyProblem, A: PETSc.Mat) -> PETSc.KSP:
+    """LDLᵀ of the symmetric ``A`` by MUMPS; its INFOG(12) is the number of negative pivots.
+    ICNTL(13) = 1 keeps the root node off ScaLAPACK, without which MUMPS does not count the
+    negative pivots of a parallel factorisation."""
     ksp = PETSc.KSP().create(problem.comm)
     ksp.setType("preonly")
     pc = ksp.getPC()
     pc.setType("cholesky")
     pc.setFactorSolverType("mumps")
     ksp.setOperators(A)
+    pc.setFactorSetUpSolverType()
+    pc.getFactorMatrix().setMumpsIcntl(13, 1)
     ksp.setUp()
     return ksp
 

@@ -274,3 +274,23 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert res.converged and "saddle" in res.reason, res.reason
     assert negative_curvature(prob.problem) == 0
     assert res.energy < bare.energy * (1 - 1e-3), (res.energy, bare.energy)
+
+
+@pytest.mark.mpi
+def test_parallel_sequenced_solve_equals_serial():
+    """The default solve with mesh sequencing, the multistart and the saddle checks (the
+    cone Λ = 0.85, ν = ½ at 4.5k cells: one minimum, every start reaches it) must give the
+    same answer on COMM_WORLD as on COMM_SELF: energy to 1e-8 relative (Newton to gtol 1e-9;
+    partitioning only reorders the sums) and the same λ values to 1e-6. (A twister solved
+    from the flat start is not partition-independent: its coarse Newton paths amplify
+    round-off onto minima up to 0.2 % apart, docs/inverse.md.)"""
+    t_world = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False)
+    r_world = inverse.solve(t_world, directors.azimuthal(), 0.5, Gamma=0.005)
+    t_self = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False,
+                          comm=MPI.COMM_SELF)
+    r_self = inverse.solve(t_self, directors.azimuthal(), 0.5, Gamma=0.005)
+    assert r_world.solved and r_self.solved
+    assert "mesh sequencing" in r_world.reason
+    assert r_world.energy == pytest.approx(r_self.energy, rel=1e-8)
+    lam_world = np.sort(np.concatenate(COMM.allgather(r_world.lam_cells)))
+    assert np.allclose(lam_world, np.sort(r_self.lam_cells), rtol=1e-6, atol=1e-8)
