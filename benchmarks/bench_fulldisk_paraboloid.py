@@ -16,8 +16,8 @@ Each FE λ (per cell, at the cell's flat radius r about the defect) is compared 
 Candidates probed: the sheet's soft translation (pole held at the defect vs free), Γ (5e-3,
 1e-3, 1e-4, pole held: with the sheet free, the bare solves at Γ ≤ 1e-3 leave the defect at 2k
 and 4.5k cells, and the one at Γ = 1e-4, 9k cells stalls), quadrature degree (2, 4, 6), a node
-at the defect or not, and a tie-breaker centred at λ_ref = Λ (only if
-``inverse.InverseProblem`` accepts ``lam_ref``). Columns: mean / max |λ − ref| over cells with
+at the defect or not, and a tie-breaker centred at λ_rest = Λ (only if
+``inverse.InverseProblem`` accepts ``lam_rest``). Columns: mean / max |λ − ref| over cells with
 r > 0.1 r_cap, the largest binned error (bins of 0.1 r_cap on [0.1, 0.9] r_cap), the binned
 error near the centre (0.1 ≤ r/r_cap < 0.3), λ of the six cells nearest the defect, Π,
 ∫W_s dA and the pole's flat offset from the defect.
@@ -51,7 +51,7 @@ from fem_morph import axisym_inverse, compat, inverse, revolution, targets
 
 LAMBDA = 0.8
 SIZES = (2000, 4500, 9000, 18000)
-CASES = ("free", "default", "held", "gamma", "quadrature", "no_centre_node", "lam_ref")
+CASES = ("free", "default", "held", "gamma", "quadrature", "no_centre_node", "lam_rest")
 
 
 def paraboloid_cap(design, nu, a=1.0, Lambda=LAMBDA, frac=0.6):
@@ -70,8 +70,8 @@ class PoleHeld(inverse.InverseProblem):
         return super()._rigid_bcs(tuple(sorted(set(modes) | {"tx", "ty"})))
 
 
-def has_lam_ref() -> bool:
-    return "lam_ref" in inspect.signature(inverse.InverseProblem.__init__).parameters
+def has_lam_rest() -> bool:
+    return "lam_rest" in inspect.signature(inverse.InverseProblem.__init__).parameters
 
 
 def errors(lam, r, ref, r_cap):
@@ -90,20 +90,20 @@ def errors(lam, r, ref, r_cap):
 _REF_CACHE = {}
 
 
-def axisymmetric_reference(design, nu, Gamma, rho_cap, lam_ref):
-    key = (nu, Gamma, lam_ref)
+def axisymmetric_reference(design, nu, Gamma, rho_cap, lam_rest):
+    key = (nu, Gamma, lam_rest)
     if key not in _REF_CACHE:
         _REF_CACHE[key] = axisym_inverse.minimiser(design, lambda p: p, nu, Gamma, rho_cap,
-                                                   n=300, lam_ref=lam_ref)
+                                                   n=300, lam_rest=lam_rest)
     return _REF_CACHE[key]
 
 
-def run(N, nu, Gamma=5e-3, quadrature_degree=2, held=False, embed_center=True, lam_ref=1.0,
+def run(N, nu, Gamma=5e-3, quadrature_degree=2, held=False, embed_center=True, lam_rest=1.0,
         default=False, max_it=800):
     design = revolution.paraboloid_director(LAMBDA, nu, 1.0)
     rho_cap = paraboloid_cap(design, nu)
     target = targets.paraboloid(1.0, rho_cap, n_triangles=N, embed_center=embed_center)
-    kw = {"lam_ref": lam_ref} if lam_ref != 1.0 else {}
+    kw = {"lam_rest": lam_rest} if lam_rest != 1.0 else {}
     cls = PoleHeld if held else inverse.InverseProblem
     prob = cls(target, design.director(), nu, Gamma=Gamma, quadrature_degree=quadrature_degree,
                **kw)
@@ -118,14 +118,14 @@ def run(N, nu, Gamma=5e-3, quadrature_degree=2, held=False, embed_center=True, l
     U = res.flat_positions
     r_cap = float(np.hypot(U[:, 0], U[:, 1]).max())
     lam1 = revolution.solve_lambda(design, lambda p: p, nu, 0.0, 1.0, np.clip(r, 1e-9, None))
-    ref = axisymmetric_reference(design, nu, Gamma, rho_cap, lam_ref)
+    ref = axisymmetric_reference(design, nu, Gamma, rho_cap, lam_rest)
     lamG = ref.lam_at(r)
     geom = compat.cell_geometry_nodes(target.mesh)[: len(lam)]
     Y = target.mesh.geometry.x[geom]
     area = 0.5 * np.linalg.norm(np.cross(Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]), axis=1)
     near = np.argsort(r)[:6]
     return {"N": int(res.stats["n_cells"]), "nu": nu, "Gamma": Gamma, "qdeg": quadrature_degree,
-            "held": held, "default_solve": default, "centre_node": embed_center, "lam_ref": lam_ref,
+            "held": held, "default_solve": default, "centre_node": embed_center, "lam_rest": lam_rest,
             "converged": bool(res.converged), "iterations": int(res.iterations),
             "energy": float(res.energy), "ws_energy": float(np.sum(res.ws_cells * area)),
             "seconds": seconds, "pole_offset": float(np.hypot(*pole)), "r_cap": r_cap,
@@ -159,13 +159,13 @@ def cases(only, sizes):
     if "no_centre_node" in only:
         for N in sizes:
             yield "no node at the defect", dict(N=N, nu=0.5, embed_center=False)
-    if "lam_ref" in only:
-        if not has_lam_ref():
-            yield "λ_ref = Λ: not available (InverseProblem has no lam_ref)", None
+    if "lam_rest" in only:
+        if not has_lam_rest():
+            yield "λ_rest = Λ: not available (InverseProblem has no lam_rest)", None
             return
         for nu in (0.5, 0.0):
             for N in sizes:
-                yield "tie-breaker at λ_ref = Λ", dict(N=N, nu=nu, lam_ref=LAMBDA)
+                yield "tie-breaker at λ_rest = Λ", dict(N=N, nu=nu, lam_rest=LAMBDA)
 
 
 def table(rows):
@@ -208,7 +208,7 @@ def main():
                   f"{r['iterations']} its, Π {r['energy']:.4e}, λ−λ₁ centre "
                   f"{r['vs_lam1']['bin_centre']:.4f}, λ−λ_Γ centre {r['vs_lamG']['bin_centre']:.4f}"
                   f", {r['seconds']:.1f} s", flush=True)
-    refs = {f"ν={k[0]:g} Γ={k[1]:g} λ_ref={k[2]:g}": {
+    refs = {f"ν={k[0]:g} Γ={k[1]:g} λ_rest={k[2]:g}": {
         "energy": m.energy, "ws_energy": m.ws_energy, "converged": m.converged,
         "lam_at": dict(zip(("1e-3", "1e-2", "0.06", "0.145", "0.5"),
                            m.lam_at([1e-3, 1e-2, 0.06, 0.145, 0.5]).round(4).tolist()))}

@@ -10,7 +10,7 @@ polar frame (e_r, e_θ), the gradient of the flat map is
 
 and the director makes the angle α(R) with e_r, so the 2D energy density becomes
 
-    Π = 2π ∫₀^ρ_cap ( W_s(C, α(R), λ, ν) + Γ((λ/λ_ref)² + (λ_ref/λ)² − 2) ) W ρ dρ
+    Π = 2π ∫₀^ρ_cap ( W_s(C, α(R), λ, ν) + Γ((λ/λ_rest)² + (λ_rest/λ)² − 2) ) W ρ dρ
 
 with the pole held at the defect (R(0) = 0) and the rotation fixed (φ(0) = 0); the outer edge is
 free, as in ``inverse.solve`` without a pin. It is discretised here on a 1D mesh graded towards
@@ -21,7 +21,7 @@ is *not* the regular solution λ(0) = 1 of the λ ODE. For the paraboloid direct
 value λ = 1 repels inward (exponent p < 0, docs/revolution.md), the pull of W_r towards 1 lifts
 λ above the regular solution, and the minimiser becomes singular at the defect (λ unbounded
 there). This module resolves that singular minimiser, so 2D solves can be compared with their
-own continuum limit. For λ_ref = Λ and the design member (z = a ρ²/2 with the director
+own continuum limit. For λ_rest = Λ and the design member (z = a ρ²/2 with the director
 designed for a) the minimiser is λ ≡ Λ, Π = 0.
 """
 from __future__ import annotations
@@ -63,19 +63,19 @@ class AxisymmetricMinimiser:
 
 
 def minimiser(director, z_prime, nu: float, Gamma: float, rho_cap: float, n: int = 300,
-              grade: float = 2.0, lam_ref: float = 1.0, max_it: int = 300,
+              grade: float = 2.0, lam_rest: float = 1.0, max_it: int = 300,
               options: MinimiseOptions | None = None) -> AxisymmetricMinimiser:
     """Axisymmetric minimiser of Π for the flat-sheet ``director`` (a
     ``revolution.RevolutionDirector`` with a UFL form, e.g. ``paraboloid_director``) and the
     target z(ρ), ρ ≤ ``rho_cap``, given by ``z_prime`` (called on a UFL expression, e.g.
-    ``lambda p: a * p``). ``n`` cells, nodes at ρ_cap (i/n)^``grade``; ``lam_ref``: the λ the
+    ``lambda p: a * p``). ``n`` cells, nodes at ρ_cap (i/n)^``grade``; ``lam_rest``: the λ the
     tie-breaker pulls towards (1: the paper's W_r). Serial (COMM_SELF)."""
     if not getattr(director, "ufl_ok", False) or not director.initial.flat:
         raise AxisymmetricInputError("the director must be a flat-sheet RevolutionDirector with "
                                      "a UFL form (e.g. revolution.paraboloid_director)")
-    if not (n >= 4 and grade >= 1 and rho_cap > 0 and Gamma >= 0 and lam_ref > 0):
-        raise AxisymmetricInputError(f"need n ≥ 4, grade ≥ 1, rho_cap > 0, Γ ≥ 0, λ_ref > 0; "
-                                     f"got {n}, {grade}, {rho_cap}, {Gamma}, {lam_ref}")
+    if not (n >= 4 and grade >= 1 and rho_cap > 0 and Gamma >= 0 and lam_rest > 0):
+        raise AxisymmetricInputError(f"need n ≥ 4, grade ≥ 1, rho_cap > 0, Γ ≥ 0, λ_rest > 0; "
+                                     f"got {n}, {grade}, {rho_cap}, {Gamma}, {lam_rest}")
     nu = metric.check_nu(nu)
     mesh = dolfinx.mesh.create_interval(MPI.COMM_SELF, int(n), [0.0, 1.0])
     mesh.geometry.x[:, 0] = rho_cap * mesh.geometry.x[:, 0] ** grade
@@ -98,7 +98,7 @@ def minimiser(director, z_prime, nu: float, Gamma: float, rho_cap: float, n: int
     dx = ufl.dx(metadata={"quadrature_degree": 3})
     area = 2 * math.pi * W * rho
     ws = metric.W_s(C, alpha, lam, nu)
-    energy = (ws + metric.W_r(lam / lam_ref, Gamma)) * area * dx
+    energy = (ws + metric.W_r(lam / lam_rest, Gamma)) * area * dx
 
     maps = [V.sub(i).collapse() for i in range(3)]
     coords = [Vc.tabulate_dof_coordinates()[:, 0] for Vc, _ in maps]

@@ -3,7 +3,7 @@
 Given a target surface (a triangle mesh in 3D), a director ψ(x, y) on the flat plane and ν,
 find flat positions u = (x, y) ∈ CG1 and λ ∈ DG0 on the target mesh minimising
 
-    Π = ∫_T ( W_s(∇u ∇uᵀ, ψ(u), λ, ν) + W_r(λ, Γ) ) dA  [ + (k/2) ∮ dist(u, curve)² ds ]
+    Π = ∫_T ( W_s(∇u ∇uᵀ, ψ(u), λ, ν) + W_r(λ/λ_rest, Γ) ) dA  [ + (k/2) ∮ dist(u, curve)² ds ]
 
 (eqs. W_s and regularization_energy_density; the optional penalty pins the boundary onto a
 prescribed curve, Sec 7.2). With the tangential gradient on the target, F G⁻¹ Fᵀ = ∇u ∇uᵀ, so
@@ -153,10 +153,11 @@ class InverseProblem:
 
     def __init__(self, target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
                  pin: Pin | None = None, quadrature_degree: int = 2,
-                 criteria: SolvedCriteria | None = None):
+                 criteria: SolvedCriteria | None = None, lam_rest: float = 1.0):
         nu = metric.check_nu(nu)
         self.criteria = criteria if criteria is not None else SolvedCriteria()
         Gamma = metric.check_gamma(Gamma)
+        lam_rest = float(metric.check_lam(lam_rest, "lam_rest"))
         mesh = target.mesh
         if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
             raise InverseInputError("the target must be a triangle mesh in 3D (2D cells, gdim 3)")
@@ -168,6 +169,11 @@ class InverseProblem:
         self.W = W
         self.w = dolfinx.fem.Function(W, name="u_s")
         self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
+        # the λ the tie-breaker pulls towards (1: the paper's W_r). With a spiral defect inside a
+        # full disk, W_r centred at 1 selects a minimiser singular at the defect (λ = 1 repels
+        # towards the defect, docs/revolution.md); centred at a centre value that attracts
+        # (Λ for the paraboloid director) it does not (benchmarks/bench_fulldisk_paraboloid.py)
+        self.lam_rest = dolfinx.fem.Constant(mesh, PETSc.ScalarType(lam_rest))
         u, s = ufl.split(self.w)
         lam = ufl.exp(s)
         grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
@@ -179,7 +185,7 @@ class InverseProblem:
             psi = director.psi_ufl(u)
         dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree})
         self.Ws_expr = metric.W_s(C, psi, lam, nu)
-        energy = (self.Ws_expr + metric.W_r(lam, self.Gamma)) * dx
+        energy = (self.Ws_expr + metric.W_r(lam / self.lam_rest, self.Gamma)) * dx
         self.k_pin = None
         if pin is not None:
             if not pin.stiffness > 0:
@@ -332,6 +338,10 @@ class InverseProblem:
     def set_Gamma(self, Gamma: float) -> None:
         self.Gamma.value = metric.check_gamma(Gamma)
 
+    def set_lam_rest(self, lam_rest: float) -> None:
+        """The λ the tie-breaker W_r pulls towards (see ``__init__``)."""
+        self.lam_rest.value = float(metric.check_lam(lam_rest, "lam_rest"))
+
     def area_matched_lambda(self) -> float:
         """The uniform λ whose programmed area matches the target's on the current flat state:
         √det ā = λ^(1−ν) (eq. nematic metric), so λ = (A_target / A_flat)^(1/(1−ν))."""
@@ -465,7 +475,8 @@ class InverseProblem:
         for i, n in enumerate(levels):
             coarse = InverseProblem(targets.at_resolution(self.target, n), self.director,
                                     self.nu, float(self.Gamma.value), self.pin,
-                                    self.quadrature_degree, self.criteria)
+                                    self.quadrature_degree, self.criteria,
+                                    float(self.lam_rest.value))
             if state is not None:
                 coarse.start_from(state)
             r = coarse.solve(options, starts=starts if i == 0 else 1, coarse=None, **kw)
@@ -790,14 +801,15 @@ def _plane_projection(mesh) -> np.ndarray:
 def solve(target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
           pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
           quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
-          **kw) -> InverseResult:
+          lam_rest: float = 1.0, **kw) -> InverseResult:
     """Solve Problem III for one target (see module docstring). ``pin``: a meshing.Domain (pin
     the outer boundary onto its curve) or a :class:`Pin`; ``criteria``: when the minimum counts
-    as solved (:class:`SolvedCriteria`). Keyword arguments go to the minimiser (e.g.
-    ``method="tao"``)."""
+    as solved (:class:`SolvedCriteria`); ``lam_rest``: the λ the tie-breaker W_r pulls towards
+    (default 1, the paper's). Keyword arguments go to the minimiser (e.g. ``method="tao"``)."""
     if isinstance(pin, meshing.Domain):
         pin = Pin(pin)
-    prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree, criteria)
+    prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree, criteria,
+                          lam_rest)
     return prob.solve(options, **kw)
 
 

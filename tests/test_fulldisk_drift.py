@@ -96,17 +96,14 @@ def test_fulldisk_lambda_converges_to_the_axisymmetric_minimiser():
     assert m2 < 0.5 * l2, (m2, l2)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError,
-                   reason="needs the tie-breaker centre lam_ref in inverse.InverseProblem "
-                          "(proposed change to fem_morph/inverse.py)")
 def test_design_member_with_tie_breaker_at_Lambda_does_not_drift():
     """The design member (a = 1 with the director designed for a = 1) has the exact solution
-    λ ≡ Λ. With W_r centred at λ_ref = Λ it is the unique zero of Π ≥ 0, and the centre value Λ
+    λ ≡ Λ. With W_r centred at λ_rest = Λ it is the unique zero of Π ≥ 0, and the centre value Λ
     attracts towards the defect (p > 0), so the FE λ must approach Λ under refinement: the
     error near the centre must not grow from 2k to 4.5k cells. Measured with the change
     (ν = 0): per-cell mean |λ − Λ| 0.052 → 0.030, centre bins 0.072 → 0.041; asserted: both
     fall, the mean by at least 20 %."""
     nu = 0.0
-    m1, b1, _ = _fe_errors(2000, nu, lambda r: np.full_like(r, LAMBDA), lam_ref=LAMBDA)
-    m2, b2, _ = _fe_errors(4500, nu, lambda r: np.full_like(r, LAMBDA), lam_ref=LAMBDA)
+    m1, b1, _ = _fe_errors(2000, nu, lambda r: np.full_like(r, LAMBDA), lam_rest=LAMBDA)
+    m2, b2, _ = _fe_errors(4500, nu, lambda r: np.full_like(r, LAMBDA), lam_rest=LAMBDA)
     assert b2 <= b1 and m2 < 0.8 * m1, ((m1, b1), (m2, b2))
