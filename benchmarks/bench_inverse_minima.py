@@ -36,6 +36,7 @@ def parse():
     p.add_argument("--n", type=int, default=2000, help="triangles per target")
     p.add_argument("--only", default="cone,sphere,twister,paraboloid")
     p.add_argument("--quick", action="store_true", help="cones at Λ = 0.85, 0.5 only")
+    p.add_argument("--lams", default=None, help="comma-separated cone Λ (default all four)")
     p.add_argument("--max-it", type=int, default=300)
     p.add_argument("--doc", default=None, help="also write the table here")
     p.add_argument("--speed", type=int, default=0, metavar="N",
@@ -96,6 +97,8 @@ def cases(args):
     only = args.only.split(",")
     if "cone" in only:
         lams = (0.85, 0.5) if args.quick else (0.95, 0.85, 0.7, 0.5)
+        if args.lams:
+            lams = tuple(float(v) for v in args.lams.split(","))
         for Lam in lams:
             for nu in (-0.5, 0.0, 0.5):
                 t = targets.cone(Lam, nu, n_triangles=n, embed_center=False)

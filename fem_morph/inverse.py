@@ -470,46 +470,92 @@ class InverseProblem:
         return levels
 
     def _solve_sequenced(self, levels, options, starts, **kw) -> InverseResult:
+        """Each start of the multistart followed through every level to this mesh, the
+        lowest fine minimum kept: the coarse energies do not rank the fine minima (measured on
+        the 18k cone Λ = 0.85, ν = −½, Γ = 1e-4: the coarse minimum lowest by 16 % refines to
+        the fine minimum highest by 19 %). The starts after the area-matched one run only when
+        the first two disagree on this mesh (``AGREE``)."""
         t0 = time.perf_counter()
-        info, state, note = [], None, ""
-        for i, n in enumerate(levels):
-            coarse = InverseProblem(targets.at_resolution(self.target, n), self.director,
-                                    self.nu, float(self.Gamma.value), self.pin,
-                                    self.quadrature_degree, self.criteria,
-                                    float(self.lam_rest.value))
-            if state is not None:
-                coarse.start_from(state)
-            r = coarse.solve(options, starts=starts if i == 0 else 1, coarse=None, **kw)
-            info.append({"n_cells": r.stats["n_cells"], "iterations": r.iterations,
-                         "energy": r.energy, "converged": r.converged, "time_s": r.time,
-                         **{k: r.stats[k] for k in ("starts", "start_spread") if k in r.stats}})
-            if not r.converged:
-                note = f"level of {r.stats['n_cells']} cells did not converge ({r.reason})"
-                break
-            state = coarse.transfer_state()
-        out = None
-        if not note:
-            self.start_from(state)
-            out = self._solve_here(options, 1, **kw)
-            if not out.converged:
-                note = f"the fine Newton from the coarse levels did not converge ({out.reason})"
-        if note:
+        probs = [InverseProblem(targets.at_resolution(self.target, n), self.director, self.nu,
+                                float(self.Gamma.value), self.pin, self.quadrature_degree,
+                                self.criteria, float(self.lam_rest.value)) for n in levels]
+        first = probs[0]
+        specs = [("given", None, None, ())] + first._starts(starts)
+        x0 = first.problem.state_vector()
+        G = float(self.Gamma.value)
+        runs, best, best_x = [], None, None
+        for k, (name, lam0, shift, gammas) in enumerate(specs):
+            if (k == 2 and starts == "auto" and len(runs) == 2
+                    and _same_minimum(runs[0]["fine"], runs[1]["fine"])):
+                break  # the given and the area-matched start agree on the fine mesh
+            first._apply_start(x0, lam0, shift)
+            if not math.isfinite(first.problem.energy()):
+                continue
+            its, info = 0, []
+            for g in gammas:
+                first.Gamma.value = g
+                its += minimise(first.problem, options, **kw).iterations
+            first.Gamma.value = G
+            note = ""
+            for i, p in enumerate(probs):
+                if i:
+                    p.start_from(probs[i - 1].transfer_state())
+                r = p._minimise(options, **kw)
+                info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
+                             "iterations": r.iterations + (its if i == 0 else 0),
+                             "energy": r.energy, "converged": r.converged})
+                if not r.converged:
+                    note = f"level of {info[-1]['n_cells']} cells: {r.reason}"
+                    break
+            if note:
+                runs.append({"start": name, "levels": info, "fine": None, "note": note})
+                continue
+            self.start_from(probs[-1].transfer_state())
+            fine = self._minimise(options, **kw)
+            runs.append({"start": name, "levels": info, "fine": fine})
+            if best is None or _better(fine, best["fine"]):
+                best = runs[-1]
+                if best_x is not None:
+                    best_x.destroy()
+                best_x = self.problem.state_vector()
+        x0.destroy()
+        done = [r for r in runs if r["fine"] is not None]
+        if best is None or not best["fine"].converged:
+            why = "; ".join(r.get("note") or r["fine"].reason for r in runs) or "no start"
             self.reset()
             out = self._solve_here(options, starts, **kw)
-            out.reason = f"{out.reason} (direct solve: {note})"
-        else:
-            out.reason = (f"{out.reason} (mesh sequencing: "
-                          f"{' → '.join(str(d['n_cells']) for d in info)} → "
-                          f"{out.stats['n_cells']} cells)")
-            spread = info[0].get("start_spread", 0.0)
-            if spread > SPREAD_WARN:
-                out.reason += (f"; on the coarsest level the starts reached minima up to "
-                               f"{100 * spread:.2g} % apart in energy: the lowest was refined, "
-                               "a lower one may exist")
-            out.stats["start_spread"] = spread
-        out.stats["levels"] = info
+            out.reason = f"{out.reason} (direct solve: mesh sequencing failed: {why})"
+            out.stats["levels"] = [d for r in runs for d in r["levels"]]
+            out.time = time.perf_counter() - t0
+            return out
+        self.problem.set_state(best_x)
+        self._refresh_bcs()
+        best_x.destroy()
+        res = best["fine"]
+        out = self.result(res.converged, res.reason, res.iterations, res.energy)
+        out.minimiser = res.summary()
+        conv = [r["fine"].energy for r in done if r["fine"].converged]
+        out.stats["levels"] = best["levels"]
+        out.stats["starts"] = [{"start": r["start"], "converged": r["fine"] is not None
+                                and r["fine"].converged,
+                                "energy": r["fine"].energy if r["fine"] else math.nan,
+                                "coarse_energy": r["levels"][0]["energy"],
+                                "iterations": sum(d["iterations"] for d in r["levels"])
+                                + (r["fine"].iterations if r["fine"] else 0)} for r in runs]
+        out.stats["start_spread"] = ((max(conv) - min(conv)) / abs(min(conv))
+                                     if len(conv) > 1 and min(conv) != 0 else 0.0)
+        out.iterations = sum(s["iterations"] for s in out.stats["starts"])
+        out.reason = (f"{out.reason} (mesh sequencing "
+                      f"{' → '.join(str(d['n_cells']) for d in best['levels'])} → "
+                      f"{out.stats['n_cells']} cells; lowest of {len(runs)} starts: "
+                      f"{best['start']})")
+        if out.stats["start_spread"] > SPREAD_WARN:
+            out.reason += (f"; the starts reached minima up to "
+                           f"{100 * out.stats['start_spread']:.2g} % apart in energy: the "
+                           "lowest is kept, a lower one may exist")
         out.time = time.perf_counter() - t0
-        return out
+        self._fresh = False
+        return self.judge(out)
 
     def transfer_state(self) -> tuple:
         """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)
