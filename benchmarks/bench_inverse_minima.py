@@ -26,9 +26,8 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 
-from fem_morph import directors, inverse, meshing, revolution, targets
+from fem_morph import directors, inverse, revolution, targets
 
 
 def parse():
@@ -188,7 +187,6 @@ def main():
         print(f"{name}: default gap {100 * out['default']['gap']:.3f} % "
               f"({out['default']['its']} its, {out['default']['s']:.1f} s); worst start "
               f"{100 * worst:.1f} %", flush=True)
-    names = list(rows[0]["runs"]) if rows else []
     md = ["| case | E_best | default gap | default its | default s | worst other start | "
           "default λ₀=1 alone |", "|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -416,6 +416,20 @@ class InverseProblem:
                 self.mesh)])).sum()))
         return math.sqrt(A / math.pi)
 
+    def _begin(self, x0, lam0, shift, gammas, options, **kw):
+        """Put the problem at a start of :meth:`_starts` from state ``x0`` and run its Γ
+        schedule (the problem's Γ restored after). Returns the iterations spent, or None if
+        the start is not admissible."""
+        self._apply_start(x0, lam0, shift)
+        if not math.isfinite(self.problem.energy()):
+            return None
+        its, G = 0, float(self.Gamma.value)
+        for g in gammas:
+            self.Gamma.value = g
+            its += minimise(self.problem, options, **kw).iterations
+        self.Gamma.value = G
+        return its
+
     def _apply_start(self, x0, lam0, shift) -> None:
         self.problem.set_state(x0)
         a = self.w.x.array
@@ -482,21 +496,15 @@ class InverseProblem:
         first = probs[0]
         specs = [("given", None, None, ())] + first._starts(starts)
         x0 = first.problem.state_vector()
-        G = float(self.Gamma.value)
         runs, best, best_x = [], None, None
         for k, (name, lam0, shift, gammas) in enumerate(specs):
             if (k == 2 and starts == "auto" and len(runs) == 2
                     and _same_minimum(runs[0]["fine"], runs[1]["fine"])):
                 break  # the given and the area-matched start agree on the fine mesh
-            first._apply_start(x0, lam0, shift)
-            if not math.isfinite(first.problem.energy()):
+            its = first._begin(x0, lam0, shift, gammas, options, **kw)
+            if its is None:
                 continue
-            its, info = 0, []
-            for g in gammas:
-                first.Gamma.value = g
-                its += minimise(first.problem, options, **kw).iterations
-            first.Gamma.value = G
-            note = ""
+            info, note = [], ""
             for i, p in enumerate(probs):
                 if i:
                     p.start_from(probs[i - 1].transfer_state())
@@ -603,19 +611,13 @@ class InverseProblem:
         res = self._minimise(options, **kw)
         runs = [("given", res)]
         best_x = self.problem.state_vector() if extra else None
-        G = float(self.Gamma.value)
         for k, (name, lam0, shift, gammas) in enumerate(extra):
             if (k == 1 and starts == "auto" and len(runs) == 2
                     and _same_minimum(runs[0][1], runs[1][1])):
                 break  # the given and the area-matched start agree: a benign landscape
-            self._apply_start(x0, lam0, shift)
-            if not math.isfinite(self.problem.energy()):
+            its = self._begin(x0, lam0, shift, gammas, options, **kw)
+            if its is None:
                 continue  # a shift that leaves the director's domain
-            its = 0
-            for g in gammas:
-                self.Gamma.value = g
-                its += minimise(self.problem, options, **kw).iterations
-            self.Gamma.value = G
             r = self._minimise(options, **kw)
             r.iterations += its
             runs.append((name, r))
