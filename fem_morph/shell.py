@@ -1,5 +1,21 @@
 r"""Forward activation: a discrete Kirchhoff shell that dials λ from 1 to its target.
 
+Two bending models (``Shell(bending=...)``, module default BENDING):
+
+``"koiter"``  Koiter's shell, consistent on any triangulation:
+
+    Π/(μ t) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,   κ = ā⁻¹ b,
+
+    W_K = ½ [tr(ε)² + tr(ε²)],  ε = ā⁻¹a − I   (``stretch="koiter"``, the default with it),
+
+    i.e. the standard (t/8) Q(ā⁻¹(a − ā)) + (t³/24) Q(ā⁻¹ b) of the incompressible sheet
+    (Y = 3μ, ν = ½, Q(M) = 2μ[tr(M)² + tr(M²)]) per unit area of ā; ``stretch="neohookean"``
+    puts W (below) in place of W_K. b_ij = n·φ,ᵢⱼ per triangle from the quadratic fitted to
+    the triangle's vertices and its neighbours' opposite vertices (least squares over up to 9
+    nearby nodes at the free edge): :mod:`patch_bending`.
+
+``"hinge"``  the earlier normal-jump energy, described next (kept for comparison).
+
 A flat sheet (the reference mesh, gdim 2, coordinates x = (x, y)) is mapped to 3D by the
 positions φ(x) ∈ P1³ (one 3-vector per mesh node; the unknown). Its actual metric is
 a = ∇φᵀ∇φ (2x2, constant per triangle), its unit normal n = φ,x × φ,y / |φ,x × φ,y| (constant
@@ -445,21 +461,25 @@ def _psi_cells(director, shell):
 
 AUTO_LEVELS_ABOVE = 4000  # coarse="auto": mesh sequencing for sheets with more cells than this
 AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
+# ... or this many with bending="koiter": on a 2.4k-cell cone (Λ = 0.85, t = 0.01) the path on
+# 632 cells led Newton on 2.4k to a state 40 % higher in Π than the whole path's (39 fine
+# iterations); from 1 245 cells it reached the whole path's state in 7 iterations
+AUTO_COARSEST_KOITER = 1200
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
 COARSE_DT, COARSE_DT_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
 
 
-def auto_levels(n_cells: int) -> list[int]:
+def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:
     """Triangle counts of the coarse levels that ``coarse="auto"`` runs before a mesh of
     ``n_cells`` cells: none up to AUTO_LEVELS_ABOVE cells, else a geometric sequence from
     AUTO_COARSEST with ratio ≤ AUTO_RATIO (18k → [600, 3286]; 70k → [600, 2930, 14309])."""
     if n_cells <= AUTO_LEVELS_ABOVE:
         return []
-    k = math.ceil(math.log(n_cells / AUTO_COARSEST) / math.log(AUTO_RATIO))
-    return [int(round(AUTO_COARSEST * (n_cells / AUTO_COARSEST) ** (i / k))) for i in range(k)]
+    k = math.ceil(math.log(n_cells / coarsest) / math.log(AUTO_RATIO))
+    return [int(round(coarsest * (n_cells / coarsest) ** (i / k))) for i in range(k)]
 
 
-def _level_meshes(flat_mesh, coarse, n_cells) -> list:
+def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> list:
     """The coarse meshes of a ``coarse=`` argument, coarsest first. Triangle counts mesh the
     sheet's domain again: its ``meshing.Domain`` if it came from fem_morph.meshing, else its
     outline (:func:`meshing.outline`; one boundary loop needed)."""
@@ -468,7 +488,7 @@ def _level_meshes(flat_mesh, coarse, n_cells) -> list:
         if coarse != "auto":
             raise ShellInputError(f"coarse must be None, 'auto', a triangle count, a mesh or a "
                                   f"list of them; got {coarse!r}")
-        levels = auto_levels(n_cells)
+        levels = auto_levels(n_cells, coarsest)
     else:
         levels = list(coarse) if isinstance(coarse, (list, tuple)) else [coarse]
     dom = getattr(flat_mesh, "domain", None)
@@ -654,9 +674,10 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
         res = _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock)
     if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
         res.reason += (f"; warning: the flat mesh has angles down to "
-                       f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°), where the hinge "
-                       "bending is inaccurate (a cone on a 5°-mesh: 6° off with one path, "
-                       "0.7° with two)")
+                       f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°)" + (
+                           ", where the hinge bending is inaccurate (a cone on a 5°-mesh: 6° "
+                           "off with one path, 0.7° with two)" if res.shell.bending == "hinge"
+                           else ""))
     return res
 
 
@@ -810,7 +831,8 @@ def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable
     if coarse is not None:
         if isinstance(coarse, str) and coarse == "auto":
             levels = [] if (keep_states or one_mesh) else \
-                _level_meshes(flat_mesh, coarse, sh.n_cells_global)
+                _level_meshes(flat_mesh, coarse, sh.n_cells_global,
+                              AUTO_COARSEST_KOITER if sh.bending == "koiter" else AUTO_COARSEST)
         elif one_mesh:
             raise ShellInputError("coarse=... needs the start shape as a callable R(xy), not "
                                   "an array: an array of positions belongs to one mesh")

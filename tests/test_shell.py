@@ -16,17 +16,19 @@ from fem_morph.minimise import minimise
 T = 0.01  # thickness for the tests (disk radius 1)
 
 
-def _cone_error(n, lam, nu, t):
+def _cone_error(n, lam, nu, t, bending=None):
     mesh = meshing.disk(1.0, n_triangles=n)
-    r = shell.activate(mesh, directors.azimuthal(), nu, lam, t)
+    r = shell.activate(mesh, directors.azimuthal(), nu, lam, t, bending=bending)
     assert r.converged, r.reason
     return abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(lam, nu))), r
 
 
 @pytest.mark.parametrize("lam,nu", [(0.85, 0.5), (0.7, 0.0)])
 def test_cone_angle_converges_with_h_and_t(lam, nu):
-    e_coarse, _ = _cone_error(600, lam, nu, T)
-    e_fine, r = _cone_error(2400, lam, nu, T)
+    # the hinge model, whose mesh error dominates at these sizes (the Koiter model's is below
+    # its finite-thickness offset already at 600 cells: tests/test_shell_koiter.py)
+    e_coarse, _ = _cone_error(600, lam, nu, T, bending="hinge")
+    e_fine, r = _cone_error(2400, lam, nu, T, bending="hinge")
     # thinner sheet on the same branch: continue in t from the converged state. (A fresh
     # activation at t/2 can pick another of the near-degenerate tip minima — seen once with
     # OpenBLAS's rounding: 3.7° off with the tip popped — which says nothing about t.)

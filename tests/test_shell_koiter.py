@@ -10,6 +10,7 @@ from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, metric, shell
 from fem_morph import revolution as rv
+from fem_morph.minimise import minimise
 from fem_morph.patch_bending import patch_operators
 
 
@@ -44,8 +45,8 @@ def test_patch_operators_exact_for_quadratics():
 def test_cylinder_bending_energy_matches_koiter(lam):
     # the cylinder of radius R over ā = diag(λ², λ^-1) (director along x), an exact isometry:
     # κ = ā⁻¹b = diag(1/R, 0), so E_b = (μt³/12)(tr κ² + (tr κ)²) A_ā = (μt³/6) A_ā / R².
-    # Measured on the 3:1-anisotropic mesh: 0.999 (the chord error of the P1 interpolant);
-    # the hinge model is off by its mesh-dependent averaging (0.75–0.85 here).
+    # Measured on the 3:1-anisotropic mesh: 0.998 (the chord error of the P1 interpolant);
+    # the hinge model is off by its mesh-dependent averaging (1.18 / 1.14 for λ = 1 / 0.8).
     mesh = _aniso_mesh()
     t, R, nu = 0.01, 0.7, 0.5
     out = {}
@@ -81,7 +82,7 @@ def test_sphere_bending_energy_and_thickness_scaling():
 
     sh.set_positions(sphere)
     es, eb = sh.energies()
-    assert abs(eb / (math.pi * 0.01**3) - 1) < 0.02, eb / (math.pi * 0.01**3)  # measured 1.005
+    assert abs(eb / (math.pi * 0.01**3) - 1) < 0.02, eb / (math.pi * 0.01**3)  # measured 1.011
     sh.set_thickness(0.02)
     es2, eb2 = sh.energies()
     assert es2 / es == pytest.approx(2.0, rel=1e-12)
@@ -130,6 +131,24 @@ def test_koiter_cone_small():
     beta = analysis.cone_angle(r.positions, mesh.comm)
     assert abs(math.degrees(beta - float(rv.cone_angle(0.85, 0.5)))) < 0.25
     assert r.shell.bending == "koiter" and r.bend_energy > 0
+
+
+@pytest.mark.parametrize("lam,nu", [(0.85, 0.5), (0.7, 0.0)])
+def test_koiter_cone_error_is_the_thickness_offset(lam, nu):
+    # at t = 0.01 the Koiter model's cone error is the finite-thickness offset (measured
+    # (0.85, ½): −0.029° at 600 cells, +0.032° at 2.4k, +0.039° at 4.9k, +0.038° at 18k),
+    # and it shrinks when the same state is thinned to t/2 on the same branch
+    mesh = meshing.disk(1.0, n_triangles=2400)
+    r = shell.activate(mesh, directors.azimuthal(), nu, lam, 0.01, bending="koiter")
+    assert r.converged, r.reason
+    exact = float(rv.cone_angle(lam, nu))
+    e = abs(analysis.cone_angle(r.positions, mesh.comm) - exact)
+    r.shell.set_thickness(0.005)
+    thin = minimise(r.shell.problem, method="auto", max_it=60)
+    assert thin.converged, thin.reason
+    e_thin = abs(analysis.cone_angle(r.shell.positions(), mesh.comm) - exact)
+    assert math.degrees(e) < 0.15  # the hinge model: 0.37° here
+    assert e_thin < e
 
 
 def test_bending_option_checked():
