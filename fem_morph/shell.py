@@ -638,6 +638,12 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness``, dialling λ
     from 1 to ``lam``; the options are those of :func:`activate_path`.
 
+    ``flat_mesh`` may also be a user's flat mesh as arrays ``(points, triangles)`` (points
+    (n, 2), or (n, 3) with z = 0; triangles (m, 3), 0-based; the same on every rank): ``lam`` and a
+    per-cell director (``directors.from_cells``) are then one value per *triangle* in that
+    order, and the result also has ``input_positions`` (n, 3), the positions in the order of
+    ``points`` (on every rank).
+
     ``check_minimum`` (default): the final state's Hessian must have no negative eigenvalue
     (:func:`minimise.negative_curvature`, one LDLᵀ factorisation). Newton stops on a small
     gradient, so it can stop at a saddle — measured: a 600-cell azimuthal disk started with a
@@ -663,6 +669,9 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     """
     if branches not in (1, 2, "auto"):
         raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {branches!r}")
+    arrays = isinstance(flat_mesh, (tuple, list))
+    if arrays:
+        flat_mesh, director, lam, user_points = _mesh_of_arrays(flat_mesh, director, lam)
     t_clock = time.perf_counter()
     res = activate_path(flat_mesh, director, nu, lam, thickness, **kw)
     if check_minimum and res.converged:
@@ -678,7 +687,57 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
                            ", where the hinge bending is inaccurate (a cone on a 5°-mesh: 6° "
                            "off with one path, 0.7° with two)" if res.shell.bending == "hinge"
                            else ""))
+    if arrays:
+        res.input_positions = _in_input_order(res, user_points)
     return res
+
+
+def _mesh_of_arrays(arrays, director, lam):
+    """(points (n, 2) or (n, 3) with z = 0, triangles (m, 3)) → a distributed flat mesh, with a
+    per-triangle λ (m,) or per-triangle director (``directors.from_cells`` of m values) moved
+    to the mesh's owned cells (``original_cell_index``)."""
+    from . import userdata
+
+    if len(arrays) != 2:
+        raise ShellInputError("a flat sheet given as arrays must be (points, triangles)")
+    P, T = (np.asarray(a) for a in arrays)
+    if P.ndim != 2 or P.shape[1] not in (2, 3) or T.ndim != 2 or T.shape[1] != 3 \
+            or not np.issubdtype(T.dtype, np.integer):
+        raise ShellInputError(f"points must be (n, 2) or (n, 3) and triangles (m, 3) integers; "
+                              f"got {P.shape} and {T.shape} {T.dtype}")
+    if P.shape[1] == 3:
+        if np.any(np.abs(P[:, 2]) > 1e-12 * max(1.0, float(np.abs(P).max()))):
+            raise ShellInputError("the flat sheet's points must have z = 0")
+        P = P[:, :2]
+    if T.size and (T.min() < 0 or T.max() >= len(P)):
+        raise ShellInputError("triangles refer to points that do not exist")
+    P = np.asarray(P, float)
+    mesh = userdata.mesh_from_arrays(P, T)
+    n_own = compat.owned_cells(mesh)
+    oci = np.asarray(mesh.topology.original_cell_index, np.int64)[:n_own]
+    if not callable(lam) and np.ndim(lam) == 1:
+        lam = np.asarray(lam, float)
+        if lam.shape != (len(T),):
+            raise ShellInputError(f"λ has {lam.size} values; give one per triangle ({len(T)})")
+        lam = lam[oci]
+    cv = getattr(director, "cell_values", None)
+    if cv is not None:
+        cv = np.asarray(cv, float)
+        if cv.shape != (len(T),):
+            raise ShellInputError(f"the director has {cv.size} cell values; give one per "
+                                  f"triangle ({len(T)})")
+        director = directors.from_cells(cv[oci])
+    return mesh, director, lam, P
+
+
+def _in_input_order(res, points) -> np.ndarray:
+    """The result's positions (n_points, 3) in the order of the input points, on every rank."""
+    from scipy.spatial import cKDTree
+
+    comm = res.shell.comm
+    X = np.vstack(comm.allgather(res.reference))
+    Y = np.vstack(comm.allgather(res.positions))
+    return Y[cKDTree(X).query(points)[1]]
 
 
 def _lower_branch(res, flat_mesh, director, nu, lam, thickness, kw, t_clock):

@@ -157,3 +157,30 @@ def test_bending_option_checked():
         shell.Shell(mesh, 0.01, bending="plate")
     with pytest.raises(shell.ShellInputError):
         shell.Shell(mesh, 0.01, bending="hinge", stretch="koiter")
+
+
+def test_activate_takes_a_flat_mesh_as_arrays():
+    # a user's flat mesh as (points, triangles), triangles shuffled, λ per triangle in that
+    # order: the same state as the activation of the same mesh built by fem_morph (energies
+    # equal to round-off; another tip state differs by > 1e-3), positions back in input order
+    ref = meshing.disk(1.0, n_triangles=500, comm=MPI.COMM_SELF)
+    P = meshing.cell_vertices(ref).reshape(-1, 2)
+    pts, T = np.unique(np.round(P, 12), axis=0, return_inverse=True)
+    T = T.reshape(-1, 3)
+    order = np.random.default_rng(3).permutation(len(T))
+    T = T[order]
+    lam_fn = lambda xy: 0.85 + 0.05 * (xy**2).sum(1)
+    cent = pts[T].mean(axis=1)
+    a = shell.activate(ref, directors.azimuthal(), 0.5, lam_fn, 0.01, branches=1)
+    b = shell.activate((pts, T), directors.from_cells(directors.azimuthal().psi(cent)), 0.5,
+                       lam_fn(cent), 0.01, branches=1)
+    assert a.converged and b.converged, (a.reason, b.reason)
+    assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
+    assert b.input_positions.shape == (len(pts), 3)
+    from scipy.spatial import cKDTree
+
+    pa = a.positions[cKDTree(a.reference).query(pts)[1]]  # a's nodes in input order
+    d = analysis.distance(b.input_positions, pa, MPI.COMM_SELF)
+    assert d["rms"] < 1e-6, d
+    with pytest.raises(shell.ShellInputError):
+        shell.activate((pts, T), directors.azimuthal(), 0.5, np.ones(3), 0.01)
