@@ -111,6 +111,20 @@ AGREE = 1e-6             # the multistart stops after two starts whose energies 
 SPREAD_WARN = 5e-3       # the reason warns when the starts' minima differ by more than this
 
 
+def _spread(energies) -> float:
+    """Relative gap between the highest and the lowest of the finite ``energies``."""
+    e = [v for v in energies if math.isfinite(v)]
+    return (max(e) - min(e)) / abs(min(e)) if len(e) > 1 and min(e) != 0 else 0.0
+
+
+def _spread_warning(spread: float) -> str:
+    """The reason's warning when a multistart's minima differ by more than SPREAD_WARN."""
+    if spread <= SPREAD_WARN:
+        return ""
+    return (f"; the starts reached minima up to {100 * spread:.2g} % apart in energy: the "
+            "lowest is kept, a lower one may exist")
+
+
 def _same_minimum(a, b) -> bool:
     """Two converged minimisations that ended at the same energy (to ``AGREE``, relative)."""
     return (a.converged and b.converged and math.isfinite(a.energy)
@@ -542,7 +556,6 @@ class InverseProblem:
         res = best["fine"]
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
-        conv = [r["fine"].energy for r in done if r["fine"].converged]
         out.stats["levels"] = best["levels"]
         out.stats["starts"] = [{"start": r["start"], "converged": r["fine"] is not None
                                 and r["fine"].converged,
@@ -550,17 +563,13 @@ class InverseProblem:
                                 "coarse_energy": r["levels"][0]["energy"],
                                 "iterations": sum(d["iterations"] for d in r["levels"])
                                 + (r["fine"].iterations if r["fine"] else 0)} for r in runs]
-        out.stats["start_spread"] = ((max(conv) - min(conv)) / abs(min(conv))
-                                     if len(conv) > 1 and min(conv) != 0 else 0.0)
+        out.stats["start_spread"] = _spread(
+            [r["fine"].energy for r in done if r["fine"].converged])
         out.iterations = sum(s["iterations"] for s in out.stats["starts"])
         out.reason = (f"{out.reason} (mesh sequencing "
                       f"{' → '.join(str(d['n_cells']) for d in best['levels'])} → "
                       f"{out.stats['n_cells']} cells; lowest of {len(runs)} starts: "
-                      f"{best['start']})")
-        if out.stats["start_spread"] > SPREAD_WARN:
-            out.reason += (f"; the starts reached minima up to "
-                           f"{100 * out.stats['start_spread']:.2g} % apart in energy: the "
-                           "lowest is kept, a lower one may exist")
+                      f"{best['start']}){_spread_warning(out.stats['start_spread'])}")
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)
@@ -631,18 +640,13 @@ class InverseProblem:
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
         if extra:
-            conv = [r.energy for _, r in runs if r.converged and math.isfinite(r.energy)]
             out.iterations = sum(r.iterations for _, r in runs)
             out.stats["starts"] = [{"start": n, "energy": r.energy, "converged": r.converged,
                                     "iterations": r.iterations} for n, r in runs]
-            out.stats["start_spread"] = ((max(conv) - min(conv)) / abs(min(conv))
-                                         if len(conv) > 1 and min(conv) != 0 else 0.0)
+            out.stats["start_spread"] = _spread([r.energy for _, r in runs if r.converged])
             best = [n for n, r in runs if r is res][0]
-            out.reason = f"{out.reason} (lowest of {len(runs)} starts: {best})"
-            if out.stats["start_spread"] > SPREAD_WARN:
-                out.reason += (f"; the starts reached minima up to "
-                               f"{100 * out.stats['start_spread']:.2g} % apart in energy: the "
-                               "lowest is kept, a lower one may exist")
+            out.reason = (f"{out.reason} (lowest of {len(runs)} starts: {best})"
+                          f"{_spread_warning(out.stats['start_spread'])}")
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)
