@@ -76,9 +76,12 @@ def check_chain_outputs(out):
     assert {"inverse", "activate", "outputs", "total"} <= set(d["timings_s"])
     inv, act = d["results"]["inverse"], d["results"]["activate"]
     assert inv["converged"] and inv["stats"]["frac_ws_lt_1e-2"] > 0.9
+    # the paper's one-point W_s next to the 3-point one (ψ varies inside the cells near the
+    # azimuthal defect, so the two differ, but both count nearly every cell below 1e-2)
+    assert inv["stats"]["one_point"]["frac_ws_lt_1e-2"] > 0.9
     assert act["converged"] and act["distance_to_target"]["rms"] < 0.05
     for f in ("target.xdmf", "flat.xdmf", "activated.xdmf", "target.png", "lambda_flat.png",
-              "activated.png", "lambda_grid.png", "lambda_grid.csv", "positions.npz"):
+              "ws_flat.png", "ws_flat_1pt.png", "activated.png", "lambda_grid.png", "lambda_grid.csv", "positions.npz"):
         assert (out / f).exists() and (out / f).stat().st_size > 0, f
         assert f in d["files"], f
     g = np.genfromtxt(out / "lambda_grid.csv", delimiter=",", skip_header=1)

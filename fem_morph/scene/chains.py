@@ -271,13 +271,13 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
     files = []
     tri = _owned_flat_triangles(mesh, res.flat_positions)
     if s.output.xdmf:
-        io.write_xdmf(folder / "target.xdmf", mesh, {"lambda": res.lam_cells, "W_s": res.ws_cells})
+        fields = {"lambda": res.lam_cells, "W_s": res.ws_cells, "W_s_1pt": res.ws_cells_1pt}
+        io.write_xdmf(folder / "target.xdmf", mesh, fields)
         x_saved = mesh.geometry.x.copy()
         mesh.geometry.x[:, :2] = res.flat_positions
         mesh.geometry.x[:, 2] = 0.0
         try:
-            io.write_xdmf(folder / "flat.xdmf", mesh, {"lambda": res.lam_cells,
-                                                       "W_s": res.ws_cells})
+            io.write_xdmf(folder / "flat.xdmf", mesh, fields)
         finally:
             mesh.geometry.x[:] = x_saved
         files += ["target.xdmf", "flat.xdmf"]
@@ -295,7 +295,12 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
                              np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
                              title=f"log10 W_s {label}", scalar_name="log10 W_s", view="xy",
                              cmap="magma")
-        files += ["target.png", "lambda_flat.png", "ws_flat.png"]
+        plotting.surface_png(folder / "ws_flat_1pt.png", mesh,
+                             np.log10(np.maximum(np.nan_to_num(res.ws_cells_1pt, nan=1.0),
+                                                 1e-12)), positions=flat,
+                             title=f"log10 W_s, psi at the centroid (the paper's rule) {label}",
+                             scalar_name="log10 W_s (1 point)", view="xy", cmap="magma")
+        files += ["target.png", "lambda_flat.png", "ws_flat.png", "ws_flat_1pt.png"]
     files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
                                title=f"λ(x, y) {label}")
     return files
