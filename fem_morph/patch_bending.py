@@ -86,33 +86,46 @@ def patch_operators(X, cells, which=None):
     m = len(which)
     nodes = np.full((m, K_MAX), -1, np.int64)
     ops = np.zeros((m, 5, K_MAX))
-    kind = np.zeros(m, np.int8)
-    for r, c in enumerate(which):
+    kind = np.ones(m, np.int8)
+    tri_all = cells[which]
+    cen_all = X[tri_all].mean(axis=1)
+    h_all = np.sqrt(np.mean(np.sum((X[tri_all] - cen_all[:, None]) ** 2, axis=2), axis=1))
+    opp = opposite[which]
+    # interior triangles, all at once: the 6-node patch, interpolated where well-conditioned
+    full = np.flatnonzero(np.all(opp >= 0, axis=1))
+    if len(full):
+        base = np.concatenate([tri_all[full], opp[full]], axis=1)  # (f, 6)
+        xi = (X[base] - cen_all[full, None]) / h_all[full, None, None]
+        V = np.stack([np.ones(xi.shape[:2]), xi[..., 0], xi[..., 1], 0.5 * xi[..., 0] ** 2,
+                      xi[..., 0] * xi[..., 1], 0.5 * xi[..., 1] ** 2], axis=-1)
+        good = np.linalg.cond(V) < COND_MAX
+        g = full[good]
+        inv = np.linalg.inv(V[good])  # (g, 6, 6): coefficients c = inv φ (scaled)
+        hh = h_all[g][:, None]
+        scale = np.concatenate([1 / hh, 1 / hh, 1 / hh**2, 1 / hh**2, 1 / hh**2], axis=1)
+        nodes[g, :K_EXACT] = base[good]
+        ops[g, :, :K_EXACT] = inv[:, 1:, :] * scale[:, :, None]
+        kind[g] = 0
+    for r in np.flatnonzero(kind):  # free edge / ill-conditioned: least squares, one by one
+        c = which[r]
         tri = cells[c]
-        cen = X[tri].mean(axis=0)
-        h = math.sqrt(np.mean(np.sum((X[tri] - cen) ** 2, axis=1)))
+        cen, h = cen_all[r], h_all[r]
         base = list(tri) + [int(o) for o in opposite[c] if o >= 0]
-        sel = None
-        if len(base) == K_EXACT:
-            V = _vandermonde((X[base] - cen) / h)
-            if np.linalg.cond(V) < COND_MAX:
-                sel = base
-        if sel is None:
-            kind[r] = 1
-            ring = {int(v) for t in tri for cc in node_cells[t] for v in cells[cc]}
-            ring |= {int(v) for t in ring for cc in node_cells[t] for v in cells[cc]}
-            rest = sorted(ring - set(base), key=lambda v: float(np.sum((X[v] - cen) ** 2)))
-            sel = base + rest[: K_MAX - len(base)]
+        ring = {int(v) for t in tri for cc in node_cells[t] for v in cells[cc]}
+        ring |= {int(v) for t in ring for cc in node_cells[t] for v in cells[cc]}
+        rest = sorted(ring - set(base), key=lambda v: float(np.sum((X[v] - cen) ** 2)))
+        sel = base + rest[: K_MAX - len(base)]
         xi = X[sel] - cen
         S = np.diag([1.0, 1 / h, 1 / h, 1 / h**2, 1 / h**2, 1 / h**2])
         pinv = S @ np.linalg.pinv(_vandermonde(xi / h))  # (6, k): coefficients c = pinv φ
         k = len(sel)
         nodes[r, :k] = sel
         ops[r, :, :k] = pinv[1:]
-        if TANGENTS == "triangle":  # the P1 gradient: rows 1, 2 of [1 ξ η]⁻¹ on the vertices
-            L = np.linalg.inv(np.column_stack([np.ones(3), X[tri] - cen]))
-            ops[r, :2, :] = 0.0
-            ops[r, :2, :3] = L[1:]
+    if TANGENTS == "triangle":  # the P1 gradient: rows 1, 2 of [1 ξ η]⁻¹ on the vertices
+        L = np.linalg.inv(np.concatenate([np.ones((m, 3, 1)), X[tri_all] - cen_all[:, None]],
+                                         axis=2))
+        ops[:, :2, :] = 0.0
+        ops[:, :2, :3] = L[:, 1:]
     return nodes, ops, kind
 
 
