@@ -184,3 +184,20 @@ def test_activate_takes_a_flat_mesh_as_arrays():
     assert d["rms"] < 1e-6, d
     with pytest.raises(shell.ShellInputError):
         shell.activate((pts, T), directors.azimuthal(), 0.5, np.ones(3), 0.01)
+
+
+@pytest.mark.mpi
+def test_koiter_mpi_matches_serial():
+    # under mpirun -n 2 the patches cross the partition (Q is a parallel matrix, the Hessian a
+    # PtAP): the 2-rank activation and a serial one on COMM_SELF reach the same state
+    # (measured: energies equal to 4e-16 relative, β to 2e-9°)
+    comm = MPI.COMM_WORLD
+    out = {}
+    for name, c in (("world", comm), ("self", MPI.COMM_SELF)):
+        mesh = meshing.disk(1.0, n_triangles=800, comm=c)
+        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01, bending="koiter",
+                           branches=1)
+        assert r.converged, r.reason
+        out[name] = (r.energy, analysis.cone_angle(r.positions, c))
+    assert abs(out["world"][0] - out["self"][0]) < 1e-8 * out["self"][0]
+    assert abs(math.degrees(out["world"][1] - out["self"][1])) < 1e-4
