@@ -231,9 +231,12 @@ def sphere_cap(radius: float, s_max: float, n_triangles: int = 4000, **kw) -> Ta
 
 
 def from_file(path, comm=MPI.COMM_WORLD) -> Target:
-    """A user's triangle surface mesh (.msh, .stl, .obj) as a target, checked on load
-    (degenerate triangles, non-manifold edges, orientation): the one loader is
-    :func:`userdata.target_from_file`."""
-    from .userdata import target_from_file
+    """A user's triangle surface mesh (.msh, .stl, .obj, .vtu, .vtp) as a target, checked on
+    load (degenerate triangles, non-manifold edges, orientation, pieces) and with its exterior
+    facets tagged: :func:`userdata.mesh_from_file`."""
+    from pathlib import Path
 
-    return target_from_file(path, comm)
+    from .userdata import mesh_from_file
+
+    mesh, info = mesh_from_file(path, comm)
+    return Target(mesh, Path(path).stem, info)

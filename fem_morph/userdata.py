@@ -1,6 +1,7 @@
 """A user's own data: surface meshes (STL, OBJ, gmsh .msh, VTK .vtu/.vtp) and fields (CSV, NPY), checked on load.
 
-Readers return plain numpy arrays (points (n, 3), triangles (m, 3)); :func:`check_surface`
+STL, OBJ, VTU and VTP are read by VTK (``pyvista.read``), .msh by gmsh's own API. Readers
+return plain numpy arrays (points (n, 3), triangles (m, 3)); :func:`check_surface`
 refuses what the solvers cannot use, with the file and the first offending item named:
 
 - degenerate triangles (area < 1e-12 · mean edge², or a repeated vertex);
@@ -9,7 +10,8 @@ refuses what the solvers cannot use, with the file and the first offending item 
   triangles; the same direction twice means a neighbour is flipped).
 
 :func:`mesh_from_arrays` builds the distributed dolfinx mesh (2D cells in 3D) from data on rank
-0 with ``dolfinx.mesh.create_mesh``; :func:`target_from_file` wraps it as a ``targets.Target``.
+0 with ``dolfinx.mesh.create_mesh``; :func:`mesh_from_file` reads, checks and distributes a file (``targets.from_file``
+makes it a target).
 
 Fields: a per-cell column (CSV, one value a line, or a 1D .npy) in the file's triangle order,
 or a point-sampled field with columns x, y, value (CSV with a header, or an (n, 3) .npy), e.g.
@@ -17,7 +19,7 @@ a ``lambda_grid.csv`` written by a previous run (NaN rows are dropped).
 """
 from __future__ import annotations
 
-import struct
+import re
 from pathlib import Path
 
 import numpy as np
@@ -35,93 +37,138 @@ FIELD_FORMATS = (".csv", ".npy")
 
 
 # ----------------------------------------------------------------------------- readers
-def _merge_points(P, tris, path, tol=1e-9):
-    """Merge coincident vertices (STL stores a triangle soup): points closer than
-    ``tol`` × bounding-box size become one."""
-    from scipy.spatial import cKDTree
+class _VtkMessages:
+    """The error messages VTK's readers send (pyvista routes them to ``logging``) while the
+    block runs, collected instead of printed."""
 
-    size = float(np.ptp(P, axis=0).max()) if len(P) else 1.0
-    tree = cKDTree(P)
-    pairs = tree.query_pairs(max(tol * size, 1e-300), output_type="ndarray")
-    parent = np.arange(len(P))
+    def __enter__(self):
+        import logging
+        import warnings
 
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
+        self.messages = []
+        self._warn = warnings.catch_warnings()
+        self._warn.__enter__()
+        warnings.simplefilter("ignore")
+        collected = self.messages
 
-    for i, j in pairs:
-        ri, rj = find(i), find(j)
-        if ri != rj:
-            parent[max(ri, rj)] = min(ri, rj)
-    roots = np.array([find(i) for i in range(len(P))])
-    uniq, inv = np.unique(roots, return_inverse=True)
-    return P[uniq], inv[tris]
+        class _Keep(logging.Handler):
+            def emit(self, record):
+                collected.append(record.getMessage())
+
+        self._handler = _Keep(level=logging.WARNING)
+        self._root = logging.getLogger()
+        self._saved = self._root.handlers[:]
+        self._root.handlers = [self._handler]
+        return self
+
+    def __exit__(self, *exc):
+        self._root.handlers = self._saved
+        self._warn.__exit__(*exc)
+        return False
+
+    def first(self):
+        """The first message that says what went wrong (not VTK's request dump)."""
+        for m in self.messages:
+            m = m.strip().splitlines()[0] if m.strip() else ""
+            if m and not m.startswith("Algorithm "):
+                return m
+        return ""
+
+
+def _read_vtk_data(path):
+    """pyvista.read → (dataset, the first VTK error message or "")."""
+    import pyvista as pv
+
+    with _VtkMessages() as msg:
+        try:
+            data = pv.read(str(path))
+        except Exception as e:  # pyvista refuses the file outright
+            return None, str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return data, msg.first()
+
+
+def _triangles(data, path, fan=False):
+    """(points (n, 3), triangles (m, 3)) of a pyvista dataset: every cell must be a triangle
+    (VTK type 5), the first other cell is named; with ``fan`` polygons are fanned into
+    triangles first (``PolyData.triangulate``) and lines / vertices are ignored."""
+    import pyvista as pv
+
+    if fan and isinstance(data, pv.PolyData) and data.n_cells:
+        data = data.triangulate()
+    grid = data.cast_to_unstructured_grid() if not isinstance(data, pv.UnstructuredGrid) else data
+    types = np.asarray(grid.celltypes)
+    if fan:
+        keep = types == 5
+        if not np.all(keep) and np.any(keep):
+            grid = grid.extract_cells(np.flatnonzero(keep))
+            types = np.asarray(grid.celltypes)
+    bad = np.flatnonzero(types != 5)
+    if len(bad):
+        i = int(bad[0])
+        c = grid.GetCell(i)
+        raise UserDataError(f"{path}: cell {i} is a {c.GetClassName()} (VTK type "
+                            f"{c.GetCellType()}); only triangles (type 5) are accepted")
+    P = np.asarray(grid.points, float)
+    if P.ndim == 2 and P.shape[1] == 2:
+        P = np.column_stack([P, np.zeros(len(P))])
+    T = np.asarray(grid.cells, np.int64).reshape(-1, 4)[:, 1:]
+    return P, T
 
 
 def read_stl(path):
-    """ASCII or binary STL → (points, triangles), coincident vertices merged."""
+    """ASCII or binary STL → (points, triangles), through VTK's STL reader (pyvista.read),
+    which merges coincident vertices."""
     path = Path(path)
-    data = path.read_bytes()
-    P = None
-    if len(data) >= 84:
-        n = struct.unpack_from("<I", data, 80)[0]
-        if 84 + 50 * n == len(data):  # binary: the size says so exactly
-            rec = np.frombuffer(data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
-                                                      ("a", "<u2")]), count=n, offset=84)
-            P = rec["v"].reshape(-1, 3).astype(float)
-    if P is None:
-        text = data.decode("ascii", errors="replace")
-        if not text.lstrip().lower().startswith("solid"):
-            raise UserDataError(f"{path}: not an STL file (no 'solid' header, and the size "
-                                "does not match a binary STL)")
-        verts = []
-        for ln, line in enumerate(text.splitlines(), 1):
-            w = line.split()
-            if w and w[0].lower() == "vertex":
-                try:
-                    verts.append([float(v) for v in w[1:4]])
-                except ValueError:
-                    raise UserDataError(f"{path}:{ln}: bad vertex line {line.strip()!r}") from None
-        if len(verts) % 3 or not verts:
-            raise UserDataError(f"{path}: {len(verts)} vertices is not a whole number of "
-                                "triangles (3 vertex lines per facet)")
-        P = np.array(verts, float)
-    if not np.all(np.isfinite(P)):
-        raise UserDataError(f"{path}: non-finite vertex coordinates")
-    return _merge_points(P, np.arange(len(P)).reshape(-1, 3), path)
+    data, err = _read_vtk_data(path)
+    if data is None or data.n_cells == 0:
+        head = path.read_bytes()[:4096].decode("ascii", errors="replace")
+        if head.lstrip().lower().startswith("solid"):
+            n_vert = sum(1 for ln in path.read_text(errors="replace").splitlines()
+                         if ln.split()[:1] and ln.split()[0].lower() == "vertex")
+            if n_vert % 3 or n_vert == 0:
+                raise UserDataError(f"{path}: {n_vert} vertices is not a whole number of "
+                                    "triangles (3 vertex lines per facet)")
+        raise UserDataError(f"{path}: not an STL file VTK can read"
+                            f"{' (' + err + ')' if err else ''}")
+    return _triangles(data, path)
 
 
 def read_obj(path):
-    """Wavefront OBJ: ``v x y z`` and ``f a b c [d ...]`` lines (1-based or negative indices,
-    ``a/t/n`` forms); polygons are fanned into triangles; other lines ignored."""
+    """Wavefront OBJ → (points, triangles), through VTK's OBJ reader (pyvista.read); polygons
+    are fanned into triangles, lines and points ignored. A face index past the vertex list is
+    named in the file's own 1-based numbering."""
     path = Path(path)
-    verts, faces = [], []
-    for ln, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
-        w = line.split()
-        if not w:
-            continue
-        try:
-            if w[0] == "v":
-                verts.append([float(x) for x in w[1:4]])
-            elif w[0] == "f":
-                idx = []
-                for tok in w[1:]:
-                    i = int(tok.split("/")[0])
-                    idx.append(i - 1 if i > 0 else len(verts) + i)
-                if len(idx) < 3:
-                    raise ValueError
-                faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
-        except (ValueError, IndexError):
-            raise UserDataError(f"{path}:{ln}: cannot read {line.strip()!r}") from None
-    if not verts or not faces:
-        raise UserDataError(f"{path}: no vertices ('v') or no faces ('f') found")
-    P, T = np.array(verts, float), np.array(faces, np.int64)
-    if T.min() < 0 or T.max() >= len(P):
-        raise UserDataError(f"{path}: a face refers to vertex {T.max() + 1 if T.max() >= len(P) else T.min() + 1}"
-                            f" but there are {len(P)} vertices")
-    return P, T
+    data, err = _read_vtk_data(path)
+    if data is None or data.n_points == 0 or data.n_cells == 0:
+        line = re.search(r"\bL\.?\s*(\d+)", err or "")
+        if line:
+            k = int(line.group(1))
+            lines = path.read_text(errors="replace").splitlines()
+            text = lines[k - 1].strip() if 0 < k <= len(lines) else ""
+            raise UserDataError(f"{path}:{k}: cannot read {text!r}")
+        raise UserDataError(f"{path}: no vertices ('v') or no faces ('f') found"
+                            f"{' (' + err + ')' if err else ''}")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    idx = vtk_to_numpy(data.GetPolys().GetConnectivityArray()).astype(np.int64)
+    if len(idx) == 0:
+        raise UserDataError(f"{path}: no faces ('f') found")
+    if idx.min() < 0 or idx.max() >= data.n_points:
+        raise UserDataError(f"{path}: a face refers to vertex "
+                            f"{int(idx.max()) + 1 if idx.max() >= data.n_points else int(idx.min()) + 1}"
+                            f" but there are {data.n_points} vertices")
+    P, T = _triangles(data, path, fan=True)
+    return _merge_exact(P, T)
+
+
+def _merge_exact(P, T):
+    """Points with identical coordinates made one (VTK's OBJ reader gives a vertex used with
+    several texture coordinates once per use), in the order of first use."""
+    _, first, inv = np.unique(P, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return P[first[order]], rank[inv.ravel()][T]
 
 
 def read_msh(path):
@@ -156,31 +203,15 @@ def read_msh(path):
 
 
 def read_vtk(path):
-    """VTK XML unstructured grid (.vtu) or polydata (.vtp) → (points, triangles). Every cell
-    must be a triangle (VTK type 5); the first other cell is named in the error."""
-    import vtk
-    from vtk.util.numpy_support import vtk_to_numpy
-
+    """VTK XML unstructured grid (.vtu) or polydata (.vtp) → (points, triangles), through
+    pyvista.read. Every cell must be a triangle (VTK type 5); the first other cell is named."""
     path = Path(path)
-    reader = (vtk.vtkXMLUnstructuredGridReader() if path.suffix.lower() == ".vtu"
-              else vtk.vtkXMLPolyDataReader())
-    reader.SetFileName(str(path))
-    reader.Update()
-    data = reader.GetOutput()
-    if data is None or data.GetNumberOfPoints() == 0 or data.GetNumberOfCells() == 0:
+    data, err = _read_vtk_data(path)
+    if data is None or data.n_points == 0 or data.n_cells == 0:
         raise UserDataError(f"{path}: no points or no cells (not a VTK XML "
-                            f"{'UnstructuredGrid' if path.suffix.lower() == '.vtu' else 'PolyData'} file?)")
-    P = vtk_to_numpy(data.GetPoints().GetData()).astype(float)
-    if P.shape[1] == 2:
-        P = np.column_stack([P, np.zeros(len(P))])
-    T = np.empty((data.GetNumberOfCells(), 3), np.int64)
-    for i in range(data.GetNumberOfCells()):
-        c = data.GetCell(i)
-        if c.GetCellType() != 5:
-            raise UserDataError(f"{path}: cell {i} is a {c.GetClassName()} (VTK type "
-                                f"{c.GetCellType()}); only triangles (type 5) are accepted")
-        T[i] = [c.GetPointId(k) for k in range(3)]
-    return P, T
+                            f"{'UnstructuredGrid' if path.suffix.lower() == '.vtu' else 'PolyData'} file?"
+                            f"{' ' + err if err else ''})")
+    return _triangles(data, path)
 
 
 def read_surface(path):
@@ -290,10 +321,12 @@ def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
     return dolfinx.mesh.create_mesh(comm, cells, x, domain)
 
 
-def target_from_file(path, comm=MPI.COMM_WORLD):
-    """A user's surface mesh (.stl, .obj, .msh, .vtu, .vtp) as a ``targets.Target`` (checked on rank 0; the
-    error is raised on every rank)."""
-    from . import meshing, targets
+def mesh_from_file(path, comm=MPI.COMM_WORLD):
+    """A user's surface mesh (.stl, .obj, .msh, .vtu, .vtp) read and checked on rank 0 (the
+    error is raised on every rank), distributed, quality-checked and with its exterior facets
+    tagged 1: (mesh, info) with info = {file, n_file_triangles, boundary_loops}.
+    ``targets.from_file`` wraps it as a target."""
+    from . import meshing
 
     data, err = None, None
     if comm.rank == 0:
@@ -309,8 +342,7 @@ def target_from_file(path, comm=MPI.COMM_WORLD):
     meshing.check_mesh(mesh)
     n = comm.bcast(len(T) if comm.rank == 0 else None, root=0)
     n_loops = tag_boundary(mesh)
-    return targets.Target(mesh, Path(path).stem, {"file": str(path), "n_file_triangles": n,
-                                                  "boundary_loops": n_loops})
+    return mesh, {"file": str(path), "n_file_triangles": n, "boundary_loops": n_loops}
 
 
 def tag_boundary(mesh) -> int:

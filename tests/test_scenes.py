@@ -55,8 +55,11 @@ def write_stl_binary(path, P, T):
 
 
 def write_obj(path, P, T):
+    # faces in the v/vt form (a texture coordinate per corner): VTK's reader then gives each
+    # corner its own point, which the reader merges back
     Path(path).write_text("# test\n" + "".join(f"v {p[0]} {p[1]} {p[2]}\n" for p in P)
-                          + "".join(f"f {t[0] + 1}/1 {t[1] + 1} {t[2] + 1}\n" for t in T))
+                          + "vt 0 0\n"
+                          + "".join(f"f {t[0] + 1}/1 {t[1] + 1}/1 {t[2] + 1}/1\n" for t in T))
 
 
 # ----------------------------------------------------------------------------- validation
@@ -711,3 +714,31 @@ def test_a_failed_alternative_is_not_a_failed_step():
     res["family"][0]["check"]["activate"]["converged"] = False
     assert report._all_converged(res) is False
     assert report._all_converged({}) is None
+
+
+def test_library_readers_solid_header_binary_stl_and_texture_obj(tmp_path):
+    """A binary STL whose 80-byte header starts with "solid" (as many exporters write it)
+    is read as binary; an OBJ written by VTK itself reads back as the same triangles; userdata
+    does not import targets (targets.from_file imports userdata, one direction only)."""
+    import ast
+
+    import pyvista as pv
+
+    P, T = square_mesh(3)
+    with open(tmp_path / "s.stl", "wb") as f:
+        f.write(b"solid exported".ljust(80, b" ") + struct.pack("<I", len(T)))
+        for t in T:
+            f.write(struct.pack("<12fH", 0, 0, 1, *np.asarray(P[t], float).ravel(), 0))
+    cells = np.column_stack([np.full(len(T), 3), T]).ravel()
+    pv.PolyData(P, cells).save(tmp_path / "v.obj")
+    for f in ("s.stl", "v.obj"):
+        Q, S = userdata.read_surface(tmp_path / f)
+        assert Q.shape == P.shape and S.shape == T.shape, f
+        got = np.sort([tuple(sorted(map(tuple, np.round(Q[s], 6)))) for s in S], axis=0)
+        want = np.sort([tuple(sorted(map(tuple, np.round(P[t], 6)))) for t in T], axis=0)
+        assert np.array_equal(got, want), f
+    src = Path(userdata.__file__).read_text()
+    imported = {a.name if isinstance(n, ast.Import) else (n.module or "") + "." + a.name
+                for n in ast.walk(ast.parse(src)) if isinstance(n, (ast.Import, ast.ImportFrom))
+                for a in n.names}
+    assert not any(name.endswith("targets") for name in imported), imported

@@ -208,11 +208,11 @@ def _size_kw(scene):
 
 def build_target(scene: Scene, comm, params=None, ctx=None):
     """The target mesh of the scene (analytic: meshed reference domain mapped by R(X))."""
-    from .. import targets, userdata
+    from .. import targets
 
     t = scene.target
     if t.kind == "file":
-        return userdata.target_from_file(_resolve(scene, t.file, "[target] file"), comm)
+        return targets.from_file(_resolve(scene, t.file, "[target] file"), comm)
     p = dict(t.params, **(params or {}))
     dom, R = _target_map(t.kind, p, scene.material, ctx)
     embed = [(0.0, 0.0)] if scene.domain.embed_center and not getattr(dom, "r_in", 0) else []
