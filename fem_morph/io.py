@@ -80,3 +80,36 @@ def write_xdmf(path, mesh, cell_fields: dict | None = None, functions=(), comm=N
         for f in functions:
             xdmf.write_function(f)
     return path
+
+
+def write_surface_xdmf(path, points, triangles, cell_fields: dict | None = None,
+                       point_fields: dict | None = None) -> Path:
+    """A triangle surface in 3D to XDMF, its ``points`` (n, 3) as the mesh geometry (ParaView
+    shows the shape as it is, no Warp By Vector), with cell fields (name → one value per row
+    of ``triangles``) and point fields (name → (n,) or (n, k) per point). Called on one rank
+    with the whole surface (the mesh is made on COMM_SELF)."""
+    from .userdata import mesh_from_arrays
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    P, T = np.asarray(points, float), np.asarray(triangles, np.int64)
+    mesh = mesh_from_arrays(P, T, MPI.COMM_SELF)
+    cell_row = np.asarray(mesh.topology.original_cell_index, np.int64)
+    node_row = np.asarray(mesh.geometry.input_global_indices, np.int64)
+    with dolfinx.io.XDMFFile(MPI.COMM_SELF, str(path), "w") as xdmf:
+        xdmf.write_mesh(mesh)
+        for name, vals in (cell_fields or {}).items():
+            xdmf.write_function(cell_function(mesh, np.asarray(vals, float)[cell_row], name))
+        for name, vals in (point_fields or {}).items():
+            vals = np.asarray(vals, float)
+            k = 1 if vals.ndim == 1 else vals.shape[1]
+            V = compat.function_space(mesh, "Lagrange", 1, dim=None if k == 1 else k)
+            f = dolfinx.fem.Function(V, name=name)
+            # P1 dof ↔ geometry node through the cells (the same local vertex order)
+            dofs = V.dofmap.list.array.reshape(-1, 3)
+            nodes = mesh.geometry.dofmap.array.reshape(-1, 3)
+            row_of_dof = np.empty(len(f.x.array) // k, np.int64)
+            row_of_dof[dofs.ravel()] = node_row[nodes.ravel()]
+            f.x.array[:] = vals.reshape(len(P), k)[row_of_dof].ravel()
+            xdmf.write_function(f)
+    return path

@@ -94,6 +94,22 @@ def check_chain_outputs(out):
     assert np.all(np.abs(inner - 0.85) < 0.05)       # λ ≈ Λ away from the tip
     z = np.load(out / "positions.npz")
     n = z["reference"].shape[0]
+    # activated.xdmf holds the activated shape as its geometry (gdim 3, the final positions
+    # up to node order), the displacement from flat beside it
+    import dolfinx.io
+    from mpi4py import MPI
+
+    import fem_morph  # noqa: F401 (VTK's libraries before dolfinx's)
+
+    with dolfinx.io.XDMFFile(MPI.COMM_SELF, str(out / "activated.xdmf"), "r") as f:
+        shape = f.read_mesh(name="mesh")
+    x = shape.geometry.x
+    final = z["positions"][-1]
+    assert x.shape == (n, 3) and np.ptp(x[:, 2]) > 0.1   # a cone, not the flat sheet
+    key = lambda a: a[np.lexsort(np.round(a, 9).T[::-1])]  # noqa: E731 (rows sorted)
+    assert np.allclose(key(x), key(final), atol=1e-12)   # stored as float64: exact
+    xml = (out / "activated.xdmf").read_text()
+    assert 'Name="displacement"' in xml and 'Name="lambda"' in xml and 'Name="W"' in xml
     assert z["positions"].shape == (len(z["t"]), n, 3) and z["t"][-1] == 1.0
     assert z["cells"].shape[1] == 3 and z["cells"].max() == n - 1
     assert np.allclose(z["positions"][0][:, :2], z["reference"], atol=0.05)  # near-flat start

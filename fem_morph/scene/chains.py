@@ -685,20 +685,31 @@ def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
 
 
 def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
-    """Final shape (XDMF displacement, PNG), λ grid, and every kept state's positions."""
-    import dolfinx
-
+    """Final shape (XDMF: the 3D shape as geometry, with λ, W and the displacement from flat;
+    PNG), λ grid, and every kept state's positions."""
     from .. import io, plotting
 
     s, comm = ctx.scene, ctx.comm
     files = []
     if s.output.xdmf:
-        disp = dolfinx.fem.Function(sh.V, name="displacement")
-        X3 = np.column_stack([sh.X, np.zeros(len(sh.X))])
-        disp.x.array[:] = sh.w.x.array - X3.ravel()
-        io.write_xdmf(folder / f"{stem}.xdmf", sh.mesh, {"lambda": lam_cells,
-                                                        "W": sh.cell_stretch()},
-                      functions=[disp])
+        # the shape as the mesh geometry (3D positions), the displacement from flat as a field;
+        # the owned nodes and cells gathered by global node number, written from rank 0
+        imap = sh.V.dofmap.index_map
+        G = _gather_rows(comm, imap.local_range[0] + np.arange(sh.n_nodes))
+        pos = _gather_rows(comm, sh.w.x.array.reshape(-1, 3)[: sh.n_nodes])
+        flat = _gather_rows(comm, sh.X[: sh.n_nodes])
+        C = _gather_rows(comm, np.asarray(imap.local_to_global(
+            sh.cell_dofs[: sh.n_cells].ravel())).reshape(-1, 3))
+        cf = {"lambda": _gather_rows(comm, np.asarray(lam_cells, float)),
+              "W": _gather_rows(comm, np.asarray(sh.cell_stretch(), float))}
+        if comm.rank == 0:
+            P = np.empty((len(G), 3))
+            P[G] = pos
+            X3 = np.zeros((len(G), 3))
+            X3[G, :2] = flat
+            io.write_surface_xdmf(folder / f"{stem}.xdmf", P, C, cf,
+                                  {"displacement": P - X3})
+        comm.barrier()
         files.append(f"{stem}.xdmf")
     if s.output.png:
         plotting.surface_png(folder / f"{stem}.png", sh.mesh, sh.cell_stretch(),
