@@ -15,6 +15,47 @@ from . import compat
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
+ROBUST = (1.0, 99.0)  # percentiles of the colour range: a few tip cells do not set it
+
+
+def robust_limits(values, percentiles=ROBUST):
+    """Colour limits from the ``percentiles`` of the finite values, and how many values fall
+    below / above them: (lo, hi, n_below, n_above). Falls back to min–max when the
+    percentiles coincide (a nearly constant field)."""
+    v = np.asarray(values, float).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    lo, hi = (float(q) for q in np.percentile(v, percentiles))
+    if not hi > lo:
+        lo, hi = float(v.min()), float(v.max())
+    return lo, hi, int(np.sum(v < lo)), int(np.sum(v > hi))
+
+
+def _ordinal(q) -> str:
+    q = f"{q:g}"
+    last = {"1": "st", "2": "nd", "3": "rd"}.get(q[-1], "th") if not q.endswith(("11", "12", "13")) \
+        and q.isdigit() else "th"
+    return q + last
+
+
+def clip_note(lim, percentiles=ROBUST, what="cells", marks="marked blue / red") -> str:
+    """One line saying how the colour range was chosen and how many values it clips."""
+    lo, hi, n_lo, n_hi = lim
+    return (f"colours: {_ordinal(percentiles[0])}-{_ordinal(percentiles[1])} percentile "
+            f"[{lo:.4g}, {hi:.4g}]; {n_lo} {what} below, {n_hi} above ({marks})")
+
+
+def figure_title(scene: str, what: str, member: str = "", params: dict | None = None) -> str:
+    """A figure's title: the scene (and the family member), what is shown, the key
+    parameters (name = value, in the order given), one line each."""
+    head = scene + (f"  [{member}]" if member else "")
+    lines = [head, what]
+    if params:
+        lines.append(", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
+                               for k, v in params.items()))
+    return "\n".join(l for l in lines if l)
+
 
 def gather_triangles(mesh, positions=None, cell_values=None, comm=None):
     """Owned triangles as a soup on rank 0: (points (3n, 3), cell_values (n,)) or None.
@@ -39,20 +80,31 @@ def gather_triangles(mesh, positions=None, cell_values=None, comm=None):
 
 def surface_png(path, mesh, cell_values=None, positions=None, title: str = "",
                 scalar_name: str = "", cmap: str = "viridis", clim=None, view: str = "iso",
-                window=(900, 700), show_edges: bool = False, comm=None):
-    """Render the (possibly deformed) surface coloured by a per-cell field to a PNG."""
+                window=(900, 700), show_edges: bool = False, comm=None, robust=ROBUST):
+    """Render the (possibly deformed) surface coloured by a per-cell field to a PNG; the
+    colour range is the ``robust`` percentiles of the values unless ``clim`` is given (see
+    :func:`soup_png`)."""
     g = gather_triangles(mesh, positions, cell_values, comm)
     if g is None:
         return None
-    return soup_png(path, g[0], g[1], title, scalar_name, cmap, clim, view, window, show_edges)
+    return soup_png(path, g[0], g[1], title, scalar_name, cmap, clim, view, window, show_edges,
+                    robust)
 
 
 def soup_png(path, points, values=None, title="", scalar_name="", cmap="viridis", clim=None,
-             view="iso", window=(900, 700), show_edges=False):
-    """Render a triangle soup (3n points) coloured by n cell values to a PNG."""
+             view="iso", window=(900, 700), show_edges=False, robust=ROBUST):
+    """Render a triangle soup (3n points) coloured by n cell values to a PNG. Without
+    ``clim`` the colours span the ``robust`` percentiles (None: min–max); the cells outside
+    are drawn blue (below) and red (above) and counted in a last title line."""
     import fem_morph
 
-    args = dict(title=title, scalar_name=scalar_name, cmap=cmap, clim=clim, view=view,
+    if values is not None and clim is None and robust is not None:
+        lim = robust_limits(values, robust)
+        if lim is not None:
+            clim = lim[:2]
+            title = (title + "\n" if title else "") + clip_note(lim, robust)
+    args = dict(title=title, scalar_name=scalar_name, cmap=cmap,
+                clim=None if clim is None else [float(c) for c in clim], view=view,
                 window=window, show_edges=show_edges)
     if not fem_morph.VTK_LOADED_FIRST:
         return _render_in_subprocess(path, points, values, args)
@@ -90,12 +142,17 @@ def _render(path, points, values=None, title="", scalar_name="", cmap="viridis",
     if values is not None:
         poly.cell_data[scalar_name or "value"] = values
         kw = dict(scalars=scalar_name or "value", cmap=cmap, clim=clim,
-                  scalar_bar_args={"title": scalar_name or "value", "color": "black"})
+                  scalar_bar_args={"title": scalar_name or "value", "color": "black",
+                                   "vertical": True, "position_x": 0.84, "position_y": 0.12,
+                                   "height": 0.6, "width": 0.06, "title_font_size": 14,
+                                   "label_font_size": 12, "fmt": "%.3g"})
+        if clim is not None:
+            kw.update(above_color="red", below_color="blue")
     else:
         kw = dict(color="#d9b44a")
     plotter.add_mesh(poly, show_edges=show_edges, smooth_shading=False, **kw)
     if title:
-        plotter.add_text(title, font_size=12, color="black")
+        plotter.add_text(title, font_size=10, color="black", position="upper_left")
     if view == "xy":
         plotter.view_xy()
     elif view == "xz":
@@ -130,6 +187,42 @@ def line_plot(path, curves, xlabel="", ylabel="", title="", logx=False, logy=Fal
     if any(c[2] for c in curves):
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def grid_png(path, xs, ys, V, title="", label="", cmap="viridis", robust=ROBUST):
+    """A field sampled on a regular grid (V (ny, nx), NaN off the sheet) as a raster PNG with
+    a colour bar named ``label``; colours span the ``robust`` percentiles (None: min–max),
+    the clipped values shown by the colour bar's arrows and counted in the title. Rank 0."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    V = np.asarray(V, float)
+    lim = robust_limits(V, robust) if robust is not None else None
+    vmin, vmax, extend = None, None, "neither"
+    if lim is not None:
+        vmin, vmax = lim[:2]
+        extend = {(False, False): "neither", (True, False): "min", (False, True): "max",
+                  (True, True): "both"}[(lim[2] > 0, lim[3] > 0)]
+        title = (title + "\n" if title else "") + clip_note(lim, robust, "points", "arrows")
+    fig, ax = plt.subplots(figsize=(6.2, 5.6))
+    step = xs[1] - xs[0] if len(xs) > 1 else 1.0
+    cm = matplotlib.colormaps[cmap].copy()
+    cm.set_over("red")
+    cm.set_under("blue")
+    im = ax.imshow(np.ma.masked_invalid(V), origin="lower", cmap=cm, vmin=vmin, vmax=vmax,
+                   extent=(xs[0] - step / 2, xs[-1] + step / 2, ys[0] - step / 2,
+                           ys[-1] + step / 2))
+    fig.colorbar(im, ax=ax, label=label, extend=extend)
+    ax.set(xlabel="x", ylabel="y")
+    ax.set_title(title, fontsize=8.5)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

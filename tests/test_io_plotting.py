@@ -148,3 +148,50 @@ def test_line_plot_writes_png(out_dir):
     w, h = png_size(path)
     assert w > 300 and h > 200 and path.stat().st_size > 5000
     assert math.isclose(w / h, 6 / 4.2, rel_tol=0.02)  # the figure's aspect ratio
+
+
+def test_robust_colour_limits_and_titles():
+    rng = np.random.default_rng(0)
+    v = np.concatenate([rng.uniform(0.8, 1.0, 995), [50.0] * 5])  # five tip cells
+    lo, hi, n_lo, n_hi = plotting.robust_limits(v)
+    # the 99th percentile of 1000 values sits among the 995 in range: the outliers do not
+    # stretch the range (min-max would end at 50)
+    assert 0.8 <= lo < 0.81 and 0.98 < hi <= 1.0
+    assert n_hi == 10 and n_lo == 10  # 1 % of 1000 on each side (ties at the cut excluded)
+    assert plotting.robust_limits(np.full(4, 2.0))[:2] == (2.0, 2.0)  # constant: min-max
+    note = plotting.clip_note((lo, hi, n_lo, n_hi))
+    assert note.startswith("colours: 1st-99th percentile") and "10 cells below, 10 above" in note
+    t = plotting.figure_title("twister_family", "lambda(x, y)", "tau=0.5",
+                              {"Lambda": 0.85, "nu": 0.5, "cells": 300})
+    assert t.splitlines() == ["twister_family  [tau=0.5]", "lambda(x, y)",
+                              "Lambda = 0.85, nu = 0.5, cells = 300"]
+
+
+def test_surface_png_marks_clipped_cells_red(disk_mesh, out_dir):
+    """A few cells far above the rest are drawn in the 'above' colour (pure red, which no
+    cell of the viridis range has), and the rest of the sheet spans the colour map."""
+    import matplotlib.image as mpimg
+
+    n = compat.owned_cells(disk_mesh)
+    mid = dolfinx.mesh.compute_midpoints(disk_mesh, 2, np.arange(n, dtype=np.int32))
+    r = np.hypot(mid[:, 0], mid[:, 1])
+    vals = 1 + 0.1 * mid[:, 0] + np.where(r < 0.15, 100.0, 0.0)  # a spike at the centre
+    path = plotting.surface_png(out_dir / "spike.png", disk_mesh, vals, view="xy",
+                                scalar_name="value [-]", window=(400, 320))
+    if disk_mesh.comm.rank != 0:
+        return
+    img = mpimg.imread(path)[..., :3]
+    red = (img[..., 0] > 0.9) & (img[..., 1] < 0.1) & (img[..., 2] < 0.1)
+    assert red.sum() > 20, red.sum()
+    # the sheet away from the spike is coloured, not all one dark shade of the low end
+    non_white = np.any(img < 0.95, axis=-1)
+    assert len(np.unique((img[non_white & ~red] * 255).astype(np.uint8), axis=0)) > 50
+
+
+def test_grid_png_writes_with_clipped_ends(out_dir):
+    xs = np.linspace(-1, 1, 30)
+    X, Y = np.meshgrid(xs, xs)
+    V = np.where(np.hypot(X, Y) < 1, 0.85 + 0.01 * X, np.nan)
+    V[15, 15] = 5.0
+    path = plotting.grid_png(out_dir / "grid.png", xs, xs, V, "g", "stretch λ [–]")
+    assert path.stat().st_size > 5000

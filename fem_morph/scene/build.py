@@ -91,6 +91,9 @@ def write_lambda_grid(out, triangles, values, n, comm, title="λ on the flat she
     return _write_grid(out, xs, ys, V, title, label)
 
 
+GRID_LABELS = {"lambda": "stretch λ [–]"}  # colour bar: quantity [unit] of a CSV column
+
+
 def _write_grid(out, xs, ys, V, title, label):
     from ..io import atomic_write_text
 
@@ -99,20 +102,10 @@ def _write_grid(out, xs, ys, V, title, label):
     lines = [f"x,y,{label}"] + [f"{x:.9g},{y:.9g},{v:.9g}" if np.isfinite(v) else
                                 f"{x:.9g},{y:.9g},nan" for x, y, v in rows]
     atomic_write_text(Path(out) / "lambda_grid.csv", "\n".join(lines) + "\n")
-    import matplotlib
+    from .. import plotting
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 4.8))
-    step = xs[1] - xs[0] if len(xs) > 1 else 1.0
-    im = ax.imshow(np.ma.masked_invalid(V), origin="lower", cmap="viridis", extent=(
-        xs[0] - step / 2, xs[-1] + step / 2, ys[0] - step / 2, ys[-1] + step / 2))
-    fig.colorbar(im, ax=ax, label=label)
-    ax.set(xlabel="x", ylabel="y", title=f"{title} ({len(xs)}×{len(ys)} grid)")
-    fig.tight_layout()
-    fig.savefig(Path(out) / "lambda_grid.png", dpi=130)
-    plt.close(fig)
+    plotting.grid_png(Path(out) / "lambda_grid.png", xs, ys, V,
+                      f"{title} ({len(xs)}×{len(ys)} grid)", GRID_LABELS.get(label, label))
     return ["lambda_grid.csv", "lambda_grid.png"]
 
 

@@ -262,6 +262,38 @@ def _make_inverse(ctx, target):
     return prob, director
 
 
+def _figure_title(ctx, what, member="", n_cells=None, thickness=None, inverse=False):
+    """A figure's title (plotting.figure_title): the scene, the family member, what is shown,
+    and the key parameters: target and its parameters, Λ, ν, Γ (inverse), t (forward), cells."""
+    from .. import plotting
+
+    s = ctx.scene
+    m = s.material
+    params = {}
+    if s.target.kind and ("inverse" in s.solve or "relax" in s.solve):
+        tp = ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
+                       for k, v in sorted(s.target.params.items()))
+        params["target"] = s.target.kind + (f" ({tp})" if tp else "")
+    params.update({"Lambda": float(m.Lambda), "nu": float(m.nu)})
+    if inverse:
+        params["Gamma"] = float(m.Gamma)
+    if thickness is not None:
+        params["t"] = float(thickness)
+    if n_cells is not None:
+        params["cells"] = int(n_cells)
+    return plotting.figure_title(s.name, what, member, params)
+
+
+def _member_of(ctx, folder) -> str:
+    """The family member a folder holds (members/.NAME.partial or members/NAME), or ""."""
+    folder = Path(folder)
+    if folder == ctx.out or folder.parent.name != "members":
+        return ""
+    name = folder.name
+    return name[1:-len(".partial")] if name.startswith(".") and name.endswith(".partial") \
+        else name
+
+
 def _inverse_outputs(ctx, folder, target, res, label=""):
     """λ and W_s on the target and on the flat sheet: XDMF, PNGs, lambda_grid."""
     from .. import io, plotting
@@ -286,23 +318,32 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
 
         nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
         z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
-        plotting.surface_png(folder / "target.png", mesh, z, title=f"target {label}",
-                             scalar_name="z")
+        n_c = mesh.topology.index_map(2).size_global
+        member = label or _member_of(ctx, folder)
+
+        def title(what):
+            return _figure_title(ctx, what, member, n_cells=n_c, inverse=True)
+
+        plotting.surface_png(folder / "target.png", mesh, z, title=title("target surface"),
+                             scalar_name="height z [length]")
         flat = np.column_stack([res.flat_positions, np.zeros(len(res.flat_positions))])
         plotting.surface_png(folder / "lambda_flat.png", mesh, res.lam_cells, positions=flat,
-                             title=f"lambda(x, y) {label}", scalar_name="lambda", view="xy")
+                             title=title("lambda(x, y) on the flat sheet"),
+                             scalar_name="stretch lambda [-]", view="xy")
         plotting.surface_png(folder / "ws_flat.png", mesh,
                              np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
-                             title=f"log10 W_s {label}", scalar_name="log10 W_s", view="xy",
-                             cmap="magma")
+                             title=title("stretch energy density W_s on the flat sheet"),
+                             scalar_name="log10 W_s [-]", view="xy", cmap="magma")
         plotting.surface_png(folder / "ws_flat_1pt.png", mesh,
                              np.log10(np.maximum(np.nan_to_num(res.ws_cells_1pt, nan=1.0),
                                                  1e-12)), positions=flat,
-                             title=f"log10 W_s, psi at the centroid (the paper's rule) {label}",
-                             scalar_name="log10 W_s (1 point)", view="xy", cmap="magma")
+                             title=title("W_s with psi at the centroid (the paper's rule)"),
+                             scalar_name="log10 W_s, 1 point [-]", view="xy", cmap="magma")
         files += ["target.png", "lambda_flat.png", "ws_flat.png", "ws_flat_1pt.png"]
     files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
-                               title=f"λ(x, y) {label}")
+                               title=_figure_title(ctx, "λ(x, y)", label or _member_of(
+                                   ctx, folder), inverse=True).replace("Lambda", "Λ")
+                               .replace("nu =", "ν =").replace("Gamma", "Γ"))
     return files
 
 
@@ -712,9 +753,14 @@ def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
         comm.barrier()
         files.append(f"{stem}.xdmf")
     if s.output.png:
+        what = {"activated": "activated shape", "relaxed": "bend relaxation of the target"}
         plotting.surface_png(folder / f"{stem}.png", sh.mesh, sh.cell_stretch(),
                              positions=sh.geometry_positions(),
-                             title=f"{stem}: {res.reason[:60]}", scalar_name="W")
+                             title=_figure_title(ctx, f"{what.get(stem, stem)}: "
+                                                 f"{res.reason[:60]}", _member_of(ctx, folder),
+                                                 n_cells=sh.n_cells_global,
+                                                 thickness=float(np.asarray(sh.t.value))),
+                             scalar_name="membrane energy density W [-]")
         files.append(f"{stem}.png")
     from .. import compat
 
@@ -722,7 +768,9 @@ def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
     tri = sh.mesh.geometry.x[nodes][:, :, :2]
     if np.all(np.isfinite(lam_cells)):  # (a bend relaxation programs a metric, not a λ)
         files += write_lambda_grid(folder, tri, lam_cells, s.output.lambda_grid, comm,
-                                   title="programmed λ")
+                                   title=_figure_title(ctx, "programmed λ", _member_of(
+                                       ctx, folder)).replace("Lambda", "Λ")
+                                   .replace("nu =", "ν ="))
     if positions:
         files += _write_positions(ctx, folder, sh, res)
     return files
@@ -882,7 +930,8 @@ def run_revolution(ctx):
                 io.atomic_write_text(w.tmp / "lambda_r.csv", text)
                 files = ["lambda_r.csv"]
                 if s.output.lambda_grid:
-                    files += _revolution_grid(w.tmp, r, sol.lam, s.output.lambda_grid, tau)
+                    files += _revolution_grid(w.tmp, r, sol.lam, s.output.lambda_grid, tau,
+                                          f"{s.name}  [{names[tau]}]")
                 summ["files"] = files
             io.write_json(w.tmp / "summary.json", summ, comm)
             w.commit()
@@ -897,7 +946,7 @@ def run_revolution(ctx):
             _revolution_plot(ctx, names)
 
 
-def _revolution_grid(folder, r, lam, n, tau):
+def _revolution_grid(folder, r, lam, n, tau, head=""):
     """λ(r) of one member on the flat disk (x, y) grid: NaN outside r_lo ≤ r ≤ r_max."""
     R = float(r[-1])
     xs = np.linspace(-R, R, n)
@@ -907,7 +956,8 @@ def _revolution_grid(folder, r, lam, n, tau):
     V = np.interp(rr, r[ok], lam[ok], left=np.nan, right=np.nan) if ok.sum() > 1 else \
         np.full(rr.shape, np.nan)
     V[(rr < r[0]) | (rr > R)] = np.nan
-    return _write_grid(folder, xs, xs, V, f"λ(x, y), τ = {tau:+.3f}", "lambda")
+    return _write_grid(folder, xs, xs, V, (head + "\n" if head else "")
+                       + f"λ(x, y) of Problem II, τ = {tau:+.3f}", "lambda")
 
 
 def _revolution_plot(ctx, names):
