@@ -302,7 +302,10 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     with pytest.raises(shell.ShellInputError, match="branches must be 1, 2 or 'auto'"):
         shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=3)
     one = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=1)
-    assert math.degrees(abs(analysis.cone_angle(one.positions, mesh.comm) - beta)) > 5  # oval
+    # the one-path state is the higher minimum the default guards against: measured with the
+    # corrected cone fit it is not an oval (β 0.15° / 0.10° off, rim cos 2θ as the kept one's;
+    # the earlier fit read it as 7° off), but Π is 23 % / 14 % above the kept state
+    assert one.energy > 1.1 * d.energy, (one.energy, d.energy)
     s_r = Lambda ** -0.5  # radial stretch: the exact cone has slant length s_r r
 
     def cone(xy):
