@@ -205,7 +205,7 @@ def test_family_killed_mid_run_keeps_finished_members(tmp_path):
     seen = []
     for line in proc.stdout:
         seen.append(line)
-        if "1/2" in line:
+        if "] 1/2 " in line:  # the bar after the first member, not "member 1/2 ..."
             proc.kill()
             break
     proc.wait(timeout=60)
@@ -239,3 +239,58 @@ def test_bad_data_file_exits_1_with_message(tmp_path):
 def test_show_refuses_a_non_run_folder(tmp_path):
     p = run(CLI + ["show", str(tmp_path)])
     assert p.returncode == 1 and "no summary.json" in p.stderr
+
+
+def test_family_progress_names_the_member_and_gives_an_eta(tmp_path):
+    """Progress lines (logging, rank 0) label the member being made, "member i/n (Lambda =
+    v)", and give an ETA from the members made so far and, on an activation's path bar, from
+    the path parameter reached; run.log holds the same lines."""
+    out = tmp_path / "fam"
+    p = run(CLI + ["run", "cone_angle_family", "--out", str(out), "--set",
+                   "domain.n_triangles=120", "--set", "family.values=[0.9, 0.85]", "--set",
+                   "output.png=false", "--set", "output.xdmf=false", "--set",
+                   "output.positions=none"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    err = p.stderr
+    assert re.search(r"\] member 1/2 \(Lambda = 0\.9\): activate\n", err), err[-3000:]
+    assert re.search(r"\] member 2/2 \(Lambda = 0\.85\): activate, ETA \d+ s\n", err), err
+    assert re.search(r"\] \d+/100 member 1/2 \(Lambda = 0\.9\): activation t = 0\.\d+: .*, "
+                     r"path ETA \d+ s\n", err), err[-3000:]
+    assert re.search(r"\] 1/2 Lambda = 0\.9: converged=True, .*, ETA \d+ s\n", err), err
+    assert "INFO" not in err
+    log = (out / "run.log").read_text()
+    assert "member 2/2 (Lambda = 0.85): activate, ETA" in log
+
+
+def test_progress_goes_through_logging(tmp_path):
+    import logging
+
+    from fem_morph.scene import build
+
+    assert build.format_eta(40.4) == "ETA 40 s"
+    assert build.format_eta(200) == "ETA 3 min 20 s"
+    assert build.format_eta(7500) == "ETA 2 h 05 min"
+    seen = []
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            seen.append(record.getMessage())
+
+    logger = logging.getLogger(build.LOGGER)
+    h = Keep()
+    logger.addHandler(h)
+    try:
+        from mpi4py import MPI
+
+        pr = build.Progress(MPI.COMM_SELF, 0, tmp_path / "run.log")
+        pr.family(3, 0)
+        pr.info(pr.member(1, "tau = 0.5") + ": inverse")
+        assert pr.eta(0) == "" and pr.eta(3) == ""   # nothing made yet; nothing left
+        assert re.fullmatch(r", ETA \d+ s", pr.eta(1))
+        pr.end_family()
+        pr.info(pr.labelled("done"))
+    finally:
+        logger.removeHandler(h)
+    assert seen == ["member 1/3 (tau = 0.5): inverse", "done"]
+    assert (tmp_path / "run.log").read_text().splitlines()[0].endswith(
+        "member 1/3 (tau = 0.5): inverse")

@@ -2,6 +2,7 @@
 options; progress lines and the λ grid writer."""
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
@@ -12,22 +13,88 @@ import numpy as np
 from .schema import Material, RevolutionSpec, Scene, SceneError, SolveFailed, _resolve
 
 
+LOGGER = "fem_morph.progress"  # the run's progress lines (stderr on rank 0, run.log)
+
+
+def format_eta(seconds) -> str:
+    """A remaining time for a person: "ETA 40 s", "ETA 3 min 20 s", "ETA 2 h 05 min"."""
+    s = max(0, int(round(seconds)))
+    if s < 60:
+        return f"ETA {s} s"
+    if s < 3600:
+        return f"ETA {s // 60} min {s % 60:02d} s"
+    return f"ETA {s // 3600} h {(s % 3600) // 60:02d} min"
+
+
+class _Elapsed(logging.Formatter):
+    def __init__(self, t0):
+        super().__init__()
+        self.t0 = t0
+
+    def format(self, record):
+        return f"[{record.created - self.t0:7.1f} s] {record.getMessage()}"
+
+
+class _AppendFile(logging.Handler):
+    """Each record appended to the file by its own open: the run folder may be cleared or
+    moved while the run is being set up, and the file is whole at any moment."""
+
+    def __init__(self, path):
+        super().__init__()
+        self.path = Path(path)
+
+    def emit(self, record):
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(self.format(record) + "\n")
+        except Exception:
+            self.handleError(record)
+
+
 class Progress:
-    """Progress lines on rank 0 (stderr) and in ``run.log``: level 0 quiet, 1 normal, 2 verbose."""
+    """Progress lines through ``logging`` (logger ``fem_morph.progress``): on rank 0 to stderr
+    (level 0 quiet, 1 normal, 2 verbose) and every line to ``run.log``. A family labels its
+    lines with the member being made ("member 3/5 (tau = 0.5)", :meth:`member`) and gives an
+    ETA from the time the members of this run took (:meth:`eta`); an activation's path bar gives
+    one from the path parameter reached."""
 
     def __init__(self, comm, level=1, log_path=None):
-        self.comm, self.level, self.log_path, self.t0 = comm, level, log_path, time.perf_counter()
+        self.comm, self.level, self.log_path = comm, level, log_path
+        self.t0 = time.perf_counter()
+        self.stage = ""          # the member being made, "" outside families
+        self._family = None      # (clock at the family's start, members done then, total)
+        self.logger = logging.getLogger(LOGGER)
+        self.logger.propagate = False
+        self.logger.setLevel(logging.DEBUG)
+        for h in [h for h in self.logger.handlers if getattr(h, "_fem_morph", False)]:
+            self.logger.removeHandler(h)
+            h.close()
+        if comm.rank != 0:
+            return
+        fmt = _Elapsed(time.time())
+        err = logging.StreamHandler(sys.stderr)
+        err.setLevel({0: logging.CRITICAL + 1, 1: logging.INFO}.get(level, logging.DEBUG))
+        handlers = [err]
+        if log_path is not None:
+            handlers.append(_AppendFile(log_path))
+        for h in handlers:
+            h._fem_morph = True
+            h.setFormatter(fmt)
+            self.logger.addHandler(h)
+
+    def close(self):
+        """Detach and close this run's handlers (the log file is complete)."""
+        for h in [h for h in self.logger.handlers if getattr(h, "_fem_morph", False)]:
+            self.logger.removeHandler(h)
+            h.close()
 
     def _emit(self, msg, level):
         if self.comm.rank != 0:
             return
-        line = f"[{time.perf_counter() - self.t0:7.1f} s] {msg}"
-        if self.log_path is not None:
-            Path(self.log_path).parent.mkdir(parents=True, exist_ok=True)
-            with open(self.log_path, "a") as f:
-                f.write(line + "\n")
-        if self.level >= level:
-            print(line, file=sys.stderr, flush=True)
+        self.logger.log(logging.INFO if level <= 1 else logging.DEBUG, msg)
+        for h in self.logger.handlers:
+            h.flush()
 
     def info(self, msg):
         self._emit(msg, 1)
@@ -39,6 +106,35 @@ class Progress:
         width = 20
         k = int(round(width * i / max(n, 1)))
         self._emit(f"[{'#' * k}{'.' * (width - k)}] {i}/{n} {msg}", 1)
+
+    # ------------------------------------------------------------------ families
+    def family(self, n_total, n_done):
+        """Start the clock of a family of ``n_total`` members, ``n_done`` finished before."""
+        self._family = (time.perf_counter(), n_done, n_total)
+
+    def member(self, i, label):
+        """Label the following lines: member ``i`` (1-based) of the family, e.g. tau = 0.5."""
+        n = self._family[2] if self._family else i
+        self.stage = f"member {i}/{n} ({label})"
+        return self.stage
+
+    def eta(self, n_finished) -> str:
+        """", ETA ..." for the members left after ``n_finished``, from the mean time of the
+        members this run made; "" before the first one or after the last."""
+        if not self._family:
+            return ""
+        t0, n0, n = self._family
+        made = n_finished - n0
+        if made <= 0 or n_finished >= n:
+            return ""
+        return ", " + format_eta((time.perf_counter() - t0) / made * (n - n_finished))
+
+    def end_family(self):
+        self.stage, self._family = "", None
+
+    def labelled(self, msg) -> str:
+        """``msg`` prefixed with the member being made, if any."""
+        return f"{self.stage}: {msg}" if self.stage else msg
 
 
 def versions(comm) -> dict:
@@ -352,9 +448,17 @@ def _activate_kw(ctx, folder_label=""):
 
     a = ctx.scene.activate
 
+    clock = {"start": time.perf_counter(), "t": 0.0}
+
     def on_step(t, res):
-        ctx.progress.bar(int(round(100 * t)), 100, f"activation{folder_label} t = {t:.3f}: "
-                         f"{res.iterations} its ({res.method}), {res.time:.2f} s")
+        if t < clock["t"]:  # a second path from flat (branches): its own clock
+            clock["start"] = time.perf_counter()
+        clock["t"] = t
+        left = (time.perf_counter() - clock["start"]) * (1 - t) / t if 0 < t < 1 else None
+        eta = "" if left is None else ", path " + format_eta(left)
+        ctx.progress.bar(int(round(100 * t)), 100, ctx.progress.labelled(
+            f"activation{folder_label} t = {t:.3f}: {res.iterations} its ({res.method}), "
+            f"{res.time:.2f} s{eta}"))
 
     kw = dict(keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
               coarse=None if a.coarse == "none" else "auto",

@@ -212,6 +212,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
                     prev = "previous/"
             summary["previous_results"] = comm.bcast(prev, root=0)
         io.write_json(work / "summary.json", summary, comm)
+        ctx.progress.close()  # run.log complete before the folder moves
         comm.barrier()
         if single:
             _publish(work, out, status, comm)
@@ -484,6 +485,12 @@ def run_inverse_family(ctx):
                       f"{n_total} members already finished")
     i_member = [n_done]
     spent = [0.0]  # time in record(): outputs and simulations, not the inverse solves
+    ctx.progress.family(n_total, n_done)
+
+    def begin(v):
+        """Label the progress lines with the member about to be solved."""
+        stage = ctx.progress.member(i_member[0] + 1, f"{fam.parameter} = {v:g}")
+        ctx.progress.info(f"{stage}: inverse{ctx.progress.eta(i_member[0])}")
 
     def record(v, res, extra):
         """Write one finished member atomically."""
@@ -512,7 +519,8 @@ def run_inverse_family(ctx):
         verdict = "" if summ["solved"] or not res.converged else " (not a solution)"
         ctx.progress.bar(i_member[0], n_total, f"{label}: converged={res.converged}{verdict}, "
                          f"{res.iterations} its, {res.time:.2f} s, W_s<0.01 in "
-                         f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} %")
+                         f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} %"
+                         f"{ctx.progress.eta(i_member[0])}")
         ctx.member_done()
 
     start = float(fam.start)
@@ -525,6 +533,7 @@ def run_inverse_family(ctx):
             _load_state(ctx.out / "members" / names[start] / "state.npz", prob, comm)
             start_ok = member_converged(start)
         else:
+            begin(start)
             set_member(start)
             prob.reset()
             res = prob.solve(opt)
@@ -551,6 +560,7 @@ def run_inverse_family(ctx):
                                 comm)
                     state_from = None
                 ctx.step = f"{names[v]}: inverse"
+                begin(v)
                 ctx.progress.detail(f"continuation {fam.parameter}: {prev:+.4f} → {v:+.4f}")
                 t1 = time.perf_counter()
                 path = follow_path(prob.problem, set_member, t_end=v, t_start=prev, dt=fam.dt,
@@ -563,6 +573,7 @@ def run_inverse_family(ctx):
                                          "failed_steps": path.n_failed}})
                 alive, prev = res.converged, v
     finally:
+        ctx.progress.end_family()
         ctx.timings["inverse"] = ctx.timings.get("inverse", 0.0) + (
             time.perf_counter() - t0 - spent[0])
         ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
@@ -595,15 +606,17 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     ctx.timed("build_shell", t0)
     n = comm.allreduce(n_own)
     ctx.built.update(shell=True, shell_cells=n)
-    ctx.progress.info(f"activation: {n} triangles, t = {a.thickness}, λ: {label}")
+    ctx.progress.info(ctx.progress.labelled(f"activation: {n} triangles, t = {a.thickness}, "
+                                            f"λ: {label}"))
     t0 = time.perf_counter()
     kw = dict(_activate_kw(ctx), lam_path=lam_path)
     kw.update(extra_kw or {})
     res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh, **kw)
     ctx.timed("activate", t0)
     summ = res.summary()
-    ctx.progress.info(f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} "
-                      f"steps, {res.iterations} its, {res.time:.1f} s")
+    ctx.progress.info(ctx.progress.labelled(
+        f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} steps, "
+        f"{res.iterations} its, {res.time:.1f} s"))
     summ.update(_shape_checks(s, res, director, lam, lam_path, target_positions, comm))
     for w in summ.get("warnings", []):
         ctx.progress.info(f"WARNING: {w}")
@@ -635,12 +648,15 @@ def run_activate_family(ctx):
     ctx.progress.info(f"family of activations, {fam.parameter} ∈ {values}: {n_done} of "
                       f"{len(values)} members finished before")
     i = n_done
+    ctx.progress.family(len(values), n_done)
     try:
         for v in values:
             if done[v]:
                 ctx.progress.info(f"{names[v]}: finished before, skipped")
                 continue
             ctx.step = f"{names[v]}: activate"
+            stage = ctx.progress.member(i + 1, f"{fam.parameter} = {v:g}")
+            ctx.progress.info(f"{stage}: activate{ctx.progress.eta(i)}")
             member = copy.deepcopy(s)
             setattr(getattr(member, FORWARD_FAMILY[fam.parameter]), fam.parameter, v)
             w = _MemberWriter(ctx.out, names[v], comm)
@@ -655,9 +671,10 @@ def run_activate_family(ctx):
             i += 1
             ctx.progress.bar(i, len(values), f"{fam.parameter} = {v:g}: converged="
                              f"{summ['converged']}, {summ['iterations']} its, "
-                             f"{summ['time_s']:.1f} s")
+                             f"{summ['time_s']:.1f} s{ctx.progress.eta(i)}")
             ctx.member_done()
     finally:
+        ctx.progress.end_family()
         ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
                                                  ctx.members)
         if comm.rank == 0:
@@ -908,6 +925,7 @@ def run_revolution(ctx):
                       f"protocol '{s.revolution.protocol}', {n_total} members ({n_done} "
                       "finished before)")
     i = n_done
+    ctx.progress.family(n_total, n_done)
     try:
         for tau, nm in names.items():
             if done[nm]:
@@ -937,9 +955,10 @@ def run_revolution(ctx):
             w.commit()
             i += 1
             ctx.progress.bar(i, n_total, f"τ = {tau:+.3f}: ok={sol.ok}, λ in "
-                             f"[{summ['lam_min']}, {summ['lam_max']}]")
+                             f"[{summ['lam_min']}, {summ['lam_max']}]{ctx.progress.eta(i)}")
             ctx.member_done()
     finally:
+        ctx.progress.end_family()
         ctx.timed("revolution", t0)
         ctx.results["family"] = _collect_members(ctx.out, list(names.values()), ctx.members)
         if comm.rank == 0 and s.output.png:
