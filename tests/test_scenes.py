@@ -742,3 +742,65 @@ def test_library_readers_solid_header_binary_stl_and_texture_obj(tmp_path):
                 for n in ast.walk(ast.parse(src)) if isinstance(n, (ast.Import, ast.ImportFrom))
                 for a in n.names}
     assert not any(name.endswith("targets") for name in imported), imported
+
+
+# ----------------------------------------------------------------------------- meshes/
+MESHES = Path(__file__).resolve().parents[1] / "meshes"
+
+
+@pytest.mark.parametrize("name,domain,values", [
+    ("disk", "Disk()", {}),
+    ("annulus", "Annulus(r_in=0.3, r_out=1.0)", {"r_in": 0.3, "r_out": 1.0}),
+    ("ellipse", "Ellipse(a=0.5, b=1.0)", {"a": 0.5, "b": 1.0}),  # the rotated branch
+    ("rectangle", "Rectangle(length=3.0, height=1.0)", {"L": 3.0, "H": 1.0}),
+    ("pill", "Pill()", {}),
+])
+def test_geo_sources_mesh_like_meshing(tmp_path, name, domain, values):
+    """meshes/NAME.geo, given the same parameters (set before the file's DefineConstant),
+    gives the very mesh fem_morph.meshing builds: the same nodes (to 1e-9, the rounding of
+    the comparison) and the same physical groups."""
+    import gmsh
+
+    from fem_morph import meshing
+
+    dom = eval(f"meshing.{domain}")
+    n = 300
+    wrapper = tmp_path / f"{name}_n.geo"
+    wrapper.write_text("".join(f"{k} = {v};\n" for k, v in dict(values, N=n).items())
+                       + f'Include "{MESHES / (name + ".geo")}";\n')
+    meshing._gmsh_init()
+    gmsh.option.setNumber("General.Terminal", 0)
+
+    def nodes_and_groups():
+        _, xyz, _ = gmsh.model.mesh.getNodes()
+        groups = sorted(gmsh.model.getPhysicalGroups())
+        gmsh.model.remove()
+        return np.sort(np.round(np.asarray(xyz).reshape(-1, 3), 9), axis=0), groups
+
+    gmsh.onelab.clear()
+    gmsh.open(str(wrapper))
+    gmsh.model.mesh.generate(2)
+    A, ga = nodes_and_groups()
+    meshing._gmsh_mesh(dom, meshing.h_for_count(dom.area(), n), ())
+    B, gb = nodes_and_groups()
+    assert ga == gb
+    assert A.shape == B.shape and np.allclose(A, B, atol=1e-9), (A.shape, B.shape)
+
+
+def test_example_user_meshes(tmp_path):
+    """meshes/examples: the scene on cone.stl solves for λ ≈ Λ = 0.85 away from the tip;
+    cap.msh is the spherical cap of radius 1 (every node on the sphere)."""
+    sc = scenes.load(MESHES / "examples" / "cone_stl.toml", ["output.png=false",
+                                                             "output.xdmf=false"])
+    d = scenes.run(sc, tmp_path / "cone", MPI.COMM_SELF, verbosity=0)
+    inv = d["results"]["inverse"]
+    assert inv["converged"] and inv["stats"]["frac_ws_lt_1e-2"] > 0.9
+    g = np.genfromtxt(tmp_path / "cone" / "lambda_grid.csv", delimiter=",", skip_header=1)
+    r = np.hypot(g[:, 0], g[:, 1])
+    ring = g[(r > 0.4) & (r < 0.9) & np.isfinite(g[:, 2]), 2]
+    # 289 triangles: measured 0.831-0.871 on this ring; 0.03 leaves room for the solver's
+    # start choice, a wrong pattern (e.g. λ = 1 of the flat start) is 0.15 off
+    assert len(ring) > 500 and np.all(np.abs(ring - 0.85) < 0.03), (ring.min(), ring.max())
+    P, T = userdata.read_surface(MESHES / "examples" / "cap.msh")
+    assert len(T) > 250
+    assert np.allclose(np.linalg.norm(P - [0, 0, 1.0], axis=1), 1.0, atol=1e-9)
