@@ -291,7 +291,8 @@ class PatchEnergyProblem(EnergyProblem):
         for cells, k, r, c, m in groups:
             pos = np.searchsorted(keys, r.astype(np.int64) * n + c)
             pos[~m] = len(keys)  # dropped (pinned or unused): into a spare bin
-            self._groups.append((cells, k, pos.ravel()))
+            # in the layout (c, k, i, m, q) that hessian() produces without a copy
+            self._groups.append((cells, k, pos.transpose(0, 1, 2, 4, 3).ravel()))
         self._nnz = len(keys)
         A = PETSc.Mat().createAIJ((n, n), csr=(indptr, self._csr[1], np.zeros(len(keys))),
                                   comm=self.comm)
@@ -358,8 +359,11 @@ class PatchEnergyProblem(EnergyProblem):
         data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
         for cells, k, pos in self._groups:
             S = self.patches.ops[cells, :, :k]  # (c, 5, k)
-            T = np.einsum("cjk,cjilm->ckilm", S, H[cells], optimize=True)
-            Hc = np.einsum("ckilm,clq->ckiqm", T, S, optimize=True)  # (c, k, 3, k, 3)
+            nc = len(cells)
+            # Σ_jl S[c, j, k] H[c, j, i, l, m] S[c, l, q] (batched matmuls)
+            T = np.matmul(S.transpose(0, 2, 1), H[cells].reshape(nc, 5, 45))  # (c, k, (i l m))
+            T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
+            Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
             data += np.bincount(pos, weights=Hc.ravel(), minlength=self._nnz + 1)
         indptr, indices = self._csr
         A.zeroEntries()
