@@ -1,4 +1,4 @@
-"""Hard cases for the λ-inverse solver and the forward shell (issue 6 item 3): where they
+"""Hard cases for the λ-inverse solver and the forward shell: where they
 must converge to a checked answer, and where they must say clearly that they did not.
 
 One row per case: converged, iterations, time, W_s fractions, λ range, pin distance, the

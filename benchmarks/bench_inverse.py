@@ -1,5 +1,5 @@
 """Benchmark: the λ-inverse solver (Problem III) against mesh size, and against the paper's
-damped-dynamics baseline run to the same energy (issue 4, item 6). Run on demand; not a test.
+damped-dynamics baseline run to the same energy. Run on demand; not a test.
 
 Cases: the cone (Λ = 0.85, ν = 1/2, Γ = 0.005, azimuthal director) and the twister τ = 1 (same
 parameters), at ≈2k, 4.5k, 9k, 18k, 36k, 70k triangles (the twister to --twister-max-n, default

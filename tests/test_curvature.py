@@ -1,4 +1,4 @@
-"""Encoded Gauss curvature of ā (fem_morph/curvature.py, issue 8) and the spherical designs.
+"""Encoded Gauss curvature of ā (fem_morph/curvature.py) and the spherical designs.
 
 Three independent routes are compared: the Brioschi formula with finite differences of the
 numpy ā (error ~1e-9 with h = 2e-3, 4th-order stencils), closed forms (Cartan, derived in

@@ -1,4 +1,4 @@
-"""Hard cases of the λ-inverse solver that must be handled (issue 6 item 3; the full study is
+"""Hard cases of the λ-inverse solver that must be handled (the full study is
 benchmarks/bench_hard_cases.py, table in docs/hard-cases.md). Small meshes (~800–1200
 triangles); each tolerance is set from the measured value and from what a wrong answer would
 give, both quoted in the test."""
