@@ -75,7 +75,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat, directors, meshing
-from .metric import MetricInputError, W_membrane, abar, check_lam, check_nu
+from .metric import W_membrane, abar, check_lam, check_nu
 from .minimise import (EnergyProblem, MinimiseOptions, follow_path, minimise,
                        negative_curvature)
 from .patch_bending import (PatchBending, PatchEnergyProblem, koiter_bending_density,
@@ -580,7 +580,7 @@ def prolong(source, xy, comm=None, smooth: bool = True, positions=None) -> np.nd
             out[ok] = CloughTocher2DInterpolator(tri, P)(xy[ok])
     rest = ~np.all(np.isfinite(out), axis=1)
     if np.any(rest):
-        out[rest] = _linear_on_cells(TX, P[ids], xy[rest])
+        out[rest] = meshing.linear_on_cells(TX, P[ids], xy[rest])
     return out
 
 
@@ -600,26 +600,6 @@ def path_from(shape, mesh, lam, lam_start) -> dict:
 
     return dict(start=lambda xy: prolong(shape, xy, comm), perturbation=0.0,
                 lam_path=lambda t, xy: lam_start + t * (lam_of(xy) - lam_start))
-
-
-def _linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
-    """Piecewise-linear interpolation of cell-vertex values TP (m, 3, 3) on triangles TX
-    (m, 3, 2) at points xy: of the k cells with the nearest centroids, the one the point is
-    most inside (largest smallest barycentric coordinate; extrapolated outside the mesh)."""
-    from scipy.spatial import cKDTree
-
-    k = min(k, len(TX))
-    cand = cKDTree(TX.mean(axis=1)).query(xy, k=k)[1].reshape(len(xy), k)
-    A = TX[cand]  # (n, k, 3, 2)
-    e1, e2 = A[..., 1, :] - A[..., 0, :], A[..., 2, :] - A[..., 0, :]
-    d = xy[:, None, :] - A[..., 0, :]
-    det = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
-    b1 = (d[..., 0] * e2[..., 1] - d[..., 1] * e2[..., 0]) / det
-    b2 = (e1[..., 0] * d[..., 1] - e1[..., 1] * d[..., 0]) / det
-    bary = np.stack([1 - b1 - b2, b1, b2], axis=-1)  # (n, k, 3)
-    best = np.argmax(bary.min(axis=-1), axis=1)
-    rows = np.arange(len(xy))
-    return np.einsum("ni,nij->nj", bary[rows, best], TP[cand[rows, best]])
 
 
 # ----------------------------------------------------------------------------- activation
