@@ -710,24 +710,10 @@ class InverseProblem:
                 if not alive:
                     results[tau] = None
                     continue
-                t0 = time.perf_counter()
-                path = follow_path(self.problem, set_member, t_end=tau, t_start=t_prev, dt=dt,
-                                   dt_max=dt, options=options)
-                ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
-                reason, its = path.reason, path.iterations
-                if ok:  # the member's state checked for negative curvature (see _minimise)
-                    end = self._minimise(options)
-                    ok, its = end.converged, its + end.iterations
-                    if "saddle" in end.reason:
-                        reason = f"{reason}; {end.reason}"
-                res = self.result(ok, reason, its, self.problem.energy())
-                res.time = time.perf_counter() - t0
-                res.minimiser = {"path_steps": len(path.steps), "failed_steps": path.n_failed,
-                                 "taus": [st.t for st in path.steps]}
-                results[tau] = self.judge(res)
+                res = results[tau] = self.continue_to(set_member, tau, t_prev, dt, options)
                 if on_member is not None:
                     on_member(tau, res)
-                alive, t_prev = path.converged, tau
+                alive, t_prev = res.minimiser["path_converged"], tau
         if tau_start in taus:
             results[tau_start] = results_start
         out = []
@@ -739,6 +725,29 @@ class InverseProblem:
                                   np.zeros((0, 2)), np.zeros((0, 2)))
             out.append(r)
         return out
+
+    def continue_to(self, set_member, tau: float, tau_from: float, dt: float = 0.25,
+                    options: MinimiseOptions | None = None) -> InverseResult:
+        """From the current state, the solved member ``tau_from``, follow the family to member
+        ``tau`` (``set_member(τ)`` moves the target) in adaptive steps with warm starts
+        (``minimise.follow_path``); the end state is checked for negative curvature (see
+        :meth:`_minimise`) and judged. ``minimiser`` records the path (``path_steps``,
+        ``failed_steps``, ``taus``, ``path_converged``)."""
+        t0 = time.perf_counter()
+        path = follow_path(self.problem, set_member, t_end=tau, t_start=tau_from, dt=dt,
+                           dt_max=dt, options=options)
+        ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
+        reason, its = path.reason, path.iterations
+        if ok:
+            end = self._minimise(options)
+            ok, its = end.converged, its + end.iterations
+            if "saddle" in end.reason:
+                reason = f"{reason}; {end.reason}"
+        res = self.result(ok, reason, its, self.problem.energy())
+        res.time = time.perf_counter() - t0
+        res.minimiser = {"path_steps": len(path.steps), "failed_steps": path.n_failed,
+                         "taus": [st.t for st in path.steps], "path_converged": path.converged}
+        return self.judge(res)
 
     def cell_values(self):
         """(λ per owned cell, cell-average W_s per owned cell)."""

@@ -443,7 +443,6 @@ def run_inverse_family(ctx):
     member written atomically with its exact solver state, so that a resumed family continues
     from the state an uninterrupted run would have (bit for bit on the same ranks)."""
     from .. import targets
-    from ..minimise import follow_path
 
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
@@ -562,15 +561,9 @@ def run_inverse_family(ctx):
                 ctx.step = f"{names[v]}: inverse"
                 begin(v)
                 ctx.progress.detail(f"continuation {fam.parameter}: {prev:+.4f} → {v:+.4f}")
-                t1 = time.perf_counter()
-                path = follow_path(prob.problem, set_member, t_end=v, t_start=prev, dt=fam.dt,
-                                   dt_max=fam.dt, options=opt)
-                ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
-                res = prob.result(ok, path.reason, path.iterations, prob.problem.energy())
-                res.time = time.perf_counter() - t1
-                prob.judge(res)
-                record(v, res, {"path": {"from": prev, "steps": [st.t for st in path.steps],
-                                         "failed_steps": path.n_failed}})
+                res = prob.continue_to(set_member, v, prev, fam.dt, opt)
+                record(v, res, {"path": {"from": prev, "steps": res.minimiser["taus"],
+                                         "failed_steps": res.minimiser["failed_steps"]}})
                 alive, prev = res.converged, v
     finally:
         ctx.progress.end_family()
