@@ -631,6 +631,7 @@ class InverseProblem:
             r.iterations += its
             runs.append((name, r))
             if _better(r, res):
+                best_x.destroy()
                 res, best_x = r, self.problem.state_vector()
         if extra:
             self.problem.set_state(best_x)
