@@ -664,9 +664,8 @@ def activate(flat_mesh, director, nu, lam, thickness, *, check_minimum: bool = T
     if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
         res.reason += (f"; warning: the flat mesh has angles down to "
                        f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°)" + (
-                           ", where the hinge bending is inaccurate (a cone on a 5°-mesh: 6° "
-                           "off with one path, 0.7° with two)" if res.shell.bending == "hinge"
-                           else ""))
+                           ", where the hinge bending is inaccurate (docs/hard-cases.md)"
+                           if res.shell.bending == "hinge" else ""))
     if arrays:
         res.input_positions = _in_input_order(res, user_points)
     return res
@@ -804,8 +803,9 @@ def activate_path(flat_mesh, director, nu, lam, thickness, *, lam_path: Callable
 
     ``thickness_path``: thicknesses to pass through, thickest first, ending at ``thickness``:
     the λ path is followed at the first, then the state is relaxed at each thinner one (a
-    fresh path on a thin sheet can end on a crumpled branch: at t = 0.003 and 0.001 the cone
-    of a 1.2k-cell disk came out 6° off, continued in t from 0.01 it is 0.4° and 0.3° off).
+    fresh path on a thin sheet can end on a rougher branch: at t = 0.003 and 0.001 the cone of
+    a 1.2k-cell disk fits a cone 2.9–3.6× worse (RMS) than the state continued in t from 0.01,
+    docs/hard-cases.md).
     ``"auto"`` (default): :func:`auto_thickness_path` (from THIN_START = 0.01 down by ≤ 3× per
     step when t < 0.01); ``None``: the whole path at ``thickness``. Kept states are those of
     the λ path (at the first thickness).
@@ -906,8 +906,8 @@ def auto_thickness_path(t: float, start: float = THIN_START) -> list[float]:
 
     Where to start is a choice of branch, not only of robustness. A thicker start can select
     a lower-energy branch: an 830-cell azimuthal disk at Λ = 0.7 (ν = ½) followed at t = 0.01
-    ends on an oval cone (β 7.3° too large, Π 14 % above the circular cone), followed at
-    0.03 and thinned it ends on the circular cone (0.36°). It can also lose the buckled state
+    ends on a state with Π 14 % above the one it reaches followed at 0.03 and thinned (both
+    cones within 0.2° of the exact angle). It can also lose the buckled state
     altogether: the 4 × 2 pill of Fig 7 followed at 0.03 stays flat, a saddle Newton converges
     to (docs/hard-cases.md). Hence the default 0.01, and ``start`` for the cases that need it."""
     start = _check_thickness(start)
