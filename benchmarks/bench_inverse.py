@@ -156,7 +156,7 @@ def build(problem, n):
 
 def newton(P, problem, max_it=100):
     P.reset()
-    r = P.solve(method="auto", max_it=max_it)
+    r = P.solve(method="auto", max_it=max_it, starts=1, coarse=None)
     s = r.stats
     row = {"converged": bool(r.converged), "reason": r.reason, "iterations": r.iterations,
            "method": r.minimiser.get("method"), "attempts": len(r.minimiser.get("attempts", [])),
@@ -261,7 +261,9 @@ def table(rows, mpi, meta):
           "times. Serial unless stated; dolfinx 0.5.2, MUMPS LU.", ""]
     L += [f"Problems: cone (Λ = {LAMBDA}, ν = {NU}, Γ = {GAMMA}, azimuthal director, unit disk, "
           f"no node at the tip) and twister τ = {TAU} (same parameters). Start u = X, λ = 1. "
-          "Newton = `InverseProblem.solve(method=\"auto\")` (LM-shifted Newton with an energy "
+          "Newton = `InverseProblem.solve(method=\"auto\", starts=1, coarse=None)` (one start, "
+          "on the fine mesh only: the default solve's multistart and mesh sequencing are "
+          "measured in docs/inverse.md; LM-shifted Newton with an energy "
           "line search, TAO bnls fallback), to ‖∇Π‖ ≤ 1e-9 or the Newton decrement at "
           "round-off. "
           f"Newton max_it = {meta['newton_max_it']} (the twister from u = X needs hundreds; the "
