@@ -197,18 +197,24 @@ def _axis_param(e0):
     return axis, u, w
 
 
+def _axial_parts(Y, x, axis):
+    """For parameters x = (apex, axis coordinates α, β of :func:`_axis_param`): the axis e and
+    the norm N of its unnormalised n, and for each point v = y − apex its axial coordinate
+    s = v·e and its part q = v − s e across the axis."""
+    e, N = axis(x[3], x[4])
+    v = Y - x[:3]
+    s = v @ e
+    return e, N, s, v - np.outer(s, e)
+
+
 def _cone_lsq(Y, p0, e0, beta0, max_nfev=2000):
     """Least-squares cone through the points Y from the start (apex p0, axis e0, angle β0):
     residual |v_⊥| cos β − (v·e) sin β, v = y − p; returns (apex, axis, β)."""
     axis, u, w = _axis_param(e0)
 
     def parts(x):
-        e, N = axis(x[3], x[4])
-        v = Y - x[:3]
-        s = v @ e
-        q = v - np.outer(s, e)
-        rho = np.linalg.norm(q, axis=1)
-        return e, N, s, q, rho
+        e, N, s, q = _axial_parts(Y, x, axis)
+        return e, N, s, q, np.linalg.norm(q, axis=1)
 
     def res(x):
         _, _, s, _, rho = parts(x)
@@ -304,10 +310,7 @@ def _paraboloid_lsq(Y, p0, e0, a0, max_nfev=2000):
     axis, u, w = _axis_param(e0)
 
     def parts(x):
-        e, N = axis(x[3], x[4])
-        v = Y - x[:3]
-        s = v @ e
-        q = v - np.outer(s, e)
+        e, N, s, q = _axial_parts(Y, x, axis)
         return e, N, s, q, np.sum(q * q, 1)
 
     def res(x):

@@ -187,12 +187,7 @@ def line_plot(path, curves, xlabel="", ylabel="", title="", logx=False, logy=Fal
     if any(c[2] for c in curves):
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def grid_png(path, xs, ys, V, title="", label="", cmap="viridis", robust=ROBUST):
@@ -223,6 +218,13 @@ def grid_png(path, xs, ys, V, title="", label="", cmap="viridis", robust=ROBUST)
     fig.colorbar(im, ax=ax, label=label, extend=extend)
     ax.set(xlabel="x", ylabel="y")
     ax.set_title(title, fontsize=8.5)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    """Lay out, write (creating the folder) and close a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
