@@ -217,6 +217,7 @@ class InverseProblem:
             energy += sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
         self._dx = dx
         self.quadrature_degree = quadrature_degree
+        self._levels_cache = {}  # coarse levels of mesh sequencing, by cell count (_level)
         self._bc_values = []
         self._setup_indices()
         self.reset()
@@ -504,9 +505,7 @@ class InverseProblem:
         the fine minimum highest by 19 %). The starts after the area-matched one run only when
         the first two disagree on this mesh (``AGREE``)."""
         t0 = time.perf_counter()
-        probs = [InverseProblem(targets.at_resolution(self.target, n), self.director, self.nu,
-                                float(self.Gamma.value), self.pin, self.quadrature_degree,
-                                self.criteria, float(self.lam_rest.value)) for n in levels]
+        probs = [self._level(n) for n in levels]
         first = probs[0]
         specs = [("given", None, None, ())] + first._starts(starts)
         x0 = first.problem.state_vector()
@@ -573,6 +572,23 @@ class InverseProblem:
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)
+
+    def _level(self, n: int) -> "InverseProblem":
+        """The problem on the ``n``-cell mesh of this target, built (meshed, forms compiled)
+        once and kept; later calls move it to the target's current map and parameters."""
+        prob = self._levels_cache.get(n)
+        if prob is None:
+            prob = self._levels_cache[n] = InverseProblem(
+                targets.at_resolution(self.target, n), self.director, self.nu,
+                float(self.Gamma.value), self.pin, self.quadrature_degree, self.criteria,
+                float(self.lam_rest.value))
+        else:
+            if prob.target.R is not self.target.R:
+                targets.remap(prob.target, self.target.R)
+            prob.Gamma.value = self.Gamma.value
+            prob.lam_rest.value = self.lam_rest.value
+        prob.reset()
+        return prob
 
     def transfer_state(self) -> tuple:
         """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)

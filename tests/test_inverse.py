@@ -294,3 +294,24 @@ def test_parallel_sequenced_solve_equals_serial():
     assert r_world.energy == pytest.approx(r_self.energy, rel=1e-8)
     lam_world = np.sort(np.concatenate(COMM.allgather(r_world.lam_cells)))
     assert np.allclose(lam_world, np.sort(r_self.lam_cells), rtol=1e-6, atol=1e-8)
+
+
+def test_sequencing_levels_are_built_once_and_follow_the_target():
+    """The coarse levels of mesh sequencing are meshed and compiled once per problem: a second
+    default solve reuses them and gives the same answer to 1e-10; after a change of Γ the
+    levels solve at the new Γ (the same energy as a fresh problem at that Γ, 1e-8: Newton to
+    gtol 1e-9 from the same starts)."""
+    cone = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False)
+    prob = inverse.InverseProblem(cone, directors.azimuthal(), 0.5, Gamma=0.005)
+    first = prob.solve()
+    level = prob._levels_cache[inverse.COARSE_CELLS]
+    prob.reset()
+    again = prob.solve()
+    assert prob._levels_cache[inverse.COARSE_CELLS] is level
+    assert again.energy == pytest.approx(first.energy, rel=1e-10)
+    prob.reset()
+    prob.set_Gamma(0.001)
+    moved = prob.solve()
+    fresh = inverse.solve(cone, directors.azimuthal(), 0.5, Gamma=0.001)
+    assert moved.energy == pytest.approx(fresh.energy, rel=1e-8)
+    assert moved.energy < first.energy
