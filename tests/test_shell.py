@@ -13,6 +13,8 @@ from fem_morph import analysis, directors, meshing, shell
 from fem_morph import revolution as rv
 from fem_morph.minimise import minimise
 
+from conftest import cone_on_world_and_self
+
 T = 0.01  # thickness for the tests (disk radius 1)
 
 
@@ -52,19 +54,14 @@ def test_cone_mpi_matches_serial():
     # the same state. Measured: energies equal to 2e-14 relative, β to 1e-11°; tolerances 1e-6
     # and 1e-3° leave room for the LU's round-off on other machines (another local minimum of
     # the tip differs by > 0.1° and 1e-3 in energy).
-    comm = MPI.COMM_WORLD
-    out = {}
-    for name, c in (("world", comm), ("self", MPI.COMM_SELF)):
-        mesh = meshing.disk(1.0, n_triangles=5000, comm=c)
-        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T)
-        assert r.converged, r.reason
-        assert len(r.levels) == 3, r.levels
-        out[name] = (r.energy, analysis.cone_angle(r.positions, c), r)
+    out = cone_on_world_and_self(5000, T)
+    for _, _, res in out.values():
+        assert len(res.levels) == 3, res.levels
     (e_w, b_w, r), (e_s, b_s, _) = out["world"], out["self"]
     assert abs(e_w - e_s) < 1e-6 * e_s, (e_w, e_s)
     assert abs(math.degrees(b_w - b_s)) < 1e-3, (math.degrees(b_w), math.degrees(b_s))
     assert math.degrees(abs(b_w - float(rv.cone_angle(0.85, 0.5)))) < 0.8
-    n = comm.allreduce(len(r.positions), op=MPI.SUM)
+    n = MPI.COMM_WORLD.allreduce(len(r.positions), op=MPI.SUM)
     assert n == r.shell.n_nodes_global
 
 

@@ -13,6 +13,8 @@ from fem_morph import revolution as rv
 from fem_morph.minimise import minimise
 from fem_morph.patch_bending import patch_operators
 
+from conftest import cone_on_world_and_self
+
 
 def _aniso_mesh(n=1200):
     # triangles stretched 3:1 along y in the flat plane (a disk meshed in the metric diag(9, 1))
@@ -191,13 +193,6 @@ def test_koiter_mpi_matches_serial():
     # under mpirun -n 2 the patches cross the partition (Q is a parallel matrix, the Hessian a
     # PtAP): the 2-rank activation and a serial one on COMM_SELF reach the same state
     # (measured: energies equal to 4e-16 relative, β to 2e-9°)
-    comm = MPI.COMM_WORLD
-    out = {}
-    for name, c in (("world", comm), ("self", MPI.COMM_SELF)):
-        mesh = meshing.disk(1.0, n_triangles=800, comm=c)
-        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01, bending="koiter",
-                           branches=1)
-        assert r.converged, r.reason
-        out[name] = (r.energy, analysis.cone_angle(r.positions, c))
+    out = cone_on_world_and_self(800, 0.01, bending="koiter", branches=1)
     assert abs(out["world"][0] - out["self"][0]) < 1e-8 * out["self"][0]
     assert abs(math.degrees(out["world"][1] - out["self"][1])) < 1e-4
