@@ -66,7 +66,6 @@ def patch_operators(X, cells, which=None):
     # edge -> the (up to two) cells and their opposite vertices
     e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
     opp = np.concatenate([cells[:, 0], cells[:, 1], cells[:, 2]])
-    owner = np.concatenate([np.arange(M)] * 3)
     e.sort(axis=1)
     key = e[:, 0] * (int(cells.max()) + 1) + e[:, 1]
     order = np.argsort(key, kind="stable")

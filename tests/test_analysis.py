@@ -8,7 +8,7 @@ import pytest
 from mpi4py import MPI
 from scipy.spatial.transform import Rotation
 
-from fem_morph import analysis, directors, meshing, shell
+from fem_morph import analysis, meshing, shell
 
 LAM, NU = 0.85, 0.5
 
