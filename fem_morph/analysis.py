@@ -474,6 +474,82 @@ def gauss_curvature(shell, positions=None):
     return K, deficit, out[1]
 
 
+#: deviations of a shape check beyond which :func:`design_checks` warns: the cone at 2k–70k cells,
+#: t ≤ 0.01, is 0.02–0.07° off; sphere and paraboloid fits ≤ 3.5 % at ≥ 700 cells
+#: (docs/shell.md, docs/curvature.md)
+SHAPE_TOL = {"cone_deg": 2.0, "relative": 0.05}
+
+#: the designs :func:`design_checks` knows, and what it measures on each
+DESIGN_CHECKS = {"azimuthal": "cone semi-angle against arcsin λ^(1+ν) (uniform λ)",
+                 "sphere_defect": "sphere radius against the design's R (tip left out)",
+                 "sphere_smooth": "sphere radius against the design's R",
+                 "paraboloid": "paraboloid curvature a against the design's a",
+                 "hyperbolic": "the rim's Fourier modes (no prediction: reported)"}
+
+
+def design_checks(positions, reference, design: str | None, *, lam: float | None = None,
+                  nu: float | None = None, design_params: dict | None = None,
+                  target_positions=None, tol: dict | None = None,
+                  comm=MPI.COMM_WORLD) -> dict:
+    """What a design predicts, measured on an activated shape (owned rows ``positions``, their
+    flat ``reference``; collective): the distance to ``target_positions(reference)`` if given,
+    and by ``design`` (:data:`DESIGN_CHECKS`): the cone angle of the azimuthal disk at uniform
+    ``lam`` against arcsin λ^(1+ν), the fitted sphere radius, the paraboloid's a, or the rim
+    modes. A fit that fails on a shape far from the prediction is reported as
+    ``shape_check_error``, not raised; deviations beyond ``tol`` (:data:`SHAPE_TOL`) are listed
+    in ``warnings``."""
+    tol = SHAPE_TOL if tol is None else tol
+    params = design_params or {}
+    out = {}
+    if target_positions is not None:
+        Q = target_positions(reference)
+        out["distance_to_target"] = distance(positions, Q, comm)
+        P = np.vstack(comm.allgather(np.asarray(Q)))
+        out["distance_to_target"]["target_size"] = float(np.ptp(P, axis=0).max())
+    if design is not None and design not in DESIGN_CHECKS:
+        raise ValueError(f"no shape check for design '{design}'; known: {', '.join(DESIGN_CHECKS)}")
+    r = np.hypot(reference[:, 0], reference[:, 1])
+    r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
+    try:
+        if design == "azimuthal":
+            from .revolution import cone_angle as theory
+            out["cone_angle_deg"] = math.degrees(cone_angle(positions, comm))
+            out["cone_angle_theory_deg"] = math.degrees(float(theory(float(lam), nu)))
+        elif design in ("sphere_defect", "sphere_smooth"):
+            # the defect design's tip (a spindle's apex off λ = Λ) is left out of the fit
+            keep = r > 0.3 * r_disk if design == "sphere_defect" else np.ones(len(r), bool)
+            fit = sphere_fit(positions[keep], comm)
+            R = params.get("R", 1.0)
+            out["sphere_fit"] = {"radius": fit.params["radius"], "rms": fit.rms,
+                                 "design_radius": R, "relative_error": fit.params["radius"] / R - 1}
+        elif design == "paraboloid":
+            fit = paraboloid_fit(positions, comm)
+            a = params.get("a", 1.0)
+            out["paraboloid_fit"] = {"a": fit.params["a"], "rms": fit.rms, "design_a": a,
+                                     "relative_error": fit.params["a"] / a - 1}
+        elif design == "hyperbolic":
+            out["rim_modes"] = rim_modes(positions, reference, r_disk, comm)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+        out["shape_check_error"] = f"{type(e).__name__}: {e}"
+    warn = []
+    if "shape_check_error" in out:
+        warn.append(f"the shape check failed ({out['shape_check_error']})")
+    if "cone_angle_deg" in out and \
+            abs(out["cone_angle_deg"] - out["cone_angle_theory_deg"]) > tol["cone_deg"]:
+        warn.append(f"the cone's semi-angle {out['cone_angle_deg']:.2f}° is "
+                    f"{out['cone_angle_deg'] - out['cone_angle_theory_deg']:+.2f}° off "
+                    f"arcsin Λ^(1+ν) = {out['cone_angle_theory_deg']:.2f}°")
+    for key, q, what in (("sphere_fit", "radius", "sphere radius"),
+                         ("paraboloid_fit", "a", "paraboloid's a")):
+        if key in out and abs(out[key]["relative_error"]) > tol["relative"]:
+            warn.append(f"the fitted {what} {out[key][q]:.4f} is "
+                        f"{100 * out[key]['relative_error']:+.1f} % off the design")
+    if warn:
+        out["warnings"] = [w + ": another branch (a metastable shape) or an under-resolved "
+                           "mesh; refine, or change the start (perturbation, seed)" for w in warn]
+    return out
+
+
 def stretch_energy_fraction(result) -> float:
     """E_stretch / (E_stretch + E_bend) of an ActivationResult (how far from isometric)."""
     tot = result.stretch_energy + result.bend_energy

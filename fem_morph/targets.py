@@ -215,19 +215,50 @@ def paraboloid(a: float, rho_max: float, n_triangles: int = 4000, **kw) -> Targe
                                  name="paraboloid", params={"a": a, "rho_max": rho_max}, **kw)
 
 
-
-def sphere_cap(radius: float, s_max: float, n_triangles: int = 4000, **kw) -> Target:
-    """A cap of the sphere of ``radius`` out to geodesic radius ``s_max`` from its pole, meshed in
-    geodesic polar coordinates (reference X has |X| = geodesic radius): z = R(1 − cos(s/R))."""
-    if not 0 < s_max < math.pi * radius:
-        raise TargetError(f"sphere cap needs 0 < s_max < π R; got s_max = {s_max}, R = {radius}")
+def sphere_cap_map(radius: float, s_max: float) -> Callable:
+    """R(X) of the cap of the sphere of ``radius`` in geodesic polar coordinates about its pole
+    (|X| = geodesic radius s ≤ ``s_max``): ρ = R sin(s/R), z = R(1 − cos(s/R))."""
+    if not (math.isfinite(radius) and radius > 0 and 0 < s_max < math.pi * radius):
+        raise TargetError(f"sphere cap needs R > 0 and 0 < s_max < π R; got s_max = {s_max}, "
+                          f"R = {radius}")
 
     def R(X):
         s, th = _polar(X)
         return _cylindrical(radius * np.sin(s / radius), th, radius * (1 - np.cos(s / radius)))
 
-    return from_map(meshing.Disk(s_max), R, n_triangles, name="sphere_cap",
-                    params={"radius": radius, "s_max": s_max}, embed=[(0.0, 0.0)], **kw)
+    return R
+
+
+def sphere_cap(radius: float, s_max: float, n_triangles: int = 4000, **kw) -> Target:
+    """A cap of the sphere of ``radius`` out to geodesic radius ``s_max`` from its pole, meshed in
+    geodesic polar coordinates (:func:`sphere_cap_map`)."""
+    return from_map(meshing.Disk(s_max), sphere_cap_map(radius, s_max), n_triangles,
+                    name="sphere_cap", params={"radius": radius, "s_max": s_max},
+                    embed=[(0.0, 0.0)], **kw)
+
+
+#: the analytic target kinds of :func:`analytic_map` and their parameters with defaults
+ANALYTIC = {"cone": {"radius": 1.0},
+            "twister": {"tau": 0.0, "radius": 1.0, "lobes": 3},
+            "paraboloid": {"a": 1.0, "hole": 0.0, "rho_max": 1.0},
+            "sphere_cap": {"radius": 1.0, "s_max": 1.0}}
+
+
+def analytic_map(kind: str, params: dict, Lambda: float = 0.85, nu: float = 0.5) -> tuple:
+    """(reference domain, R(X)) of an analytic target ``kind`` with ``params`` (missing ones take
+    the defaults of :data:`ANALYTIC`; Λ and ν set the cone and twister's semi-angle)."""
+    if kind not in ANALYTIC:
+        raise TargetError(f"no analytic target '{kind}'; known: {', '.join(ANALYTIC)}")
+    p = dict(ANALYTIC[kind], **params)
+    if kind in ("cone", "twister"):
+        tau = p["tau"] if kind == "twister" else 0.0
+        return meshing.Disk(p["radius"]), twister_map(tau, Lambda, nu, int(p["lobes"])
+                                                      if kind == "twister" else 3)
+    if kind == "paraboloid":
+        a, hole, rho_max = p["a"], p["hole"], p["rho_max"]
+        dom = meshing.Annulus(hole, rho_max) if hole > 0 else meshing.Disk(rho_max)
+        return dom, lambda X: np.column_stack([X, 0.5 * a * (X[:, 0]**2 + X[:, 1]**2)])
+    return meshing.Disk(p["s_max"]), sphere_cap_map(p["radius"], p["s_max"])
 
 
 def from_file(path, comm=MPI.COMM_WORLD) -> Target:

@@ -318,3 +318,30 @@ def test_fits_of_a_perturbed_shape_do_not_depend_on_order_or_motion():
     for fit, key in ((analysis.paraboloid_fit, "a"), (analysis.sphere_fit, "radius")):
         v = [fit(Q, comm=MPI.COMM_SELF).params[key] for _, Q, _, _, _ in _variants(P)]
         assert np.ptp(v) < 1e-9 * abs(v[0]), (key, v)
+
+
+def test_design_checks_measure_the_prediction_and_warn_off_it():
+    # exact surfaces moved rigidly: each check recovers its design to fit round-off (1e-9,
+    # as the fits above); a design 10 % off its shape is warned of (SHAPE_TOL 5 %)
+    X = _disk_points()
+    cone = analysis.design_checks(_move(_cone(X)), X, "azimuthal", lam=LAM, nu=NU,
+                                  comm=MPI.COMM_SELF)
+    assert abs(cone["cone_angle_deg"] - cone["cone_angle_theory_deg"]) < 1e-7
+    assert "warnings" not in cone
+    off = analysis.design_checks(_move(_cone(X, lam=0.7)), X, "azimuthal", lam=LAM, nu=NU,
+                                 comm=MPI.COMM_SELF)
+    assert "semi-angle" in off["warnings"][0]
+    th, s = np.arctan2(X[:, 1], X[:, 0]), 0.5 * np.hypot(*X.T)   # geodesic radius on R = 2
+    sphere = np.column_stack([2 * np.sin(s / 2) * np.cos(th), 2 * np.sin(s / 2) * np.sin(th),
+                              2 * (1 - np.cos(s / 2))])
+    for R, warned in ((2.0, False), (2.2, True)):
+        out = analysis.design_checks(_move(sphere), X, "sphere_smooth", design_params={"R": R},
+                                     comm=MPI.COMM_SELF)
+        assert abs(out["sphere_fit"]["radius"] - 2.0) < 1e-9
+        assert ("warnings" in out) is warned
+    para = np.column_stack([X, 0.4 * (X**2).sum(1)])
+    out = analysis.design_checks(_move(para), X, "paraboloid", design_params={"a": 0.8},
+                                 comm=MPI.COMM_SELF)
+    assert abs(out["paraboloid_fit"]["relative_error"]) < 1e-9
+    with pytest.raises(ValueError, match="no shape check"):
+        analysis.design_checks(para, X, "saddle", comm=MPI.COMM_SELF)

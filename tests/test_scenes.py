@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fem_morph import cli, scenes, userdata
+from fem_morph import analysis, cli, scenes, userdata
 
 SMALL = """
 [output]
@@ -372,7 +372,7 @@ def test_forward_family_cone_angles_and_resume(tmp_path, monkeypatch):
         assert abs(m["cone_angle_deg"] - math.degrees(math.asin(lam ** 1.5))) < 1.5, lam
     # a member off by more than the tolerance is warned of, in its summary and the run's: with
     # the tolerance lowered to 0.001° the Λ = 0.7 member (one path) is off
-    monkeypatch.setitem(scenes.CHECK_TOL, "cone_deg", 0.001)
+    monkeypatch.setitem(analysis.SHAPE_TOL, "cone_deg", 0.001)
     d01 = scenes.run(scenes.load(b, sets + ["activate.branches=1", "family.values=[0.7]"]),
                      tmp_path / "cf01", MPI.COMM_SELF, verbosity=0)
     assert d01["warnings"] and "off arcsin" in d01["warnings"][0]
@@ -804,3 +804,13 @@ def test_example_user_meshes(tmp_path):
     P, T = userdata.read_surface(MESHES / "examples" / "cap.msh")
     assert len(T) > 250
     assert np.allclose(np.linalg.norm(P - [0, 0, 1.0], axis=1), 1.0, atol=1e-9)
+
+
+def test_scene_target_kinds_are_the_analytic_targets():
+    # the schema lists the kinds without importing the numerical library; its analytic kinds
+    # and their parameters must be exactly targets.ANALYTIC's (else a scene key is refused
+    # or ignored)
+    from fem_morph import targets
+    analytic = {k: set(v) for k, v in scenes.TARGET_KINDS.items()
+                if k not in ("file", "bent_channel")}
+    assert analytic == {k: set(v) for k, v in targets.ANALYTIC.items()}

@@ -34,7 +34,7 @@ The package's modules: :mod:`.schema` (the sections, validation, reading a scene
 atomic runs), :mod:`.report` (verdicts, tables, ``show``, ``check``), :mod:`.chains`
 (:func:`run` and the chains). ``fem_morph.scenes`` re-exports all of it.
 """
-from .schema import (ACTIVATE_LAMS, CHECK_TOL, DESIGN_DIRECTORS, DOMAIN_SHAPES, FORWARD_FAMILY,
+from .schema import (ACTIVATE_LAMS, DESIGN_DIRECTORS, DOMAIN_SHAPES, FORWARD_FAMILY,
                      POSITIONS_FORMATS, REV_DIRECTORS, REV_PROTOCOLS, SOLVE_CHAINS, STOP_ENV,
                      TARGET_KINDS, ActivateSpec, DirectorSpec, DomainSpec, FamilySpec,
                      InverseSpec, Material, OutputSpec, RelaxSpec, RevolutionSpec, Scene,

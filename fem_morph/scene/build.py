@@ -206,31 +206,17 @@ def _write_grid(out, xs, ys, V, title, label):
 
 
 def _target_map(kind, p, m: Material, ctx=None):
-    """(reference domain, R(X)) of an analytic target with params ``p`` (``bent_channel``: the
-    run context, whose scene's channel is activated once and cached)."""
-    from .. import meshing, targets
+    """(reference domain, R(X)) of the scene's target with params ``p``: an analytic one of
+    :func:`targets.analytic_map`, or ``bent_channel`` (the run context's channel, activated once
+    and cached)."""
+    from .. import targets
 
     if kind == "bent_channel":
         return _flat_domain(ctx.scene), _bent_channel(ctx, p.get("c", 1.5)).map(p.get("tau", 0.0))
-
-    if kind in ("cone", "twister"):
-        tau = p.get("tau", 0.0) if kind == "twister" else 0.0
-        return (meshing.Disk(p.get("radius", 1.0)),
-                targets.twister_map(tau, m.Lambda, m.nu, int(p.get("lobes", 3))))
-    if kind == "paraboloid":
-        a, hole, rho_max = p.get("a", 1.0), p.get("hole", 0.0), p.get("rho_max", 1.0)
-        dom = meshing.Annulus(hole, rho_max) if hole > 0 else meshing.Disk(rho_max)
-        return dom, lambda X: np.column_stack([X, 0.5 * a * (X[:, 0]**2 + X[:, 1]**2)])
-    if kind == "sphere_cap":
-        R, s_max = p.get("radius", 1.0), p.get("s_max", 1.0)
-
-        def Rmap(X):
-            s, th = np.hypot(X[:, 0], X[:, 1]), np.arctan2(X[:, 1], X[:, 0])
-            rr = R * np.sin(s / R)
-            return np.column_stack([rr * np.cos(th), rr * np.sin(th), R * (1 - np.cos(s / R))])
-
-        return meshing.Disk(s_max), Rmap
-    raise SceneError(f"target kind '{kind}' has no map")
+    try:
+        return targets.analytic_map(kind, p, m.Lambda, m.nu)
+    except targets.TargetError as e:
+        raise SceneError(f"[target] {e}") from None
 
 
 def _uniform_activation(ctx, key, mesh_of, what):

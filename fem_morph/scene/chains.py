@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import (CHECK_TOL, FORWARD_FAMILY, Scene, SceneError, SolveFailed, STOP_ENV,
+from .schema import (FORWARD_FAMILY, Scene, SceneError, SolveFailed, STOP_ENV,
                      StopRequested, _resolve)
 from .build import (build_director, build_target, Progress, versions, write_lambda_grid,
                     _activate_kw, _activation_lam, _centroids, _flat_domain, _flat_mesh,
@@ -610,7 +610,7 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     ctx.progress.info(ctx.progress.labelled(
         f"activation: converged={res.converged} ({res.reason}), {len(res.steps)} steps, "
         f"{res.iterations} its, {res.time:.1f} s"))
-    summ.update(_shape_checks(s, res, director, lam, lam_path, target_positions, comm))
+    summ.update(_shape_checks(s, res, lam, lam_path, target_positions, comm))
     for w in summ.get("warnings", []):
         ctx.progress.info(f"WARNING: {w}")
     t0 = time.perf_counter()
@@ -674,65 +674,24 @@ def run_activate_family(ctx):
             _forward_family_table(ctx)
 
 
-def _shape_checks(s, res, director, lam, lam_path, target_positions, comm):
-    """What the scene's design predicts, measured on the activated shape: the target (inverse
-    chain), the cone angle (azimuthal, uniform λ), the sphere radius (sphere designs), the
-    paraboloid (paraboloid design), the rim's lobes (hyperbolic path)."""
-    from mpi4py import MPI
+def _shape_checks(s, res, lam, lam_path, target_positions, comm):
+    """:func:`analysis.design_checks` for the scene's design: the target (inverse chain), the
+    cone angle (azimuthal, uniform λ), the sphere radius, the paraboloid, the rim's lobes
+    (hyperbolic path)."""
+    from .. import analysis
 
-    from .. import analysis, revolution
-
-    out = {}
-    if target_positions is not None:
-        Q = target_positions(res.reference)
-        out["distance_to_target"] = analysis.distance(res.positions, Q, comm)
-        P = np.vstack(comm.allgather(np.asarray(Q)))
-        out["distance_to_target"]["target_size"] = float(np.ptp(P, axis=0).max())
     name, uniform = s.director.name, np.ndim(lam) == 0 and lam_path is None
-    try:
-        if name == "azimuthal" and uniform:
-            out["cone_angle_deg"] = math.degrees(analysis.cone_angle(res.positions, comm))
-            out["cone_angle_theory_deg"] = math.degrees(float(revolution.cone_angle(
-                float(lam), s.material.nu)))
-        elif name in ("sphere_defect", "sphere_smooth") and uniform:
-            # the defect design's tip (a spindle's apex off λ = Λ) is left out of the fit
-            r = np.hypot(res.reference[:, 0], res.reference[:, 1])
-            r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
-            keep = r > 0.3 * r_disk if name == "sphere_defect" else np.ones(len(r), bool)
-            fit = analysis.sphere_fit(res.positions[keep], comm)
-            R = s.director.params.get("R", 1.0)
-            out["sphere_fit"] = {"radius": fit.params["radius"], "rms": fit.rms,
-                                 "design_radius": R,
-                                 "relative_error": fit.params["radius"] / R - 1}
-        elif name == "paraboloid" and (uniform or s.activate.lam == "revolution"):
-            fit = analysis.paraboloid_fit(res.positions, comm)
-            a = s.director.params.get("a", 1.0)
-            out["paraboloid_fit"] = {"a": fit.params["a"], "rms": fit.rms, "design_a": a,
-                                     "relative_error": fit.params["a"] / a - 1}
-        elif s.activate.lam == "hyperbolic":
-            r = np.hypot(res.reference[:, 0], res.reference[:, 1])
-            r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
-            out["rim_modes"] = analysis.rim_modes(res.positions, res.reference, r_disk, comm)
-    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
-        # a fit that fails on a shape far from the prediction: report it, do not fail the run
-        out["shape_check_error"] = f"{type(e).__name__}: {e}"
-    warn = []
-    if "shape_check_error" in out:
-        warn.append(f"the shape check failed ({out['shape_check_error']})")
-    if "cone_angle_deg" in out and abs(out["cone_angle_deg"] - out["cone_angle_theory_deg"]) > \
-            CHECK_TOL["cone_deg"]:
-        warn.append(f"the cone's semi-angle {out['cone_angle_deg']:.2f}° is "
-                    f"{out['cone_angle_deg'] - out['cone_angle_theory_deg']:+.2f}° off "
-                    f"arcsin Λ^(1+ν) = {out['cone_angle_theory_deg']:.2f}°")
-    for key, q, what in (("sphere_fit", "radius", "sphere radius"),
-                         ("paraboloid_fit", "a", "paraboloid's a")):
-        if key in out and abs(out[key]["relative_error"]) > CHECK_TOL["relative"]:
-            warn.append(f"the fitted {what} {out[key][q]:.4f} is "
-                        f"{100 * out[key]['relative_error']:+.1f} % off the design")
-    if warn:
-        out["warnings"] = [w + ": another branch (a metastable shape) or an under-resolved "
-                           "mesh; refine, or change the start (perturbation, seed)" for w in warn]
-    return out
+    design = None
+    if name in ("azimuthal", "sphere_defect", "sphere_smooth") and uniform:
+        design = name
+    elif name == "paraboloid" and (uniform or s.activate.lam == "revolution"):
+        design = name
+    elif s.activate.lam == "hyperbolic":
+        design = "hyperbolic"
+    return analysis.design_checks(res.positions, res.reference, design,
+                                  lam=float(lam) if design == "azimuthal" else None,
+                                  nu=s.material.nu, design_params=s.director.params,
+                                  target_positions=target_positions, comm=comm)
 
 
 def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):

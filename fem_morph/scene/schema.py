@@ -25,13 +25,6 @@ TARGET_KINDS = {  # kind -> allowed params (Λ, ν come from [material])
 }
 
 
-CHECK_TOL = {"cone_deg": 2.0, "relative": 0.05}  # shape checks beyond these are warned of
-#   (the cone at 2k–70k cells, t ≤ 0.01, is 0.02–0.07° off; sphere and paraboloid fits
-#   ≤ 3.5 % at ≥ 700 cells: docs/shell.md, docs/curvature.md)
-
-
-#   (the cone at 2k–70k cells, t ≤ 0.01, is 0.02–0.07° off; sphere and paraboloid fits
-#   ≤ 3.5 % at ≥ 700 cells: docs/shell.md, docs/curvature.md)
 FORWARD_FAMILY = {"Lambda": "material", "thickness": "activate", "K": "activate"}
 
 

@@ -1,0 +1,42 @@
+"""Tests of fem_morph.targets: the analytic maps behind the named targets and the scenes."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fem_morph import targets
+
+
+@pytest.mark.parametrize("kind, params, named", [
+    ("cone", {}, lambda: targets.cone(0.85, 0.5, 300, comm=MPI.COMM_SELF)),
+    ("twister", {"tau": 0.5}, lambda: targets.twister(0.5, 0.85, 0.5, 300, comm=MPI.COMM_SELF)),
+    ("paraboloid", {"a": 0.7, "rho_max": 0.9},
+     lambda: targets.paraboloid(0.7, 0.9, 300, comm=MPI.COMM_SELF)),
+    ("sphere_cap", {"radius": 1.5, "s_max": 1.2},
+     lambda: targets.sphere_cap(1.5, 1.2, 300, comm=MPI.COMM_SELF)),
+])
+def test_analytic_map_is_the_named_target(kind, params, named):
+    # the same reference nodes mapped by both: identical positions (the same formula, to
+    # round-off), and the reference domain of the same size
+    t = named()
+    dom, R = targets.analytic_map(kind, params, 0.85, 0.5)
+    assert np.allclose(R(t.X), t.mesh.geometry.x, atol=1e-14)
+    assert type(dom) is type(t.reference)
+
+
+def test_sphere_cap_map_lies_on_its_sphere_and_keeps_geodesic_radius():
+    X = np.random.default_rng(0).uniform(-1, 1, (500, 2))
+    P = targets.sphere_cap_map(1.5, 2.0)(X)
+    assert np.allclose(np.linalg.norm(P - [0, 0, 1.5], axis=1), 1.5, atol=1e-14)
+    # the polar angle from the pole times R is the geodesic radius |X|
+    ang = np.arccos(np.clip((1.5 - P[:, 2]) / 1.5, -1, 1))
+    assert np.allclose(1.5 * ang, np.hypot(*X.T), atol=1e-12)
+
+
+def test_bad_analytic_targets_are_refused():
+    with pytest.raises(targets.TargetError, match="no analytic target"):
+        targets.analytic_map("torus", {})
+    with pytest.raises(targets.TargetError, match="π R"):
+        targets.analytic_map("sphere_cap", {"radius": 1.0, "s_max": 3.5})
+    assert math.isclose(targets.cone_semi_angle(0.85, 0.5), math.asin(0.85 ** 1.5))
