@@ -47,7 +47,11 @@ parser.add_argument("--dt", type=float, default=0.1, help="step in t of each pat
 parser.add_argument("--pixels", type=int, default=160, help="pixels per side of a frame")
 parser.add_argument("--axis", default="z", help="towards the projector: x, y, z, -z, ...")
 parser.add_argument("--tau", type=float, default=tau)
+parser.add_argument("--quick", action="store_true",
+                    help="800 triangles, 64 px, steps of 0.25: for tests")
 args = parser.parse_args()
+if args.quick:
+    args.n, args.pixels, args.dt = 800, 64, 0.25
 out = Path(args.out) / "projector_channel"
 comm = MPI.COMM_WORLD
 director = directors.cosine(b, c)

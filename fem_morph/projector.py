@@ -424,7 +424,8 @@ def save_frames(folder, frames, extent, t, axis="z", png=True, gif=True, preview
                 cmap="viridis") -> list[str]:
     """Write ``projector.npz`` (frames, extent, t, axis, basis) into ``folder``, and, with
     ``png``, one n × n PNG per frame (``projector/frame_000.png``, ...: pixels as projected,
-    λ coloured on one scale for all frames, black off the sheet), ``projector.gif`` (if
+    λ coloured on one scale for all frames, black off the sheet; stored uncompressed, 3n²
+    bytes and a header, so a player reads them without inflating), ``projector.gif`` (if
     ``gif`` and pillow is importable) and ``projector_frames.png`` (up to six frames with
     axes and a colour bar, if ``preview``). Not collective (call on one rank). Returns the
     file names written, relative to ``folder``."""
@@ -452,7 +453,7 @@ def save_frames(folder, frames, extent, t, axis="z", png=True, gif=True, preview
     for k, im in enumerate(imgs):
         nm = f"{FRAME_DIR}/frame_{k:03d}.png"
         if Image is not None:
-            Image.fromarray(im).save(folder / nm)
+            Image.fromarray(im).save(folder / nm, compress_level=0)
         else:
             import matplotlib.pyplot as plt
 
