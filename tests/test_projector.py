@@ -84,8 +84,7 @@ def test_default_extent_is_one_bounding_square_for_all_states():
     P, T = grid_square(4)
     Q = P * [2.0, 1.0, 1.0] + [1.0, 0.0, 0.0]
     F, E = pj.rasterise(T, [P, Q], 1.0, 20)
-    lo, hi = np.array([0.0, 0.0]), np.array([3.0, 1.0])  # both states' (x, y) box
-    side = 3.0 * (1 + pj.EXTENT_MARGIN)
+    side = 3.0 * (1 + pj.EXTENT_MARGIN)  # both states' (x, y) box: [0, 3] × [0, 1]
     assert np.allclose(E, [1.5 - side / 2, 1.5 + side / 2, 0.5 - side / 2, 0.5 + side / 2])
     assert np.isfinite(F[1]).sum() > 1.8 * np.isfinite(F[0]).sum()  # twice the footprint
 
