@@ -1,0 +1,435 @@
+"""The director inverse problem: fixed λ, unknown director (paper Sec 8, "n-inverse problem").
+
+Given a target surface (a triangle mesh in 3D), a fixed activation λ (a number, one value per
+owned cell, or a function of the target position) and ν, find flat positions u = (x, y) ∈ CG1
+and a director field on the target mesh minimising
+
+    Π = ∫_T ( W_s(∇u ∇uᵀ, ā(Q, λ, ν)) + (Γ/4) |∇q|² + κ (|q|² − 1)² ) dA  [ + pin penalty ]
+
+with W_s the stretch density of eq. W_s and ā the programmed metric of eq. nematic metric.
+The director is the nematic double angle q ∈ CG1 (two components), Q = q/|q| = (cos 2ψ,
+sin 2ψ): ψ and ψ + π are the same director and the same q, so the unknowns never see the π
+jump of a line field, and a +1 defect (q winds twice) is a smooth zero of q. In terms of Q,
+
+    ā = ½(λ² + λ^(−2ν)) I + ½(λ² − λ^(−2ν)) [[Q₁, Q₂], [Q₂, −Q₁]],
+
+identical to λ² n⊗n + λ^(−2ν) n⊥⊗n⊥ for n = (cos ψ, sin ψ). W_s sees only Q, so |q| is fixed by
+the penalty κ(|q|² − 1)² alone (κ = ``KAPPA``); for |q| = 1 the regulariser is Γ|∇ψ|², the
+director's counterpart of the λ-inverse's tie-breaker W_r. ψ is the angle of n to the x axis of
+the flat plane (the plane of u), stored on the target's cells (the material).
+
+The rigid motions of the flat plane are zero modes: translations of u, and a rotation of u by φ
+together with ψ → ψ + φ; they are removed as in the λ-inverse (fixing the fewest dofs of u).
+Minimisation, saddle checks, admissibility (no folded flat triangle) and the verdict ``solved``
+(:class:`inverse.SolvedCriteria`) are the λ-inverse's (:class:`inverse.InverseProblem`).
+
+The start: u = the target's reference coordinates (or the best-fit plane projection), and, by
+default, the director read off that flattening: at a solution C = ∇u∇uᵀ = ā⁻¹ (W_s = 0 iff
+M = I, eq. bulky_inverse_condition), so n is the eigenvector of C whose eigenvalue is λ⁻² — the
+larger one when λ < 1 (λ² < λ^(−2ν) for ν > −1), the smaller one when λ > 1.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import dolfinx
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat, meshing, metric, targets
+from .directors import Director
+from .inverse import (InverseInputError, InverseProblem, Pin, SolvedCriteria, _plane_projection,
+                      ws_statistics)
+from .minimise import EnergyProblem, MinimiseOptions
+
+KAPPA = 1.0          # stiffness of the magnitude penalty κ(|q|² − 1)²
+Q_FLOOR = 1e-24      # |q|² + Q_FLOOR under the square root of Q = q/|q| (a zero of q is finite)
+
+
+def abar_from_Q(Q1, Q2, lam, nu):
+    """(ā₁₁, ā₁₂, ā₂₂) from the double angle Q = (cos 2ψ, sin 2ψ) (eq. nematic metric);
+    numpy arrays or UFL expressions. Equal to :func:`metric.abar_components` at ψ."""
+    l_par, l_perp = lam**2, lam ** (-2 * nu)
+    s, d = 0.5 * (l_par + l_perp), 0.5 * (l_par - l_perp)
+    return s + d * Q1, d * Q2, s - d * Q1
+
+
+def W_s_Q(C, Q1, Q2, lam, nu):
+    """W_s = tr(C ā) + (J λ^(1−ν))⁻² − 3 (eq. W_s) with ā from the double angle Q."""
+    a11, a12, a22 = abar_from_Q(Q1, Q2, lam, nu)
+    c11, c12, c22 = metric._entry(C, 0, 0), metric._entry(C, 0, 1), metric._entry(C, 1, 1)
+    detC = c11 * c22 - c12 * metric._entry(C, 1, 0)
+    return c11 * a11 + 2 * c12 * a12 + c22 * a22 + 1 / (detC * lam ** (2 * (1 - nu))) - 3
+
+
+@dataclass
+class DirectorResult:
+    """``converged``: the minimiser reached an admissible stationary point that is not a saddle
+    (and the pin, if any); ``solved``: that minimum solves the inverse problem by
+    :class:`inverse.SolvedCriteria` (``reason`` names the criterion that fails). ``psi_cells``:
+    the director angle ψ ∈ (−π/2, π/2] to the flat x axis per owned cell (from the cell mean of
+    q); ``lam_cells`` the fixed λ; the other fields as in :class:`inverse.InverseResult`."""
+
+    converged: bool
+    reason: str
+    iterations: int
+    energy: float
+    time: float
+    psi_cells: np.ndarray
+    lam_cells: np.ndarray
+    ws_cells: np.ndarray
+    flat_centroids: np.ndarray
+    flat_positions: np.ndarray
+    q_norm_cells: np.ndarray          # |q| of the cell mean of q (≈ 1 away from defects)
+    stats: dict = field(default_factory=dict)
+    minimiser: dict = field(default_factory=dict)
+    problem: object = None
+    solved: bool = False
+
+    def director(self) -> Director:
+        """ψ per owned cell as a :class:`directors.Director` (for :func:`inverse.flat_sheet`)."""
+        from . import directors
+
+        return directors.from_cells(self.psi_cells)
+
+    def summary(self) -> dict:
+        return {"converged": self.converged, "solved": self.solved, "reason": self.reason,
+                "iterations": self.iterations, "energy": self.energy, "time_s": self.time,
+                "stats": self.stats, "minimiser": self.minimiser}
+
+
+def _check_nu(nu) -> float:
+    try:
+        nu = metric.check_nu(nu)
+    except metric.MetricInputError as e:
+        raise InverseInputError(str(e)) from None
+    if not -1 < nu <= 0.5:
+        raise InverseInputError(
+            f"ν must lie in (−1, ½] for the director inverse; got ν = {nu:g}" +
+            (" (ν = −1 is isotropic: ā = λ² I does not depend on the director)" if nu == -1
+             else ""))
+    return nu
+
+
+def _cell_lambda(target: targets.Target, lam) -> np.ndarray:
+    """λ per owned cell from a number, an array of one value per owned cell, or a callable of
+    the target positions (m, 3) -> (m,) (evaluated at the cell centroids)."""
+    mesh = target.mesh
+    n = compat.owned_cells(mesh)
+    if callable(lam):
+        Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]].mean(axis=1)
+        lam = np.asarray(lam(Y), float)
+        if lam.shape != (n,):
+            raise InverseInputError(f"λ(position) must return one value per point, shape ({n},);"
+                                    f" got {lam.shape}")
+    arr = np.asarray(lam, float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise InverseInputError(f"λ must be a number, a function of the target position or one "
+                                f"value per owned cell ({n}); got shape {arr.shape}")
+    try:
+        metric.check_lam(arr, "λ")
+    except metric.MetricInputError as e:
+        raise InverseInputError(str(e)) from None
+    n_one = mesh.comm.allreduce(int(np.sum(np.abs(np.log(arr)) < 1e-9)))
+    if n_one:
+        raise InverseInputError(
+            f"λ = 1 in {n_one} cells: there ā = I whatever the director, which is then "
+            "undetermined; the director inverse needs λ ≠ 1 in every cell")
+    return arr
+
+
+class DirectorProblem(InverseProblem):
+    """Forms of the director inverse on one target mesh, compiled once (see module docstring).
+    Shares the λ-inverse's rigid-mode removal, saddle-checked minimisation (``_minimise``),
+    admissibility and verdict (``judge``)."""
+
+    def __init__(self, target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
+                 pin: Pin | None = None, quadrature_degree: int = 2,
+                 criteria: SolvedCriteria | None = None, kappa: float = KAPPA,
+                 space: str = "DG0"):
+        nu = _check_nu(nu)
+        if space not in ("DG0", "CG1"):
+            raise InverseInputError(f"the director space must be 'DG0' or 'CG1'; got {space!r}")
+        self.space = space
+        try:
+            Gamma = metric.check_gamma(Gamma)
+        except metric.MetricInputError as e:
+            raise InverseInputError(str(e)) from None
+        if not (math.isfinite(kappa) and kappa > 0):
+            raise InverseInputError(f"κ (kappa) must be finite and > 0; got {kappa}")
+        self.criteria = criteria if criteria is not None else SolvedCriteria()
+        mesh = target.mesh
+        if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
+            raise InverseInputError("the target must be a triangle mesh in 3D (2D cells, gdim 3)")
+        self.target, self.nu, self.pin, self.mesh = target, nu, pin, mesh
+        self.director = None
+        self.lam_values = _cell_lambda(target, lam)
+        cell = mesh.ufl_cell()
+        W = dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(
+            [ufl.VectorElement("CG", cell, 1, dim=2),
+             ufl.VectorElement(*(("DG", cell, 0) if space == "DG0" else ("CG", cell, 1)),
+                               dim=2)]))
+        self.W = W
+        self.w = dolfinx.fem.Function(W, name="u_q")
+        self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
+        self.kappa = dolfinx.fem.Constant(mesh, PETSc.ScalarType(kappa))
+        from .io import cell_function
+        self.lam_fn = cell_function(mesh, self.lam_values, "lambda")
+        u, q = ufl.split(self.w)
+        grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
+        C = grad_u * grad_u.T                      # = F G⁻¹ Fᵀ
+        qq = ufl.dot(q, q)
+        qn = ufl.sqrt(qq + Q_FLOOR)
+        # DG0 q: C, λ and q are constant on a cell, so W_s and the penalty are, and one point
+        # integrates them exactly
+        dx = ufl.dx(domain=mesh, metadata={
+            "quadrature_degree": 0 if space == "DG0" else quadrature_degree})
+        self.Ws_expr = W_s_Q(C, q[0] / qn, q[1] / qn, self.lam_fn, nu)
+        energy = (self.Ws_expr + self.kappa * (qq - 1) ** 2) * dx
+        if space == "CG1":
+            energy += 0.25 * self.Gamma * ufl.inner(ufl.grad(q), ufl.grad(q)) * dx
+        else:
+            # Σ_F |[[q]]|² |F| / d_F, d_F = 2(|K⁺| + |K⁻|)/(3|F|) the distance of the centroids
+            # of the two cells of facet F (exact for a pair of equal triangles): the discrete
+            # Dirichlet energy ∫ |∇q|² of the piecewise-constant q
+            vol, fa = ufl.CellVolume(mesh), ufl.FacetArea(mesh)
+            d_F = 2 * (vol("+") + vol("-")) / (3 * fa)
+            jump = q("+") - q("-")
+            dS = ufl.dS(domain=mesh, metadata={"quadrature_degree": 0})
+            energy += 0.25 * self.Gamma * ufl.dot(jump, jump) / d_F * dS
+        self.k_pin = None
+        if pin is not None:
+            if not pin.stiffness > 0:
+                raise InverseInputError(f"pin stiffness must be > 0; got {pin.stiffness}")
+            ft = getattr(mesh, "facet_tags", None)
+            if ft is None:
+                raise InverseInputError("pinning needs boundary tags on the target mesh")
+            n_tagged = mesh.comm.allreduce(int(np.isin(ft.values, pin.tags).sum()))
+            if n_tagged == 0:
+                raise InverseInputError(f"no boundary facets tagged {pin.tags} to pin")
+            self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
+            ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
+                             metadata={"quadrature_degree": 2})
+            d = pin.curve.distance_ufl(u)
+            energy += sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
+        self._dx = dx
+        self.quadrature_degree = quadrature_degree
+        self._bc_values = []
+        self._setup_indices()
+        self.reset()
+        modes = {"tx", "ty", "rot"}
+        if pin is not None:
+            modes &= set(getattr(pin.curve, "symmetries", ()))
+        self.bcs = self._rigid_bcs(tuple(sorted(modes)))
+        self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible)
+        Qs = compat.function_space(mesh, "DG", 0)
+        v = ufl.TestFunction(Qs)
+        self._ws_form = compat.form(self.Ws_expr * v * dx)
+        self._area_form = compat.form(v * dx)
+        self._Q = Qs
+
+    # -- dof bookkeeping ---------------------------------------------------------------------
+    def _setup_indices(self):
+        mesh, W = self.mesh, self.W
+        n_own = compat.owned_cells(mesh)
+        geom = compat.cell_geometry_nodes(mesh)
+        n_nodes = mesh.geometry.x.shape[0]
+        cells, nodes = [], []
+        for c in (0, 1):
+            d = W.sub(0).sub(c).dofmap.list.array.reshape(-1, 3)
+            node = np.full(n_nodes, -1, dtype=np.int64)
+            node[geom.ravel()] = d.ravel()
+            cells.append(d[:n_own])
+            nodes.append(node)
+        self._cell_ux, self._cell_uy = cells
+        self._node_ux, self._node_uy = nodes
+        k = 1 if self.space == "DG0" else 3
+        qd = [W.sub(1).sub(c).dofmap.list.array.reshape(-1, k) for c in (0, 1)]
+        self._cell_q1, self._cell_q2 = (d[:n_own] for d in qd)
+        self._all_q1, self._all_q2 = qd
+        if self.space == "CG1":
+            self._node_q1, self._node_q2 = (np.full(n_nodes, -1, np.int64) for _ in (0, 1))
+            self._node_q1[geom.ravel()] = qd[0].ravel()
+            self._node_q2[geom.ravel()] = qd[1].ravel()
+
+    def _cell_q(self):
+        """Cell mean of q per owned cell, (n, 2)."""
+        a = self.w.x.array
+        return np.column_stack([a[self._cell_q1].mean(axis=1), a[self._cell_q2].mean(axis=1)])
+
+    def _cell_C(self, P=None):
+        """C = ∇u ∇uᵀ = Du G⁻¹ Duᵀ per owned cell (P1 u: constant per cell), (n, 2, 2)."""
+        n = compat.owned_cells(self.mesh)
+        geom = compat.cell_geometry_nodes(self.mesh)[:n]
+        Y = self.mesh.geometry.x[geom]
+        P = self._flat_triangles()[:n] if P is None else P[:n]
+        E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)
+        Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)
+        G = np.einsum("nki,nkj->nij", E, E)
+        return Du @ np.linalg.inv(G) @ np.swapaxes(Du, 1, 2)
+
+    def principal_director(self) -> np.ndarray:
+        """ψ per owned cell read off the current flat state: the eigenvector of C whose
+        eigenvalue is λ⁻² at a solution (the larger one for λ < 1, else the smaller)."""
+        vals, vecs = np.linalg.eigh(self._cell_C())
+        big = vecs[:, :, 1]
+        small = vecs[:, :, 0]
+        n = np.where((self.lam_values < 1)[:, None], big, small)
+        return np.arctan2(n[:, 1], n[:, 0])
+
+    def reset(self, flat_xy=None, psi=None) -> None:
+        """Initial state: u = reference X of the target (or ``flat_xy`` per geometry node, or the
+        best-fit plane projection for a user mesh); the director ``psi``: None (read off that
+        flattening, :meth:`principal_director`), a number, one value per owned cell, or a
+        callable of flat positions (m, 2) -> ψ (evaluated at the nodes)."""
+        X = flat_xy if flat_xy is not None else self.target.X
+        if X is None:
+            X = _plane_projection(self.mesh)
+        X = np.asarray(X, float)
+        a = self.w.x.array
+        a[self._node_ux] = X[:, 0]
+        a[self._node_uy] = X[:, 1]
+        self.w.x.scatter_forward()
+        areas = self._signed_areas(self._flat_triangles())
+        comm = self.mesh.comm
+        if comm.allreduce(int(np.sum(np.abs(areas) < 1e-300))) > 0:
+            raise InverseInputError("the initial flattening has zero-area triangles")
+        n_pos = comm.allreduce(int(np.sum(areas > 0)))
+        self._orientation = 1.0 if 2 * n_pos >= comm.allreduce(len(areas)) else -1.0
+        n_bad = comm.allreduce(int(np.sum(np.sign(areas) != self._orientation)))
+        if n_bad:
+            raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
+                                    "flattening without folds (flat_xy)")
+        if callable(psi) and self.space == "CG1":
+            p = np.asarray(psi(X), float).ravel()
+            if p.shape != (len(X),):
+                raise InverseInputError("psi(xy) must return one angle per point")
+            a[self._node_q1], a[self._node_q2] = np.cos(2 * p), np.sin(2 * p)
+        elif callable(psi):
+            P = self._flat_triangles()
+            c = P.mean(axis=1)
+            p = np.asarray(psi(c), float).ravel()
+            if p.shape != (len(c),):
+                raise InverseInputError("psi(xy) must return one angle per point")
+            a[self._cell_q1[:, 0]], a[self._cell_q2[:, 0]] = np.cos(2 * p), np.sin(2 * p)
+        else:
+            n = compat.owned_cells(self.mesh)
+            if psi is None:
+                p = self.principal_director()
+            else:
+                p = np.asarray(psi, float)
+                p = np.full(n, float(p)) if p.ndim == 0 else p
+                if p.shape != (n,):
+                    raise InverseInputError(f"psi must be a number, a callable or one value per "
+                                            f"owned cell ({n}); got shape {p.shape}")
+            self._cells_to_q(p)
+        if not np.all(np.isfinite(a)):
+            raise InverseInputError("the initial director is not finite")
+        self.w.x.scatter_forward()
+        self._refresh_bcs()
+
+    def _cells_to_q(self, psi_cells) -> None:
+        """q from ψ per owned cell: (cos 2ψ, sin 2ψ) per cell (DG0), or (CG1) q at the nodes: the area-weighted mean of the adjacent owned cells' (cos 2ψ, sin 2ψ),
+        normalised (summed over the ranks that share a node)."""
+        n = compat.owned_cells(self.mesh)
+        if self.space == "DG0":
+            a = self.w.x.array
+            a[self._cell_q1[:, 0]], a[self._cell_q2[:, 0]] = np.cos(2 * psi_cells), np.sin(
+                2 * psi_cells)
+            return
+        areas = np.abs(self._signed_areas(self._flat_triangles()))[:n]
+        V = compat.function_space(self.mesh, "CG", 1, dim=2)
+        acc = dolfinx.fem.Function(V)
+        dofs = V.dofmap.list.array.reshape(-1, 3)[:n]
+        w = areas[:, None] * np.column_stack([np.cos(2 * psi_cells), np.sin(2 * psi_cells)])
+        vals = np.zeros((len(acc.x.array) // 2, 2))
+        for k in range(3):
+            np.add.at(vals, dofs[:, k], w)
+        acc.x.array[:] = vals.ravel()
+        acc.vector.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        acc.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        v = acc.x.array.reshape(-1, 2)
+        nrm = np.linalg.norm(v, axis=1)
+        v = np.where(nrm[:, None] > 1e-300, v / np.maximum(nrm, 1e-300)[:, None], [1.0, 0.0])
+        # nodes of V ↔ geometry nodes through the cells (the same local vertex order)
+        geom = compat.cell_geometry_nodes(self.mesh)
+        vdofs = V.dofmap.list.array.reshape(-1, 3)
+        node_v = np.full(self.mesh.geometry.x.shape[0], -1, np.int64)
+        node_v[geom.ravel()] = vdofs.ravel()
+        a = self.w.x.array
+        a[self._node_q1] = v[node_v, 0]
+        a[self._node_q2] = v[node_v, 1]
+
+    def _admissible(self, w):
+        areas = self._signed_areas(self._flat_triangles())
+        n_fold = self.mesh.comm.allreduce(int(np.sum(areas * self._orientation <= 0)))
+        if n_fold:
+            return f"{n_fold} flat triangles folded or degenerate"
+        return None
+
+    # -- solve -------------------------------------------------------------------------------
+    def set_lam(self, lam) -> None:
+        """A new fixed λ (as in the constructor); the forms are not recompiled."""
+        self.lam_values = _cell_lambda(self.target, lam)
+        n = compat.owned_cells(self.mesh)
+        self.lam_fn.x.array[self._Q.dofmap.list.array.reshape(-1)[:n]] = self.lam_values
+        self.lam_fn.x.scatter_forward()
+
+    def solve(self, options: MinimiseOptions | None = None, **kw) -> DirectorResult:
+        """Minimise Π from the current state (:meth:`reset`) with the λ-inverse's
+        saddle-checked minimisation and judge the minimum (:meth:`judge`)."""
+        t0 = time.perf_counter()
+        r = self._minimise(options, **kw)
+        out = self.result(r.converged, r.reason, r.iterations, r.energy)
+        out.minimiser = r.summary()
+        out.time = time.perf_counter() - t0
+        return self.judge(out)
+
+    def cell_values(self):
+        """(λ per owned cell, cell-average W_s per owned cell)."""
+        b = dolfinx.fem.petsc.assemble_vector(self._ws_form)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        a = dolfinx.fem.petsc.assemble_vector(self._area_form)
+        a.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        n = compat.owned_cells(self.mesh)
+        qdofs = self._Q.dofmap.list.array.reshape(-1)[:n]
+        ws = b.getArray()[qdofs] / a.getArray()[qdofs]
+        b.destroy()
+        a.destroy()
+        return self.lam_values.copy(), ws
+
+    def result(self, converged, reason, iterations, energy) -> DirectorResult:
+        lam, ws = self.cell_values()
+        P = self._flat_triangles()
+        n = compat.owned_cells(self.mesh)
+        qc = self._cell_q()
+        psi = 0.5 * np.arctan2(qc[:, 1], qc[:, 0])
+        comm = self.mesh.comm
+        stats = ws_statistics(ws, lam, comm)
+        qn = np.linalg.norm(qc, axis=1)
+        stats["q_norm_min"] = comm.allreduce(float(qn.min(initial=np.inf)), op=MPI.MIN)
+        stats["pin_distance_max"] = self.pin_distance()
+        return DirectorResult(converged, reason, iterations, energy, 0.0, psi, lam, ws,
+                              P[:n].mean(axis=1), self.node_positions(), qn, stats, {}, self)
+
+
+def solve(target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
+          pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
+          quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
+          psi0=None, flat_xy=None, **kw) -> DirectorResult:
+    """Solve the director inverse for one target (see module docstring). ``lam``: the fixed λ
+    (a number, one value per owned cell, or a callable of target positions (m, 3)); ``pin``: a
+    meshing.Domain or :class:`inverse.Pin`; ``psi0``/``flat_xy``: the start
+    (:meth:`DirectorProblem.reset`). Keyword arguments go to the minimiser."""
+    if isinstance(pin, meshing.Domain):
+        pin = Pin(pin)
+    prob = DirectorProblem(target, lam, nu, Gamma, pin, quadrature_degree, criteria)
+    if psi0 is not None or flat_xy is not None:
+        prob.reset(flat_xy=flat_xy, psi=psi0)
+    return prob.solve(options, **kw)

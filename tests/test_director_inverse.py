@@ -1,0 +1,150 @@
+"""Director inverse (fixed λ, unknown director) against axisymmetric theory, and its refusals of
+bad input."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fem_morph import director_inverse, inverse, meshing, revolution, targets
+
+LAMBDA, NU = 0.85, 0.5
+COMM = MPI.COMM_WORLD
+
+
+def _wrap(d):
+    """An angle difference of line fields (mod π) into (−π/2, π/2]."""
+    return np.angle(np.exp(2j * np.asarray(d))) / 2
+
+
+def _alpha_cells(res):
+    """α = ψ − θ (mod π) per owned cell, θ the polar angle of the flat centroid, and r."""
+    c = res.flat_centroids
+    return _wrap(res.psi_cells - np.arctan2(c[:, 1], c[:, 0])), np.hypot(c[:, 0], c[:, 1])
+
+
+def _all(a):
+    return np.concatenate(COMM.allgather(np.asarray(a)))
+
+
+def test_cone_director_is_azimuthal():
+    """The cone of semi-angle β = arcsin Λ^(1+ν) is what the azimuthal director makes at λ = Λ;
+    among the constant-α spirals (sin β = [Λ^(−2ν) − (Λ^(−2ν) − Λ²) sin²α] / Λ^(1−ν)) only
+    α = π/2 reaches this β, so the director inverse at λ = Λ must return n = e_θ. Started away
+    from it: u = the projection on the cone's base plane, ψ rotated by 0.3 rad off the
+    principal directions of that flattening.
+
+    Tolerance: β is the extreme of sin β(α), so a uniform twist δα of the director changes the
+    cone only at O(δα²) and W_s at O(δα⁴): an O(ε) discretisation error of the energy leaves an
+    O(ε^(1/3)) error in ψ (measured mean |α − π/2| over r > 0.3: 0.038 rad at 1.5k cells, 0.019
+    at 6k from the principal start). The bounds are twice the 1.5k figures."""
+    target = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False)
+    prob = director_inverse.DirectorProblem(target, LAMBDA, NU)
+    flat = inverse._plane_projection(target.mesh)
+    prob.reset(flat_xy=flat)
+    prob.reset(flat_xy=flat, psi=prob.principal_director() + 0.3)
+    res = prob.solve()
+    assert res.converged and res.solved, res.reason
+    alpha, r = _alpha_cells(res)
+    err = _all(np.abs(_wrap(alpha - math.pi / 2))[r > 0.3])
+    assert err.mean() < 0.08, err.mean()
+    assert np.percentile(err, 90) < 0.15, np.percentile(err, 90)
+    assert res.stats["q_norm_min"] > 0.5  # DG0 q: no cell is a zero of q
+
+
+def _paraboloid_annulus(n_triangles):
+    """z = ρ²/2 (a = 1) out to the image ρ_cap of the flat radius r_cap = r_max/2 of the
+    paraboloid director at Λ = 0.8, with a hole of 0.2 ρ_cap at the axis; (design, r_cap)."""
+    Lam, a = 0.8, 1.0
+    design = revolution.paraboloid_director(Lam, NU, a)
+    r_cap = 0.5 * design.r_max
+    # ā_θθ = ρ² on the target: ρ(r) = r √q(r), q of eq. paraboloid director 1
+    rho_cap = r_cap * math.sqrt(revolution._parab_q(r_cap, Lam ** (1 - NU), 0.0, a))
+    target = targets.paraboloid(a, rho_cap, n_triangles=n_triangles, hole=0.2 * rho_cap)
+    return target, design, r_cap
+
+
+def test_paraboloid_director_recovers_alpha_of_r():
+    """At λ ≡ Λ the paraboloid director α(r) of eq. paraboloid director 1 (revolution.py) makes
+    the flat disk r ≤ r_cap the paraboloid out to ρ_cap. Unpinned, the director inverse has other
+    exact solutions (measured: a lens-shaped sheet with a defect-free director, W_s < 1e-2
+    everywhere), and on an annulus the axisymmetric solutions form a one-parameter family
+    (r² = r_in² + 2 ∫ρ ds / Λ^(1−ν)); pinning the outer boundary onto the circle r_cap selects
+    the closed form. The recovered α(r) (either branch ±α: the mirror design) must match it.
+
+    Tolerances: the error is the regulariser's bias, O(Γ), plus mesh error (measured mean |Δα|:
+    0.066 rad at Γ = 5e-3, 0.020 at Γ = 5e-4 with 1.5k cells, 0.018 at 6k cells); the bound is
+    twice the Γ = 5e-4 figure, and the error must fall with Γ."""
+    target, design, r_cap = _paraboloid_annulus(1500)
+    errs = {}
+    for Gamma in (5e-3, 5e-4):
+        res = inverse.solve_director(target, design.Lambda, NU, Gamma=Gamma,
+                                     pin=meshing.Disk(r_cap))
+        assert res.converged and res.solved, res.reason
+        alpha, r = _alpha_cells(res)
+        exact = design.alpha(np.minimum(r, design.r_max))
+        e = [_all(np.abs(_wrap(alpha - s * exact))) for s in (1, -1)]
+        errs[Gamma] = min(e, key=np.mean)
+    assert errs[5e-4].mean() < 0.04, errs[5e-4].mean()
+    assert np.percentile(errs[5e-4], 90) < 0.09, np.percentile(errs[5e-4], 90)
+    assert errs[5e-3].mean() > errs[5e-4].mean()
+
+
+def test_impossible_cone_is_not_solved():
+    """At λ = 0.95 the constant-α spirals make cones with sin β ∈ [0.95^1.5, 0.95^−1.5] =
+    [0.93, 1.08]; the target cone has sin β = 0.85^1.5 = 0.78, out of reach: the minimum must
+    not be reported solved (measured: no cell with W_s < 1e-2)."""
+    target = targets.cone(LAMBDA, NU, n_triangles=600, embed_center=False)
+    res = inverse.solve_director(target, 0.95, NU)
+    assert not res.solved
+    assert "not solved" in res.reason
+
+
+def test_lambda_as_number_array_or_function_agree():
+    """λ given as a number, as one value per owned cell, or as a function of the target position
+    is the same fixed λ: the three solves must agree to round-off."""
+    target = targets.cone(LAMBDA, NU, n_triangles=400, embed_center=False)
+    n = target.mesh.topology.index_map(2).size_local
+    psis = []
+    for lam in (LAMBDA, np.full(n, LAMBDA), lambda Y: np.full(len(Y), LAMBDA)):
+        res = inverse.solve_director(target, lam, NU)
+        assert res.converged, res.reason
+        assert np.allclose(res.lam_cells, LAMBDA)
+        psis.append(np.cos(2 * res.psi_cells))
+    assert np.allclose(psis[0], psis[1], atol=1e-10) and np.allclose(psis[0], psis[2], atol=1e-10)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(nu=0.6), "ν must lie in"),
+    (dict(nu=-1.0), "isotropic"),
+    (dict(nu=float("nan")), "finite"),
+    (dict(lam=0.0), "λ must be finite and > 0"),
+    (dict(lam=-0.5), "λ must be finite and > 0"),
+    (dict(lam=1.0), "λ = 1 in"),
+    (dict(lam=np.ones(3)), "value per owned cell"),
+    (dict(lam=lambda Y: np.ones(2) * 0.8), "one value per point"),
+    (dict(Gamma=-1.0), "Γ"),
+])
+def test_bad_input_is_refused(kw, match):
+    target = targets.cone(LAMBDA, NU, n_triangles=200, embed_center=False)
+    args = dict(lam=LAMBDA, nu=NU)
+    args.update(kw)
+    with pytest.raises(inverse.InverseInputError, match=match):
+        inverse.solve_director(target, **args)
+
+
+@pytest.mark.mpi
+def test_parallel_equals_serial():
+    """The same gmsh mesh solved on COMM_WORLD and on COMM_SELF: the same energy and the same
+    multiset of cos 2ψ (partitioning only reorders cells), relative 1e-8 — measured 3e-15 at
+    2 ranks, Newton run to round-off (gtol 1e-12)."""
+    out = {}
+    for name, comm in (("world", COMM), ("self", MPI.COMM_SELF)):
+        t = targets.cone(LAMBDA, NU, n_triangles=1000, embed_center=False, comm=comm)
+        r = inverse.solve_director(t, LAMBDA, NU, gtol=1e-12)
+        assert r.converged, r.reason
+        out[name] = (r.energy, np.sort(np.concatenate(comm.allgather(np.cos(2 * r.psi_cells)))),
+                     r.solved)
+    assert out["world"][0] == pytest.approx(out["self"][0], rel=1e-8)
+    assert np.allclose(out["world"][1], out["self"][1], atol=1e-8)
+    assert out["world"][2] == out["self"][2]
