@@ -115,7 +115,6 @@ if not (ARGS.warm_jit or ARGS.mpi_only or ARGS.render):
 
 import numpy as np  # noqa: E402
 from mpi4py import MPI  # noqa: E402
-from petsc4py import PETSc  # noqa: E402
 
 from fem_morph import directors, inverse, minimise, targets  # noqa: E402
 

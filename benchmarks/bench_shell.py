@@ -44,7 +44,7 @@ for n in args.sizes:
     t_setup = time.perf_counter() - t1
     r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t, shell=sh)
     beta = analysis.cone_angle(r.positions, comm)
-    levels = "+".join(str(lv["n_cells"]) for lv in getattr(r, "levels", [])) or "-"
+    levels = "+".join(str(lv["n_cells"]) for lv in r.levels) or "-"
     thin = {}
     for tt in args.thin:  # same branch, thinner sheet
         sh.set_thickness(tt)
@@ -91,7 +91,7 @@ for n in args.sphere:  # exact answer: the unit hemisphere (clean h-convergence)
     sphere.append({"n_cells": r.shell.n_cells_global, "h": mesh.h, "converged": r.converged,
                    "its": r.iterations, "time_s": r.time, "rms": d["rms"], "max": d["max"],
                    "radius": f.params["radius"],
-                   "levels": "+".join(str(lv["n_cells"]) for lv in getattr(r, "levels", []))
+                   "levels": "+".join(str(lv["n_cells"]) for lv in r.levels)
                    or "-"})
     if comm.rank == 0:
         print(json.dumps(sphere[-1]), flush=True)

@@ -35,7 +35,7 @@ import numpy as np
 from mpi4py import MPI
 
 from fem_morph import (analysis, compat, directors, inverse, io, meshing, plotting, shell,
-                       targets)
+                       targets, transfer)
 
 # ## Parameters (the paper's)
 Lambda, nu = 0.7, -0.5               # Λ, ν
@@ -99,7 +99,7 @@ def record(tau, res):
     if res.converged:
         sheet = inverse.flat_sheet(target, res, director)
         # rows 2 and 3; row 3 spatiotemporal: from the activated channel, λ dialled Λ → λ_τ
-        check = shell.check_design(sheet, nu, t, **shell.path_from(channel, sheet.mesh,
+        check = shell.check_design(sheet, nu, t, **transfer.path_from(channel, sheet.mesh,
                                                                    sheet.lam, Lambda))
         row.update(relax_converged=check.relaxed.converged, relax_its=check.relaxed.iterations,
                    act_converged=check.activated.converged, act_its=check.activated.iterations,

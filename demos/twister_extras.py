@@ -17,7 +17,7 @@
 #    about its axis, and draw the path of material points on the rim.
 #
 # This demo emphasizes
-# - `shell.sample_cells` to move a per-cell λ to another mesh (and to rotate it);
+# - `transfer.sample_cells` to move a per-cell λ to another mesh (and to rotate it);
 # - `shell.Shell` used directly for a path of programmed metrics (set_abar, minimise);
 # - `analysis.kabsch` for the net rotation of the sheet.
 
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import analysis, directors, inverse, io, meshing, metric, plotting, shell, targets
+from fem_morph import analysis, directors, inverse, io, meshing, metric, plotting, shell, targets, transfer
 from fem_morph.minimise import MinimiseOptions, follow_path
 
 Lambda, nu, Gamma, t = 0.85, 0.5, 0.005, 0.01
@@ -144,7 +144,7 @@ def rotate_pattern(a):
     """Program λ_a(x) = λ(R(−a) x), the τ = 1 pattern turned by a about the axis."""
     c, s = math.cos(a), math.sin(a)
     back = loop_shell.centroids @ np.array([[c, s], [-s, c]]).T  # rows R(−a) x
-    lam_a = shell.sample_cells(members[1.0]["lam"], members[1.0]["centroids"], back, comm)
+    lam_a = transfer.sample_cells(members[1.0]["lam"], members[1.0]["centroids"], back, comm)
     loop_shell.set_abar(metric.abar(psi, lam_a, nu))
 
 

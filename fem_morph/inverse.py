@@ -982,23 +982,22 @@ def carry_pattern(sheet: FlatSheet, mesh, domain: meshing.Domain) -> CarriedPatt
     """Carry the λ pattern of a flat sheet (an inverse solution, :func:`flat_sheet`) onto the
     flat ``mesh`` of ``domain`` — e.g. the "cookie cutter" of Sec 7.1, the largest disk common
     to a family's flat domains, cut from each member's pattern. λ goes to the new cells by
-    nearest centroid (``shell.sample_cells``), the target positions by linear interpolation on
+    nearest centroid (:func:`transfer.sample_cells`), the target positions by linear interpolation on
     the sheet; the coverage counts the target area of the sheet's cells whose flat centroid
     lies in ``domain``. Uses only ``sheet`` (a family's target may have moved on). Collective."""
-    from . import shell
+    from . import transfer
 
     comm = mesh.comm
-    carrier = shell.Shell(sheet.mesh, 1.0)  # carries the target positions; never solved
-    carrier.set_positions(sheet.target_of)
-    flat = carrier.cell_vertices()
-    P = carrier.w.x.array.reshape(-1, 3)[carrier.cell_dofs[: carrier.n_cells]]
+    carrier = transfer.shape_on_mesh(sheet.mesh, sheet.target_of)  # the target on the sheet
+    flat = carrier.cell_vertices
+    P = sheet.target_of(flat.reshape(-1, 2)).reshape(-1, 3, 3)
     area = 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
     inside = domain.distance(flat.mean(axis=1)) <= 0
     coverage = comm.allreduce(float(area[inside].sum())) / comm.allreduce(float(area.sum()))
-    lam = shell.sample_cells(np.asarray(sheet.lam, float), flat.mean(axis=1),
-                             meshing.cell_vertices(mesh).mean(axis=1), comm)
+    lam = transfer.sample_cells(np.asarray(sheet.lam, float), flat.mean(axis=1),
+                                meshing.cell_vertices(mesh).mean(axis=1)[:, :2], comm)
 
     def target_of(xy):
-        return shell.prolong(carrier, xy, comm, smooth=False)
+        return transfer.prolong(carrier, xy, comm, smooth=False)
 
     return CarriedPattern(lam, target_of, coverage)

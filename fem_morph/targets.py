@@ -149,7 +149,7 @@ class BentChannel:
 
     written as (ρ_m − ỹ) sin(x̃/ρ_m), ρ_m − (ρ_m − ỹ) cos(x̃/ρ_m), z̃: the same map shifted and
     rotated so that τ → 0 is the channel itself (x̃, ỹ, z̃). ``map(tau)`` is a map R(X) of flat
-    points (the channel's shape at X is the C¹ interpolant ``shell.prolong``, evaluated once
+    points (the channel's shape at X is the C¹ interpolant ``transfer.prolong``, evaluated once
     per set of points and cached). Collective (the interpolant gathers the channel)."""
 
     def __init__(self, channel, comm=MPI.COMM_WORLD, c: float = 1.5):
@@ -166,12 +166,12 @@ class BentChannel:
 
     def channel_at(self, X) -> np.ndarray:
         """The activated channel at flat points X (n, 2), in its own frame (x̃, ỹ, z̃)."""
-        from . import shell
+        from . import transfer
 
         X = np.asarray(X, float)
         key = (X.shape, X.tobytes())
         if not self.comm.allreduce(self._cache[0] == key, op=MPI.LAND):  # collective
-            Q = (shell.prolong(self.channel, X, self.comm) - self.center) @ self.frame
+            Q = (transfer.prolong(self.channel, X, self.comm) - self.center) @ self.frame
             self._cache = (key, Q)
         return self._cache[1]
 

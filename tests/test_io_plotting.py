@@ -9,7 +9,6 @@ import dolfinx
 import dolfinx.io
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 import fem_morph
 from fem_morph import compat, io, meshing, plotting

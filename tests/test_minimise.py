@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import ufl
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from fem_morph import compat
 from fem_morph import minimise as mn

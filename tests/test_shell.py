@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fem_morph import analysis, directors, meshing, shell
+from fem_morph import analysis, directors, meshing, shell, transfer
 from fem_morph import revolution as rv
 from fem_morph.minimise import minimise
 
@@ -75,7 +75,7 @@ def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
     whole = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=None)
     seq = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=[600])
     assert whole.converged and seq.converged, (whole.reason, seq.reason)
-    assert "mesh sequencing" in seq.reason and not hasattr(whole, "levels")
+    assert "mesh sequencing" in seq.reason and whole.levels == []
     assert abs(seq.energy - whole.energy) < 1e-6 * whole.energy, (seq.energy, whole.energy)
     b_w, b_s = (analysis.cone_angle(r.positions, mesh.comm) for r in (whole, seq))
     assert abs(math.degrees(b_w - b_s)) < 1e-3
@@ -92,7 +92,7 @@ def test_prolong_reproduces_a_smooth_surface():
     sh.set_positions(f)
     fine = meshing.disk(1.0, n_triangles=5000)
     xy = fine.geometry.x[:, :2]
-    ct, lin = shell.prolong(sh, xy), shell.prolong(sh, xy, smooth=False)
+    ct, lin = transfer.prolong(sh, xy, sh.comm), transfer.prolong(sh, xy, sh.comm, smooth=False)
     assert np.all(np.isfinite(ct))
     e_ct, e_lin = (np.abs(p - f(xy)).max() for p in (ct, lin))
     # measured max errors: 1.2e-3 (smooth) vs 3.7e-3 (linear) at h ≈ 0.11

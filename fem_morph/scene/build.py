@@ -269,11 +269,11 @@ def _base_activation(ctx, target):
 
 def _from_base_kw(ctx, target, sheet) -> dict:
     """shell.activate options for [activate] start = 'base': from the base shape, λ dialled
-    from Λ to the sheet's pattern (:func:`shell.path_from`)."""
-    from .. import shell
+    from Λ to the sheet's pattern (:func:`transfer.path_from`)."""
+    from .. import transfer
 
-    return shell.path_from(_base_activation(ctx, target), sheet.mesh, sheet.lam,
-                           ctx.scene.material.Lambda)
+    return transfer.path_from(_base_activation(ctx, target), sheet.mesh, sheet.lam,
+                              ctx.scene.material.Lambda)
 
 
 def _size_kw(scene):

@@ -3,7 +3,6 @@ and its families, relaxation, the design checked by simulation)."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import shutil
 import time

@@ -1,0 +1,651 @@
+"""The activation strategy of the forward shell: how a flat sheet is brought to its activated
+state — the λ path from flat (or from a start shape), the thickness path, mesh sequencing, the
+choice between two branches, and restarts from saddles — configured by one
+:class:`ActivationOptions`.
+
+The energy and its minimisation on one mesh are :mod:`shell`'s (:class:`shell.Shell`); fields
+move between meshes through :mod:`transfer`. ``shell.activate``, ``shell.activate_path`` and
+``shell.check_design`` are these functions.
+
+Activation path: t ∈ [0, 1], λ(t) = 1 + t (λ_target − 1) per cell (or a user path λ(t), e.g.
+λ(r, τ) of revolution.py), followed by :func:`minimise.follow_path` (warm starts, adaptive
+steps, cut back on failure, last good state kept). The flat state is a saddle for every
+curved target; the start is the flat sheet plus a small smooth out-of-plane perturbation fixed
+by ``seed`` (a function of the flat position, so the same on any number of MPI ranks).
+By default :func:`activate` follows the path on a coarse mesh and solves once on each finer
+level (mesh sequencing), follows it at t ≥ 0.01 and thins afterwards (thickness path), and
+checks that the final state is a minimum, not a saddle (docs/shell.md).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from mpi4py import MPI
+
+from . import analysis, compat, directors, meshing
+from .metric import abar, check_nu
+from .minimise import MinimiseOptions, minimise, negative_curvature
+from .shell import (ActivationResult, Shell, ShellInputError, _check_thickness, _lam_cells,
+                    _psi_cells, relax, run_path)
+from .transfer import prolong, sample_cells
+
+
+@dataclass
+class ActivationOptions:
+    """How :func:`activate` reaches the activated state (defaults in brackets).
+
+    The λ path: ``lam_path(t, xy)`` → λ at path parameter t ∈ [0, 1] at the centroids xy,
+    instead of the linear 1 + t(λ − 1) (``lam`` is then only checked) [None]; ``start`` a
+    start shape (callable R(xy) → (n, 3) or an (n_owned, 3) array) instead of flat [None];
+    ``perturbation``/``seed`` the symmetry-breaking z perturbation added to the start (0 to
+    disable) [0.01, 0]; ``keep_states`` keeps every accepted state [False];
+    ``dt``/``dt_min``/``dt_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a fixed
+    list of t instead; ``easy_iterations`` a step that converged in fewer Newton iterations
+    grows dt [8]; ``predictor`` extrapolates the last two accepted states to the next t (secant
+    predictor) [True]; ``on_step(t, result)`` is called after every accepted step.
+
+    Newton (:class:`minimise.MinimiseOptions`): ``method`` ["auto"], ``max_it`` [100],
+    ``gtol`` [1e-10], ``rtol`` [1e-8].
+
+    The model: ``bending`` ("koiter" or "hinge") and ``stretch`` [shell.BENDING and its
+    stretch].
+
+    The strategy: ``thickness_path`` ["auto": :func:`auto_thickness_path`], ``coarse``
+    ["auto": :func:`auto_levels`], ``check_minimum`` [True], ``branches`` ["auto"]; see
+    :func:`activate_path` and :func:`activate`.
+    """
+
+    lam_path: Callable | None = None
+    start: object = None
+    perturbation: float = 0.01
+    seed: int = 0
+    keep_states: bool = False
+    dt: float = 0.25
+    dt_min: float = 1e-3
+    dt_max: float = 0.5
+    t_values: list | None = None
+    easy_iterations: int = 8
+    predictor: bool = True
+    on_step: Callable | None = None
+    method: str = "auto"
+    max_it: int = 100
+    gtol: float = 1e-10
+    rtol: float = 1e-8
+    bending: str | None = None
+    stretch: str | None = None
+    thickness_path: object = "auto"
+    coarse: object = "auto"
+    check_minimum: bool = True
+    branches: object = "auto"
+
+    def __post_init__(self):
+        if self.branches not in (1, 2, "auto"):
+            raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {self.branches!r}")
+
+    def minimise_options(self) -> MinimiseOptions:
+        return MinimiseOptions(method=self.method, max_it=self.max_it, gtol=self.gtol,
+                               rtol=self.rtol)
+
+    def steps(self) -> dict:
+        """The step control of :func:`minimise.follow_path`."""
+        return dict(dt=self.dt, dt_min=self.dt_min, dt_max=self.dt_max, t_values=self.t_values,
+                    easy_iterations=self.easy_iterations, on_step=self.on_step)
+
+    def but(self, **changes) -> "ActivationOptions":
+        """A copy with ``changes``."""
+        return dataclasses.replace(self, **changes)
+
+
+def options_of(options: ActivationOptions | None, kw: dict) -> ActivationOptions:
+    """``options`` (or the defaults) with the keyword options ``kw`` applied; an unknown one is
+    an error naming the known ones."""
+    known = {f.name for f in dataclasses.fields(ActivationOptions)}
+    bad = sorted(set(kw) - known)
+    if bad:
+        raise ShellInputError(f"unknown activation option(s) {bad}; known: {sorted(known)}")
+    if options is not None and not isinstance(options, ActivationOptions):
+        raise ShellInputError(f"options must be an ActivationOptions; got {type(options)}")
+    return dataclasses.replace(options or ActivationOptions(), **kw)
+
+
+# ----------------------------------------------------------------------------- mesh levels
+AUTO_LEVELS_ABOVE = 4000  # coarse="auto": mesh sequencing for sheets with more cells than this
+AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
+# ... or this many with bending="koiter": on a 2.4k-cell cone (Λ = 0.85, t = 0.01) the path on
+# 632 cells led Newton on 2.4k to a state 40 % higher in Π than the whole path's (39 fine
+# iterations); from 1 245 cells it reached the whole path's state in 7 iterations
+AUTO_COARSEST_KOITER = 1200
+COARSE_BENDING = None
+AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
+COARSE_DT, COARSE_DT_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
+
+
+def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:
+    """Triangle counts of the coarse levels that ``coarse="auto"`` runs before a mesh of
+    ``n_cells`` cells: none up to AUTO_LEVELS_ABOVE cells, else a geometric sequence from
+    AUTO_COARSEST with ratio ≤ AUTO_RATIO (18k → [600, 3286]; 70k → [600, 2930, 14309])."""
+    if n_cells <= AUTO_LEVELS_ABOVE:
+        return []
+    k = math.ceil(math.log(n_cells / coarsest) / math.log(AUTO_RATIO))
+    return [int(round(coarsest * (n_cells / coarsest) ** (i / k))) for i in range(k)]
+
+
+def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> list:
+    """The coarse meshes of a ``coarse=`` argument, coarsest first. Triangle counts mesh the
+    sheet's domain again: its ``meshing.Domain`` if it came from fem_morph.meshing, else its
+    outline (:func:`meshing.outline`; one boundary loop needed)."""
+    auto = isinstance(coarse, str)
+    if auto:
+        if coarse != "auto":
+            raise ShellInputError(f"coarse must be None, 'auto', a triangle count, a mesh or a "
+                                  f"list of them; got {coarse!r}")
+        levels = auto_levels(n_cells, coarsest)
+    else:
+        levels = list(coarse) if isinstance(coarse, (list, tuple)) else [coarse]
+    dom = getattr(flat_mesh, "domain", None)
+    out = []
+    for c in levels:
+        if hasattr(c, "topology"):
+            out.append(c)
+            continue
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 50:
+            raise ShellInputError(f"a coarse level must be a mesh or a triangle count ≥ 50; "
+                                  f"got {c!r}")
+        if dom is None:
+            area = flat_mesh.comm.allreduce(float(np.sum(_cell_areas(flat_mesh))), op=MPI.SUM)
+            try:
+                d = meshing.outline(flat_mesh, 1.3 * meshing.h_for_count(area, int(c)))
+            except meshing.MeshQualityError as e:
+                if auto:
+                    return []
+                raise ShellInputError(f"coarse={c}: cannot remesh this sheet ({e}); pass "
+                                      "coarse meshes instead") from e
+            out.append(meshing.mesh_domain(d, n_triangles=int(c), comm=flat_mesh.comm))
+            continue
+        embed = [(0.0, 0.0)] if isinstance(dom, meshing.Disk) else []
+        out.append(meshing.mesh_domain(dom, n_triangles=int(c), embed=embed,
+                                       comm=flat_mesh.comm))
+    return out
+
+
+def _cell_areas(mesh) -> np.ndarray:
+    P = meshing.cell_vertices(mesh)
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+# ----------------------------------------------------------------------------- activation
+POOR_ANGLE_DEG = 10.0  # activate() warns (in the reason) on flat meshes with smaller angles
+SADDLE_TRIES = 2  # path restarts (new perturbation) when an activation ends at a saddle
+
+
+BRANCH_START = 0.03   # branches=2: the second path is followed at this thickness, then thinned
+BRANCH_MARGIN = 0.01  # ... and its state kept only if its Π is lower by more than this fraction
+
+
+def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions | None = None,
+             *, shell: Shell | None = None, **kw) -> ActivationResult:
+    """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
+    centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
+    cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness``, dialling λ
+    from 1 to ``lam``. ``options`` (:class:`ActivationOptions`), and any of its fields as
+    keywords (``activate(..., keep_states=True)``), say how; ``shell`` reuses a built
+    :class:`shell.Shell` of ``flat_mesh`` (forms not recompiled).
+
+    ``flat_mesh`` may also be a user's flat mesh as arrays ``(points, triangles)`` (points
+    (n, 2), or (n, 3) with z = 0; triangles (m, 3), 0-based; the same on every rank): ``lam`` and a
+    per-cell director (``directors.from_cells``) are then one value per *triangle* in that
+    order, and the result also has ``input_positions`` (n, 3), the positions in the order of
+    ``points`` (on every rank).
+
+    ``check_minimum`` (default): the final state's Hessian must have no negative eigenvalue
+    (:func:`minimise.negative_curvature`, one LDLᵀ factorisation). Newton stops on a small
+    gradient, so it can stop at a saddle — measured: a 600-cell azimuthal disk started with a
+    perturbation of 1e-9 stays on the flat saddle (121 negative directions) and "converges".
+    Then the path is run again from flat with a perturbation of at least 0.01 and a new seed,
+    up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
+
+    ``branches``: the path from flat can end on a metastable branch, a true minimum that the
+    saddle check cannot see — measured: oval cones 7° off with Π 14–23 % above the circular
+    cone (830-cell disk, Λ = 0.7, 0.8), a trough 10–24 % above the bent channel (Fig 7 from
+    flat). With 2, a second path is followed at t = BRANCH_START = 0.03 and thinned to
+    ``thickness`` (only for a flat start, the default thickness path and t < 0.03); its state
+    replaces the first when it is a minimum whose Π is lower by more than BRANCH_MARGIN = 1 %
+    (mirror images, equal in Π, never swap). The thicker path finds the circular cones, but
+    alone it would lose other shapes (the Fig 7 pill stays flat at 0.03), hence both; it costs
+    about one more activation. ``"auto"`` (default): 2 when the path runs on ``flat_mesh``
+    itself (no mesh sequencing: up to AUTO_LEVELS_ABOVE cells, or ``coarse=None``), 1 when it
+    runs on a coarse level, whose short steps found the circular cone where the direct path
+    did not (18k cells, Λ = 0.7: 0.25° off either way; the second path cost 4× the first), and
+    1 when states are kept (the path at the thickness asked for is then the result; the second
+    path's states would be at t = 0.03). ``1``: one path. The result's ``branches`` says what
+    was compared.
+    """
+    opt = options_of(options, kw)
+    arrays = isinstance(flat_mesh, (tuple, list))
+    if arrays:
+        flat_mesh, director, lam, user_points = _mesh_of_arrays(flat_mesh, director, lam)
+    t_clock = time.perf_counter()
+    case = (flat_mesh, director, nu, lam, thickness)
+    res = activate_path(*case, opt, shell=shell)
+    if opt.check_minimum and res.converged:
+        res = _leave_saddle(res, case, opt)
+    branches = opt.branches
+    if branches == "auto":  # (levels: mesh sequencing ran; kept states: the path is the result)
+        branches = 1 if res.levels or opt.keep_states else 2
+    if branches > 1 and res.converged and opt.start is None and \
+            opt.thickness_path == "auto" and thickness < BRANCH_START:
+        res = _lower_branch(res, case, opt, t_clock)
+    if res.shell is not None and res.shell.min_angle_deg < POOR_ANGLE_DEG:
+        res.reason += (f"; warning: the flat mesh has angles down to "
+                       f"{res.shell.min_angle_deg:.1f}° (< {POOR_ANGLE_DEG:g}°)" + (
+                           ", where the hinge bending is inaccurate (docs/hard-cases.md)"
+                           if res.shell.bending == "hinge" else ""))
+    if arrays:
+        res.input_positions = _in_input_order(res, user_points)
+    return res
+
+
+def _mesh_of_arrays(arrays, director, lam):
+    """(points (n, 2) or (n, 3) with z = 0, triangles (m, 3)) → a distributed flat mesh, with a
+    per-triangle λ (m,) or per-triangle director (``directors.from_cells`` of m values) moved
+    to the mesh's owned cells (``original_cell_index``)."""
+    from . import userdata
+
+    if len(arrays) != 2:
+        raise ShellInputError("a flat sheet given as arrays must be (points, triangles)")
+    P, T = (np.asarray(a) for a in arrays)
+    if P.ndim != 2 or P.shape[1] not in (2, 3) or T.ndim != 2 or T.shape[1] != 3 \
+            or not np.issubdtype(T.dtype, np.integer):
+        raise ShellInputError(f"points must be (n, 2) or (n, 3) and triangles (m, 3) integers; "
+                              f"got {P.shape} and {T.shape} {T.dtype}")
+    if P.shape[1] == 3:
+        if np.any(np.abs(P[:, 2]) > 1e-12 * max(1.0, float(np.abs(P).max()))):
+            raise ShellInputError("the flat sheet's points must have z = 0")
+        P = P[:, :2]
+    if T.size and (T.min() < 0 or T.max() >= len(P)):
+        raise ShellInputError("triangles refer to points that do not exist")
+    P = np.asarray(P, float)
+    mesh = userdata.mesh_from_arrays(P, T)
+    n_own = compat.owned_cells(mesh)
+    oci = np.asarray(mesh.topology.original_cell_index, np.int64)[:n_own]
+    if not callable(lam) and np.ndim(lam) == 1:
+        lam = np.asarray(lam, float)
+        if lam.shape != (len(T),):
+            raise ShellInputError(f"λ has {lam.size} values; give one per triangle ({len(T)})")
+        lam = lam[oci]
+    cv = getattr(director, "cell_values", None)
+    if cv is not None:
+        cv = np.asarray(cv, float)
+        if cv.shape != (len(T),):
+            raise ShellInputError(f"the director has {cv.size} cell values; give one per "
+                                  f"triangle ({len(T)})")
+        director = directors.from_cells(cv[oci])
+    return mesh, director, lam, P
+
+
+def _in_input_order(res, points) -> np.ndarray:
+    """The result's positions (n_points, 3) in the order of the input points, on every rank."""
+    from scipy.spatial import cKDTree
+
+    comm = res.shell.comm
+    X = np.vstack(comm.allgather(res.reference))
+    Y = np.vstack(comm.allgather(res.positions))
+    return Y[cKDTree(X).query(points)[1]]
+
+
+def _lower_branch(res, case, opt, t_clock):
+    """The second path of ``branches=2`` (see :func:`activate`): followed at BRANCH_START and
+    thinned, on the same Shell; the lower-energy minimum of the two is returned."""
+    sh = res.shell
+    first = sh.problem.state_vector()  # (a copy)
+    abar_first = [f.x.array.copy() for f in sh.abar_fn]  # (a failed path leaves ā at its t)
+    thickness = case[4]
+    alt = activate_path(*case, opt.but(thickness_path=auto_thickness_path(
+        thickness, start=BRANCH_START)), shell=sh)
+    lower = alt.converged and alt.energy < (1 - BRANCH_MARGIN) * res.energy
+    if lower and negative_curvature(sh.problem) > 0:
+        lower = False  # a lower saddle is not a better answer
+    info = {"first": {"path_thickness": auto_thickness_path(thickness)[0], "energy": res.energy},
+            "second": {"path_thickness": BRANCH_START, "energy": alt.energy,
+                       "converged": alt.converged}, "kept": "second" if lower else "first"}
+    its = res.iterations + alt.iterations
+    if lower:
+        alt.reason += (f"; of two paths (at t = {info['first']['path_thickness']:g} and "
+                       f"{BRANCH_START:g}, thinned), this one's Π = {alt.energy:.6g} is "
+                       f"{100 * (1 - alt.energy / res.energy):.1f} % below the other's "
+                       f"({res.energy:.6g}): kept")
+        out = alt
+    else:
+        sh.problem.set_state(first)
+        for f, a in zip(sh.abar_fn, abar_first):
+            f.x.array[:] = a
+        sh.set_thickness(thickness)
+        out = res
+    out.iterations = its
+    out.branches = info
+    out.time = time.perf_counter() - t_clock
+    return out
+
+
+def _leave_saddle(res, case, opt) -> ActivationResult:
+    """``res`` if its final Hessian has no negative eigenvalue; else the path rerun from flat
+    with new perturbations (see :func:`activate`)."""
+    n_neg = negative_curvature(res.shell.problem)
+    found, tries = n_neg, 0
+    while n_neg > 0 and tries < SADDLE_TRIES:
+        tries += 1
+        p = opt.perturbation
+        iterations = res.iterations
+        res = activate_path(*case, opt.but(perturbation=math.copysign(max(abs(p), 0.01), p or 1.0),
+                                           seed=opt.seed + 1000 * tries), shell=res.shell)
+        res.iterations += iterations
+        if not res.converged:
+            break
+        n_neg = negative_curvature(res.shell.problem)
+    res.negative_curvature = n_neg
+    where = "the start shape" if opt.start is not None else "flat"
+    if tries and res.converged:
+        if n_neg == 0:
+            res.reason += (f"; the first path ended at a saddle ({found} negative directions): "
+                           f"restarted from {where} with a new perturbation ({tries}×)")
+        else:
+            res.converged = False
+            res.reason = (f"ended at a saddle point ({n_neg} directions of negative curvature) "
+                          f"after {tries} restarts from {where} with new perturbations")
+    return res
+
+
+def activate_path(flat_mesh, director, nu, lam, thickness,
+                  options: ActivationOptions | None = None, *, shell: Shell | None = None,
+                  **kw) -> ActivationResult:
+    """:func:`activate` without the final saddle check: the λ path itself.
+
+    ``thickness`` is a length in units of the mesh; ``options`` and keywords as for
+    :func:`activate` (``check_minimum`` and ``branches`` are :func:`activate`'s alone).
+
+    ``thickness_path``: thicknesses to pass through, thickest first, ending at ``thickness``:
+    the λ path is followed at the first, then the state is relaxed at each thinner one (a
+    fresh path on a thin sheet can end on a rougher branch: at t = 0.003 and 0.001 the cone of
+    a 1.2k-cell disk fits a cone 2.9–3.6× worse (RMS) than the state continued in t from 0.01,
+    docs/hard-cases.md).
+    ``"auto"`` (default): :func:`auto_thickness_path` (from THIN_START = 0.01 down by ≤ 3× per
+    step when t < 0.01); ``None``: the whole path at ``thickness``. Kept states are those of
+    the λ path (at the first thickness).
+
+    ``coarse`` (mesh sequencing): the path is followed on a coarse mesh of the same domain,
+    and each finer level, up to ``flat_mesh``, starts Newton at the target from the smooth
+    interpolant of the level below (:func:`prolong`). ``None``: the whole path on
+    ``flat_mesh``. A triangle count, a coarse mesh, or a list of them (coarsest first): these
+    levels. ``"auto"`` (default): :func:`auto_levels` (none up to AUTO_LEVELS_ABOVE cells;
+    18k cells → [600, 3286]) — but none when states are kept (kept states are equilibria of
+    ``flat_mesh`` itself) or when ``start`` is an array. Per-cell λ and ψ are moved to the
+    coarse levels by :func:`sample_cells`; a sheet not made by fem_morph.meshing is remeshed
+    from its outline. With explicit levels, kept states are the coarse path's, interpolated
+    onto ``flat_mesh``. A level that does not converge falls back to the whole
+    path on ``flat_mesh`` (the result's reason says so).
+
+    Returns an :class:`ActivationResult`; a path that cannot be continued returns
+    converged=False with the last good state.
+    """
+    t_start_clock = time.perf_counter()
+    opt = options_of(options, kw)
+    nu = check_nu(nu)
+    thickness = _check_thickness(thickness)
+    ts = _thickness_list(opt.thickness_path, thickness)
+    if len(ts) > 1:
+        res = activate_path(flat_mesh, director, nu, lam, ts[0], opt.but(thickness_path=None),
+                            shell=shell)
+        return _thin_down(res, ts, opt.minimise_options(), t_start_clock)
+    start = opt.start
+    if start is None and not opt.perturbation:
+        # exactly flat: ∂Π/∂z = 0 and ∂²Π/∂z∂(x, y) = 0 there, so Newton never leaves the
+        # plane and would report the flat saddle as converged
+        raise ShellInputError("perturbation = 0 with a flat start: the sheet cannot leave the "
+                              "plane (the flat state is a saddle that Newton would report as "
+                              "converged); give perturbation ≠ 0 or a start shape")
+    sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=opt.bending,
+                                               stretch=opt.stretch)
+    sh.set_thickness(thickness)
+    psi = _psi_cells(director, sh)
+    lam_target = _lam_cells(lam, sh.centroids, sh.comm)
+    lam_path = opt.lam_path
+    if lam_path is not None:
+        for tt in (0.0, 1.0):
+            _lam_cells(lambda xy, tt=tt: lam_path(tt, xy), sh.centroids, sh.comm,
+                       f"λ(t = {tt:g})")
+
+    def lam_at(t):
+        if lam_path is None:
+            return 1.0 + t * (lam_target - 1.0)
+        return _lam_cells(lambda xy: lam_path(t, xy), sh.centroids, sh.comm,
+                          f"λ(t = {t:.4g})")
+
+    one_mesh = start is not None and not callable(start)
+    fallback = ""
+    coarse = opt.coarse
+    if coarse is not None:
+        if isinstance(coarse, str) and coarse == "auto":
+            levels = [] if (opt.keep_states or one_mesh) else \
+                _level_meshes(flat_mesh, coarse, sh.n_cells_global,
+                              AUTO_COARSEST_KOITER if sh.bending == "koiter" else AUTO_COARSEST)
+        elif one_mesh:
+            raise ShellInputError("coarse=... needs the start shape as a callable R(xy), not "
+                                  "an array: an array of positions belongs to one mesh")
+        else:
+            levels = _level_meshes(flat_mesh, coarse, sh.n_cells_global)
+        if levels:
+            out = _activate_levels(levels, sh, (director, nu, lam, thickness), lam_at, opt,
+                                   t_start_clock)
+            if out.converged:
+                return out
+            fallback = f"mesh sequencing failed ({out.reason}); whole path on the fine mesh: "
+
+    def set_abar_at(t):
+        sh.set_abar(abar(psi, lam_at(t), nu))
+
+    set_abar_at(0.0)
+    sh.set_positions(start, opt.perturbation, opt.seed)
+    res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.steps(),
+                   opt.minimise_options(), opt.predictor)
+    res.reason = fallback + res.reason
+    return res
+
+
+THIN_START = 0.01  # thickness_path="auto": sheets thinner than this follow the λ path here
+THIN_RATIO = 3.0  # ... and are thinned by at most this factor per step
+
+
+def auto_thickness_path(t: float, start: float = THIN_START) -> list[float]:
+    """[t] for t ≥ ``start``, else start, ..., t in geometric steps of ≤ THIN_RATIO
+    (0.001 → [0.01, 0.00464, 0.00215, 0.001]).
+
+    Where to start is a choice of branch, not only of robustness. A thicker start can select
+    a lower-energy branch: an 830-cell azimuthal disk at Λ = 0.7 (ν = ½) followed at t = 0.01
+    ends on a state with Π 14 % above the one it reaches followed at 0.03 and thinned (both
+    cones within 0.2° of the exact angle). It can also lose the buckled state
+    altogether: the 4 × 2 pill of Fig 7 followed at 0.03 stays flat, a saddle Newton converges
+    to (docs/hard-cases.md). Hence the default 0.01, and ``start`` for the cases that need it."""
+    start = _check_thickness(start)
+    if t >= start:
+        return [t]
+    k = math.ceil(math.log(start / t) / math.log(THIN_RATIO) - 1e-12)
+    return [start * (t / start) ** (i / k) for i in range(k)] + [t]
+
+
+def _thickness_list(path, t) -> list[float]:
+    if path is None:
+        return [t]
+    if isinstance(path, str):
+        if path != "auto":
+            raise ShellInputError(f"thickness_path must be None, 'auto' or a list of "
+                                  f"thicknesses; got {path!r}")
+        return auto_thickness_path(t)
+    ts = [_check_thickness(x) for x in path]
+    if not ts or abs(ts[-1] - t) > 1e-15 * t:
+        ts.append(t)
+    if any(b >= a for a, b in zip(ts, ts[1:])):
+        raise ShellInputError(f"thickness_path must decrease to the thickness {t:g}; got {ts}")
+    return ts
+
+
+def _thin_down(res: ActivationResult, ts, opt, t_clock) -> ActivationResult:
+    """Relax a converged activation at each thinner thickness of ``ts`` in turn (warm
+    starts); a failure keeps the last good state and says at which thickness."""
+    if not res.converged:
+        res.reason = f"at thickness {ts[0]:g} (before thinning to {ts[-1]:g}): {res.reason}"
+        return res
+    sh = res.shell
+    for tk in ts[1:]:
+        good = sh.problem.state_vector()
+        sh.set_thickness(tk)
+        m = minimise(sh.problem, opt)
+        res.iterations += m.iterations
+        res.steps.append({"t": 1.0, "thickness": tk, "iterations": m.iterations,
+                          "method": m.method, "time_s": m.time, "energy": m.energy})
+        if not m.converged:
+            sh.problem.set_state(good)
+            res.converged = False
+            res.reason = (f"thinning {ts[0]:g} → {ts[-1]:g}: the relaxation at t = {tk:g} did "
+                          f"not converge ({m.reason}); last good state (t = {ts[ts.index(tk) - 1]:g}) "
+                          "kept")
+            break
+    else:
+        res.reason += f"; then thinned {' → '.join(f'{x:g}' for x in ts)}"
+    res.positions = sh.positions()
+    es, eb = sh.energies()
+    res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
+    res.time = time.perf_counter() - t_clock
+    return res
+
+
+def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult:
+    """Mesh sequencing (see :func:`activate`): the path on levels[0], then one Newton solve at
+    the target on each finer level and on ``sh``, each from the smooth interpolant below."""
+    director, nu, lam, thickness = case
+    lam_path, newton = opt.lam_path, opt.minimise_options()
+    lam_fine = lam_at(1.0) if lam_path is None else None
+
+    def on_level(m):
+        """(director, λ) for the level mesh m: per-cell data sampled from the fine cells."""
+        cent = meshing.cell_vertices(m).mean(axis=1)
+        d = director
+        if getattr(director, "cell_values", None) is not None:
+            d = directors.from_cells(sample_cells(_psi_cells(director, sh), sh.centroids, cent,
+                                                  sh.comm))
+        lm = lam
+        if lam_path is not None:
+            lm = _lam_cells(lambda xy: lam_path(1.0, xy), cent, sh.comm)
+            #   (only checked: the path gives λ)
+        elif np.ndim(lam) != 0 and not callable(lam):
+            lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
+        return d, lm
+
+    d0, lam0 = on_level(levels[0])
+    # the branch is chosen on the coarse path, and steps there are cheap: take them short
+    # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
+    # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
+    coarse_opt = opt.but(dt=min(opt.dt, COARSE_DT), dt_max=min(opt.dt_max, COARSE_DT_MAX),
+                         coarse=None, bending=COARSE_BENDING or sh.bending,
+                         stretch=None if COARSE_BENDING else sh.stretch)
+    cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)
+    info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
+             "time_s": cres.time, "converged": cres.converged}]
+    steps = [dict(st, level=cres.shell.n_cells_global) for st in cres.steps]
+    prev, n_failed, its = cres, cres.n_failed, cres.iterations
+    if not cres.converged:
+        prev = None
+    for m in levels[1:] + [None]:
+        if prev is None:
+            break
+        t0 = time.perf_counter()
+        s = sh if m is None else Shell(m, thickness, bending=sh.bending, stretch=sh.stretch)
+        dm, lm = (director, lam) if m is None else on_level(m)
+        lam1 = lam_at(1.0) if m is None else (
+            _lam_cells(lambda xy: lam_path(1.0, xy), s.centroids, s.comm)
+            if lam_path is not None else _lam_cells(lm, s.centroids, s.comm))
+        s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
+        s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
+        r = minimise(s.problem, newton)
+        its += r.iterations
+        es, eb = s.energies()
+        steps.append({"t": 1.0, "iterations": r.iterations, "method": r.method,
+                      "time_s": r.time, "energy": r.energy, "level": s.n_cells_global})
+        info.append({"n_cells": s.n_cells_global, "path": False, "iterations": r.iterations,
+                     "time_s": time.perf_counter() - t0, "converged": r.converged})
+        if opt.on_step is not None:
+            opt.on_step(1.0, r)
+        if not r.converged:
+            n_failed += 1
+            prev = None
+            failed = f"Newton on the {s.n_cells_global}-cell level: {r.reason}"
+            break
+        prev = s
+    if prev is None:
+        reason = failed if cres.converged else f"coarse path: {cres.reason}"
+        return ActivationResult(False, reason, sh.positions(), sh.X[: sh.n_nodes].copy(), 0.0,
+                                steps, n_failed, its, time.perf_counter() - t_clock, math.nan,
+                                math.nan, math.nan, shell=sh)
+    states = []
+    if opt.keep_states:
+        states = [(t, prolong(cres, sh.X[: sh.n_nodes], sh.comm, positions=P))
+                  for t, P in cres.states]
+    out = ActivationResult(
+        True, "reached the end of the path (mesh sequencing: path on "
+        f"{info[0]['n_cells']} cells, Newton on " + ", ".join(str(d["n_cells"]) for d in info[1:])
+        + " cells)", sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, steps, n_failed, its,
+        time.perf_counter() - t_clock, es + eb, es, eb, states, sh, levels=info)
+    return out
+
+
+@dataclass
+class DesignCheck:
+    """A design checked by simulation (Figs 6–7, rows 2 and 3): ``relaxed`` the bend relaxation
+    of the target on the sheet, ``activated`` the activation of the sheet's λ, ``distance``
+    their RMS/max node distance after rigid alignment, ``relax_to_target`` the relaxation's
+    distance to the target itself, ``size`` the relaxed shape's largest extent (for relative
+    figures)."""
+
+    relaxed: ActivationResult
+    activated: ActivationResult
+    distance: dict
+    relax_to_target: dict
+    size: float
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.relaxed.converged and self.activated.converged)
+
+    def summary(self) -> dict:
+        """Both solves and the distances, absolute and relative to ``size``."""
+        return {"converged": self.converged, "relax": self.relaxed.summary(),
+                "activate": self.activated.summary(), "size": self.size,
+                "rms_activation_to_relaxation": self.distance["rms"] / self.size,
+                "max_activation_to_relaxation": self.distance["max"] / self.size,
+                "rms_relaxation_to_target": self.relax_to_target["rms"] / self.size,
+                "distance": self.distance, "relax_to_target": self.relax_to_target}
+
+
+def check_design(sheet, nu, thickness, *, allow_reflection: bool = False,
+                 relax_kw: dict | None = None, **activate_kw) -> DesignCheck:
+    """Simulate a design: relax the target on ``sheet`` (an :class:`inverse.FlatSheet`) and
+    activate the sheet's λ pattern (``activate_kw`` go to :func:`activate`, e.g. a
+    ``perturbation`` sign that biases the bending direction, or a ``start`` and ``lam_path``),
+    then compare the two after rigid alignment (a reflection allowed only with
+    ``allow_reflection``: a twister and its mirror image are different shapes). Collective."""
+    comm = sheet.mesh.comm
+    relaxed = relax(sheet.mesh, sheet.target_of, thickness, **(relax_kw or {}))
+    activated = activate(sheet.mesh, sheet.director, nu, sheet.lam, thickness, **activate_kw)
+    d = analysis.distance(activated.positions, relaxed.positions, comm,
+                          allow_reflection=allow_reflection)
+    to_target = analysis.distance(relaxed.positions, sheet.target_of(relaxed.reference), comm,
+                                  allow_reflection=False)
+    size = float(np.ptp(np.vstack(comm.allgather(relaxed.positions)), axis=0).max())
+    return DesignCheck(relaxed, activated, d, to_target, size)
+
+
