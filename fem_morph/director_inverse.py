@@ -42,8 +42,8 @@ from petsc4py import PETSc
 
 from . import compat, meshing, metric, targets
 from .directors import Director
-from .inverse import (InverseInputError, InverseProblem, Pin, SolvedCriteria, _plane_projection,
-                      ws_statistics)
+from .inverse import (SEQUENCE_ABOVE, InverseInputError, InverseProblem, Pin, SolvedCriteria,
+                      _plane_projection, sequence_levels, ws_statistics)
 from .minimise import EnergyProblem, MinimiseOptions
 
 KAPPA = 1.0          # stiffness of the magnitude penalty κ(|q|² − 1)²
@@ -144,19 +144,32 @@ def _cell_lambda(target: targets.Target, lam) -> np.ndarray:
     return arr
 
 
+REPRESENTATIONS = ("vector", "angle", "vector-CG1")
+
+
 class DirectorProblem(InverseProblem):
     """Forms of the director inverse on one target mesh, compiled once (see module docstring).
     Shares the λ-inverse's rigid-mode removal, saddle-checked minimisation (``_minimise``),
-    admissibility and verdict (``judge``)."""
+    admissibility and verdict (``judge``).
+
+    ``representation`` of the director (docs/director.md compares them by measurement):
+    ``"vector"`` (default) q ∈ DG0² free, Q = q/|q| in ā, |q| held by κ(|q|² − 1)², and the
+    regulariser (Γ/4) Σ_F |q⁺ − q⁻|² |F|/d_F, the discrete Dirichlet energy ∫ |∇q|² of a
+    piecewise-constant field (d_F the distance of the centroids of the two cells of facet F);
+    ``"angle"``: ψ ∈ DG0, Q = (cos 2ψ, sin 2ψ), a unit double angle by construction with one
+    unknown per cell, and the same facet term of Q, 2(1 − cos 2(ψ⁺ − ψ⁻)) per facet, which is
+    π-periodic in each ψ; ``"vector-CG1"``: q ∈ CG1², Q = q/|q|, the penalty, and
+    (Γ/4)|∇q|² dA."""
 
     def __init__(self, target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
                  pin: Pin | None = None, quadrature_degree: int = 2,
                  criteria: SolvedCriteria | None = None, kappa: float = KAPPA,
-                 space: str = "DG0"):
+                 representation: str = "vector"):
         nu = _check_nu(nu)
-        if space not in ("DG0", "CG1"):
-            raise InverseInputError(f"the director space must be 'DG0' or 'CG1'; got {space!r}")
-        self.space = space
+        if representation not in REPRESENTATIONS:
+            raise InverseInputError(f"the director representation must be one of "
+                                    f"{REPRESENTATIONS}; got {representation!r}")
+        self.representation = rep = representation
         try:
             Gamma = metric.check_gamma(Gamma)
         except metric.MetricInputError as e:
@@ -170,37 +183,47 @@ class DirectorProblem(InverseProblem):
         self.target, self.nu, self.pin, self.mesh = target, nu, pin, mesh
         self.director = None
         self.lam_values = _cell_lambda(target, lam)
+        self._lam_input = lam          # for the coarse levels of mesh sequencing
+        self._levels_cache = {}
+        self._kappa_value = kappa
         cell = mesh.ufl_cell()
+        director_element = {
+            "angle": ufl.FiniteElement("DG", cell, 0),
+            "vector": ufl.VectorElement("DG", cell, 0, dim=2),
+            "vector-CG1": ufl.VectorElement("CG", cell, 1, dim=2)}[rep]
         W = dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(
-            [ufl.VectorElement("CG", cell, 1, dim=2),
-             ufl.VectorElement(*(("DG", cell, 0) if space == "DG0" else ("CG", cell, 1)),
-                               dim=2)]))
+            [ufl.VectorElement("CG", cell, 1, dim=2), director_element]))
         self.W = W
-        self.w = dolfinx.fem.Function(W, name="u_q")
+        self.w = dolfinx.fem.Function(W, name="u_director")
         self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
         self.kappa = dolfinx.fem.Constant(mesh, PETSc.ScalarType(kappa))
         from .io import cell_function
         self.lam_fn = cell_function(mesh, self.lam_values, "lambda")
-        u, q = ufl.split(self.w)
+        u, d = ufl.split(self.w)
         grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
         C = grad_u * grad_u.T                      # = F G⁻¹ Fᵀ
-        qq = ufl.dot(q, q)
-        qn = ufl.sqrt(qq + Q_FLOOR)
-        # DG0 q: C, λ and q are constant on a cell, so W_s and the penalty are, and one point
-        # integrates them exactly
-        dx = ufl.dx(domain=mesh, metadata={
-            "quadrature_degree": 0 if space == "DG0" else quadrature_degree})
-        self.Ws_expr = W_s_Q(C, q[0] / qn, q[1] / qn, self.lam_fn, nu)
-        energy = (self.Ws_expr + self.kappa * (qq - 1) ** 2) * dx
-        if space == "CG1":
-            energy += 0.25 * self.Gamma * ufl.inner(ufl.grad(q), ufl.grad(q)) * dx
+        if rep == "angle":
+            Q = ufl.as_vector([ufl.cos(2 * d), ufl.sin(2 * d)])
+            penalty = 0
         else:
-            # Σ_F |[[q]]|² |F| / d_F, d_F = 2(|K⁺| + |K⁻|)/(3|F|) the distance of the centroids
+            qq = ufl.dot(d, d)
+            Q = d / ufl.sqrt(qq + Q_FLOOR)
+            penalty = self.kappa * (qq - 1) ** 2
+        # a DG0 director: C, λ and Q are constant on a cell, so is the integrand, and one
+        # point integrates it exactly
+        dx = ufl.dx(domain=mesh, metadata={
+            "quadrature_degree": quadrature_degree if rep == "vector-CG1" else 0})
+        self.Ws_expr = W_s_Q(C, Q[0], Q[1], self.lam_fn, nu)
+        energy = (self.Ws_expr + penalty) * dx
+        if rep == "vector-CG1":
+            energy += 0.25 * self.Gamma * ufl.inner(ufl.grad(d), ufl.grad(d)) * dx
+        else:
+            # Σ_F |[[Q]]|² |F| / d_F, d_F = 2(|K⁺| + |K⁻|)/(3|F|) the distance of the centroids
             # of the two cells of facet F (exact for a pair of equal triangles): the discrete
-            # Dirichlet energy ∫ |∇q|² of the piecewise-constant q
+            # Dirichlet energy ∫ |∇Q|² of a piecewise-constant field
             vol, fa = ufl.CellVolume(mesh), ufl.FacetArea(mesh)
             d_F = 2 * (vol("+") + vol("-")) / (3 * fa)
-            jump = q("+") - q("-")
+            jump = (Q if rep == "angle" else d)("+") - (Q if rep == "angle" else d)("-")
             dS = ufl.dS(domain=mesh, metadata={"quadrature_degree": 0})
             energy += 0.25 * self.Gamma * ufl.dot(jump, jump) / d_F * dS
         self.k_pin = None
@@ -216,8 +239,8 @@ class DirectorProblem(InverseProblem):
             self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
             ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
                              metadata={"quadrature_degree": 2})
-            d = pin.curve.distance_ufl(u)
-            energy += sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
+            dist = pin.curve.distance_ufl(u)
+            energy += sum(0.5 * self.k_pin * dist**2 * ds(t) for t in pin.tags)
         self._dx = dx
         self.quadrature_degree = quadrature_degree
         self._bc_values = []
@@ -228,11 +251,49 @@ class DirectorProblem(InverseProblem):
             modes &= set(getattr(pin.curve, "symmetries", ()))
         self.bcs = self._rigid_bcs(tuple(sorted(modes)))
         self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible)
+        if rep != "vector-CG1":
+            self._compact_hessian()
         Qs = compat.function_space(mesh, "DG", 0)
         v = ufl.TestFunction(Qs)
         self._ws_form = compat.form(self.Ws_expr * v * dx)
         self._area_form = compat.form(v * dx)
         self._Q = Qs
+
+    def _compact_hessian(self) -> None:
+        """Replace the Hessian matrix by one holding only its structural nonzeros. The facet
+        term couples the director of neighbouring cells only, but an interior-facet integral
+        over the mixed space reserves every (u, director) pair of both cells; the entries it
+        never fills are dropped (measured on 6k cells: 3.3× the nonzeros of the λ-inverse
+        before, see docs/director.md). The pattern is read off a Hessian assembled at the start
+        state with the director rotated by a different angle in every cell, where no entry
+        that can be nonzero vanishes; insertions outside it are allowed (never expected) and
+        exact zeros are not stored."""
+        a = self.w.x.array
+        saved = a.copy()
+        cells = self._cell_d
+        rng = np.random.default_rng(0)
+        for col in range(cells.shape[1]):
+            a[cells[:, col]] += rng.uniform(0.1, 0.5, size=cells.shape[0]) * (
+                1.0 if self.representation == "angle" else 0.3)
+        self.w.x.scatter_forward()
+        A = self.problem.A
+        self.problem.hessian(A)
+        self.w.x.array[:] = saved
+        self.w.x.scatter_forward()
+        ai, aj, av = A.getValuesCSR()
+        r0, r1 = A.getOwnershipRange()
+        rows = np.repeat(np.arange(r1 - r0), np.diff(ai))
+        keep = (av != 0) | (aj == rows + r0)
+        counts = np.bincount(rows[keep], minlength=r1 - r0)
+        bi = np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType)
+        bj = aj[keep].astype(PETSc.IntType)
+        B = PETSc.Mat().createAIJ(A.getSizes(), csr=(bi, bj), comm=A.getComm())
+        B.setLGMap(*A.getLGMap())
+        B.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        B.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
+        B.zeroEntries()
+        A.destroy()
+        self.problem.A = B
 
     # -- dof bookkeeping ---------------------------------------------------------------------
     def _setup_indices(self):
@@ -249,19 +310,30 @@ class DirectorProblem(InverseProblem):
             nodes.append(node)
         self._cell_ux, self._cell_uy = cells
         self._node_ux, self._node_uy = nodes
-        k = 1 if self.space == "DG0" else 3
-        qd = [W.sub(1).sub(c).dofmap.list.array.reshape(-1, k) for c in (0, 1)]
-        self._cell_q1, self._cell_q2 = (d[:n_own] for d in qd)
-        self._all_q1, self._all_q2 = qd
-        if self.space == "CG1":
-            self._node_q1, self._node_q2 = (np.full(n_nodes, -1, np.int64) for _ in (0, 1))
-            self._node_q1[geom.ravel()] = qd[0].ravel()
-            self._node_q2[geom.ravel()] = qd[1].ravel()
+        rep = self.representation
+        if rep == "angle":
+            self._cell_d = W.sub(1).dofmap.list.array.reshape(-1, 1)[:n_own]
+        elif rep == "vector":
+            self._cell_d = np.column_stack(
+                [W.sub(1).sub(c).dofmap.list.array.reshape(-1)[:n_own] for c in (0, 1)])
+        else:
+            qd = [W.sub(1).sub(c).dofmap.list.array.reshape(-1, 3) for c in (0, 1)]
+            self._cell_d = np.hstack([qd[0][:n_own], qd[1][:n_own]])
+            self._node_q = [np.full(n_nodes, -1, np.int64) for _ in (0, 1)]
+            for c in (0, 1):
+                self._node_q[c][geom.ravel()] = qd[c].ravel()
 
     def _cell_q(self):
-        """Cell mean of q per owned cell, (n, 2)."""
+        """The double angle per owned cell, (n, 2): Q (angle), q (vector), the cell mean of q
+        (vector-CG1)."""
         a = self.w.x.array
-        return np.column_stack([a[self._cell_q1].mean(axis=1), a[self._cell_q2].mean(axis=1)])
+        if self.representation == "angle":
+            p = a[self._cell_d[:, 0]]
+            return np.column_stack([np.cos(2 * p), np.sin(2 * p)])
+        if self.representation == "vector":
+            return a[self._cell_d]
+        return np.column_stack([a[self._cell_d[:, :3]].mean(axis=1),
+                                a[self._cell_d[:, 3:]].mean(axis=1)])
 
     def _cell_C(self, P=None):
         """C = ∇u ∇uᵀ = Du G⁻¹ Duᵀ per owned cell (P1 u: constant per cell), (n, 2, 2)."""
@@ -277,17 +349,15 @@ class DirectorProblem(InverseProblem):
     def principal_director(self) -> np.ndarray:
         """ψ per owned cell read off the current flat state: the eigenvector of C whose
         eigenvalue is λ⁻² at a solution (the larger one for λ < 1, else the smaller)."""
-        vals, vecs = np.linalg.eigh(self._cell_C())
-        big = vecs[:, :, 1]
-        small = vecs[:, :, 0]
-        n = np.where((self.lam_values < 1)[:, None], big, small)
+        _, vecs = np.linalg.eigh(self._cell_C())
+        n = np.where((self.lam_values < 1)[:, None], vecs[:, :, 1], vecs[:, :, 0])
         return np.arctan2(n[:, 1], n[:, 0])
 
     def reset(self, flat_xy=None, psi=None) -> None:
         """Initial state: u = reference X of the target (or ``flat_xy`` per geometry node, or the
         best-fit plane projection for a user mesh); the director ``psi``: None (read off that
         flattening, :meth:`principal_director`), a number, one value per owned cell, or a
-        callable of flat positions (m, 2) -> ψ (evaluated at the nodes)."""
+        callable of flat positions (m, 2) -> ψ (evaluated at the flat cell centroids)."""
         X = flat_xy if flat_xy is not None else self.target.X
         if X is None:
             X = _plane_projection(self.mesh)
@@ -306,43 +376,40 @@ class DirectorProblem(InverseProblem):
         if n_bad:
             raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
                                     "flattening without folds (flat_xy)")
-        if callable(psi) and self.space == "CG1":
-            p = np.asarray(psi(X), float).ravel()
-            if p.shape != (len(X),):
-                raise InverseInputError("psi(xy) must return one angle per point")
-            a[self._node_q1], a[self._node_q2] = np.cos(2 * p), np.sin(2 * p)
+        n = compat.owned_cells(self.mesh)
+        if psi is None:
+            p = self.principal_director()
         elif callable(psi):
-            P = self._flat_triangles()
-            c = P.mean(axis=1)
-            p = np.asarray(psi(c), float).ravel()
-            if p.shape != (len(c),):
+            p = np.asarray(psi(self._flat_triangles().mean(axis=1)), float).ravel()
+            if p.shape != (n,):
                 raise InverseInputError("psi(xy) must return one angle per point")
-            a[self._cell_q1[:, 0]], a[self._cell_q2[:, 0]] = np.cos(2 * p), np.sin(2 * p)
         else:
-            n = compat.owned_cells(self.mesh)
-            if psi is None:
-                p = self.principal_director()
-            else:
-                p = np.asarray(psi, float)
-                p = np.full(n, float(p)) if p.ndim == 0 else p
-                if p.shape != (n,):
-                    raise InverseInputError(f"psi must be a number, a callable or one value per "
-                                            f"owned cell ({n}); got shape {p.shape}")
-            self._cells_to_q(p)
-        if not np.all(np.isfinite(a)):
+            p = np.asarray(psi, float)
+            p = np.full(n, float(p)) if p.ndim == 0 else p
+            if p.shape != (n,):
+                raise InverseInputError(f"psi must be a number, a callable or one value per "
+                                        f"owned cell ({n}); got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
             raise InverseInputError("the initial director is not finite")
+        self._set_director(p)
         self.w.x.scatter_forward()
         self._refresh_bcs()
+        self._fresh = flat_xy is None and psi is None
 
-    def _cells_to_q(self, psi_cells) -> None:
-        """q from ψ per owned cell: (cos 2ψ, sin 2ψ) per cell (DG0), or (CG1) q at the nodes: the area-weighted mean of the adjacent owned cells' (cos 2ψ, sin 2ψ),
-        normalised (summed over the ranks that share a node)."""
-        n = compat.owned_cells(self.mesh)
-        if self.space == "DG0":
-            a = self.w.x.array
-            a[self._cell_q1[:, 0]], a[self._cell_q2[:, 0]] = np.cos(2 * psi_cells), np.sin(
+    def _set_director(self, psi_cells) -> None:
+        """The director from ψ per owned cell: ψ (angle), (cos 2ψ, sin 2ψ) (vector), or at the
+        nodes the area-weighted mean of the adjacent cells' (cos 2ψ, sin 2ψ), normalised
+        (vector-CG1)."""
+        a = self.w.x.array
+        rep = self.representation
+        if rep == "angle":
+            a[self._cell_d[:, 0]] = psi_cells
+            return
+        if rep == "vector":
+            a[self._cell_d[:, 0]], a[self._cell_d[:, 1]] = np.cos(2 * psi_cells), np.sin(
                 2 * psi_cells)
             return
+        n = compat.owned_cells(self.mesh)
         areas = np.abs(self._signed_areas(self._flat_triangles()))[:n]
         V = compat.function_space(self.mesh, "CG", 1, dim=2)
         acc = dolfinx.fem.Function(V)
@@ -357,14 +424,11 @@ class DirectorProblem(InverseProblem):
         v = acc.x.array.reshape(-1, 2)
         nrm = np.linalg.norm(v, axis=1)
         v = np.where(nrm[:, None] > 1e-300, v / np.maximum(nrm, 1e-300)[:, None], [1.0, 0.0])
-        # nodes of V ↔ geometry nodes through the cells (the same local vertex order)
         geom = compat.cell_geometry_nodes(self.mesh)
-        vdofs = V.dofmap.list.array.reshape(-1, 3)
         node_v = np.full(self.mesh.geometry.x.shape[0], -1, np.int64)
-        node_v[geom.ravel()] = vdofs.ravel()
-        a = self.w.x.array
-        a[self._node_q1] = v[node_v, 0]
-        a[self._node_q2] = v[node_v, 1]
+        node_v[geom.ravel()] = V.dofmap.list.array.reshape(-1, 3).ravel()
+        a[self._node_q[0]] = v[node_v, 0]
+        a[self._node_q[1]] = v[node_v, 1]
 
     def _admissible(self, w):
         areas = self._signed_areas(self._flat_triangles())
@@ -377,19 +441,118 @@ class DirectorProblem(InverseProblem):
     def set_lam(self, lam) -> None:
         """A new fixed λ (as in the constructor); the forms are not recompiled."""
         self.lam_values = _cell_lambda(self.target, lam)
+        self._lam_input = lam
         n = compat.owned_cells(self.mesh)
-        self.lam_fn.x.array[self._Q.dofmap.list.array.reshape(-1)[:n]] = self.lam_values
+        self.lam_fn.x.array[self._Q_dofs(n)] = self.lam_values
         self.lam_fn.x.scatter_forward()
 
-    def solve(self, options: MinimiseOptions | None = None, **kw) -> DirectorResult:
+    def _Q_dofs(self, n):
+        return self.lam_fn.function_space.dofmap.list.array.reshape(-1)[:n]
+
+    def solve(self, options: MinimiseOptions | None = None, coarse="auto",
+              **kw) -> DirectorResult:
         """Minimise Π from the current state (:meth:`reset`) with the λ-inverse's
-        saddle-checked minimisation and judge the minimum (:meth:`judge`)."""
+        saddle-checked minimisation and judge the minimum (:meth:`judge`).
+
+        ``coarse``: mesh sequencing as in the λ-inverse (:meth:`inverse.InverseProblem.solve`):
+        ``"auto"`` (default) solves an analytic target of more than
+        ``inverse.SEQUENCE_ABOVE`` cells, from the default start and with λ a number or a
+        function of position, first on coarser meshes of the same target
+        (:func:`inverse.sequence_levels`), each level started from the previous one (u linear
+        on its cells, q of the cell holding each centroid); a list of cell counts gives the
+        levels; ``None`` solves on this mesh only. If a level does not converge, the direct
+        solve is run and the reason says so. ``stats["levels"]`` records every level."""
         t0 = time.perf_counter()
+        levels, note, info = self._director_levels(coarse), "", []
+        if levels:
+            probs = [self._level(n) for n in levels]
+            for i, p in enumerate(probs):
+                if i:
+                    p.start_from(probs[i - 1].transfer_state())
+                r = p._minimise(options, **kw)
+                info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
+                             "iterations": r.iterations, "energy": r.energy,
+                             "converged": r.converged})
+                if not r.converged:
+                    note = f"level of {info[-1]['n_cells']} cells: {r.reason}"
+                    break
+            if note:
+                self.reset()
+            else:
+                self.start_from(probs[-1].transfer_state())
         r = self._minimise(options, **kw)
         out = self.result(r.converged, r.reason, r.iterations, r.energy)
         out.minimiser = r.summary()
+        if levels:
+            out.stats["levels"] = info
+            out.iterations += sum(d["iterations"] for d in info)
+            out.reason = (f"{out.reason} (direct solve: mesh sequencing failed: {note})" if note
+                          else f"{out.reason} (mesh sequencing "
+                          f"{' → '.join(str(d['n_cells']) for d in info)} → "
+                          f"{out.stats['n_cells']} cells)")
+        self._fresh = False
         out.time = time.perf_counter() - t0
         return self.judge(out)
+
+    def _director_levels(self, coarse) -> list:
+        if coarse is None or coarse is False:
+            return []
+        t = self.target
+        analytic = (t.R is not None and t.reference is not None
+                    and (callable(self._lam_input) or np.ndim(self._lam_input) == 0))
+        if not analytic:
+            if coarse == "auto":
+                return []
+            raise InverseInputError("mesh sequencing needs an analytic target (a reference "
+                                    "domain and map) and λ a number or a function of position")
+        n = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
+        if coarse == "auto":
+            return sequence_levels(n) if (self._fresh and n > SEQUENCE_ABOVE) else []
+        levels = [int(c) for c in coarse]
+        if any(c < 10 or c >= n for c in levels) or levels != sorted(levels):
+            raise InverseInputError(f"coarse levels must increase and lie in [10, {n}) cells; "
+                                    f"got {levels}")
+        return levels
+
+    def _level(self, n: int) -> "DirectorProblem":
+        """The problem on the ``n``-cell mesh of this target, built once and kept; later calls
+        move it to the target's current map and parameters."""
+        prob = self._levels_cache.get(n)
+        if prob is None:
+            prob = self._levels_cache[n] = DirectorProblem(
+                targets.at_resolution(self.target, n), self._lam_input, self.nu,
+                float(self.Gamma.value), self.pin, self.quadrature_degree, self.criteria,
+                self._kappa_value, self.representation)
+        else:
+            if prob.target.R is not self.target.R:
+                targets.remap(prob.target, self.target.R)
+            prob.Gamma.value = self.Gamma.value
+            prob.set_lam(self._lam_input)
+        prob.reset()
+        return prob
+
+    def transfer_state(self) -> tuple:
+        """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)
+        reference X of the owned cells' vertices, TU (m, 3, 2) u there, S (m, 3, 2) the double
+        angle per cell at its vertices), for :meth:`start_from`. Collective."""
+        n = compat.owned_cells(self.mesh)
+        geom = compat.cell_geometry_nodes(self.mesh)[:n]
+        comm = self.mesh.comm
+        TX = np.vstack(comm.allgather(self.target.X[geom]))
+        TU = np.vstack(comm.allgather(self.node_positions()[geom]))
+        S = np.vstack(comm.allgather(self._cell_q()))
+        return TX, TU, np.repeat(S[:, None, :], 3, axis=1)
+
+    def start_from(self, state) -> None:
+        """Start from another mesh's state (:meth:`transfer_state`): u linear on its cells at
+        this mesh's reference nodes, the director of the cell holding each centroid."""
+        TX, TU, S = state
+        X = self.target.X
+        u = meshing.linear_on_cells(TX, TU, X)
+        n = compat.owned_cells(self.mesh)
+        C = X[compat.cell_geometry_nodes(self.mesh)[:n]].mean(axis=1)
+        q = meshing.linear_on_cells(TX, S, C)
+        self.reset(flat_xy=u, psi=0.5 * np.arctan2(q[:, 1], q[:, 0]))
 
     def cell_values(self):
         """(λ per owned cell, cell-average W_s per owned cell)."""

@@ -1,0 +1,172 @@
+"""Benchmark: the director inverse (λ fixed, director unknown) against the λ-inverse (director
+fixed, λ unknown) on the same targets. Run on demand; not a test.
+
+Cases (ν = ½):
+- cone: the cone of semi-angle arcsin Λ^(1+ν), Λ = 0.85 (no node at the tip). λ-inverse:
+  azimuthal director, Γ = 0.005 (its default), its multistart; director inverse: λ = Λ,
+  Γ = 5e-4, from its default start;
+- paraboloid: z = ρ²/2 on the annulus 0.2 ρ_cap ≤ ρ ≤ ρ_cap, ρ_cap the image of r_cap = r_max/2
+  of the paraboloid director at Λ = 0.8, the flat outer boundary pinned on the circle r_cap.
+  λ-inverse: that director (eq. paraboloid director 1), Γ = 0.005; director inverse: λ = Λ,
+  Γ = 5e-4.
+
+For each case and mesh size: setup time (problem build: spaces, rigid-mode pins, forms from a
+warm JIT cache — every form is compiled once before timing), solve time, iterations (all starts),
+the verdict and W_s < 1e-2 fraction, and the ratio of the solve times; for the director inverse
+also the mean |Δψ| against the exact director (cone: e_θ over flat r > 0.3; paraboloid: α(r) of
+the closed form, either branch).
+
+Writes the markdown table to stdout, to bench-results/director.md, a JSON with every number to
+bench-results/director.json and, with --doc, into the block between the markers
+``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file.
+
+Usage:
+  .venv/bin/python benchmarks/bench_director.py --doc docs/director.md
+  .venv/bin/python benchmarks/bench_director.py --sizes 1500      # quick
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import re
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from fem_morph import (directors, director_inverse, inverse, meshing, revolution,  # noqa: E402
+                       targets)
+
+NU = 0.5
+ROOT = Path(__file__).resolve().parents[1]
+MARK = ("<!-- bench_director -->", "<!-- /bench_director -->")
+
+
+def _wrap(d):
+    return np.angle(np.exp(2j * np.asarray(d))) / 2
+
+
+def cone_case(n):
+    Lam = 0.85
+    t = targets.cone(Lam, NU, n_triangles=n, embed_center=False)
+
+    def lam_problem():
+        return inverse.InverseProblem(t, directors.azimuthal(), NU, Gamma=0.005)
+
+    def dir_problem():
+        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4)
+
+    def psi_error(res):
+        c = res.flat_centroids
+        r = np.hypot(c[:, 0], c[:, 1])
+        e = np.abs(_wrap(res.psi_cells - np.arctan2(c[:, 1], c[:, 0]) - math.pi / 2))
+        return float(e[r > 0.3].mean())
+
+    return t, lam_problem, dir_problem, psi_error
+
+
+def paraboloid_case(n):
+    Lam, a = 0.8, 1.0
+    design = revolution.paraboloid_director(Lam, NU, a)
+    r_cap = 0.5 * design.r_max
+    rho_cap = r_cap * math.sqrt(revolution._parab_q(r_cap, Lam ** (1 - NU), 0.0, a))
+    t = targets.paraboloid(a, rho_cap, n_triangles=n, hole=0.2 * rho_cap)
+    pin = inverse.Pin(meshing.Disk(r_cap))
+
+    def lam_problem():
+        return inverse.InverseProblem(t, design.director(), NU, Gamma=0.005, pin=pin)
+
+    def dir_problem():
+        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, pin=pin)
+
+    def psi_error(res):
+        c = res.flat_centroids
+        r = np.hypot(c[:, 0], c[:, 1])
+        al = _wrap(res.psi_cells - np.arctan2(c[:, 1], c[:, 0]))
+        ex = design.alpha(np.minimum(r, design.r_max))
+        return float(min(np.abs(_wrap(al - s * ex)).mean() for s in (1, -1)))
+
+    return t, lam_problem, dir_problem, psi_error
+
+
+CASES = {"cone": cone_case, "paraboloid": paraboloid_case}
+
+
+def timed(make):
+    t0 = time.perf_counter()
+    prob = make()
+    t1 = time.perf_counter()
+    res = prob.solve()
+    t2 = time.perf_counter()
+    return {"setup_s": t1 - t0, "solve_s": t2 - t1, "iterations": res.iterations,
+            "converged": res.converged, "solved": res.solved,
+            "frac_ws_lt_1e-2": res.stats["frac_ws_lt_1e-2"], "n_cells": res.stats["n_cells"],
+            "reason": res.reason}, res
+
+
+def run(sizes, cases):
+    rows = []
+    for name in cases:
+        for n in sizes:
+            t, lam_problem, dir_problem, psi_error = CASES[name](n)
+            lam_problem().solve(starts=1)   # compile (or load) every form before timing
+            dir_problem()
+            lam, _ = timed(lam_problem)
+            dirn, res = timed(dir_problem)
+            dirn["psi_err_mean"] = psi_error(res)
+            rows.append({"case": name, "n_cells": lam["n_cells"], "lambda_inverse": lam,
+                         "director_inverse": dirn,
+                         "ratio_solve": dirn["solve_s"] / lam["solve_s"],
+                         "ratio_total": (dirn["setup_s"] + dirn["solve_s"])
+                         / (lam["setup_s"] + lam["solve_s"])})
+            print(f"{name} {lam['n_cells']}: λ-inverse {lam['solve_s']:.2f} s, director "
+                  f"{dirn['solve_s']:.2f} s", flush=True)
+    return rows
+
+
+def table(rows) -> str:
+    head = ("| target | cells | λ-inverse solve (s) | its | solved | director solve (s) | its | "
+            "solved | W_s < 1e-2 | mean \\|Δψ\\| (rad) | director / λ (solve) | "
+            "director / λ (setup + solve) |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        a, d = r["lambda_inverse"], r["director_inverse"]
+        lines.append(f"| {r['case']} | {r['n_cells']} | {a['solve_s']:.2f} | {a['iterations']} | "
+                     f"{a['solved']} | {d['solve_s']:.2f} | {d['iterations']} | {d['solved']} | "
+                     f"{100 * d['frac_ws_lt_1e-2']:.2f} % | {d['psi_err_mean']:.3f} | "
+                     f"{r['ratio_solve']:.2f} | {r['ratio_total']:.2f} |")
+    return "\n".join(lines)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--sizes", default="1500,6000", help="comma-separated triangle counts")
+    p.add_argument("--cases", default="cone,paraboloid")
+    p.add_argument("--doc", default="", help="also write the table into this file's block")
+    args = p.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows = run(sizes, args.cases.split(","))
+    md = (f"{table(rows)}\n\nMachine: {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, serial, OPENBLAS_NUM_THREADS=1; command: "
+          f"`.venv/bin/python benchmarks/bench_director.py --sizes {args.sizes}`\n")
+    print(md)
+    out = ROOT / "bench-results"
+    out.mkdir(exist_ok=True)
+    (out / "director.md").write_text(md)
+    (out / "director.json").write_text(json.dumps(rows, indent=2, default=str))
+    if args.doc:
+        doc = Path(args.doc)
+        text = doc.read_text()
+        block = f"{MARK[0]}\n{md}{MARK[1]}"
+        new, k = re.subn(re.escape(MARK[0]) + ".*?" + re.escape(MARK[1]), lambda m: block, text,
+                         flags=re.S)
+        doc.write_text(new if k else text.rstrip() + "\n\n" + block + "\n")
+
+
+if __name__ == "__main__":
+    main()
