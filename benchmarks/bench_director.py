@@ -18,10 +18,15 @@ the closed form, either branch).
 
 Writes the markdown table to stdout, to bench-results/director.md, a JSON with every number to
 bench-results/director.json and, with --doc, into the block between the markers
-``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file.
+``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file (appended if absent).
+With --representations: the director inverse alone with each representation of the director
+(director_inverse.REPRESENTATIONS), to bench-results/director_representations.{md,json} and the
+block ``bench_director_representations``.
 
 Usage:
   .venv/bin/python benchmarks/bench_director.py --doc docs/director.md
+  .venv/bin/python benchmarks/bench_director.py --sizes 1500,6000 --representations \\
+      --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500      # quick
 """
 from __future__ import annotations
@@ -44,7 +49,6 @@ from fem_morph import (directors, director_inverse, inverse, meshing, revolution
 
 NU = 0.5
 ROOT = Path(__file__).resolve().parents[1]
-MARK = ("<!-- bench_director -->", "<!-- /bench_director -->")
 
 
 def _wrap(d):
@@ -58,8 +62,8 @@ def cone_case(n):
     def lam_problem():
         return inverse.InverseProblem(t, directors.azimuthal(), NU, Gamma=0.005)
 
-    def dir_problem():
-        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4)
+    def dir_problem(rep="vector"):
+        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, representation=rep)
 
     def psi_error(res):
         c = res.flat_centroids
@@ -81,8 +85,9 @@ def paraboloid_case(n):
     def lam_problem():
         return inverse.InverseProblem(t, design.director(), NU, Gamma=0.005, pin=pin)
 
-    def dir_problem():
-        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, pin=pin)
+    def dir_problem(rep="vector"):
+        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, pin=pin,
+                                                representation=rep)
 
     def psi_error(res):
         c = res.flat_centroids
@@ -129,6 +134,34 @@ def run(sizes, cases):
     return rows
 
 
+def run_representations(sizes, cases):
+    """The director inverse with each representation of the director (same cases)."""
+    rows = []
+    for name in cases:
+        for n in sizes:
+            _, _, dir_problem, psi_error = CASES[name](n)
+            for rep in director_inverse.REPRESENTATIONS:
+                dir_problem(rep)   # compile before timing
+                d, res = timed(lambda: dir_problem(rep))
+                d["psi_err_mean"] = psi_error(res)
+                d["energy"] = res.energy
+                rows.append({"case": name, "representation": rep, **d})
+                print(f"{name} {d['n_cells']} {rep}: {d['solve_s']:.2f} s", flush=True)
+    return rows
+
+
+def table_representations(rows) -> str:
+    lines = ["| target | cells | representation | solve (s) | its | converged | solved | "
+             "W_s < 1e-2 | mean \\|Δψ\\| (rad) | energy |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['n_cells']} | {r['representation']} | "
+                     f"{r['solve_s']:.2f} | {r['iterations']} | {r['converged']} | "
+                     f"{r['solved']} | {100 * r['frac_ws_lt_1e-2']:.2f} % | "
+                     f"{r['psi_err_mean']:.3f} | {r['energy']:.6g} |")
+    return "\n".join(lines)
+
+
 def table(rows) -> str:
     head = ("| target | cells | λ-inverse solve (s) | its | solved | director solve (s) | its | "
             "solved | W_s < 1e-2 | mean \\|Δψ\\| (rad) | director / λ (solve) | "
@@ -148,22 +181,32 @@ def main():
     p.add_argument("--sizes", default="1500,6000", help="comma-separated triangle counts")
     p.add_argument("--cases", default="cone,paraboloid")
     p.add_argument("--doc", default="", help="also write the table into this file's block")
+    p.add_argument("--representations", action="store_true",
+                   help="compare the director representations instead (block "
+                   "bench_director_representations)")
     args = p.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
-    rows = run(sizes, args.cases.split(","))
-    md = (f"{table(rows)}\n\nMachine: {platform.processor() or platform.machine()}, "
+    flag = " --representations" if args.representations else ""
+    if args.representations:
+        rows = run_representations(sizes, args.cases.split(","))
+        body, key = table_representations(rows), "director_representations"
+    else:
+        rows = run(sizes, args.cases.split(","))
+        body, key = table(rows), "director"
+    md = (f"{body}\n\nMachine: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, serial, OPENBLAS_NUM_THREADS=1; command: "
-          f"`.venv/bin/python benchmarks/bench_director.py --sizes {args.sizes}`\n")
+          f"`.venv/bin/python benchmarks/bench_director.py --sizes {args.sizes}{flag}`\n")
     print(md)
     out = ROOT / "bench-results"
     out.mkdir(exist_ok=True)
-    (out / "director.md").write_text(md)
-    (out / "director.json").write_text(json.dumps(rows, indent=2, default=str))
+    (out / f"{key}.md").write_text(md)
+    (out / f"{key}.json").write_text(json.dumps(rows, indent=2, default=str))
     if args.doc:
         doc = Path(args.doc)
-        text = doc.read_text()
-        block = f"{MARK[0]}\n{md}{MARK[1]}"
-        new, k = re.subn(re.escape(MARK[0]) + ".*?" + re.escape(MARK[1]), lambda m: block, text,
+        text = doc.read_text() if doc.exists() else ""
+        mark = (f"<!-- bench_{key} -->", f"<!-- /bench_{key} -->")
+        block = f"{mark[0]}\n{md}{mark[1]}"
+        new, k = re.subn(re.escape(mark[0]) + ".*?" + re.escape(mark[1]), lambda m: block, text,
                          flags=re.S)
         doc.write_text(new if k else text.rstrip() + "\n\n" + block + "\n")
 

@@ -148,3 +148,18 @@ def test_parallel_equals_serial():
     assert out["world"][0] == pytest.approx(out["self"][0], rel=1e-8)
     assert np.allclose(out["world"][1], out["self"][1], atol=1e-8)
     assert out["world"][2] == out["self"][2]
+
+
+def test_mesh_sequencing_reaches_the_same_director():
+    """A 4.5k-cell target is solved by mesh sequencing (600 cells, then this mesh); it must
+    record its levels and recover α(r) as the direct solve does (measured mean |Δα| over all
+    cells 0.0243 rad both ways on 4.6k cells, 0.98 s against 3.48 s; bound as in the 1.5k
+    test)."""
+    target, design, r_cap = _paraboloid_annulus(4500)
+    res = inverse.solve_director(target, design.Lambda, NU, pin=meshing.Disk(r_cap))
+    assert res.converged and res.solved, res.reason
+    assert [d["n_cells"] for d in res.stats["levels"]][0] < 1000
+    alpha, r = _alpha_cells(res)
+    exact = design.alpha(np.minimum(r, design.r_max))
+    err = min((_all(np.abs(_wrap(alpha - s * exact))) for s in (1, -1)), key=np.mean)
+    assert err.mean() < 0.04, err.mean()
