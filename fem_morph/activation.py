@@ -120,7 +120,6 @@ AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
 # 632 cells led Newton on 2.4k to a state 40 % higher in Π than the whole path's (39 fine
 # iterations); from 1 245 cells it reached the whole path's state in 7 iterations
 AUTO_COARSEST_KOITER = 1200
-COARSE_BENDING = None
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
 COARSE_DT, COARSE_DT_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
 
@@ -551,8 +550,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
     # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
     coarse_opt = opt.but(dt=min(opt.dt, COARSE_DT), dt_max=min(opt.dt_max, COARSE_DT_MAX),
-                         coarse=None, bending=COARSE_BENDING or sh.bending,
-                         stretch=None if COARSE_BENDING else sh.stretch)
+                         coarse=None, bending=sh.bending, stretch=sh.stretch)
     cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]

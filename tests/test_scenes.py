@@ -230,7 +230,7 @@ def test_revolution_builds_no_finite_elements(tmp_path):
 # 80 % for the 800-cell twister at τ = 1 of the cookie cutter; the 600-cell pinned channel
 # family also falls short), so they exit 4.
 NOT_SOLVED_SMALL = {"quickstart_cone", "twister_family", "fig7_channel_family",
-                    "twister_cookie_cutter"}
+                    "twister_cookie_cutter", "fig7_projector"}
 
 
 def test_member_folders_keep_exact_values(tmp_path):
@@ -264,7 +264,9 @@ def test_bundled_scenes_run_small(tmp_path):
              "fig4b_patterned": ["domain.n_triangles=700"],
              "twister_six_lobes": ["domain.n_triangles=700"],
              "fig7_channel_family": ["domain.n_triangles=600", "family.values=[0.0, 1.0]"],
-             "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"]}
+             "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"],
+             "fig7_projector": ["domain.n_triangles=600", "family.values=[0.0, 1.0]",
+                                "output.projector=40"]}
     # at these sizes some inverse results are not solutions (exit 4: W_s ≥ 0.01 in more than
     # 1 % of the cells); measured: NOT_SOLVED_SMALL, the others exit 0
     statuses = {}
@@ -331,6 +333,17 @@ def test_bundled_scenes_run_small(tmp_path):
     assert fam[1.0]["check"]["rms_activation_to_relaxation"] < 3e-2
     assert abs(fam[0.0]["stats"]["lam_min"] - 0.7) < 0.1 and abs(
         fam[0.0]["stats"]["lam_max"] - 0.7) < 0.1
+    # the projector frames of Fig 7: one per kept state (the t of positions.npz), 40 × 40, the
+    # sheet seen where it is and NaN around it; λ seen is the path's λ: at t = 0 the uniform
+    # Λ = 0.7 of the activated channel everywhere on the sheet (to round-off)
+    for tau in ("0.0", "1.0"):
+        member = tmp_path / "fig7_projector" / "members" / f"tau={tau}"
+        pj, pos = np.load(member / "projector.npz"), np.load(member / "positions.npz")
+        assert pj["frames"].shape == (len(pos["t"]), 40, 40)
+        assert np.array_equal(pj["t"], pos["t"])
+        seen = np.isfinite(pj["frames"])
+        assert 0.2 < seen.mean() < 0.95, seen.mean()
+        assert np.allclose(pj["frames"][0][seen[0]], 0.7, atol=1e-12)
     # the cookie cutter: the τ = 0 disk (the cone) is covered by the cookie and activates onto
     # its target; the τ = 1 member loses about half its area (measured 0.0 % and 52.2 % lost at
     # 6k cells, 48.0 % covered at 1.5k) and is far from its target (6.5e-2 of the size)

@@ -615,6 +615,15 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     t0 = time.perf_counter()
     lam_cells = np.broadcast_to(np.asarray(lam, float), (n_own,)).copy()
     summ["files"] = _forward_outputs(ctx, folder, sh, res, lam_cells, "activated")
+    if s.output.projector:
+        from .. import projector
+
+        info = projector.write_frames(folder, res, projector.path_lambda(res, lam,
+                                                                          kw.get("lam_path")),
+                                      s.output.projector, axis=s.output.projector_axis)
+        summ["projector"] = {k: info[k] for k in ("n", "n_frames", "axis", "extent",
+                                                  "lam_range")}
+        summ["files"] += info["files"]
     ctx.timed("outputs", t0)
     if folder == ctx.out:
         ctx.results["activate"] = summ

@@ -44,6 +44,7 @@ REV_PROTOCOLS = ("centre", "anchor", "piecewise", "annulus")
 
 
 POSITIONS_FORMATS = ("npz", "csv", "none")
+PROJECTOR_AXES = ("z", "-z", "x", "-x", "y", "-y")
 
 
 STOP_ENV = "FEM_MORPH_STOP_AFTER"
@@ -177,6 +178,8 @@ class OutputSpec:
     png: bool = True
     lambda_grid: int = 200         # grid points along the longer side; 0: no grid
     positions: str = "npz"         # forward runs: npz | csv (one file per step) | none
+    projector: int = 0             # forward runs: λ as a projector sees each state, N × N px
+    projector_axis: str = "z"      # ... looking along this lab axis: x | y | z | -x | -y | -z
 
 
 @dataclass
@@ -465,6 +468,17 @@ def _validate(s: Scene, where):
     _choice(s.output.positions, POSITIONS_FORMATS, "[output] positions")
     if s.output.lambda_grid < 0 or s.output.lambda_grid == 1:
         raise SceneError(f"[output] lambda_grid must be 0 (off) or ≥ 2; got {s.output.lambda_grid}")
+    if s.output.projector < 0 or s.output.projector == 1:
+        raise SceneError(f"[output] projector must be 0 (off) or ≥ 2 pixels per side; got "
+                         f"{s.output.projector}")
+    _choice(s.output.projector_axis, PROJECTOR_AXES, "[output] projector_axis")
+    if s.output.projector:
+        if "activate" not in solve:
+            raise SceneError("[output] projector rasterises the activation path's states: it "
+                             f"needs 'activate' in solve; got solve = {list(solve)}")
+        if not s.activate.keep_states:
+            raise SceneError("[output] projector needs [activate] keep_states = true (its "
+                             "frames are the path's states)")
     f = s.family
     if f is not None:
         if not f.values:
