@@ -129,6 +129,7 @@ def _same_minimum(a, b) -> bool:
     """Two converged minimisations that ended at the same energy (to ``AGREE``, relative)."""
     return (a.converged and b.converged and math.isfinite(a.energy)
             and abs(a.energy - b.energy) <= AGREE * max(abs(a.energy), abs(b.energy)))
+LAM_BOUND_PENALTY = 1e4  # lam_bounds: stiffness of the exterior penalty of the first stage
 SEQUENCE_ABOVE = 4000    # solve(coarse="auto") sequences targets with more cells than this
 COARSE_CELLS = 600       # cells of the coarsest level
 LEVEL_FACTOR = 6         # cell-count ratio between levels
@@ -167,8 +168,10 @@ class InverseProblem:
 
     def __init__(self, target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
                  pin: Pin | None = None, quadrature_degree: int = 2,
-                 criteria: SolvedCriteria | None = None, lam_rest: float = 1.0):
+                 criteria: SolvedCriteria | None = None, lam_rest: float = 1.0,
+                 lam_bounds: tuple | None = None):
         nu = metric.check_nu(nu)
+        self.lam_bounds = _check_lam_bounds(lam_bounds)
         self.criteria = criteria if criteria is not None else SolvedCriteria()
         Gamma = metric.check_gamma(Gamma)
         lam_rest = float(metric.check_lam(lam_rest, "lam_rest"))
@@ -200,6 +203,14 @@ class InverseProblem:
         dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree})
         self.Ws_expr = metric.W_s(C, psi, lam, nu)
         energy = (self.Ws_expr + metric.W_r(lam / self.lam_rest, self.Gamma)) * dx
+        if self.lam_bounds is not None:
+            # lam_bounds: an exterior penalty k (s − log hi)₊² + k (log lo − s)₊² first (see solve)
+            self.k_bounds = dolfinx.fem.Constant(mesh, PETSc.ScalarType(LAM_BOUND_PENALTY))
+            lo, hi = self.lam_bounds
+            if hi is not None:
+                energy += self.k_bounds * ufl.max_value(s - math.log(hi), 0) ** 2 * dx
+            if lo is not None:
+                energy += self.k_bounds * ufl.max_value(math.log(lo) - s, 0) ** 2 * dx
         self.k_pin = None
         if pin is not None:
             if not pin.stiffness > 0:
@@ -474,11 +485,64 @@ class InverseProblem:
         multistart (``starts``) runs on the coarsest level only. A list of cell counts gives
         the levels; ``None`` solves on this mesh only. If the fine Newton does not converge
         from the transferred start, the direct solve is run and the reason says so.
-        ``stats["levels"]`` records every level (cells, iterations, energy, time)."""
+        ``stats["levels"]`` records every level (cells, iterations, energy, time).
+
+        With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`, on this mesh only."""
+        if self.lam_bounds is not None:
+            return self._solve_bounded(options, starts, **kw)
         levels = self._levels(coarse)
         if levels:
             return self._solve_sequenced(levels, options, starts, **kw)
         return self._solve_here(options, starts, **kw)
+
+    def _solve_bounded(self, options, starts, **kw) -> InverseResult:
+        """Minimise Π on lo ≤ λ ≤ hi (``lam_bounds``) in two stages. (1) The multistart of
+        :meth:`_solve_here` on Π plus the exterior penalty k (s − log hi)₊² + k (log lo − s)₊²
+        (k = ``LAM_BOUND_PENALTY``; s = log λ): the robust unconstrained Newton with its saddle
+        check, λ within about (force on s)/2k of the bounds. (2) From that state with s
+        projected onto [log lo, log hi], TAO's bound-constrained Newton (bnls) on the exact
+        bounds (the penalty vanishes inside them). TAO alone from the flat start fails on the
+        twister (its first line search meets folded triangles). A stage that does not converge,
+        or a final λ outside the bounds beyond round-off, is reported not converged."""
+        t0 = time.perf_counter()
+        first = self._solve_here(options, starts, **kw)
+        opt = options or MinimiseOptions()
+        lo_hi = []
+        for k, b in enumerate(self.lam_bounds):
+            f = dolfinx.fem.Function(self.W)
+            f.x.array[:] = PETSc.NINFINITY if k == 0 else PETSc.INFINITY
+            if b is not None:
+                f.x.array[self._all_s] = math.log(b)
+            lo_hi.append(f)
+        a = self.w.x.array
+        a[self._all_s] = np.clip(a[self._all_s], lo_hi[0].x.array[self._all_s],
+                                 lo_hi[1].x.array[self._all_s])
+        self.w.x.scatter_forward()
+        self._refresh_bcs()
+        polish = minimise(self.problem, MinimiseOptions(**{
+            **opt.__dict__, **kw, "method": "tao", "lower": lo_hi[0], "upper": lo_hi[1]}))
+        ok = first.converged and polish.converged
+        stage1 = first.reason.split("; not solved:")[0]  # the verdict is made again below
+        reason = f"{stage1}; on the exact bounds (TAO bnls): {polish.reason}"
+        out = self.result(ok, reason, first.iterations + polish.iterations, polish.energy)
+        out.minimiser = {"penalised": first.minimiser, "bounded": polish.summary()}
+        out.stats["starts"] = first.stats.get("starts")
+        lo, hi = self.lam_bounds
+        out.stats["lam_bounds"] = self.lam_bounds
+        at = np.zeros(len(out.lam_cells), bool)
+        if lo is not None:
+            at |= out.lam_cells <= lo * (1 + 1e-9)
+        if hi is not None:
+            at |= out.lam_cells >= hi * (1 - 1e-9)
+        out.stats["frac_at_bounds"] = self.mesh.comm.allreduce(int(at.sum())) / max(
+            out.stats["n_cells"], 1)
+        if ((lo is not None and out.stats["lam_min"] < lo * (1 - 1e-9))
+                or (hi is not None and out.stats["lam_max"] > hi * (1 + 1e-9))):
+            out.converged = False
+            out.reason += (f"; λ outside the bounds: [{out.stats['lam_min']:.6g}, "
+                           f"{out.stats['lam_max']:.6g}] ⊄ {self.lam_bounds}")
+        out.time = time.perf_counter() - t0
+        return self.judge(out)
 
     def _levels(self, coarse) -> list:
         if coarse is None or coarse is False:
@@ -876,18 +940,41 @@ def _plane_projection(mesh) -> np.ndarray:
     return np.column_stack([(x - c) @ e1, (x - c) @ e2])
 
 
+def _check_lam_bounds(bounds):
+    """``None`` or (lo, hi), each None (an open side) or a finite number > 0, lo < hi."""
+    if bounds is None:
+        return None
+    if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+        raise InverseInputError(f"lam_bounds must be (lo, hi), None for an open side; got "
+                                f"{bounds!r}")
+    out = []
+    for name, b in zip(("lower", "upper"), bounds):
+        if b is not None:
+            if isinstance(b, bool) or not isinstance(b, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(b)) or float(b) <= 0:
+                raise InverseInputError(f"the {name} λ bound must be a finite number > 0 or "
+                                        f"None; got {b!r}")
+            b = float(b)
+        out.append(b)
+    if out[0] is not None and out[1] is not None and not out[0] < out[1]:
+        raise InverseInputError(f"lam_bounds need lo < hi; got {tuple(out)}")
+    return tuple(out)
+
+
 def solve(target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
           pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
           quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
-          lam_rest: float = 1.0, **kw) -> InverseResult:
+          lam_rest: float = 1.0, lam_bounds: tuple | None = None, **kw) -> InverseResult:
     """Solve Problem III for one target (see module docstring). ``pin``: a meshing.Domain (pin
     the outer boundary onto its curve) or a :class:`Pin`; ``criteria``: when the minimum counts
     as solved (:class:`SolvedCriteria`); ``lam_rest``: the λ the tie-breaker W_r pulls towards
-    (default 1, the paper's). Keyword arguments go to the minimiser (e.g. ``method="tao"``)."""
+    (default 1, the paper's); ``lam_bounds``: (lo, hi), the range of λ the material reaches
+    (None for an open side; :meth:`InverseProblem.solve`). Keyword arguments go to the
+    minimiser (e.g. ``method="tao"``)."""
     if isinstance(pin, meshing.Domain):
         pin = Pin(pin)
     prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree, criteria,
-                          lam_rest)
+                          lam_rest, lam_bounds)
     return prob.solve(options, **kw)
 
 
