@@ -21,12 +21,15 @@ bench-results/director.json and, with --doc, into the block between the markers
 ``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file (appended if absent).
 With --representations: the director inverse alone with each representation of the director
 (director_inverse.REPRESENTATIONS), to bench-results/director_representations.{md,json} and the
-block ``bench_director_representations``.
+block ``bench_director_representations``. With --lam-bounds: the λ-inverse on the twister
+τ = 1 (Λ = 0.85, ν = ½, Γ = 0.005), free and with ``lam_bounds=(None, 1)``, for each λ₀ of
+--lam-rests (block ``bench_director_lam_bounds``).
 
 Usage:
   .venv/bin/python benchmarks/bench_director.py --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500,6000 --representations \\
       --doc docs/director.md
+  .venv/bin/python benchmarks/bench_director.py --sizes 18000 --lam-bounds --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500      # quick
 """
 from __future__ import annotations
@@ -162,6 +165,45 @@ def table_representations(rows) -> str:
     return "\n".join(lines)
 
 
+def run_lam_bounds(sizes, lam_rests, tau=1.0):
+    """The twister τ (Λ = 0.85, ν = ½, Γ = 0.005, azimuthal director) by the λ-inverse, free and
+    with λ ≤ 1, for each λ₀ (``lam_rest``, W_r's minimum)."""
+    rows = []
+    for n in sizes:
+        t = targets.twister(tau, 0.85, NU, n_triangles=n)
+        for lam_rest in lam_rests:
+            for bounds in (None, (None, 1.0)):
+                t0 = time.perf_counter()
+                res = inverse.solve(t, directors.azimuthal(), NU, 0.005, lam_rest=lam_rest,
+                                    lam_bounds=bounds)
+                st = res.stats
+                rows.append({"tau": tau, "n_cells": st["n_cells"], "lam_rest": lam_rest,
+                             "bounds": bounds, "time_s": time.perf_counter() - t0,
+                             "iterations": res.iterations, "converged": res.converged,
+                             "solved": res.solved, "frac_ws_lt_1e-2": st["frac_ws_lt_1e-2"],
+                             "frac_ws_lt_1e-3": st["frac_ws_lt_1e-3"], "lam_min": st["lam_min"],
+                             "lam_max": st["lam_max"],
+                             "frac_at_bounds": st.get("frac_at_bounds", 0.0),
+                             "reason": res.reason})
+                print(f"twister {st['n_cells']} λ₀ = {lam_rest} bounds {bounds}: "
+                      f"{rows[-1]['time_s']:.1f} s, solved {res.solved}", flush=True)
+    return rows
+
+
+def table_lam_bounds(rows) -> str:
+    lines = ["| cells | λ₀ | λ bounds | time (s) | its | converged | solved | W_s < 1e-2 | "
+             "W_s < 1e-3 | λ min | λ max | cells on a bound |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        b = "none" if r["bounds"] is None else "λ ≤ 1"
+        lines.append(f"| {r['n_cells']} | {r['lam_rest']:g} | {b} | {r['time_s']:.1f} | "
+                     f"{r['iterations']} | {r['converged']} | {r['solved']} | "
+                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
+                     f"{r['lam_min']:.3f} | {r['lam_max']:.3f} | "
+                     f"{100 * r['frac_at_bounds']:.2f} % |")
+    return "\n".join(lines)
+
+
 def table(rows) -> str:
     head = ("| target | cells | λ-inverse solve (s) | its | solved | director solve (s) | its | "
             "solved | W_s < 1e-2 | mean \\|Δψ\\| (rad) | director / λ (solve) | "
@@ -181,13 +223,21 @@ def main():
     p.add_argument("--sizes", default="1500,6000", help="comma-separated triangle counts")
     p.add_argument("--cases", default="cone,paraboloid")
     p.add_argument("--doc", default="", help="also write the table into this file's block")
+    p.add_argument("--lam-bounds", action="store_true",
+                   help="the λ-inverse on the twister τ = 1, free and with λ ≤ 1, for each λ₀ "
+                   "of --lam-rests (block bench_director_lam_bounds)")
+    p.add_argument("--lam-rests", default="1,0.95,0.9,0.85,0.8")
     p.add_argument("--representations", action="store_true",
                    help="compare the director representations instead (block "
                    "bench_director_representations)")
     args = p.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
-    flag = " --representations" if args.representations else ""
-    if args.representations:
+    flag = (" --representations" if args.representations else
+            f" --lam-bounds --lam-rests {args.lam_rests}" if args.lam_bounds else "")
+    if args.lam_bounds:
+        rows = run_lam_bounds(sizes, [float(v) for v in args.lam_rests.split(",")])
+        body, key = table_lam_bounds(rows), "director_lam_bounds"
+    elif args.representations:
         rows = run_representations(sizes, args.cases.split(","))
         body, key = table_representations(rows), "director_representations"
     else:

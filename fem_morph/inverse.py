@@ -487,25 +487,28 @@ class InverseProblem:
         from the transferred start, the direct solve is run and the reason says so.
         ``stats["levels"]`` records every level (cells, iterations, energy, time).
 
-        With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`, on this mesh only."""
+        With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`."""
         if self.lam_bounds is not None:
-            return self._solve_bounded(options, starts, **kw)
+            return self._solve_bounded(options, starts, coarse, **kw)
         levels = self._levels(coarse)
         if levels:
             return self._solve_sequenced(levels, options, starts, **kw)
         return self._solve_here(options, starts, **kw)
 
-    def _solve_bounded(self, options, starts, **kw) -> InverseResult:
-        """Minimise Π on lo ≤ λ ≤ hi (``lam_bounds``) in two stages. (1) The multistart of
-        :meth:`_solve_here` on Π plus the exterior penalty k (s − log hi)₊² + k (log lo − s)₊²
-        (k = ``LAM_BOUND_PENALTY``; s = log λ): the robust unconstrained Newton with its saddle
-        check, λ within about (force on s)/2k of the bounds. (2) From that state with s
+    def _solve_bounded(self, options, starts, coarse, **kw) -> InverseResult:
+        """Minimise Π on lo ≤ λ ≤ hi (``lam_bounds``) in two stages. (1) The solve of
+        :meth:`solve` (multistart; mesh sequencing, whose coarse levels are unbounded) on Π plus
+        the exterior penalty k (s − log hi)₊² + k (log lo − s)₊² (k = ``LAM_BOUND_PENALTY``;
+        s = log λ): the robust unconstrained Newton with its saddle check, λ within about
+        (force on s)/2k of the bounds. (2) From that state with s
         projected onto [log lo, log hi], TAO's bound-constrained Newton (bnls) on the exact
         bounds (the penalty vanishes inside them). TAO alone from the flat start fails on the
         twister (its first line search meets folded triangles). A stage that does not converge,
         or a final λ outside the bounds beyond round-off, is reported not converged."""
         t0 = time.perf_counter()
-        first = self._solve_here(options, starts, **kw)
+        levels = self._levels(coarse)
+        first = (self._solve_sequenced(levels, options, starts, **kw) if levels
+                 else self._solve_here(options, starts, **kw))
         opt = options or MinimiseOptions()
         lo_hi = []
         for k, b in enumerate(self.lam_bounds):
@@ -527,6 +530,8 @@ class InverseProblem:
         out = self.result(ok, reason, first.iterations + polish.iterations, polish.energy)
         out.minimiser = {"penalised": first.minimiser, "bounded": polish.summary()}
         out.stats["starts"] = first.stats.get("starts")
+        if "levels" in first.stats:
+            out.stats["levels"] = first.stats["levels"]
         lo, hi = self.lam_bounds
         out.stats["lam_bounds"] = self.lam_bounds
         at = np.zeros(len(out.lam_cells), bool)
