@@ -4,19 +4,23 @@ Given a target surface (a triangle mesh in 3D), a fixed activation λ (a number,
 owned cell, or a function of the target position) and ν, find flat positions u = (x, y) ∈ CG1
 and a director field on the target mesh minimising
 
-    Π = ∫_T ( W_s(∇u ∇uᵀ, ā(Q, λ, ν)) + (Γ/4) |∇q|² + κ (|q|² − 1)² ) dA  [ + pin penalty ]
+    Π = ∫_T ( W_s(∇u ∇uᵀ, ā(Q, λ, ν)) + κ (|q|² − 1)² ) dA + (Γ/4) Σ_F |q⁺ − q⁻|² |F|/d_F
+        [ + pin penalty ]
 
 with W_s the stretch density of eq. W_s and ā the programmed metric of eq. nematic metric.
-The director is the nematic double angle q ∈ CG1 (two components), Q = q/|q| = (cos 2ψ,
-sin 2ψ): ψ and ψ + π are the same director and the same q, so the unknowns never see the π
-jump of a line field, and a +1 defect (q winds twice) is a smooth zero of q. In terms of Q,
+The director is the nematic double angle q ∈ DG0 (two components per cell), Q = q/|q| =
+(cos 2ψ, sin 2ψ): ψ and ψ + π are the same director and the same q, so the unknowns never see
+the π jump of a line field. In terms of Q,
 
     ā = ½(λ² + λ^(−2ν)) I + ½(λ² − λ^(−2ν)) [[Q₁, Q₂], [Q₂, −Q₁]],
 
 identical to λ² n⊗n + λ^(−2ν) n⊥⊗n⊥ for n = (cos ψ, sin ψ). W_s sees only Q, so |q| is fixed by
-the penalty κ(|q|² − 1)² alone (κ = ``KAPPA``); for |q| = 1 the regulariser is Γ|∇ψ|², the
-director's counterpart of the λ-inverse's tie-breaker W_r. ψ is the angle of n to the x axis of
-the flat plane (the plane of u), stored on the target's cells (the material).
+the penalty κ(|q|² − 1)² alone (κ = ``KAPPA``). The facet sum is the discrete Dirichlet energy
+∫|∇q|² of a piecewise-constant field (d_F the distance of the centroids of the two cells of
+facet F); for |q| = 1 the regulariser is Γ|∇ψ|², the director's counterpart of the λ-inverse's
+tie-breaker W_r. ψ is the angle of n to the x axis of the flat plane (the plane of u), one value
+per target cell (the material). Other representations of the director are available and
+compared in docs/director.md (:class:`DirectorProblem`).
 
 The rigid motions of the flat plane are zero modes: translations of u, and a rotation of u by φ
 together with ψ → ψ + φ; they are removed as in the λ-inverse (fixing the fewest dofs of u).
