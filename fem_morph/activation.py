@@ -29,7 +29,7 @@ from mpi4py import MPI
 
 from . import analysis, compat, directors, meshing
 from .metric import abar, check_nu
-from .minimise import MinimiseOptions, minimise, negative_curvature
+from .minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature
 from .shell import (ActivationResult, Shell, ShellInputError, _check_thickness, _lam_cells,
                     _psi_cells, relax, run_path)
 from .transfer import prolong, sample_cells
@@ -76,6 +76,7 @@ class ActivationOptions:
     max_it: int = 100
     gtol: float = 1e-10
     rtol: float = 1e-8
+    petsc_options: object = None  # the Newton steps' linear solve (MinimiseOptions.petsc_options)
     bending: str | None = None
     stretch: str | None = None
     thickness_path: object = "auto"
@@ -89,7 +90,7 @@ class ActivationOptions:
 
     def minimise_options(self) -> MinimiseOptions:
         return MinimiseOptions(method=self.method, max_it=self.max_it, gtol=self.gtol,
-                               rtol=self.rtol)
+                               rtol=self.rtol, petsc_options=self.petsc_options)
 
     def steps(self) -> dict:
         """The step control of :func:`minimise.follow_path`."""
@@ -180,7 +181,8 @@ def _cell_areas(mesh) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- activation
 POOR_ANGLE_DEG = 10.0  # activate() warns (in the reason) on flat meshes with smaller angles
-SADDLE_TRIES = 2  # path restarts (new perturbation) when an activation ends at a saddle
+SADDLE_ESCAPES = 3  # an activation that ends at a saddle leaves it along a negative direction
+SADDLE_TRIES = 2  # ... then path restarts (new perturbation)
 
 
 BRANCH_START = 0.03   # branches=2: the second path is followed at this thickness, then thinned
@@ -206,8 +208,10 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     (:func:`minimise.negative_curvature`, one LDLᵀ factorisation). Newton stops on a small
     gradient, so it can stop at a saddle — measured: a 600-cell azimuthal disk started with a
     perturbation of 1e-9 stays on the flat saddle (121 negative directions) and "converges".
-    Then the path is run again from flat with a perturbation of at least 0.01 and a new seed,
-    up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
+    Then the state leaves the saddle along its direction of negative curvature and is
+    minimised again (:func:`minimise.escape_saddle`, up to SADDLE_ESCAPES times); if that
+    fails, the path is run again from flat with a perturbation of at least 0.01 and a new
+    seed, up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
 
     ``branches``: the path from flat can end on a metastable branch, a true minimum that the
     saddle check cannot see — measured: oval cones 7° off with Π 14–23 % above the circular
@@ -332,11 +336,43 @@ def _lower_branch(res, case, opt, t_clock):
     return out
 
 
+def _escape(res, opt) -> tuple[int, int]:
+    """Leave the saddle ``res`` ends at along its direction of negative curvature and minimise
+    again (:func:`minimise.escape_saddle`), up to SADDLE_ESCAPES times: (negative directions
+    left, escapes made). ``res`` is updated to the state reached (the saddle's if none)."""
+    sh = res.shell
+    n_neg, k = negative_curvature(sh.problem), 0
+    saddle = sh.problem.state_vector()
+    while n_neg > 0 and k < SADDLE_ESCAPES:
+        if not escape_saddle(sh.problem):
+            break
+        k += 1
+        m = minimise(sh.problem, opt.minimise_options())
+        res.iterations += m.iterations
+        res.steps.append({"t": res.t_reached, "iterations": m.iterations, "method": m.method,
+                          "time_s": m.time, "energy": m.energy, "escape": k})
+        if not m.converged:
+            break
+        n_neg = negative_curvature(sh.problem)
+    if n_neg > 0:
+        sh.problem.set_state(saddle)
+    else:
+        res.positions = sh.positions()
+        es, eb = sh.energies()
+        res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
+    saddle.destroy()
+    return n_neg, k
+
+
 def _leave_saddle(res, case, opt) -> ActivationResult:
-    """``res`` if its final Hessian has no negative eigenvalue; else the path rerun from flat
-    with new perturbations (see :func:`activate`)."""
+    """``res`` if its final Hessian has no negative eigenvalue; else the state reached by
+    leaving the saddle along its direction of negative curvature (:func:`_escape`), or if that
+    fails the path rerun from flat with new perturbations (see :func:`activate`)."""
+    t_clock = time.perf_counter() - res.time
     n_neg = negative_curvature(res.shell.problem)
-    found, tries = n_neg, 0
+    found, tries, escapes = n_neg, 0, 0
+    if n_neg > 0:
+        n_neg, escapes = _escape(res, opt)
     while n_neg > 0 and tries < SADDLE_TRIES:
         tries += 1
         p = opt.perturbation
@@ -348,15 +384,20 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
             break
         n_neg = negative_curvature(res.shell.problem)
     res.negative_curvature = n_neg
+    res.time = time.perf_counter() - t_clock
     where = "the start shape" if opt.start is not None else "flat"
-    if tries and res.converged:
-        if n_neg == 0:
+    if found and res.converged:
+        if n_neg == 0 and not tries:
+            res.reason += (f"; the path ended at a saddle ({found} negative directions), left "
+                           f"along its direction of negative curvature ({escapes}×)")
+        elif n_neg == 0:
             res.reason += (f"; the first path ended at a saddle ({found} negative directions): "
                            f"restarted from {where} with a new perturbation ({tries}×)")
         else:
             res.converged = False
             res.reason = (f"ended at a saddle point ({n_neg} directions of negative curvature) "
-                          f"after {tries} restarts from {where} with new perturbations")
+                          f"after {escapes} escapes along them and {tries} restarts from "
+                          f"{where} with new perturbations")
     return res
 
 

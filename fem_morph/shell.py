@@ -78,7 +78,7 @@ from .patch_bending import (PatchBending, PatchEnergyProblem, koiter_bending_den
 C_BEND = 2.0 / 9.0  # c_b: hinge-bending constant matching Koiter's (1 − ν_b) part (see above)
 BENDINGS = ("koiter", "hinge")
 STRETCHES = ("koiter", "neohookean")
-BENDING = "hinge"  # the default bending model of Shell / activate / relax (docs/shell.md)
+BENDING = "koiter"  # the default bending model of Shell / activate / relax (docs/shell.md)
 QUAD_DEGREE = 0  # exact for P1 positions (all integrands piecewise constant)
 
 
@@ -505,7 +505,7 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
 def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 50,
           gtol: float = 1e-9, rtol: float = 1e-9, thickness_path=None,
           shell: Shell | None = None, bending: str | None = None,
-          stretch: str | None = None) -> ActivationResult:
+          stretch: str | None = None, petsc_options=None) -> ActivationResult:
     """Bend relaxation of a target surface (Figs 6–7, row 2): program the target's own metric
     (ā := the metric of the P1 target, per cell) and relax from the target to the nearest
     bend-minimising isometry.
@@ -535,7 +535,8 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 5
     for t in ts:
         _check_thickness(t)
 
-    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol)
+    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol,
+                          petsc_options=petsc_options)
     tvals = np.linspace(0, 1, len(ts) + 1)[1:]
 
     def set_param(s):
@@ -551,7 +552,7 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 5
 _STRATEGY = ("activate", "activate_path", "check_design", "DesignCheck", "ActivationOptions",
              "auto_levels", "auto_thickness_path", "AUTO_LEVELS_ABOVE", "AUTO_COARSEST",
              "AUTO_COARSEST_KOITER", "AUTO_RATIO", "THIN_START", "THIN_RATIO", "BRANCH_START",
-             "BRANCH_MARGIN", "SADDLE_TRIES", "POOR_ANGLE_DEG")
+             "BRANCH_MARGIN", "SADDLE_ESCAPES", "SADDLE_TRIES", "POOR_ANGLE_DEG")
 
 
 _TRANSFER = ("prolong", "sample_cells", "path_from")  # :mod:`transfer`'s, read here too

@@ -54,7 +54,7 @@ def test_cone_mpi_matches_serial():
     # the same state. Measured: energies equal to 2e-14 relative, β to 1e-11°; tolerances 1e-6
     # and 1e-3° leave room for the LU's round-off on other machines (another local minimum of
     # the tip differs by > 0.1° and 1e-3 in energy).
-    out = cone_on_world_and_self(5000, T)
+    out = cone_on_world_and_self(5000, T, bending="hinge")
     for _, _, res in out.values():
         assert len(res.levels) == 3, res.levels
     (e_w, b_w, r), (e_s, b_s, _) = out["world"], out["self"]
@@ -66,14 +66,15 @@ def test_cone_mpi_matches_serial():
 
 
 def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
-    """coarse=[600] (path on 600 cells, Newton on 2.4k from the smooth interpolant) against the
-    whole path on 2.4k cells: the same minimum (measured: energies equal to 2e-14 relative, β
-    to 1e-11°; tolerance 1e-6 relative and 1e-3°, far below the 0.1° and 1e-3 relative energy
-    gap to the nearest other tip state), with far fewer iterations on the fine mesh (measured
-    7 vs 72: the test asks for fewer than a third)."""
+    """coarse=[1200] (path on 1.2k cells, Newton on 2.4k from the smooth interpolant) against
+    the whole path on 2.4k cells: the same minimum (measured: energies equal to 1e-15
+    relative; tolerance 1e-6 relative and 1e-3°, far below the gap to the nearest other tip
+    state: from a 600-cell path Newton lands 40 % higher in Π), with far fewer iterations on
+    the fine mesh (measured 7 vs 165: the test asks for fewer than a third)."""
     mesh = meshing.disk(1.0, n_triangles=2400)
     whole = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=None)
-    seq = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=[600])
+    seq = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T,
+                         coarse=[shell.AUTO_COARSEST_KOITER])
     assert whole.converged and seq.converged, (whole.reason, seq.reason)
     assert "mesh sequencing" in seq.reason and whole.levels == []
     assert abs(seq.energy - whole.energy) < 1e-6 * whole.energy, (seq.energy, whole.energy)
@@ -129,10 +130,10 @@ def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
     bare = userdata.mesh_from_arrays(pts, T_.reshape(-1, 3))
     assert getattr(bare, "domain", None) is None
     lam_fn = lambda xy: 0.85 + 0.05 * (xy**2).sum(1)
-    a = shell.activate(ref, directors.azimuthal(), 0.5, lam_fn, T, coarse=[600])
+    a = shell.activate(ref, directors.azimuthal(), 0.5, lam_fn, T, coarse=[1200])
     cent = meshing.cell_vertices(bare).mean(axis=1)
     b = shell.activate(bare, directors.from_cells(directors.azimuthal().psi(cent)), 0.5,
-                       lam_fn(cent), T, coarse=[600])
+                       lam_fn(cent), T, coarse=[1200])
     assert a.converged and b.converged, (a.reason, b.reason)
     assert "mesh sequencing" in b.reason, b.reason
     assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
@@ -259,13 +260,16 @@ def test_bad_lambda_field(small_mesh):
 
 def test_thin_sheet_follows_the_path_thick_then_thins():
     """t = 0.002: by default the λ path runs at t = 0.01 and the state is then relaxed at
-    0.0046 and 0.002 (thickness_path="auto"). Measured on 1.2k cells: β error 0.33°; the λ
-    path followed at t = 0.002 itself ends 6.0° off (a crumpled branch; see
-    bench-results/hard_cases.md), so the 1° tolerance separates the two."""
+    0.0045 and 0.002 (thickness_path="auto"). Measured on 1.2k cells: β error 0.06° (the
+    thinned state is a saddle with one negative direction, left along it); the λ path
+    followed at t = 0.002 itself ends 0.12° off with 2 % more energy (with the hinge model
+    0.39°, and 6° on a crumpled branch before the saddle check: docs/hard-cases.md). The 1°
+    tolerance catches a crumpled branch."""
     mesh = meshing.disk(1.0, n_triangles=1200)
     r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.002)
     assert r.converged, r.reason
-    assert [s.get("thickness") for s in r.steps[-2:]] == pytest.approx([0.01 * 0.2**0.5, 0.002])
+    assert [s["thickness"] for s in r.steps if "thickness" in s] == pytest.approx(
+        [0.01 * 0.2**0.5, 0.002])
     err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
     assert math.degrees(err) < 1.0, math.degrees(err)
     with pytest.raises(shell.ShellInputError, match="decrease"):
@@ -275,34 +279,36 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
 
 @pytest.mark.parametrize("Lambda", [0.8, 0.7])
 def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
-    """An azimuthal disk (830 cells) at Λ = 0.8 or 0.7, ν = ½, t = 0.01. The λ path followed
-    at t = 0.01 itself (``branches=1``) ends on an oval cone: measured β 7.6° / 7.3° above
-    arcsin Λ^(3/2), Π 23 % / 14 % above the circular cone's — a metastable branch, a local
-    minimum that the saddle check cannot see (docs/hard-cases.md). Followed at t = 0.03 and
-    thinned (``auto_thickness_path(0.01, start=0.03)``) it ends 0.43° / 0.36° off, at the
-    energy Newton keeps when started on the exact cone; the default follows both and keeps
-    the lower. Tolerances: 1.5° (the oval is 7° off) and 1 % in Π (the oval is ≥ 14 % above);
-    the one-path run is asserted > 5° off so that the test sees the oval it guards against."""
+    """An azimuthal disk (830 cells) at Λ = 0.8 or 0.7, ν = ½, t = 0.01. With the hinge model
+    the λ path followed at t = 0.01 itself (``branches=1``) ends on a metastable state, a true
+    minimum that the saddle check cannot see: measured Π 22.7 % / 14.1 % above the state
+    followed at t = 0.03 and thinned (``auto_thickness_path(0.01, start=0.03)``), both circular
+    cones (0.15° / 0.10° and 0.15° / 0.19° below arcsin Λ^(3/2); they differ at the tip). With
+    the Koiter model both paths end circular too (0.02° / 0.04° and 0.04° / 0.03° off), the
+    second 4.6 % / 3.8 % lower in Π; the default follows both and keeps the lower. Tolerances:
+    1.5° on the angle, the hinge's energy gap asserted > 10 % so that the test sees the
+    metastable state, the kept state lower by > BRANCH_MARGIN."""
     mesh = meshing.disk(1.0, n_triangles=800, embed_center=True)
     beta = float(rv.cone_angle(Lambda, 0.5))
     assert shell.auto_thickness_path(0.01, start=0.03) == pytest.approx([0.03, 0.01])
-    r = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01,
-                       thickness_path=shell.auto_thickness_path(0.01, start=0.03))
-    assert r.converged, r.reason
-    err = math.degrees(abs(analysis.cone_angle(r.positions, mesh.comm) - beta))
-    assert err < 1.5, err
-    # the default (branches="auto" → 2 on a direct path) follows both and keeps the lower
+
+    def err(r):
+        return math.degrees(abs(analysis.cone_angle(r.positions, mesh.comm) - beta))
+
+    one = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=1,
+                         bending="hinge")
+    thick = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, bending="hinge",
+                           thickness_path=shell.auto_thickness_path(0.01, start=0.03))
+    assert one.converged and thick.converged, (one.reason, thick.reason)
+    assert one.energy > 1.1 * thick.energy, (one.energy, thick.energy)
+    assert err(one) < 1.5 and err(thick) < 1.5, (err(one), err(thick))
+    # the default (Koiter; branches="auto" → 2 on a direct path) follows both, keeps the lower
     d = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01)
     assert d.converged and d.branches["kept"] == "second", (d.reason, d.branches)
-    assert d.branches["first"]["energy"] > 1.1 * d.branches["second"]["energy"]
-    assert math.degrees(abs(analysis.cone_angle(d.positions, mesh.comm) - beta)) < 1.5
+    assert d.branches["first"]["energy"] > (1 + shell.BRANCH_MARGIN) * d.energy
+    assert err(d) < 1.5
     with pytest.raises(shell.ShellInputError, match="branches must be 1, 2 or 'auto'"):
         shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=3)
-    one = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=1)
-    # the one-path state is the higher minimum the default guards against: measured with the
-    # corrected cone fit it is not an oval (β 0.15° / 0.10° off, rim cos 2θ as the kept one's;
-    # the earlier fit read it as 7° off), but Π is 23 % / 14 % above the kept state
-    assert one.energy > 1.1 * d.energy, (one.energy, d.energy)
     s_r = Lambda ** -0.5  # radial stretch: the exact cone has slant length s_r r
 
     def cone(xy):
@@ -313,7 +319,9 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     exact = shell.activate_path(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, start=cone,
                                 t_values=[1.0], perturbation=0.0, coarse=None,
                                 thickness_path=None)
-    assert exact.converged and r.energy == pytest.approx(exact.energy, rel=0.01)
+    # the kept state is no higher than the one Newton reaches from the exact cone (measured
+    # with Koiter: 1.8 % below it at Λ = 0.7, equal to 1e-15 at 0.8; 1 % allowed above)
+    assert exact.converged and d.energy < 1.01 * exact.energy, (d.energy, exact.energy)
 
 
 def test_a_saddle_is_not_reported_as_a_minimum():
