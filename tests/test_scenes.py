@@ -827,3 +827,23 @@ def test_scene_target_kinds_are_the_analytic_targets():
     analytic = {k: set(v) for k, v in scenes.TARGET_KINDS.items()
                 if k not in ("file", "bent_channel")}
     assert analytic == {k: set(v) for k, v in targets.ANALYTIC.items()}
+
+
+def test_director_inverse_scene_finds_a_director_that_makes_the_target(tmp_path):
+    """[inverse] unknown = "director" (the bundled director_cone scene at 1.5k cells): the
+    director inverse at λ = Λ on the cone is a solution, and the flat sheet with the director
+    it found, activated at Λ, lands on the cone (measured RMS 0.80 % of the target's size; a
+    tolerance of 2 %: the activation's own mesh and thickness error at this size). The cone
+    case itself (ψ recovered as the azimuthal field) is tests/test_director_inverse.py's."""
+    out = tmp_path / "dc"
+    rc = cli.main(["run", "director_cone", "--out", str(out), "-q", "--set",
+                   "domain.n_triangles=1500"])
+    d = json.loads((out / "summary.json").read_text())
+    assert rc == 0 and d["status"] == "finished" and d["solved"] is True, d.get("warnings")
+    assert "psi_flat.png" in d["files"]
+    dist = d["results"]["activate"]["distance_to_target"]
+    assert dist["rms"] / dist["target_size"] < 0.02, dist
+    with pytest.raises(scenes.SceneError, match="unknown = 'director' solves one target"):
+        scenes.load(scenes.bundled()["director_cone"], ["family.values=[0.0, 1.0]"])
+    with pytest.raises(scenes.SceneError, match="anisotropic"):
+        scenes.load(scenes.bundled()["director_cone"], ["material.nu=-1"])

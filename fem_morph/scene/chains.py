@@ -229,6 +229,44 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     return summary
 
 
+def _pin(ctx, target):
+    """The [inverse] pin of the scene (None when not pinned)."""
+    from .. import inverse
+
+    s = ctx.scene
+    if not s.inverse.pin:
+        return None
+    curve = target.reference
+    if s.inverse.pin_outline:
+        from .. import meshing, userdata
+
+        path = _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
+        curve = meshing.Polygon(userdata.read_outline(path).tolist())
+        ctx.built["pin_outline"] = str(path)
+    loops = target.params.get("boundary_loops", 1)
+    if loops != 1:
+        raise SceneError(f"[inverse] pin: the target has {loops} boundary loops; pinning "
+                         "onto one outline needs a sheet with a single boundary")
+    return inverse.Pin(curve, stiffness=s.inverse.pin_stiffness)
+
+
+def _director_inverse(ctx, target):
+    """[inverse] unknown = 'director': :func:`inverse.solve_director` at λ = Λ; returns the
+    result and the director it found (per cell)."""
+    from .. import inverse
+
+    s = ctx.scene
+    pin = _pin(ctx, target)
+    ctx.built.update(inverse_forms=True, pin_form=pin is not None, director="(unknown)")
+    ctx.step = "inverse"
+    ctx.progress.info(f"director inverse at λ = Λ = {s.material.Lambda:g} ...")
+    t0 = time.perf_counter()
+    res = inverse.solve_director(target, s.material.Lambda, s.material.nu, s.material.Gamma,
+                                 pin=pin, options=_options(s.inverse))
+    ctx.timed("inverse", t0)
+    return res, res.director()
+
+
 def _make_inverse(ctx, target):
     from .. import inverse
 
@@ -240,20 +278,7 @@ def _make_inverse(ctx, target):
         X = target.X if target.X is not None else inverse._plane_projection(mesh)
         flat_c = _owned_flat_triangles(mesh, X).mean(axis=1)
     director = build_director(s, target.mesh, flat_c)
-    pin = None
-    if s.inverse.pin:
-        curve = target.reference
-        if s.inverse.pin_outline:
-            from .. import meshing, userdata
-
-            path = _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
-            curve = meshing.Polygon(userdata.read_outline(path).tolist())
-            ctx.built["pin_outline"] = str(path)
-        loops = target.params.get("boundary_loops", 1)
-        if loops != 1:
-            raise SceneError(f"[inverse] pin: the target has {loops} boundary loops; pinning "
-                             "onto one outline needs a sheet with a single boundary")
-        pin = inverse.Pin(curve, stiffness=s.inverse.pin_stiffness)
+    pin = _pin(ctx, target)
     prob = inverse.InverseProblem(target, director, s.material.nu, s.material.Gamma, pin,
                                   s.inverse.quadrature_degree)
     ctx.timed("build_inverse_forms", t0)
@@ -302,8 +327,11 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
     mesh = target.mesh
     files = []
     tri = _owned_flat_triangles(mesh, res.flat_positions)
+    psi = getattr(res, "psi_cells", None)  # the director inverse's unknown
+    ws_1pt = getattr(res, "ws_cells_1pt", None)
     if s.output.xdmf:
-        fields = {"lambda": res.lam_cells, "W_s": res.ws_cells, "W_s_1pt": res.ws_cells_1pt}
+        fields = {"lambda": res.lam_cells, "W_s": res.ws_cells}
+        fields.update({"W_s_1pt": ws_1pt} if ws_1pt is not None else {"psi": psi})
         io.write_xdmf(folder / "target.xdmf", mesh, fields)
         x_saved = mesh.geometry.x.copy()
         mesh.geometry.x[:, :2] = res.flat_positions
@@ -334,12 +362,21 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
                              np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
                              title=title("stretch energy density W_s on the flat sheet"),
                              scalar_name="log10 W_s [-]", view="xy", cmap="magma")
-        plotting.surface_png(folder / "ws_flat_1pt.png", mesh,
-                             np.log10(np.maximum(np.nan_to_num(res.ws_cells_1pt, nan=1.0),
-                                                 1e-12)), positions=flat,
-                             title=title("W_s with psi at the centroid (the paper's rule)"),
-                             scalar_name="log10 W_s, 1 point [-]", view="xy", cmap="magma")
-        files += ["target.png", "lambda_flat.png", "ws_flat.png", "ws_flat_1pt.png"]
+        files += ["target.png", "lambda_flat.png", "ws_flat.png"]
+        if ws_1pt is not None:
+            plotting.surface_png(folder / "ws_flat_1pt.png", mesh,
+                                 np.log10(np.maximum(np.nan_to_num(ws_1pt, nan=1.0), 1e-12)),
+                                 positions=flat,
+                                 title=title("W_s with psi at the centroid (the paper's rule)"),
+                                 scalar_name="log10 W_s, 1 point [-]", view="xy", cmap="magma")
+            files.append("ws_flat_1pt.png")
+        if psi is not None:
+            plotting.surface_png(folder / "psi_flat.png", mesh, np.degrees(psi),
+                                 positions=flat, title=title("director angle psi on the flat "
+                                                             "sheet"),
+                                 scalar_name="psi [degrees] (mod 180)", view="xy",
+                                 cmap="twilight", clim=(-90.0, 90.0))  # cyclic: no clipping
+            files.append("psi_flat.png")
     files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
                                title=_figure_title(ctx, "λ(x, y)", label or _member_of(
                                    ctx, folder), inverse=True).replace("Lambda", "Λ")
@@ -402,12 +439,15 @@ def run_inverse(ctx):
     ctx.built["target_cells"] = n
     ctx.progress.info(f"target '{target.name}': {n} triangles")
     ctx.step = "build inverse forms"
-    prob, director = _make_inverse(ctx, target)
-    ctx.step = "inverse"
-    ctx.progress.info("inverse solve ...")
-    t0 = time.perf_counter()
-    res = prob.solve(_options(s.inverse))
-    ctx.timed("inverse", t0)
+    if s.inverse.unknown == "director":
+        res, director = _director_inverse(ctx, target)
+    else:
+        prob, director = _make_inverse(ctx, target)
+        ctx.step = "inverse"
+        ctx.progress.info("inverse solve ...")
+        t0 = time.perf_counter()
+        res = prob.solve(_options(s.inverse))
+        ctx.timed("inverse", t0)
     ctx.progress.info(f"inverse: converged={res.converged} ({res.reason}), {res.iterations} "
                       f"iterations, {res.time:.2f} s; W_s<0.01 in "
                       f"{100 * res.stats['frac_ws_lt_1e-2']:.2f} % of cells")

@@ -45,6 +45,7 @@ REV_PROTOCOLS = ("centre", "anchor", "piecewise", "annulus")
 
 POSITIONS_FORMATS = ("npz", "csv", "none")
 PROJECTOR_AXES = ("z", "-z", "x", "-x", "y", "-y")
+INVERSE_UNKNOWNS = ("lam", "director")
 
 
 STOP_ENV = "FEM_MORPH_STOP_AFTER"
@@ -112,6 +113,8 @@ class FamilySpec:
 
 @dataclass
 class InverseSpec:
+    unknown: str = "lam"      # lam: λ per cell, the [director] given | director: ψ per cell,
+    #                           λ = [material] Lambda (the director inverse, docs/director.md)
     method: str = "auto"
     max_it: int = 100
     gtol: float = 1e-9
@@ -349,7 +352,17 @@ def _validate(s: Scene, where):
                                  f"'cosine'); got '{s.director.name}'")
             if s.target.params.get("c", 1.5) == 0:
                 raise SceneError("[target] params c (ρ_m = c/τ) must be ≠ 0")
-    if "inverse" in solve or "activate" in solve:
+    _choice(s.inverse.unknown, INVERSE_UNKNOWNS, "[inverse] unknown")
+    director_inverse = "inverse" in solve and s.inverse.unknown == "director"
+    if director_inverse:
+        if s.family is not None:
+            raise SceneError("[inverse] unknown = 'director' solves one target; a [family] "
+                             "of director inverses is not supported")
+        if s.material.Lambda == 1 or s.material.nu == -1:
+            raise SceneError("[inverse] unknown = 'director' needs an anisotropic metric: "
+                             f"Λ ≠ 1 and ν ≠ −1 (got Λ = {s.material.Lambda:g}, ν = "
+                             f"{s.material.nu:g}); with it the director does not matter")
+    if ("inverse" in solve or "activate" in solve) and not director_inverse:
         from .. import directors
 
         names = sorted(directors.NAMED) + list(DESIGN_DIRECTORS) + ["file"]
