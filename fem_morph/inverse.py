@@ -22,6 +22,7 @@ Choices, each measured on this stack (see docs/inverse.md):
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -46,7 +47,16 @@ class InverseInputError(ValueError):
 
 @dataclass
 class Pin:
-    """Pin the boundary facets tagged ``tags`` onto the outer curve of ``curve``."""
+    """Pin the boundary facets tagged ``tags`` onto the outer curve of ``curve`` scaled by
+    ``scale`` about the origin: the penalty (k/2) ∮ d_s(u)² ds with d_s(x) = s·d(x/s), d the
+    curve's signed distance (exact for the scaled curve wherever d is exact).
+
+    ``scale`` sets the size of the flat sheet against the target, and with it the level of λ:
+    where W_s = 0 the programmed areal factor √det ā = λ^(1−ν) (eq. nematic metric) maps the
+    flat sheet onto the target, ∫_flat λ^(1−ν) dA = A_target, so scaling the flat boundary by
+    s scales the flat-area mean of λ^(1−ν) by 1/s². For ν < 1 a larger pinned sheet (s > 1)
+    lowers λ — the remedy of Sec 8 for materials that only contract (λ ≤ 1) — and a smaller
+    one (s < 1) raises it."""
 
     curve: meshing.Domain
     tags: tuple = (1,)
@@ -56,6 +66,28 @@ class Pin:
     # it by about the chord sagitta h²/(8R), whatever the stiffness (measured: 1.46e-3 on a
     # circle of radius 0.3 at h ≈ 0.078, the same for k = 1e4 … 1e6). The check therefore
     # allows max(tol, h_b²), h_b the longest pinned boundary edge (the sagitta bound for R ≥ 1/8).
+    scale: float = 1.0
+
+    def __post_init__(self):
+        s = self.scale
+        if (isinstance(s, bool) or not isinstance(s, (int, float, np.floating, np.integer))
+                or not math.isfinite(float(s)) or float(s) <= 0):
+            raise InverseInputError(f"pin scale must be a finite number > 0; got {s!r}")
+        self.scale = float(s)
+
+    def distance(self, xy) -> np.ndarray:
+        """Signed distance (negative inside) of points (n, 2) to the scaled curve."""
+        s = self.scale
+        if s == 1.0:
+            return self.curve.distance(xy)
+        return s * self.curve.distance(np.asarray(xy, float) / s)
+
+    def distance_ufl(self, u):
+        """The same signed distance as a UFL expression of the flat position ``u``."""
+        s = self.scale
+        if s == 1.0:
+            return self.curve.distance_ufl(u)
+        return s * self.curve.distance_ufl(u / s)
 
 
 @dataclass
@@ -203,15 +235,12 @@ class InverseProblem:
         dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree})
         self.Ws_expr = metric.W_s(C, psi, lam, nu)
         energy = (self.Ws_expr + metric.W_r(lam / self.lam_rest, self.Gamma)) * dx
+        self._energy_free, self._s, self.k_bounds = energy, s, None
         if self.lam_bounds is not None:
             # lam_bounds: an exterior penalty k (s − log hi)₊² + k (log lo − s)₊² first (see solve)
-            self.k_bounds = dolfinx.fem.Constant(mesh, PETSc.ScalarType(LAM_BOUND_PENALTY))
-            lo, hi = self.lam_bounds
-            if hi is not None:
-                energy += self.k_bounds * ufl.max_value(s - math.log(hi), 0) ** 2 * dx
-            if lo is not None:
-                energy += self.k_bounds * ufl.max_value(math.log(lo) - s, 0) ** 2 * dx
+            energy = energy + self._bound_penalty(self.lam_bounds, dx)
         self.k_pin = None
+        pin_energy = None
         if pin is not None:
             if not pin.stiffness > 0:
                 raise InverseInputError(f"pin stiffness must be > 0; got {pin.stiffness}")
@@ -224,8 +253,11 @@ class InverseProblem:
             self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
             ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
                              metadata={"quadrature_degree": 2})
-            d = pin.curve.distance_ufl(u)
-            energy += sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
+            d = pin.distance_ufl(u)
+            pin_energy = sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
+            energy += pin_energy
+        self._pin_energy = pin_energy
+        self._problems = {}  # EnergyProblems of Π with other λ bounds (_lam_bounds_as)
         self._dx = dx
         self.quadrature_degree = quadrature_degree
         self._levels_cache = {}  # coarse levels of mesh sequencing, by cell count (_level)
@@ -241,6 +273,42 @@ class InverseProblem:
         self._area_form = compat.form(v * dx)
         self._one_form = compat.form(dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0)) * dx)
         self._Q = Q
+
+    def _bound_penalty(self, bounds, dx):
+        """The exterior penalty of ``bounds`` = (lo, hi) on s = log λ (stage 1 of
+        :meth:`_solve_bounded`): k (s − log hi)₊² + k (log lo − s)₊², k = ``LAM_BOUND_PENALTY``."""
+        if self.k_bounds is None:
+            self.k_bounds = dolfinx.fem.Constant(self.mesh, PETSc.ScalarType(LAM_BOUND_PENALTY))
+        lo, hi = bounds
+        s, out = self._s, 0
+        if hi is not None:
+            out += self.k_bounds * ufl.max_value(s - math.log(hi), 0) ** 2 * dx
+        if lo is not None:
+            out += self.k_bounds * ufl.max_value(math.log(lo) - s, 0) ** 2 * dx
+        return out
+
+    @contextlib.contextmanager
+    def _lam_bounds_as(self, bounds):
+        """Within the block, solve with λ ∈ ``bounds`` (see :func:`solve`) instead of the
+        problem's own ``lam_bounds``: Π with the exterior penalty of ``bounds`` (compiled once
+        per bounds and kept). ``None`` keeps the problem as it is."""
+        bounds = _check_lam_bounds(bounds)
+        if bounds is None or bounds == self.lam_bounds:
+            yield
+            return
+        prob = self._problems.get(bounds)
+        if prob is None:
+            energy = self._energy_free + self._bound_penalty(bounds, self._dx)
+            if self._pin_energy is not None:
+                energy += self._pin_energy
+            prob = self._problems[bounds] = EnergyProblem(energy, self.w, bcs=self.bcs,
+                                                          admissible=self._admissible)
+        saved = self.lam_bounds, self.problem
+        self.lam_bounds, self.problem = bounds, prob
+        try:
+            yield
+        finally:
+            self.lam_bounds, self.problem = saved
 
     # -- dof bookkeeping ---------------------------------------------------------------------
     def _setup_indices(self):
@@ -509,6 +577,23 @@ class InverseProblem:
         levels = self._levels(coarse)
         first = (self._solve_sequenced(levels, options, starts, **kw) if levels
                  else self._solve_here(options, starts, **kw))
+        stage1 = first.reason.split("; not solved:")[0]  # the verdict is made again below
+        out = self._on_bounds(first.converged, stage1, first.iterations, options, **kw)
+        out.minimiser = {"penalised": first.minimiser, **out.minimiser}
+        out.stats["starts"] = first.stats.get("starts")
+        if "levels" in first.stats:
+            out.stats["levels"] = first.stats["levels"]
+        out.time = time.perf_counter() - t0
+        return self.judge(out)
+
+    def _on_bounds(self, ok: bool, reason: str, iterations: int, options, **kw) -> InverseResult:
+        """Stage (2) of :meth:`_solve_bounded` from the current state (the minimum of the
+        penalised Π; ``ok``: whether it was reached): s projected onto [log lo, log hi], then
+        TAO bnls on the exact bounds. The result (not yet judged) records
+        ``stats["lam_bounds"]``, ``stats["frac_at_bounds"]`` (cells within 1e-9, relative, of a
+        bound) and ``minimiser["bounded"]``; a λ outside the bounds beyond round-off makes it
+        not converged."""
+        lo, hi = self.lam_bounds
         opt = options or MinimiseOptions()
         lo_hi = []
         for k, b in enumerate(self.lam_bounds):
@@ -524,15 +609,10 @@ class InverseProblem:
         self._refresh_bcs()
         polish = minimise(self.problem, MinimiseOptions(**{
             **opt.__dict__, **kw, "method": "tao", "lower": lo_hi[0], "upper": lo_hi[1]}))
-        ok = first.converged and polish.converged
-        stage1 = first.reason.split("; not solved:")[0]  # the verdict is made again below
-        reason = f"{stage1}; on the exact bounds (TAO bnls): {polish.reason}"
-        out = self.result(ok, reason, first.iterations + polish.iterations, polish.energy)
-        out.minimiser = {"penalised": first.minimiser, "bounded": polish.summary()}
-        out.stats["starts"] = first.stats.get("starts")
-        if "levels" in first.stats:
-            out.stats["levels"] = first.stats["levels"]
-        lo, hi = self.lam_bounds
+        out = self.result(ok and polish.converged,
+                          f"{reason}; on the exact bounds (TAO bnls): {polish.reason}",
+                          iterations + polish.iterations, polish.energy)
+        out.minimiser = {"bounded": polish.summary()}
         out.stats["lam_bounds"] = self.lam_bounds
         at = np.zeros(len(out.lam_cells), bool)
         if lo is not None:
@@ -546,8 +626,7 @@ class InverseProblem:
             out.converged = False
             out.reason += (f"; λ outside the bounds: [{out.stats['lam_min']:.6g}, "
                            f"{out.stats['lam_max']:.6g}] ⊄ {self.lam_bounds}")
-        out.time = time.perf_counter() - t0
-        return self.judge(out)
+        return out
 
     def _levels(self, coarse) -> list:
         if coarse is None or coarse is False:
@@ -771,13 +850,22 @@ class InverseProblem:
         return out
 
     def solve_family(self, set_member, taus, tau_start: float = 0.0, dt: float = 0.25,
-                     options: MinimiseOptions | None = None, on_member=None) -> list:
+                     options: MinimiseOptions | None = None, on_member=None,
+                     lam_bounds: tuple | None = None) -> list:
         """Solve a family of targets by continuation: ``set_member(τ)`` moves the target (e.g.
         ``targets.remap``); starting from the solved member at ``tau_start`` (solved here
         first), each requested τ is reached from the previous one in adaptive steps with
         warm starts (``minimise.follow_path``). Members are visited outward from
         ``tau_start`` on each side. Returns one InverseResult per requested τ, in the order
-        given. A member whose path fails is returned with converged=False and the reason."""
+        given. A member whose path fails is returned with converged=False and the reason.
+
+        ``lam_bounds``: (lo, hi), every member solved with λ in that range (:func:`solve`):
+        the start member by :meth:`_solve_bounded`, the others by :meth:`continue_to` with the
+        same bounds. ``None``: the problem's own ``lam_bounds``."""
+        with self._lam_bounds_as(lam_bounds):
+            return self._solve_family(set_member, taus, tau_start, dt, options, on_member)
+
+    def _solve_family(self, set_member, taus, tau_start, dt, options, on_member) -> list:
         results = {}
         set_member(tau_start)
         self.reset()
@@ -813,12 +901,22 @@ class InverseProblem:
         return out
 
     def continue_to(self, set_member, tau: float, tau_from: float, dt: float = 0.25,
-                    options: MinimiseOptions | None = None) -> InverseResult:
+                    options: MinimiseOptions | None = None,
+                    lam_bounds: tuple | None = None) -> InverseResult:
         """From the current state, the solved member ``tau_from``, follow the family to member
         ``tau`` (``set_member(τ)`` moves the target) in adaptive steps with warm starts
         (``minimise.follow_path``); the end state is checked for negative curvature (see
         :meth:`_minimise`) and judged. ``minimiser`` records the path (``path_steps``,
-        ``failed_steps``, ``taus``, ``path_converged``)."""
+        ``failed_steps``, ``taus``, ``path_converged``).
+
+        ``lam_bounds``: (lo, hi), λ held in that range (:func:`solve`): the path on Π plus the
+        exterior penalty of the bounds, then the end state on the exact bounds (TAO bnls,
+        :meth:`_on_bounds`). ``None``: the problem's own ``lam_bounds`` (an unbounded problem
+        follows the path on Π alone)."""
+        with self._lam_bounds_as(lam_bounds):
+            return self._continue_to(set_member, tau, tau_from, dt, options)
+
+    def _continue_to(self, set_member, tau, tau_from, dt, options) -> InverseResult:
         t0 = time.perf_counter()
         path = follow_path(self.problem, set_member, t_end=tau, t_start=tau_from, dt=dt,
                            dt_max=dt, options=options)
@@ -829,10 +927,14 @@ class InverseProblem:
             ok, its = end.converged, its + end.iterations
             if "saddle" in end.reason:
                 reason = f"{reason}; {end.reason}"
-        res = self.result(ok, reason, its, self.problem.energy())
+        if self.lam_bounds is None:
+            res = self.result(ok, reason, its, self.problem.energy())
+        else:
+            res = self._on_bounds(ok, reason, its, options)
         res.time = time.perf_counter() - t0
-        res.minimiser = {"path_steps": len(path.steps), "failed_steps": path.n_failed,
-                         "taus": [st.t for st in path.steps], "path_converged": path.converged}
+        res.minimiser = {**res.minimiser, "path_steps": len(path.steps),
+                         "failed_steps": path.n_failed, "taus": [st.t for st in path.steps],
+                         "path_converged": path.converged}
         return self.judge(res)
 
     def cell_values(self):
@@ -859,12 +961,13 @@ class InverseProblem:
         return np.array([v2n[f2v.links(f)] for f in facets]).reshape(-1, 2)
 
     def pin_distance(self) -> float:
-        """Largest |distance| of a pinned boundary node to the pin curve (0 if not pinned)."""
+        """Largest |distance| of a pinned boundary node to the pin curve, scaled by
+        ``Pin.scale`` (0 if not pinned)."""
         if self.pin is None:
             return 0.0
         nodes = np.unique(self._pinned_facet_nodes())
         xy = self.node_positions()[nodes]
-        d = np.abs(self.pin.curve.distance(xy)) if len(xy) else np.zeros(0)
+        d = np.abs(self.pin.distance(xy)) if len(xy) else np.zeros(0)
         return self.mesh.comm.allreduce(float(d.max(initial=0.0)), op=MPI.MAX)
 
     def pin_tolerance(self) -> float:
