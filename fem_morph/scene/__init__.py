@@ -32,7 +32,8 @@ finite-element objects at all for "revolution"; ``summary.json`` lists what was 
 The package's modules: :mod:`.schema` (the sections, validation, reading a scene),
 :mod:`.build` (what a scene builds), :mod:`.store` (manifests, fingerprints, member folders,
 atomic runs), :mod:`.report` (verdicts, tables, ``show``, ``check``), :mod:`.chains`
-(:func:`run` and the chains). ``fem_morph.scenes`` re-exports all of it.
+(:func:`run`, the inverse and revolution chains), :mod:`.forward` (activation, relaxation, the
+design check, their outputs). ``fem_morph.scenes`` re-exports all of it.
 """
 from .schema import (ACTIVATE_LAMS, DESIGN_DIRECTORS, DOMAIN_SHAPES, FORWARD_FAMILY,
                      POSITIONS_FORMATS, REV_DIRECTORS, REV_PROTOCOLS, SOLVE_CHAINS, STOP_ENV,
