@@ -18,13 +18,13 @@ import math
 import sys
 import time
 import traceback
-from dataclasses import dataclass
 from pathlib import Path
 
 import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
 import numpy as np
 
-from fem_morph import analysis, directors, inverse, meshing, shell, targets
+from fem_morph import analysis, directors, inverse, meshing, revolution, shell, targets
+from fem_morph.cases import TwoCircles, cone_c_for_pin, poor_mesh_cone, smooth_field
 from fem_morph.minimise import minimise
 from fem_morph.revolution import cone_angle
 
@@ -33,70 +33,11 @@ LAMBDA, NU = 0.85, 0.5
 
 
 # ----------------------------------------------------------------------------- helpers
-@dataclass
-class TwoCircles(meshing.Annulus):
-    """Pin curve for an annulus with *both* boundaries pinned: the circles r = r_in and r_out.
-    "distance" is (r − r_in)(r − r_out)/(r_out − r_in): zero on both circles, unit slope there,
-    so the penalty is (k/2) dist² to whichever circle a node is near. (Area and rotation
-    symmetry are the annulus's.)"""
-
-    r_in: float = 0.3
-    r_out: float = 1.0
-
-    def _distance(self, x, y, lib):
-        r = lib.sqrt(x**2 + y**2)
-        return (r - self.r_in) * (r - self.r_out) / (self.r_out - self.r_in)
-
-
-def cone_lambda_closed_form(r, beta, nu, c):
-    """λ(r) from λ^(1+ν) = sin β + c / r^(1+ν) (paper Sec 7.2, pinned cone)."""
-    return np.power(np.sin(beta) + c / np.power(r, 1 + nu), 1.0 / (1 + nu))
-
-
-def cone_c_for_pin(Lambda, nu, r_pin, rho_b=None):
-    """c fixed by the pinned flat radius: λ(r_p) r_p = ρ_b (the target's boundary radius,
-    Λ for the unit-disk cone) and sin β = Λ^(1+ν)."""
-    rho_b = Lambda if rho_b is None else rho_b
-    s = Lambda ** (1 + nu)
-    return r_pin ** (1 + nu) * ((rho_b / r_pin) ** (1 + nu) - s)
-
-
 def lam_err(res, Lambda, r_min=0.3):
     r = np.hypot(*res.flat_centroids.T)
     m = r > r_min
     e = np.abs(res.lam_cells[m] - Lambda)
     return float(e.max()), float(e.mean())
-
-
-def poor_mesh_cone(n, min_angle_target, seed=0, Lambda=LAMBDA, nu=NU):
-    """A cone target whose reference nodes are moved at random (interior nodes only) until the
-    minimum angle drops below ``min_angle_target`` without inverting a flat triangle; the 3D
-    nodes are the cone map of the moved X, so u = X, λ = Λ is still exact."""
-    t = targets.cone(Lambda, nu, n_triangles=n, embed_center=False)
-    X0 = t.X.copy()
-    R = targets.twister_map(0.0, Lambda, nu)
-    rng = np.random.default_rng(seed)
-    interior = np.hypot(*X0.T) < 1 - 1e-8
-    h = t.mesh.h
-    cells = meshing.compat.cell_geometry_nodes(t.mesh)
-    amp = 0.02
-    best = None
-    for _ in range(200):
-        d = rng.uniform(-1, 1, X0.shape) * amp * h
-        d[~interior] = 0
-        X = X0 + d
-        P = X[cells]
-        s = meshing.triangle_stats(P)
-        if np.any(s["signed_area_z"] <= 0) or np.any(np.hypot(*X.T)[interior] < 1e-3):
-            amp *= 0.9
-            continue
-        best = X
-        if s["angles"].min() < min_angle_target:
-            break
-        amp *= 1.05
-    t.X[:] = best
-    t.mesh.geometry.x[:] = R(best)
-    return t, meshing.quality(t.mesh)
 
 
 def row_from(res, case, group, expect, check, extra=None, n_cells=None):
@@ -177,7 +118,7 @@ def case_b(n):
                             pin=meshing.Disk(r_p))
         c = cone_c_for_pin(LAMBDA, nu, r_p)
         r = np.hypot(*res.flat_centroids.T)
-        lam_cf = cone_lambda_closed_form(r, beta, nu, c)
+        lam_cf = revolution.pinned_cone_lambda(r, beta, c, nu)
         m = r > 0.3
         rel = np.abs(res.lam_cells[m] / lam_cf[m] - 1)
         rel0 = np.abs(LAMBDA / lam_cf[m] - 1).mean()   # the unpinned answer λ = Λ, for scale
@@ -187,7 +128,7 @@ def case_b(n):
         c_fit = float(A @ bvec / (A @ A))
         inner = r < 2 * t.mesh.h
         lam_tip = float(res.lam_cells[inner].max()) if inner.any() else math.nan
-        cf_tip = float(cone_lambda_closed_form(np.array([r[inner].min()]), beta, nu, c)[0]) \
+        cf_tip = float(revolution.pinned_cone_lambda(np.array([r[inner].min()]), beta, c, nu)[0]) \
             if inner.any() else math.nan
         check = (f"c={c:.4f}, fitted {c_fit:.4f}; r>0.3: max/mean |λ/λ_cf−1| = "
                  f"{rel.max():.3f}/{rel.mean():.4f} (λ=Λ would give mean {rel0:.3f}); tip: FE "
@@ -233,7 +174,7 @@ def case_c(n):
         r = np.hypot(*res.flat_centroids.T)
         c = cone_c_for_pin(LAMBDA, nu, pin.curve.radius) if isinstance(pin.curve,
                                                                        meshing.Disk) else 0.0
-        cf = cone_lambda_closed_form(r, targets.cone_semi_angle(LAMBDA, nu), nu, c)
+        cf = revolution.pinned_cone_lambda(r, targets.cone_semi_angle(LAMBDA, nu), c, nu)
         rel = np.abs(res.lam_cells / cf - 1)
         rows.append(row_from(res, f"annulus 0.3–1 truncated cone, ν={nu:+g}, {label}", "c", exp,
                              f"{verdict(res)}; vs closed form (c={c:.4f}): max/mean "
@@ -342,19 +283,6 @@ def case_f(n):
                                     "max_aspect": q["max_aspect"], "err_max": emax,
                                     "err_mean": emean}))
     return rows
-
-
-def smooth_field(X, amp, rng, modes=4):
-    """A smooth random displacement of sup-norm ≈ amp (a few random Fourier modes)."""
-    d = np.zeros_like(X)
-    for _ in range(modes):
-        k = rng.normal(0, 2.0, 2)
-        ph = rng.uniform(0, 2 * math.pi, 2)
-        a = rng.normal(0, 1, 2)
-        arg = X @ k
-        d[:, 0] += a[0] * np.sin(arg + ph[0])
-        d[:, 1] += a[1] * np.sin(arg + ph[1])
-    return amp * d / np.abs(d).max()
 
 
 def case_g(n):

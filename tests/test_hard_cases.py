@@ -2,21 +2,13 @@
 benchmarks/bench_hard_cases.py, table in docs/hard-cases.md). Small meshes (~800–1200
 triangles); each tolerance is set from the measured value and from what a wrong answer would
 give, both quoted in the test."""
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fem_morph import directors, inverse, meshing, metric, targets
-
-_spec = importlib.util.spec_from_file_location(
-    "bench_hard_cases", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_hard_cases.py")
-hc = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("bench_hard_cases", hc)  # dataclasses look the module up
-_spec.loader.exec_module(hc)
+from fem_morph import cases as hc
+from fem_morph import directors, inverse, meshing, metric, revolution, targets
 
 LAMBDA = 0.85
 
@@ -62,7 +54,7 @@ def test_pinned_cone_negative_nu_follows_closed_form():
     assert c == pytest.approx(LAMBDA ** 0.5 * (1 - r_p ** 0.5))
     r = np.hypot(*res.flat_centroids.T)
     m = r > 0.3
-    cf = hc.cone_lambda_closed_form(r[m], beta, nu, c)
+    cf = revolution.pinned_cone_lambda(r[m], beta, c, nu)
     assert np.abs(res.lam_cells[m] / cf - 1).mean() < 0.03
     A = r[m] ** -(1 + nu)
     c_fit = A @ (res.lam_cells[m] ** (1 + nu) - math.sin(beta)) / (A @ A)
@@ -125,7 +117,7 @@ def test_square_pin_with_smooth_distance_solves_own_square():
     t = targets.from_map(meshing.Rectangle(1.6, 1.6), targets.twister_map(0.0, LAMBDA, -0.5),
                          800)
     res = inverse.solve(t, directors.azimuthal(), -0.5, Gamma=0.005, max_it=100,
-                        pin=hc.SmoothRectangle(1.6, 1.6))
+                        pin=meshing.Rectangle(1.6, 1.6))
     assert res.converged, res.reason
     assert _mean_abs_err(res, LAMBDA) < 0.005
 
