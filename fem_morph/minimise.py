@@ -24,9 +24,19 @@ dolfinx Constants/Functions, never by rebuilding forms. :func:`minimise` then ru
                    initial state with ``tao``.
 
 Every call returns a :class:`MinimiseResult` that says whether it converged, why it stopped,
-how many iterations it took, the energy, the gradient norm and the wall time. Linear systems
-are solved with a direct LU (MUMPS, so that it runs in parallel): the Hessians here are
-sparse, 2D, and moderate in size, where LU is the robust choice.
+how many iterations it took, the energy, the gradient norm and the wall time, and how the
+linear systems of the Newton steps were solved (``linear_solver``, ``linear_iterations``, the
+KSP converged reasons, fallbacks).
+
+Linear systems: by default a direct factorisation (MUMPS, so that it runs in parallel; LDLᵀ for
+the Koiter shell), which on these sparse 2D Hessians beat every Krylov method measured (see
+docs/scaling.md). ``MinimiseOptions.petsc_options`` hands the solve of each Newton step to any
+PETSc KSP/PC instead, the dolfinx way: a dict of options (applied under a unique prefix) or the
+prefix of options already set in ``PETSc.Options()``. A Krylov solve is inexact-Newton (an
+Eisenstat–Walker forcing term sets its relative tolerance unless the options set ``ksp_rtol``);
+a solve that fails (negative KSP converged reason) is never accepted: ``lm`` raises its shift
+and, after ``krylov_failures`` failures in one Newton step, factorises directly for the rest of
+the run. :func:`negative_curvature` (the inertia) always factorises directly.
 
 :func:`follow_path` is the continuation driver shared by the forward activation (λ dialled from
 1 to its target) and by families of inverse problems: warm starts, adaptive steps that grow on
@@ -54,6 +64,33 @@ log = logging.getLogger("fem_morph.minimise")
 
 METHODS = ("auto", "lm", "newton", "newtontr", "tao", "dynamics")
 
+# Above this many global unknowns the Newton steps of ``lm`` use KRYLOV_DEFAULTS instead of the
+# direct factorisation when petsc_options is not given. None: always direct. Measured on the
+# inverse cone (145k unknowns, docs/scaling.md) one MUMPS factorisation and solve took 1.0–1.6 s,
+# BoomerAMG-preconditioned MINRES/GMRES 14–18 s (127–159 iterations) on the LM-shifted Hessian
+# and did not converge in 1000 iterations on the unshifted one; no crossover was found.
+KRYLOV_ABOVE = None
+
+
+def krylov_defaults(comm=None) -> dict:
+    """The Krylov options of an inexact Newton step: MINRES (the shifted Hessian is symmetric)
+    preconditioned by BoomerAMG if PETSc has hypre, else GAMG (with the per-field constant
+    vectors as near-nullspace, set by :class:`EnergyProblem`)."""
+    opts = {"ksp_type": "minres", "ksp_max_it": 500}
+    if PETSc.Sys.hasExternalPackage("hypre"):
+        opts.update({"pc_type": "hypre", "pc_hypre_type": "boomeramg"})
+    else:
+        opts.update({"pc_type": "gamg"})
+    return opts
+
+
+_KSP_TYPES = {v for k, v in PETSc.KSP.Type.__dict__.items() if not k.startswith("_")}
+_PC_TYPES = {v for k, v in PETSc.PC.Type.__dict__.items() if not k.startswith("_")}
+_CG_STOPS = (PETSc.KSP.ConvergedReason.CONVERGED_CG_NEG_CURVE,
+             PETSc.KSP.ConvergedReason.CONVERGED_CG_CONSTRAINED)
+_KSP_REASONS = {v: k for k, v in PETSc.KSP.ConvergedReason.__dict__.items()
+                if not k.startswith("_") and isinstance(v, int)}
+
 
 class MinimiseError(RuntimeError):
     """Bad options, or a minimisation that failed where failure was not allowed."""
@@ -77,6 +114,11 @@ class MinimiseOptions:
     lower: object = None        # TAO bounds: Function/Vec or None
     upper: object = None
     verbose: bool = False
+    # the linear solve of each Newton step: None (direct, or KRYLOV_DEFAULTS above
+    # KRYLOV_ABOVE unknowns), a dict of PETSc options (without prefix, e.g. {"ksp_type":
+    # "minres", "pc_type": "hypre"}), or the prefix (str) of options set in PETSc.Options()
+    petsc_options: object = None
+    krylov_failures: int = 3    # lm: failed Krylov solves in one Newton step before direct
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -87,6 +129,20 @@ class MinimiseOptions:
                 raise MinimiseError(f"option {name} must be a finite number ≥ 0; got {v!r}")
         if int(self.max_it) < 1:
             raise MinimiseError(f"max_it must be ≥ 1; got {self.max_it}")
+        po = self.petsc_options
+        if po is not None and not isinstance(po, (dict, str)):
+            raise MinimiseError("petsc_options must be a dict of PETSc options or an options "
+                                f"prefix (str); got {type(po).__name__}")
+        if isinstance(po, dict):
+            for key in po:
+                if not isinstance(key, str) or key.startswith("-"):
+                    raise MinimiseError(f"petsc_options key {key!r}: give option names without "
+                                        "'-' or prefix, e.g. 'ksp_type'")
+            for key, known, what in (("ksp_type", _KSP_TYPES, "KSP"), ("pc_type", _PC_TYPES, "PC")):
+                if key in po and str(po[key]) not in known:
+                    raise MinimiseError(f"petsc_options {key}={po[key]!r} is not a PETSc {what} "
+                                        f"type; choose from {', '.join(sorted(known))}")
+
 
 
 @dataclass
@@ -99,11 +155,21 @@ class MinimiseResult:
     time: float
     method: str
     attempts: list = field(default_factory=list)  # earlier tries (auto), as dicts
+    # the linear solves: "direct" or "<ksp>+<pc>", total Krylov iterations, number of solves,
+    # {KSP converged reason: count}, and failed Krylov steps replaced by direct factorisations
+    linear_solver: str = "direct"
+    linear_iterations: int = 0
+    linear_solves: int = 0
+    linear_reasons: dict = field(default_factory=dict)
+    linear_fallbacks: int = 0
 
     def summary(self) -> dict:
         return {"converged": self.converged, "reason": self.reason, "iterations": self.iterations,
                 "energy": self.energy, "grad_norm": self.grad_norm, "time_s": self.time,
-                "method": self.method, "attempts": self.attempts}
+                "method": self.method, "attempts": self.attempts,
+                "linear": {"solver": self.linear_solver, "iterations": self.linear_iterations,
+                           "solves": self.linear_solves, "reasons": dict(self.linear_reasons),
+                           "fallbacks": self.linear_fallbacks}}
 
 
 class EnergyProblem:
@@ -172,6 +238,116 @@ class EnergyProblem:
         if self.comm.size > 1 or solver == "mumps":
             pc.setFactorSolverType(solver)
 
+    def near_nullspace(self) -> PETSc.NullSpace:
+        """One constant vector per scalar component of ``w`` (each field of a mixed space, each
+        component of a vector field), normalised: the near-nullspace that GAMG builds its
+        coarse spaces from."""
+        V = self.w.function_space
+        leaves = []
+
+        def walk(S):
+            if S.num_sub_spaces == 0:
+                leaves.append(S)
+            for i in range(S.num_sub_spaces):
+                walk(S.sub(i))
+
+        walk(V)
+        vecs = []
+        for S in leaves:
+            f = dolfinx.fem.Function(V)
+            if S is V:
+                f.x.array[:] = 1.0
+            else:
+                f.x.array[np.asarray(S.collapse()[1], np.int64)] = 1.0
+            v = f.vector.copy()
+            v.normalize()
+            vecs.append(v)
+        return PETSc.NullSpace().create(vectors=vecs, comm=self.comm)
+
+
+# ----------------------------------------------------------------------------- linear solves
+class _Linear:
+    """The linear solver of one minimisation: its KSP, whether it is a Krylov method, the
+    options prefix it owns (deleted at the end), and the counts reported in the result."""
+
+    def __init__(self, problem: EnergyProblem, ksp: PETSc.KSP, opt: MinimiseOptions,
+                 force_direct: bool = False):
+        self.problem, self.ksp, self.opt = problem, ksp, opt
+        self.prefix = None
+        self.iterations = self.solves = self.fallbacks = 0
+        self.reasons: dict = {}
+        self.label = "direct"
+        self.krylov = False
+        self.user_rtol = False
+        po = None if force_direct else linear_options(problem, opt)
+        if po is None:
+            problem._lu(ksp, opt.linear_solver)
+            return
+        opts = PETSc.Options()
+        if isinstance(po, str):
+            prefix = po
+        else:
+            prefix = self.prefix = f"fm_ksp_{id(ksp)}_"
+            for k, v in po.items():
+                opts[prefix + k] = "" if v is None else (str(v).lower() if isinstance(v, bool)
+                                                         else v)
+        ksp.setOptionsPrefix(prefix)
+        try:
+            ksp.setFromOptions()
+        except PETSc.Error as e:
+            self.cleanup()
+            raise MinimiseError(f"petsc_options {po!r} rejected by PETSc: {e}") from None
+        pc = ksp.getPC()
+        self.krylov = ksp.getType() != "preonly"
+        self.user_rtol = opts.hasName(prefix + "ksp_rtol")
+        self.label = f"{ksp.getType()}+{pc.getType()}"
+        if pc.getType() == "gamg":
+            problem.A.setNearNullSpace(problem.near_nullspace())
+
+    def record(self, reason, its: int) -> None:
+        self.solves += 1
+        self.iterations += int(its)
+        name = _KSP_REASONS.get(reason, str(reason))
+        self.reasons[name] = self.reasons.get(name, 0) + 1
+
+    def cleanup(self) -> None:
+        if self.prefix is not None:
+            opts = PETSc.Options()
+            for k in list(opts.getAll()):
+                if k.startswith(self.prefix):
+                    del opts[k]
+            self.prefix = None
+
+    def report(self, res: "MinimiseResult", fallback_label: str = "") -> "MinimiseResult":
+        res.linear_solver = self.label + fallback_label
+        res.linear_iterations = self.iterations
+        res.linear_solves = self.solves
+        res.linear_reasons = dict(self.reasons)
+        res.linear_fallbacks = self.fallbacks
+        return res
+
+
+def linear_options(problem: EnergyProblem, opt: MinimiseOptions):
+    """The PETSc options of the Newton steps' linear solves (dict or prefix), or None for the
+    direct factorisation: ``opt.petsc_options`` if set, else :func:`krylov_defaults` above
+    ``KRYLOV_ABOVE`` global unknowns, else None."""
+    if opt.petsc_options is not None:
+        return opt.petsc_options
+    if KRYLOV_ABOVE is not None and problem.A.getSize()[0] > KRYLOV_ABOVE:
+        return krylov_defaults(problem.comm)
+    return None
+
+
+def _forcing(gn: float, gn_prev: float | None, eta_prev: float | None) -> float:
+    """Eisenstat–Walker forcing term (their choice 2, γ = 0.9, α = 2, with their safeguard):
+    the relative tolerance of an inexact Newton step, in [1e-10, 1e-2]."""
+    if gn_prev is None or eta_prev is None or not (gn_prev > 0):
+        return 1e-2
+    eta = 0.9 * (gn / gn_prev) ** 2
+    if 0.9 * eta_prev ** 2 > 0.1:
+        eta = max(eta, 0.9 * eta_prev ** 2)
+    return min(1e-2, max(1e-10, eta))
+
 
 # ----------------------------------------------------------------------------- methods
 def _inadmissible_start(problem: EnergyProblem, t0: float, method: str):
@@ -234,7 +410,11 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
     snes.setJacobian(jacobian, problem.A)
     snes.setTolerances(atol=opt.gtol, rtol=opt.rtol, stol=0.0, max_it=opt.max_it)
     snes.setFromOptions()
-    problem._lu(snes.getKSP(), opt.linear_solver)
+    try:
+        lin = _Linear(problem, snes.getKSP(), opt)
+    except MinimiseError:
+        snes.destroy()
+        raise
     problem.set_state(x)
     res = _inadmissible_start(problem, t0, f"snes-{kind}")
     if res is None:
@@ -246,9 +426,15 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
         except PETSc.Error as e:  # e.g. a factorisation failure
             res = _finish(problem, x, False, f"PETSc error in SNES: {e}",
                           snes.getIterationNumber(), t0, f"snes-{kind}", grad=False)
+        if lin.krylov:
+            lin.iterations = snes.getLinearSolveIterations()
+            lin.solves = snes.getIterationNumber()
+            lin.reasons = {"failed solves": snes.getLinearSolveFailures()}
+        lin.report(res)
     for k in list(opts.getAll()):  # this solver's options only; the SNES is freed either way
         if k.startswith(prefix):
             del opts[k]
+    lin.cleanup()
     snes.destroy()
     return res
 
@@ -284,11 +470,16 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             (opt.upper.vector if hasattr(opt.upper, "vector") else opt.upper).copy(hi)
         tao.setVariableBounds(lo, hi)
     tao.setFromOptions()
-    problem._lu(tao.getKSP(), opt.linear_solver)
+    try:
+        lin = _Linear(problem, tao.getKSP(), opt)
+    except MinimiseError:
+        tao.destroy()
+        raise
     tao.getKSP().getPC().setReusePreconditioner(False)
     problem.set_state(x)
     bad = _inadmissible_start(problem, t0, "tao-bnls")
     if bad is not None:
+        lin.cleanup()
         tao.destroy()
         return bad
     try:
@@ -299,6 +490,11 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     except PETSc.Error as e:
         res = _finish(problem, x, False, f"PETSc error in TAO: {e}", tao.getIterationNumber(),
                       t0, "tao-bnls", grad=False)
+    if lin.krylov:
+        lin.iterations = tao.getKSP().getIterationNumber()  # the last solve's (TAO keeps no
+        lin.solves = tao.getIterationNumber()                # total that petsc4py reads)
+    lin.report(res)
+    lin.cleanup()
     tao.destroy()
     return res
 
@@ -335,6 +531,20 @@ def _lm_solve(ksp, A, g, d, lagged) -> bool:
     return ok
 
 
+def _krylov_solve(ksp, A, g, d, lin: _Linear) -> bool:
+    """Solve A d = g by the Krylov method of ``lin``; True only if the KSP converged (a
+    positive converged reason). Every solve's reason and iterations are recorded."""
+    ksp.setOperators(A)
+    try:
+        ksp.solve(g, d)
+        reason = ksp.getConvergedReason()
+    except PETSc.Error:
+        reason = "PETSc error"
+    lin.record(reason, ksp.getIterationNumber())
+    # CG stopped on negative curvature has not solved the system: the shift must rise
+    return isinstance(reason, int) and reason > 0 and reason not in _CG_STOPS
+
+
 def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     """Levenberg–Marquardt-shifted Newton with Armijo backtracking on the energy."""
     t0 = time.perf_counter()
@@ -346,10 +556,12 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     E = problem.energy()
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
     ksp = PETSc.KSP().create(problem.comm)
-    problem._lu(ksp, opt.linear_solver)
+    lin = _Linear(problem, ksp, opt)
+    fallback = ""
     A = problem.A
     lagged = None
-    if opt.lag > 1:
+    gn_prev = eta = None
+    if opt.lag > 1 and not lin.krylov:
         ksp.setType("gmres")
         ksp.setTolerances(rtol=1e-10, atol=0.0, max_it=40)
         lagged = {"P": None, "age": 0, "lag": int(opt.lag)}
@@ -375,12 +587,36 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         arr = absdiag.getArray()
         arr[arr == 0] = 1.0
         accepted = False
+        failures = 0
+        if lin.krylov:
+            eta = _forcing(gn, gn_prev, eta)
+            if not lin.user_rtol:
+                ksp.setTolerances(rtol=eta, atol=0.0)
         while mu <= mu_max:
             if mu > 0:
                 shifted = diag.copy()
                 shifted.axpy(mu, absdiag)
                 A.setDiagonal(shifted)
-            ok = _lm_solve(ksp, A, g, d, lagged)
+            if lin.krylov:
+                ok = _krylov_solve(ksp, A, g, d, lin)
+                if not ok:
+                    failures += 1
+                    if failures >= opt.krylov_failures:
+                        # the Krylov method fails on this Hessian: factorise from here on
+                        log.info("lm: %d failed Krylov solves (%s) at Newton step %d; direct "
+                                 "factorisation for the rest of the run", failures,
+                                 lin.label, it)
+                        lin.cleanup()
+                        ksp.destroy()
+                        ksp = PETSc.KSP().create(problem.comm)
+                        counts = (lin.iterations, lin.solves, lin.reasons, lin.fallbacks + 1)
+                        label = lin.label
+                        lin = _Linear(problem, ksp, opt, force_direct=True)
+                        (lin.iterations, lin.solves, lin.reasons, lin.fallbacks) = counts
+                        lin.label, fallback = label, " then direct"
+            else:
+                ok = _lm_solve(ksp, A, g, d, lagged)
+                lin.solves += 1
             d.scale(-1.0)
             slope = g.dot(d) if ok else math.inf
             if mu > 0:
@@ -421,13 +657,16 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             break
         problem.set_state(x)
         problem.gradient(g)
+        gn_prev = gn
         gn = g.norm()
         if opt.verbose and problem.comm.rank == 0:
-            print(f"  lm {it:3d}  E = {E:.12e}  |g| = {gn:.3e}  mu = {mu:.1e}  t = {t:.3g}",
-                  flush=True)
+            print(f"  lm {it:3d}  E = {E:.12e}  |g| = {gn:.3e}  mu = {mu:.1e}  t = {t:.3g}"
+                  + (f"  ksp its {lin.iterations}" if lin.krylov else ""), flush=True)
     problem.set_state(x)
+    lin.cleanup()
     ksp.destroy()
-    return MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")
+    return lin.report(MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0,
+                                     "lm"), fallback)
 
 
 def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:

@@ -1,0 +1,318 @@
+"""Benchmark: cost against mesh size and ranks for the three solvers at scale. Run on demand;
+not a test.
+
+Cases (each in a fresh process, so that peak memory is the case's own):
+  inverse_cone    the λ-inverse of the cone, targets.cone(0.85, 0.5, n_triangles=N), azimuthal
+                  director, ν = 1/2, Γ = 0.005, InverseProblem.solve() with its defaults (mesh
+                  sequencing, multistart on the coarsest level, saddle check);
+  twister         the same for the twister member τ = 1, targets.twister(1.0, 0.85, 0.5, ...);
+  forward_cone    shell.activate(meshing.disk(1.0, n_triangles=N), directors.azimuthal(),
+                  0.5, 0.85, 0.01) with its defaults;
+  mesh            meshing.disk(1.0, n_triangles=N) alone: gmsh on rank 0 and the distribution.
+
+For each: wall time of the mesh (gmsh + distribution), of the solve and in total, Newton steps,
+the linear solver and its inner (Krylov) iterations, peak memory per rank (ru_maxrss), the
+energy (to compare solvers: a run with --petsc-options is compared with the direct run of the
+same case, size and ranks). Serial runs and ``mpirun -n 2`` runs (--ranks) are child processes
+of this script, each cut at --timeout seconds.
+
+Writes a markdown table to stdout and bench-results/scaling.md, every number to
+bench-results/scaling.json (runs accumulate there: a later run replaces the same row).
+
+Usage:
+  OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_scaling.py \\
+      --sizes 18000,72000 --ranks 1,2                         # the three solvers, defaults
+  .venv/bin/python benchmarks/bench_scaling.py --problems inverse_cone --sizes 72000 \\
+      --ranks 1 --petsc-options '{"ksp_type": "minres", "pc_type": "hypre"}'
+  .venv/bin/python benchmarks/bench_scaling.py --problems mesh --sizes 288000 --ranks 1,2
+  .venv/bin/python benchmarks/bench_scaling.py --linear-probe 72000  # one Hessian, each solver
+  .venv/bin/python benchmarks/bench_scaling.py --render             # re-write the table only
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ("inverse_cone", "twister", "forward_cone", "mesh")
+MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n"]
+
+
+def parse():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--sizes", default="18000,72000", help="comma-separated triangle counts")
+    p.add_argument("--problems", default="inverse_cone,twister,forward_cone")
+    p.add_argument("--ranks", default="1,2", help="comma-separated rank counts")
+    p.add_argument("--petsc-options", default=None,
+                   help="JSON dict of PETSc options for the Newton steps' linear solves")
+    p.add_argument("--timeout", type=float, default=600, help="seconds per run")
+    p.add_argument("--out", default="bench-results/scaling.md")
+    p.add_argument("--json", default="bench-results/scaling.json")
+    p.add_argument("--render", action="store_true", help="re-write the table from the JSON")
+    p.add_argument("--linear-probe", type=int, default=0, metavar="N",
+                   help="time each linear solver on the inverse cone's Hessian at N triangles")
+    p.add_argument("--case", default=None, help=argparse.SUPPRESS)  # child
+    p.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--result", default=None, help=argparse.SUPPRESS)
+    return p.parse_args()
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ----------------------------------------------------------------------------- child
+def run_case(case: str, n: int, petsc_options) -> dict:
+    import fem_morph  # noqa: F401  (before dolfinx)
+    from mpi4py import MPI
+
+    from fem_morph import analysis, directors, inverse, meshing, shell, targets
+    from fem_morph.minimise import MinimiseOptions
+
+    comm = MPI.COMM_WORLD
+    out = {"case": case, "n": n, "ranks": comm.size}
+    mem0 = peak_mb()
+    t0 = time.perf_counter()
+    linear = {"solver": set(), "iterations": 0, "solves": 0, "fallbacks": 0, "reasons": {}}
+
+    def add_linear(res):
+        linear["solver"].add(res.linear_solver)
+        linear["iterations"] += res.linear_iterations
+        linear["solves"] += res.linear_solves
+        linear["fallbacks"] += res.linear_fallbacks
+        for k, v in res.linear_reasons.items():
+            linear["reasons"][k] = linear["reasons"].get(k, 0) + v
+
+    if case == "mesh":
+        mesh = meshing.disk(1.0, n_triangles=n)
+        out["mesh_s"] = time.perf_counter() - t0
+        out["cells"] = mesh.topology.index_map(2).size_global
+        out["cells_per_rank"] = comm.allgather(mesh.topology.index_map(2).size_local)
+    elif case in ("inverse_cone", "twister"):
+        tg = (targets.cone(0.85, 0.5, n_triangles=n) if case == "inverse_cone"
+              else targets.twister(1.0, 0.85, 0.5, n_triangles=n))
+        out["mesh_s"] = time.perf_counter() - t0
+        P = inverse.InverseProblem(tg, directors.azimuthal(), 0.5, 0.005)
+        import fem_morph.minimise as mn
+        orig = mn.minimise
+
+        def counted(problem, options=None, **kw):  # every Newton run of the solve
+            res = orig(problem, options, **kw)
+            add_linear(res)
+            return res
+
+        mn.minimise = inverse.minimise = counted
+        t1 = time.perf_counter()
+        r = P.solve(options=MinimiseOptions(petsc_options=petsc_options))
+        out["solve_s"] = time.perf_counter() - t1
+        mn.minimise = inverse.minimise = orig
+        out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
+                   energy=float(r.energy), cells=r.stats.get("n_cells"),
+                   lam_min=float(r.stats.get("lam_min", float("nan"))),
+                   lam_max=float(r.stats.get("lam_max", float("nan"))))
+    elif case == "forward_cone":
+        mesh = meshing.disk(1.0, n_triangles=n)
+        out["mesh_s"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
+                           petsc_options=petsc_options,
+                           on_step=lambda t, res: add_linear(res))
+        out["solve_s"] = time.perf_counter() - t1
+        out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
+                   energy=float(r.energy), cells=mesh.topology.index_map(2).size_global,
+                   cone_angle=float(analysis.cone_angle(r.positions, comm)))
+    else:
+        raise SystemExit(f"unknown case {case}")
+    out["total_s"] = time.perf_counter() - t0
+    linear["solver"] = " / ".join(sorted(linear["solver"])) or "direct"
+    out["linear"] = linear
+    out["peak_mb"] = comm.allgather(peak_mb())
+    out["mb_before"] = comm.allgather(mem0)
+    return out
+
+
+# ----------------------------------------------------------------------------- probe
+def linear_probe(n: int, max_it: int = 300) -> list:
+    """The inverse cone's Hessian after 3 LM steps from the default start, unshifted and with
+    the LM shift μ = 1e-3: one solve by each linear solver (time, iterations, reason)."""
+    import fem_morph  # noqa: F401
+    from petsc4py import PETSc
+
+    from fem_morph import directors, inverse, targets
+    from fem_morph.minimise import MinimiseOptions, minimise
+
+    P = inverse.InverseProblem(targets.cone(0.85, 0.5, n_triangles=n), directors.azimuthal(),
+                               0.5, 0.005)
+    pr = P.problem
+    minimise(pr, MinimiseOptions(method="lm", max_it=3))
+    A = pr.A
+    pr.hessian(A)
+    g = pr.b.duplicate()
+    pr.gradient(g)
+    diag = A.getDiagonal()
+    ad = diag.copy()
+    ad.abs()
+    solvers = {
+        "MUMPS LU": {"ksp_type": "preonly", "pc_type": "lu",
+                     "pc_factor_mat_solver_type": "mumps"},
+        "MUMPS LU, SCOTCH": {"ksp_type": "preonly", "pc_type": "lu",
+                             "pc_factor_mat_solver_type": "mumps", "mat_mumps_icntl_7": 3},
+        "MUMPS LDLᵀ, SCOTCH": {"ksp_type": "preonly", "pc_type": "cholesky",
+                               "pc_factor_mat_solver_type": "mumps", "mat_mumps_icntl_7": 3},
+        "MINRES + BoomerAMG": {"ksp_type": "minres", "pc_type": "hypre"},
+        "GMRES(100) + BoomerAMG": {"ksp_type": "gmres", "ksp_gmres_restart": 100,
+                                   "pc_type": "hypre"},
+        "GMRES(100) + GAMG": {"ksp_type": "gmres", "ksp_gmres_restart": 100, "pc_type": "gamg"},
+        "GMRES(100) + ILU(0)": {"ksp_type": "gmres", "ksp_gmres_restart": 100,
+                                "pc_type": "ilu"},
+    }
+    rows = []
+    for mu in (0.0, 1e-3):
+        for name, o in solvers.items():
+            sh = diag.copy()
+            sh.axpy(mu, ad)
+            A.setDiagonal(sh)
+            ksp = PETSc.KSP().create(pr.comm)
+            prefix = f"probe{len(rows)}_"
+            ksp.setOptionsPrefix(prefix)
+            opts = PETSc.Options()
+            for k, v in {**o, "ksp_rtol": 1e-8, "ksp_max_it": max_it}.items():
+                opts[prefix + k] = v
+            ksp.setFromOptions()
+            if o["pc_type"] == "gamg":
+                A.setNearNullSpace(pr.near_nullspace())
+            ksp.setOperators(A)
+            d = g.duplicate()
+            t0 = time.perf_counter()
+            ksp.solve(g, d)
+            dt = time.perf_counter() - t0
+            r = g.duplicate()
+            A.mult(d, r)
+            r.axpy(-1.0, g)
+            rows.append({"solver": name, "mu": mu, "time_s": dt,
+                         "iterations": ksp.getIterationNumber(),
+                         "reason": int(ksp.getConvergedReason()),
+                         "rel_residual": r.norm() / g.norm()})
+            A.setDiagonal(diag)
+            ksp.destroy()
+    return rows, A.getSize()[0]
+
+
+# ----------------------------------------------------------------------------- driver
+def key(r) -> str:
+    return f"{r['case']}|{r['n']}|{r['ranks']}|{r.get('options_label', 'default')}"
+
+
+def render(rows: list, probe=None) -> str:
+    lines = ["| case | triangles | ranks | linear solves | mesh s | solve s | total s | Newton "
+             "steps | inner its | peak MB/rank | energy | Δ vs direct |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    base = {(r["case"], r["n"], r["ranks"]): r for r in rows
+            if r.get("options_label", "default") == "default" and "energy" in r}
+    order = {c: i for i, c in enumerate(PROBLEMS)}
+    for r in sorted(rows, key=lambda r: (order.get(r["case"], 9), r["n"], r["ranks"],
+                                         r.get("options_label", ""))):
+        if "error" in r:
+            lines.append(f"| {r['case']} | {r['n']} | {r['ranks']} | "
+                         f"{r.get('options_label', 'default')} | {r['error']} |||||||||")
+            continue
+        lin = r.get("linear", {})
+        solver = lin.get("solver", "—") if r["case"] != "mesh" else "—"
+        if r.get("options_label", "default") != "default":
+            solver = f"{solver} ({r['options_label']})"
+        b = base.get((r["case"], r["n"], r["ranks"]))
+        delta = "—"
+        if b is not None and b is not r and "energy" in r:
+            delta = f"{abs(r['energy'] - b['energy']) / abs(b['energy']):.1e} (rel. energy)"
+        conv = "" if r.get("converged", True) else " (not converged)"
+        lines.append(
+            f"| {r['case']}{conv} | {r.get('cells') or r['n']} | {r['ranks']} | {solver} | "
+            f"{r.get('mesh_s', float('nan')):.1f} | {r.get('solve_s', float('nan')):.1f} | "
+            f"{r['total_s']:.1f} | {r.get('newton', '—')} | {lin.get('iterations', '—')} | "
+            f"{' / '.join(f'{m:.0f}' for m in r['peak_mb'])} | "
+            f"{r.get('energy', float('nan')):.10g} | {delta} |")
+    # cost ratios 72k / 18k (default options)
+    ratios = []
+    for (case, n, ranks), r in sorted(base.items()):
+        small = base.get((case, n // 4, ranks)) if n % 4 == 0 else None
+        if small is not None and "total_s" in small:
+            ratios.append(f"| {case} | {n // 4} → {n} | {ranks} | "
+                          f"{r['total_s'] / small['total_s']:.2f} | "
+                          f"{r.get('solve_s', 0) / max(small.get('solve_s', 1e-9), 1e-9):.2f} |")
+    text = "\n".join(lines)
+    if ratios:
+        text += ("\n\n| case | triangles | ranks | total time ratio | solve time ratio |\n"
+                 "|---|---|---|---|---|\n" + "\n".join(ratios))
+    if probe:
+        rows_p, ndof = probe
+        text += (f"\n\nOne linear solve of the inverse cone's Hessian ({ndof} unknowns, after "
+                 "3 LM steps), rtol 1e-8:\n\n| solver | LM shift μ | time s | iterations | "
+                 "KSP reason | ‖Ad − g‖/‖g‖ |\n|---|---|---|---|---|---|\n")
+        text += "\n".join(f"| {p['solver']} | {p['mu']:g} | {p['time_s']:.2f} | "
+                          f"{p['iterations']} | {p['reason']} | {p['rel_residual']:.1e} |"
+                          for p in rows_p)
+    return text + "\n"
+
+
+def main():
+    a = parse()
+    po = json.loads(a.petsc_options) if a.petsc_options else None
+    if a.case:
+        from mpi4py import MPI
+
+        res = run_case(a.case, a.n, po)
+        if MPI.COMM_WORLD.rank == 0:
+            Path(a.result).write_text(json.dumps(res))
+        return
+    jpath = ROOT / a.json
+    store = json.loads(jpath.read_text()) if jpath.exists() else {"rows": {}, "probe": None}
+    if a.linear_probe:
+        store["probe"] = linear_probe(a.linear_probe)
+    elif not a.render:
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
+        for case in a.problems.split(","):
+            for n in (int(s) for s in a.sizes.split(",")):
+                for ranks in (int(s) for s in a.ranks.split(",")):
+                    tmp = ROOT / "bench-results" / f".scaling_{case}_{n}_{ranks}.json"
+                    cmd = [sys.executable, __file__, "--case", case, "--n", str(n),
+                           "--result", str(tmp)]
+                    if a.petsc_options:
+                        cmd += ["--petsc-options", a.petsc_options]
+                    if ranks > 1:
+                        cmd = MPIRUN + [str(ranks)] + cmd
+                    t0 = time.perf_counter()
+                    try:
+                        p = subprocess.run(cmd, env=env, cwd=ROOT, timeout=a.timeout,
+                                           capture_output=True, text=True)
+                        if p.returncode == 0 and tmp.exists():
+                            r = json.loads(tmp.read_text())
+                        else:
+                            r = {"case": case, "n": n, "ranks": ranks,
+                                 "error": f"exit {p.returncode}: "
+                                          f"{p.stderr.strip().splitlines()[-1:] }"}
+                    except subprocess.TimeoutExpired:
+                        r = {"case": case, "n": n, "ranks": ranks,
+                             "error": f"over {a.timeout:.0f} s"}
+                    tmp.unlink(missing_ok=True)
+                    r["options_label"] = label
+                    r["wall_s"] = time.perf_counter() - t0
+                    store["rows"][key(r)] = r
+                    print(json.dumps(r), flush=True)
+                    jpath.parent.mkdir(exist_ok=True)
+                    jpath.write_text(json.dumps(store, indent=1))
+    jpath.parent.mkdir(exist_ok=True)
+    jpath.write_text(json.dumps(store, indent=1))
+    text = render(list(store["rows"].values()), store.get("probe"))
+    (ROOT / a.out).write_text("# Scaling benchmark\n\n" + text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
