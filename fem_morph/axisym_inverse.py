@@ -35,10 +35,11 @@ import ufl
 from mpi4py import MPI
 
 from . import metric
+from .errors import InputError
 from .minimise import EnergyProblem, MinimiseOptions, minimise
 
 
-class AxisymmetricInputError(ValueError):
+class AxisymmetricInputError(InputError):
     """A director the axisymmetric reduction cannot use, or bad numbers."""
 
 

@@ -51,10 +51,11 @@ from typing import Callable
 import numpy as np
 
 from . import compat, directors, revolution
+from .errors import InputError
 from .metric import abar, check_lam, check_nu
 
 
-class CurvatureError(ValueError):
+class CurvatureError(InputError):
     """Bad input to an encoded-curvature computation."""
 
 

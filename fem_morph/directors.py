@@ -23,8 +23,10 @@ from typing import Callable
 import numpy as np
 import ufl
 
+from .errors import InputError
 
-class DirectorDomainError(ValueError):
+
+class DirectorDomainError(InputError):
     """A director was evaluated where it is not defined."""
 
 

@@ -21,8 +21,10 @@ from numbers import Real
 import numpy as np
 import ufl
 
+from .errors import InputError
 
-class MetricInputError(ValueError):
+
+class MetricInputError(InputError):
     """A physically meaningless input to the metric (λ ≤ 0, non-finite ν, ...)."""
 
 

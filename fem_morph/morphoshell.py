@@ -24,10 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
+
 ABAR_RTOL = 1e-8  # ā must match λ² n⊗n + λ^(−2ν) n⊥⊗n⊥ to this relative accuracy
 
 
-class MorphoShellFileError(ValueError):
+class MorphoShellFileError(InputError):
     """A file that is not a readable MorphoShell input or output."""
 
 

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
+
 EXTENT_MARGIN = 0.02  # the default extent: the bounding square enlarged by this fraction
 INSIDE_TOL = 1e-10  # barycentric tolerance: a centre on a shared edge is in both triangles
 CHUNK = 2_000_000  # candidate (triangle, pixel) pairs rasterised at once (memory bound)
@@ -47,7 +49,7 @@ PREVIEW = "projector_frames.png"
 GIF_MS = 150  # ms per GIF frame
 
 
-class ProjectorInputError(ValueError):
+class ProjectorInputError(InputError):
     """Bad input to the projector rasteriser (n < 2, a zero axis, missing or NaN positions...)."""
 
 

@@ -70,10 +70,15 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat, meshing
+from .errors import InputError
 from .metric import W_membrane, check_lam
 from .minimise import EnergyProblem, MinimiseOptions, follow_path
-from .patch_bending import (PatchBending, PatchEnergyProblem, koiter_bending_density,
-                            koiter_stretch_density)
+from .patch_bending import (
+    PatchBending,
+    PatchEnergyProblem,
+    koiter_bending_density,
+    koiter_stretch_density,
+)
 
 C_BEND = 2.0 / 9.0  # c_b: hinge-bending constant matching Koiter's (1 − ν_b) part (see above)
 BENDINGS = ("koiter", "hinge")
@@ -82,7 +87,7 @@ BENDING = "koiter"  # the default bending model of Shell / activate / relax (doc
 QUAD_DEGREE = 0  # exact for P1 positions (all integrands piecewise constant)
 
 
-class ShellInputError(ValueError):
+class ShellInputError(InputError):
     """Bad input to the forward shell (t ≤ 0, a λ field of the wrong size or ≤ 0, ...)."""
 
 

@@ -18,10 +18,11 @@ import numpy as np
 from mpi4py import MPI
 
 from . import meshing
+from .errors import InputError
 from .metric import MetricInputError, check_lam, check_nu
 
 
-class TargetError(ValueError):
+class TargetError(InputError):
     """A target that cannot be built (bad parameters, unreadable file, bad triangles)."""
 
 

@@ -26,9 +26,10 @@ import numpy as np
 from mpi4py import MPI
 
 from . import compat
+from .errors import InputError
 
 
-class UserDataError(ValueError):
+class UserDataError(InputError):
     """A user file that cannot be read or used (format, bad triangles, bad values)."""
 
 

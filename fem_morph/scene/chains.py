@@ -116,10 +116,11 @@ def _scene_message(e) -> str:
 
 
 def _library_input_error(e) -> bool:
-    from ..metric import MetricInputError
-    from ..userdata import UserDataError
+    """Bad input named by the library (:class:`errors.InputError`, which every module's input
+    error derives from), or a ValueError a library call raised on a scene's values."""
+    from ..errors import InputError
 
-    return isinstance(e, (SceneError, UserDataError, MetricInputError, ValueError))
+    return isinstance(e, (InputError, ValueError))
 
 
 def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=None,

@@ -10,6 +10,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..errors import InputError
 
 SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"),
                 ("inverse", "relax", "activate"))
@@ -51,7 +52,7 @@ INVERSE_UNKNOWNS = ("lam", "director")
 STOP_ENV = "FEM_MORPH_STOP_AFTER"
 
 
-class SceneError(ValueError):
+class SceneError(InputError):
     """A scene file that cannot be used: the message names the key/file and what is allowed."""
 
 

@@ -1,0 +1,23 @@
+"""Every module's input error is an errors.InputError (one class to catch bad input)."""
+import pytest
+
+from fem_morph import (axisym_inverse, curvature, directors, metric, morphoshell, projector,
+                       scenes, shell, targets, userdata)
+from fem_morph.errors import InputError
+
+
+@pytest.mark.parametrize("cls", [
+    metric.MetricInputError, directors.DirectorDomainError, targets.TargetError,
+    userdata.UserDataError, axisym_inverse.AxisymmetricInputError, curvature.CurvatureError,
+    shell.ShellInputError, projector.ProjectorInputError, morphoshell.MorphoShellFileError,
+    scenes.SceneError, scenes.RunConflict])
+def test_input_errors_share_one_base(cls):
+    assert issubclass(cls, InputError) and issubclass(cls, ValueError)
+
+
+def test_a_bad_value_raises_an_input_error():
+    # λ ≤ 0, a non-finite ν and an unknown target, through the modules' own checks
+    for bad in (lambda: metric.check_lam(-0.5), lambda: metric.check_nu(float("inf")),
+                lambda: targets.analytic_map("torus", {})):
+        with pytest.raises(InputError):
+            bad()
