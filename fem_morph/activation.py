@@ -8,7 +8,7 @@ move between meshes through :mod:`transfer`. ``shell.activate``, ``shell.activat
 ``shell.check_design`` are these functions.
 
 Activation path: t ∈ [0, 1], λ(t) = 1 + t (λ_target − 1) per cell (or a user path λ(t), e.g.
-λ(r, τ) of revolution.py), followed by :func:`minimise.follow_path` (warm starts, adaptive
+λ(r, τ) of :mod:`revolution`), followed by :func:`minimise.follow_path` (warm starts, adaptive
 steps, cut back on failure, last good state kept). The flat state is a saddle for every
 curved target; the start is the flat sheet plus a small smooth out-of-plane perturbation fixed
 by ``seed`` (a function of the flat position, so the same on any number of MPI ranks).

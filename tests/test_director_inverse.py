@@ -65,7 +65,7 @@ def _paraboloid_annulus(n_triangles):
 
 
 def test_paraboloid_director_recovers_alpha_of_r():
-    """At λ ≡ Λ the paraboloid director α(r) of eq. paraboloid director 1 (revolution.py) makes
+    """At λ ≡ Λ the paraboloid director α(r) of eq. paraboloid director 1 (:mod:`fem_morph.revolution`) makes
     the flat disk r ≤ r_cap the paraboloid out to ρ_cap. Unpinned, the director inverse has other
     exact solutions (measured: a lens-shaped sheet with a defect-free director, W_s < 1e-2
     everywhere), and on an annulus the axisymmetric solutions form a one-parameter family

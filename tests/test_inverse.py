@@ -85,7 +85,7 @@ def _paraboloid_target(Lambda, nu, a, frac, n):
 
 def _fe_lambda_vs_ode(tau, n_triangles, Lam=0.8, Gamma=0.005):
     """Solve the inverse problem on an annular patch of z = τρ²/2 with the paraboloid
-    director, then integrate the λ(r, τ) ODE of revolution.py from the FE λ at one radius and
+    director, then integrate the λ(r, τ) ODE of fem_morph.revolution from the FE λ at one radius and
     return the max difference over interior radii (binned cell averages of the FE λ)."""
     design, rho_cap = _paraboloid_target(Lam, NU, 1.0, 0.6, None)
     target = targets.paraboloid(tau, rho_cap, n_triangles=n_triangles, hole=0.15)
