@@ -70,6 +70,10 @@ METHODS = ("auto", "lm", "newton", "newtontr", "tao", "dynamics")
 # BoomerAMG-preconditioned MINRES/GMRES 14–18 s (127–159 iterations) on the LM-shifted Hessian
 # and did not converge in 1000 iterations on the unshifted one; no crossover was found.
 KRYLOV_ABOVE = None
+# Above this many global unknowns the direct solve is MUMPS LDLᵀ (SCOTCH ordering) instead of
+# MUMPS LU (its default ordering): measured on the inverse cone at 145k unknowns, analysis 1.9 s
+# against 3.2 s, each later factorisation and solve 0.81 s against 1.0 s. Below it, LU as before.
+LDLT_ABOVE = 20000
 
 
 def krylov_defaults(comm=None) -> dict:
@@ -234,6 +238,15 @@ class EnergyProblem:
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         ksp.setType("preonly")
         pc = ksp.getPC()
+        if solver == "mumps" and LDLT_ABOVE is not None and self.A.getSize()[0] > LDLT_ABOVE:
+            # large: MUMPS LDLᵀ of the symmetric Hessian with the SCOTCH ordering
+            prefix = f"fem_morph_direct_{id(self)}_"
+            ksp.setOptionsPrefix(prefix)
+            PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_7", 3)
+            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            return
         pc.setType("lu")
         if self.comm.size > 1 or solver == "mumps":
             pc.setFactorSolverType(solver)
