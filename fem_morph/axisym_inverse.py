@@ -34,7 +34,7 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from . import metric
+from . import compat, metric
 from .errors import InputError
 from .minimise import EnergyProblem, MinimiseOptions, minimise
 
@@ -81,9 +81,8 @@ def minimiser(director, z_prime, nu: float, Gamma: float, rho_cap: float, n: int
     mesh = dolfinx.mesh.create_interval(MPI.COMM_SELF, int(n), [0.0, 1.0])
     mesh.geometry.x[:, 0] = rho_cap * mesh.geometry.x[:, 0] ** grade
     cell = mesh.ufl_cell()
-    V = dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(
-        [ufl.FiniteElement("CG", cell, 1), ufl.FiniteElement("CG", cell, 1),
-         ufl.FiniteElement("DG", cell, 0)]))
+    V = compat.mixed_space(mesh, [compat.element("CG", cell, 1), compat.element("CG", cell, 1),
+                                  compat.element("DG", cell, 0)])
     w = dolfinx.fem.Function(V)
     R, ph, s = ufl.split(w)
     lam = ufl.exp(s)

@@ -55,6 +55,36 @@ def function_space(mesh, family: str, degree: int, dim: int | None = None):
     return dolfinx.fem.VectorFunctionSpace(mesh, (family, degree), dim=dim)
 
 
+def element(family: str, cell, degree: int, dim: int | None = None):
+    """A UFL finite element: scalar (dim None) or vector of ``dim`` components."""
+    import ufl
+
+    if dim is None:
+        return ufl.FiniteElement(family, cell, degree)
+    return ufl.VectorElement(family, cell, degree, dim=dim)
+
+
+def mixed_space(mesh, elements):
+    """The function space of the mixed element of ``elements`` (see :func:`element`)."""
+    import ufl
+
+    return dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(list(elements)))
+
+
+def coordinate_element(cell_name: str, gdim: int):
+    """The P1 coordinate element (a ufl.Mesh) of straight ``cell_name`` cells in ``gdim``."""
+    import ufl
+
+    cell = ufl.Cell(cell_name, geometric_dimension=gdim)
+    return ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1, dim=gdim))
+
+
+def cell_dofs(V):
+    """The dofs (block dofs for a blocked space) of every local cell, (n_cells, per cell)."""
+    d = V.dofmap
+    return d.list.array.reshape(len(d.list), -1)
+
+
 def create_vtk_mesh(V_or_mesh):
     return dolfinx.plot.create_vtk_mesh(V_or_mesh)
 

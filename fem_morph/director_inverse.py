@@ -192,11 +192,10 @@ class DirectorProblem(InverseProblem):
         self._kappa_value = kappa
         cell = mesh.ufl_cell()
         director_element = {
-            "angle": ufl.FiniteElement("DG", cell, 0),
-            "vector": ufl.VectorElement("DG", cell, 0, dim=2),
-            "vector-CG1": ufl.VectorElement("CG", cell, 1, dim=2)}[rep]
-        W = dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(
-            [ufl.VectorElement("CG", cell, 1, dim=2), director_element]))
+            "angle": compat.element("DG", cell, 0),
+            "vector": compat.element("DG", cell, 0, dim=2),
+            "vector-CG1": compat.element("CG", cell, 1, dim=2)}[rep]
+        W = compat.mixed_space(mesh, [compat.element("CG", cell, 1, dim=2), director_element])
         self.W = W
         self.w = dolfinx.fem.Function(W, name="u_director")
         self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
@@ -307,7 +306,7 @@ class DirectorProblem(InverseProblem):
         n_nodes = mesh.geometry.x.shape[0]
         cells, nodes = [], []
         for c in (0, 1):
-            d = W.sub(0).sub(c).dofmap.list.array.reshape(-1, 3)
+            d = compat.cell_dofs(W.sub(0).sub(c))
             node = np.full(n_nodes, -1, dtype=np.int64)
             node[geom.ravel()] = d.ravel()
             cells.append(d[:n_own])
@@ -316,12 +315,12 @@ class DirectorProblem(InverseProblem):
         self._node_ux, self._node_uy = nodes
         rep = self.representation
         if rep == "angle":
-            self._cell_d = W.sub(1).dofmap.list.array.reshape(-1, 1)[:n_own]
+            self._cell_d = compat.cell_dofs(W.sub(1))[:n_own]
         elif rep == "vector":
             self._cell_d = np.column_stack(
-                [W.sub(1).sub(c).dofmap.list.array.reshape(-1)[:n_own] for c in (0, 1)])
+                [compat.cell_dofs(W.sub(1).sub(c))[:n_own, 0] for c in (0, 1)])
         else:
-            qd = [W.sub(1).sub(c).dofmap.list.array.reshape(-1, 3) for c in (0, 1)]
+            qd = [compat.cell_dofs(W.sub(1).sub(c)) for c in (0, 1)]
             self._cell_d = np.hstack([qd[0][:n_own], qd[1][:n_own]])
             self._node_q = [np.full(n_nodes, -1, np.int64) for _ in (0, 1)]
             for c in (0, 1):
@@ -417,7 +416,7 @@ class DirectorProblem(InverseProblem):
         areas = np.abs(self._signed_areas(self._flat_triangles()))[:n]
         V = compat.function_space(self.mesh, "CG", 1, dim=2)
         acc = dolfinx.fem.Function(V)
-        dofs = V.dofmap.list.array.reshape(-1, 3)[:n]
+        dofs = compat.cell_dofs(V)[:n]
         w = areas[:, None] * np.column_stack([np.cos(2 * psi_cells), np.sin(2 * psi_cells)])
         vals = np.zeros((len(acc.x.array) // 2, 2))
         for k in range(3):
@@ -430,7 +429,7 @@ class DirectorProblem(InverseProblem):
         v = np.where(nrm[:, None] > 1e-300, v / np.maximum(nrm, 1e-300)[:, None], [1.0, 0.0])
         geom = compat.cell_geometry_nodes(self.mesh)
         node_v = np.full(self.mesh.geometry.x.shape[0], -1, np.int64)
-        node_v[geom.ravel()] = V.dofmap.list.array.reshape(-1, 3).ravel()
+        node_v[geom.ravel()] = compat.cell_dofs(V).ravel()
         a[self._node_q[0]] = v[node_v, 0]
         a[self._node_q[1]] = v[node_v, 1]
 
@@ -451,7 +450,7 @@ class DirectorProblem(InverseProblem):
         self.lam_fn.x.scatter_forward()
 
     def _Q_dofs(self, n):
-        return self.lam_fn.function_space.dofmap.list.array.reshape(-1)[:n]
+        return compat.cell_dofs(self.lam_fn.function_space)[:n, 0]
 
     def solve(self, options: MinimiseOptions | None = None, coarse="auto",
               **kw) -> DirectorResult:
@@ -565,7 +564,7 @@ class DirectorProblem(InverseProblem):
         a = dolfinx.fem.petsc.assemble_vector(self._area_form)
         a.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         n = compat.owned_cells(self.mesh)
-        qdofs = self._Q.dofmap.list.array.reshape(-1)[:n]
+        qdofs = compat.cell_dofs(self._Q)[:n, 0]
         ws = b.getArray()[qdofs] / a.getArray()[qdofs]
         b.destroy()
         a.destroy()

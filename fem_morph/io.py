@@ -60,7 +60,7 @@ def cell_function(mesh, values, name: str):
     if values.size != n:
         raise ValueError(f"cell field '{name}' has {values.size} values for {n} owned cells")
     # DG0 dof i of an owned cell: the dofmap of DG0 is one dof per cell
-    dofs = V.dofmap.list.array.reshape(-1)[:n]
+    dofs = compat.cell_dofs(V)[:n, 0]
     f.x.array[dofs] = values
     f.x.scatter_forward()
     return f
@@ -106,8 +106,8 @@ def write_surface_xdmf(path, points, triangles, cell_fields: dict | None = None,
             V = compat.function_space(mesh, "Lagrange", 1, dim=None if k == 1 else k)
             f = dolfinx.fem.Function(V, name=name)
             # P1 dof ↔ geometry node through the cells (the same local vertex order)
-            dofs = V.dofmap.list.array.reshape(-1, 3)
-            nodes = mesh.geometry.dofmap.array.reshape(-1, 3)
+            dofs = compat.cell_dofs(V)
+            nodes = compat.cell_geometry_nodes(mesh)
             row_of_dof = np.empty(len(f.x.array) // k, np.int64)
             row_of_dof[dofs.ravel()] = node_row[nodes.ravel()]
             f.x.array[:] = vals.reshape(len(P), k)[row_of_dof].ravel()

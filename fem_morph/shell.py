@@ -189,8 +189,8 @@ class Shell:
         self.n_nodes = imap.size_local
         self.n_nodes_global = imap.size_global
         self.X = self.V.tabulate_dof_coordinates()[:, :2].copy()  # flat (x, y), incl. ghosts
-        self.cell_dofs = self.V.dofmap.list.array.reshape(-1, 3)  # node (block) dofs per cell
-        self._dg0 = self.Q.dofmap.list.array.reshape(-1)[: self.n_cells]
+        self.cell_dofs = compat.cell_dofs(self.V)  # node (block) dofs per cell
+        self._dg0 = compat.cell_dofs(self.Q)[: self.n_cells, 0]
         P = self.X[self.cell_dofs[: self.n_cells]]
         self.centroids = P.mean(axis=1)
         self._E1, self._E2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]

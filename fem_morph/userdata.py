@@ -310,16 +310,13 @@ def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
     on rank 0 (other ranks' arguments are ignored). ``mesh.topology.original_cell_index`` maps
     local cells to rows of T."""
     import dolfinx
-    import ufl
 
     gdim = comm.bcast(np.asarray(P).shape[1] if comm.rank == 0 else None, root=0)
     if comm.rank == 0:
         x, cells = np.asarray(P, float), np.asarray(T, np.int64)
     else:
         x, cells = np.zeros((0, gdim)), np.zeros((0, 3), np.int64)
-    cell = ufl.Cell("triangle", geometric_dimension=gdim)
-    domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1, dim=gdim))
-    return dolfinx.mesh.create_mesh(comm, cells, x, domain)
+    return dolfinx.mesh.create_mesh(comm, cells, x, compat.coordinate_element("triangle", gdim))
 
 
 def mesh_from_file(path, comm=MPI.COMM_WORLD):

@@ -256,7 +256,7 @@ def _save_state(path, prob, comm):
     ids = _gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
     U = _gather_rows(comm, prob.node_positions()[:n_own_nodes])
     O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
-    s_dofs = prob.W.sub(1).dofmap.list.array.reshape(-1)[:n_own]
+    s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_own, 0]
     S = _gather_rows(comm, prob.w.x.array[s_dofs].copy())
     if comm.rank == 0:
         u = np.zeros((int(ids.max()) + 1, 2))
@@ -275,10 +275,12 @@ def _load_state(path, prob, comm):
         z = np.load(path)
         data = (z["u"], z["s"] if "s" in z.files else np.log(z["lam"]))
     u, sg = comm.bcast(data, root=0)
+    from .. import compat
+
     xy = u[_global_node_ids(mesh)]
     prob.reset(flat_xy=xy, lam=1.0)
     n_loc = len(mesh.topology.original_cell_index)
-    s_dofs = prob.W.sub(1).dofmap.list.array.reshape(-1)[:n_loc]
+    s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_loc, 0]
     prob.w.x.array[s_dofs] = sg[np.asarray(mesh.topology.original_cell_index)]
     prob.w.x.scatter_forward()
 
