@@ -3,7 +3,7 @@ PY := .venv/bin/python
 MPIRUN := mpirun --allow-run-as-root --oversubscribe
 OUT ?= output
 
-.PHONY: bootstrap demo test test-serial test-mpi bench clean
+.PHONY: bootstrap demo test check test-serial test-mpi bench clean
 
 bootstrap:
 	@bash scripts/bootstrap.sh
@@ -14,6 +14,11 @@ demo: bootstrap
 test: bootstrap
 	$(PY) -m pytest -q --color=no -m "not unverified" tests
 	$(MPIRUN) --timeout 900 -x OPENBLAS_NUM_THREADS=1 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m "mpi and not unverified" tests -p no:cacheprovider
+
+# the fast check (lint and the tests not marked slow, a few minutes); make test is the full suite
+check: bootstrap
+	$(PY) -m ruff check fem_morph tests demos benchmarks
+	$(PY) -m pytest -q --color=no -m "not slow and not unverified" tests
 
 bench: bootstrap
 	$(PY) benchmarks/run_all.py

@@ -47,8 +47,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from fem_morph import (directors, director_inverse, inverse, meshing, revolution,  # noqa: E402
-                       targets)
+from fem_morph import director_inverse, directors, inverse, meshing, revolution, targets  # noqa: E402
 
 NU = 0.5
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,9 +20,9 @@ import time
 import traceback
 from pathlib import Path
 
-import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
 import numpy as np
 
+import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
 from fem_morph import analysis, directors, inverse, meshing, revolution, shell, targets
 from fem_morph.cases import TwoCircles, cone_c_for_pin, poor_mesh_cone, smooth_field
 from fem_morph.minimise import minimise

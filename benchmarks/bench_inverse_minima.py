@@ -26,7 +26,6 @@ import math
 import time
 from pathlib import Path
 
-
 from fem_morph import directors, inverse, revolution, targets
 
 

@@ -34,8 +34,18 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import (analysis, compat, directors, inverse, io, meshing, plotting, shell,
-                       targets, transfer)
+from fem_morph import (
+    analysis,
+    compat,
+    directors,
+    inverse,
+    io,
+    meshing,
+    plotting,
+    shell,
+    targets,
+    transfer,
+)
 
 # ## Parameters (the paper's)
 Lambda, nu = 0.7, -0.5               # Λ, ν

@@ -28,7 +28,18 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import analysis, directors, inverse, io, meshing, metric, plotting, shell, targets, transfer
+from fem_morph import (
+    analysis,
+    directors,
+    inverse,
+    io,
+    meshing,
+    metric,
+    plotting,
+    shell,
+    targets,
+    transfer,
+)
 from fem_morph.minimise import MinimiseOptions, follow_path
 
 Lambda, nu, Gamma, t = 0.85, 0.5, 0.005, 0.01

@@ -21,8 +21,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from mpi4py import MPI
@@ -30,8 +30,16 @@ from mpi4py import MPI
 from . import analysis, compat, directors, meshing
 from .metric import abar, check_nu
 from .minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature
-from .shell import (ActivationResult, Shell, ShellInputError, _check_thickness, _lam_cells,
-                    _psi_cells, relax, run_path)
+from .shell import (
+    ActivationResult,
+    Shell,
+    ShellInputError,
+    _check_thickness,
+    _lam_cells,
+    _psi_cells,
+    relax,
+    run_path,
+)
 from .transfer import prolong, sample_cells
 
 
@@ -97,7 +105,7 @@ class ActivationOptions:
         return dict(dt=self.dt, dt_min=self.dt_min, dt_max=self.dt_max, t_values=self.t_values,
                     easy_iterations=self.easy_iterations, on_step=self.on_step)
 
-    def but(self, **changes) -> "ActivationOptions":
+    def but(self, **changes) -> ActivationOptions:
         """A copy with ``changes``."""
         return dataclasses.replace(self, **changes)
 

@@ -45,8 +45,8 @@ defect) and :func:`sphere_smooth_director` (ψ = arcsin(x/x_max), smooth, varyin
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

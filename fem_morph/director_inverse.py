@@ -46,8 +46,16 @@ from petsc4py import PETSc
 
 from . import compat, meshing, metric, targets
 from .directors import Director
-from .inverse import (SEQUENCE_ABOVE, InverseInputError, InverseProblem, Pin, SolvedCriteria,
-                      _plane_projection, sequence_levels, ws_statistics)
+from .inverse import (
+    SEQUENCE_ABOVE,
+    InverseInputError,
+    InverseProblem,
+    Pin,
+    SolvedCriteria,
+    _plane_projection,
+    sequence_levels,
+    ws_statistics,
+)
 from .minimise import EnergyProblem, MinimiseOptions
 
 KAPPA = 1.0          # stiffness of the magnitude penalty κ(|q|² − 1)²
@@ -517,7 +525,7 @@ class DirectorProblem(InverseProblem):
                                     f"got {levels}")
         return levels
 
-    def _level(self, n: int) -> "DirectorProblem":
+    def _level(self, n: int) -> DirectorProblem:
         """The problem on the ``n``-cell mesh of this target, built once and kept; later calls
         move it to the target's current map and parameters."""
         prob = self._levels_cache.get(n)

@@ -17,8 +17,8 @@ invariant (and hence are zero-energy modes of the inverse problem): ``"tx"``, ``
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import ufl

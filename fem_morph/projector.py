@@ -73,7 +73,8 @@ def axis_vector(axis) -> np.ndarray:
     try:
         a = np.asarray(axis, float).reshape(-1)
     except (TypeError, ValueError):
-        raise ProjectorInputError(f"axis must be 'x', 'y', 'z' or a 3-vector; got {axis!r}")
+        raise ProjectorInputError(f"axis must be 'x', 'y', 'z' or a 3-vector; got "
+                                  f"{axis!r}") from None
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ProjectorInputError(f"axis must be a finite 3-vector; got {axis!r}")
     norm = float(np.linalg.norm(a))
@@ -138,7 +139,8 @@ def _check_extent(extent) -> np.ndarray:
     try:
         e = np.asarray(extent, float).reshape(-1)
     except (TypeError, ValueError):
-        raise ProjectorInputError(f"extent must be (u_min, u_max, v_min, v_max); got {extent!r}")
+        raise ProjectorInputError(f"extent must be (u_min, u_max, v_min, v_max); got "
+                                  f"{extent!r}") from None
     if e.shape != (4,) or not np.all(np.isfinite(e)) or not (e[1] > e[0] and e[3] > e[2]):
         raise ProjectorInputError("extent must be 4 finite numbers (u_min, u_max, v_min, v_max) "
                                   f"with u_max > u_min and v_max > v_min; got {extent!r}")
@@ -352,7 +354,7 @@ def gather_states(result, lam_of_t, comm=None):
             break
     _raise_on_every_rank(comm, err)
     lams, err = [], None
-    for k, (t, _) in enumerate(states):
+    for t, _ in states:
         x = np.asarray(lam_fn(t), float)  # (collective for path_lambda: every rank calls)
         if x.ndim == 0:
             x = np.full(sh.n_cells, float(x))

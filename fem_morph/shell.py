@@ -59,9 +59,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from numbers import Real
-from typing import Callable
 
 import dolfinx
 import numpy as np
@@ -115,7 +115,7 @@ class ActivationResult:
     stretch_energy: float
     bend_energy: float
     states: list = field(default_factory=list)
-    shell: "Shell" = None
+    shell: Shell = None
     branches: dict = field(default_factory=dict)  # activate(branches=2): the two paths' Π
     levels: list = field(default_factory=list)    # mesh sequencing: one dict per level
     negative_curvature: int | None = None         # the saddle check's count, if it ran
@@ -313,7 +313,7 @@ class Shell:
 
     def _refresh_pins(self):
         """Pin values := the current positions of the pinned dofs (call after changing w)."""
-        for bc, val, (dofs, i) in getattr(self, "_pins", []):
+        for _bc, val, (dofs, _i) in getattr(self, "_pins", []):
             arr = self.w.x.array
             loc = arr[dofs] if len(dofs) else np.array([])
             v = self.comm.allgather(float(loc[0]) if len(loc) else None)

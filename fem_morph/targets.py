@@ -11,8 +11,8 @@ A user's own surface mesh (gmsh .msh) works the same way, with no X.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from mpi4py import MPI

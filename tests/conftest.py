@@ -6,10 +6,10 @@ fresh subprocess (~3 s); test_io_plotting tests the subprocess path explicitly.
 """
 from pathlib import Path
 
-import fem_morph  # noqa: F401  (first: see above)
-
 import pytest
 from mpi4py import MPI
+
+import fem_morph  # noqa: F401  (first: see above)
 
 
 @pytest.fixture

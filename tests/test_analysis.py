@@ -208,7 +208,7 @@ def test_cone_fit_on_a_partial_cone():
     L, th = L[keep], th[keep]
     P = np.column_stack([L * math.sin(beta) * np.cos(th), L * math.sin(beta) * np.sin(th),
                          L * math.cos(beta)])
-    for name, Q, R, t, _ in _variants(P):
+    for name, Q, _R, t, _ in _variants(P):
         f = analysis.cone_fit(Q, comm=MPI.COMM_SELF, exclude_tip=0.0)
         assert abs(f.params["beta"] - beta) < TOL, (name, math.degrees(f.params["beta"]))
         assert np.linalg.norm(f.params["apex"] - t) < TOL, name
@@ -268,7 +268,7 @@ def test_rim_modes_of_an_exact_wave_are_invariant(k):
     r, th = np.hypot(*X.T), np.arctan2(X[:, 1], X[:, 0])
     P = np.column_stack([X, eps * r**k * np.cos(k * th + 0.3)])
     out = []
-    for name, Q, R, t, perm in _variants(P):
+    for name, Q, _R, _t, perm in _variants(P):
         m = analysis.rim_modes(Q, X[perm], 1.0, comm=MPI.COMM_SELF, band=0.01)
         amp = np.array(m["mode_amplitudes"])
         assert abs(amp[k] - eps) < TOL, (name, amp[k])

@@ -1,8 +1,18 @@
 """Every module's input error is an errors.InputError (one class to catch bad input)."""
 import pytest
 
-from fem_morph import (axisym_inverse, curvature, directors, metric, morphoshell, projector,
-                       scenes, shell, targets, userdata)
+from fem_morph import (
+    axisym_inverse,
+    curvature,
+    directors,
+    metric,
+    morphoshell,
+    projector,
+    scenes,
+    shell,
+    targets,
+    userdata,
+)
 from fem_morph.errors import InputError
 
 

@@ -234,7 +234,7 @@ def test_failed_run_records_the_error_and_keeps_the_last_results(tmp_path):
     good = summary(out)
     assert good["status"] == "finished" and "flat.xdmf" in good["files"]
     pin = ["--set", "inverse.pin=true", "--set", "inverse.pin_outline='outline.csv'"]
-    for attempt in (1, 2):
+    for _attempt in (1, 2):
         p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite"] + pin)
         assert p.returncode == 1 and "2 boundary loops" in p.stderr, p.stderr[-2000:]
         assert "Traceback" not in p.stderr

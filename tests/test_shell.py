@@ -7,13 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import cone_on_world_and_self
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, shell, transfer
 from fem_morph import revolution as rv
 from fem_morph.minimise import minimise
-
-from conftest import cone_on_world_and_self
 
 T = 0.01  # thickness for the tests (disk radius 1)
 

@@ -6,14 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from conftest import cone_on_world_and_self
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, metric, shell
 from fem_morph import revolution as rv
 from fem_morph.minimise import minimise
 from fem_morph.patch_bending import patch_operators
-
-from conftest import cone_on_world_and_self
 
 
 def _aniso_mesh(n=1200):

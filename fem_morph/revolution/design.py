@@ -14,8 +14,8 @@ r_max, where α' is not); any object with ``.alpha(r)`` and ``.r_max`` is accept
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp

@@ -45,8 +45,8 @@ message names the radius. Radii past the breakdown are NaN in a flagged solution
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp

@@ -35,17 +35,49 @@ atomic runs), :mod:`.report` (verdicts, tables, ``show``, ``check``), :mod:`.cha
 (:func:`run`, the inverse and revolution chains), :mod:`.forward` (activation, relaxation, the
 design check, their outputs). ``fem_morph.scenes`` re-exports all of it.
 """
-from .schema import (ACTIVATE_LAMS, DESIGN_DIRECTORS, DOMAIN_SHAPES, FORWARD_FAMILY,
-                     POSITIONS_FORMATS, REV_DIRECTORS, REV_PROTOCOLS, SOLVE_CHAINS, STOP_ENV,
-                     TARGET_KINDS, ActivateSpec, DirectorSpec, DomainSpec, FamilySpec,
-                     InverseSpec, Material, OutputSpec, RelaxSpec, RevolutionSpec, Scene,
-                     SceneError, SolveFailed, StopRequested, TargetSpec, bundled, find,
-                     from_dict, load, parse_override)
 from .build import Progress, build_director, build_target, versions, write_lambda_grid
-from .store import (MANIFEST, RunConflict, differences, fingerprint, finished,
-                    member_fingerprint, resolved)
-from .report import check_inputs, chain_description, describe, inverse_solved, show
 from .chains import RunContext, run
+from .report import chain_description, check_inputs, describe, inverse_solved, show
+from .schema import (
+                     ACTIVATE_LAMS,
+                     DESIGN_DIRECTORS,
+                     DOMAIN_SHAPES,
+                     FORWARD_FAMILY,
+                     POSITIONS_FORMATS,
+                     REV_DIRECTORS,
+                     REV_PROTOCOLS,
+                     SOLVE_CHAINS,
+                     STOP_ENV,
+                     TARGET_KINDS,
+                     ActivateSpec,
+                     DirectorSpec,
+                     DomainSpec,
+                     FamilySpec,
+                     InverseSpec,
+                     Material,
+                     OutputSpec,
+                     RelaxSpec,
+                     RevolutionSpec,
+                     Scene,
+                     SceneError,
+                     SolveFailed,
+                     StopRequested,
+                     TargetSpec,
+                     bundled,
+                     find,
+                     from_dict,
+                     load,
+                     parse_override,
+)
+from .store import (
+                     MANIFEST,
+                     RunConflict,
+                     differences,
+                     fingerprint,
+                     finished,
+                     member_fingerprint,
+                     resolved,
+)
 
 __all__ = [n for n in dir() if not n.startswith("_") and n not in ("schema", "build", "store",
                                                                     "report", "chains")]

@@ -12,7 +12,6 @@ import numpy as np
 
 from .schema import Material, RevolutionSpec, Scene, SceneError, SolveFailed, _resolve
 
-
 LOGGER = "fem_morph.progress"  # the run's progress lines (stderr on rank 0, run.log)
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .schema import Scene, SceneError, _resolve
-from .store import fingerprint, MANIFEST, resolved, _member_dir, _read_json
+from .store import MANIFEST, _member_dir, _read_json, fingerprint, resolved
 
 
 def inverse_solved(res) -> bool:

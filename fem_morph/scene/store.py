@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import Scene, SceneError
 from .build import _gather_rows, _global_node_ids
+from .schema import Scene, SceneError
 
 
 def _member_dir(param, value) -> str:
