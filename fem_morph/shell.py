@@ -507,7 +507,7 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
                             time.perf_counter() - t0, es + eb, es, eb, states, sh)
 
 
-def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 50,
+def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 200,
           gtol: float = 1e-9, rtol: float = 1e-9, thickness_path=None,
           shell: Shell | None = None, bending: str | None = None,
           stretch: str | None = None, petsc_options=None) -> ActivationResult:
@@ -518,7 +518,8 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 5
     ``target``: a map R(xy (n, 2)) → (n, 3) of the flat mesh's nodes, an (n_owned, 3) array of
     node positions, or an :class:`ActivationResult` on the same mesh. ``thickness_path``: an
     optional increasing list of thicknesses ending at ``thickness`` to relax through (stiffer
-    first), else one minimisation.
+    first), else one minimisation. ``max_it`` Newton iterations: a relaxation can move far
+    from the target (the six-lobe twister of Fig S2 at 700 cells takes 84 with Koiter bending).
     """
     t_clock = time.perf_counter()
     thickness = _check_thickness(thickness)

@@ -225,10 +225,10 @@ def test_revolution_builds_no_finite_elements(tmp_path):
     assert np.sum(r > 1 + 1e-9) > 0.1 * len(r)
 
 
-# The bundled inverse scenes at test sizes (300-800 cells): converged minima that are not
+# The bundled inverse scenes at test sizes (300-1 200 cells): converged minima that are not
 # solutions (measured: W_s < 0.01 in 97.7 % of the cells for the 300-cell cone and twisters,
-# 80 % for the 800-cell twister at τ = 1 of the cookie cutter; the 600-cell pinned channel
-# family also falls short), so they exit 4.
+# 80 % for the 800-cell twister at τ = 1 of the cookie cutter, 88.6 % for the 1 200-cell
+# pinned channel at τ = 1), so they exit 4.
 NOT_SOLVED_SMALL = {"quickstart_cone", "twister_family", "fig7_channel_family",
                     "twister_cookie_cutter", "fig7_projector"}
 
@@ -247,50 +247,89 @@ def test_member_folders_keep_exact_values(tmp_path):
     assert fam[0]["fingerprint"] != fam[1]["fingerprint"]
 
 
-def test_bundled_scenes_run_small(tmp_path):
-    """Every bundled (figure) scene runs through the CLI entry point at a small size."""
-    small = {"quickstart_cone": ["domain.n_triangles=300"],
-             "twister_family": ["domain.n_triangles=300", "family.values=[0.0, 0.25]"],
-             "paraboloid_family": ["family.values=[0.0, 0.6, 1.0]", "revolution.n_r=50"],
-             "curved_to_curved": ["family.values=[0.5, 1.0]", "revolution.n_r=50"],
-             "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"],
-             "channel": ["domain.n_triangles=400", "activate.thickness=0.05"],
-             "fig2a_ellipse": ["domain.n_triangles=400", "activate.thickness=0.05"],
-             "fig2a_spiral": ["domain.n_triangles=400", "activate.thickness=0.05"],
-             "fig2b_sphere_defect": ["domain.n_triangles=800"],
-             "fig2b_sphere_smooth": ["domain.n_triangles=800"],
-             "fig2c_hyperbolic": ["domain.n_triangles=700"],
-             "fig4b_uniform": ["domain.n_triangles=700"],
-             "fig4b_patterned": ["domain.n_triangles=700"],
-             "twister_six_lobes": ["domain.n_triangles=700"],
-             "fig7_channel_family": ["domain.n_triangles=600", "family.values=[0.0, 1.0]"],
-             "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"],
-             "fig7_projector": ["domain.n_triangles=600", "family.values=[0.0, 1.0]",
-                                "output.projector=40"]}
-    # at these sizes some inverse results are not solutions (exit 4: W_s ≥ 0.01 in more than
-    # 1 % of the cells); measured: NOT_SOLVED_SMALL, the others exit 0
-    statuses = {}
-    for name, sets in small.items():
-        args = ["run", name, "--out", str(tmp_path / name), "-q", "--set", "output.png=false",
-                "--set", "output.lambda_grid=20"]
-        for s in sets:
-            args += ["--set", s]
-        statuses[name] = cli.main(args)
-        d = json.loads((tmp_path / name / "summary.json").read_text())
-        assert d["converged"] is True and d["status"] == "finished", name
-        assert (d["solved"] is False) == (statuses[name] == 4), name
-    assert statuses == {n: 4 if n in NOT_SOLVED_SMALL else 0 for n in small}, statuses
-    act = json.loads((tmp_path / "cone_activation/summary.json").read_text())["results"]
-    assert abs(act["activate"]["cone_angle_deg"] - act["activate"]["cone_angle_theory_deg"]) < 2
-    # the uniform-director ellipse (1/Λ × Λ^ν) must become the flat unit disk: every material
-    # point at the last state lies within the coarse-mesh error of the plane and of r ≤ 1
-    # Fig 2a: both designs end as the flat unit disk (coarse mesh, t = 0.05: measured heights
-    # ≤ 0.011, rim radius 1.004); on the way the spiral rises into cones (measured peak height
-    # 0.176; an ideal cone at λ = 0.9 has 0.172) while the ellipse stays flat (≤ 0.019, the
-    # start perturbation). Tolerances: flat < 0.05, rim within 0.02 of 1, peak > 0.08.
+# every bundled (figure) scene at a small size, through the CLI entry point
+SMALL_SETS = {
+    "quickstart_cone": ["domain.n_triangles=300"],
+    "twister_family": ["domain.n_triangles=300", "family.values=[0.0, 0.25]"],
+    "paraboloid_family": ["family.values=[0.0, 0.6, 1.0]", "revolution.n_r=50"],
+    "curved_to_curved": ["family.values=[0.5, 1.0]", "revolution.n_r=50"],
+    "cone_activation": ["domain.n_triangles=300", "activate.thickness=0.05"],
+    "channel": ["domain.n_triangles=400", "activate.thickness=0.05"],
+    "fig2a_ellipse": ["domain.n_triangles=400", "activate.thickness=0.05"],
+    "fig2a_spiral": ["domain.n_triangles=400", "activate.thickness=0.05"],
+    "fig2b_sphere_defect": ["domain.n_triangles=800"],
+    "fig2b_sphere_smooth": ["domain.n_triangles=800"],
+    "fig2c_hyperbolic": ["domain.n_triangles=700"],
+    "fig4b_uniform": ["domain.n_triangles=700"],
+    "fig4b_patterned": ["domain.n_triangles=700"],
+    "twister_six_lobes": ["domain.n_triangles=700"],
+    # (Fig 7's channel at 600 cells ends at a saddle of the Koiter shell, 4 negative
+    # directions on ~10 nodes: under-resolved ribs; at 1 200 cells and above it is a minimum)
+    "fig7_channel_family": ["domain.n_triangles=1200", "family.values=[0.0, 1.0]"],
+    "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"],
+    "fig7_projector": ["domain.n_triangles=1200", "family.values=[0.0, 1.0]",
+                       "output.projector=40"],
+    "director_cone": ["domain.n_triangles=1500"]}
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """name → (exit status, run folder) of the bundled scene at its SMALL_SETS size, run once
+    per test module."""
+    runs = {}
+
+    def run(name):
+        if name not in runs:
+            out = tmp_path_factory.mktemp("bundled") / name
+            args = ["run", name, "--out", str(out), "-q", "--set", "output.png=false",
+                    "--set", "output.lambda_grid=20"]
+            for s in SMALL_SETS[name]:
+                args += ["--set", s]
+            runs[name] = (cli.main(args), out)
+        return runs[name]
+
+    return run
+
+
+def _results(out, key):
+    return json.loads((out / "summary.json").read_text())["results"][key]
+
+
+def test_every_bundled_scene_is_run_small():
+    # (cone_angle_family: test_forward_family_cone_angles_and_resume runs it)
+    assert set(SMALL_SETS) | {"cone_angle_family"} == set(scenes.bundled()), \
+        set(scenes.bundled()) ^ set(SMALL_SETS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SMALL_SETS))
+def test_bundled_scene_runs_small(small_run, name):
+    """The scene runs and finishes; at these sizes some inverse results are not solutions
+    (exit 4: W_s ≥ 0.01 in more than 1 % of the cells; measured: NOT_SOLVED_SMALL), the others
+    exit 0; the figure's own checks follow in the tests below."""
+    status, out = small_run(name)
+    d = json.loads((out / "summary.json").read_text())
+    assert d["converged"] is True and d["status"] == "finished", (name, d.get("warnings"))
+    assert (d["solved"] is False) == (status == 4), name
+    assert status == (4 if name in NOT_SOLVED_SMALL else 0), (name, status)
+
+
+@pytest.mark.slow
+def test_bundled_cone_activation_angle(small_run):
+    act = _results(small_run("cone_activation")[1], "activate")
+    assert abs(act["cone_angle_deg"] - act["cone_angle_theory_deg"]) < 2
+
+
+@pytest.mark.slow
+def test_bundled_fig2a_both_designs_end_flat(small_run):
+    """Fig 2a: the uniform-director ellipse (1/Λ × Λ^ν) and the log-spiral disk both end as
+    the flat unit disk (coarse mesh, t = 0.05: measured heights ≤ 0.011, rim radius 1.004); on
+    the way the spiral rises into cones (measured peak height 0.176; an ideal cone at λ = 0.9
+    has 0.172) while the ellipse stays flat (≤ 0.019, the start perturbation). Tolerances:
+    flat < 0.05, rim within 0.02 of 1, peak > 0.08."""
     heights = {}
     for name in ("fig2a_ellipse", "fig2a_spiral"):
-        z = np.load(tmp_path / name / "positions.npz")
+        z = np.load(small_run(name)[1] / "positions.npz")
         assert z["t"][-1] == pytest.approx(1.0)
         final = z["positions"][-1] - z["positions"][-1].mean(axis=0)
         assert np.ptp(final[:, 2]) < 0.05, name
@@ -298,34 +337,51 @@ def test_bundled_scenes_run_small(tmp_path):
         heights[name] = max(np.ptp(P[:, 2]) for P in z["positions"])
     assert heights["fig2a_spiral"] > 0.08 and heights["fig2a_ellipse"] < 0.05, heights
 
-    def result(name, key):
-        return json.loads((tmp_path / name / "summary.json").read_text())["results"][key]
 
-    # Fig 2b: both designs are caps of the unit sphere at Λ. The fit's error is mesh error
-    # (O(h²); measured at 800 cells +1.4 % defect, +3.3 % smooth); 5 % still catches the
-    # hinge lengths measured flat instead of in ā, which made the smooth sphere 8 % too large
-    for name in ("fig2b_sphere_defect", "fig2b_sphere_smooth"):
-        fit = result(name, "activate")["sphere_fit"]
-        assert abs(fit["relative_error"]) < 0.05 and fit["rms"] < 0.01, (name, fit)
-    # Fig 4b: uniform λ = Λ and the patterned path both end at the design z = ρ²/2 (measured
-    # a = 0.989 and 0.990 at 700 cells; 3 %: coarse mesh); the patterned path's λ(r, 1) = Λ
-    for name in ("fig4b_uniform", "fig4b_patterned"):
-        fit = result(name, "activate")["paraboloid_fit"]
-        assert abs(fit["relative_error"]) < 0.03, (name, fit)
-    # Fig 2c: at K = −2 the disk is far from flat (measured height 1.70: a saddle at 700 cells)
-    rim = result("fig2c_hyperbolic", "activate")["rim_modes"]
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fig2b_sphere_defect", "fig2b_sphere_smooth"])
+def test_bundled_fig2b_spheres(small_run, name):
+    """Fig 2b: both designs are caps of the unit sphere at Λ. The fit's error is mesh error
+    (O(h²)); 5 % still catches the hinge lengths measured flat instead of in ā, which made the
+    smooth sphere 8 % too large."""
+    fit = _results(small_run(name)[1], "activate")["sphere_fit"]
+    assert abs(fit["relative_error"]) < 0.05 and fit["rms"] < 0.01, (name, fit)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fig4b_uniform", "fig4b_patterned"])
+def test_bundled_fig4b_paraboloids(small_run, name):
+    """Fig 4b: uniform λ = Λ and the patterned path both end at the design z = ρ²/2 (measured
+    a = 0.989 and 0.990 at 700 cells; 3 %: coarse mesh); the patterned path's λ(r, 1) = Λ."""
+    fit = _results(small_run(name)[1], "activate")["paraboloid_fit"]
+    assert abs(fit["relative_error"]) < 0.03, (name, fit)
+
+
+@pytest.mark.slow
+def test_bundled_fig2c_hyperbolic_is_far_from_flat(small_run):
+    # at K = −2 the disk is far from flat (measured height 1.70: a saddle at 700 cells)
+    rim = _results(small_run("fig2c_hyperbolic")[1], "activate")["rim_modes"]
     assert rim["height"] > 0.5 and rim["lobes"] >= 2, rim
+
+
+@pytest.mark.slow
+def test_bundled_six_lobes_relax_away(small_run):
     # Fig S2: the six-lobe target keeps its six lobes but its relaxation moves far from it
     # (measured RMS 9.9 % of the size at 700 cells, 21 % at 6k; three lobes: 1.6–2.2 %)
-    rel = result("twister_six_lobes", "relax")
+    rel = _results(small_run("twister_six_lobes")[1], "relax")
     assert rel["rim_modes"]["lobes"] == 6
     assert rel["distance_to_target"]["rms"] / rel["distance_to_target"]["size"] > 0.05
-    # Fig 7: the boundary stays on the pill (within the solver's own pin tolerance max(1e-3,
-    # h_b²), h_b the longest pinned edge). The activation is spatiotemporal (start = "base":
-    # from the activated channel, λ dialled Λ → λ_τ), measured at 600 cells: RMS activation ↔
-    # relaxation 2.4e-3 (τ = 0) and 1.8e-2 (τ = 1) of the size; from flat 3.2e-2 and 4.6e-2
-    # (another branch; 8.5e-2 at τ = 1 and 5k cells). Tolerances 1e-2 and 3e-2 separate them.
-    fam = {m["member"]: m for m in result("fig7_channel_family", "family")}
+
+
+@pytest.mark.slow
+def test_bundled_fig7_channel_family(small_run):
+    """Fig 7: the boundary stays on the pill (within the solver's own pin tolerance
+    max(1e-3, h_b²), h_b the longest pinned edge). The activation is spatiotemporal (start =
+    "base": from the activated channel, λ dialled Λ → λ_τ), measured at 1 200 cells with the
+    Koiter shell: RMS activation ↔ relaxation 1.5e-3 (τ = 0) and 1.1e-2 (τ = 1) of the size;
+    with the hinge shell from flat 3.2e-2 and 4.6e-2 at 600 cells (another branch; 8.5e-2 at
+    τ = 1 and 5k cells). Tolerances 1e-2 and 3e-2 separate them."""
+    fam = {m["member"]: m for m in _results(small_run("fig7_channel_family")[1], "family")}
     for m in fam.values():
         st = m["stats"]
         assert st["pin_distance_max"] <= st["pin_tolerance"] and m["check"]["converged"], m["dir"]
@@ -333,28 +389,52 @@ def test_bundled_scenes_run_small(tmp_path):
     assert fam[1.0]["check"]["rms_activation_to_relaxation"] < 3e-2
     assert abs(fam[0.0]["stats"]["lam_min"] - 0.7) < 0.1 and abs(
         fam[0.0]["stats"]["lam_max"] - 0.7) < 0.1
-    # the projector frames of Fig 7: one per kept state (the t of positions.npz), 40 × 40, the
-    # sheet seen where it is and NaN around it; λ seen is the path's λ: at t = 0 the uniform
-    # Λ = 0.7 of the activated channel everywhere on the sheet (to round-off)
+
+
+@pytest.mark.slow
+def test_bundled_fig7_projector_frames(small_run):
+    """One frame per kept state (the t of positions.npz), 40 × 40, the sheet seen where it is
+    and NaN around it; λ seen is the path's λ: at t = 0 the uniform Λ = 0.7 of the activated
+    channel everywhere on the sheet (to round-off)."""
     for tau in ("0.0", "1.0"):
-        member = tmp_path / "fig7_projector" / "members" / f"tau={tau}"
+        member = small_run("fig7_projector")[1] / "members" / f"tau={tau}"
         pj, pos = np.load(member / "projector.npz"), np.load(member / "positions.npz")
         assert pj["frames"].shape == (len(pos["t"]), 40, 40)
         assert np.array_equal(pj["t"], pos["t"])
         seen = np.isfinite(pj["frames"])
         assert 0.2 < seen.mean() < 0.95, seen.mean()
         assert np.allclose(pj["frames"][0][seen[0]], 0.7, atol=1e-12)
-    # the cookie cutter: the τ = 0 disk (the cone) is covered by the cookie and activates onto
-    # its target; the τ = 1 member loses about half its area (measured 0.0 % and 52.2 % lost at
-    # 6k cells, 48.0 % covered at 1.5k) and is far from its target (6.5e-2 of the size)
-    ck = {m["member"]: m["activate"] for m in result("twister_cookie_cutter", "family")}
+
+
+@pytest.mark.slow
+def test_bundled_cookie_cutter_coverage(small_run):
+    """The τ = 0 disk (the cone) is covered by the cookie and activates onto its target; the
+    τ = 1 member loses about half its area (measured 0.0 % and 52.2 % lost at 6k cells, 48.0 %
+    covered at 1.5k) and is far from its target (6.5e-2 of the size)."""
+    ck = {m["member"]: m["activate"]
+          for m in _results(small_run("twister_cookie_cutter")[1], "family")}
     assert ck[0.0]["coverage"] > 0.99 and 0.35 < ck[1.0]["coverage"] < 0.6, ck
     d0 = ck[0.0]["distance_to_target"]
     assert d0["rms"] / d0["target_size"] < 1e-2
-    # Fig 6 rows 2–3: the twister's τ = 0 pattern activates onto its relaxation (measured
-    # RMS 1.1 % of the size at 400 cells; 0.06 % at 18k)
-    tw = {m["member"]: m for m in result("twister_family", "family")}
+
+
+@pytest.mark.slow
+def test_bundled_twister_activates_onto_its_relaxation(small_run):
+    # Fig 6 rows 2–3: the twister's τ = 0 pattern activates onto its relaxation (measured RMS
+    # 1.1 % of the size at 400 cells; 0.06 % at 18k)
+    tw = {m["member"]: m for m in _results(small_run("twister_family")[1], "family")}
     assert tw[0.0]["check"]["rms_activation_to_relaxation"] < 0.03
+
+
+@pytest.mark.slow
+def test_bundled_director_cone_makes_its_target(small_run):
+    """[inverse] unknown = "director" (director_cone at 1.5k cells): the director inverse at
+    λ = Λ on the cone is a solution, and the flat sheet with the director it found, activated
+    at Λ, lands on the cone (measured RMS 0.80 % of the target's size; 2 %: the activation's
+    own mesh and thickness error at this size). The cone case itself (ψ recovered as the
+    azimuthal field) is tests/test_director_inverse.py's."""
+    dist = _results(small_run("director_cone")[1], "activate")["distance_to_target"]
+    assert dist["rms"] / dist["target_size"] < 0.02, dist
 
 
 def test_forward_family_cone_angles_and_resume(tmp_path, monkeypatch):
@@ -829,20 +909,7 @@ def test_scene_target_kinds_are_the_analytic_targets():
     assert analytic == {k: set(v) for k, v in targets.ANALYTIC.items()}
 
 
-def test_director_inverse_scene_finds_a_director_that_makes_the_target(tmp_path):
-    """[inverse] unknown = "director" (the bundled director_cone scene at 1.5k cells): the
-    director inverse at λ = Λ on the cone is a solution, and the flat sheet with the director
-    it found, activated at Λ, lands on the cone (measured RMS 0.80 % of the target's size; a
-    tolerance of 2 %: the activation's own mesh and thickness error at this size). The cone
-    case itself (ψ recovered as the azimuthal field) is tests/test_director_inverse.py's."""
-    out = tmp_path / "dc"
-    rc = cli.main(["run", "director_cone", "--out", str(out), "-q", "--set",
-                   "domain.n_triangles=1500"])
-    d = json.loads((out / "summary.json").read_text())
-    assert rc == 0 and d["status"] == "finished" and d["solved"] is True, d.get("warnings")
-    assert "psi_flat.png" in d["files"]
-    dist = d["results"]["activate"]["distance_to_target"]
-    assert dist["rms"] / dist["target_size"] < 0.02, dist
+def test_director_inverse_scene_refuses_what_it_cannot_solve():
     with pytest.raises(scenes.SceneError, match="unknown = 'director' solves one target"):
         scenes.load(scenes.bundled()["director_cone"], ["family.values=[0.0, 1.0]"])
     with pytest.raises(scenes.SceneError, match="anisotropic"):

@@ -158,7 +158,7 @@ class ActivateSpec:
 class RelaxSpec:
     thickness: float = 0.01
     method: str = "auto"
-    max_it: int = 50
+    max_it: int = 200          # the six-lobe twister (Fig S2) relaxes in 84 Koiter iterations
 
 
 @dataclass
