@@ -293,7 +293,7 @@ class InverseProblem:
         problem's own ``lam_bounds``: Π with the exterior penalty of ``bounds`` (compiled once
         per bounds and kept). ``None`` keeps the problem as it is."""
         bounds = _check_lam_bounds(bounds)
-        if bounds is None or bounds == self.lam_bounds:
+        if bounds is None or bounds == getattr(self, "lam_bounds", None):
             yield
             return
         prob = self._problems.get(bounds)
@@ -927,7 +927,7 @@ class InverseProblem:
             ok, its = end.converged, its + end.iterations
             if "saddle" in end.reason:
                 reason = f"{reason}; {end.reason}"
-        if self.lam_bounds is None:
+        if getattr(self, "lam_bounds", None) is None:
             res = self.result(ok, reason, its, self.problem.energy())
         else:
             res = self._on_bounds(ok, reason, its, options)
