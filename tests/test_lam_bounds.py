@@ -2,11 +2,10 @@
 family (solve_family / continue_to), and the pinned boundary scaled in size (Pin.scale)."""
 import math
 
+import dolfinx
 import numpy as np
 import pytest
 from mpi4py import MPI
-
-import dolfinx
 
 from fem_morph import directors, inverse, meshing, targets
 
