@@ -69,9 +69,9 @@ def peak_mb() -> float:
 
 # ----------------------------------------------------------------------------- child
 def run_case(case: str, n: int, petsc_options) -> dict:
-    import fem_morph  # noqa: F401  (before dolfinx)
     from mpi4py import MPI
 
+    import fem_morph  # noqa: F401  (before dolfinx)
     from fem_morph import analysis, directors, inverse, meshing, shell, targets
     from fem_morph.minimise import MinimiseOptions
 
@@ -141,9 +141,9 @@ def run_case(case: str, n: int, petsc_options) -> dict:
 def linear_probe(n: int, max_it: int = 300) -> list:
     """The inverse cone's Hessian after 3 LM steps from the default start, unshifted and with
     the LM shift μ = 1e-3: one solve by each linear solver (time, iterations, reason)."""
-    import fem_morph  # noqa: F401
     from petsc4py import PETSc
 
+    import fem_morph  # noqa: F401
     from fem_morph import directors, inverse, targets
     from fem_morph.minimise import MinimiseOptions, minimise
 

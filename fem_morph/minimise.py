@@ -47,14 +47,20 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import dolfinx
 import numpy as np
 import ufl
-from dolfinx.fem.petsc import (apply_lifting, assemble_matrix, assemble_vector, create_matrix,
-                               create_vector, set_bc)
+from dolfinx.fem.petsc import (
+    apply_lifting,
+    assemble_matrix,
+    assemble_vector,
+    create_matrix,
+    create_vector,
+    set_bc,
+)
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -331,7 +337,7 @@ class _Linear:
                     del opts[k]
             self.prefix = None
 
-    def report(self, res: "MinimiseResult", fallback_label: str = "") -> "MinimiseResult":
+    def report(self, res: MinimiseResult, fallback_label: str = "") -> MinimiseResult:
         res.linear_solver = self.label + fallback_label
         res.linear_iterations = self.iterations
         res.linear_solves = self.solves
