@@ -250,7 +250,7 @@ class DirectorProblem(InverseProblem):
             self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
             ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
                              metadata={"quadrature_degree": 2})
-            dist = pin.curve.distance_ufl(u)
+            dist = pin.distance_ufl(u)  # the scaled curve (Pin.scale)
             energy += sum(0.5 * self.k_pin * dist**2 * ds(t) for t in pin.tags)
         self._dx = dx
         self.quadrature_degree = quadrature_degree

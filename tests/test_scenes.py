@@ -437,6 +437,7 @@ def test_bundled_director_cone_makes_its_target(small_run):
     assert dist["rms"] / dist["target_size"] < 0.02, dist
 
 
+@pytest.mark.slow
 def test_forward_family_cone_angles_and_resume(tmp_path, monkeypatch):
     """A family of activations over Λ: each member's cone semi-angle against arcsin Λ^(1+ν),
     never silently off (a member more than 2° off carries a warning, also in summary.json),
@@ -914,3 +915,36 @@ def test_director_inverse_scene_refuses_what_it_cannot_solve():
         scenes.load(scenes.bundled()["director_cone"], ["family.values=[0.0, 1.0]"])
     with pytest.raises(scenes.SceneError, match="anisotropic"):
         scenes.load(scenes.bundled()["director_cone"], ["material.nu=-1"])
+
+
+def test_pin_scale_is_checked_and_reaches_the_pin(tmp_path):
+    # [inverse] pin_scale goes to inverse.Pin(scale=); the pinned flat boundary then lies on the
+    # scaled curve (the solver's own pin check, stats pin_distance_max ≤ pin_tolerance)
+    with pytest.raises(scenes.SceneError, match="pin_scale must be a number > 0"):
+        scenes.load(scenes.bundled()["fig7_channel_family"], ["inverse.pin_scale=0"])
+    with pytest.raises(scenes.SceneError, match="only with pin = true"):
+        scenes.load(scenes.bundled()["quickstart_cone"], ["inverse.pin_scale=1.1"])
+    stats = {}
+    for scale in (1.0, 1.2):
+        p = write_scene(tmp_path, f"""
+            solve = ["inverse"]
+            [material]
+            nu = -1.0
+            Lambda = 1.0
+            [target]
+            kind = "sphere_cap"
+            params = {{ radius = 1.0, s_max = 1.0 }}
+            [inverse]
+            pin = true
+            pin_scale = {scale}
+            [domain]
+            n_triangles = 500
+        """ + SMALL)
+        out = scenes.run(scenes.load(p), tmp_path / f"ps{scale}", MPI.COMM_SELF, verbosity=0)
+        st = stats[scale] = out["results"]["inverse"]["stats"]
+        assert st["pin_distance_max"] <= st["pin_tolerance"], st
+    # ν = −1 is conformal flattening: the cap onto a disk s times larger has λ divided by s
+    # (the conformal map scales; measured −2e-4 and 5e-4 at 500 cells; 3 %: Γ's regulariser
+    # and the P1 boundary chords could move it, a pin that ignored the scale gives 20 %)
+    for key in ("lam_min", "lam_max"):
+        assert abs(stats[1.2][key] * 1.2 / stats[1.0][key] - 1) < 0.03, (key, stats)

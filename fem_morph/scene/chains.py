@@ -278,7 +278,7 @@ def _pin(ctx, target):
     if loops != 1:
         raise SceneError(f"[inverse] pin: the target has {loops} boundary loops; pinning "
                          "onto one outline needs a sheet with a single boundary")
-    return inverse.Pin(curve, stiffness=s.inverse.pin_stiffness)
+    return inverse.Pin(curve, stiffness=s.inverse.pin_stiffness, scale=s.inverse.pin_scale)
 
 
 def _director_inverse(ctx, target):

@@ -123,6 +123,8 @@ class InverseSpec:
     pin: bool = False         # pin the outer boundary onto the reference domain's curve
     pin_outline: str = ""     # ... or onto this polygon (CSV/NPY of x, y vertices; mesh files)
     pin_stiffness: float = 1e4
+    pin_scale: float = 1.0    # the pin curve scaled about the origin (> 1: a larger flat sheet,
+    #                           lower λ; docs/director.md)
     quadrature_degree: int = 2
 
 
@@ -387,6 +389,10 @@ def _validate(s: Scene, where):
         raise SceneError("[inverse] pin = true with a mesh-file target needs pin_outline = "
                          "'outline.csv' (the flat polygon to pin its boundary onto: x, y "
                          "vertices); only analytic targets have a reference domain of their own")
+    if not (math.isfinite(s.inverse.pin_scale) and s.inverse.pin_scale > 0):
+        raise SceneError(f"[inverse] pin_scale must be a number > 0; got {s.inverse.pin_scale}")
+    if s.inverse.pin_scale != 1.0 and not s.inverse.pin:
+        raise SceneError("[inverse] pin_scale is used only with pin = true")
     if s.inverse.pin_outline:
         if not s.inverse.pin:
             raise SceneError("[inverse] pin_outline is used only with pin = true")
