@@ -141,6 +141,7 @@ def test_small_scene_end_to_end_serial(tmp_path):
     assert q.returncode == 0 and q.stderr == ""
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
 def test_small_scene_end_to_end_mpi(tmp_path):
     s = scene(tmp_path, CHAIN)

@@ -19,7 +19,8 @@ from fem_morph import axisym_inverse, inverse, revolution, targets
 
 COMM = MPI.COMM_WORLD
 LAMBDA, GAMMA = 0.8, 5e-3
-pytestmark = pytest.mark.skipif(COMM.size > 1, reason="serial reference and gathered profiles")
+pytestmark = [pytest.mark.skipif(COMM.size > 1, reason="serial reference and gathered profiles"),
+              pytest.mark.slow]
 
 
 def _cap(design, nu, frac=0.6):

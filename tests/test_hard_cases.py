@@ -19,6 +19,7 @@ def _mean_abs_err(res, Lambda, r_min=0.3):
 
 
 # ---------------------------------------------------------------- (a) pinned, ν > 0 vs ν < 0
+@pytest.mark.slow
 def test_pinned_positive_nu_reveals_no_solution_through_ws():
     """Paraboloid cap, uniform director, ν = +1/2: free, W_s < 1e-3 in 100 % of cells
     (measured); pinned to the unit circle (hyperbolic case, paper Sec 7.2: no solution) the

@@ -214,6 +214,7 @@ def test_multistart_keeps_the_lowest_minimum():
     assert "a lower one may exist" in multi.reason
 
 
+@pytest.mark.slow
 def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast():
     """Above SEQUENCE_ABOVE cells an analytic target is solved coarse to fine. On the cone
     (Λ = 0.85, ν = ½: one minimum, every start reaches it) the sequenced energy must equal the

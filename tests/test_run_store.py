@@ -122,6 +122,7 @@ def target_stl(path, tg):
 
 
 # ----------------------------------------------------------------------------- the store
+@pytest.mark.slow
 def test_rerun_with_other_parameters_refused_unless_overwrite(tmp_path):
     s = scene(tmp_path, FAMILY)
     out = tmp_path / "out"
@@ -162,6 +163,7 @@ def test_rerun_with_other_parameters_refused_unless_overwrite(tmp_path):
     assert table.count("| members/") == 2
 
 
+@pytest.mark.slow
 def test_resumed_family_equals_uninterrupted(tmp_path):
     """--stop-after and a SIGKILL, then a rerun: every member's state equals the one of an
     uninterrupted run exactly (same machine, same ranks: two uninterrupted runs are
@@ -184,6 +186,7 @@ def test_resumed_family_equals_uninterrupted(tmp_path):
             assert np.array_equal(za["u"], zb["u"]), (other.name, a["dir"])
 
 
+@pytest.mark.slow
 def test_single_run_is_atomic(tmp_path):
     """A successful rerun leaves no file of the previous run (an inverse-only rerun after an
     inverse + activation); a run killed mid-way leaves the folder as it was."""

@@ -24,6 +24,7 @@ def _cone_error(n, lam, nu, t, bending=None):
     return abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(lam, nu))), r
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lam,nu", [(0.85, 0.5), (0.7, 0.0)])
 def test_cone_angle_converges_with_h_and_t(lam, nu):
     # the hinge model, whose mesh error dominates at these sizes (the Koiter model's is below
@@ -64,6 +65,7 @@ def test_cone_mpi_matches_serial():
     assert n == r.shell.n_nodes_global
 
 
+@pytest.mark.slow
 def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
     """coarse=[1200] (path on 1.2k cells, Newton on 2.4k from the smooth interpolant) against
     the whole path on 2.4k cells: the same minimum (measured: energies equal to 1e-15
@@ -166,6 +168,7 @@ def _sphere_error(n):
     return d["rms"], f.params["radius"]
 
 
+@pytest.mark.slow
 def test_isotropic_sphere_cap_radius_one():
     """ν = −1, λ = 2/(1 + r²): the stereographic metric of the unit sphere, so the unit disk
     must become a unit hemisphere. Measured (t = 0.01): RMS distance to the unit sphere about
@@ -184,6 +187,7 @@ def parab():
     return rv.paraboloid_director(0.8, 0.5, 1.0)
 
 
+@pytest.mark.slow
 def test_paraboloid_director_uniform_lambda_tip_then_paraboloid(parab):
     mesh = meshing.disk(parab.r_max * (1 - 1e-9), n_triangles=2000)
     r = shell.activate(mesh, parab.director(), 0.5, 0.8, T, t_values=[0.5, 1.0],
@@ -206,6 +210,7 @@ def _lam_tau(director, tau, Lambda=0.8, nu=0.5):
     return lambda xy: np.interp(np.hypot(xy[:, 0], xy[:, 1]), r, lam)
 
 
+@pytest.mark.slow
 def test_patterned_lambda_tracks_paraboloids(parab):
     mesh = meshing.disk(parab.r_max * (1 - 1e-9), n_triangles=2000)
     for tau in (0.5, 1.0):
@@ -257,6 +262,7 @@ def test_bad_lambda_field(small_mesh):
         shell.activate(small_mesh, directors.azimuthal(), 0.5, bad, T)
 
 
+@pytest.mark.slow
 def test_thin_sheet_follows_the_path_thick_then_thins():
     """t = 0.002: by default the λ path runs at t = 0.01 and the state is then relaxed at
     0.0045 and 0.002 (thickness_path="auto"). Measured on 1.2k cells: β error 0.06° (the
@@ -276,6 +282,7 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
                        thickness_path=[0.001, 0.01])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("Lambda", [0.8, 0.7])
 def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     """An azimuthal disk (830 cells) at Λ = 0.8 or 0.7, ν = ½, t = 0.01. With the hinge model

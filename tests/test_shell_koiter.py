@@ -134,6 +134,7 @@ def test_koiter_cone_small():
     assert r.shell.bending == "koiter" and r.bend_energy > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lam,nu", [(0.85, 0.5), (0.7, 0.0)])
 def test_koiter_cone_error_is_the_thickness_offset(lam, nu):
     # at t = 0.01 the Koiter model's cone error is the finite-thickness offset (measured
