@@ -28,10 +28,9 @@ import sys
 import time
 from pathlib import Path
 
+import dolfinx
 import numpy as np
 from mpi4py import MPI
-
-import dolfinx
 
 from fem_morph import compat, directors, inverse, meshing, shell, targets
 

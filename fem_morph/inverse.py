@@ -25,8 +25,8 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import dolfinx
 import numpy as np
@@ -36,12 +36,19 @@ from petsc4py import PETSc
 
 from . import compat, meshing, metric, targets
 from .directors import Director
+from .errors import InputError
 from .io import cell_function
-from .minimise import (EnergyProblem, MinimiseOptions, escape_saddle, follow_path,
-                       minimise, negative_curvature)
+from .minimise import (
+    EnergyProblem,
+    MinimiseOptions,
+    escape_saddle,
+    follow_path,
+    minimise,
+    negative_curvature,
+)
 
 
-class InverseInputError(ValueError):
+class InverseInputError(InputError):
     """Bad input to the inverse solver (Γ < 0, non-finite ν, a pin the mesh cannot reach...)."""
 
 
@@ -213,8 +220,8 @@ class InverseProblem:
         self.target, self.director, self.nu, self.pin = target, director, nu, pin
         self.mesh = mesh
         cell = mesh.ufl_cell()
-        W = dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(
-            [ufl.VectorElement("CG", cell, 1, dim=2), ufl.FiniteElement("DG", cell, 0)]))
+        W = compat.mixed_space(mesh, [compat.element("CG", cell, 1, dim=2),
+                                      compat.element("DG", cell, 0)])
         self.W = W
         self.w = dolfinx.fem.Function(W, name="u_s")
         self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
@@ -315,10 +322,10 @@ class InverseProblem:
         mesh, W = self.mesh, self.W
         n_own = compat.owned_cells(mesh)
         geom = compat.cell_geometry_nodes(mesh)
-        ux = W.sub(0).sub(0).dofmap.list.array.reshape(-1, 3)
-        uy = W.sub(0).sub(1).dofmap.list.array.reshape(-1, 3)
+        ux = compat.cell_dofs(W.sub(0).sub(0))
+        uy = compat.cell_dofs(W.sub(0).sub(1))
         self._cell_ux, self._cell_uy = ux[:n_own], uy[:n_own]
-        self._all_s = W.sub(1).dofmap.list.array.reshape(-1)
+        self._all_s = compat.cell_dofs(W.sub(1))[:, 0]
         self._cell_s = self._all_s[:n_own]
         n_nodes = mesh.geometry.x.shape[0]
         self._node_ux = np.full(n_nodes, -1, dtype=np.int64)
@@ -350,7 +357,7 @@ class InverseProblem:
         a[self._node_ux] = X[:, 0]
         a[self._node_uy] = X[:, 1]
         lam_arr = metric.check_lam(lam, "initial λ")
-        a[self.W.sub(1).dofmap.list.array.reshape(-1)] = np.log(lam_arr)
+        a[compat.cell_dofs(self.W.sub(1))[:, 0]] = np.log(lam_arr)
         self.w.x.scatter_forward()
         areas = self._signed_areas(self._flat_triangles())
         n_pos = self.mesh.comm.allreduce(int(np.sum(areas > 0)))
@@ -721,7 +728,7 @@ class InverseProblem:
         self._fresh = False
         return self.judge(out)
 
-    def _level(self, n: int) -> "InverseProblem":
+    def _level(self, n: int) -> InverseProblem:
         """The problem on the ``n``-cell mesh of this target, built (meshed, forms compiled)
         once and kept; later calls move it to the target's current map and parameters."""
         prob = self._levels_cache.get(n)
@@ -945,7 +952,7 @@ class InverseProblem:
         a = dolfinx.fem.petsc.assemble_vector(self._area_form)
         a.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         n = compat.owned_cells(self.mesh)
-        qdofs = self._Q.dofmap.list.array.reshape(-1)[:n]
+        qdofs = compat.cell_dofs(self._Q)[:n, 0]
         bs, av = b.getArray(), a.getArray()
         ws = bs[qdofs] / av[qdofs]
         b.destroy()

@@ -5,6 +5,7 @@ from fem_morph import (
     axisym_inverse,
     curvature,
     directors,
+    inverse,
     metric,
     morphoshell,
     projector,
@@ -20,6 +21,7 @@ from fem_morph.errors import InputError
     metric.MetricInputError, directors.DirectorDomainError, targets.TargetError,
     userdata.UserDataError, axisym_inverse.AxisymmetricInputError, curvature.CurvatureError,
     shell.ShellInputError, projector.ProjectorInputError, morphoshell.MorphoShellFileError,
+    inverse.InverseInputError,
     scenes.SceneError, scenes.RunConflict])
 def test_input_errors_share_one_base(cls):
     assert issubclass(cls, InputError) and issubclass(cls, ValueError)
