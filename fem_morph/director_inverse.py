@@ -239,19 +239,8 @@ class DirectorProblem(InverseProblem):
             energy += 0.25 * self.Gamma * ufl.dot(jump, jump) / d_F * dS
         self.k_pin = None
         if pin is not None:
-            if not pin.stiffness > 0:
-                raise InverseInputError(f"pin stiffness must be > 0; got {pin.stiffness}")
-            ft = getattr(mesh, "facet_tags", None)
-            if ft is None:
-                raise InverseInputError("pinning needs boundary tags on the target mesh")
-            n_tagged = mesh.comm.allreduce(int(np.isin(ft.values, pin.tags).sum()))
-            if n_tagged == 0:
-                raise InverseInputError(f"no boundary facets tagged {pin.tags} to pin")
-            self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
-            ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
-                             metadata={"quadrature_degree": 2})
-            dist = pin.distance_ufl(u)  # the scaled curve (Pin.scale)
-            energy += sum(0.5 * self.k_pin * dist**2 * ds(t) for t in pin.tags)
+            self.k_pin, pin_energy = pin.penalty(mesh, u)
+            energy += pin_energy
         self._dx = dx
         self.quadrature_degree = quadrature_degree
         self._bc_values = []

@@ -89,6 +89,22 @@ class Pin:
             return self.curve.distance(xy)
         return s * self.curve.distance(np.asarray(xy, float) / s)
 
+    def penalty(self, mesh, u):
+        """(k, the penalty form (k/2) Σ_tags ∮ d_s(u)² ds) on the target ``mesh`` for the flat
+        positions ``u``; k a Constant (the stiffness). Refuses a target without the tags."""
+        if not self.stiffness > 0:
+            raise InverseInputError(f"pin stiffness must be > 0; got {self.stiffness}")
+        ft = getattr(mesh, "facet_tags", None)
+        if ft is None:
+            raise InverseInputError("pinning needs boundary tags on the target mesh")
+        n_tagged = mesh.comm.allreduce(int(np.isin(ft.values, self.tags).sum()))
+        if n_tagged == 0:
+            raise InverseInputError(f"no boundary facets tagged {self.tags} to pin")
+        k = dolfinx.fem.Constant(mesh, PETSc.ScalarType(self.stiffness))
+        ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft, metadata={"quadrature_degree": 2})
+        d = self.distance_ufl(u)
+        return k, sum(0.5 * k * d**2 * ds(t) for t in self.tags)
+
     def distance_ufl(self, u):
         """The same signed distance as a UFL expression of the flat position ``u``."""
         s = self.scale
@@ -249,19 +265,7 @@ class InverseProblem:
         self.k_pin = None
         pin_energy = None
         if pin is not None:
-            if not pin.stiffness > 0:
-                raise InverseInputError(f"pin stiffness must be > 0; got {pin.stiffness}")
-            ft = getattr(mesh, "facet_tags", None)
-            if ft is None:
-                raise InverseInputError("pinning needs boundary tags on the target mesh")
-            n_tagged = mesh.comm.allreduce(int(np.isin(ft.values, pin.tags).sum()))
-            if n_tagged == 0:
-                raise InverseInputError(f"no boundary facets tagged {pin.tags} to pin")
-            self.k_pin = dolfinx.fem.Constant(mesh, PETSc.ScalarType(pin.stiffness))
-            ds = ufl.Measure("ds", domain=mesh, subdomain_data=ft,
-                             metadata={"quadrature_degree": 2})
-            d = pin.distance_ufl(u)
-            pin_energy = sum(0.5 * self.k_pin * d**2 * ds(t) for t in pin.tags)
+            self.k_pin, pin_energy = pin.penalty(mesh, u)
             energy += pin_energy
         self._pin_energy = pin_energy
         self._problems = {}  # EnergyProblems of Π with other λ bounds (_lam_bounds_as)
