@@ -35,8 +35,8 @@ from .shell import (
     Shell,
     ShellInputError,
     _check_thickness,
-    _lam_cells,
     _psi_cells,
+    cell_lambda,
     relax,
     run_path,
 )
@@ -461,17 +461,17 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
                                                stretch=opt.stretch)
     sh.set_thickness(thickness)
     psi = _psi_cells(director, sh)
-    lam_target = _lam_cells(lam, sh.centroids, sh.comm)
+    lam_target = cell_lambda(lam, sh.centroids, sh.comm)
     lam_path = opt.lam_path
     if lam_path is not None:
         for tt in (0.0, 1.0):
-            _lam_cells(lambda xy, tt=tt: lam_path(tt, xy), sh.centroids, sh.comm,
+            cell_lambda(lambda xy, tt=tt: lam_path(tt, xy), sh.centroids, sh.comm,
                        f"λ(t = {tt:g})")
 
     def lam_at(t):
         if lam_path is None:
             return 1.0 + t * (lam_target - 1.0)
-        return _lam_cells(lambda xy: lam_path(t, xy), sh.centroids, sh.comm,
+        return cell_lambda(lambda xy: lam_path(t, xy), sh.centroids, sh.comm,
                           f"λ(t = {t:.4g})")
 
     one_mesh = start is not None and not callable(start)
@@ -588,7 +588,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
                                                   sh.comm))
         lm = lam
         if lam_path is not None:
-            lm = _lam_cells(lambda xy: lam_path(1.0, xy), cent, sh.comm)
+            lm = cell_lambda(lambda xy: lam_path(1.0, xy), cent, sh.comm)
             #   (only checked: the path gives λ)
         elif np.ndim(lam) != 0 and not callable(lam):
             lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
@@ -614,8 +614,8 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         s = sh if m is None else Shell(m, thickness, bending=sh.bending, stretch=sh.stretch)
         dm, lm = (director, lam) if m is None else on_level(m)
         lam1 = lam_at(1.0) if m is None else (
-            _lam_cells(lambda xy: lam_path(1.0, xy), s.centroids, s.comm)
-            if lam_path is not None else _lam_cells(lm, s.centroids, s.comm))
+            cell_lambda(lambda xy: lam_path(1.0, xy), s.centroids, s.comm)
+            if lam_path is not None else cell_lambda(lm, s.centroids, s.comm))
         s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         r = minimise(s.problem, newton)

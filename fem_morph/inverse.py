@@ -37,7 +37,7 @@ from petsc4py import PETSc
 from . import compat, meshing, metric, targets
 from .directors import Director
 from .errors import InputError
-from .io import cell_function
+from .io import cell_function, gather_rows
 from .minimise import (
     EnergyProblem,
     MinimiseOptions,
@@ -1138,8 +1138,7 @@ def flat_sheet(target: targets.Target, result: InverseResult, director: Director
     n_own_nodes = mesh.geometry.index_map().size_local
 
     def gather(a):
-        parts = comm.gather(np.asarray(a), root=0)
-        return np.concatenate(parts) if comm.rank == 0 else None
+        return gather_rows(comm, a)
 
     ids = gather(gid[:n_own_nodes])
     U = gather(result.flat_positions[:n_own_nodes])

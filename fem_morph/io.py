@@ -13,6 +13,12 @@ from mpi4py import MPI
 from . import compat
 
 
+def gather_rows(comm, a):
+    """The rows of every rank's ``a`` stacked on rank 0 in rank order (None on the others)."""
+    parts = comm.gather(np.asarray(a), root=0)
+    return np.concatenate(parts) if comm.rank == 0 else None
+
+
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to ``path`` via a temporary file and rename: never a half-written file."""
     path = Path(path)

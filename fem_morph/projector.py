@@ -311,12 +311,12 @@ def path_lambda(result, lam=None, lam_path=None):
     sh = _result_shell(result)
     if lam_path is not None:
         def lam_at(t):
-            return _shell._lam_cells(lambda xy: lam_path(t, xy), sh.centroids, sh.comm,
+            return _shell.cell_lambda(lambda xy: lam_path(t, xy), sh.centroids, sh.comm,
                                      f"λ(t = {t:.4g})")
         return lam_at
     if lam is None:
         raise ProjectorInputError("path_lambda needs the final λ (lam=...) or lam_path(t, xy)")
-    L = _shell._lam_cells(lam, sh.centroids, sh.comm)
+    L = _shell.cell_lambda(lam, sh.centroids, sh.comm)
     return lambda t: 1.0 + t * (L - 1.0)
 
 
@@ -340,7 +340,7 @@ def gather_states(result, lam_of_t, comm=None):
     cells sorted by flat centroid (x, then y), so the arrays do not depend on the number of
     ranks. ``lam_of_t``: as in :func:`write_frames`. A result without kept states gives its
     final state (t_reached). Collective."""
-    from .scene.build import _gather_rows
+    from .io import gather_rows
 
     sh = _result_shell(result)
     comm = sh.comm if comm is None else comm
@@ -364,12 +364,12 @@ def gather_states(result, lam_of_t, comm=None):
         lams.append(x)
     _raise_on_every_rank(comm, err)
     imap = sh.V.dofmap.index_map
-    G = _gather_rows(comm, imap.local_range[0] + np.arange(sh.n_nodes))
-    C = _gather_rows(comm, np.asarray(imap.local_to_global(
+    G = gather_rows(comm, imap.local_range[0] + np.arange(sh.n_nodes))
+    C = gather_rows(comm, np.asarray(imap.local_to_global(
         sh.cell_dofs[: sh.n_cells].ravel())).reshape(-1, 3))
-    X = _gather_rows(comm, sh.centroids)
-    Ps = [_gather_rows(comm, np.asarray(p, float)) for _, p in states]
-    Ls = [_gather_rows(comm, x) for x in lams]
+    X = gather_rows(comm, sh.centroids)
+    Ps = [gather_rows(comm, np.asarray(p, float)) for _, p in states]
+    Ls = [gather_rows(comm, x) for x in lams]
     if comm.rank != 0:
         return None
     order = np.lexsort((X[:, 1], X[:, 0]))

@@ -448,7 +448,7 @@ def _on_every_rank(fn, comm):
     return out
 
 
-def _lam_cells(lam, xy, comm, what="λ"):
+def cell_lambda(lam, xy, comm, what="λ"):
     """λ per owned cell from a number, a per-cell array, or a callable λ(xy) of centroids."""
     n_cells = len(xy)
 

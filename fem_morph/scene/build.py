@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import gather_rows
 from .schema import Material, RevolutionSpec, Scene, SceneError, SolveFailed, _resolve
 
 LOGGER = "fem_morph.progress"  # the run's progress lines (stderr on rank 0, run.log)
@@ -167,19 +168,14 @@ def _owned_flat_triangles(mesh, flat_positions):
     return np.asarray(flat_positions, float)[nodes]
 
 
-def _gather_rows(comm, a):
-    parts = comm.gather(np.asarray(a), root=0)
-    return np.concatenate(parts) if comm.rank == 0 else None
-
-
 def write_lambda_grid(out, triangles, values, n, comm, title="λ on the flat sheet",
                       label="lambda"):
     """``lambda_grid.csv`` (x, y, λ; NaN outside the sheet) and ``lambda_grid.png`` (a raster)
     from the owned flat triangles (n, 3, 2) and their λ on every rank; rank 0 writes."""
     from ..userdata import sample_grid
 
-    tri = _gather_rows(comm, triangles)
-    val = _gather_rows(comm, values)
+    tri = gather_rows(comm, triangles)
+    val = gather_rows(comm, values)
     if comm.rank != 0 or n <= 0:
         return []
     xs, ys, V = sample_grid(tri, val, n)

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import gather_rows
 from .build import (
     _activate_kw,
     _activation_lam,
     _centroids,
     _flat_mesh,
     _from_base_kw,
-    _gather_rows,
     _size_kw,
     _target_map,
     build_director,
@@ -198,13 +198,13 @@ def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
         # the shape as the mesh geometry (3D positions), the displacement from flat as a field;
         # the owned nodes and cells gathered by global node number, written from rank 0
         imap = sh.V.dofmap.index_map
-        G = _gather_rows(comm, imap.local_range[0] + np.arange(sh.n_nodes))
-        pos = _gather_rows(comm, sh.w.x.array.reshape(-1, 3)[: sh.n_nodes])
-        flat = _gather_rows(comm, sh.X[: sh.n_nodes])
-        C = _gather_rows(comm, np.asarray(imap.local_to_global(
+        G = gather_rows(comm, imap.local_range[0] + np.arange(sh.n_nodes))
+        pos = gather_rows(comm, sh.w.x.array.reshape(-1, 3)[: sh.n_nodes])
+        flat = gather_rows(comm, sh.X[: sh.n_nodes])
+        C = gather_rows(comm, np.asarray(imap.local_to_global(
             sh.cell_dofs[: sh.n_cells].ravel())).reshape(-1, 3))
-        cf = {"lambda": _gather_rows(comm, np.asarray(lam_cells, float)),
-              "W": _gather_rows(comm, np.asarray(sh.cell_stretch(), float))}
+        cf = {"lambda": gather_rows(comm, np.asarray(lam_cells, float)),
+              "W": gather_rows(comm, np.asarray(sh.cell_stretch(), float))}
         if comm.rank == 0:
             P = np.empty((len(G), 3))
             P[G] = pos
@@ -248,10 +248,10 @@ def _write_positions(ctx, folder, sh, res):
     imap = sh.V.dofmap.index_map
     g_own = imap.local_range[0] + np.arange(sh.n_nodes)
     g_cells = np.asarray(imap.local_to_global(sh.cell_dofs[: sh.n_cells].ravel())).reshape(-1, 3)
-    G = _gather_rows(comm, g_own)
-    X = _gather_rows(comm, sh.X[: sh.n_nodes])
-    C = _gather_rows(comm, g_cells)
-    Ps = [_gather_rows(comm, p) for _, p in states]
+    G = gather_rows(comm, g_own)
+    X = gather_rows(comm, sh.X[: sh.n_nodes])
+    C = gather_rows(comm, g_cells)
+    Ps = [gather_rows(comm, p) for _, p in states]
     if comm.rank != 0:
         return []
     order = np.lexsort((X[:, 1], X[:, 0]))

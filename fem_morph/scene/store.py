@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import _gather_rows, _global_node_ids
+from ..io import gather_rows
+from .build import _global_node_ids
 from .schema import Scene, SceneError
 
 
@@ -253,11 +254,11 @@ def _save_state(path, prob, comm):
 
     n_own_nodes = mesh.geometry.index_map().size_local
     n_own = compat.owned_cells(mesh)
-    ids = _gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
-    U = _gather_rows(comm, prob.node_positions()[:n_own_nodes])
-    O = _gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
+    ids = gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
+    U = gather_rows(comm, prob.node_positions()[:n_own_nodes])
+    O = gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
     s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_own, 0]
-    S = _gather_rows(comm, prob.w.x.array[s_dofs].copy())
+    S = gather_rows(comm, prob.w.x.array[s_dofs].copy())
     if comm.rank == 0:
         u = np.zeros((int(ids.max()) + 1, 2))
         u[ids] = U
