@@ -15,7 +15,7 @@
 # t runs 0 → 1 over the uniform activation and 1 → 2 over the dial to λ_τ.
 #
 # This demo emphasizes
-# - `shell.activate(..., keep_states=True)` and `shell.path_from(...)`: the two stages of the
+# - `shell.activate(..., keep_states=True)` and `transfer.path_from(...)`: the two stages of the
 #   protocol, each a path of kept states;
 # - `projector.path_lambda`: λ(t) per cell along each path, as the activation set it;
 # - `projector.gather_states` / `auto_extent` / `rasterise` / `save_frames`: two paths on two
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import directors, inverse, meshing, projector, shell, targets
+from fem_morph import directors, inverse, meshing, projector, shell, targets, transfer
 
 # ## Parameters (the paper's, at a coarse default resolution)
 Lambda, nu = 0.7, -0.5               # Λ, ν
@@ -84,7 +84,7 @@ sheet = inverse.flat_sheet(target, sol, director)
 say(f"λ_τ: {sol.stats['lam_min']:.3f} … {sol.stats['lam_max']:.3f}")
 
 # ## Stage 2: from the activated channel, λ dialled Λ → λ_τ per cell, states kept
-kw = shell.path_from(channel, sheet.mesh, sheet.lam, Lambda)
+kw = transfer.path_from(channel, sheet.mesh, sheet.lam, Lambda)
 bent = shell.activate(sheet.mesh, sheet.director, nu, sheet.lam, t, **steps, **kw)
 if not bent.converged:
     raise SystemExit(f"the dial to λ_τ did not converge: {bent.reason}")

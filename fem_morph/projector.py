@@ -303,7 +303,7 @@ def rasterise(triangles, positions, lam, n, axis="z", extent=None):
 def path_lambda(result, lam=None, lam_path=None):
     """λ(t) per owned cell of ``result.shell`` along the path that made ``result``, as
     :func:`fem_morph.shell.activate_path` sets it: ``lam_path(t, xy)`` at the cell centroids
-    if given (e.g. ``shell.path_from(...)["lam_path"]``), else 1 + t (λ − 1) with ``lam`` the
+    if given (e.g. ``transfer.path_from(...)["lam_path"]``), else 1 + t (λ − 1) with ``lam`` the
     final λ (a number, one value per owned cell, or a callable λ(xy)). Collective: call the
     returned function on every rank."""
     from . import shell as _shell
