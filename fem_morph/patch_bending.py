@@ -161,15 +161,20 @@ class PatchBending:
         self.q = dolfinx.fem.Function(self.Vq, name="patch_derivatives")
         qmap = self.Vq.dofmap.index_map
         qblk = self.Vq.dofmap.list.array.reshape(-1)[:n_cells]  # DG0: one block per cell
-        # entry (cell, j, i, k): row NQ·cell + 3j + i, column 3·node_k + i, value ops[cell, j, k]
+        # entry (cell, j, i, k): row NQ·cell + 3j + i, column 3·node_k + i, value ops[cell, j, k];
+        # each patch's nodes in increasing order, so that the triplets come row by row with
+        # increasing columns (no sort of the whole matrix when the DG0 blocks follow the cells)
         K = nodes.shape[1]
+        by_node = np.argsort(nodes, axis=1, kind="stable")  # unused slots (−1) first
+        nodes_s = np.take_along_axis(nodes, by_node, axis=1)
+        ops_s = np.take_along_axis(ops, by_node[:, None, :], axis=2)
         rows = ((qmap.local_range[0] + qblk)[:, None, None, None] * NQ
                 + 3 * np.arange(5)[None, :, None, None] + np.arange(3)[None, None, :, None])
         rows = np.broadcast_to(rows, (n_cells, 5, 3, K))
-        cols = np.broadcast_to(3 * nodes[:, None, None, :] + np.arange(3)[None, None, :, None],
+        cols = np.broadcast_to(3 * nodes_s[:, None, None, :] + np.arange(3)[None, None, :, None],
                                (n_cells, 5, 3, K))
-        vals = np.broadcast_to(ops[:, :, None, :], (n_cells, 5, 3, K))
-        used = np.broadcast_to(nodes[:, None, None, :] >= 0, (n_cells, 5, 3, K))
+        vals = np.broadcast_to(ops_s[:, :, None, :], (n_cells, 5, 3, K))
+        used = np.broadcast_to(nodes_s[:, None, None, :] >= 0, (n_cells, 5, 3, K))
         bc = np.asarray(bc_dofs, np.int64)
         bc_glob = np.unique(np.concatenate(comm.allgather(3 * g_all[bc // 3] + bc % 3)))
         r_, c_, v_ = rows[used], cols[used], vals[used]
@@ -182,8 +187,10 @@ class PatchBending:
     def _matrix(self, sizes, rows, cols, vals):
         """AIJ matrix from (global row, global column, value) triplets (rows owned here)."""
         r0 = int(self.comm.exscan(sizes[0][0]) or 0)
-        order = np.lexsort((cols, rows))
-        rows, cols, vals = rows[order], cols[order], vals[order]
+        key = rows.astype(np.int64) * (int(cols.max(initial=0)) + 1) + cols
+        if len(key) > 1 and not np.all(key[1:] > key[:-1]):  # not already row by row
+            order = np.lexsort((cols, rows))
+            rows, cols, vals = rows[order], cols[order], vals[order]
         indptr = np.searchsorted(rows - r0, np.arange(sizes[0][0] + 1)).astype(PETSc.IntType)
         P = PETSc.Mat().createAIJ(sizes, csr=(indptr, cols.astype(PETSc.IntType),
                                               vals.astype(PETSc.ScalarType)), comm=self.comm)
@@ -260,8 +267,17 @@ class PatchEnergyProblem(EnergyProblem):
             self.A = A
 
     def _setup_serial(self):
+        """The fixed CSR pattern of H = H_cell + Q_fᵀ H_q Q_f and where each contribution goes.
+
+        Every pair of nodes in one patch (or one cell) couples all 3 × 3 of their dofs, so the
+        pattern is built on nodes and expanded: in the dof CSR the row of dof 3a + i holds the
+        3 m_a columns 3b + j of the m_a nodes b coupled to node a, in order, so the entry
+        (3a + i, 3b + j) sits at 9 p_a + 3 m_a i + 3 r_ab + j (p_a: node a's first entry in the
+        node pattern, r_ab: b's rank in a's row). Pinned dofs keep their pattern entries; their
+        patch contributions are dropped (the spare bin at the end)."""
         pt = self.patches
         n = self.As.getSize()[0]
+        nn = n // 3
         free = np.ones(n, bool)
         free[pt.bc_local] = False
         si, sj, _ = self.As.getValuesCSR()
@@ -273,27 +289,50 @@ class PatchEnergyProblem(EnergyProblem):
             if len(cells) == 0:
                 continue
             nd = pt.nodes[cells, :k]
-            dof = 3 * nd[:, :, None] + np.arange(3)[None, None, :]  # (c, k, 3)
-            ok = (nd[:, :, None] >= 0) & free[np.maximum(dof, 0)]
-            r = np.broadcast_to(dof[:, :, :, None, None], (len(cells), k, 3, k, 3))
-            c = np.broadcast_to(dof[:, None, None, :, :], (len(cells), k, 3, k, 3))
-            m = ok[:, :, :, None, None] & ok[:, None, None, :, :]
-            groups.append([cells, k, r, c, m])
-        key_s = s_rows.astype(np.int64) * n + sj
-        keys = np.unique(np.concatenate([key_s] + [(g[2][g[4]].astype(np.int64) * n
-                                                    + g[3][g[4]]) for g in groups]))
-        rows, cols = keys // n, keys % n
-        indptr = np.searchsorted(rows, np.arange(n + 1)).astype(PETSc.IntType)
-        self._csr = (indptr, cols.astype(PETSc.IntType))
-        self._pos_s = np.searchsorted(keys, key_s)
+            used = nd >= 0
+            pair = used[:, :, None] & used[:, None, :]
+            na = np.broadcast_to(nd[:, :, None], pair.shape)
+            nb = np.broadcast_to(nd[:, None, :], pair.shape)
+            groups.append([cells, k, nd, pair, na, nb])
+        node_keys = np.unique(np.concatenate(
+            [(s_rows // 3).astype(np.int64) * nn + sj // 3]
+            + [g[4][g[3]].astype(np.int64) * nn + g[5][g[3]] for g in groups]))
+        a_of, b_of = node_keys // nn, node_keys % nn
+        p_node = np.searchsorted(a_of, np.arange(nn + 1))
+        m = np.diff(p_node)                                   # node-pattern row lengths
+
+        def dof_pos(a, i, b, j):
+            """Position in the dof CSR of (3a + i, 3b + j) for node pairs in the pattern."""
+            r_ab = np.searchsorted(node_keys, a.astype(np.int64) * nn + b) - p_node[a]
+            return 9 * p_node[a] + 3 * m[a] * i + 3 * r_ab + j
+
+        # dof CSR: row 3a + i has the columns 3b + j of a's nodes b, j = 0, 1, 2
+        indptr = np.zeros(n + 1, np.int64)
+        indptr[1:] = np.cumsum(np.repeat(3 * m, 3))
+        cols = (3 * b_of[:, None] + np.arange(3)).reshape(-1)   # per node row, (b, j) ordered
+        node_of_row = np.repeat(np.arange(nn), 3)
+        lengths = 3 * m[node_of_row]
+        within = np.arange(indptr[-1]) - np.repeat(indptr[:-1], lengths)
+        cols_dof = cols[np.repeat(3 * p_node[:-1][node_of_row], lengths) + within]
+        self._csr = (indptr.astype(PETSc.IntType), cols_dof.astype(PETSc.IntType))
+        self._pos_s = dof_pos(s_rows // 3, s_rows % 3, sj // 3, sj % 3)
         self._groups = []
-        for cells, k, r, c, m in groups:
-            pos = np.searchsorted(keys, r.astype(np.int64) * n + c)
-            pos[~m] = len(keys)  # dropped (pinned or unused): into a spare bin
-            # in the layout (c, k, i, m, q) that hessian() produces without a copy
+        ar3 = np.arange(3)
+        for cells, k, nd, pair, na, nb in groups:
+            a = np.where(pair, na, 0)
+            b = np.where(pair, nb, 0)
+            base = dof_pos(a, 0, b, 0)                          # (c, k, k) at i = j = 0
+            # (c, k, i, k, j) → positions, then the layout (c, k, i, m, q) of hessian()
+            pos = (base[:, :, None, :, None] + 3 * m[a][:, :, None, :, None]
+                   * ar3[None, None, :, None, None] + ar3[None, None, None, None, :])
+            dof = 3 * np.maximum(nd, 0)[:, :, None] + ar3[None, None, :]   # (c, k, 3)
+            ok = (nd[:, :, None] >= 0) & free[dof]
+            keep = ok[:, :, :, None, None] & ok[:, None, None, :, :]
+            pos = np.where(keep, pos, len(cols_dof))  # dropped (pinned or unused): spare bin
             self._groups.append((cells, k, pos.transpose(0, 1, 2, 4, 3).ravel()))
+        keys = cols_dof  # (the number of pattern entries below)
         self._nnz = len(keys)
-        A = PETSc.Mat().createAIJ((n, n), csr=(indptr, self._csr[1], np.zeros(len(keys))),
+        A = PETSc.Mat().createAIJ((n, n), csr=(self._csr[0], self._csr[1], np.zeros(len(keys))),
                                   comm=self.comm)
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
