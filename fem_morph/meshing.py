@@ -23,9 +23,10 @@ from mpi4py import MPI
 
 from . import compat
 from .compat import gmshio
+from .errors import InputError
 
 
-class MeshQualityError(ValueError):
+class MeshQualityError(InputError):
     """Degenerate (zero-area) or inverted triangles, or a mesh unusable for another reason."""
 
 

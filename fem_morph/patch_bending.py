@@ -144,7 +144,7 @@ class PatchBending:
         n_cells = compat.owned_cells(mesh)
         imap = V.dofmap.index_map
         n_own = imap.size_local
-        cell_dofs = V.dofmap.list.array.reshape(-1, 3)
+        cell_dofs = compat.cell_dofs(V)
         X_loc = V.tabulate_dof_coordinates()[:, :2]
         g_all = imap.local_to_global(np.arange(n_own + imap.num_ghosts, dtype=np.int32))
         # the whole flat mesh on every rank, in global node numbers (patches cross partitions)
@@ -160,7 +160,7 @@ class PatchBending:
         self.Vq = compat.function_space(mesh, "DG", 0, dim=NQ)
         self.q = dolfinx.fem.Function(self.Vq, name="patch_derivatives")
         qmap = self.Vq.dofmap.index_map
-        qblk = self.Vq.dofmap.list.array.reshape(-1)[:n_cells]  # DG0: one block per cell
+        qblk = compat.cell_dofs(self.Vq)[:n_cells, 0]  # DG0: one block per cell
         # entry (cell, j, i, k): row NQ·cell + 3j + i, column 3·node_k + i, value ops[cell, j, k];
         # each patch's nodes in increasing order, so that the triplets come row by row with
         # increasing columns (no sort of the whole matrix when the DG0 blocks follow the cells)
@@ -337,7 +337,7 @@ class PatchEnergyProblem(EnergyProblem):
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.A = A
-        blk = pt.Vq.dofmap.list.array.reshape(-1)[: len(pt.nodes)]
+        blk = compat.cell_dofs(pt.Vq)[: len(pt.nodes), 0]
         self._qblk = blk
 
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:

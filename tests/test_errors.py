@@ -6,9 +6,11 @@ from fem_morph import (
     curvature,
     directors,
     inverse,
+    meshing,
     metric,
     morphoshell,
     projector,
+    revolution,
     scenes,
     shell,
     targets,
@@ -21,7 +23,7 @@ from fem_morph.errors import InputError
     metric.MetricInputError, directors.DirectorDomainError, targets.TargetError,
     userdata.UserDataError, axisym_inverse.AxisymmetricInputError, curvature.CurvatureError,
     shell.ShellInputError, projector.ProjectorInputError, morphoshell.MorphoShellFileError,
-    inverse.InverseInputError,
+    inverse.InverseInputError, meshing.MeshQualityError, revolution.RevolutionError,
     scenes.SceneError, scenes.RunConflict])
 def test_input_errors_share_one_base(cls):
     assert issubclass(cls, InputError) and issubclass(cls, ValueError)

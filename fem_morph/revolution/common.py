@@ -27,10 +27,11 @@ solves (★) for α at fixed λ = Λ from ā_θθ(0) = 0; Problem II solves it f
 """
 from __future__ import annotations
 
+from ..errors import InputError
 from ..metric import MetricInputError, check_lam, check_nu
 
 
-class RevolutionError(ValueError):
+class RevolutionError(InputError):
     """Bad input or an impossible request in the axisymmetric theory."""
 
 
