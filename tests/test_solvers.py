@@ -12,8 +12,7 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from fem_morph import compat, directors, inverse, targets
-from fem_morph import minimise as mn
+from fem_morph import compat, directors, inverse, minimise as mn, targets
 
 KRYLOV = {"ksp_type": "minres", "pc_type": "hypre"} if PETSc.Sys.hasExternalPackage(
     "hypre") else {"ksp_type": "minres", "pc_type": "gamg"}
