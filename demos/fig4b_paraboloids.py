@@ -34,8 +34,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
-from fem_morph import analysis, meshing, shell  # noqa: E402
-from fem_morph import revolution as rv  # noqa: E402
+from fem_morph import (  # noqa: E402
+    analysis,
+    meshing,
+    revolution as rv,  # noqa: E402
+    shell,
+)
 
 Lambda = 0.8  # Λ: the uniform activation the director is designed for
 nu = 0.5  # ν: optothermal Poisson ratio (nematic LCE)

@@ -2,12 +2,14 @@
 schema, build, store, report, forward, chains — under one name, private helpers included, so that
 ``from fem_morph import scenes; scenes.load(...); scenes.run(...)`` keeps working. New code
 imports :mod:`fem_morph.scene`."""
-from .scene import build as _build
-from .scene import chains as _chains
-from .scene import forward as _forward
-from .scene import report as _report
-from .scene import schema as _schema
-from .scene import store as _store
+from .scene import (
+    build as _build,
+    chains as _chains,
+    forward as _forward,
+    report as _report,
+    schema as _schema,
+    store as _store,
+)
 
 for _module in (_schema, _build, _store, _report, _forward, _chains):
     globals().update({k: v for k, v in vars(_module).items()

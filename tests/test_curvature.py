@@ -11,8 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from fem_morph import curvature as cv
-from fem_morph import directors, meshing
+from fem_morph import curvature as cv, directors, meshing
 from fem_morph.directors import DirectorDomainError
 
 NU, LAM, R = 0.5, 0.85, 1.0  # ν, uniform Λ, target sphere radius of the designs

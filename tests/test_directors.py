@@ -8,8 +8,7 @@ import pytest
 import ufl
 from mpi4py import MPI
 
-from fem_morph import compat
-from fem_morph import directors as dr
+from fem_morph import compat, directors as dr
 
 
 def line_angle_diff(a, b):

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fem_morph import cases as hc
-from fem_morph import directors, inverse, meshing, metric, revolution, targets
+from fem_morph import cases as hc, directors, inverse, meshing, metric, revolution, targets
 
 LAMBDA = 0.85
 

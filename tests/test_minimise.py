@@ -16,8 +16,7 @@ import pytest
 import ufl
 from mpi4py import MPI
 
-from fem_morph import compat
-from fem_morph import minimise as mn
+from fem_morph import compat, minimise as mn
 
 N = 6            # 6×6×2 triangles: 49 P1 dofs
 QDEG = 4         # exact for the u⁴ term of P1 functions

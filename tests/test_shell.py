@@ -10,8 +10,7 @@ import pytest
 from conftest import cone_on_world_and_self
 from mpi4py import MPI
 
-from fem_morph import analysis, directors, meshing, shell, transfer
-from fem_morph import revolution as rv
+from fem_morph import analysis, directors, meshing, revolution as rv, shell, transfer
 from fem_morph.minimise import minimise
 
 T = 0.01  # thickness for the tests (disk radius 1)

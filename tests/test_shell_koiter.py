@@ -9,8 +9,7 @@ import pytest
 from conftest import cone_on_world_and_self
 from mpi4py import MPI
 
-from fem_morph import analysis, directors, meshing, metric, shell
-from fem_morph import revolution as rv
+from fem_morph import analysis, directors, meshing, metric, revolution as rv, shell
 from fem_morph.minimise import minimise
 from fem_morph.patch_bending import patch_operators
 

@@ -31,12 +31,12 @@ from .common import LambdaBreakdown, NonRegularCentreError, OutOfDomainError, Re
 from .curved import paraboloid_to_paraboloid_director
 from .design import (
     RevolutionDirector,
+    _parab_q as _parab_q,
     azimuthal_director,
     design_director,
     paraboloid_director,
     paraboloid_r_max,
 )
-from .design import _parab_q as _parab_q
 from .geodesic import GeodesicPolar, flat_coordinates, geodesic_polar, paraboloid_geodesic
 from .lambda_ode import (
     ATOL,
@@ -46,11 +46,11 @@ from .lambda_ode import (
     RTOL,
     Breakdown,
     LambdaSolution,
+    _make_system as _make_system,
     lambda_solution,
     regular_centre_values,
     solve_lambda,
 )
-from .lambda_ode import _make_system as _make_system
 from .profile import Profile, pullback_target_metric, rebuild_profile
 from .tracking import (
     FamilySolution,

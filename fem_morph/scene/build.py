@@ -392,8 +392,7 @@ def _flat_mesh(ctx):
 
 def _activation_lam(ctx, centroids):
     """(λ per cell or uniform, lam_path or None, a label) of [activate] lam."""
-    from .. import revolution as rv
-    from .. import userdata
+    from .. import revolution as rv, userdata
 
     s, a = ctx.scene, ctx.scene.activate
     if a.lam == "file":

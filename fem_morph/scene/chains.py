@@ -616,8 +616,7 @@ def run_inverse_family(ctx):
 def run_revolution(ctx):
     """λ(r, τ) per family member (pure numpy/scipy: no mesh, no forms), each member written
     atomically; the λ pattern on the flat disk as a grid; the rebuilt profile's distance."""
-    from .. import io
-    from .. import revolution as rv
+    from .. import io, revolution as rv
 
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     t0 = time.perf_counter()
