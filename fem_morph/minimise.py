@@ -688,136 +688,6 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                                      "lm"), fallback)
 
 
-def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
-    """Number of negative eigenvalues of the Hessian at the current state (the inertia of
-    its LDLᵀ factorisation by MUMPS, with H shifted by ``shift`` × mean |diag H| so that
-    round-off on exactly singular directions is not counted). 0 at a minimum; > 0 at a saddle,
-    where a minimiser that stops on a small gradient would otherwise report success.
-    Collective. Costs one symmetric factorisation."""
-    A = problem.A
-    problem.hessian(A)
-    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    diag = A.getDiagonal()
-    n = problem.comm.allreduce(diag.getLocalSize(), op=MPI.SUM)
-    mean = problem.comm.allreduce(float(np.abs(diag.getArray()).sum()), op=MPI.SUM) / max(n, 1)
-    shifted = diag.copy()
-    shifted.shift(shift * mean)
-    A.setDiagonal(shifted)
-    ksp = None
-    try:
-        ksp = _mumps_cholesky(problem, A)
-        return int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
-    finally:
-        A.setDiagonal(diag)
-        if ksp is not None:
-            ksp.destroy()
-
-
-def _mumps_cholesky(problem: EnergyProblem, A: PETSc.Mat) -> PETSc.KSP:
-    """LDLᵀ of the symmetric ``A`` by MUMPS; its INFOG(12) is the number of negative pivots.
-    ICNTL(13) = 1 keeps the root node off ScaLAPACK, without which MUMPS does not count the
-    negative pivots of a parallel factorisation."""
-    ksp = PETSc.KSP().create(problem.comm)
-    ksp.setType("preonly")
-    pc = ksp.getPC()
-    pc.setType("cholesky")
-    pc.setFactorSolverType("mumps")
-    ksp.setOperators(A)
-    pc.setFactorSetUpSolverType()
-    pc.getFactorMatrix().setMumpsIcntl(13, 1)
-    ksp.setUp()
-    return ksp
-
-
-def negative_direction(problem: EnergyProblem, iterations: int = 40):
-    """A direction of negative curvature of the Hessian H at the current state, or None.
-
-    With D = |diag H| (the scaling of the fields), the shift σ < 0 is decreased by decades
-    until H − σD has no negative pivot (its LDLᵀ inertia), so σ lies below the lowest
-    generalised eigenvalue μ₁ of H v = μ D v and above μ₁ by at most a decade; inverse
-    iteration with H − σD then converges to the eigenvector of μ₁. Returns (v, μ₁) with
-    vᵀDv = 1 if μ₁ < 0, else (None, μ₁). Collective; deterministic (the start vector is D's
-    diagonal, the same on any partition)."""
-    A = problem.A
-    problem.hessian(A)
-    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    diag = A.getDiagonal()
-    D = diag.copy()
-    D.abs()
-    arr = D.getArray()
-    floor = max(1e-300, 1e-12 * problem.comm.allreduce(float(arr.max(initial=0.0)), op=MPI.MAX))
-    arr[arr < floor] = floor
-    sigma, ksp = -1e-8, None
-    try:
-        while True:
-            shifted = diag.copy()
-            shifted.axpy(-sigma, D)
-            A.setDiagonal(shifted)
-            shifted.destroy()
-            if ksp is not None:
-                ksp.destroy()
-            ksp = _mumps_cholesky(problem, A)
-            if int(ksp.getPC().getFactorMatrix().getMumpsInfog(12)) == 0:
-                break
-            sigma *= 10
-            if sigma < -1e6:
-                return None, math.nan
-        x, y, Hx = D.duplicate(), D.duplicate(), D.duplicate()
-        D.copy(x)
-        mu = math.nan
-        for _ in range(iterations):
-            x.pointwiseMult(x, D)
-            ksp.solve(x, y)
-            y.copy(x)
-            Dx = x.duplicate()
-            Dx.pointwiseMult(x, D)
-            x.scale(1.0 / math.sqrt(max(x.dot(Dx), 1e-300)))
-            Dx.destroy()
-        A.setDiagonal(diag)
-        A.mult(x, Hx)
-        Dx = x.duplicate()
-        Dx.pointwiseMult(x, D)
-        mu = Hx.dot(x) / x.dot(Dx)
-        Dx.destroy()
-        y.destroy()
-        Hx.destroy()
-        return (x, mu) if mu < 0 else (None, mu)
-    finally:
-        A.setDiagonal(diag)
-        if ksp is not None:
-            ksp.destroy()
-
-
-def escape_saddle(problem: EnergyProblem) -> bool:
-    """Leave a saddle along its direction of negative curvature (:func:`negative_direction`):
-    of ±α v, α halved from the largest step that changes some unknown by 0.1, the first that
-    lowers Π is taken. Returns whether the state moved. Collective."""
-    v, mu = negative_direction(problem)
-    if v is None:
-        return False
-    x0 = problem.state_vector()
-    E0 = problem.energy()
-    vmax = v.norm(PETSc.NormType.NORM_INFINITY)
-    alpha = 0.1 / max(vmax, 1e-300)
-    trial = x0.duplicate()
-    try:
-        for _ in range(40):
-            for sign in (1.0, -1.0):
-                x0.copy(trial)
-                trial.axpy(sign * alpha, v)
-                problem.set_state(trial)
-                E = problem.energy()
-                if math.isfinite(E) and E < E0:
-                    return True
-            alpha *= 0.5
-        problem.set_state(x0)
-        return False
-    finally:
-        trial.destroy()
-        x0.destroy()
-        v.destroy()
-
-
 def _lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
     """Diagonal masses: the row sums of |H| at the start (an energy-scaled mass that makes one
     explicit time step dt meaningful for every field of a mixed unknown)."""
@@ -908,85 +778,22 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
 
 
 # ----------------------------------------------------------------------------- continuation
-@dataclass
-class PathStep:
-    t: float
-    result: MinimiseResult
-    state: np.ndarray | None  # local array of w (owned + ghosts), if kept
 
 
-@dataclass
-class PathResult:
-    converged: bool
-    reason: str
-    t_reached: float
-    steps: list  # accepted PathStep
-    n_failed: int
-    time: float
+# Saddle tools (:mod:`saddle`) and paths of minimisations (:mod:`paths`) are read through this
+# module too: ``minimise.negative_curvature``, ``minimise.follow_path``, …
+from .saddle import (  # noqa: E402  (after the classes they use)
+    escape_saddle as escape_saddle,
+    negative_curvature as negative_curvature,
+    negative_direction as negative_direction,
+)
 
-    @property
-    def iterations(self) -> int:
-        return sum(s.result.iterations for s in self.steps)
+_PATHS = ("follow_path", "PathStep", "PathResult")
 
 
-def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_end: float = 1.0,
-                t_start: float = 0.0, dt: float = 0.1, dt_min: float = 1e-4,
-                dt_max: float = 0.5, easy_iterations: int = 6, keep_states: bool = False,
-                options: MinimiseOptions | None = None, on_step: Callable = None,
-                t_values=None) -> PathResult:
-    """Continuation in a parameter t from ``t_start`` to ``t_end``: at each step set t (through
-    ``set_param``, which updates Constants/Functions), minimise from the previous solution (warm
-    start), and accept; a failed step is undone (state restored) and retried with half the step;
-    a step that converges in ≤ ``easy_iterations`` grows the next one by 1.5×. Below ``dt_min``
-    the path stops, marked not converged, with the last good state kept in ``problem.w``.
+def __getattr__(name):
+    if name in _PATHS:
+        from . import paths
 
-    ``t_values``: a fixed sequence instead (e.g. family members); a failure there is retried
-    through intermediate values between the last good t and the failed one.
-    """
-    t0 = time.perf_counter()
-    opt = options or MinimiseOptions()
-    steps: list[PathStep] = []
-    n_failed = 0
-    t = t_start
-    good = problem.state_vector()
-    targets = list(t_values) if t_values is not None else None
-    direction = 1.0 if t_end >= t_start else -1.0
-    while True:
-        if targets is not None:
-            if not targets:
-                break
-            t_next = targets[0]
-        else:
-            if direction * (t_end - t) <= 1e-14:
-                break
-            t_next = t + direction * min(dt, abs(t_end - t))
-        set_param(t_next)
-        res = minimise(problem, opt)
-        if res.converged:
-            good = problem.state_vector()
-            state = problem.w.x.array.copy() if keep_states else None
-            steps.append(PathStep(t_next, res, state))
-            if on_step is not None:
-                on_step(t_next, res)
-            if targets is not None and abs(t_next - targets[0]) < 1e-15:
-                targets.pop(0)
-            if targets is None and res.iterations <= easy_iterations:
-                dt = min(dt * 1.5, dt_max)
-            t = t_next
-            if targets is not None:
-                dt = abs(targets[0] - t) if targets else dt
-            continue
-        n_failed += 1
-        problem.set_state(good)
-        set_param(t)
-        step = abs(t_next - t) / 2
-        if step < dt_min:
-            return PathResult(False, f"step at t = {t:.6g} failed ({res.reason}) even at "
-                              f"dt = {2 * step:.3g} < dt_min; last good state kept", t, steps,
-                              n_failed, time.perf_counter() - t0)
-        if targets is not None:
-            targets.insert(0, t + direction * step if targets[0] != t else targets[0])
-        else:
-            dt = step
-    return PathResult(True, "reached the end of the path", t, steps, n_failed,
-                      time.perf_counter() - t0)
+        return getattr(paths, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
