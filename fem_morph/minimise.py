@@ -65,6 +65,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
+from .errors import InputError
 
 log = logging.getLogger("fem_morph.minimise")
 
@@ -106,6 +107,11 @@ class MinimiseError(RuntimeError):
     """Bad options, or a minimisation that failed where failure was not allowed."""
 
 
+class MinimiseOptionsError(MinimiseError, InputError):
+    """Options that cannot run (an unknown method, a tolerance < 0, PETSc options PETSc
+    refuses): bad input, so also an :class:`errors.InputError`."""
+
+
 @dataclass
 class MinimiseOptions:
     method: str = "auto"
@@ -132,25 +138,25 @@ class MinimiseOptions:
 
     def __post_init__(self):
         if self.method not in METHODS:
-            raise MinimiseError(f"unknown method '{self.method}'; choose from {', '.join(METHODS)}")
+            raise MinimiseOptionsError(f"unknown method '{self.method}'; choose from {', '.join(METHODS)}")
         for name in ("gtol", "rtol", "dt", "vtol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise MinimiseError(f"option {name} must be a finite number ≥ 0; got {v!r}")
+                raise MinimiseOptionsError(f"option {name} must be a finite number ≥ 0; got {v!r}")
         if int(self.max_it) < 1:
-            raise MinimiseError(f"max_it must be ≥ 1; got {self.max_it}")
+            raise MinimiseOptionsError(f"max_it must be ≥ 1; got {self.max_it}")
         po = self.petsc_options
         if po is not None and not isinstance(po, (dict, str)):
-            raise MinimiseError("petsc_options must be a dict of PETSc options or an options "
+            raise MinimiseOptionsError("petsc_options must be a dict of PETSc options or an options "
                                 f"prefix (str); got {type(po).__name__}")
         if isinstance(po, dict):
             for key in po:
                 if not isinstance(key, str) or key.startswith("-"):
-                    raise MinimiseError(f"petsc_options key {key!r}: give option names without "
+                    raise MinimiseOptionsError(f"petsc_options key {key!r}: give option names without "
                                         "'-' or prefix, e.g. 'ksp_type'")
             for key, known, what in (("ksp_type", _KSP_TYPES, "KSP"), ("pc_type", _PC_TYPES, "PC")):
                 if key in po and str(po[key]) not in known:
-                    raise MinimiseError(f"petsc_options {key}={po[key]!r} is not a PETSc {what} "
+                    raise MinimiseOptionsError(f"petsc_options {key}={po[key]!r} is not a PETSc {what} "
                                         f"type; choose from {', '.join(sorted(known))}")
 
 
@@ -315,7 +321,7 @@ class _Linear:
             ksp.setFromOptions()
         except PETSc.Error as e:
             self.cleanup()
-            raise MinimiseError(f"petsc_options {po!r} rejected by PETSc: {e}") from None
+            raise MinimiseOptionsError(f"petsc_options {po!r} rejected by PETSc: {e}") from None
         pc = ksp.getPC()
         self.krylov = ksp.getType() != "preonly"
         self.user_rtol = opts.hasName(prefix + "ksp_rtol")

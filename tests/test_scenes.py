@@ -948,3 +948,35 @@ def test_pin_scale_is_checked_and_reaches_the_pin(tmp_path):
     # and the P1 boundary chords could move it, a pin that ignored the scale gives 20 %)
     for key in ("lam_min", "lam_max"):
         assert abs(stats[1.2][key] * 1.2 / stats[1.0][key] - 1) < 0.03, (key, stats)
+
+
+def test_petsc_options_reach_the_linear_solves(tmp_path):
+    # [inverse] petsc_options: the Newton steps' linear solves are the Krylov method asked for
+    # (the summary's minimiser.linear says so), the answer the direct solve's (the same
+    # minimum: energies to 1e-8 relative, the Krylov tolerance); a PC PETSc does not have is
+    # a scene error (exit 1), not an internal one
+    base = """
+        solve = ["inverse"]
+        [target]
+        kind = "cone"
+        [domain]
+        n_triangles = 400
+        [inverse]
+    """
+    out = {}
+    for name, extra in (("direct", ""), ("krylov", 'petsc_options = { ksp_type = "minres", '
+                                                   'pc_type = "gamg" }')):
+        p = write_scene(tmp_path, base + "        " + extra + "\n" + SMALL, f"{name}.toml")
+        out[name] = scenes.run(scenes.load(p), tmp_path / name, MPI.COMM_SELF,
+                               verbosity=0)["results"]["inverse"]
+    assert out["krylov"]["minimiser"]["linear"]["solver"] == "minres+gamg"
+    assert out["krylov"]["minimiser"]["linear"]["iterations"] > 0
+    assert out["direct"]["minimiser"]["linear"]["solver"] != "minres+gamg"
+    e_d, e_k = out["direct"]["energy"], out["krylov"]["energy"]
+    assert abs(e_k - e_d) < 1e-8 * abs(e_d), (e_d, e_k)
+    bad = write_scene(tmp_path, base + '        petsc_options = { pc_type = "nosuchpc" }\n'
+                      + SMALL, "bad.toml")
+    assert cli.main(["run", str(bad), "--out", str(tmp_path / "bad"), "-q"]) == 1
+    with pytest.raises(scenes.SceneError, match="string or a number"):
+        scenes.load(write_scene(tmp_path, base + "        petsc_options = { ksp_rtol = [1] }\n"
+                                + SMALL, "bad2.toml"))

@@ -331,6 +331,8 @@ def _options(spec):
     from ..minimise import MinimiseOptions
 
     kw = {"method": spec.method, "max_it": spec.max_it}
+    if getattr(spec, "petsc_options", None):
+        kw["petsc_options"] = dict(spec.petsc_options)
     for k in ("gtol", "rtol"):
         if hasattr(spec, k):
             kw[k] = getattr(spec, k)
@@ -446,7 +448,8 @@ def _activate_kw(ctx, folder_label=""):
                   shell.auto_thickness_path(a.thickness, start=a.path_thickness)
                   if a.path_thickness > 0 else "auto"),
               method=a.method, max_it=a.max_it, perturbation=a.perturbation, seed=a.seed,
-              branches=a.branches or "auto", on_step=on_step)
+              branches=a.branches or "auto", on_step=on_step,
+              petsc_options=dict(a.petsc_options) or None)
     if a.t_values:
         kw["t_values"] = [float(v) for v in a.t_values]
     return kw

@@ -126,6 +126,8 @@ class InverseSpec:
     pin_scale: float = 1.0    # the pin curve scaled about the origin (> 1: a larger flat sheet,
     #                           lower λ; docs/director.md)
     quadrature_degree: int = 2
+    petsc_options: dict = field(default_factory=dict)  # the Newton steps' linear solve
+    #                           (MinimiseOptions.petsc_options; e.g. { ksp_type = "minres" })
 
 
 @dataclass
@@ -154,6 +156,7 @@ class ActivateSpec:
     thickness_path: str = "auto"  # "auto": path at t = 0.01, then thinned | "none"
     path_thickness: float = 0.0   # > 0: follow the λ path at this thickness, then thin to t
     branches: int = 0         # paths from flat compared (shell.activate): 0 auto, 1, or 2
+    petsc_options: dict = field(default_factory=dict)  # as [inverse] petsc_options
 
 
 @dataclass
@@ -356,6 +359,11 @@ def _validate(s: Scene, where):
             if s.target.params.get("c", 1.5) == 0:
                 raise SceneError("[target] params c (ρ_m = c/τ) must be ≠ 0")
     _choice(s.inverse.unknown, INVERSE_UNKNOWNS, "[inverse] unknown")
+    for sec in ("inverse", "activate"):
+        for k, v in getattr(s, sec).petsc_options.items():
+            if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+                raise SceneError(f"[{sec}] petsc_options {k} must be a string or a number; got "
+                                 f"{v!r}")
     director_inverse = "inverse" in solve and s.inverse.unknown == "director"
     if director_inverse:
         if s.family is not None:
