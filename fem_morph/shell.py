@@ -501,7 +501,9 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
                        **path_kw)
     es, eb = sh.energies()
     steps = [{"t": s.t, "iterations": s.result.iterations, "method": s.result.method,
-              "time_s": s.result.time, "energy": s.result.energy} for s in path.steps]
+              "time_s": s.result.time, "energy": s.result.energy,
+              "linear_solver": s.result.linear_solver,
+              "linear_iterations": s.result.linear_iterations} for s in path.steps]
     return ActivationResult(path.converged, path.reason, sh.positions(), sh.X[: sh.n_nodes].copy(),
                             path.t_reached, steps, path.n_failed, path.iterations,
                             time.perf_counter() - t0, es + eb, es, eb, states, sh)
