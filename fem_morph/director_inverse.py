@@ -52,7 +52,6 @@ from .inverse import (
     InverseProblem,
     Pin,
     SolvedCriteria,
-    _plane_projection,
     sequence_levels,
     ws_statistics,
 )
@@ -358,13 +357,7 @@ class DirectorProblem(InverseProblem):
         best-fit plane projection for a user mesh); the director ``psi``: None (read off that
         flattening, :meth:`principal_director`), a number, one value per owned cell, or a
         callable of flat positions (m, 2) -> ψ (evaluated at the flat cell centroids)."""
-        X = flat_xy if flat_xy is not None else self.target.X
-        if X is None:
-            X = _plane_projection(self.mesh)
-        X = np.asarray(X, float)
-        a = self.w.x.array
-        a[self._node_ux] = X[:, 0]
-        a[self._node_uy] = X[:, 1]
+        self._set_flat(flat_xy)
         self.w.x.scatter_forward()
         areas = self._signed_areas(self._flat_triangles())
         comm = self.mesh.comm

@@ -310,9 +310,9 @@ class InverseProblem(SolveStrategy):
         e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
         return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
 
-    def reset(self, flat_xy=None, lam=1.0) -> None:
-        """Initial state: u = reference X of the target (or ``flat_xy`` per geometry node, or a
-        projection on the best-fit plane for a user mesh), λ = ``lam``."""
+    def _set_flat(self, flat_xy=None) -> None:
+        """u := ``flat_xy`` per geometry node, else the reference X of the target, else (a user
+        mesh) its projection on the best-fit plane (ghosts not yet updated)."""
         X = flat_xy if flat_xy is not None else self.target.X
         if X is None:
             X = _plane_projection(self.mesh)
@@ -320,6 +320,12 @@ class InverseProblem(SolveStrategy):
         a = self.w.x.array
         a[self._node_ux] = X[:, 0]
         a[self._node_uy] = X[:, 1]
+
+    def reset(self, flat_xy=None, lam=1.0) -> None:
+        """Initial state: u = reference X of the target (or ``flat_xy`` per geometry node, or a
+        projection on the best-fit plane for a user mesh), λ = ``lam``."""
+        self._set_flat(flat_xy)
+        a = self.w.x.array
         lam_arr = metric.check_lam(lam, "initial λ")
         a[compat.cell_dofs(self.W.sub(1))[:, 0]] = np.log(lam_arr)
         self.w.x.scatter_forward()
