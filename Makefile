@@ -11,8 +11,10 @@ bootstrap:
 demo: bootstrap
 	$(PY) demos/quickstart.py --out $(OUT)
 
+# the full suite: the serial tests (two pytest processes side by side, scripts/run_tests.sh),
+# then the mpi-marked tests under mpirun -n 2
 test: bootstrap
-	$(PY) -m pytest -q --color=no -m "not unverified" tests
+	bash scripts/run_tests.sh $(PY)
 	$(MPIRUN) --timeout 900 -x OPENBLAS_NUM_THREADS=1 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m "mpi and not unverified" tests -p no:cacheprovider
 
 # the fast check (lint and the tests not marked slow, a few minutes); make test is the full suite
