@@ -549,16 +549,7 @@ class DirectorProblem(InverseProblem):
 
     def cell_values(self):
         """(λ per owned cell, cell-average W_s per owned cell)."""
-        b = dolfinx.fem.petsc.assemble_vector(self._ws_form)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        a = dolfinx.fem.petsc.assemble_vector(self._area_form)
-        a.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        n = compat.owned_cells(self.mesh)
-        qdofs = compat.cell_dofs(self._Q)[:n, 0]
-        ws = b.getArray()[qdofs] / a.getArray()[qdofs]
-        b.destroy()
-        a.destroy()
-        return self.lam_values.copy(), ws
+        return self.lam_values.copy(), self._ws_cells()
 
     def result(self, converged, reason, iterations, energy) -> DirectorResult:
         lam, ws = self.cell_values()

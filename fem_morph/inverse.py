@@ -421,20 +421,22 @@ class InverseProblem(SolveStrategy):
         A_f = comm.allreduce(float(np.abs(self._signed_areas(self._flat_triangles())).sum()))
         return float((A_t / A_f) ** (1.0 / (1.0 - self.nu)))
 
-    def cell_values(self):
-        """(λ per owned cell, cell-average W_s per owned cell)."""
-        lam = np.exp(self.w.x.array[self._cell_s])
+    def _ws_cells(self) -> np.ndarray:
+        """Cell-average W_s per owned cell (∫_cell W_s / area, the forms of :meth:`__init__`)."""
         b = dolfinx.fem.petsc.assemble_vector(self._ws_form)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         a = dolfinx.fem.petsc.assemble_vector(self._area_form)
         a.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         n = compat.owned_cells(self.mesh)
         qdofs = compat.cell_dofs(self._Q)[:n, 0]
-        bs, av = b.getArray(), a.getArray()
-        ws = bs[qdofs] / av[qdofs]
+        ws = b.getArray()[qdofs] / a.getArray()[qdofs]
         b.destroy()
         a.destroy()
-        return lam, ws
+        return ws
+
+    def cell_values(self):
+        """(λ per owned cell, cell-average W_s per owned cell)."""
+        return np.exp(self.w.x.array[self._cell_s]), self._ws_cells()
 
     def _pinned_facet_nodes(self):
         ft = self.mesh.facet_tags
