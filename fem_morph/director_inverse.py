@@ -47,12 +47,10 @@ from petsc4py import PETSc
 from . import compat, meshing, metric, targets
 from .directors import Director
 from .inverse import (
-    SEQUENCE_ABOVE,
     InverseInputError,
     InverseProblem,
     Pin,
     SolvedCriteria,
-    sequence_levels,
     ws_statistics,
 )
 from .minimise import EnergyProblem, MinimiseOptions
@@ -456,7 +454,7 @@ class DirectorProblem(InverseProblem):
         levels; ``None`` solves on this mesh only. If a level does not converge, the direct
         solve is run and the reason says so. ``stats["levels"]`` records every level."""
         t0 = time.perf_counter()
-        levels, note, info = self._director_levels(coarse), "", []
+        levels, note, info = self._levels(coarse), "", []
         if levels:
             probs = [self._level(n) for n in levels]
             for i, p in enumerate(probs):
@@ -487,25 +485,13 @@ class DirectorProblem(InverseProblem):
         out.time = time.perf_counter() - t0
         return self.judge(out)
 
-    def _director_levels(self, coarse) -> list:
-        if coarse is None or coarse is False:
-            return []
+    def _not_sequenceable(self) -> str:
         t = self.target
-        analytic = (t.R is not None and t.reference is not None
-                    and (callable(self._lam_input) or np.ndim(self._lam_input) == 0))
-        if not analytic:
-            if coarse == "auto":
-                return []
-            raise InverseInputError("mesh sequencing needs an analytic target (a reference "
-                                    "domain and map) and λ a number or a function of position")
-        n = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
-        if coarse == "auto":
-            return sequence_levels(n) if (self._fresh and n > SEQUENCE_ABOVE) else []
-        levels = [int(c) for c in coarse]
-        if any(c < 10 or c >= n for c in levels) or levels != sorted(levels):
-            raise InverseInputError(f"coarse levels must increase and lie in [10, {n}) cells; "
-                                    f"got {levels}")
-        return levels
+        if not (t.R is not None and t.reference is not None
+                and (callable(self._lam_input) or np.ndim(self._lam_input) == 0)):
+            return ("an analytic target (a reference domain and map) and λ a number or a "
+                    "function of position")
+        return ""
 
     def _level(self, n: int) -> DirectorProblem:
         """The problem on the ``n``-cell mesh of this target, built once and kept; later calls

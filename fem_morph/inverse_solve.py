@@ -267,13 +267,11 @@ class SolveStrategy:
     def _levels(self, coarse) -> list:
         if coarse is None or coarse is False:
             return []
-        t = self.target
-        if t.R is None or t.reference is None or self.director.cell_values is not None:
+        why = self._not_sequenceable()
+        if why:
             if coarse == "auto":
                 return []
-            raise _inverse().InverseInputError("mesh sequencing needs an analytic target (a "
-                                               "reference domain and map) and an analytic "
-                                               "director")
+            raise _inverse().InverseInputError(f"mesh sequencing needs {why}")
         n = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
         if coarse == "auto":
             return sequence_levels(n) if (self._fresh and n > SEQUENCE_ABOVE) else []
@@ -282,6 +280,13 @@ class SolveStrategy:
             raise _inverse().InverseInputError(f"coarse levels must increase and lie in "
                                                f"[10, {n}) cells; got {levels}")
         return levels
+
+    def _not_sequenceable(self) -> str:
+        """"" when the problem can be meshed again at other resolutions, else what it lacks."""
+        t = self.target
+        if t.R is None or t.reference is None or self.director.cell_values is not None:
+            return "an analytic target (a reference domain and map) and an analytic director"
+        return ""
 
     def _solve_sequenced(self, levels, options, starts, **kw) -> InverseResult:
         """Each start of the multistart followed through every level to this mesh, the
