@@ -166,6 +166,74 @@ def _render(path, points, values=None, title="", scalar_name="", cmap="viridis",
     return path
 
 
+def shape_png(path, positions, cells, cell_values=None, **kw):
+    """Render a surface given by node positions (n, 3) and triangles (m, 3) into them — a run
+    folder's ``positions.npz`` (``positions[k]``, ``cells``) — coloured by a per-triangle
+    field (default: the height z of each triangle's centroid). Keywords as :func:`soup_png`.
+    Rank 0 draws; other ranks return None."""
+    if MPI.COMM_WORLD.rank != 0:
+        return None
+    P = np.asarray(positions, float)
+    if P.shape[1] == 2:
+        P = np.hstack([P, np.zeros((len(P), 1))])
+    C = np.asarray(cells, dtype=np.int64)
+    if cell_values is None:
+        cell_values = P[C][:, :, 2].mean(axis=1)
+        kw.setdefault("scalar_name", "height z [length]")
+    return soup_png(path, P[C].reshape(-1, 3), np.asarray(cell_values, float), **kw)
+
+
+INVERSE_PNGS = ("target.png", "lambda_flat.png", "ws_flat.png")  # (+ ws_flat_1pt, psi_flat)
+
+
+def inverse_pngs(result, folder, mesh, title=None, prefix: str = "", lam_clim=None,
+                 ws_clim=None) -> list[str]:
+    """An inverse result's standard pictures in ``folder``: the target surface coloured by
+    its height (``target.png``), λ on the flat sheet (``lambda_flat.png``) and log10 W_s on
+    the flat sheet (``ws_flat.png``); for a result that has them also W_s with ψ at the
+    centroid (``ws_flat_1pt.png``) and the director angle ψ (``psi_flat.png``, a cyclic map
+    over (−90°, 90°]: ψ and ψ + 180° are one director). Each name is preceded by ``prefix``.
+
+    ``result``: an :class:`inverse.InverseResult` or :class:`director_inverse.DirectorResult`
+    (``lam_cells``, ``ws_cells``, ``flat_positions``, optional ``psi_cells``,
+    ``ws_cells_1pt``); ``mesh``: the target mesh the result was solved on (``target.mesh``);
+    ``title(what)`` makes each figure's title from what it shows (default: ``what``, e.g.
+    :func:`figure_title` with the scene's parameters); ``lam_clim``, ``ws_clim`` (log10) fix
+    colour ranges shared across a family (default: the robust percentiles). Collective (every
+    rank calls it); returns the names written."""
+    from . import compat
+
+    title = title or (lambda what: what)
+    folder = Path(folder)
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
+    flat = np.column_stack([result.flat_positions, np.zeros(len(result.flat_positions))])
+    names = [prefix + n for n in INVERSE_PNGS]
+    surface_png(folder / names[0], mesh, z, title=title("target surface"),
+                scalar_name="height z [length]")
+    surface_png(folder / names[1], mesh, result.lam_cells, positions=flat,
+                title=title("lambda(x, y) on the flat sheet"),
+                scalar_name="stretch lambda [-]", view="xy", clim=lam_clim)
+    surface_png(folder / names[2], mesh, np.log10(np.maximum(result.ws_cells, 1e-12)),
+                positions=flat, title=title("stretch energy density W_s on the flat sheet"),
+                scalar_name="log10 W_s [-]", view="xy", cmap="magma", clim=ws_clim)
+    ws_1pt = getattr(result, "ws_cells_1pt", None)
+    if ws_1pt is not None:
+        names.append(prefix + "ws_flat_1pt.png")
+        surface_png(folder / names[-1], mesh,
+                    np.log10(np.maximum(np.nan_to_num(ws_1pt, nan=1.0), 1e-12)), positions=flat,
+                    title=title("W_s with psi at the centroid (the paper's rule)"),
+                    scalar_name="log10 W_s, 1 point [-]", view="xy", cmap="magma", clim=ws_clim)
+    psi = getattr(result, "psi_cells", None)
+    if psi is not None:
+        names.append(prefix + "psi_flat.png")
+        surface_png(folder / names[-1], mesh, np.degrees(psi), positions=flat,
+                    title=title("director angle psi on the flat sheet"),
+                    scalar_name="psi [degrees] (mod 180)", view="xy", cmap="twilight",
+                    clim=(-90.0, 90.0))  # cyclic: no clipping
+    return names
+
+
 def line_plot(path, curves, xlabel="", ylabel="", title="", logx=False, logy=False,
               markers=False):
     """``curves``: list of (x, y, label). Written by rank 0 only."""
