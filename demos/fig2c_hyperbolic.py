@@ -6,7 +6,8 @@
 # saddle first, then an n-fold symmetric wavy (Amsler-like) surface, with sudden switches.
 #
 # This demo emphasizes:
-# - `shell.activate` with a patterned activation path `lam_path(t, xy)` (K = −2t);
+# - the bundled scene `fig2c_hyperbolic` run through `fem_morph.scenes` (`[activate] lam =
+#   "hyperbolic"`: `shell.activate` with the patterned activation path λ(r, t), K = −2t);
 # - every state kept, the shape measured along the path (height range, Fourier content of the
 #   rim height, number of lobes);
 # - where the shape changes abruptly although λ(r, t) is smooth in t.
@@ -22,7 +23,11 @@
 #
 # Lobes: the rim height h(θ) (normal to the best-fit plane, mean removed) is expanded in
 # cos kθ, sin kθ; the dominant k ≥ 2 is the number of lobes (h has 2k sign changes).
-# Serial script (pictures use the rank-local node maps).
+
+# The case is the bundled scene `fig2c_hyperbolic` (`fem-morph run fig2c_hyperbolic`): the demo
+# runs it through `fem_morph.scenes` into `<out>/fig2c_hyperbolic/` (`activated.png`,
+# `positions.npz` with every accepted state, `summary.json` → `rim_modes` of the final rim) and
+# measures every state and draws from that folder, in `<out>/fig2c/`.
 
 # +
 import argparse
@@ -32,48 +37,36 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import analysis, compat, directors, meshing, plotting, shell
+from fem_morph import analysis, plotting, scenes
 
-K_final = -2.0  # K: the encoded Gauss curvature at the end of the path (K = t K_final)
-nu = -1.0  # ν: isotropic swelling (a gel)
-t = 0.01  # t: sheet thickness (disk radius 1)
-R = 1.0  # radius of the flat disk
-n_triangles = 1500  # mesh size (quick: 700)
-dt_max = 0.1  # largest path step in t (resolves the switches between shapes)
+scene_name = "fig2c_hyperbolic"
 rim_band = 0.02  # nodes with r > R (1 − rim_band) form the rim
 k_max = 8  # Fourier modes of the rim height analysed
-max_it = 150  # Newton iterations allowed per path step (40 per step failed at K ≈ −0.25:
-#               near flat the disk has soft buckling modes and steps take 80–150 iterations)
-# -
-
 parser = argparse.ArgumentParser(description="Fig 2c: hyperbolic disk, K dialled 0 → −2")
 parser.add_argument("--out", default="output", help="output folder")
 parser.add_argument("--quick", action="store_true", help="a small fast version (tests)")
 args = parser.parse_args()
 out = Path(args.out) / "fig2c"
-if args.quick:
-    n_triangles, dt_max = 700, 0.25
+# the scene: 1500 triangles, path steps dt ≤ 0.1 (resolving the switches between shapes),
+# up to 150 Newton iterations a step (near flat the disk has soft buckling modes)
+overrides = ["domain.n_triangles=700", "activate.dt=0.25", "activate.dt_max=0.25"] \
+    if args.quick else []
+scene = scenes.load(scenes.find(scene_name), overrides)
+K_final = scene.activate.K  # K: the encoded Gauss curvature at the end of the path (K = t K_final)
+nu, t, R = scene.material.nu, scene.activate.thickness, scene.domain.radius
 comm = MPI.COMM_WORLD
-if comm.size > 1:
-    raise SystemExit("fig2c_hyperbolic.py is a serial demo (run without mpirun)")
-out.mkdir(parents=True, exist_ok=True)
+# -
 
 # ## Activate along K = t K_final
 # λ(r, t) = 4/(4 − |K(t)| r²) at the cell centroids; λ(r, 0) = 1 (flat).
 
-
 # +
-def lam_path(tt, xy):
-    return 4.0 / (4.0 - abs(tt * K_final) * np.sum(xy**2, axis=1))
-
-
-mesh = meshing.disk(R, n_triangles=n_triangles)
-res = shell.activate(mesh, directors.uniform(0.0), nu, lambda xy: lam_path(1.0, xy), t,
-                     lam_path=lam_path, keep_states=True, dt=dt_max, dt_max=dt_max,
-                     max_it=max_it, on_step=lambda tt, r: print(
-                         f"  accepted K = {tt * K_final:+.4f} ({r.iterations} iterations)", flush=True))
-print(f"converged={res.converged} ({res.reason}), {len(res.steps)} steps, {res.iterations} "
-      f"Newton iterations, {res.time:.1f} s")
+folder = Path(args.out) / scene_name
+summary = scenes.run(scene, folder, comm=comm, overwrite=True)
+res = summary["results"]["activate"]
+if comm.rank == 0:
+    print(f"converged={res['converged']} ({res['reason']}), {res['n_steps']} steps, "
+          f"{res['iterations']} Newton iterations, {res['time_s']:.1f} s")
 # -
 
 # ## Measure each state: height range and lobes
@@ -86,45 +79,46 @@ def plane_frame(P):
     return (P - c) @ V[:, ::-1]
 
 
-energy_at = {s["t"]: s["energy"] for s in res.steps}
-rows = []
-for tt, pos in res.states[1:]:
-    m = analysis.rim_modes(pos, res.reference, R, comm=MPI.COMM_SELF, band=rim_band, k_max=k_max)
-    amp = m["mode_amplitudes"]
-    rows.append({"t": tt, "K": tt * K_final, **m, "energy": energy_at.get(tt)})
-    print(f"  K = {tt * K_final:+.3f}: height {m['height']:.4f}, rim height range "
-          f"{m['rim_height_range']:.4f}, {m['lobes']} lobes (amplitude of k = 2, 3, 4: "
-          f"{amp[2]:.3f}, {amp[3]:.3f}, {amp[4]:.3f}), {m['rim_sign_changes']} sign changes on "
-          "the rim")
-switches = [(rows[i - 1]["K"], rows[i]["K"], rows[i - 1]["lobes"], rows[i]["lobes"])
-            for i in range(1, len(rows)) if rows[i]["lobes"] != rows[i - 1]["lobes"]]
-for a, b, la, lb in switches:
-    print(f"switch {la} → {lb} lobes between K = {a:+.3f} and {b:+.3f}")
+if comm.rank == 0:
+    run = np.load(folder / "positions.npz")
+    states = list(zip(run["t"][1:], run["positions"][1:]))
+    rows = []
+    for tt, pos in states:
+        m = analysis.rim_modes(pos, run["reference"], R, comm=MPI.COMM_SELF, band=rim_band,
+                               k_max=k_max)
+        amp = m["mode_amplitudes"]
+        rows.append({"t": float(tt), "K": float(tt * K_final), **m})
+        print(f"  K = {tt * K_final:+.3f}: height {m['height']:.4f}, rim height range "
+              f"{m['rim_height_range']:.4f}, {m['lobes']} lobes (amplitude of k = 2, 3, 4: "
+              f"{amp[2]:.3f}, {amp[3]:.3f}, {amp[4]:.3f}), {m['rim_sign_changes']} sign "
+              "changes on the rim")
+    switches = [(rows[i - 1]["K"], rows[i]["K"], rows[i - 1]["lobes"], rows[i]["lobes"])
+                for i in range(1, len(rows)) if rows[i]["lobes"] != rows[i - 1]["lobes"]]
+    for a, b, la, lb in switches:
+        print(f"switch {la} → {lb} lobes between K = {a:+.3f} and {b:+.3f}")
 # -
 
 # ## Pictures: a few states (iso views, coloured by height) and the measures along the path
 
 # +
-nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
-states = res.states[1:]
-picks = sorted({min(range(len(states)), key=lambda i: abs(states[i][0] - s))
-                for s in (0.25, 0.5, 0.75, 1.0)})
-for i in picks:
-    tt, pos = states[i]
-    P = plane_frame(pos)[res.shell.node_to_dof]  # serial: owned nodes = all nodes
-    plotting.surface_png(out / f"fig2c_K{tt * K_final:+.2f}.png", mesh, P[nodes, 2].mean(1),
-                         positions=P, scalar_name="z", cmap="coolwarm",
-                         title=f"K = {tt * K_final:.2f}: {rows[i]['lobes']} lobes")
-Ks = [-r["K"] for r in rows]
-plotting.line_plot(out / "fig2c_path.png", [
-    (Ks, [r["height"] for r in rows], "height range"),
-    (Ks, [r["mode_amplitudes"][2] for r in rows], "rim mode k = 2 (saddle)"),
-    (Ks, [r["mode_amplitudes"][3] for r in rows], "rim mode k = 3"),
-    (Ks, [r["mode_amplitudes"][4] for r in rows], "rim mode k = 4")],
-    xlabel="|K|", ylabel="height / amplitude", title="shape along the path K = 0 → −2",
-    markers=True)
-(out / "fig2c.json").write_text(json.dumps({
-    "K_final": K_final, "nu": nu, "t": t, "n_triangles": n_triangles, "rows": rows,
-    "switches": switches, **res.summary()}, indent=2, default=float))
-print(f"wrote {out}")
+if comm.rank == 0:
+    picks = sorted({min(range(len(states)), key=lambda i: abs(states[i][0] - s))
+                    for s in (0.25, 0.5, 0.75, 1.0)})
+    for i in picks:
+        tt, pos = states[i]
+        plotting.shape_png(out / f"fig2c_K{tt * K_final:+.2f}.png", plane_frame(pos),
+                           run["cells"], scalar_name="z", cmap="coolwarm",
+                           title=f"K = {tt * K_final:.2f}: {rows[i]['lobes']} lobes")
+    Ks = [-r["K"] for r in rows]
+    plotting.line_plot(out / "fig2c_path.png", [
+        (Ks, [r["height"] for r in rows], "height range"),
+        (Ks, [r["mode_amplitudes"][2] for r in rows], "rim mode k = 2 (saddle)"),
+        (Ks, [r["mode_amplitudes"][3] for r in rows], "rim mode k = 3"),
+        (Ks, [r["mode_amplitudes"][4] for r in rows], "rim mode k = 4")],
+        xlabel="|K|", ylabel="height / amplitude", title="shape along the path K = 0 → −2",
+        markers=True)
+    (out / "fig2c.json").write_text(json.dumps({
+        "K_final": K_final, "nu": nu, "t": t, "rows": rows, "switches": switches,
+        "run_folder": str(folder), **res}, indent=2, default=float))
+    print(f"wrote {out}")
 # -
