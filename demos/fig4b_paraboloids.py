@@ -8,9 +8,10 @@
 #   paraboloid z = τρ²/2 at each τ, dialled τ = 0 → 1: the fitted a follows τ.
 #
 # This demo emphasizes:
-# - `revolution.paraboloid_director` (Problem I) and `revolution.solve_lambda` (Problem II)
-#   with the regular-centre protocol λ(0, τ) = 1, finite on the whole disk for τ ∈ [0, 1];
-# - `shell.activate` with `lam_path(t, xy)` = λ(|xy|, τ = t);
+# - the bundled scenes `fig4b_uniform` and `fig4b_patterned` run through `fem_morph.scenes`:
+#   `revolution.paraboloid_director` (Problem I) and `revolution.solve_lambda` (Problem II)
+#   with the regular-centre protocol λ(0, τ) = 1, finite on the whole disk for τ ∈ [0, 1],
+#   and `shell.activate` with λ(|xy|, τ = t);
 # - `analysis.paraboloid_fit` at every state, and cross sections against the fitted parabolas.
 #
 # ## Maths
@@ -36,80 +37,66 @@ from mpi4py import MPI  # noqa: E402
 
 from fem_morph import (  # noqa: E402
     analysis,
-    meshing,
     revolution as rv,  # noqa: E402
-    shell,
+    scenes,
 )
 
-Lambda = 0.8  # Λ: the uniform activation the director is designed for
-nu = 0.5  # ν: optothermal Poisson ratio (nematic LCE)
-a = 1.0  # a: design paraboloid z = a ρ²/2 (reached at λ ≡ Λ)
-t = 0.01  # t: sheet thickness
-rim = 1 - 1e-9  # flat disk radius as a fraction of r_max (the director is undefined beyond)
-lam_centre = 1.0  # λ(0, τ): the regular centre value selecting λ(r, τ) (Fig 4c left)
-t_values = [0.25, 0.5, 0.75, 1.0]  # path parameter of the kept states (λ or τ)
-n_triangles = 3000  # mesh size (quick: 700)
-n_r = 400  # radii of each λ(r, τ) profile (interpolated to the cell centroids)
 band = 0.05  # half-width of the strip through the apex drawn as the cross section
-# -
-
 parser = argparse.ArgumentParser(description="Fig 4b: uniform vs patterned activation")
 parser.add_argument("--out", default="output", help="output folder")
 parser.add_argument("--quick", action="store_true", help="a small fast version (tests)")
 args = parser.parse_args()
 out = Path(args.out) / "fig4b"
-if args.quick:
-    n_triangles = 700
+overrides = ["domain.n_triangles=700"] if args.quick else []  # the scenes: 3000
 comm = MPI.COMM_WORLD
-out.mkdir(parents=True, exist_ok=True)
-
-director = rv.paraboloid_director(Lambda, nu, a)
-r_disk = rim * director.r_max
-mesh = meshing.disk(r_disk, n_triangles=n_triangles)
-print(f"paraboloid director: r_max = {director.r_max:.4f}; {mesh.topology.index_map(2).size_global}"
-      " triangles")
-
-# ## λ(r, τ): Problem II with λ(0, τ) = 1
-# Solved on demand for every τ the path asks for (a few ms each) and interpolated in r.
-
-# +
-r_grid = np.linspace(0, director.r_max, n_r)
-lam_path = rv.lambda_path(director, nu, rv.centre_protocol(lam_centre), r_grid)
-
-for tau in t_values:
-    lp = lam_path(tau, np.column_stack([r_grid, 0 * r_grid]))
-    print(f"  τ = {tau:.2f}: λ(r) ∈ [{lp.min():.4f}, {lp.max():.4f}]")
 # -
 
-# ## Activate: uniform λ (top) and patterned λ(r, τ) (bottom)
+# ## The two scenes: the same director, uniform λ (top) and patterned λ(r, τ) (bottom)
+# `fig4b_uniform`: the director of eq. paraboloid director 1 (Λ = 0.8, ν = ½, a = 1) on the
+# disk r < r_max, λ dialled 1 → Λ; `fig4b_patterned`: the same sheet with `[activate] lam =
+# "revolution"`, λ(r, τ) of Problem II with the regular centre λ(0, τ) = 1 (`[revolution]
+# protocol = "centre"`), solved for every τ the path asks for and interpolated in r. Both keep
+# the states at t = 0.25, 0.5, 0.75, 1 (`positions.npz`).
 
 # +
-runs = {
-    "uniform": shell.activate(mesh, director.director(), nu, Lambda, t, keep_states=True,
-                              t_values=t_values),
-    "patterned": shell.activate(mesh, director.director(), nu, lambda xy: lam_path(1.0, xy), t,
-                                lam_path=lam_path, keep_states=True, t_values=t_values),
-}
+names = {"uniform": "fig4b_uniform", "patterned": "fig4b_patterned"}
+loaded = {k: scenes.load(scenes.find(n), overrides) for k, n in names.items()}
+sc = loaded["uniform"]
+Lambda, nu, t = sc.material.Lambda, sc.material.nu, sc.activate.thickness
+a = sc.director.params["a"]  # a: design paraboloid z = a ρ²/2 (reached at λ ≡ Λ)
+t_values = sc.activate.t_values  # path parameter of the kept states (λ or τ)
+r_max = rv.paraboloid_director(Lambda, nu, a).r_max
+if comm.rank == 0:
+    print(f"paraboloid director: r_max = {r_max:.4f}")
+summaries = {k: scenes.run(scene, Path(args.out) / names[k], comm=comm, verbosity=0,
+                           overwrite=True)["results"]["activate"] for k, scene in loaded.items()}
+# -
+
+# ## The paraboloid fitted to every kept state (`analysis.paraboloid_fit`)
+
+# +
 rows = {}
-for name, res in runs.items():
-    print(f"{name}: converged={res.converged} ({res.reason}), {len(res.steps)} steps, "
-          f"{res.iterations} Newton iterations, {res.time:.1f} s")
-    rows[name] = []
-    for tt, pos in res.states[1:]:
-        if not any(abs(tt - s) < 1e-12 for s in t_values):
-            continue  # an intermediate step of a cut-back
-        fit = analysis.paraboloid_fit(pos, comm)
-        row = {"t": tt, "a_fit": fit.params["a"], "rms": fit.rms, "max": fit.max,
-               "fit": fit, "pos": pos}
-        if name == "uniform":
-            row["lam"] = 1 + tt * (Lambda - 1)
-            label = f"λ = {row['lam']:.3f}"
-        else:
-            row["tau"] = tt
-            label = f"τ = {tt:.2f} (a target {tt:.2f})"
-        rows[name].append(row)
-        print(f"  {label}: fitted a = {row['a_fit']:.4f}, RMS residual {fit.rms:.2e}, "
-              f"max {fit.max:.2e}")
+if comm.rank == 0:
+    for name, res in summaries.items():
+        print(f"{name}: converged={res['converged']} ({res['reason']}), {res['n_steps']} "
+              f"steps, {res['iterations']} Newton iterations, {res['time_s']:.1f} s")
+        run = np.load(Path(args.out) / names[name] / "positions.npz")
+        rows[name] = []
+        for tt, pos in zip(run["t"][1:], run["positions"][1:]):
+            if not any(abs(tt - s) < 1e-12 for s in t_values):
+                continue  # an intermediate step of a cut-back
+            fit = analysis.paraboloid_fit(pos, MPI.COMM_SELF)
+            row = {"t": float(tt), "a_fit": fit.params["a"], "rms": fit.rms, "max": fit.max,
+                   "fit": fit, "pos": pos}
+            if name == "uniform":
+                row["lam"] = 1 + tt * (Lambda - 1)
+                label = f"λ = {row['lam']:.3f}"
+            else:
+                row["tau"] = float(tt)
+                label = f"τ = {tt:.2f} (a target {tt:.2f})"
+            rows[name].append(row)
+            print(f"  {label}: fitted a = {row['a_fit']:.4f}, RMS residual {fit.rms:.2e}, "
+                  f"max {fit.max:.2e}")
 # -
 
 # ## Cross sections (Fig 4b): the strip |y'| < band through the fitted apex, in the fitted
@@ -127,12 +114,13 @@ def fit_frame(P, fit):
 
 
 if comm.rank == 0:
+    out.mkdir(parents=True, exist_ok=True)
     fig, axs = plt.subplots(2, len(t_values), figsize=(3.2 * len(t_values), 4.0), sharex=True,
                             sharey=True)
     for i, name in enumerate(("uniform", "patterned")):
         for j, row in enumerate(rows[name]):
             ax = axs[i, j]
-            Q = fit_frame(analysis._all(row["pos"], comm), row["fit"])
+            Q = fit_frame(row["pos"], row["fit"])
             sel = np.abs(Q[:, 1]) < band
             order = np.argsort(Q[sel, 0])
             x = np.linspace(Q[sel, 0].min(), Q[sel, 0].max(), 200)
@@ -167,10 +155,10 @@ if comm.rank == 0:
     fig.savefig(out / "fig4b_fits.png", dpi=110)
     plt.close(fig)
     (out / "fig4b.json").write_text(json.dumps({
-        "Lambda": Lambda, "nu": nu, "a": a, "t": t, "r_max": director.r_max,
-        "n_cells": runs["uniform"].shell.n_cells_global,
+        "Lambda": Lambda, "nu": nu, "a": a, "t": t, "r_max": r_max,
         **{name: {"rows": [{k: v for k, v in r.items() if k not in ("fit", "pos")}
-                           for r in rows[name]], **runs[name].summary()} for name in runs}},
+                           for r in rows[name]], "run_folder": str(Path(args.out) / names[name]),
+                  **summaries[name]} for name in summaries}},
         indent=2, default=float))
     print(f"wrote {out}")
 # -
