@@ -12,6 +12,10 @@
 #   the axisymmetric solution among the many exact ones (an annulus avoids the spiral defect);
 # - the picture of ψ on the flat sheet, and α(r) = ψ − θ against the closed form.
 #
+# The bundled scene `director_cone` runs the same solve on the cone (`[inverse] unknown =
+# "director"`); this paraboloid, pinned on a circle of another radius than its own, is a case
+# of its own.
+#
 # ## Maths
 # ā = ½(λ² + λ^(−2ν)) I + ½(λ² − λ^(−2ν)) [[cos 2ψ, sin 2ψ], [sin 2ψ, −cos 2ψ]]: the unknown is
 # the double angle q = (cos 2ψ, sin 2ψ), so ψ and ψ + π are one director. At λ = Λ the closed
@@ -50,7 +54,8 @@ comm = MPI.COMM_WORLD
 # +
 design = revolution.paraboloid_director(Lambda, nu, a)
 r_cap = 0.5 * design.r_max
-rho_cap = r_cap * math.sqrt(revolution._parab_q(r_cap, Lambda ** (1 - nu), 0.0, a))
+s2 = float(design.sin2(r_cap))  # ā_θθ = r²(Λ² sin²α + Λ^(−2ν) cos²α) (eq. nematic metric)
+rho_cap = r_cap * math.sqrt(Lambda**2 * s2 + Lambda ** (-2 * nu) * (1 - s2))
 target = targets.paraboloid(a, rho_cap, n_triangles=n_triangles, hole=0.2 * rho_cap)
 # -
 
@@ -83,15 +88,12 @@ if comm.rank == 0:
     print(f"|α − α_exact|: mean {err.mean():.4f} rad, 90th percentile {np.percentile(err, 90):.4f}")
 # -
 
-# ## Pictures: ψ on the flat sheet (a cyclic colour map: ψ and ψ ± π are one director),
-# ## and α(r)
+# ## Pictures: the target, W_s and ψ on the flat sheet (`plotting.inverse_pngs`; ψ in a cyclic
+# ## colour map: ψ and ψ ± π are one director), and α(r)
 
 # +
-plotting.surface_png(out / "director_psi_flat.png", target.mesh, res.psi_cells,
-                     positions=res.flat_positions, view="xy", cmap="twilight",
-                     clim=(-math.pi / 2, math.pi / 2), scalar_name="psi",
-                     title=f"director inverse: psi on the flat sheet, paraboloid a = {a}, "
-                           f"Lambda = {Lambda}, nu = {nu}")
+plotting.inverse_pngs(res, out, target.mesh, prefix="director_", title=lambda what: (
+    f"director inverse, paraboloid a = {a}, Lambda = {Lambda}, nu = {nu}: {what}"))
 rr = np.linspace(r_all.min(), r_all.max(), 200)
 plotting.line_plot(out / "director_alpha_r.png",
                    [(mid, np.array(binned), "director inverse (ring means)"),
