@@ -126,14 +126,14 @@ def case_b(n):
         A = r[m] ** -(1 + nu)
         bvec = res.lam_cells[m] ** (1 + nu) - math.sin(beta)
         c_fit = float(A @ bvec / (A @ A))
-        inner = r < 2 * t.mesh.h
+        inner = r < 2 * t.sheet.h
         lam_tip = float(res.lam_cells[inner].max()) if inner.any() else math.nan
         cf_tip = float(revolution.pinned_cone_lambda(np.array([r[inner].min()]), beta, c, nu)[0]) \
             if inner.any() else math.nan
         check = (f"c={c:.4f}, fitted {c_fit:.4f}; r>0.3: max/mean |λ/λ_cf−1| = "
                  f"{rel.max():.3f}/{rel.mean():.4f} (λ=Λ would give mean {rel0:.3f}); tip: FE "
                  f"λ_max {lam_tip:.2f} vs closed form {cf_tip:.2f} at r={r[inner].min():.3f} "
-                 f"(h={t.mesh.h:.3f})")
+                 f"(h={t.sheet.h:.3f})")
         exp = ("closed form exists; ν>0: hyperbolic" if nu > 0 else
                "solvable; λ → ∞ at the tip (cut off)")
         rows.append(row_from(res, f"cone Λ={LAMBDA}, ν={nu:+g}, pinned to r={r_p}, Γ={Gamma:g}",
@@ -299,7 +299,7 @@ def case_g(n):
         rows.append({"group": "g", "case": "iid noise 0.05", "reason": "accepted"})
     except Exception as e:  # noqa: BLE001
         rows.append(row_refused(f"cone, start u = X + iid U[−0.05, 0.05] per node "
-                                f"(h={t.mesh.h:.3f})", "g",
+                                f"(h={t.sheet.h:.3f})", "g",
                                 "folded start must be refused", e))
     for seed in (1, 2):
         rng = np.random.default_rng(seed)

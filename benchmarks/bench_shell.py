@@ -37,12 +37,12 @@ beta_exact = float(cone_angle(Lambda, nu))
 rows = []
 for n in args.sizes:
     t0 = time.perf_counter()
-    mesh = meshing.disk(1.0, n_triangles=n)
+    sheet = meshing.disk(1.0, n_triangles=n)
     t_mesh = time.perf_counter() - t0
     t1 = time.perf_counter()
-    sh = shell.Shell(mesh, t, bending=args.bending)
+    sh = shell.Shell(sheet, t, bending=args.bending)
     t_setup = time.perf_counter() - t1
-    r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t, shell=sh)
+    r = shell.activate(sheet, directors.azimuthal(), nu, Lambda, t, shell=sh)
     beta = analysis.cone_angle(r.positions, comm)
     levels = "+".join(str(lv["n_cells"]) for lv in r.levels) or "-"
     thin = {}
@@ -52,7 +52,7 @@ for n in args.sizes:
         thin[tt] = {"converged": m.converged, "iterations": m.iterations,
                     "error_deg": math.degrees(abs(analysis.cone_angle(sh.positions(), comm)
                                                   - beta_exact))}
-    row = {"n_cells": sh.n_cells_global, "n_dofs": 3 * sh.n_nodes_global, "h": mesh.h,
+    row = {"n_cells": sh.n_cells_global, "n_dofs": 3 * sh.n_nodes_global, "h": sheet.h,
            "converged": r.converged, "steps": len(r.steps), "failed_steps": r.n_failed,
            "newton_iterations": r.iterations, "time_solve_s": r.time, "time_setup_s": t_setup,
            "time_mesh_s": t_mesh, "beta_deg": math.degrees(beta),
@@ -66,10 +66,10 @@ for n in args.sizes:
 
 direct = []
 for n in args.compare_direct:
-    mesh = meshing.disk(1.0, n_triangles=n)
+    sheet = meshing.disk(1.0, n_triangles=n)
     runs = {}
     for mode in ("sequenced", "direct"):
-        r = shell.activate(mesh, directors.azimuthal(), nu, Lambda, t,
+        r = shell.activate(sheet, directors.azimuthal(), nu, Lambda, t,
                            coarse="auto" if mode == "sequenced" else None,
                            bending=args.bending)
         runs[mode] = {"converged": r.converged, "its": r.iterations, "time_s": r.time,
@@ -81,14 +81,14 @@ for n in args.compare_direct:
 
 sphere = []
 for n in args.sphere:  # exact answer: the unit hemisphere (clean h-convergence)
-    mesh = meshing.disk(1.0, n_triangles=n)
-    r = shell.activate(mesh, directors.uniform(0.0), -1.0, lambda xy: 2 / (1 + (xy**2).sum(1)),
+    sheet = meshing.disk(1.0, n_triangles=n)
+    r = shell.activate(sheet, directors.uniform(0.0), -1.0, lambda xy: 2 / (1 + (xy**2).sum(1)),
                        t, bending=args.bending)
     f = analysis.sphere_fit(r.positions, comm)
     c = f.params["center"]
     d = analysis.distance_to_surface(r.positions, lambda x: np.linalg.norm(x - c, axis=1) - 1,
                                      comm)
-    sphere.append({"n_cells": r.shell.n_cells_global, "h": mesh.h, "converged": r.converged,
+    sphere.append({"n_cells": r.shell.n_cells_global, "h": sheet.h, "converged": r.converged,
                    "its": r.iterations, "time_s": r.time, "rms": d["rms"], "max": d["max"],
                    "radius": f.params["radius"],
                    "levels": "+".join(str(lv["n_cells"]) for lv in r.levels)

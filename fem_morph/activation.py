@@ -144,9 +144,10 @@ def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:
 
 
 def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> list:
-    """The coarse meshes of a ``coarse=`` argument, coarsest first. Triangle counts mesh the
-    sheet's domain again: its ``meshing.Domain`` if it came from fem_morph.meshing, else its
-    outline (:func:`meshing.outline`; one boundary loop needed)."""
+    """The coarse sheets of a ``coarse=`` argument, coarsest first. Triangle counts mesh the
+    sheet's domain again: its ``meshing.Domain`` if it has one (a sheet made by
+    fem_morph.meshing), else its outline (:func:`meshing.outline`; one boundary loop
+    needed)."""
     auto = isinstance(coarse, str)
     if auto:
         if coarse != "auto":
@@ -155,11 +156,12 @@ def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> 
         levels = auto_levels(n_cells, coarsest)
     else:
         levels = list(coarse) if isinstance(coarse, (list, tuple)) else [coarse]
-    dom = getattr(flat_mesh, "domain", None)
+    flat_mesh = meshing.as_sheet(flat_mesh)
+    dom = flat_mesh.domain
     out = []
     for c in levels:
-        if hasattr(c, "topology"):
-            out.append(c)
+        if isinstance(c, meshing.Sheet) or hasattr(c, "topology"):
+            out.append(meshing.as_sheet(c))
             continue
         if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 50:
             raise ShellInputError(f"a coarse level must be a mesh or a triangle count ≥ 50; "
@@ -206,7 +208,8 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     keywords (``activate(..., keep_states=True)``), say how; ``shell`` reuses a built
     :class:`shell.Shell` of ``flat_mesh`` (forms not recompiled).
 
-    ``flat_mesh`` may also be a user's flat mesh as arrays ``(points, triangles)`` (points
+    ``flat_mesh``: a :class:`meshing.Sheet` (e.g. ``meshing.disk(...)``) or a bare dolfinx
+    mesh (:func:`meshing.as_sheet`). It may also be a user's flat mesh as arrays ``(points, triangles)`` (points
     (n, 2), or (n, 3) with z = 0; triangles (m, 3), 0-based; the same on every rank): ``lam`` and a
     per-cell director (``directors.from_cells``) are then one value per *triangle* in that
     order, and the result also has ``input_positions`` (n, 3), the positions in the order of
@@ -241,6 +244,7 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     arrays = isinstance(flat_mesh, (tuple, list))
     if arrays:
         flat_mesh, director, lam, user_points = _mesh_of_arrays(flat_mesh, director, lam)
+    flat_mesh = meshing.as_sheet(flat_mesh)
     t_clock = time.perf_counter()
     case = (flat_mesh, director, nu, lam, thickness)
     res = activate_path(*case, opt, shell=shell)

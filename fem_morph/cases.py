@@ -43,7 +43,7 @@ def poor_mesh_cone(n, min_angle_target, seed=0, Lambda=0.85, nu=0.5):
     R = targets.twister_map(0.0, Lambda, nu)
     rng = np.random.default_rng(seed)
     interior = np.hypot(*X0.T) < 1 - 1e-8
-    h = t.mesh.h
+    h = t.sheet.h
     cells = compat.cell_geometry_nodes(t.mesh)
     amp = 0.02
     best = None

@@ -236,7 +236,7 @@ class DirectorProblem(InverseProblem):
             energy += 0.25 * self.Gamma * ufl.dot(jump, jump) / d_F * dS
         self.k_pin = None
         if pin is not None:
-            self.k_pin, pin_energy = pin.penalty(mesh, u)
+            self.k_pin, pin_energy = pin.penalty(target.sheet, u)
             energy += pin_energy
         self._dx = dx
         self.quadrature_degree = quadrature_degree

@@ -3,9 +3,14 @@
 A *domain* knows its shape: it can build itself in gmsh, and it knows its boundary curve
 (distance to it, in numpy and in UFL), which the inverse solver uses to pin a boundary.
 
-    mesh = meshing.disk(1.0, n_triangles=18000)        # distributed dolfinx mesh, gdim 2
-    mesh.facet_tags                                    # boundary tags (1 = outer, 2 = inner)
-    mesh.domain                                        # the Disk it was made from
+    sheet = meshing.disk(1.0, n_triangles=18000)       # a Sheet:
+    sheet.mesh                                         # the distributed dolfinx mesh, gdim 2
+    sheet.facet_tags                                   # boundary tags (1 = outer, 2 = inner)
+    sheet.domain                                       # the Disk it was made from
+    sheet.h                                            # the target edge length it was made with
+
+The constructors return a :class:`Sheet`; what takes a flat sheet (``shell.Shell``,
+``shell.activate``, ...) takes a Sheet or a bare dolfinx mesh, through :func:`as_sheet`.
 
 Sizes are given by ``h`` (target edge length) or by an approximate triangle count: for
 near-equilateral triangles n ≈ 4 A / (√3 h²); one correcting remesh brings the count within
@@ -16,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import dolfinx
 import gmsh
 import numpy as np
 import ufl
@@ -228,6 +234,65 @@ class Polygon(Domain):
         return np.where(half > 0, d, -d)
 
 
+# --------------------------------------------------------------------------- sheets
+@dataclass(frozen=True, eq=False)
+class Sheet:
+    """A flat sheet: its triangle mesh and what is known of where the mesh came from.
+
+    ``mesh``: the distributed dolfinx mesh (gdim 2, or 3 with z = 0 for mapping to a
+    surface, ``targets.from_map``). ``domain``: the :class:`Domain` it was made from (None for
+    a mesh from elsewhere); mesh sequencing remeshes it at other sizes, else the mesh's outline.
+    ``facet_tags``: dolfinx MeshTags of its boundary facets, 1 = outer boundary, 2 = inner
+    (an annulus's hole); a mesh from elsewhere has every exterior facet tagged 1 (what pinning
+    a boundary reads). ``h``: the target edge length the mesh was made with (for
+    :func:`disk_in_metric`, measured in the metric), None if unknown.
+
+    The constructors of this module return a Sheet; a function that takes a flat sheet takes
+    a Sheet or a bare dolfinx mesh and reads it through :func:`as_sheet`. ``comm``,
+    ``geometry`` and ``topology`` are the mesh's, so code that reads only coordinates,
+    connectivity or the communicator (``compat.owned_cells``, ``plotting.surface_png``, ...)
+    takes a Sheet as it takes a mesh; dolfinx's own constructors (function spaces, forms,
+    measures) take ``sheet.mesh``. The fields are fixed; the mesh's coordinates are not (a
+    mapped target moves them)."""
+
+    mesh: dolfinx.mesh.Mesh
+    domain: Domain | None = None
+    facet_tags: object | None = None   # dolfinx MeshTags (int32) of dimension tdim − 1
+    h: float | None = None
+
+    @property
+    def comm(self):
+        return self.mesh.comm
+
+    @property
+    def geometry(self):
+        return self.mesh.geometry
+
+    @property
+    def topology(self):
+        return self.mesh.topology
+
+
+def exterior_facet_tags(mesh):
+    """MeshTags (value 1) on every exterior facet of a dolfinx mesh, sorted. Collective."""
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    facets = np.sort(dolfinx.mesh.exterior_facet_indices(mesh.topology)).astype(np.int32)
+    return dolfinx.mesh.meshtags(mesh, tdim - 1, facets, np.ones(len(facets), dtype=np.int32))
+
+
+def as_sheet(obj) -> Sheet:
+    """``obj`` as a :class:`Sheet`: a Sheet as it is; a bare dolfinx mesh as a Sheet with no
+    domain, every exterior facet tagged 1 (:func:`exterior_facet_tags`) and h None (unknown:
+    a shell then takes its pin distance from the mean cell area). Collective for a bare mesh."""
+    if isinstance(obj, Sheet):
+        return obj
+    if isinstance(obj, dolfinx.mesh.Mesh):
+        return Sheet(obj, None, exterior_facet_tags(obj), None)
+    raise MeshQualityError(f"expected a meshing.Sheet or a dolfinx mesh; got "
+                           f"{type(obj).__name__}")
+
+
 # --------------------------------------------------------------------------- meshing
 def h_for_count(area: float, n_triangles: int) -> float:
     """Edge length giving about ``n_triangles`` near-equilateral triangles on ``area``."""
@@ -282,12 +347,13 @@ def _gmsh_init():
 
 
 def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None = None,
-                gdim: int = 2, embed=(), comm=MPI.COMM_WORLD):
+                gdim: int = 2, embed=(), comm=MPI.COMM_WORLD) -> Sheet:
     """Mesh ``domain`` on rank 0 and distribute it. Give ``n_triangles`` or ``h``.
 
     ``embed``: points that must be mesh nodes (e.g. a director defect, a pin point).
-    Returns a dolfinx mesh (gdim 2, or 3 with z = 0 for mapping to a surface) with the extra
-    attributes ``facet_tags``, ``domain`` and ``h``.
+    Returns a :class:`Sheet`: the dolfinx mesh (gdim 2, or 3 with z = 0 for mapping to a
+    surface), its boundary tags (1 = outer, 2 = inner), ``domain`` and the edge length ``h``
+    it was meshed with (from ``n_triangles``: after the correcting remesh).
     """
     if (n_triangles is None) == (h is None):
         raise MeshQualityError("give exactly one of n_triangles and h")
@@ -304,10 +370,7 @@ def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None 
             _gmsh_mesh(domain, h_target, embed)
     h_target = comm.bcast(h_target, root=0)
     mesh, facet_tags = _distribute(comm, gdim)
-    mesh.facet_tags = facet_tags
-    mesh.domain = domain
-    mesh.h = h_target
-    return mesh
+    return Sheet(mesh, domain, facet_tags, h_target)
 
 
 def _distribute(comm, gdim: int):
@@ -356,50 +419,51 @@ def _distribute(comm, gdim: int):
 
 
 def disk(radius: float = 1.0, n_triangles: int | None = None, h: float | None = None,
-         embed_center: bool = True, **kw):
+         embed_center: bool = True, **kw) -> Sheet:
     """A disk of ``radius`` about the origin, with a node at the centre (a defect's place)."""
     embed = [(0.0, 0.0)] if embed_center else []
     return mesh_domain(Disk(radius), n_triangles, h, embed=embed + list(kw.pop("embed", [])), **kw)
 
 
-def disk_in_metric(radius: float, a11: float, a22: float, n_triangles=None, h=None, **kw):
+def disk_in_metric(radius: float, a11: float, a22: float, n_triangles=None, h=None,
+                   **kw) -> Sheet:
     """A disk of ``radius`` whose triangles are near-equilateral in the constant metric
     diag(a11, a22) rather than in the plane: the ellipse (r√a11, r√a22) is meshed with
     isotropic triangles and mapped back onto the disk (x/√a11, y/√a22). For sheets whose
     programmed metric ā is nearly that everywhere: the hinge bending energy (shell.py) is
-    isotropic only on triangles equilateral in ā. ``h`` is measured in the metric."""
+    isotropic only on triangles equilateral in ā. ``h`` is measured in the metric. The
+    Sheet's domain is the ``Disk(radius)``, its h the ellipse's (in the metric)."""
     if not (a11 > 0 and a22 > 0):
         raise MeshQualityError(f"the metric diag({a11}, {a22}) must be positive definite")
     sx, sy = math.sqrt(a11), math.sqrt(a22)
-    mesh = mesh_domain(Ellipse(radius * sx, radius * sy), n_triangles, h, **kw)
-    mesh.geometry.x[:, 0] /= sx
-    mesh.geometry.x[:, 1] /= sy
-    mesh.domain = Disk(radius)
-    return mesh
+    ell = mesh_domain(Ellipse(radius * sx, radius * sy), n_triangles, h, **kw)
+    ell.mesh.geometry.x[:, 0] /= sx
+    ell.mesh.geometry.x[:, 1] /= sy
+    return Sheet(ell.mesh, Disk(radius), ell.facet_tags, ell.h)
 
 
-def annulus(r_in: float, r_out: float, n_triangles=None, h=None, **kw):
+def annulus(r_in: float, r_out: float, n_triangles=None, h=None, **kw) -> Sheet:
     if not 0 < r_in < r_out:
         raise MeshQualityError(f"annulus needs 0 < r_in < r_out; got {r_in}, {r_out}")
     return mesh_domain(Annulus(r_in, r_out), n_triangles, h, **kw)
 
 
-def ellipse(a: float, b: float, n_triangles=None, h=None, **kw):
+def ellipse(a: float, b: float, n_triangles=None, h=None, **kw) -> Sheet:
     return mesh_domain(Ellipse(a, b), n_triangles, h, **kw)
 
 
-def rectangle(length: float, height: float, n_triangles=None, h=None, **kw):
+def rectangle(length: float, height: float, n_triangles=None, h=None, **kw) -> Sheet:
     return mesh_domain(Rectangle(length, height), n_triangles, h, **kw)
 
 
-def pill(length: float = 4.0, height: float = 2.0, n_triangles=None, h=None, **kw):
+def pill(length: float = 4.0, height: float = 2.0, n_triangles=None, h=None, **kw) -> Sheet:
     """The paper's channel domain: a stadium of total length 4 and height 2 (Sec 7.2)."""
     if not length > height > 0:
         raise MeshQualityError(f"pill needs length > height > 0; got {length}, {height}")
     return mesh_domain(Pill(length, height), n_triangles, h, **kw)
 
 
-def polygon(vertices, n_triangles=None, h=None, **kw):
+def polygon(vertices, n_triangles=None, h=None, **kw) -> Sheet:
     return mesh_domain(Polygon(list(vertices)), n_triangles, h, **kw)
 
 
@@ -408,8 +472,6 @@ def boundary_loops(mesh) -> list[np.ndarray]:
     counter-clockwise for an outer boundary), the same on every rank (boundary edges are
     gathered). Raises :class:`MeshQualityError` if a boundary vertex has more than two
     boundary edges (a pinch point)."""
-    import dolfinx
-
     tdim = mesh.topology.dim
     mesh.topology.create_connectivity(tdim - 1, tdim)
     mesh.topology.create_connectivity(tdim - 1, 0)

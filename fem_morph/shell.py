@@ -151,11 +151,17 @@ def _check_thickness(t) -> float:
 
 class Shell:
     """The discrete shell on one flat mesh: unknown φ ∈ P1³, per-cell ā, thickness Constant;
-    energy, gradient and Hessian compiled once (:class:`minimise.EnergyProblem`)."""
+    energy, gradient and Hessian compiled once (:class:`minimise.EnergyProblem`).
+
+    ``flat_mesh``: a :class:`meshing.Sheet` or a bare dolfinx mesh (:func:`meshing.as_sheet`);
+    ``self.sheet`` is that sheet, ``self.mesh`` its dolfinx mesh. ``pin_distance`` (None): twice
+    the sheet's h, or for a sheet of unknown h twice √(2 × the mean cell area)."""
 
     def __init__(self, flat_mesh, thickness: float, quadrature_degree: int = QUAD_DEGREE,
                  pin_distance: float | None = None, bend_lengths: str = "programmed",
                  bending: str | None = None, stretch: str | None = None):
+        self.sheet = meshing.as_sheet(flat_mesh)
+        flat_mesh = self.sheet.mesh
         if flat_mesh.geometry.dim != 2 or flat_mesh.topology.dim != 2:
             raise ShellInputError("the flat mesh must be 2D triangles with gdim 2 (got gdim "
                                   f"{flat_mesh.geometry.dim}); build it with meshing.disk(...)")
@@ -279,7 +285,7 @@ class Shell:
         own = self.X[: self.n_nodes]
         c = self.comm.allreduce(own.sum(axis=0), op=MPI.SUM) / self.n_nodes_global
         if pin_distance is None:
-            h = getattr(self.mesh, "h", None)
+            h = self.sheet.h
             if h is None:
                 h = math.sqrt(2 * self.comm.allreduce(self._flat_area2.sum() / 2, op=MPI.SUM)
                               / self.n_cells_global)
@@ -515,7 +521,7 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 2
           stretch: str | None = None, petsc_options=None) -> ActivationResult:
     """Bend relaxation of a target surface (Figs 6–7, row 2): program the target's own metric
     (ā := the metric of the P1 target, per cell) and relax from the target to the nearest
-    bend-minimising isometry.
+    bend-minimising isometry. ``flat_mesh``: a :class:`meshing.Sheet` or a dolfinx mesh.
 
     ``target``: a map R(xy (n, 2)) → (n, 3) of the flat mesh's nodes, an (n_owned, 3) array of
     node positions, or an :class:`ActivationResult` on the same mesh. ``thickness_path``: an

@@ -28,6 +28,12 @@ class TargetError(InputError):
 
 @dataclass
 class Target:
+    """A target surface: ``mesh`` the dolfinx mesh (2D cells, gdim 3) and ``sheet`` the
+    :class:`meshing.Sheet` of that same mesh (its boundary tags, which a pin reads; for an
+    analytic target also the reference domain and the edge length h it was meshed with in
+    the reference plane). A Target made without a sheet gets :func:`meshing.as_sheet` of its
+    mesh (every exterior facet tagged 1)."""
+
     mesh: object                      # dolfinx mesh, 2D cells, gdim 3
     name: str
     params: dict = field(default_factory=dict)
@@ -35,6 +41,13 @@ class Target:
     reference: object = None          # the meshing.Domain of X, if any
     R: Callable | None = None         # the map X -> 3D position, if analytic
     embed: tuple = ()                 # points of the reference domain meshed as nodes
+    sheet: meshing.Sheet | None = None  # the mesh with its boundary tags (see above)
+
+    def __post_init__(self):
+        if self.sheet is None:
+            self.sheet = meshing.as_sheet(self.mesh)
+        elif self.sheet.mesh is not self.mesh:
+            raise TargetError("a target's sheet must be the sheet of its own mesh")
 
     def summary(self) -> dict:
         q = meshing.quality(self.mesh)
@@ -46,7 +59,8 @@ def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None
              h: float | None = None, name: str = "mapped", params: dict | None = None,
              embed=(), comm=MPI.COMM_WORLD) -> Target:
     """Mesh ``domain`` in the plane and map every node by ``R(X) -> (n, 3)``."""
-    mesh = meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed, comm=comm)
+    sheet = meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed, comm=comm)
+    mesh = sheet.mesh
     X = mesh.geometry.x[:, :2].copy()
     Y = np.asarray(R(X), dtype=float)
     if Y.shape != (len(X), 3) or not np.all(np.isfinite(Y)):
@@ -54,7 +68,7 @@ def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None
                           f"shape {Y.shape}")
     mesh.geometry.x[:] = Y
     meshing.check_mesh(mesh)
-    return Target(mesh, name, dict(params or {}), X, domain, R, tuple(map(tuple, embed)))
+    return Target(mesh, name, dict(params or {}), X, domain, R, tuple(map(tuple, embed)), sheet)
 
 
 def at_resolution(target: Target, n_triangles: int, comm=None) -> Target:
@@ -264,11 +278,11 @@ def analytic_map(kind: str, params: dict, Lambda: float = 0.85, nu: float = 0.5)
 
 def from_file(path, comm=MPI.COMM_WORLD) -> Target:
     """A user's triangle surface mesh (.msh, .stl, .obj, .vtu, .vtp) as a target, checked on
-    load (degenerate triangles, non-manifold edges, orientation, pieces) and with its exterior
-    facets tagged: :func:`userdata.mesh_from_file`."""
+    load (degenerate triangles, non-manifold edges, orientation, pieces;
+    :func:`userdata.mesh_from_file`); its sheet has every exterior facet tagged 1."""
     from pathlib import Path
 
     from .userdata import mesh_from_file
 
     mesh, info = mesh_from_file(path, comm)
-    return Target(mesh, Path(path).stem, info)
+    return Target(mesh, Path(path).stem, info, sheet=meshing.as_sheet(mesh))

@@ -28,7 +28,8 @@ class NodalShape:
 
 
 def shape_on_mesh(mesh, R) -> NodalShape:
-    """The shape R(X) → (n, 3) of the flat ``mesh``'s owned nodes."""
+    """The shape R(X) → (n, 3) of the flat ``mesh``'s owned nodes (a dolfinx mesh or a
+    :class:`meshing.Sheet`)."""
     n = mesh.geometry.index_map().size_local
     X = mesh.geometry.x[:n, :2].copy()
     return NodalShape(X, np.asarray(R(X.copy()), float), meshing.cell_vertices(mesh)[:, :, :2])
@@ -102,7 +103,8 @@ def prolong(source, xy, comm, smooth: bool = True, positions=None) -> np.ndarray
 
 def path_from(shape, mesh, lam, lam_start) -> dict:
     """:func:`shell.activate` options that start from a curved ``shape`` (see
-    :func:`as_shape`) at the flat points of ``mesh`` and dial λ per cell from ``lam_start``
+    :func:`as_shape`) at the flat points of ``mesh`` (a dolfinx mesh or a
+    :class:`meshing.Sheet`) and dial λ per cell from ``lam_start``
     (the λ that made it, a number) to ``lam`` (per owned cell of ``mesh``):
     λ(s) = λ_start + s (λ − λ_start). The spatiotemporal protocol of Fig 7 (the one sample,
     activated at τ = 0, driven to member τ). λ is sampled by nearest cell, so the path also

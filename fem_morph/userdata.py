@@ -321,9 +321,9 @@ def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
 
 def mesh_from_file(path, comm=MPI.COMM_WORLD):
     """A user's surface mesh (.stl, .obj, .msh, .vtu, .vtp) read and checked on rank 0 (the
-    error is raised on every rank), distributed, quality-checked and with its exterior facets
-    tagged 1: (mesh, info) with info = {file, n_file_triangles, boundary_loops}.
-    ``targets.from_file`` wraps it as a target."""
+    error is raised on every rank), distributed and quality-checked: (mesh, info) with info =
+    {file, n_file_triangles, boundary_loops}. ``targets.from_file`` wraps it as a target,
+    whose sheet (:func:`meshing.as_sheet`) has every exterior facet tagged 1."""
     from . import meshing
 
     data, err = None, None
@@ -344,17 +344,15 @@ def mesh_from_file(path, comm=MPI.COMM_WORLD):
 
 
 def tag_boundary(mesh) -> int:
-    """Tag every exterior facet of a user's mesh 1 (``mesh.facet_tags``, as meshing does for
-    an outer boundary), so that its boundary can be pinned; returns the number of boundary
-    loops (connected components of the boundary edges, counted by global node number)."""
-    import dolfinx
+    """The boundary of a user's mesh: its exterior facets, the ones tagged 1 when the mesh is
+    taken as a sheet (:func:`meshing.as_sheet`, as meshing tags an outer boundary), so that
+    it can be pinned; returns the number of boundary loops (connected components of the
+    boundary edges, counted by global node number). Collective."""
+    from . import meshing
 
     tdim = mesh.topology.dim
-    mesh.topology.create_connectivity(tdim - 1, tdim)
+    facets = meshing.exterior_facet_tags(mesh).indices
     mesh.topology.create_connectivity(tdim - 1, 0)
-    facets = np.sort(dolfinx.mesh.exterior_facet_indices(mesh.topology)).astype(np.int32)
-    mesh.facet_tags = dolfinx.mesh.meshtags(mesh, tdim - 1, facets,
-                                            np.ones(len(facets), dtype=np.int32))
     n_own = mesh.topology.index_map(tdim - 1).size_local
     f2v = mesh.topology.connectivity(tdim - 1, 0)
     v2n = compat.vertex_to_node(mesh)

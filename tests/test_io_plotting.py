@@ -25,7 +25,7 @@ def png_size(path):
 
 @pytest.fixture(scope="module")
 def disk_mesh():
-    return meshing.disk(1.0, n_triangles=200)
+    return meshing.disk(1.0, n_triangles=200).mesh
 
 
 # ----------------------------------------------------------------------------- XDMF

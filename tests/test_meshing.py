@@ -1,6 +1,7 @@
 """Tests of fem_morph.meshing: areas against the analytic ones (with the polygonal-boundary error
 accounted for), triangle counts, boundary tags, quality, refusals of bad triangles, the boundary
 distance functions, and (MPI) distributed meshes and the flat → surface mapping."""
+import dataclasses
 import math
 
 import dolfinx
@@ -51,7 +52,7 @@ def n_cells(mesh):
 
 
 def test_disk_area_is_pi_r2_up_to_the_circular_segments():
-    mesh = meshing.disk(1.3, n_triangles=N_TRI)
+    mesh = meshing.disk(1.3, n_triangles=N_TRI).mesh
     _, edges = boundary_edges(mesh)
     # boundary nodes lie on the circle: mesh area + Σ segments is the disk, to round-off
     assert area(mesh) + circle_segments(edges, 1.3).sum() == pytest.approx(math.pi * 1.3**2,
@@ -61,9 +62,10 @@ def test_disk_area_is_pi_r2_up_to_the_circular_segments():
 
 def test_annulus_area_and_inner_outer_tags():
     r_in, r_out = 0.35, 1.0
-    mesh = meshing.annulus(r_in, r_out, n_triangles=N_TRI)
+    sheet = meshing.annulus(r_in, r_out, n_triangles=N_TRI)
+    mesh = sheet.mesh
     facets, edges = boundary_edges(mesh)
-    tags = dict(zip(mesh.facet_tags.indices, mesh.facet_tags.values))
+    tags = dict(zip(sheet.facet_tags.indices, sheet.facet_tags.values))
     tag = np.array([tags.get(f, 0) for f in facets])
     assert set(tag) == {1, 2}  # every boundary facet tagged, outer 1, inner 2
     mid_r = np.linalg.norm(edges.mean(axis=1), axis=1)
@@ -77,7 +79,7 @@ def test_annulus_area_and_inner_outer_tags():
         - circle_segments(edges[tag == 2], r_in).sum()
     assert got == pytest.approx(exact, rel=1e-12)
     # ∫ ds over tag 1 / tag 2 are the polygon perimeters ≤ 2π r (chords are shorter than arcs)
-    ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh.facet_tags)
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=sheet.facet_tags)
     one = dolfinx.fem.Constant(mesh, 1.0)
     for t, r in ((1, r_out), (2, r_in)):
         per = dolfinx.fem.assemble_scalar(compat.form(one * ds(t)))
@@ -86,7 +88,7 @@ def test_annulus_area_and_inner_outer_tags():
 
 @pytest.mark.parametrize("a,b", [(1.5, 0.6), (0.5, 1.2)])
 def test_ellipse_area_pi_a_b_within_polygonal_error(a, b):
-    mesh = meshing.ellipse(a, b, n_triangles=N_TRI)
+    mesh = meshing.ellipse(a, b, n_triangles=N_TRI).mesh
     _, edges = boundary_edges(mesh)
     deficit = math.pi * a * b - area(mesh)
     rho_min = min(a, b) ** 2 / max(a, b)  # smallest curvature radius of an ellipse
@@ -102,14 +104,16 @@ def test_ellipse_area_pi_a_b_within_polygonal_error(a, b):
 
 
 def test_rectangle_and_polygon_areas_exact():
-    assert area(meshing.rectangle(2.0, 0.7, n_triangles=N_TRI)) == pytest.approx(1.4, rel=1e-12)
+    assert area(meshing.rectangle(2.0, 0.7, n_triangles=N_TRI).mesh) == pytest.approx(1.4,
+                                                                                   rel=1e-12)
     # an L-shaped (non-convex) polygon given clockwise: area 3
     L_shape = [(0, 0), (0, 2), (1, 2), (1, 1), (2, 1), (2, 0)]
-    assert area(meshing.polygon(L_shape, n_triangles=N_TRI)) == pytest.approx(3.0, rel=1e-12)
+    assert area(meshing.polygon(L_shape, n_triangles=N_TRI).mesh) == pytest.approx(3.0,
+                                                                                rel=1e-12)
 
 
 def test_pill_area_within_polygonal_error():
-    mesh = meshing.pill(n_triangles=N_TRI)  # the paper's: length 4, height 2
+    mesh = meshing.pill(n_triangles=N_TRI).mesh  # the paper's: length 4, height 2
     _, edges = boundary_edges(mesh)
     exact = 2 * 2 + math.pi  # rectangle 2 × 2 plus two half disks of radius 1
     deficit = exact - area(mesh)
@@ -130,11 +134,12 @@ def test_pill_area_within_polygonal_error():
 ], ids=["disk", "annulus", "ellipse", "rectangle", "pill", "polygon"])
 @pytest.mark.parametrize("n", [300, 1200])
 def test_count_tags_quality(build, n):
-    mesh = build(n)
+    sheet = build(n)
+    mesh = sheet.mesh
     assert abs(n_cells(mesh) / n - 1) <= 0.15
-    assert 1 in set(mesh.facet_tags.values)
+    assert 1 in set(sheet.facet_tags.values)
     facets, _ = boundary_edges(mesh)
-    assert set(facets) <= set(mesh.facet_tags.indices)  # all of the boundary is tagged
+    assert set(facets) <= set(sheet.facet_tags.indices)  # all of the boundary is tagged
     q = meshing.check_mesh(mesh)
     assert q["n_cells"] == n_cells(mesh)
     assert q["min_angle_deg"] > 25 and q["n_inverted"] == 0
@@ -142,7 +147,9 @@ def test_count_tags_quality(build, n):
 
 
 def test_sizing_by_h():
-    mesh = meshing.rectangle(2.0, 1.0, h=0.1)
+    sheet = meshing.rectangle(2.0, 1.0, h=0.1)
+    assert sheet.h == 0.1
+    mesh = sheet.mesh
     _, edges = boundary_edges(mesh)
     L = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
     assert L.max() <= 0.1 * (1 + 1e-9) and L.min() >= 0.5 * 0.1
@@ -152,7 +159,7 @@ def test_sizing_by_h():
 
 
 def test_disk_has_node_at_centre():
-    mesh = meshing.disk(1.0, n_triangles=200)
+    mesh = meshing.disk(1.0, n_triangles=200).mesh
     d = mesh.comm.allreduce(np.hypot(*mesh.geometry.x[:, :2].T).min(), op=MPI.MIN)
     assert d == 0.0
 
@@ -170,6 +177,50 @@ def test_bad_sizes_and_shapes_are_refused():
         meshing.Polygon([(0, 0), (1, 1), (2, 2)])
     with pytest.raises(meshing.MeshQualityError, match="≥ 3 vertices"):
         meshing.Polygon([(0, 0), (1, 1)])
+
+
+# ----------------------------------------------------------------------------- sheets
+
+
+def test_constructors_return_a_sheet_of_mesh_domain_tags_and_h():
+    sheet = meshing.annulus(0.3, 1.0, n_triangles=N_TRI)
+    assert isinstance(sheet, meshing.Sheet) and isinstance(sheet.mesh, dolfinx.mesh.Mesh)
+    assert sheet.domain == meshing.Annulus(0.3, 1.0)
+    ft = sheet.facet_tags
+    assert ft.dim == 1 and set(ft.values) == {1, 2}
+    # h: the edge length it was meshed with (after the count's correcting remesh): no boundary
+    # edge is longer (gmsh's largest size), none shorter than half of it
+    _, edges = boundary_edges(sheet.mesh)
+    L = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
+    assert L.max() <= sheet.h * (1 + 1e-9) and L.min() >= 0.5 * sheet.h
+    # the mesh's comm, geometry and topology, read through the sheet
+    assert MPI.Comm.Compare(sheet.comm, sheet.mesh.comm) == MPI.IDENT
+    assert sheet.topology.dim == 2
+    assert compat.owned_cells(sheet) == compat.owned_cells(sheet.mesh)
+    assert np.shares_memory(sheet.geometry.x, sheet.mesh.geometry.x)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sheet.h = 1.0
+    for name in ("facet_tags", "domain", "h"):  # nothing stored on the dolfinx mesh
+        assert name not in vars(sheet.mesh)
+
+
+@pytest.mark.mpi
+def test_a_bare_mesh_is_a_sheet_with_its_exterior_facets_tagged_1(comm):
+    mesh = dolfinx.mesh.create_unit_square(comm, 6, 5)
+    sheet = meshing.as_sheet(mesh)
+    assert sheet.mesh is mesh and sheet.domain is None and sheet.h is None
+    assert meshing.as_sheet(sheet) is sheet
+    facets, _ = boundary_edges(mesh)
+    tags = dict(zip(sheet.facet_tags.indices, sheet.facet_tags.values))
+    assert {tags.get(f) for f in facets} <= {1} and set(tags.values()) <= {1}
+    mesh.topology.create_connectivity(1, 2)
+    assert sorted(tags) == sorted(dolfinx.mesh.exterior_facet_indices(mesh.topology))
+    # ∫ ds(1) is the perimeter of the unit square, on any number of ranks
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=sheet.facet_tags)
+    per = dolfinx.fem.assemble_scalar(compat.form(dolfinx.fem.Constant(mesh, 1.0) * ds(1)))
+    assert comm.allreduce(per, op=MPI.SUM) == pytest.approx(4.0, rel=1e-12)
+    with pytest.raises(meshing.MeshQualityError, match="Sheet or a dolfinx mesh"):
+        meshing.as_sheet((np.zeros((3, 2)), np.array([[0, 1, 2]])))
 
 
 # ----------------------------------------------------------------------------- refusals
@@ -200,14 +251,14 @@ def test_check_triangles_refuses_an_inverted_one_when_orientation_given():
 
 
 def test_check_mesh_refuses_a_collapsed_mesh():
-    mesh = meshing.rectangle(1.0, 1.0, n_triangles=100)
+    mesh = meshing.rectangle(1.0, 1.0, n_triangles=100).mesh
     mesh.geometry.x[:, 1] = 0.0  # every triangle flattened onto the x axis
     with pytest.raises(meshing.MeshQualityError, match="degenerate"):
         meshing.check_mesh(mesh)
 
 
 def test_check_mesh_refuses_a_folded_mesh():
-    mesh = meshing.rectangle(1.0, 1.0, n_triangles=100)
+    mesh = meshing.rectangle(1.0, 1.0, n_triangles=100).mesh
     x = mesh.geometry.x
     # push one interior node far across its neighbours: its triangles invert
     interior = np.flatnonzero(np.max(np.abs(x[:, :2]), axis=1) < 0.3)
@@ -252,23 +303,23 @@ def test_distance_ufl_agrees_with_numpy(probe_space, domain):
     lambda: meshing.polygon([(-1, -1), (1.5, -1), (1.2, 1), (-1, 0.8)], n_triangles=300)],
     ids=["disk", "ellipse", "rectangle", "pill", "polygon"])
 def test_distance_is_zero_on_boundary_nodes_and_negative_inside(build):
-    mesh = build()
-    _, edges = boundary_edges(mesh)
+    sheet = build()
+    _, edges = boundary_edges(sheet.mesh)
     bnodes = edges.reshape(-1, 2)
     # gmsh places boundary nodes on the exact curves (to its geometric tolerance ~1e-12)
-    assert np.max(np.abs(mesh.domain.distance(bnodes))) < 1e-9
-    inside = mesh.geometry.x[:, :2]
-    assert np.all(mesh.domain.distance(inside) < 1e-9)
+    assert np.max(np.abs(sheet.domain.distance(bnodes))) < 1e-9
+    inside = sheet.mesh.geometry.x[:, :2]
+    assert np.all(sheet.domain.distance(inside) < 1e-9)
 
 
 def test_annulus_inner_distance_zero_on_inner_boundary():
-    mesh = meshing.annulus(0.3, 1.0, n_triangles=300)
-    facets, edges = boundary_edges(mesh)
-    tags = dict(zip(mesh.facet_tags.indices, mesh.facet_tags.values))
+    sheet = meshing.annulus(0.3, 1.0, n_triangles=300)
+    facets, edges = boundary_edges(sheet.mesh)
+    tags = dict(zip(sheet.facet_tags.indices, sheet.facet_tags.values))
     inner = edges[np.array([tags[f] == 2 for f in facets])].reshape(-1, 2)
     outer = edges[np.array([tags[f] == 1 for f in facets])].reshape(-1, 2)
-    assert np.max(np.abs(mesh.domain.distance_inner(inner))) < 1e-9
-    assert np.max(np.abs(mesh.domain.distance(outer))) < 1e-9
+    assert np.max(np.abs(sheet.domain.distance_inner(inner))) < 1e-9
+    assert np.max(np.abs(sheet.domain.distance(outer))) < 1e-9
 
 
 def test_pill_distance_at_known_points():
@@ -296,7 +347,7 @@ def test_rectangle_and_polygon_distance_at_known_points():
 
 @pytest.mark.mpi
 def test_distributed_disk_cell_count_and_area(comm):
-    mesh = meshing.disk(1.0, n_triangles=800)
+    mesh = meshing.disk(1.0, n_triangles=800).mesh
     local = compat.owned_cells(mesh)
     assert comm.allreduce(local, op=MPI.SUM) == n_cells(mesh)
     assert comm.allreduce(int(local > 0), op=MPI.MIN) == 1  # every rank got a share
@@ -315,7 +366,7 @@ def test_flat_gdim3_mesh_mapped_to_paraboloid_cap_has_its_area(comm):
     exact = math.pi / (6 * a**2) * ((1 + 4 * a**2 * R**2) ** 1.5 - 1)
     errs = []
     for n in (500, 2000):
-        mesh = meshing.mesh_domain(meshing.Disk(R), n_triangles=n, gdim=3)
+        mesh = meshing.mesh_domain(meshing.Disk(R), n_triangles=n, gdim=3).mesh
         assert mesh.geometry.dim == 3
         x = mesh.geometry.x  # owned and ghost nodes: every rank maps its own copy
         x[:, 2] = a * (x[:, 0] ** 2 + x[:, 1] ** 2)
@@ -340,4 +391,5 @@ def test_disk_in_metric_is_the_disk():
     e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
     area = MPI.COMM_WORLD.allreduce(float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()))
     assert abs(area - np.pi * 0.49) < 0.01 * np.pi * 0.49
-    assert isinstance(m.domain, meshing.Disk) and m.domain.radius == 0.7
+    assert isinstance(m, meshing.Sheet) and m.domain == meshing.Disk(0.7)
+    assert set(m.facet_tags.values) == {1} and m.h > 0  # the ellipse's tags, its h (in ā)

@@ -128,7 +128,7 @@ def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
     P = np.vstack(MPI.COMM_WORLD.allgather(meshing.cell_vertices(ref).reshape(-1, 2)))
     pts, T_ = np.unique(np.round(P, 12), axis=0, return_inverse=True)
     bare = userdata.mesh_from_arrays(pts, T_.reshape(-1, 3))
-    assert getattr(bare, "domain", None) is None
+    assert meshing.as_sheet(bare).domain is None
     lam_fn = lambda xy: 0.85 + 0.05 * (xy**2).sum(1)
     a = shell.activate(ref, directors.azimuthal(), 0.5, lam_fn, T, coarse=[1200])
     cent = meshing.cell_vertices(bare).mean(axis=1)
@@ -351,14 +351,14 @@ def test_a_saddle_is_not_reported_as_a_minimum():
 def test_poor_flat_mesh_is_flagged():
     # interior nodes moved at random (seed fixed) until angles below 10° appear: the result
     # says so (on such a mesh the 1.2k-cell cone came out 6° off with one path; bench row s15)
-    mesh = meshing.disk(1.0, n_triangles=400)
-    X = mesh.geometry.x
+    sheet = meshing.disk(1.0, n_triangles=400)
+    X = sheet.geometry.x
     r = np.hypot(X[:, 0], X[:, 1])
     inner = (r < 0.98) & (r > 1e-9)
-    X[inner, :2] += np.random.default_rng(1).uniform(-0.36, 0.36, (int(inner.sum()), 2)) * mesh.h
-    q = meshing.quality(mesh)
+    X[inner, :2] += np.random.default_rng(1).uniform(-0.36, 0.36, (int(inner.sum()), 2)) * sheet.h
+    q = meshing.quality(sheet)
     assert q["min_angle_deg"] < 10 and q["min_area"] > 0, q
-    res = shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T)
+    res = shell.activate(sheet, directors.azimuthal(), 0.5, 0.9, T)
     assert "warning" in res.reason and "angles down to" in res.reason, res.reason
 
 

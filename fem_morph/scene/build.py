@@ -370,9 +370,10 @@ def _natural_radius(scene) -> float:
 
 
 def _flat_mesh(ctx):
-    """The flat sheet of a forward-only scene: [domain] at the asked size; a disk with
-    ``mesh_in_metric`` gets triangles equilateral in diag(Λ², Λ^(−2ν)) (meshing.disk_in_metric:
-    the hinge bending is isotropic in ā only on those)."""
+    """The flat sheet (a :class:`meshing.Sheet`) of a forward-only scene: [domain] at the
+    asked size; a disk with ``mesh_in_metric`` gets triangles equilateral in
+    diag(Λ², Λ^(−2ν)) (meshing.disk_in_metric: the hinge bending is isotropic in ā only on
+    those)."""
     from .. import meshing
 
     s, comm = ctx.scene, ctx.comm
