@@ -33,7 +33,7 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, meshing, metric, targets
+from . import compat, conformal, meshing, metric, targets
 from .directors import Director
 from .errors import InputError
 from .inverse_solve import (  # the solve's constants and levels, read through inverse too
@@ -46,6 +46,7 @@ from .inverse_solve import (  # the solve's constants and levels, read through i
     SEQUENCE_ABOVE as SEQUENCE_ABOVE,
     SHIFT as SHIFT,
     SPREAD_WARN as SPREAD_WARN,
+    START_KINDS as START_KINDS,
     SolveStrategy,
     sequence_levels as sequence_levels,
 )
@@ -99,10 +100,14 @@ class Pin:
 
     def penalty(self, mesh, u):
         """(k, the penalty form (k/2) Σ_tags ∮ d_s(u)² ds) on the target ``mesh`` for the flat
-        positions ``u``; k a Constant (the stiffness). Refuses a target without the tags."""
+        positions ``u``; k a Constant (the stiffness). ``mesh``: the target's
+        :class:`meshing.Sheet` (``target.sheet``, its boundary tags), or a bare dolfinx mesh
+        (:func:`meshing.as_sheet`: every exterior facet tagged 1). Refuses a sheet without
+        the tags."""
         if not self.stiffness > 0:
             raise InverseInputError(f"pin stiffness must be > 0; got {self.stiffness}")
-        ft = getattr(mesh, "facet_tags", None)
+        sheet = meshing.as_sheet(mesh)
+        mesh, ft = sheet.mesh, sheet.facet_tags
         if ft is None:
             raise InverseInputError("pinning needs boundary tags on the target mesh")
         n_tagged = mesh.comm.allreduce(int(np.isin(ft.values, self.tags).sum()))
@@ -341,6 +346,28 @@ class InverseProblem(SolveStrategy):
                                     "flattening without folds (flat_xy)")
         self._refresh_bcs()
         self._fresh = flat_xy is None and np.isscalar(lam) and float(lam) == 1.0
+        self._start = "reference" if self._fresh else "given"
+
+    def _conformal_by_default(self) -> bool:
+        return self.nu == -1 and self.pin is None
+
+    def reset_conformal(self) -> conformal.ConformalFlattening:
+        """Initial state: the least-squares conformal flattening of the target
+        (:func:`conformal.flatten`, one sparse solve; the reference flattening fixes its
+        similarity and orientation), λ per cell from areas, λ = (A_target/A_flat)^(1/(1−ν)),
+        and the sheet scaled uniformly to minimise ∫ W_r (:func:`conformal.scale_for_tie_breaker`).
+        For ν = −1 (ā = λ² I) W_s vanishes on every conformal flattening, a family (free
+        boundary) from which W_r selects; Newton changes only that selection and the
+        discretisation's distortion. For other ν a start like any other. Returns the
+        flattening (its E_C, held nodes, time)."""
+        self.reset()
+        cf = conformal.flatten(self.mesh, self.node_positions(), self._orientation)
+        lam = conformal.area_lambda(self.mesh, cf.xy, self.nu)
+        c = conformal.scale_for_tie_breaker(self.mesh, lam, self.nu, float(self.lam_rest.value))
+        self.reset(flat_xy=c * cf.xy, lam=lam * c ** (-2.0 / (1.0 - self.nu)))
+        self._start = "conformal"
+        self.conformal = cf
+        return cf
 
     def _rigid_bcs(self, modes):
         """Fix dofs that remove exactly the given rigid modes of u."""
@@ -439,7 +466,7 @@ class InverseProblem(SolveStrategy):
         return np.exp(self.w.x.array[self._cell_s]), self._ws_cells()
 
     def _pinned_facet_nodes(self):
-        ft = self.mesh.facet_tags
+        ft = self.target.sheet.facet_tags
         facets = ft.indices[np.isin(ft.values, self.pin.tags)]
         self.mesh.topology.create_connectivity(1, 0)
         f2v = self.mesh.topology.connectivity(1, 0)
@@ -558,18 +585,21 @@ def _check_lam_bounds(bounds):
 def solve(target: targets.Target, director: Director, nu: float, Gamma: float = 0.005,
           pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
           quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
-          lam_rest: float = 1.0, lam_bounds: tuple | None = None, **kw) -> InverseResult:
+          lam_rest: float = 1.0, lam_bounds: tuple | None = None, start: str = "auto",
+          **kw) -> InverseResult:
     """Solve Problem III for one target (see module docstring). ``pin``: a meshing.Domain (pin
     the outer boundary onto its curve) or a :class:`Pin`; ``criteria``: when the minimum counts
     as solved (:class:`SolvedCriteria`); ``lam_rest``: the λ the tie-breaker W_r pulls towards
     (default 1, the paper's); ``lam_bounds``: (lo, hi), the range of λ the material reaches
-    (None for an open side; :meth:`InverseProblem.solve`). Keyword arguments go to the
-    minimiser (e.g. ``method="tao"``)."""
+    (None for an open side; :meth:`InverseProblem.solve`); ``start``: "reference" (u = the
+    target's reference flattening, λ = 1), "conformal" (:meth:`InverseProblem.reset_conformal`)
+    or "auto" (conformal for ν = −1 without a pin, reference otherwise). Keyword arguments go
+    to the minimiser (e.g. ``method="tao"``)."""
     if isinstance(pin, meshing.Domain):
         pin = Pin(pin)
     prob = InverseProblem(target, director, nu, Gamma, pin, quadrature_degree, criteria,
                           lam_rest, lam_bounds)
-    return prob.solve(options, **kw)
+    return prob.solve(options, start=start, **kw)
 
 
 def solve_director(target: targets.Target, lam, nu: float, Gamma: float = 5e-4,

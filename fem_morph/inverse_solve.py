@@ -25,6 +25,7 @@ GAMMA_STEPS = (100.0, 10.0)  # ... a start through Γ-continuation 100Γ → 10�
 SHIFT = 0.2              # ... and starts with the sheet shifted by SHIFT × its size
 SADDLE_TRIES = 2         # perturbed restarts when a minimisation ends at a saddle
 AGREE = 1e-6             # the multistart stops after two starts whose energies agree to this
+START_KINDS = ("auto", "reference", "conformal")  # solve(start=...)
 SPREAD_WARN = 5e-3       # the reason warns when the starts' minima differ by more than this
 
 
@@ -43,8 +44,10 @@ def _spread_warning(spread: float) -> str:
 
 
 def _same_minimum(a, b) -> bool:
-    """Two converged minimisations that ended at the same energy (to ``AGREE``, relative)."""
-    return (a.converged and b.converged and math.isfinite(a.energy)
+    """Two converged minimisations that ended at the same energy (to ``AGREE``, relative);
+    False when either start did not reach the fine mesh (None)."""
+    return (a is not None and b is not None and a.converged and b.converged
+            and math.isfinite(a.energy)
             and abs(a.energy - b.energy) <= AGREE * max(abs(a.energy), abs(b.energy)))
 SEQUENCE_ABOVE = 4000    # solve(coarse="auto") sequences targets with more cells than this
 COARSE_CELLS = 600       # cells of the coarsest level
@@ -78,12 +81,18 @@ def _inverse():
 class SolveStrategy:
     """The solve of an :class:`inverse.InverseProblem` (see the module docstring)."""
 
+    _start = "reference"  # how the current state was made: reference, given, conformal
+
     def _starts(self, starts) -> list:
         """The extra starts of a multistart, as (name, λ₀ or None, shift (2,) or None, Γ
         schedule): every start begins at the given flat state, λ₀ uniform (None: the given
         λ), u shifted rigidly, and is minimised at each Γ of the schedule, the last being
         the problem's Γ."""
         if starts in (1, None, False):
+            return []
+        if starts == "auto" and self._start == "conformal" and self.nu == -1:
+            # ā = λ² I: the conformal flattening starts in the minimiser's basin, every other
+            # start measured reaches the same minimum (docs/inverse.md, "Conformal start")
             return []
         G = float(self.Gamma.value)
         if starts != "auto":
@@ -176,9 +185,32 @@ class SolveStrategy:
         for g, dofs in self._bc_values:
             g.x.array[dofs[1]] = self.w.x.array[dofs[0]]
 
+    def _conformal_by_default(self) -> bool:
+        """Whether ``start="auto"`` replaces the reference start by the conformal one."""
+        return False
+
+    def reset_conformal(self):
+        raise _inverse().InverseInputError("a conformal start needs the λ-inverse problem")
+
+    def _choose_start(self, start: str) -> None:
+        if start not in START_KINDS:
+            raise _inverse().InverseInputError(f"unknown start '{start}'; choose from "
+                                               f"{', '.join(START_KINDS)}")
+        if start == "conformal" or (start == "auto" and self._start == "reference"
+                                    and self._conformal_by_default()):
+            self.reset_conformal()
+
     def solve(self, options: MinimiseOptions | None = None, starts="auto", coarse="auto",
-              **kw) -> InverseResult:
+              start: str = "auto", **kw) -> InverseResult:
         """Minimise Π and judge the minimum (:meth:`judge`).
+
+        ``start``: the state Newton starts from. ``"auto"`` (default): the current state,
+        except that the reference start of an unpinned ν = −1 problem (ā = λ² I) is replaced by
+        the conformal flattening (:meth:`InverseProblem.reset_conformal`, one sparse solve; W_s
+        vanishes on every conformal flattening and W_r selects among them), solved on this mesh
+        from that start alone;
+        ``"conformal"``: that start for any ν < 1 (then the multistart below from it);
+        ``"reference"``: the current state (the reference flattening after :meth:`reset`).
 
         ``coarse``: mesh sequencing. ``"auto"`` (default): an analytic target (one with a
         reference domain and map, :func:`targets.at_resolution`) of more than
@@ -192,6 +224,7 @@ class SolveStrategy:
         ``stats["levels"]`` records every level (cells, iterations, energy, time).
 
         With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`."""
+        self._choose_start(start)
         if self.lam_bounds is not None:
             return self._solve_bounded(options, starts, coarse, **kw)
         levels = self._levels(coarse)
@@ -448,6 +481,9 @@ class SolveStrategy:
             best_x.destroy()
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
+        out.stats["start"] = self._start
+        if self._start == "conformal":
+            out.reason = f"{out.reason} (conformal start)"
         if extra:
             out.iterations = sum(r.iterations for _, r in runs)
             out.stats["starts"] = [{"start": n, "energy": r.energy, "converged": r.converged,

@@ -316,3 +316,19 @@ def test_sequencing_levels_are_built_once_and_follow_the_target():
     fresh = inverse.solve(cone, directors.azimuthal(), 0.5, Gamma=0.001)
     assert moved.energy == pytest.approx(fresh.energy, rel=1e-8)
     assert moved.energy < first.energy
+
+
+def test_a_start_that_fails_on_a_coarse_level_does_not_stop_the_multistart():
+    """The full-disk paraboloid (ν = ½, Λ = 0.8, the ρ = 0.847 cap of z = ρ²/2, 1.5k cells,
+    sequenced from 600): the area-matched start λ₀ = 1.35 fails on the coarse level (its flat
+    sheet grows past the director's disk). The multistart must record that start as failed
+    and go on to the others, keeping the lowest converged minimum."""
+    design = revolution.paraboloid_director(0.8, 0.5, 1.0)
+    target = targets.paraboloid(1.0, 0.8470320087856881, n_triangles=1500)
+    res = inverse.InverseProblem(target, design.director(), 0.5, Gamma=5e-3).solve(coarse=[600])
+    starts = res.stats["starts"]
+    failed = [s for s in starts if not s["converged"]]
+    assert res.converged, res.reason
+    assert failed and failed[0]["start"].endswith("(area-matched)"), starts
+    best = min(s["energy"] for s in starts if s["converged"])
+    assert res.energy == pytest.approx(best, rel=1e-12)

@@ -1,0 +1,167 @@
+"""Conformal flattening of a target surface: the linear start of the λ-inverse problem.
+
+For ν = −1 the programmed metric is ā = λ² I (eq. nematic metric with ν = −1), so Problem III
+asks for flat coordinates u = (x, y) in which the target's metric is conformal,
+g = λ² (dx² + dy²): a conformal flattening, with λ² its areal factor. Its least-squares form
+(least-squares conformal maps, Lévy et al. 2002) is a quadratic energy of u on the target mesh,
+
+    E_C(u) = ∫_T ( ½ |∇u|² − o det(∂u/∂ξ) / |J| ) dA = ∫_T ½ (σ₁ − σ₂)² dA  ≥ 0,
+
+where ∇u is the 2×3 tangential gradient, σ₁ ≥ σ₂ its singular values, ∂u/∂ξ = ∇u J the gradient
+in the reference cell, |J| = √det(JᵀJ) the cell's area factor, and o = ±1 the orientation the
+flat triangles take relative to the cells' vertex order. E_C = 0 exactly when u is conformal and
+orientation-preserving; it is invariant under similarities of the plane, so two nodes are held
+(translation, rotation and scale); the rest is one sparse symmetric positive definite solve
+(the shared minimisation layer, one Newton step on a quadratic energy).
+
+From u, the λ per cell follows from areas: where W_s = 0, √det ā = λ^(1−ν) maps flat area onto
+target area, so λ = (A_target / A_flat)^(1/(1−ν)) (for ν = −1 the conformal factor). A uniform
+scale of the flat sheet leaves E_C's minimiser a minimiser and, for ν = −1, leaves W_s unchanged
+(u → c u, λ → λ/c); :func:`scale_for_tie_breaker` picks the c that minimises the tie-breaker
+∫ W_r(λ/λ_rest) dA (eq. regularization_energy_density) over it.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import dolfinx
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat
+from .errors import InputError
+from .minimise import EnergyProblem, MinimiseOptions, minimise
+
+
+class ConformalInputError(InputError):
+    """A surface the conformal flattening cannot handle (no boundary, degenerate, ν ≥ 1)."""
+
+
+@dataclass
+class ConformalFlattening:
+    """u per local geometry node (``xy``, (n_nodes, 2)), E_C at the minimiser (``energy``,
+    ≥ 0; 0 for an exactly conformal flattening), the two held nodes' 3D positions (``pins``),
+    the wall time and the minimiser's summary."""
+    xy: np.ndarray
+    energy: float
+    pins: np.ndarray
+    time: float
+    minimiser: dict
+
+
+def _node_dofs(V) -> tuple:
+    """Dof of the x and y component of u at each local geometry node."""
+    mesh = V.mesh
+    geom = compat.cell_geometry_nodes(mesh)
+    n_nodes = mesh.geometry.x.shape[0]
+    out = []
+    for c in range(2):
+        idx = np.full(n_nodes, -1, dtype=np.int64)
+        idx[geom.ravel()] = compat.cell_dofs(V.sub(c)).ravel()
+        out.append(idx)
+    return tuple(out)
+
+
+def _pick_node(comm, score, X3):
+    """The 3D position of the node with the globally smallest ``score`` (ties: lowest rank)."""
+    i = int(np.argmin(score)) if len(score) else -1
+    best = (float(score[i]) if i >= 0 else math.inf, comm.rank)
+    _, owner = comm.allreduce(best, op=MPI.MIN)
+    P = X3[i].copy() if comm.rank == owner else None
+    return comm.bcast(P, root=owner)
+
+
+def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
+    """The least-squares conformal flattening of the surface ``mesh`` (triangles in 3D).
+
+    ``start_xy`` (n_nodes, 2): a flattening per local geometry node (e.g. the target's reference
+    positions) that fixes the similarity: the two nodes farthest apart along its x axis keep
+    their positions. ``orientation`` (±1): the sign of the flat triangles' areas relative to
+    the cells' vertex order (the sign ``start_xy`` has). Collective; the same answer on any
+    number of ranks (the held nodes are chosen by position)."""
+    t0 = time.perf_counter()
+    if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
+        raise ConformalInputError("conformal flattening needs a triangle mesh in 3D")
+    if orientation not in (1.0, -1.0, 1, -1):
+        raise ConformalInputError(f"orientation must be +1 or -1; got {orientation!r}")
+    comm = mesh.comm
+    start_xy = np.asarray(start_xy, float)
+    n_owned = mesh.geometry.index_map().size_local
+    X3 = mesh.geometry.x
+    xs = start_xy[:n_owned, 0]
+    P0 = _pick_node(comm, xs, X3)
+    P1 = _pick_node(comm, -xs, X3)
+    if np.linalg.norm(P0 - P1) <= 0:
+        raise ConformalInputError("the start flattening has no extent along x")
+
+    V = compat.function_space(mesh, "CG", 1, dim=2)
+    u = dolfinx.fem.Function(V, name="u_conformal")
+    ux, uy = _node_dofs(V)
+    a = u.x.array
+    a[ux], a[uy] = start_xy[:, 0], start_xy[:, 1]
+    u.x.scatter_forward()
+    J = ufl.Jacobian(mesh)
+    area_factor = ufl.sqrt(ufl.det(J.T * J))
+    o = dolfinx.fem.Constant(mesh, PETSc.ScalarType(float(orientation)))
+    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 0})  # P1 on affine cells: constant
+    grad_u = ufl.grad(u)
+    E = (0.5 * ufl.inner(grad_u, grad_u) - o * ufl.det(grad_u * J) / area_factor) * dx
+
+    tol = 1e-10 * max(1.0, float(np.abs(X3).max(initial=1.0)))
+    held = dolfinx.fem.locate_dofs_geometrical(
+        V, lambda x: (np.linalg.norm(x.T - P0, axis=1) < tol)
+        | (np.linalg.norm(x.T - P1, axis=1) < tol))
+    if comm.allreduce(len(held)) < 2:
+        raise ConformalInputError("the held nodes of the conformal flattening matched no dof")
+    g = dolfinx.fem.Function(V)
+    g.x.array[:] = u.x.array
+    bc = dolfinx.fem.dirichletbc(g, held)
+    problem = EnergyProblem(E, u, bcs=[bc])
+    res = minimise(problem, MinimiseOptions(method="lm", max_it=5))
+    if not res.converged:
+        raise ConformalInputError(f"the conformal flattening's linear solve failed: {res.reason}")
+    xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
+    pins = np.array([P0, P1])
+    return ConformalFlattening(xy, float(res.energy), pins, time.perf_counter() - t0,
+                               res.summary())
+
+
+def triangle_areas(points, cells) -> np.ndarray:
+    """Unsigned area of each triangle ``cells`` (n, 3) of ``points`` (2D or 3D)."""
+    P = np.asarray(points, float)[cells]
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    if P.shape[-1] == 2:
+        return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def area_lambda(mesh, xy, nu: float) -> np.ndarray:
+    """λ per local cell from areas: λ = (A_target / A_flat)^(1/(1−ν)) (√det ā = λ^(1−ν),
+    eq. nematic metric). ``xy``: flat positions per local geometry node."""
+    if not nu < 1:
+        raise ConformalInputError(f"λ from areas needs ν < 1 (λ^(1−ν) sets the area); got {nu}")
+    cells = compat.cell_geometry_nodes(mesh)
+    A_t = triangle_areas(mesh.geometry.x, cells)
+    A_f = triangle_areas(xy, cells)
+    if np.any(A_f <= 0) or np.any(A_t <= 0):
+        raise ConformalInputError("degenerate triangles in the conformal flattening")
+    return (A_t / A_f) ** (1.0 / (1.0 - nu))
+
+
+def scale_for_tie_breaker(mesh, lam, nu: float, lam_rest: float = 1.0) -> float:
+    """The uniform scale c of the flat sheet (u → c u, λ → λ c^(−2/(1−ν)), which keeps every
+    cell's area identity) that minimises ∫_T W_r(λ/λ_rest, Γ) dA = Γ ∫ (r² + r⁻² − 2) dA,
+    r = λ/λ_rest: with k = c^(−2/(1−ν)), k⁴ = ∫ r⁻² dA / ∫ r² dA. Collective (sums over owned
+    cells); ``lam`` per local cell."""
+    n_own = compat.owned_cells(mesh)
+    cells = compat.cell_geometry_nodes(mesh)[:n_own]
+    A_t = triangle_areas(mesh.geometry.x, cells)
+    r = np.asarray(lam, float)[:n_own] / lam_rest
+    s2 = mesh.comm.allreduce(float(np.sum(A_t * r**2)), op=MPI.SUM)
+    sm2 = mesh.comm.allreduce(float(np.sum(A_t / r**2)), op=MPI.SUM)
+    k = (sm2 / s2) ** 0.25
+    return float(k ** (-(1.0 - nu) / 2.0))
