@@ -165,3 +165,21 @@ def scale_for_tie_breaker(mesh, lam, nu: float, lam_rest: float = 1.0) -> float:
     sm2 = mesh.comm.allreduce(float(np.sum(A_t / r**2)), op=MPI.SUM)
     k = (sm2 / s2) ** 0.25
     return float(k ** (-(1.0 - nu) / 2.0))
+
+
+def distortion(mesh, xy) -> np.ndarray:
+    """σ₁/σ₂ − 1 per local cell of the piecewise-linear map from the surface ``mesh`` to the flat
+    positions ``xy`` (per local geometry node): 0 where it is conformal. σ₁² ≥ σ₂² are the
+    eigenvalues of G⁻¹ F, with G and F the Gram matrices of two edges of the surface triangle
+    and of its flat image."""
+    cells = compat.cell_geometry_nodes(mesh)
+    P, Q = mesh.geometry.x[cells], np.asarray(xy, float)[cells]
+    e = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=1)
+    f = np.stack([Q[:, 1] - Q[:, 0], Q[:, 2] - Q[:, 0]], axis=1)
+    G = np.einsum("nik,njk->nij", e, e)
+    F = np.einsum("nik,njk->nij", f, f)
+    M = np.linalg.solve(G, F)
+    tr = M[:, 0, 0] + M[:, 1, 1]
+    det = np.linalg.det(M)
+    disc = np.sqrt(np.maximum(tr**2 / 4 - det, 0.0))
+    return np.sqrt((tr / 2 + disc) / (tr / 2 - disc)) - 1

@@ -109,7 +109,10 @@ def test_conformal_distortion_converges_at_first_order():
         t = targets.sphere_cap(1.0, 1.0, n_triangles=n, comm=MPI.COMM_SELF)
         cells = compat.cell_geometry_nodes(t.mesh)
         cf = conformal.flatten(t.mesh, t.X, 1.0)
-        out.append((_distortion(t.mesh.geometry.x, cf.xy, cells).mean(),
+        d = _distortion(t.mesh.geometry.x, cf.xy, cells)
+        # conformal.distortion: the same quantity from the edge Gram matrices (round-off)
+        assert np.max(np.abs(conformal.distortion(t.mesh, cf.xy) - d)) < 1e-10
+        out.append((d.mean(),
                     _distortion(t.mesh.geometry.x, t.X, cells).mean()))
     (d1, _), (d2, ref2) = out
     assert d2 < d1 / 1.7, (d1, d2)
