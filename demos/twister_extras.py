@@ -16,6 +16,11 @@
 #    the last shape. The pattern returns to itself; we measure how far the sheet has turned
 #    about its axis, and draw the path of material points on the rim.
 #
+# Part 1 is the bundled scene `twister_six_lobes`, run through `fem_morph.scenes`. Parts 2
+# and 3 call the library: the cookie's radius is measured here from the members' own flat
+# outlines (the bundled scene `twister_cookie_cutter` runs the cookie cutter on the disk of
+# radius 0.998 measured at 6k cells), and the loop works on the cookie's shell.
+#
 # This demo emphasizes
 # - `transfer.sample_cells` to move a per-cell λ to another mesh (and to rotate it);
 # - `shell.Shell` used directly for a path of programmed metrics (set_abar, minimise);
@@ -36,6 +41,7 @@ from fem_morph import (
     meshing,
     metric,
     plotting,
+    scenes,
     shell,
     targets,
     transfer,
@@ -76,22 +82,28 @@ def rim_fourier(positions, reference, r_rim, axis=None):
 
 
 # ## 1. The six-lobe twister relaxes without its symmetry
-ref = meshing.disk(1.0, n_triangles=n_triangles)
-R6 = targets.twister_map(1.0, Lambda, nu, lobes=6)
-relaxed6 = shell.relax(ref, R6, t)
-
-
-m_target = np.abs(rim_fourier(R6(relaxed6.reference), relaxed6.reference, 1.0))
-m_relax = np.abs(rim_fourier(relaxed6.positions, relaxed6.reference, 1.0))
-d6 = analysis.distance(relaxed6.positions, R6(relaxed6.reference), comm)
-report["six_lobe"] = {"relax_converged": relaxed6.converged, "relax_its": relaxed6.iterations,
+# The bundled scene `twister_six_lobes` (`fem-morph run twister_six_lobes`): the τ = 1 twister
+# with six lobes relaxed at t = 0.01 on its reference disk; run through `fem_morph.scenes`
+# into `<out>/twister_six_lobes/` (`relaxed.png` coloured by W, `positions.npz`), the rim's
+# modes measured and the target and the relaxed shape drawn from that folder.
+six = scenes.load(scenes.find("twister_six_lobes"), [f"domain.n_triangles={n_triangles}"])
+folder6 = out / "twister_six_lobes"
+relax6 = scenes.run(six, folder6, comm=comm, verbosity=0, overwrite=True)["results"]["relax"]
+R6 = targets.twister_map(six.target.params["tau"], Lambda, nu, lobes=six.target.params["lobes"])
+run6 = np.load(folder6 / "positions.npz")  # every rank reads the gathered nodes
+X6, P6 = run6["reference"], run6["positions"][-1]
+mine = slice(comm.rank, None, comm.size)  # rim_fourier and distance gather over the ranks
+m_target = np.abs(rim_fourier(R6(X6[mine]), X6[mine], 1.0))
+m_relax = np.abs(rim_fourier(P6[mine], X6[mine], 1.0))
+d6 = relax6["distance_to_target"]
+report["six_lobe"] = {"relax_converged": relax6["converged"], "relax_its": relax6["iterations"],
                       "rms_to_target": d6["rms"], "max_to_target": d6["max"],
-                      "rim_modes_target": m_target.tolist(), "rim_modes_relaxed": m_relax.tolist()}
-plotting.surface_png(out / "six_lobe_target.png", ref, None, positions=np.asarray(
-    R6(ref.geometry.x[:, :2])), title="six-lobe twister: target")
-plotting.surface_png(out / "six_lobe_relaxed.png", ref, relaxed6.shell.cell_stretch(),
-                     positions=relaxed6.shell.geometry_positions(), scalar_name="W",
-                     title="six-lobe twister: bend relaxation", cmap="magma")
+                      "rim_modes_target": m_target.tolist(), "rim_modes_relaxed": m_relax.tolist(),
+                      "run_folder": str(folder6)}
+plotting.shape_png(out / "six_lobe_target.png", R6(X6), run6["cells"],
+                   title="six-lobe twister: target")
+plotting.shape_png(out / "six_lobe_relaxed.png", P6, run6["cells"],
+                   title="six-lobe twister: bend relaxation")
 
 # ## 2. The cookie cutter
 target = targets.twister(0.0, Lambda, nu, n_triangles=n_triangles, embed_center=False)
