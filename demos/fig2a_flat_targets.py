@@ -9,7 +9,8 @@
 # - deriving the two flat designs (domain and director) from the programmed metric;
 # - the λ-dependence of the concentrated curvature at a +1 defect,
 #   Ω(λ) = 2π(1 − Q₀/λ^(1−ν)), which vanishes at λ = 1 and at λ = Λ only;
-# - `shell.activate` with every state kept: the height of each sheet along the path, against
+# - the bundled scenes `fig2a_spiral` and `fig2a_ellipse` run through `fem_morph.scenes`
+#   (`shell.activate` with every state kept): the height of each sheet along the path, against
 #   the ideal cone of the encoded tip angle;
 # - the activated shapes checked against the target (flat, unit radius).
 #
@@ -50,13 +51,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
-from fem_morph import analysis, compat, curvature, directors, meshing, plotting, shell  # noqa: E402
+from fem_morph import analysis, curvature, plotting, scenes  # noqa: E402
 
 Lambda = 0.8  # Λ: final uniform activation (λ dialled 1 → Λ)
 nu = 0.5  # ν: optothermal Poisson ratio (nematic LCE)
 t = 0.01  # t: sheet thickness (lengths in units of the target disk radius 1)
 R_target = 1.0  # radius of the flat target disk at λ = Λ
-n_triangles = 3000  # triangles per sheet (quick: 600)
+n_triangles = 3000  # triangles per sheet, as in the scenes (quick: 600)
 dt_max = 0.125  # largest path step in t (so that the cone's rise and fall is resolved)
 rim_band = 1e-3  # nodes within this fraction of the flat radius from the rim: the rim
 # -
@@ -68,6 +69,8 @@ args = parser.parse_args()
 out = Path(args.out) / "fig2a"
 if args.quick:
     n_triangles, dt_max = 600, 0.25
+overrides = [f"domain.n_triangles={n_triangles}", f"activate.dt={dt_max}",
+             f"activate.dt_max={dt_max}"]
 comm = MPI.COMM_WORLD
 if comm.size > 1:
     raise SystemExit("fig2a_flat_targets.py is a serial demo (run without mpirun)")
@@ -75,6 +78,10 @@ out.mkdir(parents=True, exist_ok=True)
 
 # ## The two designs
 # The log spiral's α₀ and disk radius from Q₀(Λ) = Λ^(1−ν); the ellipse from the stretches.
+# They are the bundled scenes `fig2a_spiral` and `fig2a_ellipse` (`fem-morph run ...`); the
+# demo checks that the scenes hold these numbers, runs them through `fem_morph.scenes` into
+# `<out>/fig2a_spiral/` and `<out>/fig2a_ellipse/` (every state in `positions.npz`) and
+# measures and draws from those folders, in `<out>/fig2a/`.
 
 # +
 sin2_alpha0 = (Lambda ** (1 - nu) - Lambda ** (-2 * nu)) / (Lambda**2 - Lambda ** (-2 * nu))
@@ -84,11 +91,13 @@ a_ellipse, b_ellipse = R_target / Lambda, R_target * Lambda**nu  # along n = e_x
 print(f"log spiral: α₀ = {math.degrees(alpha0):.3f}°, disk radius {R_spiral:.4f}; "
       f"ellipse: semi-axes {a_ellipse:.4f} (along n) × {b_ellipse:.4f}")
 print(f"encoded Ω at λ = Λ: {curvature.defect_curvature(alpha0, Lambda, nu):.2e} (flat)")
-sheets = {
-    "spiral": (meshing.disk(R_spiral, n_triangles=n_triangles), directors.log_spiral(alpha0)),
-    "ellipse": (meshing.ellipse(a_ellipse, b_ellipse, n_triangles=n_triangles),
-                directors.uniform(0.0)),
-}
+sheets = {name: scenes.load(scenes.find(f"fig2a_{name}"), overrides)
+          for name in ("spiral", "ellipse")}
+sp, el = sheets["spiral"], sheets["ellipse"]
+assert math.isclose(sp.domain.radius, R_spiral) and math.isclose(
+    sp.director.params["alpha0"], alpha0), "fig2a_spiral holds another design"
+assert math.isclose(el.domain.a, a_ellipse) and math.isclose(el.domain.b, b_ellipse), \
+    "fig2a_ellipse holds another ellipse"
 # -
 
 # ## Activate both sheets, keeping every state
@@ -112,13 +121,15 @@ def cone_height(lam):
 
 
 records = {}
-for name, (mesh, d) in sheets.items():
-    res = shell.activate(mesh, d, nu, Lambda, t, keep_states=True, dt=dt_max, dt_max=dt_max)
-    X = res.reference
+for name, scene in sheets.items():
+    folder = Path(args.out) / scene.name
+    res = scenes.run(scene, folder, comm=comm, verbosity=0, overwrite=True)["results"]["activate"]
+    run = dict(np.load(folder / "positions.npz"))
+    X = run["reference"]
     r_flat = np.hypot(X[:, 0] / X[:, 0].max(), X[:, 1] / X[:, 1].max())
     rim = r_flat > 1 - rim_band
     rows = []
-    for tt, pos in res.states:
+    for tt, pos in zip(run["t"], run["positions"]):
         lam = 1 + tt * (Lambda - 1)
         Q = plane_frame(pos)
         rim_r = np.hypot(*(Q[rim, :2] - Q[rim, :2].mean(0)).T)
@@ -128,9 +139,9 @@ for name, (mesh, d) in sheets.items():
             row["height_ideal_cone"] = cone_height(lam)
             row["Omega_encoded"] = float(curvature.defect_curvature(alpha0, lam, nu))
         rows.append(row)
-    records[name] = {"res": res, "rows": rows, "mesh": mesh}
-    print(f"{name}: converged={res.converged} ({res.reason}), {len(res.steps)} steps, "
-          f"{res.iterations} Newton iterations, {res.time:.1f} s, "
+    records[name] = {"res": res, "run": run, "rows": rows, "folder": str(folder)}
+    print(f"{name}: converged={res['converged']} ({res['reason']}), {res['n_steps']} steps, "
+          f"{res['iterations']} Newton iterations, {res['time_s']:.1f} s, "
           f"max height along the path {max(r['height'] for r in rows):.4f}")
     for row in rows:
         extra = (f"; ideal cone {row['height_ideal_cone']:.4f}, Ω = {row['Omega_encoded']:.4f}"
@@ -165,10 +176,10 @@ ax = axs[2]
 ax.plot(np.cos(th), np.sin(th), "k:", label="unit circle")
 for name, c in (("spiral", "C0"), ("ellipse", "C1")):
     rec = records[name]
-    X = rec["res"].reference
+    X = rec["run"]["reference"]
     r_flat = np.hypot(X[:, 0] / X[:, 0].max(), X[:, 1] / X[:, 1].max())
     rim = r_flat > 1 - rim_band
-    Q = plane_frame(rec["res"].positions)
+    Q = plane_frame(rec["run"]["positions"][-1])
     Q = Q - Q[rim].mean(0)
     ax.plot(Q[rim, 0], Q[rim, 1], ".", color=c, ms=2, label=f"{name}, rim at λ = Λ")
 ax.set(title="activated at λ = Λ: both the unit disk", aspect="equal")
@@ -192,9 +203,9 @@ plotting.line_plot(out / "fig2a_height.png", curves, xlabel="λ", ylabel="height
 fig, axs = plt.subplots(1, 2, figsize=(12, 3.6), sharey=True)
 for ax, name in zip(axs, records):
     rec = records[name]
-    for tt, pos in rec["res"].states:
+    for tt, pos in zip(rec["run"]["t"], rec["run"]["positions"]):
         Q = plane_frame(pos)
-        X = rec["res"].reference
+        X = rec["run"]["reference"]
         apex = int(np.argmin(np.hypot(*X.T)))
         if Q[apex, 2] < Q[:, 2].mean():
             Q[:, [1, 2]] *= -1  # apex up
@@ -214,19 +225,18 @@ fig.savefig(out / "fig2a_path.png", dpi=110)
 plt.close(fig)
 rows = records["spiral"]["rows"]
 k_max = int(np.argmax([r["height"] for r in rows]))
-res, mesh = records["spiral"]["res"], records["spiral"]["mesh"]
-P = plane_frame(res.states[k_max][1])[res.shell.node_to_dof]  # serial: owned nodes = all
-if P[int(np.argmin(np.hypot(*mesh.geometry.x[:, :2].T))), 2] < P[:, 2].mean():
+run = records["spiral"]["run"]
+P = plane_frame(run["positions"][k_max])
+if P[int(np.argmin(np.hypot(*run["reference"].T))), 2] < P[:, 2].mean():
     P[:, [1, 2]] *= -1  # apex up
-nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
-plotting.surface_png(out / "fig2a_spiral_cone.png", mesh, P[nodes, 2].mean(1), positions=P,
-                     scalar_name="z", title=f"log spiral at lambda = {rows[k_max]['lam']:.3f}: "
-                     f"a cone (height {rows[k_max]['height']:.3f})")
+plotting.shape_png(out / "fig2a_spiral_cone.png", P, run["cells"], scalar_name="z",
+                   title=f"log spiral at lambda = {rows[k_max]['lam']:.3f}: "
+                   f"a cone (height {rows[k_max]['height']:.3f})")
 summary = {"Lambda": Lambda, "nu": nu, "t": t, "n_triangles": n_triangles,
            "alpha0_deg": math.degrees(alpha0), "R_spiral": R_spiral,
            "ellipse_semi_axes": [a_ellipse, b_ellipse],
            **{name: {"rows": rec["rows"], "max_height": max(r["height"] for r in rec["rows"]),
-                     **rec["res"].summary()} for name, rec in records.items()}}
+                     "run_folder": rec["folder"], **rec["res"]} for name, rec in records.items()}}
 (out / "fig2a.json").write_text(json.dumps(summary, indent=2, default=float))
 print(f"wrote {out}")
 # -
