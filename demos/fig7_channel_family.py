@@ -15,132 +15,94 @@
 # activated τ = 0 channel and λ is dialled from the uniform Λ to λ_τ in every cell. Activated
 # from flat instead (λ dialled 1 → λ_τ; `--from-flat` adds those columns), the bent members
 # land on another branch, 10–24 % higher in energy: a broad trough, 7–9 % (RMS) from the
-# relaxation at 5k cells. Writes PNGs per member, `channel_family_table.md` and
-# `channel_family.json`. Also a bundled scene: `fem-morph run fig7_channel_family`.
+# relaxation at 5k cells.
+#
+# The case is the bundled scene `fig7_channel_family` (`fem-morph run fig7_channel_family`);
+# the demo runs it through `fem_morph.scenes` into `<out>/fig7_channel_family/` (per member
+# `members/tau=<τ>/`: `target.png`, `lambda_flat.png`, `ws_flat.png`, `relaxed.png`,
+# `activated.png`, `summary.json`) and, with `--from-flat`, the same scene with `[activate]
+# start = "flat"` into `<out>/fig7_channel_family_from_flat/`; it writes the table of the
+# family from the members' summaries: `channel_family_table.md` and `channel_family.json`.
 #
 # This demo emphasizes
 # - a target built from a simulation (`targets.BentChannel`: the activated channel, bent), not
-#   a formula;
-# - `inverse.Pin` onto the pill: the flat sheet keeps its outline across the family;
+#   a formula (`[target] kind = "bent_channel"`);
+# - `inverse.Pin` onto the pill (`[inverse] pin = true`): the flat sheet keeps its outline
+#   across the family;
 # - the same check as Fig 6 (`shell.check_design`): activation of each pattern against the
 #   target's bend relaxation;
-# - `shell.activate(start=..., lam_path=...)`: activation along a λ path from a curved shape.
+# - activation along a λ path from a curved shape (`[activate] start = "base"`).
 
 import argparse
 import math
-import time
 from pathlib import Path
 
-import numpy as np
 from mpi4py import MPI
 
-from fem_morph import (
-    analysis,
-    compat,
-    directors,
-    inverse,
-    io,
-    meshing,
-    plotting,
-    shell,
-    targets,
-    transfer,
-)
+from fem_morph import io, scenes
 
-# ## Parameters (the paper's)
-Lambda, nu = 0.7, -0.5               # Λ, ν
-b, c = math.pi / 4, 6.0              # ψ = b cos(c x)
-length, height = 4.0, 2.0            # the pill
-t = 0.01                             # sheet thickness
-Gamma = 0.005                        # Γ of the inverse problem
-taus = [-1.0, -0.5, 0.0, 0.5, 1.0]
-n_triangles = 5000
-
-parser = argparse.ArgumentParser()
+scene_name = "fig7_channel_family"
+parser = argparse.ArgumentParser(description="Fig 7: the bending channel family")
 parser.add_argument("--out", default="output")
 parser.add_argument("--quick", action="store_true", help="800 triangles, τ = 0, 1: for tests")
-parser.add_argument("--n", type=int, default=n_triangles, help="triangles of the pill")
-parser.add_argument("--taus", type=float, nargs="+", default=taus)
+parser.add_argument("--n", type=int, default=None, help="triangles of the pill (scene: 5000)")
+parser.add_argument("--taus", type=float, nargs="+", default=None,
+                    help="the members τ (scene: −1, −0.5, 0, 0.5, 1)")
 parser.add_argument("--from-flat", action="store_true",
                     help="also activate each pattern from flat (1 → λ_τ), for comparison")
 args = parser.parse_args()
-n_triangles, taus = args.n, args.taus
-if args.quick:
-    n_triangles, taus = 800, [0.0, 1.0]
+n_triangles, taus = (800, [0.0, 1.0]) if args.quick else (args.n, args.taus)
+overrides = ([f"domain.n_triangles={n_triangles}"] if n_triangles else []) + (
+    [f"family.values={[float(x) for x in taus]}"] if taus else [])
+scene = scenes.load(scenes.find(scene_name), overrides)  # Λ = 0.7, ν = −½, Γ = 0.005, t = 0.01
+Lambda, nu, Gamma = scene.material.Lambda, scene.material.nu, scene.material.Gamma
+t = scene.activate.thickness
 out = Path(args.out)
 comm = MPI.COMM_WORLD
-director = directors.cosine(b, c)
-pill = meshing.Pill(length, height)
-
-# ## τ = 0: activate the channel; the family bends it (targets.BentChannel)
-t0 = time.perf_counter()
-mesh = meshing.mesh_domain(pill, n_triangles=n_triangles)
-channel = shell.activate(mesh, director, nu, Lambda, t)
-if not channel.converged:
-    raise SystemExit(f"the τ = 0 channel did not activate: {channel.reason}")
-family = targets.BentChannel(channel, comm, c=1.5)  # ρ_m = 1.5/τ, in the channel's own frame
-if comm.rank == 0:
-    print(f"τ = 0 channel: {channel.iterations} Newton its, {channel.time:.1f} s", flush=True)
 
 # ## The family of targets on one mesh, solved by continuation in τ with the pill pinned
-target = targets.from_map(pill, family.map(0.0), n_triangles=n_triangles, name="channel")
-problem = inverse.InverseProblem(target, director, nu, Gamma=Gamma, pin=inverse.Pin(pill))
+# τ = 0 first: the channel activated at uniform Λ, which `targets.BentChannel` bends
+# (ρ_m = 1.5/τ, in the channel's own frame); then per member the inverse solve, and rows 2
+# and 3 on its flat sheet, row 3 spatiotemporal: from the activated channel, λ dialled Λ → λ_τ.
+
+
+def members(folder, scene):
+    """τ → the member summaries of a run of ``scene`` into ``folder``."""
+    summary = scenes.run(scene, folder, comm=comm, overwrite=True)
+    return {m["parameters"]["tau"]: m for m in summary["results"]["family"]}
+
+
+runs = {"base": members(out / scene_name, scene)}
+if args.from_flat:  # the same patterns dialled 1 → λ_τ from flat: another branch
+    runs["flat"] = members(out / f"{scene_name}_from_flat",
+                           scenes.load(scenes.find(scene_name),
+                                       overrides + ['activate.start="flat"']))
 rows = []
-
-
-def set_member(tau):
-    targets.remap(target, family.map(tau), params={"tau": tau})
-
-
-def record(tau, res):
-    s = res.stats
-    row = {"tau": tau, "converged": res.converged, "reason": res.reason,
-           "iterations": res.iterations, "time_s": res.time,
+for tau, m in sorted(runs["base"].items()):
+    s = m["stats"]
+    row = {"tau": tau, "folder": m["dir"], "converged": m["converged"], "solved": m["solved"],
+           "reason": m["reason"], "iterations": m["iterations"], "time_s": m["time_s"],
            **{k: s.get(k) for k in ("n_cells", "frac_ws_lt_1e-2", "frac_ws_lt_1e-3", "ws_max",
                                     "lam_min", "lam_max", "pin_distance_max")}}
-    flat = np.column_stack([res.flat_positions, np.zeros(len(res.flat_positions))])
-    plotting.surface_png(out / f"channel_lambda_tau{tau:+.2f}.png", target.mesh, res.lam_cells,
-                         positions=flat, title=f"lambda(x, y), tau = {tau:+.2f}",
-                         scalar_name="lambda", view="xy")
-    plotting.surface_png(out / f"channel_ws_tau{tau:+.2f}.png", target.mesh,
-                         np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
-                         title=f"log10 W_s, tau = {tau:+.2f}", scalar_name="log10 W_s",
-                         view="xy", cmap="magma", clim=(-6, -1))
-    if res.converged:
-        sheet = inverse.flat_sheet(target, res, director)
-        # rows 2 and 3; row 3 spatiotemporal: from the activated channel, λ dialled Λ → λ_τ
-        check = shell.check_design(sheet, nu, t, **transfer.path_from(channel, sheet.mesh,
-                                                                   sheet.lam, Lambda))
-        row.update(relax_converged=check.relaxed.converged, relax_its=check.relaxed.iterations,
-                   act_converged=check.activated.converged, act_its=check.activated.iterations,
-                   act_time_s=check.activated.time, act_energy=check.activated.energy,
-                   rms_3v2=check.distance["rms"] / check.size,
-                   max_3v2=check.distance["max"] / check.size)
-        shapes = {"target": check.relaxed, "activated": check.activated}
-        if args.from_flat:  # the same pattern dialled 1 → λ_τ from flat: another branch
-            flat_act = shell.activate(sheet.mesh, sheet.director, nu, sheet.lam, t)
-            d = analysis.distance(flat_act.positions, check.relaxed.positions, comm,
-                                  allow_reflection=False)
-            row.update(flat_act_converged=flat_act.converged, flat_act_its=flat_act.iterations,
-                       flat_act_energy=flat_act.energy, flat_rms_3v2=d["rms"] / check.size,
-                       flat_max_3v2=d["max"] / check.size)
-            shapes["from_flat"] = flat_act
-        goal = np.asarray(sheet.target_of(check.relaxed.reference))  # pictures: target frame
-        for name, r in shapes.items():
-            if name == "target":
-                G = np.asarray(sheet.target_of(r.shell.X))[r.shell.node_to_dof]
-            else:
-                Rm, cc = analysis.kabsch(r.positions, goal, comm)
-                G = r.shell.geometry_positions() @ Rm.T + cc
-            z = G[compat.cell_geometry_nodes(sheet.mesh)[: r.shell.n_cells]][:, :, 2].mean(1)
-            plotting.surface_png(out / f"channel_{name}_tau{tau:+.2f}.png", sheet.mesh, z,
-                                 positions=G, scalar_name="z",
-                                 title=f"{name}, tau = {tau:+.2f}")
+    check = m.get("check")
+    if check:
+        row.update(relax_converged=check["relax"]["converged"],
+                   relax_its=check["relax"]["iterations"],
+                   act_converged=check["activate"]["converged"],
+                   act_its=check["activate"]["iterations"],
+                   act_time_s=check["activate"]["time_s"],
+                   act_energy=check["activate"]["energy"],
+                   rms_3v2=check["distance"]["rms"] / check["size"],
+                   max_3v2=check["distance"]["max"] / check["size"])
+    flat = runs.get("flat", {}).get(tau, {}).get("check")
+    if flat:
+        row.update(flat_act_converged=flat["activate"]["converged"],
+                   flat_act_its=flat["activate"]["iterations"],
+                   flat_act_energy=flat["activate"]["energy"],
+                   flat_rms_3v2=flat["distance"]["rms"] / flat["size"],
+                   flat_max_3v2=flat["distance"]["max"] / flat["size"])
     rows.append(row)
 
-
-problem.solve_family(set_member, taus, on_member=record)
-rows.sort(key=lambda r: r["tau"])
 
 # ## The table
 def _fmt(x):
@@ -161,9 +123,11 @@ for r in rows:
 if comm.rank == 0:
     io.atomic_write_text(out / "channel_family_table.md", table)
     print(table)
-    print(f"total {time.perf_counter() - t0:.1f} s")
+    print(f"pictures per member in {out / scene_name}/members/")
 io.write_json(out / "channel_family.json", {"Lambda": Lambda, "nu": nu, "Gamma": Gamma,
-                                             "t": t, "ranks": comm.size, "members": rows})
+                                             "t": t, "ranks": comm.size,
+                                             "run_folder": str(out / scene_name),
+                                             "members": rows})
 bad = [r["tau"] for r in rows if not (r["converged"] and r.get("act_converged"))]
 if bad:
     raise SystemExit(f"channel members {bad} did not converge; see the table")
