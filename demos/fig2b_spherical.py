@@ -13,8 +13,11 @@
 # - the λ-dependence: smooth K(λ) = (λ^(2ν) − λ^(-2))/(Λ^(2ν) − Λ^(-2)) / R² for both,
 #   plus, at the defect, a tip of concentrated curvature Ω(λ) = 2π(1 − Q₀/λ^(1−ν)) that
 #   vanishes at λ = 1 and λ = Λ;
-# - `shell.activate` along the path (states kept), the fitted sphere radius and the tip
-#   semi-angle against those predictions.
+# - the bundled scenes `fig2b_sphere_defect` and `fig2b_sphere_smooth` run through
+#   `fem_morph.scenes` (`shell.activate` along the path, states kept in `positions.npz`), the
+#   fitted sphere radius and the tip semi-angle against those predictions, measured on the run
+#   folders `<out>/fig2b_sphere_defect/`, `<out>/fig2b_sphere_smooth/`; the demo's pictures
+#   and `fig2b.json` in `<out>/fig2b/`.
 #
 # ## Maths
 # ā = λ² n⊗n + λ^(-2ν) n⊥⊗n⊥ (eq. nematic metric). For uniform λ (docs/curvature.md):
@@ -30,7 +33,7 @@
 # The shell (shell.py): Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e. The tip is
 # measured on the activated surface as the angle deficit Σ δ of the nodes within ρ of the
 # defect minus the smooth part (mean K of the ring ρ..1.5ρ times the area), then
-# β_tip = arcsin(1 − Ω/2π). Serial script (the state pictures use rank-local node maps).
+# β_tip = arcsin(1 − Ω/2π).
 
 # +
 import argparse
@@ -41,34 +44,45 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import analysis, compat, curvature, meshing, plotting, shell
+from fem_morph import analysis, curvature, plotting, scenes
 
-Lambda = 0.85  # Λ: final uniform activation (λ dialled 1 → Λ)
-nu = 0.5  # ν: optothermal Poisson ratio (nematic LCE)
-R = 1.0  # R: radius of the target sphere at λ = Λ
-t = 0.01  # t: sheet thickness (lengths in units of R)
-rim = 0.9  # flat disk radius as a fraction of r_max (defect design) or x_max (smooth design)
-n_triangles = 2000  # triangles per sheet (quick: 600)
 rho_tip = 0.25  # ρ/r_disk: the patch around the defect whose deficit is the tip's Ω
 rho_fit = 0.3  # the defect design's sphere fit leaves out the nodes with r < rho_fit r_disk
 core_fit = 0.7  # a second fit uses only r < core_fit r_disk (away from the free rim)
-# -
-
 parser = argparse.ArgumentParser(description="Fig 2b: spindles vs spherical patches")
 parser.add_argument("--out", default="output", help="output folder")
 parser.add_argument("--quick", action="store_true", help="a small fast version (tests)")
 args = parser.parse_args()
 out = Path(args.out) / "fig2b"
-if args.quick:
-    n_triangles = 600
+overrides = ["domain.n_triangles=600"] if args.quick else []  # the scenes: 2000 triangles each
+names = {"defect": "fig2b_sphere_defect", "smooth": "fig2b_sphere_smooth"}
+loaded = {k: scenes.load(scenes.find(n), overrides) for k, n in names.items()}
+sc = loaded["defect"]
+Lambda, nu, t = sc.material.Lambda, sc.material.nu, sc.activate.thickness
+R = sc.director.params["R"]  # R: radius of the target sphere at λ = Λ
+rim = sc.domain.rim  # flat disk radius as a fraction of r_max (defect) or x_max (smooth)
 comm = MPI.COMM_WORLD
-if comm.size > 1:
-    raise SystemExit("fig2b_spherical.py is a serial demo (run without mpirun)")
+# -
+
+# ## Activate both sheets from λ = 1 to Λ
+# λ(t) = 1 + t(Λ − 1), adaptive steps, every state kept (`[activate] keep_states = true`). The
+# defect design's disk has a node at the defect; the smooth design's is meshed with triangles
+# equilateral in diag(Λ², Λ^(−2ν)), on which the hinge bending is isotropic in ā (docs/shell.md;
+# on an isotropic mesh the sphere comes out 5 % too large).
+
+# +
+summaries = {k: scenes.run(scene, Path(args.out) / names[k], comm=comm, verbosity=0,
+                           overwrite=True)["results"]["activate"] for k, scene in loaded.items()}
+if comm.rank != 0:
+    raise SystemExit(0)  # the rest reads the run folders: rank 0 alone
+runs = {k: dict(np.load(Path(args.out) / n / "positions.npz")) for k, n in names.items()}
 out.mkdir(parents=True, exist_ok=True)
+# -
 
 # ## The two designs and the curvature they encode
-# Regge angle deficits of the programmed lengths ℓ_e² = e·ā(m_e)·e, per vertex over a third
-# of the programmed areas; the defect's concentrated curvature from Σ δ over r < ρ.
+# Regge angle deficits of the programmed lengths ℓ_e² = e·ā(m_e)·e on the runs' flat sheets,
+# per vertex over a third of the programmed areas; the defect's concentrated curvature from
+# Σ δ over r < ρ.
 
 # +
 design_A = curvature.sphere_defect_director(R, Lambda, nu)
@@ -79,17 +93,11 @@ sheets = {
     "smooth": (smooth, rim * smooth.params["x_max"], False),
 }
 lam_mid = 0.5 * (1 + Lambda)
-meshes, encoded = {}, {}
+encoded = {}
 for name, (d, radius, has_defect) in sheets.items():
-    # the smooth design's ā is close to diag(Λ², Λ^(−2ν)) over most of the sheet: mesh it with
-    # triangles equilateral in that metric, on which the hinge bending is isotropic in ā
-    # (docs/shell.md; on an isotropic mesh the sphere comes out 5 % too large)
-    mesh = (meshing.disk(radius, n_triangles=n_triangles, embed_center=True) if has_defect
-            else meshing.disk_in_metric(radius, Lambda**2, Lambda**(-2 * nu),
-                                        n_triangles=n_triangles))
-    meshes[name] = mesh
+    flat = (runs[name]["reference"], runs[name]["cells"])
     for lam in (lam_mid, Lambda):
-        c = curvature.mesh_K(mesh, d, lam, nu, defect=(0, 0) if has_defect else None)
+        c = curvature.mesh_K(flat, d, lam, nu, defect=(0, 0) if has_defect else None)
         ok = c.interior(margin=0.1 * radius, exclude_radius=0.3 * radius if has_defect else 0)
         K_pred = curvature.lambda_factor(lam, nu) / curvature.lambda_factor(Lambda, nu) / R**2
         encoded[(name, lam)] = {
@@ -98,8 +106,10 @@ for name, (d, radius, has_defect) in sheets.items():
             "Omega_predicted": float(curvature.defect_curvature(alpha0, lam, nu))
             if has_defect else None, "h": c.info["h_mean_edge"]}
         if lam == Lambda:
-            curvature.heat_map_png(
-                out / f"fig2b_K_{name}.png", mesh, c.cell_K, clim=(0.8, 1.2), scalar_name="K",
+            cell_K = np.where(np.isnan(c.cell_K), np.nanmean(c.cell_K), c.cell_K)
+            plotting.shape_png(
+                out / f"fig2b_K_{name}.png", flat[0], flat[1], cell_K, clim=(0.8, 1.2),
+                scalar_name="K", cmap="coolwarm", view="xy",
                 title=f"encoded K at lambda = {Lambda}: {name} design (1/R^2 = {1 / R**2:g})")
 for k, v in encoded.items():
     print(f"encoded K, {k[0]} design, λ = {k[1]:.3f}: predicted {v['K_predicted']:.4f}, RMS "
@@ -108,43 +118,51 @@ for k, v in encoded.items():
              if v["Omega_mesh"] is not None else ""))
 # -
 
-# ## Activate both sheets from λ = 1 to Λ
-# λ(t) = 1 + t(Λ − 1), adaptive steps, every state kept (shell.activate, keep_states=True).
+# ## Measure every state: the fitted sphere, and the tip's angle deficit
 
 
 # +
-def tip_omega(res, pos, radius):
-    """Ω of the activated surface at the defect: Σ deficit (r < ρ) − K_ring · area (r < ρ)."""
-    K, deficit, area = analysis.gauss_curvature(res.shell, pos)
-    r = np.hypot(*res.shell.X[: res.shell.n_nodes].T)
+def tip_omega(P, X, cells, radius):
+    """Ω of the surface P (n, 3) at the defect: Σ deficit (r < ρ) − K_ring · area (r < ρ), with
+    the angle deficit 2π − Σ angles and a third of the areas per node (no boundary node lies
+    within 1.5ρ of the centre)."""
+    Pc = P[cells]
+    ang = np.zeros(cells.shape)
+    for k in range(3):
+        u, v = Pc[:, (k + 1) % 3] - Pc[:, k], Pc[:, (k + 2) % 3] - Pc[:, k]
+        ang[:, k] = np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.sum(u * v, 1))
+    tri_area = 0.5 * np.linalg.norm(np.cross(Pc[:, 1] - Pc[:, 0], Pc[:, 2] - Pc[:, 0]), axis=1)
+    deficit = 2 * np.pi - np.bincount(cells.ravel(), ang.ravel(), len(P))
+    area = np.bincount(cells.ravel(), np.repeat(tri_area / 3, 3), len(P))
+    r = np.hypot(*X.T)
     rho = rho_tip * radius
-    inner, ring = (r < rho) & np.isfinite(deficit), (r >= rho) & (r < 1.5 * rho)
+    inner, ring = r < rho, (r >= rho) & (r < 1.5 * rho)
     return float(deficit[inner].sum() - deficit[ring].sum() / area[ring].sum() * area[inner].sum())
 
 
 records = {}
-for name, (d, radius, has_defect) in sheets.items():
-    res = shell.activate(meshes[name], d, nu, Lambda, t, keep_states=True)
-    r_flat = np.hypot(*res.reference.T)
+for name, (_, radius, has_defect) in sheets.items():
+    res, run = summaries[name], runs[name]
+    r_flat = np.hypot(*run["reference"].T)
     rows = []
-    for tt, pos in res.states[1:]:
+    for tt, pos in zip(run["t"][1:], run["positions"][1:]):
         lam = 1 + tt * (Lambda - 1)
         keep = r_flat > rho_fit * radius if has_defect else np.ones(len(pos), bool)
         fit = analysis.sphere_fit(pos[keep], comm=MPI.COMM_SELF)
         core = analysis.sphere_fit(pos[keep & (r_flat < core_fit * radius)], comm=MPI.COMM_SELF)
-        row = {"t": tt, "lam": lam, "R_fit": fit.params["radius"], "rms": fit.rms,
+        row = {"t": float(tt), "lam": lam, "R_fit": fit.params["radius"], "rms": fit.rms,
                "R_fit_core": core.params["radius"], "rms_core": core.rms,
                "R_predicted": float(curvature.sphere_radius_along_path(lam, R, Lambda, nu))}
         if has_defect:
-            Om = tip_omega(res, pos, radius)
+            Om = tip_omega(pos, run["reference"], run["cells"], radius)
             row.update(Omega=Om, beta_tip_deg=math.degrees(math.asin(min(1.0, 1 - Om / (2 * math.pi)))),
                        beta_tip_predicted_deg=math.degrees(float(
                            curvature.tip_semi_angle(alpha0, lam, nu))))
         rows.append(row)
-    records[name] = {"converged": res.converged, "reason": res.reason, "rows": rows,
-                     "summary": res.summary(), "states": res.states, "shell": res.shell}
-    print(f"{name} design: converged={res.converged} ({res.reason}), {len(res.steps)} steps, "
-          f"{res.iterations} Newton iterations, {res.time:.1f} s")
+    records[name] = {"converged": res["converged"], "reason": res["reason"], "rows": rows,
+                     "summary": res, "run_folder": str(Path(args.out) / names[name])}
+    print(f"{name} design: converged={res['converged']} ({res['reason']}), {res['n_steps']} "
+          f"steps, {res['iterations']} Newton iterations, {res['time_s']:.1f} s")
     for row in rows:
         extra = (f", tip β = {row['beta_tip_deg']:.1f}° (predicted "
                  f"{row['beta_tip_predicted_deg']:.1f}°)") if has_defect else ""
@@ -156,20 +174,20 @@ for name, (d, radius, has_defect) in sheets.items():
 # ## Pictures: side views along the path, fitted radius and tip angle against λ
 
 # +
-for name, rec in records.items():
-    sh = rec["shell"]
-    nodes = compat.cell_geometry_nodes(meshes[name])[: compat.owned_cells(meshes[name])]
-    states = rec["states"][1:]
+for name in records:
+    run = runs[name]
+    states = list(zip(run["t"][1:], run["positions"][1:]))
     chosen = [min(states, key=lambda st: abs(st[0] - tt)) for tt in (0.25, 0.5, 0.75, 1.0)]
+    centre = int(np.argmin(np.hypot(*run["reference"].T)))
     soups, vals, x0 = [], [], 0.0
     for tt, pos in chosen:
-        P = analysis.axis_frame(pos, comm=MPI.COMM_SELF)[sh.node_to_dof]
+        P = analysis.axis_frame(pos, comm=MPI.COMM_SELF)
         P = P - [P[:, 0].min() - x0, 0, 0]
-        if P[:, 2][np.argmin(np.hypot(*meshes[name].geometry.x[:, :2].T))] < P[:, 2].mean():
+        if P[centre, 2] < P[:, 2].mean():
             P[:, 2] *= -1  # dome up: the centre above the mean height
         x0 = P[:, 0].max() + 0.3 * R
-        soups.append(P[nodes].reshape(-1, 3))
-        vals.append(np.full(len(nodes), 1 + tt * (Lambda - 1)))
+        soups.append(P[run["cells"]].reshape(-1, 3))
+        vals.append(np.full(len(run["cells"]), 1 + tt * (Lambda - 1)))
     plotting.soup_png(out / f"fig2b_path_{name}.png", np.vstack(soups), np.concatenate(vals),
                       title=f"{name} design, lambda 1 -> {Lambda} (left to right)",
                       scalar_name="lambda", view="xz", window=(1600, 600))
@@ -188,11 +206,10 @@ plotting.line_plot(out / "fig2b_tip_angle.png", [
      "encoded: sin β = Q₀/λ^(1−ν)"),
     ([r["lam"] for r in rowsA], [r["beta_tip_deg"] for r in rowsA], "shell (angle deficit)")],
     xlabel="λ", ylabel="tip semi-angle β (deg)", title="defect design: the spindle's tip")
-summary = {"Lambda": Lambda, "nu": nu, "R": R, "t": t, "n_triangles": n_triangles,
+summary = {"Lambda": Lambda, "nu": nu, "R": R, "t": t,
            "alpha0": alpha0, "r_max": design_A.r_max, "x_max": smooth.params["x_max"],
            "encoded": {f"{k[0]} lam={k[1]:.4f}": v for k, v in encoded.items()},
-           **{name: {k: v for k, v in rec.items() if k not in ("states", "shell")}
-              for name, rec in records.items()}}
+           **records}
 (out / "fig2b.json").write_text(json.dumps(summary, indent=2, default=float))
 print(f"wrote {out}")
 # -
