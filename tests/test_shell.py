@@ -348,6 +348,20 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert math.degrees(err) < 1.0, math.degrees(err)
 
 
+def test_shell_reads_its_sheet_and_a_bare_mesh_as_one():
+    # a Sheet's h places the pins 2h apart; a bare mesh (h unknown) places them from the mean
+    # cell area; the same mesh with that distance given gives the same pins
+    sheet = meshing.disk(1.0, n_triangles=300)
+    a = shell.Shell(sheet, T)
+    assert a.sheet is sheet and a.mesh is sheet.mesh
+    b = shell.Shell(sheet.mesh, T)
+    assert b.sheet.mesh is sheet.mesh and b.sheet.h is None and b.sheet.domain is None
+    assert shell.Shell(sheet.mesh, T, pin_distance=2 * sheet.h).pin_nodes == a.pin_nodes
+    area = MPI.COMM_WORLD.allreduce(float(b._flat_area2.sum() / 2))
+    h_area = math.sqrt(2 * area / b.n_cells_global)
+    assert shell.Shell(sheet, T, pin_distance=2 * h_area).pin_nodes == b.pin_nodes
+
+
 def test_poor_flat_mesh_is_flagged():
     # interior nodes moved at random (seed fixed) until angles below 10° appear: the result
     # says so (on such a mesh the 1.2k-cell cone came out 6° off with one path; bench row s15)

@@ -40,3 +40,20 @@ def test_bad_analytic_targets_are_refused():
     with pytest.raises(targets.TargetError, match="π R"):
         targets.analytic_map("sphere_cap", {"radius": 1.0, "s_max": 3.5})
     assert math.isclose(targets.cone_semi_angle(0.85, 0.5), math.asin(0.85 ** 1.5))
+
+
+def test_a_target_carries_the_sheet_of_its_mesh():
+    from fem_morph import meshing
+
+    t = targets.paraboloid(0.7, 0.9, 300, hole=0.2, comm=MPI.COMM_SELF)
+    assert t.sheet.mesh is t.mesh and t.mesh.geometry.dim == 3
+    assert t.sheet.domain == t.reference == meshing.Annulus(0.2, 0.9)
+    assert set(t.sheet.facet_tags.values) == {1, 2} and t.sheet.h > 0  # outer 1, hole 2
+    # a target of a mesh from elsewhere: its sheet tags every exterior facet 1
+    bare = targets.Target(t.mesh, "bare")
+    assert bare.sheet.domain is None and bare.sheet.h is None
+    assert set(bare.sheet.facet_tags.values) == {1}
+    assert sorted(bare.sheet.facet_tags.indices) == sorted(t.sheet.facet_tags.indices)
+    with pytest.raises(targets.TargetError, match="its own mesh"):
+        targets.Target(t.mesh, "other", sheet=meshing.disk(1.0, n_triangles=50,
+                                                           comm=MPI.COMM_SELF))
