@@ -156,8 +156,8 @@ def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> 
         levels = auto_levels(n_cells, coarsest)
     else:
         levels = list(coarse) if isinstance(coarse, (list, tuple)) else [coarse]
-    flat_mesh = meshing.as_sheet(flat_mesh)
-    dom = flat_mesh.domain
+    sheet = meshing.as_sheet(flat_mesh)
+    dom = sheet.domain
     out = []
     for c in levels:
         if isinstance(c, meshing.Sheet) or hasattr(c, "topology"):
@@ -167,19 +167,19 @@ def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> 
             raise ShellInputError(f"a coarse level must be a mesh or a triangle count ≥ 50; "
                                   f"got {c!r}")
         if dom is None:
-            area = flat_mesh.comm.allreduce(float(np.sum(_cell_areas(flat_mesh))), op=MPI.SUM)
+            area = sheet.comm.allreduce(float(np.sum(_cell_areas(sheet))), op=MPI.SUM)
             try:
-                d = meshing.outline(flat_mesh, 1.3 * meshing.h_for_count(area, int(c)))
+                d = meshing.outline(sheet, 1.3 * meshing.h_for_count(area, int(c)))
             except meshing.MeshQualityError as e:
                 if auto:
                     return []
                 raise ShellInputError(f"coarse={c}: cannot remesh this sheet ({e}); pass "
                                       "coarse meshes instead") from e
-            out.append(meshing.mesh_domain(d, n_triangles=int(c), comm=flat_mesh.comm))
+            out.append(meshing.mesh_domain(d, n_triangles=int(c), comm=sheet.comm))
             continue
         embed = [(0.0, 0.0)] if isinstance(dom, meshing.Disk) else []
         out.append(meshing.mesh_domain(dom, n_triangles=int(c), embed=embed,
-                                       comm=flat_mesh.comm))
+                                       comm=sheet.comm))
     return out
 
 

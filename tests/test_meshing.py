@@ -383,13 +383,13 @@ def test_disk_in_metric_is_the_disk():
     # (to the gmsh curve's round-off), area of the disk (chords: −O(h²))
     from mpi4py import MPI
 
-    m = meshing.disk_in_metric(0.7, 0.7225, 1.176, n_triangles=800)
-    X = m.geometry.x[:, :2]
+    sheet = meshing.disk_in_metric(0.7, 0.7225, 1.176, n_triangles=800)
+    X = sheet.geometry.x[:, :2]
     r = np.hypot(X[:, 0], X[:, 1])
     assert r.max() <= 0.7 + 1e-9
-    P = meshing.cell_vertices(m)
+    P = meshing.cell_vertices(sheet)
     e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
     area = MPI.COMM_WORLD.allreduce(float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()))
     assert abs(area - np.pi * 0.49) < 0.01 * np.pi * 0.49
-    assert isinstance(m, meshing.Sheet) and m.domain == meshing.Disk(0.7)
-    assert set(m.facet_tags.values) == {1} and m.h > 0  # the ellipse's tags, its h (in ā)
+    assert isinstance(sheet, meshing.Sheet) and sheet.domain == meshing.Disk(0.7)
+    assert set(sheet.facet_tags.values) == {1} and sheet.h > 0  # the ellipse's tags, its h (in ā)
