@@ -83,10 +83,12 @@ def rim_fourier(positions, reference, r_rim, axis=None):
 
 # ## 1. The six-lobe twister relaxes without its symmetry
 # The bundled scene `twister_six_lobes` (`fem-morph run twister_six_lobes`): the τ = 1 twister
-# with six lobes relaxed at t = 0.01 on its reference disk; run through `fem_morph.scenes`
+# with six lobes relaxed at t = 0.01 on its reference disk (here with a node at the centre);
+# run through `fem_morph.scenes`
 # into `<out>/twister_six_lobes/` (`relaxed.png` coloured by W, `positions.npz`), the rim's
 # modes measured and the target and the relaxed shape drawn from that folder.
-six = scenes.load(scenes.find("twister_six_lobes"), [f"domain.n_triangles={n_triangles}"])
+six = scenes.load(scenes.find("twister_six_lobes"), [  # a node at the defect, as the cookie's
+    f"domain.n_triangles={n_triangles}", "domain.embed_center=true"])
 folder6 = out / "twister_six_lobes"
 relax6 = scenes.run(six, folder6, comm=comm, verbosity=0, overwrite=True)["results"]["relax"]
 R6 = targets.twister_map(six.target.params["tau"], Lambda, nu, lobes=six.target.params["lobes"])
