@@ -43,7 +43,11 @@ parser.add_argument("--out", default="output", help="output folder")
 parser.add_argument("--quick", action="store_true", help="a small fast version (tests)")
 args = parser.parse_args()
 out = Path(args.out) / "channel"
-overrides = ["domain.n_triangles=800"] if args.quick else []  # the scene: 5000
+# the final shape is all this demo measures: no states kept (which leaves the solver its mesh
+# sequencing and second path)
+overrides = ["activate.keep_states=false"]
+if args.quick:
+    overrides.append("domain.n_triangles=800")  # the scene: 5000
 scene = scenes.load(scenes.find(scene_name), overrides)
 Lambda, nu, t = scene.material.Lambda, scene.material.nu, scene.activate.thickness
 b, c = scene.director.params["b"], scene.director.params["c"]  # ψ = b cos(c x)

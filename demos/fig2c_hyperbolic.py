@@ -49,8 +49,9 @@ args = parser.parse_args()
 out = Path(args.out) / "fig2c"
 # the scene: 1500 triangles, path steps dt ≤ 0.1 (resolving the switches between shapes),
 # up to 150 Newton iterations a step (near flat the disk has soft buckling modes)
-overrides = ["domain.n_triangles=700", "activate.dt=0.25", "activate.dt_max=0.25"] \
-    if args.quick else []
+overrides = ["domain.embed_center=true"]  # a node at the centre
+if args.quick:
+    overrides += ["domain.n_triangles=700", "activate.dt=0.25", "activate.dt_max=0.25"]
 scene = scenes.load(scenes.find(scene_name), overrides)
 K_final = scene.activate.K  # K: the encoded Gauss curvature at the end of the path (K = t K_final)
 nu, t, R = scene.material.nu, scene.activate.thickness, scene.domain.radius

@@ -47,7 +47,9 @@ parser.add_argument("--out", default="output", help="output folder")
 parser.add_argument("--quick", action="store_true", help="a small fast version (tests)")
 args = parser.parse_args()
 out = Path(args.out) / "fig4b"
-overrides = ["domain.n_triangles=700"] if args.quick else []  # the scenes: 3000
+overrides = ["domain.embed_center=true"]  # a node at the defect
+if args.quick:
+    overrides.append("domain.n_triangles=700")  # the scenes: 3000
 comm = MPI.COMM_WORLD
 # -
 
