@@ -91,8 +91,8 @@ a_ellipse, b_ellipse = R_target / Lambda, R_target * Lambda**nu  # along n = e_x
 print(f"log spiral: α₀ = {math.degrees(alpha0):.3f}°, disk radius {R_spiral:.4f}; "
       f"ellipse: semi-axes {a_ellipse:.4f} (along n) × {b_ellipse:.4f}")
 print(f"encoded Ω at λ = Λ: {curvature.defect_curvature(alpha0, Lambda, nu):.2e} (flat)")
-sheets = {name: scenes.load(scenes.find(f"fig2a_{name}"), overrides)
-          for name in ("spiral", "ellipse")}
+sheets = {name: scenes.load(scenes.find(scene_name), overrides)
+          for name, scene_name in (("spiral", "fig2a_spiral"), ("ellipse", "fig2a_ellipse"))}
 sp, el = sheets["spiral"], sheets["ellipse"]
 assert math.isclose(sp.domain.radius, R_spiral) and math.isclose(
     sp.director.params["alpha0"], alpha0), "fig2a_spiral holds another design"
