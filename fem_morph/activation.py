@@ -418,6 +418,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
                   **kw) -> ActivationResult:
     """:func:`activate` without the final saddle check: the λ path itself.
 
+    ``flat_mesh``: a :class:`meshing.Sheet` or a bare dolfinx mesh, as for :func:`activate`.
     ``thickness`` is a length in units of the mesh; ``options`` and keywords as for
     :func:`activate` (``check_minimum`` and ``branches`` are :func:`activate`'s alone).
 
@@ -449,6 +450,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     opt = options_of(options, kw)
     nu = check_nu(nu)
     thickness = _check_thickness(thickness)
+    flat_mesh = meshing.as_sheet(flat_mesh)
     ts = _thickness_list(opt.thickness_path, thickness)
     if len(ts) > 1:
         res = activate_path(flat_mesh, director, nu, lam, ts[0], opt.but(thickness_path=None),
