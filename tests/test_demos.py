@@ -1,5 +1,6 @@
 """Every demo runs top to bottom (small sizes) and writes the files it promises; the quick-start
 demo also under mpirun -n 2. A demo that rots fails here."""
+import json
 import os
 import shutil
 import subprocess
@@ -7,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_demos_static import SCENE_DEMOS
 
 pytestmark = pytest.mark.slow  # every test here runs a demo or a large solve
 
@@ -28,12 +30,24 @@ def _supports_quick(name):
     return "--quick" in (ROOT / "demos" / name).read_text()
 
 
+def _finished_scenes(out):
+    """Names of the scenes whose finished run folders lie under ``out``."""
+    names = set()
+    for p in Path(out).rglob("summary.json"):
+        s = json.loads(p.read_text())
+        if s.get("status") == "finished" and isinstance(s.get("scene"), dict):
+            names.add(s["scene"].get("name"))
+    return names
+
+
 @pytest.mark.parametrize("name", DEMOS)
 def test_demo_runs(name, tmp_path):
     cmd = [sys.executable, f"demos/{name}", "--out", str(tmp_path)]
     if _supports_quick(name):
         cmd.append("--quick")
     _run(cmd, tmp_path)
+    expected = SCENE_DEMOS.get(name, set())
+    assert expected <= _finished_scenes(tmp_path), f"{name} did not run its scenes {expected}"
 
 
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
