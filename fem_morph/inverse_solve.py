@@ -225,12 +225,15 @@ class SolveStrategy:
 
         With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`."""
         self._choose_start(start)
+        begun = self._start
         if self.lam_bounds is not None:
-            return self._solve_bounded(options, starts, coarse, **kw)
-        levels = self._levels(coarse)
-        if levels:
-            return self._solve_sequenced(levels, options, starts, **kw)
-        return self._solve_here(options, starts, **kw)
+            out = self._solve_bounded(options, starts, coarse, **kw)
+        else:
+            levels = self._levels(coarse)
+            out = (self._solve_sequenced(levels, options, starts, **kw) if levels
+                   else self._solve_here(options, starts, **kw))
+        out.stats["start"] = begun
+        return out
 
     def _solve_bounded(self, options, starts, coarse, **kw) -> InverseResult:
         """Minimise Π on lo ≤ λ ≤ hi (``lam_bounds``) in two stages. (1) The solve of
@@ -456,6 +459,7 @@ class SolveStrategy:
         (docs/inverse.md, "Minima"). ``starts=1``: the current state only; a list: these
         uniform λ₀ as extra starts."""
         t0 = time.perf_counter()
+        given = self._start
         extra = self._starts(starts)
         x0 = self.problem.state_vector() if extra else None
         res = self._minimise(options, **kw)
@@ -481,8 +485,8 @@ class SolveStrategy:
             best_x.destroy()
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
-        out.stats["start"] = self._start
-        if self._start == "conformal":
+        self._start = given
+        if given == "conformal":
             out.reason = f"{out.reason} (conformal start)"
         if extra:
             out.iterations = sum(r.iterations for _, r in runs)

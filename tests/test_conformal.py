@@ -192,3 +192,23 @@ def test_conformal_flattening_parallel_equals_serial():
     assert np.max(np.abs(Xw - Xs)) < 1e-12
     assert np.max(np.abs(Uw - Us)) < 1e-10
     assert Ew == pytest.approx(Es, rel=1e-10)
+
+
+def test_scene_start_key(tmp_path):
+    """``[inverse] start``: the scene's names are the solver's; the default for an unpinned
+    ν = −1 scene is the conformal start, recorded in summary.json; an unknown name is refused
+    naming the key."""
+    from fem_morph import scenes
+    from fem_morph.scene import schema
+
+    assert schema.INVERSE_STARTS == inverse.START_KINDS
+    text = ("name = 'cap'\nsolve = ['inverse']\n[material]\nnu = -1.0\n[target]\n"
+            "kind = 'sphere_cap'\n[director]\nname = 'uniform'\n[domain]\nn_triangles = 500\n")
+    p = tmp_path / "cap.toml"
+    p.write_text(text)
+    summary = scenes.run(scenes.load(p), tmp_path / "out", verbosity=0)
+    assert summary["results"]["inverse"]["stats"]["start"] == "conformal"
+    assert "conformal start" in summary["results"]["inverse"]["reason"]
+    p.write_text(text + "[inverse]\nstart = 'conformall'\n")
+    with pytest.raises(scenes.SceneError, match=r"\[inverse\] start.*did you mean 'conformal'"):
+        scenes.load(p)

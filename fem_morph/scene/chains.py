@@ -445,7 +445,7 @@ def run_inverse(ctx):
         ctx.step = "inverse"
         ctx.progress.info("inverse solve ...")
         t0 = time.perf_counter()
-        res = prob.solve(_options(s.inverse))
+        res = prob.solve(_options(s.inverse), start=s.inverse.start)
         ctx.timed("inverse", t0)
     ctx.progress.info(f"inverse: converged={res.converged} ({res.reason}), {res.iterations} "
                       f"iterations, {res.time:.2f} s; W_s<0.01 in "
@@ -573,9 +573,9 @@ def run_inverse_family(ctx):
             begin(start)
             set_member(start)
             prob.reset()
-            res = prob.solve(opt)
+            res = prob.solve(opt, start=s.inverse.start)
             start_ok = res.converged
-            record(start, res, {"path": "solved from the reference flattening"})
+            record(start, res, {"path": f"solved from the {res.stats['start']} flattening"})
         start_state = prob.problem.state_vector()
         for side in (+1, -1):
             prob.problem.set_state(start_state)

@@ -47,6 +47,7 @@ REV_PROTOCOLS = ("centre", "anchor", "piecewise", "annulus")
 POSITIONS_FORMATS = ("npz", "csv", "none")
 PROJECTOR_AXES = ("z", "-z", "x", "-x", "y", "-y")
 INVERSE_UNKNOWNS = ("lam", "director")
+INVERSE_STARTS = ("auto", "reference", "conformal")  # = inverse.START_KINDS
 
 
 STOP_ENV = "FEM_MORPH_STOP_AFTER"
@@ -128,6 +129,7 @@ class InverseSpec:
     quadrature_degree: int = 2
     petsc_options: dict = field(default_factory=dict)  # the Newton steps' linear solve
     #                           (MinimiseOptions.petsc_options; e.g. { ksp_type = "minres" })
+    start: str = "auto"       # auto | reference | conformal (inverse.solve(start=...))
 
 
 @dataclass
@@ -359,6 +361,9 @@ def _validate(s: Scene, where):
             if s.target.params.get("c", 1.5) == 0:
                 raise SceneError("[target] params c (ρ_m = c/τ) must be ≠ 0")
     _choice(s.inverse.unknown, INVERSE_UNKNOWNS, "[inverse] unknown")
+    _choice(s.inverse.start, INVERSE_STARTS, "[inverse] start")
+    if s.inverse.start == "conformal" and s.inverse.unknown == "director":
+        raise SceneError("[inverse] start = 'conformal' needs unknown = 'lam'")
     for sec in ("inverse", "activate"):
         for k, v in getattr(s, sec).petsc_options.items():
             if isinstance(v, bool) or not isinstance(v, (str, int, float)):
