@@ -72,7 +72,7 @@ def run_case(case: str, n: int, petsc_options) -> dict:
     from mpi4py import MPI
 
     import fem_morph  # noqa: F401  (before dolfinx)
-    from fem_morph import analysis, directors, inverse, meshing, shell, targets
+    from fem_morph import analysis, directors, inverse, io, meshing, shell, targets
     from fem_morph.minimise import MinimiseOptions
 
     comm = MPI.COMM_WORLD
@@ -116,6 +116,18 @@ def run_case(case: str, n: int, petsc_options) -> dict:
                    energy=float(r.energy), cells=r.stats.get("n_cells"),
                    lam_min=float(r.stats.get("lam_min", float("nan"))),
                    lam_max=float(r.stats.get("lam_max", float("nan"))))
+        # the parallel output of a scene's inverse step: the target mesh with λ and W_s
+        folder = ROOT / "bench-results" / f".xdmf_{case}_{n}_{comm.size}"
+        comm.barrier()
+        t2 = time.perf_counter()
+        io.write_xdmf(folder / "target.xdmf", tg.mesh, {"lambda": r.lam_cells, "W_s": r.ws_cells})
+        comm.barrier()
+        out["xdmf_s"] = time.perf_counter() - t2
+        if comm.rank == 0:
+            out["xdmf_mb"] = sum(f.stat().st_size for f in folder.iterdir()) / 2**20
+            for f in folder.iterdir():
+                f.unlink()
+            folder.rmdir()
     elif case == "forward_cone":
         mesh = meshing.disk(1.0, n_triangles=n)
         out["mesh_s"] = time.perf_counter() - t0
@@ -211,8 +223,8 @@ def key(r) -> str:
 
 def render(rows: list, probe=None) -> str:
     lines = ["| case | triangles | ranks | linear solves | mesh s | solve s | total s | Newton "
-             "steps | inner its | peak MB/rank | energy | Δ vs direct |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "steps | inner its | peak MB/rank | energy | Δ vs direct | XDMF s (MB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base = {(r["case"], r["n"], r["ranks"]): r for r in rows
             if r.get("options_label", "default") == "default" and "energy" in r}
     order = {c: i for i, c in enumerate(PROBLEMS)}
@@ -220,7 +232,7 @@ def render(rows: list, probe=None) -> str:
                                          r.get("options_label", ""))):
         if "error" in r:
             lines.append(f"| {r['case']} | {r['n']} | {r['ranks']} | "
-                         f"{r.get('options_label', 'default')} | {r['error']} |||||||||")
+                         f"{r.get('options_label', 'default')} | {r['error']} ||||||||||")
             continue
         lin = r.get("linear", {})
         solver = lin.get("solver", "—") if r["case"] != "mesh" else "—"
@@ -236,7 +248,8 @@ def render(rows: list, probe=None) -> str:
             f"{r.get('mesh_s', float('nan')):.1f} | {r.get('solve_s', float('nan')):.1f} | "
             f"{r['total_s']:.1f} | {r.get('newton', '—')} | {lin.get('iterations', '—')} | "
             f"{' / '.join(f'{m:.0f}' for m in r['peak_mb'])} | "
-            f"{r.get('energy', float('nan')):.10g} | {delta} |")
+            f"{r.get('energy', float('nan')):.10g} | {delta} | "
+            + (f"{r['xdmf_s']:.2f} ({r.get('xdmf_mb', 0):.0f}) |" if "xdmf_s" in r else "— |"))
     # cost ratios 72k / 18k (default options)
     ratios = []
     for (case, n, ranks), r in sorted(base.items()):
