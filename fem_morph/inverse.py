@@ -230,7 +230,7 @@ class InverseProblem(SolveStrategy):
         self.k_pin = None
         pin_energy = None
         if pin is not None:
-            self.k_pin, pin_energy = pin.penalty(mesh, u)
+            self.k_pin, pin_energy = pin.penalty(target.sheet, u)
             energy += pin_energy
         self._pin_energy = pin_energy
         self._problems = {}  # EnergyProblems of Π with other λ bounds (_lam_bounds_as)
