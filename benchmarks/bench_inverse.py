@@ -116,7 +116,13 @@ if not (ARGS.warm_jit or ARGS.mpi_only or ARGS.render):
 import numpy as np  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
-from fem_morph import directors, inverse, minimise, targets  # noqa: E402
+from fem_morph import (  # noqa: E402
+    directors,
+    dynamics as damped,  # noqa: E402
+    inverse,
+    minimise,
+    targets,
+)
 
 logging.getLogger().setLevel(logging.WARNING)
 logging.disable(logging.INFO)   # the JIT's build_ext reports on the root logger at INFO
@@ -169,7 +175,8 @@ def newton(P, problem, max_it=100):
 
 def dynamics(P, problem, E_ref, n, dt, gamma, cap, etol, check_every, max_steps=None,
              track=True):
-    """The paper's damped dynamics (same update and lumped mass as minimise._dynamics), stepped
+    """The paper's damped dynamics (the update and lumped mass of
+    dynamics.damped_dynamics), stepped
     here so that it can stop on the energy. Returns a row; times exclude the error tracking."""
     P.reset()
     pb = P.problem
@@ -179,7 +186,7 @@ def dynamics(P, problem, E_ref, n, dt, gamma, cap, etol, check_every, max_steps=
     v = x.duplicate()
     v.set(0.0)
     g = pb.b.duplicate()
-    m = minimise._lumped_mass(pb)
+    m = damped.lumped_mass(pb)
     history = []          # (time, mean error, relative energy gap) for the cone
     next_track = 1
     step, status, E = 0, "not reached in cap", math.nan

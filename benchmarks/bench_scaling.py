@@ -99,6 +99,7 @@ def run_case(case: str, n: int, petsc_options) -> dict:
               else targets.twister(1.0, 0.85, 0.5, n_triangles=n))
         out["mesh_s"] = time.perf_counter() - t0
         P = inverse.InverseProblem(tg, directors.azimuthal(), 0.5, 0.005)
+        import fem_morph.inverse_solve as solve_mod
         import fem_morph.minimise as mn
         orig = mn.minimise
 
@@ -107,11 +108,11 @@ def run_case(case: str, n: int, petsc_options) -> dict:
             add_linear(res)
             return res
 
-        mn.minimise = inverse.minimise = counted
+        mn.minimise = solve_mod.minimise = counted
         t1 = time.perf_counter()
         r = P.solve(options=MinimiseOptions(petsc_options=petsc_options))
         out["solve_s"] = time.perf_counter() - t1
-        mn.minimise = inverse.minimise = orig
+        mn.minimise = solve_mod.minimise = orig
         out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
                    energy=float(r.energy), cells=r.stats.get("n_cells"),
                    lam_min=float(r.stats.get("lam_min", float("nan"))),

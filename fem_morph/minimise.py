@@ -216,6 +216,7 @@ class EnergyProblem:
         self.A = create_matrix(self.H)
         self.b = create_vector(self.R)
         self.n_energy = self.n_grad = self.n_hess = 0
+        self._direct = None  # the LDLᵀ solver of A, made once (direct_ksp)
 
     # -- evaluation (collective) ---------------------------------------------------------
     def set_state(self, x: PETSc.Vec) -> None:
@@ -246,6 +247,32 @@ class EnergyProblem:
 
     def state_vector(self) -> PETSc.Vec:
         return self.w.vector.copy()
+
+    def _ldlt(self, solver: str) -> bool:
+        """Whether the direct solve of the Newton steps is MUMPS LDLᵀ (above ``LDLT_ABOVE``)."""
+        return solver == "mumps" and LDLT_ABOVE is not None and self.A.getSize()[0] > LDLT_ABOVE
+
+    def direct_ksp(self) -> PETSc.KSP:
+        """MUMPS LDLᵀ (SCOTCH ordering) of the Hessian matrix ``A``, made once per problem: the
+        sparsity never changes, so the symbolic analysis of its first factorisation serves
+        every later one — the Newton steps' (where they use LDLᵀ, :meth:`_ldlt`) and the
+        inertia of every saddle check. ICNTL(13) = 1 keeps the root node off ScaLAPACK,
+        without which MUMPS does not count the negative pivots of a parallel factorisation.
+        Set the operator (``setOperators(A)``) before each use."""
+        if self._direct is None:
+            ksp = PETSc.KSP().create(self.comm)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+            ksp.setOperators(self.A)
+            pc.setFactorSetUpSolverType()
+            F = pc.getFactorMatrix()
+            F.setMumpsIcntl(7, 3)
+            F.setMumpsIcntl(13, 1)
+            self._direct = ksp
+        return self._direct
 
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         ksp.setType("preonly")
@@ -296,7 +323,7 @@ class _Linear:
     options prefix it owns (deleted at the end), and the counts reported in the result."""
 
     def __init__(self, problem: EnergyProblem, ksp: PETSc.KSP, opt: MinimiseOptions,
-                 force_direct: bool = False):
+                 force_direct: bool = False, shared: bool = False):
         self.problem, self.ksp, self.opt = problem, ksp, opt
         self.prefix = None
         self.iterations = self.solves = self.fallbacks = 0
@@ -306,7 +333,8 @@ class _Linear:
         self.user_rtol = False
         po = None if force_direct else linear_options(problem, opt)
         if po is None:
-            problem._lu(ksp, opt.linear_solver)
+            if not shared:
+                problem._lu(ksp, opt.linear_solver)
             return
         opts = PETSc.Options()
         if isinstance(po, str):
@@ -580,8 +608,11 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         return bad
     E = problem.energy()
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
-    ksp = PETSc.KSP().create(problem.comm)
-    lin = _Linear(problem, ksp, opt)
+    # the problem's own LDLᵀ solver where the steps factorise by LDLᵀ: its analysis is reused
+    shared = (opt.lag <= 1 and linear_options(problem, opt) is None
+              and problem._ldlt(opt.linear_solver))
+    ksp = problem.direct_ksp() if shared else PETSc.KSP().create(problem.comm)
+    lin = _Linear(problem, ksp, opt, shared=shared)
     fallback = ""
     A = problem.A
     lagged = None
@@ -689,66 +720,10 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                   + (f"  ksp its {lin.iterations}" if lin.krylov else ""), flush=True)
     problem.set_state(x)
     lin.cleanup()
-    ksp.destroy()
+    if ksp is not problem._direct:
+        ksp.destroy()
     return lin.report(MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0,
                                      "lm"), fallback)
-
-
-def _lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
-    """Diagonal masses: the row sums of |H| at the start (an energy-scaled mass that makes one
-    explicit time step dt meaningful for every field of a mixed unknown)."""
-    problem.hessian(problem.A)
-    m = problem.b.duplicate()
-    problem.A.getDiagonal(m)
-    m.abs()
-    arr = m.getArray()
-    floor = max(1e-12, 1e-8 * float(problem.comm.allreduce(arr.max(initial=0.0), op=MPI.MAX)))
-    arr[arr < floor] = floor
-    return m
-
-
-def _dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
-    """Semi-implicit (symplectic) Euler on  m v' = −∂Π/∂w − γ m v,  w' = v  (paper Sec 6.2)."""
-    t0 = time.perf_counter()
-    x = problem.state_vector()
-    problem.set_state(x)
-    bad = _inadmissible_start(problem, t0, "dynamics")
-    if bad is not None:
-        return bad
-    v = x.duplicate()
-    v.set(0.0)
-    g = problem.b.duplicate()
-    m = _lumped_mass(problem)
-    g0 = None
-    for step in range(1, opt.max_steps + 1):
-        problem.set_state(x)
-        msg = problem.admissible(problem.w) if problem.admissible else None
-        if msg is not None:
-            return MinimiseResult(False, f"state became inadmissible at step {step} ({msg}); "
-                                  "time step too large?", step, math.inf, math.nan,
-                                  time.perf_counter() - t0, "dynamics")
-        problem.gradient(g)
-        gn = g.norm()
-        g0 = gn if g0 is None else g0
-        if not math.isfinite(gn):
-            return MinimiseResult(False, "gradient became non-finite (time step too large?)",
-                                  step, math.inf, gn, time.perf_counter() - t0, "dynamics")
-        g.pointwiseDivide(g, m)
-        v.scale(1.0 - opt.damping * opt.dt)
-        v.axpy(-opt.dt, g)                    # v_{n+1} = (1 − γ dt) v_n − dt m⁻¹ ∂Π
-        x.axpy(opt.dt, v)                     # x_{n+1} = x_n + dt v_{n+1}
-        vmax = v.norm(PETSc.NormType.NORM_INFINITY)
-        if step > 10 and vmax < opt.vtol:
-            problem.set_state(x)
-            problem.gradient(g)
-            return MinimiseResult(True, f"max velocity {vmax:.3g} < vtol", step, problem.energy(),
-                                  g.norm(), time.perf_counter() - t0, "dynamics")
-        if opt.gtol > 0 and gn <= opt.gtol:
-            return MinimiseResult(True, "gradient below gtol", step, problem.energy(), gn,
-                                  time.perf_counter() - t0, "dynamics")
-    problem.set_state(x)
-    return MinimiseResult(False, f"max_steps {opt.max_steps} reached", opt.max_steps,
-                          problem.energy(), math.nan, time.perf_counter() - t0, "dynamics")
 
 
 def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
@@ -770,7 +745,9 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     if opt.method == "tao":
         return _tao(problem, opt)
     if opt.method == "dynamics":
-        return _dynamics(problem, opt)
+        from .dynamics import damped_dynamics
+
+        return damped_dynamics(problem, opt)
     start = problem.state_vector()
     first = _lm(problem, opt)
     if first.converged:

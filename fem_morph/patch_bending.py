@@ -340,6 +340,9 @@ class PatchEnergyProblem(EnergyProblem):
         blk = compat.cell_dofs(pt.Vq)[: len(pt.nodes), 0]
         self._qblk = blk
 
+    def _ldlt(self, solver: str) -> bool:
+        return solver == "mumps"
+
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         if solver != "mumps":
             return super()._lu(ksp, solver)

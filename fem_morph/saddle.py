@@ -29,28 +29,18 @@ def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
     shifted = diag.copy()
     shifted.shift(shift * mean)
     A.setDiagonal(shifted)
-    ksp = None
     try:
-        ksp = _mumps_cholesky(problem, A)
-        return int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+        return int(_factorise(problem, A).getPC().getFactorMatrix().getMumpsInfog(12))
     finally:
         A.setDiagonal(diag)
-        if ksp is not None:
-            ksp.destroy()
 
 
-def _mumps_cholesky(problem: EnergyProblem, A: PETSc.Mat) -> PETSc.KSP:
-    """LDLᵀ of the symmetric ``A`` by MUMPS; its INFOG(12) is the number of negative pivots.
-    ICNTL(13) = 1 keeps the root node off ScaLAPACK, without which MUMPS does not count the
-    negative pivots of a parallel factorisation."""
-    ksp = PETSc.KSP().create(problem.comm)
-    ksp.setType("preonly")
-    pc = ksp.getPC()
-    pc.setType("cholesky")
-    pc.setFactorSolverType("mumps")
+def _factorise(problem: EnergyProblem, A: PETSc.Mat) -> PETSc.KSP:
+    """LDLᵀ of the symmetric ``A`` (the problem's matrix, values as they are now) by the
+    problem's own MUMPS solver (:meth:`EnergyProblem.direct_ksp`, its symbolic analysis
+    reused); its INFOG(12) is the number of negative pivots."""
+    ksp = problem.direct_ksp()
     ksp.setOperators(A)
-    pc.setFactorSetUpSolverType()
-    pc.getFactorMatrix().setMumpsIcntl(13, 1)
     ksp.setUp()
     return ksp
 
@@ -73,16 +63,14 @@ def negative_direction(problem: EnergyProblem, iterations: int = 40):
     arr = D.getArray()
     floor = max(1e-300, 1e-12 * problem.comm.allreduce(float(arr.max(initial=0.0)), op=MPI.MAX))
     arr[arr < floor] = floor
-    sigma, ksp = -1e-8, None
+    sigma = -1e-8
     try:
         while True:
             shifted = diag.copy()
             shifted.axpy(-sigma, D)
             A.setDiagonal(shifted)
             shifted.destroy()
-            if ksp is not None:
-                ksp.destroy()
-            ksp = _mumps_cholesky(problem, A)
+            ksp = _factorise(problem, A)
             if int(ksp.getPC().getFactorMatrix().getMumpsInfog(12)) == 0:
                 break
             sigma *= 10
@@ -110,8 +98,6 @@ def negative_direction(problem: EnergyProblem, iterations: int = 40):
         return (x, mu) if mu < 0 else (None, mu)
     finally:
         A.setDiagonal(diag)
-        if ksp is not None:
-            ksp.destroy()
 
 
 def escape_saddle(problem: EnergyProblem) -> bool:
