@@ -341,41 +341,10 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
             mesh.geometry.x[:] = x_saved
         files += ["target.xdmf", "flat.xdmf"]
     if s.output.png:
-        from .. import compat
-
-        nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
-        z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
         n_c = mesh.topology.index_map(2).size_global
         member = label or _member_of(ctx, folder)
-
-        def title(what):
-            return _figure_title(ctx, what, member, n_cells=n_c, inverse=True)
-
-        plotting.surface_png(folder / "target.png", mesh, z, title=title("target surface"),
-                             scalar_name="height z [length]")
-        flat = np.column_stack([res.flat_positions, np.zeros(len(res.flat_positions))])
-        plotting.surface_png(folder / "lambda_flat.png", mesh, res.lam_cells, positions=flat,
-                             title=title("lambda(x, y) on the flat sheet"),
-                             scalar_name="stretch lambda [-]", view="xy")
-        plotting.surface_png(folder / "ws_flat.png", mesh,
-                             np.log10(np.maximum(res.ws_cells, 1e-12)), positions=flat,
-                             title=title("stretch energy density W_s on the flat sheet"),
-                             scalar_name="log10 W_s [-]", view="xy", cmap="magma")
-        files += ["target.png", "lambda_flat.png", "ws_flat.png"]
-        if ws_1pt is not None:
-            plotting.surface_png(folder / "ws_flat_1pt.png", mesh,
-                                 np.log10(np.maximum(np.nan_to_num(ws_1pt, nan=1.0), 1e-12)),
-                                 positions=flat,
-                                 title=title("W_s with psi at the centroid (the paper's rule)"),
-                                 scalar_name="log10 W_s, 1 point [-]", view="xy", cmap="magma")
-            files.append("ws_flat_1pt.png")
-        if psi is not None:
-            plotting.surface_png(folder / "psi_flat.png", mesh, np.degrees(psi),
-                                 positions=flat, title=title("director angle psi on the flat "
-                                                             "sheet"),
-                                 scalar_name="psi [degrees] (mod 180)", view="xy",
-                                 cmap="twilight", clim=(-90.0, 90.0))  # cyclic: no clipping
-            files.append("psi_flat.png")
+        files += plotting.inverse_pngs(res, folder, mesh, title=lambda what: _figure_title(
+            ctx, what, member, n_cells=n_c, inverse=True))
     files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
                                title=_figure_title(ctx, "λ(x, y)", label or _member_of(
                                    ctx, folder), inverse=True).replace("Lambda", "Λ")
