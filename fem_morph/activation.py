@@ -263,7 +263,14 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
                            if res.shell.bending == "hinge" else ""))
     if arrays:
         res.input_positions = _in_input_order(res, user_points)
+    _release(res)
     return res
+
+
+def _release(res) -> None:
+    """Free the returned shell's direct solver (its factor; reused within one activation)."""
+    if res.shell is not None:
+        res.shell.problem.release_direct()
 
 
 def _mesh_of_arrays(arrays, director, lam):

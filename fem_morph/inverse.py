@@ -348,6 +348,9 @@ class InverseProblem(SolveStrategy):
         self._fresh = flat_xy is None and np.isscalar(lam) and float(lam) == 1.0
         self._start = "reference" if self._fresh else "given"
 
+    def _energy_problems(self) -> list:
+        return [self.problem, *self._problems.values()]
+
     def _conformal_by_default(self) -> bool:
         return self.nu == -1 and self.pin is None
 

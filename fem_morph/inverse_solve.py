@@ -226,14 +226,27 @@ class SolveStrategy:
         With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`."""
         self._choose_start(start)
         begun = self._start
-        if self.lam_bounds is not None:
-            out = self._solve_bounded(options, starts, coarse, **kw)
-        else:
-            levels = self._levels(coarse)
-            out = (self._solve_sequenced(levels, options, starts, **kw) if levels
-                   else self._solve_here(options, starts, **kw))
+        try:
+            if self.lam_bounds is not None:
+                out = self._solve_bounded(options, starts, coarse, **kw)
+            else:
+                levels = self._levels(coarse)
+                out = (self._solve_sequenced(levels, options, starts, **kw) if levels
+                       else self._solve_here(options, starts, **kw))
+        finally:
+            self._release_factors()
         out.stats["start"] = begun
         return out
+
+    def _energy_problems(self) -> list:
+        return [self.problem]
+
+    def _release_factors(self) -> None:
+        """Free the direct solvers' factors (:meth:`EnergyProblem.release_direct`) at the end
+        of a solve: they are reused within one, and would otherwise stay allocated with the
+        problem while the caller goes on (e.g. to activate the pattern)."""
+        for p in self._energy_problems():
+            p.release_direct()
 
     def _solve_bounded(self, options, starts, coarse, **kw) -> InverseResult:
         """Minimise Π on lo ≤ λ ≤ hi (``lam_bounds``) in two stages. (1) The solve of
@@ -348,6 +361,7 @@ class SolveStrategy:
                 if i:
                     p.start_from(probs[i - 1].transfer_state())
                 r = p._minimise(options, **kw)
+                p.problem.release_direct()  # a kept coarse level holds no factor
                 info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
                              "iterations": r.iterations + (its if i == 0 else 0),
                              "energy": r.energy, "converged": r.converged})
@@ -359,6 +373,7 @@ class SolveStrategy:
                 continue
             self.start_from(probs[-1].transfer_state())
             fine = self._minimise(options, **kw)
+            self.problem.release_direct()  # not alive beside the next start's coarse levels
             runs.append({"start": name, "levels": info, "fine": fine})
             if best is None or _better(fine, best["fine"]):
                 best = runs[-1]
@@ -546,8 +561,11 @@ class SolveStrategy:
         ``lam_bounds``: (lo, hi), every member solved with λ in that range (:func:`solve`):
         the start member by :meth:`_solve_bounded`, the others by :meth:`continue_to` with the
         same bounds. ``None``: the problem's own ``lam_bounds``."""
-        with self._lam_bounds_as(lam_bounds):
-            return self._solve_family(set_member, taus, tau_start, dt, options, on_member)
+        try:
+            with self._lam_bounds_as(lam_bounds):
+                return self._solve_family(set_member, taus, tau_start, dt, options, on_member)
+        finally:
+            self._release_factors()
 
     def _solve_family(self, set_member, taus, tau_start, dt, options, on_member) -> list:
         results = {}
@@ -597,8 +615,11 @@ class SolveStrategy:
         exterior penalty of the bounds, then the end state on the exact bounds (TAO bnls,
         :meth:`_on_bounds`). ``None``: the problem's own ``lam_bounds`` (an unbounded problem
         follows the path on Π alone)."""
-        with self._lam_bounds_as(lam_bounds):
-            return self._continue_to(set_member, tau, tau_from, dt, options)
+        try:
+            with self._lam_bounds_as(lam_bounds):
+                return self._continue_to(set_member, tau, tau_from, dt, options)
+        finally:
+            self._release_factors()
 
     def _continue_to(self, set_member, tau, tau_from, dt, options) -> InverseResult:
         t0 = time.perf_counter()

@@ -274,6 +274,12 @@ class EnergyProblem:
             self._direct = ksp
         return self._direct
 
+    def release_direct(self) -> None:
+        """Free :meth:`direct_ksp` (its factor; a later use analyses again)."""
+        if self._direct is not None:
+            self._direct.destroy()
+            self._direct = None
+
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         ksp.setType("preonly")
         pc = ksp.getPC()

@@ -557,7 +557,9 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 2
         i = int(np.argmin(np.abs(tvals - s)))
         sh.set_thickness(ts[i] if s > 0 else ts[0])
 
-    return run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt)
+    res = run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt)
+    sh.problem.release_direct()  # the factor is reused along the path, not kept after it
+    return res
 
 
 # The activation strategy (activate, activate_path, check_design, ActivationOptions, the mesh
