@@ -19,6 +19,7 @@ checks that the final state is a minimum, not a saddle (docs/shell.md).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -199,6 +200,20 @@ BRANCH_START = 0.03   # branches=2: the second path is followed at this thicknes
 BRANCH_MARGIN = 0.01  # ... and its state kept only if its Π is lower by more than this fraction
 
 
+def _releasing(f):
+    """``f`` returning an ActivationResult whose shell's direct solver is freed (its factor is
+    reused within one activation, not kept with the result)."""
+    @functools.wraps(f)
+    def wrapped(*args, **kw):
+        res = f(*args, **kw)
+        if res.shell is not None:
+            res.shell.problem.release_direct()
+        return res
+
+    return wrapped
+
+
+@_releasing
 def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions | None = None,
              *, shell: Shell | None = None, **kw) -> ActivationResult:
     """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
@@ -263,14 +278,7 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
                            if res.shell.bending == "hinge" else ""))
     if arrays:
         res.input_positions = _in_input_order(res, user_points)
-    _release(res)
     return res
-
-
-def _release(res) -> None:
-    """Free the returned shell's direct solver (its factor; reused within one activation)."""
-    if res.shell is not None:
-        res.shell.problem.release_direct()
 
 
 def _mesh_of_arrays(arrays, director, lam):
@@ -420,6 +428,7 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
     return res
 
 
+@_releasing
 def activate_path(flat_mesh, director, nu, lam, thickness,
                   options: ActivationOptions | None = None, *, shell: Shell | None = None,
                   **kw) -> ActivationResult:
@@ -613,7 +622,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
     coarse_opt = opt.but(dt=min(opt.dt, COARSE_DT), dt_max=min(opt.dt_max, COARSE_DT_MAX),
                          coarse=None, bending=sh.bending, stretch=sh.stretch)
-    cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)
+    cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)  # (factor freed)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]
     steps = [dict(st, level=cres.shell.n_cells_global) for st in cres.steps]
@@ -632,6 +641,8 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         r = minimise(s.problem, newton)
+        if s is not sh:
+            s.problem.release_direct()  # an intermediate level: its factor is done with
         its += r.iterations
         es, eb = s.energies()
         steps.append({"t": 1.0, "iterations": r.iterations, "method": r.method,

@@ -10,9 +10,10 @@ g = λ² (dx² + dy²): a conformal flattening, with λ² its areal factor. Its 
 where ∇u is the 2×3 tangential gradient, σ₁ ≥ σ₂ its singular values, ∂u/∂ξ = ∇u J the gradient
 in the reference cell, |J| = √det(JᵀJ) the cell's area factor, and o = ±1 the orientation the
 flat triangles take relative to the cells' vertex order. E_C = 0 exactly when u is conformal and
-orientation-preserving; it is invariant under similarities of the plane, so two nodes are held
-(translation, rotation and scale); the rest is one sparse symmetric positive definite solve
-(the shared minimisation layer, one Newton step on a quadratic energy).
+orientation-preserving; it is invariant under rigid motions of the plane and scales as c² under
+u → c u, so its minimiser is fixed up to a similarity by two held nodes (translation, rotation
+and scale); the rest is one sparse symmetric positive definite solve (the shared minimisation
+layer, one Newton step on a quadratic energy).
 
 From u, the λ per cell follows from areas: where W_s = 0, √det ā = λ^(1−ν) maps flat area onto
 target area, so λ = (A_target / A_flat)^(1/(1−ν)) (for ν = −1 the conformal factor). A uniform
@@ -38,7 +39,8 @@ from .minimise import EnergyProblem, MinimiseOptions, minimise
 
 
 class ConformalInputError(InputError):
-    """A surface the conformal flattening cannot handle (no boundary, degenerate, ν ≥ 1)."""
+    """A surface or state the conformal flattening cannot handle (a mesh not in 3D, degenerate
+    or folded triangles, a failed solve, ν ≥ 1 for λ from areas)."""
 
 
 @dataclass
@@ -67,12 +69,15 @@ def _node_dofs(V) -> tuple:
 
 
 def _pick_node(comm, score, X3):
-    """The 3D position of the node with the globally smallest ``score`` (ties: lowest rank)."""
-    i = int(np.argmin(score)) if len(score) else -1
-    best = (float(score[i]) if i >= 0 else math.inf, comm.rank)
-    _, owner = comm.allreduce(best, op=MPI.MIN)
-    P = X3[i].copy() if comm.rank == owner else None
-    return comm.bcast(P, root=owner)
+    """The 3D position of the node with the globally smallest ``score``, ties broken by the
+    position itself (x, then y, then z): the same node on any partition."""
+    if len(score):
+        keys = np.column_stack([score, X3[: len(score)]])
+        i = int(np.lexsort(keys.T[::-1])[0])
+        best = (float(score[i]), *map(float, X3[i]))
+    else:
+        best = (math.inf,) * 4
+    return np.array(comm.allreduce(best, op=MPI.MIN)[1:])
 
 
 def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
@@ -115,16 +120,25 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     held = dolfinx.fem.locate_dofs_geometrical(
         V, lambda x: (np.linalg.norm(x.T - P0, axis=1) < tol)
         | (np.linalg.norm(x.T - P1, axis=1) < tol))
-    if comm.allreduce(len(held)) < 2:
-        raise ConformalInputError("the held nodes of the conformal flattening matched no dof")
+    if comm.allreduce(int(np.sum(held < V.dofmap.index_map.size_local))) != 2:
+        raise ConformalInputError("the two held nodes of the conformal flattening did not "
+                                  "match two nodes of the mesh")
     g = dolfinx.fem.Function(V)
     g.x.array[:] = u.x.array
     bc = dolfinx.fem.dirichletbc(g, held)
     problem = EnergyProblem(E, u, bcs=[bc])
     res = minimise(problem, MinimiseOptions(method="lm", max_it=5))
+    problem.release_direct()
     if not res.converged:
         raise ConformalInputError(f"the conformal flattening's linear solve failed: {res.reason}")
     xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
+    cells = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    Q = xy[cells]
+    e1, e2 = Q[:, 1] - Q[:, 0], Q[:, 2] - Q[:, 0]
+    signed = orientation * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    n_fold = comm.allreduce(int(np.sum(signed <= 0)))
+    if n_fold:
+        raise ConformalInputError(f"the conformal flattening folds {n_fold} triangles")
     pins = np.array([P0, P1])
     return ConformalFlattening(xy, float(res.energy), pins, time.perf_counter() - t0,
                                res.summary())
@@ -147,7 +161,7 @@ def area_lambda(mesh, xy, nu: float) -> np.ndarray:
     cells = compat.cell_geometry_nodes(mesh)
     A_t = triangle_areas(mesh.geometry.x, cells)
     A_f = triangle_areas(xy, cells)
-    if np.any(A_f <= 0) or np.any(A_t <= 0):
+    if mesh.comm.allreduce(int(np.sum((A_f <= 0) | (A_t <= 0)))):
         raise ConformalInputError("degenerate triangles in the conformal flattening")
     return (A_t / A_f) ** (1.0 / (1.0 - nu))
 

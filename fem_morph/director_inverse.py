@@ -437,6 +437,9 @@ class DirectorProblem(InverseProblem):
         self.lam_fn.x.array[self._Q_dofs(n)] = self.lam_values
         self.lam_fn.x.scatter_forward()
 
+    def _energy_problems(self) -> list:
+        return [self.problem]
+
     def _Q_dofs(self, n):
         return compat.cell_dofs(self.lam_fn.function_space)[:n, 0]
 
@@ -461,6 +464,7 @@ class DirectorProblem(InverseProblem):
                 if i:
                     p.start_from(probs[i - 1].transfer_state())
                 r = p._minimise(options, **kw)
+                p.problem.release_direct()  # a kept coarse level holds no factor
                 info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
                              "iterations": r.iterations, "energy": r.energy,
                              "converged": r.converged})
@@ -471,7 +475,10 @@ class DirectorProblem(InverseProblem):
                 self.reset()
             else:
                 self.start_from(probs[-1].transfer_state())
-        r = self._minimise(options, **kw)
+        try:
+            r = self._minimise(options, **kw)
+        finally:
+            self._release_factors()
         out = self.result(r.converged, r.reason, r.iterations, r.energy)
         out.minimiser = r.summary()
         if levels:

@@ -363,6 +363,9 @@ class InverseProblem(SolveStrategy):
         boundary) from which W_r selects; Newton changes only that selection and the
         discretisation's distortion. For other ν a start like any other. Returns the
         flattening (its E_C, held nodes, time)."""
+        if not self.nu < 1:
+            raise conformal.ConformalInputError(f"a conformal start needs ν < 1 (λ from areas, "
+                                                f"λ^(1−ν)); got {self.nu}")
         self.reset()
         cf = conformal.flatten(self.mesh, self.node_positions(), self._orientation)
         lam = conformal.area_lambda(self.mesh, cf.xy, self.nu)

@@ -81,7 +81,7 @@ def _inverse():
 class SolveStrategy:
     """The solve of an :class:`inverse.InverseProblem` (see the module docstring)."""
 
-    _start = "reference"  # how the current state was made: reference, given, conformal
+    _start = "reference"  # how the state was made: reference, given, conformal or solved
 
     def _starts(self, starts) -> list:
         """The extra starts of a multistart, as (name, λ₀ or None, shift (2,) or None, Γ
@@ -90,7 +90,7 @@ class SolveStrategy:
         the problem's Γ."""
         if starts in (1, None, False):
             return []
-        if starts == "auto" and self._start == "conformal" and self.nu == -1:
+        if starts == "auto" and self._start == "conformal" and self._conformal_by_default():
             # ā = λ² I: the conformal flattening starts in the minimiser's basin, every other
             # start measured reaches the same minimum (docs/inverse.md, "Conformal start")
             return []
@@ -192,13 +192,24 @@ class SolveStrategy:
     def reset_conformal(self):
         raise _inverse().InverseInputError("a conformal start needs the λ-inverse problem")
 
-    def _choose_start(self, start: str) -> None:
+    def _choose_start(self, start: str) -> str:
+        """Apply ``start`` (see :meth:`solve`); returns a note for the reason ("" if none). In
+        ``"auto"`` a conformal flattening that cannot be used (e.g. it folds) falls back to the
+        reference start, and the note says why; ``"conformal"`` raises instead."""
         if start not in START_KINDS:
             raise _inverse().InverseInputError(f"unknown start '{start}'; choose from "
                                                f"{', '.join(START_KINDS)}")
-        if start == "conformal" or (start == "auto" and self._start == "reference"
-                                    and self._conformal_by_default()):
+        if start == "conformal":
             self.reset_conformal()
+        elif start == "auto" and self._start == "reference" and self._conformal_by_default():
+            from .conformal import ConformalInputError
+
+            try:
+                self.reset_conformal()
+            except ConformalInputError as e:
+                self.reset()
+                return f" (conformal start not used: {e}; reference start)"
+        return ""
 
     def solve(self, options: MinimiseOptions | None = None, starts="auto", coarse="auto",
               start: str = "auto", **kw) -> InverseResult:
@@ -224,18 +235,25 @@ class SolveStrategy:
         ``stats["levels"]`` records every level (cells, iterations, energy, time).
 
         With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`."""
-        self._choose_start(start)
+        note = self._choose_start(start)
         begun = self._start
         try:
             if self.lam_bounds is not None:
                 out = self._solve_bounded(options, starts, coarse, **kw)
             else:
                 levels = self._levels(coarse)
+                if levels and begun == "conformal":
+                    raise _inverse().InverseInputError(
+                        "mesh sequencing starts each level from the coarser one, the coarsest "
+                        "from the reference flattening: a conformal start solves on this mesh "
+                        "(coarse=None)")
                 out = (self._solve_sequenced(levels, options, starts, **kw) if levels
                        else self._solve_here(options, starts, **kw))
         finally:
             self._release_factors()
+            self._start = "solved"  # the state is the solve's (a warm start for the next)
         out.stats["start"] = begun
+        out.reason += note
         return out
 
     def _energy_problems(self) -> list:
@@ -500,7 +518,6 @@ class SolveStrategy:
             best_x.destroy()
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
-        self._start = given
         if given == "conformal":
             out.reason = f"{out.reason} (conformal start)"
         if extra:

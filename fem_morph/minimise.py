@@ -280,6 +280,18 @@ class EnergyProblem:
             self._direct.destroy()
             self._direct = None
 
+    def direct_failed(self) -> bool:
+        """Whether the last factorisation of :meth:`direct_ksp` failed (MUMPS INFOG(1) < 0):
+        MUMPS then refuses every later factorisation of the same instance, so the solver must
+        be released and made again. Collective."""
+        if self._direct is None or self._direct.getPC().getType() != "cholesky":
+            return False
+        try:
+            F = self._direct.getPC().getFactorMatrix()
+            return int(F.getMumpsInfog(1)) < 0
+        except PETSc.Error:
+            return False
+
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         ksp.setType("preonly")
         pc = ksp.getPC()
@@ -679,6 +691,9 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             else:
                 ok = _lm_solve(ksp, A, g, d, lagged)
                 lin.solves += 1
+                if not ok and shared and problem.direct_failed():
+                    problem.release_direct()  # a fresh analysis for the next (shifted) try
+                    ksp = lin.ksp = problem.direct_ksp()
             d.scale(-1.0)
             slope = g.dot(d) if ok else math.inf
             if mu > 0:
@@ -742,6 +757,8 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     opt = options or MinimiseOptions()
     if kw:
         opt = MinimiseOptions(**{**opt.__dict__, **kw})
+    if opt.method not in ("lm", "auto"):
+        problem.release_direct()  # SNES, TAO and dynamics make their own solvers
     if opt.method == "lm":
         return _lm(problem, opt)
     if opt.method == "newton":
@@ -759,6 +776,7 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     if first.converged:
         return first
     log.info("lm did not converge (%s); retrying with TAO bnls", first.reason)
+    problem.release_direct()
     problem.set_state(start)
     second = _tao(problem, opt)
     second.attempts = [first.summary()]

@@ -39,10 +39,20 @@ def _factorise(problem: EnergyProblem, A: PETSc.Mat) -> PETSc.KSP:
     """LDLᵀ of the symmetric ``A`` (the problem's matrix, values as they are now) by the
     problem's own MUMPS solver (:meth:`EnergyProblem.direct_ksp`, its symbolic analysis
     reused); its INFOG(12) is the number of negative pivots."""
-    ksp = problem.direct_ksp()
-    ksp.setOperators(A)
-    ksp.setUp()
-    return ksp
+    for _ in range(2):
+        ksp = problem.direct_ksp()
+        ksp.setOperators(A)
+        try:
+            ksp.setUp()
+        except PETSc.Error:
+            pass
+        if not problem.direct_failed():
+            return ksp
+        problem.release_direct()  # MUMPS factorises no more after a failure: analyse again
+    from .minimise import MinimiseError
+
+    raise MinimiseError("the LDLᵀ factorisation of the Hessian failed twice (MUMPS INFOG(1) < 0): "
+                        "the inertia, minimum or saddle, is unknown")
 
 
 def negative_direction(problem: EnergyProblem, iterations: int = 40):

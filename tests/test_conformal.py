@@ -121,8 +121,8 @@ def test_conformal_distortion_converges_at_first_order():
 
 @pytest.fixture(scope="module")
 def cap_pair():
-    """ν = −1 on a sphere cap (3k cells), from the reference start (mesh sequencing and the
-    multistart) and from the conformal start."""
+    """ν = −1 on a sphere cap (3k cells), from the reference start (its multistart) and from
+    the conformal start."""
     t = targets.sphere_cap(1.0, 1.0, n_triangles=3000)
     out = {}
     for start in ("reference", "conformal"):
@@ -134,13 +134,14 @@ def cap_pair():
 def test_conformal_start_reaches_the_reference_minimum(cap_pair):
     """Both starts end at the same minimum: energy to 1e-10 relative (both stop on the
     gradient norm) and λ cell by cell to 1e-6 (λ is invariant under the rigid motions that
-    can separate the two flat sheets); the conformal start in fewer Newton steps."""
+    can separate the two flat sheets); the conformal start in fewer Newton steps than the
+    reference start's first (given) start alone."""
     (_, ref), (_, con) = cap_pair["reference"], cap_pair["conformal"]
     assert ref.solved and con.solved, (ref.reason, con.reason)
     assert con.energy == pytest.approx(ref.energy, rel=1e-10)
     assert np.max(np.abs(con.lam_cells - ref.lam_cells)) < 1e-6
     assert "conformal start" in con.reason and con.stats["start"] == "conformal"
-    assert con.iterations < ref.iterations
+    assert con.iterations < ref.stats["starts"][0]["iterations"]
 
 
 def test_conformal_start_is_near_the_minimum(cap_pair):
@@ -212,3 +213,61 @@ def test_scene_start_key(tmp_path):
     p.write_text(text + "[inverse]\nstart = 'conformall'\n")
     with pytest.raises(scenes.SceneError, match=r"\[inverse\] start.*did you mean 'conformal'"):
         scenes.load(p)
+
+
+def test_solvers_hold_no_factor_after_a_solve(cap_pair):
+    """The shared LDLᵀ solver (EnergyProblem.direct_ksp) is freed at the end of a solve and of
+    an activation: no factor stays allocated with a problem or a returned shell."""
+    from fem_morph import shell
+
+    for prob, _ in cap_pair.values():
+        assert prob.problem._direct is None
+    res = shell.activate(meshing.disk(1.0, n_triangles=400, comm=MPI.COMM_SELF),
+                         directors.azimuthal(), 0.5, 0.85, 0.02)
+    assert res.converged, res.reason
+    assert res.shell.problem._direct is None
+
+
+def test_a_warm_solve_keeps_its_state(cap_pair):
+    """After a solve the state is the solve's: solving again (auto start) must start from it,
+    not from a new conformal flattening — its given start needs no Newton step (the
+    multistart then tries its other starts from there), the same energy."""
+    prob, ref = cap_pair["reference"]  # solved from start="reference"
+    again = prob.solve()
+    assert again.stats["start"] == "solved"
+    assert again.stats["starts"][0]["start"] == "given"
+    assert again.stats["starts"][0]["iterations"] <= 1
+    assert again.energy == pytest.approx(ref.energy, rel=1e-12)
+
+
+def test_an_unusable_conformal_flattening_falls_back_in_auto(monkeypatch):
+    """start="auto" on ν = −1: a conformal flattening that cannot be used (here: made to fail)
+    leaves the reference start, and the reason says so; start="conformal" raises."""
+    t = targets.sphere_cap(1.0, 1.0, n_triangles=400, comm=MPI.COMM_SELF)
+
+    def folded(*a, **k):
+        raise conformal.ConformalInputError("the conformal flattening folds 3 triangles")
+
+    monkeypatch.setattr(conformal, "flatten", folded)
+    res = inverse.solve(t, directors.uniform(0.0), -1.0, Gamma=1e-3)
+    assert res.converged and res.stats["start"] == "reference", res.reason
+    assert "conformal start not used: the conformal flattening folds 3" in res.reason
+    with pytest.raises(conformal.ConformalInputError, match="folds"):
+        inverse.solve(t, directors.uniform(0.0), -1.0, start="conformal")
+
+
+def test_conformal_start_with_explicit_sequencing_is_refused():
+    t = targets.sphere_cap(1.0, 1.0, n_triangles=1500, comm=MPI.COMM_SELF)
+    prob = inverse.InverseProblem(t, directors.uniform(0.0), -1.0)
+    with pytest.raises(inverse.InverseInputError, match="coarse=None"):
+        prob.solve(start="conformal", coarse=[600])
+
+
+def test_a_pinned_conformal_start_keeps_the_multistart():
+    """The single-start rule is for unpinned ν = −1 only: pinned, start="conformal" runs the
+    multistart from the conformal flattening (stats lists its starts)."""
+    t = targets.sphere_cap(2.0, 1.0, n_triangles=600, comm=MPI.COMM_SELF)
+    res = inverse.InverseProblem(t, directors.uniform(0.0), -1.0,
+                                 pin=inverse.Pin(meshing.Disk(1.0))).solve(start="conformal")
+    assert res.stats["start"] == "conformal"
+    assert len(res.stats["starts"]) >= 2, res.stats.get("starts")
