@@ -271,3 +271,20 @@ def test_a_pinned_conformal_start_keeps_the_multistart():
                                  pin=inverse.Pin(meshing.Disk(1.0))).solve(start="conformal")
     assert res.stats["start"] == "conformal"
     assert len(res.stats["starts"]) >= 2, res.stats.get("starts")
+
+
+@pytest.mark.parametrize("surface", ["saddle", "wavy"])
+def test_conformal_start_reaches_the_multistart_minimum_on_other_surfaces(surface):
+    """ν = −1 beyond the sphere: a negatively curved saddle z = 0.3(x² − y²) and a surface of
+    both signs z = 0.15 sin 3x cos 2y over the unit disk (1.2k cells). The single conformal
+    start must end at the reference start's multistart minimum (1e-10 relative; measured
+    ≤ 1.6e-12 at 2.5k cells for Γ = 5e-3 and 1e-4)."""
+    z = {"saddle": lambda x, y: 0.3 * (x**2 - y**2),
+         "wavy": lambda x, y: 0.15 * np.sin(3 * x) * np.cos(2 * y)}[surface]
+    t = targets.from_map(meshing.Disk(1.0), lambda X: np.column_stack(
+        [X[:, 0], X[:, 1], z(X[:, 0], X[:, 1])]), 1200, comm=MPI.COMM_SELF)
+    ref = inverse.solve(t, directors.uniform(0.0), -1.0, Gamma=1e-3, start="reference")
+    con = inverse.solve(t, directors.uniform(0.0), -1.0, Gamma=1e-3)
+    assert ref.solved and con.solved, (ref.reason, con.reason)
+    assert con.stats["start"] == "conformal"
+    assert con.energy == pytest.approx(ref.energy, rel=1e-10)
