@@ -460,17 +460,7 @@ class DirectorProblem(InverseProblem):
         levels, note, info = self._levels(coarse), "", []
         if levels:
             probs = [self._level(n) for n in levels]
-            for i, p in enumerate(probs):
-                if i:
-                    p.start_from(probs[i - 1].transfer_state())
-                r = p._minimise(options, **kw)
-                p.problem.release_direct()  # a kept coarse level holds no factor
-                info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
-                             "iterations": r.iterations, "energy": r.energy,
-                             "converged": r.converged})
-                if not r.converged:
-                    note = f"level of {info[-1]['n_cells']} cells: {r.reason}"
-                    break
+            info, note = self._follow_levels(probs, options, **kw)
             if note:
                 self.reset()
             else:

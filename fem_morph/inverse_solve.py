@@ -374,18 +374,7 @@ class SolveStrategy:
             its = first._begin(x0, lam0, shift, gammas, options, **kw)
             if its is None:
                 continue
-            info, note = [], ""
-            for i, p in enumerate(probs):
-                if i:
-                    p.start_from(probs[i - 1].transfer_state())
-                r = p._minimise(options, **kw)
-                p.problem.release_direct()  # a kept coarse level holds no factor
-                info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
-                             "iterations": r.iterations + (its if i == 0 else 0),
-                             "energy": r.energy, "converged": r.converged})
-                if not r.converged:
-                    note = f"level of {info[-1]['n_cells']} cells: {r.reason}"
-                    break
+            info, note = self._follow_levels(probs, options, its, **kw)
             if note:
                 runs.append({"start": name, "levels": info, "fine": None, "note": note})
                 continue
@@ -431,6 +420,26 @@ class SolveStrategy:
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)
+
+    @staticmethod
+    def _follow_levels(probs, options, first_its: int = 0, **kw) -> tuple:
+        """Minimise each coarse level of ``probs`` (coarsest first) from the one below (the
+        first from its current state), with the saddle check, and free its factor. Returns
+        (one record per level up to where it stopped, "" or why a level did not converge);
+        ``first_its``: iterations already spent on the first level (its start)."""
+        info, note = [], ""
+        for i, p in enumerate(probs):
+            if i:
+                p.start_from(probs[i - 1].transfer_state())
+            r = p._minimise(options, **kw)
+            p.problem.release_direct()  # a kept coarse level holds no factor
+            info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
+                         "iterations": r.iterations + (first_its if i == 0 else 0),
+                         "energy": r.energy, "converged": r.converged})
+            if not r.converged:
+                note = f"level of {info[-1]['n_cells']} cells: {r.reason}"
+                break
+        return info, note
 
     def _level(self, n: int) -> InverseProblem:
         """The problem on the ``n``-cell mesh of this target, built (meshed, forms compiled)
