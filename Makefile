@@ -17,10 +17,13 @@ test: bootstrap
 	bash scripts/run_tests.sh $(PY)
 	$(MPIRUN) --timeout 900 -x OPENBLAS_NUM_THREADS=1 -n 2 bash scripts/mpi_rank_quiet.sh $(PY) -m pytest -q --color=no -m "mpi and not unverified" tests -p no:cacheprovider
 
-# the fast check (lint and the tests not marked slow, a few minutes); make test is the full suite
+# the fast check (lint and the tests not marked slow, as two processes like make test, under
+# 3 min); make test is the full suite
 check: bootstrap
 	$(PY) -m ruff check fem_morph tests demos benchmarks
-	$(PY) -m pytest -q --color=no -m "not slow and not unverified" tests
+	MARK="not slow and not unverified" GROUP_A="tests/test_demos.py tests/test_scenes.py \
+	  tests/test_run_store.py tests/test_inverse.py tests/test_lam_bounds.py \
+	  tests/test_curvature.py" bash scripts/run_tests.sh $(PY)
 
 bench: bootstrap
 	$(PY) benchmarks/run_all.py
