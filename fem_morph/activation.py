@@ -185,9 +185,7 @@ def _level_meshes(flat_mesh, coarse, n_cells, coarsest: int = AUTO_COARSEST) -> 
 
 
 def _cell_areas(mesh) -> np.ndarray:
-    P = meshing.cell_vertices(mesh)
-    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
-    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    return np.abs(meshing.signed_areas(meshing.cell_vertices(mesh)[:, :, :2]))
 
 
 # ----------------------------------------------------------------------------- activation

@@ -8,6 +8,7 @@ import logging
 
 import dolfinx
 import dolfinx.fem.petsc  # noqa: F401  (explicit submodule import needed on 0.5.2)
+import numpy as np
 from dolfinx.io import gmshio  # noqa: F401  (explicit import on 0.5.2)
 
 DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
@@ -83,6 +84,14 @@ def cell_dofs(V):
     """The dofs (block dofs for a blocked space) of every local cell, (n_cells, per cell)."""
     d = V.dofmap
     return d.list.array.reshape(len(d.list), -1)
+
+
+def node_dofs(V) -> np.ndarray:
+    """The dof of a P1 scalar (sub)space ``V`` at each local geometry node (-1 where none)."""
+    mesh = V.mesh
+    idx = np.full(mesh.geometry.x.shape[0], -1, dtype=np.int64)
+    idx[cell_geometry_nodes(mesh).ravel()] = cell_dofs(V).ravel()
+    return idx
 
 
 def create_vtk_mesh(V_or_mesh):

@@ -23,7 +23,6 @@ scale of the flat sheet leaves E_C's minimiser a minimiser and, for ν = −1, l
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -33,7 +32,7 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat
+from . import compat, meshing
 from .errors import InputError
 from .minimise import EnergyProblem, MinimiseOptions, minimise
 
@@ -55,31 +54,6 @@ class ConformalFlattening:
     minimiser: dict
 
 
-def _node_dofs(V) -> tuple:
-    """Dof of the x and y component of u at each local geometry node."""
-    mesh = V.mesh
-    geom = compat.cell_geometry_nodes(mesh)
-    n_nodes = mesh.geometry.x.shape[0]
-    out = []
-    for c in range(2):
-        idx = np.full(n_nodes, -1, dtype=np.int64)
-        idx[geom.ravel()] = compat.cell_dofs(V.sub(c)).ravel()
-        out.append(idx)
-    return tuple(out)
-
-
-def _pick_node(comm, score, X3):
-    """The 3D position of the node with the globally smallest ``score``, ties broken by the
-    position itself (x, then y, then z): the same node on any partition."""
-    if len(score):
-        keys = np.column_stack([score, X3[: len(score)]])
-        i = int(np.lexsort(keys.T[::-1])[0])
-        best = (float(score[i]), *map(float, X3[i]))
-    else:
-        best = (math.inf,) * 4
-    return np.array(comm.allreduce(best, op=MPI.MIN)[1:])
-
-
 def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     """The least-squares conformal flattening of the surface ``mesh`` (triangles in 3D).
 
@@ -98,14 +72,14 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     n_owned = mesh.geometry.index_map().size_local
     X3 = mesh.geometry.x
     xs = start_xy[:n_owned, 0]
-    P0 = _pick_node(comm, xs, X3)
-    P1 = _pick_node(comm, -xs, X3)
+    P0 = meshing.pick_node(comm, xs, X3)
+    P1 = meshing.pick_node(comm, -xs, X3)
     if np.linalg.norm(P0 - P1) <= 0:
         raise ConformalInputError("the start flattening has no extent along x")
 
     V = compat.function_space(mesh, "CG", 1, dim=2)
     u = dolfinx.fem.Function(V, name="u_conformal")
-    ux, uy = _node_dofs(V)
+    ux, uy = compat.node_dofs(V.sub(0)), compat.node_dofs(V.sub(1))
     a = u.x.array
     a[ux], a[uy] = start_xy[:, 0], start_xy[:, 1]
     u.x.scatter_forward()
@@ -133,24 +107,12 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
         raise ConformalInputError(f"the conformal flattening's linear solve failed: {res.reason}")
     xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
     cells = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
-    Q = xy[cells]
-    e1, e2 = Q[:, 1] - Q[:, 0], Q[:, 2] - Q[:, 0]
-    signed = orientation * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    n_fold = comm.allreduce(int(np.sum(signed <= 0)))
+    n_fold = comm.allreduce(int(np.sum(orientation * meshing.signed_areas(xy[cells]) <= 0)))
     if n_fold:
         raise ConformalInputError(f"the conformal flattening folds {n_fold} triangles")
     pins = np.array([P0, P1])
     return ConformalFlattening(xy, float(res.energy), pins, time.perf_counter() - t0,
                                res.summary())
-
-
-def triangle_areas(points, cells) -> np.ndarray:
-    """Unsigned area of each triangle ``cells`` (n, 3) of ``points`` (2D or 3D)."""
-    P = np.asarray(points, float)[cells]
-    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
-    if P.shape[-1] == 2:
-        return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
 def area_lambda(mesh, xy, nu: float) -> np.ndarray:
@@ -159,8 +121,8 @@ def area_lambda(mesh, xy, nu: float) -> np.ndarray:
     if not nu < 1:
         raise ConformalInputError(f"λ from areas needs ν < 1 (λ^(1−ν) sets the area); got {nu}")
     cells = compat.cell_geometry_nodes(mesh)
-    A_t = triangle_areas(mesh.geometry.x, cells)
-    A_f = triangle_areas(xy, cells)
+    A_t = meshing.triangle_areas(mesh.geometry.x, cells)
+    A_f = meshing.triangle_areas(xy, cells)
     if mesh.comm.allreduce(int(np.sum((A_f <= 0) | (A_t <= 0)))):
         raise ConformalInputError("degenerate triangles in the conformal flattening")
     return (A_t / A_f) ** (1.0 / (1.0 - nu))
@@ -173,7 +135,7 @@ def scale_for_tie_breaker(mesh, lam, nu: float, lam_rest: float = 1.0) -> float:
     cells); ``lam`` per local cell."""
     n_own = compat.owned_cells(mesh)
     cells = compat.cell_geometry_nodes(mesh)[:n_own]
-    A_t = triangle_areas(mesh.geometry.x, cells)
+    A_t = meshing.triangle_areas(mesh.geometry.x, cells)
     r = np.asarray(lam, float)[:n_own] / lam_rest
     s2 = mesh.comm.allreduce(float(np.sum(A_t * r**2)), op=MPI.SUM)
     sm2 = mesh.comm.allreduce(float(np.sum(A_t / r**2)), op=MPI.SUM)

@@ -290,17 +290,13 @@ class InverseProblem(SolveStrategy):
     def _setup_indices(self):
         mesh, W = self.mesh, self.W
         n_own = compat.owned_cells(mesh)
-        geom = compat.cell_geometry_nodes(mesh)
         ux = compat.cell_dofs(W.sub(0).sub(0))
         uy = compat.cell_dofs(W.sub(0).sub(1))
         self._cell_ux, self._cell_uy = ux[:n_own], uy[:n_own]
         self._all_s = compat.cell_dofs(W.sub(1))[:, 0]
         self._cell_s = self._all_s[:n_own]
-        n_nodes = mesh.geometry.x.shape[0]
-        self._node_ux = np.full(n_nodes, -1, dtype=np.int64)
-        self._node_uy = np.full(n_nodes, -1, dtype=np.int64)
-        self._node_ux[geom.ravel()] = ux.ravel()
-        self._node_uy[geom.ravel()] = uy.ravel()
+        self._node_ux = compat.node_dofs(W.sub(0).sub(0))
+        self._node_uy = compat.node_dofs(W.sub(0).sub(1))
 
     def node_positions(self) -> np.ndarray:
         a = self.w.x.array
@@ -310,10 +306,7 @@ class InverseProblem(SolveStrategy):
         a = self.w.x.array
         return np.stack([a[self._cell_ux], a[self._cell_uy]], axis=-1)  # (n, 3, 2)
 
-    @staticmethod
-    def _signed_areas(P):
-        e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
-        return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    _signed_areas = staticmethod(meshing.signed_areas)
 
     def _set_flat(self, flat_xy=None) -> None:
         """u := ``flat_xy`` per geometry node, else the reference X of the target, else (a user
@@ -388,11 +381,7 @@ class InverseProblem(SolveStrategy):
 
         def pick(score):
             """Globally best node by score: its 3D position (same on all ranks)."""
-            i = int(np.argmin(score)) if len(score) else -1
-            best = (float(score[i]) if i >= 0 else math.inf, comm.rank)
-            _, owner = comm.allreduce(best, op=MPI.MIN)
-            P = mesh.geometry.x[i].copy() if comm.rank == owner else None
-            return comm.bcast(P, root=owner)
+            return meshing.pick_node(comm, score, mesh.geometry.x)
 
         def fix(component, P):
             sub = self.W.sub(0).sub(component)

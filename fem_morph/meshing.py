@@ -532,6 +532,34 @@ def outline(mesh, spacing: float) -> Polygon:
 
 
 # --------------------------------------------------------------------------- quality
+def signed_areas(P) -> np.ndarray:
+    """Signed area of each flat triangle ``P`` (n, 3, 2), positive counter-clockwise."""
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def triangle_areas(points, cells) -> np.ndarray:
+    """Unsigned area of each triangle ``cells`` (n, 3) of ``points`` (2D or 3D)."""
+    P = np.asarray(points, float)[cells]
+    if P.shape[-1] == 2:
+        return np.abs(signed_areas(P))
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def pick_node(comm, score, points) -> np.ndarray:
+    """The position (from ``points``, one row per node, 3D) of the node with the globally
+    smallest ``score`` (one per owned node, the first rows of ``points``), ties broken by the
+    position itself (x, then y, then z): the same node on any partition. Collective."""
+    if len(score):
+        keys = np.column_stack([score, points[: len(score)]])
+        i = int(np.lexsort(keys.T[::-1])[0])
+        best = (float(score[i]), *map(float, points[i]))
+    else:
+        best = (math.inf,) * (1 + points.shape[1])
+    return np.array(comm.allreduce(best, op=MPI.MIN)[1:])
+
+
 def cell_vertices(mesh) -> np.ndarray:
     """Vertex coordinates (n_owned_cells, 3, gdim) of the owned P1 triangles."""
     nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
