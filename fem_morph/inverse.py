@@ -220,7 +220,11 @@ class InverseProblem(SolveStrategy):
             psi = self.psi_fn
         else:
             psi = director.psi_ufl(u)
-        dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree})
+        # W_s and W_r are constant on a cell where ψ is (a cell-wise director, or ν = −1, where
+        # ā = λ² I does not see ψ): one quadrature point is then exact
+        cellwise = nu == -1 or director.cell_values is not None
+        dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 0 if cellwise
+                                           else quadrature_degree})
         self.Ws_expr = metric.W_s(C, psi, lam, nu)
         energy = (self.Ws_expr + metric.W_r(lam / self.lam_rest, self.Gamma)) * dx
         self._energy_free, self._s, self.k_bounds = energy, s, None
@@ -241,7 +245,10 @@ class InverseProblem(SolveStrategy):
         self._setup_indices()
         self.reset()
         self.bcs = self._rigid_bcs(_zero_mode_pins(director, nu, pin))
-        self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible)
+        # s = log λ (DG0) enters Π cell by cell: its Hessian block is diagonal and the Newton
+        # steps are solved on the positions alone (condensation)
+        self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible,
+                                     condense=self._all_s)
         # per-cell W_s averages: ∫ W_s v / ∫ v, v ∈ DG0
         Q = compat.function_space(mesh, "DG", 0)
         v = ufl.TestFunction(Q)
@@ -278,7 +285,8 @@ class InverseProblem(SolveStrategy):
             if self._pin_energy is not None:
                 energy += self._pin_energy
             prob = self._problems[bounds] = EnergyProblem(energy, self.w, bcs=self.bcs,
-                                                          admissible=self._admissible)
+                                                          admissible=self._admissible,
+                                                          condense=self._all_s)
         saved = self.lam_bounds, self.problem
         self.lam_bounds, self.problem = bounds, prob
         try:

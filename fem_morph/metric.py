@@ -76,8 +76,15 @@ def abar_components(psi, lam, nu):
     """(ā_11, ā_12, ā_22) in Cartesian flat coordinates (eq. nematic metric).
 
     n = (cos ψ, sin ψ): ā_11 = λ² c² + λ^-2ν s², ā_22 = λ² s² + λ^-2ν c², ā_12 = (λ² − λ^-2ν) c s.
+    For ν = −1 (isotropic) ā = λ² I whatever ψ, and ψ is not evaluated.
     """
     lib = _lib(psi, lam)
+    if isinstance(nu, Real) and nu == -1:
+        if lib is ufl:
+            return lam**2, 0, lam**2
+        l2 = np.broadcast_to(np.asarray(lam, float) ** 2,
+                             np.broadcast(np.asarray(psi), np.asarray(lam)).shape)
+        return l2, np.zeros_like(l2), l2
     c, s = lib.cos(psi), lib.sin(psi)
     l_par, l_perp = lam**2, lam ** (-2 * nu)
     return (l_par * c**2 + l_perp * s**2, (l_par - l_perp) * c * s, l_par * s**2 + l_perp * c**2)

@@ -65,6 +65,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
+from .condensation import Condensation
 from .errors import InputError
 
 log = logging.getLogger("fem_morph.minimise")
@@ -195,11 +196,14 @@ class EnergyProblem:
     these energies is degree ~80); ``bcs``: dolfinx DirichletBCs that fix dofs of ``w`` (rigid
     modes, clamps) at their values; ``admissible(w)`` (optional): returns None if the current
     state is admissible, or a message (e.g. inverted triangles), which makes the objective +∞ so
-    line searches back off; it must be collective (same answer on every rank).
+    line searches back off; it must be collective (same answer on every rank). ``condense``
+    (optional): local dof indices whose block of the Hessian is diagonal (a DG0 field entering
+    Π cell by cell); the direct Newton steps and the inertia then factorise the Schur complement
+    on the other dofs (:mod:`condensation`) instead of H.
     """
 
     def __init__(self, energy, w: dolfinx.fem.Function, bcs=(), admissible: Callable = None,
-                 hessian=None):
+                 hessian=None, condense=None):
         self.w = w
         self.bcs = list(bcs)
         self.admissible = admissible
@@ -216,7 +220,13 @@ class EnergyProblem:
         self.A = create_matrix(self.H)
         self.b = create_vector(self.R)
         self.n_energy = self.n_grad = self.n_hess = 0
-        self._direct = None  # the LDLᵀ solver of A, made once (direct_ksp)
+        self._direct = None  # the LDLᵀ solver, made once (direct_ksp)
+        self._direct_of = None  # what it factorises: "condensed" (S) or "full" (A)
+        self.condensation = None
+        if condense is not None:
+            V = w.function_space
+            n_owned = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+            self.condensation = Condensation(self.A, condense, n_owned)
 
     # -- evaluation (collective) ---------------------------------------------------------
     def set_state(self, x: PETSc.Vec) -> None:
@@ -252,21 +262,27 @@ class EnergyProblem:
         """Whether the direct solve of the Newton steps is MUMPS LDLᵀ (above ``LDLT_ABOVE``)."""
         return solver == "mumps" and LDLT_ABOVE is not None and self.A.getSize()[0] > LDLT_ABOVE
 
-    def direct_ksp(self) -> PETSc.KSP:
-        """MUMPS LDLᵀ (SCOTCH ordering) of the Hessian matrix ``A``, made once per problem: the
-        sparsity never changes, so the symbolic analysis of its first factorisation serves
-        every later one — the Newton steps' (where they use LDLᵀ, :meth:`_ldlt`) and the
-        inertia of every saddle check. ICNTL(13) = 1 keeps the root node off ScaLAPACK,
-        without which MUMPS does not count the negative pivots of a parallel factorisation.
-        Set the operator (``setOperators(A)``) before each use."""
+    def shared_direct(self, solver: str) -> bool:
+        """Whether the direct Newton steps use the problem's own LDLᵀ solver (:meth:`factorise`):
+        always for a condensed problem, else above ``LDLT_ABOVE`` unknowns."""
+        return solver == "mumps" and (self.condensation is not None or self._ldlt(solver))
+
+    def direct_ksp(self, M: PETSc.Mat | None = None) -> PETSc.KSP:
+        """MUMPS LDLᵀ (SCOTCH ordering) of ``M`` (default the Hessian matrix ``A``), made once
+        per problem: the sparsity never changes, so the symbolic analysis of its first
+        factorisation serves every later one — the Newton steps' and the inertia of every
+        saddle check. ICNTL(13) = 1 keeps the root node off ScaLAPACK, without which MUMPS does
+        not count the negative pivots of a parallel factorisation. Set the operator
+        (``setOperators``) before each use; :meth:`factorise` does."""
         if self._direct is None:
+            M = self.A if M is None else M
             ksp = PETSc.KSP().create(self.comm)
             ksp.setType("preonly")
             pc = ksp.getPC()
             pc.setType("cholesky")
             pc.setFactorSolverType("mumps")
-            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-            ksp.setOperators(self.A)
+            M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+            ksp.setOperators(M)
             pc.setFactorSetUpSolverType()
             F = pc.getFactorMatrix()
             F.setMumpsIcntl(7, 3)
@@ -274,11 +290,60 @@ class EnergyProblem:
             self._direct = ksp
         return self._direct
 
+    def factorise(self, A: PETSc.Mat | None = None) -> int:
+        """LDLᵀ-factorise the Hessian matrix (``A``, default the problem's, with its values as
+        they are now) by the problem's own solver (:meth:`direct_ksp`); for a condensed problem
+        its Schur complement S (:mod:`condensation`) when D > 0, else H. Returns the number of
+        negative eigenvalues of H (MUMPS INFOG(12), equal for H and S). A failed factorisation
+        is made afresh once (MUMPS factorises no more after a failure); a second failure raises
+        :class:`MinimiseError`. Collective. :meth:`solve_factorised` then solves with it."""
+        A = self.A if A is None else A
+        M, of = A, "full"
+        if self.condensation is not None:
+            S = self.condensation.update(A)
+            if S is not None:
+                M, of = S, "condensed"
+        if self._direct_of != of:
+            self._release_ksp()
+        for _ in range(2):
+            ksp = self.direct_ksp(M)
+            self._direct_of = of
+            ksp.setOperators(M)
+            try:
+                ksp.setUp()
+            except PETSc.Error:
+                pass
+            if not self.direct_failed():
+                return int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+            self._release_ksp()
+        raise MinimiseError("the LDLᵀ factorisation of the Hessian failed twice (MUMPS "
+                            "INFOG(1) < 0): the step and the inertia are unknown")
+
+    def solve_factorised(self, b: PETSc.Vec, x: PETSc.Vec) -> bool:
+        """x = H⁻¹ b with the factorisation of the last :meth:`factorise`; False if the solve
+        failed (a negative KSP converged reason or a PETSc error). Collective."""
+        ksp = self._direct
+        try:
+            if self._direct_of == "condensed":
+                self.condensation.solve(ksp, b, x)
+            else:
+                ksp.solve(b, x)
+        except PETSc.Error:
+            return False
+        return ksp.getConvergedReason() >= 0
+
     def release_direct(self) -> None:
-        """Free :meth:`direct_ksp` (its factor; a later use analyses again)."""
+        """Free :meth:`direct_ksp` (its factor; a later use analyses again) and the condensed
+        matrices."""
+        self._release_ksp()
+        if self.condensation is not None:
+            self.condensation.destroy()
+
+    def _release_ksp(self) -> None:
         if self._direct is not None:
             self._direct.destroy()
             self._direct = None
+        self._direct_of = None
 
     def direct_failed(self) -> bool:
         """Whether the last factorisation of :meth:`direct_ksp` failed (MUMPS INFOG(1) < 0):
@@ -628,8 +693,8 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
     # the problem's own LDLᵀ solver where the steps factorise by LDLᵀ: its analysis is reused
     shared = (opt.lag <= 1 and linear_options(problem, opt) is None
-              and problem._ldlt(opt.linear_solver))
-    ksp = problem.direct_ksp() if shared else PETSc.KSP().create(problem.comm)
+              and problem.shared_direct(opt.linear_solver))
+    ksp = None if shared else PETSc.KSP().create(problem.comm)
     lin = _Linear(problem, ksp, opt, shared=shared)
     fallback = ""
     A = problem.A
@@ -688,12 +753,16 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         lin = _Linear(problem, ksp, opt, force_direct=True)
                         (lin.iterations, lin.solves, lin.reasons, lin.fallbacks) = counts
                         lin.label, fallback = label, " then direct"
+            elif shared:
+                try:
+                    problem.factorise(A)
+                    ok = problem.solve_factorised(g, d)
+                except MinimiseError:
+                    ok = False  # released: the next (shifted) try analyses afresh
+                lin.solves += 1
             else:
                 ok = _lm_solve(ksp, A, g, d, lagged)
                 lin.solves += 1
-                if not ok and shared and problem.direct_failed():
-                    problem.release_direct()  # a fresh analysis for the next (shifted) try
-                    ksp = lin.ksp = problem.direct_ksp()
             d.scale(-1.0)
             slope = g.dot(d) if ok else math.inf
             if mu > 0:
@@ -741,7 +810,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                   + (f"  ksp its {lin.iterations}" if lin.krylov else ""), flush=True)
     problem.set_state(x)
     lin.cleanup()
-    if ksp is not problem._direct:
+    if ksp is not None:
         ksp.destroy()
     return lin.report(MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0,
                                      "lm"), fallback)

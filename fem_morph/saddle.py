@@ -16,8 +16,8 @@ if TYPE_CHECKING:
 
 def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
     """Number of negative eigenvalues of the Hessian at the current state (the inertia of
-    its LDLᵀ factorisation by MUMPS, with H shifted by ``shift`` × mean |diag H| so that
-    round-off on exactly singular directions is not counted). 0 at a minimum; > 0 at a saddle,
+    its LDLᵀ factorisation by MUMPS, :meth:`EnergyProblem.factorise`), with H shifted by
+    ``shift`` × mean |diag H| so that round-off on exactly singular directions is not counted. 0 at a minimum; > 0 at a saddle,
     where a minimiser that stops on a small gradient would otherwise report success.
     Collective. Costs one symmetric factorisation."""
     A = problem.A
@@ -30,29 +30,9 @@ def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
     shifted.shift(shift * mean)
     A.setDiagonal(shifted)
     try:
-        return int(_factorise(problem, A).getPC().getFactorMatrix().getMumpsInfog(12))
+        return problem.factorise(A)
     finally:
         A.setDiagonal(diag)
-
-
-def _factorise(problem: EnergyProblem, A: PETSc.Mat) -> PETSc.KSP:
-    """LDLᵀ of the symmetric ``A`` (the problem's matrix, values as they are now) by the
-    problem's own MUMPS solver (:meth:`EnergyProblem.direct_ksp`, its symbolic analysis
-    reused); its INFOG(12) is the number of negative pivots."""
-    for _ in range(2):
-        ksp = problem.direct_ksp()
-        ksp.setOperators(A)
-        try:
-            ksp.setUp()
-        except PETSc.Error:
-            pass
-        if not problem.direct_failed():
-            return ksp
-        problem.release_direct()  # MUMPS factorises no more after a failure: analyse again
-    from .minimise import MinimiseError
-
-    raise MinimiseError("the LDLᵀ factorisation of the Hessian failed twice (MUMPS INFOG(1) < 0): "
-                        "the inertia, minimum or saddle, is unknown")
 
 
 def negative_direction(problem: EnergyProblem, iterations: int = 40):
@@ -80,8 +60,7 @@ def negative_direction(problem: EnergyProblem, iterations: int = 40):
             shifted.axpy(-sigma, D)
             A.setDiagonal(shifted)
             shifted.destroy()
-            ksp = _factorise(problem, A)
-            if int(ksp.getPC().getFactorMatrix().getMumpsInfog(12)) == 0:
+            if problem.factorise(A) == 0:
                 break
             sigma *= 10
             if sigma < -1e6:
@@ -91,7 +70,7 @@ def negative_direction(problem: EnergyProblem, iterations: int = 40):
         mu = math.nan
         for _ in range(iterations):
             x.pointwiseMult(x, D)
-            ksp.solve(x, y)
+            problem.solve_factorised(x, y)
             y.copy(x)
             Dx = x.duplicate()
             Dx.pointwiseMult(x, D)

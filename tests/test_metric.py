@@ -70,6 +70,22 @@ def test_abar_equals_R_B2_Rt_vectorised():
     assert np.allclose(metric.rotation(psi), np.stack([rot(p) for p in psi]), atol=1e-15)
 
 
+def test_isotropic_abar_is_lam_squared_identity_for_every_director():
+    # ν = −1 takes the shortcut ā = λ² I; it must equal R_ψ diag(λ², λ²) R_ψᵀ for any ψ, in numpy
+    # (broadcast over ψ and λ) and in UFL (the form the inverse problem assembles)
+    rng = np.random.default_rng(RNG_SEED + 9)
+    psi, lam, _ = random_params(rng, 100)
+    A = metric.abar(psi, lam, -1.0)
+    expect = np.stack([rot(p) @ np.diag([l**2, l**2]) @ rot(p).T for p, l in zip(psi, lam)])
+    assert np.allclose(A, expect, rtol=1e-13, atol=1e-13)
+    assert metric.abar(psi, 1.5, -1).shape == (100, 2, 2)
+    mesh = dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 2, 2)
+    lam_c = dolfinx.fem.Constant(mesh, 1.3)
+    a = metric.abar(ufl.SpatialCoordinate(mesh)[0], lam_c, -1)
+    val = dolfinx.fem.assemble_scalar(compat.form(ufl.inner(a, a) * ufl.dx(domain=mesh)))
+    assert abs(val - 2 * 1.3**4) < 1e-12
+
+
 def test_abar_polar_is_cartesian_abar_in_polar_coordinate_basis():
     rng = np.random.default_rng(RNG_SEED + 1)
     n = 500
