@@ -17,7 +17,8 @@ same case, size and ranks). Serial runs and ``mpirun -n 2`` runs (--ranks) are c
 of this script, each cut at --timeout seconds.
 
 Writes a markdown table to stdout and bench-results/scaling.md, every number to
-bench-results/scaling.json (runs accumulate there: a later run replaces the same row).
+bench-results/scaling.json (runs accumulate there: a later run replaces the same row; each row
+records the code it was measured with, and Δ and the size ratios pair rows of one code only).
 
 Usage:
   OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_scaling.py \\
@@ -61,6 +62,21 @@ def parse():
     p.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--result", default=None, help=argparse.SUPPRESS)
     return p.parse_args()
+
+
+def code_version() -> str:
+    """The code a row was measured with: the commit, and a hash of the uncommitted changes to
+    fem_morph/ and benchmarks/ if there are any ("<commit>+<diff hash>"); "unknown" outside git."""
+    import hashlib
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True,
+                              text=True).stdout
+    head = git("rev-parse", "--short", "HEAD").strip()
+    if not head:
+        return "unknown"
+    diff = git("diff", "HEAD", "--", "fem_morph", "benchmarks")
+    return head if not diff else f"{head}+{hashlib.sha1(diff.encode()).hexdigest()[:7]}"
 
 
 def peak_mb() -> float:
@@ -224,16 +240,18 @@ def key(r) -> str:
 
 def render(rows: list, probe=None) -> str:
     lines = ["| case | triangles | ranks | linear solves | mesh s | solve s | total s | Newton "
-             "steps | inner its | peak MB/rank | energy | Δ vs direct | XDMF s (MB) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "steps | inner its | peak MB/rank | energy | Δ vs direct | XDMF s (MB) | code |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base = {(r["case"], r["n"], r["ranks"]): r for r in rows
             if r.get("options_label", "default") == "default" and "energy" in r}
+    code = {id(r): r.get("code", "unrecorded") for r in rows}
     order = {c: i for i, c in enumerate(PROBLEMS)}
     for r in sorted(rows, key=lambda r: (order.get(r["case"], 9), r["n"], r["ranks"],
                                          r.get("options_label", ""))):
         if "error" in r:
             lines.append(f"| {r['case']} | {r['n']} | {r['ranks']} | "
-                         f"{r.get('options_label', 'default')} | {r['error']} ||||||||||")
+                         f"{r.get('options_label', 'default')} | {r['error']} |||||||||| "
+                         f"{code[id(r)]} |")
             continue
         lin = r.get("linear", {})
         solver = lin.get("solver", "—") if r["case"] != "mesh" else "—"
@@ -241,7 +259,7 @@ def render(rows: list, probe=None) -> str:
             solver = f"{solver} ({r['options_label']})"
         b = base.get((r["case"], r["n"], r["ranks"]))
         delta = "—"
-        if b is not None and b is not r and "energy" in r:
+        if b is not None and b is not r and "energy" in r and code[id(b)] == code[id(r)]:
             delta = f"{abs(r['energy'] - b['energy']) / abs(b['energy']):.1e} (rel. energy)"
         conv = "" if r.get("converged", True) else " (not converged)"
         lines.append(
@@ -250,16 +268,22 @@ def render(rows: list, probe=None) -> str:
             f"{r['total_s']:.1f} | {r.get('newton', '—')} | {lin.get('iterations', '—')} | "
             f"{' / '.join(f'{m:.0f}' for m in r['peak_mb'])} | "
             f"{r.get('energy', float('nan')):.10g} | {delta} | "
-            + (f"{r['xdmf_s']:.2f} ({r.get('xdmf_mb', 0):.0f}) |" if "xdmf_s" in r else "— |"))
-    # cost ratios 72k / 18k (default options)
+            + (f"{r['xdmf_s']:.2f} ({r.get('xdmf_mb', 0):.0f}) |" if "xdmf_s" in r else "— |")
+            + f" {code[id(r)]} |")
+    # cost ratios 72k / 18k (default options), only between rows of the same code
     ratios = []
     for (case, n, ranks), r in sorted(base.items()):
         small = base.get((case, n // 4, ranks)) if n % 4 == 0 else None
-        if small is not None and "total_s" in small:
+        if small is not None and "total_s" in small and code[id(small)] == code[id(r)]:
             ratios.append(f"| {case} | {n // 4} → {n} | {ranks} | "
                           f"{r['total_s'] / small['total_s']:.2f} | "
                           f"{r.get('solve_s', 0) / max(small.get('solve_s', 1e-9), 1e-9):.2f} |")
+    versions = sorted(set(code.values()))
     text = "\n".join(lines)
+    if len(versions) > 1:
+        text += (f"\n\nThe rows come from {len(versions)} versions of the code (column code: "
+                 "the commit, +hash of uncommitted changes); Δ and the ratios below pair rows "
+                 "of one version only.")
     if ratios:
         text += ("\n\n| case | triangles | ranks | total time ratio | solve time ratio |\n"
                  "|---|---|---|---|---|\n" + "\n".join(ratios))
@@ -291,6 +315,7 @@ def main():
     elif not a.render:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
         label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
+        version = code_version()
         for case in a.problems.split(","):
             for n in (int(s) for s in a.sizes.split(",")):
                 for ranks in (int(s) for s in a.ranks.split(",")):
@@ -317,6 +342,8 @@ def main():
                     tmp.unlink(missing_ok=True)
                     r["options_label"] = label
                     r["wall_s"] = time.perf_counter() - t0
+                    r["code"] = version
+                    r["date"] = time.strftime("%Y-%m-%d %H:%M")
                     store["rows"][key(r)] = r
                     print(json.dumps(r), flush=True)
                     jpath.parent.mkdir(exist_ok=True)
