@@ -201,9 +201,18 @@ def linear_probe(n: int, max_it: int = 300) -> list:
         "GMRES(100) + ILU(0)": {"ksp_type": "gmres", "ksp_gmres_restart": 100,
                                 "pc_type": "ilu"},
     }
+    # the same solvers on the condensed system S d_u = g_u − B D⁻¹ g_s (the default's), the time
+    # including the forming of S and the back-substitution of d_s
+    condensed = {
+        "condensed: MUMPS LDLᵀ, SCOTCH": solvers["MUMPS LDLᵀ, SCOTCH"],
+        "condensed: CG + BoomerAMG": {"ksp_type": "cg", "pc_type": "hypre"},
+        "condensed: MINRES + BoomerAMG": {"ksp_type": "minres", "pc_type": "hypre"},
+        "condensed: GMRES(100) + GAMG": {"ksp_type": "gmres", "ksp_gmres_restart": 100,
+                                         "pc_type": "gamg"},
+    }
     rows = []
     for mu in (0.0, 1e-3):
-        for name, o in solvers.items():
+        for name, o in {**solvers, **condensed}.items():
             sh = diag.copy()
             sh.axpy(mu, ad)
             A.setDiagonal(sh)
@@ -214,12 +223,16 @@ def linear_probe(n: int, max_it: int = 300) -> list:
             for k, v in {**o, "ksp_rtol": 1e-8, "ksp_max_it": max_it}.items():
                 opts[prefix + k] = v
             ksp.setFromOptions()
-            if o["pc_type"] == "gamg":
-                A.setNearNullSpace(pr.near_nullspace())
-            ksp.setOperators(A)
             d = g.duplicate()
             t0 = time.perf_counter()
-            ksp.solve(g, d)
+            if name in condensed:
+                ksp.setOperators(pr.condensation.update(A))
+                pr.condensation.solve(ksp, g, d)
+            else:
+                if o["pc_type"] == "gamg":
+                    A.setNearNullSpace(pr.near_nullspace())
+                ksp.setOperators(A)
+                ksp.solve(g, d)
             dt = time.perf_counter() - t0
             r = g.duplicate()
             A.mult(d, r)
@@ -288,9 +301,10 @@ def render(rows: list, probe=None) -> str:
         text += ("\n\n| case | triangles | ranks | total time ratio | solve time ratio |\n"
                  "|---|---|---|---|---|\n" + "\n".join(ratios))
     if probe:
-        rows_p, ndof = probe
+        rows_p, ndof = probe[:2]
+        where = f", code {probe[2]}" if len(probe) > 2 else ""
         text += (f"\n\nOne linear solve of the inverse cone's Hessian ({ndof} unknowns, after "
-                 "3 LM steps), rtol 1e-8:\n\n| solver | LM shift μ | time s | iterations | "
+                 f"3 LM steps{where}), rtol 1e-8:\n\n| solver | LM shift μ | time s | iterations | "
                  "KSP reason | ‖Ad − g‖/‖g‖ |\n|---|---|---|---|---|---|\n")
         text += "\n".join(f"| {p['solver']} | {p['mu']:g} | {p['time_s']:.2f} | "
                           f"{p['iterations']} | {p['reason']} | {p['rel_residual']:.1e} |"
@@ -311,7 +325,7 @@ def main():
     jpath = ROOT / a.json
     store = json.loads(jpath.read_text()) if jpath.exists() else {"rows": {}, "probe": None}
     if a.linear_probe:
-        store["probe"] = linear_probe(a.linear_probe)
+        store["probe"] = [*linear_probe(a.linear_probe), code_version()]
     elif not a.render:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
         label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
