@@ -26,7 +26,8 @@ SHIFT = 0.2              # ... and starts with the sheet shifted by SHIFT × its
 SADDLE_TRIES = 2         # perturbed restarts when a minimisation ends at a saddle
 AGREE = 1e-6             # the multistart stops after two starts whose energies agree to this
 START_KINDS = ("auto", "reference", "conformal")  # solve(start=...)
-SPREAD_WARN = 5e-3       # the reason warns when the starts' minima differ by more than this
+SPREAD_WARN = AGREE      # the reason warns when the starts' minima differ by more than this:
+                         # when they are not one minimum (AGREE), however close in energy
 
 
 def _spread(energies) -> float:
@@ -39,8 +40,8 @@ def _spread_warning(spread: float) -> str:
     """The reason's warning when a multistart's minima differ by more than SPREAD_WARN."""
     if spread <= SPREAD_WARN:
         return ""
-    return (f"; the starts reached minima up to {100 * spread:.2g} % apart in energy: the "
-            "lowest is kept, a lower one may exist")
+    return (f"; the starts reached different minima, up to {100 * spread:.2g} % apart in "
+            "energy: the lowest is kept, a lower one may exist")
 
 
 def _same_minimum(a, b) -> bool:

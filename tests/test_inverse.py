@@ -214,6 +214,16 @@ def test_multistart_keeps_the_lowest_minimum():
     assert "a lower one may exist" in multi.reason
 
 
+def test_the_reason_warns_whenever_the_starts_reached_different_minima():
+    # the serial and 2-rank twister at 288k cells kept minima 9e-5 apart without a word: any
+    # spread beyond "the same minimum" (AGREE) must be said, and none below it
+    from fem_morph.inverse_solve import AGREE, _spread, _spread_warning
+
+    assert _spread([1.0, 1.0 + 0.5 * AGREE]) < AGREE and _spread_warning(0.5 * AGREE) == ""
+    w = _spread_warning(_spread([0.0141414, 0.0141402]))
+    assert "different minima" in w and "a lower one may exist" in w and "0.0085 %" in w
+
+
 @pytest.mark.slow
 def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast():
     """Above SEQUENCE_ABOVE cells an analytic target is solved coarse to fine. On the cone
