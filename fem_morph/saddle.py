@@ -17,9 +17,9 @@ if TYPE_CHECKING:
 def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
     """Number of negative eigenvalues of the Hessian at the current state (the inertia of
     its LDLᵀ factorisation by MUMPS, :meth:`EnergyProblem.factorise`), with H shifted by
-    ``shift`` × mean |diag H| so that round-off on exactly singular directions is not counted. 0 at a minimum; > 0 at a saddle,
-    where a minimiser that stops on a small gradient would otherwise report success.
-    Collective. Costs one symmetric factorisation."""
+    ``shift`` × mean |diag H| so that round-off on exactly singular directions is not
+    counted. 0 at a minimum; > 0 at a saddle, where a minimiser that stops on a small
+    gradient would otherwise report success. Collective. Costs one symmetric factorisation."""
     A = problem.A
     problem.hessian(A)
     A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
