@@ -61,6 +61,11 @@ class InverseInputError(InputError):
     """Bad input to the inverse solver (Γ < 0, non-finite ν, a pin the mesh cannot reach...)."""
 
 
+class ConformalStartError(InverseInputError, conformal.ConformalInputError):
+    """A conformal start the inverse solver cannot use (:meth:`InverseProblem.reset_conformal`):
+    caught as either an :class:`InverseInputError` or a :class:`conformal.ConformalInputError`."""
+
+
 @dataclass
 class Pin:
     """Pin the boundary facets tagged ``tags`` onto the outer curve of ``curve`` scaled by
@@ -365,11 +370,14 @@ class InverseProblem(SolveStrategy):
         discretisation's distortion. For other ν a start like any other. Returns the
         flattening (its E_C, held nodes, time)."""
         if not self.nu < 1:
-            raise conformal.ConformalInputError(f"a conformal start needs ν < 1 (λ from areas, "
-                                                f"λ^(1−ν)); got {self.nu}")
+            raise ConformalStartError(f"a conformal start needs ν < 1 (λ from areas, "
+                                      f"λ^(1−ν)); got {self.nu}")
         self.reset()
-        cf = conformal.flatten(self.mesh, self.node_positions(), self._orientation)
-        lam = conformal.area_lambda(self.mesh, cf.xy, self.nu)
+        try:
+            cf = conformal.flatten(self.mesh, self.node_positions(), self._orientation)
+            lam = conformal.area_lambda(self.mesh, cf.xy, self.nu)
+        except conformal.ConformalInputError as e:
+            raise ConformalStartError(str(e)) from e
         c = conformal.scale_for_tie_breaker(self.mesh, lam, self.nu, float(self.lam_rest.value))
         self.reset(flat_xy=c * cf.xy, lam=lam * c ** (-2.0 / (1.0 - self.nu)))
         self._start = "conformal"

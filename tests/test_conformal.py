@@ -173,6 +173,8 @@ def test_bad_starts_are_refused():
         inverse.solve(t, directors.uniform(0.0), -1.0, start="flat")
     with pytest.raises(conformal.ConformalInputError, match="ν < 1"):
         inverse.InverseProblem(t, directors.azimuthal(), 1.0).reset_conformal()
+    with pytest.raises(inverse.InverseInputError, match="ν < 1"):
+        inverse.InverseProblem(t, directors.azimuthal(), 1.0).reset_conformal()
     assert issubclass(conformal.ConformalInputError, errors.InputError)
 
 
@@ -253,6 +255,8 @@ def test_an_unusable_conformal_flattening_falls_back_in_auto(monkeypatch):
     assert res.converged and res.stats["start"] == "reference", res.reason
     assert "conformal start not used: the conformal flattening folds 3" in res.reason
     with pytest.raises(conformal.ConformalInputError, match="folds"):
+        inverse.solve(t, directors.uniform(0.0), -1.0, start="conformal")
+    with pytest.raises(inverse.InverseInputError, match="folds"):  # the inverse's own error too
         inverse.solve(t, directors.uniform(0.0), -1.0, start="conformal")
 
 
