@@ -747,10 +747,12 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                                  lin.label, it)
                         lin.cleanup()
                         ksp.destroy()
-                        ksp = PETSc.KSP().create(problem.comm)
+                        # the problem's own (condensed) factorisation where it has one
+                        shared = opt.lag <= 1 and problem.shared_direct(opt.linear_solver)
+                        ksp = None if shared else PETSc.KSP().create(problem.comm)
                         counts = (lin.iterations, lin.solves, lin.reasons, lin.fallbacks + 1)
                         label = lin.label
-                        lin = _Linear(problem, ksp, opt, force_direct=True)
+                        lin = _Linear(problem, ksp, opt, force_direct=True, shared=shared)
                         (lin.iterations, lin.solves, lin.reasons, lin.fallbacks) = counts
                         lin.label, fallback = label, " then direct"
             elif shared:

@@ -147,3 +147,22 @@ def test_dofs_that_couple_to_each_other_are_refused():
     P.hessian(P.A)
     with pytest.raises(CondensationError, match="not diagonal"):
         P.factorise(P.A)
+
+
+def test_a_failing_krylov_solve_falls_back_to_the_condensed_factorisation():
+    # CG with one iteration cannot reach rtol 1e-12: after krylov_failures failed solves lm
+    # factorises, and for the λ-inverse that is its own condensed LDLᵀ (no private LU of H)
+    t = targets.cone(0.85, 0.5, n_triangles=800, embed_center=False)
+    p = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
+    p.reset(lam=0.9)
+    ref = minimise(p.problem, method="lm")
+    p.problem.release_direct()
+    p.reset(lam=0.9)
+    res = minimise(p.problem, method="lm",
+                   petsc_options={"ksp_type": "cg", "pc_type": "jacobi", "ksp_max_it": 1,
+                                  "ksp_rtol": 1e-12})
+    assert res.converged and res.linear_fallbacks == 1, res.reason
+    assert res.linear_solver == "cg+jacobi then direct"
+    assert p.problem._direct_of == "condensed"
+    assert abs(res.energy - ref.energy) <= 1e-12 * abs(ref.energy)
+    p.problem.release_direct()
