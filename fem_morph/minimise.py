@@ -332,6 +332,14 @@ class EnergyProblem:
             return False
         return ksp.getConvergedReason() >= 0
 
+    def collect_garbage(self) -> None:
+        """Free the PETSc objects that Python dropped on this problem's communicators: dolfinx
+        puts the vectors, the matrix and the mesh on three duplicates of the mesh's
+        communicator, and petsc4py parks a dropped object of a parallel communicator until a
+        collective clean-up on that very one. Collective."""
+        for comm in (self.w.vector.getComm(), self.A.getComm(), self.comm):
+            PETSc.garbage_cleanup(comm)
+
     def release_direct(self) -> None:
         """Free :meth:`direct_ksp` (its factor; a later use analyses again) and the condensed
         matrices."""
@@ -549,7 +557,7 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
     try:
         lin = _Linear(problem, snes.getKSP(), opt)
     except MinimiseError:
-        snes.destroy()
+        _destroy(snes)
         raise
     problem.set_state(x)
     res = _inadmissible_start(problem, t0, f"snes-{kind}")
@@ -571,8 +579,15 @@ def _snes(problem: EnergyProblem, opt: MinimiseOptions, kind: str) -> MinimiseRe
         if k.startswith(prefix):
             del opts[k]
     lin.cleanup()
-    snes.destroy()
+    _destroy(snes)
     return res
+
+
+def _destroy(solver) -> None:
+    """Destroy a SNES or TAO and, first, its KSP's factorisation: ``destroy`` alone left the
+    factor alive (measured: 25 MB per TAO minimisation of an 18k-cell inverse, never freed)."""
+    solver.getKSP().reset()
+    solver.destroy()
 
 
 def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
@@ -609,14 +624,14 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     try:
         lin = _Linear(problem, tao.getKSP(), opt)
     except MinimiseError:
-        tao.destroy()
+        _destroy(tao)
         raise
     tao.getKSP().getPC().setReusePreconditioner(False)
     problem.set_state(x)
     bad = _inadmissible_start(problem, t0, "tao-bnls")
     if bad is not None:
         lin.cleanup()
-        tao.destroy()
+        _destroy(tao)
         return bad
     try:
         tao.solve(x)
@@ -631,7 +646,7 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         lin.solves = tao.getIterationNumber()                # total that petsc4py reads)
     lin.report(res)
     lin.cleanup()
-    tao.destroy()
+    _destroy(tao)
     return res
 
 
@@ -691,6 +706,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         return bad
     E = problem.energy()
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
+    absdiag = None
     # the problem's own LDLᵀ solver where the steps factorise by LDLᵀ: its analysis is reused
     shared = (opt.lag <= 1 and linear_options(problem, opt) is None
               and problem.shared_direct(opt.linear_solver))
@@ -721,6 +737,8 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         it += 1
         problem.hessian(A)
         A.getDiagonal(diag)
+        if absdiag is not None:
+            absdiag.destroy()
         absdiag = diag.copy()
         absdiag.abs()
         arr = absdiag.getArray()
@@ -736,6 +754,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 shifted = diag.copy()
                 shifted.axpy(mu, absdiag)
                 A.setDiagonal(shifted)
+                shifted.destroy()
             if lin.krylov:
                 ok = _krylov_solve(ksp, A, g, d, lin)
                 if not ok:
@@ -814,6 +833,9 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     lin.cleanup()
     if ksp is not None:
         ksp.destroy()
+    for v in (x, g, d, diag, xt, absdiag):
+        if v is not None:
+            v.destroy()
     return lin.report(MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0,
                                      "lm"), fallback)
 
@@ -828,6 +850,17 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     opt = options or MinimiseOptions()
     if kw:
         opt = MinimiseOptions(**{**opt.__dict__, **kw})
+    try:
+        return _minimise(problem, opt)
+    finally:
+        # petsc4py parks the PETSc objects of a parallel communicator that Python drops (every
+        # vector here: dolfinx's are on the mesh's) until a collective clean-up: without it
+        # each Newton step's vectors stayed allocated for good (measured: +0.28 MB per dropped
+        # vector of an 18k-cell inverse; the twister at 1.15M grew past 9 GB per rank)
+        problem.collect_garbage()
+
+
+def _minimise(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     if opt.method not in ("lm", "auto"):
         problem.release_direct()  # SNES, TAO and dynamics make their own solvers
     if opt.method == "lm":
@@ -845,10 +878,12 @@ def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,
     start = problem.state_vector()
     first = _lm(problem, opt)
     if first.converged:
+        start.destroy()
         return first
     log.info("lm did not converge (%s); retrying with TAO bnls", first.reason)
     problem.release_direct()
     problem.set_state(start)
+    start.destroy()
     second = _tao(problem, opt)
     second.attempts = [first.summary()]
     second.time += first.time

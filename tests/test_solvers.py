@@ -172,3 +172,56 @@ def test_krylov_on_two_ranks_equals_serial():
     assert abs(world.energy - serial.energy) < 1e-9 * abs(serial.energy)
     assert abs(world.stats["lam_min"] - serial.stats["lam_min"]) < 1e-7
     assert abs(world.stats["lam_max"] - serial.stats["lam_max"]) < 1e-7
+
+
+def _resident_mb() -> float:
+    import gc
+
+    gc.collect()
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+@pytest.mark.parametrize("method", ["tao", "newton"])
+def test_repeated_tao_and_snes_minimisations_free_their_factorisation(method):
+    # TAO's destroy alone kept its KSP's LU alive: +6.7 MB of resident memory per call on this
+    # 4k-cell inverse (+27 MB over five calls), never freed. After the first call (which
+    # allocates what stays: forms, pools) five more may add at most 3 MB (allocator noise
+    # measured below 1 MB)
+    t = targets.cone(0.85, 0.5, n_triangles=4000, embed_center=False, comm=MPI.COMM_SELF)
+    P = inverse.InverseProblem(t, directors.azimuthal(), 0.5, 0.005)
+    mem = []
+    for _ in range(6):
+        P.reset(lam=0.9)
+        mn.minimise(P.problem, method=method, max_it=5)
+        mem.append(_resident_mb())
+    assert mem[-1] - mem[0] < 3.0, mem
+
+
+def test_repeated_newton_runs_do_not_keep_their_vectors():
+    # petsc4py parks dropped vectors of a parallel communicator until a collective clean-up:
+    # before minimise made one, each lm run of this 18k-cell inverse (5 Newton steps) left
+    # +2.5 MB resident for good (+12 MB over the five runs after the first). Allowed: 3 MB
+    t = targets.cone(0.85, 0.5, n_triangles=18000, embed_center=False, comm=MPI.COMM_SELF)
+    P = inverse.InverseProblem(t, directors.azimuthal(), 0.5, 0.005)
+    mem = []
+    for _ in range(6):
+        P.reset(lam=0.9)
+        mn.minimise(P.problem, method="lm", max_it=5)
+        mem.append(_resident_mb())
+    assert mem[-1] - mem[0] < 3.0, mem
+
+
+def test_vectors_dropped_between_minimisations_are_freed_by_the_next_one():
+    # a caller's dropped copies of the state (paths and multistarts make them) are parked by
+    # petsc4py until a collective clean-up; minimise makes one: three rounds of 200 dropped
+    # copies (56 MB each here) must cost one round, not three
+    t = targets.cone(0.85, 0.5, n_triangles=18000, embed_center=False, comm=MPI.COMM_SELF)
+    P = inverse.InverseProblem(t, directors.azimuthal(), 0.5, 0.005)
+    mem = []
+    for _ in range(3):
+        for _ in range(200):
+            P.problem.state_vector()
+        mn.minimise(P.problem, method="lm", max_it=1)
+        mem.append(_resident_mb())
+    assert mem[-1] - mem[0] < 5.0, mem
