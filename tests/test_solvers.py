@@ -182,32 +182,19 @@ def _resident_mb() -> float:
         return int(f.read().split()[1]) * 4096 / 2**20
 
 
-@pytest.mark.parametrize("method", ["tao", "newton"])
-def test_repeated_tao_and_snes_minimisations_free_their_factorisation(method):
-    # TAO's destroy alone kept its KSP's LU alive: +6.7 MB of resident memory per call on this
-    # 4k-cell inverse (+27 MB over five calls), never freed. After the first call (which
-    # allocates what stays: forms, pools) five more may add at most 3 MB (allocator noise
-    # measured below 1 MB)
-    t = targets.cone(0.85, 0.5, n_triangles=4000, embed_center=False, comm=MPI.COMM_SELF)
+@pytest.mark.parametrize("method, n", [("tao", 4000), ("newton", 4000), ("lm", 18000)])
+def test_repeated_minimisations_free_what_they_made(method, n):
+    # TAO's destroy alone kept its KSP's LU alive: +6.7 MB of resident memory per call on the
+    # 4k-cell inverse (+27 MB over five calls), never freed; before minimise collected
+    # petsc4py's parked objects, each lm run of the 18k-cell inverse (5 Newton steps) left
+    # +2.5 MB for good (+12 MB over five). After the first call (which allocates what stays:
+    # forms, pools) five more may add at most 3 MB (allocator noise measured below 1 MB)
+    t = targets.cone(0.85, 0.5, n_triangles=n, embed_center=False, comm=MPI.COMM_SELF)
     P = inverse.InverseProblem(t, directors.azimuthal(), 0.5, 0.005)
     mem = []
     for _ in range(6):
         P.reset(lam=0.9)
         mn.minimise(P.problem, method=method, max_it=5)
-        mem.append(_resident_mb())
-    assert mem[-1] - mem[0] < 3.0, mem
-
-
-def test_repeated_newton_runs_do_not_keep_their_vectors():
-    # petsc4py parks dropped vectors of a parallel communicator until a collective clean-up:
-    # before minimise made one, each lm run of this 18k-cell inverse (5 Newton steps) left
-    # +2.5 MB resident for good (+12 MB over the five runs after the first). Allowed: 3 MB
-    t = targets.cone(0.85, 0.5, n_triangles=18000, embed_center=False, comm=MPI.COMM_SELF)
-    P = inverse.InverseProblem(t, directors.azimuthal(), 0.5, 0.005)
-    mem = []
-    for _ in range(6):
-        P.reset(lam=0.9)
-        mn.minimise(P.problem, method="lm", max_it=5)
         mem.append(_resident_mb())
     assert mem[-1] - mem[0] < 3.0, mem
 
