@@ -368,7 +368,7 @@ class EnergyProblem:
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         ksp.setType("preonly")
         pc = ksp.getPC()
-        if solver == "mumps" and LDLT_ABOVE is not None and self.A.getSize()[0] > LDLT_ABOVE:
+        if self._ldlt(solver):
             # large: MUMPS LDLᵀ of the symmetric Hessian with the SCOTCH ordering
             prefix = f"fem_morph_direct_{id(self)}_"
             ksp.setOptionsPrefix(prefix)
