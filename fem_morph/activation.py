@@ -103,8 +103,8 @@ class ActivationOptions:
 
     def steps(self) -> dict:
         """The step control of :func:`minimise.follow_path`."""
-        return dict(dt=self.dt, dt_min=self.dt_min, dt_max=self.dt_max, t_values=self.t_values,
-                    easy_iterations=self.easy_iterations, on_step=self.on_step)
+        return dict(step=self.dt, step_min=self.dt_min, step_max=self.dt_max,
+                    t_values=self.t_values, easy_iterations=self.easy_iterations, on_step=self.on_step)
 
     def but(self, **changes) -> ActivationOptions:
         """A copy with ``changes``."""
@@ -205,7 +205,7 @@ def _releasing(f):
     def wrapped(*args, **kw):
         res = f(*args, **kw)
         if res.shell is not None:
-            res.shell.problem.release_direct()
+            res.shell.problem.release()
         return res
 
     return wrapped
@@ -640,7 +640,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         r = minimise(s.problem, newton)
         if s is not sh:
-            s.problem.release_direct()  # an intermediate level: its factor is done with
+            s.problem.release()  # an intermediate level: its factor is done with
         its += r.iterations
         es, eb = s.energies()
         steps.append({"t": 1.0, "iterations": r.iterations, "method": r.method,

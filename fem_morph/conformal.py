@@ -102,7 +102,7 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     bc = dolfinx.fem.dirichletbc(g, held)
     problem = EnergyProblem(E, u, bcs=[bc])
     res = minimise(problem, MinimiseOptions(method="lm", max_it=5))
-    problem.release_direct()
+    problem.release()
     if not res.converged:
         raise ConformalInputError(f"the conformal flattening's linear solve failed: {res.reason}")
     xy = np.column_stack([u.x.array[ux], u.x.array[uy]])

@@ -265,7 +265,7 @@ class SolveStrategy:
         of a solve: they are reused within one, and would otherwise stay allocated with the
         problem while the caller goes on (e.g. to activate the pattern)."""
         for p in self._energy_problems():
-            p.release_direct()
+            p.release()
 
     def _solve_bounded(self, options, starts, coarse, **kw) -> InverseResult:
         """Minimise Π on lo ≤ λ ≤ hi (``lam_bounds``) in two stages. (1) The solve of
@@ -381,7 +381,7 @@ class SolveStrategy:
                 continue
             self.start_from(probs[-1].transfer_state())
             fine = self._minimise(options, **kw)
-            self.problem.release_direct()  # not alive beside the next start's coarse levels
+            self.problem.release()  # not alive beside the next start's coarse levels
             runs.append({"start": name, "levels": info, "fine": fine})
             if best is None or _better(fine, best["fine"]):
                 best = runs[-1]
@@ -433,7 +433,7 @@ class SolveStrategy:
             if i:
                 p.start_from(probs[i - 1].transfer_state())
             r = p._minimise(options, **kw)
-            p.problem.release_direct()  # a kept coarse level holds no factor
+            p.problem.release()  # a kept coarse level holds no factor
             info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
                          "iterations": r.iterations + (first_its if i == 0 else 0),
                          "energy": r.energy, "converged": r.converged})
@@ -650,8 +650,8 @@ class SolveStrategy:
 
     def _continue_to(self, set_member, tau, tau_from, dt, options) -> InverseResult:
         t0 = time.perf_counter()
-        path = follow_path(self.problem, set_member, t_end=tau, t_start=tau_from, dt=dt,
-                           dt_max=dt, options=options)
+        path = follow_path(self.problem, set_member, t_end=tau, t_start=tau_from, step=dt,
+                           step_max=dt, options=options)
         ok = bool(path.converged and path.steps and path.steps[-1].result.converged)
         reason, its = path.reason, path.iterations
         if ok:

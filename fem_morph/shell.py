@@ -558,7 +558,7 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 2
         sh.set_thickness(ts[i] if s > 0 else ts[0])
 
     res = run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt)
-    sh.problem.release_direct()  # the factor is reused along the path, not kept after it
+    sh.problem.release()  # the factor is reused along the path, not kept after it
     return res
 
 

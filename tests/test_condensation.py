@@ -1,4 +1,4 @@
-"""The condensed Newton system (fem_morph.condensation): the λ-inverse's steps and inertia
+"""The condensed Newton system (fem_morph.minimise.condensation): the λ-inverse's steps and inertia
 solved on the positions alone must be the steps and inertia of the whole Hessian.
 
 Checked against an independent solve of the whole system (MUMPS LU of H, its LDLᵀ inertia, and
@@ -14,8 +14,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fem_morph import compat, directors, inverse, targets
-from fem_morph.condensation import CondensationError
-from fem_morph.minimise import EnergyProblem, minimise
+from fem_morph.minimise import CondensationError, EnergyProblem, minimise
 
 
 def _full_ldlt(A):
@@ -71,7 +70,7 @@ def test_condensed_step_and_inertia_are_those_of_the_whole_hessian(lam):
     # forward error ≤ cond × backward error (≈ 1e-8 measured): the same step
     assert (d_full - d_cond).norm() <= 1e-6 * d_full.norm()
     ksp.destroy()
-    P.release_direct()
+    P.release()
 
 
 def test_condensed_inertia_matches_the_dense_eigenvalues():
@@ -84,7 +83,7 @@ def test_condensed_inertia_matches_the_dense_eigenvalues():
     n_dense = int(np.sum(np.linalg.eigvalsh(H) < 0))
     assert n_dense > 0
     assert P.factorise(P.A) == n_dense
-    P.release_direct()
+    P.release()
 
 
 def test_condensed_solve_reaches_the_minimum_of_the_uncondensed_one():
@@ -156,7 +155,7 @@ def test_a_failing_krylov_solve_falls_back_to_the_condensed_factorisation():
     p = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
     p.reset(lam=0.9)
     ref = minimise(p.problem, method="lm")
-    p.problem.release_direct()
+    p.problem.release()
     p.reset(lam=0.9)
     res = minimise(p.problem, method="lm",
                    petsc_options={"ksp_type": "cg", "pc_type": "jacobi", "ksp_max_it": 1,
@@ -165,4 +164,4 @@ def test_a_failing_krylov_solve_falls_back_to_the_condensed_factorisation():
     assert res.linear_solver == "cg+jacobi then direct"
     assert p.problem._direct_of == "condensed"
     assert abs(res.energy - ref.energy) <= 1e-12 * abs(ref.energy)
-    p.problem.release_direct()
+    p.problem.release()

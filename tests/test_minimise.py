@@ -17,6 +17,7 @@ import ufl
 from mpi4py import MPI
 
 from fem_morph import compat, minimise as mn
+from fem_morph.minimise import newton
 
 N = 6            # 6×6×2 triangles: 49 P1 dofs
 QDEG = 4         # exact for the u⁴ term of P1 functions
@@ -156,7 +157,7 @@ def test_auto_restarts_from_the_initial_state(monkeypatch):
     """Whatever the first method did to the state, TAO starts from the caller's state."""
     problem, u, f = make_problem(start=0.3)
     seen = {}
-    real_tao = mn._tao
+    real_tao = newton._tao
 
     def failing_lm(problem_, opt):
         problem_.w.x.array[:] = 1e3  # a failed run leaves garbage behind
@@ -166,8 +167,8 @@ def test_auto_restarts_from_the_initial_state(monkeypatch):
         seen["start"] = problem_.w.x.array.copy()
         return real_tao(problem_, opt)
 
-    monkeypatch.setattr(mn, "_lm", failing_lm)
-    monkeypatch.setattr(mn, "_tao", spy_tao)
+    monkeypatch.setattr(newton, "_lm", failing_lm)
+    monkeypatch.setattr(newton, "_tao", spy_tao)
     res = mn.minimise(problem)
     assert np.all(seen["start"] == 0.3)
     assert res.converged and res.attempts[0]["reason"] == "forced failure"
@@ -230,7 +231,7 @@ def test_follow_path_reaches_t_end_with_the_analytic_states():
     def set_t(value):
         t.value = value
 
-    path = mn.follow_path(problem, set_t, t_end=2.0, dt=0.25, keep_states=True,
+    path = mn.follow_path(problem, set_t, t_end=2.0, step=0.25, keep_states=True,
                           options=mn.MinimiseOptions(gtol=1e-11))
     assert path.converged and path.t_reached == pytest.approx(2.0, abs=1e-14)
     ts = [s.t for s in path.steps]
@@ -251,10 +252,10 @@ def test_follow_path_marks_not_converged_and_keeps_last_good_state():
     def set_t(value):
         t.value = value
 
-    path = mn.follow_path(problem, set_t, t_end=1.0, dt=0.2, dt_min=1e-3,
+    path = mn.follow_path(problem, set_t, t_end=1.0, step=0.2, step_min=1e-3,
                           options=mn.MinimiseOptions(gtol=1e-11))
     assert not path.converged
-    assert "last good state kept" in path.reason and "dt_min" in path.reason
+    assert "last good state kept" in path.reason and "step_min" in path.reason
     assert path.n_failed >= 1
     assert 0.4 <= path.t_reached <= 0.55
     assert path.steps[-1].t == pytest.approx(path.t_reached)

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .minimise import EnergyProblem, MinimiseOptions, MinimiseResult, minimise
+from .newton import minimise
+from .problem import EnergyProblem, MinimiseOptions, MinimiseResult
 
 
 @dataclass
@@ -34,14 +35,14 @@ class PathResult:
 
 
 def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_end: float = 1.0,
-                t_start: float = 0.0, dt: float = 0.1, dt_min: float = 1e-4,
-                dt_max: float = 0.5, easy_iterations: int = 6, keep_states: bool = False,
+                t_start: float = 0.0, step: float = 0.1, step_min: float = 1e-4,
+                step_max: float = 0.5, easy_iterations: int = 6, keep_states: bool = False,
                 options: MinimiseOptions | None = None, on_step: Callable = None,
                 t_values=None) -> PathResult:
     """Continuation in a parameter t from ``t_start`` to ``t_end``: at each step set t (through
     ``set_param``, which updates Constants/Functions), minimise from the previous solution (warm
     start), and accept; a failed step is undone (state restored) and retried with half the step;
-    a step that converges in ≤ ``easy_iterations`` grows the next one by 1.5×. Below ``dt_min``
+    a step that converges in ≤ ``easy_iterations`` grows the next one by 1.5×. Below ``step_min``
     the path stops, marked not converged, with the last good state kept in ``problem.w``.
 
     ``t_values``: a fixed sequence instead (e.g. family members); a failure there is retried
@@ -63,7 +64,7 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
         else:
             if direction * (t_end - t) <= 1e-14:
                 break
-            t_next = t + direction * min(dt, abs(t_end - t))
+            t_next = t + direction * min(step, abs(t_end - t))
         set_param(t_next)
         res = minimise(problem, opt)
         if res.converged:
@@ -75,22 +76,22 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
             if targets is not None and abs(t_next - targets[0]) < 1e-15:
                 targets.pop(0)
             if targets is None and res.iterations <= easy_iterations:
-                dt = min(dt * 1.5, dt_max)
+                step = min(step * 1.5, step_max)
             t = t_next
             if targets is not None:
-                dt = abs(targets[0] - t) if targets else dt
+                step = abs(targets[0] - t) if targets else step
             continue
         n_failed += 1
         problem.set_state(good)
         set_param(t)
-        step = abs(t_next - t) / 2
-        if step < dt_min:
+        half = abs(t_next - t) / 2
+        if half < step_min:
             return PathResult(False, f"step at t = {t:.6g} failed ({res.reason}) even at "
-                              f"dt = {2 * step:.3g} < dt_min; last good state kept", t, steps,
-                              n_failed, time.perf_counter() - t0)
+                              f"step = {2 * half:.3g} < step_min; last good state kept", t,
+                              steps, n_failed, time.perf_counter() - t0)
         if targets is not None:
-            targets.insert(0, t + direction * step if targets[0] != t else targets[0])
+            targets.insert(0, t + direction * half if targets[0] != t else targets[0])
         else:
-            dt = step
+            step = half
     return PathResult(True, "reached the end of the path", t, steps, n_failed,
                       time.perf_counter() - t0)

@@ -4,14 +4,12 @@ at a saddle; every solver checks its final state with :func:`negative_curvature`
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-if TYPE_CHECKING:
-    from .minimise import EnergyProblem
+from .problem import EnergyProblem
 
 
 def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:

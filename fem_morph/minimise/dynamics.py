@@ -1,7 +1,7 @@
 """The paper's baseline minimiser (Sec 6.2): lightly damped Newtonian dynamics with
 semi-implicit Euler steps and lumped masses, stopped when the velocities fall below a
-threshold. ``minimise.minimise(problem, method="dynamics")`` runs it; kept to compare the
-Newton methods of :mod:`minimise` with."""
+threshold. ``minimise(problem, method="dynamics")`` runs it; kept to compare the Newton
+methods of :mod:`.newton` with."""
 from __future__ import annotations
 
 import math
@@ -10,7 +10,7 @@ import time
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from .minimise import EnergyProblem, MinimiseOptions, MinimiseResult, _inadmissible_start
+from .problem import EnergyProblem, MinimiseOptions, MinimiseResult, inadmissible_start
 
 
 def lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
@@ -31,7 +31,7 @@ def damped_dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseRes
     t0 = time.perf_counter()
     x = problem.state_vector()
     problem.set_state(x)
-    bad = _inadmissible_start(problem, t0, "dynamics")
+    bad = inadmissible_start(problem, t0, "dynamics")
     if bad is not None:
         return bad
     v = x.duplicate()
