@@ -3,7 +3,7 @@ the conformal start of the λ-inverse for other ν. Run on demand, serial; not a
 
 Part 1 (ν = −1, ā = λ² I): on the cap of the unit sphere out to geodesic radius 1, for each mesh
 size, in one run on one mesh:
-- ``lscm``: fem_morph's conformal flattening (:func:`fem_morph.conformal.flatten`, one sparse
+- ``lscm``: fem_morph's conformal flattening (:func:`fem_morph.inverse.conformal.flatten`, one sparse
   solve), warm JIT cache, best of 3;
 - ``igl``: libigl's ``igl.lscm`` on the same vertices, faces and held nodes (best of 5), run in
   another interpreter given by ``--igl-python`` (libigl wants its own numpy, so it lives in a
@@ -12,7 +12,7 @@ size, in one run on one mesh:
   conformal start, Newton on this mesh); ``inverse (reference start)``: ``start="reference"``
   (mesh sequencing and the multistart from u = X, λ = 1);
 each with wall time, Newton iterations, energy Π, and the mean and max conformal distortion
-σ₁/σ₂ − 1 of its flattening (:func:`fem_morph.conformal.distortion`); the node distance between
+σ₁/σ₂ − 1 of its flattening (:func:`fem_morph.inverse.conformal.distortion`); the node distance between
 fem_morph's and libigl's LSCM after the same held nodes.
 
 Part 2 (``--other-nu``): the λ-inverse from its reference start and from the conformal start
@@ -43,7 +43,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from fem_morph import compat, conformal, directors, inverse, targets  # noqa: E402
+from fem_morph import compat, directors, inverse, targets  # noqa: E402
+from fem_morph.inverse import conformal  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,7 +20,7 @@ Writes the markdown table to stdout, to bench-results/director.md, a JSON with e
 bench-results/director.json and, with --doc, into the block between the markers
 ``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file (appended if absent).
 With --representations: the director inverse alone with each representation of the director
-(director_inverse.REPRESENTATIONS), to bench-results/director_representations.{md,json} and the
+(inverse.REPRESENTATIONS), to bench-results/director_representations.{md,json} and the
 block ``bench_director_representations``. With --lam-bounds: the λ-inverse on the twister
 τ = 1 (Λ = 0.85, ν = ½, Γ = 0.005), free and with ``lam_bounds=(None, 1)``, for each λ₀ of
 --lam-rests (block ``bench_director_lam_bounds``).
@@ -47,7 +47,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from fem_morph import director_inverse, directors, inverse, meshing, revolution, targets  # noqa: E402
+from fem_morph import directors, inverse, meshing, revolution, targets  # noqa: E402
 
 NU = 0.5
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,7 +65,7 @@ def cone_case(n):
         return inverse.InverseProblem(t, directors.azimuthal(), NU, Gamma=0.005)
 
     def dir_problem(rep="vector"):
-        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, representation=rep)
+        return inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, representation=rep)
 
     def psi_error(res):
         c = res.flat_centroids
@@ -88,7 +88,7 @@ def paraboloid_case(n):
         return inverse.InverseProblem(t, design.director(), NU, Gamma=0.005, pin=pin)
 
     def dir_problem(rep="vector"):
-        return director_inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, pin=pin,
+        return inverse.DirectorProblem(t, Lam, NU, Gamma=5e-4, pin=pin,
                                                 representation=rep)
 
     def psi_error(res):
@@ -142,7 +142,7 @@ def run_representations(sizes, cases):
     for name in cases:
         for n in sizes:
             _, _, dir_problem, psi_error = CASES[name](n)
-            for rep in director_inverse.REPRESENTATIONS:
+            for rep in inverse.REPRESENTATIONS:
                 dir_problem(rep)   # compile before timing
                 d, res = timed(lambda: dir_problem(rep))
                 d["psi_err_mean"] = psi_error(res)

@@ -10,7 +10,7 @@ Each FE λ (per cell, at the cell's flat radius r about the defect) is compared 
 
 - λ₁: the regular solution λ(0) = 1 of the λ(r, τ) ODE (``revolution.solve_lambda``);
 - λ_Γ: the axisymmetric minimiser of the same Γ-regularised energy with the pole on the defect,
-  resolved on a graded 1D mesh (``axisym_inverse.minimiser``): the continuum limit of the FE
+  resolved on a graded 1D mesh (``inverse.axisym.minimiser``): the continuum limit of the FE
   solve if the FE state is axisymmetric.
 
 Candidates probed: the sheet's soft translation (pole held at the defect vs free), Γ (5e-3,
@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fem_morph import axisym_inverse, compat, inverse, revolution, targets
+from fem_morph import compat, inverse, revolution, targets
+from fem_morph.inverse import axisym
 
 LAMBDA = 0.8
 SIZES = (2000, 4500, 9000, 18000)
@@ -93,7 +94,7 @@ _REF_CACHE = {}
 def axisymmetric_reference(design, nu, Gamma, rho_cap, lam_rest):
     key = (nu, Gamma, lam_rest)
     if key not in _REF_CACHE:
-        _REF_CACHE[key] = axisym_inverse.minimiser(design, lambda p: p, nu, Gamma, rho_cap,
+        _REF_CACHE[key] = axisym.minimiser(design, lambda p: p, nu, Gamma, rho_cap,
                                                    n=300, lam_rest=lam_rest)
     return _REF_CACHE[key]
 
@@ -214,7 +215,7 @@ def main():
                            m.lam_at([1e-3, 1e-2, 0.06, 0.145, 0.5]).round(4).tolist()))}
         for k, m in _REF_CACHE.items()}
     text = table(rows)
-    text += "\nAxisymmetric minimisers λ_Γ (axisym_inverse.minimiser, 300 graded cells):\n\n"
+    text += "\nAxisymmetric minimisers λ_Γ (inverse.axisym.minimiser, 300 graded cells):\n\n"
     text += "| case | Π | ∫W_s | λ at r = 1e-3, 1e-2, 0.06, 0.145, 0.5 |\n|---|---|---|---|\n"
     for k, v in refs.items():
         text += (f"| {k} | {v['energy']:.4e} | {v['ws_energy']:.2e} | "

@@ -163,8 +163,10 @@ def twister(args) -> list:
         target = targets.twister(tau, Lambda, nu, n_triangles=args.twister_n)
         cells = COMM.allreduce(target.mesh.topology.index_map(2).size_local)
         for bounds, lr in configs:
-            r = inverse.solve(target, director, nu, Gamma=GAMMA, lam_rest=lr, lam_bounds=bounds)
-            rows.append(row("twister", tau, r, bounds, lr, None, cells, area_stats(r.problem, r)))
+            prob = inverse.InverseProblem(target, director, nu, Gamma=GAMMA, lam_rest=lr,
+                                          lam_bounds=bounds)
+            r = prob.solve()
+            rows.append(row("twister", tau, r, bounds, lr, None, cells, area_stats(prob, r)))
             _print(rows[-1])
     return rows
 

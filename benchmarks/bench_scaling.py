@@ -115,7 +115,7 @@ def run_case(case: str, n: int, petsc_options) -> dict:
               else targets.twister(1.0, 0.85, 0.5, n_triangles=n))
         out["mesh_s"] = time.perf_counter() - t0
         P = inverse.InverseProblem(tg, directors.azimuthal(), 0.5, 0.005)
-        import fem_morph.inverse_solve as solve_mod
+        import fem_morph.inverse.strategy as solve_mod
         import fem_morph.minimise as mn
         orig = mn.minimise
 

@@ -194,7 +194,7 @@ def inverse_pngs(result, folder, mesh, title=None, prefix: str = "", lam_clim=No
     centroid (``ws_flat_1pt.png``) and the director angle ψ (``psi_flat.png``, a cyclic map
     over (−90°, 90°]: ψ and ψ + 180° are one director). Each name is preceded by ``prefix``.
 
-    ``result``: an :class:`inverse.InverseResult` or :class:`director_inverse.DirectorResult`
+    ``result``: an :class:`inverse.InverseResult` or :class:`inverse.DirectorResult`
     (``lam_cells``, ``ws_cells``, ``flat_positions``, optional ``psi_cells``,
     ``ws_cells_1pt``); ``mesh``: the target mesh the result was solved on (``target.mesh``);
     ``title(what)`` makes each figure's title from what it shows (default: ``what``, e.g.

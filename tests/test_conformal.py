@@ -7,7 +7,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 from mpi4py import MPI
 
-from fem_morph import compat, conformal, directors, errors, inverse, meshing, targets
+from fem_morph import compat, directors, errors, inverse, meshing, targets
+from fem_morph.inverse import conformal
 
 COMM = MPI.COMM_WORLD
 

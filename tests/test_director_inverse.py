@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fem_morph import director_inverse, inverse, meshing, revolution, targets
+from fem_morph import inverse, meshing, revolution, targets
 
 LAMBDA, NU = 0.85, 0.5
 COMM = MPI.COMM_WORLD
@@ -39,8 +39,8 @@ def test_cone_director_is_azimuthal():
     O(ε^(1/3)) error in ψ (measured mean |α − π/2| over r > 0.3: 0.038 rad at 1.5k cells, 0.019
     at 6k from the principal start). The bounds are twice the 1.5k figures."""
     target = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False)
-    prob = director_inverse.DirectorProblem(target, LAMBDA, NU)
-    flat = inverse._plane_projection(target.mesh)
+    prob = inverse.DirectorProblem(target, LAMBDA, NU)
+    flat = inverse.plane_projection(target.mesh)
     prob.reset(flat_xy=flat)
     prob.reset(flat_xy=flat, psi=prob.principal_director() + 0.3)
     res = prob.solve()

@@ -2,7 +2,6 @@
 import pytest
 
 from fem_morph import (
-    axisym_inverse,
     curvature,
     directors,
     inverse,
@@ -17,11 +16,12 @@ from fem_morph import (
     userdata,
 )
 from fem_morph.errors import InputError
+from fem_morph.inverse import axisym
 
 
 @pytest.mark.parametrize("cls", [
     metric.MetricInputError, directors.DirectorDomainError, targets.TargetError,
-    userdata.UserDataError, axisym_inverse.AxisymmetricInputError, curvature.CurvatureError,
+    userdata.UserDataError, axisym.AxisymmetricInputError, curvature.CurvatureError,
     shell.ShellInputError, projector.ProjectorInputError, morphoshell.MorphoShellFileError,
     inverse.InverseInputError, meshing.MeshQualityError, revolution.RevolutionError,
     scenes.SceneError, scenes.RunConflict])

@@ -3,7 +3,7 @@ converges to (benchmarks/bench_fulldisk_paraboloid.py has the full study).
 
 Measured there: under refinement the FE λ near the defect moves away from the regular ODE
 solution λ₁ (λ(0) = 1), while it moves towards λ_Γ, the axisymmetric minimiser of the same
-Γ-regularised energy (``axisym_inverse``). λ_Γ is not λ₁: the tie-breaker pulls λ towards 1,
+Γ-regularised energy (``inverse.axisym``). λ_Γ is not λ₁: the tie-breaker pulls λ towards 1,
 and the ODE solutions above λ₁ leave λ = 1 towards the defect (centre exponent p < 0), so λ_Γ is
 unbounded at the defect. Holding the pole, quadrature degree 2/4/6 and a node at the defect or
 not change the binned FE λ by < 3e-3 (benchmark); Γ sets the distance to λ₁ (≈ Γ^0.45 at
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fem_morph import axisym_inverse, inverse, revolution, targets
+from fem_morph import inverse, revolution, targets
+from fem_morph.inverse import axisym
 
 COMM = MPI.COMM_WORLD
 LAMBDA, GAMMA = 0.8, 5e-3
@@ -64,9 +65,9 @@ def test_axisymmetric_minimiser_is_not_the_regular_solution():
     r = 0.5 shrinks with Γ (0.0315 at 5e-3, 0.0054 at 1e-4: asserted < 1/4)."""
     nu = 0.5
     design, rho_cap = _design(nu)
-    m = axisym_inverse.minimiser(design, lambda p: p, nu, GAMMA, rho_cap, n=300)
-    coarse = axisym_inverse.minimiser(design, lambda p: p, nu, GAMMA, rho_cap, n=150)
-    small = axisym_inverse.minimiser(design, lambda p: p, nu, 1e-4, rho_cap, n=300)
+    m = axisym.minimiser(design, lambda p: p, nu, GAMMA, rho_cap, n=300)
+    coarse = axisym.minimiser(design, lambda p: p, nu, GAMMA, rho_cap, n=150)
+    small = axisym.minimiser(design, lambda p: p, nu, 1e-4, rho_cap, n=300)
     assert m.converged and coarse.converged and small.converged
     r = np.array([0.06, 0.145, 0.3, 0.5, 0.8])
     assert np.max(np.abs(m.lam_at(r) - coarse.lam_at(r))) < 2e-3
@@ -85,7 +86,7 @@ def test_fulldisk_lambda_converges_to_the_axisymmetric_minimiser():
     errors fall, and at 4.5k the λ_Γ error is below half the λ₁ error (0.32 measured)."""
     nu = 0.0
     design, rho_cap = _design(nu)
-    ref = axisym_inverse.minimiser(design, lambda p: p, nu, GAMMA, rho_cap, n=300)
+    ref = axisym.minimiser(design, lambda p: p, nu, GAMMA, rho_cap, n=300)
     assert ref.converged, ref.reason
     lam1 = lambda r: revolution.solve_lambda(design, lambda p: p, nu, 0.0, 1.0,  # noqa: E731
                                              np.clip(r, 1e-9, None))

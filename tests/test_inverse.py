@@ -146,6 +146,22 @@ def test_bad_Gamma_and_nu_are_refused(cone_problem):
         inverse.solve(target, directors.azimuthal(), float("nan"))
 
 
+def test_unknown_options_are_refused_by_name_before_anything_is_built():
+    """The keywords of the public entry points are validated first: nothing is read of the
+    target (None here) when one is unknown; the minimiser's own options are routed to it."""
+    with pytest.raises(inverse.InverseInputError, match="'startz'"):
+        inverse.solve(None, directors.azimuthal(), NU, startz="reference")
+    with pytest.raises(inverse.InverseInputError, match="'step'"):
+        inverse.solve_director(None, 0.85, NU, step=0.1, coarse=None)
+    with pytest.raises(inverse.InverseInputError, match="'starts'"):
+        inverse.solve_director(None, 0.85, NU, starts=1)
+    with pytest.raises(inverse.InverseInputError, match="unknown start 'flat'"):
+        inverse.solve(None, directors.azimuthal(), NU, start="flat")
+    opt = inverse.InverseOptions.of(None, starts=1, gtol=1e-7, method="tao")
+    assert opt.starts == 1 and opt.minimise.gtol == 1e-7 and opt.minimise.method == "tao"
+    assert inverse.InverseOptions.of(opt.minimise).minimise is opt.minimise
+
+
 def test_degenerate_target_triangles_are_refused():
     def squash(X):  # collapse the half-plane x > 0 onto the y axis: zero-area triangles there
         return np.column_stack([np.minimum(X[:, 0], 0.0), X[:, 1], 0 * X[:, 0]])
@@ -217,7 +233,7 @@ def test_multistart_keeps_the_lowest_minimum():
 def test_the_reason_warns_whenever_the_starts_reached_different_minima():
     # the serial and 2-rank twister at 288k cells kept minima 9e-5 apart without a word: any
     # spread beyond "the same minimum" (AGREE) must be said, and none below it
-    from fem_morph.inverse_solve import AGREE, _spread, _spread_warning
+    from fem_morph.inverse.strategy import AGREE, _spread, _spread_warning
 
     assert _spread([1.0, 1.0 + 0.5 * AGREE]) < AGREE and _spread_warning(0.5 * AGREE) == ""
     w = _spread_warning(_spread([0.0141414, 0.0141402]))

@@ -6,6 +6,7 @@ method must reach the same discrete minimiser, which is computed independently h
 dolfinx's own NewtonSolver on the Euler–Lagrange residual; the discrete minimiser is within
 O(h²) of u*. Constant data f ≡ t gives the constant minimiser c + c³ = t (continuation tests).
 """
+import dataclasses
 import math
 
 import dolfinx
@@ -203,6 +204,18 @@ def test_unknown_method_and_bad_options_raise():
         mn.MinimiseOptions(gtol=float("nan"))
     with pytest.raises(mn.MinimiseError, match="max_it"):
         mn.MinimiseOptions(max_it=0)
+
+
+def test_an_unknown_option_is_refused_by_name():
+    """A misspelt option is named in the error (an input error), and the frozen options are
+    changed only through but()."""
+    problem, _, _ = make_problem()
+    with pytest.raises(mn.MinimiseOptionsError, match="'gtoll'"):
+        mn.minimise(problem, gtoll=1e-9)
+    opt = mn.MinimiseOptions()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opt.gtol = 1.0
+    assert opt.but(gtol=1e-3).gtol == 1e-3 and opt.gtol == 1e-9
 
 
 # ----------------------------------------------------------------------------- continuation

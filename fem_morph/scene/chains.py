@@ -306,7 +306,7 @@ def _make_inverse(ctx, target):
     flat_c = None
     if s.director.name == "file":
         mesh = target.mesh
-        X = target.X if target.X is not None else inverse._plane_projection(mesh)
+        X = target.X if target.X is not None else inverse.plane_projection(mesh)
         flat_c = _owned_flat_triangles(mesh, X).mean(axis=1)
     director = build_director(s, target.mesh, flat_c)
     pin = _pin(ctx, target)

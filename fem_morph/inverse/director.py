@@ -24,8 +24,9 @@ compared in docs/director.md (:class:`DirectorProblem`).
 
 The rigid motions of the flat plane are zero modes: translations of u, and a rotation of u by φ
 together with ψ → ψ + φ; they are removed as in the λ-inverse (fixing the fewest dofs of u).
-Minimisation, saddle checks, admissibility (no folded flat triangle) and the verdict ``solved``
-(:class:`inverse.SolvedCriteria`) are the λ-inverse's (:class:`inverse.InverseProblem`).
+Minimisation, saddle checks, mesh sequencing and the verdict ``solved``
+(:class:`inverse.SolvedCriteria`) are the strategy's shared with the λ-inverse
+(:class:`.strategy.InverseStrategy`); admissible means no folded flat triangle.
 
 The start: u = the target's reference coordinates (or the best-fit plane projection), and, by
 default, the director read off that flattening: at a solution C = ∇u∇uᵀ = ā⁻¹ (W_s = 0 iff
@@ -44,16 +45,12 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, meshing, metric, targets
-from .directors import Director
-from .inverse import (
-    InverseInputError,
-    InverseProblem,
-    Pin,
-    SolvedCriteria,
-    ws_statistics,
-)
-from .minimise import EnergyProblem, MinimiseOptions
+from .. import compat, directors, meshing, metric, targets
+from ..directors import Director
+from ..io import cell_function
+from ..minimise import EnergyProblem, MinimiseOptions, releasing
+from .common import InverseInputError, InverseOptions, Pin, SolvedCriteria, ws_statistics
+from .strategy import InverseStrategy
 
 KAPPA = 1.0          # stiffness of the magnitude penalty κ(|q|² − 1)²
 Q_FLOOR = 1e-24      # |q|² + Q_FLOOR under the square root of Q = q/|q| (a zero of q is finite)
@@ -96,13 +93,10 @@ class DirectorResult:
     q_norm_cells: np.ndarray          # |q| of the cell mean of q (≈ 1 away from defects)
     stats: dict = field(default_factory=dict)
     minimiser: dict = field(default_factory=dict)
-    problem: object = None
     solved: bool = False
 
     def director(self) -> Director:
         """ψ per owned cell as a :class:`directors.Director` (for :func:`inverse.flat_sheet`)."""
-        from . import directors
-
         return directors.from_cells(self.psi_cells)
 
     def summary(self) -> dict:
@@ -156,10 +150,22 @@ def _cell_lambda(target: targets.Target, lam) -> np.ndarray:
 REPRESENTATIONS = ("vector", "angle", "vector-CG1")
 
 
-class DirectorProblem(InverseProblem):
+def _options(options, keywords: dict) -> InverseOptions:
+    """The options of a director solve (:meth:`InverseOptions.of`), refusing the λ-inverse's
+    ``start`` and ``starts``: the director's start is :meth:`DirectorProblem.reset`'s and it has
+    no multistart."""
+    refused = sorted({"start", "starts"} & set(keywords))
+    if refused:
+        raise InverseInputError(f"the director inverse has no option {refused[0]!r} (its "
+                                "start is DirectorProblem.reset's; it has no multistart)")
+    return InverseOptions.of(options, **keywords)
+
+
+class DirectorProblem(InverseStrategy):
     """Forms of the director inverse on one target mesh, compiled once (see module docstring).
-    Shares the λ-inverse's rigid-mode removal, saddle-checked minimisation (``_minimise``),
-    admissibility and verdict (``judge``).
+    A sibling of the λ-inverse (:class:`.lam.InverseProblem`) under :class:`InverseStrategy`,
+    whose rigid-mode removal, saddle-checked minimisation (``_minimise``), mesh sequencing and
+    verdict (``judge``) it uses.
 
     ``representation`` of the director (docs/director.md compares them by measurement):
     ``"vector"`` (default) q ∈ DG0² free, Q = q/|q| in ā, |q| held by κ(|q|² − 1)², and the
@@ -185,15 +191,11 @@ class DirectorProblem(InverseProblem):
             raise InverseInputError(str(e)) from None
         if not (math.isfinite(kappa) and kappa > 0):
             raise InverseInputError(f"κ (kappa) must be finite and > 0; got {kappa}")
-        self.criteria = criteria if criteria is not None else SolvedCriteria()
-        mesh = target.mesh
-        if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
-            raise InverseInputError("the target must be a triangle mesh in 3D (2D cells, gdim 3)")
-        self.target, self.nu, self.pin, self.mesh = target, nu, pin, mesh
-        self.director = None
+        super().__init__(target, nu, Gamma, pin, quadrature_degree, criteria)
+        mesh = self.mesh
+        self.director = None           # the director is an unknown here
         self.lam_values = _cell_lambda(target, lam)
         self._lam_input = lam          # for the coarse levels of mesh sequencing
-        self._levels_cache = {}
         self._kappa_value = kappa
         cell = mesh.ufl_cell()
         director_element = {
@@ -203,9 +205,7 @@ class DirectorProblem(InverseProblem):
         W = compat.mixed_space(mesh, [compat.element("CG", cell, 1, dim=2), director_element])
         self.W = W
         self.w = dolfinx.fem.Function(W, name="u_director")
-        self.Gamma = dolfinx.fem.Constant(mesh, PETSc.ScalarType(Gamma))
         self.kappa = dolfinx.fem.Constant(mesh, PETSc.ScalarType(kappa))
-        from .io import cell_function
         self.lam_fn = cell_function(mesh, self.lam_values, "lambda")
         u, d = ufl.split(self.w)
         grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
@@ -234,13 +234,11 @@ class DirectorProblem(InverseProblem):
             jump = (Q if rep == "angle" else d)("+") - (Q if rep == "angle" else d)("-")
             dS = ufl.dS(domain=mesh, metadata={"quadrature_degree": 0})
             energy += 0.25 * self.Gamma * ufl.dot(jump, jump) / d_F * dS
-        self.k_pin = None
         if pin is not None:
             self.k_pin, pin_energy = pin.penalty(target.sheet, u)
             energy += pin_energy
         self._dx = dx
-        self.quadrature_degree = quadrature_degree
-        self._bc_values = []
+        self._cell_d = self._node_q = None  # dofs of the director (_setup_indices)
         self._setup_indices()
         self.reset()
         modes = {"tx", "ty", "rot"}
@@ -250,11 +248,7 @@ class DirectorProblem(InverseProblem):
         self.problem = EnergyProblem(energy, self.w, bcs=self.bcs, admissible=self._admissible)
         if rep != "vector-CG1":
             self._compact_hessian()
-        Qs = compat.function_space(mesh, "DG", 0)
-        v = ufl.TestFunction(Qs)
-        self._ws_form = compat.form(self.Ws_expr * v * dx)
-        self._area_form = compat.form(v * dx)
-        self._Q = Qs
+        self._cell_forms(self.Ws_expr, dx)
 
     def _compact_hessian(self) -> None:
         """Replace the Hessian matrix by one holding only its structural nonzeros. The facet
@@ -437,16 +431,16 @@ class DirectorProblem(InverseProblem):
         self.lam_fn.x.array[self._Q_dofs(n)] = self.lam_values
         self.lam_fn.x.scatter_forward()
 
-    def _energy_problems(self) -> list:
-        return [self.problem]
-
     def _Q_dofs(self, n):
         return compat.cell_dofs(self.lam_fn.function_space)[:n, 0]
 
-    def solve(self, options: MinimiseOptions | None = None, coarse="auto",
-              **kw) -> DirectorResult:
-        """Minimise Π from the current state (:meth:`reset`) with the λ-inverse's
-        saddle-checked minimisation and judge the minimum (:meth:`judge`).
+    def solve(self, options: InverseOptions | MinimiseOptions | None = None,
+              **keywords) -> DirectorResult:
+        """Minimise Π from the current state (:meth:`reset`) with the strategy's
+        saddle-checked minimisation and judge the minimum (:meth:`judge`). ``options``: an
+        :class:`InverseOptions` (its ``coarse`` and ``minimise`` are read) or a
+        :class:`MinimiseOptions`; ``keywords``: ``coarse`` or fields of the minimiser's options
+        (an unknown name, or the λ-inverse's ``start``/``starts``, is refused, named).
 
         ``coarse``: mesh sequencing as in the λ-inverse (:meth:`inverse.InverseProblem.solve`):
         ``"auto"`` (default) solves an analytic target of more than
@@ -456,19 +450,18 @@ class DirectorProblem(InverseProblem):
         on its cells, q of the cell holding each centroid); a list of cell counts gives the
         levels; ``None`` solves on this mesh only. If a level does not converge, the direct
         solve is run and the reason says so. ``stats["levels"]`` records every level."""
+        opt = _options(options, keywords)
         t0 = time.perf_counter()
-        levels, note, info = self._levels(coarse), "", []
+        levels, note, info = self._levels(opt.coarse), "", []
         if levels:
             probs = [self._level(n) for n in levels]
-            info, note = self._follow_levels(probs, options, **kw)
+            info, note = self._follow_levels(probs, opt)
             if note:
                 self.reset()
             else:
                 self.start_from(probs[-1].transfer_state())
-        try:
-            r = self._minimise(options, **kw)
-        finally:
-            self._release_factors()
+        with releasing(self.problem):
+            r = self._minimise(opt)
         out = self.result(r.converged, r.reason, r.iterations, r.energy)
         out.minimiser = r.summary()
         if levels:
@@ -546,20 +539,24 @@ class DirectorProblem(InverseProblem):
         stats["q_norm_min"] = comm.allreduce(float(qn.min(initial=np.inf)), op=MPI.MIN)
         stats["pin_distance_max"] = self.pin_distance()
         return DirectorResult(converged, reason, iterations, energy, 0.0, psi, lam, ws,
-                              P[:n].mean(axis=1), self.node_positions(), qn, stats, {}, self)
+                              P[:n].mean(axis=1), self.node_positions(), qn, stats, {})
 
 
-def solve(target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
-          pin: Pin | meshing.Domain | None = None, options: MinimiseOptions | None = None,
-          quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
-          psi0=None, flat_xy=None, **kw) -> DirectorResult:
-    """Solve the director inverse for one target (see module docstring). ``lam``: the fixed λ
-    (a number, one value per owned cell, or a callable of target positions (m, 3)); ``pin``: a
-    meshing.Domain or :class:`inverse.Pin`; ``psi0``/``flat_xy``: the start
-    (:meth:`DirectorProblem.reset`). Keyword arguments go to the minimiser."""
+def solve_director(target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
+                   pin: Pin | meshing.Domain | None = None,
+                   options: InverseOptions | MinimiseOptions | None = None,
+                   quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
+                   psi0=None, flat_xy=None, **keywords) -> DirectorResult:
+    """Solve the director inverse (paper Sec 8) for one target (see module docstring): λ fixed,
+    the flat positions and the director unknown. ``lam``: the fixed λ (a number, one value per
+    owned cell, or a callable of target positions (m, 3)); ``pin``: a meshing.Domain or
+    :class:`inverse.Pin`; ``psi0``/``flat_xy``: the start (:meth:`DirectorProblem.reset`);
+    ``options`` and ``keywords``: as :meth:`DirectorProblem.solve` (``coarse``, the
+    minimiser's options; an unknown name is refused, named, before anything is built)."""
+    _options(options, keywords)  # a bad option is refused before the forms are built
     if isinstance(pin, meshing.Domain):
         pin = Pin(pin)
     prob = DirectorProblem(target, lam, nu, Gamma, pin, quadrature_degree, criteria)
     if psi0 is not None or flat_xy is not None:
         prob.reset(flat_xy=flat_xy, psi=psi0)
-    return prob.solve(options, **kw)
+    return prob.solve(options, **keywords)

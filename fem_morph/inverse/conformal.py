@@ -32,9 +32,9 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, meshing
-from .errors import InputError
-from .minimise import EnergyProblem, MinimiseOptions, minimise
+from .. import compat, meshing
+from ..errors import InputError
+from ..minimise import EnergyProblem, MinimiseOptions, minimise
 
 
 class ConformalInputError(InputError):

@@ -34,9 +34,9 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from . import compat, metric
-from .errors import InputError
-from .minimise import EnergyProblem, MinimiseOptions, minimise
+from .. import compat, metric
+from ..errors import InputError
+from ..minimise import EnergyProblem, MinimiseOptions, minimise
 
 
 class AxisymmetricInputError(InputError):

@@ -1,0 +1,43 @@
+"""The inverse problems: the λ-inverse (Problem III, paper Sec 6; :mod:`.lam`), the director
+inverse (Sec 8; :mod:`.director`), siblings under one solve strategy (:mod:`.strategy`), with
+what they share (:mod:`.common`), the conformal start (:mod:`.conformal`), the axisymmetric
+reference (:mod:`.axisym`) and the flat sheet of a solution (:mod:`.flat`)."""
+from . import axisym, conformal
+from .common import (
+    INVERSE_FIELDS,
+    START_KINDS,
+    ConformalStartError,
+    InverseInputError,
+    InverseOptions,
+    InverseResult,
+    Pin,
+    SolvedCriteria,
+    plane_projection,
+    ws_statistics,
+)
+from .director import REPRESENTATIONS, DirectorProblem, DirectorResult, solve_director
+from .flat import CarriedPattern, FlatSheet, carry_pattern, flat_sheet
+from .lam import LAM_BOUND_PENALTY, InverseProblem, solve
+from .strategy import (
+    AGREE,
+    COARSE_CELLS,
+    GAMMA_STEPS,
+    LEVEL_FACTOR,
+    OPPOSITE_STEP,
+    SADDLE_TRIES,
+    SEQUENCE_ABOVE,
+    SHIFT,
+    SPREAD_WARN,
+    InverseStrategy,
+    sequence_levels,
+)
+
+__all__ = [
+    "solve", "solve_director", "InverseProblem", "DirectorProblem", "InverseStrategy",
+    "InverseOptions", "INVERSE_FIELDS", "START_KINDS", "Pin", "SolvedCriteria",
+    "InverseResult", "DirectorResult", "InverseInputError", "ConformalStartError",
+    "ws_statistics", "plane_projection", "FlatSheet", "flat_sheet", "CarriedPattern",
+    "carry_pattern", "REPRESENTATIONS", "LAM_BOUND_PENALTY", "AGREE", "COARSE_CELLS",
+    "GAMMA_STEPS", "LEVEL_FACTOR", "OPPOSITE_STEP", "SADDLE_TRIES", "SEQUENCE_ABOVE", "SHIFT",
+    "SPREAD_WARN", "sequence_levels", "axisym", "conformal",
+]
