@@ -326,17 +326,6 @@ class DirectorProblem(InverseStrategy):
         return np.column_stack([a[self._cell_d[:, :3]].mean(axis=1),
                                 a[self._cell_d[:, 3:]].mean(axis=1)])
 
-    def _cell_C(self, P=None):
-        """C = ∇u ∇uᵀ = Du G⁻¹ Duᵀ per owned cell (P1 u: constant per cell), (n, 2, 2)."""
-        n = compat.owned_cells(self.mesh)
-        geom = compat.cell_geometry_nodes(self.mesh)[:n]
-        Y = self.mesh.geometry.x[geom]
-        P = self._flat_triangles()[:n] if P is None else P[:n]
-        E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)
-        Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)
-        G = np.einsum("nki,nkj->nij", E, E)
-        return Du @ np.linalg.inv(G) @ np.swapaxes(Du, 1, 2)
-
     def principal_director(self) -> np.ndarray:
         """ψ per owned cell read off the current flat state: the eigenvector of C whose
         eigenvalue is λ⁻² at a solution (the larger one for λ < 1, else the smaller)."""
@@ -351,16 +340,7 @@ class DirectorProblem(InverseStrategy):
         callable of flat positions (m, 2) -> ψ (evaluated at the flat cell centroids)."""
         self._set_flat(flat_xy)
         self.w.x.scatter_forward()
-        areas = self._signed_areas(self._flat_triangles())
-        comm = self.mesh.comm
-        if comm.allreduce(int(np.sum(np.abs(areas) < 1e-300))) > 0:
-            raise InverseInputError("the initial flattening has zero-area triangles")
-        n_pos = comm.allreduce(int(np.sum(areas > 0)))
-        self._orientation = 1.0 if 2 * n_pos >= comm.allreduce(len(areas)) else -1.0
-        n_bad = comm.allreduce(int(np.sum(np.sign(areas) != self._orientation)))
-        if n_bad:
-            raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
-                                    "flattening without folds (flat_xy)")
+        self._orient()
         n = compat.owned_cells(self.mesh)
         if psi is None:
             p = self.principal_director()
@@ -416,11 +396,7 @@ class DirectorProblem(InverseStrategy):
         a[self._node_q[1]] = v[node_v, 1]
 
     def _admissible(self, w):
-        areas = self._signed_areas(self._flat_triangles())
-        n_fold = self.mesh.comm.allreduce(int(np.sum(areas * self._orientation <= 0)))
-        if n_fold:
-            return f"{n_fold} flat triangles folded or degenerate"
-        return None
+        return self._folded()
 
     # -- solve -------------------------------------------------------------------------------
     def set_lam(self, lam) -> None:
@@ -500,17 +476,9 @@ class DirectorProblem(InverseStrategy):
         prob.reset()
         return prob
 
-    def transfer_state(self) -> tuple:
-        """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)
-        reference X of the owned cells' vertices, TU (m, 3, 2) u there, S (m, 3, 2) the double
-        angle per cell at its vertices), for :meth:`start_from`. Collective."""
-        n = compat.owned_cells(self.mesh)
-        geom = compat.cell_geometry_nodes(self.mesh)[:n]
-        comm = self.mesh.comm
-        TX = np.vstack(comm.allgather(self.target.X[geom]))
-        TU = np.vstack(comm.allgather(self.node_positions()[geom]))
-        S = np.vstack(comm.allgather(self._cell_q()))
-        return TX, TU, np.repeat(S[:, None, :], 3, axis=1)
+    def _cell_state(self) -> np.ndarray:
+        """The double angle per owned cell, (n, 2) (:meth:`_cell_q`)."""
+        return self._cell_q()
 
     def start_from(self, state) -> None:
         """Start from another mesh's state (:meth:`transfer_state`): u linear on its cells at

@@ -207,16 +207,7 @@ class InverseProblem(InverseStrategy):
         lam_arr = metric.check_lam(lam, "initial λ")
         a[compat.cell_dofs(self.W.sub(1))[:, 0]] = np.log(lam_arr)
         self.w.x.scatter_forward()
-        areas = self._signed_areas(self._flat_triangles())
-        n_pos = self.mesh.comm.allreduce(int(np.sum(areas > 0)))
-        n_all = self.mesh.comm.allreduce(len(areas))
-        if self.mesh.comm.allreduce(int(np.sum(np.abs(areas) < 1e-300))) > 0:
-            raise InverseInputError("the initial flattening has zero-area triangles")
-        self._orientation = 1.0 if 2 * n_pos >= n_all else -1.0
-        n_bad = self.mesh.comm.allreduce(int(np.sum(np.sign(areas) != self._orientation)))
-        if n_bad:
-            raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
-                                    "flattening without folds (flat_xy)")
+        self._orient()
         self._refresh_bcs()
         self._fresh = flat_xy is None and np.isscalar(lam) and float(lam) == 1.0
         self._origin = "reference" if self._fresh else "given"
@@ -256,10 +247,9 @@ class InverseProblem(InverseStrategy):
 
     def _admissible(self, w):
         P = self._flat_triangles()
-        areas = self._signed_areas(P)
-        n_fold = self.mesh.comm.allreduce(int(np.sum(areas * self._orientation <= 0)))
-        if n_fold:
-            return f"{n_fold} flat triangles folded or degenerate"
+        folded = self._folded(P)
+        if folded is not None:
+            return folded
         if self.director.cell_values is None:
             c = P.mean(axis=1)
             n_out = self.mesh.comm.allreduce(
@@ -291,13 +281,8 @@ class InverseProblem(InverseStrategy):
         C = ∇u ∇uᵀ = Du G⁻¹ Duᵀ are constant per cell (Du = [u₁−u₀, u₂−u₀],
         G = EᵀE with E the target edges), so only ψ differs between the two rules."""
         n = compat.owned_cells(self.mesh)
-        geom = compat.cell_geometry_nodes(self.mesh)[:n]
-        Y = self.mesh.geometry.x[geom]                       # (n, 3, 3) target vertices
         P = self._flat_triangles()[:n]                       # (n, 3, 2) flat vertices
-        E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)    # (n, 3, 2)
-        Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)   # (n, 2, 2)
-        G = np.einsum("nki,nkj->nij", E, E)
-        C = Du @ np.linalg.inv(G) @ np.swapaxes(Du, 1, 2)
+        C = self._cell_C(P)
         lam = np.exp(self.w.x.array[self._cell_s])
         if self.director.cell_values is not None:
             return metric.W_s(C, np.asarray(self.director.cell_values, float)[:n], lam,
@@ -513,17 +498,9 @@ class InverseProblem(InverseStrategy):
         prob.reset()
         return prob
 
-    def transfer_state(self) -> tuple:
-        """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)
-        reference X of the owned cells' vertices, TU (m, 3, 2) u there, S (m, 3, 1) log λ per
-        cell), for :meth:`start_from` of another mesh of the same target. Collective."""
-        n = compat.owned_cells(self.mesh)
-        geom = compat.cell_geometry_nodes(self.mesh)[:n]
-        comm = self.mesh.comm
-        TX = np.vstack(comm.allgather(self.target.X[geom]))
-        TU = np.vstack(comm.allgather(self.node_positions()[geom]))
-        S = np.concatenate(comm.allgather(self.w.x.array[self._cell_s]))
-        return TX, TU, np.repeat(S[:, None, None], 3, axis=1)
+    def _cell_state(self) -> np.ndarray:
+        """log λ per owned cell, (n, 1)."""
+        return self.w.x.array[self._cell_s][:, None]
 
     def start_from(self, state) -> None:
         """Start from another mesh's state (:meth:`transfer_state`): u linear on its cells at

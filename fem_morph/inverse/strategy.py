@@ -156,8 +156,9 @@ class InverseStrategy(abc.ABC):
         """The problem on the ``n``-cell mesh of this target, built once and kept."""
 
     @abc.abstractmethod
-    def transfer_state(self) -> tuple:
-        """The current state as arrays of the reference domain, for :meth:`start_from`."""
+    def _cell_state(self) -> np.ndarray:
+        """The problem's own fields per owned cell, (n, k), carried to another mesh by
+        :meth:`transfer_state`."""
 
     @abc.abstractmethod
     def start_from(self, state) -> None:
@@ -201,6 +202,54 @@ class InverseStrategy(abc.ABC):
         return np.stack([a[self._cell_ux], a[self._cell_uy]], axis=-1)  # (n, 3, 2)
 
     _signed_areas = staticmethod(meshing.signed_areas)
+
+    def _orient(self) -> None:
+        """Take the orientation of the flat triangles from the current u (the sign most of
+        their areas have, relative to the cells' vertex order); refuse a flattening with
+        zero-area or folded triangles. Collective."""
+        areas = self._signed_areas(self._flat_triangles())
+        comm = self.mesh.comm
+        if comm.allreduce(int(np.sum(np.abs(areas) < 1e-300))) > 0:
+            raise InverseInputError("the initial flattening has zero-area triangles")
+        n_pos = comm.allreduce(int(np.sum(areas > 0)))
+        self._orientation = 1.0 if 2 * n_pos >= comm.allreduce(len(areas)) else -1.0
+        n_bad = comm.allreduce(int(np.sum(np.sign(areas) != self._orientation)))
+        if n_bad:
+            raise InverseInputError(f"the initial flattening folds {n_bad} triangles; give a "
+                                    "flattening without folds (flat_xy)")
+
+    def _folded(self, P=None) -> str | None:
+        """Why the flat state ``P`` (default the current one) is not admissible by its
+        triangles — folded or degenerate ones, against :meth:`_orient` — or None. Collective."""
+        areas = self._signed_areas(self._flat_triangles() if P is None else P)
+        n_fold = self.mesh.comm.allreduce(int(np.sum(areas * self._orientation <= 0)))
+        return f"{n_fold} flat triangles folded or degenerate" if n_fold else None
+
+    def _cell_C(self, P=None) -> np.ndarray:
+        """C = ∇u ∇uᵀ = Du G⁻¹ Duᵀ per owned cell, (n, 2, 2): on P1 u constant per cell
+        (Du = [u₁−u₀, u₂−u₀], G = EᵀE with E the target edges); ``P``: the flat triangles
+        (default the current ones)."""
+        n = compat.owned_cells(self.mesh)
+        geom = compat.cell_geometry_nodes(self.mesh)[:n]
+        Y = self.mesh.geometry.x[geom]                       # (n, 3, 3) target vertices
+        P = self._flat_triangles()[:n] if P is None else P[:n]
+        E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)    # (n, 3, 2)
+        Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)   # (n, 2, 2)
+        G = np.einsum("nki,nkj->nij", E, E)
+        return Du @ np.linalg.inv(G) @ np.swapaxes(Du, 1, 2)
+
+    def transfer_state(self) -> tuple:
+        """The current state on every rank as arrays of the reference domain: (TX (m, 3, 2)
+        reference X of the owned cells' vertices, TU (m, 3, 2) u there, S (m, 3, k) the
+        problem's own fields per cell (:meth:`_cell_state`) at its vertices), for
+        :meth:`start_from` of another mesh of the same target. Collective."""
+        n = compat.owned_cells(self.mesh)
+        geom = compat.cell_geometry_nodes(self.mesh)[:n]
+        comm = self.mesh.comm
+        TX = np.vstack(comm.allgather(self.target.X[geom]))
+        TU = np.vstack(comm.allgather(self.node_positions()[geom]))
+        S = np.vstack(comm.allgather(self._cell_state()))
+        return TX, TU, np.repeat(S[:, None, :], 3, axis=1)
 
     def _set_flat(self, flat_xy=None) -> None:
         """u := ``flat_xy`` per geometry node, else the reference X of the target, else (a user
