@@ -4,7 +4,6 @@ what they share (:mod:`.common`), the conformal start (:mod:`.conformal`), the a
 reference (:mod:`.axisym`) and the flat sheet of a solution (:mod:`.flat`)."""
 from . import axisym, conformal
 from .common import (
-    INVERSE_FIELDS,
     START_KINDS,
     ConformalStartError,
     InverseInputError,
@@ -34,7 +33,7 @@ from .strategy import (
 
 __all__ = [
     "solve", "solve_director", "InverseProblem", "DirectorProblem", "InverseStrategy",
-    "InverseOptions", "INVERSE_FIELDS", "START_KINDS", "Pin", "SolvedCriteria",
+    "InverseOptions", "START_KINDS", "Pin", "SolvedCriteria",
     "InverseResult", "DirectorResult", "InverseInputError", "ConformalStartError",
     "ws_statistics", "plane_projection", "FlatSheet", "flat_sheet", "CarriedPattern",
     "carry_pattern", "REPRESENTATIONS", "LAM_BOUND_PENALTY", "AGREE", "COARSE_CELLS",
