@@ -268,6 +268,26 @@ def test_one_point_ws_is_the_paper_rule():
     rr = np.hypot(*r2.flat_centroids.T)
     assert d.max() > 1e-6
     assert d[rr < 0.2].mean() > d[rr > 0.6].mean()
+    # The rule itself, recomputed here from the solution's flat and target vertices with the
+    # neo-Hookean form W(M) = tr M + 1/det M − 3, M = B R_ψᵀ C R_ψ B (eq. neohookean_membrane),
+    # ψ at each flat centroid: equal to round-off (1e-9 relative; the entries are O(1)). Guards
+    # against ψ taken at a vertex or at the target centroid (those differ by up to 1e-1 near the
+    # defect of the azimuthal director, where d above is largest).
+    geom = cone.mesh.geometry.dofmap.array.reshape(-1, 3)[: len(r2.lam_cells)]
+    P = r2.flat_positions[geom]                                   # (n, 3, 2) flat vertices
+    Y = cone.mesh.geometry.x[geom]                                # (n, 3, 3) target vertices
+    E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)
+    Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)
+    C = Du @ np.linalg.inv(np.swapaxes(E, 1, 2) @ E) @ np.swapaxes(Du, 1, 2)
+    c = P.mean(axis=1)
+    psi = np.arctan2(c[:, 1], c[:, 0]) + np.pi / 2                # azimuthal: ψ = θ + π/2
+    R = np.stack([np.stack([np.cos(psi), -np.sin(psi)], -1),
+                  np.stack([np.sin(psi), np.cos(psi)], -1)], -2)
+    B = np.zeros((len(psi), 2, 2))
+    B[:, 0, 0], B[:, 1, 1] = r2.lam_cells, r2.lam_cells ** -0.5   # ν = ½
+    M = B @ np.swapaxes(R, 1, 2) @ C @ R @ B
+    W = np.trace(M, axis1=1, axis2=2) + 1 / np.linalg.det(M) - 3
+    assert np.allclose(r2.ws_cells_1pt, W, rtol=1e-9, atol=1e-12), np.abs(r2.ws_cells_1pt - W).max()
 
 
 def test_a_saddle_is_not_reported_as_a_minimum():
