@@ -6,6 +6,7 @@ headless through EGL (no X server needed).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -186,13 +187,58 @@ def shape_png(path, positions, cells, cell_values=None, **kw):
 INVERSE_PNGS = ("target.png", "lambda_flat.png", "ws_flat.png")  # (+ ws_flat_1pt, psi_flat)
 
 
+@dataclass(frozen=True)
+class Picture:
+    """One picture of a per-cell field, as :func:`surface_png` draws it: the file ``name``, the
+    ``values`` per owned cell, the node ``positions`` they are drawn on (None: the mesh's own),
+    the title's ``what``, the colour bar's ``scalar_name``, ``view``, ``cmap`` and ``clim``
+    (None: the robust percentiles of ``values``)."""
+
+    name: str
+    values: np.ndarray
+    positions: np.ndarray | None
+    what: str
+    scalar_name: str
+    view: str = "iso"
+    cmap: str = "viridis"
+    clim: tuple | None = None
+
+
+def inverse_pictures(result, mesh, prefix: str = "", lam_clim=None,
+                     ws_clim=None) -> list[Picture]:
+    """What :func:`inverse_pngs` draws, field by field: the target surface coloured by its
+    height (``target.png``), λ on the flat sheet (``lambda_flat.png``), log10 W_s on the flat
+    sheet (``ws_flat.png``) and, for a result that has them, log10 W_s with ψ at the centroid
+    (``ws_flat_1pt.png``, undefined cells drawn as W_s = 1) and the director angle ψ in degrees
+    (``psi_flat.png``, a cyclic map over (−90°, 90°]: ψ and ψ + 180° are one director)."""
+    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
+    z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
+    flat = np.column_stack([result.flat_positions, np.zeros(len(result.flat_positions))])
+    pics = [
+        Picture(prefix + INVERSE_PNGS[0], z, None, "target surface", "height z [length]"),
+        Picture(prefix + INVERSE_PNGS[1], np.asarray(result.lam_cells, float), flat,
+                "lambda(x, y) on the flat sheet", "stretch lambda [-]", "xy", clim=lam_clim),
+        Picture(prefix + INVERSE_PNGS[2], np.log10(np.maximum(result.ws_cells, 1e-12)), flat,
+                "stretch energy density W_s on the flat sheet", "log10 W_s [-]", "xy", "magma",
+                ws_clim)]
+    ws_1pt = getattr(result, "ws_cells_1pt", None)
+    if ws_1pt is not None:
+        pics.append(Picture(prefix + "ws_flat_1pt.png",
+                            np.log10(np.maximum(np.nan_to_num(ws_1pt, nan=1.0), 1e-12)), flat,
+                            "W_s with psi at the centroid (the paper's rule)",
+                            "log10 W_s, 1 point [-]", "xy", "magma", ws_clim))
+    psi = getattr(result, "psi_cells", None)
+    if psi is not None:
+        pics.append(Picture(prefix + "psi_flat.png", np.degrees(psi), flat,
+                            "director angle psi on the flat sheet", "psi [degrees] (mod 180)",
+                            "xy", "twilight", (-90.0, 90.0)))  # cyclic: no clipping
+    return pics
+
+
 def inverse_pngs(result, folder, mesh, title=None, prefix: str = "", lam_clim=None,
                  ws_clim=None) -> list[str]:
-    """An inverse result's standard pictures in ``folder``: the target surface coloured by
-    its height (``target.png``), λ on the flat sheet (``lambda_flat.png``) and log10 W_s on
-    the flat sheet (``ws_flat.png``); for a result that has them also W_s with ψ at the
-    centroid (``ws_flat_1pt.png``) and the director angle ψ (``psi_flat.png``, a cyclic map
-    over (−90°, 90°]: ψ and ψ + 180° are one director). Each name is preceded by ``prefix``.
+    """An inverse result's standard pictures (:func:`inverse_pictures`) in ``folder``, each
+    name preceded by ``prefix``.
 
     ``result``: an :class:`inverse.InverseResult` or :class:`director_inverse.DirectorResult`
     (``lam_cells``, ``ws_cells``, ``flat_positions``, optional ``psi_cells``,
@@ -201,37 +247,13 @@ def inverse_pngs(result, folder, mesh, title=None, prefix: str = "", lam_clim=No
     :func:`figure_title` with the scene's parameters); ``lam_clim``, ``ws_clim`` (log10) fix
     colour ranges shared across a family (default: the robust percentiles). Collective (every
     rank calls it); returns the names written."""
-    from . import compat
-
     title = title or (lambda what: what)
     folder = Path(folder)
-    nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
-    z = mesh.geometry.x[nodes][:, :, 2].mean(axis=1)
-    flat = np.column_stack([result.flat_positions, np.zeros(len(result.flat_positions))])
-    names = [prefix + n for n in INVERSE_PNGS]
-    surface_png(folder / names[0], mesh, z, title=title("target surface"),
-                scalar_name="height z [length]")
-    surface_png(folder / names[1], mesh, result.lam_cells, positions=flat,
-                title=title("lambda(x, y) on the flat sheet"),
-                scalar_name="stretch lambda [-]", view="xy", clim=lam_clim)
-    surface_png(folder / names[2], mesh, np.log10(np.maximum(result.ws_cells, 1e-12)),
-                positions=flat, title=title("stretch energy density W_s on the flat sheet"),
-                scalar_name="log10 W_s [-]", view="xy", cmap="magma", clim=ws_clim)
-    ws_1pt = getattr(result, "ws_cells_1pt", None)
-    if ws_1pt is not None:
-        names.append(prefix + "ws_flat_1pt.png")
-        surface_png(folder / names[-1], mesh,
-                    np.log10(np.maximum(np.nan_to_num(ws_1pt, nan=1.0), 1e-12)), positions=flat,
-                    title=title("W_s with psi at the centroid (the paper's rule)"),
-                    scalar_name="log10 W_s, 1 point [-]", view="xy", cmap="magma", clim=ws_clim)
-    psi = getattr(result, "psi_cells", None)
-    if psi is not None:
-        names.append(prefix + "psi_flat.png")
-        surface_png(folder / names[-1], mesh, np.degrees(psi), positions=flat,
-                    title=title("director angle psi on the flat sheet"),
-                    scalar_name="psi [degrees] (mod 180)", view="xy", cmap="twilight",
-                    clim=(-90.0, 90.0))  # cyclic: no clipping
-    return names
+    pics = inverse_pictures(result, mesh, prefix, lam_clim, ws_clim)
+    for p in pics:
+        surface_png(folder / p.name, mesh, p.values, positions=p.positions, title=title(p.what),
+                    scalar_name=p.scalar_name, view=p.view, cmap=p.cmap, clim=p.clim)
+    return [p.name for p in pics]
 
 
 def line_plot(path, curves, xlabel="", ylabel="", title="", logx=False, logy=False,
