@@ -339,3 +339,28 @@ def test_generic_director_object_is_accepted():
     lam = rv.solve_lambda(Azimuthal(), cone, NU, 0.5, 0.9, r)
     c = 0.9**1.5 * 0.5**1.5 - math.sin(beta) * 0.5**1.5
     assert np.max(np.abs(lam - rv.pinned_cone_lambda(r, beta, c, NU))) <= 1e-9
+
+
+def test_lambda_path_at_intermediate_tau_rebuilds_that_member(parab):
+    """The activation path λ(|xy|, τ(t)) of :func:`lambda_path` at t = 0.35 and 0.7 (τ = t for
+    τ_end = 1, anchor protocol) encodes the paraboloid z_τ = τρ²/2 of that τ: the profile rebuilt
+    from the path's λ along a ray off the x axis lies on it. Measured 3.4e-5 and 1.8e-5 (the path
+    interpolates λ linearly between 400 radii; 2.7× less per halving of the spacing), bound 1e-4;
+    the neighbouring members τ ± 0.05 are 0.07 away, and a uniform dial λ = 1 + t(Λ − 1), which
+    ends on the same τ = 1 member, is far from every intermediate paraboloid."""
+    r = np.linspace(0, parab.r_max, 400)
+    path = rv.lambda_path(parab, NU, rv.anchor_protocol(parab.r_max / 4, LAM), r, tau_end=1.0)
+    th = 0.7
+    rr = np.linspace(0, parab.r_max, 300)
+
+    def on_ray(t):
+        return lambda x: path(t, np.column_stack([np.ravel(x) * np.cos(th),
+                                                  np.ravel(x) * np.sin(th)])).reshape(np.shape(x))
+
+    for t in (0.35, 0.7):
+        P = rv.rebuild_profile(parab, on_ray(t), rr, NU)
+        assert P.distance_to(lambda p, t=t: 0.5 * t * p**2) <= 1e-4, t
+        for other in (t - 0.05, t + 0.05):
+            assert P.distance_to(lambda p, s=other: 0.5 * s * p**2) > 1e-2, (t, other)
+    # τ = 1 is the design member: λ ≡ Λ (the uniform dial's end as well)
+    np.testing.assert_allclose(path(1.0, np.column_stack([rr, 0 * rr])), LAM, atol=1e-8)
