@@ -358,6 +358,20 @@ def test_bundled_fig4b_paraboloids(small_run, name):
 
 
 @pytest.mark.slow
+def test_bundled_fig4b_patterned_is_a_paraboloid_at_every_tau(small_run):
+    """The patterned path λ(r, τ) (Problem II) makes z_τ = τρ²/2 at every state on the way,
+    not only at τ = 1: the kept states at t = 0.25 and 0.5 fit paraboloids with a = τ
+    (measured a = 0.2458, 0.4933, fit RMS 0.0025, 0.0037 at 700 cells; bound 3 % as at τ = 1,
+    RMS 0.008). A uniform dial λ = 1 + t(Λ − 1), which ends on the same member, gives
+    a = 0.36, 0.56 with RMS 0.015, 0.018 there."""
+    z = np.load(small_run("fig4b_patterned")[1] / "positions.npz")
+    for tau in (0.25, 0.5):
+        k = int(np.flatnonzero(np.isclose(z["t"], tau))[0])
+        fit = analysis.paraboloid_fit(z["positions"][k], MPI.COMM_SELF)
+        assert abs(fit.params["a"] / tau - 1) < 0.03 and fit.rms < 0.008, (tau, fit)
+
+
+@pytest.mark.slow
 def test_bundled_fig2c_hyperbolic_is_far_from_flat(small_run):
     # at K = −2 the disk is far from flat (measured height 1.70: a saddle at 700 cells)
     rim = _results(small_run("fig2c_hyperbolic")[1], "activate")["rim_modes"]
