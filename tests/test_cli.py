@@ -75,11 +75,13 @@ def check_chain_outputs(out):
     assert d["versions"]["dolfinx"] == "0.5.2"
     assert {"inverse", "activate", "outputs", "total"} <= set(d["timings_s"])
     inv, act = d["results"]["inverse"], d["results"]["activate"]
-    assert inv["converged"] and inv["stats"]["frac_ws_lt_1e-2"] > 0.9
-    # the paper's one-point W_s next to the 3-point one (ψ varies inside the cells near the
-    # azimuthal defect, so the two differ, but both count nearly every cell below 1e-2)
-    assert inv["stats"]["one_point"]["frac_ws_lt_1e-2"] > 0.9
-    assert act["converged"] and act["distance_to_target"]["rms"] < 0.05
+    # measured (serial and 2 ranks alike): 99.28 % of the cells below 1e-2 (the others at the
+    # tip), 100 % by the paper's one-point rule (ψ varies inside the cells near the azimuthal
+    # defect, so the two differ); bound 98 %: three times as many failing cells
+    assert inv["converged"] and inv["stats"]["frac_ws_lt_1e-2"] > 0.98
+    assert inv["stats"]["one_point"]["frac_ws_lt_1e-2"] > 0.98
+    # the activation's RMS distance to the target: measured 0.0056 (of a size 1.7); bound 0.015
+    assert act["converged"] and act["distance_to_target"]["rms"] < 0.015
     for f in ("target.xdmf", "flat.xdmf", "activated.xdmf", "target.png", "lambda_flat.png",
               "ws_flat.png", "ws_flat_1pt.png", "activated.png", "lambda_grid.png", "lambda_grid.csv", "positions.npz"):
         assert (out / f).exists() and (out / f).stat().st_size > 0, f
@@ -91,7 +93,7 @@ def check_chain_outputs(out):
     assert np.sum(np.isnan(g[:, 2])) > 0.15 * len(g)
     assert np.all(np.isfinite(g[r < 0.9, 2]))        # inside it
     inner = g[(r > 0.4) & (r < 0.9), 2]
-    assert np.all(np.abs(inner - 0.85) < 0.05)       # λ ≈ Λ away from the tip
+    assert np.all(np.abs(inner - 0.85) < 0.04)       # λ ≈ Λ away from the tip (max 0.020 measured)
     z = np.load(out / "positions.npz")
     n = z["reference"].shape[0]
     # activated.xdmf holds the activated shape as its geometry (gdim 3, the final positions

@@ -31,7 +31,9 @@ def cone_problem():
 def test_cone_lambda_recovers_Lambda_and_error_shrinks_with_Gamma(cone_problem):
     """The cone was built from the unit disk at λ = Λ, so (u = X, λ = Λ) has W_s = 0 up to
     discretisation; W_r pulls λ towards 1 by O(Γ). Away from the tip (r > 0.3) the mean error
-    must fall as Γ falls, and be below 0.02 at Γ = 5e-3 (paper's Γ)."""
+    must fall as Γ falls, and be below 0.008 at Γ = 5e-3 (paper's Γ): measured 0.0165, 0.0037,
+    0.0028 at Γ = 0.05, 5e-3, 5e-4 (the last near the mesh's floor), so the bound is ~2× the
+    measured value and below what a Γ left at 0.05 gives."""
     errors = []
     for Gamma in (0.05, 0.005, 0.0005):
         cone_problem.reset()
@@ -40,7 +42,7 @@ def test_cone_lambda_recovers_Lambda_and_error_shrinks_with_Gamma(cone_problem):
         assert res.converged, res.reason
         errors.append(_mean_abs_err_outside(res, LAMBDA, 0.3))
     assert errors[0] > errors[1] > errors[2], errors
-    assert errors[1] < 0.02, errors
+    assert errors[1] < 0.008, errors
     # W_s is the mismatch of the metric: nearly every cell must be nearly isometric
     assert res.stats["frac_ws_lt_1e-2"] > 0.999
 
