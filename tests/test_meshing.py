@@ -243,8 +243,16 @@ def test_check_triangles_refuses_an_inverted_one_when_orientation_given():
     P = np.array([[[0, 0], [1, 0], [0, 1]],
                   [[1, 0], [1, 1], [2, 0]],          # clockwise
                   [[0, 0], [1, 0], [1, 1]]], float)
-    meshing.check_triangles(P)  # no orientation asked: fine
-    meshing.check_triangles(-P[1:2], orientation=-1)  # mirrored ⇒ anticlockwise? no: still cw
+    assert meshing.check_triangles(P) is None            # no orientation asked: fine
+    cw = P[1:2]
+    assert meshing.check_triangles(cw, orientation=-1) is None      # clockwise, as asked
+    assert meshing.check_triangles(-cw, orientation=-1) is None     # a half turn keeps it cw
+    with pytest.raises(meshing.MeshQualityError, match="1 inverted"):
+        meshing.check_triangles(cw, orientation=+1)
+    mirrored = cw * [-1.0, 1.0]                                     # x → −x: anticlockwise
+    assert meshing.check_triangles(mirrored, orientation=+1) is None
+    with pytest.raises(meshing.MeshQualityError, match="1 inverted"):
+        meshing.check_triangles(mirrored, orientation=-1)
     with pytest.raises(meshing.MeshQualityError) as e:
         meshing.check_triangles(P, orientation=+1)
     assert "1 inverted" in str(e.value) and "cell 1" in str(e.value)

@@ -57,3 +57,32 @@ def test_a_target_carries_the_sheet_of_its_mesh():
     with pytest.raises(targets.TargetError, match="its own mesh"):
         targets.Target(t.mesh, "other", sheet=meshing.disk(1.0, n_triangles=50,
                                                            comm=MPI.COMM_SELF))
+
+
+def test_targets_lie_on_their_surfaces():
+    """Each named target's nodes satisfy the surface's own equation, evaluated here from the
+    closed forms rather than through the target's map: the cone ρ = Λ|X|, ρ/(−z) = tan β with
+    β = arcsin Λ^(1+ν), φ = Θ (the azimuthal disk at λ = Λ, Sec 7.1); the paraboloid
+    z = aρ²/2, ρ ≤ ρ_max; the sphere cap |P − R e_z| = R at geodesic radius |X| = R·angle from
+    the pole. Round-off only (1e-12: coordinates O(1))."""
+    L, nu = 0.85, 0.5
+    c = targets.cone(L, nu, 300, comm=MPI.COMM_SELF)
+    P, X = c.mesh.geometry.x, c.X
+    rho, R = np.hypot(P[:, 0], P[:, 1]), np.hypot(X[:, 0], X[:, 1])
+    beta = math.asin(L ** (1 + nu))
+    np.testing.assert_allclose(rho, L * R, atol=1e-12)
+    np.testing.assert_allclose(rho * math.cos(beta), -P[:, 2] * math.sin(beta), atol=1e-12)
+    on = R > 1e-9                                                     # φ = Θ off the apex
+    d_phi = np.arctan2(P[on, 1], P[on, 0]) - np.arctan2(X[on, 1], X[on, 0])
+    assert np.abs(np.angle(np.exp(1j * d_phi))).max() < 1e-12
+
+    p = targets.paraboloid(0.7, 0.9, 300, comm=MPI.COMM_SELF).mesh.geometry.x
+    rho = np.hypot(p[:, 0], p[:, 1])
+    np.testing.assert_allclose(p[:, 2], 0.35 * rho**2, atol=1e-12)
+    assert rho.max() <= 0.9 + 1e-12 and rho.max() > 0.85
+
+    s = targets.sphere_cap(1.5, 1.2, 300, comm=MPI.COMM_SELF)
+    q = s.mesh.geometry.x
+    np.testing.assert_allclose(np.linalg.norm(q - [0, 0, 1.5], axis=1), 1.5, atol=1e-12)
+    polar = np.arctan2(np.hypot(q[:, 0], q[:, 1]), 1.5 - q[:, 2])  # angle from the pole
+    np.testing.assert_allclose(1.5 * polar, np.hypot(s.X[:, 0], s.X[:, 1]), atol=1e-12)
