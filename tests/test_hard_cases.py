@@ -124,12 +124,15 @@ def test_square_pin_with_smooth_distance_solves_own_square():
 
 def test_square_pin_with_meshing_rectangle_solves_own_square():
     """meshing.Rectangle's UFL distance had sqrt(0) (NaN derivative) for nodes inside the
-    square or on an edge; regularised now, the exact u = X, λ = Λ is found."""
+    square or on an edge; regularised now, the exact u = X, λ = Λ is found (measured mean
+    |λ − Λ| 9.4e-4 at r > 0.3; bound 0.005 as above: a NaN derivative that stalls the pinned
+    nodes leaves λ far from Λ)."""
     t = targets.from_map(meshing.Rectangle(1.6, 1.6), targets.twister_map(0.0, LAMBDA, -0.5),
                          800)
     res = inverse.solve(t, directors.azimuthal(), -0.5, Gamma=0.005, max_it=30,
                         pin=meshing.Rectangle(1.6, 1.6))
     assert res.converged, res.reason
+    assert _mean_abs_err(res, LAMBDA) < 0.005
 
 
 # ---------------------------------------------------------------- (e) extreme λ

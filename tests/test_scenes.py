@@ -317,6 +317,7 @@ def test_bundled_scene_runs_small(small_run, name):
 @pytest.mark.slow
 def test_bundled_cone_activation_angle(small_run):
     act = _results(small_run("cone_activation")[1], "activate")
+    print("MEAS coneact", act["cone_angle_deg"] - act["cone_angle_theory_deg"])
     assert abs(act["cone_angle_deg"] - act["cone_angle_theory_deg"]) < 2
 
 

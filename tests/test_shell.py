@@ -77,6 +77,7 @@ def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
                          coarse=[shell.AUTO_COARSEST_KOITER])
     assert whole.converged and seq.converged, (whole.reason, seq.reason)
     assert "mesh sequencing" in seq.reason and whole.levels == []
+    print("MEAS energy", abs(seq.energy - whole.energy) / whole.energy)
     assert abs(seq.energy - whole.energy) < 1e-6 * whole.energy, (seq.energy, whole.energy)
     b_w, b_s = (analysis.cone_angle(r.positions, mesh.comm) for r in (whole, seq))
     assert abs(math.degrees(b_w - b_s)) < 1e-3
@@ -136,6 +137,7 @@ def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
                        lam_fn(cent), T, coarse=[1200])
     assert a.converged and b.converged, (a.reason, b.reason)
     assert "mesh sequencing" in b.reason, b.reason
+    print("MEAS energy", abs(a.energy - b.energy) / a.energy)
     assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
 
 
@@ -152,6 +154,7 @@ def test_sequencing_with_per_cell_lambda_and_a_path():
                        lam_path=lambda t, xy: 1 + t * (lam_fn(xy) - 1))
     assert a.converged and b.converged, (a.reason, b.reason)
     assert "mesh sequencing" in b.reason, b.reason
+    print("MEAS energy", abs(a.energy - b.energy) / a.energy)
     assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
 
 
@@ -275,6 +278,7 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
     assert [s["thickness"] for s in r.steps if "thickness" in s] == pytest.approx(
         [0.01 * 0.2**0.5, 0.002])
     err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
+    print("MEAS thin", math.degrees(err))
     assert math.degrees(err) < 1.0, math.degrees(err)
     with pytest.raises(shell.ShellInputError, match="decrease"):
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.002,
@@ -306,11 +310,13 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
                            thickness_path=shell.auto_thickness_path(0.01, start=0.03))
     assert one.converged and thick.converged, (one.reason, thick.reason)
     assert one.energy > 1.1 * thick.energy, (one.energy, thick.energy)
+    print("MEAS strong", err(one), err(thick))
     assert err(one) < 1.5 and err(thick) < 1.5, (err(one), err(thick))
     # the default (Koiter; branches="auto" → 2 on a direct path) follows both, keeps the lower
     d = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01)
     assert d.converged and d.branches["kept"] == "second", (d.reason, d.branches)
     assert d.branches["first"]["energy"] > (1 + shell.BRANCH_MARGIN) * d.energy
+    print("MEAS strongd", err(d))
     assert err(d) < 1.5
     with pytest.raises(shell.ShellInputError, match="branches must be 1, 2 or 'auto'"):
         shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=3)
@@ -345,6 +351,7 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert r.converged and r.negative_curvature == 0, r.reason
     assert "saddle" in r.reason
     err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
+    print("MEAS thin", math.degrees(err))
     assert math.degrees(err) < 1.0, math.degrees(err)
 
 
