@@ -316,9 +316,10 @@ def test_bundled_scene_runs_small(small_run, name):
 
 @pytest.mark.slow
 def test_bundled_cone_activation_angle(small_run):
+    # 300 cells at t = 0.05: measured 0.53° from arcsin Λ^(1+ν) (the thickness offset of a
+    # thick coarse sheet); bound 1°
     act = _results(small_run("cone_activation")[1], "activate")
-    print("MEAS coneact", act["cone_angle_deg"] - act["cone_angle_theory_deg"])
-    assert abs(act["cone_angle_deg"] - act["cone_angle_theory_deg"]) < 2
+    assert abs(act["cone_angle_deg"] - act["cone_angle_theory_deg"]) < 1.0
 
 
 @pytest.mark.slow

@@ -50,14 +50,14 @@ def test_cone_angle_converges_with_h_and_t(lam, nu):
 def test_cone_mpi_matches_serial():
     # Under mpirun -n 2: the 2-rank activation (mesh sequencing, 5k cells: path on 600, Newton
     # on 1.7k and 5k) and a serial one of the same mesh on COMM_SELF, in the same run, reach
-    # the same state. Measured: energies equal to 2e-14 relative, β to 1e-11°; tolerances 1e-6
+    # the same state. Measured: energies equal to 2e-14 relative, β to 1e-11°; tolerances 1e-9
     # and 1e-3° leave room for the LU's round-off on other machines (another local minimum of
     # the tip differs by > 0.1° and 1e-3 in energy).
     out = cone_on_world_and_self(5000, T, bending="hinge")
     for _, _, res in out.values():
         assert len(res.levels) == 3, res.levels
     (e_w, b_w, r), (e_s, b_s, _) = out["world"], out["self"]
-    assert abs(e_w - e_s) < 1e-6 * e_s, (e_w, e_s)
+    assert abs(e_w - e_s) < 1e-9 * e_s, (e_w, e_s)
     assert abs(math.degrees(b_w - b_s)) < 1e-3, (math.degrees(b_w), math.degrees(b_s))
     assert math.degrees(abs(b_w - float(rv.cone_angle(0.85, 0.5)))) < 0.8
     n = MPI.COMM_WORLD.allreduce(len(r.positions), op=MPI.SUM)
@@ -68,7 +68,7 @@ def test_cone_mpi_matches_serial():
 def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
     """coarse=[1200] (path on 1.2k cells, Newton on 2.4k from the smooth interpolant) against
     the whole path on 2.4k cells: the same minimum (measured: energies equal to 1e-15
-    relative; tolerance 1e-6 relative and 1e-3°, far below the gap to the nearest other tip
+    relative; tolerance 1e-9 relative and 1e-3°, far below the gap to the nearest other tip
     state: from a 600-cell path Newton lands 40 % higher in Π), with far fewer iterations on
     the fine mesh (measured 7 vs 165: the test asks for fewer than a third)."""
     mesh = meshing.disk(1.0, n_triangles=2400)
@@ -77,8 +77,7 @@ def test_mesh_sequencing_reaches_the_state_of_the_whole_path():
                          coarse=[shell.AUTO_COARSEST_KOITER])
     assert whole.converged and seq.converged, (whole.reason, seq.reason)
     assert "mesh sequencing" in seq.reason and whole.levels == []
-    print("MEAS energy", abs(seq.energy - whole.energy) / whole.energy)
-    assert abs(seq.energy - whole.energy) < 1e-6 * whole.energy, (seq.energy, whole.energy)
+    assert abs(seq.energy - whole.energy) < 1e-9 * whole.energy, (seq.energy, whole.energy)
     b_w, b_s = (analysis.cone_angle(r.positions, mesh.comm) for r in (whole, seq))
     assert abs(math.degrees(b_w - b_s)) < 1e-3
     assert seq.levels[-1]["iterations"] * 3 < whole.iterations, (seq.levels, whole.iterations)
@@ -121,7 +120,7 @@ def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
     """A sheet given as bare arrays (no meshing.Domain: coarse levels are meshed from its
     outline), ψ and λ as per-cell data (sampled onto the coarse level): the azimuthal disk
     with λ = 0.85 + 0.05 r² reaches the same state as with ψ and λ as functions on the
-    fem_morph disk (measured: energies equal to 1e-13 relative; tolerance 1e-6, while another
+    fem_morph disk (measured: energies equal to 4e-13 relative; tolerance 1e-9, while another
     tip state or an unconverged Newton differs by > 1e-3)."""
     from fem_morph import userdata
 
@@ -137,15 +136,14 @@ def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
                        lam_fn(cent), T, coarse=[1200])
     assert a.converged and b.converged, (a.reason, b.reason)
     assert "mesh sequencing" in b.reason, b.reason
-    print("MEAS energy", abs(a.energy - b.energy) / a.energy)
-    assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
+    assert abs(a.energy - b.energy) < 1e-9 * a.energy, (a.energy, b.energy)
 
 
 def test_sequencing_with_per_cell_lambda_and_a_path():
     """λ given per cell *and* a λ path (as Fig 7's spatiotemporal activation passes them): the
     coarse levels take λ from the path (this used to crash: no per-cell λ to sample). The
     path 1 + t(λ − 1), written out, must reach the state of the default path (measured:
-    energies equal to ~1e-13 relative; tolerance 1e-6, another state differs by > 1e-3)."""
+    energies equal to 2e-15 relative; tolerance 1e-9, another state differs by > 1e-3)."""
     mesh = meshing.disk(1.0, n_triangles=2400)
     cent = meshing.cell_vertices(mesh).mean(axis=1)
     lam_fn = lambda xy: 0.85 + 0.05 * (xy**2).sum(1)
@@ -154,8 +152,7 @@ def test_sequencing_with_per_cell_lambda_and_a_path():
                        lam_path=lambda t, xy: 1 + t * (lam_fn(xy) - 1))
     assert a.converged and b.converged, (a.reason, b.reason)
     assert "mesh sequencing" in b.reason, b.reason
-    print("MEAS energy", abs(a.energy - b.energy) / a.energy)
-    assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
+    assert abs(a.energy - b.energy) < 1e-9 * a.energy, (a.energy, b.energy)
 
 
 def _sphere_error(n):
@@ -270,16 +267,15 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
     0.0045 and 0.002 (thickness_path="auto"). Measured on 1.2k cells: β error 0.06° (the
     thinned state is a saddle with one negative direction, left along it); the λ path
     followed at t = 0.002 itself ends 0.12° off with 2 % more energy (with the hinge model
-    0.39°, and 6° on a crumpled branch before the saddle check: docs/hard-cases.md). The 1°
-    tolerance catches a crumpled branch."""
+    0.39°, and 6° on a crumpled branch before the saddle check: docs/hard-cases.md). The 0.3°
+    tolerance (5× the measured error) catches the hinge model and a crumpled branch."""
     mesh = meshing.disk(1.0, n_triangles=1200)
     r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.002)
     assert r.converged, r.reason
     assert [s["thickness"] for s in r.steps if "thickness" in s] == pytest.approx(
         [0.01 * 0.2**0.5, 0.002])
     err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
-    print("MEAS thin", math.degrees(err))
-    assert math.degrees(err) < 1.0, math.degrees(err)
+    assert math.degrees(err) < 0.3, math.degrees(err)
     with pytest.raises(shell.ShellInputError, match="decrease"):
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.002,
                        thickness_path=[0.001, 0.01])
@@ -294,8 +290,9 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     followed at t = 0.03 and thinned (``auto_thickness_path(0.01, start=0.03)``), both circular
     cones (0.15° / 0.10° and 0.15° / 0.19° below arcsin Λ^(3/2); they differ at the tip). With
     the Koiter model both paths end circular too (0.02° / 0.04° and 0.04° / 0.03° off), the
-    second 4.6 % / 3.8 % lower in Π; the default follows both and keeps the lower. Tolerances:
-    1.5° on the angle, the hinge's energy gap asserted > 10 % so that the test sees the
+    second 4.6 % / 3.8 % lower in Π; the default follows both and keeps the lower (measured
+    again: hinge 0.15° / 0.15° and 0.10° / 0.19°, the Koiter default 0.044° and 0.033°).
+    Tolerances: 0.4° on the hinge's angles, 0.15° on the default's, the hinge's energy gap asserted > 10 % so that the test sees the
     metastable state, the kept state lower by > BRANCH_MARGIN."""
     mesh = meshing.disk(1.0, n_triangles=800, embed_center=True)
     beta = float(rv.cone_angle(Lambda, 0.5))
@@ -310,14 +307,12 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
                            thickness_path=shell.auto_thickness_path(0.01, start=0.03))
     assert one.converged and thick.converged, (one.reason, thick.reason)
     assert one.energy > 1.1 * thick.energy, (one.energy, thick.energy)
-    print("MEAS strong", err(one), err(thick))
-    assert err(one) < 1.5 and err(thick) < 1.5, (err(one), err(thick))
+    assert err(one) < 0.4 and err(thick) < 0.4, (err(one), err(thick))
     # the default (Koiter; branches="auto" → 2 on a direct path) follows both, keeps the lower
     d = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01)
     assert d.converged and d.branches["kept"] == "second", (d.reason, d.branches)
     assert d.branches["first"]["energy"] > (1 + shell.BRANCH_MARGIN) * d.energy
-    print("MEAS strongd", err(d))
-    assert err(d) < 1.5
+    assert err(d) < 0.15, err(d)
     with pytest.raises(shell.ShellInputError, match="branches must be 1, 2 or 'auto'"):
         shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=3)
     s_r = Lambda ** -0.5  # radial stretch: the exact cone has slant length s_r r
@@ -351,8 +346,7 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert r.converged and r.negative_curvature == 0, r.reason
     assert "saddle" in r.reason
     err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
-    print("MEAS thin", math.degrees(err))
-    assert math.degrees(err) < 1.0, math.degrees(err)
+    assert math.degrees(err) < 0.3, math.degrees(err)
 
 
 def test_shell_reads_its_sheet_and_a_bare_mesh_as_one():

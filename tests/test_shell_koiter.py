@@ -176,8 +176,8 @@ def test_activate_takes_a_flat_mesh_as_arrays():
     b = shell.activate((pts, T), directors.from_cells(directors.azimuthal().psi(cent)), 0.5,
                        lam_fn(cent), 0.01, branches=1)
     assert a.converged and b.converged, (a.reason, b.reason)
-    print("MEAS energy", abs(a.energy - b.energy) / a.energy)
-    assert abs(a.energy - b.energy) < 1e-6 * a.energy, (a.energy, b.energy)
+    # measured 1.1e-12 relative (round-off of another node order); 1e-9
+    assert abs(a.energy - b.energy) < 1e-9 * a.energy, (a.energy, b.energy)
     assert b.input_positions.shape == (len(pts), 3)
     from scipy.spatial import cKDTree
 
