@@ -364,3 +364,22 @@ def test_a_start_that_fails_on_a_coarse_level_does_not_stop_the_multistart():
     assert failed and failed[0]["start"].endswith("(area-matched)"), starts
     best = min(s["energy"] for s in starts if s["converged"])
     assert res.energy == pytest.approx(best, rel=1e-12)
+
+
+def test_an_unreached_pin_alone_makes_a_minimum_unsolved():
+    """The pin criterion of the verdict on its own: the cone (exact at λ = Λ, u = X) pinned to
+    the circle scaled by 1.2 with a stiffness too weak to pull it there (k = 1e-3) keeps its own
+    size. W_s is small in the same fraction of cells as when pinned to its own circle
+    (measured 99.06 % both; the criterion asks 95 % here so that only the pin can fail), but
+    its boundary ends 0.21 from the curve (tolerance max(1e-3, h_b²) ≈ 0.012): not converged,
+    not solved. Pinned stiffly to its own circle it is solved."""
+    t = targets.cone(0.85, 0.5, n_triangles=600, embed_center=False)
+    crit = inverse.SolvedCriteria(ws_tol=1e-2, min_fraction=0.95)
+    weak = inverse.solve(t, directors.azimuthal(), 0.5, Gamma=0.005, criteria=crit,
+                         pin=inverse.Pin(meshing.Disk(1.0), stiffness=1e-3, scale=1.2))
+    own = inverse.solve(t, directors.azimuthal(), 0.5, Gamma=0.005, criteria=crit,
+                        pin=inverse.Pin(meshing.Disk(1.0), stiffness=1e4))
+    assert own.converged and own.solved, own.reason
+    assert weak.stats["frac_ws_lt_tol"] >= 0.95 and own.stats["frac_ws_lt_tol"] >= 0.95
+    assert weak.stats["pin_distance_max"] > 10 * weak.stats["pin_tolerance"], weak.stats
+    assert not weak.converged and not weak.solved, weak.reason
