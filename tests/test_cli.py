@@ -297,3 +297,24 @@ def test_progress_goes_through_logging(tmp_path):
     assert seen == ["member 1/3 (tau = 0.5): inverse", "done"]
     assert (tmp_path / "run.log").read_text().splitlines()[0].endswith(
         "member 1/3 (tau = 0.5): inverse")
+
+
+def test_an_internal_error_exits_5_with_its_traceback_in_run_log(tmp_path, monkeypatch, capsys):
+    """An unexpected exception inside a run (here raised where the scene builds its target:
+    a stand-in for a bug) ends with exit 5, a one-line message on stderr pointing at run.log,
+    the traceback in run.log, and the folder's summary marked failed, not finished."""
+    from fem_morph import cli, targets
+
+    def broken(*args, **kw):
+        raise RuntimeError("a fault inside the target's construction")
+
+    monkeypatch.setattr(targets, "from_map", broken)
+    out = tmp_path / "out"
+    status = cli.main(["run", str(scene(tmp_path, CHAIN)), "--out", str(out), "-q"])
+    err = capsys.readouterr().err
+    assert status == cli.EXIT_INTERNAL == 5, err
+    assert "internal error (RuntimeError" in err and "run.log" in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    log = (out / "run.log").read_text()
+    assert "Traceback" in log and "a fault inside the target's construction" in log
+    assert json.loads((out / "summary.json").read_text())["status"] != "finished"
