@@ -31,7 +31,9 @@ def cone_problem():
 def test_cone_lambda_recovers_Lambda_and_error_shrinks_with_Gamma(cone_problem):
     """The cone was built from the unit disk at λ = Λ, so (u = X, λ = Λ) has W_s = 0 up to
     discretisation; W_r pulls λ towards 1 by O(Γ). Away from the tip (r > 0.3) the mean error
-    must fall as Γ falls, and be below 0.02 at Γ = 5e-3 (paper's Γ)."""
+    must fall as Γ falls, and be below 0.008 at Γ = 5e-3 (paper's Γ): measured 0.0165, 0.0037,
+    0.0028 at Γ = 0.05, 5e-3, 5e-4 (the last near the mesh's floor), so the bound is ~2× the
+    measured value and below what a Γ left at 0.05 gives."""
     errors = []
     for Gamma in (0.05, 0.005, 0.0005):
         cone_problem.reset()
@@ -40,7 +42,7 @@ def test_cone_lambda_recovers_Lambda_and_error_shrinks_with_Gamma(cone_problem):
         assert res.converged, res.reason
         errors.append(_mean_abs_err_outside(res, LAMBDA, 0.3))
     assert errors[0] > errors[1] > errors[2], errors
-    assert errors[1] < 0.02, errors
+    assert errors[1] < 0.008, errors
     # W_s is the mismatch of the metric: nearly every cell must be nearly isometric
     assert res.stats["frac_ws_lt_1e-2"] > 0.999
 
@@ -284,6 +286,26 @@ def test_one_point_ws_is_the_paper_rule():
     rr = np.hypot(*r2.flat_centroids.T)
     assert d.max() > 1e-6
     assert d[rr < 0.2].mean() > d[rr > 0.6].mean()
+    # The rule itself, recomputed here from the solution's flat and target vertices with the
+    # neo-Hookean form W(M) = tr M + 1/det M − 3, M = B R_ψᵀ C R_ψ B (eq. neohookean_membrane),
+    # ψ at each flat centroid: equal to round-off (1e-9 relative; the entries are O(1)). Guards
+    # against ψ taken at a vertex or at the target centroid (those differ by up to 1e-1 near the
+    # defect of the azimuthal director, where d above is largest).
+    geom = cone.mesh.geometry.dofmap.array.reshape(-1, 3)[: len(r2.lam_cells)]
+    P = r2.flat_positions[geom]                                   # (n, 3, 2) flat vertices
+    Y = cone.mesh.geometry.x[geom]                                # (n, 3, 3) target vertices
+    E = np.stack([Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]], axis=-1)
+    Du = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=-1)
+    C = Du @ np.linalg.inv(np.swapaxes(E, 1, 2) @ E) @ np.swapaxes(Du, 1, 2)
+    c = P.mean(axis=1)
+    psi = np.arctan2(c[:, 1], c[:, 0]) + np.pi / 2                # azimuthal: ψ = θ + π/2
+    R = np.stack([np.stack([np.cos(psi), -np.sin(psi)], -1),
+                  np.stack([np.sin(psi), np.cos(psi)], -1)], -2)
+    B = np.zeros((len(psi), 2, 2))
+    B[:, 0, 0], B[:, 1, 1] = r2.lam_cells, r2.lam_cells ** -0.5   # ν = ½
+    M = B @ np.swapaxes(R, 1, 2) @ C @ R @ B
+    W = np.trace(M, axis1=1, axis2=2) + 1 / np.linalg.det(M) - 3
+    assert np.allclose(r2.ws_cells_1pt, W, rtol=1e-9, atol=1e-12), np.abs(r2.ws_cells_1pt - W).max()
 
 
 def test_a_saddle_is_not_reported_as_a_minimum():
@@ -358,3 +380,22 @@ def test_a_start_that_fails_on_a_coarse_level_does_not_stop_the_multistart():
     assert failed and failed[0]["start"].endswith("(area-matched)"), starts
     best = min(s["energy"] for s in starts if s["converged"])
     assert res.energy == pytest.approx(best, rel=1e-12)
+
+
+def test_an_unreached_pin_alone_makes_a_minimum_unsolved():
+    """The pin criterion of the verdict on its own: the cone (exact at λ = Λ, u = X) pinned to
+    the circle scaled by 1.2 with a stiffness too weak to pull it there (k = 1e-3) keeps its own
+    size. W_s is small in the same fraction of cells as when pinned to its own circle
+    (measured 99.06 % both; the criterion asks 95 % here so that only the pin can fail), but
+    its boundary ends 0.21 from the curve (tolerance max(1e-3, h_b²) ≈ 0.012): not converged,
+    not solved. Pinned stiffly to its own circle it is solved."""
+    t = targets.cone(0.85, 0.5, n_triangles=600, embed_center=False)
+    crit = inverse.SolvedCriteria(ws_tol=1e-2, min_fraction=0.95)
+    weak = inverse.solve(t, directors.azimuthal(), 0.5, Gamma=0.005, criteria=crit,
+                         pin=inverse.Pin(meshing.Disk(1.0), stiffness=1e-3, scale=1.2))
+    own = inverse.solve(t, directors.azimuthal(), 0.5, Gamma=0.005, criteria=crit,
+                        pin=inverse.Pin(meshing.Disk(1.0), stiffness=1e4))
+    assert own.converged and own.solved, own.reason
+    assert weak.stats["frac_ws_lt_tol"] >= 0.95 and own.stats["frac_ws_lt_tol"] >= 0.95
+    assert weak.stats["pin_distance_max"] > 10 * weak.stats["pin_tolerance"], weak.stats
+    assert not weak.converged and not weak.solved, weak.reason

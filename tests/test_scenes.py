@@ -316,8 +316,10 @@ def test_bundled_scene_runs_small(small_run, name):
 
 @pytest.mark.slow
 def test_bundled_cone_activation_angle(small_run):
+    # 300 cells at t = 0.05: measured 0.53° from arcsin Λ^(1+ν) (the thickness offset of a
+    # thick coarse sheet); bound 1°
     act = _results(small_run("cone_activation")[1], "activate")
-    assert abs(act["cone_angle_deg"] - act["cone_angle_theory_deg"]) < 2
+    assert abs(act["cone_angle_deg"] - act["cone_angle_theory_deg"]) < 1.0
 
 
 @pytest.mark.slow
@@ -355,6 +357,20 @@ def test_bundled_fig4b_paraboloids(small_run, name):
     a = 0.989 and 0.990 at 700 cells; 3 %: coarse mesh); the patterned path's λ(r, 1) = Λ."""
     fit = _results(small_run(name)[1], "activate")["paraboloid_fit"]
     assert abs(fit["relative_error"]) < 0.03, (name, fit)
+
+
+@pytest.mark.slow
+def test_bundled_fig4b_patterned_is_a_paraboloid_at_every_tau(small_run):
+    """The patterned path λ(r, τ) (Problem II) makes z_τ = τρ²/2 at every state on the way,
+    not only at τ = 1: the kept states at t = 0.25 and 0.5 fit paraboloids with a = τ
+    (measured a = 0.2458, 0.4933, fit RMS 0.0025, 0.0037 at 700 cells; bound 3 % as at τ = 1,
+    RMS 0.008). A uniform dial λ = 1 + t(Λ − 1), which ends on the same member, gives
+    a = 0.36, 0.56 with RMS 0.015, 0.018 there."""
+    z = np.load(small_run("fig4b_patterned")[1] / "positions.npz")
+    for tau in (0.25, 0.5):
+        k = int(np.flatnonzero(np.isclose(z["t"], tau))[0])
+        fit = analysis.paraboloid_fit(z["positions"][k], MPI.COMM_SELF)
+        assert abs(fit.params["a"] / tau - 1) < 0.03 and fit.rms < 0.008, (tau, fit)
 
 
 @pytest.mark.slow
