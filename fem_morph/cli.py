@@ -123,7 +123,7 @@ def main(argv=None) -> int:
         for name, path in scenes.bundled().items():
             d = tomllib.loads(path.read_text())
             print(f"{name:28s} {d.get('description', '')}")
-        print(f"\n(files in {Path(scenes.__file__).parent / 'scenes'}; run one with "
+        print(f"\n(files in {Path(scenes.__file__).parent / 'bundled'}; run one with "
               "`fem-morph run NAME --out DIR`)")
         return EXIT_OK
     if args.command == "show":

@@ -266,7 +266,7 @@ def test_family_progress_names_the_member_and_gives_an_eta(tmp_path):
 def test_progress_goes_through_logging(tmp_path):
     import logging
 
-    from fem_morph.scene import build
+    from fem_morph.scenes import build
 
     assert build.format_eta(40.4) == "ETA 40 s"
     assert build.format_eta(200) == "ETA 3 min 20 s"

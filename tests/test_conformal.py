@@ -202,7 +202,7 @@ def test_scene_start_key(tmp_path):
     ν = −1 scene is the conformal start, recorded in summary.json; an unknown name is refused
     naming the key."""
     from fem_morph import scenes
-    from fem_morph.scene import schema
+    from fem_morph.scenes import schema
 
     assert schema.INVERSE_STARTS == inverse.START_KINDS
     text = ("name = 'cap'\nsolve = ['inverse']\n[material]\nnu = -1.0\n[target]\n"

@@ -56,7 +56,7 @@ def test_demo_uses_only_public_names(path):
 
 def test_private_uses_are_found():
     tree = ast.parse("from fem_morph import analysis, revolution as rv\n"
-                     "from fem_morph.scene.chains import _inverse_outputs\n"
+                     "from fem_morph.scenes.chains import _inverse_outputs\n"
                      "analysis._all(1)\nrv._parab_q(1)\n")
     assert sorted(_private_uses(tree)) == ["_inverse_outputs", "analysis._all", "rv._parab_q"]
 

@@ -8,7 +8,6 @@ from fem_morph import (
     inverse,
     meshing,
     metric,
-    morphoshell,
     projector,
     revolution,
     scenes,
@@ -17,6 +16,7 @@ from fem_morph import (
     userdata,
 )
 from fem_morph.errors import InputError
+from fem_morph.shell import morphoshell
 
 
 @pytest.mark.parametrize("cls", [

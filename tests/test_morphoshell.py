@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fem_morph import analysis, morphoshell
+from fem_morph import analysis
+from fem_morph.shell import morphoshell
 
 DATA = np.load(Path(__file__).parent / "data" / "morphoshell_cone_h0.05.npz")
 

@@ -11,6 +11,7 @@ import pytest
 from mpi4py import MPI
 
 from fem_morph import analysis, cli, scenes, userdata
+from fem_morph.scenes import build as scene_build, chains as scene_chains, store as scene_store
 
 SMALL = """
 [output]
@@ -603,7 +604,7 @@ def test_point_field_reads_lambda_grid(tmp_path):
     xs = np.linspace(-1, 1, 11)
     X, Y = np.meshgrid(xs, xs)
     V = np.where(np.hypot(X, Y) <= 1, 1 + 0.1 * X - 0.2 * Y, np.nan)
-    scenes._write_grid(tmp_path, xs, xs, V, "t", "lambda")
+    scene_build._write_grid(tmp_path, xs, xs, V, "t", "lambda")
     f = userdata.load_point_field(tmp_path / "lambda_grid.csv", "λ", positive=True)
     q = np.array([[0.13, -0.27], [0.5, 0.1]])
     assert np.allclose(f(q), 1 + 0.1 * q[:, 0] - 0.2 * q[:, 1])
@@ -763,22 +764,22 @@ def test_saved_inverse_state_restores_exactly(tmp_path):
     sc = scenes.load(p)
     ctx = scenes.RunContext(sc, folder, comm, scenes.Progress(comm, 0))
     target = scenes.build_target(sc, comm, ctx=ctx)
-    prob, _ = scenes._make_inverse(ctx, target)
-    prob.solve(scenes._options(sc.inverse))
+    prob, _ = scene_chains._make_inverse(ctx, target)
+    prob.solve(scene_build._options(sc.inverse))
     solved = prob.w.x.array.copy()
-    scenes._save_state(folder / "a.npz", prob, comm)
+    scene_store._save_state(folder / "a.npz", prob, comm)
     prob.reset()                                      # another state ...
     assert not np.array_equal(prob.w.x.array, solved)
-    scenes._load_state(folder / "a.npz", prob, comm)  # ... and back, exactly
+    scene_store._load_state(folder / "a.npz", prob, comm)  # ... and back, exactly
     assert np.array_equal(prob.w.x.array, solved)
-    scenes._save_state(folder / "b.npz", prob, comm)
+    scene_store._save_state(folder / "b.npz", prob, comm)
     if comm.rank == 0:
         a, b = np.load(folder / "a.npz"), np.load(folder / "b.npz")
         assert np.array_equal(a["s"], b["s"]) and np.array_equal(a["u"], b["u"])
     if comm.size > 1:  # the file written on 2 ranks restores the same values on one
         solo = scenes.build_target(sc, MPI.COMM_SELF, ctx=ctx)
-        prob1, _ = scenes._make_inverse(dataclasses_replace(ctx, comm=MPI.COMM_SELF), solo)
-        scenes._load_state(folder / "a.npz", prob1, MPI.COMM_SELF)
+        prob1, _ = scene_chains._make_inverse(dataclasses_replace(ctx, comm=MPI.COMM_SELF), solo)
+        scene_store._load_state(folder / "a.npz", prob1, MPI.COMM_SELF)
         lam1, _ = prob1.cell_values()
         lam, _ = prob.cell_values()
         o1 = np.asarray(solo.mesh.topology.original_cell_index)[: len(lam1)]
@@ -797,7 +798,7 @@ def dataclasses_replace(obj, **kw):
 def test_a_failed_alternative_is_not_a_failed_step():
     """An inverse solve's failed start or an activation's unchosen path does not make the run
     unconverged: only the steps' own flags count."""
-    from fem_morph.scene import report
+    from fem_morph.scenes import report
 
     res = {"inverse": {"converged": True, "stats": {"starts": [{"converged": False}]},
                        "minimiser": {"converged": False}},

@@ -11,7 +11,7 @@ from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, metric, revolution as rv, shell
 from fem_morph.minimise import minimise
-from fem_morph.patch_bending import patch_operators
+from fem_morph.shell.koiter import patch_operators
 
 
 def _aniso_mesh(n=1200):

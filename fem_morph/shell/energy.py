@@ -69,11 +69,11 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, meshing
-from .errors import InputError
-from .metric import W_membrane, check_lam
-from .minimise import EnergyProblem, MinimiseOptions, follow_path
-from .patch_bending import (
+from .. import compat, meshing
+from ..errors import InputError
+from ..metric import W_membrane, check_lam
+from ..minimise import EnergyProblem, MinimiseOptions, follow_path
+from .koiter import (
     PatchBending,
     PatchEnergyProblem,
     koiter_bending_density,
@@ -374,7 +374,7 @@ class Shell:
     def nodal_shape(self, positions=None):
         """The current shape (or ``positions``, (n_owned, 3)) as arrays of the owned nodes and
         cells (:class:`transfer.NodalShape`)."""
-        from .transfer import NodalShape
+        from ..transfer import NodalShape
 
         P = self.positions() if positions is None else np.asarray(positions, float)
         return NodalShape(self.X[: self.n_nodes].copy(), P, self.cell_vertices())
@@ -561,30 +561,3 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 2
     sh.problem.release_direct()  # the factor is reused along the path, not kept after it
     return res
 
-
-# The activation strategy (activate, activate_path, check_design, ActivationOptions, the mesh
-# levels and thickness path) lives in :mod:`activation`; its names are read through this module
-# too, so ``shell.activate(...)`` is the one entry point of the forward solver.
-_STRATEGY = ("activate", "activate_path", "check_design", "DesignCheck", "ActivationOptions",
-             "auto_levels", "auto_thickness_path", "AUTO_LEVELS_ABOVE", "AUTO_COARSEST",
-             "AUTO_COARSEST_KOITER", "AUTO_RATIO", "THIN_START", "THIN_RATIO", "BRANCH_START",
-             "BRANCH_MARGIN", "SADDLE_ESCAPES", "SADDLE_TRIES", "POOR_ANGLE_DEG")
-
-
-_TRANSFER = ("prolong", "sample_cells", "path_from")  # :mod:`transfer`'s, read here too
-
-
-def __getattr__(name):
-    if name in _STRATEGY:
-        from . import activation
-
-        return getattr(activation, name)
-    if name in _TRANSFER:
-        from . import transfer
-
-        return getattr(transfer, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(list(globals()) + list(_STRATEGY) + list(_TRANSFER))

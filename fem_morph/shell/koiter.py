@@ -36,8 +36,8 @@ from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_matrix, c
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat
-from .minimise import EnergyProblem
+from .. import compat
+from ..minimise import EnergyProblem
 
 K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
 K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 ABAR_RTOL = 1e-8  # ā must match λ² n⊗n + λ^(−2ν) n⊥⊗n⊥ to this relative accuracy
 
@@ -89,8 +89,8 @@ class MorphoShellCase:
         """(director, λ): the per-triangle director (``directors.from_cells`` of ψ) and λ (M,)
         whose nematic metric at ``nu`` is this case's ā. ā's eigenvalues must be λ² (along n)
         and λ^(−2ν) (across), to ABAR_RTOL; where ā is isotropic ψ is 0 (any ψ gives it)."""
-        from . import directors
-        from .metric import check_nu
+        from .. import directors
+        from ..metric import check_nu
 
         nu = check_nu(nu)
         psi, lam = abar_to_director(self.abar, nu, where=self.path)
@@ -100,13 +100,13 @@ class MorphoShellCase:
         """:func:`shell.activate` of this case on its own mesh at its Koiter thickness: the
         result's ``input_positions`` are in the case's node order, comparable with
         :func:`read_output`'s positions. Only b̄ = 0 is supported."""
-        from . import shell
+        from . import activation
 
         if np.any(np.abs(self.bbar) > 0):
             raise MorphoShellFileError(f"{self.path}: b̄ ≠ 0 (a programmed curvature) is not "
                                        "supported by fem-morph's shell")
         director, lam = self.director_and_lam(nu)
-        return shell.activate((self.points, self.triangles), director, nu, lam,
+        return activation.activate((self.points, self.triangles), director, nu, lam,
                               self.koiter_thickness, **kw)
 
 
@@ -224,7 +224,7 @@ def compare(positions, output: MorphoShellOutput, comm=None) -> dict:
     reflection): ``analysis.distance`` (rms, max)."""
     from mpi4py import MPI
 
-    from . import analysis
+    from .. import analysis
 
     P = np.asarray(positions, float)
     if P.shape != output.positions.shape:

@@ -28,10 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 from mpi4py import MPI
 
-from . import analysis, compat, directors, meshing
-from .metric import abar, check_nu
-from .minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature
-from .shell import (
+from .. import analysis, compat, directors, meshing
+from ..metric import abar, check_nu
+from ..minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature
+from ..transfer import prolong, sample_cells
+from .energy import (
     ActivationResult,
     Shell,
     ShellInputError,
@@ -41,7 +42,6 @@ from .shell import (
     relax,
     run_path,
 )
-from .transfer import prolong, sample_cells
 
 
 @dataclass
@@ -283,7 +283,7 @@ def _mesh_of_arrays(arrays, director, lam):
     """(points (n, 2) or (n, 3) with z = 0, triangles (m, 3)) → a distributed flat mesh, with a
     per-triangle λ (m,) or per-triangle director (``directors.from_cells`` of m values) moved
     to the mesh's owned cells (``original_cell_index``)."""
-    from . import userdata
+    from .. import userdata
 
     if len(arrays) != 2:
         raise ShellInputError("a flat sheet given as arrays must be (points, triangles)")

@@ -602,8 +602,8 @@ def load(path, overrides=()) -> Scene:
 
 
 def bundled() -> dict:
-    """Bundled scenes: name → path (fem_morph/scenes/*.toml)."""
-    here = Path(__file__).resolve().parents[1] / "scenes"
+    """Bundled scenes: name → path (fem_morph/scenes/bundled/*.toml)."""
+    here = Path(__file__).resolve().parent / "bundled"
     return {p.stem: p for p in sorted(here.glob("*.toml"))}
 
 
