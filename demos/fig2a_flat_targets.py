@@ -58,7 +58,7 @@ nu = 0.5  # ν: optothermal Poisson ratio (nematic LCE)
 t = 0.01  # t: sheet thickness (lengths in units of the target disk radius 1)
 R_target = 1.0  # radius of the flat target disk at λ = Λ
 n_triangles = 3000  # triangles per sheet, as in the scenes (quick: 600)
-dt_max = 0.125  # largest path step in t (so that the cone's rise and fall is resolved)
+step_max = 0.125  # largest path step in t (so that the cone's rise and fall is resolved)
 rim_band = 1e-3  # nodes within this fraction of the flat radius from the rim: the rim
 # -
 
@@ -68,9 +68,9 @@ parser.add_argument("--quick", action="store_true", help="a small fast version (
 args = parser.parse_args()
 out = Path(args.out) / "fig2a"
 if args.quick:
-    n_triangles, dt_max = 600, 0.25
-overrides = [f"domain.n_triangles={n_triangles}", f"activate.dt={dt_max}",
-             f"activate.dt_max={dt_max}"]
+    n_triangles, step_max = 600, 0.25
+overrides = [f"domain.n_triangles={n_triangles}", f"activate.step={step_max}",
+             f"activate.step_max={step_max}"]
 comm = MPI.COMM_WORLD
 if comm.size > 1:
     raise SystemExit("fig2a_flat_targets.py is a serial demo (run without mpirun)")

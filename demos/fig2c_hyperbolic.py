@@ -51,7 +51,7 @@ out = Path(args.out) / "fig2c"
 # up to 150 Newton iterations a step (near flat the disk has soft buckling modes)
 overrides = ["domain.embed_center=true"]  # a node at the centre
 if args.quick:
-    overrides += ["domain.n_triangles=700", "activate.dt=0.25", "activate.dt_max=0.25"]
+    overrides += ["domain.n_triangles=700", "activate.step=0.25", "activate.step_max=0.25"]
 scene = scenes.load(scenes.find(scene_name), overrides)
 K_final = scene.activate.K  # K: the encoded Gauss curvature at the end of the path (K = t K_final)
 nu, t, R = scene.material.nu, scene.activate.thickness, scene.domain.radius

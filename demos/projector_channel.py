@@ -42,7 +42,7 @@ tau = 1.0                            # the member: axis bent to radius ρ_m = 1.
 parser = argparse.ArgumentParser(description="projector frames of the Fig 7 channel")
 parser.add_argument("--out", default="output")
 parser.add_argument("--n", type=int, default=2000, help="triangles of the pill")
-parser.add_argument("--dt", type=float, default=0.1, help="step in t of each path (a frame "
+parser.add_argument("--step", type=float, default=0.1, help="step in t of each path (a frame "
                     "per step)")
 parser.add_argument("--pixels", type=int, default=160, help="pixels per side of a frame")
 parser.add_argument("--axis", default="z", help="towards the projector: x, y, z, -z, ...")
@@ -51,7 +51,7 @@ parser.add_argument("--quick", action="store_true",
                     help="800 triangles, 64 px, steps of 0.25: for tests")
 args = parser.parse_args()
 if args.quick:
-    args.n, args.pixels, args.dt = 800, 64, 0.25
+    args.n, args.pixels, args.step = 800, 64, 0.25
 out = Path(args.out) / "projector_channel"
 comm = MPI.COMM_WORLD
 director = directors.cosine(b, c)
@@ -66,7 +66,7 @@ def say(msg):
 
 # ## Stage 1: the uniform activation λ = 1 → Λ, states kept (the ribbed channel)
 mesh = meshing.mesh_domain(pill, n_triangles=args.n)
-steps = dict(keep_states=True, dt=args.dt, dt_max=args.dt)
+steps = dict(keep_states=True, step=args.step, step_max=args.step)
 channel = shell.activate(mesh, director, nu, Lambda, t, **steps)
 if not channel.converged:
     raise SystemExit(f"the channel did not activate: {channel.reason}")

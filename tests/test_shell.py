@@ -3,7 +3,10 @@ benchmark (benchmarks/bench_shell.py) has the heavy runs. Every tolerance below 
 discretisation error (noted) with a margin, so each test fails when the physics is wrong:
 e.g. a wrong ā exponent changes the cone angle by degrees, a missing bending term lets the
 tip crumple, a broken path driver fails the failure test."""
+import dataclasses
+import gc
 import math
+import weakref
 
 import numpy as np
 import pytest
@@ -11,7 +14,8 @@ from conftest import cone_on_world_and_self
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, revolution as rv, shell, transfer
-from fem_morph.minimise import minimise
+from fem_morph.minimise import MinimiseOptions, MinimiseOptionsError, minimise
+from fem_morph.shell.energy import options_of
 
 T = 0.01  # thickness for the tests (disk radius 1)
 
@@ -385,12 +389,55 @@ def test_flat_start_without_perturbation_is_refused(small_mesh):
 def test_failed_path_keeps_last_good_state(small_mesh):
     # one Newton iteration allowed per step and a large dt_min: the path must stop early,
     # say so, and keep a finite last good state (here the start)
-    r = shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.6, T, max_it=1, dt_min=0.2,
+    r = shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.6, T, max_it=1, step_min=0.2,
                        method="lm")
     assert not r.converged
     assert "last good state" in r.reason
     assert r.t_reached < 1
     assert np.all(np.isfinite(r.positions))
+
+
+def test_options_hold_the_newton_options_and_keywords_are_checked(small_mesh):
+    """ActivationOptions and RelaxOptions hold the MinimiseOptions of their Newton solves (not
+    copies of its fields); a keyword of either is taken at the entry point, anything else is
+    an error naming it, and `dt` (the damped-dynamics time step) points to the path `step`."""
+    a, r = shell.ActivationOptions(), shell.RelaxOptions()
+    assert isinstance(a.minimise, MinimiseOptions) and isinstance(r.minimise, MinimiseOptions)
+    assert (a.minimise.max_it, a.minimise.gtol, a.minimise.rtol) == (100, 1e-10, 1e-8)
+    assert (r.minimise.max_it, r.minimise.gtol, r.minimise.rtol) == (200, 1e-9, 1e-9)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.step = 0.1
+    o = options_of(shell.ActivationOptions, a, dict(max_it=7, step=0.1))
+    assert (o.minimise.max_it, o.minimise.gtol, o.step) == (7, 1e-10, 0.1)
+    assert (a.minimise.max_it, a.step) == (100, 0.25)  # the defaults untouched
+    args = (small_mesh, directors.azimuthal(), 0.5, 0.9, T)
+    with pytest.raises(shell.ShellInputError, match="'stepp'"):
+        shell.activate(*args, stepp=0.1)
+    with pytest.raises(shell.ShellInputError, match="the path step is 'step'"):
+        shell.activate(*args, dt=0.1)
+    with pytest.raises(shell.ShellInputError, match="'max_itt'"):
+        shell.relax(small_mesh, lambda xy: np.column_stack([xy, 0 * xy[:, 0]]), T, max_itt=3)
+    with pytest.raises(MinimiseOptionsError, match="max_it"):
+        shell.activate(*args, max_it=0)
+
+
+def test_closed_result_keeps_its_data_and_frees_its_shell(small_mesh):
+    """close() (or `with`) drops the result's Shell, so nothing holds its PETSc objects any
+    more; positions, summary and nodal shape stay as they were."""
+    r = shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.9, T, branches=1)
+    assert r.converged, r.reason
+    shape, summary, P = r.nodal_shape(), r.summary(), r.positions.copy()
+    assert summary["n_cells"] == r.shell.n_cells_global
+    alive = weakref.ref(r.shell)
+    with r:
+        pass
+    gc.collect()
+    assert r.shell is None and alive() is None
+    assert r.summary() == summary
+    np.testing.assert_array_equal(r.positions, P)
+    again = r.nodal_shape()
+    np.testing.assert_array_equal(again.cell_vertices, shape.cell_vertices)
+    np.testing.assert_array_equal(again.X, shape.X)
 
 
 @pytest.mark.mpi

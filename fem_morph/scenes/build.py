@@ -443,7 +443,7 @@ def _activate_kw(ctx, folder_label=""):
             f"activation{folder_label} t = {t:.3f}: {res.iterations} its ({res.method}), "
             f"{res.time:.2f} s{eta}"))
 
-    kw = dict(keep_states=a.keep_states, dt=a.dt, dt_min=a.dt_min, dt_max=a.dt_max,
+    kw = dict(keep_states=a.keep_states, step=a.step, step_min=a.step_min, step_max=a.step_max,
               coarse=None if a.coarse == "none" else "auto",
               thickness_path=None if a.thickness_path == "none" else (
                   shell.auto_thickness_path(a.thickness, start=a.path_thickness)

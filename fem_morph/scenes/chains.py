@@ -568,7 +568,7 @@ def run_inverse_family(ctx):
                 ctx.step = f"{names[v]}: inverse"
                 begin(v)
                 ctx.progress.detail(f"continuation {fam.parameter}: {prev:+.4f} → {v:+.4f}")
-                res = prob.continue_to(set_member, v, prev, fam.dt, opt)
+                res = prob.continue_to(set_member, v, prev, fam.step, opt)
                 record(v, res, {"path": {"from": prev, "steps": res.minimiser["taus"],
                                          "failed_steps": res.minimiser["failed_steps"]}})
                 alive, prev = res.converged, v

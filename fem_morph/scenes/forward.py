@@ -294,8 +294,11 @@ def run_check(ctx, folder, target, res, director) -> dict:
     kw = _activate_kw(ctx)
     if a.start == "base":
         kw.update(_from_base_kw(ctx, target, sheet))
-    check = shell.check_design(sheet, s.material.nu, a.thickness, relax_kw=dict(
-        method=s.relax.method, max_it=s.relax.max_it), **kw)
+    relax_opt = shell.RelaxOptions()
+    relax_opt = dataclasses.replace(relax_opt, minimise=dataclasses.replace(
+        relax_opt.minimise, method=s.relax.method, max_it=s.relax.max_it))
+    check = shell.check_design(sheet, s.material.nu, a.thickness,
+                               relax_options=relax_opt, **kw)
     ctx.built["activation_start"] = a.start
     ctx.timed("check", t0)
     summ = check.summary()

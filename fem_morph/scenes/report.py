@@ -200,7 +200,7 @@ def chain_description(scene: Scene) -> list:
     fam = s.family
     if fam is not None:
         vals = [float(v) for v in fam.values]
-        how = (f"by continuation from {fam.parameter} = {fam.start:g} (dt {fam.dt:g})"
+        how = (f"by continuation from {fam.parameter} = {fam.start:g} (step {fam.step:g})"
                if chain[0] == "inverse" else "each member on its own")
         if chain[0] == "inverse":
             vals = sorted(set(vals) | {float(fam.start)})

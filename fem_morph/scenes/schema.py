@@ -110,7 +110,7 @@ class FamilySpec:
     parameter: str = "tau"
     values: list = field(default_factory=list)
     start: float = 0.0        # the member solved from scratch; the others by continuation
-    dt: float = 0.25          # continuation step between members
+    step: float = 0.25        # continuation step between members (TOML key `dt` read too)
 
 
 @dataclass
@@ -143,9 +143,9 @@ class ActivateSpec:
     t_values: list = field(default_factory=list)  # fixed path parameters (empty: adaptive)
     method: str = "auto"
     max_it: int = 100
-    dt: float = 0.25
-    dt_min: float = 1e-3
-    dt_max: float = 0.5
+    step: float = 0.25        # the adaptive path step in t (TOML keys `dt`, `dt_min`,
+    step_min: float = 1e-3    # `dt_max` read too: RENAMED_KEYS)
+    step_max: float = 0.5
     perturbation: float = 0.01
     seed: int = 0
     keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
@@ -269,8 +269,33 @@ def _choice(value, allowed, where):
         raise SceneError(f"{where} '{value}' is not known{hint}; allowed: {', '.join(names)}")
 
 
+# Keys of earlier scene files, read as their present names: a step in a path parameter is
+# `step` (`dt` is the damped-dynamics time step alone). Giving both names is an error.
+RENAMED_KEYS = {"activate": {"dt": "step", "dt_min": "step_min", "dt_max": "step_max"},
+                "family": {"dt": "step"}}
+
+
+def _renamed(data: dict, where: str) -> dict:
+    """``data`` with the keys of RENAMED_KEYS under their present names."""
+    out = dict(data)
+    for sec, names in RENAMED_KEYS.items():
+        if not isinstance(out.get(sec), dict):
+            continue
+        table = dict(out[sec])
+        for old, new in names.items():
+            if old in table:
+                if new in table:
+                    raise SceneError(f"{where}: [{sec}] gives both '{old}' and '{new}' ('{old}' "
+                                     f"is the earlier name of '{new}'); give '{new}' alone")
+                table[new] = table.pop(old)
+        out[sec] = table
+    return out
+
+
 def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
-    """Validate a parsed scene (a dict as read from TOML) into a :class:`Scene`."""
+    """Validate a parsed scene (a dict as read from TOML) into a :class:`Scene`; keys of
+    RENAMED_KEYS are read under their present names."""
+    data = _renamed(data, where)
     top = {"name": str, "description": str, "solve": list}
     allowed = list(top) + [f.name for f in dataclasses.fields(Scene) if f.name not in top
                            and f.name != "base_dir"]
@@ -546,8 +571,8 @@ def _validate(s: Scene, where):
         else:
             raise SceneError(f"[family] is supported for solve = ['revolution'], ['activate'] "
                              f"or a chain starting with 'inverse'; got {list(solve)}")
-        if not f.dt > 0:
-            raise SceneError(f"[family] dt must be > 0; got {f.dt}")
+        if not f.step > 0:
+            raise SceneError(f"[family] step must be > 0; got {f.step}")
     elif solve == ("revolution",):
         raise SceneError("solve = ['revolution'] needs a [family] with values = [τ, ...]")
 
@@ -590,8 +615,11 @@ def load(path, overrides=()) -> Scene:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{path}: not valid TOML: {e}") from None
+    data = _renamed(data, str(path))
     for o in overrides:
         keys, value = parse_override(o)
+        if len(keys) == 2:
+            keys = [keys[0], RENAMED_KEYS.get(keys[0], {}).get(keys[1], keys[1])]
         d = data
         for k in keys[:-1]:
             d = d.setdefault(k, {})

@@ -32,6 +32,7 @@ from .energy import (
     BENDINGS,
     STRETCHES,
     ActivationResult,
+    RelaxOptions,
     Shell,
     ShellInputError,
     cell_lambda,
@@ -43,7 +44,7 @@ __all__ = [
     "AUTO_COARSEST", "AUTO_COARSEST_KOITER", "AUTO_LEVELS_ABOVE", "AUTO_RATIO", "BENDING",
     "BENDINGS", "BRANCH_MARGIN", "BRANCH_START", "POOR_ANGLE_DEG", "SADDLE_ESCAPES",
     "SADDLE_TRIES", "STRETCHES", "THIN_RATIO", "THIN_START", "ActivationOptions",
-    "ActivationResult", "DesignCheck", "Shell", "ShellInputError", "activate", "activate_path",
+    "ActivationResult", "DesignCheck", "RelaxOptions", "Shell", "ShellInputError", "activate", "activate_path",
     "auto_levels", "auto_thickness_path", "cell_lambda", "check_design", "perturbation_field",
     "relax",
 ]

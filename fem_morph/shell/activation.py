@@ -3,7 +3,7 @@ state — the λ path from flat (or from a start shape), the thickness path, mes
 choice between two branches, and restarts from saddles — configured by one
 :class:`ActivationOptions`.
 
-The energy and its minimisation on one mesh are :mod:`shell`'s (:class:`shell.Shell`); fields
+The energy and its minimisation on one mesh are :mod:`.energy`'s (:class:`Shell`); fields
 move between meshes through :mod:`transfer`. ``shell.activate``, ``shell.activate_path`` and
 ``shell.check_design`` are these functions.
 
@@ -23,7 +23,7 @@ import functools
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
@@ -34,17 +34,19 @@ from ..minimise import MinimiseOptions, escape_saddle, minimise, negative_curvat
 from ..transfer import prolong, sample_cells
 from .energy import (
     ActivationResult,
+    RelaxOptions,
     Shell,
     ShellInputError,
-    _check_thickness,
-    _psi_cells,
     cell_lambda,
+    cell_psi,
+    check_thickness,
+    options_of,
     relax,
     run_path,
 )
 
 
-@dataclass
+@dataclass(frozen=True)
 class ActivationOptions:
     """How :func:`activate` reaches the activated state (defaults in brackets).
 
@@ -53,13 +55,14 @@ class ActivationOptions:
     start shape (callable R(xy) → (n, 3) or an (n_owned, 3) array) instead of flat [None];
     ``perturbation``/``seed`` the symmetry-breaking z perturbation added to the start (0 to
     disable) [0.01, 0]; ``keep_states`` keeps every accepted state [False];
-    ``dt``/``dt_min``/``dt_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a fixed
-    list of t instead; ``easy_iterations`` a step that converged in fewer Newton iterations
-    grows dt [8]; ``predictor`` extrapolates the last two accepted states to the next t (secant
-    predictor) [True]; ``on_step(t, result)`` is called after every accepted step.
+    ``step``/``step_min``/``step_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a
+    fixed list of t instead; ``easy_iterations`` a step that converged in fewer Newton
+    iterations grows the step [8]; ``predictor`` extrapolates the last two accepted states to
+    the next t (secant predictor) [True]; ``on_step(t, result)`` is called after every accepted
+    step.
 
-    Newton (:class:`minimise.MinimiseOptions`): ``method`` ["auto"], ``max_it`` [100],
-    ``gtol`` [1e-10], ``rtol`` [1e-8].
+    ``minimise``: the Newton solves of every step (:class:`minimise.MinimiseOptions`)
+    [method "auto", max_it 100, gtol 1e-10, rtol 1e-8, the rest MinimiseOptions' defaults].
 
     The model: ``bending`` ("koiter" or "hinge") and ``stretch`` [shell.BENDING and its
     stretch].
@@ -74,18 +77,15 @@ class ActivationOptions:
     perturbation: float = 0.01
     seed: int = 0
     keep_states: bool = False
-    dt: float = 0.25
-    dt_min: float = 1e-3
-    dt_max: float = 0.5
+    step: float = 0.25
+    step_min: float = 1e-3
+    step_max: float = 0.5
     t_values: list | None = None
     easy_iterations: int = 8
     predictor: bool = True
     on_step: Callable | None = None
-    method: str = "auto"
-    max_it: int = 100
-    gtol: float = 1e-10
-    rtol: float = 1e-8
-    petsc_options: object = None  # the Newton steps' linear solve (MinimiseOptions.petsc_options)
+    minimise: MinimiseOptions = field(
+        default_factory=lambda: MinimiseOptions(gtol=1e-10, rtol=1e-8))
     bending: str | None = None
     stretch: str | None = None
     thickness_path: object = "auto"
@@ -96,31 +96,19 @@ class ActivationOptions:
     def __post_init__(self):
         if self.branches not in (1, 2, "auto"):
             raise ShellInputError(f"branches must be 1, 2 or 'auto'; got {self.branches!r}")
+        if not isinstance(self.minimise, MinimiseOptions):
+            raise ShellInputError(f"minimise must be a MinimiseOptions; got "
+                                  f"{type(self.minimise).__name__}")
 
-    def minimise_options(self) -> MinimiseOptions:
-        return MinimiseOptions(method=self.method, max_it=self.max_it, gtol=self.gtol,
-                               rtol=self.rtol, petsc_options=self.petsc_options)
-
-    def steps(self) -> dict:
+    def path_steps(self) -> dict:
         """The step control of :func:`minimise.follow_path`."""
-        return dict(dt=self.dt, dt_min=self.dt_min, dt_max=self.dt_max, t_values=self.t_values,
-                    easy_iterations=self.easy_iterations, on_step=self.on_step)
+        return dict(dt=self.step, dt_min=self.step_min, dt_max=self.step_max,
+                    t_values=self.t_values, easy_iterations=self.easy_iterations,
+                    on_step=self.on_step)
 
     def but(self, **changes) -> ActivationOptions:
         """A copy with ``changes``."""
         return dataclasses.replace(self, **changes)
-
-
-def options_of(options: ActivationOptions | None, kw: dict) -> ActivationOptions:
-    """``options`` (or the defaults) with the keyword options ``kw`` applied; an unknown one is
-    an error naming the known ones."""
-    known = {f.name for f in dataclasses.fields(ActivationOptions)}
-    bad = sorted(set(kw) - known)
-    if bad:
-        raise ShellInputError(f"unknown activation option(s) {bad}; known: {sorted(known)}")
-    if options is not None and not isinstance(options, ActivationOptions):
-        raise ShellInputError(f"options must be an ActivationOptions; got {type(options)}")
-    return dataclasses.replace(options or ActivationOptions(), **kw)
 
 
 # ----------------------------------------------------------------------------- mesh levels
@@ -131,7 +119,7 @@ AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
 # iterations); from 1 245 cells it reached the whole path's state in 7 iterations
 AUTO_COARSEST_KOITER = 1200
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
-COARSE_DT, COARSE_DT_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
+COARSE_STEP, COARSE_STEP_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
 
 
 def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:
@@ -199,13 +187,13 @@ BRANCH_MARGIN = 0.01  # ... and its state kept only if its Π is lower by more t
 
 
 def _releasing(f):
-    """``f`` returning an ActivationResult whose shell's direct solver is freed (its factor is
-    reused within one activation, not kept with the result)."""
+    """``f`` returning an ActivationResult whose shell is released (:meth:`Shell.release`: its
+    factor is reused within one activation, not kept with the result)."""
     @functools.wraps(f)
     def wrapped(*args, **kw):
         res = f(*args, **kw)
         if res.shell is not None:
-            res.shell.problem.release_direct()
+            res.shell.release()
         return res
 
     return wrapped
@@ -217,8 +205,9 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     """Activate the flat sheet ``flat_mesh`` with director ``director`` (ψ per cell from its
     centroid), Poisson ratio ``nu`` and activation ``lam`` (a number, one value per owned
     cell, or a callable λ(xy) of cell centroids (n, 2)), thickness ``thickness``, dialling λ
-    from 1 to ``lam``. ``options`` (:class:`ActivationOptions`), and any of its fields as
-    keywords (``activate(..., keep_states=True)``), say how; ``shell`` reuses a built
+    from 1 to ``lam``. ``options`` (:class:`ActivationOptions`), and any of its fields or of its
+    Newton options as keywords (``activate(..., keep_states=True, max_it=60)``, validated by
+    :func:`options_of`), say how; ``shell`` reuses a built
     :class:`shell.Shell` of ``flat_mesh`` (forms not recompiled).
 
     ``flat_mesh``: a :class:`meshing.Sheet` (e.g. ``meshing.disk(...)``) or a bare dolfinx
@@ -253,7 +242,7 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     path's states would be at t = 0.03). ``1``: one path. The result's ``branches`` says what
     was compared.
     """
-    opt = options_of(options, kw)
+    opt = options_of(ActivationOptions, options, kw)
     arrays = isinstance(flat_mesh, (tuple, list))
     if arrays:
         flat_mesh, director, lam, user_points = _mesh_of_arrays(flat_mesh, director, lam)
@@ -372,7 +361,7 @@ def _escape(res, opt) -> tuple[int, int]:
         if not escape_saddle(sh.problem):
             break
         k += 1
-        m = minimise(sh.problem, opt.minimise_options())
+        m = minimise(sh.problem, opt.minimise)
         res.iterations += m.iterations
         res.steps.append({"t": res.t_reached, "iterations": m.iterations, "method": m.method,
                           "time_s": m.time, "energy": m.energy, "escape": k})
@@ -461,15 +450,15 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     converged=False with the last good state.
     """
     t_start_clock = time.perf_counter()
-    opt = options_of(options, kw)
+    opt = options_of(ActivationOptions, options, kw)
     nu = check_nu(nu)
-    thickness = _check_thickness(thickness)
+    thickness = check_thickness(thickness)
     flat_mesh = meshing.as_sheet(flat_mesh)
     ts = _thickness_list(opt.thickness_path, thickness)
     if len(ts) > 1:
         res = activate_path(flat_mesh, director, nu, lam, ts[0], opt.but(thickness_path=None),
                             shell=shell)
-        return _thin_down(res, ts, opt.minimise_options(), t_start_clock)
+        return _thin_down(res, ts, opt.minimise, t_start_clock)
     start = opt.start
     if start is None and not opt.perturbation:
         # exactly flat: ∂Π/∂z = 0 and ∂²Π/∂z∂(x, y) = 0 there, so Newton never leaves the
@@ -480,7 +469,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=opt.bending,
                                                stretch=opt.stretch)
     sh.set_thickness(thickness)
-    psi = _psi_cells(director, sh)
+    psi = cell_psi(director, sh)
     lam_target = cell_lambda(lam, sh.centroids, sh.comm)
     lam_path = opt.lam_path
     if lam_path is not None:
@@ -519,8 +508,8 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
 
     set_abar_at(0.0)
     sh.set_positions(start, opt.perturbation, opt.seed)
-    res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.steps(),
-                   opt.minimise_options(), opt.predictor)
+    res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
+                   opt.minimise, opt.predictor)
     res.reason = fallback + res.reason
     return res
 
@@ -539,7 +528,7 @@ def auto_thickness_path(t: float, start: float = THIN_START) -> list[float]:
     cones within 0.2° of the exact angle). It can also lose the buckled state
     altogether: the 4 × 2 pill of Fig 7 followed at 0.03 stays flat, a saddle Newton converges
     to (docs/hard-cases.md). Hence the default 0.01, and ``start`` for the cases that need it."""
-    start = _check_thickness(start)
+    start = check_thickness(start)
     if t >= start:
         return [t]
     k = math.ceil(math.log(start / t) / math.log(THIN_RATIO) - 1e-12)
@@ -554,7 +543,7 @@ def _thickness_list(path, t) -> list[float]:
             raise ShellInputError(f"thickness_path must be None, 'auto' or a list of "
                                   f"thicknesses; got {path!r}")
         return auto_thickness_path(t)
-    ts = [_check_thickness(x) for x in path]
+    ts = [check_thickness(x) for x in path]
     if not ts or abs(ts[-1] - t) > 1e-15 * t:
         ts.append(t)
     if any(b >= a for a, b in zip(ts, ts[1:])):
@@ -596,7 +585,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     """Mesh sequencing (see :func:`activate`): the path on levels[0], then one Newton solve at
     the target on each finer level and on ``sh``, each from the smooth interpolant below."""
     director, nu, lam, thickness = case
-    lam_path, newton = opt.lam_path, opt.minimise_options()
+    lam_path, newton = opt.lam_path, opt.minimise
     lam_fine = lam_at(1.0) if lam_path is None else None
 
     def on_level(m):
@@ -604,7 +593,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         cent = meshing.cell_vertices(m).mean(axis=1)
         d = director
         if getattr(director, "cell_values", None) is not None:
-            d = directors.from_cells(sample_cells(_psi_cells(director, sh), sh.centroids, cent,
+            d = directors.from_cells(sample_cells(cell_psi(director, sh), sh.centroids, cent,
                                                   sh.comm))
         lm = lam
         if lam_path is not None:
@@ -617,8 +606,9 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     d0, lam0 = on_level(levels[0])
     # the branch is chosen on the coarse path, and steps there are cheap: take them short
     # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
-    # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
-    coarse_opt = opt.but(dt=min(opt.dt, COARSE_DT), dt_max=min(opt.dt_max, COARSE_DT_MAX),
+    # β = 62.8° instead of 56.1°, with step 0.25 from flat; step 0.1 finds the lower one)
+    coarse_opt = opt.but(step=min(opt.step, COARSE_STEP),
+                         step_max=min(opt.step_max, COARSE_STEP_MAX),
                          coarse=None, bending=sh.bending, stretch=sh.stretch)
     cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)  # (factor freed)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
@@ -636,11 +626,11 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         lam1 = lam_at(1.0) if m is None else (
             cell_lambda(lambda xy: lam_path(1.0, xy), s.centroids, s.comm)
             if lam_path is not None else cell_lambda(lm, s.centroids, s.comm))
-        s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
+        s.set_abar(abar(cell_psi(dm, s), lam1, nu))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         r = minimise(s.problem, newton)
         if s is not sh:
-            s.problem.release_direct()  # an intermediate level: its factor is done with
+            s.release()  # an intermediate level: its factor is done with
         its += r.iterations
         es, eb = s.energies()
         steps.append({"t": 1.0, "iterations": r.iterations, "method": r.method,
@@ -700,16 +690,19 @@ class DesignCheck:
                 "distance": self.distance, "relax_to_target": self.relax_to_target}
 
 
-def check_design(sheet, nu, thickness, *, allow_reflection: bool = False,
-                 relax_kw: dict | None = None, **activate_kw) -> DesignCheck:
-    """Simulate a design: relax the target on ``sheet`` (an :class:`inverse.FlatSheet`) and
-    activate the sheet's λ pattern (``activate_kw`` go to :func:`activate`, e.g. a
-    ``perturbation`` sign that biases the bending direction, or a ``start`` and ``lam_path``),
+def check_design(sheet, nu, thickness, options: ActivationOptions | None = None, *,
+                 allow_reflection: bool = False, relax_options: RelaxOptions | None = None,
+                 **activate_kw) -> DesignCheck:
+    """Simulate a design: relax the target on ``sheet`` (an :class:`inverse.FlatSheet`,
+    :class:`RelaxOptions` ``relax_options``) and activate the sheet's λ pattern (``options``
+    and ``activate_kw`` as for :func:`activate`, e.g. a ``perturbation`` sign that biases the
+    bending direction, or a ``start`` and ``lam_path``),
     then compare the two after rigid alignment (a reflection allowed only with
     ``allow_reflection``: a twister and its mirror image are different shapes). Collective."""
     comm = sheet.mesh.comm
-    relaxed = relax(sheet.mesh, sheet.target_of, thickness, **(relax_kw or {}))
-    activated = activate(sheet.mesh, sheet.director, nu, sheet.lam, thickness, **activate_kw)
+    relaxed = relax(sheet.mesh, sheet.target_of, thickness, relax_options)
+    activated = activate(sheet.mesh, sheet.director, nu, sheet.lam, thickness, options,
+                         **activate_kw)
     d = analysis.distance(activated.positions, relaxed.positions, comm,
                           allow_reflection=allow_reflection)
     to_target = analysis.distance(relaxed.positions, sheet.target_of(relaxed.reference), comm,

@@ -12,7 +12,7 @@ Two bending models (``Shell(bending=...)``, module default BENDING):
     (Y = 3μ, ν = ½, Q(M) = 2μ[tr(M)² + tr(M²)]) per unit area of ā; ``stretch="neohookean"``
     puts W (below) in place of W_K. b_ij = n·φ,ᵢⱼ per triangle from the quadratic fitted to
     the triangle's vertices and its neighbours' opposite vertices (least squares over up to 9
-    nearby nodes at the free edge): :mod:`patch_bending`.
+    nearby nodes at the free edge): :mod:`.koiter`.
 
 ``"hinge"``  the earlier normal-jump energy, described next (kept for comparison).
 
@@ -40,7 +40,7 @@ areas in the bending term are measured in the programmed metric ā (``bend_lengt
 "programmed"``, the default): with flat lengths the bending stiffness would be anisotropic by
 (λ/λ^(−ν))² wherever ā is, and select a non-spherical isometry of a spherical design
 (docs/curvature.md). MorphoShell's stretch is 4× the standard Koiter form, so its t matches
-t/2 here (see DESIGN.md).
+t/2 here (docs/shell.md).
 
 Every integrand is piecewise constant for P1 positions, so quadrature degree 0 is exact; it
 is set explicitly on every form (UFL would otherwise estimate degree ~80).
@@ -52,11 +52,14 @@ where it sits (the plane of A, B, C stays horizontal). Use :func:`analysis.axis_
 orient a surface of revolution for plotting.
 
 The activation strategy — the λ path, thickness path, mesh sequencing, branches, saddle
-restarts — is :mod:`activation`'s (``shell.activate`` is :func:`activation.activate`); moving
-fields between meshes is :mod:`transfer`'s.
+restarts — is :mod:`.activation`'s (``shell.activate``), which builds on this module; moving
+fields between meshes is :mod:`transfer`'s. Options are frozen dataclasses composed with
+:class:`minimise.MinimiseOptions` (:class:`RelaxOptions` here), keywords taken at the public
+entry points only (:func:`options_of`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -73,6 +76,7 @@ from .. import compat, meshing
 from ..errors import InputError
 from ..metric import W_membrane, check_lam
 from ..minimise import EnergyProblem, MinimiseOptions, follow_path
+from ..transfer import NodalShape
 from .koiter import (
     PatchBending,
     PatchEnergyProblem,
@@ -99,7 +103,14 @@ class ActivationResult:
     ``positions``: (n_owned, 3) positions of the nodes owned by this rank, ``reference`` their
     flat (x, y); ``t_reached`` the path parameter of the last good state (1 = target);
     ``states``: [(t, positions (n_owned, 3))] if kept (t = 0 is the perturbed start);
-    ``steps``: one dict per accepted step; energies in units of μ (Π itself, not Π/(μt)).
+    ``steps``: one dict per accepted step; energies in units of μ (Π itself, not Π/(μt));
+    ``cell_vertices`` the flat vertices (n_cells, 3, 2) of the owned cells, ``n_nodes`` and
+    ``n_cells`` the global counts (taken from ``shell`` when not given).
+
+    ``shell``: the :class:`Shell` the result was computed on, in its final state (to write
+    fields on its mesh, continue on it, or reuse its compiled forms), released
+    (:meth:`Shell.release`) but holding its matrices and vectors. :meth:`close` (or ``with``
+    the result) drops it; the data fields stay.
     """
 
     converged: bool
@@ -120,11 +131,41 @@ class ActivationResult:
     levels: list = field(default_factory=list)    # mesh sequencing: one dict per level
     negative_curvature: int | None = None         # the saddle check's count, if it ran
     input_positions: np.ndarray | None = None     # array input: positions in input order
+    cell_vertices: np.ndarray | None = None
+    n_nodes: int | None = None
+    n_cells: int | None = None
+
+    def __post_init__(self):
+        if self.shell is not None:
+            if self.cell_vertices is None:
+                self.cell_vertices = self.shell.cell_vertices()
+            if self.n_nodes is None:
+                self.n_nodes = self.shell.n_nodes_global
+            if self.n_cells is None:
+                self.n_cells = self.shell.n_cells_global
 
     def nodal_shape(self, positions=None):
         """The shape as arrays (:class:`transfer.NodalShape`; ``positions`` replaces the
         result's own, e.g. a kept state)."""
-        return self.shell.nodal_shape(self.positions if positions is None else positions)
+        if self.cell_vertices is None:
+            raise ShellInputError("the result has no cells (made without a shell)")
+        P = self.positions if positions is None else positions
+        return NodalShape(self.reference.copy(), np.asarray(P, float), self.cell_vertices.copy())
+
+    def close(self) -> None:
+        """Drop the result's :class:`Shell` after releasing it (:meth:`Shell.release`): its
+        PETSc matrices and vectors are freed with it (petsc4py's collective clean-up runs on
+        the next release or minimisation on the same communicator). ``shell`` is None after;
+        the data fields stay. Collective."""
+        if self.shell is not None:
+            sh, self.shell = self.shell, None
+            sh.release()
+
+    def __enter__(self) -> ActivationResult:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     def stretch_fraction(self) -> float:
@@ -136,13 +177,12 @@ class ActivationResult:
                 "n_steps": len(self.steps), "n_failed": self.n_failed,
                 "iterations": self.iterations, "time_s": self.time, "energy": self.energy,
                 "stretch_energy": self.stretch_energy, "bend_energy": self.bend_energy,
-                "n_nodes": None if self.shell is None else self.shell.n_nodes_global,
-                "n_cells": None if self.shell is None else self.shell.n_cells_global,
+                "n_nodes": self.n_nodes, "n_cells": self.n_cells,
                 **({"branches": self.branches} if self.branches else {})}
 
 
 # ----------------------------------------------------------------------------- the shell
-def _check_thickness(t) -> float:
+def check_thickness(t) -> float:
     if isinstance(t, bool) or not isinstance(t, (Real, np.floating)) or not math.isfinite(t) \
             or t <= 0:
         raise ShellInputError(f"thickness t must be a finite number > 0; got {t!r}")
@@ -188,7 +228,7 @@ class Shell:
         self.Q = compat.function_space(flat_mesh, "DG", 0)
         self.abar_fn = [dolfinx.fem.Function(self.Q, name=n) for n in ("abar11", "abar12",
                                                                         "abar22")]
-        self.t = dolfinx.fem.Constant(flat_mesh, PETSc.ScalarType(_check_thickness(thickness)))
+        self.t = dolfinx.fem.Constant(flat_mesh, PETSc.ScalarType(check_thickness(thickness)))
         self.n_cells = compat.owned_cells(flat_mesh)
         self.n_cells_global = self.comm.allreduce(self.n_cells, op=MPI.SUM)
         imap = self.V.dofmap.index_map
@@ -260,7 +300,7 @@ class Shell:
 
             Π/(μt) = ∫ {½ W(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,  κ = ā⁻¹ b,
 
-        b from the quadratic patch of each triangle (:mod:`patch_bending`)."""
+        b from the quadratic patch of each triangle (:mod:`.koiter`)."""
         F = ufl.grad(self.w)
         a = F.T * F
         a11, a12, a22 = self.abar_fn
@@ -374,8 +414,6 @@ class Shell:
     def nodal_shape(self, positions=None):
         """The current shape (or ``positions``, (n_owned, 3)) as arrays of the owned nodes and
         cells (:class:`transfer.NodalShape`)."""
-        from ..transfer import NodalShape
-
         P = self.positions() if positions is None else np.asarray(positions, float)
         return NodalShape(self.X[: self.n_nodes].copy(), P, self.cell_vertices())
 
@@ -422,7 +460,15 @@ class Shell:
         return t * es, t * eb
 
     def set_thickness(self, t) -> None:
-        self.t.value = _check_thickness(t)
+        self.t.value = check_thickness(t)
+
+    def release(self) -> None:
+        """Free the solver state kept between solves: the direct solver's factor (reused along
+        a path; the next solve makes it again) and the condensed matrices, then the PETSc
+        objects petsc4py parked (:meth:`minimise.EnergyProblem.collect_garbage`). The forward
+        shell frees PETSc objects here only. Collective."""
+        self.problem.release_direct()
+        self.problem.collect_garbage()
 
 
 def perturbation_field(X, amplitude, seed=0, size=1.0):
@@ -471,7 +517,7 @@ def cell_lambda(lam, xy, comm, what="λ"):
     return _on_every_rank(values, comm)
 
 
-def _psi_cells(director, shell):
+def cell_psi(director, shell):
     if getattr(director, "cell_values", None) is not None:
         v = np.asarray(director.cell_values, float)
         if v.shape != (shell.n_cells,):
@@ -515,24 +561,73 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
                             time.perf_counter() - t0, es + eb, es, eb, states, sh)
 
 
-def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 200,
-          gtol: float = 1e-9, rtol: float = 1e-9, thickness_path=None,
-          shell: Shell | None = None, bending: str | None = None,
-          stretch: str | None = None, petsc_options=None) -> ActivationResult:
+# ----------------------------------------------------------------------------- options
+def options_of(cls, options, kw: dict):
+    """``options`` (an instance of the frozen options dataclass ``cls``, or its defaults) with
+    the keywords ``kw`` of a public entry point applied: a field of ``cls``, or a field of its
+    Newton options ``cls.minimise`` (:class:`minimise.MinimiseOptions`: ``method``, ``max_it``,
+    ``gtol``, ...). An unknown key is an error naming it and the known ones. ``dt`` is the
+    damped-dynamics time step alone: give it inside ``minimise=MinimiseOptions(...)``; the
+    step of a path in t is ``step``/``step_min``/``step_max``."""
+    if options is not None and not isinstance(options, cls):
+        raise ShellInputError(f"options must be a {cls.__name__}; got {type(options).__name__}")
+    opt = options if options is not None else cls()
+    own = {f.name for f in dataclasses.fields(cls)}
+    newton = {f.name for f in dataclasses.fields(MinimiseOptions)} - {"dt"}
+    renamed = {"dt": "step", "dt_min": "step_min", "dt_max": "step_max"}
+    bad = sorted(set(kw) - own - newton)
+    if bad:
+        hints = [f"{k} (the path step is {renamed[k]!r}; the damped-dynamics dt goes in "
+                 "minimise=MinimiseOptions(dt=...))" for k in bad if k in renamed]
+        raise ShellInputError(f"unknown {cls.__name__} option(s) {bad}"
+                              + (f": {'; '.join(hints)}" if hints else "")
+                              + f"; known: {sorted(own)} and the Newton options "
+                                f"{sorted(newton)}")
+    mine = {k: v for k, v in kw.items() if k in own}
+    sub = {k: v for k, v in kw.items() if k not in own}
+    if sub:
+        mine["minimise"] = dataclasses.replace(mine.get("minimise", opt.minimise), **sub)
+    return dataclasses.replace(opt, **mine)
+
+
+@dataclass(frozen=True)
+class RelaxOptions:
+    """How :func:`relax` relaxes a target (defaults in brackets): ``thickness_path``
+    thicknesses to relax through in turn (stiffer first), ending at the thickness, else one
+    minimisation [None]; the model ``bending`` and ``stretch`` [BENDING and its
+    stretch]; ``minimise`` the Newton solves [method "auto", max_it 200, gtol 1e-9, rtol
+    1e-9, the rest MinimiseOptions' defaults]: a relaxation can move far from the target (the
+    six-lobe twister of Fig S2 at 700 cells takes 84 iterations with Koiter bending)."""
+
+    thickness_path: list | None = None
+    bending: str | None = None
+    stretch: str | None = None
+    minimise: MinimiseOptions = field(
+        default_factory=lambda: MinimiseOptions(max_it=200, gtol=1e-9, rtol=1e-9))
+
+    def __post_init__(self):
+        if not isinstance(self.minimise, MinimiseOptions):
+            raise ShellInputError(f"minimise must be a MinimiseOptions; got "
+                                  f"{type(self.minimise).__name__}")
+
+
+def relax(flat_mesh, target, thickness, options: RelaxOptions | None = None, *,
+          shell: Shell | None = None, **kw) -> ActivationResult:
     """Bend relaxation of a target surface (Figs 6–7, row 2): program the target's own metric
     (ā := the metric of the P1 target, per cell) and relax from the target to the nearest
     bend-minimising isometry. ``flat_mesh``: a :class:`meshing.Sheet` or a dolfinx mesh.
 
     ``target``: a map R(xy (n, 2)) → (n, 3) of the flat mesh's nodes, an (n_owned, 3) array of
-    node positions, or an :class:`ActivationResult` on the same mesh. ``thickness_path``: an
-    optional increasing list of thicknesses ending at ``thickness`` to relax through (stiffer
-    first), else one minimisation. ``max_it`` Newton iterations: a relaxation can move far
-    from the target (the six-lobe twister of Fig S2 at 700 cells takes 84 with Koiter bending).
+    node positions, or an :class:`ActivationResult` on the same mesh. ``options``
+    (:class:`RelaxOptions`), and any of its fields or of its Newton options as keywords
+    (``relax(..., max_it=300, thickness_path=[0.03])``), say how; ``shell`` reuses a built
+    :class:`Shell` of ``flat_mesh``.
     """
+    opt = options_of(RelaxOptions, options, kw)
     t_clock = time.perf_counter()
-    thickness = _check_thickness(thickness)
-    sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=bending,
-                                               stretch=stretch)
+    thickness = check_thickness(thickness)
+    sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=opt.bending,
+                                               stretch=opt.stretch)
     if isinstance(target, ActivationResult):
         target = target.positions
     sh.set_positions(target)
@@ -543,21 +638,19 @@ def relax(flat_mesh, target, thickness, *, method: str = "auto", max_it: int = 2
         raise ShellInputError(f"target has {nbad} degenerate triangles (det a ≤ 0); a target "
                               "must be an immersion of the flat mesh")
     sh.set_abar(A)
-    ts = list(thickness_path) if thickness_path is not None else [thickness]
+    ts = list(opt.thickness_path) if opt.thickness_path is not None else [thickness]
     if abs(ts[-1] - thickness) > 1e-15:
         ts.append(thickness)
     for t in ts:
-        _check_thickness(t)
+        check_thickness(t)
 
-    opt = MinimiseOptions(method=method, max_it=max_it, gtol=gtol, rtol=rtol,
-                          petsc_options=petsc_options)
     tvals = np.linspace(0, 1, len(ts) + 1)[1:]
 
     def set_param(s):
         i = int(np.argmin(np.abs(tvals - s)))
         sh.set_thickness(ts[i] if s > 0 else ts[0])
 
-    res = run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt)
-    sh.problem.release_direct()  # the factor is reused along the path, not kept after it
+    res = run_path(sh, set_param, False, t_clock, dict(t_values=list(tvals)), opt.minimise)
+    sh.release()  # the factor is reused along the path, not kept after it
     return res
 
