@@ -173,6 +173,22 @@ def test_override_and_defaults(tmp_path):
         scenes.load(p, ["domain.n_tri=5"])
 
 
+def test_earlier_step_keys_are_read_as_step(tmp_path):
+    """[activate] dt/dt_min/dt_max and [family] dt, the earlier names of the path steps, load
+    as step/step_min/step_max (in the file and in an override); both names at once refused."""
+    p = write_scene(tmp_path, "solve = ['inverse', 'activate']\n[target]\nkind = 'cone'\n"
+                    "[family]\nparameter = 'tau'\nvalues = [0.0, 0.5]\ndt = 0.125\n"
+                    "[activate]\ndt = 0.1\ndt_min = 0.01\n")
+    s = scenes.load(p, ["activate.dt_max=0.2"])
+    assert (s.activate.step, s.activate.step_min, s.activate.step_max) == (0.1, 0.01, 0.2)
+    assert s.family.step == 0.125
+    assert scenes.load(p, ["activate.step=0.3"]).activate.step == 0.3
+    both = write_scene(tmp_path, "solve = ['relax']\n[target]\nkind = 'cone'\n"
+                       "[activate]\ndt = 0.1\nstep = 0.2\n", name="both.toml")
+    with pytest.raises(scenes.SceneError, match="both 'dt' and 'step'"):
+        scenes.load(both)
+
+
 def test_bundled_scenes_one_per_figure():
     """Every demo (one per figure of the paper) has a bundled scene that names it."""
     b = scenes.bundled()
@@ -604,7 +620,7 @@ def test_point_field_reads_lambda_grid(tmp_path):
     xs = np.linspace(-1, 1, 11)
     X, Y = np.meshgrid(xs, xs)
     V = np.where(np.hypot(X, Y) <= 1, 1 + 0.1 * X - 0.2 * Y, np.nan)
-    scene_build._write_grid(tmp_path, xs, xs, V, "t", "lambda")
+    scene_build.write_grid(tmp_path, xs, xs, V, "t", "lambda")
     f = userdata.load_point_field(tmp_path / "lambda_grid.csv", "λ", positive=True)
     q = np.array([[0.13, -0.27], [0.5, 0.1]])
     assert np.allclose(f(q), 1 + 0.1 * q[:, 0] - 0.2 * q[:, 1])
@@ -765,21 +781,21 @@ def test_saved_inverse_state_restores_exactly(tmp_path):
     ctx = scenes.RunContext(sc, folder, comm, scenes.Progress(comm, 0))
     target = scenes.build_target(sc, comm, ctx=ctx)
     prob, _ = scene_chains._make_inverse(ctx, target)
-    prob.solve(scene_build._options(sc.inverse))
+    prob.solve(scene_build.solver_options(sc.inverse))
     solved = prob.w.x.array.copy()
-    scene_store._save_state(folder / "a.npz", prob, comm)
+    scene_store.save_state(folder / "a.npz", prob, comm)
     prob.reset()                                      # another state ...
     assert not np.array_equal(prob.w.x.array, solved)
-    scene_store._load_state(folder / "a.npz", prob, comm)  # ... and back, exactly
+    scene_store.load_state(folder / "a.npz", prob, comm)  # ... and back, exactly
     assert np.array_equal(prob.w.x.array, solved)
-    scene_store._save_state(folder / "b.npz", prob, comm)
+    scene_store.save_state(folder / "b.npz", prob, comm)
     if comm.rank == 0:
         a, b = np.load(folder / "a.npz"), np.load(folder / "b.npz")
         assert np.array_equal(a["s"], b["s"]) and np.array_equal(a["u"], b["u"])
     if comm.size > 1:  # the file written on 2 ranks restores the same values on one
         solo = scenes.build_target(sc, MPI.COMM_SELF, ctx=ctx)
         prob1, _ = scene_chains._make_inverse(dataclasses_replace(ctx, comm=MPI.COMM_SELF), solo)
-        scene_store._load_state(folder / "a.npz", prob1, MPI.COMM_SELF)
+        scene_store.load_state(folder / "a.npz", prob1, MPI.COMM_SELF)
         lam1, _ = prob1.cell_values()
         lam, _ = prob.cell_values()
         o1 = np.asarray(solo.mesh.topology.original_cell_index)[: len(lam1)]
@@ -805,10 +821,10 @@ def test_a_failed_alternative_is_not_a_failed_step():
            "channel": {"converged": True, "branches": {"second": {"converged": False}}},
            "family": [{"dir": "members/tau=0.0", "converged": True,
                        "check": {"converged": True, "activate": {"converged": True}}}]}
-    assert report._all_converged(res) is True
+    assert report.all_converged(res) is True
     res["family"][0]["check"]["activate"]["converged"] = False
-    assert report._all_converged(res) is False
-    assert report._all_converged({}) is None
+    assert report.all_converged(res) is False
+    assert report.all_converged({}) is None
 
 
 def test_library_readers_solid_header_binary_stl_and_texture_obj(tmp_path):

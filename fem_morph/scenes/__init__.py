@@ -33,7 +33,9 @@ The package's modules: :mod:`.schema` (the sections, validation, reading a scene
 :mod:`.build` (what a scene builds), :mod:`.store` (manifests, fingerprints, member folders,
 atomic runs), :mod:`.report` (verdicts, tables, ``show``, ``check``), :mod:`.chains`
 (:func:`run`, the inverse and revolution chains), :mod:`.forward` (activation, relaxation, the
-design check, their outputs). ``fem_morph.scenes`` re-exports all of it.
+design check, their outputs); they share the names each defines without a leading underscore
+(the package's internal interface). ``__all__`` below is the public API; the bundled scenes
+are the TOML files of ``bundled/`` (:func:`bundled`, :func:`find`).
 """
 from .build import Progress, build_director, build_target, versions, write_lambda_grid
 from .chains import RunContext, run
@@ -44,6 +46,7 @@ from .schema import (
                      DOMAIN_SHAPES,
                      FORWARD_FAMILY,
                      POSITIONS_FORMATS,
+                     RENAMED_KEYS,
                      REV_DIRECTORS,
                      REV_PROTOCOLS,
                      SOLVE_CHAINS,
@@ -79,5 +82,14 @@ from .store import (
                      resolved,
 )
 
-__all__ = [n for n in dir() if not n.startswith("_") and n not in ("schema", "build", "store",
-                                                                    "report", "chains")]
+__all__ = [
+    "ACTIVATE_LAMS", "ActivateSpec", "DESIGN_DIRECTORS", "DOMAIN_SHAPES", "DirectorSpec",
+    "DomainSpec", "FORWARD_FAMILY", "FamilySpec", "InverseSpec", "MANIFEST", "Material",
+    "OutputSpec", "POSITIONS_FORMATS", "Progress", "RENAMED_KEYS", "REV_DIRECTORS", "REV_PROTOCOLS", "RelaxSpec",
+    "RevolutionSpec", "RunConflict", "RunContext", "SOLVE_CHAINS", "STOP_ENV", "Scene",
+    "SceneError", "SolveFailed", "StopRequested", "TARGET_KINDS", "TargetSpec", "build_director",
+    "build_target", "bundled", "chain_description", "check_inputs", "describe", "differences",
+    "find", "fingerprint", "finished", "from_dict", "inverse_solved", "load",
+    "member_fingerprint", "parse_override", "resolved", "run", "show", "versions",
+    "write_lambda_grid",
+]

@@ -4,14 +4,34 @@ from __future__ import annotations
 
 import logging
 import math
+import subprocess
 import sys
 import time
 from pathlib import Path
 
+import dolfinx
 import numpy as np
+import petsc4py
+from petsc4py import PETSc
 
-from ..io import gather_rows
-from .schema import Material, RevolutionSpec, Scene, SceneError, SolveFailed, _resolve
+import fem_morph
+
+from .. import (
+    compat,
+    curvature,
+    directors,
+    meshing,
+    plotting,
+    revolution as rv,
+    shell,
+    targets,
+    transfer,
+    userdata,
+)
+from ..io import atomic_write_text, gather_rows
+from ..minimise import MinimiseOptions
+from ..userdata import sample_grid
+from .schema import Material, RevolutionSpec, Scene, SceneError, SolveFailed
 
 LOGGER = "fem_morph.progress"  # the run's progress lines (stderr on rank 0, run.log)
 
@@ -138,19 +158,12 @@ class Progress:
 
 
 def versions(comm) -> dict:
-    import dolfinx
-    import petsc4py
-    from petsc4py import PETSc
-
-    import fem_morph
 
     v = {"fem_morph": fem_morph.__version__, "dolfinx": dolfinx.__version__,
          "petsc4py": petsc4py.__version__,
          "petsc": ".".join(str(x) for x in PETSc.Sys.getVersion()),
          "numpy": np.__version__, "python": sys.version.split()[0], "mpi_ranks": comm.size}
     try:
-        import subprocess
-
         root = Path(fem_morph.__file__).resolve().parents[1]
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
                              capture_output=True, text=True, timeout=5)
@@ -161,9 +174,7 @@ def versions(comm) -> dict:
     return v
 
 
-def _owned_flat_triangles(mesh, flat_positions):
-    from .. import compat
-
+def owned_flat_triangles(mesh, flat_positions):
     nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
     return np.asarray(flat_positions, float)[nodes]
 
@@ -172,42 +183,34 @@ def write_lambda_grid(out, triangles, values, n, comm, title="λ on the flat she
                       label="lambda"):
     """``lambda_grid.csv`` (x, y, λ; NaN outside the sheet) and ``lambda_grid.png`` (a raster)
     from the owned flat triangles (n, 3, 2) and their λ on every rank; rank 0 writes."""
-    from ..userdata import sample_grid
-
     tri = gather_rows(comm, triangles)
     val = gather_rows(comm, values)
     if comm.rank != 0 or n <= 0:
         return []
     xs, ys, V = sample_grid(tri, val, n)
-    return _write_grid(out, xs, ys, V, title, label)
+    return write_grid(out, xs, ys, V, title, label)
 
 
 GRID_LABELS = {"lambda": "stretch λ [–]"}  # colour bar: quantity [unit] of a CSV column
 
 
-def _write_grid(out, xs, ys, V, title, label):
-    from ..io import atomic_write_text
-
+def write_grid(out, xs, ys, V, title, label):
     X, Y = np.meshgrid(xs, ys)
     rows = np.column_stack([X.ravel(), Y.ravel(), V.ravel()])
     lines = [f"x,y,{label}"] + [f"{x:.9g},{y:.9g},{v:.9g}" if np.isfinite(v) else
                                 f"{x:.9g},{y:.9g},nan" for x, y, v in rows]
     atomic_write_text(Path(out) / "lambda_grid.csv", "\n".join(lines) + "\n")
-    from .. import plotting
-
     plotting.grid_png(Path(out) / "lambda_grid.png", xs, ys, V,
                       f"{title} ({len(xs)}×{len(ys)} grid)", GRID_LABELS.get(label, label))
     return ["lambda_grid.csv", "lambda_grid.png"]
 
 
-def _target_map(kind, p, m: Material, ctx=None):
+def target_map(kind, p, m: Material, ctx=None):
     """(reference domain, R(X)) of the scene's target with params ``p``: an analytic one of
     :func:`targets.analytic_map`, or ``bent_channel`` (the run context's channel, activated once
     and cached)."""
-    from .. import targets
-
     if kind == "bent_channel":
-        return _flat_domain(ctx.scene), _bent_channel(ctx, p.get("c", 1.5)).map(p.get("tau", 0.0))
+        return flat_domain(ctx.scene), _bent_channel(ctx, p.get("c", 1.5)).map(p.get("tau", 0.0))
     try:
         return targets.analytic_map(kind, p, m.Lambda, m.nu)
     except targets.TargetError as e:
@@ -218,8 +221,6 @@ def _uniform_activation(ctx, key, mesh_of, what):
     """The scene's [director] activated at uniform Λ and [activate] thickness on the mesh
     ``mesh_of()`` builds — once per run (cached under ``key``, timed as ``activate_<key>``,
     its summary in ``results[key]``); a failure stops the run (:class:`SolveFailed`)."""
-    from .. import shell
-
     if key not in ctx.cache:
         s = ctx.scene
         step, ctx.step = ctx.step, what
@@ -228,7 +229,7 @@ def _uniform_activation(ctx, key, mesh_of, what):
                           f"Λ = {s.material.Lambda:g}, ν = {s.material.nu:g}")
         t0 = time.perf_counter()
         res = shell.activate(mesh, build_director(s), s.material.nu, s.material.Lambda,
-                             s.activate.thickness, **dict(_activate_kw(ctx), keep_states=False))
+                             s.activate.thickness, **dict(activate_kw(ctx), keep_states=False))
         ctx.timed(f"activate_{key}", t0)
         ctx.results[key] = res.summary()
         if not res.converged:
@@ -242,10 +243,8 @@ def _uniform_activation(ctx, key, mesh_of, what):
 def _bent_channel(ctx, c):
     """Fig 7: the τ = 0 channel — the scene's [director] on its [domain] at uniform Λ — as a
     :class:`targets.BentChannel` family with ρ_m = c/τ."""
-    from .. import targets
-
     if ("bent", c) not in ctx.cache:
-        channel = _uniform_activation(ctx, "channel", lambda: _flat_mesh(ctx), "τ = 0 channel")
+        channel = _uniform_activation(ctx, "channel", lambda: forward_sheet(ctx), "τ = 0 channel")
         ctx.cache[("bent", c)] = targets.BentChannel(channel, ctx.comm, c)
     return ctx.cache[("bent", c)]
 
@@ -253,64 +252,52 @@ def _bent_channel(ctx, c):
 def _base_activation(ctx, target):
     """The base shape of a family: the scene's [director] on the target's reference domain
     activated at uniform Λ (for ``bent_channel`` the channel itself), once per run."""
-    from .. import meshing
-
     s = ctx.scene
     if s.target.kind == "bent_channel":
         return _bent_channel(ctx, s.target.params.get("c", 1.5)).channel
     return _uniform_activation(ctx, "base", lambda: meshing.mesh_domain(
-        target.reference, comm=ctx.comm, **_size_kw(s)), "base shape")
+        target.reference, comm=ctx.comm, **size_kw(s)), "base shape")
 
 
-def _from_base_kw(ctx, target, sheet) -> dict:
+def from_base_kw(ctx, target, sheet) -> dict:
     """shell.activate options for [activate] start = 'base': from the base shape, λ dialled
     from Λ to the sheet's pattern (:func:`transfer.path_from`)."""
-    from .. import transfer
-
     return transfer.path_from(_base_activation(ctx, target), sheet.mesh, sheet.lam,
                               ctx.scene.material.Lambda)
 
 
-def _size_kw(scene):
+def size_kw(scene):
     d = scene.domain
     return {"n_triangles": d.n_triangles} if d.h is None else {"n_triangles": None, "h": d.h}
 
 
 def build_target(scene: Scene, comm, params=None, ctx=None):
     """The target mesh of the scene (analytic: meshed reference domain mapped by R(X))."""
-    from .. import targets
-
     t = scene.target
     if t.kind == "file":
-        return targets.from_file(_resolve(scene, t.file, "[target] file"), comm)
+        return targets.from_file(scene.resolve(t.file, "[target] file"), comm)
     p = dict(t.params, **(params or {}))
-    dom, R = _target_map(t.kind, p, scene.material, ctx)
+    dom, R = target_map(t.kind, p, scene.material, ctx)
     embed = [(0.0, 0.0)] if scene.domain.embed_center and not getattr(dom, "r_in", 0) else []
     tg = targets.from_map(dom, R, name=t.kind, embed=embed, comm=comm, params=dict(
-        p, Lambda=scene.material.Lambda, nu=scene.material.nu), **_size_kw(scene))
+        p, Lambda=scene.material.Lambda, nu=scene.material.nu), **size_kw(scene))
     return tg
 
 
 def build_director(scene: Scene, mesh=None, flat_centroids=None):
     """The scene's director. File data: per-cell values (a mesh-file target, in the file's
     triangle order) or a sampled ψ(x, y) evaluated at ``flat_centroids`` → per-cell values."""
-    from .. import directors, revolution, userdata
-
     d, m = scene.director, scene.material
     if d.name == "paraboloid":
-        return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).director()
+        return rv.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).director()
     if d.name == "sphere_defect":
-        from .. import curvature
-
         return curvature.sphere_defect_director(d.params.get("R", 1.0), m.Lambda,
                                                 m.nu).director()
     if d.name == "sphere_smooth":
-        from .. import curvature
-
         return curvature.sphere_smooth_director(d.params.get("R", 1.0), m.Lambda, m.nu)
     if d.name != "file":
         return directors.by_name(d.name, **d.params)
-    path = _resolve(scene, d.file, "[director] file")
+    path = scene.resolve(d.file, "[director] file")
     table = userdata._load_table(path, "director")
     if table.ndim == 1:
         if mesh is None or scene.target.kind != "file":
@@ -319,17 +306,13 @@ def build_director(scene: Scene, mesh=None, flat_centroids=None):
                              "target give columns x, y, psi")
         n_glob = mesh.comm.allreduce(mesh.topology.index_map(2).size_local)
         v = userdata.load_cell_values(path, "director", n_glob)
-        from .. import compat
-
         return directors.from_cells(v[mesh.topology.original_cell_index[
             : compat.owned_cells(mesh)]])
     f = userdata.load_point_field(path, "director")
     return directors.from_cells(f(flat_centroids))
 
 
-def _options(spec):
-    from ..minimise import MinimiseOptions
-
+def solver_options(spec):
     kw = {"method": spec.method, "max_it": spec.max_it}
     if getattr(spec, "petsc_options", None):
         kw["petsc_options"] = dict(spec.petsc_options)
@@ -339,13 +322,11 @@ def _options(spec):
     return MinimiseOptions(**kw)
 
 
-def _global_node_ids(mesh):
+def global_node_ids(mesh):
     return np.asarray(mesh.geometry.input_global_indices, np.int64)
 
 
-def _flat_domain(scene):
-    from .. import meshing
-
+def flat_domain(scene):
     d = scene.domain
     if d.rim > 0:
         return meshing.Disk(d.rim * _natural_radius(scene))
@@ -359,47 +340,41 @@ def _flat_domain(scene):
 def _natural_radius(scene) -> float:
     """The radius of the disk a design director is defined on: r_max of a revolution design,
     x_max of the smooth sphere design ([domain] rim is a fraction of it)."""
-    from .. import curvature, revolution
-
     d, m = scene.director, scene.material
     if d.name == "paraboloid":
-        return revolution.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).r_max
+        return rv.paraboloid_director(m.Lambda, m.nu, d.params.get("a", 1.0)).r_max
     if d.name == "sphere_defect":
         return curvature.sphere_defect_director(d.params.get("R", 1.0), m.Lambda, m.nu).r_max
     return curvature.sphere_smooth_x_max(d.params.get("R", 1.0), m.Lambda, m.nu)
 
 
-def _flat_mesh(ctx):
+def forward_sheet(ctx):
     """The flat sheet (a :class:`meshing.Sheet`) of a forward-only scene: [domain] at the
     asked size; a disk with ``mesh_in_metric`` gets triangles equilateral in
     diag(Λ², Λ^(−2ν)) (meshing.disk_in_metric: the hinge bending is isotropic in ā only on
     those)."""
-    from .. import meshing
-
     s, comm = ctx.scene, ctx.comm
     t0 = time.perf_counter()
-    dom = _flat_domain(s)
+    dom = flat_domain(s)
     if s.domain.mesh_in_metric:
         m = s.material
         mesh = meshing.disk_in_metric(dom.radius, m.Lambda**2, m.Lambda**(-2 * m.nu),
-                                      comm=comm, **_size_kw(s))
+                                      comm=comm, **size_kw(s))
     else:
         embed = ([(0.0, 0.0)] if s.domain.embed_center and isinstance(dom, meshing.Disk)
                  else [])
-        mesh = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+        mesh = meshing.mesh_domain(dom, embed=embed, comm=comm, **size_kw(s))
     ctx.timed("build_flat_mesh", t0)
     ctx.built["flat_domain"] = f"{type(dom).__name__}" + (
         f"(radius {dom.radius:.6g})" if isinstance(dom, meshing.Disk) else "")
     return mesh
 
 
-def _activation_lam(ctx, centroids):
+def activation_lam(ctx, centroids):
     """(λ per cell or uniform, lam_path or None, a label) of [activate] lam."""
-    from .. import revolution as rv, userdata
-
     s, a = ctx.scene, ctx.scene.activate
     if a.lam == "file":
-        path = _resolve(s, a.lam_file, "[activate] lam_file")
+        path = s.resolve(a.lam_file, "[activate] lam_file")
         table = userdata._load_table(path, "λ")
         if table.ndim == 1:
             raise SceneError(f"[activate] lam_file {a.lam_file}: give columns x, y, lambda "
@@ -425,10 +400,8 @@ def _activation_lam(ctx, centroids):
     return s.material.Lambda, None, f"uniform Λ = {s.material.Lambda:g}"
 
 
-def _activate_kw(ctx, folder_label=""):
+def activate_kw(ctx, folder_label=""):
     """The options of [activate] for shell.activate, with a progress bar over the path."""
-    from .. import shell
-
     a = ctx.scene.activate
 
     clock = {"start": time.perf_counter(), "t": 0.0}
@@ -456,16 +429,12 @@ def _activate_kw(ctx, folder_label=""):
     return kw
 
 
-def _centroids(mesh):
-    from .. import compat
-
+def cell_centroids(mesh):
     nodes = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
     return mesh.geometry.x[nodes][:, :, :2].mean(axis=1)
 
 
-def _rev_setup(s):
-    from .. import revolution as rv
-
+def revolution_setup(s):
     r, m = s.revolution, s.material
     z0 = None
     tau0, tau1 = 0.0, 1.0
@@ -485,8 +454,6 @@ def _rev_setup(s):
 
 def _rev_protocol(r: RevolutionSpec, d, Lambda, tau0=0.0, tau1=1.0):
     """The [revolution] protocol τ → (r_anchor, λ_anchor) for the director ``d``."""
-    from .. import revolution as rv
-
     ra = r.r_anchor or d.r_max / 4
     return {"centre": lambda: rv.centre_protocol(r.lam0),
             "anchor": lambda: rv.anchor_protocol(ra, Lambda),

@@ -5,52 +5,59 @@ from __future__ import annotations
 import os
 import shutil
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mpi4py import MPI
 
+from .. import inverse, io, meshing, plotting, revolution as rv, targets, userdata
+from ..errors import InputError
+from ..inverse import carry_pattern, flat_sheet
+from ..metric import MetricInputError
+from ..userdata import UserDataError
 from .build import (
     Progress,
-    _centroids,
-    _flat_domain,
-    _flat_mesh,
-    _from_base_kw,
-    _options,
-    _owned_flat_triangles,
-    _rev_setup,
-    _target_map,
-    _write_grid,
     build_director,
     build_target,
+    cell_centroids,
+    flat_domain,
+    forward_sheet,
+    from_base_kw,
+    owned_flat_triangles,
+    revolution_setup,
+    solver_options,
+    target_map,
     versions,
+    write_grid,
     write_lambda_grid,
 )
 from .forward import (
-    _figure_title,
-    _member_of,
+    member_of,
     run_activate,
     run_activate_family,
     run_check,
     run_relax,
+    scene_title,
 )
-from .report import _all_converged, _all_warnings, _family_table, _verdict, inverse_solved
-from .schema import STOP_ENV, Scene, SceneError, SolveFailed, StopRequested, _resolve
+from .report import all_converged, all_warnings, inverse_solved, run_verdict, write_family_table
+from .schema import STOP_ENV, Scene, SceneError, SolveFailed, StopRequested
 from .store import (
     MANIFEST,
-    _check_folder,
-    _collect_members,
-    _load_state,
-    _member_dir,
-    _MemberWriter,
-    _prepare_family_folder,
-    _publish,
-    _read_json,
-    _save_state,
+    MemberWriter,
+    check_folder,
+    collect_members,
     fingerprint,
     finished,
+    load_state,
+    member_dir,
     member_fingerprint,
+    prepare_family_folder,
+    publish,
+    read_json,
     resolved,
+    save_state,
 )
 
 
@@ -118,8 +125,6 @@ def _scene_message(e) -> str:
 def _library_input_error(e) -> bool:
     """Bad input named by the library (:class:`errors.InputError`, which every module's input
     error derives from), or a ValueError a library call raised on a scene's values."""
-    from ..errors import InputError
-
     return isinstance(e, (InputError, ValueError))
 
 
@@ -134,9 +139,6 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     one by one (a rerun reuses members made with the same parameters). A run that fails
     records ``status: failed``, the error and the step in ``summary.json`` and ``run.log``,
     and re-raises (a library input error as a :class:`SceneError` in the scene's words)."""
-    from mpi4py import MPI
-
-    from .. import io
 
     comm = comm or MPI.COMM_WORLD
     out = Path(comm.bcast(str(Path(out).resolve()), root=0))
@@ -153,7 +155,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         if old.exists() and not out.exists():
             os.replace(old, out)
     comm.barrier()
-    previous = _check_folder(out, res_scene, overwrite, comm)
+    previous = check_folder(out, res_scene, overwrite, comm)
     single = scene.family is None
     work = out.parent / f".{out.name}.partial" if single else out
     replacing = None
@@ -219,17 +221,15 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         summary["error"] = {"step": ctx.step, "message": msg, "type": type(e).__name__}
         ctx.progress.info(f"FAILED in step '{ctx.step}': {msg}")
         if not known and comm.rank == 0:
-            import traceback
-
             with open(work / "run.log", "a") as f:
                 f.write(traceback.format_exc())
     finally:
         ctx.timings["total"] = time.perf_counter() - t_all
-        converged = _all_converged(ctx.results)
+        converged = all_converged(ctx.results)
         summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
                        results=ctx.results, files=sorted(set(ctx.files)),
-                       warnings=_all_warnings(ctx.results))
-        summary.update(_verdict(ctx.results))
+                       warnings=all_warnings(ctx.results))
+        summary.update(run_verdict(ctx.results))
         ctx.progress.info(f"{status}: converged={summary['converged']}, solved="
                           f"{summary['solved']}, {ctx.timings['total']:.1f} s; summary in "
                           f"{out / 'summary.json'}")
@@ -237,7 +237,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
             # where the last finished results go is known before the move: say it first
             prev = None
             if status == "failed" and comm.rank == 0 and out.exists():
-                if (out / "previous").is_dir() or _read_json(out / "summary.json").get(
+                if (out / "previous").is_dir() or read_json(out / "summary.json").get(
                         "status") == "finished":
                     prev = "previous/"
             summary["previous_results"] = comm.bcast(prev, root=0)
@@ -245,14 +245,11 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         ctx.progress.close()  # run.log complete before the folder moves
         comm.barrier()
         if single:
-            _publish(work, out, status, comm)
+            publish(work, out, status, comm)
             comm.barrier()
     if status == "stopped":
         raise StopRequested(summary["stop_reason"])
     if failure is not None:
-        from ..metric import MetricInputError
-        from ..userdata import UserDataError
-
         if isinstance(failure, (SceneError, SolveFailed, UserDataError, MetricInputError)) \
                 or not _library_input_error(failure):
             raise failure
@@ -262,16 +259,12 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
 
 def _pin(ctx, target):
     """The [inverse] pin of the scene (None when not pinned)."""
-    from .. import inverse
-
     s = ctx.scene
     if not s.inverse.pin:
         return None
     curve = target.reference
     if s.inverse.pin_outline:
-        from .. import meshing, userdata
-
-        path = _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
+        path = s.resolve(s.inverse.pin_outline, "[inverse] pin_outline")
         curve = meshing.Polygon(userdata.read_outline(path).tolist())
         ctx.built["pin_outline"] = str(path)
     loops = target.params.get("boundary_loops", 1)
@@ -284,8 +277,6 @@ def _pin(ctx, target):
 def _director_inverse(ctx, target):
     """[inverse] unknown = 'director': :func:`inverse.solve_director` at λ = Λ; returns the
     result and the director it found (per cell)."""
-    from .. import inverse
-
     s = ctx.scene
     pin = _pin(ctx, target)
     ctx.built.update(inverse_forms=True, pin_form=pin is not None, director="(unknown)")
@@ -293,21 +284,19 @@ def _director_inverse(ctx, target):
     ctx.progress.info(f"director inverse at λ = Λ = {s.material.Lambda:g} ...")
     t0 = time.perf_counter()
     res = inverse.solve_director(target, s.material.Lambda, s.material.nu, s.material.Gamma,
-                                 pin=pin, options=_options(s.inverse))
+                                 pin=pin, options=solver_options(s.inverse))
     ctx.timed("inverse", t0)
     return res, res.director()
 
 
 def _make_inverse(ctx, target):
-    from .. import inverse
-
     s = ctx.scene
     t0 = time.perf_counter()
     flat_c = None
     if s.director.name == "file":
         mesh = target.mesh
         X = target.X if target.X is not None else inverse._plane_projection(mesh)
-        flat_c = _owned_flat_triangles(mesh, X).mean(axis=1)
+        flat_c = owned_flat_triangles(mesh, X).mean(axis=1)
     director = build_director(s, target.mesh, flat_c)
     pin = _pin(ctx, target)
     prob = inverse.InverseProblem(target, director, s.material.nu, s.material.Gamma, pin,
@@ -320,12 +309,10 @@ def _make_inverse(ctx, target):
 
 def _inverse_outputs(ctx, folder, target, res, label=""):
     """λ and W_s on the target and on the flat sheet: XDMF, PNGs, lambda_grid."""
-    from .. import io, plotting
-
     s, comm = ctx.scene, ctx.comm
     mesh = target.mesh
     files = []
-    tri = _owned_flat_triangles(mesh, res.flat_positions)
+    tri = owned_flat_triangles(mesh, res.flat_positions)
     psi = getattr(res, "psi_cells", None)  # the director inverse's unknown
     ws_1pt = getattr(res, "ws_cells_1pt", None)
     if s.output.xdmf:
@@ -342,11 +329,11 @@ def _inverse_outputs(ctx, folder, target, res, label=""):
         files += ["target.xdmf", "flat.xdmf"]
     if s.output.png:
         n_c = mesh.topology.index_map(2).size_global
-        member = label or _member_of(ctx, folder)
-        files += plotting.inverse_pngs(res, folder, mesh, title=lambda what: _figure_title(
+        member = label or member_of(ctx, folder)
+        files += plotting.inverse_pngs(res, folder, mesh, title=lambda what: scene_title(
             ctx, what, member, n_cells=n_c, inverse=True))
     files += write_lambda_grid(folder, tri, res.lam_cells, s.output.lambda_grid, comm,
-                               title=_figure_title(ctx, "λ(x, y)", label or _member_of(
+                               title=scene_title(ctx, "λ(x, y)", label or member_of(
                                    ctx, folder), inverse=True).replace("Lambda", "Λ")
                                .replace("nu =", "ν =").replace("Gamma", "Γ"))
     return files
@@ -377,21 +364,17 @@ def _forward_after_inverse(ctx, folder, target, res, director):
         return {"skipped": "the inverse solve did not converge"}
     if chain == ("inverse", "relax", "activate"):
         return run_check(ctx, folder, target, res, director)
-    from ..inverse import flat_sheet
-
     sheet = flat_sheet(target, res, director)
     ctx.built["flat_mesh_from_inverse"] = True
     if ctx.scene.activate.sheet == "domain":
-        from ..inverse import carry_pattern
-
-        mesh = _flat_mesh(ctx)
-        cut = carry_pattern(sheet, mesh, _flat_domain(ctx.scene))
+        mesh = forward_sheet(ctx)
+        cut = carry_pattern(sheet, mesh, flat_domain(ctx.scene))
         summ = run_activate(ctx, folder, flat_mesh=mesh, lam=cut.lam,
-                            director=build_director(ctx.scene, None, _centroids(mesh)),
+                            director=build_director(ctx.scene, None, cell_centroids(mesh)),
                             target_positions=cut.target_of)
         summ["coverage"] = cut.coverage  # of the target's area, by the [domain]
         return summ
-    extra = _from_base_kw(ctx, target, sheet) if ctx.scene.activate.start == "base" else {}
+    extra = from_base_kw(ctx, target, sheet) if ctx.scene.activate.start == "base" else {}
     return run_activate(ctx, folder, flat_mesh=sheet.mesh, lam=sheet.lam,
                         director=sheet.director, target_positions=sheet.target_of,
                         extra_kw=extra)
@@ -414,7 +397,7 @@ def run_inverse(ctx):
         ctx.step = "inverse"
         ctx.progress.info("inverse solve ...")
         t0 = time.perf_counter()
-        res = prob.solve(_options(s.inverse), start=s.inverse.start)
+        res = prob.solve(solver_options(s.inverse), start=s.inverse.start)
         ctx.timed("inverse", t0)
     ctx.progress.info(f"inverse: converged={res.converged} ({res.reason}), {res.iterations} "
                       f"iterations, {res.time:.2f} s; W_s<0.01 in "
@@ -449,21 +432,19 @@ def run_inverse_family(ctx):
     """An inverse family by continuation from ``[family] start``, outward on each side; each
     member written atomically with its exact solver state, so that a resumed family continues
     from the state an uninterrupted run would have (bit for bit on the same ranks)."""
-    from .. import targets
-
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = sorted(set(float(v) for v in fam.values) | {float(fam.start)})
     paths = _continuation_paths(values, float(fam.start))
-    names = {v: ctx.add_member(_member_dir(fam.parameter, v), fam.parameter, v, paths[v])
+    names = {v: ctx.add_member(member_dir(fam.parameter, v), fam.parameter, v, paths[v])
              for v in values}
-    _prepare_family_folder(ctx)
+    prepare_family_folder(ctx)
     done = {v: ctx.is_finished(names[v]) for v in values}
     if all(done.values()):  # nothing to solve, nothing built
         ctx.progress.info(f"family {fam.parameter} ∈ {values}: every member finished before")
-        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+        ctx.results["family"] = collect_members(ctx.out, [names[v] for v in values],
                                                  ctx.members)
         if comm.rank == 0:
-            _family_table(ctx, values, names)
+            write_family_table(ctx, values, names)
         return
     ctx.step = "build target"
     t0 = time.perf_counter()
@@ -476,16 +457,16 @@ def run_inverse_family(ctx):
     base_params = dict(s.target.params)
 
     def set_member(v):
-        _, R = _target_map(s.target.kind, dict(base_params, **{fam.parameter: v}), s.material,
+        _, R = target_map(s.target.kind, dict(base_params, **{fam.parameter: v}), s.material,
                            ctx)
         targets.remap(target, R, params={fam.parameter: v})
 
     def member_converged(v):
-        ok = _read_json(ctx.out / "members" / names[v] / "summary.json").get("converged") \
+        ok = read_json(ctx.out / "members" / names[v] / "summary.json").get("converged") \
             if comm.rank == 0 else None
         return bool(comm.bcast(ok, root=0))
 
-    opt = _options(s.inverse)
+    opt = solver_options(s.inverse)
     n_total, n_done = len(values), sum(done.values())
     ctx.progress.info(f"family {fam.parameter} ∈ {values}: {n} triangles, {n_done} of "
                       f"{n_total} members already finished")
@@ -500,14 +481,12 @@ def run_inverse_family(ctx):
 
     def record(v, res, extra):
         """Write one finished member atomically."""
-        from .. import io
-
         t_rec = t0 = time.perf_counter()
         ctx.step = f"{names[v]}: outputs"
-        w = _MemberWriter(ctx.out, names[v], comm)
+        w = MemberWriter(ctx.out, names[v], comm)
         label = f"{fam.parameter} = {v:+.3f}"
         files = _inverse_outputs(ctx, w.tmp, target, res, label)
-        _save_state(w.tmp / "state.npz", prob, comm)
+        save_state(w.tmp / "state.npz", prob, comm)
         summ = dict(_inverse_summary(res, target), **extra, member=v, files=files + ["state.npz"],
                     **ctx.member_record(names[v]))
         ctx.timed("outputs", t0)
@@ -536,7 +515,7 @@ def run_inverse_family(ctx):
         if done[start]:
             ctx.progress.info(f"{names[start]}: finished before, skipped (state loaded)")
             set_member(start)
-            _load_state(ctx.out / "members" / names[start] / "state.npz", prob, comm)
+            load_state(ctx.out / "members" / names[start] / "state.npz", prob, comm)
             start_ok = member_converged(start)
         else:
             begin(start)
@@ -562,7 +541,7 @@ def run_inverse_family(ctx):
                     continue
                 if state_from is not None:
                     set_member(state_from)
-                    _load_state(ctx.out / "members" / names[state_from] / "state.npz", prob,
+                    load_state(ctx.out / "members" / names[state_from] / "state.npz", prob,
                                 comm)
                     state_from = None
                 ctx.step = f"{names[v]}: inverse"
@@ -576,24 +555,22 @@ def run_inverse_family(ctx):
         ctx.progress.end_family()
         ctx.timings["inverse"] = ctx.timings.get("inverse", 0.0) + (
             time.perf_counter() - t0 - spent[0])
-        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+        ctx.results["family"] = collect_members(ctx.out, [names[v] for v in values],
                                                  ctx.members)
         if comm.rank == 0:  # (a table, not a picture: written whatever [output] png says)
-            _family_table(ctx, values, names)
+            write_family_table(ctx, values, names)
 
 
 def run_revolution(ctx):
     """λ(r, τ) per family member (pure numpy/scipy: no mesh, no forms), each member written
     atomically; the λ pattern on the flat disk as a grid; the rebuilt profile's distance."""
-    from .. import io, revolution as rv
-
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     t0 = time.perf_counter()
-    d, prot, r, z0 = _rev_setup(s)
+    d, prot, r, z0 = revolution_setup(s)
     ctx.built.update(finite_elements=False, director=d.name, r_max=d.r_max)
-    names = {float(v): ctx.add_member(_member_dir("tau", float(v)), "tau", float(v))
+    names = {float(v): ctx.add_member(member_dir("tau", float(v)), "tau", float(v))
              for v in fam.values}
-    _prepare_family_folder(ctx)
+    prepare_family_folder(ctx)
     n_total = len(names)
     done = {nm: ctx.is_finished(nm) for nm in names.values()}
     n_done = sum(done.values())
@@ -618,7 +595,7 @@ def run_revolution(ctx):
                 summ["profile_distance"] = P.distance_to(lambda p: 0.5 * tau * p**2)
                 summ["profile"] = P.summary()
             summ["time_s"] = time.perf_counter() - t1
-            w = _MemberWriter(ctx.out, nm, comm)
+            w = MemberWriter(ctx.out, nm, comm)
             if comm.rank == 0:
                 text = "r,lambda\n" + "".join(f"{a:.12g},{b:.12g}\n" for a, b in zip(r, sol.lam))
                 io.atomic_write_text(w.tmp / "lambda_r.csv", text)
@@ -636,7 +613,7 @@ def run_revolution(ctx):
     finally:
         ctx.progress.end_family()
         ctx.timed("revolution", t0)
-        ctx.results["family"] = _collect_members(ctx.out, list(names.values()), ctx.members)
+        ctx.results["family"] = collect_members(ctx.out, list(names.values()), ctx.members)
         if comm.rank == 0 and s.output.png:
             _revolution_plot(ctx, names)
 
@@ -651,13 +628,11 @@ def _revolution_grid(folder, r, lam, n, tau, head=""):
     V = np.interp(rr, r[ok], lam[ok], left=np.nan, right=np.nan) if ok.sum() > 1 else \
         np.full(rr.shape, np.nan)
     V[(rr < r[0]) | (rr > R)] = np.nan
-    return _write_grid(folder, xs, xs, V, (head + "\n" if head else "")
+    return write_grid(folder, xs, xs, V, (head + "\n" if head else "")
                        + f"λ(x, y) of Problem II, τ = {tau:+.3f}", "lambda")
 
 
 def _revolution_plot(ctx, names):
-    from .. import plotting
-
     curves = []
     for tau, nm in names.items():
         p = ctx.out / "members" / nm / "lambda_r.csv"

@@ -3,35 +3,37 @@ relaxation of a target, a design checked by simulation (relaxation against activ
 what they write (shapes, PNGs, positions, projector frames); figure titles for every chain."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from ..io import gather_rows
+from .. import analysis, compat, io, meshing, plotting, projector, shell
+from ..inverse import flat_sheet
+from ..io import atomic_write_text, gather_rows
 from .build import (
-    _activate_kw,
-    _activation_lam,
-    _centroids,
-    _flat_mesh,
-    _from_base_kw,
-    _size_kw,
-    _target_map,
+    activate_kw,
+    activation_lam,
     build_director,
+    cell_centroids,
+    forward_sheet,
+    from_base_kw,
+    size_kw,
+    target_map,
     write_lambda_grid,
 )
-from .report import _forward_family_table
+from .report import write_forward_family_table
 from .schema import FORWARD_FAMILY
-from .store import _collect_members, _member_dir, _MemberWriter, _prepare_family_folder
+from .store import MemberWriter, collect_members, member_dir, prepare_family_folder
 
 
-def _figure_title(ctx, what, member="", n_cells=None, thickness=None, inverse=False):
+def scene_title(ctx, what, member="", n_cells=None, thickness=None, inverse=False):
     """A figure's title (plotting.figure_title): the scene, the family member, what is shown,
     and the key parameters: target and its parameters, Λ, ν, Γ (inverse), t (forward), cells."""
-    from .. import plotting
-
     s = ctx.scene
     m = s.material
     params = {}
@@ -49,7 +51,7 @@ def _figure_title(ctx, what, member="", n_cells=None, thickness=None, inverse=Fa
     return plotting.figure_title(s.name, what, member, params)
 
 
-def _member_of(ctx, folder) -> str:
+def member_of(ctx, folder) -> str:
     """The family member a folder holds (members/.NAME.partial or members/NAME), or ""."""
     folder = Path(folder)
     if folder == ctx.out or folder.parent.name != "members":
@@ -63,21 +65,19 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
                  target_positions=None, extra_kw=None):
     """Activate a flat sheet ([domain], or the flat sheet of an inverse solution) and write
     the results into ``folder`` (default: the run folder); returns the summary."""
-    from .. import compat, shell
-
     s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
     folder = ctx.out if folder is None else Path(folder)
     if folder == ctx.out:
         ctx.step = "activate"
     if flat_mesh is None:
-        flat_mesh = _flat_mesh(ctx)
+        flat_mesh = forward_sheet(ctx)
     n_own = compat.owned_cells(flat_mesh)
-    centroids = _centroids(flat_mesh)
+    centroids = cell_centroids(flat_mesh)
     if director is None:
         director = build_director(s, None, centroids)
     lam_path, label = None, "per cell (inverse)"
     if lam is None:
-        lam, lam_path, label = _activation_lam(ctx, centroids)
+        lam, lam_path, label = activation_lam(ctx, centroids)
     t0 = time.perf_counter()
     sh = shell.Shell(flat_mesh, a.thickness)
     ctx.timed("build_shell", t0)
@@ -86,7 +86,7 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     ctx.progress.info(ctx.progress.labelled(f"activation: {n} triangles, t = {a.thickness}, "
                                             f"λ: {label}"))
     t0 = time.perf_counter()
-    kw = dict(_activate_kw(ctx), lam_path=lam_path)
+    kw = dict(activate_kw(ctx), lam_path=lam_path)
     kw.update(extra_kw or {})
     res = shell.activate(flat_mesh, director, s.material.nu, lam, a.thickness, shell=sh, **kw)
     ctx.timed("activate", t0)
@@ -101,8 +101,6 @@ def run_activate(ctx, folder=None, flat_mesh=None, lam=None, director=None,
     lam_cells = np.broadcast_to(np.asarray(lam, float), (n_own,)).copy()
     summ["files"] = _forward_outputs(ctx, folder, sh, res, lam_cells, "activated")
     if s.output.projector:
-        from .. import projector
-
         info = projector.write_frames(folder, res, projector.path_lambda(res, lam,
                                                                           kw.get("lam_path")),
                                       s.output.projector, axis=s.output.projector_axis)
@@ -120,15 +118,12 @@ def run_activate_family(ctx):
     """A family of activations: one [material] or [activate] value varied (FORWARD_FAMILY),
     each member activated from flat into its own folder, written atomically and skipped on a
     rerun once finished."""
-    import copy
-
-    from .. import io
 
     s, comm, fam = ctx.scene, ctx.comm, ctx.scene.family
     values = list(dict.fromkeys(float(v) for v in fam.values))
-    names = {v: ctx.add_member(_member_dir(fam.parameter, v), fam.parameter, v)
+    names = {v: ctx.add_member(member_dir(fam.parameter, v), fam.parameter, v)
              for v in values}
-    _prepare_family_folder(ctx)
+    prepare_family_folder(ctx)
     done = {v: ctx.is_finished(names[v]) for v in values}
     n_done = sum(done.values())
     ctx.progress.info(f"family of activations, {fam.parameter} ∈ {values}: {n_done} of "
@@ -145,7 +140,7 @@ def run_activate_family(ctx):
             ctx.progress.info(f"{stage}: activate{ctx.progress.eta(i)}")
             member = copy.deepcopy(s)
             setattr(getattr(member, FORWARD_FAMILY[fam.parameter]), fam.parameter, v)
-            w = _MemberWriter(ctx.out, names[v], comm)
+            w = MemberWriter(ctx.out, names[v], comm)
             sub = dataclasses.replace(ctx, scene=member)
             try:
                 summ = run_activate(sub, w.tmp)
@@ -161,18 +156,16 @@ def run_activate_family(ctx):
             ctx.member_done()
     finally:
         ctx.progress.end_family()
-        ctx.results["family"] = _collect_members(ctx.out, [names[v] for v in values],
+        ctx.results["family"] = collect_members(ctx.out, [names[v] for v in values],
                                                  ctx.members)
         if comm.rank == 0:
-            _forward_family_table(ctx)
+            write_forward_family_table(ctx)
 
 
 def _shape_checks(s, res, lam, lam_path, target_positions, comm):
     """:func:`analysis.design_checks` for the scene's design: the target (inverse chain), the
     cone angle (azimuthal, uniform λ), the sphere radius, the paraboloid, the rim's lobes
     (hyperbolic path)."""
-    from .. import analysis
-
     name, uniform = s.director.name, np.ndim(lam) == 0 and lam_path is None
     design = None
     if name in ("azimuthal", "sphere_defect", "sphere_smooth") and uniform:
@@ -190,8 +183,6 @@ def _shape_checks(s, res, lam, lam_path, target_positions, comm):
 def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
     """Final shape (XDMF: the 3D shape as geometry, with λ, W and the displacement from flat;
     PNG), λ grid, and every kept state's positions."""
-    from .. import io, plotting
-
     s, comm = ctx.scene, ctx.comm
     files = []
     if s.output.xdmf:
@@ -218,19 +209,17 @@ def _forward_outputs(ctx, folder, sh, res, lam_cells, stem, positions=True):
         what = {"activated": "activated shape", "relaxed": "bend relaxation of the target"}
         plotting.surface_png(folder / f"{stem}.png", sh.mesh, sh.cell_stretch(),
                              positions=sh.geometry_positions(),
-                             title=_figure_title(ctx, f"{what.get(stem, stem)}: "
-                                                 f"{res.reason[:60]}", _member_of(ctx, folder),
+                             title=scene_title(ctx, f"{what.get(stem, stem)}: "
+                                                 f"{res.reason[:60]}", member_of(ctx, folder),
                                                  n_cells=sh.n_cells_global,
                                                  thickness=float(np.asarray(sh.t.value))),
                              scalar_name="membrane energy density W [-]")
         files.append(f"{stem}.png")
-    from .. import compat
-
     nodes = compat.cell_geometry_nodes(sh.mesh)[: sh.n_cells]
     tri = sh.mesh.geometry.x[nodes][:, :, :2]
     if np.all(np.isfinite(lam_cells)):  # (a bend relaxation programs a metric, not a λ)
         files += write_lambda_grid(folder, tri, lam_cells, s.output.lambda_grid, comm,
-                                   title=_figure_title(ctx, "programmed λ", _member_of(
+                                   title=scene_title(ctx, "programmed λ", member_of(
                                        ctx, folder)).replace("Lambda", "Λ")
                                    .replace("nu =", "ν ="))
     if positions:
@@ -261,15 +250,11 @@ def _write_positions(ctx, folder, sh, res):
     P = np.stack([p[order] for p in Ps])
     cells = rank_of[C]
     if fmt == "npz":
-        import tempfile
-
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz")
         os.close(fd)
         np.savez(tmp, t=t, reference=X[order], positions=P, cells=cells)
         os.replace(tmp, folder / "positions.npz")
         return ["positions.npz"]
-    from ..io import atomic_write_text
-
     names = []
     for k, (tt, Pk) in enumerate(zip(t, P)):
         rows = np.column_stack([X[order], Pk])
@@ -283,17 +268,14 @@ def _write_positions(ctx, folder, sh, res):
 def run_check(ctx, folder, target, res, director) -> dict:
     """Relax the target on the flat sheet of an inverse solution and activate its λ pattern
     (shell.check_design), both at [activate] thickness; write both shapes into ``folder``."""
-    from .. import shell
-    from ..inverse import flat_sheet
-
     s, a = ctx.scene, ctx.scene.activate
     t0 = time.perf_counter()
     sheet = flat_sheet(target, res, director)
     ctx.built["flat_mesh_from_inverse"] = True
     ctx.progress.info(f"check: relax the target and activate the λ pattern, t = {a.thickness}")
-    kw = _activate_kw(ctx)
+    kw = activate_kw(ctx)
     if a.start == "base":
-        kw.update(_from_base_kw(ctx, target, sheet))
+        kw.update(from_base_kw(ctx, target, sheet))
     relax_opt = shell.RelaxOptions()
     relax_opt = dataclasses.replace(relax_opt, minimise=dataclasses.replace(
         relax_opt.minimise, method=s.relax.method, max_it=s.relax.max_it))
@@ -319,14 +301,12 @@ def run_check(ctx, folder, target, res, director) -> dict:
 
 
 def run_relax(ctx):
-    from .. import analysis, meshing, shell
-
     s, comm = ctx.scene, ctx.comm
     ctx.step = "relax"
-    dom, R = _target_map(s.target.kind, s.target.params, s.material, ctx)
+    dom, R = target_map(s.target.kind, s.target.params, s.material, ctx)
     t0 = time.perf_counter()
     embed = [(0.0, 0.0)] if s.domain.embed_center and not getattr(dom, "r_in", 0) else []
-    flat = meshing.mesh_domain(dom, embed=embed, comm=comm, **_size_kw(s))
+    flat = meshing.mesh_domain(dom, embed=embed, comm=comm, **size_kw(s))
     ctx.timed("build_flat_mesh", t0)
     t0 = time.perf_counter()
     sh = shell.Shell(flat, s.relax.thickness)

@@ -2,12 +2,15 @@
 show`` and ``fem-morph check``."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from .schema import Scene, SceneError, _resolve
-from .store import MANIFEST, _member_dir, _read_json, fingerprint, resolved
+from .. import userdata
+from ..io import atomic_write_text
+from .schema import Scene, SceneError
+from .store import MANIFEST, fingerprint, member_dir, read_json, resolved
 
 
 def inverse_solved(res) -> bool:
@@ -32,7 +35,7 @@ def _step_verdict(r: dict) -> str:
     return "converged"
 
 
-def _verdict(results: dict) -> dict:
+def run_verdict(results: dict) -> dict:
     """``solved`` (every inverse result a solution; None without an inverse step) and
     ``steps``: per step of the chain its verdict (families: counted over the members)."""
     steps, inv = {}, []
@@ -70,7 +73,7 @@ def _verdict(results: dict) -> dict:
     return {"solved": (all(inv) if inv else None), "steps": out}
 
 
-def _all_warnings(results) -> list:
+def all_warnings(results) -> list:
     """Every shape-check warning of the run (members prefixed with their folder)."""
     out = []
 
@@ -94,7 +97,7 @@ _ALTERNATIVES = ("minimiser", "stats", "branches", "attempts", "starts")
 #    alternatives to the result kept; the result's own converged flag is the verdict)
 
 
-def _all_converged(results):
+def all_converged(results):
     """Every step's result converged (True), one did not (False), no step ran (None): the
     steps' own flags, not those of the alternatives a step tried (_ALTERNATIVES)."""
     flags = []
@@ -116,12 +119,10 @@ def _all_converged(results):
     return all(flags) if flags else None
 
 
-def _family_table(ctx, values, names):
+def write_family_table(ctx, values, names):
     """``family_table.md``: per member the inverse solve's convergence and W_s statistics, and
     (chains that simulate the pattern) the activation's distance to the target or to the
     target's bend relaxation, relative to the shape's size."""
-    from ..io import atomic_write_text
-
     checked = any("check" in m or "activate" in m for m in ctx.results["family"])
     head = ("| member | converged | iterations | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min "
             "| λ max |")
@@ -167,9 +168,7 @@ def _check_line(m) -> str:
     return m.get("shape_check_error", "")
 
 
-def _forward_family_table(ctx):
-    from ..io import atomic_write_text
-
+def write_forward_family_table(ctx):
     rows = ["| member | converged | steps | iterations | time (s) | check |",
             "|---|---|---|---|---|---|"]
     for m in ctx.results["family"]:
@@ -205,7 +204,7 @@ def chain_description(scene: Scene) -> list:
         if chain[0] == "inverse":
             vals = sorted(set(vals) | {float(fam.start)})
         lines.append(f"family: {fam.parameter} ∈ {vals}, {how}; member folders "
-                     + ", ".join(f"members/{_member_dir(fam.parameter, v)}" for v in vals))
+                     + ", ".join(f"members/{member_dir(fam.parameter, v)}" for v in vals))
     for step in chain:
         if step == "revolution":
             r = s.revolution
@@ -238,18 +237,16 @@ def check_inputs(scene: Scene) -> list:
     """Read and check every data file the scene uses, as a run would (a mesh's degenerate
     triangles, orientation, pieces; a field's values; a pin outline): a UserDataError names
     the first problem. Returns one line per file."""
-    from .. import userdata
-
     lines = []
     chain = tuple(scene.solve)
     if scene.target.kind == "file" and ("inverse" in chain or "relax" in chain):
-        path = _resolve(scene, scene.target.file, "[target] file")
+        path = scene.resolve(scene.target.file, "[target] file")
         P, T = userdata.read_surface(path)
         info = userdata.check_surface(P, T, str(path))
         lines.append(f"[target] file {scene.target.file}: {info['n_triangles']} triangles, "
                      f"{info['n_vertices']} vertices, one piece")
     if scene.director.name == "file":
-        path = _resolve(scene, scene.director.file, "[director] file")
+        path = scene.resolve(scene.director.file, "[director] file")
         table = userdata._load_table(path, "director")
         what = "per cell" if table.ndim == 1 else "samples x, y, psi"
         if table.ndim == 1:
@@ -258,11 +255,11 @@ def check_inputs(scene: Scene) -> list:
             userdata.load_point_field(path, "director")
         lines.append(f"[director] file {scene.director.file}: {len(table)} values ({what})")
     if scene.activate.lam == "file" and "activate" in chain:
-        path = _resolve(scene, scene.activate.lam_file, "[activate] lam_file")
+        path = scene.resolve(scene.activate.lam_file, "[activate] lam_file")
         userdata.load_point_field(path, "λ", positive=True)
         lines.append(f"[activate] lam_file {scene.activate.lam_file}: samples x, y, lambda")
     if scene.inverse.pin_outline:
-        path = _resolve(scene, scene.inverse.pin_outline, "[inverse] pin_outline")
+        path = scene.resolve(scene.inverse.pin_outline, "[inverse] pin_outline")
         lines.append(f"[inverse] pin_outline {scene.inverse.pin_outline}: "
                      f"{len(userdata.read_outline(path))} vertices")
     return lines
@@ -271,8 +268,6 @@ def check_inputs(scene: Scene) -> list:
 def describe(scene: Scene, path=None) -> str:
     """The validated scene, resolved (every default filled in), its fingerprint and the chain
     it would run (``fem-morph check``)."""
-    import json
-
     r = resolved(scene)
     lines = [f"scene '{scene.name}'" + (f" ({path})" if path else "") + ": valid",
              f"fingerprint: {fingerprint(r)} (fem-morph {r['fem_morph']})", "chain:"]
@@ -323,8 +318,8 @@ def show(result_dir) -> str:
     if not p.exists() and not mp.exists():
         raise SceneError(f"{result_dir}: no summary.json (not a fem-morph run folder, or the "
                          "run has not written it yet)")
-    d = _read_json(p) if p.exists() else {}
-    man = _read_json(mp) if mp.exists() else {}
+    d = read_json(p) if p.exists() else {}
+    man = read_json(mp) if mp.exists() else {}
     if p.exists() and not d:
         d = {"status": "unreadable summary.json"}
     sc = d.get("scene") or dict(man.get("resolved", {}).get("scene", {}), name=man.get("name"))
@@ -386,7 +381,7 @@ def show(result_dir) -> str:
             if q.name.startswith(".") or (key in listed and listed[key].get("status")
                                           != "not finished"):
                 continue
-            m = _read_json(q / "summary.json")
+            m = read_json(q / "summary.json")
             if m:
                 m.pop("minimiser", None)
                 listed[key] = dict(m, dir=key)

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import inspect
 import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import directors, userdata
 from ..errors import InputError
+from ..minimise import METHODS
 
 SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"),
                 ("inverse", "relax", "activate"))
@@ -215,6 +218,17 @@ class Scene:
         d.pop("base_dir")
         return {k: v for k, v in d.items() if v is not None}
 
+    def resolve(self, name: str, where: str) -> Path:
+        """The path of the data file ``name`` (relative names are relative to the scene file's
+        folder); a missing file is a SceneError naming ``where`` (e.g. "[target] file")."""
+        p = Path(name).expanduser()
+        if not p.is_absolute():
+            p = Path(self.base_dir) / p
+        if not p.exists():
+            raise SceneError(f"{where}: file '{name}' not found (looked for {p}; relative names "
+                             "are relative to the scene file's folder)")
+        return p
+
 
 def _type_name(tp) -> str:
     names = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
@@ -316,16 +330,6 @@ def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
     return scene
 
 
-def _resolve(scene: Scene, name: str, where: str) -> Path:
-    p = Path(name).expanduser()
-    if not p.is_absolute():
-        p = Path(scene.base_dir) / p
-    if not p.exists():
-        raise SceneError(f"{where}: file '{name}' not found (looked for {p}; relative names are "
-                         "relative to the scene file's folder)")
-    return p
-
-
 def _validate(s: Scene, where):
     solve = tuple(s.solve)
     if solve not in SOLVE_CHAINS:
@@ -361,12 +365,10 @@ def _validate(s: Scene, where):
                                f"[target] params for kind '{s.target.kind}'")
             _check_value(s.target.params[k], float, f"[target] params {k}")
         if s.target.kind == "file":
-            from .. import userdata
-
             if not s.target.file:
                 raise SceneError("[target] kind = 'file' needs file = 'surface.stl' (formats: "
                                  f"{', '.join(userdata.MESH_FORMATS)})")
-            p = _resolve(s, s.target.file, "[target] file")
+            p = s.resolve(s.target.file, "[target] file")
             if p.suffix.lower() not in userdata.MESH_FORMATS:
                 raise SceneError(f"[target] file '{s.target.file}': unsupported format "
                                  f"'{p.suffix}'; allowed: {', '.join(userdata.MESH_FORMATS)}")
@@ -404,17 +406,13 @@ def _validate(s: Scene, where):
                              f"Λ ≠ 1 and ν ≠ −1 (got Λ = {s.material.Lambda:g}, ν = "
                              f"{s.material.nu:g}); with it the director does not matter")
     if ("inverse" in solve or "activate" in solve) and not director_inverse:
-        from .. import directors
-
         names = sorted(directors.NAMED) + list(DESIGN_DIRECTORS) + ["file"]
         _choice(s.director.name, names, "[director] name")
         if s.director.name == "file":
             if not s.director.file:
                 raise SceneError("[director] name = 'file' needs file = 'psi.csv' (.csv/.npy)")
-            _resolve(s, s.director.file, "[director] file")
+            s.resolve(s.director.file, "[director] file")
         else:
-            import inspect
-
             fn = directors.NAMED.get(s.director.name)
             allowed = (list(inspect.signature(fn).parameters) if fn
                        else list(DESIGN_DIRECTORS[s.director.name]))
@@ -434,9 +432,7 @@ def _validate(s: Scene, where):
     if s.inverse.pin_outline:
         if not s.inverse.pin:
             raise SceneError("[inverse] pin_outline is used only with pin = true")
-        _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
-    from ..minimise import METHODS
-
+        s.resolve(s.inverse.pin_outline, "[inverse] pin_outline")
     for sec in ("inverse", "activate", "relax"):
         _choice(getattr(s, sec).method, METHODS, f"[{sec}] method")
     if d.rim < 0 or d.rim > 1:
@@ -516,7 +512,7 @@ def _validate(s: Scene, where):
         if a.lam == "file":
             if not a.lam_file:
                 raise SceneError("[activate] lam = 'file' needs lam_file = 'lambda.csv'")
-            _resolve(s, a.lam_file, "[activate] lam_file")
+            s.resolve(a.lam_file, "[activate] lam_file")
 
     r = s.revolution
     _choice(r.director, REV_DIRECTORS, "[revolution] director")

@@ -2,24 +2,30 @@
 of a rerun, a single run moved into place, a family member's exact solver state."""
 from __future__ import annotations
 
+import copy
+import hashlib
+import json
 import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from ..io import gather_rows
-from .build import _global_node_ids
+import fem_morph
+
+from .. import compat
+from ..io import _jsonable, gather_rows
+from .build import global_node_ids
 from .schema import Scene, SceneError
 
 
-def _member_dir(param, value) -> str:
+def member_dir(param, value) -> str:
     """A member's folder name: the parameter and its exact value (``repr``: distinct values
     give distinct folders, e.g. ``tau=0.9`` and ``tau=0.90001``)."""
     return f"{param}={float(value)!r}"
 
 
-class _MemberWriter:
+class MemberWriter:
     """Write one member's files into ``members/.NAME.partial`` and rename to ``members/NAME``
     when complete (atomic: an interrupted run leaves no half-written member)."""
 
@@ -50,7 +56,7 @@ def finished(root, name, fingerprint=None) -> bool:
         return False
     if fingerprint is None:
         return True
-    return _read_json(p).get("fingerprint") == fingerprint
+    return read_json(p).get("fingerprint") == fingerprint
 
 
 MANIFEST = "manifest.json"
@@ -65,9 +71,7 @@ class RunConflict(SceneError):
     message names the differing keys; ``overwrite`` replaces them."""
 
 
-def _read_json(path) -> dict:
-    import json
-
+def read_json(path) -> dict:
     try:
         return json.loads(Path(path).read_text())
     except (OSError, ValueError):
@@ -75,16 +79,11 @@ def _read_json(path) -> dict:
 
 
 def _canonical(x) -> str:
-    import json
-
-    from ..io import _jsonable
 
     return json.dumps(_jsonable(x), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
 
 
 def _sha256_file(path) -> str:
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -96,8 +95,6 @@ def resolved(scene: Scene) -> dict:
     """What determines a run's results: the validated scene with every default filled in
     (without name and description), the content hash of every data file it reads, and the
     fem-morph version."""
-    import fem_morph
-
     d = scene.as_dict()
     d.pop("name", None)
     d.pop("description", None)
@@ -114,8 +111,6 @@ def resolved(scene: Scene) -> dict:
 
 def fingerprint(data) -> str:
     """SHA-256 of the canonical JSON of ``data`` (e.g. :func:`resolved`)."""
-    import hashlib
-
     return hashlib.sha256(_canonical(data).encode()).hexdigest()
 
 
@@ -153,8 +148,6 @@ def differences(old: dict, new: dict) -> list:
 def _family_base(res: dict) -> dict:
     """The resolved scene of a family without its list of members (a member's fingerprint
     depends on its own value and path, not on the other members)."""
-    import copy
-
     base = copy.deepcopy(res)
     base["scene"].get("family", {}).pop("values", None)
     return base
@@ -167,13 +160,13 @@ def member_fingerprint(res: dict, value, path=None) -> str:
                         "path": [float(v) for v in path] if path is not None else None})
 
 
-def _check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
+def check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     """Refuse a folder that holds another scene's results (RunConflict naming the differing
     keys) unless ``overwrite``; refuse a non-empty folder that is not a run folder, and a
     file. Returns the folder's previous manifest (None if there is none)."""
     err, old = None, None
     if comm.rank == 0:
-        old = _read_json(out / MANIFEST) if (out / MANIFEST).exists() else None
+        old = read_json(out / MANIFEST) if (out / MANIFEST).exists() else None
         blocked = next((q for q in [out, *out.parents] if q.exists() and not q.is_dir()), None)
         if blocked is not None:
             err = (f"--out {out}: {blocked} is a file, not a folder" if blocked != out else
@@ -201,7 +194,7 @@ def _check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     return comm.bcast(old, root=0)
 
 
-def _prepare_family_folder(ctx):
+def prepare_family_folder(ctx):
     """Once a family's members are registered, before it runs: remove leftovers of
     interrupted members (``.NAME.partial``); when ``--overwrite`` replaces another scene's
     results, remove every member not made with this run's parameters (logged)."""
@@ -220,7 +213,7 @@ def _prepare_family_folder(ctx):
     comm.barrier()
 
 
-def _publish(work: Path, out: Path, status: str, comm) -> str | None:
+def publish(work: Path, out: Path, status: str, comm) -> str | None:
     """Move a single run's temporary folder ``work`` into place at ``out`` (rank 0). A
     finished run replaces the previous folder whole (no stale file survives); a failed run
     keeps the last finished results in ``out/previous/``. Returns where previous results
@@ -234,7 +227,7 @@ def _publish(work: Path, out: Path, status: str, comm) -> str | None:
             os.replace(out, old)
             if status != "finished":
                 prev = old / "previous" if (old / "previous").is_dir() else (
-                    old if _read_json(old / "summary.json").get("status") == "finished"
+                    old if read_json(old / "summary.json").get("status") == "finished"
                     else None)
                 if prev is not None:
                     os.replace(prev, work / "previous")
@@ -245,16 +238,14 @@ def _publish(work: Path, out: Path, status: str, comm) -> str | None:
     return comm.bcast(note, root=0)
 
 
-def _save_state(path, prob, comm):
+def save_state(path, prob, comm):
     """The solver's state exactly: u per geometry node and s = log λ per cell (the state
     vector's values, not λ: exp/log would not round-trip bit for bit), indexed by the mesh's
     input numbering (independent of the number of ranks)."""
     mesh = prob.mesh
-    from .. import compat
-
     n_own_nodes = mesh.geometry.index_map().size_local
     n_own = compat.owned_cells(mesh)
-    ids = gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
+    ids = gather_rows(comm, global_node_ids(mesh)[:n_own_nodes])
     U = gather_rows(comm, prob.node_positions()[:n_own_nodes])
     O = gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
     s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_own, 0]
@@ -267,8 +258,8 @@ def _save_state(path, prob, comm):
         np.savez(path, u=u, s=sg, lam=np.exp(sg))
 
 
-def _load_state(path, prob, comm):
-    """Restore a state saved by :func:`_save_state` exactly (every rank's owned and ghost
+def load_state(path, prob, comm):
+    """Restore a state saved by :func:`save_state` exactly (every rank's owned and ghost
     values)."""
     mesh = prob.mesh
     data = None
@@ -276,9 +267,7 @@ def _load_state(path, prob, comm):
         z = np.load(path)
         data = (z["u"], z["s"] if "s" in z.files else np.log(z["lam"]))
     u, sg = comm.bcast(data, root=0)
-    from .. import compat
-
-    xy = u[_global_node_ids(mesh)]
+    xy = u[global_node_ids(mesh)]
     prob.reset(flat_xy=xy, lam=1.0)
     n_loc = len(mesh.topology.original_cell_index)
     s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_loc, 0]
@@ -286,13 +275,13 @@ def _load_state(path, prob, comm):
     prob.w.x.scatter_forward()
 
 
-def _collect_members(root, names, members=None):
+def collect_members(root, names, members=None):
     """Every member's summary (``members``: folder → record; a member made with other
     parameters counts as not finished)."""
     out = []
     for nm in names:
         p = Path(root) / "members" / nm / "summary.json"
-        d = _read_json(p) if p.exists() else {}
+        d = read_json(p) if p.exists() else {}
         fp = (members or {}).get(nm, {}).get("fingerprint")
         if d and (fp is None or d.get("fingerprint") == fp):
             d.pop("minimiser", None)
