@@ -7,7 +7,8 @@
 # - the bundled scene `cone_activation` run through `fem_morph.scenes` (`shell.activate`
 #   inside: λ dialled from 1 to Λ along an adaptive path from a perturbed flat start, the flat
 #   state being a saddle);
-# - the discrete shell: neo-Hookean stretch ½W(a, ā) plus hinge bending ∝ t² (see shell.py);
+# - the discrete shell (Koiter's, the default): stretch ½ W_K(a, ā) plus bending ∝ t², the
+#   second fundamental form b from a quadratic fitted per triangle (fem_morph/shell/);
 # - the fitted semi-angle (`analysis.cone_angle`) against arcsin(Λ^(1+ν)), in the run's
 #   `summary.json`;
 # - intermediate states kept (`positions.npz`) and drawn (the path through shape space).
@@ -16,7 +17,8 @@
 # ā = λ² e_θ⊗e_θ + λ^(-2ν) e_r⊗e_r (eq. nematic metric): circles of radius r shrink to
 # circumference 2πλr, radii grow to λ^(-ν) r, so the surface is a cone with
 # sin β = λr/(λ^(-ν) r) = λ^(1+ν). The shell minimises
-# Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e over P1 positions.
+# Π/(μt) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA over P1 positions, with
+# W_K = ½ [tr(ε)² + tr(ε²)], ε = ā⁻¹a − I, and κ = ā⁻¹b (docs/shell.md).
 
 # The case is the bundled scene `cone_activation` (`fem-morph run cone_activation`); the demo
 # runs it through `fem_morph.scenes` into `<out>/cone_activation/` (`activated.png`: the cone

@@ -436,6 +436,8 @@ def gauss_curvature(shell, positions=None):
     import dolfinx
     from petsc4py import PETSc
 
+    from . import compat
+
     sh = getattr(shell, "shell", None) or shell
     if positions is None:
         X = sh.positions(ghosts=True)
@@ -452,7 +454,7 @@ def gauss_curvature(shell, positions=None):
         u, v = b - a, c - a
         ang[:, k] = np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.sum(u * v, 1))
     area = 0.5 * np.linalg.norm(np.cross(Pc[:, 1] - Pc[:, 0], Pc[:, 2] - Pc[:, 0]), axis=1)
-    V1 = dolfinx.fem.FunctionSpace(sh.mesh, ("CG", 1))
+    V1 = compat.function_space(sh.mesh, "CG", 1)
     # P1 scalar dofs coincide with the block dofs of the vector space on the same mesh
     out = []
     for vals in (ang, np.repeat(area[:, None] / 3, 3, axis=1)):

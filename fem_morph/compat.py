@@ -9,12 +9,13 @@ import logging
 import dolfinx
 import dolfinx.fem.petsc  # noqa: F401  (explicit submodule import needed on 0.5.2)
 import numpy as np
-from dolfinx.io import gmshio  # noqa: F401  (explicit import on 0.5.2)
+import ufl
+from dolfinx import cpp as _cpp
+from dolfinx.io import gmshio  # (explicit import on 0.5.2)
+from dolfinx.mesh import create_mesh, meshtags_from_entities
 
+# (major, minor) of the dolfinx in use: mesh_from_gmsh reads gmshio's internals on 0.5 only
 DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
-
-# Importing dolfinx sets the root logger to INFO on 0.5.2; set it back.
-logging.getLogger().setLevel(logging.WARNING)
 
 
 class _CompilerChatter(logging.Filter):
@@ -26,8 +27,6 @@ class _CompilerChatter(logging.Filter):
             k in record.pathname for k in ("distutils", "setuptools"))
 
 
-logging.getLogger().addFilter(_CompilerChatter())
-
 # JIT options: forms are compiled once per problem (cached on disk by ffcx/cffi).
 JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2"], "cffi_libraries": ["m"]}
 
@@ -35,16 +34,20 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2"], "cffi_libraries": ["m"]}
 def form(expr, **kwargs):
     """dolfinx.fem.form with the project's JIT options (and the compiler's INFO chatter off)."""
     # setuptools (which cffi calls to compile) sets the root logger to INFO while it runs, so
-    # the handlers, not just the logger, are held at WARNING for the duration
+    # the handlers, not just the logger, are held at WARNING and the chatter filtered for the
+    # duration; the root logger is left as it was found
     root = logging.getLogger()
     level, handlers = root.level, [(h, h.level) for h in root.handlers]
-    root.setLevel(logging.WARNING)
+    chatter = _CompilerChatter()
+    root.setLevel(max(level, logging.WARNING))
+    root.addFilter(chatter)
     for h, _ in handlers:
         h.setLevel(max(h.level, logging.WARNING))
     try:
         return dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs)
     finally:
-        root.setLevel(max(level, logging.WARNING))
+        root.removeFilter(chatter)
+        root.setLevel(level)
         for h, lv in handlers:
             h.setLevel(lv)
 
@@ -58,8 +61,6 @@ def function_space(mesh, family: str, degree: int, dim: int | None = None):
 
 def element(family: str, cell, degree: int, dim: int | None = None):
     """A UFL finite element: scalar (dim None) or vector of ``dim`` components."""
-    import ufl
-
     if dim is None:
         return ufl.FiniteElement(family, cell, degree)
     return ufl.VectorElement(family, cell, degree, dim=dim)
@@ -67,15 +68,11 @@ def element(family: str, cell, degree: int, dim: int | None = None):
 
 def mixed_space(mesh, elements):
     """The function space of the mixed element of ``elements`` (see :func:`element`)."""
-    import ufl
-
     return dolfinx.fem.FunctionSpace(mesh, ufl.MixedElement(list(elements)))
 
 
 def coordinate_element(cell_name: str, gdim: int):
     """The P1 coordinate element (a ufl.Mesh) of straight ``cell_name`` cells in ``gdim``."""
-    import ufl
-
     cell = ufl.Cell(cell_name, geometric_dimension=gdim)
     return ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1, dim=gdim))
 
@@ -108,11 +105,8 @@ def cell_geometry_nodes(mesh):
     return mesh.geometry.dofmap.array.reshape(-1, 3)
 
 
-
 def vertex_to_node(mesh):
     """Geometry node index of every local vertex (P1 geometry: same local order per cell)."""
-    import numpy as np
-
     tdim = mesh.topology.dim
     mesh.topology.create_connectivity(tdim, 0)
     c2v = mesh.topology.connectivity(tdim, 0).array.reshape(-1, 3)
@@ -121,3 +115,45 @@ def vertex_to_node(mesh):
     out = np.full(n_vert, -1, dtype=np.int64)
     out[c2v.ravel()] = geom.ravel()
     return out
+
+
+def mesh_from_gmsh(model, comm, gdim: int):
+    """The triangle mesh of rank 0's gmsh ``model`` (``gmsh.model``) as a dolfinx mesh on
+    ``comm``, with its facet tags; the gmsh model is removed. What ``gmshio.model_to_mesh``
+    does, less two costs that grow with the mesh: rank 0 drops the gmsh model once its nodes and
+    triangles are read, before the distribution (not after it), and no cell tags are built (one
+    physical surface: they would all be 1; at 288k triangles they took 4.5 s of the 12 s of the
+    distribution)."""
+    if DOLFINX_VERSION != (0, 5):  # another dolfinx: its own reader (gmshio's internals differ)
+        mesh, _, facet_tags = gmshio.model_to_mesh(model, comm, 0, gdim=gdim)
+        if comm.rank == 0:
+            model.remove()
+        return mesh, facet_tags
+    cell_perm_array, ufl_mesh = gmshio.cell_perm_array, gmshio.ufl_mesh
+    extract_geometry = gmshio.extract_geometry
+    extract_topology = gmshio.extract_topology_and_markers
+    tri, line = 2, 1  # gmsh element types: 3-node triangle, 2-node line
+    if comm.rank == 0:
+        x = extract_geometry(model)
+        topologies = extract_topology(model)
+        model.remove()
+        cells = np.asarray(topologies[tri]["topology"], np.int64)
+        facets = np.asarray(topologies[line]["topology"], np.int64)
+        facet_values = np.asarray(topologies[line]["cell_data"], np.int32)
+        del topologies
+    else:
+        cells, x = np.empty((0, 3), np.int64), np.empty((0, 3))
+        facets, facet_values = np.empty((0, 2), np.int64), np.empty((0,), np.int32)
+    domain = ufl_mesh(tri, gdim)
+    cell_type = _cpp.mesh.to_type(str(domain.ufl_cell()))
+    mesh = create_mesh(comm, cells[:, cell_perm_array(cell_type, 3)], x[:, :gdim], domain)
+    del cells, x
+    tdim = mesh.topology.dim
+    facet_type = _cpp.mesh.cell_entity_type(cell_type, tdim - 1, 0)
+    entities, values = _cpp.io.distribute_entity_data(
+        mesh._mesh, tdim - 1, facets[:, cell_perm_array(facet_type, 2)], facet_values)
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    facet_tags = meshtags_from_entities(mesh, tdim - 1, _cpp.graph.AdjacencyList_int32(entities),
+                                        values.astype(np.int32))
+    facet_tags.name = "Facet tags"
+    return mesh, facet_tags

@@ -28,7 +28,6 @@ import ufl
 from mpi4py import MPI
 
 from . import compat
-from .compat import gmshio
 from .errors import InputError
 
 
@@ -369,53 +368,8 @@ def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None 
             gmsh.model.remove()
             _gmsh_mesh(domain, h_target, embed)
     h_target = comm.bcast(h_target, root=0)
-    mesh, facet_tags = _distribute(comm, gdim)
+    mesh, facet_tags = compat.mesh_from_gmsh(gmsh.model, comm, gdim)
     return Sheet(mesh, domain, facet_tags, h_target)
-
-
-def _distribute(comm, gdim: int):
-    """The triangle mesh of rank 0's gmsh model as a dolfinx mesh on ``comm``, with its facet
-    tags; the gmsh model is removed. What ``gmshio.model_to_mesh`` does, less two costs that
-    grow with the mesh: rank 0 drops the gmsh model once its nodes and triangles are read, before
-    the distribution (not after it), and no cell tags are built (one physical surface: they
-    would all be 1; at 288k triangles they took 4.5 s of the 12 s of the distribution)."""
-    from dolfinx import cpp as _cpp
-    from dolfinx.mesh import create_mesh, meshtags_from_entities
-
-    try:
-        cell_perm_array, ufl_mesh = gmshio.cell_perm_array, gmshio.ufl_mesh
-        extract_geometry = gmshio.extract_geometry
-        extract_topology = gmshio.extract_topology_and_markers
-    except AttributeError:  # another dolfinx: its own reader
-        mesh, _, facet_tags = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
-        if comm.rank == 0:
-            gmsh.model.remove()
-        return mesh, facet_tags
-    tri, line = 2, 1  # gmsh element types: 3-node triangle, 2-node line
-    if comm.rank == 0:
-        x = extract_geometry(gmsh.model)
-        topologies = extract_topology(gmsh.model)
-        gmsh.model.remove()
-        cells = np.asarray(topologies[tri]["topology"], np.int64)
-        facets = np.asarray(topologies[line]["topology"], np.int64)
-        facet_values = np.asarray(topologies[line]["cell_data"], np.int32)
-        del topologies
-    else:
-        cells, x = np.empty((0, 3), np.int64), np.empty((0, 3))
-        facets, facet_values = np.empty((0, 2), np.int64), np.empty((0,), np.int32)
-    domain = ufl_mesh(tri, gdim)
-    cell_type = _cpp.mesh.to_type(str(domain.ufl_cell()))
-    mesh = create_mesh(comm, cells[:, cell_perm_array(cell_type, 3)], x[:, :gdim], domain)
-    del cells, x
-    tdim = mesh.topology.dim
-    facet_type = _cpp.mesh.cell_entity_type(cell_type, tdim - 1, 0)
-    entities, values = _cpp.io.distribute_entity_data(
-        mesh._mesh, tdim - 1, facets[:, cell_perm_array(facet_type, 2)], facet_values)
-    mesh.topology.create_connectivity(tdim - 1, tdim)
-    facet_tags = meshtags_from_entities(mesh, tdim - 1, _cpp.graph.AdjacencyList_int32(entities),
-                                        values.astype(np.int32))
-    facet_tags.name = "Facet tags"
-    return mesh, facet_tags
 
 
 def disk(radius: float = 1.0, n_triangles: int | None = None, h: float | None = None,

@@ -2,6 +2,7 @@
 accounted for), triangle counts, boundary tags, quality, refusals of bad triangles, the boundary
 distance functions, and (MPI) distributed meshes and the flat → surface mapping."""
 import dataclasses
+import logging
 import math
 
 import dolfinx
@@ -393,3 +394,20 @@ def test_disk_in_metric_is_the_disk():
     assert abs(area - np.pi * 0.49) < 0.01 * np.pi * 0.49
     assert isinstance(sheet, meshing.Sheet) and sheet.domain == meshing.Disk(0.7)
     assert set(sheet.facet_tags.values) == {1} and sheet.h > 0  # the ellipse's tags, its h (in ā)
+
+
+def test_fem_morph_leaves_the_root_logger_as_it_was():
+    """Importing fem-morph and compiling its forms (compat.form holds the JIT's chatter back
+    only while it compiles) leave the root logger's level and filters as the user set them."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import logging\nroot = logging.getLogger()\nroot.setLevel(logging.DEBUG)\n"
+            "from fem_morph import compat, meshing, scenes, shell\n"
+            "shell.Shell(meshing.disk(1.0, n_triangles=100), 0.01)\n"
+            "print(root.level, len(root.filters), compat.DOLFINX_VERSION)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=dict(os.environ), timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[:2] == [str(logging.DEBUG), "0"], out.stdout
