@@ -18,8 +18,8 @@
 # ## Maths
 # ā = λ² n⊗n + λ^(-2ν) n⊥⊗n⊥ (eq. nematic metric) with ν = −½: along n the sheet shrinks by λ,
 # across by λ^½ (both shrink). For ψ = ψ(x), K = (λ^(2ν) − λ^(-2)) · ¼ (cos 2ψ)''
-# (docs/curvature.md): K alternates in sign with x (period π/6), the ribs. The shell (shell.py)
-# minimises Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e.
+# (docs/curvature.md): K alternates in sign with x (period π/6), the ribs. The shell (Koiter's,
+# fem_morph/shell/) minimises Π/(μt) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA, κ = ā⁻¹b.
 
 # The case is the bundled scene `channel` (`fem-morph run channel`); the demo runs it through
 # `fem_morph.scenes` into `<out>/channel_run/` (`activated.png`: the channel coloured by W,

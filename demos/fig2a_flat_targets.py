@@ -35,7 +35,8 @@
 # For 1 > λ > Λ, Q₀ < λ^(1−ν): a positive deficit, a cone of semi-angle sin β = Q₀/λ^(1−ν)
 # and slant length k R_s, i.e. height k R_s cos β (ignoring bending at the tip).
 #
-# The shell (shell.py): Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e, λ dialled
+# The shell (Koiter's, fem_morph/shell/, docs/shell.md):
+# Π/(μt) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA, κ = ā⁻¹b, λ dialled
 # from 1 to Λ in adaptive steps. Serial script (pictures use the rank-local node maps).
 
 # +

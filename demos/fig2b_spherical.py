@@ -30,7 +30,8 @@
 # apex of total angle 2π sin β_tip, sin β_tip = Q₀/λ^(1−ν), Q₀ = λ² sin²α₀ + λ^(-2ν) cos²α₀.
 # Along the path both designs encode spheres of radius R(λ) = R √(f(Λ)/f(λ)), f = λ^(2ν) − λ^(-2).
 #
-# The shell (shell.py): Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e. The tip is
+# The shell (Koiter's, fem_morph/shell/, docs/shell.md):
+# Π/(μt) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA, κ = ā⁻¹b. The tip is
 # measured on the activated surface as the angle deficit Σ δ of the nodes within ρ of the
 # defect minus the smooth part (mean K of the ring ρ..1.5ρ times the area), then
 # β_tip = arcsin(1 − Ω/2π).

@@ -20,8 +20,8 @@
 # d ā_θθ/dr = 2rλ^(1−ν)/√(1 + z'(√ā_θθ)²) (★); at fixed α, for z_τ = τρ²/2, this is the ODE
 # λ' = λ[−μ/W + (μ²s² + c²) + r(μ² − 1)cs α']/(r(νc² − μ²s²)), μ = λ^(1+ν), singular at r = 0,
 # where λ(0) = 1 is a regular (tip-free) centre value. Uniform λ ≠ 1, Λ: the defect has the
-# concentrated curvature 2π(1 − Q₀/λ^(1−ν)) ≠ 0, a tip. The shell (shell.py):
-# Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e.
+# concentrated curvature 2π(1 − Q₀/λ^(1−ν)) ≠ 0, a tip. The shell (Koiter's,
+# fem_morph/shell/): Π/(μt) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA, κ = ā⁻¹b.
 
 # +
 import argparse

@@ -384,7 +384,7 @@ def disk_in_metric(radius: float, a11: float, a22: float, n_triangles=None, h=No
     """A disk of ``radius`` whose triangles are near-equilateral in the constant metric
     diag(a11, a22) rather than in the plane: the ellipse (r√a11, r√a22) is meshed with
     isotropic triangles and mapped back onto the disk (x/√a11, y/√a22). For sheets whose
-    programmed metric ā is nearly that everywhere: the hinge bending energy (shell.py) is
+    programmed metric ā is nearly that everywhere: the hinge bending energy (shell/energy.py) is
     isotropic only on triangles equilateral in ā. ``h`` is measured in the metric. The
     Sheet's domain is the ``Disk(radius)``, its h the ellipse's (in the metric)."""
     if not (a11 > 0 and a22 > 0):

@@ -149,7 +149,7 @@ def W_r(lam, Gamma):
 def W_membrane(a, abar_):
     """Forward-shell stretch density tr(ā⁻¹ a) + det ā / det a − 3 of the actual metric ``a``
     against the programmed ``abar_``: the incompressible neo-Hookean membrane, up to its prefactor
-    (see shell.py). ≥ 0, and 0 exactly when a = ā."""
+    (see shell/energy.py). ≥ 0, and 0 exactly when a = ā."""
     b11, b12, b22 = _entry(abar_, 0, 0), _entry(abar_, 0, 1), _entry(abar_, 1, 1)
     a11, a12, a22 = _entry(a, 0, 0), _entry(a, 0, 1), _entry(a, 1, 1)
     det_b = b11 * b22 - b12 * b12

@@ -1,4 +1,4 @@
-"""Koiter bending of the forward shell (bending="koiter", fem_morph/patch_bending.py): the
+"""Koiter bending of the forward shell (bending="koiter", fem_morph/shell/koiter.py): the
 energy of exact isometric bendings against the continuum value on meshes that are irregular
 and anisotropic in ā, thickness scaling, exact derivatives, a small activation. Meshes of
 ≤ 1.5k triangles."""
