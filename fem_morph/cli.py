@@ -75,6 +75,9 @@ def _parser():
 
 
 def _rank():
+    # (the imports of this module's functions are here, not at the top, so that `--help` and
+    # `--version` do not load dolfinx and PETSc: this module imports in 0.4 s, with
+    # fem_morph.scenes in 2.4 s)
     from mpi4py import MPI
 
     return MPI.COMM_WORLD.rank
@@ -113,7 +116,7 @@ def _not_clean(summary) -> str:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from . import scenes
+    from . import scenes  # (here: see _rank)
     from .metric import MetricInputError
     from .userdata import UserDataError
 

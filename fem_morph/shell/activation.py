@@ -27,8 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
+from scipy.spatial import cKDTree
 
-from .. import analysis, compat, directors, meshing
+from .. import analysis, compat, directors, meshing, userdata
 from ..metric import abar, check_nu
 from ..minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature
 from ..transfer import prolong, sample_cells
@@ -272,8 +273,6 @@ def _mesh_of_arrays(arrays, director, lam):
     """(points (n, 2) or (n, 3) with z = 0, triangles (m, 3)) → a distributed flat mesh, with a
     per-triangle λ (m,) or per-triangle director (``directors.from_cells`` of m values) moved
     to the mesh's owned cells (``original_cell_index``)."""
-    from .. import userdata
-
     if len(arrays) != 2:
         raise ShellInputError("a flat sheet given as arrays must be (points, triangles)")
     P, T = (np.asarray(a) for a in arrays)
@@ -308,8 +307,6 @@ def _mesh_of_arrays(arrays, director, lam):
 
 def _in_input_order(res, points) -> np.ndarray:
     """The result's positions (n_points, 3) in the order of the input points, on every rank."""
-    from scipy.spatial import cKDTree
-
     comm = res.shell.comm
     X = np.vstack(comm.allgather(res.reference))
     Y = np.vstack(comm.allgather(res.positions))

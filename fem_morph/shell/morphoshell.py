@@ -23,8 +23,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mpi4py import MPI
 
+from .. import analysis, directors
 from ..errors import InputError
+from ..metric import check_nu
+from . import activation
 
 ABAR_RTOL = 1e-8  # ā must match λ² n⊗n + λ^(−2ν) n⊥⊗n⊥ to this relative accuracy
 
@@ -38,7 +42,7 @@ def _read(path):
     if not path.is_file():
         raise MorphoShellFileError(f"{path}: no such file")
     try:
-        import pyvista as pv
+        import pyvista as pv  # (here: pyvista, VTK's reader, is optional for the numerics)
 
         mesh = pv.read(str(path))
     except Exception as e:  # VTK's reader raises many kinds of errors on a bad file
@@ -89,9 +93,6 @@ class MorphoShellCase:
         """(director, λ): the per-triangle director (``directors.from_cells`` of ψ) and λ (M,)
         whose nematic metric at ``nu`` is this case's ā. ā's eigenvalues must be λ² (along n)
         and λ^(−2ν) (across), to ABAR_RTOL; where ā is isotropic ψ is 0 (any ψ gives it)."""
-        from .. import directors
-        from ..metric import check_nu
-
         nu = check_nu(nu)
         psi, lam = abar_to_director(self.abar, nu, where=self.path)
         return directors.from_cells(psi), lam
@@ -100,8 +101,6 @@ class MorphoShellCase:
         """:func:`shell.activate` of this case on its own mesh at its Koiter thickness: the
         result's ``input_positions`` are in the case's node order, comparable with
         :func:`read_output`'s positions. Only b̄ = 0 is supported."""
-        from . import activation
-
         if np.any(np.abs(self.bbar) > 0):
             raise MorphoShellFileError(f"{self.path}: b̄ ≠ 0 (a programmed curvature) is not "
                                        "supported by fem-morph's shell")
@@ -222,10 +221,6 @@ def compare(positions, output: MorphoShellOutput, comm=None) -> dict:
     """Node-by-node distance between ``positions`` (N, 3, the case's node order, e.g. an
     activation's ``input_positions``) and a MorphoShell output, after rigid alignment (no
     reflection): ``analysis.distance`` (rms, max)."""
-    from mpi4py import MPI
-
-    from .. import analysis
-
     P = np.asarray(positions, float)
     if P.shape != output.positions.shape:
         raise MorphoShellFileError(f"positions {P.shape} and the output's "
