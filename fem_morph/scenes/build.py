@@ -322,10 +322,6 @@ def solver_options(spec):
     return MinimiseOptions(**kw)
 
 
-def global_node_ids(mesh):
-    return np.asarray(mesh.geometry.input_global_indices, np.int64)
-
-
 def flat_domain(scene):
     d = scene.domain
     if d.rim > 0:

@@ -15,7 +15,6 @@ import fem_morph
 
 from .. import compat
 from ..io import _jsonable, gather_rows
-from .build import global_node_ids
 from .schema import Scene, SceneError
 
 
@@ -238,6 +237,11 @@ def publish(work: Path, out: Path, status: str, comm) -> str | None:
     return comm.bcast(note, root=0)
 
 
+def _global_node_ids(mesh):
+    """The input (gmsh) index of every local geometry node: the same on any partition."""
+    return np.asarray(mesh.geometry.input_global_indices, np.int64)
+
+
 def save_state(path, prob, comm):
     """The solver's state exactly: u per geometry node and s = log λ per cell (the state
     vector's values, not λ: exp/log would not round-trip bit for bit), indexed by the mesh's
@@ -245,7 +249,7 @@ def save_state(path, prob, comm):
     mesh = prob.mesh
     n_own_nodes = mesh.geometry.index_map().size_local
     n_own = compat.owned_cells(mesh)
-    ids = gather_rows(comm, global_node_ids(mesh)[:n_own_nodes])
+    ids = gather_rows(comm, _global_node_ids(mesh)[:n_own_nodes])
     U = gather_rows(comm, prob.node_positions()[:n_own_nodes])
     O = gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own]))
     s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_own, 0]
@@ -267,7 +271,7 @@ def load_state(path, prob, comm):
         z = np.load(path)
         data = (z["u"], z["s"] if "s" in z.files else np.log(z["lam"]))
     u, sg = comm.bcast(data, root=0)
-    xy = u[global_node_ids(mesh)]
+    xy = u[_global_node_ids(mesh)]
     prob.reset(flat_xy=xy, lam=1.0)
     n_loc = len(mesh.topology.original_cell_index)
     s_dofs = compat.cell_dofs(prob.W.sub(1))[:n_loc, 0]
