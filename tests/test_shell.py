@@ -387,7 +387,7 @@ def test_flat_start_without_perturbation_is_refused(small_mesh):
 
 
 def test_failed_path_keeps_last_good_state(small_mesh):
-    # one Newton iteration allowed per step and a large dt_min: the path must stop early,
+    # one Newton iteration allowed per step and a large step_min: the path must stop early,
     # say so, and keep a finite last good state (here the start)
     r = shell.activate(small_mesh, directors.azimuthal(), 0.5, 0.6, T, max_it=1, step_min=0.2,
                        method="lm")

@@ -103,7 +103,7 @@ class ActivationOptions:
 
     def path_steps(self) -> dict:
         """The step control of :func:`minimise.follow_path`."""
-        return dict(dt=self.step, dt_min=self.step_min, dt_max=self.step_max,
+        return dict(step=self.step, step_min=self.step_min, step_max=self.step_max,
                     t_values=self.t_values, easy_iterations=self.easy_iterations,
                     on_step=self.on_step)
 

@@ -465,10 +465,9 @@ class Shell:
     def release(self) -> None:
         """Free the solver state kept between solves: the direct solver's factor (reused along
         a path; the next solve makes it again) and the condensed matrices, then the PETSc
-        objects petsc4py parked (:meth:`minimise.EnergyProblem.collect_garbage`). The forward
-        shell frees PETSc objects here only. Collective."""
-        self.problem.release_direct()
-        self.problem.collect_garbage()
+        objects petsc4py parked (:meth:`minimise.EnergyProblem.release`). The forward shell
+        frees PETSc objects here only. Collective."""
+        self.problem.release()
 
 
 def perturbation_field(X, amplitude, seed=0, size=1.0):
@@ -586,7 +585,7 @@ def options_of(cls, options, kw: dict):
     mine = {k: v for k, v in kw.items() if k in own}
     sub = {k: v for k, v in kw.items() if k not in own}
     if sub:
-        mine["minimise"] = dataclasses.replace(mine.get("minimise", opt.minimise), **sub)
+        mine["minimise"] = mine.get("minimise", opt.minimise).but(**sub)
     return dataclasses.replace(opt, **mine)
 
 
