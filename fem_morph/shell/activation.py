@@ -677,6 +677,11 @@ class DesignCheck:
     def converged(self) -> bool:
         return bool(self.relaxed.converged and self.activated.converged)
 
+    def close(self) -> None:
+        """Close both results (:meth:`ActivationResult.close`). Collective."""
+        self.relaxed.close()
+        self.activated.close()
+
     def summary(self) -> dict:
         """Both solves and the distances, absolute and relative to ``size``."""
         return {"converged": self.converged, "relax": self.relaxed.summary(),
