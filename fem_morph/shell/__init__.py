@@ -7,6 +7,7 @@ default); :mod:`.activation` the strategy that brings a flat sheet to its activa
 :mod:`.morphoshell` MorphoShell's input and output files. Imports run one way:
 activation → energy → koiter.
 """
+from . import morphoshell
 from .activation import (
     AUTO_COARSEST,
     AUTO_COARSEST_KOITER,
@@ -44,7 +45,7 @@ __all__ = [
     "AUTO_COARSEST", "AUTO_COARSEST_KOITER", "AUTO_LEVELS_ABOVE", "AUTO_RATIO", "BENDING",
     "BENDINGS", "BRANCH_MARGIN", "BRANCH_START", "POOR_ANGLE_DEG", "SADDLE_ESCAPES",
     "SADDLE_TRIES", "STRETCHES", "THIN_RATIO", "THIN_START", "ActivationOptions",
-    "ActivationResult", "DesignCheck", "RelaxOptions", "Shell", "ShellInputError", "activate", "activate_path",
-    "auto_levels", "auto_thickness_path", "cell_lambda", "check_design", "perturbation_field",
-    "relax",
+    "ActivationResult", "DesignCheck", "RelaxOptions", "Shell", "ShellInputError", "activate",
+    "activate_path", "auto_levels", "auto_thickness_path", "cell_lambda", "check_design",
+    "morphoshell", "perturbation_field", "relax",
 ]
