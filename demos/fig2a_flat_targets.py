@@ -35,7 +35,8 @@
 # For 1 > λ > Λ, Q₀ < λ^(1−ν): a positive deficit, a cone of semi-angle sin β = Q₀/λ^(1−ν)
 # and slant length k R_s, i.e. height k R_s cos β (ignoring bending at the tip).
 #
-# The shell (shell.py): Π/(μt) = ∫ ½ W(a, ā) dA + (2/9) t² Σ_e |n⁺ − n⁻|²|e|/d_e, λ dialled
+# The shell (Koiter's, fem_morph/shell/, docs/shell.md):
+# Π/(μt) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA, κ = ā⁻¹b, λ dialled
 # from 1 to Λ in adaptive steps. Serial script (pictures use the rank-local node maps).
 
 # +
@@ -58,7 +59,7 @@ nu = 0.5  # ν: optothermal Poisson ratio (nematic LCE)
 t = 0.01  # t: sheet thickness (lengths in units of the target disk radius 1)
 R_target = 1.0  # radius of the flat target disk at λ = Λ
 n_triangles = 3000  # triangles per sheet, as in the scenes (quick: 600)
-dt_max = 0.125  # largest path step in t (so that the cone's rise and fall is resolved)
+step_max = 0.125  # largest path step in t (so that the cone's rise and fall is resolved)
 rim_band = 1e-3  # nodes within this fraction of the flat radius from the rim: the rim
 # -
 
@@ -68,9 +69,9 @@ parser.add_argument("--quick", action="store_true", help="a small fast version (
 args = parser.parse_args()
 out = Path(args.out) / "fig2a"
 if args.quick:
-    n_triangles, dt_max = 600, 0.25
-overrides = [f"domain.n_triangles={n_triangles}", f"activate.dt={dt_max}",
-             f"activate.dt_max={dt_max}"]
+    n_triangles, step_max = 600, 0.25
+overrides = [f"domain.n_triangles={n_triangles}", f"activate.step={step_max}",
+             f"activate.step_max={step_max}"]
 comm = MPI.COMM_WORLD
 if comm.size > 1:
     raise SystemExit("fig2a_flat_targets.py is a serial demo (run without mpirun)")

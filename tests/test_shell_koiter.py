@@ -1,4 +1,4 @@
-"""Koiter bending of the forward shell (bending="koiter", fem_morph/patch_bending.py): the
+"""Koiter bending of the forward shell (bending="koiter", fem_morph/shell/koiter.py): the
 energy of exact isometric bendings against the continuum value on meshes that are irregular
 and anisotropic in ā, thickness scaling, exact derivatives, a small activation. Meshes of
 ≤ 1.5k triangles."""
@@ -11,7 +11,7 @@ from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, metric, revolution as rv, shell
 from fem_morph.minimise import minimise
-from fem_morph.patch_bending import patch_operators
+from fem_morph.shell.koiter import patch_operators
 
 
 def _aniso_mesh(n=1200):

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import inspect
 import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import directors, userdata
 from ..errors import InputError
+from ..minimise import METHODS
 
 SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"),
                 ("inverse", "relax", "activate"))
@@ -110,7 +113,7 @@ class FamilySpec:
     parameter: str = "tau"
     values: list = field(default_factory=list)
     start: float = 0.0        # the member solved from scratch; the others by continuation
-    dt: float = 0.25          # continuation step between members
+    step: float = 0.25        # continuation step between members (TOML key `dt` read too)
 
 
 @dataclass
@@ -143,9 +146,9 @@ class ActivateSpec:
     t_values: list = field(default_factory=list)  # fixed path parameters (empty: adaptive)
     method: str = "auto"
     max_it: int = 100
-    dt: float = 0.25
-    dt_min: float = 1e-3
-    dt_max: float = 0.5
+    step: float = 0.25        # the adaptive path step in t (TOML keys `dt`, `dt_min`,
+    step_min: float = 1e-3    # `dt_max` read too: RENAMED_KEYS)
+    step_max: float = 0.5
     perturbation: float = 0.01
     seed: int = 0
     keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
@@ -215,6 +218,17 @@ class Scene:
         d.pop("base_dir")
         return {k: v for k, v in d.items() if v is not None}
 
+    def resolve(self, name: str, where: str) -> Path:
+        """The path of the data file ``name`` (relative names are relative to the scene file's
+        folder); a missing file is a SceneError naming ``where`` (e.g. "[target] file")."""
+        p = Path(name).expanduser()
+        if not p.is_absolute():
+            p = Path(self.base_dir) / p
+        if not p.exists():
+            raise SceneError(f"{where}: file '{name}' not found (looked for {p}; relative names "
+                             "are relative to the scene file's folder)")
+        return p
+
 
 def _type_name(tp) -> str:
     names = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
@@ -269,8 +283,33 @@ def _choice(value, allowed, where):
         raise SceneError(f"{where} '{value}' is not known{hint}; allowed: {', '.join(names)}")
 
 
+# Keys of earlier scene files, read as their present names: a step in a path parameter is
+# `step` (`dt` is the damped-dynamics time step alone). Giving both names is an error.
+RENAMED_KEYS = {"activate": {"dt": "step", "dt_min": "step_min", "dt_max": "step_max"},
+                "family": {"dt": "step"}}
+
+
+def _renamed(data: dict, where: str) -> dict:
+    """``data`` with the keys of RENAMED_KEYS under their present names."""
+    out = dict(data)
+    for sec, names in RENAMED_KEYS.items():
+        if not isinstance(out.get(sec), dict):
+            continue
+        table = dict(out[sec])
+        for old, new in names.items():
+            if old in table:
+                if new in table:
+                    raise SceneError(f"{where}: [{sec}] gives both '{old}' and '{new}' ('{old}' "
+                                     f"is the earlier name of '{new}'); give '{new}' alone")
+                table[new] = table.pop(old)
+        out[sec] = table
+    return out
+
+
 def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
-    """Validate a parsed scene (a dict as read from TOML) into a :class:`Scene`."""
+    """Validate a parsed scene (a dict as read from TOML) into a :class:`Scene`; keys of
+    RENAMED_KEYS are read under their present names."""
+    data = _renamed(data, where)
     top = {"name": str, "description": str, "solve": list}
     allowed = list(top) + [f.name for f in dataclasses.fields(Scene) if f.name not in top
                            and f.name != "base_dir"]
@@ -289,16 +328,6 @@ def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
     scene = Scene(**kw)
     _validate(scene, where)
     return scene
-
-
-def _resolve(scene: Scene, name: str, where: str) -> Path:
-    p = Path(name).expanduser()
-    if not p.is_absolute():
-        p = Path(scene.base_dir) / p
-    if not p.exists():
-        raise SceneError(f"{where}: file '{name}' not found (looked for {p}; relative names are "
-                         "relative to the scene file's folder)")
-    return p
 
 
 def _validate(s: Scene, where):
@@ -336,12 +365,10 @@ def _validate(s: Scene, where):
                                f"[target] params for kind '{s.target.kind}'")
             _check_value(s.target.params[k], float, f"[target] params {k}")
         if s.target.kind == "file":
-            from .. import userdata
-
             if not s.target.file:
                 raise SceneError("[target] kind = 'file' needs file = 'surface.stl' (formats: "
                                  f"{', '.join(userdata.MESH_FORMATS)})")
-            p = _resolve(s, s.target.file, "[target] file")
+            p = s.resolve(s.target.file, "[target] file")
             if p.suffix.lower() not in userdata.MESH_FORMATS:
                 raise SceneError(f"[target] file '{s.target.file}': unsupported format "
                                  f"'{p.suffix}'; allowed: {', '.join(userdata.MESH_FORMATS)}")
@@ -379,17 +406,13 @@ def _validate(s: Scene, where):
                              f"Λ ≠ 1 and ν ≠ −1 (got Λ = {s.material.Lambda:g}, ν = "
                              f"{s.material.nu:g}); with it the director does not matter")
     if ("inverse" in solve or "activate" in solve) and not director_inverse:
-        from .. import directors
-
         names = sorted(directors.NAMED) + list(DESIGN_DIRECTORS) + ["file"]
         _choice(s.director.name, names, "[director] name")
         if s.director.name == "file":
             if not s.director.file:
                 raise SceneError("[director] name = 'file' needs file = 'psi.csv' (.csv/.npy)")
-            _resolve(s, s.director.file, "[director] file")
+            s.resolve(s.director.file, "[director] file")
         else:
-            import inspect
-
             fn = directors.NAMED.get(s.director.name)
             allowed = (list(inspect.signature(fn).parameters) if fn
                        else list(DESIGN_DIRECTORS[s.director.name]))
@@ -409,9 +432,7 @@ def _validate(s: Scene, where):
     if s.inverse.pin_outline:
         if not s.inverse.pin:
             raise SceneError("[inverse] pin_outline is used only with pin = true")
-        _resolve(s, s.inverse.pin_outline, "[inverse] pin_outline")
-    from ..minimise import METHODS
-
+        s.resolve(s.inverse.pin_outline, "[inverse] pin_outline")
     for sec in ("inverse", "activate", "relax"):
         _choice(getattr(s, sec).method, METHODS, f"[{sec}] method")
     if d.rim < 0 or d.rim > 1:
@@ -491,7 +512,7 @@ def _validate(s: Scene, where):
         if a.lam == "file":
             if not a.lam_file:
                 raise SceneError("[activate] lam = 'file' needs lam_file = 'lambda.csv'")
-            _resolve(s, a.lam_file, "[activate] lam_file")
+            s.resolve(a.lam_file, "[activate] lam_file")
 
     r = s.revolution
     _choice(r.director, REV_DIRECTORS, "[revolution] director")
@@ -546,8 +567,8 @@ def _validate(s: Scene, where):
         else:
             raise SceneError(f"[family] is supported for solve = ['revolution'], ['activate'] "
                              f"or a chain starting with 'inverse'; got {list(solve)}")
-        if not f.dt > 0:
-            raise SceneError(f"[family] dt must be > 0; got {f.dt}")
+        if not f.step > 0:
+            raise SceneError(f"[family] step must be > 0; got {f.step}")
     elif solve == ("revolution",):
         raise SceneError("solve = ['revolution'] needs a [family] with values = [τ, ...]")
 
@@ -590,8 +611,11 @@ def load(path, overrides=()) -> Scene:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{path}: not valid TOML: {e}") from None
+    data = _renamed(data, str(path))
     for o in overrides:
         keys, value = parse_override(o)
+        if len(keys) == 2:
+            keys = [keys[0], RENAMED_KEYS.get(keys[0], {}).get(keys[1], keys[1])]
         d = data
         for k in keys[:-1]:
             d = d.setdefault(k, {})
@@ -602,8 +626,8 @@ def load(path, overrides=()) -> Scene:
 
 
 def bundled() -> dict:
-    """Bundled scenes: name → path (fem_morph/scenes/*.toml)."""
-    here = Path(__file__).resolve().parents[1] / "scenes"
+    """Bundled scenes: name → path (fem_morph/scenes/bundled/*.toml)."""
+    here = Path(__file__).resolve().parent / "bundled"
     return {p.stem: p for p in sorted(here.glob("*.toml"))}
 
 
