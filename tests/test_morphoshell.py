@@ -118,6 +118,7 @@ def test_bad_files_are_refused(tmp_path, files):
 
 
 @pytest.mark.slow
+@pytest.mark.check
 def test_activation_of_the_case_lands_on_morphoshells_equilibrium(files):
     """The Koiter shell on MorphoShell's own input lands on its equilibrium, node by node.
     Measured: node RMS 1.17e-4 R after rigid alignment (the hinge model: 1.69e-3), cone angles

@@ -164,6 +164,7 @@ def test_rerun_with_other_parameters_refused_unless_overwrite(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.check
 def test_resumed_family_equals_uninterrupted(tmp_path):
     """--stop-after and a SIGKILL, then a rerun: every member's state equals the one of an
     uninterrupted run exactly (same machine, same ranks: two uninterrupted runs are
