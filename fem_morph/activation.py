@@ -37,6 +37,7 @@ from .shell import (
     ShellInputError,
     _check_thickness,
     _psi_cells,
+    cell_bbar,
     cell_lambda,
     relax,
     run_path,
@@ -62,7 +63,10 @@ class ActivationOptions:
     ``gtol`` [1e-10], ``rtol`` [1e-8].
 
     The model: ``bending`` ("koiter" or "hinge") and ``stretch`` [shell.BENDING and its
-    stretch].
+    stretch]; ``bbar`` a programmed curvature b̄ (Koiter only): per owned cell (cells, 3) as
+    (xx, xy, yy) or (cells, 2, 2), in flat coordinates, or a callable b̄(xy) of centroids;
+    dialled with λ, b̄(t) = t b̄ at path parameter t (MorphoShell's linear dial) [None: b̄ = 0,
+    the forms without it].
 
     The strategy: ``thickness_path`` ["auto": :func:`auto_thickness_path`], ``coarse``
     ["auto": :func:`auto_levels`], ``check_minimum`` [True], ``branches`` ["auto"]; see
@@ -88,6 +92,7 @@ class ActivationOptions:
     petsc_options: object = None  # the Newton steps' linear solve (MinimiseOptions.petsc_options)
     bending: str | None = None
     stretch: str | None = None
+    bbar: object = None
     thickness_path: object = "auto"
     coarse: object = "auto"
     check_minimum: bool = True
@@ -256,7 +261,14 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     opt = options_of(options, kw)
     arrays = isinstance(flat_mesh, (tuple, list))
     if arrays:
-        flat_mesh, director, lam, user_points = _mesh_of_arrays(flat_mesh, director, lam)
+        n_tri = len(np.asarray(flat_mesh[1])) if len(flat_mesh) == 2 else 0
+        flat_mesh, director, lam, user_points, oci = _mesh_of_arrays(flat_mesh, director, lam)
+        if opt.bbar is not None and not callable(opt.bbar):  # per triangle → per owned cell
+            B = np.asarray(opt.bbar, float)
+            if B.ndim not in (2, 3) or len(B) != n_tri:
+                raise ShellInputError(f"b̄ has shape {B.shape}; give one (xx, xy, yy) row or "
+                                      f"2x2 matrix per triangle ({n_tri})")
+            opt = opt.but(bbar=B[oci])
     flat_mesh = meshing.as_sheet(flat_mesh)
     t_clock = time.perf_counter()
     case = (flat_mesh, director, nu, lam, thickness)
@@ -282,7 +294,7 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
 def _mesh_of_arrays(arrays, director, lam):
     """(points (n, 2) or (n, 3) with z = 0, triangles (m, 3)) → a distributed flat mesh, with a
     per-triangle λ (m,) or per-triangle director (``directors.from_cells`` of m values) moved
-    to the mesh's owned cells (``original_cell_index``)."""
+    to the mesh's owned cells (``original_cell_index``, returned last)."""
     from . import userdata
 
     if len(arrays) != 2:
@@ -314,7 +326,7 @@ def _mesh_of_arrays(arrays, director, lam):
             raise ShellInputError(f"the director has {cv.size} cell values; give one per "
                                   f"triangle ({len(T)})")
         director = directors.from_cells(cv[oci])
-    return mesh, director, lam, P
+    return mesh, director, lam, P, oci
 
 
 def _in_input_order(res, points) -> np.ndarray:
@@ -333,6 +345,7 @@ def _lower_branch(res, case, opt, t_clock):
     sh = res.shell
     first = sh.problem.state_vector()  # (a copy)
     abar_first = [f.x.array.copy() for f in sh.abar_fn]  # (a failed path leaves ā at its t)
+    bbar_first = [f.x.array.copy() for f in sh.bbar_fn or []]
     thickness = case[4]
     alt = activate_path(*case, opt.but(thickness_path=auto_thickness_path(
         thickness, start=BRANCH_START)), shell=sh)
@@ -351,7 +364,7 @@ def _lower_branch(res, case, opt, t_clock):
         out = alt
     else:
         sh.problem.set_state(first)
-        for f, a in zip(sh.abar_fn, abar_first):
+        for f, a in zip(sh.abar_fn + (sh.bbar_fn or []), abar_first + bbar_first):
             f.x.array[:] = a
         sh.set_thickness(thickness)
         out = res
@@ -478,10 +491,12 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
                               "plane (the flat state is a saddle that Newton would report as "
                               "converged); give perturbation ≠ 0 or a start shape")
     sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=opt.bending,
-                                               stretch=opt.stretch)
+                                               stretch=opt.stretch,
+                                               programmed_curvature=opt.bbar is not None)
     sh.set_thickness(thickness)
     psi = _psi_cells(director, sh)
     lam_target = cell_lambda(lam, sh.centroids, sh.comm)
+    bbar_target = _bbar_cells(opt.bbar, sh)
     lam_path = opt.lam_path
     if lam_path is not None:
         for tt in (0.0, 1.0):
@@ -516,6 +531,8 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
 
     def set_abar_at(t):
         sh.set_abar(abar(psi, lam_at(t), nu))
+        if bbar_target is not None:
+            sh.set_bbar(t * bbar_target)  # b̄(t) = t b̄, dialled with λ
 
     set_abar_at(0.0)
     sh.set_positions(start, opt.perturbation, opt.seed)
@@ -592,6 +609,19 @@ def _thin_down(res: ActivationResult, ts, opt, t_clock) -> ActivationResult:
     return res
 
 
+def _bbar_cells(bbar, sh) -> np.ndarray | None:
+    """b̄ per owned cell of ``sh`` (:func:`shell.cell_bbar`), or None for none; a Shell with
+    programmed curvature and no b̄ gets b̄ = 0."""
+    if bbar is None:
+        if sh.bbar_fn is not None:
+            return np.zeros((sh.n_cells, 2, 2))
+        return None
+    if sh.bbar_fn is None:
+        raise ShellInputError("bbar given, but the Shell passed has no programmed curvature "
+                              "(Shell(..., programmed_curvature=True))")
+    return cell_bbar(bbar, sh.centroids, sh.comm)
+
+
 def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult:
     """Mesh sequencing (see :func:`activate`): the path on levels[0], then one Newton solve at
     the target on each finer level and on ``sh``, each from the smooth interpolant below."""
@@ -614,12 +644,24 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
             lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
         return d, lm
 
+    bbar_fine = _bbar_cells(opt.bbar, sh)
+
+    def bbar_on(m):
+        """b̄ on the level mesh m: a callable evaluated there, per-cell data sampled."""
+        if opt.bbar is None or callable(opt.bbar):
+            return opt.bbar
+        cent = meshing.cell_vertices(m).mean(axis=1)
+        return np.stack([np.stack([sample_cells(bbar_fine[:, i, j], sh.centroids, cent,
+                                                sh.comm) for j in range(2)], -1)
+                         for i in range(2)], -2)
+
     d0, lam0 = on_level(levels[0])
     # the branch is chosen on the coarse path, and steps there are cheap: take them short
     # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
     # β = 62.8° instead of 56.1°, with dt = 0.25 from flat; dt = 0.1 finds the lower one)
     coarse_opt = opt.but(dt=min(opt.dt, COARSE_DT), dt_max=min(opt.dt_max, COARSE_DT_MAX),
-                         coarse=None, bending=sh.bending, stretch=sh.stretch)
+                         coarse=None, bending=sh.bending, stretch=sh.stretch,
+                         bbar=bbar_on(levels[0]))
     cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)  # (factor freed)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]
@@ -631,12 +673,15 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         if prev is None:
             break
         t0 = time.perf_counter()
-        s = sh if m is None else Shell(m, thickness, bending=sh.bending, stretch=sh.stretch)
+        s = sh if m is None else Shell(m, thickness, bending=sh.bending, stretch=sh.stretch,
+                                       programmed_curvature=bbar_fine is not None)
         dm, lm = (director, lam) if m is None else on_level(m)
         lam1 = lam_at(1.0) if m is None else (
             cell_lambda(lambda xy: lam_path(1.0, xy), s.centroids, s.comm)
             if lam_path is not None else cell_lambda(lm, s.centroids, s.comm))
         s.set_abar(abar(_psi_cells(dm, s), lam1, nu))
+        if bbar_fine is not None:
+            s.set_bbar(bbar_fine if m is None else _bbar_cells(bbar_on(m), s))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         r = minimise(s.problem, newton)
         if s is not sh:

@@ -3,7 +3,8 @@ triangle) as a case to activate here, and its output (the deformed mesh) to comp
 
 MorphoShell (Duffy & Biggins, the C++ damped-dynamics shell code the paper used) reads a
 legacy VTK POLYDATA: the flat nodes (z = 0), the triangles, and per triangle a field
-``abar_info`` (ā_xx, ā_xy, ā_yy), ``bbar_info`` (b̄), ``ref_thicknesses`` and
+``abar_info`` (ā_xx, ā_xy, ā_yy), ``bbar_info`` (b̄_xx, b̄_xy, b̄_yy, the programmed curvature
+in flat coordinates), ``ref_thicknesses`` and
 ``ref_shear_moduli``; per node ``constraint_indicators`` and ``node_tags``. It writes one
 POLYDATA per output step with the same nodes and triangles in the same order, its second line
 ``dial_factor = ..., stepcount = ...``. Files are read with pyvista (VTK's own reader).
@@ -99,13 +100,14 @@ class MorphoShellCase:
     def activate(self, nu: float, **kw):
         """:func:`shell.activate` of this case on its own mesh at its Koiter thickness: the
         result's ``input_positions`` are in the case's node order, comparable with
-        :func:`read_output`'s positions. Only b̄ = 0 is supported."""
+        :func:`read_output`'s positions. A nonzero ``bbar_info`` is the programmed curvature
+        b̄ (flat coordinates, dialled linearly with ā as in MorphoShell: ``activate(...,
+        bbar=...)``, Koiter bending)."""
         from . import shell
 
-        if np.any(np.abs(self.bbar) > 0):
-            raise MorphoShellFileError(f"{self.path}: b̄ ≠ 0 (a programmed curvature) is not "
-                                       "supported by fem-morph's shell")
         director, lam = self.director_and_lam(nu)
+        if np.any(np.abs(self.bbar) > 0):
+            kw.setdefault("bbar", self.bbar)
         return shell.activate((self.points, self.triangles), director, nu, lam,
                               self.koiter_thickness, **kw)
 

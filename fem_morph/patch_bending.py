@@ -12,7 +12,7 @@ fitted to the patch positions gives, as fixed linear combinations of the K node 
 the tangents φ,ₓ, φ,ᵧ and the second derivatives φ,ᵢⱼ at the centroid (exact for any quadratic
 φ, so b below is consistent on any triangulation). With n = φ,ₓ × φ,ᵧ / |·|,
 
-    b_ij = n · φ,ᵢⱼ,      κ = ā⁻¹ (b − b̄),  b̄ = 0,
+    b_ij = n · φ,ᵢⱼ,      κ = ā⁻¹ (b − b̄)  (b̄ = 0 unless programmed: shell.Shell),
 
 and the incompressible (ν = ½) Koiter bending energy per unit area of ā is
 

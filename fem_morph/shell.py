@@ -4,7 +4,7 @@ Two bending models (``Shell(bending=...)``, module default BENDING):
 
 ``"koiter"``  Koiter's shell, consistent on any triangulation:
 
-    Π/(μ t) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,   κ = ā⁻¹ b,
+    Π/(μ t) = ∫ {½ W_K(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,   κ = ā⁻¹ (b − b̄),
 
     W_K = ½ [tr(ε)² + tr(ε²)],  ε = ā⁻¹a − I   (``stretch="koiter"``, the default with it),
 
@@ -13,6 +13,8 @@ Two bending models (``Shell(bending=...)``, module default BENDING):
     puts W (below) in place of W_K. b_ij = n·φ,ᵢⱼ per triangle from the quadratic fitted to
     the triangle's vertices and its neighbours' opposite vertices (least squares over up to 9
     nearby nodes at the free edge): :mod:`patch_bending`.
+    b̄ = 0, or a programmed curvature per cell in flat coordinates (``programmed_curvature``,
+    ``activate(..., bbar=B)``; docs/shape.md).
 
 ``"hinge"``  the earlier normal-jump energy, described next (kept for comparison).
 
@@ -155,11 +157,14 @@ class Shell:
 
     ``flat_mesh``: a :class:`meshing.Sheet` or a bare dolfinx mesh (:func:`meshing.as_sheet`);
     ``self.sheet`` is that sheet, ``self.mesh`` its dolfinx mesh. ``pin_distance`` (None): twice
-    the sheet's h, or for a sheet of unknown h twice √(2 × the mean cell area)."""
+    the sheet's h, or for a sheet of unknown h twice √(2 × the mean cell area).
+    ``programmed_curvature``: the Koiter bending measures κ = ā⁻¹(b − b̄) with b̄ per cell
+    (:meth:`set_bbar`, zero until set; docs/shape.md); without it the forms have no b̄ at all."""
 
     def __init__(self, flat_mesh, thickness: float, quadrature_degree: int = QUAD_DEGREE,
                  pin_distance: float | None = None, bend_lengths: str = "programmed",
-                 bending: str | None = None, stretch: str | None = None):
+                 bending: str | None = None, stretch: str | None = None,
+                 programmed_curvature: bool = False):
         self.sheet = meshing.as_sheet(flat_mesh)
         flat_mesh = self.sheet.mesh
         if flat_mesh.geometry.dim != 2 or flat_mesh.topology.dim != 2:
@@ -178,6 +183,10 @@ class Shell:
             raise ShellInputError(f"stretch must be one of {STRETCHES}; got {stretch!r}")
         if bending == "hinge" and stretch != "neohookean":
             raise ShellInputError("bending='hinge' goes with stretch='neohookean' only")
+        if programmed_curvature and bending != "koiter":
+            raise ShellInputError("a programmed curvature b̄ needs bending='koiter' (the hinge "
+                                  "model's normal jumps have no second fundamental form to "
+                                  "compare with b̄)")
         self.stretch = stretch
         self.bend_lengths = bend_lengths
         self.mesh = flat_mesh
@@ -189,6 +198,9 @@ class Shell:
         self.abar_fn = [dolfinx.fem.Function(self.Q, name=n) for n in ("abar11", "abar12",
                                                                         "abar22")]
         self.t = dolfinx.fem.Constant(flat_mesh, PETSc.ScalarType(_check_thickness(thickness)))
+        self.bbar_fn = [dolfinx.fem.Function(self.Q, name=n) for n in ("bbar11", "bbar12",
+                                                                        "bbar22")] \
+            if programmed_curvature else None
         self.n_cells = compat.owned_cells(flat_mesh)
         self.n_cells_global = self.comm.allreduce(self.n_cells, op=MPI.SUM)
         imap = self.V.dofmap.index_map
@@ -258,9 +270,10 @@ class Shell:
     def _build_koiter_forms(self, q):
         """Koiter's shell (bending="koiter"), per unit area of ā (dA_ā = √det ā dA):
 
-            Π/(μt) = ∫ {½ W(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,  κ = ā⁻¹ b,
+            Π/(μt) = ∫ {½ W(a, ā) + (t²/12) [tr(κ)² + tr(κ²)]} √det ā dA,  κ = ā⁻¹ (b − b̄),
 
-        b from the quadratic patch of each triangle (:mod:`patch_bending`)."""
+        b from the quadratic patch of each triangle (:mod:`patch_bending`), in the flat
+        coordinates (x, y) like ā; b̄ = 0 unless ``programmed_curvature``."""
         F = ufl.grad(self.w)
         a = F.T * F
         a11, a12, a22 = self.abar_fn
@@ -271,6 +284,9 @@ class Shell:
                                             for _, _, (d, _) in self._pins] or [[]]))
         self.patches = PatchBending(self.mesh, self.V, bc_dofs.astype(np.int64))
         b, _ = self.patches.second_form()
+        if self.bbar_fn is not None:
+            c11, c12, c22 = self.bbar_fn
+            b = b - ufl.as_matrix([[c11, c12], [c12, c22]])
         if self.stretch == "koiter":
             self.stretch_form = 0.5 * koiter_stretch_density(a, abar_) * area * dx
         else:
@@ -332,6 +348,30 @@ class Shell:
         for f, (i, j) in zip(self.abar_fn, ((0, 0), (0, 1), (1, 1))):
             f.x.array[self._dg0] = A[:, i, j]
             f.x.scatter_forward()
+
+    def set_bbar(self, B) -> None:
+        """b̄ per owned cell, (n_cells, 2, 2) symmetric, in flat coordinates (a Shell built with
+        ``programmed_curvature``; :func:`cell_bbar` checks a user's input)."""
+        if self.bbar_fn is None:
+            raise ShellInputError("this Shell has no programmed curvature; build it with "
+                                  "Shell(..., programmed_curvature=True)")
+        B = np.asarray(B, float)
+        for f, (i, j) in zip(self.bbar_fn, ((0, 0), (0, 1), (1, 1))):
+            f.x.array[self._dg0] = B[:, i, j]
+            f.x.scatter_forward()
+
+    def cell_second_form(self) -> np.ndarray:
+        """b_ij = n·φ,ᵢⱼ per owned cell (n_cells, 2, 2) of the current positions, from the
+        patch operators the Koiter energy uses (flat coordinates)."""
+        if self.bending != "koiter":
+            raise ShellInputError("the second fundamental form per cell is the Koiter model's")
+        self.patches.update(self.w)
+        q = self.patches.q.x.array.reshape(-1, 15)[self._dg0]
+        g1, g2, h11, h12, h22 = (q[:, 3 * j: 3 * j + 3] for j in range(5))
+        n = np.cross(g1, g2)
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        b11, b12, b22 = (np.sum(n * h, axis=1) for h in (h11, h12, h22))
+        return np.stack([np.stack([b11, b12], -1), np.stack([b12, b22], -1)], -2)
 
     def set_positions(self, positions=None, perturbation: float = 0.0, seed: int = 0) -> None:
         """φ := ``positions``: None (flat), a callable R(xy (n, 2)) → (n, 3), or an array
@@ -467,6 +507,37 @@ def cell_lambda(lam, xy, comm, what="λ"):
                                   f"must have one per owned cell ({n_cells})")
         check_lam(arr, what)
         return arr
+
+    return _on_every_rank(values, comm)
+
+
+BBAR_SYM_RTOL = 1e-12  # a (cells, 2, 2) b̄ must be symmetric to this relative accuracy
+
+
+def cell_bbar(bbar, xy, comm) -> np.ndarray:
+    """b̄ per owned cell (n, 2, 2) from an array (n, 3) of rows (xx, xy, yy) as MorphoShell's
+    ``bbar_info``, an array (n, 2, 2) (symmetric), or a callable b̄(xy) of centroids returning
+    either; checked on every rank (shape, finite values, symmetry)."""
+    n_cells = len(xy)
+
+    def values():
+        B = np.asarray(bbar(xy.copy()) if callable(bbar) else bbar, float)
+        if B.shape == (n_cells, 3):
+            B = np.stack([B[:, :2], B[:, 1:]], axis=1)  # rows (xx, xy), (xy, yy)
+        elif B.shape == (n_cells, 2, 2):
+            asym = np.abs(B[:, 0, 1] - B[:, 1, 0])
+            scale = np.maximum(np.abs(B).reshape(n_cells, 4).max(axis=1, initial=0.0), 1e-300)
+            bad = np.flatnonzero(asym > BBAR_SYM_RTOL * scale)
+            if len(bad):
+                raise ShellInputError(f"b̄ must be symmetric; cell {bad[0]} has b̄_xy = "
+                                      f"{B[bad[0], 0, 1]:.6g}, b̄_yx = {B[bad[0], 1, 0]:.6g}")
+        else:
+            raise ShellInputError(f"b̄ must have shape (cells, 3) as (xx, xy, yy) or (cells, 2, "
+                                  f"2), one per owned cell ({n_cells} on rank {comm.rank}); got "
+                                  f"{B.shape}")
+        if not np.all(np.isfinite(B)):
+            raise ShellInputError("b̄ contains non-finite values")
+        return B
 
     return _on_every_rank(values, comm)
 

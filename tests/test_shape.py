@@ -1,0 +1,179 @@
+"""Programmed curvature b̄ in the forward shell (κ = ā⁻¹(b − b̄)) and the shape design built on
+it (fem_morph.shape_design), against exact solutions.
+
+A flat rectangle with ā = I and b̄ = κ e₁⊗e₁ has a state of zero energy: the cylinder of radius
+1/κ with its axis along e₂, on the side of the normal n = φ,ₓ × φ,ᵧ/|·| when κ > 0 (b = n·φ,ᵢⱼ)."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from scipy.optimize import least_squares
+
+from fem_morph import directors, meshing, morphoshell, shell
+
+KAPPA = 0.5  # a 2 × 1 rectangle rolled about e₂ through 1 rad
+
+
+def cylinder_fit(P, kappa):
+    """Least-squares cylinder (axis point c, unit axis e, radius R) of the points P (n, 3)."""
+    def res(p):
+        th, ph, R = p[0], p[1], p[5]
+        e = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)])
+        d = P - p[2:5]
+        return np.linalg.norm(d - np.outer(d @ e, e), axis=1) - R
+
+    c = P.mean(axis=0)
+    fits = [least_squares(res, [math.pi / 2, ph, c[0], c[1], c[2] + s / abs(kappa),
+                                1 / abs(kappa)], xtol=1e-14, ftol=1e-14, gtol=1e-14)
+            for ph in (0.0, math.pi / 2) for s in (1, -1)]
+    f = min(fits, key=lambda f: f.cost)
+    th, ph = f.x[0], f.x[1]
+    e = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)])
+    return f.x[2:5], e, abs(f.x[5]), float(np.sqrt(np.mean(f.fun ** 2)))
+
+
+def roll(n_triangles, kappa, comm=MPI.COMM_WORLD, form="rows"):
+    sheet = meshing.rectangle(2.0, 1.0, n_triangles=n_triangles, comm=comm)
+    n = meshing.cell_vertices(sheet.mesh).shape[0]
+    B = np.zeros((n, 3))
+    B[:, 0] = kappa
+    if form == "matrix":
+        B = np.zeros((n, 2, 2))
+        B[:, 0, 0] = kappa
+    res = shell.activate(sheet, directors.uniform(0.0), 0.5, 1.0, 0.01, bbar=B)
+    assert res.converged, res.reason
+    return res
+
+
+def cell_normals(res):
+    """Unit normal φ,ₓ × φ,ᵧ/|·| per owned cell (P1, oriented by the flat cell) and centroid."""
+    sh = res.shell
+    P = sh.w.x.array.reshape(-1, 3)[sh.cell_dofs[: sh.n_cells]]
+    X = sh.cell_vertices()
+    flat = np.sign((X[:, 1, 0] - X[:, 0, 0]) * (X[:, 2, 1] - X[:, 0, 1])
+                   - (X[:, 1, 1] - X[:, 0, 1]) * (X[:, 2, 0] - X[:, 0, 0]))
+    n = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]) * flat[:, None]
+    return n / np.linalg.norm(n, axis=1)[:, None], P.mean(axis=1)
+
+
+def test_flat_sheet_with_bbar_rolls_into_the_cylinder_of_radius_one_over_kappa():
+    """Measured |Rκ − 1|: 4.6e-5 at 1 090 cells, 7.2e-6 at 4 052 (order ≈ 2.8 in h, the P1
+    chords and the O(h²) patch curvature), the fitted-cylinder RMS 5e-6 and 1.2e-6, Π 6e-6 and
+    2e-7 of the flat sheet's. Bounds: 1e-4 at ~1k cells (2× the measured error; a first-order
+    scheme would be at ~h ≈ 0.06) and a drop ≥ 3× from ~1k to ~4k cells (h halves: second order
+    gives 4×, first 2×)."""
+    errs = []
+    for n in (1000, 4000):
+        res = roll(n, KAPPA)
+        P = np.vstack(MPI.COMM_WORLD.allgather(res.positions))
+        _, e, R, rms = cylinder_fit(P, KAPPA)
+        errs.append(abs(R * KAPPA - 1))
+        assert rms < 1e-5 / KAPPA
+        flat_energy = 0.01 ** 3 / 6 * KAPPA ** 2 * 2.0  # μ t³/6 (κ² ...) A of the flat sheet
+        assert res.energy < 1e-4 * flat_energy
+        assert res.stretch_energy < 1e-4 * flat_energy
+    assert errs[0] < 1e-4, errs
+    assert errs[1] < errs[0] / 3, errs
+
+
+@pytest.mark.parametrize("kappa", [KAPPA, -KAPPA])
+def test_the_sign_of_bbar_selects_the_side_of_the_axis(kappa):
+    """b = n·φ,ᵢⱼ > 0 bends towards n: the axis lies on the side of the normal for κ > 0, on
+    the other for κ < 0, in every cell (the start's perturbation bowl is the same both times)."""
+    res = roll(1000, kappa)
+    P = np.vstack(MPI.COMM_WORLD.allgather(res.positions))
+    c, e, R, _ = cylinder_fit(P, kappa)
+    assert abs(R * abs(kappa) - 1) < 1e-4
+    n, x = cell_normals(res)
+    d = c - x
+    side = np.sum((d - np.outer(d @ e, e)) * n, axis=1) / R  # +1: the axis along +n
+    assert np.all(np.sign(kappa) * side > 0.99)
+
+
+def test_bbar_rows_and_matrices_are_the_same_input():
+    a, b = roll(600, KAPPA, form="rows"), roll(600, KAPPA, form="matrix")
+    assert np.allclose(a.positions, b.positions, rtol=0, atol=1e-12)
+
+
+def test_zero_bbar_leaves_the_energy_unchanged():
+    """A Shell with programmed curvature and b̄ = 0 has the energies of the Shell without it,
+    at a curved state (to round-off)."""
+    sheet = meshing.disk(1.0, n_triangles=400)
+    shapes = []
+    for pc in (False, True):
+        sh = shell.Shell(sheet, 0.01, programmed_curvature=pc)
+        sh.set_positions(lambda X: np.column_stack([X, 0.3 * X[:, 0] ** 2 + 0.1 * X[:, 1]
+                                                    * X[:, 0]]))
+        shapes.append(sh.energies())
+    assert shapes[0][1] > 0
+    assert np.allclose(shapes[0], shapes[1], rtol=1e-13, atol=0)
+
+
+def test_bbar_equal_to_b_has_zero_bending_energy():
+    """With b̄ := the patch b of a curved state (Shell.cell_second_form), the bending energy
+    there is zero (the same operator on both sides)."""
+    sheet = meshing.disk(1.0, n_triangles=400)
+    sh = shell.Shell(sheet, 0.01, programmed_curvature=True)
+    sh.set_positions(lambda X: np.column_stack([X, 0.3 * X[:, 0] ** 2 + 0.2 * X[:, 1] ** 3]))
+    e0 = sh.energies()[1]
+    sh.set_bbar(sh.cell_second_form())
+    assert e0 > 0 and sh.energies()[1] < 1e-28
+
+
+def test_bad_bbar_is_refused_with_a_clear_error():
+    sheet = meshing.rectangle(2.0, 1.0, n_triangles=300)
+    n = meshing.cell_vertices(sheet.mesh).shape[0]
+    args = (sheet, directors.uniform(0.0), 0.5, 1.0, 0.01)
+    with pytest.raises(shell.ShellInputError, match=r"shape \(cells, 3\)"):
+        shell.activate(*args, bbar=np.zeros((n + 1, 3)))
+    with pytest.raises(shell.ShellInputError, match="non-finite"):
+        shell.activate(*args, bbar=np.full((n, 3), np.nan))
+    B = np.zeros((n, 2, 2))
+    B[:, 0, 1] = 0.1
+    with pytest.raises(shell.ShellInputError, match="symmetric"):
+        shell.activate(*args, bbar=B)
+    with pytest.raises(shell.ShellInputError, match="bending='koiter'"):
+        shell.activate(*args, bbar=np.zeros((n, 3)), bending="hinge")
+    with pytest.raises(shell.ShellInputError, match="no programmed curvature"):
+        shell.activate(*args, bbar=np.zeros((n, 3)), shell=shell.Shell(sheet, 0.01))
+
+
+def test_morphoshell_input_with_bbar_is_activated_with_it(tmp_path):
+    """read_input reads bbar_info; the case's activation is the cylinder of radius 1/κ."""
+    from test_morphoshell import _polydata
+
+    sheet = meshing.rectangle(2.0, 1.0, n_triangles=600, comm=MPI.COMM_SELF)
+    X = sheet.mesh.geometry.x[:, :2]
+    from fem_morph import compat
+
+    T = compat.cell_geometry_nodes(sheet.mesh)
+    M, N = len(T), len(X)
+    lines = _polydata(np.column_stack([X, np.zeros(N)]), T)
+    lines += [f"CELL_DATA {M}", "FIELD tri_quantities 5", f"abar_info 3 {M} double"]
+    lines += ["1 0 1"] * M + [f"bbar_info 3 {M} double"] + [f"{KAPPA} 0 0"] * M
+    lines += [f"ref_thicknesses 1 {M} double"] + ["0.02"] * M
+    lines += [f"ref_shear_moduli 1 {M} double"] + ["1"] * M + [f"tri_tags 1 {M} int"] + ["0"] * M
+    lines += [f"POINT_DATA {N}", "FIELD node_quantities 2", f"constraint_indicators 1 {N} int"]
+    lines += ["0"] * N + [f"node_tags 1 {N} int"] + ["0"] * N
+    (tmp_path / "input.vtk").write_text("\n".join(lines) + "\n")
+    case = morphoshell.read_input(tmp_path / "input.vtk")
+    assert np.allclose(case.bbar[:, 0, 0], KAPPA) and np.allclose(case.bbar[:, 1], 0)
+    res = case.activate(0.5)
+    assert res.converged, res.reason
+    _, _, R, _ = cylinder_fit(res.input_positions, KAPPA)
+    assert abs(R * KAPPA - 1) < 2e-4
+
+
+@pytest.mark.mpi
+def test_cylinder_on_two_ranks_has_the_serial_radius():
+    """The b̄ term on owned cells: the same mesh distributed on COMM_WORLD and on COMM_SELF
+    rolls into cylinders whose radii agree to 1e-8 (Newton stops at a gradient of 1e-10; the
+    radius itself is 4.6e-5 from 1/κ on this mesh)."""
+    radii = {}
+    for name, c in (("world", MPI.COMM_WORLD), ("self", MPI.COMM_SELF)):
+        res = roll(1000, KAPPA, comm=c)
+        P = np.vstack(c.allgather(res.positions))
+        radii[name] = cylinder_fit(P, KAPPA)[2]
+    assert abs(radii["world"] - radii["self"]) < 1e-8 * radii["self"], radii
+    assert abs(radii["world"] * KAPPA - 1) < 1e-4
