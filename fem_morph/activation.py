@@ -66,7 +66,8 @@ class ActivationOptions:
     stretch]; ``bbar`` a programmed curvature b̄ (Koiter only): per owned cell (cells, 3) as
     (xx, xy, yy) or (cells, 2, 2), in flat coordinates, or a callable b̄(xy) of centroids;
     dialled with λ, b̄(t) = t b̄ at path parameter t (MorphoShell's linear dial) [None: b̄ = 0,
-    the forms without it].
+    the forms without it]; with b̄ the perturbation's bowl is turned to b̄'s side (a positive
+    ``perturbation`` bends the start the way b̄'s mean curvature does, a negative one against).
 
     The strategy: ``thickness_path`` ["auto": :func:`auto_thickness_path`], ``coarse``
     ["auto": :func:`auto_levels`], ``check_minimum`` [True], ``branches`` ["auto"]; see
@@ -535,7 +536,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
             sh.set_bbar(t * bbar_target)  # b̄(t) = t b̄, dialled with λ
 
     set_abar_at(0.0)
-    sh.set_positions(start, opt.perturbation, opt.seed)
+    sh.set_positions(start, _bbar_side(bbar_target, sh) * opt.perturbation, opt.seed)
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.steps(),
                    opt.minimise_options(), opt.predictor)
     res.reason = fallback + res.reason
@@ -620,6 +621,17 @@ def _bbar_cells(bbar, sh) -> np.ndarray | None:
         raise ShellInputError("bbar given, but the Shell passed has no programmed curvature "
                               "(Shell(..., programmed_curvature=True))")
     return cell_bbar(bbar, sh.centroids, sh.comm)
+
+
+def _bbar_side(bbar, sh) -> float:
+    """+1, or −1 when b̄'s area-weighted mean curvature Σ A tr b̄ is negative: with b̄ the
+    start's perturbation bowl (curved towards +n) is turned to b̄'s side, so a positive
+    ``perturbation`` starts along b̄ and a negative one against it."""
+    if bbar is None:
+        return 1.0
+    h = sh.comm.allreduce(float(np.sum(sh._flat_area2 * (bbar[:, 0, 0] + bbar[:, 1, 1]))),
+                          op=MPI.SUM)
+    return -1.0 if h < 0 else 1.0
 
 
 def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult:

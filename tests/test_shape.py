@@ -33,7 +33,7 @@ def cylinder_fit(P, kappa):
     return f.x[2:5], e, abs(f.x[5]), float(np.sqrt(np.mean(f.fun ** 2)))
 
 
-def roll(n_triangles, kappa, comm=MPI.COMM_WORLD, form="rows"):
+def roll(n_triangles, kappa, comm=MPI.COMM_WORLD, form="rows", **kw):
     sheet = meshing.rectangle(2.0, 1.0, n_triangles=n_triangles, comm=comm)
     n = meshing.cell_vertices(sheet.mesh).shape[0]
     B = np.zeros((n, 3))
@@ -41,7 +41,7 @@ def roll(n_triangles, kappa, comm=MPI.COMM_WORLD, form="rows"):
     if form == "matrix":
         B = np.zeros((n, 2, 2))
         B[:, 0, 0] = kappa
-    res = shell.activate(sheet, directors.uniform(0.0), 0.5, 1.0, 0.01, bbar=B)
+    res = shell.activate(sheet, directors.uniform(0.0), 0.5, 1.0, 0.01, bbar=B, **kw)
     assert res.converged, res.reason
     return res
 
@@ -78,10 +78,12 @@ def test_flat_sheet_with_bbar_rolls_into_the_cylinder_of_radius_one_over_kappa()
 
 
 @pytest.mark.parametrize("kappa", [KAPPA, -KAPPA])
-def test_the_sign_of_bbar_selects_the_side_of_the_axis(kappa):
+@pytest.mark.parametrize("perturbation", [0.01, -0.01])
+def test_the_sign_of_bbar_selects_the_side_of_the_axis(kappa, perturbation):
     """b = n·φ,ᵢⱼ > 0 bends towards n: the axis lies on the side of the normal for κ > 0, on
-    the other for κ < 0, in every cell (the start's perturbation bowl is the same both times)."""
-    res = roll(1000, kappa)
+    the other for κ < 0, in every cell, also from a start bent against b̄ (perturbation < 0:
+    the bowl turned against b̄'s side)."""
+    res = roll(1000, kappa, perturbation=perturbation)
     P = np.vstack(MPI.COMM_WORLD.allgather(res.positions))
     c, e, R, _ = cylinder_fit(P, kappa)
     assert abs(R * abs(kappa) - 1) < 1e-4
