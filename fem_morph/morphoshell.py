@@ -9,6 +9,11 @@ in flat coordinates), ``ref_thicknesses`` and
 POLYDATA per output step with the same nodes and triangles in the same order, its second line
 ``dial_factor = ..., stepcount = ...``. Files are read with pyvista (VTK's own reader).
 
+Sign of b: MorphoShell's second fundamental form is b_ij = −n·φ,ᵢⱼ (n = φ,ₓ × φ,ᵧ/|·|),
+fem-morph's b_ij = +n·φ,ᵢⱼ (:mod:`patch_bending`); :func:`read_input` returns
+``MorphoShellCase.bbar`` in fem-morph's sign, −``bbar_info`` (docs/shape.md: with the raw sign
+the two codes reach mirror images of each other).
+
 Thickness: MorphoShell's stretch energy is four times the standard Koiter form, so its t is
 twice the standard Koiter thickness t_K that :func:`shell.activate` takes (docs/shell.md):
 ``MorphoShellCase.koiter_thickness`` = t / 2.
@@ -65,7 +70,8 @@ def _sym(rows) -> np.ndarray:
 @dataclass
 class MorphoShellCase:
     """A MorphoShell input: flat ``points`` (N, 2), ``triangles`` (M, 3), ``abar`` and
-    ``bbar`` (M, 2, 2), ``thickness`` (M,) in MorphoShell's convention, ``shear_moduli``
+    ``bbar`` (M, 2, 2; b̄ in fem-morph's sign, −``bbar_info``), ``thickness`` (M,) in
+    MorphoShell's convention, ``shear_moduli``
     (M,), ``constrained`` (N,) node constraint indicators."""
 
     points: np.ndarray
@@ -164,7 +170,7 @@ def read_input(path) -> MorphoShellCase:
         return np.asarray(mesh.cell_data[name], float) if name in mesh.cell_data else default
 
     abar = _sym(cell("abar_info", None).reshape(M, 3))
-    bbar = _sym(cell("bbar_info", np.zeros((M, 3))).reshape(M, 3))
+    bbar = -_sym(cell("bbar_info", np.zeros((M, 3))).reshape(M, 3))  # b = +n·φ,ᵢⱼ here
     t = cell("ref_thicknesses", None).reshape(M)
     if not np.all(np.isfinite(t)) or np.any(t <= 0):
         raise MorphoShellFileError(f"{where}: thicknesses must be finite and > 0")

@@ -142,7 +142,8 @@ def test_bad_bbar_is_refused_with_a_clear_error():
 
 
 def test_morphoshell_input_with_bbar_is_activated_with_it(tmp_path):
-    """read_input reads bbar_info; the case's activation is the cylinder of radius 1/κ."""
+    """read_input reads bbar_info in MorphoShell's sign (b = −n·φ,ᵢⱼ): bbar_info = +κ e₁⊗e₁ is
+    fem-morph's b̄ = −κ e₁⊗e₁, the cylinder of radius 1/κ with its axis against the normal."""
     from test_morphoshell import _polydata
 
     sheet = meshing.rectangle(2.0, 1.0, n_triangles=600, comm=MPI.COMM_SELF)
@@ -160,11 +161,14 @@ def test_morphoshell_input_with_bbar_is_activated_with_it(tmp_path):
     lines += ["0"] * N + [f"node_tags 1 {N} int"] + ["0"] * N
     (tmp_path / "input.vtk").write_text("\n".join(lines) + "\n")
     case = morphoshell.read_input(tmp_path / "input.vtk")
-    assert np.allclose(case.bbar[:, 0, 0], KAPPA) and np.allclose(case.bbar[:, 1], 0)
+    assert np.allclose(case.bbar[:, 0, 0], -KAPPA) and np.allclose(case.bbar[:, 1], 0)
     res = case.activate(0.5)
     assert res.converged, res.reason
-    _, _, R, _ = cylinder_fit(res.input_positions, KAPPA)
+    c, e, R, _ = cylinder_fit(res.input_positions, KAPPA)
     assert abs(R * KAPPA - 1) < 2e-4
+    n, x = cell_normals(res)
+    d = c - x
+    assert np.all(np.sum((d - np.outer(d @ e, e)) * n, axis=1) < 0)
 
 
 @pytest.mark.mpi
@@ -179,3 +183,66 @@ def test_cylinder_on_two_ranks_has_the_serial_radius():
         radii[name] = cylinder_fit(P, KAPPA)[2]
     assert abs(radii["world"] - radii["self"]) < 1e-8 * radii["self"], radii
     assert abs(radii["world"] * KAPPA - 1) < 1e-4
+
+
+# ----------------------------------------------------------------------------- shape design
+@pytest.fixture(scope="module")
+def twister_design():
+    """The τ = 0.75 three-lobe twister's λ-inverse design on a 600-cell target (serial)."""
+    from fem_morph import inverse, targets
+
+    tg = targets.twister(0.75, n_triangles=600, comm=MPI.COMM_SELF)
+    inv = inverse.solve(tg, directors.azimuthal(), 0.5, 0.005)
+    assert inv.converged, inv.reason
+    return tg, inv
+
+
+def test_flex_modes_and_the_bending_force_along_them(twister_design):
+    """At the target: the stretching Hessian at ā = a_T has N_b − 3 null directions besides
+    the pinned rigid motions (3N unknowns, E = 3N − 3 − N_b edge lengths of a disk-like
+    triangulation fix the metric, 6 rigid); the stretching force of any ā does no work along
+    them (Lᵀσ against a null vector of L: round-off); the bending force of b̄ = 0 does; with
+    ā = a_T and b̄ = b_T the whole gradient is zero (round-off against the metric design's)."""
+    from fem_morph import shape_design
+
+    tg, inv = twister_design
+    sheet = shape_design.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
+    fa = shape_design.flex_analysis(sheet, 0.5, 0.01)
+    assert fa["n_flex"] == fa["n_boundary_nodes"] - 3, fa
+    assert fa["eig_gap"][1] > 1e4 * max(fa["eig_gap"][0], 1e-300) or fa["eig_gap"][0] == 0
+    assert fa["stretch_grad_flex"] < 1e-9 * fa["stretch_grad"]
+    assert fa["bend_grad_flex"] > 0.05 * fa["bend_grad"]  # measured 0.26 at 3k cells
+    assert fa["grad_at_aT_bT"] < 1e-9 * fa["grad_metric_design"]
+
+
+def test_shape_design_levers_and_input():
+    from fem_morph import shape_design, targets
+
+    tg = targets.twister(0.75, n_triangles=200, comm=MPI.COMM_SELF)
+    with pytest.raises(NotImplementedError, match="lever='lam'"):
+        shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="lam")
+    with pytest.raises(shape_design.ShapeInputError, match="lever"):
+        shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="x")
+    with pytest.raises(shape_design.ShapeInputError, match="thickness"):
+        shape_design.solve_shape(tg, directors.azimuthal(), 0.5, -1.0)
+
+
+@pytest.mark.slow
+def test_bbar_design_reaches_the_target_branch_closer_than_the_metric_design(twister_design):
+    """The τ = 0.75 twister (600 cells, t = 0.01) activated from flat by the default path: the
+    b̄ design lands on the target's side, the metric-only design (the same path) on its mirror
+    image's; b̄ in the target's cell order is the sheet's b̄ (same flat centroids)."""
+    from fem_morph import shape_design
+
+    tg, inv = twister_design
+    res = shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
+    assert res.activation.converged and res.stable
+    assert res.distance["branch"] == "target", res.distance
+    metric = shape_design.shape_sheet(tg, inv, directors.azimuthal(), bbar=False)
+    _, dm, _ = shape_design.check_sheet(metric, 0.5, 0.01)
+    assert res.distance["rms"] < min(dm["rms"], dm["mirror_rms"]), (res.distance, dm)
+    from scipy.spatial import cKDTree
+
+    cent = meshing.cell_vertices(res.sheet.mesh).mean(axis=1)
+    k = cKDTree(cent).query(res.flat_centroids)[1]
+    assert np.allclose(res.bbar_cells, res.sheet.bbar[k], rtol=0, atol=1e-12)
