@@ -4,6 +4,7 @@ it (fem_morph.shape_design), against exact solutions.
 A flat rectangle with ā = I and b̄ = κ e₁⊗e₁ has a state of zero energy: the cylinder of radius
 1/κ with its axis along e₂, on the side of the normal n = φ,ₓ × φ,ᵧ/|·| when κ > 0 (b = n·φ,ᵢⱼ)."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -141,25 +142,34 @@ def test_bad_bbar_is_refused_with_a_clear_error():
         shell.activate(*args, bbar=np.zeros((n, 3)), shell=shell.Shell(sheet, 0.01))
 
 
-def test_morphoshell_input_with_bbar_is_activated_with_it(tmp_path):
-    """read_input reads bbar_info in MorphoShell's sign (b = −n·φ,ᵢⱼ): bbar_info = +κ e₁⊗e₁ is
-    fem-morph's b̄ = −κ e₁⊗e₁, the cylinder of radius 1/κ with its axis against the normal."""
+def write_case(path, points, triangles, abar_rows, bbar_rows, t):
+    """A MorphoShell input file (its layout: CELL_DATA abar_info bbar_info ref_thicknesses
+    ref_shear_moduli tri_tags, POINT_DATA constraint_indicators node_tags)."""
     from test_morphoshell import _polydata
 
-    sheet = meshing.rectangle(2.0, 1.0, n_triangles=600, comm=MPI.COMM_SELF)
-    X = sheet.mesh.geometry.x[:, :2]
-    from fem_morph import compat
-
-    T = compat.cell_geometry_nodes(sheet.mesh)
-    M, N = len(T), len(X)
-    lines = _polydata(np.column_stack([X, np.zeros(N)]), T)
+    M, N = len(triangles), len(points)
+    lines = _polydata(np.column_stack([points, np.zeros(N)]), triangles)
     lines += [f"CELL_DATA {M}", "FIELD tri_quantities 5", f"abar_info 3 {M} double"]
-    lines += ["1 0 1"] * M + [f"bbar_info 3 {M} double"] + [f"{KAPPA} 0 0"] * M
-    lines += [f"ref_thicknesses 1 {M} double"] + ["0.02"] * M
+    lines += [" ".join(f"{v:.17e}" for v in r) for r in abar_rows]
+    lines += [f"bbar_info 3 {M} double"] + [" ".join(f"{v:.17e}" for v in r) for r in bbar_rows]
+    lines += [f"ref_thicknesses 1 {M} double"] + [f"{t:.17e}"] * M
     lines += [f"ref_shear_moduli 1 {M} double"] + ["1"] * M + [f"tri_tags 1 {M} int"] + ["0"] * M
     lines += [f"POINT_DATA {N}", "FIELD node_quantities 2", f"constraint_indicators 1 {N} int"]
     lines += ["0"] * N + [f"node_tags 1 {N} int"] + ["0"] * N
-    (tmp_path / "input.vtk").write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_morphoshell_input_with_bbar_is_activated_with_it(tmp_path):
+    """read_input reads bbar_info in MorphoShell's sign (b = −n·φ,ᵢⱼ): bbar_info = +κ e₁⊗e₁ is
+    fem-morph's b̄ = −κ e₁⊗e₁, the cylinder of radius 1/κ with its axis against the normal."""
+    from fem_morph import compat
+
+    sheet = meshing.rectangle(2.0, 1.0, n_triangles=600, comm=MPI.COMM_SELF)
+    X = sheet.mesh.geometry.x[:, :2]
+    T = compat.cell_geometry_nodes(sheet.mesh)
+    M = len(T)
+    write_case(tmp_path / "input.vtk", X, T, np.tile([1.0, 0.0, 1.0], (M, 1)),
+               np.tile([KAPPA, 0.0, 0.0], (M, 1)), 0.02)
     case = morphoshell.read_input(tmp_path / "input.vtk")
     assert np.allclose(case.bbar[:, 0, 0], -KAPPA) and np.allclose(case.bbar[:, 1], 0)
     res = case.activate(0.5)
@@ -246,3 +256,23 @@ def test_bbar_design_reaches_the_target_branch_closer_than_the_metric_design(twi
     cent = meshing.cell_vertices(res.sheet.mesh).mean(axis=1)
     k = cKDTree(cent).query(res.flat_centroids)[1]
     assert np.allclose(res.bbar_cells, res.sheet.bbar[k], rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_spherical_cap_with_abar_and_bbar_lands_on_morphoshells_equilibrium(tmp_path):
+    """ā = λ²I, λ = 1.25/(1 + r²/4) (ν = −1) and b̄ = ā/1.25 of the sphere of radius 1.25
+    (MorphoShell's sign: bbar_info = +ā/1.25, b = −n·φ,ᵢⱼ there) on MorphoShell's own 2 948-cell
+    disk; tests/data/morphoshell_sphere_bbar_h0.05.npz holds MorphoShell's equilibrium (t = 0.01
+    in its convention, damping 1/1, force/speed ratios 1e-6/1e-5). Measured: node RMS 2.14e-4 R
+    after rigid alignment (no reflection; 0.297 with b̄'s sign not converted: the mirror
+    image), fitted radii 1.25448 here, 1.25451 there. Bound 3e-4 R (1.4× the measured; the cone
+    parity of the same codes on this mesh is 1.2e-4)."""
+    data = np.load(Path(__file__).parent / "data" / "morphoshell_sphere_bbar_h0.05.npz")
+    write_case(tmp_path / "input.vtk", data["points"], data["triangles"], data["abar"],
+               data["bbar_info"], float(data["t_morphoshell"]))
+    case = morphoshell.read_input(tmp_path / "input.vtk")
+    res = case.activate(-1.0)
+    assert res.converged, res.reason
+    out = morphoshell.MorphoShellOutput(data["positions"], data["triangles"])
+    d = morphoshell.compare(res.input_positions, out)
+    assert d["rms"] < 3e-4, d

@@ -1,0 +1,165 @@
+"""Benchmark: the shape design with a programmed curvature b̄ against the metric-only design, both
+activated from flat as a user would (the default ``shell.activate`` path, same thickness), on
+the three-lobe twisters (eq. twister, Λ = 0.85, ν = ½, azimuthal director). Run on demand; not
+a test.
+
+Per τ: the λ-inverse (:func:`inverse.solve`, Γ = 0.005, its default start) once; the metric
+design (ā from it, b̄ = 0) and the b̄ design (:func:`shape_design.solve_shape` with that
+inverse as its metric: b̄ the target's second fundamental form by the Koiter patch operator)
+activated from flat; distance to the target and to its mirror image after rigid alignment
+(rotation and translation only), RMS and max relative to the target's size (largest extent),
+the branch reached, stability (Hessian inertia), and CPU seconds (process time): the inverse,
+the b̄ pull-back, each activation.
+
+Writes the markdown table to stdout, bench-results/shape.md, every number to
+bench-results/shape.json, a picture of τ = the first value (target, metric-only and b̄
+activations coloured by the distance to the target) to bench-results/shape_tau.png, and with
+--doc the table into the block between ``<!-- bench_shape -->`` and ``<!-- /bench_shape -->``.
+
+Usage:
+  .venv/bin/python benchmarks/bench_shape.py --cells 18000 --doc docs/shape.md
+  .venv/bin/python benchmarks/bench_shape.py --cells 3000 --taus 0.75     # quick
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from fem_morph import analysis, directors, inverse, shape_design, targets
+
+NU, GAMMA, T = 0.5, 0.005, 0.01
+
+
+def cpu():
+    return time.process_time()
+
+
+def one(tau, n_cells, comm):
+    tg = targets.twister(tau, n_triangles=n_cells, comm=comm)
+    d = directors.azimuthal()
+    t0 = cpu()
+    inv = inverse.solve(tg, d, NU, GAMMA)
+    t_inv = cpu() - t0
+    t0 = cpu()
+    metric = shape_design.shape_sheet(tg, inv, d, T, bbar=False)
+    act_m, dist_m, stable_m = shape_design.check_sheet(metric, NU, T)
+    t_act_m = cpu() - t0
+    t0 = cpu()
+    res = shape_design.solve_shape(tg, d, NU, T, start=inv)
+    t_shape = cpu() - t0
+    row = {"tau": tau, "n_cells": inv.stats.get("n_cells"), "inverse_solved": inv.solved,
+           "cpu_inverse_s": t_inv,
+           "metric": {"converged": act_m.converged, "stable": stable_m, **dist_m,
+                      "cpu_activation_s": t_act_m, "reason": act_m.reason},
+           "bbar": {"converged": res.activation.converged, "stable": res.stable,
+                    "solved": res.solved, "reason": res.reason, **res.distance,
+                    "cpu_bbar_s": res.stats["cpu_bbar_s"],
+                    "cpu_activation_s": res.stats["cpu_activation_s"], "cpu_total_s": t_shape}}
+    shapes = {"target": (act_m.reference, metric.target_of(act_m.reference)),
+              "metric": (act_m.reference, act_m.positions),
+              "bbar": (res.activation.reference, res.activation.positions)}
+    return row, shapes, metric, res
+
+
+def picture(path, shapes, sheet, res, tau):
+    """Target and the two activations (rigidly aligned onto it), coloured by the node distance
+    to the target."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.tri import Triangulation
+    from scipy.spatial import cKDTree
+
+    from fem_morph import meshing
+
+    comm = MPI.COMM_SELF
+    X = shapes["target"][0]
+    cells = meshing.cell_vertices(sheet.mesh)  # (m, 3, 2) flat vertices
+    tri = cKDTree(X).query(cells.reshape(-1, 2))[1].reshape(-1, 3)
+    Tg = shapes["target"][1]
+    fig = plt.figure(figsize=(15, 5.2))
+    vmax = None
+    panels = []
+    for k in ("metric", "bbar"):
+        Xk, Pk = shapes[k]
+        P = Pk[cKDTree(Xk).query(X)[1]]
+        A = analysis.align(P, Tg, comm)
+        panels.append((k, A, np.linalg.norm(A - Tg, axis=1)))
+    vmax = max(float(p[2].max()) for p in panels)
+    size = float(np.ptp(Tg, axis=0).max())
+    titles = {"metric": "metric-only design, activated from flat",
+              "bbar": "b̄ design, activated from flat"}
+    for i, (name, P, dist) in enumerate([("target", Tg, np.zeros(len(Tg)))] + panels):
+        ax = fig.add_subplot(1, 3, i + 1, projection="3d")
+        tr = Triangulation(P[:, 0], P[:, 1], tri)
+        surf = ax.plot_trisurf(tr, P[:, 2], cmap="viridis", linewidth=0, antialiased=False,
+                               vmin=0, vmax=vmax / size)
+        surf.set_array(dist[tri].mean(axis=1) / size)
+        ax.set_title(f"target τ = {tau:+g}" if name == "target" else
+                     f"{titles[name]}\nRMS {np.sqrt(np.mean(dist ** 2)) / size:.2e} of the size",
+                     fontsize=10)
+        ax.set_box_aspect(np.ptp(Tg, axis=0))
+        ax.set_axis_off()
+    fig.colorbar(surf, ax=fig.axes, shrink=0.6, label="distance to the target / size")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def table(rows) -> str:
+    h = ("| τ | cells | design | RMS / size | max / size | RMS (%) | branch (mirror RMS / size) "
+         "| stable | CPU s: inverse | CPU s: b̄ pull-back | CPU s: activation |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for r in rows:
+        for k, name in (("metric", "metric only (b̄ = 0)"), ("bbar", "b̄ = b_T")):
+            d = r[k]
+            lines.append(
+                f"| {r['tau']:+.2f} | {r['n_cells']} | {name} | {d['rms_rel']:.2e} | "
+                f"{d['max_rel']:.2e} | {100 * d['rms_rel']:.2f} % | {d['branch']} "
+                f"({d['mirror_rms_rel']:.2e}) | {d['stable']} | {r['cpu_inverse_s']:.1f} | "
+                + (f"{d['cpu_bbar_s']:.1f}" if k == "bbar" else "–")
+                + f" | {d['cpu_activation_s']:.1f} |")
+    return h + "\n".join(lines) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cells", type=int, default=18000)
+    ap.add_argument("--taus", default="0.75,-0.75,1,-1")
+    ap.add_argument("--out", default="bench-results")
+    ap.add_argument("--doc", default=None)
+    args = ap.parse_args()
+    comm = MPI.COMM_WORLD
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i, tau in enumerate(float(x) for x in args.taus.split(",")):
+        row, shapes, sheet, res = one(tau, args.cells, comm)
+        rows.append(row)
+        print(json.dumps(row, default=str), flush=True)
+        if i == 0 and comm.size == 1:
+            picture(out / "shape_tau.png", shapes, sheet, res, tau)
+        (out / "shape.json").write_text(json.dumps(rows, indent=1, default=str))
+    md = table(rows)
+    print(md)
+    (out / "shape.md").write_text(md)
+    if args.doc:
+        doc = Path(args.doc)
+        text = doc.read_text()
+        a, b = "<!-- bench_shape -->", "<!-- /bench_shape -->"
+        block = f"{a}\n{md}{b}"
+        if a in text and b in text:
+            text = text[: text.index(a)] + block + text[text.index(b) + len(b):]
+        else:
+            text += "\n" + block + "\n"
+        doc.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
