@@ -276,3 +276,20 @@ def test_spherical_cap_with_abar_and_bbar_lands_on_morphoshells_equilibrium(tmp_
     out = morphoshell.MorphoShellOutput(data["positions"], data["triangles"])
     d = morphoshell.compare(res.input_positions, out)
     assert d["rms"] < 3e-4, d
+
+
+@pytest.mark.mpi
+@pytest.mark.slow
+def test_shape_design_on_two_ranks_is_the_serial_one():
+    """The b̄ design of the τ = 0.75 twister (600 cells) on COMM_WORLD and COMM_SELF: the same
+    branch and distance to the target. Measured on 2 ranks: relative difference 9e-11 in the
+    RMS (the λ-inverse's and the activation's Newton tolerances); bound 1e-6."""
+    from fem_morph import shape_design, targets
+
+    out = {}
+    for name, c in (("world", MPI.COMM_WORLD), ("self", MPI.COMM_SELF)):
+        tg = targets.twister(0.75, n_triangles=600, comm=c)
+        r = shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01)
+        out[name] = r.distance
+        assert r.stable and r.distance["branch"] == "target"
+    assert abs(out["world"]["rms_rel"] - out["self"]["rms_rel"]) < 1e-6 * out["self"]["rms_rel"]
