@@ -3,10 +3,16 @@ triangle) as a case to activate here, and its output (the deformed mesh) to comp
 
 MorphoShell (Duffy & Biggins, the C++ damped-dynamics shell code the paper used) reads a
 legacy VTK POLYDATA: the flat nodes (z = 0), the triangles, and per triangle a field
-``abar_info`` (ā_xx, ā_xy, ā_yy), ``bbar_info`` (b̄), ``ref_thicknesses`` and
+``abar_info`` (ā_xx, ā_xy, ā_yy), ``bbar_info`` (b̄_xx, b̄_xy, b̄_yy, the programmed curvature
+in flat coordinates), ``ref_thicknesses`` and
 ``ref_shear_moduli``; per node ``constraint_indicators`` and ``node_tags``. It writes one
 POLYDATA per output step with the same nodes and triangles in the same order, its second line
 ``dial_factor = ..., stepcount = ...``. Files are read with pyvista (VTK's own reader).
+
+Sign of b: MorphoShell's second fundamental form is b_ij = −n·φ,ᵢⱼ (n = φ,ₓ × φ,ᵧ/|·|),
+fem-morph's b_ij = +n·φ,ᵢⱼ (:mod:`patch_bending`); :func:`read_input` returns
+``MorphoShellCase.bbar`` in fem-morph's sign, −``bbar_info`` (docs/shape.md: with the raw sign
+the two codes reach mirror images of each other).
 
 Thickness: MorphoShell's stretch energy is four times the standard Koiter form, so its t is
 twice the standard Koiter thickness t_K that :func:`shell.activate` takes (docs/shell.md):
@@ -68,7 +74,8 @@ def _sym(rows) -> np.ndarray:
 @dataclass
 class MorphoShellCase:
     """A MorphoShell input: flat ``points`` (N, 2), ``triangles`` (M, 3), ``abar`` and
-    ``bbar`` (M, 2, 2), ``thickness`` (M,) in MorphoShell's convention, ``shear_moduli``
+    ``bbar`` (M, 2, 2; b̄ in fem-morph's sign, −``bbar_info``), ``thickness`` (M,) in
+    MorphoShell's convention, ``shear_moduli``
     (M,), ``constrained`` (N,) node constraint indicators."""
 
     points: np.ndarray
@@ -100,11 +107,12 @@ class MorphoShellCase:
     def activate(self, nu: float, **kw):
         """:func:`shell.activate` of this case on its own mesh at its Koiter thickness: the
         result's ``input_positions`` are in the case's node order, comparable with
-        :func:`read_output`'s positions. Only b̄ = 0 is supported."""
-        if np.any(np.abs(self.bbar) > 0):
-            raise MorphoShellFileError(f"{self.path}: b̄ ≠ 0 (a programmed curvature) is not "
-                                       "supported by fem-morph's shell")
+        :func:`read_output`'s positions. A nonzero ``bbar_info`` is the programmed curvature
+        b̄ (flat coordinates, dialled linearly with ā as in MorphoShell: ``activate(...,
+        bbar=...)``, Koiter bending)."""
         director, lam = self.director_and_lam(nu)
+        if np.any(np.abs(self.bbar) > 0):
+            kw.setdefault("bbar", self.bbar)
         return activation.activate((self.points, self.triangles), director, nu, lam,
                               self.koiter_thickness, **kw)
 
@@ -161,7 +169,7 @@ def read_input(path) -> MorphoShellCase:
         return np.asarray(mesh.cell_data[name], float) if name in mesh.cell_data else default
 
     abar = _sym(cell("abar_info", None).reshape(M, 3))
-    bbar = _sym(cell("bbar_info", np.zeros((M, 3))).reshape(M, 3))
+    bbar = -_sym(cell("bbar_info", np.zeros((M, 3))).reshape(M, 3))  # b = +n·φ,ᵢⱼ here
     t = cell("ref_thicknesses", None).reshape(M)
     if not np.all(np.isfinite(t)) or np.any(t <= 0):
         raise MorphoShellFileError(f"{where}: thicknesses must be finite and > 0")
