@@ -399,3 +399,139 @@ def test_an_unreached_pin_alone_makes_a_minimum_unsolved():
     assert weak.stats["frac_ws_lt_tol"] >= 0.95 and own.stats["frac_ws_lt_tol"] >= 0.95
     assert weak.stats["pin_distance_max"] > 10 * weak.stats["pin_tolerance"], weak.stats
     assert not weak.converged and not weak.solved, weak.reason
+
+
+def test_a_start_that_reaches_an_earlier_coarse_minimum_joins_it():
+    """Cone Λ = 0.8, ν = 0.3, Γ = 5e-3 at 4.5k cells, sequenced from 600: the given (λ = 1) and
+    the area-matched start reach the same coarse minimum (energies equal to 1e-12, measured),
+    so the area-matched start joins the given one there instead of being followed to the fine
+    mesh. That is only right if following it would have given the same fine minimum: solved
+    alone from the area-matched start through the same levels, it must end at the kept energy
+    (1e-8 relative: Newton to gtol 1e-9 from starts equal to round-off)."""
+    t = targets.cone(0.8, 0.3, n_triangles=4500, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.3, Gamma=5e-3)
+    res = prob.solve()
+    starts = res.stats["starts"]
+    assert res.solved, res.reason
+    assert [s["start"] for s in starts][0] == "given" and len(starts) == 2, starts
+    assert starts[1].get("joined") == "given" and starts[1]["joined_at"] < 1000, starts
+    assert "joined given" in res.reason and "lowest of 2 converged starts" in res.reason
+    lam_a = float(starts[1]["start"].split("=")[1].split()[0])
+    opt = inverse.InverseOptions()
+    first = prob._level(inverse.COARSE_CELLS)        # the same coarse mesh, reset
+    x0 = first.problem.state_vector()
+    its = first._begin(x0, lam_a, None, (), opt)      # the area-matched start ...
+    info, note = prob._follow_levels([first], opt, its)   # ... followed, joining nothing
+    x0.destroy()
+    assert not note and "joined" not in info[-1]
+    prob.start_from(first.transfer_state())
+    own = prob._minimise(opt)
+    assert own.converged
+    assert own.energy == pytest.approx(res.energy, rel=1e-8), (own.energy, res.energy)
+
+
+def test_failed_starts_are_reported_and_not_compared():
+    """A start that fails is listed as failed with why, left out of the count and of the
+    spread, and named in the reason; the kept minimum is the lowest converged one."""
+    design = revolution.paraboloid_director(0.8, 0.5, 1.0)
+    target = targets.paraboloid(1.0, 0.8470320087856881, n_triangles=1500)
+    res = inverse.InverseProblem(target, design.director(), 0.5, Gamma=5e-3).solve(coarse=[600])
+    starts = res.stats["starts"]
+    failed = [s for s in starts if not s["converged"]]
+    ok = [s for s in starts if s["converged"]]
+    assert failed and all(s.get("failed") for s in failed), starts
+    assert f"lowest of {len(ok)} converged starts" in res.reason, res.reason
+    assert "failed, not compared: " + failed[0]["start"] in res.reason, res.reason
+    e = [s["energy"] for s in ok]
+    assert res.stats["start_spread"] == pytest.approx((max(e) - min(e)) / min(e), abs=1e-15)
+
+
+def test_the_saddle_check_reads_newtons_inertia_only_when_it_proves_a_minimum():
+    """The saddle of the 800-cell cone Λ = 0.85, ν = −½, Γ = 5e-3 (one negative Hessian
+    direction): Newton started next to it and run to gtol 1e-14 returns to it, its last step
+    factorising the unshifted Hessian at the final state (Newton decrement at round-off) —
+    that factorisation has the negative pivot. The solve must not take it for a minimum: it
+    leaves the saddle and ends where the separate LDLᵀ inertia finds no negative direction.
+    At a minimum reached the same way the Newton factorisation answers the check."""
+    from fem_morph.minimise import minimise, negative_curvature
+    t = targets.cone(0.85, -0.5, n_triangles=800, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), -0.5, Gamma=5e-3)
+    bare = minimise(prob.problem, max_it=300)
+    assert bare.converged and negative_curvature(prob.problem) == 1
+    tight = inverse.InverseOptions().but(gtol=1e-14, rtol=0.0, max_it=50)
+
+    def near_saddle():
+        prob.problem.set_state(saddle)
+        a = prob.w.x.array
+        a[prob._all_s] += 1e-4 * np.sin(np.arange(len(prob._all_s)))
+        prob.w.x.scatter_forward()
+
+    saddle = prob.problem.state_vector()
+    near_saddle()
+    r = minimise(prob.problem, tight.minimise.but(method="lm"))
+    assert r.converged and r.inertia == 1 and r.inertia_step == 0.0, (r.inertia, r.reason)
+    near_saddle()
+    res = prob._minimise(tight)
+    assert res.converged and "saddle" in res.reason, res.reason
+    assert negative_curvature(prob.problem) == 0
+    assert res.energy < bare.energy * (1 - 1e-3)
+    reads = prob._inertia_reads
+    prob._minimise(tight)   # from that minimum: Newton's own factorisation proves it
+    assert prob._inertia_reads == reads + 1
+    saddle.destroy()
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("case", ["twister", "cone nu=0.3"])
+def test_the_same_minimum_on_any_rank_count(case):
+    """The default solve (mesh sequencing from 600 cells, multistart, saddle checks) on
+    COMM_WORLD and on COMM_SELF: the twister τ = 1 (Λ = 0.85, ν = ½) and the cone Λ = 0.8,
+    ν = 0.3 at 4.5k cells. Before the coarse levels were solved by every rank alone the
+    twister's partitioned coarse Newton paths amplified round-off onto minima 0.2 % apart.
+    Energy to 1e-8 relative, λ per cell to 1e-6 matched by the target cell's centroid (the
+    partition renumbers cells); the fine Newton stops at gtol 1e-9 from the same start, so
+    the two differ by round-off amplified by the conditioning, far below both."""
+    from scipy.spatial import cKDTree
+    if case == "twister":
+        make = lambda comm: targets.twister(1.0, 0.85, 0.5, n_triangles=4500,  # noqa: E731
+                                            embed_center=False, comm=comm)
+        nu = 0.5
+    else:
+        make = lambda comm: targets.cone(0.8, 0.3, n_triangles=4500,  # noqa: E731
+                                         embed_center=False, comm=comm)
+        nu = 0.3
+    out = {}
+    for name, comm in (("world", COMM), ("self", MPI.COMM_SELF)):
+        t = make(comm)
+        r = inverse.solve(t, directors.azimuthal(), nu, Gamma=5e-3)
+        assert r.converged, r.reason
+        n = len(r.lam_cells)
+        geom = t.mesh.geometry.dofmap.array.reshape(-1, 3)[:n]
+        cent = t.mesh.geometry.x[geom].mean(axis=1)
+        if name == "world":
+            cent = np.vstack(COMM.allgather(cent))
+            lam = np.concatenate(COMM.allgather(r.lam_cells))
+        else:
+            lam = r.lam_cells
+        out[name] = (r.energy, cent, lam)
+    (e_w, c_w, l_w), (e_s, c_s, l_s) = out["world"], out["self"]
+    assert e_w == pytest.approx(e_s, rel=1e-8)
+    dist, idx = cKDTree(c_s).query(c_w)
+    assert len(l_w) == len(l_s) and dist.max() < 1e-12
+    assert np.allclose(l_w, l_s[idx], rtol=1e-6, atol=0.0), np.abs(l_w / l_s[idx] - 1).max()
+
+
+def test_a_start_joins_only_an_earlier_minimum_of_equal_energy():
+    """Joining is decided on energies equal to AGREE (relative): a level minimum 1e-3 above
+    an earlier start's is another minimum and is followed on; one within 1e-7 of it joins."""
+    t = targets.cone(0.85, 0.5, n_triangles=600, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
+    opt = inverse.InverseOptions()
+    info, _ = prob._follow_levels([prob], opt)
+    E = info[0]["energy"]
+    for factor, joins in ((1 + 1e-3, False), (1 - 1e-3, False), (1 + 1e-7, True)):
+        seen = [{"start": "given", "fine": object(),
+                 "levels": [{"converged": True, "energy": E * factor}]}]
+        prob.reset()
+        info, note = prob._follow_levels([prob], opt, seen=seen)
+        assert not note and ("joined" in info[-1]) == joins, (factor, info)

@@ -46,7 +46,7 @@ from .common import (
     SolvedCriteria,
     ws_statistics,
 )
-from .strategy import GAMMA_STEPS, OPPOSITE_STEP, SHIFT, InverseStrategy
+from .strategy import GAMMA_STEPS, OPPOSITE_STEP, SERIAL_LEVELS_BELOW, SHIFT, InverseStrategy
 
 LAM_BOUND_PENALTY = 1e4  # lam_bounds: stiffness of the exterior penalty of the first stage
 
@@ -483,11 +483,17 @@ class InverseProblem(InverseStrategy):
 
     def _level(self, n: int) -> InverseProblem:
         """The problem on the ``n``-cell mesh of this target, built (meshed, forms compiled)
-        once and kept; later calls move it to the target's current map and parameters."""
+        once and kept; later calls move it to the target's current map and parameters. A
+        level of fewer than ``SERIAL_LEVELS_BELOW`` cells is meshed and solved by every rank
+        alone (``MPI.COMM_SELF``): its Newton paths, the multistart's comparisons on it and the
+        state it hands on are the serial run's on any rank count, where a partitioned coarse
+        level turned round-off into different minima (the twister τ = 1 at 4.5k, 0.2 % apart
+        on 1 and 2 ranks). Only the finer levels are partitioned."""
         prob = self._levels_cache.get(n)
         if prob is None:
+            comm = MPI.COMM_SELF if n < SERIAL_LEVELS_BELOW else self.mesh.comm
             prob = self._levels_cache[n] = InverseProblem(
-                targets.at_resolution(self.target, n), self.director, self.nu,
+                targets.at_resolution(self.target, n, comm=comm), self.director, self.nu,
                 float(self.Gamma.value), self.pin, self.quadrature_degree, self.criteria,
                 float(self.lam_rest.value))
         else:

@@ -44,9 +44,14 @@ SADDLE_TRIES = 2         # perturbed restarts when a minimisation ends at a sadd
 AGREE = 1e-6             # the multistart stops after two starts whose energies agree to this
 SPREAD_WARN = AGREE      # the reason warns when the starts' minima differ by more than this:
                          # when they are not one minimum (AGREE), however close in energy
+INERTIA_STEP = 1e-8      # a saddle check reads the last Newton factorisation's inertia when the
+                         # state moved by at most this (largest change of an unknown) since it
 SEQUENCE_ABOVE = 4000    # coarse="auto" sequences targets with more cells than this
 COARSE_CELLS = 600       # cells of the coarsest level
 LEVEL_FACTOR = 6         # cell-count ratio between levels
+SERIAL_LEVELS_BELOW = 25000  # coarse levels of fewer cells are solved by every rank alone
+                             # (MPI.COMM_SELF): the same numbers, so the same decisions, on any
+                             # rank count
 
 
 def _spread(energies) -> float:
@@ -63,12 +68,56 @@ def _spread_warning(spread: float) -> str:
             "energy: the lowest is kept, a lower one may exist")
 
 
+def _same_energy(a: float, b: float) -> bool:
+    """Two finite energies equal to ``AGREE``, relative."""
+    return (math.isfinite(a) and math.isfinite(b)
+            and abs(a - b) <= AGREE * max(abs(a), abs(b)))
+
+
 def _same_minimum(a, b) -> bool:
     """Two converged minimisations that ended at the same energy (to ``AGREE``, relative);
     False when either start did not reach the fine mesh (None)."""
     return (a is not None and b is not None and a.converged and b.converged
-            and math.isfinite(a.energy)
-            and abs(a.energy - b.energy) <= AGREE * max(abs(a.energy), abs(b.energy)))
+            and _same_energy(a.energy, b.energy))
+
+
+def _agreed(runs) -> bool:
+    """Whether the first two converged starts of a sequenced multistart (``runs``: records of
+    :meth:`InverseStrategy._solve_sequenced`, failed ones skipped) reached the same fine
+    minimum: a start that joined another on a coarse level agrees with it."""
+    ok = [r for r in runs if r["fine"] is not None and r["fine"].converged]
+    return len(ok) >= 2 and _same_minimum(ok[0]["fine"], ok[1]["fine"])
+
+
+def _start_record(r, runs) -> dict:
+    """One start of a sequenced multistart as ``stats["starts"]`` lists it."""
+    fine = r["fine"]
+    rec = {"start": r["start"], "converged": fine is not None and fine.converged,
+           "energy": fine.energy if fine is not None else math.nan,
+           "coarse_energy": r["levels"][0]["energy"] if r["levels"] else math.nan,
+           "iterations": sum(d["iterations"] for d in r["levels"])
+           + (fine.iterations if fine is not None and "joined" not in r else 0)}
+    if "joined" in r:
+        rec["joined"] = runs[r["joined"]]["start"]
+        rec["joined_at"] = r["levels"][-1]["n_cells"]
+    if r.get("note"):
+        rec["failed"] = r["note"]
+    return rec
+
+
+def _starts_summary(runs, best) -> str:
+    """The reason's account of a multistart: how many starts converged, which is kept, which
+    joined another, which failed."""
+    ok = [r for r in runs if r["fine"] is not None and r["fine"].converged]
+    text = f"lowest of {len(ok)} converged starts: {best['start']}"
+    joined = [f"{r['start']} joined {runs[r['joined']]['start']} at {r['levels'][-1]['n_cells']}"
+              f" cells" for r in runs if "joined" in r]
+    failed = [r["start"] for r in runs if r["fine"] is None or not r["fine"].converged]
+    if joined:
+        text += f"; {', '.join(joined)}"
+    if failed:
+        text += f"; failed, not compared: {', '.join(failed)}"
+    return text
 
 
 def sequence_levels(n_cells: int, coarse: int = COARSE_CELLS,
@@ -82,10 +131,15 @@ def sequence_levels(n_cells: int, coarse: int = COARSE_CELLS,
 
 
 def _better(a, b) -> bool:
-    """Is minimisation result ``a`` a better minimum than ``b`` (converged first, then lower)?"""
+    """Is minimisation result ``a`` a better minimum than ``b``: converged first, then lower
+    by more than ``AGREE`` (relative). Minima equal to ``AGREE`` keep the earlier start, so the
+    choice does not depend on round-off (the same on any rank count)."""
     if a.converged != b.converged:
         return a.converged
-    return math.isfinite(a.energy) and (not math.isfinite(b.energy) or a.energy < b.energy)
+    if not math.isfinite(a.energy):
+        return False
+    return not math.isfinite(b.energy) or (a.energy < b.energy
+                                           and not _same_energy(a.energy, b.energy))
 
 
 class InverseStrategy(abc.ABC):
@@ -114,6 +168,8 @@ class InverseStrategy(abc.ABC):
         self.bcs = []                 # the rigid-mode pins (_rigid_bcs) ...
         self._bc_values = []          # ... and the Functions holding their values
         self._levels_cache = {}       # coarse levels of mesh sequencing, by cell count
+        # saddle checks answered by Newton's last factorisation / by a factorisation of their own
+        self._inertia_reads = self._inertia_checks = 0
         self._orientation = 1.0       # the sign of the flat triangles' areas (reset)
         self._fresh = True            # the state is the default start (reset without arguments)
         self._origin = "reference"    # how the state was made: reference, given, conformal, solved
@@ -377,11 +433,12 @@ class InverseStrategy(abc.ABC):
         (:func:`minimise.negative_curvature`, one LDLᵀ factorisation); a saddle is left along
         its direction of negative curvature (:func:`minimise.escape_saddle`) and minimised
         again, up to ``SADDLE_TRIES`` times; a state still at a saddle is reported not
-        converged."""
+        converged. The inertia is read from Newton's last factorisation instead
+        (:meth:`_inertia`) when that one already proves the state a minimum."""
         r = minimise(self.problem, opt.minimise)
         if not r.converged:
             return r
-        n_neg = negative_curvature(self.problem)
+        n_neg = self._inertia(r)
         tries = 0
         while n_neg > 0 and tries < SADDLE_TRIES:
             tries += 1
@@ -393,7 +450,7 @@ class InverseStrategy(abc.ABC):
             r = r2
             if not r.converged:
                 break
-            n_neg = negative_curvature(self.problem)
+            n_neg = self._inertia(r)
         if r.converged and n_neg > 0:
             r.converged = False
             r.reason = (f"{r.reason}, but at a saddle ({n_neg} negative Hessian directions) "
@@ -401,6 +458,23 @@ class InverseStrategy(abc.ABC):
         elif tries:
             r.reason = f"{r.reason} (left {tries} saddle(s) along negative curvature)"
         return r
+
+    def _inertia(self, r) -> int:
+        """Negative Hessian directions at the state a converged minimisation ``r`` left. Newton
+        (``lm``) factorised the unshifted Hessian H(x₀) at its last step (``r.inertia``, MUMPS'
+        negative pivots, H and its condensed form alike); the state x moved by
+        ``r.inertia_step`` (the largest change of an unknown) since, 0 when it stopped on the
+        Newton decrement before moving. When that factorisation has no negative pivot and the
+        move is at most ``INERTIA_STEP``, it is the answer: the eigenvalues of H(x) differ from
+        those of H(x₀) by at most ‖H(x) − H(x₀)‖ = O(‖x − x₀‖), and the separate check
+        (:func:`minimise.negative_curvature`) itself accepts eigenvalues down to
+        −1e-10 · mean |diag H|. Otherwise, and whenever that factorisation saw a negative
+        pivot, the separate check runs: one factorisation at x (docs/inverse.md, ν = −1)."""
+        if r.inertia == 0 and r.inertia_step <= INERTIA_STEP:
+            self._inertia_reads += 1
+            return 0
+        self._inertia_checks += 1
+        return negative_curvature(self.problem)
 
     def _begin(self, x0, lam0, shift, gammas, opt: InverseOptions):
         """Put the problem at a start of :meth:`_starts` from state ``x0`` and run its Γ
@@ -452,13 +526,14 @@ class InverseStrategy(abc.ABC):
         res = self._minimise(opt)
         runs = [("given", res)]
         best_x = self.problem.state_vector() if extra else None
-        for k, (name, lam0, shift, gammas) in enumerate(extra):
-            if (k == 1 and starts == "auto" and len(runs) == 2
-                    and _same_minimum(runs[0][1], runs[1][1])):
-                break  # the given and the area-matched start agree: a benign landscape
+        for name, lam0, shift, gammas in extra:
+            ok = [r for _, r in runs if r is not None and r.converged]
+            if starts == "auto" and len(ok) >= 2 and _same_minimum(ok[0], ok[1]):
+                break  # the first two converged starts agree: a benign landscape
             its = self._begin(x0, lam0, shift, gammas, opt)
             if its is None:
-                continue  # a shift that leaves the director's domain
+                runs.append((name, None))  # a start that leaves the director's domain
+                continue
             r = self._minimise(opt)
             r.iterations += its
             runs.append((name, r))
@@ -475,13 +550,21 @@ class InverseStrategy(abc.ABC):
         if given == "conformal":
             out.reason = f"{out.reason} (conformal start)"
         if extra:
-            out.iterations = sum(r.iterations for _, r in runs)
-            out.stats["starts"] = [{"start": n, "energy": r.energy, "converged": r.converged,
-                                    "iterations": r.iterations} for n, r in runs]
-            out.stats["start_spread"] = _spread([r.energy for _, r in runs if r.converged])
+            done = [(n, r) for n, r in runs if r is not None]
+            out.iterations = sum(r.iterations for _, r in done)
+            out.stats["starts"] = [
+                {"start": n, "energy": r.energy, "converged": r.converged,
+                 "iterations": r.iterations, **({} if r.converged else {"failed": r.reason})}
+                if r is not None else
+                {"start": n, "energy": math.nan, "converged": False, "iterations": 0,
+                 "failed": "not admissible at its start"} for n, r in runs]
+            ok = [r for _, r in done if r.converged]
+            out.stats["start_spread"] = _spread([r.energy for r in ok])
             best = [n for n, r in runs if r is res][0]
-            out.reason = (f"{out.reason} (lowest of {len(runs)} starts: {best})"
-                          f"{_spread_warning(out.stats['start_spread'])}")
+            failed = [n for n, r in runs if r is None or not r.converged]
+            out.reason = (f"{out.reason} (lowest of {len(ok)} converged starts: {best}"
+                          + (f"; failed, not compared: {', '.join(failed)}" if failed else "")
+                          + f"){_spread_warning(out.stats['start_spread'])}")
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)
@@ -507,8 +590,21 @@ class InverseStrategy(abc.ABC):
         """Each start of the multistart followed through every level to this mesh, the
         lowest fine minimum kept: the coarse energies do not rank the fine minima (measured on
         the 18k cone Λ = 0.85, ν = −½, Γ = 1e-4: the coarse minimum lowest by 16 % refines to
-        the fine minimum highest by 19 %). The starts after the area-matched one run only when
-        the first two disagree on this mesh (``AGREE``)."""
+        the fine minimum highest by 19 %). Three rules keep it from paying for what cannot
+        change the answer (docs/inverse.md, "Minima"):
+
+        - a start that reaches, on some level, the minimum an earlier start reached there
+          (:func:`_same_minimum`) follows it from there on: it *joins* that start, whose fine
+          minimum it shares, and is not minimised further;
+        - a start that fails (not admissible at its start, a level that does not converge) is
+          reported failed and neither counted nor compared;
+        - the starts after the first two converged ones run only when those two disagree on
+          the fine mesh (``AGREE``): a landscape where two starts agree has, in every case
+          measured, one minimum.
+
+        A later start replaces the kept one only when lower by more than ``AGREE`` (relative),
+        so that a choice between minima equal to round-off is made by the order of the starts,
+        the same on any rank count."""
         t0 = time.perf_counter()
         starts = opt.starts
         probs = [self._level(n) for n in levels]
@@ -516,16 +612,23 @@ class InverseStrategy(abc.ABC):
         specs = [("given", None, None, ())] + first._starts(starts)
         x0 = first.problem.state_vector()
         runs, best, best_x = [], None, None
-        for k, (name, lam0, shift, gammas) in enumerate(specs):
-            if (k == 2 and starts == "auto" and len(runs) == 2
-                    and _same_minimum(runs[0]["fine"], runs[1]["fine"])):
-                break  # the given and the area-matched start agree on the fine mesh
+        for name, lam0, shift, gammas in specs:
+            if starts == "auto" and _agreed(runs):
+                break  # the first two converged starts agree on the fine mesh
             its = first._begin(x0, lam0, shift, gammas, opt)
             if its is None:
+                runs.append({"start": name, "levels": [], "fine": None,
+                             "note": "not admissible at its start"})
                 continue
-            info, note = self._follow_levels(probs, opt, its)
+            info, note = self._follow_levels(probs, opt, its, seen=runs)
             if note:
                 runs.append({"start": name, "levels": info, "fine": None, "note": note})
+                continue
+            joined = info[-1].get("joined")
+            if joined is not None:
+                host = runs[joined]
+                runs.append({"start": name, "levels": info, "fine": host["fine"],
+                             "joined": joined})
                 continue
             self.start_from(probs[-1].transfer_state())
             fine = self._minimise(opt)
@@ -537,7 +640,7 @@ class InverseStrategy(abc.ABC):
                     best_x.destroy()
                 best_x = self.problem.state_vector()
         x0.destroy()
-        done = [r for r in runs if r["fine"] is not None]
+        ok = [r for r in runs if r["fine"] is not None and r["fine"].converged]
         if best is None or not best["fine"].converged:
             why = "; ".join(r.get("note") or r["fine"].reason for r in runs) or "no start"
             self.reset()
@@ -553,41 +656,46 @@ class InverseStrategy(abc.ABC):
         out = self.result(res.converged, res.reason, res.iterations, res.energy)
         out.minimiser = res.summary()
         out.stats["levels"] = best["levels"]
-        out.stats["starts"] = [{"start": r["start"], "converged": r["fine"] is not None
-                                and r["fine"].converged,
-                                "energy": r["fine"].energy if r["fine"] else math.nan,
-                                "coarse_energy": r["levels"][0]["energy"],
-                                "iterations": sum(d["iterations"] for d in r["levels"])
-                                + (r["fine"].iterations if r["fine"] else 0)} for r in runs]
-        out.stats["start_spread"] = _spread(
-            [r["fine"].energy for r in done if r["fine"].converged])
+        out.stats["starts"] = [_start_record(r, runs) for r in runs]
+        out.stats["start_spread"] = _spread([r["fine"].energy for r in ok])
         out.iterations = sum(s["iterations"] for s in out.stats["starts"])
         out.reason = (f"{out.reason} (mesh sequencing "
                       f"{' → '.join(str(d['n_cells']) for d in best['levels'])} → "
-                      f"{out.stats['n_cells']} cells; lowest of {len(runs)} starts: "
-                      f"{best['start']}){_spread_warning(out.stats['start_spread'])}")
+                      f"{out.stats['n_cells']} cells; {_starts_summary(runs, best)})"
+                      f"{_spread_warning(out.stats['start_spread'])}")
         out.time = time.perf_counter() - t0
         self._fresh = False
         return self.judge(out)
 
     @staticmethod
-    def _follow_levels(probs, opt: InverseOptions, first_its: int = 0) -> tuple:
+    def _follow_levels(probs, opt: InverseOptions, first_its: int = 0, seen=None) -> tuple:
         """Minimise each coarse level of ``probs`` (coarsest first) from the one below (the
         first from its current state), with the saddle check, and free its factor. Returns
         (one record per level up to where it stopped, "" or why a level did not converge);
-        ``first_its``: iterations already spent on the first level (its start)."""
+        ``first_its``: iterations already spent on the first level (its start). ``seen``: the
+        runs of earlier starts (:meth:`_solve_sequenced`); when a level's minimum is one an
+        earlier start reached on that level (:func:`_same_minimum`), the start stops there and
+        its last record names that start's index (``"joined"``)."""
         info, note = [], ""
         for i, p in enumerate(probs):
+            t0 = time.perf_counter()
             if i:
                 p.start_from(probs[i - 1].transfer_state())
             r = p._minimise(opt)
             p.problem.release()  # a kept coarse level holds no factor
             info.append({"n_cells": p.mesh.comm.allreduce(compat.owned_cells(p.mesh)),
                          "iterations": r.iterations + (first_its if i == 0 else 0),
-                         "energy": r.energy, "converged": r.converged})
+                         "energy": r.energy, "converged": r.converged,
+                         "time": time.perf_counter() - t0})
             if not r.converged:
                 note = f"level of {info[-1]['n_cells']} cells: {r.reason}"
                 break
+            for j, other in enumerate(seen or ()):
+                lv = other["levels"]
+                if (other["fine"] is not None and "joined" not in other and len(lv) > i
+                        and lv[i]["converged"] and _same_energy(r.energy, lv[i]["energy"])):
+                    info[-1]["joined"] = j
+                    return info, note
         return info, note
 
     def judge(self, out: InverseResult) -> InverseResult:

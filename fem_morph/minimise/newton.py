@@ -389,6 +389,9 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         ksp.setTolerances(rtol=1e-10, atol=0.0, max_it=40)
         lagged = {"P": None, "age": 0, "lag": int(opt.lag)}
     mu, mu_min, mu_max = 0.0, 1e-8, 1e12
+    # the inertia of the last unshifted factorisation (problem.factorise) and the largest
+    # change of an unknown since: a saddle check can read it instead of factorising again
+    inertia, inertia_step = None, math.inf
     problem.gradient(g)
     gn = g0 = g.norm()
     it = 0
@@ -444,10 +447,11 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         lin.label, fallback = label, " then direct"
             elif shared:
                 try:
-                    problem.factorise(A)
+                    n_neg = problem.factorise(A)
                     ok = problem.solve_factorised(g, d)
                 except MinimiseError:
-                    ok = False  # released: the next (shifted) try analyses afresh
+                    n_neg, ok = None, False  # released: the next (shifted) try analyses afresh
+                inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
                 lin.solves += 1
             else:
                 ok = _lm_solve(ksp, A, g, d, lagged)
@@ -476,6 +480,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 xt.copy(x)
                 E = Et
                 accepted = True
+                inertia_step += t * d.norm(PETSc.NormType.NORM_INFINITY)
                 # the line search measures how good the quadratic model was: full steps relax
                 # the shift, short ones raise it (trust-region-like control of μ)
                 if t == 1.0:
@@ -504,8 +509,9 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     for v in (x, g, d, diag, xt, absdiag):
         if v is not None:
             v.destroy()
-    return lin.report(MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0,
-                                     "lm"), fallback)
+    out = MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")
+    out.inertia, out.inertia_step = inertia, inertia_step
+    return lin.report(out, fallback)
 
 
 def minimise(problem: EnergyProblem, options: MinimiseOptions | None = None,

@@ -151,11 +151,17 @@ class MinimiseResult:
     linear_solves: int = 0
     linear_reasons: dict = field(default_factory=dict)
     linear_fallbacks: int = 0
+    # lm with the problem's own LDLᵀ solver: the negative eigenvalues of the unshifted Hessian
+    # at its last factorisation (None if the last step was shifted or never factorised), and
+    # the largest change of an unknown since that factorisation (0: the state it factorised)
+    inertia: int | None = None
+    inertia_step: float = math.inf
 
     def summary(self) -> dict:
         return {"converged": self.converged, "reason": self.reason, "iterations": self.iterations,
                 "energy": self.energy, "grad_norm": self.grad_norm, "time_s": self.time,
                 "method": self.method, "attempts": self.attempts,
+                "inertia": self.inertia, "inertia_step": self.inertia_step,
                 "linear": {"solver": self.linear_solver, "iterations": self.linear_iterations,
                            "solves": self.linear_solves, "reasons": dict(self.linear_reasons),
                            "fallbacks": self.linear_fallbacks}}
