@@ -16,6 +16,7 @@ Writes bench-results/inverse_minima.md and .json (and --doc if given).
   .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000
   .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000 --only cone --quick
   .venv/bin/python benchmarks/bench_inverse_minima.py --speed 18000   # cone vs twister
+  .venv/bin/python benchmarks/bench_inverse_minima.py --design 18000  # cones ν < ½ vs ν = ½
 """
 from __future__ import annotations
 
@@ -40,6 +41,12 @@ def parse():
     p.add_argument("--speed", type=int, default=0, metavar="N",
                    help="instead: the default solve of the cone and the twister τ = ±1 at N "
                         "cells side by side, and the cone's bare single direct solve")
+    p.add_argument("--design", type=int, default=0, metavar="N",
+                   help="instead: the default solve of the cones Λ ∈ {0.7, 0.8, 0.9} × "
+                        "ν ∈ {−½, 0, 0.3, ½} at N cells against the solve started at the exact "
+                        "design (u = X, λ = Λ; one start, no sequencing), in one run")
+    p.add_argument("--gammas", default="0.005", help="with --design: comma-separated Γ")
+    p.add_argument("--nus", default="-0.5,0,0.3,0.5", help="with --design: comma-separated ν")
     p.add_argument("--direct-twister", action="store_true",
                    help="with --speed: also the twister's bare direct solve (slow)")
     return p.parse_args()
@@ -169,11 +176,75 @@ def speed(args):
     print(text)
 
 
+def design(args):
+    """Cones whose exact design is known (u = X, λ = Λ has W_s = 0): the default solve's time
+    and energy against the ν = ½ cone's default time and against the solve started at the
+    design itself, side by side in one run."""
+    import os
+
+    n = args.design
+    lams = tuple(float(v) for v in (args.lams or "0.7,0.8,0.9").split(","))
+    rows = []
+    load0 = os.getloadavg()
+    for G in (float(g) for g in args.gammas.split(",")):
+        ref = targets.cone(0.85, 0.5, n_triangles=n, embed_center=False)
+        t0 = time.perf_counter()
+        r = inverse.solve(ref, directors.azimuthal(), 0.5, Gamma=G)
+        base = time.perf_counter() - t0
+        rows.append({"case": f"cone Λ=0.85 ν=0.5 Γ={G:g} (reference)", "n": r.stats["n_cells"],
+                     "s": base, "ratio": 1.0, "its": r.iterations, "E": r.energy,
+                     "E_design": math.nan, "starts": r.stats.get("starts") or [],
+                     "solved": r.solved})
+        print(rows[-1]["case"], f"{base:.1f} s", flush=True)
+        for Lam in lams:
+            for nu in (float(v) for v in args.nus.split(",")):
+                t = targets.cone(Lam, nu, n_triangles=n, embed_center=False)
+                t0 = time.perf_counter()
+                r = inverse.solve(t, directors.azimuthal(), nu, Gamma=G)
+                s = time.perf_counter() - t0
+                p = inverse.InverseProblem(t, directors.azimuthal(), nu, Gamma=G)
+                p.reset(lam=Lam)
+                t1 = time.perf_counter()
+                d = p.solve(starts=1, coarse=None, max_it=500)
+                rows.append({"case": f"cone Λ={Lam:g} ν={nu:g} Γ={G:g}",
+                             "n": r.stats["n_cells"], "s": s, "ratio": s / base,
+                             "its": r.iterations, "E": r.energy, "E_design": d.energy,
+                             "design_converged": d.converged,
+                             "design_s": time.perf_counter() - t1,
+                             "starts": r.stats.get("starts") or [], "solved": r.solved})
+                print({k: v for k, v in rows[-1].items() if k != "starts"}, flush=True)
+    load1 = os.getloadavg()
+    md = [f"Load average (1 min) {load0[0]:.1f} at the start, {load1[0]:.1f} at the end, "
+          "2 cores, serial.", "",
+          "| case | cells | s | s / ν=½ cone | Newton its | starts: converged (of them joined) / "
+          "failed | Π default | Π from the design | (default − design) / design | solved |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        st = r["starts"]  # converged counts the joined ones (they share a fine minimum)
+        conv = sum(1 for x in st if x["converged"])
+        joined = sum(1 for x in st if x.get("joined"))
+        failed = sum(1 for x in st if not x["converged"])
+        rel = ((r["E"] - r["E_design"]) / r["E_design"] if math.isfinite(r["E_design"])
+               else math.nan)
+        md.append(f"| {r['case']} | {r['n']} | {r['s']:.1f} | {r['ratio']:.2f} | {r['its']} | "
+                  f"{conv} ({joined}) / {failed} | {r['E']:.9e} | "
+                  + (f"{r['E_design']:.9e} | {rel:.1e} |" if math.isfinite(rel) else "— | — |")
+                  + f" {r['solved']} |")
+    text = "\n".join(md) + "\n"
+    Path("bench-results").mkdir(exist_ok=True)
+    Path(f"bench-results/inverse_design_{n}.md").write_text(text)
+    Path(f"bench-results/inverse_design_{n}.json").write_text(json.dumps(rows, indent=1,
+                                                                         default=str))
+    print(text)
+
+
 def main():
     args = parse()
     logging.getLogger().setLevel(logging.WARNING)
     if args.speed:
         return speed(args)
+    if args.design:
+        return design(args)
     rows = []
     for name, make, G in cases(args):
         prob = make()

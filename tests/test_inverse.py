@@ -330,9 +330,8 @@ def test_parallel_sequenced_solve_equals_serial():
     """The default solve with mesh sequencing, the multistart and the saddle checks (the
     cone Λ = 0.85, ν = ½ at 4.5k cells: one minimum, every start reaches it) must give the
     same answer on COMM_WORLD as on COMM_SELF: energy to 1e-8 relative (Newton to gtol 1e-9;
-    partitioning only reorders the sums) and the same λ values to 1e-6. (A twister solved
-    from the flat start is not partition-independent: its coarse Newton paths amplify
-    round-off onto minima up to 0.2 % apart, docs/inverse.md.)"""
+    partitioning only reorders the sums) and the same λ values to 1e-6 (the twister:
+    test_the_same_minimum_on_any_rank_count)."""
     t_world = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False)
     r_world = inverse.solve(t_world, directors.azimuthal(), 0.5, Gamma=0.005)
     t_self = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False,

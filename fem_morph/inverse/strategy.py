@@ -95,6 +95,7 @@ def _start_record(r, runs) -> dict:
     rec = {"start": r["start"], "converged": fine is not None and fine.converged,
            "energy": fine.energy if fine is not None else math.nan,
            "coarse_energy": r["levels"][0]["energy"] if r["levels"] else math.nan,
+           "level_energies": [d["energy"] for d in r["levels"]],
            "iterations": sum(d["iterations"] for d in r["levels"])
            + (fine.iterations if fine is not None and "joined" not in r else 0)}
     if "joined" in r:

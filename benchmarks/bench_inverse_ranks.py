@@ -1,0 +1,78 @@
+"""Benchmark: the same λ-inverse minimum on any rank count.
+
+Solves each case with the defaults (mesh sequencing, multistart, saddle checks) on
+COMM_WORLD and on COMM_SELF inside one ``mpirun`` and compares: energy (relative), λ per cell
+matched by the target cell's centroid (the partition renumbers cells; largest relative
+difference), wall times, the kept start. Run under ``mpirun -n 2``.
+
+  mpirun -n 2 .venv/bin/python benchmarks/bench_inverse_ranks.py --n 4500,18000
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from fem_morph import directors, inverse, targets
+
+CASES = {
+    "twister τ=1 Λ=0.85 ν=½": (lambda n, c: targets.twister(1.0, 0.85, 0.5, n_triangles=n,
+                                                            embed_center=False, comm=c), 0.5),
+    "cone Λ=0.8 ν=0.3": (lambda n, c: targets.cone(0.8, 0.3, n_triangles=n,
+                                                   embed_center=False, comm=c), 0.3),
+}
+
+
+def run(make, nu, n, comm):
+    t = make(n, comm)
+    t0 = time.perf_counter()
+    r = inverse.solve(t, directors.azimuthal(), nu, Gamma=5e-3)
+    s = time.perf_counter() - t0
+    k = len(r.lam_cells)
+    geom = t.mesh.geometry.dofmap.array.reshape(-1, 3)[:k]
+    cent = t.mesh.geometry.x[geom].mean(axis=1)
+    if comm.size > 1:
+        cent = np.vstack(comm.allgather(cent))
+        lam = np.concatenate(comm.allgather(r.lam_cells))
+    else:
+        lam = r.lam_cells
+    s = comm.allreduce(s, op=MPI.MAX)
+    return r, s, cent, lam
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--n", default="4500")
+    p.add_argument("--cases", default=",".join(CASES))
+    args = p.parse_args()
+    world = MPI.COMM_WORLD
+    rows = []
+    load0 = os.getloadavg()
+    for n in (int(v) for v in args.n.split(",")):
+        for name in args.cases.split(","):
+            make, nu = CASES[name]
+            rw, sw, cw, lw = run(make, nu, n, world)
+            rs, ss, cs, ls = run(make, nu, n, MPI.COMM_SELF)
+            dist, idx = cKDTree(cs).query(cw)
+            dE = abs(rw.energy - rs.energy) / abs(rs.energy)
+            dl = float(np.max(np.abs(lw / ls[idx] - 1)))
+            rows.append(f"| {name} | {rw.stats['n_cells']} | {world.size} | {sw:.1f} | {ss:.1f} | "
+                        f"{rw.energy:.10e} | {rs.energy:.10e} | {dE:.1e} | {dl:.1e} | "
+                        f"{dist.max():.0e} | {rw.reason.split('lowest of ')[-1].split(')')[0]} |")
+            if world.rank == 0:
+                print(rows[-1], flush=True)
+    if world.rank == 0:
+        print(f"\nload average (1 min) {load0[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at "
+              "the end (2 cores)\n")
+        print("| case | cells | ranks | s (ranks) | s (1 rank, alongside) | Π (ranks) | Π (1 rank) "
+              "| Π rel. diff | max λ rel. diff | centroid match | kept |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
