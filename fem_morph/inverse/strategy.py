@@ -514,8 +514,11 @@ class InverseStrategy(abc.ABC):
         × Γ, then Γ) and, where translations are not rigid modes and nothing is pinned, with
         the sheet shifted by ``SHIFT`` × its size off the director's features; it keeps the
         lowest admissible converged minimum. The starts after the area-matched one run only
-        when it and the given start end at different energies (``AGREE``): a landscape where
-        they agree has, in every case measured, one minimum. ``stats["starts"]`` lists every
+        when the first two converged starts end at different energies (``AGREE``): a
+        landscape where they agree has, in every case measured, one minimum. A start that
+        fails (not admissible at its start, not converged) is listed as failed and neither
+        counted nor compared; a later start replaces the kept one only when lower by more
+        than ``AGREE``. ``stats["starts"]`` lists every
         start's energy, ``stats["start_spread"]`` is the relative gap between the lowest and
         highest converged minimum, and the reason warns when it exceeds ``SPREAD_WARN``
         (docs/inverse.md, "Minima"). ``starts=1``: the current state only; a list: these
