@@ -41,8 +41,17 @@ EPILOG = """exit status:
 """
 
 
+class _Parser(argparse.ArgumentParser):
+    """Command-line errors exit with status 1 (argparse's own is 2, which means "a solve did
+    not converge" here)."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message}\n")
+
+
 def _parser():
-    p = argparse.ArgumentParser(prog="fem-morph", description=__doc__.split("\n\n")[0],
+    p = _Parser(prog="fem-morph", description=__doc__.split("\n\n")[0],
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"fem-morph {fem_morph.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -160,7 +169,8 @@ def main(argv=None) -> int:
         summary = scenes.run(scene, out, verbosity=level, stop_after=args.stop_after,
                              scene_file=path, overwrite=args.overwrite)
     except scenes.StopRequested as e:
-        _err(e)
+        if not args.quiet:
+            _err(e)
         return EXIT_STOPPED
     except scenes.SolveFailed as e:
         _err(e)

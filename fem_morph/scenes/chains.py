@@ -230,6 +230,8 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
                        results=ctx.results, files=sorted(set(ctx.files)),
                        warnings=all_warnings(ctx.results))
         summary.update(run_verdict(ctx.results))
+        if status != "finished" and summary["solved"]:  # what was made so far, not the run
+            summary["solved"] = None
         ctx.progress.info(f"{status}: converged={summary['converged']}, solved="
                           f"{summary['solved']}, {ctx.timings['total']:.1f} s; summary in "
                           f"{out / 'summary.json'}")

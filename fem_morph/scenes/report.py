@@ -313,7 +313,12 @@ def show(result_dir) -> str:
     family: its members are read from ``members/``)."""
     folder = Path(result_dir)
     p, mp = folder / "summary.json", folder / MANIFEST
+    partial = folder.resolve().parent / f".{folder.resolve().name}.partial"
     if not folder.is_dir():
+        if partial.is_dir():
+            raise SceneError(f"{result_dir}: no such folder; a run into it was interrupted "
+                             f"before it finished: its partial outputs are in {partial} "
+                             "(removed by the next run)")
         raise SceneError(f"{result_dir}: no such folder")
     if not p.exists() and not mp.exists():
         raise SceneError(f"{result_dir}: no summary.json (not a fem-morph run folder, or the "
@@ -329,7 +334,7 @@ def show(result_dir) -> str:
         status = "running, or interrupted (killed before it could finish)"
     lines = [f"scene: {sc.get('name')}  ({d.get('scene_file') or man.get('scene_file')})",
              f"solve: {sc.get('solve')}   status: {status}   converged: "
-             f"{d.get('converged')}   solved: {d.get('solved')}"]
+             f"{d.get('converged')}   solved: SOLVED"]
     if man.get("fingerprint"):
         lines.append(f"fingerprint: {man['fingerprint'][:12]}")
     if d.get("error"):
@@ -337,7 +342,6 @@ def show(result_dir) -> str:
         lines.append(f"FAILED in step '{e.get('step')}': {e.get('message')}")
     if d.get("previous_results"):
         lines.append(f"the last finished results are in {d['previous_results']}")
-    partial = folder.resolve().parent / f".{folder.resolve().name}.partial"
     if partial.is_dir():
         lines.append(f"a later run into this folder was interrupted: its partial outputs are in "
                      f"{partial} (removed by the next run); the results here are unchanged")
@@ -386,6 +390,19 @@ def show(result_dir) -> str:
                 m.pop("minimiser", None)
                 listed[key] = dict(m, dir=key)
         family = list(listed.values())
+    if (folder / "members").is_dir():
+        for q in sorted((folder / "members").iterdir()):
+            if q.name.startswith(".") and q.name.endswith(".partial"):
+                lines.append(f"members/{q.name}: an interrupted member's partial outputs "
+                             "(removed by the next run)")
+    solved = d.get("solved")
+    if d.get("status") != "finished":  # what was made so far says nothing of the run
+        n_done = sum(m.get("status") != "not finished" for m in family or [])
+        state = d.get("status", "interrupted")
+        state = "interrupted" if state == "running" else state
+        solved = (f"not known ({state}: {n_done} of {len(family)} members finished)"
+                  if family else f"not known ({state})")
+    lines[1] = lines[1].replace("SOLVED", str(solved))
     for m in family or []:
         lines.append(_member_line(m))
         lines += [f"    WARNING: {w}" for w in m.get("warnings", [])]
