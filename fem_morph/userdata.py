@@ -120,6 +120,7 @@ def read_stl(path):
     """ASCII or binary STL → (points, triangles), through VTK's STL reader (pyvista.read),
     which merges coincident vertices."""
     path = Path(path)
+    ascii_facets = _stl_count(path)
     data, err = _read_vtk_data(path)
     if data is None or data.n_cells == 0:
         head = path.read_bytes()[:4096].decode("ascii", errors="replace")
@@ -131,7 +132,36 @@ def read_stl(path):
                                     "triangles (3 vertex lines per facet)")
         raise UserDataError(f"{path}: not an STL file VTK can read"
                             f"{' (' + err + ')' if err else ''}")
+    if ascii_facets is not None and data.n_cells != ascii_facets:
+        raise UserDataError(f"{path}: {ascii_facets} facets in the file, but {data.n_cells} "
+                            "triangles could be read (a facet without its three vertex lines?)")
     return _triangles(data, path)
+
+
+def _stl_count(path):
+    """Check an STL file's size against what it says it holds: a binary STL (80-byte header,
+    uint32 triangle count, 50 bytes per triangle) must be exactly 84 + 50 n bytes. Returns the
+    number of ``facet`` lines of an ASCII STL (None for a binary one)."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    n = int.from_bytes(head[80:84], "little") if len(head) >= 84 else None
+    if n is not None and size == 84 + 50 * n:
+        return None  # a binary STL of the size its header gives
+    text = head.lstrip().lower()
+    if text.startswith(b"solid") and b"\0" not in head:
+        lines = path.read_text(errors="replace").splitlines()
+        return sum(1 for ln in lines if ln.split()[:1] and ln.split()[0].lower() == "facet")
+    if n is None:
+        raise UserDataError(f"{path}: {size} bytes is too short for an STL file (a binary STL "
+                            "has an 84-byte header)")
+    whole = (size - 84) // 50
+    raise UserDataError(f"{path}: a binary STL whose header gives {n} triangles "
+                        f"({84 + 50 * n} bytes) but the file has {size} bytes "
+                        f"({'data for ' + str(whole) + ' triangles' if size >= 84 else ''}"
+                        f"{', ' if size >= 84 and (size - 84) % 50 else ''}"
+                        f"{str((size - 84) % 50) + ' bytes left over' if size >= 84 and (size - 84) % 50 else ''}"
+                        "): truncated or not an STL file")
 
 
 def read_obj(path):

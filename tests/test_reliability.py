@@ -110,3 +110,53 @@ def test_show_points_to_partial_folders(tmp_path):
     p = run(CLI + ["show", str(tmp_path / "first")])
     assert p.returncode == 1
     assert str(tmp_path / ".first.partial") in p.stderr, p.stderr
+
+
+# ----------------------------------------------------------------------------- input files
+def _binary_stl(path, n_header, n_data):
+    """A strip of ``n_data`` triangles as a binary STL whose header claims ``n_header``."""
+    import struct
+
+    with open(path, "wb") as f:
+        f.write(b"binary".ljust(80, b"\0") + struct.pack("<I", n_header))
+        for i in range(n_data):
+            a, b = (i // 2, i % 2), (i // 2 + 1, i % 2)
+            c = (i // 2 + (i % 2), 1 - i % 2)
+            f.write(struct.pack("<12fH", 0, 0, 1, a[0], a[1], 0, b[0], b[1], 0, c[0], c[1], 0,
+                                0))
+    return path
+
+
+@pytest.mark.parametrize("n_header,n_data,extra,message", [
+    (431, 10, b"", "header gives 431 triangles (21634 bytes) but the file has 584 bytes"),
+    (2, 10, b"", "header gives 2 triangles (184 bytes) but the file has 584 bytes"),
+    (10, 10, b"xyz", "3 bytes left over"),
+])
+def test_binary_stl_size_checked_against_its_header(tmp_path, n_header, n_data, extra, message):
+    from fem_morph import userdata
+
+    p = _binary_stl(tmp_path / "s.stl", n_header, n_data)
+    with open(p, "ab") as f:
+        f.write(extra)
+    with pytest.raises(userdata.UserDataError, match="truncated or not an STL file") as e:
+        userdata.read_stl(p)
+    assert message in str(e.value), str(e.value)
+    good = _binary_stl(tmp_path / "g.stl", 10, 10)
+    assert userdata.read_stl(good)[1].shape == (10, 3)
+
+
+def test_truncated_stl_target_exits_1_in_check_and_run(tmp_path):
+    _binary_stl(tmp_path / "t.stl", 431, 10)
+    s = scene(tmp_path, """
+        name = "stl"
+        solve = ["inverse"]
+        [target]
+        kind = "file"
+        file = "t.stl"
+        [output]
+        png = false
+        """)
+    for cmd in (["check", str(s)], ["run", str(s), "--out", str(tmp_path / "o")]):
+        p = run(CLI + cmd)
+        assert p.returncode == 1, (cmd, p.returncode, p.stderr[-1500:])
+        assert "header gives 431 triangles" in p.stderr
