@@ -160,3 +160,60 @@ def test_truncated_stl_target_exits_1_in_check_and_run(tmp_path):
         p = run(CLI + cmd)
         assert p.returncode == 1, (cmd, p.returncode, p.stderr[-1500:])
         assert "header gives 431 triangles" in p.stderr
+
+
+# ----------------------------------------------------------------------------- the lock
+def _lock(out):
+    return out.parent / f".{out.name}.lock"
+
+
+def test_second_run_into_a_busy_folder_exits_1_naming_the_holder(tmp_path):
+    """Two processes: the second run into the folder of a running family is refused at once
+    (exit 1, the holder's pid named) and touches nothing; a lock left by a killed run is
+    stale: the next run says so, removes it, resumes the family and releases its own lock."""
+    s = scene(tmp_path, REV)
+    out = tmp_path / "o"
+    many = ["--set", "family.values=[" + ", ".join(f"{0.025 * k:g}" for k in range(1, 41))
+            + "]", "--set", "revolution.n_r=400", "--set", "output.lambda_grid=400"]
+    a = subprocess.Popen(CLI + ["run", str(s), "--out", str(out), "-q"] + many, cwd=ROOT,
+                         env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.time()
+        while not _lock(out).exists() and time.time() - t0 < 120 and a.poll() is None:
+            time.sleep(0.1)
+        assert _lock(out).exists(), a.stderr.read() if a.poll() is not None else "no lock"
+        holder = json.loads(_lock(out).read_text())
+        assert holder["pid"] == a.pid and holder["host"]
+        before = sorted(p.name for p in (out / "members").iterdir()) \
+            if (out / "members").exists() else []
+        t1 = time.time()
+        b = run(CLI + ["run", str(s), "--out", str(out)] + many)
+        assert a.poll() is None, "the first run ended before the second was refused"
+        assert b.returncode == 1, b.stderr[-2000:]
+        assert f"pid {a.pid} on host {holder['host']}" in b.stderr and "is in use" in b.stderr
+        assert "Traceback" not in b.stderr and time.time() - t1 < 60
+        for p in before:  # the refused run removed nothing (members the first one wrote)
+            assert (out / "members" / p).exists() or p.startswith(".")
+        c = run(CLI + ["run", str(s), "--out", str(out), "--set", "domain.n_triangles=9"])
+        assert c.returncode == 1 and "is in use" in c.stderr, c.stderr[-2000:]
+    finally:
+        a.kill()
+        a.wait(timeout=60)
+    assert _lock(out).exists()                      # a killed run leaves its lock: stale
+    d = run(CLI + ["run", str(s), "--out", str(out), "--stop-after", "1"] + many)
+    assert d.returncode == 3, d.stderr[-2000:]
+    assert f"a stale lock of pid {a.pid} on host {holder['host']}" in d.stderr
+    assert "(no such process) was removed" in d.stderr
+    assert "finished before, skipped" in d.stderr   # the family resumed
+    assert not _lock(out).exists()                  # released at the end
+
+
+def test_a_lock_held_on_another_host_refuses_the_run(tmp_path):
+    s = scene(tmp_path, SINGLE)
+    out = tmp_path / "o"
+    _lock(out).write_text(json.dumps({"host": "node-elsewhere", "pid": 1, "argv": ["x"]}))
+    p = run(CLI + ["run", str(s), "--out", str(out)])
+    assert p.returncode == 1, p.stderr[-2000:]
+    assert "pid 1 on host node-elsewhere" in p.stderr and str(_lock(out)) in p.stderr
+    assert not out.exists() and not (tmp_path / ".o.partial").exists()
+    assert _lock(out).exists()                      # not ours: left alone

@@ -45,6 +45,7 @@ from .report import all_converged, all_warnings, inverse_solved, run_verdict, wr
 from .schema import STOP_ENV, Scene, SceneError, SolveFailed, StopRequested
 from .store import (
     MANIFEST,
+    FolderLock,
     MemberWriter,
     check_folder,
     collect_members,
@@ -148,6 +149,15 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         except ValueError:
             raise SceneError(f"{STOP_ENV} must be a whole number; got "
                              f"'{os.environ[STOP_ENV]}'") from None
+    lock = FolderLock(out, comm).acquire()
+    try:
+        return _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock)
+    finally:
+        lock.release()
+
+
+def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
+    """:func:`run` with the folder's lock held."""
     res_scene = resolved(scene)
     fp = fingerprint(res_scene)
     if comm.rank == 0:  # an interrupted swap: the previous folder is still beside
@@ -188,6 +198,8 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     t_all = time.perf_counter()
     ctx.progress.info(f"scene '{scene.name}': solve {scene.solve} on {comm.size} rank(s) → {out}"
                       f" (fingerprint {fp[:12]})")
+    if lock.stale:
+        ctx.progress.info(lock.stale)
     manifest = {"name": scene.name, "fingerprint": fp, "resolved": res_scene,
                 "scene_file": str(scene_file) if scene_file else None,
                 "kind": "single" if single else "family"}

@@ -10,7 +10,7 @@ import numpy as np
 from .. import userdata
 from ..io import atomic_write_text
 from .schema import Scene, SceneError
-from .store import MANIFEST, fingerprint, member_dir, read_json, resolved
+from .store import MANIFEST, fingerprint, lock_holder, member_dir, read_json, resolved
 
 
 def inverse_solved(res) -> bool:
@@ -330,13 +330,21 @@ def show(result_dir) -> str:
     sc = d.get("scene") or dict(man.get("resolved", {}).get("scene", {}), name=man.get("name"))
     v = d.get("versions", {})
     status = d.get("status", "interrupted (no summary.json)")
+    holder = lock_holder(folder)
     if status == "running":
-        status = "running, or interrupted (killed before it could finish)"
+        status = ("running" if holder and not holder.get("stale") else
+                  "interrupted (killed before it could finish)" if holder else
+                  "running, or interrupted (killed before it could finish)")
     lines = [f"scene: {sc.get('name')}  ({d.get('scene_file') or man.get('scene_file')})",
              f"solve: {sc.get('solve')}   status: {status}   converged: "
              f"{d.get('converged')}   solved: SOLVED"]
     if man.get("fingerprint"):
         lines.append(f"fingerprint: {man['fingerprint'][:12]}")
+    if holder:
+        lines.append(("a stale lock of a run that is gone (removed by the next run): "
+                      if holder.get("stale") else "a run is writing into this folder now: ")
+                     + f"pid {holder.get('pid')} on host {holder.get('host')}"
+                     + (f", started {holder['started']}" if holder.get("started") else ""))
     if d.get("error"):
         e = d["error"]
         lines.append(f"FAILED in step '{e.get('step')}': {e.get('message')}")

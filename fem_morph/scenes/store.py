@@ -7,6 +7,10 @@ import hashlib
 import json
 import os
 import shutil
+import socket
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +72,10 @@ _FILE_KEYS = (("target", "file"), ("director", "file"), ("activate", "lam_file")
 class RunConflict(SceneError):
     """The output folder holds results of another scene (or is not a run folder): the
     message names the differing keys; ``overwrite`` replaces them."""
+
+
+class FolderBusy(RunConflict):
+    """Another run is writing into the output folder (its lock file names it)."""
 
 
 def read_json(path) -> dict:
@@ -159,6 +167,152 @@ def member_fingerprint(res: dict, value, path=None) -> str:
                         "path": [float(v) for v in path] if path is not None else None})
 
 
+def _blocked(out: Path) -> str | None:
+    """The message for an ``--out`` that is a file or lies under one (None if it is not)."""
+    blocked = next((q for q in [out, *out.parents] if q.exists() and not q.is_dir()), None)
+    if blocked is None:
+        return None
+    return (f"--out {out}: {blocked} is a file, not a folder" if blocked != out else
+            f"--out {out} is a file, not a folder")
+
+
+def _probe_writable(folder: Path):
+    """Create and remove a file in ``folder``: an OSError if it cannot be written."""
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".fem-morph-probe.")
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, str(folder)) from None
+    os.close(fd)
+    os.unlink(name)
+
+
+def lock_path(out: Path) -> Path:
+    """The lock file of run folder ``out``: beside it (a single run replaces the folder whole),
+    ``.<name>.lock``."""
+    return out.parent / f".{out.name}.lock"
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError, TypeError):
+        return True
+    return True
+
+
+def _holder(info: dict) -> str:
+    if not info:
+        return "an unknown run (the lock file is unreadable)"
+    started = info.get("started")
+    return (f"pid {info.get('pid')} on host {info.get('host')}"
+            + (f", started {started}" if started else "")
+            + (f" ({' '.join(info['argv'])})" if info.get("argv") else ""))
+
+
+class FolderLock:
+    """One run at a time per run folder: rank 0 creates the lock file (:func:`lock_path`)
+    exclusively (a complete file hard-linked into place, so the lock is never half-written),
+    holding the host, pid, start time and command. A lock whose pid is dead on this host is
+    stale: it is removed and reported (``stale``). Any other lock refuses the run
+    (:class:`FolderBusy`, naming the holder). The folder's writability is checked here too,
+    before anything is solved. Collective (the error is raised on every rank)."""
+
+    def __init__(self, out: Path, comm):
+        self.out, self.comm, self.path = Path(out), comm, lock_path(Path(out))
+        self.held, self.stale = False, None
+
+    def acquire(self):
+        err, kind = None, None
+        if self.comm.rank == 0:
+            try:
+                err = _blocked(self.out)
+                if err is None:
+                    self.out.parent.mkdir(parents=True, exist_ok=True)
+                    err = self._take()
+                    kind = "busy" if err else None
+                    if err is None:
+                        for d in (self.out, self.out / "members"):
+                            if d.is_dir():
+                                _probe_writable(d)
+                else:
+                    kind = "conflict"
+            except OSError as e:
+                where = e.filename or self.out
+                err = (f"--out {self.out}: cannot write into {where} ({e.strerror or e}); "
+                       "choose a folder you can write to")
+                kind = "conflict"
+                if self.held:
+                    self.release()
+        err, kind, self.stale = self.comm.bcast((err, kind, self.stale), root=0)
+        if err:
+            raise (FolderBusy if kind == "busy" else RunConflict)(err)
+        self.held = True
+        return self
+
+    def _take(self) -> str | None:
+        me = {"host": socket.gethostname(), "pid": os.getpid(),
+              "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "argv": sys.argv,
+              "ranks": self.comm.size}
+        tmp = self.path.with_name(f"{self.path.name}.{me['host']}.{me['pid']}.tmp")
+        tmp.write_text(json.dumps(me))
+        try:
+            for _ in range(3):
+                try:
+                    os.link(tmp, self.path)
+                    self.held = True
+                    return None
+                except FileExistsError:
+                    pass
+                info = read_json(self.path)
+                if not (info and info.get("host") == me["host"]
+                        and not _pid_alive(info.get("pid"))):
+                    if not self.path.exists():
+                        continue  # released meanwhile: try again
+                    return (f"{self.out} is in use: another run is writing into it ("
+                            f"{_holder(info)}; lock file {self.path}); wait for it to end or "
+                            "choose another --out (if that run is gone, remove the lock file)")
+                # stale: its pid is dead on this host; move it aside, check it is the same
+                aside = self.path.with_name(f"{self.path.name}.stale.{me['pid']}")
+                try:
+                    os.replace(self.path, aside)
+                except FileNotFoundError:
+                    continue
+                if read_json(aside) == info:
+                    aside.unlink()
+                    self.stale = (f"a stale lock of {_holder(info)} (no such process) was "
+                                  f"removed from {self.path}")
+                else:  # another run took the lock meanwhile: give it back
+                    try:
+                        os.link(aside, self.path)
+                    except FileExistsError:
+                        pass
+                    aside.unlink()
+            return f"{self.out} is in use: could not take its lock {self.path}"
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def release(self):
+        if self.comm.rank == 0 and self.held:
+            info = read_json(self.path)
+            if info.get("pid") == os.getpid() and info.get("host") == socket.gethostname():
+                self.path.unlink(missing_ok=True)
+        self.held = False
+
+
+def lock_holder(out: Path) -> dict | None:
+    """The run holding ``out``'s lock (its host, pid, ...), None when there is none; a lock
+    of a dead pid on this host gets ``stale = True``."""
+    p = lock_path(Path(out).resolve())
+    if not p.exists():
+        return None
+    info = read_json(p)
+    if info.get("host") == socket.gethostname() and not _pid_alive(info.get("pid")):
+        info["stale"] = True
+    return info
+
+
 def check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     """Refuse a folder that holds another scene's results (RunConflict naming the differing
     keys) unless ``overwrite``; refuse a non-empty folder that is not a run folder, and a
@@ -166,10 +320,9 @@ def check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     err, old = None, None
     if comm.rank == 0:
         old = read_json(out / MANIFEST) if (out / MANIFEST).exists() else None
-        blocked = next((q for q in [out, *out.parents] if q.exists() and not q.is_dir()), None)
-        if blocked is not None:
-            err = (f"--out {out}: {blocked} is a file, not a folder" if blocked != out else
-                   f"--out {out} is a file, not a folder")
+        err = _blocked(out)
+        if err:
+            pass
         elif out.exists() and old is None:
             left = [p.name for p in out.iterdir() if p.name != "run.log"]
             if left and ((out / "summary.json").exists() or (out / "members").exists()):
