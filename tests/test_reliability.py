@@ -217,3 +217,54 @@ def test_a_lock_held_on_another_host_refuses_the_run(tmp_path):
     assert "pid 1 on host node-elsewhere" in p.stderr and str(_lock(out)) in p.stderr
     assert not out.exists() and not (tmp_path / ".o.partial").exists()
     assert _lock(out).exists()                      # not ours: left alone
+
+
+# ----------------------------------------------------------------------------- what a rerun removes
+def test_a_rerun_keeps_a_run_nested_in_its_folder(tmp_path):
+    """run A → nest; run B → nest/inner; run A → nest again: refused (exit 1), inner kept."""
+    a = scene(tmp_path, SINGLE, "a.toml")
+    b = scene(tmp_path, REV, "b.toml")
+    nest = tmp_path / "nest"
+    p = run(CLI + ["run", str(a), "--out", str(nest), "-q"])
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert set(json.loads((nest / "manifest.json").read_text())["written"]) >= {
+        "manifest.json", "summary.json", "run.log"}
+    p = run(CLI + ["run", str(b), "--out", str(nest / "inner"), "-q"])
+    assert p.returncode == 0, p.stderr[-2000:]
+    inner = sorted(q.name for q in (nest / "inner").rglob("*"))
+    for extra in ([], ["--overwrite"], ["--set", "activate.thickness=0.06", "--overwrite"]):
+        p = run(CLI + ["run", str(a), "--out", str(nest), "-q"] + extra)
+        assert p.returncode == 1, (extra, p.stderr[-2000:])
+        assert "holds inner, which no run into this folder wrote" in p.stderr
+        assert sorted(q.name for q in (nest / "inner").rglob("*")) == inner
+    shutil.move(str(nest / "inner"), str(tmp_path / "inner"))
+    p = run(CLI + ["run", str(a), "--out", str(nest), "-q"])
+    assert p.returncode == 0, p.stderr[-2000:]
+
+
+def test_overwrite_of_a_family_leaves_foreign_entries_or_refuses(tmp_path):
+    s = scene(tmp_path, REV)
+    out = tmp_path / "fam"
+    assert run(CLI + ["run", str(s), "--out", str(out), "-q"]).returncode == 0
+    (out / "notes.txt").write_text("mine")
+    (out / "members" / "mine").mkdir()
+    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite", "--set",
+                   "revolution.n_r=120"])
+    assert p.returncode == 1, p.stderr[-2000:]
+    assert "notes.txt, members/mine, which no run" in p.stderr
+    assert (out / "notes.txt").read_text() == "mine" and (out / "members" / "mine").is_dir()
+    assert (out / "members" / "tau=0.5").is_dir()           # nothing removed
+
+
+@pytest.mark.parametrize("name", ["", ".", "..", "../escape", "a/b", ".hidden"])
+def test_name_cannot_escape_or_equal_the_output_root(tmp_path, name):
+    s = scene(tmp_path, REV)
+    (tmp_path / "output" / "b").mkdir(parents=True)
+    (tmp_path / "output" / "b" / "keep").write_text("x")
+    for cmd in ("check", "run"):
+        p = run(CLI + [cmd, str(s), "--set", f"name={json.dumps(name)}"], cwd=tmp_path)
+        assert p.returncode == 1, (cmd, p.stderr[-2000:])
+        assert "cannot be a run folder's name" in p.stderr
+    assert (tmp_path / "output" / "b" / "keep").exists()
+    assert sorted(q.name for q in (tmp_path / "output").iterdir()) == ["b"]
+    assert not (tmp_path / "escape").exists()

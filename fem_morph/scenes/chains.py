@@ -59,6 +59,7 @@ from .store import (
     read_json,
     resolved,
     save_state,
+    written_entries,
 )
 
 
@@ -257,6 +258,9 @@ def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
             summary["previous_results"] = comm.bcast(prev, root=0)
         io.write_json(work / "summary.json", summary, comm)
         ctx.progress.close()  # run.log complete before the folder moves
+        if comm.rank == 0:  # what this folder's runs wrote: what a rerun may replace
+            manifest["written"] = written_entries(work)
+        io.write_json(work / MANIFEST, manifest, comm)
         comm.barrier()
         if single:
             publish(work, out, status, comm)

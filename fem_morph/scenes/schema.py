@@ -330,7 +330,25 @@ def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
     return scene
 
 
+def _check_metric(L, nu, where):
+    """Λ whose target metric diag(Λ², Λ^(−2ν)) and its inverse are finite, positive floats
+    (Λ = 1e300 would overflow in the first power taken)."""
+    try:
+        vals = [L**2, L**(-2 * nu), L**(-2), L**(2 * nu), L**(1 + nu)]
+    except (OverflowError, ZeroDivisionError):
+        vals = [math.inf]
+    if not all(math.isfinite(v) and v > 0 for v in vals):
+        raise SceneError(f"{where} = {L:g} is out of range: the metric diag(Λ², Λ^(−2ν)) at "
+                         f"ν = {nu:g} is not a finite positive number in floating point")
+
+
 def _validate(s: Scene, where):
+    nm = s.name
+    if (not nm.strip() or nm in (".", "..") or nm.startswith(".")
+            or any(c in nm for c in "/\\\0")):
+        raise SceneError(f"{where}: name = {nm!r} cannot be a run folder's name (the default "
+                         "--out is output/<name>): give a non-empty name without '/' or '\\' "
+                         "that does not start with '.'")
     solve = tuple(s.solve)
     if solve not in SOLVE_CHAINS:
         for step in solve:
@@ -346,8 +364,33 @@ def _validate(s: Scene, where):
         raise SceneError(f"[material] Lambda must be > 0; got {m.Lambda}")
     if not m.Gamma >= 0:
         raise SceneError(f"[material] Gamma must be ≥ 0; got {m.Gamma}")
+    lams = [m.Lambda] + ([float(v) for v in s.family.values] if s.family is not None
+                         and s.family.parameter == "Lambda" else [])
+    for L in lams:
+        _check_metric(L, m.nu, "[material] Lambda" if L == m.Lambda else
+                      "[family] values (Lambda)")
     d = s.domain
     _choice(d.shape, DOMAIN_SHAPES, "[domain] shape")
+    dims = {"disk": ("radius",), "annulus": ("r_in", "r_out"), "ellipse": ("a", "b"),
+            "rectangle": ("length", "height"), "pill": ("length", "height")}[d.shape]
+    for k in dims:
+        if not getattr(d, k) > 0:
+            raise SceneError(f"[domain] {k} must be > 0 for shape = '{d.shape}'; got "
+                             f"{getattr(d, k)}")
+    if d.shape == "annulus" and not d.r_in < d.r_out:
+        raise SceneError(f"[domain] an annulus needs r_in < r_out; got r_in = {d.r_in}, "
+                         f"r_out = {d.r_out}")
+    if d.shape == "pill" and not d.length > d.height:
+        raise SceneError(f"[domain] a pill needs length > height (its width, the diameter of "
+                         f"its round ends); got length = {d.length}, height = {d.height}")
+    for sec in ("inverse", "activate", "relax"):
+        spec = getattr(s, sec)
+        if sec in solve and not spec.max_it >= 1:
+            raise SceneError(f"[{sec}] max_it must be ≥ 1; got {spec.max_it}")
+        for k in ("gtol", "rtol"):
+            v = getattr(spec, k, None)
+            if sec in solve and v is not None and not v > 0:
+                raise SceneError(f"[{sec}] {k} must be > 0; got {v}")
     if d.h is None and (d.n_triangles is None or d.n_triangles < 2):
         raise SceneError(f"[domain]: give n_triangles ≥ 2 or h > 0 (h wins if both); got "
                          f"n_triangles = {d.n_triangles}")

@@ -313,6 +313,39 @@ def lock_holder(out: Path) -> dict | None:
     return info
 
 
+_STORE_NAMES = {MANIFEST, "summary.json", "run.log", "previous", "members",
+                "family_table.md"}
+
+
+def _store_temp(name: str) -> bool:
+    """A name the store gives its own temporary files (an interrupted atomic write, a
+    member's partial folder)."""
+    return name.startswith(".") and name.endswith((".tmp", ".partial"))
+
+
+def foreign_entries(out: Path, manifest: dict | None) -> list:
+    """What in run folder ``out`` no run into it wrote: top-level entries not in the
+    manifest's ``written`` list (nor the store's own files, nor the summary's ``files``), and
+    entries of ``members/`` that are not finished members (a member folder with its
+    ``summary.json`` and fingerprint) or the store's temporary ones."""
+    owned = set(_STORE_NAMES) | set((manifest or {}).get("written", []))
+    owned |= {Path(f).parts[0] for f in read_json(out / "summary.json").get("files", []) if f}
+    out_list = [p.name for p in sorted(out.iterdir())
+                if p.name not in owned and not _store_temp(p.name)]
+    members = out / "members"
+    if members.is_dir():
+        out_list += [f"members/{q.name}" for q in sorted(members.iterdir())
+                     if not _store_temp(q.name) and not (
+                         q.is_dir() and read_json(q / "summary.json").get("fingerprint"))]
+    return out_list
+
+
+def written_entries(folder: Path) -> list:
+    """The top-level entries of a run folder at the end of a run (the manifest's
+    ``written``: what a rerun may replace)."""
+    return sorted(p.name for p in Path(folder).iterdir() if not _store_temp(p.name))
+
+
 def check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     """Refuse a folder that holds another scene's results (RunConflict naming the differing
     keys) unless ``overwrite``; refuse a non-empty folder that is not a run folder, and a
@@ -321,8 +354,16 @@ def check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     if comm.rank == 0:
         old = read_json(out / MANIFEST) if (out / MANIFEST).exists() else None
         err = _blocked(out)
+        foreign = foreign_entries(out, old) if err is None and out.is_dir() and (
+            old is not None or (out / "summary.json").exists() or (out / "members").exists()) \
+            else []
         if err:
             pass
+        elif foreign:
+            err = (f"{out} holds {', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}"
+                   ", which no run into this folder wrote (another run's folder, or a file of "
+                   "yours?); a rerun would remove them: move them elsewhere, or choose another "
+                   "--out")
         elif out.exists() and old is None:
             left = [p.name for p in out.iterdir() if p.name != "run.log"]
             if left and ((out / "summary.json").exists() or (out / "members").exists()):
@@ -355,7 +396,7 @@ def prepare_family_folder(ctx):
         members = out / "members"
         if members.exists():
             for p in members.iterdir():
-                if p.name.startswith("."):
+                if _store_temp(p.name):
                     shutil.rmtree(p, ignore_errors=True)
                 elif ctx.replacing and not finished(
                         out, p.name, ctx.members.get(p.name, {}).get("fingerprint", "-")):
