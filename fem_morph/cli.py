@@ -76,6 +76,8 @@ def _parser():
                        "it would run (exit 1 on errors)")
     c.add_argument("scene", help="scene .toml file, or a bundled scene name")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--out", default=None, help="the output folder a run would write (default "
+                   "output/<scene name>): checked for writability, a lock, another scene")
     sub.add_parser("list", help="list the bundled scenes")
     s = sub.add_parser("show", help="summary of a run folder (finished, stopped, failed or "
                        "interrupted)")
@@ -153,7 +155,7 @@ def main(argv=None) -> int:
         return EXIT_INPUT
     if args.command == "check":
         try:
-            text = scenes.describe(scene, path)
+            text = scenes.describe(scene, path, args.out or str(Path("output") / scene.name))
         except (scenes.SceneError, UserDataError) as e:
             _err(e)
             return EXIT_INPUT

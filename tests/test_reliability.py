@@ -268,3 +268,86 @@ def test_name_cannot_escape_or_equal_the_output_root(tmp_path, name):
     assert (tmp_path / "output" / "b" / "keep").exists()
     assert sorted(q.name for q in (tmp_path / "output").iterdir()) == ["b"]
     assert not (tmp_path / "escape").exists()
+
+
+# ----------------------------------------------------------------------------- before any solve
+INV = """
+name = "inv"
+solve = ["inverse"]
+[target]
+kind = "cone"
+[domain]
+n_triangles = 300
+[output]
+png = false
+xdmf = false
+"""
+
+
+@pytest.mark.parametrize("text,setting,message", [
+    (INV, "material.Lambda=1.2", "Λ^(1+ν) = 1.315 ≥ 1: it makes no cone"),
+    (INV, "target.params.radius=0", "[target] cone: radius must be a finite number > 0; got 0"),
+    (INV, "inverse.max_it=0", "[inverse] max_it must be ≥ 1; got 0"),
+    (INV, "inverse.gtol=-1", "[inverse] gtol must be > 0; got -1.0"),
+    (INV, "output.lambda_grid=100000", "[output] lambda_grid = 100000 needs about"),
+    (INV, "material.Lambda=1e300", "[material] Lambda = 1e+300 is out of range"),
+    (SINGLE, "domain.radius=-1", "[domain] radius must be > 0 for shape = 'disk'; got -1"),
+    (SINGLE, "domain.radius=0", "[domain] radius must be > 0"),
+])
+def test_check_and_run_refuse_before_any_solve(tmp_path, text, setting, message):
+    s = scene(tmp_path, text)
+    c = run(CLI + ["check", str(s), "--set", setting, "--out", str(tmp_path / "o")])
+    assert c.returncode == 1, c.stdout[-1500:] + c.stderr[-1500:]
+    assert message in c.stderr, c.stderr
+    t0 = time.time()
+    r = run(CLI + ["run", str(s), "--set", setting, "--out", str(tmp_path / "o")])
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert time.time() - t0 < 60
+    assert not (tmp_path / "o").exists() and not (tmp_path / ".o.partial").exists()
+    assert not (tmp_path / ".o.lock").exists()
+
+
+def _octahedron_stl(path):
+    import struct
+
+    V = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
+    F = [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)]
+    with open(path, "wb") as f:
+        f.write(b"closed".ljust(80, b"\0") + struct.pack("<I", len(F)))
+        for t in F:
+            f.write(struct.pack("<12fH", 0, 0, 0, *[c for i in t for c in V[i]], 0))
+
+
+def test_a_closed_surface_is_refused_by_check_and_run(tmp_path):
+    _octahedron_stl(tmp_path / "closed.stl")
+    s = scene(tmp_path, INV.replace('kind = "cone"', 'kind = "file"\nfile = "closed.stl"'))
+    for cmd in (["check", str(s)], ["run", str(s), "--out", str(tmp_path / "o")]):
+        p = run(CLI + cmd)
+        assert p.returncode == 1, (cmd, p.stderr[-1500:])
+        assert "a closed surface (no boundary edges)" in p.stderr
+
+
+def _unwritable_folders(tmp_path):
+    """Folders even root cannot write: under /sys, and an immutable one (chattr +i)."""
+    out = [Path("/sys/fem-morph-test/out")]
+    imm = tmp_path / "immutable"
+    imm.mkdir()
+    if shutil.which("chattr") and subprocess.run(["chattr", "+i", str(imm)],
+                                                 capture_output=True).returncode == 0:
+        out += [imm / "out", imm]  # a new folder inside it, and it as the run folder
+    return out, imm
+
+
+def test_an_unwritable_output_folder_exits_1_before_any_solve(tmp_path):
+    s = scene(tmp_path, SINGLE)
+    folders, imm = _unwritable_folders(tmp_path)
+    try:
+        for out in folders:
+            c = run(CLI + ["check", str(s), "--out", str(out)])
+            assert c.returncode == 1 and "cannot write into" in c.stderr, c.stderr[-1500:]
+            r = run(CLI + ["run", str(s), "--out", str(out)])
+            assert r.returncode == 1, r.stderr[-2000:]
+            assert "cannot write into" in r.stderr and "activat" not in r.stderr
+    finally:
+        subprocess.run(["chattr", "-i", str(imm)], capture_output=True)

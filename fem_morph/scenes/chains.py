@@ -41,7 +41,14 @@ from .forward import (
     run_relax,
     scene_title,
 )
-from .report import all_converged, all_warnings, inverse_solved, run_verdict, write_family_table
+from .report import (
+    all_converged,
+    all_warnings,
+    inverse_solved,
+    preflight,
+    run_verdict,
+    write_family_table,
+)
 from .schema import STOP_ENV, Scene, SceneError, SolveFailed, StopRequested
 from .store import (
     MANIFEST,
@@ -167,6 +174,17 @@ def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
             os.replace(old, out)
     comm.barrier()
     previous = check_folder(out, res_scene, overwrite, comm)
+    # every check that needs no solve, before anything is written or solved (rank 0 reads
+    # the files; the error is raised on every rank)
+    err = None
+    if comm.rank == 0:
+        try:
+            preflight(scene)
+        except (SceneError, UserDataError, MetricInputError) as e:
+            err = SceneError(str(e)) if not isinstance(e, SceneError) else e
+    err = comm.bcast(err, root=0)
+    if err is not None:
+        raise err
     single = scene.family is None
     work = out.parent / f".{out.name}.partial" if single else out
     replacing = None

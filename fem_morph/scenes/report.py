@@ -10,7 +10,15 @@ import numpy as np
 from .. import userdata
 from ..io import atomic_write_text
 from .schema import Scene, SceneError
-from .store import MANIFEST, fingerprint, lock_holder, member_dir, read_json, resolved
+from .store import (
+    MANIFEST,
+    check_output,
+    fingerprint,
+    lock_holder,
+    member_dir,
+    read_json,
+    resolved,
+)
 
 
 def inverse_solved(res) -> bool:
@@ -243,6 +251,10 @@ def check_inputs(scene: Scene) -> list:
         path = scene.resolve(scene.target.file, "[target] file")
         P, T = userdata.read_surface(path)
         info = userdata.check_surface(P, T, str(path))
+        if info["n_boundary_edges"] == 0:
+            raise userdata.UserDataError(
+                f"{path}: a closed surface (no boundary edges): a sheet to flatten needs a "
+                "boundary; cut the surface open")
         lines.append(f"[target] file {scene.target.file}: {info['n_triangles']} triangles, "
                      f"{info['n_vertices']} vertices, one piece")
     if scene.director.name == "file":
@@ -265,16 +277,140 @@ def check_inputs(scene: Scene) -> list:
     return lines
 
 
-def describe(scene: Scene, path=None) -> str:
+GRID_BYTES_PER_POINT = 600
+# the λ grid's peak memory per grid point: 480 B measured (tracemalloc) for sample_grid and the
+# CSV text on a 3920-cell disk at 300, 600 and 1200 points a side, plus the PNG's raster
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo in bytes (None where there is none)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _gib(b) -> str:
+    return f"{b / 2**30:.3g} GiB" if b < 2**40 else f"{b / 2**40:.3g} TiB"
+
+
+def _check_grid(n, what, avail):
+    need = GRID_BYTES_PER_POINT * float(n) ** 2
+    if avail is not None and need > avail:
+        n_max = int((avail / GRID_BYTES_PER_POINT) ** 0.5)
+        raise SceneError(f"{what} = {n} needs about {_gib(need)} for its {float(n)**2:.3g} grid "
+                         f"points (≈ {GRID_BYTES_PER_POINT} B each); {_gib(avail)} of memory is "
+                         f"available here: choose at most {n_max}")
+    return need
+
+
+def _check_analytic(scene: Scene) -> list:
+    """Build what needs no mesh and no solve, as a run would: every member's analytic target
+    map (and its reference domain), the flat domain, the director, the revolution design."""
+    from .build import build_director, flat_domain, revolution_setup, target_map
+
+    lines, chain, fam = [], tuple(scene.solve), scene.family
+    t = scene.target
+    if ("inverse" in chain or "relax" in chain) and t.kind not in ("file", "bent_channel"):
+        values = [None]
+        if fam is not None and fam.parameter in t.params or (
+                fam is not None and chain[0] == "inverse"):
+            values = sorted({float(v) for v in fam.values} | {float(fam.start)})
+        for v in values:
+            p = dict(t.params, **({fam.parameter: v} if v is not None else {}))
+            try:
+                dom, R = target_map(t.kind, p, scene.material)
+                _check_domain(dom, f"[target] {t.kind}")
+                X = np.array([[0.0, 0.0]]) if not getattr(dom, "r_in", 0) else \
+                    np.array([[dom.r_in, 0.0]])
+                if not np.all(np.isfinite(R(X))):
+                    raise SceneError(f"[target] {t.kind} {p}: the map is not finite")
+            except SceneError:
+                raise
+            except (ValueError, ArithmeticError) as e:
+                where = f" ({fam.parameter} = {v:g})" if v is not None else ""
+                raise SceneError(f"[target] {t.kind}{where}: {e}") from None
+        lines.append(f"[target] {t.kind}: the map of every member is defined")
+    if "activate" in chain and chain[0] != "inverse" or t.kind == "bent_channel" or (
+            "activate" in chain and scene.activate.sheet == "domain"):
+        try:
+            dom = flat_domain(scene)
+        except SceneError:
+            raise
+        except (ValueError, ArithmeticError) as e:
+            raise SceneError(f"[domain]: {e}") from None
+        _check_domain(dom, "[domain]")
+        lines.append(f"[domain] {type(dom).__name__}: defined")
+    if chain[0] != "revolution" and scene.director.name != "file" and not (
+            chain[0] == "inverse" and scene.inverse.unknown == "director"):
+        try:
+            build_director(scene)
+        except SceneError:
+            raise
+        except (ValueError, ArithmeticError) as e:
+            raise SceneError(f"[director] {scene.director.name}: {e}") from None
+    if chain[0] == "revolution" or scene.activate.lam == "revolution":
+        try:
+            if chain[0] == "revolution":
+                revolution_setup(scene)
+        except SceneError:
+            raise
+        except (ValueError, ArithmeticError) as e:
+            raise SceneError(f"[revolution]: {e}") from None
+    return lines
+
+
+def _check_domain(dom, what):
+    for k in ("radius", "r_in", "r_out", "a", "b", "length", "height"):
+        v = getattr(dom, k, None)
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise SceneError(f"{what}: {k} must be a finite number > 0; got {v}")
+    if getattr(dom, "r_in", 0) and not dom.r_in < dom.r_out:
+        raise SceneError(f"{what}: r_in = {dom.r_in} must be < r_out = {dom.r_out}")
+
+
+def preflight(scene: Scene) -> list:
+    """Every check of the scene that needs no solve, as ``fem-morph check`` and (before any
+    solve) ``fem-morph run`` do it: the analytic targets, domain and director
+    (:func:`_check_analytic`), every data file (:func:`check_inputs`, with a mesh file's
+    boundary), and the grids' memory against what is available. Returns one line per check;
+    a SceneError or UserDataError names the first problem."""
+    from ..metric import MetricInputError
+
+    try:
+        lines = _check_analytic(scene)
+    except MetricInputError as e:
+        raise SceneError(str(e)) from None
+    lines += check_inputs(scene)
+    avail = available_memory()
+    o = scene.output
+    grids = [("[output] lambda_grid", o.lambda_grid)] if o.lambda_grid else []
+    if o.projector:
+        grids.append(("[output] projector", o.projector))
+    for what, n in grids:
+        need = _check_grid(n, what, avail)
+        lines.append(f"{what} = {n}: about {_gib(need)} (available: "
+                     f"{_gib(avail) if avail is not None else 'unknown'})")
+    return lines
+
+
+def describe(scene: Scene, path=None, out=None) -> str:
     """The validated scene, resolved (every default filled in), its fingerprint and the chain
-    it would run (``fem-morph check``)."""
+    it would run, after every check that needs no solve (:func:`preflight`) and, with ``out``,
+    of the output folder (:func:`store.check_output`) (``fem-morph check``)."""
     r = resolved(scene)
+    out_line = check_output(Path(out), r) if out is not None else None
     lines = [f"scene '{scene.name}'" + (f" ({path})" if path else "") + ": valid",
              f"fingerprint: {fingerprint(r)} (fem-morph {r['fem_morph']})", "chain:"]
     lines += [f"  {x}" for x in chain_description(scene)]
     for k, v in r["inputs"].items():
         lines.append(f"input {k}: {v['path']} (sha256 {v['sha256'][:12]})")
-    lines += [f"checked {x}" for x in check_inputs(scene)]
+    lines += [f"checked {x}" for x in preflight(scene)]
+    if out_line:
+        lines.append(f"checked --out {out_line}")
     lines.append("resolved scene:")
     lines += ["  " + x for x in json.dumps(r["scene"], indent=2, ensure_ascii=False,
                                            sort_keys=True).splitlines()]

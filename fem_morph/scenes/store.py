@@ -346,6 +346,45 @@ def written_entries(folder: Path) -> list:
     return sorted(p.name for p in Path(folder).iterdir() if not _store_temp(p.name))
 
 
+def check_output(out: Path, res: dict) -> str:
+    """What a run into ``out`` would find, read only (``fem-morph check``): a file in the way,
+    a folder that cannot be written (the nearest existing one is probed with a temporary
+    file), a busy folder (its lock) are SceneErrors; otherwise one line says whether the run
+    would start, resume or be refused (and why)."""
+    out = Path(out).resolve()
+    err = _blocked(out)
+    if err:
+        raise RunConflict(err)
+    probe = next(q for q in [out, *out.parents] if q.exists())
+    try:
+        _probe_writable(probe)
+        if (out / "members").is_dir():
+            _probe_writable(out / "members")
+    except OSError as e:
+        raise RunConflict(f"--out {out}: cannot write into {e.filename or probe} "
+                          f"({e.strerror or e}); choose a folder you can write to") from None
+    holder = lock_holder(out)
+    if holder and not holder.get("stale"):
+        raise FolderBusy(f"{out} is in use: another run is writing into it ({_holder(holder)};"
+                         f" lock file {lock_path(out)})")
+    if not out.exists():
+        return f"{out}: a new folder"
+    try:
+        old = check_folder(out, res, False, _Self())
+    except RunConflict as e:
+        return f"{out}: a run would be refused: {e}"
+    return (f"{out}: empty" if old is None else
+            f"{out}: holds this scene's results (a run resumes or repeats it)")
+
+
+class _Self:
+    """A one-rank stand-in for a communicator (the read-only checks of ``check``)."""
+    rank, size = 0, 1
+
+    def bcast(self, x, root=0):
+        return x
+
+
 def check_folder(out: Path, res: dict, overwrite: bool, comm) -> dict | None:
     """Refuse a folder that holds another scene's results (RunConflict naming the differing
     keys) unless ``overwrite``; refuse a non-empty folder that is not a run folder, and a
