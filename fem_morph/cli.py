@@ -128,7 +128,6 @@ def _not_clean(summary) -> str:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from . import scenes  # (here: see _rank)
-    from .metric import MetricInputError
     from .userdata import UserDataError
 
     if args.command == "list":
@@ -167,31 +166,46 @@ def main(argv=None) -> int:
         import logging
 
         logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
+    from mpi4py import MPI
+
+    from .scenes.collective import SUCCESS_TIMEOUT, agree_status, all_arrive, channel, end_alone
+
+    comm = MPI.COMM_WORLD
+    channel(comm)  # (made while every rank is here)
+    status, msg = _run(scenes, args, scene, path, out, level)
+    if comm.size > 1:  # every rank ends with the same status, rank 0 says why
+        if not all_arrive(comm, None if status else SUCCESS_TIMEOUT):
+            end_alone(comm, status or EXIT_INTERNAL, msg or "a rank did not finish")
+        status, msg = agree_status(comm, status, msg)
+    if msg and not (args.quiet and status == EXIT_STOPPED):
+        _say(msg)
+    return status
+
+
+def _run(scenes, args, scene, path, out, level) -> tuple:
+    """Run the scene: (exit status, the line to print or None)."""
+    from .metric import MetricInputError
+    from .userdata import UserDataError
+
     try:
         summary = scenes.run(scene, out, verbosity=level, stop_after=args.stop_after,
                              scene_file=path, overwrite=args.overwrite)
     except scenes.StopRequested as e:
-        if not args.quiet:
-            _err(e)
-        return EXIT_STOPPED
+        return EXIT_STOPPED, f"error: {e}"
     except scenes.SolveFailed as e:
-        _err(e)
-        return EXIT_NOT_CONVERGED
+        return EXIT_NOT_CONVERGED, f"error: {e}"
     except (scenes.SceneError, UserDataError, MetricInputError) as e:
-        _err(e)
-        return EXIT_INPUT
+        return EXIT_INPUT, f"error: {e}"
     except Exception as e:  # a bug: the run recorded it (summary.json, run.log)
-        _err(f"internal error ({type(e).__name__}: {e}); the traceback is in "
-             f"{Path(out) / 'run.log'}")
-        return EXIT_INTERNAL
+        return EXIT_INTERNAL, (f"error: internal error ({type(e).__name__}: {e}); the "
+                               f"traceback is in {Path(out) / 'run.log'}")
     status = exit_status(summary)
     if status == EXIT_NOT_CONVERGED:
-        _say(f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)")
-    elif status == EXIT_NOT_SOLVED:
-        _say(f"finished, but an inverse result is not a solution: {_not_clean(summary)} "
-             "(exit 4)")
-    return status
-
+        return status, f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)"
+    if status == EXIT_NOT_SOLVED:
+        return status, (f"finished, but an inverse result is not a solution: "
+                         f"{_not_clean(summary)} (exit 4)")
+    return status, None
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -361,12 +361,21 @@ def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None 
         raise MeshQualityError(f"mesh size h must be finite and > 0; got {h_target!r}")
     _gmsh_init()
     gmsh.option.setNumber("General.Terminal", 0)
+    err = None
     if comm.rank == 0:
-        count = _gmsh_mesh(domain, h_target, embed)
-        if n_triangles is not None and abs(count / n_triangles - 1) > 0.1:
-            h_target *= math.sqrt(count / n_triangles)
-            gmsh.model.remove()
-            _gmsh_mesh(domain, h_target, embed)
+        try:
+            count = _gmsh_mesh(domain, h_target, embed)
+            if n_triangles is not None and abs(count / n_triangles - 1) > 0.1:
+                h_target *= math.sqrt(count / n_triangles)
+                gmsh.model.remove()
+                _gmsh_mesh(domain, h_target, embed)
+        except Exception as e:  # gmsh's error: raised on every rank (none waits for rank 0)
+            err = e
+    msg = None if err is None else f"gmsh could not mesh {domain}: {err}"
+    if comm.size > 1:
+        msg = comm.bcast(msg, root=0)
+    if msg is not None:
+        raise MeshQualityError(msg) from err
     h_target = comm.bcast(h_target, root=0)
     mesh, facet_tags = compat.mesh_from_gmsh(gmsh.model, comm, gdim)
     return Sheet(mesh, domain, facet_tags, h_target)

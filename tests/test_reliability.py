@@ -351,3 +351,122 @@ def test_an_unwritable_output_folder_exits_1_before_any_solve(tmp_path):
             assert "cannot write into" in r.stderr and "activat" not in r.stderr
     finally:
         subprocess.run(["chattr", "-i", str(imm)], capture_output=True)
+
+
+# ----------------------------------------------------------------------------- errors under MPI
+needs_mpi = pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+
+
+def mpi_run(args, timeout=120):
+    """``fem-morph`` under ``mpirun -n 2``; a hang is a failure (killed after ``timeout``)."""
+    p = subprocess.Popen(MPIRUN + CLI + args, cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, 9)
+        p.communicate()
+        pytest.fail(f"fem-morph {' '.join(args)} hung under mpirun (killed after {timeout} s)")
+    return p.returncode, out, err
+
+
+@needs_mpi
+def test_a_bad_domain_ends_every_rank_under_mpi(tmp_path):
+    s = scene(tmp_path, SINGLE)
+    t0 = time.time()
+    rc, out, err = mpi_run(["run", str(s), "--out", str(tmp_path / "o"), "--set",
+                            "domain.radius=-1"])
+    assert rc == 1, err[-2000:]
+    lines = [ln for ln in err.splitlines() if ln.startswith("fem-morph: error:")]
+    assert lines == ["fem-morph: error: [domain] radius must be > 0 for shape = 'disk'; got -1.0"]
+    assert time.time() - t0 < 90
+
+
+@needs_mpi
+def test_an_unwritable_output_folder_ends_every_rank_under_mpi(tmp_path):
+    s = scene(tmp_path, SINGLE)
+    folders, imm = _unwritable_folders(tmp_path)
+    try:
+        for out in folders:
+            rc, _, err = mpi_run(["run", str(s), "--out", str(out)])
+            assert rc == 1, err[-2000:]
+            lines = [ln for ln in err.splitlines() if ln.startswith("fem-morph: error:")]
+            assert len(lines) == 1 and "cannot write into" in lines[0], err[-2000:]
+    finally:
+        subprocess.run(["chattr", "-i", str(imm)], capture_output=True)
+
+
+@needs_mpi
+def test_a_meshing_error_on_rank_0_is_raised_on_every_rank(tmp_path):
+    """gmsh fails on rank 0 only (a disk of radius −1, called past the scene checks): every
+    rank raises the same MeshQualityError at once instead of waiting for rank 0's mesh."""
+    script = tmp_path / "mesh.py"
+    script.write_text(textwrap.dedent("""
+        import sys
+        from mpi4py import MPI
+        from fem_morph import meshing
+        try:
+            meshing.mesh_domain(meshing.Disk(-1.0), h=0.1)
+        except meshing.MeshQualityError as e:
+            print(f"rank {MPI.COMM_WORLD.rank}: {e}", flush=True)
+            sys.exit(7)
+        print("meshed", flush=True)
+        """))
+    p = subprocess.Popen(MPIRUN + [sys.executable, str(script)], cwd=ROOT, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, 9)
+        pytest.fail("hung: rank 1 waited for rank 0's mesh")
+    msg = "gmsh could not mesh Disk(radius=-1.0, center=(0.0, 0.0)): Disk radius should be " \
+        "positive"
+    assert sorted(ln for ln in out.splitlines() if ln.startswith("rank")) == [
+        f"rank 0: {msg}", f"rank 1: {msg}"], out + err[-2000:]
+    assert p.returncode == 7
+
+
+LONE = """
+import sys
+from mpi4py import MPI
+from fem_morph import cli
+from fem_morph.scenes import forward
+
+solve = forward.run_activate
+
+
+def fail_on_rank_1(*a, **k):  # a rank-local error where the other rank goes on meshing
+    if MPI.COMM_WORLD.rank == 1:
+        raise RuntimeError("lost on rank 1")
+    return solve(*a, **k)
+
+
+forward.run_activate = fail_on_rank_1
+import fem_morph.scenes.chains as chains
+chains.run_activate = fail_on_rank_1
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+@needs_mpi
+def test_an_error_on_one_rank_alone_ends_the_job(tmp_path):
+    """An error raised on rank 1 only, inside the run: rank 1 waits a bounded time for the
+    others, then ends the job with its status (5, internal) and one line saying why."""
+    s = scene(tmp_path, SINGLE)
+    script = scene(tmp_path, LONE, "lone.py")
+    env = dict(ENV, FEM_MORPH_AGREE_TIMEOUT="3", PYTHONPATH=str(ROOT))
+    t0 = time.time()
+    p = subprocess.Popen(MPIRUN + [sys.executable, str(script), "run", str(s), "--out",
+                                   str(tmp_path / "o")], cwd=ROOT, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, 9)
+        pytest.fail("hung: an error on rank 1 alone")
+    assert p.returncode == 5, err[-3000:]
+    lines = [ln for ln in err.splitlines() if ln.startswith("fem-morph: error:")]
+    assert len(lines) == 1 and "lost on rank 1" in lines[0] and "rank 1 of 2" in lines[0], err
+    assert time.time() - t0 < 90

@@ -33,6 +33,7 @@ from .build import (
     write_grid,
     write_lambda_grid,
 )
+from .collective import all_arrive, channel
 from .forward import (
     member_of,
     run_activate,
@@ -150,6 +151,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     and re-raises (a library input error as a :class:`SceneError` in the scene's words)."""
 
     comm = comm or MPI.COMM_WORLD
+    channel(comm)  # (the error agreement's own communicator, made while every rank is here)
     out = Path(comm.bcast(str(Path(out).resolve()), root=0))
     if stop_after is None and os.environ.get(STOP_ENV):
         try:
@@ -226,7 +228,7 @@ def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
                "versions": versions(comm), "fingerprint": fp, "status": "running"}
     io.write_json(work / MANIFEST, manifest, comm)
     io.write_json(work / "summary.json", summary, comm)  # (a killed run leaves "running")
-    status, failure = "finished", None
+    status, failure, alone = "finished", None, False
     try:
         chain = tuple(scene.solve)
         if chain == ("revolution",):
@@ -254,7 +256,15 @@ def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
         if not known and comm.rank == 0:
             with open(work / "run.log", "a") as f:
                 f.write(traceback.format_exc())
+        if not all_arrive(comm):  # raised on this rank only: the others wait elsewhere
+            alone = True
+            e.failed_alone = True
+            if comm.rank == 0:  # what can be recorded without the other ranks
+                summary.update(status="failed", files=sorted(set(ctx.files)))
+                io.write_json(work / "summary.json", summary, MPI.COMM_SELF)
     finally:
+        if alone:  # no collective call: cli ends the job (collective.end_alone)
+            raise failure
         ctx.timings["total"] = time.perf_counter() - t_all
         converged = all_converged(ctx.results)
         summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
