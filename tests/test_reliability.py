@@ -470,3 +470,26 @@ def test_an_error_on_one_rank_alone_ends_the_job(tmp_path):
     lines = [ln for ln in err.splitlines() if ln.startswith("fem-morph: error:")]
     assert len(lines) == 1 and "lost on rank 1" in lines[0] and "rank 1 of 2" in lines[0], err
     assert time.time() - t0 < 90
+
+
+def test_a_killed_rerun_does_not_make_earlier_outputs_foreign(tmp_path):
+    """A family's top-level outputs (lambda_family.png) survive a resume killed after it
+    started (its manifest carries what earlier runs wrote): the next run is not refused."""
+    s = scene(tmp_path, REV.replace("png = false", "png = true"))
+    out = tmp_path / "o"
+    many = ["--set", "family.values=[" + ", ".join(f"{0.025 * k:g}" for k in range(1, 41))
+            + "]", "--set", "revolution.n_r=400"]
+    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--stop-after", "1"] + many)
+    assert p.returncode == 3 and (out / "lambda_family.png").exists(), p.stderr[-2000:]
+    p = subprocess.Popen(CLI + ["run", str(s), "--out", str(out)] + many, cwd=ROOT, env=ENV,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    for line in p.stderr:
+        if "revolution family:" in line:   # after this run's manifest was written
+            p.kill()
+            break
+    p.wait(timeout=60)
+    assert p.returncode != 0
+    assert json.loads((out / "summary.json").read_text())["status"] == "running"
+    assert "lambda_family.png" in json.loads((out / "manifest.json").read_text())["written"]
+    q = run(CLI + ["run", str(s), "--out", str(out), "-q", "--stop-after", "1"] + many)
+    assert q.returncode == 3, q.stderr[-2000:]

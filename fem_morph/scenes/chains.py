@@ -223,7 +223,9 @@ def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
         ctx.progress.info(lock.stale)
     manifest = {"name": scene.name, "fingerprint": fp, "resolved": res_scene,
                 "scene_file": str(scene_file) if scene_file else None,
-                "kind": "single" if single else "family"}
+                "kind": "single" if single else "family",
+                # (a family's folder keeps what earlier runs wrote, also if this one is killed)
+                "written": [] if single else (previous or {}).get("written", [])}
     summary = {"scene": scene.as_dict(), "scene_file": manifest["scene_file"],
                "versions": versions(comm), "fingerprint": fp, "status": "running"}
     io.write_json(work / MANIFEST, manifest, comm)
