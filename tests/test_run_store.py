@@ -255,10 +255,11 @@ def test_failed_run_records_the_error_and_keeps_the_last_results(tmp_path):
     assert "previous/" in shown.stdout
 
 
-def test_failed_family_says_so_and_a_changed_data_file_is_a_new_scene(tmp_path):
-    """A family of activations whose λ file has a negative value: the first member fails
-    (status failed, its step named, exit 1); after the file is fixed the rerun is refused (its
-    contents are part of the fingerprint) until --overwrite."""
+def test_a_bad_data_file_is_refused_before_the_run_and_a_changed_one_is_a_new_scene(tmp_path):
+    """A family of activations whose λ file has a negative value is refused before anything is
+    written or solved (exit 1, no folder); with the file fixed it runs, and after the file is
+    changed the rerun is refused (its contents are part of the fingerprint) until
+    --overwrite."""
     (tmp_path / "lam.csv").write_text("x,y,lambda\n0,0,0.9\n1,0,-0.9\n0,1,0.9\n-1,-1,0.9\n")
     s = scene(tmp_path, 'name = "fam"\nsolve = ["activate"]\n[domain]\nn_triangles = 60\n'
               '[activate]\nlam = "file"\nlam_file = "lam.csv"\nthickness = 0.05\n[family]\n'
@@ -267,12 +268,12 @@ def test_failed_family_says_so_and_a_changed_data_file_is_a_new_scene(tmp_path):
     out = tmp_path / "out"
     p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
     assert p.returncode == 1 and "λ must be > 0" in p.stderr, p.stderr[-2000:]
-    d = summary(out)
-    assert d["status"] == "failed" and d["error"]["step"] == "thickness=0.05: activate"
-    assert "λ must be > 0" in d["error"]["message"]
-    assert "FAILED in step 'thickness=0.05: activate'" in (out / "run.log").read_text()
-    assert "status: failed" in run(CLI + ["show", str(out)]).stdout
+    assert not out.exists()
     (tmp_path / "lam.csv").write_text("x,y,lambda\n0,0,0.9\n1,0,0.9\n0,1,0.9\n-1,-1,0.9\n")
+    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    assert p.returncode in (0, 2), p.stderr[-2000:]
+    assert summary(out)["status"] == "finished"
+    (tmp_path / "lam.csv").write_text("x,y,lambda\n0,0,0.8\n1,0,0.8\n0,1,0.8\n-1,-1,0.8\n")
     p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
     assert p.returncode == 1 and "activate.lam_file (contents): changed" in p.stderr
 
