@@ -183,22 +183,20 @@ def main(argv=None) -> int:
 
 
 def _run(scenes, args, scene, path, out, level) -> tuple:
-    """Run the scene: (exit status, the line to print or None)."""
-    from .metric import MetricInputError
-    from .userdata import UserDataError
-
+    """Run the scene: (exit status, the line to print or None). An error raised on this rank
+    alone (the others did not reach it) ends the job here (:func:`collective.end_alone`)."""
     try:
         summary = scenes.run(scene, out, verbosity=level, stop_after=args.stop_after,
                              scene_file=path, overwrite=args.overwrite)
-    except scenes.StopRequested as e:
-        return EXIT_STOPPED, f"error: {e}"
-    except scenes.SolveFailed as e:
-        return EXIT_NOT_CONVERGED, f"error: {e}"
-    except (scenes.SceneError, UserDataError, MetricInputError) as e:
-        return EXIT_INPUT, f"error: {e}"
-    except Exception as e:  # a bug: the run recorded it (summary.json, run.log)
-        return EXIT_INTERNAL, (f"error: internal error ({type(e).__name__}: {e}); the "
-                               f"traceback is in {Path(out) / 'run.log'}")
+    except Exception as e:
+        status, msg = _failure(scenes, e, out)
+        if getattr(e, "failed_alone", False):
+            from mpi4py import MPI
+
+            from .scenes.collective import end_alone
+
+            end_alone(MPI.COMM_WORLD, status, msg.removeprefix("error: "))
+        return status, msg
     status = exit_status(summary)
     if status == EXIT_NOT_CONVERGED:
         return status, f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)"
@@ -206,6 +204,22 @@ def _run(scenes, args, scene, path, out, level) -> tuple:
         return status, (f"finished, but an inverse result is not a solution: "
                          f"{_not_clean(summary)} (exit 4)")
     return status, None
+
+
+def _failure(scenes, e, out) -> tuple:
+    """(exit status, message) of an exception that ended a run."""
+    from .metric import MetricInputError
+    from .userdata import UserDataError
+
+    if isinstance(e, scenes.StopRequested):
+        return EXIT_STOPPED, f"error: {e}"
+    if isinstance(e, scenes.SolveFailed):
+        return EXIT_NOT_CONVERGED, f"error: {e}"
+    if isinstance(e, (scenes.SceneError, UserDataError, MetricInputError)):
+        return EXIT_INPUT, f"error: {e}"
+    # a bug: the run recorded it (summary.json, run.log)
+    return EXIT_INTERNAL, (f"error: internal error ({type(e).__name__}: {e}); the traceback "
+                           f"is in {Path(out) / 'run.log'}")
 
 if __name__ == "__main__":
     sys.exit(main())

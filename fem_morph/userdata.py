@@ -153,8 +153,8 @@ def _stl_count(path):
         lines = path.read_text(errors="replace").splitlines()
         return sum(1 for ln in lines if ln.split()[:1] and ln.split()[0].lower() == "facet")
     if n is None:
-        raise UserDataError(f"{path}: {size} bytes is too short for an STL file (a binary STL "
-                            "has an 84-byte header)")
+        raise UserDataError(f"{path}: not an STL file ({size} bytes, not ASCII 'solid ...', "
+                            "and too short for a binary STL's 84-byte header)")
     whole = (size - 84) // 50
     raise UserDataError(f"{path}: a binary STL whose header gives {n} triangles "
                         f"({84 + 50 * n} bytes) but the file has {size} bytes "

@@ -260,7 +260,7 @@ def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
                 f.write(traceback.format_exc())
         if not all_arrive(comm):  # raised on this rank only: the others wait elsewhere
             alone = True
-            e.failed_alone = True
+            e.failed_alone = True  # (read by the command line: it ends the job at once)
             if comm.rank == 0:  # what can be recorded without the other ranks
                 summary.update(status="failed", files=sorted(set(ctx.files)))
                 io.write_json(work / "summary.json", summary, MPI.COMM_SELF)
