@@ -2,13 +2,14 @@
 
     fem-morph run SCENE [--out DIR] [--quiet | --verbose] [--set KEY=VALUE ...]
                         [--stop-after K] [--overwrite]
-    fem-morph check SCENE [--set KEY=VALUE ...]
+    fem-morph check SCENE [--set KEY=VALUE ...] [--out DIR]
     fem-morph list
     fem-morph show RESULT_DIR
     fem-morph --version
 
 SCENE is a TOML file or the name of a bundled scene (``fem-morph list``). ``run`` works under
-``mpirun -n N fem-morph run ...`` (progress and messages from rank 0 only).
+``mpirun -n N fem-morph run ...`` (progress and messages from rank 0 only; an error on any
+rank ends every rank with the same exit status).
 """
 from __future__ import annotations
 
@@ -31,7 +32,9 @@ EXIT_INTERNAL = 5      # an unexpected error (a bug): the traceback is in run.lo
 EPILOG = """exit status:
   0  finished: every solve converged and every inverse result is a solution
   1  bad scene, data file, command line or output folder (e.g. a folder holding another
-     scene's results without --overwrite); message on stderr, no traceback
+     scene's results without --overwrite, a folder another run is writing into, a folder
+     holding files no run into it wrote); message on stderr, no traceback; whatever
+     needs no solve is checked before anything is solved or written
   2  a solve did not converge (outputs still written), or a solve the rest of the scene
      starts from failed (summary.json: status = failed)
   3  stopped by --stop-after K / FEM_MORPH_STOP_AFTER (rerun the same command to resume)
