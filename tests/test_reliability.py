@@ -407,12 +407,14 @@ def test_a_meshing_error_on_rank_0_is_raised_on_every_rank(tmp_path):
         from fem_morph import meshing
         try:
             meshing.mesh_domain(meshing.Disk(-1.0), h=0.1)
-        except meshing.MeshQualityError as e:
-            print(f"rank {MPI.COMM_WORLD.rank}: {e}", flush=True)
+        except meshing.MeshQualityError as e:  # (a file per rank: stdout lines interleave)
+            with open(f"{sys.argv[1]}/rank{MPI.COMM_WORLD.rank}.txt", "w") as f:
+                f.write(str(e))
             sys.exit(7)
         print("meshed", flush=True)
         """))
-    p = subprocess.Popen(MPIRUN + [sys.executable, str(script)], cwd=ROOT, env=ENV,
+    p = subprocess.Popen(MPIRUN + [sys.executable, str(script), str(tmp_path)], cwd=ROOT,
+                         env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
     try:
@@ -422,8 +424,8 @@ def test_a_meshing_error_on_rank_0_is_raised_on_every_rank(tmp_path):
         pytest.fail("hung: rank 1 waited for rank 0's mesh")
     msg = "gmsh could not mesh Disk(radius=-1.0, center=(0.0, 0.0)): Disk radius should be " \
         "positive"
-    assert sorted(ln for ln in out.splitlines() if ln.startswith("rank")) == [
-        f"rank 0: {msg}", f"rank 1: {msg}"], out + err[-2000:]
+    for r in (0, 1):
+        assert (tmp_path / f"rank{r}.txt").read_text() == msg, out + err[-2000:]
     assert p.returncode == 7
 
 
