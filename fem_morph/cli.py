@@ -2,13 +2,14 @@
 
     fem-morph run SCENE [--out DIR] [--quiet | --verbose] [--set KEY=VALUE ...]
                         [--stop-after K] [--overwrite]
-    fem-morph check SCENE [--set KEY=VALUE ...]
+    fem-morph check SCENE [--set KEY=VALUE ...] [--out DIR]
     fem-morph list
     fem-morph show RESULT_DIR
     fem-morph --version
 
 SCENE is a TOML file or the name of a bundled scene (``fem-morph list``). ``run`` works under
-``mpirun -n N fem-morph run ...`` (progress and messages from rank 0 only).
+``mpirun -n N fem-morph run ...`` (progress and messages from rank 0 only; an error on any
+rank ends every rank with the same exit status).
 """
 from __future__ import annotations
 
@@ -31,7 +32,9 @@ EXIT_INTERNAL = 5      # an unexpected error (a bug): the traceback is in run.lo
 EPILOG = """exit status:
   0  finished: every solve converged and every inverse result is a solution
   1  bad scene, data file, command line or output folder (e.g. a folder holding another
-     scene's results without --overwrite); message on stderr, no traceback
+     scene's results without --overwrite, a folder another run is writing into, a folder
+     holding files no run into it wrote); message on stderr, no traceback; whatever
+     needs no solve is checked before anything is solved or written
   2  a solve did not converge (outputs still written), or a solve the rest of the scene
      starts from failed (summary.json: status = failed)
   3  stopped by --stop-after K / FEM_MORPH_STOP_AFTER (rerun the same command to resume)
@@ -41,8 +44,17 @@ EPILOG = """exit status:
 """
 
 
+class _Parser(argparse.ArgumentParser):
+    """Command-line errors exit with status 1 (argparse's own is 2, which means "a solve did
+    not converge" here)."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message}\n")
+
+
 def _parser():
-    p = argparse.ArgumentParser(prog="fem-morph", description=__doc__.split("\n\n")[0],
+    p = _Parser(prog="fem-morph", description=__doc__.split("\n\n")[0],
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"fem-morph {fem_morph.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -67,6 +79,8 @@ def _parser():
                        "it would run (exit 1 on errors)")
     c.add_argument("scene", help="scene .toml file, or a bundled scene name")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--out", default=None, help="the output folder a run would write (default "
+                   "output/<scene name>): checked for writability, a lock, another scene")
     sub.add_parser("list", help="list the bundled scenes")
     s = sub.add_parser("show", help="summary of a run folder (finished, stopped, failed or "
                        "interrupted)")
@@ -117,7 +131,6 @@ def _not_clean(summary) -> str:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from . import scenes  # (here: see _rank)
-    from .metric import MetricInputError
     from .userdata import UserDataError
 
     if args.command == "list":
@@ -144,7 +157,7 @@ def main(argv=None) -> int:
         return EXIT_INPUT
     if args.command == "check":
         try:
-            text = scenes.describe(scene, path)
+            text = scenes.describe(scene, path, args.out or str(Path("output") / scene.name))
         except (scenes.SceneError, UserDataError) as e:
             _err(e)
             return EXIT_INPUT
@@ -156,30 +169,60 @@ def main(argv=None) -> int:
         import logging
 
         logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
+    from mpi4py import MPI
+
+    from .scenes.collective import SUCCESS_TIMEOUT, agree_status, all_arrive, channel, end_alone
+
+    comm = MPI.COMM_WORLD
+    channel(comm)  # (made while every rank is here)
+    status, msg = _run(scenes, args, scene, path, out, level)
+    if comm.size > 1:  # every rank ends with the same status, rank 0 says why
+        if not all_arrive(comm, None if status else SUCCESS_TIMEOUT):
+            end_alone(comm, status or EXIT_INTERNAL, msg or "a rank did not finish")
+        status, msg = agree_status(comm, status, msg)
+    if msg and not (args.quiet and status == EXIT_STOPPED):
+        _say(msg)
+    return status
+
+
+def _run(scenes, args, scene, path, out, level) -> tuple:
+    """Run the scene: (exit status, the line to print or None). An error raised on this rank
+    alone (the others did not reach it) ends the job here (:func:`collective.end_alone`)."""
     try:
         summary = scenes.run(scene, out, verbosity=level, stop_after=args.stop_after,
                              scene_file=path, overwrite=args.overwrite)
-    except scenes.StopRequested as e:
-        _err(e)
-        return EXIT_STOPPED
-    except scenes.SolveFailed as e:
-        _err(e)
-        return EXIT_NOT_CONVERGED
-    except (scenes.SceneError, UserDataError, MetricInputError) as e:
-        _err(e)
-        return EXIT_INPUT
-    except Exception as e:  # a bug: the run recorded it (summary.json, run.log)
-        _err(f"internal error ({type(e).__name__}: {e}); the traceback is in "
-             f"{Path(out) / 'run.log'}")
-        return EXIT_INTERNAL
+    except Exception as e:
+        status, msg = _failure(scenes, e, out)
+        if getattr(e, "failed_alone", False):
+            from mpi4py import MPI
+
+            from .scenes.collective import end_alone
+
+            end_alone(MPI.COMM_WORLD, status, msg.removeprefix("error: "))
+        return status, msg
     status = exit_status(summary)
     if status == EXIT_NOT_CONVERGED:
-        _say(f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)")
-    elif status == EXIT_NOT_SOLVED:
-        _say(f"finished, but an inverse result is not a solution: {_not_clean(summary)} "
-             "(exit 4)")
-    return status
+        return status, f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)"
+    if status == EXIT_NOT_SOLVED:
+        return status, (f"finished, but an inverse result is not a solution: "
+                         f"{_not_clean(summary)} (exit 4)")
+    return status, None
 
+
+def _failure(scenes, e, out) -> tuple:
+    """(exit status, message) of an exception that ended a run."""
+    from .metric import MetricInputError
+    from .userdata import UserDataError
+
+    if isinstance(e, scenes.StopRequested):
+        return EXIT_STOPPED, f"error: {e}"
+    if isinstance(e, scenes.SolveFailed):
+        return EXIT_NOT_CONVERGED, f"error: {e}"
+    if isinstance(e, (scenes.SceneError, UserDataError, MetricInputError)):
+        return EXIT_INPUT, f"error: {e}"
+    # a bug: the run recorded it (summary.json, run.log)
+    return EXIT_INTERNAL, (f"error: internal error ({type(e).__name__}: {e}); the traceback "
+                           f"is in {Path(out) / 'run.log'}")
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -33,6 +33,7 @@ from .build import (
     write_grid,
     write_lambda_grid,
 )
+from .collective import all_arrive, channel
 from .forward import (
     member_of,
     run_activate,
@@ -41,10 +42,18 @@ from .forward import (
     run_relax,
     scene_title,
 )
-from .report import all_converged, all_warnings, inverse_solved, run_verdict, write_family_table
+from .report import (
+    all_converged,
+    all_warnings,
+    inverse_solved,
+    preflight,
+    run_verdict,
+    write_family_table,
+)
 from .schema import STOP_ENV, Scene, SceneError, SolveFailed, StopRequested
 from .store import (
     MANIFEST,
+    FolderLock,
     MemberWriter,
     check_folder,
     collect_members,
@@ -58,6 +67,7 @@ from .store import (
     read_json,
     resolved,
     save_state,
+    written_entries,
 )
 
 
@@ -141,6 +151,7 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     and re-raises (a library input error as a :class:`SceneError` in the scene's words)."""
 
     comm = comm or MPI.COMM_WORLD
+    channel(comm)  # (the error agreement's own communicator, made while every rank is here)
     out = Path(comm.bcast(str(Path(out).resolve()), root=0))
     if stop_after is None and os.environ.get(STOP_ENV):
         try:
@@ -148,6 +159,15 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         except ValueError:
             raise SceneError(f"{STOP_ENV} must be a whole number; got "
                              f"'{os.environ[STOP_ENV]}'") from None
+    lock = FolderLock(out, comm).acquire()
+    try:
+        return _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock)
+    finally:
+        lock.release()
+
+
+def _run(scene, out, comm, verbosity, stop_after, scene_file, overwrite, lock):
+    """:func:`run` with the folder's lock held."""
     res_scene = resolved(scene)
     fp = fingerprint(res_scene)
     if comm.rank == 0:  # an interrupted swap: the previous folder is still beside
@@ -156,6 +176,17 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
             os.replace(old, out)
     comm.barrier()
     previous = check_folder(out, res_scene, overwrite, comm)
+    # every check that needs no solve, before anything is written or solved (rank 0 reads
+    # the files; the error is raised on every rank)
+    err = None
+    if comm.rank == 0:
+        try:
+            preflight(scene)
+        except (SceneError, UserDataError, MetricInputError) as e:
+            err = SceneError(str(e)) if not isinstance(e, SceneError) else e
+    err = comm.bcast(err, root=0)
+    if err is not None:
+        raise err
     single = scene.family is None
     work = out.parent / f".{out.name}.partial" if single else out
     replacing = None
@@ -188,14 +219,18 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
     t_all = time.perf_counter()
     ctx.progress.info(f"scene '{scene.name}': solve {scene.solve} on {comm.size} rank(s) → {out}"
                       f" (fingerprint {fp[:12]})")
+    if lock.stale:
+        ctx.progress.info(lock.stale)
     manifest = {"name": scene.name, "fingerprint": fp, "resolved": res_scene,
                 "scene_file": str(scene_file) if scene_file else None,
-                "kind": "single" if single else "family"}
+                "kind": "single" if single else "family",
+                # (a family's folder keeps what earlier runs wrote, also if this one is killed)
+                "written": [] if single else (previous or {}).get("written", [])}
     summary = {"scene": scene.as_dict(), "scene_file": manifest["scene_file"],
                "versions": versions(comm), "fingerprint": fp, "status": "running"}
     io.write_json(work / MANIFEST, manifest, comm)
     io.write_json(work / "summary.json", summary, comm)  # (a killed run leaves "running")
-    status, failure = "finished", None
+    status, failure, alone = "finished", None, False
     try:
         chain = tuple(scene.solve)
         if chain == ("revolution",):
@@ -223,13 +258,23 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
         if not known and comm.rank == 0:
             with open(work / "run.log", "a") as f:
                 f.write(traceback.format_exc())
+        if not all_arrive(comm):  # raised on this rank only: the others wait elsewhere
+            alone = True
+            e.failed_alone = True  # (read by the command line: it ends the job at once)
+            if comm.rank == 0:  # what can be recorded without the other ranks
+                summary.update(status="failed", files=sorted(set(ctx.files)))
+                io.write_json(work / "summary.json", summary, MPI.COMM_SELF)
     finally:
+        if alone:  # no collective call: cli ends the job (collective.end_alone)
+            raise failure
         ctx.timings["total"] = time.perf_counter() - t_all
         converged = all_converged(ctx.results)
         summary.update(status=status, converged=converged, timings_s=ctx.timings, built=ctx.built,
                        results=ctx.results, files=sorted(set(ctx.files)),
                        warnings=all_warnings(ctx.results))
         summary.update(run_verdict(ctx.results))
+        if status != "finished" and summary["solved"]:  # what was made so far, not the run
+            summary["solved"] = None
         ctx.progress.info(f"{status}: converged={summary['converged']}, solved="
                           f"{summary['solved']}, {ctx.timings['total']:.1f} s; summary in "
                           f"{out / 'summary.json'}")
@@ -243,6 +288,9 @@ def run(scene: Scene, out, comm=None, verbosity=1, stop_after=None, scene_file=N
             summary["previous_results"] = comm.bcast(prev, root=0)
         io.write_json(work / "summary.json", summary, comm)
         ctx.progress.close()  # run.log complete before the folder moves
+        if comm.rank == 0:  # what this folder's runs wrote: what a rerun may replace
+            manifest["written"] = written_entries(work)
+        io.write_json(work / MANIFEST, manifest, comm)
         comm.barrier()
         if single:
             publish(work, out, status, comm)
