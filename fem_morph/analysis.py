@@ -29,9 +29,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import dolfinx
 import numpy as np
 from mpi4py import MPI
+from petsc4py import PETSc
 from scipy.optimize import least_squares
+
+from . import compat
+from .revolution import cone_angle as cone_angle_theory
 
 
 def _all(P, comm):
@@ -433,11 +438,6 @@ def gauss_curvature(shell, positions=None):
     ``positions``: (n_owned, 3) positions (default: the shell's current state).
     Returns (K (n_owned,), angle_deficit (n_owned,), area (n_owned,)).
     """
-    import dolfinx
-    from petsc4py import PETSc
-
-    from . import compat
-
     sh = getattr(shell, "shell", None) or shell
     if positions is None:
         X = sh.positions(ghosts=True)
@@ -514,9 +514,8 @@ def design_checks(positions, reference, design: str | None, *, lam: float | None
     r_disk = comm.allreduce(float(r.max(initial=0.0)), op=MPI.MAX)
     try:
         if design == "azimuthal":
-            from .revolution import cone_angle as theory
             out["cone_angle_deg"] = math.degrees(cone_angle(positions, comm))
-            out["cone_angle_theory_deg"] = math.degrees(float(theory(float(lam), nu)))
+            out["cone_angle_theory_deg"] = math.degrees(float(cone_angle_theory(float(lam), nu)))
         elif design in ("sphere_defect", "sphere_smooth"):
             # the defect design's tip (a spindle's apex off λ = Λ) is left out of the fit
             keep = r > 0.3 * r_disk if design == "sphere_defect" else np.ones(len(r), bool)

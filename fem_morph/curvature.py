@@ -49,8 +49,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from . import compat, directors, revolution
+from . import compat, directors, plotting, revolution
 from .errors import InputError
 from .metric import abar, check_lam, check_nu
 
@@ -246,8 +247,6 @@ class MeshCurvature:
     def interior(self, margin: float = 0.0, center=(0.0, 0.0), exclude_radius: float = 0.0):
         """Mask of vertices with a finite K, farther than ``margin`` from the boundary vertices
         and than ``exclude_radius`` from ``center``."""
-        from scipy.spatial import cKDTree
-
         ok = np.isfinite(self.K)
         if margin > 0:
             d = cKDTree(self.points[self.boundary]).query(self.points)[0]
@@ -265,8 +264,6 @@ class MeshCurvature:
     def smoothed(self, radius: float) -> np.ndarray:
         """Patch-averaged K per vertex: Σ δ_w / Σ A_w/3 over vertices w with a finite K within
         ``radius`` (a few h) of v: the vertex noise of K_v averages out (NaN where none)."""
-        from scipy.spatial import cKDTree
-
         ok = np.isfinite(self.K)
         tree = cKDTree(self.points[ok])
         d_ok, a_ok = self.deficit[ok], self.area[ok]
@@ -402,8 +399,6 @@ def mesh_K(mesh_or_arrays, director, lam, nu, at: str = "midpoint",
 def heat_map_png(path, mesh, values, title="", scalar_name="K", clim=None, cmap="coolwarm"):
     """Per-cell values (in :func:`mesh_arrays` order, e.g. ``MeshCurvature.cell_K``) drawn on the
     flat domain (view "xy"). NaN cells (no finite vertex K) are drawn at the mean."""
-    from . import plotting
-
     _, cells, (lo, hi) = mesh_arrays(mesh)
     v = np.asarray(values, float)[lo:hi]
     if np.isnan(v).any():

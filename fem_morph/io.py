@@ -11,6 +11,7 @@ import numpy as np
 from mpi4py import MPI
 
 from . import compat
+from .userdata import mesh_from_arrays
 
 
 def gather_rows(comm, a):
@@ -94,8 +95,6 @@ def write_surface_xdmf(path, points, triangles, cell_fields: dict | None = None,
     shows the shape as it is, no Warp By Vector), with cell fields (name → one value per row
     of ``triangles``) and point fields (name → (n,) or (n, k) per point). Called on one rank
     with the whole surface (the mesh is made on COMM_SELF)."""
-    from .userdata import mesh_from_arrays
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     P, T = np.asarray(points, float), np.asarray(triangles, np.int64)

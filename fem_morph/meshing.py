@@ -26,6 +26,7 @@ import gmsh
 import numpy as np
 import ufl
 from mpi4py import MPI
+from scipy.spatial import cKDTree
 
 from . import compat
 from .errors import InputError
@@ -534,8 +535,6 @@ def linear_on_cells(TX, TP, xy, k: int = 8) -> np.ndarray:
     (m, 3, 2) at points xy (n, 2): of the k cells with the nearest centroids, the one the point
     is most inside (largest smallest barycentric coordinate; extrapolated outside the mesh).
     Transfers fields between two meshes of one domain (mesh sequencing)."""
-    from scipy.spatial import cKDTree
-
     k = min(k, len(TX))
     cand = cKDTree(TX.mean(axis=1)).query(xy, k=k)[1].reshape(len(xy), k)
     A = TX[cand]  # (n, k, 3, 2)

@@ -5,12 +5,18 @@ headless through EGL (no X server needed).
 """
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
+
+import fem_morph
 
 from . import compat
 
@@ -97,8 +103,6 @@ def soup_png(path, points, values=None, title="", scalar_name="", cmap="viridis"
     """Render a triangle soup (3n points) coloured by n cell values to a PNG. Without
     ``clim`` the colours span the ``robust`` percentiles (None: min–max); the cells outside
     are drawn blue (below) and red (above) and counted in a last title line."""
-    import fem_morph
-
     if values is not None and clim is None and robust is not None:
         lim = robust_limits(values, robust)
         if lim is not None:
@@ -113,11 +117,6 @@ def soup_png(path, points, values=None, title="", scalar_name="", cmap="viridis"
 
 
 def _render_in_subprocess(path, points, values, args):
-    import json
-    import subprocess
-    import sys
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         data = Path(d) / "soup.npz"
         np.savez(data, points=points, values=np.array([]) if values is None else values)
@@ -131,7 +130,7 @@ def _render_in_subprocess(path, points, values, args):
 
 def _render(path, points, values=None, title="", scalar_name="", cmap="viridis", clim=None,
             view="iso", window=(900, 700), show_edges=False):
-    import pyvista as pv
+    import pyvista as pv  # (here: optional for the numerics)
 
     pv.OFF_SCREEN = True
     n = len(points) // 3
@@ -261,10 +260,10 @@ def line_plot(path, curves, xlabel="", ylabel="", title="", logx=False, logy=Fal
     """``curves``: list of (x, y, label). Written by rank 0 only."""
     if MPI.COMM_WORLD.rank != 0:
         return None
-    import matplotlib
+    import matplotlib  # (here: optional for the numerics)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (here: optional for the numerics)
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for x, y, label in curves:
@@ -284,10 +283,10 @@ def grid_png(path, xs, ys, V, title="", label="", cmap="viridis", robust=ROBUST)
     """A field sampled on a regular grid (V (ny, nx), NaN off the sheet) as a raster PNG with
     a colour bar named ``label``; colours span the ``robust`` percentiles (None: min–max),
     the clipped values shown by the colour bar's arrows and counted in the title. Rank 0."""
-    import matplotlib
+    import matplotlib  # (here: optional for the numerics)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (here: optional for the numerics)
 
     V = np.asarray(V, float)
     lim = robust_limits(V, robust) if robust is not None else None
@@ -313,7 +312,7 @@ def grid_png(path, xs, ys, V, title="", label="", cmap="viridis", robust=ROBUST)
 
 def _save(fig, path) -> Path:
     """Lay out, write (creating the folder) and close a matplotlib figure."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (here: optional for the numerics)
 
     fig.tight_layout()
     path = Path(path)

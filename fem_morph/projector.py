@@ -32,12 +32,15 @@ there; :func:`write_frames` also writes ``projector.npz`` and PNG frames.
 from __future__ import annotations
 
 import os
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from . import shell as _shell
 from .errors import InputError
+from .io import gather_rows
 
 EXTENT_MARGIN = 0.02  # the default extent: the bounding square enlarged by this fraction
 INSIDE_TOL = 1e-10  # barycentric tolerance: a centre on a shared edge is in both triangles
@@ -306,8 +309,6 @@ def path_lambda(result, lam=None, lam_path=None):
     if given (e.g. ``transfer.path_from(...)["lam_path"]``), else 1 + t (λ − 1) with ``lam`` the
     final λ (a number, one value per owned cell, or a callable λ(xy)). Collective: call the
     returned function on every rank."""
-    from . import shell as _shell
-
     sh = _result_shell(result)
     if lam_path is not None:
         def lam_at(t):
@@ -340,7 +341,6 @@ def gather_states(result, lam_of_t, comm=None):
     cells sorted by flat centroid (x, then y), so the arrays do not depend on the number of
     ranks. ``lam_of_t``: as in :func:`write_frames`. A result without kept states gives its
     final state (t_reached). Collective."""
-    from .io import gather_rows
 
     sh = _result_shell(result)
     comm = sh.comm if comm is None else comm
@@ -416,7 +416,7 @@ def colour_limits(frames):
 def frame_rgb(frame, lo, hi, cmap="viridis") -> np.ndarray:
     """(n, n, 3) uint8 image of one frame as it is projected: row 0 at the top is v_max (the
     frame flipped), λ coloured by ``cmap`` over [lo, hi], black off the sheet."""
-    import matplotlib
+    import matplotlib  # (here: optional for the numerics)
 
     F = np.flipud(np.asarray(frame, float))
     rgb = matplotlib.colormaps[cmap](np.clip((F - lo) / (hi - lo), 0.0, 1.0))[..., :3]
@@ -437,8 +437,6 @@ def save_frames(folder, frames, extent, t, axis="z", png=True, gif=True, preview
     folder.mkdir(parents=True, exist_ok=True)
     frames = np.asarray(frames, float)
     B = image_basis(axis)
-    import tempfile
-
     fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz")
     os.close(fd)
     np.savez(tmp, frames=frames, extent=np.asarray(extent, float), t=np.asarray(t, float),
@@ -451,7 +449,7 @@ def save_frames(folder, frames, extent, t, axis="z", png=True, gif=True, preview
     imgs = [frame_rgb(f, lo, hi, cmap) for f in frames]
     (folder / FRAME_DIR).mkdir(exist_ok=True)
     try:
-        from PIL import Image
+        from PIL import Image  # (here: optional for the numerics)
     except ImportError:
         Image = None
     for k, im in enumerate(imgs):
@@ -459,7 +457,7 @@ def save_frames(folder, frames, extent, t, axis="z", png=True, gif=True, preview
         if Image is not None:
             Image.fromarray(im).save(folder / nm, compress_level=0)
         else:
-            import matplotlib.pyplot as plt
+            import matplotlib.pyplot as plt  # (here: optional for the numerics)
 
             plt.imsave(folder / nm, im)
         names.append(nm)
@@ -482,10 +480,10 @@ def _axis_name(vec) -> str:
 
 
 def _preview(path, frames, extent, t, B, lo, hi, cmap):
-    import matplotlib
+    import matplotlib  # (here: optional for the numerics)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (here: optional for the numerics)
 
     S = len(frames)
     pick = np.unique(np.round(np.linspace(0, S - 1, min(S, 6))).astype(int))

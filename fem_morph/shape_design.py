@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
+from scipy.sparse import csr_matrix
 
 from fem_morph import analysis, compat, inverse, meshing, minimise, shell
 from fem_morph.errors import InputError
@@ -273,8 +274,6 @@ def flex_analysis(sheet: ShapeSheet, nu: float, thickness: float, rel_tol: float
 
     Returns a dict of these numbers (``n_flex``, ``n_boundary_nodes``, the eigenvalue gap, the
     norms)."""
-    from scipy.sparse import csr_matrix
-
     comm = sheet.mesh.comm
     if comm.size != 1:
         raise ShapeInputError("flex_analysis is serial (a dense eigen-decomposition)")

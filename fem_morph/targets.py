@@ -13,13 +13,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
 
-from . import meshing
+from . import analysis, meshing, transfer
 from .errors import InputError
 from .metric import MetricInputError, check_lam, check_nu
+from .userdata import mesh_from_file
 
 
 class TargetError(InputError):
@@ -168,8 +170,6 @@ class BentChannel:
     per set of points and cached). Collective (the interpolant gathers the channel)."""
 
     def __init__(self, channel, comm=MPI.COMM_WORLD, c: float = 1.5):
-        from . import analysis
-
         self.channel, self.comm, self.c = channel, comm, float(c)
         P = np.vstack(comm.allgather(np.asarray(channel.positions, float)))
         self.center, _, V = analysis.principal_axes(P, MPI.COMM_SELF)
@@ -181,8 +181,6 @@ class BentChannel:
 
     def channel_at(self, X) -> np.ndarray:
         """The activated channel at flat points X (n, 2), in its own frame (x̃, ỹ, z̃)."""
-        from . import transfer
-
         X = np.asarray(X, float)
         key = (X.shape, X.tobytes())
         if not self.comm.allreduce(self._cache[0] == key, op=MPI.LAND):  # collective
@@ -280,9 +278,5 @@ def from_file(path, comm=MPI.COMM_WORLD) -> Target:
     """A user's triangle surface mesh (.msh, .stl, .obj, .vtu, .vtp) as a target, checked on
     load (degenerate triangles, non-manifold edges, orientation, pieces;
     :func:`userdata.mesh_from_file`); its sheet has every exterior facet tagged 1."""
-    from pathlib import Path
-
-    from .userdata import mesh_from_file
-
     mesh, info = mesh_from_file(path, comm)
     return Target(mesh, Path(path).stem, info, sheet=meshing.as_sheet(mesh))

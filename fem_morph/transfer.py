@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CloughTocher2DInterpolator
+from scipy.spatial import Delaunay, cKDTree
 
 from . import meshing
 
@@ -49,8 +51,6 @@ def sample_cells(values, centroids, xy, comm) -> np.ndarray:
     """Per-cell ``values`` of a mesh (owned cells with ``centroids``) at the points ``xy``: the
     value of the cell with the nearest centroid (cells gathered on every rank). Moves a per-cell
     λ or ψ to another mesh of the same sheet."""
-    from scipy.spatial import cKDTree
-
     C = np.vstack(comm.allgather(np.asarray(centroids, float)))
     V = np.concatenate(comm.allgather(np.asarray(values, float)))
     return V[cKDTree(C).query(np.asarray(xy, float))[1]]
@@ -67,9 +67,6 @@ def prolong(source, xy, comm, smooth: bool = True, positions=None) -> np.ndarray
     one at 1.3×). Points outside the coarse triangles (curved boundaries) or in a Delaunay
     triangle that is not a coarse cell (across a hole) take the piecewise-linear value of the
     nearest coarse cell, extrapolated; ``smooth=False`` uses that everywhere."""
-    from scipy.interpolate import CloughTocher2DInterpolator
-    from scipy.spatial import Delaunay, cKDTree
-
     s = as_shape(source, positions)
     xy = np.asarray(xy, float)
     X = np.vstack(comm.allgather(np.asarray(s.X, float)))

@@ -19,13 +19,21 @@ a ``lambda_grid.csv`` written by a previous run (NaN rows are dropped).
 """
 from __future__ import annotations
 
+import logging
 import re
+import warnings
 from pathlib import Path
 
+import dolfinx
+import gmsh
 import numpy as np
 from mpi4py import MPI
+from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
-from . import compat
+from . import compat, meshing
 from .errors import InputError
 
 
@@ -43,9 +51,6 @@ class _VtkMessages:
     block runs, collected instead of printed."""
 
     def __enter__(self):
-        import logging
-        import warnings
-
         self.messages = []
         self._warn = warnings.catch_warnings()
         self._warn.__enter__()
@@ -78,7 +83,7 @@ class _VtkMessages:
 
 def _read_vtk_data(path):
     """pyvista.read → (dataset, the first VTK error message or "")."""
-    import pyvista as pv
+    import pyvista as pv  # (here: optional for the numerics)
 
     with _VtkMessages() as msg:
         try:
@@ -92,7 +97,7 @@ def _triangles(data, path, fan=False):
     """(points (n, 3), triangles (m, 3)) of a pyvista dataset: every cell must be a triangle
     (VTK type 5), the first other cell is named; with ``fan`` polygons are fanned into
     triangles first (``PolyData.triangulate``) and lines / vertices are ignored."""
-    import pyvista as pv
+    import pyvista as pv  # (here: optional for the numerics)
 
     if fan and isinstance(data, pv.PolyData) and data.n_cells:
         data = data.triangulate()
@@ -179,7 +184,7 @@ def read_obj(path):
             raise UserDataError(f"{path}:{k}: cannot read {text!r}")
         raise UserDataError(f"{path}: no vertices ('v') or no faces ('f') found"
                             f"{' (' + err + ')' if err else ''}")
-    from vtk.util.numpy_support import vtk_to_numpy
+    from vtk.util.numpy_support import vtk_to_numpy  # (here: optional for the numerics)
 
     idx = vtk_to_numpy(data.GetPolys().GetConnectivityArray()).astype(np.int64)
     if len(idx) == 0:
@@ -204,10 +209,6 @@ def _merge_exact(P, T):
 
 def read_msh(path):
     """gmsh .msh → (points, triangles) of its triangle elements (gmsh Python API, rank 0)."""
-    import gmsh
-
-    from . import meshing
-
     meshing._gmsh_init()
     gmsh.option.setNumber("General.Terminal", 0)
     try:
@@ -324,9 +325,6 @@ def check_surface(P, T, what="mesh", rel_tol=1e-12) -> dict:
 def _components(T, n_points):
     """(number of connected components, label per point) of the triangles ``T`` (points
     joined by an edge; points in no triangle are not counted)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     e = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
     g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_points, n_points))
     _, label = connected_components(g, directed=False)
@@ -339,8 +337,6 @@ def mesh_from_arrays(P, T, comm=MPI.COMM_WORLD):
     """A distributed dolfinx triangle mesh (gdim = P.shape[1]) from points and triangles given
     on rank 0 (other ranks' arguments are ignored). ``mesh.topology.original_cell_index`` maps
     local cells to rows of T."""
-    import dolfinx
-
     gdim = comm.bcast(np.asarray(P).shape[1] if comm.rank == 0 else None, root=0)
     if comm.rank == 0:
         x, cells = np.asarray(P, float), np.asarray(T, np.int64)
@@ -354,8 +350,6 @@ def mesh_from_file(path, comm=MPI.COMM_WORLD):
     error is raised on every rank), distributed and quality-checked: (mesh, info) with info =
     {file, n_file_triangles, boundary_loops}. ``targets.from_file`` wraps it as a target,
     whose sheet (:func:`meshing.as_sheet`) has every exterior facet tagged 1."""
-    from . import meshing
-
     data, err = None, None
     if comm.rank == 0:
         try:
@@ -378,8 +372,6 @@ def tag_boundary(mesh) -> int:
     taken as a sheet (:func:`meshing.as_sheet`, as meshing tags an outer boundary), so that
     it can be pinned; returns the number of boundary loops (connected components of the
     boundary edges, counted by global node number). Collective."""
-    from . import meshing
-
     tdim = mesh.topology.dim
     facets = meshing.exterior_facet_tags(mesh).indices
     mesh.topology.create_connectivity(tdim - 1, 0)
@@ -392,9 +384,6 @@ def tag_boundary(mesh) -> int:
     parts = mesh.comm.gather(E, root=0)
     n_loops = None
     if mesh.comm.rank == 0:
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         E = np.vstack(parts)
         if len(E):
             ids, inv = np.unique(E, return_inverse=True)
@@ -489,8 +478,6 @@ def _check_values(v, path, what, positive):
 def load_point_field(path, what, positive=False):
     """A sampled field (x, y, value) → a callable f(xy (n, 2)) → values: linear interpolation
     on the samples' Delaunay triangulation, nearest sample outside it. NaN rows are dropped."""
-    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
-
     a = _load_table(path, what)
     if a.ndim != 2:
         raise UserDataError(f"{what} file {path}: expected columns x, y, value; got one column "
@@ -518,8 +505,6 @@ def load_point_field(path, what, positive=False):
 def locate(triangles, points, k=16):
     """Index of the triangle (n, 3, 2) containing each point (m, 2), or −1: nearest centroids
     (cKDTree) tested by barycentric coordinates (edges count as inside)."""
-    from scipy.spatial import cKDTree
-
     tri = np.asarray(triangles, float)
     pts = np.asarray(points, float)
     out = np.full(len(pts), -1, dtype=np.int64)

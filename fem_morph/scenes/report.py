@@ -9,6 +9,8 @@ import numpy as np
 
 from .. import userdata
 from ..io import atomic_write_text
+from ..metric import MetricInputError
+from .build import build_director, flat_domain, revolution_setup, target_map
 from .schema import Scene, SceneError
 from .store import (
     MANIFEST,
@@ -310,8 +312,6 @@ def _check_grid(n, what, avail):
 def _check_analytic(scene: Scene) -> list:
     """Build what needs no mesh and no solve, as a run would: every member's analytic target
     map (and its reference domain), the flat domain, the director, the revolution design."""
-    from .build import build_director, flat_domain, revolution_setup, target_map
-
     lines, chain, fam = [], tuple(scene.solve), scene.family
     t = scene.target
     if ("inverse" in chain or "relax" in chain) and t.kind not in ("file", "bent_channel"):
@@ -378,8 +378,6 @@ def preflight(scene: Scene) -> list:
     (:func:`_check_analytic`), every data file (:func:`check_inputs`, with a mesh file's
     boundary), and the grids' memory against what is available. Returns one line per check;
     a SceneError or UserDataError names the first problem."""
-    from ..metric import MetricInputError
-
     try:
         lines = _check_analytic(scene)
     except MetricInputError as e:
