@@ -183,6 +183,7 @@ def main():
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out / f"{a.part}_speed_error.csv", out / f"{a.part}_speed_error.png"
+    provenance.start()
     if not a.plot_only:
         from mpi4py import MPI
         comm = MPI.COMM_WORLD
@@ -200,9 +201,9 @@ def main():
                     w = csv.DictWriter(f, FIELDS[a.part])
                     w.writeheader()
                     w.writerows(rows)
+                provenance.write(csv_path, MEASURES[a.part])
         if comm.rank != 0:
             return
-        provenance.write(csv_path, MEASURES[a.part])
     plot(a.part, csv_path, png_path)
     provenance.write(png_path, MEASURES[a.part],
                      extra={"data": csv_path.name} if a.plot_only else None)

@@ -24,6 +24,15 @@ def _git(*args, root=ROOT):
     return r.stdout.strip() if r.returncode == 0 else ""
 
 
+_START: dict = {}
+
+
+def start(root=ROOT):
+    """Record the code state now (call at the start of a benchmark: the code that runs);
+    :func:`write` uses it instead of the state at writing time."""
+    _START[str(root)] = code_state(root)
+
+
 def code_state(root=ROOT, paths=()):
     """(commit, hash of uncommitted changes to ``paths`` or the whole tree; "" when clean)."""
     head = _git("rev-parse", "HEAD", root=root)
@@ -46,10 +55,13 @@ def write(path, measures, argv=None, root=ROOT, extra=None):
     """Write the sidecar ``<path>.json`` of the figure or table ``path``; ``measures``: the
     repository paths (modules, packages, scripts) whose code the numbers measure."""
     path = Path(path)
-    commit, dirty = code_state(root)
+    commit, dirty = _START.get(str(root)) or code_state(root)
+    now, _ = code_state(root)
+    if now != commit:  # a commit was made while the benchmark ran: the numbers are the start's
+        dirty = dirty or "committed-during-run"
     side = {"file": path.name, "commit": commit, "uncommitted_diff": dirty,
             "command": command(argv), "measures": sorted(measures),
-            "made": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            "made": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
     if extra:
         side.update(extra)
     out = path.with_name(path.name + ".json")
