@@ -54,6 +54,9 @@ from pathlib import Path
 
 SIZES = (2000, 4500, 9000, 18000, 36000, 70000)
 LAMBDA, NU, GAMMA, TAU = 0.85, 0.5, 0.005, 1.0
+MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py", "fem_morph/targets.py",
+            "fem_morph/meshing.py", "fem_morph/transfer.py", "fem_morph/directors.py",
+            "benchmarks/bench_inverse.py"]  # what the numbers measure
 R_ERR = 0.3   # error of λ against Λ over flat r > R_ERR (the tip region is a defect)
 
 
@@ -114,15 +117,16 @@ if not (ARGS.warm_jit or ARGS.mpi_only or ARGS.render):
     os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="bench_inverse_jit_")
 
 import numpy as np  # noqa: E402
+import provenance  # noqa: E402  (benchmarks/provenance.py: the sidecars scripts/stale.py reads)
 from mpi4py import MPI  # noqa: E402
 
 from fem_morph import (  # noqa: E402
     directors,
-    dynamics as damped,  # noqa: E402
     inverse,
     minimise,
     targets,
 )
+from fem_morph.minimise import dynamics as damped  # noqa: E402
 
 logging.getLogger().setLevel(logging.WARNING)
 logging.disable(logging.INFO)   # the JIT's build_ext reports on the root logger at INFO
@@ -521,6 +525,10 @@ def write(a, rows, mpi, meta, json_out=True):
         Path(a.json).write_text(json.dumps({"meta": meta, "rows": rows, "mpi": mpi}, indent=1,
                                            default=float))
     plot(rows, out.parent / "inverse_speed_error.png")
+    files = [out, Path(a.json), out.parent / "inverse_speed_error.png"] + (
+        [Path(a.doc)] if a.doc else [])
+    for f in files:
+        provenance.write(f, MEASURES)
     print(md)
 
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import provenance  # benchmarks/provenance.py: the sidecars scripts/stale.py reads
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, plotting, shell
@@ -162,4 +163,8 @@ if comm.rank == 0:
     plotting.line_plot(out / "shell_speed_error.png", curves,
                        xlabel="wall time of the activation (s)", ylabel="cone-angle error (deg)",
                        logx=True, logy=True, markers=True, title="cone Λ=0.85, ν=1/2")
+    for f in ("shell.json", "shell.md", "shell_speed_error.png"):
+        provenance.write(out / f, ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
+                                   "fem_morph/analysis.py", "fem_morph/meshing.py",
+                                   "fem_morph/transfer.py", "benchmarks/bench_shell.py"])
     print("\n".join(lines))

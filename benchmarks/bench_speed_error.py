@@ -34,11 +34,12 @@ import provenance  # noqa: E402
 
 LAMBDA, NU, GAMMA, T = 0.85, 0.5, 0.005, 0.01
 R_ERR = 0.3
-MEASURES = {"inverse": ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/energy.py",
-                        "fem_morph/targets.py", "fem_morph/meshing.py",
-                        "benchmarks/bench_speed_error.py"],
-            "shell": ["fem_morph/shell", "fem_morph/minimise", "fem_morph/analysis.py",
-                      "fem_morph/meshing.py", "benchmarks/bench_speed_error.py"]}
+MEASURES = {"inverse": ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+                        "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
+                        "fem_morph/directors.py", "benchmarks/bench_speed_error.py"],
+            "shell": ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
+                      "fem_morph/analysis.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
+                      "fem_morph/directors.py", "benchmarks/bench_speed_error.py"]}
 LABELS = {"inverse": {"default": "default (multistart, sequencing, condensed Newton)",
                       "single": "single start on the fine mesh",
                       "dynamics": "damped dynamics (the paper's)"},

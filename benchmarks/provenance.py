@@ -67,3 +67,6 @@ def write(path, measures, argv=None, root=ROOT, extra=None):
     out = path.with_name(path.name + ".json")
     out.write_text(json.dumps(side, indent=1) + "\n")
     return out
+
+
+start()  # the state when a benchmark imports this module, before it measures anything
