@@ -21,6 +21,7 @@ import traceback
 from pathlib import Path
 
 import numpy as np
+import provenance  # benchmarks/provenance.py: the sidecars scripts/stale.py reads
 
 import fem_morph  # noqa: F401  (before dolfinx: VTK/OpenGL load order)
 from fem_morph import analysis, directors, inverse, meshing, revolution, shell, targets
@@ -508,6 +509,11 @@ def main(argv=None):
                "with the tip (r < 0.15) excluded.\n\n" + shell_table(srows) + "\n")
     out.write_text(md)
     out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
+    for f in (out, out.with_suffix(".json")):
+        provenance.write(f, ["fem_morph/inverse", "fem_morph/shell", "fem_morph/minimise",
+                             "fem_morph/metric.py", "fem_morph/analysis.py", "fem_morph/cases.py",
+                             "fem_morph/revolution", "fem_morph/targets.py", "fem_morph/meshing.py",
+                             "benchmarks/bench_hard_cases.py"])
     print(md)
     return 0
 
