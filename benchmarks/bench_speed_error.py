@@ -143,9 +143,9 @@ def plot(part, csv_path, png_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     rows = list(csv.DictReader(open(csv_path)))
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = plt.subplots(figsize=(6.4, 5.4))
     ykey = "err_mean" if part == "inverse" else "error_deg"
-    for method, label in LABELS[part].items():
+    for k, (method, label) in enumerate(LABELS[part].items()):
         rs = sorted((r for r in rows if r["method"] == method), key=lambda r: int(r["n_cells"]))
         if not rs:
             continue
@@ -154,7 +154,7 @@ def plot(part, csv_path, png_path):
         ax.plot(x, y, "o-", label=label, ms=5)
         for r, xi, yi in zip(rs, x, y):
             ax.annotate(f"{int(r['n_cells']) / 1000:.1f}k", (xi, yi), textcoords="offset points",
-                        xytext=(4, 4), fontsize=7)
+                        xytext=(4, 4 if k % 2 == 0 else -11), fontsize=7)
     ax.set_xscale("log")
     ax.set_yscale("log")
     if part == "inverse":
@@ -164,7 +164,8 @@ def plot(part, csv_path, png_path):
     else:
         ax.set(xlabel="CPU time of the activation (s)", ylabel="cone-angle error |β − β*| (deg)",
                title="forward shell, cone Λ = 0.85, ν = 1/2, t = 0.01")
-    ax.legend(fontsize=8, title="labels: triangles", title_fontsize=7)
+    ax.legend(fontsize=8, title="point labels: triangles", title_fontsize=7, loc="upper center",
+              bbox_to_anchor=(0.5, -0.14))
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(png_path, dpi=120)
