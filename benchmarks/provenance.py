@@ -2,7 +2,7 @@
 
 ``write(path, measures)`` writes ``<path>.json`` next to the file ``path``: the commit of the
 tree that made it, a hash of the uncommitted changes to the tracked files at that moment (empty
-when clean), the command that made it, the paths it measures (files or folders of the
+when clean) and which of the measured paths they change, the command that made it, the paths it measures (files or folders of the
 repository, declared by the benchmark) and the UTC time. ``scripts/stale.py`` reads these
 sidecars: a file is stale when a path it measures changed in a commit after the one that made it.
 """
@@ -28,16 +28,23 @@ _START: dict = {}
 
 
 def start(root=ROOT):
-    """Record the code state now (call at the start of a benchmark: the code that runs);
-    :func:`write` uses it instead of the state at writing time."""
+    """Record the code state now (done on import, before a benchmark measures anything):
+    :func:`write` records it instead of the state at writing time."""
     _START[str(root)] = code_state(root)
 
 
-def code_state(root=ROOT, paths=()):
-    """(commit, hash of uncommitted changes to ``paths`` or the whole tree; "" when clean)."""
+def code_state(root=ROOT):
+    """(commit, hash of the uncommitted changes to tracked files ("" when clean), the files
+    they change)."""
     head = _git("rev-parse", "HEAD", root=root)
-    diff = _git("diff", "HEAD", "--", *paths, root=root)
-    return head or "unknown", (hashlib.sha1(diff.encode()).hexdigest()[:12] if diff else "")
+    diff = _git("diff", "HEAD", root=root)
+    names = _git("diff", "HEAD", "--name-only", root=root).split()
+    return (head or "unknown", hashlib.sha1(diff.encode()).hexdigest()[:12] if diff else "",
+            names)
+
+
+def _under(name, paths):
+    return any(name == p or name.startswith(p.rstrip("/") + "/") for p in paths)
 
 
 def command(argv=None):
@@ -55,11 +62,9 @@ def write(path, measures, argv=None, root=ROOT, extra=None):
     """Write the sidecar ``<path>.json`` of the figure or table ``path``; ``measures``: the
     repository paths (modules, packages, scripts) whose code the numbers measure."""
     path = Path(path)
-    commit, dirty = _START.get(str(root)) or code_state(root)
-    now, _ = code_state(root)
-    if now != commit:  # a commit was made while the benchmark ran: the numbers are the start's
-        dirty = dirty or "committed-during-run"
+    commit, dirty, names = _START.get(str(root)) or code_state(root)
     side = {"file": path.name, "commit": commit, "uncommitted_diff": dirty,
+            "uncommitted_measured": sorted(n for n in names if _under(n, measures)),
             "command": command(argv), "measures": sorted(measures),
             "made": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
     if extra:

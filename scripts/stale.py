@@ -55,9 +55,10 @@ def staleness(root: Path, side: dict) -> list[str]:
     if rc:
         return [f"made at {commit[:12]}, not in this history"]
     why = []
-    if side.get("uncommitted_diff"):
-        why.append(f"made from uncommitted changes ({side['uncommitted_diff']}) to "
-                   + ", ".join(measures))
+    dirty = side.get("uncommitted_measured", measures if side.get("uncommitted_diff") else [])
+    if dirty:
+        why.append(f"made from uncommitted changes ({side.get('uncommitted_diff')}) to "
+                   + ", ".join(dirty))
     _, log = git(root, "log", "--format=%h %s", f"{commit}..HEAD", "--", *measures)
     for line in log.splitlines():
         _, names = git(root, "show", "--format=", "--name-only", line.split()[0], "--",

@@ -115,3 +115,12 @@ def test_uncommitted_changes_and_unknown_commit_are_stale(repo):
     rc, text = run(repo)
     assert "STALE: docs/img/dirty.png" in text and "uncommitted" in text
     assert "STALE: docs/img/gone.png" in text and "not in this history" in text
+
+
+def test_uncommitted_changes_elsewhere_keep_it_current(repo):
+    (repo / "pkg" / "b.py").write_text("B = 3\n")          # not committed, not measured
+    figure(repo, "f.png", ["pkg/a.py"])
+    d = json.loads((repo / "docs" / "img" / "f.png.json").read_text())
+    assert d["uncommitted_diff"] and d["uncommitted_measured"] == []
+    rc, text = run(repo)
+    assert "current: docs/img/f.png" in text
