@@ -79,6 +79,8 @@ def cited(root: Path) -> dict[str, list[str]]:
             ref = (m.group(1) or m.group(2)).split("#")[0]
             if ref.rsplit(".", 1)[-1] not in EXTS or "*" in ref or "<" in ref:
                 continue
+            if ref.endswith(".json") and Path(ref[:-5]).suffix[1:] in EXTS:
+                continue  # a provenance sidecar, cited as such
             cands = [root / ref, md.parent / ref]
             for c in cands:
                 try:
