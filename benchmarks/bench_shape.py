@@ -11,14 +11,17 @@ activated from flat; distance to the target and to its mirror image after rigid 
 the branch reached, stability (Hessian inertia), and CPU seconds (process time): the inverse,
 the b̄ pull-back, each activation.
 
-Writes the markdown table to stdout, bench-results/shape.md, every number to
-bench-results/shape.json, a picture of τ = the first value (target, metric-only and b̄
+Writes the markdown table to stdout, bench-results/<block>.md, every number to
+bench-results/<block>.json (block: --block, default bench_shape), a picture of τ = the first value (target, metric-only and b̄
 activations coloured by the distance to the target) to bench-results/shape_tau.png, and with
---doc the table into the block between ``<!-- bench_shape -->`` and ``<!-- /bench_shape -->``.
+--doc the table into the block between ``<!-- <block> -->`` and ``<!-- /<block> -->``.
+``--Gamma`` sets the λ-inverse's Γ, ``--bbar-only`` skips the metric-only activation.
 
 Usage:
   .venv/bin/python benchmarks/bench_shape.py --cells 18000 --doc docs/shape.md
   .venv/bin/python benchmarks/bench_shape.py --cells 3000 --taus 0.75     # quick
+  .venv/bin/python benchmarks/bench_shape.py --cells 18000 --Gamma 0.0005 --bbar-only \
+      --block bench_shape_gamma --doc docs/shape.md
 """
 from __future__ import annotations
 
@@ -39,30 +42,35 @@ def cpu():
     return time.process_time()
 
 
-def one(tau, n_cells, comm):
+def one(tau, n_cells, comm, Gamma=GAMMA, bbar_only=False):
     tg = targets.twister(tau, n_triangles=n_cells, comm=comm)
     d = directors.azimuthal()
     t0 = cpu()
-    inv = inverse.solve(tg, d, NU, GAMMA)
+    inv = inverse.solve(tg, d, NU, Gamma)
     t_inv = cpu() - t0
     t0 = cpu()
     metric = shape_design.shape_sheet(tg, inv, d, T, bbar=False)
-    act_m, dist_m, stable_m = shape_design.check_sheet(metric, NU, T)
+    if bbar_only:
+        act_m, dist_m, stable_m = None, None, None
+    else:
+        act_m, dist_m, stable_m = shape_design.check_sheet(metric, NU, T)
     t_act_m = cpu() - t0
     t0 = cpu()
     res = shape_design.solve_shape(tg, d, NU, T, start=inv)
     t_shape = cpu() - t0
-    row = {"tau": tau, "n_cells": inv.stats.get("n_cells"), "inverse_solved": inv.solved,
-           "cpu_inverse_s": t_inv,
-           "metric": {"converged": act_m.converged, "stable": stable_m, **dist_m,
-                      "cpu_activation_s": t_act_m, "reason": act_m.reason},
+    row = {"tau": tau, "n_cells": inv.stats.get("n_cells"), "Gamma": Gamma,
+           "inverse_solved": inv.solved, "cpu_inverse_s": t_inv,
+           "metric": None if act_m is None else {
+               "converged": act_m.converged, "stable": stable_m, **dist_m,
+               "cpu_activation_s": t_act_m, "reason": act_m.reason},
            "bbar": {"converged": res.activation.converged, "stable": res.stable,
                     "solved": res.solved, "reason": res.reason, **res.distance,
                     "cpu_bbar_s": res.stats["cpu_bbar_s"],
                     "cpu_activation_s": res.stats["cpu_activation_s"], "cpu_total_s": t_shape}}
-    shapes = {"target": (act_m.reference, metric.target_of(act_m.reference)),
-              "metric": (act_m.reference, act_m.positions),
-              "bbar": (res.activation.reference, res.activation.positions)}
+    ref = res.activation.reference
+    shapes = None if act_m is None else {
+        "target": (ref, metric.target_of(ref)), "metric": (act_m.reference, act_m.positions),
+        "bbar": (ref, res.activation.positions)}
     return row, shapes, metric, res
 
 
@@ -98,15 +106,17 @@ def picture(path, shapes, sheet, res, tau):
     for i, (name, P, dist) in enumerate([("target", Tg, np.zeros(len(Tg)))] + panels):
         ax = fig.add_subplot(1, 3, i + 1, projection="3d")
         tr = Triangulation(P[:, 0], P[:, 1], tri)
+        top = max(float(dist.max()), 1e-300) if name != "target" else vmax
         surf = ax.plot_trisurf(tr, P[:, 2], cmap="viridis", linewidth=0, antialiased=False,
-                               vmin=0, vmax=vmax / size)
+                               vmin=0, vmax=top / size)
         surf.set_array(dist[tri].mean(axis=1) / size)
+        if name != "target":  # each activation on its own colour scale
+            fig.colorbar(surf, ax=ax, shrink=0.5, label="distance to the target / size")
         ax.set_title(f"target τ = {tau:+g}" if name == "target" else
                      f"{titles[name]}\nRMS {np.sqrt(np.mean(dist ** 2)) / size:.2e} of the size",
                      fontsize=10)
         ax.set_box_aspect(np.ptp(Tg, axis=0))
         ax.set_axis_off()
-    fig.colorbar(surf, ax=fig.axes, shrink=0.6, label="distance to the target / size")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -119,8 +129,10 @@ def table(rows) -> str:
     for r in rows:
         for k, name in (("metric", "metric only (b̄ = 0)"), ("bbar", "b̄ = b_T")):
             d = r[k]
+            if d is None:
+                continue
             lines.append(
-                f"| {r['tau']:+.2f} | {r['n_cells']} | {name} | {d['rms_rel']:.2e} | "
+                f"| {r['tau']:+.2f} | {r['n_cells']} | {name}, Γ = {r['Gamma']:g} | {d['rms_rel']:.2e} | "
                 f"{d['max_rel']:.2e} | {100 * d['rms_rel']:.2f} % | {d['branch']} "
                 f"({d['mirror_rms_rel']:.2e}) | {d['stable']} | {r['cpu_inverse_s']:.1f} | "
                 + (f"{d['cpu_bbar_s']:.1f}" if k == "bbar" else "–")
@@ -134,25 +146,28 @@ def main():
     ap.add_argument("--taus", default="0.75,-0.75,1,-1")
     ap.add_argument("--out", default="bench-results")
     ap.add_argument("--doc", default=None)
+    ap.add_argument("--Gamma", type=float, default=GAMMA)
+    ap.add_argument("--bbar-only", action="store_true", help="the b̄ design alone")
+    ap.add_argument("--block", default="bench_shape", help="the doc block's marker name")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, tau in enumerate(float(x) for x in args.taus.split(",")):
-        row, shapes, sheet, res = one(tau, args.cells, comm)
+        row, shapes, sheet, res = one(tau, args.cells, comm, args.Gamma, args.bbar_only)
         rows.append(row)
         print(json.dumps(row, default=str), flush=True)
-        if i == 0 and comm.size == 1:
+        if i == 0 and comm.size == 1 and shapes is not None:
             picture(out / "shape_tau.png", shapes, sheet, res, tau)
-        (out / "shape.json").write_text(json.dumps(rows, indent=1, default=str))
+        (out / f"{args.block}.json").write_text(json.dumps(rows, indent=1, default=str))
     md = table(rows)
     print(md)
-    (out / "shape.md").write_text(md)
+    (out / f"{args.block}.md").write_text(md)
     if args.doc:
         doc = Path(args.doc)
         text = doc.read_text()
-        a, b = "<!-- bench_shape -->", "<!-- /bench_shape -->"
+        a, b = f"<!-- {args.block} -->", f"<!-- /{args.block} -->"
         block = f"{a}\n{md}{b}"
         if a in text and b in text:
             text = text[: text.index(a)] + block + text[text.index(b) + len(b):]
