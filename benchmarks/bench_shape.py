@@ -4,7 +4,7 @@ the three-lobe twisters (eq. twister, Λ = 0.85, ν = ½, azimuthal director). R
 a test.
 
 Per τ: the λ-inverse (:func:`inverse.solve`, Γ = 0.005, its default start) once; the metric
-design (ā from it, b̄ = 0) and the b̄ design (:func:`shape_design.solve_shape` with that
+design (ā from it, b̄ = 0) and the b̄ design (:func:`inverse.solve_shape` with that
 inverse as its metric: b̄ the target's second fundamental form by the Koiter patch operator)
 activated from flat; distance to the target and to its mirror image after rigid alignment
 (rotation and translation only), RMS and max relative to the target's size (largest extent),
@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem_morph import analysis, directors, inverse, shape_design, targets
+from fem_morph import analysis, directors, inverse, targets
 
 NU, GAMMA, T = 0.5, 0.005, 0.01
 
@@ -49,14 +49,14 @@ def one(tau, n_cells, comm, Gamma=GAMMA, bbar_only=False):
     inv = inverse.solve(tg, d, NU, Gamma)
     t_inv = cpu() - t0
     t0 = cpu()
-    metric = shape_design.shape_sheet(tg, inv, d, T, bbar=False)
+    metric = inverse.shape_sheet(tg, inv, d, T, bbar=False)
     if bbar_only:
         act_m, dist_m, stable_m = None, None, None
     else:
-        act_m, dist_m, stable_m = shape_design.check_sheet(metric, NU, T)
+        act_m, dist_m, stable_m = inverse.check_sheet(metric, NU, T)
     t_act_m = cpu() - t0
     t0 = cpu()
-    res = shape_design.solve_shape(tg, d, NU, T, start=inv)
+    res = inverse.solve_shape(tg, d, NU, T, start=inv)
     t_shape = cpu() - t0
     row = {"tau": tau, "n_cells": inv.stats.get("n_cells"), "Gamma": Gamma,
            "inverse_solved": inv.solved, "cpu_inverse_s": t_inv,

@@ -1,5 +1,5 @@
 """Programmed curvature b̄ in the forward shell (κ = ā⁻¹(b − b̄)) and the shape design built on
-it (fem_morph.shape_design), against exact solutions.
+it (inverse.solve_shape), against exact solutions.
 
 A flat rectangle with ā = I and b̄ = κ e₁⊗e₁ has a state of zero energy: the cylinder of radius
 1/κ with its axis along e₂, on the side of the normal n = φ,ₓ × φ,ᵧ/|·| when κ > 0 (b = n·φ,ᵢⱼ)."""
@@ -214,11 +214,11 @@ def test_flex_modes_and_the_bending_force_along_them(twister_design):
     triangulation fix the metric, 6 rigid); the stretching force of any ā does no work along
     them (Lᵀσ against a null vector of L: round-off); the bending force of b̄ = 0 does; with
     ā = a_T and b̄ = b_T the whole gradient is zero (round-off against the metric design's)."""
-    from fem_morph import shape_design
+    from fem_morph import inverse
 
     tg, inv = twister_design
-    sheet = shape_design.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
-    fa = shape_design.flex_analysis(sheet, 0.5, 0.01)
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
+    fa = inverse.flex_analysis(sheet, 0.5, 0.01)
     assert fa["n_flex"] == fa["n_boundary_nodes"] - 3, fa
     assert fa["eig_gap"][1] > 1e4 * max(fa["eig_gap"][0], 1e-300) or fa["eig_gap"][0] == 0
     assert fa["stretch_grad_flex"] < 1e-9 * fa["stretch_grad"]
@@ -227,15 +227,15 @@ def test_flex_modes_and_the_bending_force_along_them(twister_design):
 
 
 def test_shape_design_levers_and_input():
-    from fem_morph import shape_design, targets
+    from fem_morph import inverse, targets
 
     tg = targets.twister(0.75, n_triangles=200, comm=MPI.COMM_SELF)
     with pytest.raises(NotImplementedError, match="lever='lam'"):
-        shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="lam")
-    with pytest.raises(shape_design.ShapeInputError, match="lever"):
-        shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="x")
-    with pytest.raises(shape_design.ShapeInputError, match="thickness"):
-        shape_design.solve_shape(tg, directors.azimuthal(), 0.5, -1.0)
+        inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="lam")
+    with pytest.raises(inverse.ShapeInputError, match="lever"):
+        inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="x")
+    with pytest.raises(inverse.ShapeInputError, match="thickness"):
+        inverse.solve_shape(tg, directors.azimuthal(), 0.5, -1.0)
 
 
 @pytest.mark.slow
@@ -243,20 +243,26 @@ def test_bbar_design_reaches_the_target_branch_closer_than_the_metric_design(twi
     """The τ = 0.75 twister (600 cells, t = 0.01) activated from flat by the default path: the
     b̄ design lands on the target's side, the metric-only design (the same path) on its mirror
     image's; b̄ in the target's cell order is the sheet's b̄ (same flat centroids)."""
-    from fem_morph import shape_design
+    from fem_morph import inverse
 
     tg, inv = twister_design
-    res = shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
+    res = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
     assert res.activation.converged and res.stable
     assert res.distance["branch"] == "target", res.distance
-    metric = shape_design.shape_sheet(tg, inv, directors.azimuthal(), bbar=False)
-    _, dm, _ = shape_design.check_sheet(metric, 0.5, 0.01)
+    metric = inverse.shape_sheet(tg, inv, directors.azimuthal(), bbar=False)
+    _, dm, _ = inverse.check_sheet(metric, 0.5, 0.01)
     assert res.distance["rms"] < min(dm["rms"], dm["mirror_rms"]), (res.distance, dm)
     from scipy.spatial import cKDTree
 
     cent = meshing.cell_vertices(res.sheet.mesh).mean(axis=1)
     k = cKDTree(cent).query(res.flat_centroids)[1]
     assert np.allclose(res.bbar_cells, res.sheet.bbar[k], rtol=0, atol=1e-12)
+    # inverse.flat_sheet of the design carries its b̄ to the flat sheet's cells, by centroid
+    fs = inverse.flat_sheet(tg, res)
+    c_fs = meshing.cell_vertices(fs.mesh).mean(axis=1)
+    j = cKDTree(cent).query(c_fs)[1]
+    assert fs.bbar is not None and np.allclose(fs.bbar, res.sheet.bbar[j], rtol=0, atol=1e-12)
+    assert inverse.flat_sheet(tg, inv).bbar is None            # a metric design has no b̄
 
 
 @pytest.mark.slow
@@ -285,12 +291,12 @@ def test_shape_design_on_two_ranks_is_the_serial_one():
     """The b̄ design of the τ = 0.75 twister (600 cells) on COMM_WORLD and COMM_SELF: the same
     branch and distance to the target. Measured on 2 ranks: relative difference 9e-11 in the
     RMS (the λ-inverse's and the activation's Newton tolerances); bound 1e-6."""
-    from fem_morph import shape_design, targets
+    from fem_morph import inverse, targets
 
     out = {}
     for name, c in (("world", MPI.COMM_WORLD), ("self", MPI.COMM_SELF)):
         tg = targets.twister(0.75, n_triangles=600, comm=c)
-        r = shape_design.solve_shape(tg, directors.azimuthal(), 0.5, 0.01)
+        r = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01)
         out[name] = r.distance
         assert r.stable and r.distance["branch"] == "target"
     assert abs(out["world"]["rms_rel"] - out["self"]["rms_rel"]) < 1e-6 * out["self"]["rms_rel"]

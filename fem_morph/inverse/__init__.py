@@ -1,7 +1,8 @@
 """The inverse problems: the λ-inverse (Problem III, paper Sec 6; :mod:`.lam`), the director
 inverse (Sec 8; :mod:`.director`), siblings under one solve strategy (:mod:`.strategy`), with
 what they share (:mod:`.common`), the conformal start (:mod:`.conformal`), the axisymmetric
-reference (:mod:`.axisym`) and the flat sheet of a solution (:mod:`.flat`)."""
+reference (:mod:`.axisym`), the flat sheet of a solution (:mod:`.flat`) and the shape design
+whose activation from flat is the target (:mod:`.shape`, programmed curvature b̄)."""
 from . import axisym, conformal
 from .common import (
     START_KINDS,
@@ -17,6 +18,18 @@ from .common import (
 from .director import REPRESENTATIONS, DirectorProblem, DirectorResult, solve_director
 from .flat import CarriedPattern, FlatSheet, carry_pattern, flat_sheet
 from .lam import LAM_BOUND_PENALTY, InverseProblem, solve
+from .shape import (
+    LEVERS,
+    SOLVED_RMS,
+    ShapeInputError,
+    ShapeResult,
+    check_sheet,
+    flex_analysis,
+    second_form_on,
+    shape_sheet,
+    solve_shape,
+    target_distance,
+)
 from .strategy import (
     AGREE,
     COARSE_CELLS,
@@ -42,4 +55,6 @@ __all__ = [
     "GAMMA_STEPS", "LEVEL_FACTOR", "OPPOSITE_STEP", "SADDLE_TRIES", "SEQUENCE_ABOVE", "SHIFT",
     "SERIAL_LEVELS_BELOW", "INERTIA_STEP",
     "SPREAD_WARN", "sequence_levels", "axisym", "conformal",
+    "solve_shape", "ShapeResult", "ShapeInputError", "LEVERS", "SOLVED_RMS", "second_form_on",
+    "shape_sheet", "check_sheet", "target_distance", "flex_analysis",
 ]

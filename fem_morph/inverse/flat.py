@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .. import compat, directors, meshing, targets, transfer, userdata
+from .. import compat, directors, meshing, shell, targets, transfer, userdata
 from ..directors import Director
 from ..io import gather_rows
 from .common import InverseResult
@@ -20,17 +20,25 @@ class FlatSheet:
     ``mesh`` (gdim 2, the target's triangles at the flat positions u), ``lam`` (λ per owned
     cell of it), ``director`` (the director on it: the same analytic field, or per-cell data
     moved to its cells), ``target_of(xy)`` (the target position of flat points; exact at the
-    nodes, which is where it is meant to be called)."""
+    nodes, which is where it is meant to be called), ``bbar`` (a programmed curvature b̄ per
+    owned cell, (n, 2, 2) in the flat coordinates, for a shape design; None: b̄ = 0)."""
 
     mesh: object
     lam: np.ndarray
     director: Director
     target_of: Callable
+    bbar: np.ndarray | None = None
+
+    def activate(self, nu: float, thickness: float, **kw):
+        """:func:`shell.activate` of this sheet from flat (with its b̄; keywords go there)."""
+        return shell.activate(self.mesh, self.director, nu, self.lam, thickness,
+                              bbar=self.bbar, **kw)
 
 
 def flat_sheet(target: targets.Target, result: InverseResult, director: Director | None = None,
                comm=None) -> FlatSheet:
-    """Build the :class:`FlatSheet` of ``result`` (an inverse solution on ``target``).
+    """Build the :class:`FlatSheet` of ``result`` (an inverse solution on ``target``; a shape
+    design's b̄ (``result.bbar_cells``, :func:`solve_shape`) comes along to the sheet's cells).
     Collective; the mesh is rebuilt on rank 0 from the gathered triangles and distributed."""
     mesh = target.mesh
     comm = comm or mesh.comm
@@ -47,9 +55,11 @@ def flat_sheet(target: targets.Target, result: InverseResult, director: Director
     C = gather(gid[compat.cell_geometry_nodes(mesh)[:n_own]])
     O = gather(np.asarray(mesh.topology.original_cell_index[:n_own], np.int64))
     L = gather(result.lam_cells)
+    bbar = getattr(result, "bbar_cells", None)
+    B = gather(np.asarray(bbar, float).reshape(n_own, 4)) if bbar is not None else None
     per_cell = director is not None and getattr(director, "cell_values", None) is not None
     V = gather(director.cell_values) if per_cell else None
-    P = Yg = T = lam_g = psi_g = None
+    P = Yg = T = lam_g = psi_g = bbar_g = None
     if comm.rank == 0:
         P = np.zeros((int(ids.max()) + 1, 2))
         P[ids] = U
@@ -58,8 +68,9 @@ def flat_sheet(target: targets.Target, result: InverseResult, director: Director
         order = np.argsort(O)  # cells in the target's input order
         T, lam_g = C[order], L[order]
         psi_g = V[order] if per_cell else None
+        bbar_g = B[order].reshape(-1, 2, 2) if B is not None else None
     flat = userdata.mesh_from_arrays(P, T, comm)
-    P, Yg, lam_g, psi_g = (comm.bcast(a, root=0) for a in (P, Yg, lam_g, psi_g))
+    P, Yg, lam_g, psi_g, bbar_g = (comm.bcast(a, root=0) for a in (P, Yg, lam_g, psi_g, bbar_g))
     oc = np.asarray(flat.topology.original_cell_index[: compat.owned_cells(flat)])
     d = director
     if per_cell:
@@ -69,7 +80,7 @@ def flat_sheet(target: targets.Target, result: InverseResult, director: Director
     def target_of(xy):
         return Yg[tree.query(np.asarray(xy, float))[1]]
 
-    return FlatSheet(flat, lam_g[oc], d, target_of)
+    return FlatSheet(flat, lam_g[oc], d, target_of, None if bbar_g is None else bbar_g[oc])
 
 
 @dataclass

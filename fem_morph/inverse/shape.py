@@ -13,16 +13,17 @@ the obstruction (``lever="bbar"``): with
 the discrete bending energy at the target is zero (its floor), so the target is an equilibrium
 up to the stretching residual of ā − a_T, and the sheet dialled from flat lands on it.
 
-    res = shape_design.solve_shape(target, directors.azimuthal(), 0.5, 0.01)
-    sheet = shape_design.shape_sheet(target, res)            # what shell.activate needs
+    res = inverse.solve_shape(target, directors.azimuthal(), 0.5, 0.01)
+    sheet = inverse.flat_sheet(target, res)                  # what shell.activate needs
     act = shell.activate(sheet.mesh, sheet.director, 0.5, sheet.lam, 0.01, bbar=sheet.bbar)
 
 b̄ is a tensor in the flat sheet's coordinates u (the flat positions of the λ-inverse), the
 coordinates in which the patch scheme differentiates: for the P1 map φ: u ↦ target position,
-b_ij = n·∂²φ/∂uᵢ∂uⱼ at each flat centroid, n = φ,₁ × φ,₂/|·| (:mod:`patch_bending`).
+b_ij = n·∂²φ/∂uᵢ∂uⱼ at each flat centroid, n = φ,₁ × φ,₂/|·| (:mod:`fem_morph.shell.koiter`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -32,9 +33,12 @@ import numpy as np
 from mpi4py import MPI
 from scipy.sparse import csr_matrix
 
-from fem_morph import analysis, compat, inverse, meshing, minimise, shell
-from fem_morph.errors import InputError
-from fem_morph.metric import abar as nematic_abar
+from .. import analysis, compat, meshing, minimise, shell
+from ..errors import InputError
+from ..metric import abar as nematic_abar
+from .common import InverseResult
+from .flat import FlatSheet, flat_sheet
+from .lam import solve as solve_lam
 
 LEVERS = ("bbar", "lam")
 SOLVED_RMS = 2e-3  # solved: the activation from flat within 0.2 % of the target's size (RMS)
@@ -45,33 +49,16 @@ class ShapeInputError(InputError):
 
 
 @dataclass
-class ShapeSheet:
-    """A shape design as a flat sheet: ``mesh`` (gdim 2, the target's triangles at the flat
-    positions), ``lam`` and ``bbar`` (λ and b̄ (n, 2, 2) per owned cell of ``mesh``; b̄ None
-    for a metric-only design), ``director``, ``target_of(xy)`` (the target at flat nodes)."""
-
-    mesh: object
-    lam: np.ndarray
-    director: object
-    target_of: Callable
-    bbar: np.ndarray | None = None
-
-    def activate(self, nu: float, thickness: float, **kw) -> shell.ActivationResult:
-        """:func:`shell.activate` of this design from flat (keywords go there)."""
-        return shell.activate(self.mesh, self.director, nu, self.lam, thickness,
-                              bbar=self.bbar, **kw)
-
-
-@dataclass
 class ShapeResult:
     """A shape design (:func:`solve_shape`). Like :class:`inverse.InverseResult`:
     ``converged`` (the λ-inverse reached a minimum), ``solved`` (the activation from flat
     reaches the target: RMS ≤ SOLVED_RMS × size, closer to it than to its mirror image, a stable
     state), ``reason``, ``lam_cells``, ``bbar_cells`` ((n, 2, 2) per owned cell of the target
-    mesh, None for λ alone), ``flat_centroids``, ``stats``; and ``distance`` (the activation
+    mesh, None for λ alone), ``flat_centroids``, ``flat_positions``, ``stats``; and
+    ``distance`` (the activation
     from flat against the target and its mirror image, :func:`target_distance`), ``stable``
     (the Hessian of the shell at the state reached has no negative eigenvalue), ``sheet`` (the
-    :class:`ShapeSheet`), ``inverse`` (the λ-inverse's result), ``activation``."""
+    :class:`FlatSheet`), ``inverse`` (the λ-inverse's result), ``activation``."""
 
     converged: bool
     solved: bool
@@ -82,10 +69,11 @@ class ShapeResult:
     stats: dict = field(default_factory=dict)
     distance: dict = field(default_factory=dict)
     stable: bool | None = None
-    sheet: ShapeSheet | None = None
+    sheet: FlatSheet | None = None
     inverse: object = None
     activation: object = None
     lever: str = "bbar"
+    flat_positions: np.ndarray | None = None  # u at every geometry node of the target mesh
 
     def summary(self) -> dict:
         return {"converged": self.converged, "solved": self.solved, "reason": self.reason,
@@ -121,7 +109,7 @@ def _to_target_cells(target, sheet_mesh, values) -> np.ndarray:
 
 
 def shape_sheet(target, result, director=None, thickness: float = 0.01,
-                bbar: bool = True) -> ShapeSheet:
+                bbar: bool = True) -> FlatSheet:
     """The flat sheet of a design (``result``: a :class:`ShapeResult` or an
     :class:`inverse.InverseResult`): :func:`inverse.flat_sheet` and, with ``bbar``, b̄ = the
     target's second fundamental form on it (:func:`second_form_on`). ``director``: the
@@ -129,12 +117,12 @@ def shape_sheet(target, result, director=None, thickness: float = 0.01,
     inv = result.inverse if isinstance(result, ShapeResult) else result
     if director is None and isinstance(result, ShapeResult) and result.sheet is not None:
         director = result.sheet.director
-    fs = inverse.flat_sheet(target, inv, director)
+    fs = flat_sheet(target, inv, director)
     B = second_form_on(fs.mesh, fs.target_of, thickness) if bbar else None
-    return ShapeSheet(fs.mesh, fs.lam, fs.director, fs.target_of, B)
+    return dataclasses.replace(fs, bbar=B)
 
 
-def design_abar(sheet: ShapeSheet, nu: float) -> np.ndarray:
+def design_abar(sheet: FlatSheet, nu: float) -> np.ndarray:
     """ā per owned cell of the sheet's mesh, as :func:`shell.activate` sets it at λ = lam
     (the nematic metric with ψ at the flat centroids, eq. nematic metric)."""
     cent = meshing.cell_vertices(sheet.mesh).mean(axis=1)
@@ -171,7 +159,7 @@ def target_distance(positions, reference, target_of: Callable, comm=MPI.COMM_WOR
             "mirror_rms_rel": dm["rms"] / size, "branch": branch}
 
 
-def check_sheet(sheet: ShapeSheet, nu: float, thickness: float, **activate_kw) -> tuple:
+def check_sheet(sheet: FlatSheet, nu: float, thickness: float, **activate_kw) -> tuple:
     """Activate ``sheet`` from flat (the default :func:`shell.activate` path) and measure it:
     (activation, :func:`target_distance`, stable). ``stable``: no negative eigenvalue of the
     shell's Hessian at the state reached (:func:`minimise.negative_curvature`)."""
@@ -212,26 +200,26 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         raise ShapeInputError(f"thickness must be a finite number > 0; got {thickness!r}")
     comm = target.mesh.comm
     t0 = time.process_time()
-    if isinstance(start, inverse.InverseResult):
+    if isinstance(start, InverseResult):
         inv = start
         t_inv = 0.0
     else:
         kw = dict(inverse_kw or {})
         if start is not None:
             kw["start"] = start
-        inv = inverse.solve(target, director, nu, Gamma, pin, **kw)
+        inv = solve_lam(target, director, nu, Gamma, pin, **kw)
         t_inv = time.process_time() - t0
     t1 = time.process_time()
-    fs = inverse.flat_sheet(target, inv, director)
+    fs = flat_sheet(target, inv, director)
     B = second_form_on(fs.mesh, fs.target_of, thickness)
-    sheet = ShapeSheet(fs.mesh, fs.lam, fs.director, fs.target_of, B)
+    sheet = dataclasses.replace(fs, bbar=B)
     t_bbar = time.process_time() - t1
     stats = dict(inv.stats)
     stats.update(cpu_inverse_s=t_inv, cpu_bbar_s=t_bbar,
                  bbar_max=comm.allreduce(float(np.abs(B).max(initial=0.0)), op=MPI.MAX))
     out = ShapeResult(bool(inv.converged), False, inv.reason, inv.lam_cells,
                       _to_target_cells(target, fs.mesh, B), inv.flat_centroids, stats,
-                      sheet=sheet, inverse=inv)
+                      sheet=sheet, inverse=inv, flat_positions=inv.flat_positions)
     if not check:
         out.reason = f"λ-inverse: {inv.reason}; not checked by activation (check=False)"
         return out
@@ -260,7 +248,7 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
 
 
 # ----------------------------------------------------------------------------- mechanics
-def flex_analysis(sheet: ShapeSheet, nu: float, thickness: float, rel_tol: float = 1e-12) -> dict:
+def flex_analysis(sheet: FlatSheet, nu: float, thickness: float, rel_tol: float = 1e-12) -> dict:
     """The obstruction of a metric-only design, on the discrete model (serial, dense; for
     analysis at a few thousand cells). At the target (the sheet's flat mesh mapped onto it):
 
