@@ -30,7 +30,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, inverse, targets
@@ -74,51 +73,24 @@ def one(tau, n_cells, comm, Gamma=GAMMA, bbar_only=False):
     return row, shapes, metric, res
 
 
-def picture(path, shapes, sheet, res, tau):
+def picture(path, shapes, sheet, tau):
     """Target and the two activations (rigidly aligned onto it), coloured by the node distance
-    to the target."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.tri import Triangulation
+    to the target (:func:`plotting.distance_to_target_png`)."""
     from scipy.spatial import cKDTree
 
-    from fem_morph import meshing
+    from fem_morph import meshing, plotting
 
     comm = MPI.COMM_SELF
-    X = shapes["target"][0]
+    X, Tg = shapes["target"]
     cells = meshing.cell_vertices(sheet.mesh)  # (m, 3, 2) flat vertices
     tri = cKDTree(X).query(cells.reshape(-1, 2))[1].reshape(-1, 3)
-    Tg = shapes["target"][1]
-    fig = plt.figure(figsize=(15, 5.2))
-    vmax = None
-    panels = []
-    for k in ("metric", "bbar"):
-        Xk, Pk = shapes[k]
-        P = Pk[cKDTree(Xk).query(X)[1]]
-        A = analysis.align(P, Tg, comm)
-        panels.append((k, A, np.linalg.norm(A - Tg, axis=1)))
-    vmax = max(float(p[2].max()) for p in panels)
-    size = float(np.ptp(Tg, axis=0).max())
     titles = {"metric": "metric-only design, activated from flat",
               "bbar": "b̄ design, activated from flat"}
-    for i, (name, P, dist) in enumerate([("target", Tg, np.zeros(len(Tg)))] + panels):
-        ax = fig.add_subplot(1, 3, i + 1, projection="3d")
-        tr = Triangulation(P[:, 0], P[:, 1], tri)
-        top = max(float(dist.max()), 1e-300) if name != "target" else vmax
-        surf = ax.plot_trisurf(tr, P[:, 2], cmap="viridis", linewidth=0, antialiased=False,
-                               vmin=0, vmax=top / size)
-        surf.set_array(dist[tri].mean(axis=1) / size)
-        if name != "target":  # each activation on its own colour scale
-            fig.colorbar(surf, ax=ax, shrink=0.5, label="distance to the target / size")
-        ax.set_title(f"target τ = {tau:+g}" if name == "target" else
-                     f"{titles[name]}\nRMS {np.sqrt(np.mean(dist ** 2)) / size:.2e} of the size",
-                     fontsize=10)
-        ax.set_box_aspect(np.ptp(Tg, axis=0))
-        ax.set_axis_off()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    aligned = {}
+    for k in ("metric", "bbar"):
+        Xk, Pk = shapes[k]
+        aligned[titles[k]] = analysis.align(Pk[cKDTree(Xk).query(X)[1]], Tg, comm)
+    plotting.distance_to_target_png(path, tri, Tg, aligned, title=f"twister τ = {tau:+g}")
 
 
 def table(rows) -> str:
@@ -159,7 +131,7 @@ def main():
         rows.append(row)
         print(json.dumps(row, default=str), flush=True)
         if i == 0 and comm.size == 1 and shapes is not None:
-            picture(out / "shape_tau.png", shapes, sheet, res, tau)
+            picture(out / "shape_tau.png", shapes, sheet, tau)
         (out / f"{args.block}.json").write_text(json.dumps(rows, indent=1, default=str))
     md = table(rows)
     print(md)

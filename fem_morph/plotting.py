@@ -279,6 +279,42 @@ def line_plot(path, curves, xlabel="", ylabel="", title="", logx=False, logy=Fal
     return _save(fig, path)
 
 
+def distance_to_target_png(path, triangles, target, shapes, title=""):
+    """The target beside shapes of the same nodes, each coloured by its node distance to the
+    target relative to the target's size, on its own colour scale: ``triangles`` (m, 3) into
+    the nodes, ``target`` (n, 3), ``shapes`` {panel title: positions (n, 3), already aligned
+    onto the target}. Three-dimensional matplotlib panels; rank 0 writes, returns the path."""
+    if MPI.COMM_WORLD.rank != 0:
+        return None
+    import matplotlib  # (here: optional for the numerics)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # (here: optional for the numerics)
+    from matplotlib.tri import Triangulation  # (here: optional for the numerics)
+
+    T = np.asarray(target, float)
+    tri = np.asarray(triangles, dtype=np.int64)
+    size = float(np.ptp(T, axis=0).max())
+    panels = [("target", T, None)] + [(k, np.asarray(P, float), None) for k, P in shapes.items()]
+    fig = plt.figure(figsize=(5 * len(panels), 5.2))
+    for i, (name, P, _) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
+        dist = np.linalg.norm(P - T, axis=1) / size
+        surf = ax.plot_trisurf(Triangulation(P[:, 0], P[:, 1], tri), P[:, 2], cmap="viridis",
+                               linewidth=0, antialiased=False, vmin=0,
+                               vmax=max(float(dist.max()), 1e-300))
+        surf.set_array(dist[tri].mean(axis=1))
+        if i:
+            fig.colorbar(surf, ax=ax, shrink=0.5, label="distance to the target / size")
+            name = f"{name}\nRMS {np.sqrt(np.mean(dist ** 2)):.2e} of the size"
+        ax.set_title(name, fontsize=10)
+        ax.set_box_aspect(np.ptp(T, axis=0))
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
 def grid_png(path, xs, ys, V, title="", label="", cmap="viridis", robust=ROBUST):
     """A field sampled on a regular grid (V (ny, nx), NaN off the sheet) as a raster PNG with
     a colour bar named ``label``; colours span the ``robust`` percentiles (None: min–max),
