@@ -31,8 +31,95 @@ p.add_argument("--compare-direct", type=int, nargs="*", default=[])
 p.add_argument("--sphere", type=int, nargs="*", default=[],
                help="also the isotropic sphere (ν = −1, λ = 2/(1 + r²)) at these sizes")
 p.add_argument("--bending", default=None, help="koiter or hinge (default: shell.BENDING)")
+p.add_argument("--profile", type=int, nargs="*", default=None,
+               help="only profile shell.activate of the cone at these sizes (CPU s per phase, "
+                    "MUMPS fill, peak memory) and exit")
+p.add_argument("--profile-nu", type=float, default=nu)
+p.add_argument("--profile-lam", type=float, default=Lambda)
+p.add_argument("--profile-t", type=float, default=t)
 args = p.parse_args()
 comm = MPI.COMM_WORLD
+
+
+def profile(n, lam_=Lambda, nu_=nu, t_=t):
+    """CPU seconds (process time) of each phase of ``shell.activate`` on the n-cell cone, the
+    MUMPS fill and memory of the last factorisation, the Newton steps per level, and the peak
+    resident memory (ru_maxrss) after each phase."""
+    import resource
+
+    from fem_morph.minimise import problem as mproblem
+    from fem_morph.shell import activation, energy, koiter
+
+    acc, calls, stack = {}, {}, []
+
+    def wrap(owner, name, label):
+        f = getattr(owner, name)
+
+        def g(*a, **k):
+            t0 = time.process_time()
+            stack.append(label)
+            try:
+                return f(*a, **k)
+            finally:
+                stack.pop()
+                dt = time.process_time() - t0
+                acc[label] = acc.get(label, 0.0) + dt
+                calls[label] = calls.get(label, 0) + 1
+        setattr(owner, name, g)
+        return f
+
+    fill = {}
+    orig_fact = mproblem.EnergyProblem.factorise
+
+    def factorise(self, A=None):
+        t0 = time.process_time()
+        out = orig_fact(self, A)
+        F = self._direct.getPC().getFactorMatrix()
+        key = "factorise (in saddle checks)" if "saddle checks" in stack else "factorise"
+        acc[key] = acc.get(key, 0.0) + time.process_time() - t0
+        calls[key] = calls.get(key, 0) + 1
+        n_ = self.A.getSize()[0]
+        fill[n_] = {"n": n_, "nnz_A": self.A.getInfo()["nz_used"],
+                    "nnz_L": F.getMumpsInfog(29), "mumps_MB": F.getMumpsInfog(19)}
+        return out
+    mproblem.EnergyProblem.factorise = factorise
+    wrap(koiter.PatchEnergyProblem, "_assemble_parts", "assembly (cell form + H_q)")
+    wrap(koiter.PatchEnergyProblem, "hessian", "hessian (assembly + Qᵀ H_q Q)")
+    wrap(koiter.PatchEnergyProblem, "energy", "energy")
+    wrap(koiter.PatchEnergyProblem, "gradient", "gradient")
+    wrap(koiter.PatchBending, "__init__", "patch operators Q")
+    wrap(koiter.PatchEnergyProblem, "_setup_serial", "Hessian pattern")
+    wrap(energy.Shell, "__init__", "Shell (all levels)")
+    wrap(activation, "negative_curvature", "saddle checks")
+    wrap(activation, "_lower_branch", "second branch")
+    wrap(activation, "run_path", "path on the coarsest level")
+    wrap(activation, "minimise", "Newton on the finer levels")
+    rss = {}
+    sheet = meshing.disk(1.0, n_triangles=n)
+    rss["mesh"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t0 = time.process_time()
+    w0 = time.perf_counter()
+    r = shell.activate(sheet, directors.azimuthal(), nu_, lam_, t_)
+    cpu = time.process_time() - t0
+    wall = time.perf_counter() - w0
+    rss["activate"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    for owner, name in ((mproblem.EnergyProblem, "factorise"),):
+        setattr(owner, name, orig_fact)
+    h = acc.get("hessian (assembly + Qᵀ H_q Q)", 0) - acc.get("assembly (cell form + H_q)", 0)
+    acc["Qᵀ H_q Q (hessian − assembly)"] = h
+    out = {"n_cells": r.shell.n_cells_global if r.shell else n, "cpu_s": cpu, "wall_s": wall,
+           "converged": r.converged, "reason": r.reason, "newton": r.iterations,
+           "energy": r.energy, "levels": r.levels, "phases_cpu_s": acc, "calls": calls,
+           "fill": sorted(fill.values(), key=lambda d: d["n"]), "peak_rss_MB": rss,
+           "load": open("/proc/loadavg").read().split()[:3]}
+    print(json.dumps(out, indent=1, default=str))
+    return out, r
+
+
+if args.profile is not None:
+    for n in args.profile:
+        profile(n, args.profile_lam, args.profile_nu, args.profile_t)
+    raise SystemExit
 beta_exact = float(cone_angle(Lambda, nu))
 rows = []
 for n in args.sizes:
