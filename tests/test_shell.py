@@ -460,3 +460,26 @@ def test_an_error_on_one_rank_is_raised_on_every_rank():
     with pytest.raises(shell.ShellInputError, match="beyond x = 0.95"):
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, lam_path=path)
 
+
+
+def test_newton_inertia_agrees_with_the_saddle_check():
+    """The inertia of the last unshifted Newton factorisation (minimise.newton_inertia), which
+    lets activate() skip the saddle check's factorisation at a minimum, against the check
+    itself (minimise.negative_curvature) on the same states: the flat saddle (a 600-cell disk
+    started with a perturbation of 1e-9, measured 121 negative directions) must not read 0,
+    the cone must read 0 as the check does, and a changed parameter must void it (None)."""
+    from fem_morph.minimise import negative_curvature, newton_inertia
+
+    mesh = meshing.disk(1.0, n_triangles=600)
+    raw = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, perturbation=1e-9,
+                         check_minimum=False, branches=1)
+    known = newton_inertia(raw.shell.problem)
+    assert known is None or known > 0
+    assert negative_curvature(raw.shell.problem) > 0
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, check_minimum=False,
+                       branches=1)
+    assert r.converged
+    assert newton_inertia(r.shell.problem) == 0 == negative_curvature(r.shell.problem)
+    r.shell.set_thickness(1.1 * T)
+    assert newton_inertia(r.shell.problem) is None
+

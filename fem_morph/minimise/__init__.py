@@ -17,12 +17,12 @@ from .problem import (
     MinimiseResult,
     releasing,
 )
-from .saddle import escape_saddle, negative_curvature, negative_direction
+from .saddle import escape_saddle, negative_curvature, negative_direction, newton_inertia
 
 __all__ = [
     "EnergyProblem", "MinimiseOptions", "MinimiseResult", "MinimiseError",
     "MinimiseOptionsError", "METHODS", "LDLT_ABOVE", "KRYLOV_ABOVE", "krylov_defaults",
     "linear_options", "minimise", "releasing", "damped_dynamics", "lumped_mass",
     "follow_path", "PathStep", "PathResult", "negative_curvature", "negative_direction",
-    "escape_saddle", "Condensation", "CondensationError",
+    "escape_saddle", "newton_inertia", "Condensation", "CondensationError",
 ]

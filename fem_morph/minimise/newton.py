@@ -373,6 +373,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     if bad is not None:
         return bad
     E = problem.energy()
+    problem.newton_inertia = None
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
     absdiag = None
     # the problem's own LDLᵀ solver where the steps factorise by LDLᵀ: its analysis is reused
@@ -444,8 +445,10 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         lin.label, fallback = label, " then direct"
             elif shared:
                 try:
-                    problem.factorise(A)
+                    n_neg = problem.factorise(A)
                     ok = problem.solve_factorised(g, d)
+                    # the inertia of the unshifted Hessian at x (saddle.newton_inertia)
+                    problem.newton_inertia = (n_neg, None) if mu == 0 else None
                 except MinimiseError:
                     ok = False  # released: the next (shifted) try analyses afresh
                 lin.solves += 1
@@ -498,6 +501,8 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             print(f"  lm {it:3d}  E = {E:.12e}  |g| = {gn:.3e}  mu = {mu:.1e}  t = {t:.3g}"
                   + (f"  ksp its {lin.iterations}" if lin.krylov else ""), flush=True)
     problem.set_state(x)
+    if problem.newton_inertia is not None:  # valid while the energy is this one's
+        problem.newton_inertia = (problem.newton_inertia[0], E if converged else None)
     lin.cleanup()
     if ksp is not None:
         ksp.destroy()

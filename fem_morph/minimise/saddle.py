@@ -33,6 +33,22 @@ def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
         A.setDiagonal(diag)
 
 
+def newton_inertia(problem: EnergyProblem) -> int | None:
+    """The number of negative eigenvalues of the unshifted Hessian that the last Newton step
+    of the last converged direct minimisation of ``problem`` factorised (LDLᵀ inertia), if the
+    current energy is still that minimisation's final one (same state and parameters); else
+    None. That Hessian is the one at the iterate before the last step (or at the final state,
+    when Newton stopped on its decrement), within one quadratically converged step of the
+    state, so 0 there says what :func:`negative_curvature` would say unless an eigenvalue lies
+    within that step's change of zero; a count > 0 should be checked by
+    :func:`negative_curvature` (its shift discounts round-off on singular directions).
+    Collective (one energy evaluation); costs no factorisation."""
+    known = getattr(problem, "newton_inertia", None)
+    if known is None or known[1] is None:
+        return None
+    return known[0] if problem.energy() == known[1] else None
+
+
 def negative_direction(problem: EnergyProblem, iterations: int = 40):
     """A direction of negative curvature of the Hessian H at the current state, or None.
 

@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from .. import analysis, compat, directors, meshing, userdata
 from ..metric import abar, check_nu
-from ..minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature
+from ..minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature, newton_inertia
 from ..transfer import prolong, sample_cells
 from .energy import (
     ActivationResult,
@@ -74,8 +74,9 @@ class ActivationOptions:
     ``perturbation`` bends the start the way b̄'s mean curvature does, a negative one against).
 
     The strategy: ``thickness_path`` ["auto": :func:`auto_thickness_path`], ``coarse``
-    ["auto": :func:`auto_levels`], ``check_minimum`` [True], ``branches`` ["auto"]; see
-    :func:`activate_path` and :func:`activate`.
+    ["auto": :func:`auto_levels`], ``check_minimum`` [True], ``recheck_minimum`` factorise the
+    final Hessian for that check even where the last Newton step's inertia already showed a
+    minimum [False], ``branches`` ["auto"]; see :func:`activate_path` and :func:`activate`.
     """
 
     lam_path: Callable | None = None
@@ -98,6 +99,7 @@ class ActivationOptions:
     thickness_path: object = "auto"
     coarse: object = "auto"
     check_minimum: bool = True
+    recheck_minimum: bool = False
     branches: object = "auto"
 
     def __post_init__(self):
@@ -394,7 +396,11 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
     leaving the saddle along its direction of negative curvature (:func:`_escape`), or if that
     fails the path rerun from flat with new perturbations (see :func:`activate`)."""
     t_clock = time.perf_counter() - res.time
-    n_neg = negative_curvature(res.shell.problem)
+    # a minimum by the inertia of the last Newton factorisation needs no factorisation more
+    # (saddle.newton_inertia; measured, docs/shell.md "Where the time and memory go")
+    n_neg = 1 if opt.recheck_minimum else newton_inertia(res.shell.problem)
+    if n_neg != 0:
+        n_neg = negative_curvature(res.shell.problem)
     found, tries, escapes = n_neg, 0, 0
     if n_neg > 0:
         n_neg, escapes = _escape(res, opt)

@@ -42,6 +42,7 @@ from ..minimise import EnergyProblem
 K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
 K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes
 COND_MAX = 1e3  # 6-node patches with a scaled Vandermonde condition number above this are refitted
+CHUNK = 2048  # cells per batch of the serial Hessian's contraction (bounds its temporaries)
 TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
 
 
@@ -318,18 +319,24 @@ class PatchEnergyProblem(EnergyProblem):
         self._pos_s = dof_pos(s_rows // 3, s_rows % 3, sj // 3, sj % 3)
         self._groups = []
         ar3 = np.arange(3)
+        itype = np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64
         for cells, k, nd, pair, na, nb in groups:
-            a = np.where(pair, na, 0)
-            b = np.where(pair, nb, 0)
-            base = dof_pos(a, 0, b, 0)                          # (c, k, k) at i = j = 0
-            # (c, k, i, k, j) → positions, then the layout (c, k, i, m, q) of hessian()
-            pos = (base[:, :, None, :, None] + 3 * m[a][:, :, None, :, None]
-                   * ar3[None, None, :, None, None] + ar3[None, None, None, None, :])
-            dof = 3 * np.maximum(nd, 0)[:, :, None] + ar3[None, None, :]   # (c, k, 3)
-            ok = (nd[:, :, None] >= 0) & free[dof]
-            keep = ok[:, :, :, None, None] & ok[:, None, None, :, :]
-            pos = np.where(keep, pos, len(cols_dof))  # dropped (pinned or unused): spare bin
-            self._groups.append((cells, k, pos.transpose(0, 1, 2, 4, 3).ravel()))
+            parts = []
+            for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
+                ndc = nd[c0:c0 + CHUNK]
+                pc = pair[c0:c0 + CHUNK]
+                a = np.where(pc, na[c0:c0 + CHUNK], 0)
+                b = np.where(pc, nb[c0:c0 + CHUNK], 0)
+                base = dof_pos(a, 0, b, 0)                      # (c, k, k) at i = j = 0
+                # (c, k, i, k, j) → positions, then the layout (c, k, i, m, q) of hessian()
+                pos = (base[:, :, None, :, None] + 3 * m[a][:, :, None, :, None]
+                       * ar3[None, None, :, None, None] + ar3[None, None, None, None, :])
+                dof = 3 * np.maximum(ndc, 0)[:, :, None] + ar3[None, None, :]   # (c, k, 3)
+                ok = (ndc[:, :, None] >= 0) & free[dof]
+                keep = ok[:, :, :, None, None] & ok[:, None, None, :, :]
+                pos = np.where(keep, pos, len(cols_dof))  # dropped (pinned, unused): spare bin
+                parts.append(pos.transpose(0, 1, 2, 4, 3).reshape(-1).astype(itype))
+            self._groups.append((cells, k, np.concatenate(parts)))
         keys = cols_dof  # (the number of pattern entries below)
         self._nnz = len(keys)
         A = PETSc.Mat().createAIJ((n, n), csr=(self._csr[0], self._csr[1], np.zeros(len(keys))),
@@ -338,7 +345,7 @@ class PatchEnergyProblem(EnergyProblem):
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.A = A
         blk = compat.cell_dofs(pt.Vq)[: len(pt.nodes), 0]
-        self._qblk = blk
+        self._qblk = None if np.array_equal(blk, np.arange(len(blk))) else blk
 
     def _ldlt(self, solver: str) -> bool:
         return solver == "mumps"
@@ -394,18 +401,23 @@ class PatchEnergyProblem(EnergyProblem):
             A.axpy(1.0, self.As, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
             A.assemble()
             return
-        _, _, hv = self.Hp.getValuesCSR()
-        H = hv.reshape(-1, NQ, NQ)[self._qblk].reshape(-1, 5, 3, 5, 3)  # per owned cell
+        hv = self.Hp.getValuesCSR()[2].reshape(-1, NQ, NQ)
+        H = hv if self._qblk is None else hv[self._qblk]  # per owned cell
+        H = H.reshape(-1, 5, 3, 5, 3)
         _, _, sv = self.As.getValuesCSR()
         data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
         for cells, k, pos in self._groups:
-            S = self.patches.ops[cells, :, :k]  # (c, 5, k)
-            nc = len(cells)
-            # Σ_jl S[c, j, k] H[c, j, i, l, m] S[c, l, q] (batched matmuls)
-            T = np.matmul(S.transpose(0, 2, 1), H[cells].reshape(nc, 5, 45))  # (c, k, (i l m))
-            T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
-            Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
-            data += np.bincount(pos, weights=Hc.ravel(), minlength=self._nnz + 1)
+            for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
+                cc = cells[c0:c0 + CHUNK]
+                S = self.patches.ops[cc, :, :k]  # (c, 5, k)
+                nc = len(cc)
+                # Σ_jl S[c, j, k] H[c, j, i, l, m] S[c, l, q] (batched matmuls)
+                T = np.matmul(S.transpose(0, 2, 1), H[cc].reshape(nc, 5, 45))  # (c, k, (i l m))
+                T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
+                Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
+                n9 = 9 * k * k
+                data += np.bincount(pos[c0 * n9:(c0 + nc) * n9], weights=Hc.reshape(-1),
+                                    minlength=self._nnz + 1)
         indptr, indices = self._csr
         A.zeroEntries()
         A.setValuesCSR(indptr, indices, data[: self._nnz])
