@@ -37,8 +37,111 @@ p.add_argument("--profile", type=int, nargs="*", default=None,
 p.add_argument("--profile-nu", type=float, default=nu)
 p.add_argument("--profile-lam", type=float, default=Lambda)
 p.add_argument("--profile-t", type=float, default=t)
+p.add_argument("--resolve", type=int, nargs="*", default=None,
+               help="only the warm re-solves of the cone at these sizes (λ −1 %% in a patch of "
+                    "cells, thickness +1 %%; ActivationResult.resolve) and exit")
+p.add_argument("--grid", type=int, default=None,
+               help="only the robustness grid of cones at this size (Λ × ν × t, ν = −1 the "
+                    "sphere cap), one subprocess per case, rows appended to --grid-out; exit")
+p.add_argument("--grid-out", default="bench-results/shell_grid.jsonl")
+p.add_argument("--grid-timeout", type=float, default=300.0)
+p.add_argument("--case", default=None, help=argparse.SUPPRESS)  # one grid case: Λ,ν,t,n
 args = p.parse_args()
 comm = MPI.COMM_WORLD
+
+GRID_LAM = (0.6, 0.7, 0.8, 0.9, 0.95)
+GRID_NU = (-1.0, -0.5, 0.0, 0.3, 0.5)
+GRID_T = (0.005, 0.01, 0.02)
+
+
+def grid_case(lam_, nu_, t_, n):
+    """One case of the grid: the cone (Λ, ν) with the azimuthal director, or for ν = −1 the
+    sphere cap (λ = 2/(1 + r²), Λ unused); shell.activate defaults. Prints one JSON row."""
+    import resource
+    sheet = meshing.disk(1.0, n_triangles=n)
+    t0 = time.process_time()
+    if nu_ == -1.0:
+        r = shell.activate(sheet, directors.azimuthal(), -1.0,
+                           lambda xy: 2.0 / (1.0 + np.sum(xy ** 2, axis=1)), t_)
+        err = analysis.sphere_fit(r.positions, comm).params["radius"] - 1.0  # R − 1
+    else:
+        r = shell.activate(sheet, directors.azimuthal(), nu_, lam_, t_)
+        err = math.degrees(analysis.cone_angle(r.positions, comm) - cone_angle(lam_, nu_))
+    cpu = time.process_time() - t0
+    row = {"Lambda": lam_, "nu": nu_, "t": t_, "n_cells": r.n_cells, "converged": r.converged,
+           "fallback": "whole path on the fine mesh" in r.reason, "reason": r.reason,
+           "cpu_s": cpu, "newton": r.iterations, "energy": r.energy,
+           "levels": [(lv["n_cells"], lv["iterations"], lv["converged"]) for lv in r.levels],
+           "error": err, "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    print("ROW " + json.dumps(row), flush=True)
+
+
+if args.case is not None:
+    a = [float(x) for x in args.case.split(",")]
+    grid_case(a[0], a[1], a[2], int(a[3]))
+    raise SystemExit
+if args.grid is not None:
+    import subprocess
+    import sys
+    Path(args.grid_out).parent.mkdir(parents=True, exist_ok=True)
+    cases = [(L, n_, tt) for tt in (0.01, 0.005, 0.02) for n_ in GRID_NU for L in GRID_LAM
+             if not (n_ == -1.0 and L != GRID_LAM[0])]
+    for L, n_, tt in cases:
+        try:
+            out = subprocess.run([sys.executable, __file__, "--case", f"{L},{n_},{tt},{args.grid}"],
+                                 capture_output=True, text=True, timeout=args.grid_timeout).stdout
+            rows = [ln[4:] for ln in out.splitlines() if ln.startswith("ROW ")]
+            line = rows[0] if rows else json.dumps({"Lambda": L, "nu": n_, "t": tt,
+                                                    "error_run": out[-500:]})
+        except subprocess.TimeoutExpired:
+            line = json.dumps({"Lambda": L, "nu": n_, "t": tt,
+                               "timeout_s": args.grid_timeout})
+        with open(args.grid_out, "a") as f:
+            f.write(line + "\n")
+        print(line, flush=True)
+    raise SystemExit
+
+
+def resolves(n):
+    """Warm re-solves of the activated n-cell cone (``ActivationResult.resolve``): λ lowered
+    by 1 % in the cells within 0.2 of (0.5, 0), then the thickness raised by 1 %, each from
+    the state before, with the activation's factor kept (``keep_factor=True``: the symbolic
+    analysis reused) and, for comparison, freed (analysis again). Newton steps and CPU s of
+    each re-solve against the activation; the shape change as node RMS."""
+    out = []
+    sheet = meshing.disk(1.0, n_triangles=n)
+    for keep in (True, False):
+        t0 = time.process_time()
+        r = shell.activate(sheet, directors.azimuthal(), nu, Lambda, t, keep_factor=keep)
+        cpu_act = time.process_time() - t0
+        P0 = r.positions.copy()
+
+        def lam_patch(xy):
+            near = np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.2
+            return np.where(near, 0.99 * Lambda, Lambda)
+        rows = []
+        for what, kw in (("λ −1 % in a patch", {"lam": lam_patch}),
+                         ("thickness +1 %", {"thickness": 1.01 * t})):
+            P = r.positions.copy()
+            t0 = time.process_time()
+            m = r.resolve(**kw)
+            rows.append({"change": what, "newton": m.iterations, "converged": m.converged,
+                         "cpu_s": time.process_time() - t0, "energy": r.energy,
+                         "rms_change": float(np.sqrt(np.mean(np.sum((r.positions - P) ** 2,
+                                                                     axis=1))))})
+        out.append({"n_cells": r.n_cells, "keep_factor": keep, "activate_cpu_s": cpu_act,
+                     "resolves": rows,
+                     "rms_total": float(np.sqrt(np.mean(np.sum((r.positions - P0) ** 2,
+                                                               axis=1))))})
+        r.close()
+    print(json.dumps(out, indent=1))
+    return out
+
+
+if args.resolve is not None:
+    for n in args.resolve:
+        resolves(n)
+    raise SystemExit
 
 
 def profile(n, lam_=Lambda, nu_=nu, t_=t):

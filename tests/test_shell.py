@@ -483,3 +483,34 @@ def test_newton_inertia_agrees_with_the_saddle_check():
     r.shell.set_thickness(1.1 * T)
     assert newton_inertia(r.shell.problem) is None
 
+
+def test_resolve_returns_to_the_state_when_the_change_is_undone():
+    """ActivationResult.resolve: λ lowered by 1 % in a patch of cells, then restored, must
+    come back to the activated state (same minimum: node RMS ≤ 1e-8 of the radius 1, Newton
+    tolerance gtol 1e-10 on a soft landscape), the changed state differing from it (the
+    change is seen); the same for a 1 % change of the thickness, with and without the kept
+    factor."""
+    mesh = meshing.disk(1.0, n_triangles=800)
+    for keep in (True, False):
+        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1,
+                           keep_factor=keep)
+        P0, E0 = r.positions.copy(), r.energy
+
+        def rms(P):
+            return float(np.sqrt(np.mean(np.sum((P - P0) ** 2, axis=1))))
+
+        def patch(xy):
+            return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.99 * 0.85, 0.85)
+
+        for change, undo in (({"lam": patch}, {"lam": 0.85}),
+                             ({"thickness": 1.01 * T}, {"thickness": T})):
+            m = r.resolve(**change)
+            assert m.converged and r.converged, m.reason
+            assert rms(r.positions) > 1e-5 and r.energy != E0
+            m = r.resolve(**undo)
+            assert m.converged, m.reason
+            assert rms(r.positions) < 1e-8, rms(r.positions)
+            assert abs(r.energy - E0) < 1e-9 * E0
+        r.close()
+        with pytest.raises(shell.ShellInputError):
+            r.resolve(thickness=T)

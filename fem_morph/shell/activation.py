@@ -77,6 +77,8 @@ class ActivationOptions:
     ["auto": :func:`auto_levels`], ``check_minimum`` [True], ``recheck_minimum`` factorise the
     final Hessian for that check even where the last Newton step's inertia already showed a
     minimum [False], ``branches`` ["auto"]; see :func:`activate_path` and :func:`activate`.
+    ``keep_factor``: the result's Shell keeps its direct solver (the symbolic analysis of the
+    last factorisation) for :meth:`ActivationResult.resolve` [False: freed].
     """
 
     lam_path: Callable | None = None
@@ -101,6 +103,7 @@ class ActivationOptions:
     check_minimum: bool = True
     recheck_minimum: bool = False
     branches: object = "auto"
+    keep_factor: bool = False
 
     def __post_init__(self):
         if self.branches not in (1, 2, "auto"):
@@ -201,7 +204,7 @@ def _releasing(f):
     @functools.wraps(f)
     def wrapped(*args, **kw):
         res = f(*args, **kw)
-        if res.shell is not None:
+        if res.shell is not None and not res.keep_factor:
             res.shell.release()
         return res
 
@@ -281,6 +284,8 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
                            if res.shell.bending == "hinge" else ""))
     if arrays:
         res.input_positions = _in_input_order(res, user_points)
+    res.design = (director, nu)
+    res.keep_factor = opt.keep_factor
     return res
 
 
@@ -519,6 +524,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
             out = _activate_levels(levels, sh, (director, nu, lam, thickness), lam_at, opt,
                                    t_start_clock)
             if out.converged:
+                out.keep_factor = opt.keep_factor
                 return out
             fallback = f"mesh sequencing failed ({out.reason}); whole path on the fine mesh: "
 
@@ -532,6 +538,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
                    opt.minimise, opt.predictor)
     res.reason = fallback + res.reason
+    res.keep_factor = opt.keep_factor
     return res
 
 
@@ -666,7 +673,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     coarse_opt = opt.but(step=min(opt.step, COARSE_STEP),
                          step_max=min(opt.step_max, COARSE_STEP_MAX),
                          coarse=None, bending=sh.bending, stretch=sh.stretch,
-                         bbar=bbar_on(levels[0]))
+                         bbar=bbar_on(levels[0]), keep_factor=False)
     cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)  # (factor freed)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]

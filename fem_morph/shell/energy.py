@@ -132,6 +132,8 @@ class ActivationResult:
     branches: dict = field(default_factory=dict)  # activate(branches=2): the two paths' Π
     levels: list = field(default_factory=list)    # mesh sequencing: one dict per level
     negative_curvature: int | None = None         # the saddle check's count, if it ran
+    design: tuple | None = None                   # activate: (director, nu) of the sheet
+    keep_factor: bool = False                     # activate(keep_factor=True): factor kept
     input_positions: np.ndarray | None = None     # array input: positions in input order
     cell_vertices: np.ndarray | None = None
     n_nodes: int | None = None
@@ -168,6 +170,46 @@ class ActivationResult:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def resolve(self, lam=None, thickness=None, bbar=None,
+                options: MinimiseOptions | None = None):
+        """Re-solve the activated state in place after a change of the design: ``lam`` (a
+        number, one value per owned cell or a callable λ(xy), as in :func:`activate`),
+        ``thickness``, ``bbar`` (Koiter with programmed curvature: per owned cell or
+        callable, the dial at its end, b̄(1)); Newton (``options``, default the activation's
+        max_it 100, gtol 1e-10, rtol 1e-8) from the current state on the same mesh, so a
+        small change converges in a few steps on the same branch. The Shell's direct solver
+        is reused: with ``activate(..., keep_factor=True)`` the symbolic analysis of the
+        activation's last factorisation serves every re-solve, otherwise the first re-solve
+        analyses again and the later ones reuse it. The result's positions, energies and
+        ``iterations`` (of this re-solve) are updated; returns the
+        :class:`minimise.MinimiseResult`. Collective."""
+        from ..metric import abar  # (metric ← shell would be circular at import)
+        from ..minimise import minimise
+        sh = self.shell
+        if sh is None:
+            raise ShellInputError("the result has no Shell (closed): nothing to re-solve")
+        if lam is not None:
+            if self.design is None:
+                raise ShellInputError("this result has no design (director, ν) to change λ "
+                                      "of; give a result of shell.activate")
+            director, nu = self.design
+            sh.set_abar(abar(cell_psi(director, sh), cell_lambda(lam, sh.centroids, sh.comm),
+                             nu))
+        if bbar is not None:
+            sh.set_bbar(cell_bbar(bbar, sh.centroids, sh.comm))
+        if thickness is not None:
+            sh.set_thickness(thickness)
+        opt = options or MinimiseOptions(gtol=1e-10, rtol=1e-8)
+        t0 = time.perf_counter()
+        r = minimise(sh.problem, opt)
+        self.positions = sh.positions()
+        es, eb = sh.energies()
+        self.stretch_energy, self.bend_energy, self.energy = es, eb, es + eb
+        self.converged, self.iterations = r.converged, r.iterations
+        self.time = time.perf_counter() - t0
+        self.reason = f"re-solved: {r.reason}"
+        return r
 
     @property
     def stretch_fraction(self) -> float:
