@@ -514,39 +514,3 @@ def test_resolve_returns_to_the_state_when_the_change_is_undone():
         r.close()
         with pytest.raises(shell.ShellInputError):
             r.resolve(thickness=T)
-
-
-def test_a_failed_level_is_retried_through_a_level_between(monkeypatch):
-    """Mesh sequencing: when Newton fails on a level (here made to fail once on the fine
-    mesh), the level is retried from a new level between it and the last good one (geometric
-    mean of the cell counts) instead of falling back to the whole path; the result must be
-    the state that sequencing through that level gives directly (energy to 1e-10 relative:
-    the same Newton solves from the same states), and the reason must say so."""
-    import dataclasses as dc
-
-    from fem_morph.shell import activation
-
-    sheet = meshing.disk(1.0, n_triangles=1500)
-    n_fine = shell.Shell(sheet, T).n_cells_global
-    real, calls = activation.minimise, []
-
-    def failing_once(problem, opt=None):
-        r = real(problem, opt)
-        n = problem.A.getSize()[0]
-        calls.append(n)
-        if len(calls) == 1 and n > 3 * 700:  # the first fine-level solve: report failure
-            return dc.replace(r, converged=False, reason="made to fail")
-        return r
-
-    monkeypatch.setattr(activation, "minimise", failing_once)
-    r = shell.activate(sheet, directors.azimuthal(), 0.5, 0.85, T, coarse=[300], branches=1)
-    monkeypatch.setattr(activation, "minimise", real)
-    assert r.converged, r.reason
-    assert "retried" in r.reason
-    counts = [lv["n_cells"] for lv in r.levels]
-    assert counts[-1] == n_fine and len(counts) == 4 and counts[0] < counts[2] < n_fine
-    between = int(round(math.sqrt(counts[0] * n_fine)))
-    ref = shell.activate(sheet, directors.azimuthal(), 0.5, 0.85, T, coarse=[300, between],
-                         branches=1)
-    assert [lv["n_cells"] for lv in ref.levels] == [counts[0], counts[2], n_fine]
-    assert abs(r.energy - ref.energy) <= 1e-10 * ref.energy

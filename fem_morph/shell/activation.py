@@ -522,8 +522,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
             levels = _level_meshes(flat_mesh, coarse, sh.n_cells_global)
         if levels:
             out = _activate_levels(levels, sh, (director, nu, lam, thickness), lam_at, opt,
-                                   t_start_clock,
-                                   lambda n: _level_meshes(flat_mesh, [n], sh.n_cells_global))
+                                   t_start_clock)
             if out.converged:
                 out.keep_factor = opt.keep_factor
                 return out
@@ -634,17 +633,9 @@ def _bbar_side(bbar, sh) -> float:
     return -1.0 if h < 0 else 1.0
 
 
-RETRY_RATIO = 2.0  # a failed level is retried from a level between, if it refines by more
-
-
-def _activate_levels(levels, sh, case, lam_at, opt, t_clock, mesh_of=None) -> ActivationResult:
+def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult:
     """Mesh sequencing (see :func:`activate`): the path on levels[0], then one Newton solve at
-    the target on each finer level and on ``sh``, each from the smooth interpolant below. A
-    level whose Newton solve fails is retried once from a level between it and the last good
-    one (``mesh_of(n)``, n the geometric mean of their cell counts; when they differ by more
-    than RETRY_RATIO): measured, the Λ = 0.6, ν = ½ cone at 4 571 cells failed from 1 245
-    (100 Newton steps) and converged through 2 557 (docs/shell.md); only if the retry fails
-    too does the activation fall back to the whole path."""
+    the target on each finer level and on ``sh``, each from the smooth interpolant below."""
     director, nu, lam, thickness = case
     lam_path, newton = opt.lam_path, opt.minimise
     lam_fine = lam_at(1.0) if lam_path is None else None
@@ -690,10 +681,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock, mesh_of=None) -> Ac
     prev, n_failed, its = cres, cres.n_failed, cres.iterations
     if not cres.converged:
         prev = None
-    queue = levels[1:] + [None]
-    retried = False
-    while queue:
-        m = queue.pop(0)
+    for m in levels[1:] + [None]:
         if prev is None:
             break
         t0 = time.perf_counter()
@@ -720,17 +708,6 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock, mesh_of=None) -> Ac
             opt.on_step(1.0, r)
         if not r.converged:
             n_failed += 1
-            # (prev: the coarse path's result or the last good level's Shell)
-            n_prev = getattr(prev, "n_cells_global", None) or prev.n_cells
-            n_here = s.n_cells_global
-            between = (mesh_of(int(round(math.sqrt(n_prev * n_here))))
-                       if mesh_of is not None and not retried and n_here > RETRY_RATIO * n_prev
-                       else [])
-            if between:
-                retried = True  # once: a level between the last good one and this one
-                queue[:0] = [between[0], m]
-                info[-1]["retried"] = True
-                continue
             prev = None
             failed = f"Newton on the {s.n_cells_global}-cell level: {r.reason}"
             break
@@ -746,9 +723,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock, mesh_of=None) -> Ac
                   for t, P in cres.states]
     out = ActivationResult(
         True, "reached the end of the path (mesh sequencing: path on "
-        f"{info[0]['n_cells']} cells, Newton on " + ", ".join(
-            str(d["n_cells"]) + (" (failed: retried through a level between)"
-                                 if d.get("retried") else "") for d in info[1:])
+        f"{info[0]['n_cells']} cells, Newton on " + ", ".join(str(d["n_cells"]) for d in info[1:])
         + " cells)", sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, steps, n_failed, its,
         time.perf_counter() - t_clock, es + eb, es, eb, states, sh, levels=info)
     return out
