@@ -460,3 +460,57 @@ def test_an_error_on_one_rank_is_raised_on_every_rank():
     with pytest.raises(shell.ShellInputError, match="beyond x = 0.95"):
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, lam_path=path)
 
+
+
+def test_newton_inertia_agrees_with_the_saddle_check():
+    """The inertia of the last unshifted Newton factorisation (minimise.newton_inertia), which
+    lets activate() skip the saddle check's factorisation at a minimum, against the check
+    itself (minimise.negative_curvature) on the same states: the flat saddle (a 600-cell disk
+    started with a perturbation of 1e-9, measured 121 negative directions) must not read 0,
+    the cone must read 0 as the check does, and a changed parameter must void it (None)."""
+    from fem_morph.minimise import negative_curvature, newton_inertia
+
+    mesh = meshing.disk(1.0, n_triangles=600)
+    raw = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, perturbation=1e-9,
+                         check_minimum=False, branches=1)
+    known = newton_inertia(raw.shell.problem)
+    assert known is None or known > 0
+    assert negative_curvature(raw.shell.problem) > 0
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, check_minimum=False,
+                       branches=1)
+    assert r.converged
+    assert newton_inertia(r.shell.problem) == 0 == negative_curvature(r.shell.problem)
+    r.shell.set_thickness(1.1 * T)
+    assert newton_inertia(r.shell.problem) is None
+
+
+def test_resolve_returns_to_the_state_when_the_change_is_undone():
+    """ActivationResult.resolve: λ lowered by 1 % in a patch of cells, then restored, must
+    come back to the activated state (same minimum: node RMS ≤ 1e-8 of the radius 1, Newton
+    tolerance gtol 1e-10 on a soft landscape), the changed state differing from it (the
+    change is seen); the same for a 1 % change of the thickness, with and without the kept
+    factor."""
+    mesh = meshing.disk(1.0, n_triangles=800)
+    for keep in (True, False):
+        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1,
+                           keep_factor=keep)
+        P0, E0 = r.positions.copy(), r.energy
+
+        def rms(P):
+            return float(np.sqrt(np.mean(np.sum((P - P0) ** 2, axis=1))))
+
+        def patch(xy):
+            return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.99 * 0.85, 0.85)
+
+        for change, undo in (({"lam": patch}, {"lam": 0.85}),
+                             ({"thickness": 1.01 * T}, {"thickness": T})):
+            m = r.resolve(**change)
+            assert m.converged and r.converged, m.reason
+            assert rms(r.positions) > 1e-5 and r.energy != E0
+            m = r.resolve(**undo)
+            assert m.converged, m.reason
+            assert rms(r.positions) < 1e-8, rms(r.positions)
+            assert abs(r.energy - E0) < 1e-9 * E0
+        r.close()
+        with pytest.raises(shell.ShellInputError):
+            r.resolve(thickness=T)
