@@ -27,6 +27,7 @@ from ..minimise import (
     follow_path,
     minimise,
     negative_curvature,
+    newton_inertia,
     releasing,
 )
 from .common import (
@@ -463,15 +464,15 @@ class InverseStrategy(abc.ABC):
     def _inertia(self, r) -> int:
         """Negative Hessian directions at the state a converged minimisation ``r`` left. Newton
         (``lm``) factorised the unshifted Hessian H(x₀) at its last step (``r.inertia``, MUMPS'
-        negative pivots, H and its condensed form alike); the state x moved by
-        ``r.inertia_step`` (the largest change of an unknown) since, 0 when it stopped on the
-        Newton decrement before moving. When that factorisation has no negative pivot and the
+        negative pivots, H and its condensed form alike; :func:`minimise.newton_inertia`); the
+        state x moved by ``r.inertia_step`` (the largest change of an unknown) since, 0 when it
+        stopped on the Newton decrement before moving. When that factorisation has no negative pivot and the
         move is at most ``INERTIA_STEP``, it is the answer: the eigenvalues of H(x) differ from
         those of H(x₀) by at most ‖H(x) − H(x₀)‖ = O(‖x − x₀‖), and the separate check
         (:func:`minimise.negative_curvature`) itself accepts eigenvalues down to
         −1e-10 · mean |diag H|. Otherwise, and whenever that factorisation saw a negative
         pivot, the separate check runs: one factorisation at x (docs/inverse.md, ν = −1)."""
-        if r.inertia == 0 and r.inertia_step <= INERTIA_STEP:
+        if newton_inertia(self.problem, INERTIA_STEP) == 0:
             self._inertia_reads += 1
             return 0
         self._inertia_checks += 1

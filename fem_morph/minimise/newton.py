@@ -450,8 +450,6 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 try:
                     n_neg = problem.factorise(A)
                     ok = problem.solve_factorised(g, d)
-                    # the inertia of the unshifted Hessian at x (saddle.newton_inertia)
-                    problem.newton_inertia = (n_neg, None) if mu == 0 else None
                 except MinimiseError:
                     n_neg, ok = None, False  # released: the next (shifted) try analyses afresh
                 inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
@@ -506,8 +504,8 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             print(f"  lm {it:3d}  E = {E:.12e}  |g| = {gn:.3e}  mu = {mu:.1e}  t = {t:.3g}"
                   + (f"  ksp its {lin.iterations}" if lin.krylov else ""), flush=True)
     problem.set_state(x)
-    if problem.newton_inertia is not None:  # valid while the energy is this one's
-        problem.newton_inertia = (problem.newton_inertia[0], E if converged else None)
+    if converged and inertia is not None:  # read by saddle.newton_inertia while Π is this E
+        problem.newton_inertia = (inertia, E, inertia_step)
     lin.cleanup()
     if ksp is not None:
         ksp.destroy()

@@ -201,8 +201,9 @@ class EnergyProblem:
         self.n_energy = self.n_grad = self.n_hess = 0
         self._direct = None  # the LDLᵀ solver, made once (direct_ksp)
         self._direct_of = None  # what it factorises: "condensed" (S) or "full" (A)
-        # (negative pivots, Π) of the last unshifted Newton factorisation of a converged
-        # direct minimisation, Π its final energy (saddle.newton_inertia)
+        # (negative pivots, Π, move) of the last unshifted Newton factorisation of a converged
+        # direct minimisation: Π its final energy, move the largest change of an unknown since
+        # that factorisation (saddle.newton_inertia)
         self.newton_inertia = None
         self.condensation = None
         if condense is not None:

@@ -33,20 +33,26 @@ def negative_curvature(problem: EnergyProblem, shift: float = 1e-10) -> int:
         A.setDiagonal(diag)
 
 
-def newton_inertia(problem: EnergyProblem) -> int | None:
+def newton_inertia(problem: EnergyProblem, max_step: float = math.inf) -> int | None:
     """The number of negative eigenvalues of the unshifted Hessian that the last Newton step
     of the last converged direct minimisation of ``problem`` factorised (LDLᵀ inertia), if the
-    current energy is still that minimisation's final one (same state and parameters); else
-    None. That Hessian is the one at the iterate before the last step (or at the final state,
-    when Newton stopped on its decrement), within one quadratically converged step of the
-    state, so 0 there says what :func:`negative_curvature` would say unless an eigenvalue lies
-    within that step's change of zero; a count > 0 should be checked by
-    :func:`negative_curvature` (its shift discounts round-off on singular directions).
-    Collective (one energy evaluation); costs no factorisation."""
+    current energy is still that minimisation's final one (same state and parameters) and the
+    state moved by at most ``max_step`` (the largest change of an unknown) since that
+    factorisation; else None. That Hessian H(x₀) is the one at the iterate before the last
+    step (or at the final state x, when Newton stopped on its decrement): the eigenvalues of
+    H(x) differ from those of H(x₀) by at most ‖H(x) − H(x₀)‖ = O(‖x − x₀‖), so 0 says what
+    :func:`negative_curvature` would say unless an eigenvalue lies within that change of zero.
+    The caller chooses ``max_step`` (the λ-inverse 1e-8, the forward shell any move of a
+    converged Newton run, each measured: docs/inverse.md, docs/shell.md); a count > 0 should
+    be checked by :func:`negative_curvature` (its shift discounts round-off on singular
+    directions). Collective (one energy evaluation); costs no factorisation."""
     known = getattr(problem, "newton_inertia", None)
-    if known is None or known[1] is None:
+    if known is None:
         return None
-    return known[0] if problem.energy() == known[1] else None
+    n_neg, energy, moved = known
+    if moved > max_step:
+        return None
+    return n_neg if problem.energy() == energy else None
 
 
 def negative_direction(problem: EnergyProblem, iterations: int = 40):
