@@ -189,8 +189,13 @@ def test_earlier_step_keys_are_read_as_step(tmp_path):
         scenes.load(both)
 
 
+#: demos that no scene can run yet, with the reason (each is a gap of the scene schema)
+LIBRARY_ONLY_DEMOS = {"shape_twister.py": "no scene key runs inverse.solve_shape yet"}
+
+
 def test_bundled_scenes_one_per_figure():
-    """Every demo (one per figure of the paper) has a bundled scene that names it."""
+    """Every demo (one per figure of the paper) has a bundled scene that names it, but for the
+    demos of LIBRARY_ONLY_DEMOS, which must not have one (the list shrinks as scenes grow)."""
     b = scenes.bundled()
     for name, path in b.items():
         s = scenes.load(path)
@@ -199,7 +204,8 @@ def test_bundled_scenes_one_per_figure():
     assert len(demos) >= 12
     text = {name: path.read_text() for name, path in b.items()}
     for d in demos:
-        assert any(f"demos/{d}" in t for t in text.values()), f"no bundled scene for {d}"
+        named = any(f"demos/{d}" in t for t in text.values())
+        assert named != (d in LIBRARY_ONLY_DEMOS), f"bundled scene for {d}: {named}"
 
 
 # ----------------------------------------------------------------------------- building
