@@ -199,10 +199,7 @@ def dynamics(P, problem, E_ref, n, dt, gamma, cap, etol, check_every, max_steps=
         step += 1
         pb.set_state(x)
         pb.gradient(g)
-        g.pointwiseDivide(g, m)
-        v.scale(1.0 - gamma * dt)
-        v.axpy(-dt, g)
-        x.axpy(dt, v)
+        damped.euler_step(x, v, g, m, dt, gamma)
         if max_steps is not None and step >= max_steps:
             status = "max_steps"
             break

@@ -52,7 +52,8 @@ FIELDS = {"inverse": ["method", "n_cells", "cpu_s", "wall_s", "converged", "iter
 
 def dynamics(P, E_ref, n, cap, etol=1e-6, check_every=50):
     """The paper's damped dynamics stepped until E ≤ E_ref + etol·|E_ref| or ``cap`` CPU s."""
-    from fem_morph.minimise.dynamics import lumped_mass
+    from fem_morph.minimise.dynamics import euler_step, lumped_mass
+
     P.reset()
     pb = P.problem
     dt, gamma = 1.0, 0.01 * math.sqrt(2000 / n)
@@ -67,10 +68,7 @@ def dynamics(P, E_ref, n, cap, etol=1e-6, check_every=50):
         step += 1
         pb.set_state(x)
         pb.gradient(g)
-        g.pointwiseDivide(g, m)
-        v.scale(1.0 - gamma * dt)
-        v.axpy(-dt, g)
-        x.axpy(dt, v)
+        euler_step(x, v, g, m, dt, gamma)
         if step % check_every == 0:
             pb.set_state(x)
             E = pb.energy()

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_run_store import run as run_store_run, scene, summary
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "fem_morph.cli"]
@@ -54,18 +55,7 @@ lambda_grid = 0
 
 
 def run(args, timeout=300, env=ENV, cwd=ROOT):
-    return subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          env=env)
-
-
-def scene(folder, text, name="scene.toml"):
-    p = Path(folder) / name
-    p.write_text(textwrap.dedent(text))
-    return p
-
-
-def summary(out):
-    return json.loads((Path(out) / "summary.json").read_text())
+    return run_store_run(args, timeout=timeout, env=env, cwd=cwd)
 
 
 # ----------------------------------------------------------------------------- exit statuses

@@ -26,6 +26,17 @@ def lumped_mass(problem: EnergyProblem) -> PETSc.Vec:
     return m
 
 
+def euler_step(x: PETSc.Vec, v: PETSc.Vec, g: PETSc.Vec, m: PETSc.Vec, dt: float,
+               damping: float) -> None:
+    """One semi-implicit (symplectic) Euler step of m v' = −∂Π/∂w − γ m v, w' = v (paper Sec
+    6.2), in place, given g = ∂Π at x (overwritten by m⁻¹ g): v ← (1 − γ dt) v − dt m⁻¹ ∂Π,
+    then x ← x + dt v."""
+    g.pointwiseDivide(g, m)
+    v.scale(1.0 - damping * dt)
+    v.axpy(-dt, g)
+    x.axpy(dt, v)
+
+
 def damped_dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     """Semi-implicit (symplectic) Euler on  m v' = −∂Π/∂w − γ m v,  w' = v  (paper Sec 6.2)."""
     t0 = time.perf_counter()
@@ -52,10 +63,7 @@ def damped_dynamics(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseRes
         if not math.isfinite(gn):
             return MinimiseResult(False, "gradient became non-finite (time step too large?)",
                                   step, math.inf, gn, time.perf_counter() - t0, "dynamics")
-        g.pointwiseDivide(g, m)
-        v.scale(1.0 - opt.damping * opt.dt)
-        v.axpy(-opt.dt, g)                    # v_{n+1} = (1 − γ dt) v_n − dt m⁻¹ ∂Π
-        x.axpy(opt.dt, v)                     # x_{n+1} = x_n + dt v_{n+1}
+        euler_step(x, v, g, m, opt.dt, opt.damping)
         vmax = v.norm(PETSc.NormType.NORM_INFINITY)
         if step > 10 and vmax < opt.vtol:
             problem.set_state(x)
