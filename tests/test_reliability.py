@@ -347,16 +347,17 @@ def test_an_unwritable_output_folder_exits_1_before_any_solve(tmp_path):
 needs_mpi = pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
 
 
-def mpi_run(args, timeout=120):
-    """``fem-morph`` under ``mpirun -n 2``; a hang is a failure (killed after ``timeout``)."""
-    p = subprocess.Popen(MPIRUN + CLI + args, cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+def mpi_run(args, timeout=120, command=CLI, env=ENV):
+    """``command`` (default ``fem-morph``) with ``args`` under ``mpirun -n 2``; a hang is a
+    failure (killed after ``timeout``). Returns (exit status, stdout, stderr)."""
+    p = subprocess.Popen(MPIRUN + command + args, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         out, err = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(p.pid, 9)
         p.communicate()
-        pytest.fail(f"fem-morph {' '.join(args)} hung under mpirun (killed after {timeout} s)")
+        pytest.fail(f"{' '.join(command + args)} hung under mpirun (killed after {timeout} s)")
     return p.returncode, out, err
 
 
@@ -403,20 +404,12 @@ def test_a_meshing_error_on_rank_0_is_raised_on_every_rank(tmp_path):
             sys.exit(7)
         print("meshed", flush=True)
         """))
-    p = subprocess.Popen(MPIRUN + [sys.executable, str(script), str(tmp_path)], cwd=ROOT,
-                         env=ENV,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
-    try:
-        out, err = p.communicate(timeout=120)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, 9)
-        pytest.fail("hung: rank 1 waited for rank 0's mesh")
+    rc, out, err = mpi_run([str(script), str(tmp_path)], command=[sys.executable])
     msg = "gmsh could not mesh Disk(radius=-1.0, center=(0.0, 0.0)): Disk radius should be " \
         "positive"
     for r in (0, 1):
         assert (tmp_path / f"rank{r}.txt").read_text() == msg, out + err[-2000:]
-    assert p.returncode == 7
+    assert rc == 7
 
 
 LONE = """
@@ -449,16 +442,9 @@ def test_an_error_on_one_rank_alone_ends_the_job(tmp_path):
     script = scene(tmp_path, LONE, "lone.py")
     env = dict(ENV, FEM_MORPH_AGREE_TIMEOUT="3", PYTHONPATH=str(ROOT))
     t0 = time.time()
-    p = subprocess.Popen(MPIRUN + [sys.executable, str(script), "run", str(s), "--out",
-                                   str(tmp_path / "o")], cwd=ROOT, env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
-    try:
-        out, err = p.communicate(timeout=120)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, 9)
-        pytest.fail("hung: an error on rank 1 alone")
-    assert p.returncode == 5, err[-3000:]
+    rc, out, err = mpi_run([str(script), "run", str(s), "--out", str(tmp_path / "o")],
+                           command=[sys.executable], env=env)
+    assert rc == 5, err[-3000:]
     lines = [ln for ln in err.splitlines() if ln.startswith("fem-morph: error:")]
     assert len(lines) == 1 and "lost on rank 1" in lines[0] and "rank 1 of 2" in lines[0], err
     assert time.time() - t0 < 90
