@@ -54,6 +54,73 @@ from .strategy import InverseStrategy
 
 KAPPA = 1.0          # stiffness of the magnitude penalty κ(|q|² − 1)²
 Q_FLOOR = 1e-24      # |q|² + Q_FLOOR under the square root of Q = q/|q| (a zero of q is finite)
+CONE_DEFICIT = 0.05  # |angle defect| (rad) of a target vertex that marks a cone point
+DEFECT_CELLS = 10.0  # default radius of a defect's neighbourhood, in mean edge lengths
+DEFECT_WEIGHT = 1e-3  # the weight of Γ within that neighbourhood
+
+
+def mean_edge(mesh) -> float:
+    """The edge length of equilateral triangles of the mesh's mean cell area."""
+    n = compat.owned_cells(mesh)
+    Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]]
+    area = 0.5 * np.linalg.norm(np.cross(Y[:, 1] - Y[:, 0], Y[:, 2] - Y[:, 0]), axis=1)
+    A, N = mesh.comm.allreduce(float(area.sum())), mesh.comm.allreduce(n)
+    return math.sqrt(4 * A / (math.sqrt(3) * max(N, 1)))
+
+
+def vertex_angle_defects(mesh):
+    """The angle defect 2π − Σ (angles of the cells at the vertex) of every owned interior
+    vertex of a triangle mesh in 3D (the discrete Gaussian curvature ∫K dA of the vertex's
+    star): (positions (m, 3), defects (m,)). Collective."""
+    V = compat.function_space(mesh, "CG", 1)
+    n = compat.owned_cells(mesh)
+    Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]]
+    dofs = compat.cell_dofs(V)[:n]
+    acc, flag = dolfinx.fem.Function(V), dolfinx.fem.Function(V)
+    vals = np.zeros(len(acc.x.array))
+    for k in range(3):
+        a, b = Y[:, (k + 1) % 3] - Y[:, k], Y[:, (k + 2) % 3] - Y[:, k]
+        np.add.at(vals, dofs[:, k], np.arctan2(np.linalg.norm(np.cross(a, b), axis=1),
+                                               np.einsum("ij,ij->i", a, b)))
+    acc.x.array[:] = vals
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+    verts = dolfinx.mesh.compute_incident_entities(mesh, facets, tdim - 1, 0)
+    flag.x.array[dolfinx.fem.locate_dofs_topological(V, 0, verts)] = 1.0
+    for f in (acc, flag):
+        f.vector.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    m = V.dofmap.index_map.size_local
+    interior = flag.x.array[:m] == 0
+    X = V.tabulate_dof_coordinates()[:m]
+    return X[interior], 2 * math.pi - acc.x.array[:m][interior]
+
+
+def cone_points(mesh, deficit: float = CONE_DEFICIT, merge: float | None = None) -> np.ndarray:
+    """The target's cone points, where its Gaussian curvature is concentrated and the director
+    must have a defect (the apex of a cone: angle defect 2π(1 − sin β)): the interior vertices
+    whose |angle defect| exceeds ``deficit`` rad (:func:`vertex_angle_defects`; a smooth
+    surface's is ∫K dA over a vertex's star, O(h²)), grouped when within ``merge`` (default 3
+    mean edge lengths) of the group's largest, each group replaced by its defect-weighted
+    centroid. (k, 3) on every rank, the same order on any rank count. Collective."""
+    X, K = vertex_angle_defects(mesh)
+    keep = np.abs(K) > deficit
+    comm = mesh.comm
+    X = np.concatenate(comm.allgather(X[keep])).reshape(-1, 3)
+    K = np.concatenate(comm.allgather(K[keep]))
+    merge = 3 * mean_edge(mesh) if merge is None else merge
+    order = np.lexsort((X[:, 2], X[:, 1], X[:, 0], -np.abs(K)))
+    seeds, groups = [], []
+    for i in order:
+        for s, g in zip(seeds, groups):
+            if np.linalg.norm(X[i] - X[s]) < merge:
+                g.append(i)
+                break
+        else:
+            seeds.append(i)
+            groups.append([i])
+    return np.array([np.average(X[g], axis=0, weights=np.abs(K[g])) for g in groups]).reshape(
+        -1, 3)
 
 
 def abar_from_Q(Q1, Q2, lam, nu):
@@ -179,7 +246,7 @@ class DirectorProblem(InverseStrategy):
     def __init__(self, target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
                  pin: Pin | None = None, quadrature_degree: int = 2,
                  criteria: SolvedCriteria | None = None, kappa: float = KAPPA,
-                 representation: str = "vector"):
+                 representation: str = "vector", defects="auto", defect_radius=None):
         nu = _check_nu(nu)
         if representation not in REPRESENTATIONS:
             raise InverseInputError(f"the director representation must be one of "
@@ -207,6 +274,9 @@ class DirectorProblem(InverseStrategy):
         self.w = dolfinx.fem.Function(W, name="u_director")
         self.kappa = dolfinx.fem.Constant(mesh, PETSc.ScalarType(kappa))
         self.lam_fn = cell_function(mesh, self.lam_values, "lambda")
+        self._defects_input, self._defect_radius_input = defects, defect_radius
+        self.defects, self.defect_radius = self._find_defects(defects, defect_radius)
+        self.weight_fn = cell_function(mesh, self._regulariser_weight(), "Gamma_weight")
         u, d = ufl.split(self.w)
         grad_u = ufl.grad(u)                       # 2x3 tangential gradient on the target
         C = grad_u * grad_u.T                      # = F G⁻¹ Fᵀ
@@ -224,7 +294,7 @@ class DirectorProblem(InverseStrategy):
         self.Ws_expr = W_s_Q(C, Q[0], Q[1], self.lam_fn, nu)
         energy = (self.Ws_expr + penalty) * dx
         if rep == "vector-CG1":
-            energy += 0.25 * self.Gamma * ufl.inner(ufl.grad(d), ufl.grad(d)) * dx
+            energy += 0.25 * self.Gamma * self.weight_fn * ufl.inner(ufl.grad(d), ufl.grad(d)) * dx
         else:
             # Σ_F |[[Q]]|² |F| / d_F, d_F = 2(|K⁺| + |K⁻|)/(3|F|) the distance of the centroids
             # of the two cells of facet F (exact for a pair of equal triangles): the discrete
@@ -233,7 +303,8 @@ class DirectorProblem(InverseStrategy):
             d_F = 2 * (vol("+") + vol("-")) / (3 * fa)
             jump = (Q if rep == "angle" else d)("+") - (Q if rep == "angle" else d)("-")
             dS = ufl.dS(domain=mesh, metadata={"quadrature_degree": 0})
-            energy += 0.25 * self.Gamma * ufl.dot(jump, jump) / d_F * dS
+            w_F = 0.5 * (self.weight_fn("+") + self.weight_fn("-"))
+            energy += 0.25 * self.Gamma * w_F * ufl.dot(jump, jump) / d_F * dS
         if pin is not None:
             self.k_pin, pin_energy = pin.penalty(target.sheet, u)
             energy += pin_energy
@@ -249,6 +320,39 @@ class DirectorProblem(InverseStrategy):
         if rep != "vector-CG1":
             self._compact_hessian()
         self._cell_forms(self.Ws_expr, dx)
+
+    def _find_defects(self, defects, radius):
+        """(defect points (k, 3) on the target, the radius ℓ of their neighbourhood) from the
+        constructor's ``defects`` (``"auto"``: :func:`cone_points`; None or empty: none; else
+        points) and ``defect_radius`` (None: ``DEFECT_CELLS`` × the mean edge length)."""
+        if isinstance(defects, str):
+            if defects != "auto":
+                raise InverseInputError(f"defects must be 'auto', None or target points; "
+                                        f"got {defects!r}")
+            pts = cone_points(self.mesh)
+        elif defects is None:
+            pts = np.zeros((0, 3))
+        else:
+            pts = np.asarray(defects, float).reshape(-1, 3) if np.size(defects) else \
+                np.zeros((0, 3))
+            if not np.all(np.isfinite(pts)):
+                raise InverseInputError("the defect points must be finite")
+        if radius is None:
+            radius = DEFECT_CELLS * mean_edge(self.mesh)
+        elif not (math.isfinite(radius) and radius > 0):
+            raise InverseInputError(f"defect_radius must be finite and > 0; got {radius}")
+        return pts, float(radius)
+
+    def _regulariser_weight(self) -> np.ndarray:
+        """The weight of Γ per owned cell: ``DEFECT_WEIGHT`` within ``defect_radius`` of a
+        defect (distance of the target centroid), 1 elsewhere."""
+        mesh = self.mesh
+        n = compat.owned_cells(mesh)
+        if len(self.defects) == 0:
+            return np.ones(n)
+        Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]].mean(axis=1)
+        d = np.min(np.linalg.norm(Y[:, None, :] - self.defects[None], axis=2), axis=1)
+        return np.where(d < self.defect_radius, DEFECT_WEIGHT, 1.0)
 
     def _compact_hessian(self) -> None:
         """Replace the Hessian matrix by one holding only its structural nonzeros. The facet
@@ -467,7 +571,8 @@ class DirectorProblem(InverseStrategy):
             prob = self._levels_cache[n] = DirectorProblem(
                 targets.at_resolution(self.target, n), self._lam_input, self.nu,
                 float(self.Gamma.value), self.pin, self.quadrature_degree, self.criteria,
-                self._kappa_value, self.representation)
+                self._kappa_value, self.representation, self._defects_input,
+                self._defect_radius_input)
         else:
             if prob.target.R is not self.target.R:
                 targets.remap(prob.target, self.target.R)
