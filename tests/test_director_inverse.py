@@ -163,3 +163,43 @@ def test_mesh_sequencing_reaches_the_same_director():
     exact = design.alpha(np.minimum(r, design.r_max))
     err = min((_all(np.abs(_wrap(alpha - s * exact))) for s in (1, -1)), key=np.mean)
     assert err.mean() < 0.04, err.mean()
+
+
+def test_cone_points_find_the_apex():
+    """The chord mesh of a cone carries its apex's angle defect 2π(1 − sin β) (Gauss–Bonnet;
+    the cone is flat elsewhere) at the vertices around the apex: their sum must be the closed
+    form (measured 2.3e-4 off on 3k cells: the chords of a developable surface are not exactly
+    developable, O(h²)), and the one cone point found lies within a mean edge of the apex. A
+    smooth surface (the paraboloid annulus) has none."""
+    from fem_morph.inverse import director
+    t = targets.cone(LAMBDA, NU, n_triangles=3000, embed_center=False)
+    _, K = director.vertex_angle_defects(t.mesh)
+    total = COMM.allreduce(float(K.sum()))
+    assert total == pytest.approx(2 * math.pi * (1 - LAMBDA ** (1 + NU)), abs=1e-3)
+    pts = director.cone_points(t.mesh)
+    assert pts.shape == (1, 3)
+    assert np.linalg.norm(pts[0]) < director.mean_edge(t.mesh)
+    target, _, _ = _paraboloid_annulus(1500)
+    assert director.cone_points(target.mesh).shape == (0, 3)
+
+
+def test_cone_tip_cells_reach_ws_below_1e_3():
+    """At the cone's apex the exact director (e_θ about a +1 defect) sampled on the mesh is no
+    solution of the discrete problem: u = X with ψ = θ + π/2 leaves W_s ≥ 1e-3 in 2.2 % of the
+    3k cells, all within three edge lengths of the apex (measured), and with Γ = 5e-4 everywhere
+    the regulariser holds ψ there (W_s < 1e-3 in 97.58 % of the cells; 98.10 % at Γ = 5e-5,
+    99.67 % at Γ = 5e-6, docs/director.md). Γ weighted by ``DEFECT_WEIGHT`` within
+    ``defect_radius`` of the cone point found lets the tip cells relax: W_s < 1e-3 in ≥ 99 % of
+    the cells (the criterion; measured 99.64 %).
+
+    ψ away from the apex (flat r > 0.3, outside the weighted disk of radius ≈ 0.47): mean
+    |Δψ| against e_θ must stay below 1.5° — measured 1.34° weighted, 1.72° with Γ unweighted,
+    so the bound fails if the weighting costs accuracy beyond today's (the quartic soft mode
+    sets this error, see the 1.5k test; 0.57° on 12k cells)."""
+    target = targets.cone(LAMBDA, NU, n_triangles=3000, embed_center=False)
+    res = inverse.solve_director(target, LAMBDA, NU)
+    assert res.converged and res.solved, res.reason
+    assert res.stats["frac_ws_lt_1e-3"] >= 0.99, res.stats["frac_ws_lt_1e-3"]
+    alpha, r = _alpha_cells(res)
+    err = _all(np.abs(_wrap(alpha - math.pi / 2))[r > 0.3])
+    assert np.degrees(err.mean()) < 1.5, np.degrees(err.mean())
