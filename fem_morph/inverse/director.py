@@ -57,6 +57,7 @@ Q_FLOOR = 1e-24      # |q|² + Q_FLOOR under the square root of Q = q/|q| (a zer
 CONE_DEFICIT = 0.05  # |angle defect| (rad) of a target vertex that marks a cone point
 DEFECT_CELLS = 10.0  # default radius of a defect's neighbourhood, in mean edge lengths
 DEFECT_WEIGHT = 1e-3  # the weight of Γ within that neighbourhood
+DEFECT_CONTINUATION = (1e-1, 1e-2)  # weights tried first when a solve at DEFECT_WEIGHT fails
 
 
 def mean_edge(mesh) -> float:
@@ -354,6 +355,14 @@ class DirectorProblem(InverseStrategy):
         d = np.min(np.linalg.norm(Y[:, None, :] - self.defects[None], axis=2), axis=1)
         return np.where(d < self.defect_radius, DEFECT_WEIGHT, 1.0)
 
+    def _set_weight(self, inside: float) -> None:
+        """The weight of Γ within the defects' neighbourhood set to ``inside`` (1 outside)."""
+        n = compat.owned_cells(self.mesh)
+        w = self._regulariser_weight()
+        self.weight_fn.x.array[compat.cell_dofs(self.weight_fn.function_space)[:n, 0]] = \
+            np.where(w < 1, inside, 1.0)
+        self.weight_fn.x.scatter_forward()
+
     def _compact_hessian(self) -> None:
         """Replace the Hessian matrix by one holding only its structural nonzeros. The facet
         term couples the director of neighbouring cells only, but an interior-facet integral
@@ -540,10 +549,31 @@ class DirectorProblem(InverseStrategy):
                 self.reset()
             else:
                 self.start_from(probs[-1].transfer_state())
+        start = self.w.x.array.copy()
         with releasing(self.problem):
             r = self._minimise(opt)
-        out = self.result(r.converged, r.reason, r.iterations, r.energy)
+            stages = []
+            if not r.converged and len(self.defects):
+                # continuation in the weight, each stage from the previous minimum
+                stages.append((DEFECT_WEIGHT, r.iterations, r.reason))
+                self.w.x.array[:] = start
+                self.w.x.scatter_forward()
+                for w0 in DEFECT_CONTINUATION + (DEFECT_WEIGHT,):
+                    self._set_weight(w0)
+                    r = self._minimise(opt)
+                    stages.append((w0, r.iterations, r.reason))
+                    if not r.converged:
+                        break
+                self._set_weight(DEFECT_WEIGHT)
+        out = self.result(r.converged, r.reason, sum(st[1] for st in stages) if stages
+                          else r.iterations, r.energy)
         out.minimiser = r.summary()
+        if stages:
+            out.stats["defect_weights"] = [{"weight": w0, "iterations": it, "reason": why}
+                                           for w0, it, why in stages]
+            out.reason = (f"{out.reason} (continuation in the defect weight "
+                          f"{' → '.join(f'{w0:g}' for w0, _, _ in stages[1:])} after "
+                          f"{stages[0][2]})")
         if levels:
             out.stats["levels"] = info
             out.iterations += sum(d["iterations"] for d in info)
@@ -554,6 +584,15 @@ class DirectorProblem(InverseStrategy):
         self._fresh = False
         out.time = time.perf_counter() - t0
         return self.judge(out)
+
+    def _levels(self, coarse) -> list:
+        """The strategy's levels, but none by default (``"auto"``) when the target has a defect
+        (:attr:`defects`): the coarse level's tip region is a poor start for the fine one
+        (measured on the 12k cone: 99 Newton steps over three levels against 15 solved
+        directly, the same minimum; docs/director.md)."""
+        if coarse == "auto" and len(self.defects):
+            return []
+        return super()._levels(coarse)
 
     def _not_sequenceable(self) -> str:
         t = self.target
