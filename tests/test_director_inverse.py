@@ -203,3 +203,26 @@ def test_cone_tip_cells_reach_ws_below_1e_3():
     alpha, r = _alpha_cells(res)
     err = _all(np.abs(_wrap(alpha - math.pi / 2))[r > 0.3])
     assert np.degrees(err.mean()) < 1.5, np.degrees(err.mean())
+
+
+@pytest.mark.slow
+def test_twister_centre_with_the_defect_weight():
+    """The twister's centre is a cone point too (its map is a cone at R → 0). λ taken from the
+    λ-inverse with the azimuthal director (so e_θ is the design) and held fixed, the director
+    inverse with Γ weighted at the centre must do at least as well as with Γ unweighted on the
+    same problem: τ = ½ (measured W_s < 1e-3 in 98.56 % of 3k cells against 97.05 %, both
+    solved), and τ = 1, where the solve at the full defect weight fails its first line search
+    and the continuation in the weight ends solved (W_s < 1e-2 in 99.64 % of the cells; 98.53 %
+    unweighted, not solved)."""
+    from fem_morph import directors
+    for tau in (0.5, 1.0):
+        t = targets.twister(tau, LAMBDA, NU, n_triangles=3000)
+        lam = inverse.solve(t, directors.azimuthal(), NU, 0.005).lam_cells
+        plain = inverse.solve_director(t, lam, NU, defects=None)
+        res = inverse.solve_director(t, lam, NU)
+        assert plain.converged and res.converged, (plain.reason, res.reason)
+        assert res.solved, res.reason
+        for key in ("frac_ws_lt_1e-3", "frac_ws_lt_1e-2"):
+            assert res.stats[key] >= plain.stats[key], (key, res.stats[key], plain.stats[key])
+        if tau == 1.0:
+            assert "continuation in the defect weight" in res.reason, res.reason

@@ -18,7 +18,8 @@ identical to λ² n⊗n + λ^(−2ν) n⊥⊗n⊥ for n = (cos ψ, sin ψ). W_s 
 the penalty κ(|q|² − 1)² alone (κ = ``KAPPA``). The facet sum is the discrete Dirichlet energy
 ∫|∇q|² of a piecewise-constant field (d_F the distance of the centroids of the two cells of
 facet F); for |q| = 1 the regulariser is Γ|∇ψ|², the director's counterpart of the λ-inverse's
-tie-breaker W_r. ψ is the angle of n to the x axis of the flat plane (the plane of u), one value
+tie-breaker W_r; near a defect of the director (a cone point of the target) Γ is weighted
+down (:class:`DirectorProblem`, ``defects``). ψ is the angle of n to the x axis of the flat plane (the plane of u), one value
 per target cell (the material). Other representations of the director are available and
 compared in docs/director.md (:class:`DirectorProblem`).
 
@@ -242,7 +243,17 @@ class DirectorProblem(InverseStrategy):
     ``"angle"``: ψ ∈ DG0, Q = (cos 2ψ, sin 2ψ), a unit double angle by construction with one
     unknown per cell, and the same facet term of Q, 2(1 − cos 2(ψ⁺ − ψ⁻)) per facet, which is
     π-periodic in each ψ; ``"vector-CG1"``: q ∈ CG1², Q = q/|q|, the penalty, and
-    (Γ/4)|∇q|² dA."""
+    (Γ/4)|∇q|² dA.
+
+    ``defects``: where the director has a defect, as points on the target: ``"auto"``
+    (default) the target's cone points (:func:`cone_points`), None none, or an (k, 3) array.
+    Within ``defect_radius`` (default ``DEFECT_CELLS`` mean edge lengths) of a defect, cells
+    weigh Γ by ``DEFECT_WEIGHT`` (a facet by the mean of its two cells'): there the exact
+    director sampled on the mesh is no discrete solution and the full Γ holds ψ away from the
+    one that is (docs/director.md, "The director at a defect"). A solve that fails at that
+    weight is started again and continued in the weight (``DEFECT_CONTINUATION``, then
+    ``DEFECT_WEIGHT``, each from the previous minimum; ``stats["defect_weights"]``); with a
+    defect, ``coarse="auto"`` solves directly."""
 
     def __init__(self, target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
                  pin: Pin | None = None, quadrature_degree: int = 2,
@@ -650,6 +661,8 @@ class DirectorProblem(InverseStrategy):
         qn = np.linalg.norm(qc, axis=1)
         stats["q_norm_min"] = comm.allreduce(float(qn.min(initial=np.inf)), op=MPI.MIN)
         stats["pin_distance_max"] = self.pin_distance()
+        stats["defects"] = self.defects.tolist()
+        stats["defect_radius"] = self.defect_radius
         return DirectorResult(converged, reason, iterations, energy, 0.0, psi, lam, ws,
                               P[:n].mean(axis=1), self.node_positions(), qn, stats, {})
 
@@ -658,17 +671,20 @@ def solve_director(target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
                    pin: Pin | meshing.Domain | None = None,
                    options: InverseOptions | MinimiseOptions | None = None,
                    quadrature_degree: int = 2, criteria: SolvedCriteria | None = None,
-                   psi0=None, flat_xy=None, **keywords) -> DirectorResult:
+                   psi0=None, flat_xy=None, defects="auto", defect_radius=None,
+                   **keywords) -> DirectorResult:
     """Solve the director inverse (paper Sec 8) for one target (see module docstring): λ fixed,
     the flat positions and the director unknown. ``lam``: the fixed λ (a number, one value per
     owned cell, or a callable of target positions (m, 3)); ``pin``: a meshing.Domain or
     :class:`inverse.Pin`; ``psi0``/``flat_xy``: the start (:meth:`DirectorProblem.reset`);
+    ``defects``/``defect_radius``: the regulariser's weight (:class:`DirectorProblem`);
     ``options`` and ``keywords``: as :meth:`DirectorProblem.solve` (``coarse``, the
     minimiser's options; an unknown name is refused, named, before anything is built)."""
     _options(options, keywords)  # a bad option is refused before the forms are built
     if isinstance(pin, meshing.Domain):
         pin = Pin(pin)
-    prob = DirectorProblem(target, lam, nu, Gamma, pin, quadrature_degree, criteria)
+    prob = DirectorProblem(target, lam, nu, Gamma, pin, quadrature_degree, criteria,
+                           defects=defects, defect_radius=defect_radius)
     if psi0 is not None or flat_xy is not None:
         prob.reset(flat_xy=flat_xy, psi=psi0)
     return prob.solve(options, **keywords)
