@@ -23,13 +23,18 @@ With --representations: the director inverse alone with each representation of t
 (inverse.REPRESENTATIONS), to bench-results/director_representations.{md,json} and the
 block ``bench_director_representations``. With --lam-bounds: the λ-inverse on the twister
 τ = 1 (Λ = 0.85, ν = ½, Γ = 0.005), free and with ``lam_bounds=(None, 1)``, for each λ₀ of
---lam-rests (block ``bench_director_lam_bounds``).
+--lam-rests (block ``bench_director_lam_bounds``). With --defect: the director at the cone's
+apex (the exact director sampled on the mesh, Γ unweighted, at the --gammas too, and Γ weighted
+at the cone point) and the twister centre (τ = ½ and 1, λ from the λ-inverse) (block
+``bench_director_defect``).
 
 Usage:
   .venv/bin/python benchmarks/bench_director.py --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500,6000 --representations \\
       --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 18000 --lam-bounds --doc docs/director.md
+  .venv/bin/python benchmarks/bench_director.py --sizes 3000,12000,48000 --defect \\
+      --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500      # quick
 """
 from __future__ import annotations
@@ -203,6 +208,87 @@ def table_lam_bounds(rows) -> str:
     return "\n".join(lines)
 
 
+def _cone_psi(res):
+    """|Δψ| (deg) against e_θ over flat r > 0.3: (mean, 99th percentile)."""
+    c = res.flat_centroids
+    r = np.hypot(c[:, 0], c[:, 1])
+    e = np.degrees(np.abs(_wrap(res.psi_cells - np.arctan2(c[:, 1], c[:, 0]) - math.pi / 2)))
+    e = e[r > 0.3]
+    return float(e.mean()), float(np.percentile(e, 99))
+
+
+def _defect_row(case, n_cells, weight, Gamma, t, res, psi, radius):
+    st = res.stats
+    return {"case": case, "n_cells": n_cells, "weight": weight, "Gamma": Gamma, "time_s": t,
+            "iterations": res.iterations, "converged": res.converged, "solved": res.solved,
+            "frac_ws_lt_1e-3": st["frac_ws_lt_1e-3"], "frac_ws_lt_1e-2": st["frac_ws_lt_1e-2"],
+            "psi_mean_deg": psi[0], "psi_p99_deg": psi[1], "defect_radius": radius,
+            "reason": res.reason}
+
+
+def run_defect(sizes, gammas, twister_n):
+    """The director inverse at the cone's apex: for each size the exact director sampled on the
+    mesh (u = X, ψ = θ + π/2: W_s of the discretisation alone), the solve with Γ unweighted
+    (``defects=None``) and the default (Γ weighted at the cone point); at the first size also Γ
+    unweighted at each of ``gammas``; then the twister τ = ½ and 1 at ``twister_n`` cells with
+    λ from the λ-inverse (azimuthal director, Γ = 0.005), unweighted and weighted."""
+    Lam, rows = 0.85, []
+    for k, n in enumerate(sizes):
+        t = targets.cone(Lam, NU, n_triangles=n, embed_center=False)
+        prob = inverse.DirectorProblem(t, Lam, NU)
+        prob.reset(flat_xy=t.X, psi=lambda c: np.arctan2(c[:, 1], c[:, 0]) + math.pi / 2)
+        ws = prob._ws_cells()
+        cells = len(ws)
+        rows.append({"case": "cone", "n_cells": cells, "weight": "exact director", "Gamma": 0,
+                     "frac_ws_lt_1e-3": float(np.mean(ws < 1e-3)),
+                     "frac_ws_lt_1e-2": float(np.mean(ws < 1e-2)),
+                     "defect_radius": prob.defect_radius})
+        runs = [(None, 5e-4), ("auto", 5e-4)]
+        if k == 0:
+            runs[1:1] = [(None, g) for g in gammas]
+        for defects, G in runs:
+            t0 = time.perf_counter()
+            res = inverse.solve_director(t, Lam, NU, Gamma=G, defects=defects)
+            dt = time.perf_counter() - t0
+            rows.append(_defect_row("cone", res.stats["n_cells"],
+                                    "none" if defects is None else "at the cone point", G, dt,
+                                    res, _cone_psi(res), res.stats["defect_radius"]))
+            print(f"cone {res.stats['n_cells']} {rows[-1]['weight']} Γ = {G:g}: {dt:.1f} s, "
+                  f"W_s < 1e-3 {100 * rows[-1]['frac_ws_lt_1e-3']:.2f} %", flush=True)
+    for tau in (0.5, 1.0):
+        t = targets.twister(tau, Lam, NU, n_triangles=twister_n)
+        lam = inverse.solve(t, directors.azimuthal(), NU, 0.005).lam_cells
+        for defects in (None, "auto"):
+            t0 = time.perf_counter()
+            res = inverse.solve_director(t, lam, NU, defects=defects)
+            dt = time.perf_counter() - t0
+            rows.append(_defect_row(f"twister τ = {tau:g}", res.stats["n_cells"],
+                                    "none" if defects is None else "at the cone point", 5e-4,
+                                    dt, res, _cone_psi(res), res.stats["defect_radius"]))
+            print(f"twister {tau} {rows[-1]['weight']}: {dt:.1f} s", flush=True)
+    return rows
+
+
+def table_defect(rows) -> str:
+    lines = ["| target | cells | Γ weight | Γ | time (s) | its | converged | solved | "
+             "W_s < 1e-3 | W_s < 1e-2 | mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
+             "defect radius |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["weight"] == "exact director":
+            lines.append(f"| {r['case']} | {r['n_cells']} | exact director (u = X) | - | - | - | "
+                         f"- | - | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
+                         f"{100 * r['frac_ws_lt_1e-2']:.2f} % | 0 | 0 | - |")
+            continue
+        rad = f"{r['defect_radius']:.3f}" if r["weight"] != "none" else "-"
+        lines.append(f"| {r['case']} | {r['n_cells']} | {r['weight']} | {r['Gamma']:g} | "
+                     f"{r['time_s']:.1f} | {r['iterations']} | {r['converged']} | "
+                     f"{r['solved']} | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
+                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {r['psi_mean_deg']:.2f} | "
+                     f"{r['psi_p99_deg']:.2f} | {rad} |")
+    return "\n".join(lines)
+
+
 def table(rows) -> str:
     head = ("| target | cells | λ-inverse solve (s) | its | solved | director solve (s) | its | "
             "solved | W_s < 1e-2 | mean \\|Δψ\\| (rad) | director / λ (solve) | "
@@ -226,14 +312,26 @@ def main():
                    help="the λ-inverse on the twister τ = 1, free and with λ ≤ 1, for each λ₀ "
                    "of --lam-rests (block bench_director_lam_bounds)")
     p.add_argument("--lam-rests", default="1,0.95,0.9,0.85,0.8")
+    p.add_argument("--defect", action="store_true",
+                   help="the director at the cone's apex: Γ unweighted and weighted at the cone "
+                   "point, the twister centre (block bench_director_defect)")
+    p.add_argument("--gammas", default="5e-5,5e-6",
+                   help="with --defect: unweighted Γ also tried at the first size")
+    p.add_argument("--twister-n", type=int, default=3000)
     p.add_argument("--representations", action="store_true",
                    help="compare the director representations instead (block "
                    "bench_director_representations)")
     args = p.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     flag = (" --representations" if args.representations else
-            f" --lam-bounds --lam-rests {args.lam_rests}" if args.lam_bounds else "")
-    if args.lam_bounds:
+            f" --lam-bounds --lam-rests {args.lam_rests}" if args.lam_bounds else
+            f" --defect --gammas {args.gammas} --twister-n {args.twister_n}" if args.defect
+            else "")
+    if args.defect:
+        rows = run_defect(sizes, [float(g) for g in args.gammas.split(",") if g],
+                          args.twister_n)
+        body, key = table_defect(rows), "director_defect"
+    elif args.lam_bounds:
         rows = run_lam_bounds(sizes, [float(v) for v in args.lam_rests.split(",")])
         body, key = table_lam_bounds(rows), "director_lam_bounds"
     elif args.representations:
