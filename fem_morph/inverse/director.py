@@ -19,8 +19,8 @@ the penalty κ(|q|² − 1)² alone (κ = ``KAPPA``). The facet sum is the discr
 ∫|∇q|² of a piecewise-constant field (d_F the distance of the centroids of the two cells of
 facet F); for |q| = 1 the regulariser is Γ|∇ψ|², the director's counterpart of the λ-inverse's
 tie-breaker W_r; near a defect of the director (a cone point of the target) Γ is weighted
-down (:class:`DirectorProblem`, ``defects``). ψ is the angle of n to the x axis of the flat plane (the plane of u), one value
-per target cell (the material). Other representations of the director are available and
+down (:class:`DirectorProblem`, ``defects``). ψ is the angle of n to the x axis of the flat
+plane (the plane of u), one value per target cell (the material). Other representations of the director are available and
 compared in docs/director.md (:class:`DirectorProblem`).
 
 The rigid motions of the flat plane are zero modes: translations of u, and a rotation of u by φ
@@ -253,7 +253,8 @@ class DirectorProblem(InverseStrategy):
     one that is (docs/director.md, "The director at a defect"). A solve that fails at that
     weight is started again and continued in the weight (``DEFECT_CONTINUATION``, then
     ``DEFECT_WEIGHT``, each from the previous minimum; ``stats["defect_weights"]``); with a
-    defect, ``coarse="auto"`` solves directly."""
+    defect, ``coarse="auto"`` solves directly. The defects are found on the target as built;
+    :meth:`refresh_defects` after moving it."""
 
     def __init__(self, target: targets.Target, lam, nu: float, Gamma: float = 5e-4,
                  pin: Pin | None = None, quadrature_degree: int = 2,
@@ -306,7 +307,8 @@ class DirectorProblem(InverseStrategy):
         self.Ws_expr = W_s_Q(C, Q[0], Q[1], self.lam_fn, nu)
         energy = (self.Ws_expr + penalty) * dx
         if rep == "vector-CG1":
-            energy += 0.25 * self.Gamma * self.weight_fn * ufl.inner(ufl.grad(d), ufl.grad(d)) * dx
+            energy += (0.25 * self.Gamma * self.weight_fn
+                       * ufl.inner(ufl.grad(d), ufl.grad(d)) * dx)
         else:
             # Σ_F |[[Q]]|² |F| / d_F, d_F = 2(|K⁺| + |K⁻|)/(3|F|) the distance of the centroids
             # of the two cells of facet F (exact for a pair of equal triangles): the discrete
@@ -365,6 +367,13 @@ class DirectorProblem(InverseStrategy):
         Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]].mean(axis=1)
         d = np.min(np.linalg.norm(Y[:, None, :] - self.defects[None], axis=2), axis=1)
         return np.where(d < self.defect_radius, DEFECT_WEIGHT, 1.0)
+
+    def refresh_defects(self) -> None:
+        """Find the defects and set Γ's weight again from the target's current geometry (after
+        the target was moved, e.g. by ``targets.remap``); the forms are not recompiled."""
+        self.defects, self.defect_radius = self._find_defects(self._defects_input,
+                                                              self._defect_radius_input)
+        self._set_weight(DEFECT_WEIGHT)
 
     def _set_weight(self, inside: float) -> None:
         """The weight of Γ within the defects' neighbourhood set to ``inside`` (1 outside)."""
@@ -600,7 +609,7 @@ class DirectorProblem(InverseStrategy):
         """The strategy's levels, but none by default (``"auto"``) when the target has a defect
         (:attr:`defects`): the coarse level's tip region is a poor start for the fine one
         (measured on the 12k cone: 99 Newton steps over three levels against 15 solved
-        directly, the same minimum; docs/director.md)."""
+        directly, both W_s < 1e-3 in 99.85 % of the cells; docs/director.md)."""
         if coarse == "auto" and len(self.defects):
             return []
         return super()._levels(coarse)
@@ -626,6 +635,7 @@ class DirectorProblem(InverseStrategy):
         else:
             if prob.target.R is not self.target.R:
                 targets.remap(prob.target, self.target.R)
+                prob.refresh_defects()
             prob.Gamma.value = self.Gamma.value
             prob.set_lam(self._lam_input)
         prob.reset()
