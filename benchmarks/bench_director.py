@@ -18,7 +18,8 @@ the closed form, either branch).
 
 Writes the markdown table to stdout, to bench-results/director.md, a JSON with every number to
 bench-results/director.json and, with --doc, into the block between the markers
-``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file (appended if absent).
+``<!-- bench_director -->`` and ``<!-- /bench_director -->`` of that file (appended if absent),
+with its provenance sidecar docs/tables/<block>.json (benchmarks/provenance.py).
 With --representations: the director inverse alone with each representation of the director
 (inverse.REPRESENTATIONS), to bench-results/director_representations.{md,json} and the
 block ``bench_director_representations``. With --lam-bounds: the λ-inverse on the twister
@@ -39,7 +40,7 @@ import json
 import math
 import os
 import platform
-import re
+import sys
 import time
 from pathlib import Path
 
@@ -49,7 +50,13 @@ import numpy as np  # noqa: E402
 
 from fem_morph import directors, inverse, meshing, revolution, targets  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import provenance  # noqa: E402
+
 NU = 0.5
+MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+            "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
+            "fem_morph/directors.py", "fem_morph/revolution", "benchmarks/bench_director.py"]
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -251,14 +258,7 @@ def main():
     (out / f"{key}.md").write_text(md)
     (out / f"{key}.json").write_text(json.dumps(rows, indent=2, default=str))
     if args.doc:
-        doc = Path(args.doc)
-        text = doc.read_text() if doc.exists() else ""
-        mark = (f"<!-- bench_{key} -->", f"<!-- /bench_{key} -->")
-        block = f"{mark[0]}\n{md}{mark[1]}"
-        new, k = re.subn(re.escape(mark[0]) + ".*?" + re.escape(mark[1]), lambda m: block, text,
-                         flags=re.S)
-        doc.write_text(new if k else text.rstrip() + "\n\n" + block + "\n")
-
+        provenance.write_block(args.doc, f"bench_{key}", md, MEASURES)
 
 if __name__ == "__main__":
     main()

@@ -14,10 +14,18 @@ docs/*.md (a backquoted path or an image link) is stale or has no sidecar. Files
 docs/img/ that a demo draws (pictures, not measurements) are declared in docs/img/ILLUSTRATIONS
 with the command that draws them; they are listed, not judged. A cited output under
 bench-results/ (not committed) is judged when present, and only named when absent.
+
+A measured table kept in a document, between ``<!-- name -->`` and ``<!-- /name -->`` in
+README.md or docs/*.md, has its sidecar in ``docs/tables/<name>.json``
+(``provenance.write_block``), with a hash of the block's text: it is judged like a figure, and
+is also stale when its text is not the text that was written (edited by hand since). A block
+without a sidecar fails the check, unless docs/tables/UNTRACKED lists it (``name command``: a
+table made before tables had sidecars, to be re-made by that command); those are listed.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import re
 import subprocess
@@ -27,6 +35,8 @@ from pathlib import Path
 EXTS = ("png", "csv", "json", "md", "svg", "gif")
 CITE = re.compile(r"(?:`([^`\s]+)`|!\[[^\]]*\]\(([^)\s]+)\))")
 MEASURED_DIRS = ("docs/img/", "bench-results/")
+BLOCK = re.compile(r"<!-- ([A-Za-z0-9_.-]+) -->\n?(.*?)<!-- /\1 -->", re.S)
+TABLES = "docs/tables"
 
 
 def git(root, *args):
@@ -105,6 +115,75 @@ def illustrations(root: Path) -> dict[str, str]:
     return out
 
 
+def block_hash(text):
+    """Hash of a block's text between its markers (as benchmarks/provenance.py writes it)."""
+    return hashlib.sha1(text.strip().encode()).hexdigest()[:12]
+
+
+def blocks(root: Path) -> dict[str, tuple[str, str]]:
+    """Table blocks in README.md and docs/*.md: {name: (document, text between the markers)}."""
+    out = {}
+    for md in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        if md.exists():
+            for m in BLOCK.finditer(md.read_text()):
+                out[m.group(1)] = (md.relative_to(root).as_posix(), m.group(2))
+    return out
+
+
+def untracked(root: Path) -> dict[str, str]:
+    f = root / TABLES / "UNTRACKED"
+    out = {}
+    if f.exists():
+        for line in f.read_text().splitlines():
+            if line.strip() and not line.startswith("#"):
+                name, _, cmd = line.partition(" ")
+                out[name] = cmd.strip()
+    return out
+
+
+def check_blocks(root: Path, out=print) -> list[str]:
+    """Judge every table block; the ones that fail the check, as ``doc#name``."""
+    failures = []
+    old = untracked(root)
+    found = blocks(root)
+    for name, (doc, text) in sorted(found.items()):
+        where = f"{doc}#{name}"
+        side_path = root / TABLES / f"{name}.json"
+        side = None
+        if side_path.exists():
+            try:
+                side = json.loads(side_path.read_text())
+            except ValueError:
+                side = None
+            if not (isinstance(side, dict) and "commit" in side and "measures" in side):
+                side = None
+        if side is None:
+            if name in old:
+                out(f"untracked table: {where} (made before tables had sidecars; re-make: "
+                    f"{old[name]})")
+            else:
+                out(f"NO PROVENANCE: table {where} (no {TABLES}/{name}.json)")
+                failures.append(where)
+            continue
+        why = staleness(root, side)
+        if side.get("doc") != doc:
+            why.append(f"its sidecar is of a block in {side.get('doc')}, not {doc}")
+        if side.get("block_hash") != block_hash(text):
+            why.append("its text is not the text the benchmark wrote (edited since)")
+        if why:
+            out(f"STALE: table {where}: made at {side['commit'][:12]} by `{side['command']}`")
+            for w in why:
+                out(f"    {w}")
+            failures.append(where)
+        else:
+            out(f"current: table {where}: made at {side['commit'][:12]}")
+    for side_path in sorted((root / TABLES).glob("*.json")) if (root / TABLES).exists() else ():
+        if side_path.stem not in found:
+            out(f"orphan table sidecar: {side_path.relative_to(root).as_posix()} (no block "
+                f"<!-- {side_path.stem} --> in README.md or docs/)")
+    return failures
+
+
 def all_sidecars(root: Path):
     """Every file under docs/ and bench-results/ that has a provenance sidecar."""
     for d in ("docs", "bench-results"):
@@ -146,6 +225,7 @@ def check(root: Path, out=print) -> int:
     for rel in sorted(pics):
         if rel in cites:
             out(f"illustration: {rel} (drawn by {pics[rel]}; no provenance judged)")
+    failures += check_blocks(root, out)
     if failures:
         out(f"{len(failures)} cited figure(s)/table(s) stale or without provenance: "
             + ", ".join(failures) + "; regenerate them (the command in the sidecar) or remove "

@@ -1,6 +1,8 @@
 """scripts/stale.py on a throw-away git repository: a figure made before a commit that changed a
 module it measures is reported stale (and fails the check when cited); one made after it is
-current; a cited figure without a sidecar fails; an uncited stale one is listed, not failed."""
+current; a cited figure without a sidecar fails; an uncited stale one is listed, not failed. A
+table block in a document is judged the same way, and also when its text was edited after it was
+written; one without a sidecar fails unless docs/tables/UNTRACKED lists it."""
 import importlib.util
 import json
 import subprocess
@@ -124,3 +126,72 @@ def test_uncommitted_changes_elsewhere_keep_it_current(repo):
     assert d["uncommitted_diff"] and d["uncommitted_measured"] == []
     rc, text = run(repo)
     assert "current: docs/img/f.png" in text
+
+
+def table(repo, doc, name, body, measures):
+    """A table block written into ``doc`` with its sidecar, from the current commit."""
+    return provenance.write_block(repo / doc, name, body, measures,
+                                  argv=["benchmarks/bench_x.py", "--table"], root=repo)
+
+
+def test_table_block_of_a_changed_module_is_stale_and_a_remade_one_current(repo):
+    (repo / "docs" / "t.md").write_text("# T\n\nText before.\n")
+    side = table(repo, "docs/t.md", "bench_t", "| a |\n|---|\n| 1 |", ["pkg/a.py"])
+    assert side == repo / "docs" / "tables" / "bench_t.json"
+    text = (repo / "docs" / "t.md").read_text()
+    assert "Text before." in text and "<!-- bench_t -->\n| a |" in text
+    d = json.loads(side.read_text())
+    assert d["doc"] == "docs/t.md" and d["block"] == "bench_t"
+    assert d["command"] == "python benchmarks/bench_x.py --table"
+    commit(repo, "table at the first code")
+    rc, text = run(repo)
+    assert rc == 0 and "current: table docs/t.md#bench_t" in text
+    (repo / "pkg" / "a.py").write_text("A = 2\n")
+    commit(repo, "change a")
+    rc, text = run(repo)
+    assert rc == 1 and "STALE: table docs/t.md#bench_t" in text and "change a" in text
+    table(repo, "docs/t.md", "bench_t", "| a |\n|---|\n| 2 |", ["pkg/a.py"])  # re-made
+    commit(repo, "table at the new code")
+    body = (repo / "docs" / "t.md").read_text()
+    assert body.count("<!-- bench_t -->") == 1 and "| 2 |" in body and "| 1 |" not in body
+    rc, text = run(repo)
+    assert rc == 0 and "current: table docs/t.md#bench_t" in text
+
+
+def test_a_table_edited_by_hand_is_stale(repo):
+    (repo / "docs" / "t.md").write_text("# T\n")
+    table(repo, "docs/t.md", "bench_t", "| a |\n|---|\n| 1 |", ["pkg/a.py"])
+    commit(repo, "table")
+    p = repo / "docs" / "t.md"
+    p.write_text(p.read_text().replace("| 1 |", "| 1.5 |"))
+    commit(repo, "edit a number by hand")
+    rc, text = run(repo)
+    assert rc == 1 and "STALE: table docs/t.md#bench_t" in text and "edited" in text
+
+
+def test_a_table_without_sidecar_fails_unless_listed_as_untracked(repo):
+    (repo / "docs" / "t.md").write_text("<!-- bench_old -->\n| a |\n<!-- /bench_old -->\n")
+    commit(repo, "bare table")
+    rc, text = run(repo)
+    assert rc == 1 and "NO PROVENANCE: table docs/t.md#bench_old" in text
+    (repo / "docs" / "tables").mkdir()
+    (repo / "docs" / "tables" / "UNTRACKED").write_text(
+        "# old tables\nbench_old python benchmarks/bench_old.py --doc docs/t.md\n")
+    commit(repo, "list it")
+    rc, text = run(repo)
+    assert rc == 0 and "untracked table: docs/t.md#bench_old" in text
+
+
+def test_a_table_sidecar_of_another_document_or_dirty_tree_is_stale(repo):
+    (repo / "docs" / "t.md").write_text("# T\n")
+    (repo / "pkg" / "a.py").write_text("A = 5\n")                 # not committed
+    table(repo, "docs/t.md", "bench_t", "| a |", ["pkg/a.py"])
+    rc, text = run(repo)
+    assert rc == 1 and "uncommitted" in text
+    git(repo, "checkout", "pkg/a.py")
+    side = repo / "docs" / "tables" / "bench_t.json"
+    d = json.loads(side.read_text())
+    d.update(uncommitted_diff="", uncommitted_measured=[], doc="docs/other.md")
+    side.write_text(json.dumps(d))
+    rc, text = run(repo)
+    assert rc == 1 and "not docs/t.md" in text
