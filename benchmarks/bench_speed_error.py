@@ -24,8 +24,8 @@ linear extension of the nearest reference triangle), then rigidly aligned, refle
 writes the flat meshes of ``--sizes`` (``disk_<n>.npz``: points, triangles) for such runs. ``--morphoshell DIR ...``
 adds MorphoShell's points: the case directories of its runs on the same meshes (``input.vtk``, the
 outputs in ``output_using_settings.txt/``, the run's GNU ``time -v`` record ``time_v.txt``),
-read by ``fem_morph.shell.morphoshell``: the last output (dial factor 1, the equilibrium), its
-CPU time user + sys from ``time_v.txt``.
+read by ``fem_morph.shell.morphoshell``: the last output, which must be the one its ``log.txt``
+says it wrote at equilibrium at dial factor 1; its CPU time user + sys from ``time_v.txt``.
 
 ``--part director``: the director inverse (λ = Λ fixed, director unknown, Γ = 5·10⁻⁴, its
 defaults) against the λ-inverse (azimuthal director fixed, Γ = 0.005, its defaults) on the same
@@ -240,21 +240,23 @@ def run_shell(n, comm, with_shapes=False, methods=("koiter", "hinge")):
     return (rows, shapes) if with_shapes else rows
 
 
-def gnu_time_cpu(path):
-    """User + system CPU seconds from a GNU ``time -v`` record."""
+def gnu_time(path):
+    """(user + system CPU seconds, elapsed wall seconds) from a GNU ``time -v`` record."""
     text = Path(path).read_text()
     vals = {}
-    for key in ("User time (seconds)", "System time (seconds)"):
-        m = re.search(re.escape(key) + r":\s*([0-9.]+)", text)
+    for key in ("User time (seconds)", "System time (seconds)",
+                "Elapsed (wall clock) time (h:mm:ss or m:ss)"):
+        m = re.search(re.escape(key) + r":\s*([0-9:.]+)", text)
         if not m:
             raise ValueError(f"{path}: no '{key}' line (not a GNU time -v record)")
-        vals[key] = float(m.group(1))
-    return sum(vals.values())
+        vals[key] = sum(float(v) * 60 ** k for k, v in enumerate(reversed(m.group(1).split(":"))))
+    return vals["User time (seconds)"] + vals["System time (seconds)"], vals[key]
 
 
 def run_morphoshell(case_dir, comm):
-    """MorphoShell's point of one run: its last output (which must be at dial factor 1), read
-    with ``fem_morph.shell.morphoshell``; the run's CPU s from its ``time_v.txt``."""
+    """MorphoShell's point of one run: its last output, read with ``fem_morph.shell.morphoshell``,
+    which must be the one its log.txt says it wrote at equilibrium at dial factor 1; the run's
+    CPU s from its ``time_v.txt``."""
     from fem_morph import analysis
     from fem_morph.revolution import cone_angle
     from fem_morph.shell import morphoshell
@@ -264,12 +266,18 @@ def run_morphoshell(case_dir, comm):
     if not outs:
         raise FileNotFoundError(f"{d}: no MorphoShell outputs")
     o = morphoshell.read_output(outs[-1])
-    if not o.dial_factor == 1.0:
-        raise ValueError(f"{outs[-1]}: dial factor {o.dial_factor}, not 1")
+    log = d / "output_using_settings.txt" / "log.txt"
+    m = re.search(r"Equilibrium reached\. Writing VTK output .*?stepcount = (\d+)",
+                  log.read_text() if log.exists() else "")
+    if not (o.dial_factor == 1.0 and m and int(m.group(1)) == o.stepcount):
+        raise ValueError(f"{outs[-1]}: not the equilibrium at dial factor 1 (dial factor "
+                         f"{o.dial_factor}, step {o.stepcount}; log.txt: "
+                         + (f"equilibrium at step {m.group(1)})" if m else "no equilibrium)"))
     beta = analysis.cone_angle(o.positions, comm)
-    row = {"method": "morphoshell", "n_cells": len(case.triangles),
-           "cpu_s": gnu_time_cpu(d / "time_v.txt"), "wall_s": math.nan, "converged": True,
-           "iterations": o.stepcount, "beta_deg": math.degrees(beta),
+    cpu, wall = gnu_time(d / "time_v.txt")
+    row = {"method": "morphoshell", "n_cells": len(case.triangles), "cpu_s": cpu,
+           "wall_s": wall, "converged": True, "iterations": o.stepcount,
+           "beta_deg": math.degrees(beta),
            "error_deg": math.degrees(abs(beta - float(cone_angle(LAMBDA, NU))))}
     return row, (case.points, o.positions)
 
@@ -298,10 +306,10 @@ def plot(part, csv_path, png_path):
                 continue
             x = [float(r["cpu_s"]) for r in rs]
             y = [float(r[ykey]) for r in rs]
-            ax.plot(x, y, markers.get(method, "o-"), label=label, ms=5)
+            line, = ax.plot(x, y, markers.get(method, "o-"), label=label, ms=5)
             for r, xi, yi in zip(rs, x, y):
                 ax.annotate(f"{int(r['n_cells']) / 1000:.1f}k", (xi, yi),
-                            textcoords="offset points",
+                            textcoords="offset points", color=line.get_color(),
                             xytext=(4, 4 if k % 2 == 0 else -11), fontsize=7)
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -316,7 +324,8 @@ def plot(part, csv_path, png_path):
             if ll not in lab:
                 h.append(hh)
                 lab.append(ll)
-    fig.legend(h, lab, fontsize=8, title="point labels: triangles", title_fontsize=7,
+    fig.legend(h, lab, fontsize=8, title="point labels: triangles (in the method's colour)",
+               title_fontsize=7,
                loc="lower center", ncol=min(3, len(lab)))
     fig.tight_layout(rect=(0, 0.1, 1, 0.95))
     fig.savefig(png_path, dpi=110)

@@ -82,15 +82,18 @@ GNU_TIME = """Command terminated by signal 15
 \tUser time (seconds): 523.65
 \tSystem time (seconds): 1.76
 \tPercent of CPU this job got: 52%
+\tElapsed (wall clock) time (h:mm:ss or m:ss): 1:16:38.67
 """
 
 
-def test_gnu_time_cpu(tmp_path):
+def test_gnu_time(tmp_path):
     (tmp_path / "time_v.txt").write_text(GNU_TIME)
-    assert bench.gnu_time_cpu(tmp_path / "time_v.txt") == pytest.approx(525.41, abs=1e-12)
+    cpu, wall = bench.gnu_time(tmp_path / "time_v.txt")
+    assert cpu == pytest.approx(525.41, abs=1e-12)
+    assert wall == pytest.approx(3600 + 16 * 60 + 38.67, abs=1e-9)
     (tmp_path / "bad.txt").write_text("User time 3\n")
     with pytest.raises(ValueError, match="GNU time"):
-        bench.gnu_time_cpu(tmp_path / "bad.txt")
+        bench.gnu_time(tmp_path / "bad.txt")
 
 
 def test_morphoshell_point_is_read_from_its_run(tmp_path):
@@ -105,6 +108,12 @@ def test_morphoshell_point_is_read_from_its_run(tmp_path):
     tm.write_output(d / "output_using_settings.txt" / "stepcount_638378_output.vtk",
                     D["positions"], D["triangles"], 1.0, 638378)
     (d / "time_v.txt").write_text(GNU_TIME)
+    log = d / "output_using_settings.txt" / "log.txt"
+    log.write_text("Reached dial_factor = 1.00000000e+00, now waiting for equilibrium.\n")
+    with pytest.raises(ValueError, match="no equilibrium"):      # still waiting: refused
+        bench.run_morphoshell(d, MPI.COMM_SELF)
+    log.write_text(log.read_text() + "Equilibrium reached. Writing VTK output at 23/12/26 "
+                   "14:31, stepcount = 638378, simulation time = 1.9e+03, dial_factor = 1\n")
     row, (X, P) = bench.run_morphoshell(d, MPI.COMM_SELF)
     assert row["n_cells"] == len(D["triangles"]) and row["iterations"] == 638378
     assert row["cpu_s"] == pytest.approx(525.41, abs=1e-12)
@@ -112,5 +121,5 @@ def test_morphoshell_point_is_read_from_its_run(tmp_path):
     # the fixture's equilibrium: 51.5975° (tests/test_morphoshell.py), exact 51.5970°
     assert abs(row["beta_deg"] - 51.5975) < 5e-4
     (d / "output_using_settings.txt" / "stepcount_638378_output.vtk").unlink()
-    with pytest.raises(ValueError, match="dial factor 0.5"):
+    with pytest.raises(ValueError, match="dial factor 0.5, step 2"):
         bench.run_morphoshell(d, MPI.COMM_SELF)
