@@ -90,9 +90,10 @@ TABLES = "docs/tables"
 
 
 def block_pattern(name=r"[A-Za-z0-9_.-]+"):
-    """The regex of a table block ``<!-- name -->…<!-- /name -->`` (group 1: the name, group 2:
-    the text between the markers)."""
-    return re.compile(r"<!-- (" + name + r") -->\n?(.*?)<!-- /\1 -->", re.S)
+    """The regex of a table block: the line ``<!-- name -->``, the text, the line
+    ``<!-- /name -->``, each marker at the start of its line (group 1: the name, group 2: the
+    text between the markers)."""
+    return re.compile(r"^<!-- (" + name + r") -->[ \t]*\n(.*?)^<!-- /\1 -->", re.S | re.M)
 
 
 def block_hash(text):

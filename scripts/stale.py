@@ -15,8 +15,8 @@ docs/img/ that a demo draws (pictures, not measurements) are declared in docs/im
 with the command that draws them; they are listed, not judged. A cited output under
 bench-results/ (not committed) is judged when present, and only named when absent.
 
-A measured table kept in a document, between ``<!-- name -->`` and ``<!-- /name -->`` in
-README.md or docs/*.md, has its sidecar in ``docs/tables/<name>.json``
+A measured table kept in a document, between the lines ``<!-- name -->`` and ``<!-- /name -->``
+(each marker alone at the start of its line) in README.md or docs/*.md, has its sidecar in ``docs/tables/<name>.json``
 (``provenance.write_block``), with a hash of the block's text: it is judged like a figure, and
 is also stale when its text is not the text that was written (edited by hand since). A block
 without a sidecar fails the check, unless docs/tables/UNTRACKED lists it (``name command``: a
@@ -35,7 +35,7 @@ from pathlib import Path
 EXTS = ("png", "csv", "json", "md", "svg", "gif")
 CITE = re.compile(r"(?:`([^`\s]+)`|!\[[^\]]*\]\(([^)\s]+)\))")
 MEASURED_DIRS = ("docs/img/", "bench-results/")
-BLOCK = re.compile(r"<!-- ([A-Za-z0-9_.-]+) -->\n?(.*?)<!-- /\1 -->", re.S)
+BLOCK = re.compile(r"^<!-- ([A-Za-z0-9_.-]+) -->[ \t]*\n(.*?)^<!-- /\1 -->", re.S | re.M)
 TABLES = "docs/tables"
 
 

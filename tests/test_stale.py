@@ -169,6 +169,13 @@ def test_a_table_edited_by_hand_is_stale(repo):
     assert rc == 1 and "STALE: table docs/t.md#bench_t" in text and "edited" in text
 
 
+def test_a_marker_quoted_inside_a_line_is_not_a_block(repo):
+    (repo / "docs" / "t.md").write_text("A block is `<!-- name -->…<!-- /name -->` in a doc.\n")
+    commit(repo, "doc quoting the markers")
+    rc, text = run(repo)
+    assert rc == 0 and "name" not in text
+
+
 def test_a_table_without_sidecar_fails_unless_listed_as_untracked(repo):
     (repo / "docs" / "t.md").write_text("<!-- bench_old -->\n| a |\n<!-- /bench_old -->\n")
     commit(repo, "bare table")
