@@ -26,7 +26,8 @@ EXIT_NOT_CONVERGED = 2  # a solve did not converge (outputs written), or a solve
 #                        the scene starts from failed (status = failed)
 EXIT_STOPPED = 3       # stopped by --stop-after / FEM_MORPH_STOP_AFTER (rerun to resume)
 EXIT_NOT_SOLVED = 4    # finished and converged, but an inverse minimum is not a solution
-#                        (W_s ≥ 0.01 in more than 1 % of the cells): summary.json → steps
+#                        (W_s ≥ 0.01 in more than 1 % of the cells), or a shape design's
+#                        activation from flat misses its target: summary.json → steps
 EXIT_INTERNAL = 5      # an unexpected error (a bug): the traceback is in run.log
 
 EPILOG = """exit status:
@@ -39,7 +40,9 @@ EPILOG = """exit status:
      starts from failed (summary.json: status = failed)
   3  stopped by --stop-after K / FEM_MORPH_STOP_AFTER (rerun the same command to resume)
   4  finished, but an inverse minimum is not a solution (W_s >= 0.01 in more than 1 % of the
-     cells): the run's summary.json names it under warnings and steps
+     cells), or a shape design ([inverse] shape) activated from flat is not on its target
+     (RMS > 0.2 % of its size, its mirror image, or unstable): the run's summary.json names it
+     under warnings and steps
   5  an unexpected internal error; the traceback is in the folder's run.log
 """
 
@@ -204,8 +207,11 @@ def _run(scenes, args, scene, path, out, level) -> tuple:
     if status == EXIT_NOT_CONVERGED:
         return status, f"finished, but a solve did not converge: {_not_clean(summary)} (exit 2)"
     if status == EXIT_NOT_SOLVED:
-        return status, (f"finished, but an inverse result is not a solution: "
-                         f"{_not_clean(summary)} (exit 4)")
+        inv = (summary.get("steps") or {}).get("inverse")
+        what = ("a shape design's activation from flat misses its target" if inv in (
+            None, "solved") or isinstance(inv, dict) and inv.get("ok") == inv.get("of")
+            else "an inverse result is not a solution")
+        return status, f"finished, but {what}: {_not_clean(summary)} (exit 4)"
     return status, None
 
 

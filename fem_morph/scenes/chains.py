@@ -40,6 +40,7 @@ from .forward import (
     run_activate_family,
     run_check,
     run_relax,
+    run_shape,
     scene_title,
 )
 from .report import (
@@ -412,6 +413,8 @@ def _forward_after_inverse(ctx, folder, target, res, director):
         return {"skipped": "the inverse solve did not converge"}
     if chain == ("inverse", "relax", "activate"):
         return run_check(ctx, folder, target, res, director)
+    if ctx.scene.inverse.shape:
+        return run_shape(ctx, folder, target, res, director, _pin(ctx, target))
     sheet = flat_sheet(target, res, director)
     ctx.built["flat_mesh_from_inverse"] = True
     if ctx.scene.activate.sheet == "domain":

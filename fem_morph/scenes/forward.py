@@ -1,6 +1,7 @@
 """The forward chains of a scene: activation (one sheet or a family over Λ, t or K), the
-relaxation of a target, a design checked by simulation (relaxation against activation), and
-what they write (shapes, PNGs, positions, projector frames); figure titles for every chain."""
+relaxation of a target, a design checked by simulation (relaxation against activation), the
+shape design activated from flat and measured against its target, and what they write (shapes,
+PNGs, positions, projector frames, the design); figure titles for every chain."""
 from __future__ import annotations
 
 import copy
@@ -11,8 +12,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mpi4py import MPI
 
-from .. import analysis, compat, io, meshing, plotting, projector, shell
+from .. import analysis, compat, inverse, io, meshing, plotting, projector, shell
 from ..inverse import flat_sheet
 from ..io import atomic_write_text, gather_rows
 from .build import (
@@ -27,7 +29,7 @@ from .build import (
     write_lambda_grid,
 )
 from .report import write_forward_family_table
-from .schema import FORWARD_FAMILY
+from .schema import FORWARD_FAMILY, SHAPE_WORDS, SceneError
 from .store import MemberWriter, collect_members, member_dir, prepare_family_folder
 
 
@@ -298,6 +300,99 @@ def run_check(ctx, folder, target, res, director) -> dict:
     ctx.timed("outputs", t0)
     summ["files"] = files
     return summ
+
+
+DISTANCE_KEYS = ("rms", "max", "size", "rms_rel", "max_rel", "mirror_rms", "mirror_max",
+                 "mirror_rms_rel", "branch")
+
+
+def run_shape(ctx, folder, target, res, director, pin=None) -> dict:
+    """[inverse] shape: :func:`inverse.solve_shape` with the scene's λ-inverse result ``res``
+    as the metric design (``start``), activated from flat at [activate] thickness by the
+    scene's [activate] path, measured against the target and its mirror image after a rigid
+    alignment by rotation and translation only. Writes into ``folder`` the activation as any
+    activation (``activated.xdmf``/``.png``, ``positions.npz``, the λ grid) and ``design.npz``
+    (:func:`write_design`); returns the activation's summary with ``shape``: the lever, the
+    distance (``rms``, ``max``, ``rms_rel``, ``max_rel`` of the target's size, ``mirror_rms``,
+    ``mirror_rms_rel``, ``branch``), ``stable``, ``solved`` (RMS ≤ ``inverse.SOLVED_RMS`` of
+    the size on the target's branch, a stable state, the λ-inverse a solution) and
+    ``reason``. A design that is not solved is also a warning."""
+    s, comm, a = ctx.scene, ctx.comm, ctx.scene.activate
+    folder = ctx.out if folder is None else Path(folder)
+    lever = s.inverse.shape
+    ctx.progress.info(ctx.progress.labelled(
+        f"shape design '{lever}' ({SHAPE_WORDS.get(lever, lever)}), activated from flat at t = "
+        f"{a.thickness:g}"))
+    t0 = time.perf_counter()
+    try:
+        sr = inverse.solve_shape(target, director, s.material.nu, a.thickness, lever=lever,
+                                 Gamma=s.material.Gamma, pin=pin, start=res,
+                                 activate_kw=activate_kw(ctx))
+    except NotImplementedError:
+        raise SceneError(f"[inverse] shape = '{lever}' ({SHAPE_WORDS.get(lever, lever)}) is not "
+                         "available in this version of fem-morph; use shape = 'bbar'") from None
+    ctx.timed("shape", t0)
+    act, sheet = sr.activation, sr.sheet
+    ctx.built.update(flat_mesh_from_inverse=True, shell=True,
+                     shell_cells=act.shell.n_cells_global, programmed_curvature=True)
+    d = sr.distance
+    shape = {"lever": lever, "converged": bool(act.converged), "solved": bool(sr.solved),
+             "reason": sr.reason, "stable": sr.stable, "design_converged": bool(sr.converged),
+             "distance": {k: d[k] for k in DISTANCE_KEYS}, "solved_rms": inverse.SOLVED_RMS,
+             "bbar_max": sr.stats.get("bbar_max"),
+             "cpu_s": {k: sr.stats.get(f"cpu_{k}_s") for k in ("bbar", "activation")}}
+    summ = act.summary()
+    summ["shape"] = shape
+    ctx.progress.info(ctx.progress.labelled(
+        f"shape design: activation converged={act.converged}, RMS {d['rms_rel']:.2e} and max "
+        f"{d['max_rel']:.2e} of the size from the target ({d['branch']} branch; mirror image "
+        f"{d['mirror_rms_rel']:.2e}), stable={sr.stable}, solved={sr.solved}"))
+    if act.converged and not sr.solved:
+        summ.setdefault("warnings", []).append(
+            f"the shape design does not reach its target: {sr.reason}")
+        ctx.progress.info(f"WARNING: {summ['warnings'][-1]}")
+    t0 = time.perf_counter()
+    files = _forward_outputs(ctx, folder, act.shell, act, np.asarray(sheet.lam, float),
+                             "activated")
+    files += write_design(folder, target, sr, act, comm)
+    ctx.timed("outputs", t0)
+    summ["files"] = files
+    if folder == ctx.out:
+        ctx.results["activate"] = summ
+        ctx.files += files
+    return summ
+
+
+def write_design(folder, target, sr, act, comm) -> list:
+    """``design.npz`` of a shape design ``sr`` (:class:`inverse.ShapeResult`) and its
+    activation ``act``: per cell of the target mesh, in its input order (``cell``), ``lam``,
+    ``bbar`` ((n, 3): b̄_xx, b̄_xy, b̄_yy in the flat coordinates, MorphoShell's layout; zeros
+    for λ alone) and ``flat_centroid``; per node of the flat sheet, sorted as positions.npz
+    (by x, then y), ``reference``, ``target`` (the target there), ``activated`` (the
+    activation from flat) and ``activated_aligned`` (moved onto the target by the rotation and
+    translation of the distance). Rank 0 writes."""
+    mesh = target.mesh
+    n_own = compat.owned_cells(mesh)
+    cell = gather_rows(comm, np.asarray(mesh.topology.original_cell_index[:n_own], np.int64))
+    lam = gather_rows(comm, np.asarray(sr.lam_cells, float))
+    B = (np.asarray(sr.bbar_cells, float).reshape(n_own, 2, 2) if sr.bbar_cells is not None
+         else np.zeros((n_own, 2, 2)))
+    bbar = gather_rows(comm, np.column_stack([B[:, 0, 0], B[:, 0, 1], B[:, 1, 1]]))
+    cent = gather_rows(comm, np.asarray(sr.flat_centroids, float))
+    X = gather_rows(comm, np.asarray(act.reference, float))
+    P = gather_rows(comm, np.asarray(act.positions, float))
+    if comm.rank != 0:
+        return []
+    k = np.argsort(cell)
+    o = np.lexsort((X[:, 1], X[:, 0]))
+    X, P = X[o], P[o]
+    T = np.asarray(sr.sheet.target_of(X), float)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz")
+    os.close(fd)
+    np.savez(tmp, cell=cell[k], lam=lam[k], bbar=bbar[k], flat_centroid=cent[k], reference=X,
+             target=T, activated=P, activated_aligned=analysis.align(P, T, MPI.COMM_SELF))
+    os.replace(tmp, Path(folder) / "design.npz")
+    return ["design.npz"]
 
 
 def run_relax(ctx):

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from .. import userdata
+from ..inverse import SOLVED_RMS
 from ..io import atomic_write_text
 from ..metric import MetricInputError
 from .build import build_director, flat_domain, revolution_setup, target_map
-from .schema import Scene, SceneError
+from .schema import SHAPE_WORDS, Scene, SceneError
 from .store import (
     MANIFEST,
     check_output,
@@ -46,8 +47,9 @@ def _step_verdict(r: dict) -> str:
 
 
 def run_verdict(results: dict) -> dict:
-    """``solved`` (every inverse result a solution; None without an inverse step) and
-    ``steps``: per step of the chain its verdict (families: counted over the members)."""
+    """``solved`` (every inverse result a solution and every shape design's activation from
+    flat on its target, ``[inverse] shape``; None without an inverse step) and ``steps``: per
+    step of the chain its verdict (families: counted over the members)."""
     steps, inv = {}, []
 
     def one(key, r, where=""):
@@ -55,12 +57,14 @@ def run_verdict(results: dict) -> dict:
             return
         v = _step_verdict(r)
         steps.setdefault(key, []).append(f"{where}{v}")
-        if key == "inverse" and r.get("converged") is not None:
+        if key in ("inverse", "shape") and r.get("converged") is not None:
             inv.append(bool(r.get("solved", False)) and bool(r.get("converged")))
 
     for key in ("inverse", "activate", "relax", "check"):
         if key in results:
             one(key, results[key])
+    if isinstance(results.get("activate"), dict) and "shape" in results["activate"]:
+        one("shape", results["activate"]["shape"])
     for m in results.get("family", []):
         if m.get("status") == "not finished":
             steps.setdefault("members", []).append(f"{m['dir']}: not finished")
@@ -70,6 +74,8 @@ def run_verdict(results: dict) -> dict:
             for key in ("activate", "check"):
                 if key in m:
                     one(key, m[key], f"{m['dir']}: ")
+            if isinstance(m.get("activate"), dict) and "shape" in m["activate"]:
+                one("shape", m["activate"]["shape"], f"{m['dir']}: ")
         elif "n_steps" in m or "ok" in m:
             one("activate" if "n_steps" in m else "revolution",
                 dict(m, converged=m.get("converged", m.get("ok"))), f"{m['dir']}: ")
@@ -136,7 +142,11 @@ def write_family_table(ctx, values, names):
     checked = any("check" in m or "activate" in m for m in ctx.results["family"])
     head = ("| member | converged | iterations | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min "
             "| λ max |")
-    if any("check" in m for m in ctx.results["family"]):
+    shape = any("shape" in (m.get("activate") or {}) for m in ctx.results["family"])
+    if shape:
+        head += (" shape design | RMS / size (to the target) | max / size | branch (mirror RMS / "
+                 "size) | stable | solved |")
+    elif any("check" in m for m in ctx.results["family"]):
         head += " simulated | RMS activation↔relaxation | relaxation↔target |"
     elif checked:
         head += " simulated | RMS activation↔target | coverage of the target |"
@@ -152,7 +162,15 @@ def write_family_table(ctx, values, names):
         if checked:
             c = m.get("check") or {}
             a = m.get("activate") or {}
-            if "rms_activation_to_relaxation" in c:
+            if shape and "shape" in a:
+                sh = a["shape"]
+                d = sh["distance"]
+                row += (f" {sh['lever']} | {d['rms_rel']:.2e} | {d['max_rel']:.2e} | "
+                        f"{d['branch']} ({d['mirror_rms_rel']:.2e}) | {sh['stable']} | "
+                        f"{sh['solved']} |")
+            elif shape:
+                row += f" {a.get('skipped') or '-'} | | | | | |"
+            elif "rms_activation_to_relaxation" in c:
                 row += (f" {c['converged']} | {c['rms_activation_to_relaxation']:.2e} | "
                         f"{c['rms_relaxation_to_target']:.2e} |")
             elif "distance_to_target" in a:
@@ -189,6 +207,17 @@ def write_forward_family_table(ctx):
                     f"{m['time_s']:.1f} | {_check_line(m)} |")
     atomic_write_text(ctx.out / "family_table.md", "\n".join(rows) + "\n")
     ctx.files.append("family_table.md")
+
+
+def _shape_line(a) -> str:
+    """The shape design of an activation summary (``[inverse] shape``), in a few words."""
+    sh = (a or {}).get("shape") if isinstance(a, dict) else None
+    if not sh:
+        return ""
+    d = sh["distance"]
+    return (f"; shape design '{sh['lever']}' activated from flat: RMS {d['rms_rel']:.2e}, max "
+            f"{d['max_rel']:.2e} of the size from the target, {d['branch']} branch (mirror "
+            f"image {d['mirror_rms_rel']:.2e}), stable={sh['stable']}, solved={sh['solved']}")
 
 
 def _simulated_line(c) -> str:
@@ -237,6 +266,14 @@ def chain_description(scene: Scene) -> list:
                                                  else "Lambda")
             sheet = ("the inverse's flat sheet" if a.sheet == "inverse" else "the [domain]") \
                 if chain[0] == "inverse" else f"the [domain] {s.domain.shape}, {size}"
+            if s.inverse.shape:
+                lines.append(f"activate: the shape design '{s.inverse.shape}' "
+                             f"({SHAPE_WORDS[s.inverse.shape]}) of the inverse's λ, from flat "
+                             f"on its flat sheet, director '{s.director.name}', ν = {m.nu:g}, t "
+                             f"= {a.thickness:g}; measured against the target and its mirror "
+                             "image (rotation and translation only); solved needs RMS ≤ "
+                             f"{SOLVED_RMS:g} of the size on the target's branch, stable")
+                continue
             lines.append(f"activate: λ = {lam}{f' (Λ = {m.Lambda:g})' if lam == 'Lambda' else ''}"
                          f" on {sheet}, director '{s.director.name}', ν = {m.nu:g}, t = "
                          f"{a.thickness:g}, from {a.start}")
@@ -432,7 +469,7 @@ def _member_line(m) -> str:
         return (f"  {m['dir']}: converged={m.get('converged')}{verdict}, {m.get('iterations')} "
                 f"its, W_s<0.01 in {_fmt(100 * st.get('frac_ws_lt_1e-2', float('nan')), '.2f')} "
                 f"%, λ in [{_fmt(st.get('lam_min'), '.3f')}, {_fmt(st.get('lam_max'), '.3f')}]"
-                + _simulated_line(m.get("check")))
+                + _simulated_line(m.get("check")) + _shape_line(m.get("activate")))
     if "ok" in m:
         return (f"  {m['dir']}: ok={m['ok']}, λ in [{m.get('lam_min')}, {m.get('lam_max')}], "
                 f"profile distance {m.get('profile_distance')}")
@@ -515,6 +552,7 @@ def show(result_dir) -> str:
                     line += f"; {k} {r[k]:.3f}"
             if r.get("distance_to_target"):
                 line += f"; distance to target rms {r['distance_to_target']['rms']:.3g}"
+            line += _shape_line(r)
             lines.append(line)
             lines += [f"  WARNING: {w}" for w in r.get("warnings", [])]
     if "check" in res:

@@ -51,6 +51,10 @@ POSITIONS_FORMATS = ("npz", "csv", "none")
 PROJECTOR_AXES = ("z", "-z", "x", "-x", "y", "-y")
 INVERSE_UNKNOWNS = ("lam", "director")
 INVERSE_STARTS = ("auto", "reference", "conformal")  # = inverse.START_KINDS
+SHAPE_LEVERS = ("bbar", "lam")  # [inverse] shape (= inverse.LEVERS); "" the metric design
+SHAPE_WORDS = {"bbar": "the metric design with the target's second fundamental form as a "
+                       "programmed curvature b̄",
+               "lam": "λ alone, chosen so that the simulated equilibrium is the target"}
 
 
 STOP_ENV = "FEM_MORPH_STOP_AFTER"
@@ -133,6 +137,10 @@ class InverseSpec:
     petsc_options: dict = field(default_factory=dict)  # the Newton steps' linear solve
     #                           (MinimiseOptions.petsc_options; e.g. { ksp_type = "minres" })
     start: str = "auto"       # auto | reference | conformal (inverse.solve(start=...))
+    shape: str = ""           # "": the metric design | "bbar": + the target's second fundamental
+    #                           form as a programmed curvature | "lam": λ alone, the simulated
+    #                           equilibrium closest to the target (inverse.solve_shape); needs
+    #                           solve = ["inverse", "activate"] and [activate] thickness
 
 
 @dataclass
@@ -327,6 +335,11 @@ def from_dict(data: dict, base_dir=".", where="scene") -> Scene:
             kw[k] = _section(cls[0], v, f"[{k}]")
     scene = Scene(**kw)
     _validate(scene, where)
+    if scene.inverse.shape and "thickness" not in (data.get("activate") or {}):
+        raise SceneError(f"{where}: [inverse] shape = '{scene.inverse.shape}' designs the pattern"
+                         " for a sheet of one thickness and activates it from flat at that "
+                         "thickness: give [activate] thickness (e.g. thickness = 0.01, in units "
+                         "of the mesh)")
     return scene
 
 
@@ -432,6 +445,20 @@ def _validate(s: Scene, where):
                 raise SceneError("[target] params c (ρ_m = c/τ) must be ≠ 0")
     _choice(s.inverse.unknown, INVERSE_UNKNOWNS, "[inverse] unknown")
     _choice(s.inverse.start, INVERSE_STARTS, "[inverse] start")
+    if s.inverse.shape:
+        _choice(s.inverse.shape, SHAPE_LEVERS, "[inverse] shape")
+        lead = f"[inverse] shape = '{s.inverse.shape}' (a pattern whose activation from flat is " \
+            "the target)"
+        if solve != ("inverse", "activate"):
+            raise SceneError(f"{lead} is checked by activating it from flat: it needs solve = "
+                             f"['inverse', 'activate']; got {list(solve)}")
+        if s.inverse.unknown != "lam":
+            raise SceneError(f"{lead} designs λ per cell for the scene's [director]: it needs "
+                             f"[inverse] unknown = 'lam'; got '{s.inverse.unknown}'")
+        if s.activate.start != "flat" or s.activate.sheet != "inverse":
+            raise SceneError(f"{lead} is activated from flat on the inverse's flat sheet: it "
+                             "needs [activate] start = 'flat' and sheet = 'inverse'; got start = "
+                             f"'{s.activate.start}', sheet = '{s.activate.sheet}'")
     if s.inverse.start == "conformal" and s.inverse.unknown == "director":
         raise SceneError("[inverse] start = 'conformal' needs unknown = 'lam'")
     for sec in ("inverse", "activate"):
