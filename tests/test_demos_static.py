@@ -22,6 +22,7 @@ SCENE_DEMOS = {
     "twister_family.py": {"twister_family"},
     "twister_extras.py": {"twister_six_lobes"},
     "fig7_channel_family.py": {"fig7_channel_family"},
+    "shape_twister.py": {"shape_twister"},
 }
 
 

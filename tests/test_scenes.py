@@ -143,6 +143,22 @@ BAD_SCENES = [
                                   "got 'sphere_smooth'"]),
     ("solve = ['relax']\n[target]\nkind = 'file'\nfile = 'm.stl'\n",
      ["solve = ['relax'] needs an analytic [target]", "['inverse', 'relax', 'activate']"]),
+    ("solve = ['inverse', 'activate']\n[target]\nkind = 'twister'\n[inverse]\nshape = 'curvature'\n[activate]\nthickness = 0.01\n",
+     ["[inverse] shape 'curvature' is not known", "bbar, lam"]),
+    ("solve = ['inverse', 'activate']\n[target]\nkind = 'twister'\n[inverse]\nshape = 'bbar'\n",
+     ["[inverse] shape = 'bbar'", "give [activate] thickness"]),
+    ("solve = ['inverse']\n[target]\nkind = 'twister'\n[inverse]\nshape = 'bbar'\n"
+     "[activate]\nthickness = 0.01\n",
+     ["[inverse] shape = 'bbar'", "needs solve = ['inverse', 'activate']", "got ['inverse']"]),
+    ("solve = ['inverse', 'relax', 'activate']\n[target]\nkind = 'twister'\n[inverse]\n"
+     "shape = 'bbar'\n[activate]\nthickness = 0.01\n",
+     ["[inverse] shape = 'bbar'", "needs solve = ['inverse', 'activate']"]),
+    ("solve = ['inverse', 'activate']\n[target]\nkind = 'twister'\n[inverse]\nshape = 'bbar'\nunknown = 'director'\n[activate]\nthickness = 0.01\n",
+     ["[inverse] shape = 'bbar'", "needs [inverse] unknown = 'lam'", "got 'director'"]),
+    ("solve = ['inverse', 'activate']\n[target]\nkind = 'twister'\n[inverse]\nshape = 'bbar'\n[activate]\nthickness = 0.01\nstart = 'base'\n",
+     ["[inverse] shape = 'bbar'", "[activate] start = 'flat' and sheet = 'inverse'"]),
+    ("solve = ['inverse', 'activate']\n[target]\nkind = 'twister'\n[inverse]\nshape = 'lam'\n[activate]\nthickness = -0.01\n",
+     ["[activate] thickness must be > 0"]),
     ("material = 3\n", ["[material] must be a table"]),
     ("solve = ['inverse'\n", ["not valid TOML"]),
 ]
@@ -190,7 +206,7 @@ def test_earlier_step_keys_are_read_as_step(tmp_path):
 
 
 #: demos that no scene can run yet, with the reason (each is a gap of the scene schema)
-LIBRARY_ONLY_DEMOS = {"shape_twister.py": "no scene key runs inverse.solve_shape yet"}
+LIBRARY_ONLY_DEMOS = {}
 
 
 def test_bundled_scenes_one_per_figure():
@@ -206,6 +222,68 @@ def test_bundled_scenes_one_per_figure():
     for d in demos:
         named = any(f"demos/{d}" in t for t in text.values())
         assert named != (d in LIBRARY_ONLY_DEMOS), f"bundled scene for {d}: {named}"
+
+
+def test_shape_key_levers_and_fingerprint(tmp_path):
+    """[inverse] shape takes the library's levers; unset, it is left out of the resolved scene
+    (a scene without the key keeps the fingerprint it had before the key existed); set, it
+    is part of it."""
+    from fem_morph import inverse
+
+    assert scenes.SHAPE_LEVERS == inverse.LEVERS
+    text = ("solve = ['inverse', 'activate']\n[target]\nkind = 'twister'\n"
+            "[activate]\nthickness = 0.01\n")
+    p = write_scene(tmp_path, text)
+    plain = scenes.resolved(scenes.load(p))
+    assert "shape" not in plain["scene"]["inverse"]
+    assert scenes.resolved(scenes.load(p, ['inverse.shape=""'])) == plain
+    for lever in inverse.LEVERS:
+        r = scenes.resolved(scenes.load(p, [f"inverse.shape={lever}"]))
+        assert r["scene"]["inverse"]["shape"] == lever
+        assert scenes.fingerprint(r) != scenes.fingerprint(plain)
+    with pytest.raises(scenes.SceneError, match="give \\[activate\\] thickness"):
+        scenes.load(write_scene(tmp_path, text.replace("[activate]\nthickness = 0.01\n", ""),
+                                "no_t.toml"), ["inverse.shape=bbar"])
+
+
+def test_shape_lever_reaches_solve_shape_and_a_missing_one_is_an_input_error(tmp_path,
+                                                                            monkeypatch):
+    """The scene's [inverse] shape, [activate] thickness, [material] ν and Γ, and its inverse
+    result (as the metric design, ``start``) reach inverse.solve_shape; a lever the library
+    does not provide (NotImplementedError) is one line naming the key, exit 1, recorded as
+    failed in the step that ran it."""
+    from fem_morph import inverse
+
+    seen = {}
+
+    def solve_shape(target, director, nu, thickness, **kw):
+        seen.update(kw, nu=nu, thickness=thickness)
+        raise NotImplementedError("not here")
+
+    monkeypatch.setattr(inverse, "solve_shape", solve_shape)
+    p = write_scene(tmp_path, """
+        solve = ["inverse", "activate"]
+        [material]
+        Gamma = 0.004
+        [target]
+        kind = "cone"
+        [domain]
+        n_triangles = 300
+        [inverse]
+        shape = "lam"
+        [activate]
+        thickness = 0.02
+    """ + SMALL)
+    with pytest.raises(scenes.SceneError) as e:
+        scenes.run(scenes.load(p), tmp_path / "a", MPI.COMM_SELF, verbosity=0)
+    msg = str(e.value)
+    assert "[inverse] shape = 'lam'" in msg and "not available" in msg and "\n" not in msg, msg
+    assert "NotImplementedError" not in msg
+    assert seen["lever"] == "lam" and seen["thickness"] == 0.02 and seen["nu"] == 0.5
+    assert seen["Gamma"] == 0.004 and isinstance(seen["start"], inverse.InverseResult)
+    d = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert d["status"] == "failed" and "[inverse] shape = 'lam'" in d["error"]["message"]
+    assert cli.main(["run", str(p), "--out", str(tmp_path / "b"), "-q"]) == 1
 
 
 # ----------------------------------------------------------------------------- building
@@ -251,9 +329,10 @@ def test_revolution_builds_no_finite_elements(tmp_path):
 # The bundled inverse scenes at test sizes (300-1 200 cells): converged minima that are not
 # solutions (measured: W_s < 0.01 in 97.7 % of the cells for the 300-cell cone and twisters,
 # 80 % for the 800-cell twister at τ = 1 of the cookie cutter, 88.6 % for the 1 200-cell
-# pinned channel at τ = 1), so they exit 4.
+# pinned channel at τ = 1), so they exit 4; shape_twister's τ = 0.75 shape design activated from
+# flat lands 1.1e-2 of the size from its target at 1.5k cells (more than the 0.2 % of solved).
 NOT_SOLVED_SMALL = {"quickstart_cone", "twister_family", "fig7_channel_family",
-                    "twister_cookie_cutter", "fig7_projector"}
+                    "twister_cookie_cutter", "fig7_projector", "shape_twister"}
 
 
 def test_member_folders_keep_exact_values(tmp_path):
@@ -292,7 +371,8 @@ SMALL_SETS = {
     "twister_cookie_cutter": ["domain.n_triangles=800", "family.values=[0.0, 1.0]"],
     "fig7_projector": ["domain.n_triangles=1200", "family.values=[0.0, 1.0]",
                        "output.projector=40"],
-    "director_cone": ["domain.n_triangles=1500"]}
+    "director_cone": ["domain.n_triangles=1500"],
+    "shape_twister": ["domain.n_triangles=1500", "family.values=[0.0, 0.75]"]}
 
 
 @pytest.fixture(scope="module")
@@ -474,6 +554,73 @@ def test_bundled_director_cone_makes_its_target(small_run):
     azimuthal field) is tests/test_director_inverse.py's."""
     dist = _results(small_run("director_cone")[1], "activate")["distance_to_target"]
     assert dist["rms"] / dist["target_size"] < 0.02, dist
+
+
+@pytest.mark.slow
+def test_bundled_shape_twister_lands_on_its_target(small_run):
+    """[inverse] shape = "bbar" (shape_twister at 1.5k cells, τ = 0 and 0.75, t = 0.01): each
+    member's activation from flat is on the target's side (its mirror image ≥ 10 % of the
+    size away: measured 19 % and 30 %) and stable. Measured RMS to the target: 1.0e-3 (the
+    cone, solved: ≤ 0.2 %) and 1.1e-2 at τ = 0.75 (not solved: the nematic ā's residual,
+    docs/shape.md §6; the metric-only design of the same inverse lands on the mirror image,
+    30.6 % from the target and 3.8 % from its mirror image at 1.2k cells). Bounds: 2e-3 (the
+    solved criterion) and 2e-2 (< 1.9× the measured, below the metric design's miss on either
+    branch). design.npz is checked independently: the RMS of its aligned activation against
+    its target is the summary's; b̄ is the target's second fundamental form: the cone is
+    developable, det b̄ ≈ 0 (median |det b̄|/|b̄|² measured 0.022, bound 0.05; the twister's
+    0.27, bound > 0.1); λ is the inverse's (the member's λ range)."""
+    status, out = small_run("shape_twister")
+    fam = {m["member"]: m for m in _results(out, "family")}
+    assert set(fam) == {0.0, 0.75}
+    for tau, bound in ((0.0, 2e-3), (0.75, 2e-2)):
+        sh = fam[tau]["activate"]["shape"]
+        d = sh["distance"]
+        assert sh["lever"] == "bbar" and sh["converged"] and sh["stable"], (tau, sh)
+        assert d["branch"] == "target" and d["mirror_rms_rel"] > 0.1, (tau, d)
+        assert d["rms_rel"] < bound, (tau, d)
+        assert sh["solved"] == (d["rms_rel"] <= 2e-3 and fam[tau]["solved"]), (tau, sh)
+        z = np.load(out / fam[tau]["dir"] / "design.npz")
+        A, T = z["activated_aligned"], z["target"]
+        rms = np.sqrt(np.mean(np.sum((A - T) ** 2, axis=1))) / np.ptp(T, axis=0).max()
+        assert rms == pytest.approx(d["rms_rel"], rel=1e-9)
+        assert len(z["lam"]) == fam[tau]["stats"]["n_cells"] == len(z["bbar"])
+        assert z["lam"].min() == pytest.approx(fam[tau]["stats"]["lam_min"], rel=1e-12)
+        B = z["bbar"]
+        gauss = np.median(np.abs(B[:, 0] * B[:, 2] - B[:, 1] ** 2)
+                          / (B[:, 0] ** 2 + 2 * B[:, 1] ** 2 + B[:, 2] ** 2))
+        assert gauss < 0.05 if tau == 0 else gauss > 0.1, (tau, gauss)
+        assert (out / fam[tau]["dir"] / "positions.npz").exists()
+    assert fam[0.0]["activate"]["shape"]["solved"] is True
+    steps = json.loads((out / "summary.json").read_text())["steps"]
+    assert steps["shape"]["ok"] == 1 and steps["shape"]["of"] == 2, steps
+    table = (out / "family_table.md").read_text()
+    assert "shape design" in table and "| bbar |" in table
+
+
+@pytest.mark.mpi
+def test_shape_scene_same_distance_on_any_ranks(tmp_path):
+    """[inverse] shape = "bbar" on the τ = 0.75 twister (800 cells, t = 0.01, one target) under
+    mpirun gives the serial distance to the target and to its mirror image, and the same
+    branch. Measured on 2 ranks: relative difference 1.8e-8 in the RMS, 5.2e-8 in the max,
+    1e-10 to the mirror image (the Newton tolerances of the λ-inverse and the activation: the
+    partitions sum in another order); bound 1e-6. (About 25 s of CPU per rank.)"""
+    comm = MPI.COMM_WORLD
+    folder = Path(comm.bcast(str(tmp_path), root=0))
+    p = folder / "s.toml"
+    if comm.rank == 0:
+        write_scene(folder, 'solve = ["inverse", "activate"]\n[target]\nkind = "twister"\n'
+                    'params = {tau = 0.75}\n[domain]\nn_triangles = 800\n[inverse]\n'
+                    'shape = "bbar"\n[activate]\nthickness = 0.01\n[output]\npng = false\n'
+                    'xdmf = false\nlambda_grid = 0\n', "s.toml")
+    comm.barrier()
+    sc = scenes.load(p)
+    par = scenes.run(sc, folder / "par", comm, verbosity=0)
+    ser = scenes.run(sc, folder / f"ser{comm.rank}", MPI.COMM_SELF, verbosity=0)
+    a, b = (r["results"]["activate"]["shape"] for r in (par, ser))
+    assert a["converged"] and b["converged"] and a["stable"] and b["stable"]
+    assert a["distance"]["branch"] == b["distance"]["branch"] == "target"
+    for k in ("rms_rel", "max_rel", "mirror_rms_rel"):
+        assert math.isclose(a["distance"][k], b["distance"][k], rel_tol=1e-6), k
 
 
 @pytest.mark.slow
