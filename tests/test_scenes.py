@@ -595,6 +595,9 @@ def test_bundled_shape_twister_lands_on_its_target(small_run):
     assert steps["shape"]["ok"] == 1 and steps["shape"]["of"] == 2, steps
     table = (out / "family_table.md").read_text()
     assert "shape design" in table and "| bbar |" in table
+    shown = scenes.show(out)
+    assert "shape design 'bbar' activated from flat" in shown and "step shape: 1 of 2 ok" in shown
+    assert "WARNING: the shape design does not reach its target" in shown
 
 
 @pytest.mark.mpi

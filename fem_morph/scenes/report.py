@@ -585,7 +585,9 @@ def show(result_dir) -> str:
     lines[1] = lines[1].replace("SOLVED", str(solved))
     for m in family or []:
         lines.append(_member_line(m))
-        lines += [f"    WARNING: {w}" for w in m.get("warnings", [])]
+        lines += [f"    WARNING: {w}" for w in m.get("warnings", [])
+                  + ((m.get("activate") or {}).get("warnings", []) if isinstance(
+                      m.get("activate"), dict) else [])]
     if d.get("warnings"):
         lines.append(f"{len(d['warnings'])} warning(s): see above")
     for key, verdict in (d.get("steps") or {}).items():
