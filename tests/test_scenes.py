@@ -241,6 +241,8 @@ def test_shape_key_levers_and_fingerprint(tmp_path):
         r = scenes.resolved(scenes.load(p, [f"inverse.shape={lever}"]))
         assert r["scene"]["inverse"]["shape"] == lever
         assert scenes.fingerprint(r) != scenes.fingerprint(plain)
+    chain = scenes.chain_description(scenes.load(p, ["inverse.shape=bbar"]))
+    assert any("activate: the shape design 'bbar'" in x and "t = 0.01" in x for x in chain)
     with pytest.raises(scenes.SceneError, match="give \\[activate\\] thickness"):
         scenes.load(write_scene(tmp_path, text.replace("[activate]\nthickness = 0.01\n", ""),
                                 "no_t.toml"), ["inverse.shape=bbar"])
