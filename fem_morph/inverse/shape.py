@@ -29,19 +29,29 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import dolfinx
 import numpy as np
+import ufl
+from dolfinx.fem.petsc import assemble_vector
 from mpi4py import MPI
+from petsc4py import PETSc
 from scipy.sparse import csr_matrix
 
 from .. import analysis, compat, meshing, minimise, shell
 from ..errors import InputError
 from ..metric import abar as nematic_abar
+from ..shell.energy import cell_psi
 from .common import InverseResult
 from .flat import FlatSheet, flat_sheet
 from .lam import solve as solve_lam
 
 LEVERS = ("bbar", "lam")
 SOLVED_RMS = 2e-3  # solved: the activation from flat within 0.2 % of the target's size (RMS)
+REFINE_ITERATIONS = 20  # Gauss–Newton steps of the equilibrium's distance in s = log λ (at most)
+REFINE_STALL = 0.02     # ... ended when two accepted steps in a row cut the distance by < 2 %
+REFINE_MIN_STEPS = 6    # ... but not before this step (the damping μ starts large)
+REFINE_STEP = 0.05      # largest change of s = log λ in one cell per step
+REFINE_CG = 30          # CGLS iterations per step (each one forward and one adjoint solve)
 
 
 class ShapeInputError(InputError):
@@ -111,13 +121,15 @@ def _to_target_cells(target, sheet_mesh, values) -> np.ndarray:
 def shape_sheet(target, result, director=None, thickness: float = 0.01,
                 bbar: bool = True) -> FlatSheet:
     """The flat sheet of a design (``result``: a :class:`ShapeResult` or an
-    :class:`inverse.InverseResult`): :func:`inverse.flat_sheet` and, with ``bbar``, b̄ = the
-    target's second fundamental form on it (:func:`second_form_on`). ``director``: the
+    :class:`inverse.InverseResult`): :func:`inverse.flat_sheet` (λ the result's, refined for
+    a refined ShapeResult) and, with ``bbar``, b̄ = the target's second fundamental form on it
+    (:func:`second_form_on`; a ShapeResult's own b̄ when it has one). ``director``: the
     design's (default: the ShapeResult's). Collective."""
-    inv = result.inverse if isinstance(result, ShapeResult) else result
     if director is None and isinstance(result, ShapeResult) and result.sheet is not None:
         director = result.sheet.director
-    fs = flat_sheet(target, inv, director)
+    fs = flat_sheet(target, result, director)  # a ShapeResult's own λ (refined) and b̄
+    if isinstance(result, ShapeResult) and result.bbar_cells is not None:
+        return fs if bbar else dataclasses.replace(fs, bbar=None)
     B = second_form_on(fs.mesh, fs.target_of, thickness) if bbar else None
     return dataclasses.replace(fs, bbar=B)
 
@@ -171,33 +183,256 @@ def check_sheet(sheet: FlatSheet, nu: float, thickness: float, **activate_kw) ->
     return act, dist, stable
 
 
+# ----------------------------------------------------------------------------- λ refined
+class EquilibriumSensitivity:
+    """The sensitivity of a shell's equilibrium y(s) to s = log λ per cell (Koiter, with or
+    without b̄), for the bilevel design: g(y, s) = ∂Π/∂y = 0 gives
+
+        J = dy/ds = −H⁻¹ ∂g/∂s,   Jᵀw = −(∂g/∂s)ᵀ H⁻¹ w,
+
+    H the Hessian at y (factorised once per design step, :meth:`factorise`). ∂g/∂s enters
+    through ā only (eq. nematic metric, ψ fixed): ∂ā/∂s = 2λ² n⊗n − 2ν λ^(−2ν) n⊥⊗n⊥, and the
+    products are exact UFL derivatives of the shell's own two forms (the stretch form in φ,
+    the bending form in the patch field q = Q φ, :mod:`shell.koiter`): the forward product
+    assembles ∂g/∂ā·δā as a vector of φ, the adjoint one ∂(g·z)/∂ā per cell (DG0 test).
+    Pinned dofs carry no sensitivity (rows and columns of H fixed). Collective."""
+
+    def __init__(self, sh: shell.Shell, psi, nu: float):
+        if sh.bending != "koiter":
+            raise ShapeInputError("the λ refinement needs the Koiter shell (bending='koiter')")
+        self.sh, self.psi, self.nu = sh, np.asarray(psi, float), float(nu)
+        pt = sh.patches
+        Q = sh.Q
+        v = ufl.TestFunction(Q)
+        self.z = dolfinx.fem.Function(sh.V)
+        self.qz = dolfinx.fem.Function(pt.Vq)
+        self.dabar = [dolfinx.fem.Function(Q) for _ in range(3)]
+        g_s = ufl.derivative(sh.stretch_form, sh.w, ufl.TestFunction(sh.V))
+        g_b = ufl.derivative(sh.bend_form, pt.q, ufl.TestFunction(pt.Vq))
+        self._fwd_s = compat.form(sum(ufl.derivative(g_s, a, d)
+                                      for a, d in zip(sh.abar_fn, self.dabar)))
+        self._fwd_b = compat.form(sum(ufl.derivative(g_b, a, d)
+                                      for a, d in zip(sh.abar_fn, self.dabar)))
+        gz = ufl.derivative(sh.stretch_form, sh.w, self.z) \
+            + ufl.derivative(sh.bend_form, pt.q, self.qz)
+        self._adj = [compat.form(ufl.derivative(gz, a, v)) for a in sh.abar_fn]
+        prob = sh.problem
+        self._rhs = prob.A.createVecRight()
+        self._x = self._rhs.duplicate()
+        self._bq = pt.q.vector.duplicate()
+        n_own = self._rhs.getLocalSize()
+        self._pinned = pt.bc_local[pt.bc_local < n_own]
+        self.n_solves = 0
+
+    def set_lam(self, s) -> None:
+        """ā := the nematic metric at λ = exp(s) per owned cell."""
+        self.sh.set_abar(nematic_abar(self.psi, np.exp(s), self.nu))
+        self._dA = self.dabar_ds(s)
+
+    def dabar_ds(self, s) -> np.ndarray:
+        """∂(ā₁₁, ā₁₂, ā₂₂)/∂s per owned cell (n, 3)."""
+        lam = np.exp(np.asarray(s, float))
+        c, sn = np.cos(self.psi), np.sin(self.psi)
+        dp, dq = 2.0 * lam**2, -2.0 * self.nu * lam ** (-2.0 * self.nu)
+        return np.stack([dp * c * c + dq * sn * sn, (dp - dq) * c * sn,
+                         dp * sn * sn + dq * c * c], axis=1)
+
+    def factorise(self) -> int:
+        """LDLᵀ of the Hessian at the current state; returns its negative pivots."""
+        prob = self.sh.problem
+        prob.hessian(prob.A)
+        return prob.factorise()
+
+    def _solve(self, arr) -> np.ndarray:
+        self._rhs.getArray()[:] = arr
+        self._rhs.getArray()[self._pinned] = 0.0
+        if not self.sh.problem.solve_factorised(self._rhs, self._x):
+            raise minimise.MinimiseError("the sensitivity solve with the shell's Hessian failed")
+        self.n_solves += 1
+        return self._x.getArray().copy()
+
+    def forward(self, ds) -> np.ndarray:
+        """J δs = dy/ds · δs, (n_owned, 3)."""
+        sh = self.sh
+        for k, f in enumerate(self.dabar):
+            f.x.array[sh._dg0] = self._dA[:, k] * ds
+            f.x.scatter_forward()
+        F = assemble_vector(self._fwd_s)
+        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        with self._bq.localForm() as loc:
+            loc.set(0.0)
+        assemble_vector(self._bq, self._fwd_b)
+        self._bq.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        sh.patches.Qf.multTransposeAdd(self._bq, F, F)
+        out = -self._solve(F.getArray()).reshape(-1, 3)
+        F.destroy()
+        return out
+
+    def adjoint(self, w) -> np.ndarray:
+        """Jᵀ w per owned cell, for w (n_owned, 3)."""
+        sh = self.sh
+        self.z.vector.array[:] = self._solve(np.asarray(w, float).ravel())
+        self.z.x.scatter_forward()
+        sh.patches.Qf.mult(self.z.vector, self.qz.vector)
+        self.qz.x.scatter_forward()
+        sh.patches.update(sh.w)
+        G = np.zeros(sh.n_cells)
+        for k, f in enumerate(self._adj):
+            vec = assemble_vector(f)
+            vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            G += vec.getArray()[sh._dg0] * self._dA[:, k]
+            vec.destroy()
+        return -G
+
+    def release(self) -> None:
+        for obj in (self._rhs, self._x, self._bq):
+            obj.destroy()
+
+
+def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot) -> tuple:
+    """min ‖J x + r‖² + damp ‖x‖² by CGLS (one forward and one adjoint product per iteration);
+    stops when the normal residual fell by 1e-3 (in norm). Returns (x, iterations)."""
+    x = np.zeros(J.sh.n_cells)
+    res = -np.asarray(r, float)
+    sv = J.adjoint(res)
+    p = sv.copy()
+    gam = g0 = dot(sv, sv)
+    if g0 == 0:
+        return x, 0
+    it = 0
+    for it in range(1, iterations + 1):
+        q = J.forward(p)
+        alpha = gam / (dot(q, q) + damp * dot(p, p))
+        x += alpha * p
+        res -= alpha * q
+        sv = J.adjoint(res) - damp * x
+        gnew = dot(sv, sv)
+        if gnew < 1e-6 * g0:
+            break
+        p = sv + (gnew / gam) * p
+        gam = gnew
+    return x, it
+
+
+def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
+               options: minimise.MinimiseOptions | None = None) -> dict:
+    """The bilevel design on ``act``'s shell (an activation of ``sheet`` from flat, its Shell in
+    the state reached): s = log λ per cell minimising the distance of the *simulated*
+    equilibrium to the target,
+
+        D(s) = ½ Σ_nodes |y(s) − (R φ_T + c)|² / N,   g(y(s), s) = 0,
+
+    R, c the rigid alignment (rotation, translation) of the target onto y. Gauss–Newton with
+    Levenberg–Marquardt damping μ: each step solves (JᵀJ + μ I) δs = −Jᵀ r by CGLS with the
+    sensitivity J = dy/ds of :class:`EquilibriumSensitivity` (the Hessian at y factorised once,
+    then two solves per CGLS iteration), limits max|δs| to REFINE_STEP, re-solves the
+    equilibrium by Newton from the current state (the branch the sheet is on), and accepts the
+    step if D fell (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps,
+    or when two accepted steps in a row cut D by less than REFINE_STALL (from step
+    REFINE_MIN_STEPS on), or when a re-solve
+    lands on a state with negative Hessian eigenvalues. Returns ``s``, ``rms`` (√(2D), absolute,
+    the last accepted), ``history`` (one dict per step). Collective."""
+    sh = act.shell
+    comm = sh.comm
+    opt = options or minimise.MinimiseOptions(gtol=1e-10, rtol=1e-8)
+    psi = cell_psi(sheet.director, sh)
+    J = EquilibriumSensitivity(sh, psi, nu)
+    T = np.asarray(sheet.target_of(sh.X[: sh.n_nodes]), float)
+    n = sh.n_nodes_global
+
+    def dot(a, b):
+        return comm.allreduce(float(np.dot(np.ravel(a), np.ravel(b))), op=MPI.SUM)
+
+    def residual():
+        y = sh.positions()
+        R, c = analysis.kabsch(T, y, comm)
+        r = y - (T @ R.T + c)
+        return r, 0.5 * dot(r, r) / n
+
+    s = np.asarray(s0, float).copy()
+    J.set_lam(s)
+    first = minimise.minimise(sh.problem, opt)   # the state of act at its own λ: ≈ 0 steps
+    r, D = residual()
+    hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations, "accepted": True}]
+    mu, small = None, 0
+    try:
+        for k in range(1, max_it + 1):
+            neg = J.factorise()
+            if neg:
+                hist[-1]["negative_pivots"] = neg
+                break
+            if mu is None:  # the first damping: 1 % of the mean normal-equation scale
+                g = J.adjoint(r)
+                mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
+            x, its = _cgls(J, r, mu, REFINE_CG, dot)
+            big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
+            if big > REFINE_STEP:
+                x *= REFINE_STEP / big
+            state = sh.problem.state_vector()
+            J.set_lam(s + x)
+            res = minimise.minimise(sh.problem, opt)
+            r2, D2 = residual()
+            ok = res.converged and D2 < D
+            hist.append({"step": k, "rms": math.sqrt(2 * D2), "cg": its, "mu": mu,
+                         "max_ds": min(big, REFINE_STEP), "newton": res.iterations,
+                         "accepted": bool(ok)})
+            if ok:
+                small = small + 1 if D2 > (1 - REFINE_STALL) * D else 0
+                s, r, D = s + x, r2, D2
+                mu *= 0.3
+                if small >= 2 and k >= REFINE_MIN_STEPS:
+                    break
+            else:
+                sh.problem.set_state(state)
+                J.set_lam(s)
+                minimise.minimise(sh.problem, opt)
+                mu *= 10.0
+            state.destroy()
+    finally:
+        J.release()
+    return {"s": s, "rms": math.sqrt(2 * D), "history": hist, "solves": J.n_solves}
+
+
 # ----------------------------------------------------------------------------- the design
 def solve_shape(target, director, nu: float, thickness: float, lever: str = "bbar",
                 Gamma: float = 0.005, pin=None, start=None, *, check: bool = True,
-                inverse_kw: dict | None = None, activate_kw: dict | None = None) -> ShapeResult:
+                refine: int | None = None, inverse_kw: dict | None = None,
+                activate_kw: dict | None = None) -> ShapeResult:
     """A pattern whose activation from flat is ``target`` (docs/shape.md).
 
-    ``lever="bbar"``: ā from the λ-inverse (:func:`inverse.solve` with ``Gamma``, ``pin``;
-    ``start``: its start kind, or an :class:`inverse.InverseResult` of this target to take as
-    the metric design), b̄ = the target's second fundamental form pulled back to the flat sheet
-    by the Koiter patch operator (:func:`second_form_on`). ``lever="lam"`` (λ alone, the
-    simulated equilibrium as close as possible to the target) is not available.
+    The metric design first: ā from the λ-inverse (:func:`inverse.solve` with ``Gamma``,
+    ``pin``; ``start``: its start kind, or an :class:`inverse.InverseResult` of this target to
+    take as the metric design) on the flat sheet u it finds. Then the lever:
+
+    - ``"bbar"``: b̄ = the target's second fundamental form pulled back to the flat sheet by the
+      Koiter patch operator (:func:`second_form_on`): the target's bending energy is at its
+      floor, zero, and b̄ selects the target's side.
+    - ``"lam"``: λ alone (b̄ = 0). The activation from flat starts bowed to the target's side
+      (the sign of the target's area-weighted mean curvature, a start the user gives the sheet);
+      with b̄ = 0 a shape and its mirror image have the same energy.
+
+    ``refine`` (default REFINE_ITERATIONS; 0: none): with either lever, λ (per cell, on the
+    same flat sheet) is then refined so that the *simulated* equilibrium is as close as possible
+    to the target (:func:`refine_lam`, Gauss–Newton on the distance, the adjoint of the shell's
+    Hessian), from the state the activation from flat reached; the refined design is activated
+    from flat again and kept if it lands closer to the target than the unrefined one (else the
+    unrefined design is the result; ``stats["refine"]`` says what happened).
 
     ``check`` (default): activate the design from flat at ``thickness`` by the default path
     (``activate_kw`` go to :func:`shell.activate`) and measure the distance to the target and
-    to its mirror image (:func:`target_distance`) and the stability of the state reached.
-    ``solved`` needs that check: the λ-inverse solved, the activation converged, RMS ≤
-    SOLVED_RMS × size, the target's branch (not its mirror image), stable. Collective."""
+    to its mirror image (:func:`target_distance`) and the stability of the state reached; the
+    refinement needs it (``check=False`` refines nothing). ``solved`` needs that check: the
+    λ-inverse solved, the activation converged, RMS ≤ SOLVED_RMS × size, the target's branch
+    (not its mirror image), stable. Collective."""
     if lever not in LEVERS:
         raise ShapeInputError(f"lever must be one of {LEVERS}; got {lever!r}")
-    if lever == "lam":
-        raise NotImplementedError(
-            "lever='lam' (λ chosen so that the simulated equilibrium is the target: the bilevel "
-            "problem with an adjoint gradient) is not implemented; use lever='bbar' (a "
-            "programmed curvature b̄ with the λ-inverse's metric)")
     if isinstance(thickness, bool) or not isinstance(thickness, (int, float, np.floating)) \
             or not math.isfinite(thickness) or thickness <= 0:
         raise ShapeInputError(f"thickness must be a finite number > 0; got {thickness!r}")
+    refine = REFINE_ITERATIONS if refine is None else refine
+    if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
+        raise ShapeInputError(f"refine must be a whole number ≥ 0 of Gauss–Newton steps; got "
+                              f"{refine!r}")
     comm = target.mesh.comm
     t0 = time.process_time()
     if isinstance(start, InverseResult):
@@ -211,21 +446,52 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         t_inv = time.process_time() - t0
     t1 = time.process_time()
     fs = flat_sheet(target, inv, director)
-    B = second_form_on(fs.mesh, fs.target_of, thickness)
-    sheet = dataclasses.replace(fs, bbar=B)
+    B_T = second_form_on(fs.mesh, fs.target_of, thickness)
+    sheet = dataclasses.replace(fs, bbar=B_T if lever == "bbar" else None)
     t_bbar = time.process_time() - t1
     stats = dict(inv.stats)
     stats.update(cpu_inverse_s=t_inv, cpu_bbar_s=t_bbar,
-                 bbar_max=comm.allreduce(float(np.abs(B).max(initial=0.0)), op=MPI.MAX))
+                 bbar_max=comm.allreduce(float(np.abs(B_T).max(initial=0.0)), op=MPI.MAX))
+    akw = dict(activate_kw or {})
+    if lever == "lam":  # the start bowed to the target's side (b̄ = 0 has no side of its own)
+        h = comm.allreduce(float(np.sum(B_T[:, 0, 0] + B_T[:, 1, 1])), op=MPI.SUM)
+        side = -1.0 if h < 0 else 1.0
+        akw["perturbation"] = side * akw.get("perturbation", 0.01)
+        stats["start_side"] = side
     out = ShapeResult(bool(inv.converged), False, inv.reason, inv.lam_cells,
-                      _to_target_cells(target, fs.mesh, B), inv.flat_centroids, stats,
-                      sheet=sheet, inverse=inv, flat_positions=inv.flat_positions)
+                      _to_target_cells(target, fs.mesh, B_T) if lever == "bbar" else None,
+                      inv.flat_centroids, stats, sheet=sheet, inverse=inv,
+                      flat_positions=inv.flat_positions, lever=lever)
     if not check:
         out.reason = f"λ-inverse: {inv.reason}; not checked by activation (check=False)"
         return out
     t2 = time.process_time()
-    act, dist, stable = check_sheet(sheet, nu, thickness, **(activate_kw or {}))
+    act, dist, stable = check_sheet(sheet, nu, thickness, **akw)
     stats["cpu_activation_s"] = time.process_time() - t2
+    if refine and act.converged:
+        t3 = time.process_time()
+        ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine)
+        lam_ref = np.exp(ref["s"])
+        act.close()
+        stats["cpu_refine_s"] = time.process_time() - t3
+        t4 = time.process_time()
+        refined = dataclasses.replace(sheet, lam=lam_ref)
+        act2, dist2, stable2 = check_sheet(refined, nu, thickness, **akw)
+        stats["cpu_refined_activation_s"] = time.process_time() - t4
+        keep = act2.converged and dist2["rms"] < dist["rms"]
+        stats["refine"] = {"kept": bool(keep), "steps": len(ref["history"]) - 1,
+                           "accepted": sum(h["accepted"] for h in ref["history"][1:]),
+                           "solves": ref["solves"], "rms_equilibrium": ref["rms"],
+                           "rms_rel_unrefined": dist["rms_rel"],
+                           "rms_rel_refined": dist2["rms_rel"],
+                           "max_dlog_lam": comm.allreduce(float(np.abs(
+                               ref["s"] - np.log(sheet.lam)).max(initial=0.0)), op=MPI.MAX)}
+        if keep:
+            sheet, act, dist, stable = refined, act2, dist2, stable2
+            out.sheet = sheet
+            out.lam_cells = _to_target_cells(target, sheet.mesh, lam_ref)
+        else:
+            act2.close()
     out.activation, out.distance, out.stable = act, dist, stable
     why = []
     if not inv.solved:
