@@ -230,8 +230,8 @@ def test_shape_design_levers_and_input():
     from fem_morph import inverse, targets
 
     tg = targets.twister(0.75, n_triangles=200, comm=MPI.COMM_SELF)
-    with pytest.raises(NotImplementedError, match="lever='lam'"):
-        inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="lam")
+    with pytest.raises(inverse.ShapeInputError, match="refine"):
+        inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, refine=-1)
     with pytest.raises(inverse.ShapeInputError, match="lever"):
         inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="x")
     with pytest.raises(inverse.ShapeInputError, match="thickness"):
@@ -263,6 +263,73 @@ def test_bbar_design_reaches_the_target_branch_closer_than_the_metric_design(twi
     j = cKDTree(cent).query(c_fs)[1]
     assert fs.bbar is not None and np.allclose(fs.bbar, res.sheet.bbar[j], rtol=0, atol=1e-12)
     assert inverse.flat_sheet(tg, inv).bbar is None            # a metric design has no b̄
+
+
+def test_equilibrium_sensitivity_is_the_derivative_of_the_equilibrium(twister_design):
+    """J = dy/ds (s = log λ per cell) of the b̄ = 0 equilibrium of the τ = 0.75 design
+    (600 cells, t = 0.01), against central differences of re-solved equilibria, and Jᵀ
+    against J (⟨Jδs, w⟩ = ⟨δs, Jᵀw⟩: H symmetric, both products from the same forms).
+    Difference step ε = 1e-4 in s: truncation O(ε²) ≈ 1e-8 and the Newton tolerance (gtol
+    1e-10) / ε ≈ 1e-6, both far below the 1e-3 bound (measured 4e-6 for the gradient of the
+    distance at 600 cells); the transpose identity is round-off (bound 1e-10)."""
+    from fem_morph import inverse, minimise
+
+    tg, inv = twister_design
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal(), bbar=False)
+    sh = shell.Shell(sheet.mesh, 0.01, programmed_curvature=True)
+    sh.set_positions(sheet.target_of)
+    psi = shell.energy.cell_psi(sheet.director, sh)
+    J = inverse.EquilibriumSensitivity(sh, psi, 0.5)
+    s0 = np.log(np.asarray(sheet.lam, float))
+    opt = minimise.MinimiseOptions(gtol=1e-10, rtol=1e-12)
+
+    def y_at(s):
+        J.set_lam(s)
+        r = minimise.minimise(sh.problem, opt)
+        assert r.converged, r.reason
+        return sh.positions()
+
+    y0 = y_at(s0)
+    assert J.factorise() == 0
+    rng = np.random.default_rng(3)
+    ds = rng.standard_normal(len(s0))
+    w = rng.standard_normal(y0.shape)
+    Jds = J.forward(ds)
+    assert abs(np.sum(Jds * w) - ds @ J.adjoint(w)) < 1e-10 * np.linalg.norm(Jds) \
+        * np.linalg.norm(w)
+    eps = 1e-4
+    fd = (y_at(s0 + eps * ds) - y_at(s0 - eps * ds)) / (2 * eps)
+    y_at(s0)
+    assert np.linalg.norm(fd - Jds) < 1e-3 * np.linalg.norm(Jds), \
+        np.linalg.norm(fd - Jds) / np.linalg.norm(Jds)
+    J.release()
+
+
+@pytest.mark.slow
+def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_design):
+    """The τ = 0.75 twister (600 cells, t = 0.01), activated from flat by the default path. λ
+    alone (lever="lam"): the bilevel refinement cuts the metric design's miss at least 5×
+    (the design goal; measured 4.70 % → 0.59 % of the size, 8×), on the target's side (the
+    start bowed to it), a stable state. With b̄ (lever="bbar"): within SOLVED_RMS (0.2 %) of
+    the target (measured 2.29 % unrefined → 0.124 %), solved but for the λ-inverse's own
+    criterion (W_s < 0.01 in 97.5 % of the 600 cells)."""
+    from fem_morph import inverse
+
+    tg, inv = twister_design
+    lam = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="lam", start=inv)
+    ref = lam.stats["refine"]
+    assert ref["kept"] and lam.bbar_cells is None
+    assert lam.distance["rms_rel"] == ref["rms_rel_refined"]
+    assert ref["rms_rel_refined"] < ref["rms_rel_unrefined"] / 5, ref
+    assert lam.distance["branch"] == "target" and lam.stable
+    # the refined λ is what flat_sheet hands to the forward solve: the same distance again
+    fs = inverse.shape_sheet(tg, lam)
+    assert fs.bbar is None
+    _, d, _ = inverse.check_sheet(fs, 0.5, 0.01, perturbation=0.01 * lam.stats["start_side"])
+    assert abs(d["rms_rel"] - lam.distance["rms_rel"]) < 1e-6 * lam.distance["rms_rel"], d
+    bb = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
+    assert bb.stats["refine"]["kept"] and bb.distance["branch"] == "target" and bb.stable
+    assert bb.distance["rms_rel"] < inverse.SOLVED_RMS, bb.distance
 
 
 @pytest.mark.slow

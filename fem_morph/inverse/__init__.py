@@ -20,11 +20,14 @@ from .flat import CarriedPattern, FlatSheet, carry_pattern, flat_sheet
 from .lam import LAM_BOUND_PENALTY, InverseProblem, solve
 from .shape import (
     LEVERS,
+    REFINE_ITERATIONS,
     SOLVED_RMS,
+    EquilibriumSensitivity,
     ShapeInputError,
     ShapeResult,
     check_sheet,
     flex_analysis,
+    refine_lam,
     second_form_on,
     shape_sheet,
     solve_shape,
@@ -56,5 +59,6 @@ __all__ = [
     "SERIAL_LEVELS_BELOW", "INERTIA_STEP",
     "SPREAD_WARN", "sequence_levels", "axisym", "conformal",
     "solve_shape", "ShapeResult", "ShapeInputError", "LEVERS", "SOLVED_RMS", "second_form_on",
-    "shape_sheet", "check_sheet", "target_distance", "flex_analysis",
+    "shape_sheet", "check_sheet", "target_distance", "flex_analysis", "refine_lam",
+    "EquilibriumSensitivity", "REFINE_ITERATIONS",
 ]

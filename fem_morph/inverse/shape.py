@@ -300,7 +300,8 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot) -> tu
     if g0 == 0:
         return x, 0
     it = 0
-    for it in range(1, iterations + 1):
+    while it < iterations:
+        it += 1
         q = J.forward(p)
         alpha = gam / (dot(q, q) + damp * dot(p, p))
         x += alpha * p
@@ -327,10 +328,10 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     sensitivity J = dy/ds of :class:`EquilibriumSensitivity` (the Hessian at y factorised once,
     then two solves per CGLS iteration), limits max|δs| to REFINE_STEP, re-solves the
     equilibrium by Newton from the current state (the branch the sheet is on), and accepts the
-    step if D fell (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps,
+    step if D fell (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps
     or when two accepted steps in a row cut D by less than REFINE_STALL (from step
-    REFINE_MIN_STEPS on), or when a re-solve
-    lands on a state with negative Hessian eigenvalues. Returns ``s``, ``rms`` (√(2D), absolute,
+    REFINE_MIN_STEPS on); a step whose re-solve does not converge, raises D or lands on a
+    state with negative Hessian eigenvalues is rejected. Returns ``s``, ``rms`` (√(2D), absolute,
     the last accepted), ``history`` (one dict per step). Collective."""
     sh = act.shell
     comm = sh.comm
@@ -356,10 +357,11 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations, "accepted": True}]
     mu, small = None, 0
     try:
+        neg = J.factorise()
+        if neg:
+            hist[0]["negative_pivots"] = neg
         for k in range(1, max_it + 1):
-            neg = J.factorise()
-            if neg:
-                hist[-1]["negative_pivots"] = neg
+            if neg:  # the state is not a minimum: no sensitivity to follow
                 break
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = J.adjoint(r)
@@ -372,20 +374,22 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             J.set_lam(s + x)
             res = minimise.minimise(sh.problem, opt)
             r2, D2 = residual()
-            ok = res.converged and D2 < D
+            neg2 = J.factorise() if res.converged else -1
+            ok = res.converged and D2 < D and neg2 == 0
             hist.append({"step": k, "rms": math.sqrt(2 * D2), "cg": its, "mu": mu,
                          "max_ds": min(big, REFINE_STEP), "newton": res.iterations,
-                         "accepted": bool(ok)})
+                         "negative_pivots": neg2, "accepted": bool(ok)})
             if ok:
                 small = small + 1 if D2 > (1 - REFINE_STALL) * D else 0
                 s, r, D = s + x, r2, D2
                 mu *= 0.3
                 if small >= 2 and k >= REFINE_MIN_STEPS:
                     break
-            else:
+            else:  # back to the last accepted state (a converged minimum of its λ)
                 sh.problem.set_state(state)
                 J.set_lam(s)
                 minimise.minimise(sh.problem, opt)
+                neg = J.factorise()
                 mu *= 10.0
             state.destroy()
     finally:
