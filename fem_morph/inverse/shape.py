@@ -119,19 +119,24 @@ def _to_target_cells(target, sheet_mesh, values) -> np.ndarray:
 
 
 def shape_sheet(target, result, director=None, thickness: float = 0.01,
-                bbar: bool = True) -> FlatSheet:
+                bbar: bool | None = None) -> FlatSheet:
     """The flat sheet of a design (``result``: a :class:`ShapeResult` or an
     :class:`inverse.InverseResult`): :func:`inverse.flat_sheet` (λ the result's, refined for
-    a refined ShapeResult) and, with ``bbar``, b̄ = the target's second fundamental form on it
-    (:func:`second_form_on`; a ShapeResult's own b̄ when it has one). ``director``: the
-    design's (default: the ShapeResult's). Collective."""
+    a refined ShapeResult) and b̄: with ``bbar`` True the target's second fundamental form on
+    it (:func:`second_form_on`; a ShapeResult's own b̄ when it has one), False none, None
+    (default) the design's own (a ShapeResult's b̄ or none; for an InverseResult, True).
+    ``director``: the design's (default: the ShapeResult's). Collective."""
     if director is None and isinstance(result, ShapeResult) and result.sheet is not None:
         director = result.sheet.director
     fs = flat_sheet(target, result, director)  # a ShapeResult's own λ (refined) and b̄
-    if isinstance(result, ShapeResult) and result.bbar_cells is not None:
-        return fs if bbar else dataclasses.replace(fs, bbar=None)
-    B = second_form_on(fs.mesh, fs.target_of, thickness) if bbar else None
-    return dataclasses.replace(fs, bbar=B)
+    own = isinstance(result, ShapeResult)
+    if bbar is None:
+        bbar = result.bbar_cells is not None if own else True
+    if not bbar:
+        return dataclasses.replace(fs, bbar=None)
+    if own and fs.bbar is not None:
+        return fs
+    return dataclasses.replace(fs, bbar=second_form_on(fs.mesh, fs.target_of, thickness))
 
 
 def design_abar(sheet: FlatSheet, nu: float) -> np.ndarray:
