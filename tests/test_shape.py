@@ -356,14 +356,20 @@ def test_spherical_cap_with_abar_and_bbar_lands_on_morphoshells_equilibrium(tmp_
 @pytest.mark.slow
 def test_shape_design_on_two_ranks_is_the_serial_one():
     """The b̄ design of the τ = 0.75 twister (600 cells) on COMM_WORLD and COMM_SELF: the same
-    branch and distance to the target. Measured on 2 ranks: relative difference 9e-11 in the
-    RMS (the λ-inverse's and the activation's Newton tolerances); bound 1e-6."""
+    branch and distance to the target. Unrefined (the λ-inverse's design with b̄): measured on
+    2 ranks a relative difference of 9e-11 in the RMS (the λ-inverse's and the activation's
+    Newton tolerances); bound 1e-6. Refined (the Gauss–Newton design, 20 steps of truncated
+    CGLS): measured 0.7 % (1.243e-3 and 1.252e-3 of the size): CG amplifies the partition's
+    round-off, and the accepted steps then differ; bound 3 %, and both within SOLVED_RMS."""
     from fem_morph import inverse, targets
 
     out = {}
     for name, c in (("world", MPI.COMM_WORLD), ("self", MPI.COMM_SELF)):
         tg = targets.twister(0.75, n_triangles=600, comm=c)
         r = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01)
-        out[name] = r.distance
+        out[name] = r.stats["refine"]
         assert r.stable and r.distance["branch"] == "target"
-    assert abs(out["world"]["rms_rel"] - out["self"]["rms_rel"]) < 1e-6 * out["self"]["rms_rel"]
+        assert r.distance["rms_rel"] < inverse.SOLVED_RMS, r.distance
+    w, s = out["world"], out["self"]
+    assert abs(w["rms_rel_unrefined"] - s["rms_rel_unrefined"]) < 1e-6 * s["rms_rel_unrefined"]
+    assert abs(w["rms_rel_refined"] - s["rms_rel_refined"]) < 0.03 * s["rms_rel_refined"], out
