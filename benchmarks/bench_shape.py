@@ -1,27 +1,34 @@
-"""Benchmark: the shape design with a programmed curvature b̄ against the metric-only design, both
-activated from flat as a user would (the default ``shell.activate`` path, same thickness), on
-the three-lobe twisters (eq. twister, Λ = 0.85, ν = ½, azimuthal director). Run on demand; not
-a test.
+"""Benchmark: shape designs against the metric-only design, every one activated from flat as a
+user would (the default ``shell.activate`` path, same thickness), on the three-lobe twisters
+(eq. twister, Λ = 0.85, ν = ½, azimuthal director). Run on demand; not a test.
 
-Per τ: the λ-inverse (:func:`inverse.solve`, Γ = 0.005, its default start) once; the metric
-design (ā from it, b̄ = 0) and the b̄ design (:func:`inverse.solve_shape` with that
-inverse as its metric: b̄ the target's second fundamental form by the Koiter patch operator)
-activated from flat; distance to the target and to its mirror image after rigid alignment
-(rotation and translation only), RMS and max relative to the target's size (largest extent),
-the branch reached, stability (Hessian inertia), and CPU seconds (process time): the inverse,
-the b̄ pull-back, each activation.
+Per τ: the λ-inverse (:func:`inverse.solve`, Γ, its default start) once; then the designs
+(``--designs``, each activated from flat and measured against the target):
+
+- ``metric``: ā from the λ-inverse, b̄ = 0, the default start (what the metric design gives);
+- ``lam``: :func:`inverse.solve_shape` with ``lever="lam"`` on that inverse: the metric design
+  started bowed to the target's side ("λ, unrefined"), then λ refined by the bilevel design
+  (Gauss–Newton on the simulated equilibrium's distance) and activated again ("λ refined");
+- ``bbar``: ``lever="bbar"``: b̄ the target's second fundamental form by the Koiter patch
+  operator ("b̄, unrefined"), then λ refined with that b̄ ("b̄ + λ refined").
+
+Distances after rigid alignment (rotation and translation only), RMS and max relative to the
+target's size (largest extent), the branch reached (the closer of target and mirror image),
+stability (Hessian inertia), CPU seconds (process time): the inverse, the design (b̄ pull-back,
+refinement with its first activation), the check activation, and the whole design against
+the inverse ("× inverse").
 
 Writes the markdown table to stdout, bench-results/<block>.md, every number to
-bench-results/<block>.json (block: --block, default bench_shape), a picture of τ = the first value (target, metric-only and b̄
-activations coloured by the distance to the target) to bench-results/shape_tau.png, and with
---doc the table into the block between ``<!-- <block> -->`` and ``<!-- /<block> -->``.
-``--Gamma`` sets the λ-inverse's Γ, ``--bbar-only`` skips the metric-only activation.
+bench-results/<block>.json (block: --block, default bench_shape), a picture of τ = the first
+value (target and the activations coloured by the distance to the target) to
+bench-results/shape_tau.png, and with --doc the table into the block between
+``<!-- <block> -->`` and ``<!-- /<block> -->``.
 
 Usage:
   .venv/bin/python benchmarks/bench_shape.py --cells 18000 --doc docs/shape.md
   .venv/bin/python benchmarks/bench_shape.py --cells 3000 --taus 0.75     # quick
-  .venv/bin/python benchmarks/bench_shape.py --cells 18000 --Gamma 0.0005 --bbar-only \
-      --block bench_shape_gamma --doc docs/shape.md
+  .venv/bin/python benchmarks/bench_shape.py --cells 18000 --designs bbar --taus 1 \
+      --block bench_shape_tau1 --doc docs/shape.md
 """
 from __future__ import annotations
 
@@ -35,80 +42,93 @@ from mpi4py import MPI
 from fem_morph import analysis, directors, inverse, targets
 
 NU, GAMMA, T = 0.5, 0.005, 0.01
+DESIGNS = ("metric", "lam", "bbar")
 
 
 def cpu():
     return time.process_time()
 
 
-def one(tau, n_cells, comm, Gamma=GAMMA, bbar_only=False):
+def shape_rows(res) -> list:
+    """The unrefined and refined rows of one :func:`inverse.solve_shape` result."""
+    ref = res.stats.get("refine", {})
+    st = res.stats
+    design_s = st["cpu_bbar_s"] + st["cpu_activation_s"] + st.get("cpu_refine_s", 0.0)
+    name = {"lam": "λ", "bbar": "b̄"}[res.lever]
+    rows = []
+    if ref:
+        rows.append({"design": f"{name}, unrefined", **ref["unrefined"],
+                     "stable": ref["stable_unrefined"], "converged": True,
+                     "cpu_design_s": st["cpu_bbar_s"], "cpu_activation_s": st["cpu_activation_s"]})
+    rows.append({"design": f"{name} refined" if ref.get("kept") else f"{name} (refinement not kept)",
+                 **res.distance, "stable": res.stable, "converged": res.activation.converged,
+                 "solved": res.solved, "reason": res.reason, "refine": {
+                     k: v for k, v in ref.items() if k != "unrefined"},
+                 "cpu_design_s": design_s,
+                 "cpu_activation_s": st.get("cpu_refined_activation_s", st["cpu_activation_s"])})
+    return rows
+
+
+def one(tau, n_cells, comm, Gamma=GAMMA, designs=DESIGNS):
     tg = targets.twister(tau, n_triangles=n_cells, comm=comm)
     d = directors.azimuthal()
     t0 = cpu()
     inv = inverse.solve(tg, d, NU, Gamma)
     t_inv = cpu() - t0
-    t0 = cpu()
-    metric = inverse.shape_sheet(tg, inv, d, T, bbar=False)
-    if bbar_only:
-        act_m, dist_m, stable_m = None, None, None
-    else:
-        act_m, dist_m, stable_m = inverse.check_sheet(metric, NU, T)
-    t_act_m = cpu() - t0
-    t0 = cpu()
-    res = inverse.solve_shape(tg, d, NU, T, start=inv)
-    t_shape = cpu() - t0
     row = {"tau": tau, "n_cells": inv.stats.get("n_cells"), "Gamma": Gamma,
-           "inverse_solved": inv.solved, "cpu_inverse_s": t_inv,
-           "metric": None if act_m is None else {
-               "converged": act_m.converged, "stable": stable_m, **dist_m,
-               "cpu_activation_s": t_act_m, "reason": act_m.reason},
-           "bbar": {"converged": res.activation.converged, "stable": res.stable,
-                    "solved": res.solved, "reason": res.reason, **res.distance,
-                    "cpu_bbar_s": res.stats["cpu_bbar_s"],
-                    "cpu_activation_s": res.stats["cpu_activation_s"], "cpu_total_s": t_shape}}
-    ref = res.activation.reference
-    shapes = None if act_m is None else {
-        "target": (ref, metric.target_of(ref)), "metric": (act_m.reference, act_m.positions),
-        "bbar": (ref, res.activation.positions)}
-    return row, shapes, metric, res
+           "inverse_solved": inv.solved, "cpu_inverse_s": t_inv, "designs": []}
+    shapes = {}
+    metric = inverse.shape_sheet(tg, inv, d, T, bbar=False)
+    if "metric" in designs:
+        t0 = cpu()
+        act_m, dist_m, stable_m = inverse.check_sheet(metric, NU, T)
+        row["designs"].append({"design": "metric only (b̄ = 0)", "converged": act_m.converged,
+                               "stable": stable_m, **dist_m, "cpu_design_s": 0.0,
+                               "cpu_activation_s": cpu() - t0, "reason": act_m.reason})
+        shapes["metric only (b̄ = 0), activated from flat"] = (act_m.reference, act_m.positions)
+        act_m.close()
+    for lever in ("lam", "bbar"):
+        if lever not in designs:
+            continue
+        res = inverse.solve_shape(tg, d, NU, T, lever=lever, start=inv)
+        row["designs"] += shape_rows(res)
+        shapes[f"{row['designs'][-1]['design']}, activated from flat"] = (
+            res.activation.reference, res.activation.positions)
+    return row, shapes, metric
 
 
 def picture(path, shapes, sheet, tau):
-    """Target and the two activations (rigidly aligned onto it), coloured by the node distance
+    """The target and the activations (rigidly aligned onto it), coloured by the node distance
     to the target (:func:`plotting.distance_to_target_png`)."""
     from scipy.spatial import cKDTree
 
     from fem_morph import meshing, plotting
 
     comm = MPI.COMM_SELF
-    X, Tg = shapes["target"]
+    X = meshing.cell_vertices(sheet.mesh).reshape(-1, 2)
+    X = X[sorted(set(cKDTree(X).query(X)[1]))]  # the flat nodes
+    Tg = sheet.target_of(X)
     cells = meshing.cell_vertices(sheet.mesh)  # (m, 3, 2) flat vertices
     tri = cKDTree(X).query(cells.reshape(-1, 2))[1].reshape(-1, 3)
-    titles = {"metric": "metric-only design, activated from flat",
-              "bbar": "b̄ design, activated from flat"}
-    aligned = {}
-    for k in ("metric", "bbar"):
-        Xk, Pk = shapes[k]
-        aligned[titles[k]] = analysis.align(Pk[cKDTree(Xk).query(X)[1]], Tg, comm)
+    aligned = {k: analysis.align(P[cKDTree(Xk).query(X)[1]], Tg, comm)
+               for k, (Xk, P) in shapes.items()}
     plotting.distance_to_target_png(path, tri, Tg, aligned, title=f"twister τ = {tau:+g}")
 
 
 def table(rows) -> str:
     h = ("| τ | cells | design | RMS / size | max / size | RMS (%) | branch (mirror RMS / size) "
-         "| stable | CPU s: inverse | CPU s: b̄ pull-back | CPU s: activation |\n"
-         "|---|---|---|---|---|---|---|---|---|---|---|\n")
+         "| stable | CPU s: inverse | CPU s: design | CPU s: check activation | × inverse |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
-        for k, name in (("metric", "metric only (b̄ = 0)"), ("bbar", "b̄ = b_T")):
-            d = r[k]
-            if d is None:
-                continue
+        for d in r["designs"]:
+            total = r["cpu_inverse_s"] + d["cpu_design_s"]
             lines.append(
-                f"| {r['tau']:+.2f} | {r['n_cells']} | {name}, Γ = {r['Gamma']:g} | {d['rms_rel']:.2e} | "
-                f"{d['max_rel']:.2e} | {100 * d['rms_rel']:.2f} % | {d['branch']} "
-                f"({d['mirror_rms_rel']:.2e}) | {d['stable']} | {r['cpu_inverse_s']:.1f} | "
-                + (f"{d['cpu_bbar_s']:.1f}" if k == "bbar" else "–")
-                + f" | {d['cpu_activation_s']:.1f} |")
+                f"| {r['tau']:+.2f} | {r['n_cells']} | {d['design']}, Γ = {r['Gamma']:g} | "
+                f"{d['rms_rel']:.2e} | {d['max_rel']:.2e} | {100 * d['rms_rel']:.2f} % | "
+                f"{d['branch']} ({d['mirror_rms_rel']:.2e}) | {d['stable']} | "
+                f"{r['cpu_inverse_s']:.1f} | {d['cpu_design_s']:.1f} | "
+                f"{d['cpu_activation_s']:.1f} | {total / r['cpu_inverse_s']:.1f} |")
     return h + "\n".join(lines) + "\n"
 
 
@@ -119,18 +139,22 @@ def main():
     ap.add_argument("--out", default="bench-results")
     ap.add_argument("--doc", default=None)
     ap.add_argument("--Gamma", type=float, default=GAMMA)
-    ap.add_argument("--bbar-only", action="store_true", help="the b̄ design alone")
+    ap.add_argument("--designs", default=",".join(DESIGNS),
+                    help=f"comma-separated, of {DESIGNS}")
     ap.add_argument("--block", default="bench_shape", help="the doc block's marker name")
     args = ap.parse_args()
+    designs = tuple(args.designs.split(","))
+    if not set(designs) <= set(DESIGNS):
+        ap.error(f"--designs: each of {DESIGNS}")
     comm = MPI.COMM_WORLD
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, tau in enumerate(float(x) for x in args.taus.split(",")):
-        row, shapes, sheet, res = one(tau, args.cells, comm, args.Gamma, args.bbar_only)
+        row, shapes, sheet = one(tau, args.cells, comm, args.Gamma, designs)
         rows.append(row)
         print(json.dumps(row, default=str), flush=True)
-        if i == 0 and comm.size == 1 and shapes is not None:
+        if i == 0 and comm.size == 1 and shapes:
             picture(out / "shape_tau.png", shapes, sheet, tau)
         (out / f"{args.block}.json").write_text(json.dumps(rows, indent=1, default=str))
     md = table(rows)

@@ -491,7 +491,8 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         stats["refine"] = {"kept": bool(keep), "steps": len(ref["history"]) - 1,
                            "accepted": sum(h["accepted"] for h in ref["history"][1:]),
                            "solves": ref["solves"], "rms_equilibrium": ref["rms"],
-                           "rms_rel_unrefined": dist["rms_rel"],
+                           "rms_rel_unrefined": dist["rms_rel"], "unrefined": dict(dist),
+                           "stable_unrefined": stable,
                            "rms_rel_refined": dist2["rms_rel"],
                            "max_dlog_lam": comm.allreduce(float(np.abs(
                                ref["s"] - np.log(sheet.lam)).max(initial=0.0)), op=MPI.MAX)}
