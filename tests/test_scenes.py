@@ -248,19 +248,20 @@ def test_shape_key_levers_and_fingerprint(tmp_path):
                                 "no_t.toml"), ["inverse.shape=bbar"])
 
 
-def test_shape_lever_reaches_solve_shape_and_a_missing_one_is_an_input_error(tmp_path,
-                                                                            monkeypatch):
+def test_shape_lever_and_the_scene_values_reach_solve_shape(tmp_path, monkeypatch):
     """The scene's [inverse] shape, [activate] thickness, [material] ν and Γ, and its inverse
-    result (as the metric design, ``start``) reach inverse.solve_shape; a lever the library
-    does not provide (NotImplementedError) is one line naming the key, exit 1, recorded as
-    failed in the step that ran it."""
+    result (as the metric design, ``start``) reach inverse.solve_shape (stopped there by the
+    stand-in; the run is recorded as failed in the step that ran it)."""
     from fem_morph import inverse
 
     seen = {}
 
+    class Stop(Exception):
+        pass
+
     def solve_shape(target, director, nu, thickness, **kw):
         seen.update(kw, nu=nu, thickness=thickness)
-        raise NotImplementedError("not here")
+        raise Stop("stopped in solve_shape")
 
     monkeypatch.setattr(inverse, "solve_shape", solve_shape)
     p = write_scene(tmp_path, """
@@ -276,16 +277,12 @@ def test_shape_lever_reaches_solve_shape_and_a_missing_one_is_an_input_error(tmp
         [activate]
         thickness = 0.02
     """ + SMALL)
-    with pytest.raises(scenes.SceneError) as e:
+    with pytest.raises(Stop):
         scenes.run(scenes.load(p), tmp_path / "a", MPI.COMM_SELF, verbosity=0)
-    msg = str(e.value)
-    assert "[inverse] shape = 'lam'" in msg and "not available" in msg and "\n" not in msg, msg
-    assert "NotImplementedError" not in msg
     assert seen["lever"] == "lam" and seen["thickness"] == 0.02 and seen["nu"] == 0.5
     assert seen["Gamma"] == 0.004 and isinstance(seen["start"], inverse.InverseResult)
     d = json.loads((tmp_path / "a" / "summary.json").read_text())
-    assert d["status"] == "failed" and "[inverse] shape = 'lam'" in d["error"]["message"]
-    assert cli.main(["run", str(p), "--out", str(tmp_path / "b"), "-q"]) == 1
+    assert d["status"] == "failed"
 
 
 # ----------------------------------------------------------------------------- building

@@ -481,7 +481,6 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         t3 = time.process_time()
         ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine)
         lam_ref = np.exp(ref["s"])
-        act.close()
         stats["cpu_refine_s"] = time.process_time() - t3
         t4 = time.process_time()
         refined = dataclasses.replace(sheet, lam=lam_ref)
@@ -496,7 +495,8 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
                            "rms_rel_refined": dist2["rms_rel"],
                            "max_dlog_lam": comm.allreduce(float(np.abs(
                                ref["s"] - np.log(sheet.lam)).max(initial=0.0)), op=MPI.MAX)}
-        if keep:
+        if keep:  # the result's activation keeps its Shell (to write fields on it)
+            act.close()
             sheet, act, dist, stable = refined, act2, dist2, stable2
             out.sheet = sheet
             out.lam_cells = _to_target_cells(target, sheet.mesh, lam_ref)

@@ -29,7 +29,7 @@ from .build import (
     write_lambda_grid,
 )
 from .report import write_forward_family_table
-from .schema import FORWARD_FAMILY, SHAPE_WORDS, SceneError
+from .schema import FORWARD_FAMILY, SHAPE_WORDS
 from .store import MemberWriter, collect_members, member_dir, prepare_family_folder
 
 
@@ -324,13 +324,9 @@ def run_shape(ctx, folder, target, res, director, pin=None) -> dict:
         f"shape design '{lever}' ({SHAPE_WORDS.get(lever, lever)}), activated from flat at t = "
         f"{a.thickness:g}"))
     t0 = time.perf_counter()
-    try:
-        sr = inverse.solve_shape(target, director, s.material.nu, a.thickness, lever=lever,
-                                 Gamma=s.material.Gamma, pin=pin, start=res,
-                                 activate_kw=activate_kw(ctx))
-    except NotImplementedError:
-        raise SceneError(f"[inverse] shape = '{lever}' ({SHAPE_WORDS.get(lever, lever)}) is not "
-                         "available in this version of fem-morph; use shape = 'bbar'") from None
+    sr = inverse.solve_shape(target, director, s.material.nu, a.thickness, lever=lever,
+                             Gamma=s.material.Gamma, pin=pin, start=res,
+                             activate_kw=activate_kw(ctx))
     ctx.timed("shape", t0)
     act, sheet = sr.activation, sr.sheet
     ctx.built.update(flat_mesh_from_inverse=True, shell=True,
@@ -340,7 +336,9 @@ def run_shape(ctx, folder, target, res, director, pin=None) -> dict:
              "reason": sr.reason, "stable": sr.stable, "design_converged": bool(sr.converged),
              "distance": {k: d[k] for k in DISTANCE_KEYS}, "solved_rms": inverse.SOLVED_RMS,
              "bbar_max": sr.stats.get("bbar_max"),
-             "cpu_s": {k: sr.stats.get(f"cpu_{k}_s") for k in ("bbar", "activation")}}
+             "refine": {k: v for k, v in sr.stats.get("refine", {}).items() if k != "unrefined"},
+             "cpu_s": {k: sr.stats.get(f"cpu_{k}_s")
+                       for k in ("bbar", "activation", "refine", "refined_activation")}}
     summ = act.summary()
     summ["shape"] = shape
     ctx.progress.info(ctx.progress.labelled(
