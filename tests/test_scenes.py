@@ -328,10 +328,9 @@ def test_revolution_builds_no_finite_elements(tmp_path):
 # The bundled inverse scenes at test sizes (300-1 200 cells): converged minima that are not
 # solutions (measured: W_s < 0.01 in 97.7 % of the cells for the 300-cell cone and twisters,
 # 80 % for the 800-cell twister at τ = 1 of the cookie cutter, 88.6 % for the 1 200-cell
-# pinned channel at τ = 1), so they exit 4; shape_twister's τ = 0.75 shape design activated from
-# flat lands 1.1e-2 of the size from its target at 1.5k cells (more than the 0.2 % of solved).
+# pinned channel at τ = 1), so they exit 4.
 NOT_SOLVED_SMALL = {"quickstart_cone", "twister_family", "fig7_channel_family",
-                    "twister_cookie_cutter", "fig7_projector", "shape_twister"}
+                    "twister_cookie_cutter", "fig7_projector"}
 
 
 def test_member_folders_keep_exact_values(tmp_path):
@@ -557,53 +556,61 @@ def test_bundled_director_cone_makes_its_target(small_run):
 
 @pytest.mark.slow
 def test_bundled_shape_twister_lands_on_its_target(small_run):
-    """[inverse] shape = "bbar" (shape_twister at 1.5k cells, τ = 0 and 0.75, t = 0.01): each
-    member's activation from flat is on the target's side (its mirror image ≥ 10 % of the
-    size away: measured 19 % and 30 %) and stable. Measured RMS to the target: 1.0e-3 (the
-    cone, solved: ≤ 0.2 %) and 1.1e-2 at τ = 0.75 (not solved: the nematic ā's residual,
-    docs/shape.md §6; the metric-only design of the same inverse lands on the mirror image,
-    30.6 % from the target and 3.8 % from its mirror image at 1.2k cells). Bounds: 2e-3 (the
-    solved criterion) and 2e-2 (< 1.9× the measured, below the metric design's miss on either
-    branch). design.npz is checked independently: the RMS of its aligned activation against
-    its target is the summary's; b̄ is the target's second fundamental form: the cone is
-    developable, det b̄ ≈ 0 (median |det b̄|/|b̄|² measured 0.022, bound 0.05; the twister's
-    0.27, bound > 0.1); λ is the inverse's (the member's λ range)."""
+    """[inverse] shape = "bbar" (shape_twister at 1.5k cells, τ = 0 and 0.75, t = 0.01, λ
+    refined by the bilevel design): each member's activation from flat is on the target's side
+    (its mirror image ≥ 10 % of the size away: measured 19 % and 31 %), stable, and solved:
+    RMS to the target measured 1.0e-3 → 3.1e-4 (the cone) and 1.1e-2 → 7.4e-4 (τ = 0.75; the
+    unrefined miss is the nematic ā's residual, docs/shape.md §6; the metric-only design of the
+    same inverse lands on the mirror image, 30.6 % from the target at 1.2k cells). Bounds: the
+    solved criterion 2e-3, and at τ = 0.75 the refinement's cut ≥ 5× (measured 15×).
+    design.npz is checked independently: the RMS of its aligned activation against its target
+    is the summary's; b̄ is the target's second fundamental form: the cone is developable,
+    det b̄ ≈ 0 (median |det b̄|/|b̄|² measured 0.022, bound 0.05; the twister's 0.27, bound
+    > 0.1); λ is the refined design's (the inverse's λ range, widened by the refinement's
+    largest change of log λ)."""
     status, out = small_run("shape_twister")
     fam = {m["member"]: m for m in _results(out, "family")}
     assert set(fam) == {0.0, 0.75}
-    for tau, bound in ((0.0, 2e-3), (0.75, 2e-2)):
+    for tau in (0.0, 0.75):
         sh = fam[tau]["activate"]["shape"]
         d = sh["distance"]
         assert sh["lever"] == "bbar" and sh["converged"] and sh["stable"], (tau, sh)
         assert d["branch"] == "target" and d["mirror_rms_rel"] > 0.1, (tau, d)
-        assert d["rms_rel"] < bound, (tau, d)
+        assert d["rms_rel"] < 2e-3, (tau, d)
         assert sh["solved"] == (d["rms_rel"] <= 2e-3 and fam[tau]["solved"]), (tau, sh)
         z = np.load(out / fam[tau]["dir"] / "design.npz")
         A, T = z["activated_aligned"], z["target"]
         rms = np.sqrt(np.mean(np.sum((A - T) ** 2, axis=1))) / np.ptp(T, axis=0).max()
         assert rms == pytest.approx(d["rms_rel"], rel=1e-9)
         assert len(z["lam"]) == fam[tau]["stats"]["n_cells"] == len(z["bbar"])
-        assert z["lam"].min() == pytest.approx(fam[tau]["stats"]["lam_min"], rel=1e-12)
+        ref = sh["refine"]  # λ is the refined design's: within its largest change of log λ
+        assert ref["kept"] and ref["rms_rel_refined"] == d["rms_rel"], (tau, ref)
+        lo, hi = fam[tau]["stats"]["lam_min"], fam[tau]["stats"]["lam_max"]
+        w = np.exp(ref["max_dlog_lam"]) * (1 + 1e-12)
+        assert lo / w <= z["lam"].min() <= lo * w and hi / w <= z["lam"].max() <= hi * w
         B = z["bbar"]
         gauss = np.median(np.abs(B[:, 0] * B[:, 2] - B[:, 1] ** 2)
                           / (B[:, 0] ** 2 + 2 * B[:, 1] ** 2 + B[:, 2] ** 2))
         assert gauss < 0.05 if tau == 0 else gauss > 0.1, (tau, gauss)
         assert (out / fam[tau]["dir"] / "positions.npz").exists()
+    ref = fam[0.75]["activate"]["shape"]["refine"]
+    assert ref["rms_rel_refined"] < ref["rms_rel_unrefined"] / 5, ref
     assert fam[0.0]["activate"]["shape"]["solved"] is True
     steps = json.loads((out / "summary.json").read_text())["steps"]
-    assert steps["shape"]["ok"] == 1 and steps["shape"]["of"] == 2, steps
+    assert steps["shape"]["ok"] == 2 and steps["shape"]["of"] == 2, steps
     table = (out / "family_table.md").read_text()
     assert "shape design" in table and "| bbar |" in table
     shown = scenes.show(out)
-    assert "shape design 'bbar' activated from flat" in shown and "step shape: 1 of 2 ok" in shown
-    assert "WARNING: the shape design does not reach its target" in shown
+    assert "shape design 'bbar' activated from flat" in shown and "step shape: 2 of 2 ok" in shown
+    assert "WARNING: the shape design does not reach its target" not in shown
 
 
 @pytest.mark.mpi
 def test_shape_scene_same_distance_on_any_ranks(tmp_path):
-    """[inverse] shape = "bbar" on the τ = 0.75 twister (800 cells, t = 0.01, one target) under
-    mpirun gives the serial distance to the target and to its mirror image, and the same
-    branch. Measured on 2 ranks: relative difference 1.8e-8 in the RMS, 5.2e-8 in the max,
+    """[inverse] shape = "bbar" (refine = 0: the unrefined design; the refinement's rank
+    agreement is tests/test_shape.py's) on the τ = 0.75 twister (800 cells, t = 0.01, one
+    target) under mpirun gives the serial distance to the target and to its mirror image, and
+    the same branch. Measured on 2 ranks: relative difference 1.8e-8 in the RMS, 5.2e-8 in the max,
     1e-10 to the mirror image (the Newton tolerances of the λ-inverse and the activation: the
     partitions sum in another order); bound 1e-6. (About 25 s of CPU per rank.)"""
     comm = MPI.COMM_WORLD
@@ -612,7 +619,8 @@ def test_shape_scene_same_distance_on_any_ranks(tmp_path):
     if comm.rank == 0:
         write_scene(folder, 'solve = ["inverse", "activate"]\n[target]\nkind = "twister"\n'
                     'params = {tau = 0.75}\n[domain]\nn_triangles = 800\n[inverse]\n'
-                    'shape = "bbar"\n[activate]\nthickness = 0.01\n[output]\npng = false\n'
+                    'shape = "bbar"\nrefine = 0\n[activate]\nthickness = 0.01\n[output]\n'
+                    'png = false\n'
                     'xdmf = false\nlambda_grid = 0\n', "s.toml")
     comm.barrier()
     sc = scenes.load(p)

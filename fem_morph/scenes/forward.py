@@ -326,7 +326,7 @@ def run_shape(ctx, folder, target, res, director, pin=None) -> dict:
     t0 = time.perf_counter()
     sr = inverse.solve_shape(target, director, s.material.nu, a.thickness, lever=lever,
                              Gamma=s.material.Gamma, pin=pin, start=res,
-                             activate_kw=activate_kw(ctx))
+                             refine=s.inverse.refine, activate_kw=activate_kw(ctx))
     ctx.timed("shape", t0)
     act, sheet = sr.activation, sr.sheet
     ctx.built.update(flat_mesh_from_inverse=True, shell=True,

@@ -141,6 +141,8 @@ class InverseSpec:
     #                           form as a programmed curvature | "lam": λ alone, the simulated
     #                           equilibrium closest to the target (inverse.solve_shape); needs
     #                           solve = ["inverse", "activate"] and [activate] thickness
+    refine: int = 20          # shape design: Gauss–Newton steps of λ's bilevel refinement
+    #                           (= inverse.REFINE_ITERATIONS; 0: the unrefined design)
 
 
 @dataclass
@@ -452,6 +454,10 @@ def _validate(s: Scene, where):
         if solve != ("inverse", "activate"):
             raise SceneError(f"{lead} is checked by activating it from flat: it needs solve = "
                              f"['inverse', 'activate']; got {list(solve)}")
+        if isinstance(s.inverse.refine, bool) or not isinstance(s.inverse.refine, int) \
+                or s.inverse.refine < 0:
+            raise SceneError(f"[inverse] refine must be a whole number ≥ 0 of Gauss–Newton "
+                             f"steps; got {s.inverse.refine!r}")
         if s.inverse.unknown != "lam":
             raise SceneError(f"{lead} designs λ per cell for the scene's [director]: it needs "
                              f"[inverse] unknown = 'lam'; got '{s.inverse.unknown}'")

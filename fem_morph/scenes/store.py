@@ -105,8 +105,9 @@ def resolved(scene: Scene) -> dict:
     d = scene.as_dict()
     d.pop("name", None)
     d.pop("description", None)
-    if not d["inverse"].get("shape"):  # (unset: the metric design; a scene without the key
-        d["inverse"].pop("shape", None)  # keeps the fingerprint it had before the key existed)
+    if not d["inverse"].get("shape"):  # (unset: the metric design; a scene without the keys
+        d["inverse"].pop("shape", None)  # keeps the fingerprint it had before they existed)
+        d["inverse"].pop("refine", None)
     inputs = {}
     for sec, key in _FILE_KEYS:
         name = getattr(getattr(scene, sec), key)
