@@ -31,8 +31,8 @@ class _CompilerChatter(logging.Filter):
 JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2"], "cffi_libraries": ["m"]}
 
 
-def form(expr, **kwargs):
-    """dolfinx.fem.form with the project's JIT options (and the compiler's INFO chatter off)."""
+def _quiet_jit(make):
+    """make() with the compiler's INFO chatter off."""
     # setuptools (which cffi calls to compile) sets the root logger to INFO while it runs, so
     # the handlers, not just the logger, are held at WARNING and the chatter filtered for the
     # duration; the root logger is left as it was found
@@ -44,12 +44,24 @@ def form(expr, **kwargs):
     for h, _ in handlers:
         h.setLevel(max(h.level, logging.WARNING))
     try:
-        return dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs)
+        return make()
     finally:
         root.removeFilter(chatter)
         root.setLevel(level)
         for h, lv in handlers:
             h.setLevel(lv)
+
+
+def form(expr, **kwargs):
+    """dolfinx.fem.form with the project's JIT options (and the compiler's INFO chatter off)."""
+    return _quiet_jit(lambda: dolfinx.fem.form(expr, jit_params=JIT_OPTIONS, **kwargs))
+
+
+def expression(expr, points):
+    """dolfinx.fem.Expression of the UFL ``expr`` at the reference ``points`` (k, tdim), with
+    the project's JIT options; ``.eval(cells, values)`` gives (cells, k × value size)."""
+    pts = np.asarray(points, float)
+    return _quiet_jit(lambda: dolfinx.fem.Expression(expr, pts, jit_params=dict(JIT_OPTIONS)))
 
 
 def function_space(mesh, family: str, degree: int, dim: int | None = None):

@@ -137,7 +137,9 @@ class PatchBending:
     components), q = Q φ with Q the sparse patch-operator matrix, and b(q) in UFL.
 
     ``V``: the P1³ position space, ``bc_dofs``: local (unrolled) pinned dofs of V; Q_f is Q
-    without the pinned columns (used for the gradient and Hessian)."""
+    without the pinned columns (used for the gradient and Hessian). In serial Q is applied
+    cell by cell from ``nodes`` and ``ops``; in parallel (patches cross partitions) Q and Q_f
+    are stored as PETSc matrices."""
 
     def __init__(self, mesh, V, bc_dofs):
         comm = mesh.comm
@@ -162,6 +164,24 @@ class PatchBending:
         self.q = dolfinx.fem.Function(self.Vq, name="patch_derivatives")
         qmap = self.Vq.dofmap.index_map
         qblk = compat.cell_dofs(self.Vq)[:n_cells, 0]  # DG0: one block per cell
+        self.bc_local = np.asarray(bc_dofs, np.int64)
+        tri = Xg[own_cells]
+        d1, d2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        self.cell_area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])  # flat |T|
+        self.serial = comm.size == 1
+        if self.serial:
+            # q = Q φ and Q_fᵀ g_q cell by cell from (nodes, ops): no sparse Q is stored
+            n_dof = 3 * (n_own + imap.num_ghosts)
+            self._nodes0 = np.maximum(nodes, 0)
+            self._qblk = None if np.array_equal(qblk, np.arange(n_cells)) else qblk
+            dof = 3 * self._nodes0[:, :, None] + np.arange(3)           # (m, K, 3)
+            free = np.ones(n_dof + 1, bool)
+            free[self.bc_local] = False
+            keep = (nodes >= 0)[:, :, None] & free[dof]
+            itype = np.int32 if n_dof < np.iinfo(np.int32).max else np.int64
+            self._gdof = np.where(keep, dof, n_dof).reshape(-1).astype(itype)  # spare bin
+            self._n_dof = n_dof
+            return
         # entry (cell, j, i, k): row NQ·cell + 3j + i, column 3·node_k + i, value ops[cell, j, k];
         # each patch's nodes in increasing order, so that the triplets come row by row with
         # increasing columns (no sort of the whole matrix when the DG0 blocks follow the cells)
@@ -181,7 +201,6 @@ class PatchBending:
         r_, c_, v_ = rows[used], cols[used], vals[used]
         free = ~np.isin(c_, bc_glob)
         sizes = ((NQ * n_cells, NQ * qmap.size_global), (3 * n_own, 3 * imap.size_global))
-        self.bc_local = np.asarray(bc_dofs, np.int64)
         self.Q = self._matrix(sizes, r_, c_, v_)
         self.Qf = self._matrix(sizes, r_[free], c_[free], v_[free])
 
@@ -200,8 +219,27 @@ class PatchBending:
 
     def update(self, w) -> None:
         """q := Q φ (the patch derivatives of every owned triangle)."""
-        self.Q.mult(w.vector, self.q.vector)
-        self.q.x.scatter_forward()
+        if not self.serial:
+            self.Q.mult(w.vector, self.q.vector)
+            self.q.x.scatter_forward()
+            return
+        qc = np.matmul(self.ops, w.x.array.reshape(-1, 3)[self._nodes0])  # (m, 5, 3)
+        qa = self.q.x.array.reshape(-1, NQ)
+        if self._qblk is None:
+            qa[: len(qc)] = qc.reshape(len(qc), NQ)
+        else:
+            qa[self._qblk] = qc.reshape(len(qc), NQ)
+
+    def add_transpose(self, gq, b: PETSc.Vec) -> None:
+        """b += Q_fᵀ g_q (``gq`` the patch field's gradient, a DG0 vector of 15 components)."""
+        if not self.serial:
+            self.Qf.multTransposeAdd(gq, b, b)
+            return
+        g = gq.getArray(readonly=True).reshape(-1, NQ)
+        g = g[: len(self.ops)] if self._qblk is None else g[self._qblk]
+        G = np.matmul(self.ops.transpose(0, 2, 1), g.reshape(-1, 5, 3))  # (m, K, 3)
+        add = np.bincount(self._gdof, weights=G.reshape(-1), minlength=self._n_dof + 1)
+        b.setArray(b.getArray(readonly=True) + add[: b.getLocalSize()])
 
     def second_form(self):
         """(b (2x2 UFL), n): b_ij = n·φ,ᵢⱼ, n = φ,ₓ × φ,ᵧ / |·| from the patch fit."""
@@ -230,14 +268,36 @@ def koiter_stretch_density(a, abar_):
     return 0.5 * (ufl.tr(e) ** 2 + ufl.tr(e * e))
 
 
+def _cell_hessian(patch_energy, q):
+    """Expression of the 15 × 15 second derivative of the integrand of ``patch_energy`` (one
+    integral over the cells) in the DG0 patch field q, at the centroid: (cells, 225), row by
+    row. Every coefficient of the integrand must be cell-wise constant (DG0) and the cells
+    affine, so that the cell's block of H_q is its area times this."""
+    (integral,) = patch_energy.integrals()
+    if integral.integral_type() != "cell":
+        raise ValueError("the patch energy must be one integral over the cells")
+    e = integral.integrand()
+    for c in ufl.algorithms.extract_coefficients(e):
+        el = c.ufl_element()
+        if el.degree() != 0:
+            raise ValueError(f"coefficient {c} of the patch energy is not cell-wise constant")
+    qv = ufl.variable(q)
+    e = ufl.replace(e, {q: qv})
+    H = ufl.diff(ufl.diff(e, qv), qv)
+    return compat.expression(H, np.array([[1.0 / 3.0, 1.0 / 3.0]]))
+
+
 class PatchEnergyProblem(EnergyProblem):
     """Π(φ) = Π_cell(φ) + Π_patch(Q φ): the first a UFL form of φ (stretch), the second a UFL
     form of the patch field q (bending), combined with the exact chain rule (see the module
     docstring). Used by :func:`minimise.minimise` like any :class:`EnergyProblem`.
 
-    Hessian: H = H_cell + Q_fᵀ H_q Q_f. In serial, H_q's 15x15 cell blocks are contracted with
-    each cell's patch operator (numpy) and summed into a fixed CSR pattern (2-3× faster than a
-    PETSc PtAP); in parallel, PtAP. Linear solves: MUMPS LDLᵀ with the SCOTCH ordering (the
+    Hessian: H = H_cell + Q_fᵀ H_q Q_f. In serial, H_q's 15x15 cell blocks are evaluated a
+    batch of cells at a time (a compiled expression of the integrand's second derivative times
+    the cell area, no matrix of H_q), contracted with each cell's patch operator (numpy) and
+    summed into a fixed CSR pattern (2-3× faster than a PETSc PtAP); q = Q φ and Q_fᵀ g_q are
+    made cell by cell from the patch operators, so no sparse Q is stored. In parallel, H_q is
+    assembled as a PETSc matrix and contracted by PtAP with Q_f. Linear solves: MUMPS LDLᵀ with the SCOTCH ordering (the
     patch stencil couples two rings of nodes; at 18k cells one factorisation took 0.47 s
     against 0.96 s for MUMPS LU with its default ordering)."""
 
@@ -250,15 +310,19 @@ class PatchEnergyProblem(EnergyProblem):
         g = ufl.derivative(patch_energy, q, dq)
         self.Ep = compat.form(patch_energy)
         self.Rp = compat.form(g)
-        self.Hp_form = compat.form(ufl.derivative(g, q, ddq))
-        self.Hp = create_matrix(self.Hp_form)
         self.bp = create_vector(self.Rp)
         self.As = self.A  # the cell form's matrix (its sparsity)
-        self._assemble_parts()
         self.serial = self.comm.size == 1
         if self.serial:
+            self.Hp = None
+            self._Hq_expr = _cell_hessian(patch_energy, q)
+            self._hq = np.empty((CHUNK, NQ * NQ))
+            self._assemble_parts()
             self._setup_serial()
         else:
+            self.Hp_form = compat.form(ufl.derivative(g, q, ddq))
+            self.Hp = create_matrix(self.Hp_form)
+            self._assemble_parts()
             # union sparsity: Q_fᵀ H_q Q_f covers every pair of nodes in one patch (each
             # triangle is in its own patch, so it contains the cell form's pattern too)
             self.Hb = self.Hp.PtAP(patches.Qf)
@@ -344,8 +408,6 @@ class PatchEnergyProblem(EnergyProblem):
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.A = A
-        blk = compat.cell_dofs(pt.Vq)[: len(pt.nodes), 0]
-        self._qblk = None if np.array_equal(blk, np.arange(len(blk))) else blk
 
     def _ldlt(self, solver: str) -> bool:
         return solver == "mumps"
@@ -366,9 +428,10 @@ class PatchEnergyProblem(EnergyProblem):
         assemble_matrix(self.As, self.H, bcs=self.bcs)
         self.As.assemble()
         self.patches.update(self.w)
-        self.Hp.zeroEntries()
-        assemble_matrix(self.Hp, self.Hp_form)
-        self.Hp.assemble()
+        if self.Hp is not None:
+            self.Hp.zeroEntries()
+            assemble_matrix(self.Hp, self.Hp_form)
+            self.Hp.assemble()
 
     def patch_energy(self) -> float:
         self.patches.update(self.w)
@@ -389,7 +452,7 @@ class PatchEnergyProblem(EnergyProblem):
             loc.set(0.0)
         assemble_vector(self.bp, self.Rp)
         self.bp.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        self.patches.Qf.multTransposeAdd(self.bp, b, b)
+        self.patches.add_transpose(self.bp, b)
 
     def hessian(self, A: PETSc.Mat) -> None:
         self.n_hess += 1
@@ -401,18 +464,21 @@ class PatchEnergyProblem(EnergyProblem):
             A.axpy(1.0, self.As, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
             A.assemble()
             return
-        hv = self.Hp.getValuesCSR()[2].reshape(-1, NQ, NQ)
-        H = hv if self._qblk is None else hv[self._qblk]  # per owned cell
-        H = H.reshape(-1, 5, 3, 5, 3)
         _, _, sv = self.As.getValuesCSR()
         data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
+        area = self.patches.cell_area
         for cells, k, pos in self._groups:
             for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
                 cc = cells[c0:c0 + CHUNK]
                 S = self.patches.ops[cc, :, :k]  # (c, 5, k)
                 nc = len(cc)
+                # H_q's 15 × 15 blocks of these cells: ∫_T ∂²e/∂q² = |T| ∂²e/∂q² (e constant
+                # on T: q and every coefficient of e are DG0)
+                Hq = self._hq[:nc]
+                self._Hq_expr.eval(cc.astype(np.int32), Hq)
+                Hq *= area[cc, None]
                 # Σ_jl S[c, j, k] H[c, j, i, l, m] S[c, l, q] (batched matmuls)
-                T = np.matmul(S.transpose(0, 2, 1), H[cc].reshape(nc, 5, 45))  # (c, k, (i l m))
+                T = np.matmul(S.transpose(0, 2, 1), Hq.reshape(nc, 5, 45))  # (c, k, (i l m))
                 T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
                 Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
                 n9 = 9 * k * k
