@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -695,6 +696,8 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         if bbar_fine is not None:
             s.set_bbar(bbar_fine if m is None else _bbar_cells(bbar_on(m), s))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
+        prev = None  # the level below was read only by the interpolation: freed before the
+        gc.collect()  # Newton solve (its Shell holds reference cycles)
         r = minimise(s.problem, newton)
         if s is not sh:
             s.release()  # an intermediate level: its factor is done with

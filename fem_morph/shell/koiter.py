@@ -381,26 +381,20 @@ class PatchEnergyProblem(EnergyProblem):
         cols_dof = cols[np.repeat(3 * p_node[:-1][node_of_row], lengths) + within]
         self._csr = (indptr.astype(PETSc.IntType), cols_dof.astype(PETSc.IntType))
         self._pos_s = dof_pos(s_rows // 3, s_rows % 3, sj // 3, sj % 3)
+        # per group: each cell's node-pair positions at i = j = 0 (int32; the 3 × 3 dofs of a
+        # pair follow by arithmetic in hessian()); an unused slot points at the cell's first
+        # vertex, its contributions are masked like those of pinned dofs
         self._groups = []
-        ar3 = np.arange(3)
+        self._m = m.astype(np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64)
+        self._free = free
         itype = np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64
-        for cells, k, nd, pair, na, nb in groups:
-            parts = []
-            for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
-                ndc = nd[c0:c0 + CHUNK]
-                pc = pair[c0:c0 + CHUNK]
-                a = np.where(pc, na[c0:c0 + CHUNK], 0)
-                b = np.where(pc, nb[c0:c0 + CHUNK], 0)
-                base = dof_pos(a, 0, b, 0)                      # (c, k, k) at i = j = 0
-                # (c, k, i, k, j) → positions, then the layout (c, k, i, m, q) of hessian()
-                pos = (base[:, :, None, :, None] + 3 * m[a][:, :, None, :, None]
-                       * ar3[None, None, :, None, None] + ar3[None, None, None, None, :])
-                dof = 3 * np.maximum(ndc, 0)[:, :, None] + ar3[None, None, :]   # (c, k, 3)
-                ok = (ndc[:, :, None] >= 0) & free[dof]
-                keep = ok[:, :, :, None, None] & ok[:, None, None, :, :]
-                pos = np.where(keep, pos, len(cols_dof))  # dropped (pinned, unused): spare bin
-                parts.append(pos.transpose(0, 1, 2, 4, 3).reshape(-1).astype(itype))
-            self._groups.append((cells, k, np.concatenate(parts)))
+        for cells, k, nd, pair, _, _ in groups:
+            nd0 = np.where(nd >= 0, nd, nd[:, :1])
+            base = dof_pos(np.broadcast_to(nd0[:, :, None], pair.shape),
+                           0, np.broadcast_to(nd0[:, None, :], pair.shape), 0)
+            dof = 3 * np.maximum(nd, 0)[:, :, None] + np.arange(3)
+            masked = np.any((nd < 0)[:, :, None] | ~free[dof], axis=(1, 2))
+            self._groups.append((cells, k, base.astype(itype), masked))
         keys = cols_dof  # (the number of pattern entries below)
         self._nnz = len(keys)
         A = PETSc.Mat().createAIJ((n, n), csr=(self._csr[0], self._csr[1], np.zeros(len(keys))),
@@ -467,7 +461,8 @@ class PatchEnergyProblem(EnergyProblem):
         _, _, sv = self.As.getValuesCSR()
         data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
         area = self.patches.cell_area
-        for cells, k, pos in self._groups:
+        ar3 = np.arange(3, dtype=self._m.dtype)
+        for cells, k, pos, masked in self._groups:
             for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
                 cc = cells[c0:c0 + CHUNK]
                 S = self.patches.ops[cc, :, :k]  # (c, 5, k)
@@ -481,9 +476,19 @@ class PatchEnergyProblem(EnergyProblem):
                 T = np.matmul(S.transpose(0, 2, 1), Hq.reshape(nc, 5, 45))  # (c, k, (i l m))
                 T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
                 Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
-                n9 = 9 * k * k
-                data += np.bincount(pos[c0 * n9:(c0 + nc) * n9], weights=Hc.reshape(-1),
-                                    minlength=self._nnz + 1)
+                nd0 = np.maximum(self.patches.nodes[cc, :k], 0)
+                Hc = Hc.reshape(nc, k, 3, 3, k)
+                d = np.flatnonzero(masked[c0:c0 + nc])  # cells with pinned dofs / unused slots
+                if len(d):
+                    nd = self.patches.nodes[cc[d], :k]
+                    ok = (nd >= 0)[:, :, None] & self._free[3 * nd0[d, :, None] + ar3]
+                    Hc[d] *= ok[:, :, :, None, None] & ok.transpose(0, 2, 1)[:, None, None]
+                b = pos[c0:c0 + nc]                                       # (c, k, q)
+                lo = int(b.min())
+                off = (3 * self._m[nd0])[:, :, None, None] * ar3[:, None] + ar3  # (c, k, i, m)
+                p = (b - lo)[:, :, None, None, :] + off[..., None]        # (c, k, i, m, q)
+                add = np.bincount(p.reshape(-1), weights=Hc.reshape(-1))
+                data[lo:lo + len(add)] += add
         indptr, indices = self._csr
         A.zeroEntries()
         A.setValuesCSR(indptr, indices, data[: self._nnz])
