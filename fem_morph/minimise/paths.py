@@ -38,7 +38,7 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
                 t_start: float = 0.0, step: float = 0.1, step_min: float = 1e-4,
                 step_max: float = 0.5, easy_iterations: int = 6, keep_states: bool = False,
                 options: MinimiseOptions | None = None, on_step: Callable = None,
-                t_values=None) -> PathResult:
+                t_values=None, inner_options: MinimiseOptions | None = None) -> PathResult:
     """Continuation in a parameter t from ``t_start`` to ``t_end``: at each step set t (through
     ``set_param``, which updates Constants/Functions), minimise from the previous solution (warm
     start), and accept; a failed step is undone (state restored) and retried with half the step;
@@ -47,6 +47,9 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
 
     ``t_values``: a fixed sequence instead (e.g. family members); a failure there is retried
     through intermediate values between the last good t and the failed one.
+
+    ``inner_options``: the Newton options of the steps before the end (a looser tolerance:
+    those states only start the next step); the end's step uses ``options``.
     """
     t0 = time.perf_counter()
     opt = options or MinimiseOptions()
@@ -66,7 +69,9 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
                 break
             t_next = t + direction * min(step, abs(t_end - t))
         set_param(t_next)
-        res = minimise(problem, opt)
+        end = (abs(t_next - t_end) <= 1e-14 if targets is None
+               else len(targets) == 1 and abs(t_next - targets[0]) < 1e-15)
+        res = minimise(problem, opt if end or inner_options is None else inner_options)
         if res.converged:
             good = problem.state_vector()
             state = problem.w.x.array.copy() if keep_states else None

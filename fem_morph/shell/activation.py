@@ -61,8 +61,10 @@ class ActivationOptions:
     ``step``/``step_min``/``step_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a
     fixed list of t instead; ``easy_iterations`` a step that converged in fewer Newton
     iterations grows the step [8]; ``predictor`` extrapolates the last two accepted states to
-    the next t (secant predictor) [True]; ``on_step(t, result)`` is called after every accepted
-    step.
+    the next t (secant predictor) [True]; ``path_rtol``: the Newton solves of the steps before
+    t = 1 stop once the gradient norm is this fraction of the step's first (those states only
+    start the next step; t = 1 is solved to ``minimise``'s tolerances; None: every step to
+    those) [1e-4]; ``on_step(t, result)`` is called after every accepted step.
 
     ``minimise``: the Newton solves of every step (:class:`minimise.MinimiseOptions`)
     [method "auto", max_it 100, gtol 1e-10, rtol 1e-8, the rest MinimiseOptions' defaults].
@@ -93,6 +95,7 @@ class ActivationOptions:
     t_values: list | None = None
     easy_iterations: int = 8
     predictor: bool = True
+    path_rtol: float | None = 1e-4
     on_step: Callable | None = None
     minimise: MinimiseOptions = field(
         default_factory=lambda: MinimiseOptions(gtol=1e-10, rtol=1e-8))
@@ -536,8 +539,10 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
 
     set_abar_at(0.0)
     sh.set_positions(start, _bbar_side(bbar_target, sh) * opt.perturbation, opt.seed)
+    inner = None if opt.path_rtol is None or opt.keep_states else \
+        opt.minimise.but(rtol=max(opt.minimise.rtol, opt.path_rtol))
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
-                   opt.minimise, opt.predictor)
+                   opt.minimise, opt.predictor, inner)
     res.reason = fallback + res.reason
     res.keep_factor = opt.keep_factor
     return res
