@@ -135,7 +135,10 @@ AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
 # iterations); from 1 245 cells it reached the whole path's state in 7 iterations
 AUTO_COARSEST_KOITER = 1200
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
-COARSE_STEP, COARSE_STEP_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
+# path steps on the coarsest level (first, largest): from 0.1 to 0.05, the 1 245-cell ν = 0,
+# Λ = 0.7 cone (t = 0.01) reached the lower of two states (Π 27 % lower, 7 instead of 40 Newton
+# steps on 4.5k cells) and the 18k cone and the ν = −1 cap took fewer steps (docs/shell.md)
+COARSE_STEP, COARSE_STEP_MAX = 0.05, 0.25
 
 
 def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:

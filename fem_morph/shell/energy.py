@@ -77,7 +77,7 @@ from petsc4py import PETSc
 from .. import compat, meshing
 from ..errors import InputError
 from ..metric import W_membrane, check_lam
-from ..minimise import EnergyProblem, MinimiseOptions, follow_path
+from ..minimise import EnergyProblem, MinimiseError, MinimiseOptions, follow_path
 from ..transfer import NodalShape
 from .koiter import (
     PatchBending,
@@ -638,12 +638,50 @@ def cell_psi(director, shell):
     return _on_every_rank(lambda: director.psi(shell.centroids), shell.comm)
 
 
+def tangent_predict(problem, set_param: Callable, t: float) -> bool:
+    """The Euler predictor of a path step: from an equilibrium w at the parameter set now
+    (g(w) = 0), w + Δt dw/dt with dw/dt = −H⁻¹ ∂g/∂t, i.e. w − H⁻¹ [g(w; t) − g(w; t_now)]
+    with H the Hessian at w (one factorisation); the parameter is left at t. Kept only when H
+    has no negative pivot and the predicted state is admissible with a finite energy lower
+    than w's at t; else the state stays w and False is returned."""
+    x = problem.state_vector()
+    g0, g1, d = (problem.b.duplicate() for _ in range(3))
+    try:
+        problem.gradient(g0)
+        problem.hessian(problem.A)
+        try:
+            n_neg = problem.factorise(problem.A)
+        except MinimiseError:
+            n_neg = None
+        set_param(t)
+        if n_neg != 0:
+            return False
+        problem.gradient(g1)
+        g1.axpy(-1.0, g0)
+        if not problem.solve_factorised(g1, d):
+            return False
+        e0 = problem.energy()
+        xp = x.copy()
+        xp.axpy(-1.0, d)
+        problem.set_state(xp)
+        e1 = problem.energy()
+        xp.destroy()
+        if math.isfinite(e1) and e1 < e0:
+            return True
+        problem.set_state(x)
+        return False
+    finally:
+        for v in (x, g0, g1, d):
+            v.destroy()
+
+
 def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_kw: dict,
              opt: MinimiseOptions, predictor: bool = False,
              inner_opt: MinimiseOptions | None = None) -> ActivationResult:
     """Follow ``set_param(t)``, t: 0 → 1, on ``sh`` (:func:`minimise.follow_path` with the step
-    control ``path_kw``; ``predictor``: the secant of the last two accepted states starts each
-    step; ``inner_opt``: the Newton options of the steps before t = 1), the clock started at
+    control ``path_kw``; ``predictor``: "tangent" (or True) the Euler tangent of the last
+    accepted state (:func:`tangent_predict`), "secant" the secant of the last two, False none,
+    starts each step; ``inner_opt``: the Newton options of the steps before t = 1), the clock started at
     ``t0``; every accepted state kept if ``keep_states``."""
     states = [(0.0, sh.positions())] if keep_states else []
     inner = path_kw.pop("on_step", None)
@@ -657,9 +695,16 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
         if inner is not None:
             inner(t, res)
 
+    kind = "auto" if predictor is True else predictor
+
     def set_and_predict(t):
+        tangent = kind == "tangent" or (kind == "auto" and len(hist) == 1)
+        if tangent and hist and t > hist[-1][0] + 1e-14:
+            set_param(hist[-1][0])
+            if tangent_predict(sh.problem, set_param, t):
+                return
         set_param(t)
-        if predictor and len(hist) == 2 and t > hist[-1][0] + 1e-14:
+        if kind in ("secant", "auto") and len(hist) == 2 and t > hist[-1][0] + 1e-14:
             (ta, wa), (tb, wb) = hist
             sh.w.x.array[:] = wb + (t - tb) / (tb - ta) * (wb - wa)
 
