@@ -514,3 +514,37 @@ def test_resolve_returns_to_the_state_when_the_change_is_undone():
         r.close()
         with pytest.raises(shell.ShellInputError):
             r.resolve(thickness=T)
+
+
+def test_tangent_predictor_is_second_order_in_the_step():
+    """energy.tangent_predict from the converged 600-cell cone at λ = 0.85: the Euler tangent
+    w − H⁻¹[g(w; λ₁) − g(w; λ₀)] is first-order exact in Δλ, so its distance to the converged
+    state at λ₁ falls like Δλ² (×4 for half the step) where the old state's falls like Δλ
+    (×2); bounds 3 and 1.5 leave room for the next order's share at these steps."""
+    from fem_morph import metric
+    from fem_morph.shell.energy import tangent_predict
+
+    mesh = meshing.disk(1.0, n_triangles=600)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, coarse=None, branches=1,
+                       check_minimum=False)
+    assert r.converged
+    sh, pr = r.shell, r.shell.problem
+    psi = directors.azimuthal().psi(sh.centroids)
+    x0 = sh.w.x.array.copy()
+    opt = MinimiseOptions(gtol=1e-12, rtol=1e-12)
+
+    def set_lam(lam):
+        sh.set_abar(metric.abar(psi, lam, 0.5))
+
+    errs = []
+    for dlam in (0.02, 0.01):
+        sh.w.x.array[:] = x0
+        set_lam(0.85)
+        assert tangent_predict(pr, set_lam, 0.85 - dlam)
+        pred = sh.w.x.array.copy()
+        assert minimise(pr, opt).converged
+        sol = sh.w.x.array.copy()
+        errs.append((np.linalg.norm(pred - sol), np.linalg.norm(x0 - sol)))
+    (p1, z1), (p2, z2) = errs
+    assert p1 < 0.2 * z1 and p2 < 0.2 * z2
+    assert p1 / p2 > 3.0 and 1.5 < z1 / z2 < 2.5

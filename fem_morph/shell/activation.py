@@ -60,11 +60,14 @@ class ActivationOptions:
     disable) [0.01, 0]; ``keep_states`` keeps every accepted state [False];
     ``step``/``step_min``/``step_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a
     fixed list of t instead; ``easy_iterations`` a step that converged in fewer Newton
-    iterations grows the step [8]; ``predictor`` extrapolates the last two accepted states to
-    the next t (secant predictor) [True]; ``path_rtol``: the Newton solves of the steps before
-    t = 1 stop once the gradient norm is this fraction of the step's first (those states only
-    start the next step; t = 1 is solved to ``minimise``'s tolerances; None: every step to
-    those) [1e-4]; ``on_step(t, result)`` is called after every accepted step.
+    iterations grows the step [8]; ``predictor`` starts each step from a prediction: True
+    the Euler tangent of the first accepted state for the second step (−H⁻¹ ∂g/∂t, one
+    factorisation: :func:`shell.energy.tangent_predict`), then the secant of the last two
+    accepted states; "tangent" or "secant" one of them throughout; False none [True];
+    ``path_rtol``: the Newton solves of the steps before t = 1 stop once the gradient norm is
+    this fraction of the step's first (those states only start the next step; t = 1 is solved
+    to ``minimise``'s tolerances; None, or ``keep_states``: every step to those) [1e-4];
+    ``on_step(t, result)`` is called after every accepted step.
 
     ``minimise``: the Newton solves of every step (:class:`minimise.MinimiseOptions`)
     [method "auto", max_it 100, gtol 1e-10, rtol 1e-8, the rest MinimiseOptions' defaults].
@@ -94,7 +97,7 @@ class ActivationOptions:
     step_max: float = 0.5
     t_values: list | None = None
     easy_iterations: int = 8
-    predictor: bool = True
+    predictor: object = True
     path_rtol: float | None = 1e-4
     on_step: Callable | None = None
     minimise: MinimiseOptions = field(
