@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -59,9 +60,14 @@ class ActivationOptions:
     disable) [0.01, 0]; ``keep_states`` keeps every accepted state [False];
     ``step``/``step_min``/``step_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a
     fixed list of t instead; ``easy_iterations`` a step that converged in fewer Newton
-    iterations grows the step [8]; ``predictor`` extrapolates the last two accepted states to
-    the next t (secant predictor) [True]; ``on_step(t, result)`` is called after every accepted
-    step.
+    iterations grows the step [8]; ``predictor`` starts each step from a prediction: True
+    the Euler tangent of the first accepted state for the second step (−H⁻¹ ∂g/∂t, one
+    factorisation: :func:`shell.energy.tangent_predict`), then the secant of the last two
+    accepted states; "tangent" or "secant" one of them throughout; False none [True];
+    ``path_rtol``: the Newton solves of the steps before t = 1 stop once the gradient norm is
+    this fraction of the step's first (those states only start the next step; t = 1 is solved
+    to ``minimise``'s tolerances; None, or ``keep_states``: every step to those) [1e-4];
+    ``on_step(t, result)`` is called after every accepted step.
 
     ``minimise``: the Newton solves of every step (:class:`minimise.MinimiseOptions`)
     [method "auto", max_it 100, gtol 1e-10, rtol 1e-8, the rest MinimiseOptions' defaults].
@@ -91,7 +97,8 @@ class ActivationOptions:
     step_max: float = 0.5
     t_values: list | None = None
     easy_iterations: int = 8
-    predictor: bool = True
+    predictor: object = True
+    path_rtol: float | None = 1e-4
     on_step: Callable | None = None
     minimise: MinimiseOptions = field(
         default_factory=lambda: MinimiseOptions(gtol=1e-10, rtol=1e-8))
@@ -131,7 +138,10 @@ AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
 # iterations); from 1 245 cells it reached the whole path's state in 7 iterations
 AUTO_COARSEST_KOITER = 1200
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
-COARSE_STEP, COARSE_STEP_MAX = 0.1, 0.25  # path steps on the coarsest level (first, largest)
+# path steps on the coarsest level (first, largest): from 0.1 to 0.05, the 1 245-cell ν = 0,
+# Λ = 0.7 cone (t = 0.01) reached the lower of two states (Π 27 % lower, 7 instead of 40 Newton
+# steps on 4.5k cells) and the 18k cone and the ν = −1 cap took fewer steps (docs/shell.md)
+COARSE_STEP, COARSE_STEP_MAX = 0.05, 0.25
 
 
 def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:
@@ -535,8 +545,10 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
 
     set_abar_at(0.0)
     sh.set_positions(start, _bbar_side(bbar_target, sh) * opt.perturbation, opt.seed)
+    inner = None if opt.path_rtol is None or opt.keep_states else \
+        opt.minimise.but(rtol=max(opt.minimise.rtol, opt.path_rtol))
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
-                   opt.minimise, opt.predictor)
+                   opt.minimise, opt.predictor, inner)
     res.reason = fallback + res.reason
     res.keep_factor = opt.keep_factor
     return res
@@ -695,6 +707,8 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         if bbar_fine is not None:
             s.set_bbar(bbar_fine if m is None else _bbar_cells(bbar_on(m), s))
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
+        prev = None  # the level below was read only by the interpolation: freed before the
+        gc.collect()  # Newton solve (its Shell holds reference cycles)
         r = minimise(s.problem, newton)
         if s is not sh:
             s.release()  # an intermediate level: its factor is done with
