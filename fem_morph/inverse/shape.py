@@ -268,7 +268,7 @@ class EquilibriumSensitivity:
             loc.set(0.0)
         assemble_vector(self._bq, self._fwd_b)
         self._bq.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        sh.patches.Qf.multTransposeAdd(self._bq, F, F)
+        sh.patches.add_transpose(self._bq, F)
         out = -self._solve(F.getArray()).reshape(-1, 3)
         F.destroy()
         return out
@@ -278,8 +278,7 @@ class EquilibriumSensitivity:
         sh = self.sh
         self.z.vector.array[:] = self._solve(np.asarray(w, float).ravel())
         self.z.x.scatter_forward()
-        sh.patches.Qf.mult(self.z.vector, self.qz.vector)
-        self.qz.x.scatter_forward()
+        sh.patches.apply(self.z, self.qz)  # Q z = Q_f z: z vanishes on the pinned dofs
         sh.patches.update(sh.w)
         G = np.zeros(sh.n_cells)
         for k, f in enumerate(self._adj):

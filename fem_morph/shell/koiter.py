@@ -219,12 +219,17 @@ class PatchBending:
 
     def update(self, w) -> None:
         """q := Q φ (the patch derivatives of every owned triangle)."""
+        self.apply(w, self.q)
+
+    def apply(self, w, q) -> None:
+        """q := Q w for a function ``w`` of the position space and ``q`` of the patch field's
+        (the patch derivatives of any field of positions, e.g. a direction)."""
         if not self.serial:
-            self.Q.mult(w.vector, self.q.vector)
-            self.q.x.scatter_forward()
+            self.Q.mult(w.vector, q.vector)
+            q.x.scatter_forward()
             return
         qc = np.matmul(self.ops, w.x.array.reshape(-1, 3)[self._nodes0])  # (m, 5, 3)
-        qa = self.q.x.array.reshape(-1, NQ)
+        qa = q.x.array.reshape(-1, NQ)
         if self._qblk is None:
             qa[: len(qc)] = qc.reshape(len(qc), NQ)
         else:
