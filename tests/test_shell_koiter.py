@@ -196,3 +196,65 @@ def test_koiter_mpi_matches_serial():
     out = cone_on_world_and_self(800, 0.01, bending="koiter", branches=1)
     assert abs(out["world"][0] - out["self"][0]) < 1e-8 * out["self"][0]
     assert abs(math.degrees(out["world"][1] - out["self"][1])) < 1e-4
+
+
+def _hessian_action_errors(r, epsilons, seed=3):
+    """‖H v − (g(φ + εv) − g(φ − εv))/2ε‖ / ‖H v‖ over the free dofs at the result's state, v
+    a random direction (zero on the pinned dofs), for each ε; collective."""
+    pr = r.shell.problem
+    comm = pr.comm
+    x0 = pr.state_vector()
+    pr.set_state(x0)
+    pr.hessian(pr.A)
+    n = x0.getLocalSize()
+    bc = pr.patches.bc_local
+    free = np.ones(n)
+    free[bc[bc < n]] = 0.0
+    v = x0.duplicate()
+    v.setArray(np.random.default_rng(seed + comm.rank).standard_normal(n) * free)
+    Hv, gp, gm, xt = (x0.duplicate() for _ in range(4))
+    pr.A.mult(v, Hv)
+    hv = Hv.getArray() * free
+    norm_hv = math.sqrt(comm.allreduce(float(hv @ hv), op=MPI.SUM))
+    out = []
+    for eps in epsilons:
+        for s, g in ((1.0, gp), (-1.0, gm)):
+            x0.copy(xt)
+            xt.axpy(s * eps, v)
+            pr.set_state(xt)
+            pr.gradient(g)
+        e = hv - (gp.getArray() - gm.getArray()) * free / (2 * eps)
+        out.append(math.sqrt(comm.allreduce(float(e @ e), op=MPI.SUM)) / norm_hv)
+    pr.set_state(x0)
+    return out
+
+
+def _check_second_order(errors):
+    # central differences of an exact gradient differ from the exact Hessian's action by
+    # O(ε²) (measured on this cone: 1.3e-3, 1.3e-5, 1.3e-7 for ε = 1e-3, 1e-4, 1e-5 serial,
+    # 1.1e-3, 1.1e-5, 1.1e-7 on 2 ranks: ×100 per decade): a Hessian that drops or
+    # mis-scales any term (a frozen normal, a frozen patch field, the ā⁻¹ contraction) leaves
+    # an error floor that does not fall with ε — H_q scaled by 0.999 gives 1.3e-3, 2.2e-5,
+    # 1.3e-5. Each decade must gain ≥ 50× (the round-off of the differences stays far below
+    # at these ε)
+    assert all(e1 < e0 / 50 for e0, e1 in zip(errors, errors[1:])), errors
+    assert errors[-1] < 1e-5, errors
+
+
+def test_koiter_hessian_action_at_an_activated_state():
+    # the Newton layer's Hessian (stretch + patch bending, H = H_cell + Q_fᵀ H_q Q_f) against
+    # central differences of the gradient at an activated cone, a random direction
+    r = shell.activate(meshing.disk(1.0, n_triangles=500, comm=MPI.COMM_SELF),
+                       directors.azimuthal(), 0.5, 0.85, 0.02, branches=1)
+    assert r.converged, r.reason
+    _check_second_order(_hessian_action_errors(r, (1e-3, 1e-4, 1e-5)))
+
+
+@pytest.mark.mpi
+def test_koiter_hessian_action_at_an_activated_state_mpi():
+    # the same check under MPI: H_q assembled as a PETSc matrix and contracted by PtAP with
+    # the parallel Q_f, patches crossing the partition
+    r = shell.activate(meshing.disk(1.0, n_triangles=500, comm=MPI.COMM_WORLD),
+                       directors.azimuthal(), 0.5, 0.85, 0.02, branches=1)
+    assert r.converged, r.reason
+    _check_second_order(_hessian_action_errors(r, (1e-3, 1e-4, 1e-5)))

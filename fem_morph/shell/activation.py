@@ -678,6 +678,10 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
                                                 sh.comm) for j in range(2)], -1)
                          for i in range(2)], -2)
 
+    # the levels below the mesh asked for only start the next level's Newton solve: solved to
+    # path_rtol of their first gradient, like the path's steps before t = 1 (docs/shell.md)
+    below = newton if opt.path_rtol is None else newton.but(rtol=max(newton.rtol,
+                                                                     opt.path_rtol))
     d0, lam0 = on_level(levels[0])
     # the branch is chosen on the coarse path, and steps there are cheap: take them short
     # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
@@ -685,7 +689,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     coarse_opt = opt.but(step=min(opt.step, COARSE_STEP),
                          step_max=min(opt.step_max, COARSE_STEP_MAX),
                          coarse=None, bending=sh.bending, stretch=sh.stretch,
-                         bbar=bbar_on(levels[0]), keep_factor=False)
+                         bbar=bbar_on(levels[0]), keep_factor=False, minimise=below)
     cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)  # (factor freed)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
              "time_s": cres.time, "converged": cres.converged}]
@@ -709,7 +713,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
         s.set_positions(lambda xy, prev=prev: prolong(prev, xy, s.comm))  # prev: a Shell
         prev = None  # the level below was read only by the interpolation: freed before the
         gc.collect()  # Newton solve (its Shell holds reference cycles)
-        r = minimise(s.problem, newton)
+        r = minimise(s.problem, newton if m is None else below)
         if s is not sh:
             s.release()  # an intermediate level: its factor is done with
         its += r.iterations
