@@ -64,9 +64,11 @@ class ActivationOptions:
     the Euler tangent of the first accepted state for the second step (−H⁻¹ ∂g/∂t, one
     factorisation: :func:`shell.energy.tangent_predict`), then the secant of the last two
     accepted states; "tangent" or "secant" one of them throughout; False none [True];
-    ``path_rtol``: the Newton solves of the steps before t = 1 stop once the gradient norm is
-    this fraction of the step's first (those states only start the next step; t = 1 is solved
-    to ``minimise``'s tolerances; None, or ``keep_states``: every step to those) [1e-4];
+    ``path_rtol``: the Newton solves of the steps before t = 1 and, with mesh sequencing, of
+    the levels below the mesh asked for (the coarse path's t = 1 included) stop once the
+    gradient norm is this fraction of the solve's first (those states only start the next
+    step or level; t = 1 on the mesh asked for is solved to ``minimise``'s tolerances; None,
+    or ``keep_states``: every step to those) [1e-4];
     ``on_step(t, result)`` is called after every accepted step.
 
     ``minimise``: the Newton solves of every step (:class:`minimise.MinimiseOptions`)
