@@ -480,6 +480,72 @@ def test_the_saddle_check_reads_newtons_inertia_only_when_it_proves_a_minimum():
     saddle.destroy()
 
 
+def test_a_saddle_reached_after_a_move_is_still_a_saddle():
+    """The read of Newton's last factorisation accepts any move of a converged Newton run (the
+    forward shell's rule), so the guarantee rests on that factorisation seeing the negative
+    direction. The saddle of the 800-cell cone Λ = 0.85, ν = −½, Γ = 5e-3: Newton started next
+    to it with the default tolerances stops on the gradient norm after moving (the move > 0,
+    unlike the decrement stop), its last unshifted factorisation having the negative pivot; the
+    solve must leave the saddle and end where the separate inertia has no negative direction.
+    Where the read has nothing to say — no converged Newton run since the state was set, or a
+    record of another energy (a stale 0) — the separate check runs and finds the saddle."""
+    from fem_morph.minimise import minimise, negative_curvature
+    t = targets.cone(0.85, -0.5, n_triangles=800, embed_center=False)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), -0.5, Gamma=5e-3)
+    bare = minimise(prob.problem, max_it=300)
+    assert bare.converged and negative_curvature(prob.problem) == 1
+    saddle = prob.problem.state_vector()
+    opt = inverse.InverseOptions()
+
+    def near_saddle():
+        prob.problem.set_state(saddle)
+        a = prob.w.x.array
+        a[prob._all_s] += 1e-4 * np.sin(np.arange(len(prob._all_s)))
+        prob.w.x.scatter_forward()
+
+    near_saddle()
+    r = minimise(prob.problem, opt.minimise.but(method="lm"))
+    assert r.converged and r.inertia == 1 and r.inertia_step > 0, (r.inertia, r.inertia_step)
+    assert r.energy == pytest.approx(bare.energy, rel=1e-8)   # back at the saddle
+    near_saddle()
+    res = prob._minimise(opt)
+    assert res.converged and "saddle" in res.reason, res.reason
+    assert negative_curvature(prob.problem) == 0
+    assert res.energy < bare.energy * (1 - 1e-3)
+    # no Newton record for the state: the separate check runs, and sees the saddle
+    prob.problem.set_state(saddle)
+    prob.problem.newton_inertia = None
+    checks = prob._inertia_checks
+    assert prob._inertia(bare) == 1 and prob._inertia_checks == checks + 1
+    # a record of another energy claiming a minimum is not believed
+    prob.problem.newton_inertia = (0, res.energy, 0.0)
+    assert prob._inertia(bare) == 1 and prob._inertia_checks == checks + 2
+    saddle.destroy()
+
+
+def test_reading_newtons_inertia_leaves_the_answer_unchanged(monkeypatch):
+    """The ν = −1 sphere cap (2k cells, Γ = 5e-3 and 1e-4, the conformal start): Newton stops
+    on the gradient norm after a move (measured 1e-5 and 1e-7 at 18k), so the saddle check is
+    read from its last factorisation, not factorised; with every check factorised
+    (``INERTIA_STEP = -1``) the solve is the same computation otherwise: Π and λ equal
+    bit for bit (the check does not move the state)."""
+    from fem_morph.inverse import strategy
+    t = targets.sphere_cap(1.0, 1.0, n_triangles=2000)
+    for G in (5e-3, 1e-4):
+        out = {}
+        for step in (math.inf, -1.0):
+            monkeypatch.setattr(strategy, "INERTIA_STEP", step)
+            p = inverse.InverseProblem(t, directors.uniform(0.0), -1.0, Gamma=G)
+            r = p.solve()
+            assert r.converged and r.stats["start"] == "conformal", r.reason
+            out[step] = (r, p._inertia_reads, p._inertia_checks)
+        (a, reads, checks), (b, reads_b, checks_b) = out[math.inf], out[-1.0]
+        assert (reads, checks) == (1, 0) and (reads_b, checks_b) == (0, 1)
+        assert a.minimiser["inertia_step"] > 0     # stopped on the gradient after a move
+        assert a.energy == b.energy and a.iterations == b.iterations
+        assert np.array_equal(a.lam_cells, b.lam_cells)
+
+
 @pytest.mark.mpi
 @pytest.mark.parametrize("case", ["twister", "cone nu=0.3"])
 def test_the_same_minimum_on_any_rank_count(case):

@@ -12,8 +12,8 @@ in the reference cell, |J| = √det(JᵀJ) the cell's area factor, and o = ±1 t
 flat triangles take relative to the cells' vertex order. E_C = 0 exactly when u is conformal and
 orientation-preserving; it is invariant under rigid motions of the plane and scales as c² under
 u → c u, so its minimiser is fixed up to a similarity by two held nodes (translation, rotation
-and scale); the rest is one sparse symmetric positive definite solve (the shared minimisation
-layer, one Newton step on a quadratic energy).
+and scale); the rest is one sparse symmetric positive definite solve (one exact Newton step on
+the quadratic energy, by the shared minimisation layer's LDLᵀ factorisation).
 
 From u, the λ per cell follows from areas: where W_s = 0, √det ā = λ^(1−ν) maps flat area onto
 target area, so λ = (A_target / A_flat)^(1/(1−ν)) (for ν = −1 the conformal factor). A uniform
@@ -23,6 +23,7 @@ scale of the flat sheet leaves E_C's minimiser a minimiser and, for ν = −1, l
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -34,7 +35,7 @@ from petsc4py import PETSc
 
 from .. import compat, meshing
 from ..errors import InputError
-from ..minimise import EnergyProblem, MinimiseOptions, minimise
+from ..minimise import EnergyProblem, MinimiseError, MinimiseOptions, MinimiseResult
 
 
 class ConformalInputError(InputError):
@@ -101,8 +102,10 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     g.x.array[:] = u.x.array
     bc = dolfinx.fem.dirichletbc(g, held)
     problem = EnergyProblem(E, u, bcs=[bc])
-    res = minimise(problem, MinimiseOptions(method="lm", max_it=5))
-    problem.release()
+    try:
+        res = _solve_quadratic(problem)
+    finally:
+        problem.release()
     if not res.converged:
         raise ConformalInputError(f"the conformal flattening's linear solve failed: {res.reason}")
     xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
@@ -113,6 +116,50 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     pins = np.array([P0, P1])
     return ConformalFlattening(xy, float(res.energy), pins, time.perf_counter() - t0,
                                res.summary())
+
+
+def _solve_quadratic(problem: EnergyProblem) -> MinimiseResult:
+    """The minimiser of the quadratic E_C from the problem's state: one Newton step
+    u − H⁻¹ ∇E_C by the problem's own LDLᵀ factorisation (:meth:`EnergyProblem.factorise`,
+    MUMPS Cholesky-type, H symmetric positive definite with the two held nodes), no line
+    search (the step is exact). Converged when H has no negative pivot, the solve succeeded
+    and ‖∇E_C‖ after the step meets the Newton tolerances of :class:`MinimiseOptions`
+    (``gtol`` absolute or ``rtol`` relative to the start's, as the Newton run it replaces:
+    measured ≈ 1e-14 after the step at 4.5k–18k cells). Collective."""
+    opt = MinimiseOptions()
+    t0 = time.perf_counter()
+    x, g, d = problem.state_vector(), problem.b.duplicate(), problem.b.duplicate()
+    try:
+        problem.gradient(g)
+        g0 = g.norm()
+        problem.hessian(problem.A)
+        try:
+            n_neg = problem.factorise()
+            ok = problem.solve_factorised(g, d)
+        except MinimiseError as e:
+            n_neg, ok = None, False
+            log_reason = str(e)
+        else:
+            log_reason = ("the matrix of E_C is not positive definite" if n_neg
+                          else "the direct solve failed")
+        if ok and n_neg == 0:
+            x.axpy(-1.0, d)
+            problem.set_state(x)
+            problem.gradient(g)
+            gn = g.norm()
+            converged = math.isfinite(gn) and (gn <= opt.gtol or gn <= opt.rtol * g0)
+            reason = ("gradient norm below tolerance" if converged
+                      else f"gradient {gn:.3g} after the exact step (start {g0:.3g})")
+        else:
+            converged, gn, reason = False, math.nan, log_reason
+        energy = problem.energy() if converged else math.nan
+        out = MinimiseResult(converged, reason, 1, energy, gn, time.perf_counter() - t0,
+                             "ldlt")
+        out.linear_solves, out.inertia = 1, n_neg
+        return out
+    finally:
+        for v in (x, g, d):
+            v.destroy()
 
 
 def area_lambda(mesh, xy, nu: float) -> np.ndarray:

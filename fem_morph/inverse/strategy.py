@@ -45,8 +45,9 @@ SADDLE_TRIES = 2         # perturbed restarts when a minimisation ends at a sadd
 AGREE = 1e-6             # the multistart stops after two starts whose energies agree to this
 SPREAD_WARN = AGREE      # the reason warns when the starts' minima differ by more than this:
                          # when they are not one minimum (AGREE), however close in energy
-INERTIA_STEP = 1e-8      # a saddle check reads the last Newton factorisation's inertia when the
-                         # state moved by at most this (largest change of an unknown) since it
+INERTIA_STEP = math.inf  # a saddle check reads the last Newton factorisation's inertia when the
+                         # state moved by at most this (largest change of an unknown) since it:
+                         # any move of a converged Newton run, the forward shell's rule
 SEQUENCE_ABOVE = 4000    # coarse="auto" sequences targets with more cells than this
 COARSE_CELLS = 600       # cells of the coarsest level
 LEVEL_FACTOR = 6         # cell-count ratio between levels
@@ -462,16 +463,18 @@ class InverseStrategy(abc.ABC):
         return r
 
     def _inertia(self, r) -> int:
-        """Negative Hessian directions at the state a converged minimisation ``r`` left. Newton
+        """Negative Hessian directions at the state a converged minimisation ``r`` left, by
+        the forward shell's rule (:func:`minimise.newton_inertia`, docs/shell.md). Newton
         (``lm``) factorised the unshifted Hessian H(x₀) at its last step (``r.inertia``, MUMPS'
-        negative pivots, H and its condensed form alike; :func:`minimise.newton_inertia`); the
-        state x moved by ``r.inertia_step`` (the largest change of an unknown) since, 0 when it
-        stopped on the Newton decrement before moving. When that factorisation has no negative pivot and the
-        move is at most ``INERTIA_STEP``, it is the answer: the eigenvalues of H(x) differ from
-        those of H(x₀) by at most ‖H(x) − H(x₀)‖ = O(‖x − x₀‖), and the separate check
-        (:func:`minimise.negative_curvature`) itself accepts eigenvalues down to
-        −1e-10 · mean |diag H|. Otherwise, and whenever that factorisation saw a negative
-        pivot, the separate check runs: one factorisation at x (docs/inverse.md, ν = −1)."""
+        negative pivots, H and its condensed form alike) and then stopped with its gradient
+        below tolerance (or on the decrement, x = x₀). When that factorisation has no negative
+        pivot it is the answer: x lies within one converged Newton step of x₀, and the
+        eigenvalues of H(x) differ from those of H(x₀) by at most ‖H(x) − H(x₀)‖ =
+        O(‖x − x₀‖) (measured against the lowest eigenvalue at the final state,
+        docs/inverse.md). Otherwise — a negative pivot, a shifted last factorisation, another
+        minimiser, a state or parameter changed since — the separate check runs
+        (:func:`minimise.negative_curvature`, one factorisation at x, its shift discounting
+        round-off on singular directions)."""
         if newton_inertia(self.problem, INERTIA_STEP) == 0:
             self._inertia_reads += 1
             return 0

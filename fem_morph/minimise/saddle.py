@@ -42,8 +42,8 @@ def newton_inertia(problem: EnergyProblem, max_step: float = math.inf) -> int | 
     step (or at the final state x, when Newton stopped on its decrement): the eigenvalues of
     H(x) differ from those of H(x₀) by at most ‖H(x) − H(x₀)‖ = O(‖x − x₀‖), so 0 says what
     :func:`negative_curvature` would say unless an eigenvalue lies within that change of zero.
-    The caller chooses ``max_step`` (the λ-inverse 1e-8, the forward shell any move of a
-    converged Newton run, each measured: docs/inverse.md, docs/shell.md); a count > 0 should
+    The forward shell and the λ-inverse read it after any move of a converged Newton run
+    (``max_step`` = ∞, measured: docs/shell.md, docs/inverse.md); a count > 0 should
     be checked by :func:`negative_curvature` (its shift discounts round-off on singular
     directions). Collective (one energy evaluation); costs no factorisation."""
     known = getattr(problem, "newton_inertia", None)
