@@ -180,6 +180,22 @@ def test_bad_starts_are_refused():
 
 
 @pytest.mark.mpi
+def test_the_flattening_in_the_inverse_unknowns_is_the_standalone_one():
+    """The conformal start solves E_C in the λ-inverse's own (u, s) unknown with its condensed
+    LDLᵀ solver (one symbolic analysis for it and the Newton steps): its flattening is the
+    standalone :func:`conformal.flatten` one node by node (1e-10: two direct solves of one
+    system in two dof orderings, the flattening O(1)), with the same E_C and held nodes, on
+    any rank count; the factor is freed unless kept."""
+    t = targets.sphere_cap(1.0, 1.0, n_triangles=1200, comm=COMM)
+    alone = conformal.flatten(t.mesh, t.X, 1.0)
+    prob = inverse.InverseProblem(t, directors.uniform(0.0), -1.0, Gamma=1e-3)
+    cf = prob.reset_conformal()
+    assert np.max(np.abs(cf.xy - alone.xy)) < 1e-10
+    assert cf.energy == pytest.approx(alone.energy, rel=1e-10, abs=1e-14)
+    assert np.array_equal(cf.pins, alone.pins)
+    assert prob.problem._direct is None
+
+
 def test_conformal_flattening_parallel_equals_serial():
     """The same cap on COMM_WORLD and COMM_SELF: the held nodes are chosen by position, so the
     flattening is the same node by node (1e-10: direct solves of one system in two

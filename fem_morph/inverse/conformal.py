@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass
 
 import dolfinx
+import dolfinx.fem.petsc
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -55,14 +56,22 @@ class ConformalFlattening:
     minimiser: dict
 
 
-def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
+def flatten(mesh, start_xy, orientation: float = 1.0, host=None) -> ConformalFlattening:
     """The least-squares conformal flattening of the surface ``mesh`` (triangles in 3D).
 
     ``start_xy`` (n_nodes, 2): a flattening per local geometry node (e.g. the target's reference
     positions) that fixes the similarity: the two nodes farthest apart along its x axis keep
     their positions. ``orientation`` (±1): the sign of the flat triangles' areas relative to
     the cells' vertex order (the sign ``start_xy`` has). Collective; the same answer on any
-    number of ranks (the held nodes are chosen by position)."""
+    number of ranks (the held nodes are chosen by position).
+
+    ``host``: solve in another problem's unknowns instead of a space of its own — a
+    :class:`ConformalHost` (the λ-inverse's mixed (u, s) unknown and its condensed LDLᵀ
+    solver, :meth:`.lam.InverseProblem.reset_conformal`). E_C(u) + ½ ∫ s² dA has the host
+    Hessian's sparsity and a positive diagonal s-block, so its condensed matrix is the host's
+    Schur complement S with other values: the factorisation reuses S's symbolic analysis, and
+    the host's first Newton step reuses this one's. The flattening is the same (its u-block is
+    E_C's Hessian; the s-block is decoupled); the host's state keeps its s."""
     t0 = time.perf_counter()
     if mesh.geometry.dim != 3 or mesh.topology.dim != 2:
         raise ConformalInputError("conformal flattening needs a triangle mesh in 3D")
@@ -78,37 +87,38 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
     if np.linalg.norm(P0 - P1) <= 0:
         raise ConformalInputError("the start flattening has no extent along x")
 
-    V = compat.function_space(mesh, "CG", 1, dim=2)
-    u = dolfinx.fem.Function(V, name="u_conformal")
-    ux, uy = compat.node_dofs(V.sub(0)), compat.node_dofs(V.sub(1))
-    a = u.x.array
-    a[ux], a[uy] = start_xy[:, 0], start_xy[:, 1]
-    u.x.scatter_forward()
-    J = ufl.Jacobian(mesh)
-    area_factor = ufl.sqrt(ufl.det(J.T * J))
     o = dolfinx.fem.Constant(mesh, PETSc.ScalarType(float(orientation)))
     dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 0})  # P1 on affine cells: constant
-    grad_u = ufl.grad(u)
-    E = (0.5 * ufl.inner(grad_u, grad_u) - o * ufl.det(grad_u * J) / area_factor) * dx
-
     tol = 1e-10 * max(1.0, float(np.abs(X3).max(initial=1.0)))
-    held = dolfinx.fem.locate_dofs_geometrical(
-        V, lambda x: (np.linalg.norm(x.T - P0, axis=1) < tol)
-        | (np.linalg.norm(x.T - P1, axis=1) < tol))
-    if comm.allreduce(int(np.sum(held < V.dofmap.index_map.size_local))) != 2:
-        raise ConformalInputError("the two held nodes of the conformal flattening did not "
-                                  "match two nodes of the mesh")
-    g = dolfinx.fem.Function(V)
-    g.x.array[:] = u.x.array
-    bc = dolfinx.fem.dirichletbc(g, held)
-    problem = EnergyProblem(E, u, bcs=[bc])
-    try:
-        res = _solve_quadratic(problem)
-    finally:
-        problem.release()
+
+    def at_held(x):
+        return ((np.linalg.norm(x.T - P0, axis=1) < tol)
+                | (np.linalg.norm(x.T - P1, axis=1) < tol))
+
+    if host is None:
+        V = compat.function_space(mesh, "CG", 1, dim=2)
+        u = dolfinx.fem.Function(V, name="u_conformal")
+        ux, uy = compat.node_dofs(V.sub(0)), compat.node_dofs(V.sub(1))
+        a = u.x.array
+        a[ux], a[uy] = start_xy[:, 0], start_xy[:, 1]
+        u.x.scatter_forward()
+        E = _energy(mesh, u, o, dx)
+        held = dolfinx.fem.locate_dofs_geometrical(V, at_held)
+        if comm.allreduce(int(np.sum(held < V.dofmap.index_map.size_local))) != 2:
+            raise ConformalInputError("the two held nodes of the conformal flattening did not "
+                                      "match two nodes of the mesh")
+        g = dolfinx.fem.Function(V)
+        g.x.array[:] = u.x.array
+        problem = EnergyProblem(E, u, bcs=[dolfinx.fem.dirichletbc(g, held)])
+        try:
+            res = _solve_quadratic(problem)
+        finally:
+            problem.release()
+        xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
+    else:
+        res, xy = host.solve(start_xy, o, dx, at_held)
     if not res.converged:
         raise ConformalInputError(f"the conformal flattening's linear solve failed: {res.reason}")
-    xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
     cells = compat.cell_geometry_nodes(mesh)[: compat.owned_cells(mesh)]
     n_fold = comm.allreduce(int(np.sum(orientation * meshing.signed_areas(xy[cells]) <= 0)))
     if n_fold:
@@ -118,41 +128,123 @@ def flatten(mesh, start_xy, orientation: float = 1.0) -> ConformalFlattening:
                                res.summary())
 
 
-def _solve_quadratic(problem: EnergyProblem) -> MinimiseResult:
-    """The minimiser of the quadratic E_C from the problem's state: one Newton step
-    u − H⁻¹ ∇E_C by the problem's own LDLᵀ factorisation (:meth:`EnergyProblem.factorise`,
-    MUMPS Cholesky-type, H symmetric positive definite with the two held nodes), no line
-    search (the step is exact). Converged when H has no negative pivot, the solve succeeded
-    and ‖∇E_C‖ after the step meets the Newton tolerances of :class:`MinimiseOptions`
-    (``gtol`` absolute or ``rtol`` relative to the start's, as the Newton run it replaces:
-    measured ≈ 1e-14 after the step at 4.5k–18k cells). Collective."""
+def _energy(mesh, u, o, dx):
+    """E_C(u) = ∫ ½|∇u|² − o det(∇u J)/|J| dA (module docstring), a UFL form."""
+    J = ufl.Jacobian(mesh)
+    area_factor = ufl.sqrt(ufl.det(J.T * J))
+    grad_u = ufl.grad(u)
+    return (0.5 * ufl.inner(grad_u, grad_u) - o * ufl.det(grad_u * J) / area_factor) * dx
+
+
+class ConformalHost:
+    """Another problem's unknowns in which :func:`flatten` solves (see there): the mixed
+    Function ``w`` with u its first (CG1, 2 components) and s its second (DG0) sub-function,
+    u's dofs per geometry node (``node_ux``, ``node_uy``), and the host's
+    :class:`EnergyProblem` ``problem`` on ``w`` that condenses s: its matrix ``A`` and its
+    LDLᵀ solver are used (the factor is kept for the host's next factorisation). The host's
+    state is left with u at the flattening and s changed: the host sets its state after."""
+
+    def __init__(self, w, node_ux, node_uy, problem: EnergyProblem):
+        self.w, self.node_ux, self.node_uy, self.problem = w, node_ux, node_uy, problem
+        self._forms = None
+
+    def solve(self, start_xy, o, dx, at_held):
+        """(the minimisation's result, u per geometry node) of E_C with the held nodes."""
+        w, problem = self.w, self.problem
+        W = w.function_space
+        mesh = W.mesh
+        if self._forms is None:
+            u, s = ufl.split(w)
+            E_C = _energy(mesh, u, o, dx)
+            R = ufl.derivative(E_C + 0.5 * s * s * dx, w, ufl.TestFunction(W))
+            self._forms = (compat.form(E_C), compat.form(R),
+                           compat.form(ufl.derivative(R, w, ufl.TrialFunction(W))), o)
+        E_C, R, H, o_form = self._forms
+        o_form.value = o.value
+        a = w.x.array
+        a[self.node_ux], a[self.node_uy] = start_xy[:, 0], start_xy[:, 1]
+        w.x.scatter_forward()
+        bcs, n_held = [], 0
+        n_owned = W.dofmap.index_map.size_local * W.dofmap.index_map_bs
+        for c in (0, 1):
+            sub = W.sub(0).sub(c)
+            Vc, _ = sub.collapse()
+            dofs = dolfinx.fem.locate_dofs_geometrical((sub, Vc), at_held)
+            n_held += mesh.comm.allreduce(int(np.sum(dofs[0] < n_owned)))
+            g = dolfinx.fem.Function(Vc)
+            g.x.array[dofs[1]] = a[dofs[0]]
+            bcs.append(dolfinx.fem.dirichletbc(g, dofs, sub))
+        if n_held != 4:
+            raise ConformalInputError("the two held nodes of the conformal flattening did not "
+                                      "match two nodes of the mesh")
+        res = _solve_quadratic(problem, R, H, bcs, E_C)
+        return res, np.column_stack([w.x.array[self.node_ux], w.x.array[self.node_uy]])
+
+
+def _solve_quadratic(problem: EnergyProblem, R=None, H=None, bcs=None,
+                     E=None) -> MinimiseResult:
+    """The minimiser of a quadratic energy from the problem's state: one Newton step
+    w − H⁻¹ ∇E by the problem's own LDLᵀ factorisation (:meth:`EnergyProblem.factorise`:
+    MUMPS, its condensed form for a condensing problem), no line search (the step is exact).
+    The energy is the problem's own, or the compiled forms ``R`` (its gradient), ``H`` (its
+    Hessian, assembled into ``problem.A``: its sparsity must lie in the problem's) and ``E``
+    (the energy reported) with Dirichlet conditions ``bcs`` on the problem's unknown.
+    Converged when H has no negative pivot, the solve succeeded and ‖∇E‖ after the step meets
+    the Newton tolerances of :class:`MinimiseOptions` (``gtol`` absolute or ``rtol`` relative
+    to the start's, as the Newton run it replaces: measured ≈ 1e-14 after the step at
+    4.5k–18k cells). Collective."""
     opt = MinimiseOptions()
     t0 = time.perf_counter()
-    x, g, d = problem.state_vector(), problem.b.duplicate(), problem.b.duplicate()
+    own = R is None
+    bcs = problem.bcs if own else list(bcs)
+    w = problem.w
+    A = problem.A
+
+    def gradient(b):
+        if own:
+            problem.gradient(b)
+            return
+        with b.localForm() as loc:
+            loc.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, R)
+        dolfinx.fem.petsc.apply_lifting(b, [H], bcs=[bcs], x0=[w.vector], scale=-1.0)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        dolfinx.fem.petsc.set_bc(b, bcs, w.vector, -1.0)
+
+    x, g, d = w.vector.copy(), problem.b.duplicate(), problem.b.duplicate()
     try:
-        problem.gradient(g)
+        gradient(g)
         g0 = g.norm()
-        problem.hessian(problem.A)
+        if own:
+            problem.hessian(A)
+        else:
+            A.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(A, H, bcs=bcs)
+            A.assemble()
         try:
-            n_neg = problem.factorise()
+            n_neg = problem.factorise(A)
             ok = problem.solve_factorised(g, d)
         except MinimiseError as e:
-            n_neg, ok = None, False
-            log_reason = str(e)
+            n_neg, ok, why = None, False, str(e)
         else:
-            log_reason = ("the matrix of E_C is not positive definite" if n_neg
-                          else "the direct solve failed")
+            why = ("the matrix of the energy is not positive definite" if n_neg
+                   else "the direct solve failed")
         if ok and n_neg == 0:
             x.axpy(-1.0, d)
             problem.set_state(x)
-            problem.gradient(g)
+            gradient(g)
             gn = g.norm()
             converged = math.isfinite(gn) and (gn <= opt.gtol or gn <= opt.rtol * g0)
             reason = ("gradient norm below tolerance" if converged
                       else f"gradient {gn:.3g} after the exact step (start {g0:.3g})")
         else:
-            converged, gn, reason = False, math.nan, log_reason
-        energy = problem.energy() if converged else math.nan
+            converged, gn, reason = False, math.nan, why
+        if not converged:
+            energy = math.nan
+        elif own:
+            energy = problem.energy()
+        else:
+            energy = problem.comm.allreduce(dolfinx.fem.assemble_scalar(E), op=MPI.SUM)
         out = MinimiseResult(converged, reason, 1, energy, gn, time.perf_counter() - t0,
                              "ldlt")
         out.linear_solves, out.inertia = 1, n_neg

@@ -221,7 +221,7 @@ class InverseProblem(InverseStrategy):
     def _conformal_by_default(self) -> bool:
         return self.nu == -1 and self.pin is None
 
-    def reset_conformal(self) -> conformal.ConformalFlattening:
+    def reset_conformal(self, keep_factor: bool = False) -> conformal.ConformalFlattening:
         """Initial state: the least-squares conformal flattening of the target
         (:func:`conformal.flatten`, one sparse solve; the reference flattening fixes its
         similarity and orientation), λ per cell from areas, λ = (A_target/A_flat)^(1/(1−ν)),
@@ -229,16 +229,27 @@ class InverseProblem(InverseStrategy):
         For ν = −1 (ā = λ² I) W_s vanishes on every conformal flattening, a family (free
         boundary) from which W_r selects; Newton changes only that selection and the
         discretisation's distortion. For other ν a start like any other. Returns the
-        flattening (its E_C, held nodes, time)."""
+        flattening (its E_C, held nodes, time).
+
+        The flattening is solved in this problem's own (u, s) unknown with its condensed LDLᵀ
+        solver (:class:`conformal.ConformalHost`): E_C's condensed matrix has the sparsity of
+        Π's, so one symbolic analysis serves it and every Newton step after. ``keep_factor``:
+        keep that solver for the solve that follows (:meth:`solve` does); else it is freed."""
         if not self.nu < 1:
             raise ConformalStartError(f"a conformal start needs ν < 1 (λ from areas, "
                                       f"λ^(1−ν)); got {self.nu}")
         self.reset()
+        xy0 = self.node_positions()
+        host = conformal.ConformalHost(self.w, self._node_ux, self._node_uy, self.problem)
         try:
-            cf = conformal.flatten(self.mesh, self.node_positions(), self._orientation)
+            cf = conformal.flatten(self.mesh, xy0, self._orientation, host=host)
             lam = conformal.area_lambda(self.mesh, cf.xy, self.nu)
         except conformal.ConformalInputError as e:
+            self.reset()
             raise ConformalStartError(str(e)) from e
+        finally:
+            if not keep_factor:
+                self.problem.release()
         c = conformal.scale_for_tie_breaker(self.mesh, lam, self.nu, float(self.lam_rest.value))
         self.reset(flat_xy=c * cf.xy, lam=lam * c ** (-2.0 / (1.0 - self.nu)))
         self._origin = "conformal"
@@ -340,10 +351,10 @@ class InverseProblem(InverseStrategy):
         ``"auto"`` a conformal flattening that cannot be used (e.g. it folds) falls back to the
         reference start, and the note says why; ``"conformal"`` raises instead."""
         if start == "conformal":
-            self.reset_conformal()
+            self.reset_conformal(keep_factor=True)
         elif start == "auto" and self._origin == "reference" and self._conformal_by_default():
             try:
-                self.reset_conformal()
+                self.reset_conformal(keep_factor=True)
             except conformal.ConformalInputError as e:
                 self.reset()
                 return f" (conformal start not used: {e}; reference start)"
@@ -381,10 +392,10 @@ class InverseProblem(InverseStrategy):
         are freed at the end (:func:`minimise.releasing`); the problem keeps its state, a warm
         start for the next solve."""
         opt = InverseOptions.of(options, **keywords)
-        note = self._choose_start(opt.start)
-        begun = self._origin
-        try:
-            with releasing(*self._energy_problems()):
+        with releasing(*self._energy_problems()):
+            note = self._choose_start(opt.start)
+            begun = self._origin
+            try:
                 if self.lam_bounds is not None:
                     out = self._solve_bounded(opt)
                 else:
@@ -396,8 +407,8 @@ class InverseProblem(InverseStrategy):
                             "on this mesh (coarse=None)")
                     out = (self._solve_sequenced(levels, opt) if levels
                            else self._solve_here(opt))
-        finally:
-            self._origin = "solved"  # the state is the solve's (a warm start for the next)
+            finally:
+                self._origin = "solved"  # the state is the solve's (a warm start for the next)
         out.stats["start"] = begun
         out.reason += note
         return out
