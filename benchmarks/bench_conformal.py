@@ -9,8 +9,9 @@ size, in one run on one mesh:
   another interpreter given by ``--igl-python`` (libigl wants its own numpy, so it lives in a
   separate venv: ``python3 -m venv igl && igl/bin/pip install libigl``); skipped without it;
 - ``inverse (conformal start)``: ``inverse.solve(target, uniform, −1, Γ)``, the default (the
-  conformal start, Newton on this mesh); ``inverse (reference start)``: ``start="reference"``
-  (mesh sequencing and the multistart from u = X, λ = 1);
+  conformal start, Newton on this mesh), best of 3 like the LSCMs (the problem built each
+  time); ``inverse (reference start)``: ``start="reference"`` (mesh sequencing and the
+  multistart from u = X, λ = 1), once;
 each with wall time, Newton iterations, energy Π, and the mean and max conformal distortion
 σ₁/σ₂ − 1 of its flattening (:func:`fem_morph.inverse.conformal.distortion`); the node distance between
 fem_morph's and libigl's LSCM after the same held nodes.
@@ -111,11 +112,10 @@ def isotropic(n, Gamma, igl_python):
     director = directors.uniform(0.0)
     inverse.solve(t, director, -1.0, Gamma=Gamma)  # JIT of the inverse forms
     times = {}
-    for start, label in (("auto", "inverse (conformal start)"),
-                         ("reference", "inverse (reference start)")):
-        t0 = time.perf_counter()
-        r = inverse.solve(t, director, -1.0, Gamma=Gamma, start=start)
-        times[start] = time.perf_counter() - t0
+    for start, label, k in (("auto", "inverse (conformal start)", 3),
+                            ("reference", "inverse (reference start)", 1)):
+        times[start], r = _best_of(k, lambda: inverse.solve(t, director, -1.0, Gamma=Gamma,
+                                                            start=start))
         dr = conformal.distortion(mesh, r.flat_positions)
         rows.append({"n_cells": n_cells, "method": label, "s": times[start],
                      "its": r.iterations, "energy": r.energy, "solved": r.solved,
