@@ -480,6 +480,33 @@ def test_the_saddle_check_reads_newtons_inertia_only_when_it_proves_a_minimum():
     saddle.destroy()
 
 
+@pytest.mark.parametrize("coarse", [None, [300]])
+def test_a_start_that_repeats_an_earlier_one_is_not_tried(coarse):
+    """A planar target (the unit disk tilted out of its plane: an isometry of the reference
+    disk) has area-matched λ₀ = 1 to round-off, so that start is the given one (u = X, λ = 1):
+    the same computation, which can reach no other minimum. It is listed as not tried, joined
+    to the given start at its start (0 iterations), and the solve is the one in which it ran:
+    the same kept energy and the same count of starts run (it fails with the start tried)."""
+    c, s_ = math.cos(0.4), math.sin(0.4)
+
+    def tilt(P):
+        return np.column_stack([P[:, 0], c * P[:, 1], s_ * P[:, 1]])
+
+    t = targets.from_map(meshing.Disk(1.0), tilt, 1200)
+    prob = inverse.InverseProblem(t, directors.uniform(0.3), 0.5, Gamma=5e-3)
+    assert prob.area_matched_lambda() == pytest.approx(1.0, rel=1e-12)
+    res = prob.solve(coarse=coarse)
+    starts = res.stats["starts"]
+    assert starts[1]["start"].endswith("(area-matched)"), starts
+    assert starts[1].get("not_tried") and starts[1]["iterations"] == 0, starts
+    assert starts[1]["joined"] == "given" and starts[1]["energy"] == starts[0]["energy"]
+    assert len(starts) == 2, starts        # the given and its repeat agree: the multistart ends
+    prob.reset()
+    alone = prob.solve(starts=1, coarse=coarse)
+    assert res.energy == pytest.approx(alone.energy, rel=1e-12)
+    assert res.iterations == alone.iterations
+
+
 def test_a_saddle_reached_after_a_move_is_still_a_saddle():
     """The read of Newton's last factorisation accepts any move of a converged Newton run (the
     forward shell's rule), so the guarantee rests on that factorisation seeing the negative

@@ -218,6 +218,13 @@ class InverseProblem(InverseStrategy):
     def _set_uniform_lam(self, lam0: float) -> None:
         self.w.x.array[self._all_s] = math.log(lam0)
 
+    def _uniform_lam(self) -> float | None:
+        lam = np.exp(self.w.x.array[self._cell_s])
+        comm = self.mesh.comm
+        lo = comm.allreduce(float(lam.min(initial=np.inf)), op=MPI.MIN)
+        hi = comm.allreduce(float(lam.max(initial=-np.inf)), op=MPI.MAX)
+        return lo if math.isfinite(lo) and hi - lo <= 1e-12 * lo else None
+
     def _conformal_by_default(self) -> bool:
         return self.nu == -1 and self.pin is None
 

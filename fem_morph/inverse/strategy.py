@@ -91,6 +91,26 @@ def _agreed(runs) -> bool:
     return len(ok) >= 2 and _same_minimum(ok[0]["fine"], ok[1]["fine"])
 
 
+def _same_start(spec, earlier, lam_given) -> int | None:
+    """The index in ``earlier`` of a start of the multistart that begins at the state ``spec``
+    begins at, or None: starts are (name, λ₀ or None, shift or None, Γ schedule); λ₀ = None
+    is the given λ, uniform ``lam_given`` (or None when not uniform). Such a start is the same
+    computation as the earlier one and cannot reach another minimum: it is not tried."""
+    def state(sp):
+        _, lam0, shift, gammas = sp
+        lam = lam_given if lam0 is None else lam0
+        return (None if lam is None else float(lam), lam0 is None and lam is None,
+                None if shift is None else tuple(float(v) for v in shift), tuple(gammas))
+
+    a = state(spec)
+    for j, other in enumerate(earlier):
+        b = state(other)
+        if (a[1:] == b[1:] and (a[0] == b[0] or (a[0] is not None and b[0] is not None
+                                                and abs(a[0] - b[0]) <= 1e-12 * abs(b[0])))):
+            return j
+    return None
+
+
 def _start_record(r, runs) -> dict:
     """One start of a sequenced multistart as ``stats["starts"]`` lists it."""
     fine = r["fine"]
@@ -102,7 +122,9 @@ def _start_record(r, runs) -> dict:
            + (fine.iterations if fine is not None and "joined" not in r else 0)}
     if "joined" in r:
         rec["joined"] = runs[r["joined"]]["start"]
-        rec["joined_at"] = r["levels"][-1]["n_cells"]
+        rec["joined_at"] = r["levels"][-1]["n_cells"] if r["levels"] else 0
+    if r.get("not_tried"):
+        rec["not_tried"] = r["not_tried"]
     if r.get("note"):
         rec["failed"] = r["note"]
     return rec
@@ -114,7 +136,9 @@ def _starts_summary(runs, best) -> str:
     ok = [r for r in runs if r["fine"] is not None and r["fine"].converged]
     text = f"lowest of {len(ok)} converged starts: {best['start']}"
     joined = [f"{r['start']} joined {runs[r['joined']]['start']} at {r['levels'][-1]['n_cells']}"
-              f" cells" for r in runs if "joined" in r]
+              f" cells" for r in runs if "joined" in r and r["levels"]]
+    joined += [f"{r['start']} not tried (the start of {runs[r['joined']]['start']})"
+               for r in runs if "joined" in r and not r["levels"]]
     failed = [r["start"] for r in runs if r["fine"] is None or not r["fine"].converged]
     if joined:
         text += f"; {', '.join(joined)}"
@@ -232,6 +256,11 @@ class InverseStrategy(abc.ABC):
         """Set λ = ``lam0`` in every cell (a start of the multistart): a problem with a λ
         unknown overrides it."""
         raise InverseInputError("this problem has no λ unknown to start from")
+
+    def _uniform_lam(self) -> float | None:
+        """The λ of every cell when the current state's λ is uniform (equal to round-off,
+        1e-12 relative, on every rank), else None; None for a problem without a λ unknown."""
+        return None
 
     def _energy_problems(self) -> list:
         """Every EnergyProblem the problem made (their solvers freed at the end of a solve)."""
@@ -531,13 +560,22 @@ class InverseStrategy(abc.ABC):
         given, starts = self._origin, opt.starts
         extra = self._starts(starts)
         x0 = self.problem.state_vector() if extra else None
+        lam_given = self._uniform_lam() if extra else None
         res = self._minimise(opt)
         runs = [("given", res)]
+        specs = [("given", None, None, ())] + extra
+        same_as = {}
         best_x = self.problem.state_vector() if extra else None
-        for name, lam0, shift, gammas in extra:
+        for k, (name, lam0, shift, gammas) in enumerate(extra, start=1):
             ok = [r for _, r in runs if r is not None and r.converged]
             if starts == "auto" and len(ok) >= 2 and _same_minimum(ok[0], ok[1]):
                 break  # the first two converged starts agree: a benign landscape
+            same = _same_start(specs[k], specs[:k], lam_given)
+            if same is not None:  # the same computation as an earlier start: its minimum
+                same = same_as.get(same, same)
+                same_as[k] = same
+                runs.append((name, runs[same][1]))
+                continue
             its = self._begin(x0, lam0, shift, gammas, opt)
             if its is None:
                 runs.append((name, None))  # a start that leaves the director's domain
@@ -559,13 +597,17 @@ class InverseStrategy(abc.ABC):
             out.reason = f"{out.reason} (conformal start)"
         if extra:
             done = [(n, r) for n, r in runs if r is not None]
-            out.iterations = sum(r.iterations for _, r in done)
+            out.iterations = sum(r.iterations for k, (_, r) in enumerate(runs)
+                                 if r is not None and k not in same_as)
             out.stats["starts"] = [
                 {"start": n, "energy": r.energy, "converged": r.converged,
-                 "iterations": r.iterations, **({} if r.converged else {"failed": r.reason})}
+                 "iterations": 0 if k in same_as else r.iterations,
+                 **({} if r.converged else {"failed": r.reason}),
+                 **({"joined": runs[same_as[k]][0], "joined_at": 0,
+                     "not_tried": "the same start"} if k in same_as else {})}
                 if r is not None else
                 {"start": n, "energy": math.nan, "converged": False, "iterations": 0,
-                 "failed": "not admissible at its start"} for n, r in runs]
+                 "failed": "not admissible at its start"} for k, (n, r) in enumerate(runs)]
             ok = [r for _, r in done if r.converged]
             out.stats["start_spread"] = _spread([r.energy for r in ok])
             best = [n for n, r in runs if r is res][0]
@@ -619,10 +661,20 @@ class InverseStrategy(abc.ABC):
         first = probs[0]
         specs = [("given", None, None, ())] + first._starts(starts)
         x0 = first.problem.state_vector()
+        lam_given = first._uniform_lam()
         runs, best, best_x = [], None, None
-        for name, lam0, shift, gammas in specs:
+        for k, (name, lam0, shift, gammas) in enumerate(specs):
             if starts == "auto" and _agreed(runs):
                 break  # the first two converged starts agree on the fine mesh
+            same = _same_start(specs[k], specs[:k], lam_given)
+            if same is not None:  # the same computation as an earlier start: its minimum
+                host = runs[same]
+                if "joined" in host:
+                    same, host = host["joined"], runs[host["joined"]]
+                runs.append({"start": name, "levels": [], "fine": host["fine"],
+                             "joined": same, "not_tried": "the same start",
+                             **({"note": host["note"]} if host.get("note") else {})})
+                continue
             its = first._begin(x0, lam0, shift, gammas, opt)
             if its is None:
                 runs.append({"start": name, "levels": [], "fine": None,
