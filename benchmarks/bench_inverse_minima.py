@@ -11,12 +11,20 @@ Cases: cones Λ ∈ {0.95, 0.85, 0.7, 0.5} × ν ∈ {−½, 0, ½} × Γ ∈ {5
 cone: an isotropic azimuthal disk stays flat; its row is the sphere cap), the twister τ = 1 and
 paraboloid family members (annulus, the Fig 4d patch).
 
-Writes bench-results/inverse_minima.md and .json (and --doc if given).
+With ``--design-rows N`` the same run then adds the design rows: the default solve of the
+cones Λ ∈ {0.7, 0.8, 0.9} × ν ∈ {−½, 0, 0.3} at N cells against the ν = ½ cone Λ = 0.85 (time)
+and against the solve started at the exact design (energy), as ``--design``.
+
+Writes bench-results/inverse_minima.md and .json; with --doc, the tables into the block
+``<!-- bench_inverse_minima -->`` of that markdown file with a provenance sidecar
+(benchmarks/provenance.py).
 
   .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000
   .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000 --only cone --quick
   .venv/bin/python benchmarks/bench_inverse_minima.py --speed 18000   # cone vs twister
   .venv/bin/python benchmarks/bench_inverse_minima.py --design 18000  # cones ν < ½ vs ν = ½
+  .venv/bin/python benchmarks/bench_inverse_minima.py --n 2000 --design-rows 18000 \
+      --doc docs/inverse.md        # both in one run, into the document
 """
 from __future__ import annotations
 
@@ -24,10 +32,21 @@ import argparse
 import json
 import logging
 import math
+import os
+import sys
 import time
 from pathlib import Path
 
-from fem_morph import directors, inverse, revolution, targets
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from fem_morph import directors, inverse, revolution, targets  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import provenance  # noqa: E402
+
+MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+            "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
+            "fem_morph/directors.py", "fem_morph/revolution", "benchmarks/bench_inverse_minima.py"]
 
 
 def parse():
@@ -37,7 +56,11 @@ def parse():
     p.add_argument("--quick", action="store_true", help="cones at Λ = 0.85, 0.5 only")
     p.add_argument("--lams", default=None, help="comma-separated cone Λ (default all four)")
     p.add_argument("--max-it", type=int, default=300)
-    p.add_argument("--doc", default=None, help="also write the table here")
+    p.add_argument("--doc", default=None,
+                   help="also write the tables into the block bench_inverse_minima of this file")
+    p.add_argument("--design-rows", type=int, default=0, metavar="N",
+                   help="after the probe rows, in the same run: the design rows at N cells "
+                        "(cones Λ ∈ {0.7, 0.8, 0.9} × ν ∈ {−½, 0, 0.3}, see --design)")
     p.add_argument("--speed", type=int, default=0, metavar="N",
                    help="instead: the default solve of the cone and the twister τ = ±1 at N "
                         "cells side by side, and the cone's bare single direct solve")
@@ -176,13 +199,12 @@ def speed(args):
     print(text)
 
 
-def design(args):
+def design(args, n=None, nus=None):
     """Cones whose exact design is known (u = X, λ = Λ has W_s = 0): the default solve's time
     and energy against the ν = ½ cone's default time and against the solve started at the
-    design itself, side by side in one run."""
-    import os
-
-    n = args.design
+    design itself, side by side in one run. Returns (markdown, rows)."""
+    n = n or args.design
+    nus = nus or args.nus
     lams = tuple(float(v) for v in (args.lams or "0.7,0.8,0.9").split(","))
     rows = []
     load0 = os.getloadavg()
@@ -197,7 +219,7 @@ def design(args):
                      "solved": r.solved})
         print(rows[-1]["case"], f"{base:.1f} s", flush=True)
         for Lam in lams:
-            for nu in (float(v) for v in args.nus.split(",")):
+            for nu in (float(v) for v in nus.split(",")):
                 t = targets.cone(Lam, nu, n_triangles=n, embed_center=False)
                 t0 = time.perf_counter()
                 r = inverse.solve(t, directors.azimuthal(), nu, Gamma=G)
@@ -217,17 +239,20 @@ def design(args):
     md = [f"Load average (1 min) {load0[0]:.1f} at the start, {load1[0]:.1f} at the end, "
           "2 cores, serial.", "",
           "| case | cells | s | s / ν=½ cone | Newton its | starts: converged (of them joined) / "
-          "failed | Π default | Π from the design | (default − design) / design | solved |",
+          "failed / not tried | Π default | Π from the design | (default − design) / design | "
+          "solved |",
           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         st = r["starts"]  # converged counts the joined ones (they share a fine minimum)
-        conv = sum(1 for x in st if x["converged"])
-        joined = sum(1 for x in st if x.get("joined"))
-        failed = sum(1 for x in st if not x["converged"])
+        tried = [x for x in st if not x.get("not_tried")]
+        conv = sum(1 for x in tried if x["converged"])
+        joined = sum(1 for x in tried if x.get("joined"))
+        failed = sum(1 for x in tried if not x["converged"])
+        skipped = len(st) - len(tried)
         rel = ((r["E"] - r["E_design"]) / r["E_design"] if math.isfinite(r["E_design"])
                else math.nan)
         md.append(f"| {r['case']} | {r['n']} | {r['s']:.1f} | {r['ratio']:.2f} | {r['its']} | "
-                  f"{conv} ({joined}) / {failed} | {r['E']:.9e} | "
+                  f"{conv} ({joined}) / {failed} / {skipped} | {r['E']:.9e} | "
                   + (f"{r['E_design']:.9e} | {rel:.1e} |" if math.isfinite(rel) else "— | — |")
                   + f" {r['solved']} |")
     text = "\n".join(md) + "\n"
@@ -236,6 +261,7 @@ def design(args):
     Path(f"bench-results/inverse_design_{n}.json").write_text(json.dumps(rows, indent=1,
                                                                          default=str))
     print(text)
+    return text, rows
 
 
 def main():
@@ -244,8 +270,10 @@ def main():
     if args.speed:
         return speed(args)
     if args.design:
-        return design(args)
+        design(args)
+        return
     rows = []
+    load0 = os.getloadavg()
     for name, make, G in cases(args):
         prob = make()
         out = explore(prob, G, args.max_it)
@@ -258,20 +286,31 @@ def main():
               f"({out['default']['its']} its, {out['default']['s']:.1f} s); worst start "
               f"{100 * worst:.1f} %", flush=True)
     md = ["| case | E_best | default gap | default its | default s | worst other start | "
-          "default λ₀=1 alone |", "|---|---|---|---|---|---|---|"]
+          "default starts: converged / failed / not tried |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         d = r["runs"]["default"]
         others = [v["gap"] for k, v in r["runs"].items() if k != "default"]
-        one = r["runs"].get("λ₀=1", {}).get("gap", math.nan)
+        st = d.get("starts") or []
+        tried = [x for x in st if not x.get("not_tried")]
+        conv = sum(1 for x in tried if x["converged"])
         md.append(f"| {r['case']} | {r['E_best']:.5e} | {100 * d['gap']:.3f} % | {d['its']} | "
-                  f"{d['s']:.1f} | {100 * max(others):.1f} % | {100 * one:.2f} % |")
-    text = "\n".join(md) + "\n"
+                  f"{d['s']:.1f} | {100 * max(others):.1f} % | "
+                  f"{conv} / {len(tried) - conv} / {len(st) - len(tried)} |")
+    within = sum(1 for r in rows if r["runs"]["default"]["gap"] <= 5e-3)
+    text = (f"{args.n} triangles per target, serial, load average (1 min) {load0[0]:.1f} at the "
+            f"start. The default within 0.5 % of the lowest energy found in {within} of "
+            f"{len(rows)} rows.\n\n" + "\n".join(md) + "\n")
     Path("bench-results").mkdir(exist_ok=True)
     Path("bench-results/inverse_minima.md").write_text(text)
     Path("bench-results/inverse_minima.json").write_text(json.dumps(rows, indent=1, default=str))
+    print(text, flush=True)
+    if args.design_rows:
+        dtext, drows = design(args, n=args.design_rows, nus="-0.5,0,0.3")
+        Path("bench-results/inverse_minima_design.json").write_text(
+            json.dumps(drows, indent=1, default=str))
+        text += f"\nThe design rows, {args.design_rows} triangles, the same run:\n\n" + dtext
     if args.doc:
-        Path(args.doc).write_text(text)
-    print(text)
+        provenance.write_block(args.doc, "bench_inverse_minima", text, MEASURES)
 
 
 if __name__ == "__main__":
