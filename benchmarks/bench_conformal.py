@@ -21,8 +21,14 @@ Part 2 (``--other-nu``): the λ-inverse from its reference start and from the co
 the twister τ = 1 (ν = ½) and the pinned-free sphere cap (ν = −1, Γ = 1e-4): energy, time,
 iterations, verdict.
 
+Part 3 (``--inertia-drift``): what the saddle check's read of Newton's last factorisation
+accepts on the ν = −1 cap: the lowest generalised eigenvalue μ₁ of H v = μ |diag H| v
+(:func:`fem_morph.minimise.negative_direction`) at the iterate x₀ whose Hessian Newton
+factorised last and at the final state x, and the move between them.
+
 Writes a markdown table to stdout, bench-results/conformal.{md,json} and, with --doc, into the
-block ``<!-- bench_conformal -->`` … ``<!-- /bench_conformal -->`` of that file.
+block ``<!-- bench_conformal -->`` … ``<!-- /bench_conformal -->`` of that file, with a
+provenance sidecar (benchmarks/provenance.py).
 
 Usage:
   .venv/bin/python benchmarks/bench_conformal.py --sizes 4500,18000 --igl-python igl/bin/python
@@ -36,6 +42,7 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -48,6 +55,12 @@ from fem_morph import compat, directors, inverse, targets  # noqa: E402
 from fem_morph.inverse import conformal  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import provenance  # noqa: E402
+
+MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+            "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/directors.py",
+            "benchmarks/bench_conformal.py"]
 
 IGL_SCRIPT = """
 import json, sys, time
@@ -160,11 +173,32 @@ def other_nu(n):
     return rows
 
 
+def inertia_drift(n, Gamma):
+    """μ₁ at x₀ (the iterate before Newton's last step) and at the final state x of the
+    conformal-start solve, the move ‖x − x₀‖_∞ and Newton's last inertia."""
+    from fem_morph.minimise import minimise, negative_direction
+    t = targets.sphere_cap(1.0, 1.0, n_triangles=n)
+    p = inverse.InverseProblem(t, directors.uniform(0.0), -1.0, Gamma=Gamma)
+    p.reset_conformal()
+    x = p.problem.state_vector()
+    full = minimise(p.problem)
+    p.problem.set_state(x)
+    minimise(p.problem, max_it=full.iterations - 1)
+    _, mu0 = negative_direction(p.problem, iterations=60)
+    p.problem.set_state(x)
+    full = minimise(p.problem)
+    _, mu1 = negative_direction(p.problem, iterations=60)
+    x.destroy()
+    return {"n_cells": t.mesh.comm.allreduce(compat.owned_cells(t.mesh)), "Gamma": Gamma,
+            "its": full.iterations, "move": full.inertia_step, "inertia": full.inertia,
+            "mu0": mu0, "mu1": mu1}
+
+
 def _fmt(v, spec):
     return "—" if v is None else format(v, spec)
 
 
-def table(iso, other) -> str:
+def table(iso, other, drift=()) -> str:
     out = [f"Machine: {platform.processor() or platform.machine()}, serial, "
            f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}.", "",
            "| cells | Γ | method | time s | Newton its | Π | mean σ₁/σ₂−1 | max σ₁/σ₂−1 |",
@@ -191,6 +225,13 @@ def table(iso, other) -> str:
                        f"{r['its']} | {r['energy']:.8e} | "
                        f"{_fmt(None if r['above_best'] is None else 100 * r['above_best'], '.3f')}"
                        f" % | {r['solved']} | {_fmt(r['spread'], '.2g')} |")
+    if drift:
+        out += ["", "| cells | Γ | Newton its | last move | last inertia | μ₁ at x₀ | μ₁ at x | "
+                    "relative change |", "|---|---|---|---|---|---|---|---|"]
+        for d in drift:
+            out.append(f"| {d['n_cells']} | {d['Gamma']:g} | {d['its']} | {d['move']:.2e} | "
+                       f"{d['inertia']} | {d['mu0']:.6e} | {d['mu1']:.6e} | "
+                       f"{abs(d['mu1'] - d['mu0']) / abs(d['mu1']):.1e} |")
     return "\n".join(out) + "\n"
 
 
@@ -201,26 +242,24 @@ def main():
     ap.add_argument("--igl-python", default=None, help="an interpreter with libigl")
     ap.add_argument("--other-nu", action="store_true")
     ap.add_argument("--n-other", type=int, default=4000)
+    ap.add_argument("--inertia-drift", action="store_true")
     ap.add_argument("--doc", default=None)
     args = ap.parse_args()
     iso = [isotropic(int(n), float(G), args.igl_python)
            for n in args.sizes.split(",") for G in args.gammas.split(",")]
     other = other_nu(args.n_other) if args.other_nu else []
-    md = table(iso, other)
+    drift = ([inertia_drift(int(n), float(G)) for n in args.sizes.split(",")
+              for G in args.gammas.split(",")] if args.inertia_drift else [])
+    md = table(iso, other, drift)
     print(md)
     res = ROOT / "bench-results"
     res.mkdir(exist_ok=True)
     (res / "conformal.md").write_text(md)
-    (res / "conformal.json").write_text(json.dumps({"isotropic": iso, "other_nu": other},
+    (res / "conformal.json").write_text(json.dumps({"isotropic": iso, "other_nu": other,
+                                                    "inertia_drift": drift},
                                                    indent=1, default=float))
     if args.doc:
-        path = Path(args.doc)
-        text = path.read_text() if path.exists() else ""
-        a, b = "<!-- bench_conformal -->", "<!-- /bench_conformal -->"
-        block = f"{a}\n{md}{b}"
-        text = (text[:text.index(a)] + block + text[text.index(b) + len(b):]
-                if a in text and b in text else text.rstrip() + "\n\n" + block + "\n")
-        path.write_text(text)
+        provenance.write_block(args.doc, "bench_conformal", md, MEASURES)
 
 
 if __name__ == "__main__":
