@@ -68,6 +68,9 @@ def parse():
                    help="instead: the default solve of the cones Λ ∈ {0.7, 0.8, 0.9} × "
                         "ν ∈ {−½, 0, 0.3, ½} at N cells against the solve started at the exact "
                         "design (u = X, λ = Λ; one start, no sequencing), in one run")
+    p.add_argument("--rules", default=None, metavar="JSON",
+                   help="instead: from the design rows of a run (its JSON), what each "
+                        "stopping rule of the multistart would keep and cost")
     p.add_argument("--gammas", default="0.005", help="with --design: comma-separated Γ")
     p.add_argument("--nus", default="-0.5,0,0.3,0.5", help="with --design: comma-separated ν")
     p.add_argument("--direct-twister", action="store_true",
@@ -264,8 +267,74 @@ def design(args, n=None, nus=None):
     return text, rows
 
 
+AGREE = inverse.strategy.AGREE
+
+
+def _kept(starts):
+    """The multistart's kept minimum among ``starts`` (records of ``stats["starts"]``, in
+    order): the first converged one, replaced only by one lower by more than AGREE."""
+    best = None
+    for x in starts:
+        if x["converged"] and (best is None or (x["energy"] < best
+                                                and abs(x["energy"] - best) > AGREE * best)):
+            best = x["energy"]
+    return best
+
+
+def _stop_after(starts, rule):
+    """How many of ``starts`` a stopping rule runs: "agree" (the default's: the first two
+    converged starts agree), "witnessed" (the lowest so far reached by a second start),
+    "three" (the first three starts), "no shifts" (every start before the shifted ones)."""
+    for k in range(1, len(starts) + 1):
+        done = starts[:k]
+        ok = [x for x in done if x["converged"]]
+        if rule == "agree" and len(ok) >= 2 and abs(ok[0]["energy"] - ok[1]["energy"]) <= (
+                AGREE * max(ok[0]["energy"], ok[1]["energy"])):
+            return k
+        if rule == "witnessed" and len(ok) >= 2:
+            lo = _kept(done)
+            if sum(1 for x in ok if abs(x["energy"] - lo) <= AGREE * lo) >= 2:
+                return k
+        if rule == "three" and k == 3:
+            return k
+        if rule == "no shifts" and k < len(starts) and starts[k]["start"].startswith("shift"):
+            return k
+    return len(starts)
+
+
+def rules(path):
+    """From the design rows of a run (bench-results/inverse_minima_design.json): per cone,
+    which start the default kept, and what each stopping rule would have kept and cost
+    (Newton iterations of the starts it runs, the default's starts' records)."""
+    rows = json.loads(Path(path).read_text())
+    names = ("agree", "witnessed", "three", "no shifts")
+    md = ["| case | starts run by the default | kept | " + " | ".join(
+        f"{n}: its / kept above default" for n in names) + " |",
+        "|---|---|---|" + "---|" * len(names)]
+    for r in rows:
+        st = [x for x in r["starts"] if not x.get("not_tried")]
+        if not st:
+            continue
+        E = _kept(st)
+        kept = next(x["start"] for x in st if x["converged"] and x["energy"] == E)
+        its = sum(x["iterations"] for x in st)
+        cells = []
+        for n in names:
+            k = _stop_after(st, n)
+            e, its_k = _kept(st[:k]), sum(x["iterations"] for x in st[:k])
+            cells.append(f"{its_k} ({its_k / its:.0%}) / {(e - E) / E:.1e}" if e is not None
+                         else "— / —")
+        md.append(f"| {r['case']} | {len(st)} ({its} its) | {kept} | " + " | ".join(cells) + " |")
+    text = "\n".join(md) + "\n"
+    print(text)
+    return text
+
+
 def main():
     args = parse()
+    if args.rules:
+        rules(args.rules)
+        return
     logging.getLogger().setLevel(logging.WARNING)
     if args.speed:
         return speed(args)
