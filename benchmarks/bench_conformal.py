@@ -67,12 +67,13 @@ import json, sys, time
 import numpy as np
 import igl
 d = np.load(sys.argv[1])
+clock = time.process_time if sys.argv[3] == "cpu" else time.perf_counter
 V, F, b, bc = d["V"], d["F"].astype(np.int64), d["b"].astype(np.int64), d["bc"]
 best, uv = float("inf"), None
 for _ in range(5):
-    t0 = time.perf_counter()
+    t0 = clock()
     out = igl.lscm(V, F, b, bc)
-    best = min(best, time.perf_counter() - t0)
+    best = min(best, clock() - t0)
     uv = out[0] if isinstance(out, tuple) else out
     if not isinstance(uv, np.ndarray):  # older bindings return (ok, uv)
         uv = out[1]
@@ -81,12 +82,19 @@ print(json.dumps({"time": best}))
 """
 
 
+CLOCK = {"name": "wall"}  # --cpu: process (CPU) time in both interpreters, for a loaded machine
+
+
+def _clock():
+    return time.process_time() if CLOCK["name"] == "cpu" else time.perf_counter()
+
+
 def _best_of(k, f):
     best, out = float("inf"), None
     for _ in range(k):
-        t0 = time.perf_counter()
+        t0 = _clock()
         out = f()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, _clock() - t0)
     return best, out
 
 
@@ -94,7 +102,8 @@ def _igl(python, V, F, pins, pin_xy):
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = Path(tmp) / "mesh.npz", Path(tmp) / "uv.npy"
         np.savez(src, V=V, F=F, b=np.asarray(pins), bc=np.asarray(pin_xy))
-        run = subprocess.run([python, "-c", IGL_SCRIPT, str(src), str(dst)], capture_output=True,
+        run = subprocess.run([python, "-c", IGL_SCRIPT, str(src), str(dst), CLOCK["name"]],
+                             capture_output=True,
                              text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
         if run.returncode:
             raise RuntimeError(f"libigl run failed: {run.stderr.strip()[-400:]}")
@@ -158,10 +167,10 @@ def other_nu(n):
     rows = []
     for name, t, d, nu, G in cases:
         for start in ("reference", "conformal"):
-            t0 = time.perf_counter()
+            t0 = _clock()
             r = inverse.InverseProblem(t, d, nu, Gamma=G).solve(start=start)
             rows.append({"case": name, "n_cells": t.mesh.comm.allreduce(len(r.lam_cells)),
-                         "start": start, "s": time.perf_counter() - t0, "its": r.iterations,
+                         "start": start, "s": _clock() - t0, "its": r.iterations,
                          "energy": r.energy, "solved": r.solved,
                          "spread": r.stats.get("start_spread")})
     best = {}
@@ -200,7 +209,9 @@ def _fmt(v, spec):
 
 def table(iso, other, drift=()) -> str:
     out = [f"Machine: {platform.processor() or platform.machine()}, serial, "
-           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}.", "",
+           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; "
+           f"{'CPU (process) time' if CLOCK['name'] == 'cpu' else 'wall time'}, load average "
+           f"(1 min) {os.getloadavg()[0]:.1f} at the end.", "",
            "| cells | Γ | method | time s | Newton its | Π | mean σ₁/σ₂−1 | max σ₁/σ₂−1 |",
            "|---|---|---|---|---|---|---|---|"]
     for rows, ratios in iso:
@@ -243,8 +254,11 @@ def main():
     ap.add_argument("--other-nu", action="store_true")
     ap.add_argument("--n-other", type=int, default=4000)
     ap.add_argument("--inertia-drift", action="store_true")
+    ap.add_argument("--cpu", action="store_true",
+                    help="time by process (CPU) time, not wall time, in both interpreters")
     ap.add_argument("--doc", default=None)
     args = ap.parse_args()
+    CLOCK["name"] = "cpu" if args.cpu else "wall"
     iso = [isotropic(int(n), float(G), args.igl_python)
            for n in args.sizes.split(",") for G in args.gammas.split(",")]
     other = other_nu(args.n_other) if args.other_nu else []
