@@ -9,8 +9,9 @@ size, in one run on one mesh:
   another interpreter given by ``--igl-python`` (libigl wants its own numpy, so it lives in a
   separate venv: ``python3 -m venv igl && igl/bin/pip install libigl``); skipped without it;
 - ``inverse (conformal start)``: ``inverse.solve(target, uniform, −1, Γ)``, the default (the
-  conformal start, Newton on this mesh); ``inverse (reference start)``: ``start="reference"``
-  (mesh sequencing and the multistart from u = X, λ = 1);
+  conformal start, Newton on this mesh), best of 3 like the LSCMs (the problem built each
+  time); ``inverse (reference start)``: ``start="reference"`` (mesh sequencing and the
+  multistart from u = X, λ = 1), once;
 each with wall time, Newton iterations, energy Π, and the mean and max conformal distortion
 σ₁/σ₂ − 1 of its flattening (:func:`fem_morph.inverse.conformal.distortion`); the node distance between
 fem_morph's and libigl's LSCM after the same held nodes.
@@ -20,8 +21,14 @@ Part 2 (``--other-nu``): the λ-inverse from its reference start and from the co
 the twister τ = 1 (ν = ½) and the pinned-free sphere cap (ν = −1, Γ = 1e-4): energy, time,
 iterations, verdict.
 
+Part 3 (``--inertia-drift``): what the saddle check's read of Newton's last factorisation
+accepts on the ν = −1 cap: the lowest generalised eigenvalue μ₁ of H v = μ |diag H| v
+(:func:`fem_morph.minimise.negative_direction`) at the iterate x₀ whose Hessian Newton
+factorised last and at the final state x, and the move between them.
+
 Writes a markdown table to stdout, bench-results/conformal.{md,json} and, with --doc, into the
-block ``<!-- bench_conformal -->`` … ``<!-- /bench_conformal -->`` of that file.
+block ``<!-- bench_conformal -->`` … ``<!-- /bench_conformal -->`` of that file, with a
+provenance sidecar (benchmarks/provenance.py).
 
 Usage:
   .venv/bin/python benchmarks/bench_conformal.py --sizes 4500,18000 --igl-python igl/bin/python
@@ -35,6 +42,7 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -47,18 +55,25 @@ from fem_morph import compat, directors, inverse, targets  # noqa: E402
 from fem_morph.inverse import conformal  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import provenance  # noqa: E402
+
+MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+            "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/directors.py",
+            "benchmarks/bench_conformal.py"]
 
 IGL_SCRIPT = """
 import json, sys, time
 import numpy as np
 import igl
 d = np.load(sys.argv[1])
+clock = time.process_time if sys.argv[3] == "cpu" else time.perf_counter
 V, F, b, bc = d["V"], d["F"].astype(np.int64), d["b"].astype(np.int64), d["bc"]
 best, uv = float("inf"), None
 for _ in range(5):
-    t0 = time.perf_counter()
+    t0 = clock()
     out = igl.lscm(V, F, b, bc)
-    best = min(best, time.perf_counter() - t0)
+    best = min(best, clock() - t0)
     uv = out[0] if isinstance(out, tuple) else out
     if not isinstance(uv, np.ndarray):  # older bindings return (ok, uv)
         uv = out[1]
@@ -67,12 +82,19 @@ print(json.dumps({"time": best}))
 """
 
 
+CLOCK = {"name": "wall"}  # --cpu: process (CPU) time in both interpreters, for a loaded machine
+
+
+def _clock():
+    return time.process_time() if CLOCK["name"] == "cpu" else time.perf_counter()
+
+
 def _best_of(k, f):
     best, out = float("inf"), None
     for _ in range(k):
-        t0 = time.perf_counter()
+        t0 = _clock()
         out = f()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, _clock() - t0)
     return best, out
 
 
@@ -80,7 +102,8 @@ def _igl(python, V, F, pins, pin_xy):
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = Path(tmp) / "mesh.npz", Path(tmp) / "uv.npy"
         np.savez(src, V=V, F=F, b=np.asarray(pins), bc=np.asarray(pin_xy))
-        run = subprocess.run([python, "-c", IGL_SCRIPT, str(src), str(dst)], capture_output=True,
+        run = subprocess.run([python, "-c", IGL_SCRIPT, str(src), str(dst), CLOCK["name"]],
+                             capture_output=True,
                              text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
         if run.returncode:
             raise RuntimeError(f"libigl run failed: {run.stderr.strip()[-400:]}")
@@ -111,11 +134,10 @@ def isotropic(n, Gamma, igl_python):
     director = directors.uniform(0.0)
     inverse.solve(t, director, -1.0, Gamma=Gamma)  # JIT of the inverse forms
     times = {}
-    for start, label in (("auto", "inverse (conformal start)"),
-                         ("reference", "inverse (reference start)")):
-        t0 = time.perf_counter()
-        r = inverse.solve(t, director, -1.0, Gamma=Gamma, start=start)
-        times[start] = time.perf_counter() - t0
+    for start, label, k in (("auto", "inverse (conformal start)", 3),
+                            ("reference", "inverse (reference start)", 1)):
+        times[start], r = _best_of(k, lambda: inverse.solve(t, director, -1.0, Gamma=Gamma,
+                                                            start=start))
         dr = conformal.distortion(mesh, r.flat_positions)
         rows.append({"n_cells": n_cells, "method": label, "s": times[start],
                      "its": r.iterations, "energy": r.energy, "solved": r.solved,
@@ -145,10 +167,10 @@ def other_nu(n):
     rows = []
     for name, t, d, nu, G in cases:
         for start in ("reference", "conformal"):
-            t0 = time.perf_counter()
+            t0 = _clock()
             r = inverse.InverseProblem(t, d, nu, Gamma=G).solve(start=start)
             rows.append({"case": name, "n_cells": t.mesh.comm.allreduce(len(r.lam_cells)),
-                         "start": start, "s": time.perf_counter() - t0, "its": r.iterations,
+                         "start": start, "s": _clock() - t0, "its": r.iterations,
                          "energy": r.energy, "solved": r.solved,
                          "spread": r.stats.get("start_spread")})
     best = {}
@@ -160,13 +182,36 @@ def other_nu(n):
     return rows
 
 
+def inertia_drift(n, Gamma):
+    """μ₁ at x₀ (the iterate before Newton's last step) and at the final state x of the
+    conformal-start solve, the move ‖x − x₀‖_∞ and Newton's last inertia."""
+    from fem_morph.minimise import minimise, negative_direction
+    t = targets.sphere_cap(1.0, 1.0, n_triangles=n)
+    p = inverse.InverseProblem(t, directors.uniform(0.0), -1.0, Gamma=Gamma)
+    p.reset_conformal()
+    x = p.problem.state_vector()
+    full = minimise(p.problem)
+    p.problem.set_state(x)
+    minimise(p.problem, max_it=full.iterations - 1)
+    _, mu0 = negative_direction(p.problem, iterations=60)
+    p.problem.set_state(x)
+    full = minimise(p.problem)
+    _, mu1 = negative_direction(p.problem, iterations=60)
+    x.destroy()
+    return {"n_cells": t.mesh.comm.allreduce(compat.owned_cells(t.mesh)), "Gamma": Gamma,
+            "its": full.iterations, "move": full.inertia_step, "inertia": full.inertia,
+            "mu0": mu0, "mu1": mu1}
+
+
 def _fmt(v, spec):
     return "—" if v is None else format(v, spec)
 
 
-def table(iso, other) -> str:
+def table(iso, other, drift=()) -> str:
     out = [f"Machine: {platform.processor() or platform.machine()}, serial, "
-           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}.", "",
+           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; "
+           f"{'CPU (process) time' if CLOCK['name'] == 'cpu' else 'wall time'}, load average "
+           f"(1 min) {os.getloadavg()[0]:.1f} at the end.", "",
            "| cells | Γ | method | time s | Newton its | Π | mean σ₁/σ₂−1 | max σ₁/σ₂−1 |",
            "|---|---|---|---|---|---|---|---|"]
     for rows, ratios in iso:
@@ -191,6 +236,13 @@ def table(iso, other) -> str:
                        f"{r['its']} | {r['energy']:.8e} | "
                        f"{_fmt(None if r['above_best'] is None else 100 * r['above_best'], '.3f')}"
                        f" % | {r['solved']} | {_fmt(r['spread'], '.2g')} |")
+    if drift:
+        out += ["", "| cells | Γ | Newton its | last move | last inertia | μ₁ at x₀ | μ₁ at x | "
+                    "relative change |", "|---|---|---|---|---|---|---|---|"]
+        for d in drift:
+            out.append(f"| {d['n_cells']} | {d['Gamma']:g} | {d['its']} | {d['move']:.2e} | "
+                       f"{d['inertia']} | {d['mu0']:.6e} | {d['mu1']:.6e} | "
+                       f"{abs(d['mu1'] - d['mu0']) / abs(d['mu1']):.1e} |")
     return "\n".join(out) + "\n"
 
 
@@ -201,26 +253,27 @@ def main():
     ap.add_argument("--igl-python", default=None, help="an interpreter with libigl")
     ap.add_argument("--other-nu", action="store_true")
     ap.add_argument("--n-other", type=int, default=4000)
+    ap.add_argument("--inertia-drift", action="store_true")
+    ap.add_argument("--cpu", action="store_true",
+                    help="time by process (CPU) time, not wall time, in both interpreters")
     ap.add_argument("--doc", default=None)
     args = ap.parse_args()
+    CLOCK["name"] = "cpu" if args.cpu else "wall"
     iso = [isotropic(int(n), float(G), args.igl_python)
            for n in args.sizes.split(",") for G in args.gammas.split(",")]
     other = other_nu(args.n_other) if args.other_nu else []
-    md = table(iso, other)
+    drift = ([inertia_drift(int(n), float(G)) for n in args.sizes.split(",")
+              for G in args.gammas.split(",")] if args.inertia_drift else [])
+    md = table(iso, other, drift)
     print(md)
     res = ROOT / "bench-results"
     res.mkdir(exist_ok=True)
     (res / "conformal.md").write_text(md)
-    (res / "conformal.json").write_text(json.dumps({"isotropic": iso, "other_nu": other},
+    (res / "conformal.json").write_text(json.dumps({"isotropic": iso, "other_nu": other,
+                                                    "inertia_drift": drift},
                                                    indent=1, default=float))
     if args.doc:
-        path = Path(args.doc)
-        text = path.read_text() if path.exists() else ""
-        a, b = "<!-- bench_conformal -->", "<!-- /bench_conformal -->"
-        block = f"{a}\n{md}{b}"
-        text = (text[:text.index(a)] + block + text[text.index(b) + len(b):]
-                if a in text and b in text else text.rstrip() + "\n\n" + block + "\n")
-        path.write_text(text)
+        provenance.write_block(args.doc, "bench_conformal", md, MEASURES)
 
 
 if __name__ == "__main__":
