@@ -23,6 +23,16 @@ def _mean_abs_err_outside(res, value, r_min):
 
 
 @pytest.fixture(scope="module")
+def twister_self():
+    """The twister τ = 1 (Λ = 0.85, ν = ½, 4.5k cells, no centre node) on COMM_SELF and its
+    default λ-inverse (Γ = 5e-3): (target, result), solved once for the two tests that need
+    exactly this solve (mesh sequencing and the any-rank-count comparison)."""
+    t = targets.twister(1.0, 0.85, 0.5, n_triangles=4500, embed_center=False,
+                        comm=MPI.COMM_SELF)
+    return t, inverse.solve(t, directors.azimuthal(), 0.5, Gamma=5e-3)
+
+
+@pytest.fixture(scope="module")
 def cone_problem():
     target = targets.cone(LAMBDA, NU, n_triangles=3000, embed_center=False)
     return inverse.InverseProblem(target, directors.azimuthal(), NU, Gamma=0.005)
@@ -243,7 +253,7 @@ def test_the_reason_warns_whenever_the_starts_reached_different_minima():
 
 
 @pytest.mark.slow
-def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast():
+def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast(twister_self):
     """Above SEQUENCE_ABOVE cells an analytic target is solved coarse to fine. On the cone
     (Λ = 0.85, ν = ½: one minimum, every start reaches it) the sequenced energy must equal the
     direct one to 1e-9 (Newton to gtol 1e-9 on both). The twister τ = 1 from the flat start:
@@ -257,8 +267,7 @@ def test_mesh_sequencing_reaches_the_direct_minimum_and_the_twister_fast():
     assert "mesh sequencing" in seq.reason and len(seq.stats["levels"]) >= 1
     assert seq.solved and direct.solved
     assert seq.energy == pytest.approx(direct.energy, rel=1e-9)
-    tw = targets.twister(1.0, 0.85, 0.5, n_triangles=4500, embed_center=False)
-    fast = inverse.solve(tw, directors.azimuthal(), 0.5, Gamma=0.005)
+    tw, fast = twister_self  # (this test runs serially: COMM_SELF is COMM_WORLD's size)
     assert fast.converged and "mesh sequencing" in fast.reason, fast.reason
     fine_its = fast.minimiser["iterations"]
     assert fine_its < 60, fine_its
@@ -482,7 +491,7 @@ def test_the_saddle_check_reads_newtons_inertia_only_when_it_proves_a_minimum():
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("case", ["twister", "cone nu=0.3"])
-def test_the_same_minimum_on_any_rank_count(case):
+def test_the_same_minimum_on_any_rank_count(case, request):
     """The default solve (mesh sequencing from 600 cells, multistart, saddle checks) on
     COMM_WORLD and on COMM_SELF: the twister τ = 1 (Λ = 0.85, ν = ½) and the cone Λ = 0.8,
     ν = 0.3 at 4.5k cells. Before the coarse levels were solved by every rank alone the
@@ -501,8 +510,11 @@ def test_the_same_minimum_on_any_rank_count(case):
         nu = 0.3
     out = {}
     for name, comm in (("world", COMM), ("self", MPI.COMM_SELF)):
-        t = make(comm)
-        r = inverse.solve(t, directors.azimuthal(), nu, Gamma=5e-3)
+        if case == "twister" and name == "self":  # the same solve as make(COMM_SELF)'s
+            t, r = request.getfixturevalue("twister_self")
+        else:
+            t = make(comm)
+            r = inverse.solve(t, directors.azimuthal(), nu, Gamma=5e-3)
         assert r.converged, r.reason
         n = len(r.lam_cells)
         geom = t.mesh.geometry.dofmap.array.reshape(-1, 3)[:n]
