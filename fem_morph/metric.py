@@ -90,6 +90,28 @@ def abar_components(psi, lam, nu):
     return (l_par * c**2 + l_perp * s**2, (l_par - l_perp) * c * s, l_par * s**2 + l_perp * c**2)
 
 
+def abar_components_dlog_lam(psi, lam, nu):
+    """∂(ā_11, ā_12, ā_22)/∂s at s = log λ, ψ fixed: the derivative of
+    :func:`abar_components` (eq. nematic metric). With l∥ = λ², l⊥ = λ^-2ν,
+    ∂l∥/∂s = 2λ² and ∂l⊥/∂s = −2ν λ^-2ν, so
+
+        ∂ā_11/∂s = 2λ² c² − 2ν λ^-2ν s²,   ∂ā_22/∂s = 2λ² s² − 2ν λ^-2ν c²,
+        ∂ā_12/∂s = (2λ² + 2ν λ^-2ν) c s;
+
+    for ν = −1 (isotropic) 2λ² I whatever ψ, and ψ is not evaluated."""
+    lib = _lib(psi, lam)
+    if isinstance(nu, Real) and nu == -1:
+        if lib is ufl:
+            return 2 * lam**2, 0, 2 * lam**2
+        l2 = np.broadcast_to(2 * np.asarray(lam, float) ** 2,
+                             np.broadcast(np.asarray(psi), np.asarray(lam)).shape)
+        return l2, np.zeros_like(l2), l2
+    c, s = lib.cos(psi), lib.sin(psi)
+    d_par, d_perp = 2 * lam**2, -2 * nu * lam ** (-2 * nu)
+    return (d_par * c**2 + d_perp * s**2, (d_par - d_perp) * c * s,
+            d_par * s**2 + d_perp * c**2)
+
+
 def abar(psi, lam, nu):
     """ā = R_ψ diag(λ², λ^-2ν) R_ψᵀ as an (..., 2, 2) array or a 2x2 UFL matrix."""
     a11, a12, a22 = abar_components(psi, lam, nu)

@@ -208,6 +208,15 @@ def twister_design():
     return tg, inv
 
 
+@pytest.fixture(scope="module")
+def bbar_design(twister_design):
+    """inverse.solve_shape of that design with b̄ (lever="bbar", λ refined: the defaults)."""
+    from fem_morph import inverse
+
+    tg, inv = twister_design
+    return inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
+
+
 def test_flex_modes_and_the_bending_force_along_them(twister_design):
     """At the target: the stretching Hessian at ā = a_T has N_b − 3 null directions besides
     the pinned rigid motions (3N unknowns, E = 3N − 3 − N_b edge lengths of a disk-like
@@ -239,14 +248,15 @@ def test_shape_design_levers_and_input():
 
 
 @pytest.mark.slow
-def test_bbar_design_reaches_the_target_branch_closer_than_the_metric_design(twister_design):
+def test_bbar_design_reaches_the_target_branch_closer_than_the_metric_design(twister_design,
+                                                                             bbar_design):
     """The τ = 0.75 twister (600 cells, t = 0.01) activated from flat by the default path: the
     b̄ design lands on the target's side, the metric-only design (the same path) on its mirror
     image's; b̄ in the target's cell order is the sheet's b̄ (same flat centroids)."""
     from fem_morph import inverse
 
     tg, inv = twister_design
-    res = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
+    res = bbar_design
     assert res.activation.converged and res.stable
     assert res.distance["branch"] == "target", res.distance
     metric = inverse.shape_sheet(tg, inv, directors.azimuthal(), bbar=False)
@@ -305,8 +315,53 @@ def test_equilibrium_sensitivity_is_the_derivative_of_the_equilibrium(twister_de
     J.release()
 
 
+@pytest.mark.parametrize("nu", [0.5, 0.0, -0.5, -1.0])
+def test_abar_derivative_in_log_lam_is_the_difference_of_abar(nu):
+    """metric.abar_components_dlog_lam against central differences of abar_components in
+    s = log λ (ψ fixed): step ε = 1e-5, truncation O(ε²) ≈ 1e-10 and round-off 1e-16/ε ≈
+    1e-11 relative, so the bound 1e-8 is far above both and far below an error of the formula
+    (a wrong factor or sign is O(1)); and the sensitivity's per-cell ∂ā/∂s is that function."""
+    from fem_morph import metric
+    from fem_morph.inverse.shape import EquilibriumSensitivity
+
+    rng = np.random.default_rng(7)
+    psi = rng.uniform(-math.pi, math.pi, 50)
+    s = rng.uniform(-0.7, 0.7, 50)
+    eps = 1e-5
+    d = np.stack(metric.abar_components_dlog_lam(psi, np.exp(s), nu), -1)
+    fd = (np.stack(metric.abar_components(psi, np.exp(s + eps), nu), -1)
+          - np.stack(metric.abar_components(psi, np.exp(s - eps), nu), -1)) / (2 * eps)
+    assert np.abs(d - fd).max() < 1e-8 * np.abs(fd).max(), np.abs(d - fd).max()
+    J = EquilibriumSensitivity.__new__(EquilibriumSensitivity)
+    J.psi, J.nu = psi, nu
+    assert np.array_equal(J.dabar_ds(s), d)
+
+
+def test_check_sheet_reports_a_saddle_as_unstable(twister_design):
+    """check_sheet's ``stable`` is the Hessian inertia at the state reached: the τ = 0.75
+    design (600 cells) activated from flat by the default path reads the activation's own
+    saddle check and agrees with a fresh LDLᵀ inertia (minimise.negative_curvature); the same
+    sheet started with a 1e-9 perturbation and no saddle check stays on the flat saddle (every
+    curved target's), which has negative directions, and is reported unstable."""
+    from fem_morph import inverse, minimise
+
+    tg, inv = twister_design
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
+    act, _, stable = inverse.check_sheet(sheet, 0.5, 0.01)
+    assert act.converged and act.negative_curvature == 0
+    assert stable == (minimise.negative_curvature(act.shell.problem) == 0) is True
+    act.close()
+    flat, _, stable = inverse.check_sheet(sheet, 0.5, 0.01, perturbation=1e-9,
+                                          check_minimum=False, branches=1)
+    assert flat.negative_curvature is None  # (no saddle check ran: counted afresh)
+    assert np.abs(flat.positions[:, 2]).max() < 1e-6  # still flat
+    assert minimise.negative_curvature(flat.shell.problem) > 0 and stable is False
+    flat.close()
+
+
 @pytest.mark.slow
-def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_design):
+def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_design,
+                                                                   bbar_design):
     """The τ = 0.75 twister (600 cells, t = 0.01), activated from flat by the default path. λ
     alone (lever="lam"): the bilevel refinement brings the equilibrium it follows at least 5×
     closer to the target than the unrefined activation (measured 0.30 % against 4.70 % of the
@@ -330,7 +385,7 @@ def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_desig
     assert fs.bbar is None
     _, d, _ = inverse.check_sheet(fs, 0.5, 0.01, perturbation=0.01 * lam.stats["start_side"])
     assert abs(d["rms_rel"] - lam.distance["rms_rel"]) < 1e-6 * lam.distance["rms_rel"], d
-    bb = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv)
+    bb = bbar_design
     assert bb.stats["refine"]["kept"] and bb.distance["branch"] == "target" and bb.stable
     assert bb.distance["rms_rel"] < inverse.SOLVED_RMS, bb.distance
 

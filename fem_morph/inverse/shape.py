@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,7 +40,7 @@ from scipy.sparse import csr_matrix
 
 from .. import analysis, compat, meshing, minimise, shell
 from ..errors import InputError
-from ..metric import abar as nematic_abar
+from ..metric import abar as nematic_abar, abar_components_dlog_lam
 from ..shell.energy import cell_psi
 from .common import InverseResult
 from .flat import FlatSheet, flat_sheet
@@ -52,6 +53,7 @@ REFINE_STALL = 0.02     # ... ended when two accepted steps in a row cut the dis
 REFINE_MIN_STEPS = 6    # ... but not before this step (the damping μ starts large)
 REFINE_STEP = 0.05      # largest change of s = log λ in one cell per step
 REFINE_CG = 30          # CGLS iterations per step (each one forward and one adjoint solve)
+REFINE_CG_TOL = 1e-3    # ... or fewer, once the normal residual fell to this fraction
 
 
 class ShapeInputError(InputError):
@@ -92,14 +94,20 @@ class ShapeResult:
 
 
 # ----------------------------------------------------------------------------- b̄ of a target
-def second_form_on(mesh, target_of: Callable, thickness: float = 0.01) -> np.ndarray:
+def second_form_on(mesh, target_of: Callable, thickness: float = 0.01,
+                   sh: shell.Shell | None = None) -> np.ndarray:
     """b_ij = n·φ,ᵢⱼ per owned cell (n, 2, 2) of the flat ``mesh`` for the map φ = ``target_of``
     at its nodes: the Koiter energy's own patch operators (:meth:`shell.Shell.cell_second_form`),
-    so that b̄ := this makes the discrete bending energy of φ zero. Collective."""
-    sh = shell.Shell(mesh, thickness, programmed_curvature=True)
+    so that b̄ := this makes the discrete bending energy of φ zero. ``sh``: a Koiter
+    :class:`shell.Shell` of ``mesh`` to evaluate it on (its positions are set to φ), instead
+    of building one. Collective."""
+    own = sh is None
+    if own:
+        sh = shell.Shell(mesh, thickness, programmed_curvature=True)
     sh.set_positions(target_of)
     B = sh.cell_second_form()
-    sh.problem.release()
+    if own:
+        sh.problem.release()
     return B
 
 
@@ -176,15 +184,30 @@ def target_distance(positions, reference, target_of: Callable, comm=MPI.COMM_WOR
             "mirror_rms_rel": dm["rms"] / size, "branch": branch}
 
 
+def state_is_stable(act) -> bool:
+    """Whether the state ``act`` (an :class:`shell.ActivationResult`, its Shell in that state)
+    reached is a minimum: no negative eigenvalue of the shell's Hessian there. The count of
+    :func:`shell.activate`'s saddle check (``act.negative_curvature``: the inertia of its last
+    Newton factorisation when that shows a minimum, else :func:`minimise.negative_curvature`,
+    one LDLᵀ with the saddle shift) when it ran on this state; otherwise (no check, a path
+    that did not converge) :func:`minimise.negative_curvature` here. Collective."""
+    n_neg = getattr(act, "negative_curvature", None)
+    if n_neg is None:
+        n_neg = minimise.negative_curvature(act.shell.problem)
+    return bool(n_neg == 0)
+
+
 def check_sheet(sheet: FlatSheet, nu: float, thickness: float, **activate_kw) -> tuple:
-    """Activate ``sheet`` from flat (the default :func:`shell.activate` path) and measure it:
+    """Activate ``sheet`` from flat (the default :func:`shell.activate` path; ``activate_kw``
+    go there, e.g. ``shell=`` a built Shell of the sheet's mesh) and measure it:
     (activation, :func:`target_distance`, stable). ``stable``: no negative eigenvalue of the
-    shell's Hessian at the state reached (:func:`minimise.negative_curvature`)."""
+    shell's Hessian at the state reached (:func:`state_is_stable`: the activation's own saddle
+    check, no factorisation more)."""
     act = sheet.activate(nu, thickness, **activate_kw)
     comm = sheet.mesh.comm
     dist = target_distance(act.positions, act.reference, sheet.target_of, comm)
-    stable = bool(minimise.negative_curvature(act.shell.problem) == 0)
-    act.shell.problem.release()
+    stable = state_is_stable(act)
+    act.shell.problem.release(keep_factor=bool(activate_kw.get("keep_factor")))
     return act, dist, stable
 
 
@@ -207,20 +230,8 @@ class EquilibriumSensitivity:
             raise ShapeInputError("the λ refinement needs the Koiter shell (bending='koiter')")
         self.sh, self.psi, self.nu = sh, np.asarray(psi, float), float(nu)
         pt = sh.patches
-        Q = sh.Q
-        v = ufl.TestFunction(Q)
-        self.z = dolfinx.fem.Function(sh.V)
-        self.qz = dolfinx.fem.Function(pt.Vq)
-        self.dabar = [dolfinx.fem.Function(Q) for _ in range(3)]
-        g_s = ufl.derivative(sh.stretch_form, sh.w, ufl.TestFunction(sh.V))
-        g_b = ufl.derivative(sh.bend_form, pt.q, ufl.TestFunction(pt.Vq))
-        self._fwd_s = compat.form(sum(ufl.derivative(g_s, a, d)
-                                      for a, d in zip(sh.abar_fn, self.dabar)))
-        self._fwd_b = compat.form(sum(ufl.derivative(g_b, a, d)
-                                      for a, d in zip(sh.abar_fn, self.dabar)))
-        gz = ufl.derivative(sh.stretch_form, sh.w, self.z) \
-            + ufl.derivative(sh.bend_form, pt.q, self.qz)
-        self._adj = [compat.form(ufl.derivative(gz, a, v)) for a in sh.abar_fn]
+        (self.z, self.qz, self.dabar, self._fwd_s, self._fwd_b,
+         self._adj) = _sensitivity_forms(sh)
         prob = sh.problem
         self._rhs = prob.A.createVecRight()
         self._x = self._rhs.duplicate()
@@ -235,12 +246,9 @@ class EquilibriumSensitivity:
         self._dA = self.dabar_ds(s)
 
     def dabar_ds(self, s) -> np.ndarray:
-        """∂(ā₁₁, ā₁₂, ā₂₂)/∂s per owned cell (n, 3)."""
-        lam = np.exp(np.asarray(s, float))
-        c, sn = np.cos(self.psi), np.sin(self.psi)
-        dp, dq = 2.0 * lam**2, -2.0 * self.nu * lam ** (-2.0 * self.nu)
-        return np.stack([dp * c * c + dq * sn * sn, (dp - dq) * c * sn,
-                         dp * sn * sn + dq * c * c], axis=1)
+        """∂(ā₁₁, ā₁₂, ā₂₂)/∂s per owned cell (n, 3) (:func:`metric.abar_components_dlog_lam`)."""
+        return np.stack(abar_components_dlog_lam(self.psi, np.exp(np.asarray(s, float)),
+                                                 self.nu), axis=1)
 
     def factorise(self) -> int:
         """LDLᵀ of the Hessian at the current state; returns its negative pivots."""
@@ -293,17 +301,48 @@ class EquilibriumSensitivity:
             obj.destroy()
 
 
-def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot) -> tuple:
+_FORMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _sensitivity_forms(sh: shell.Shell) -> tuple:
+    """The compiled forms of :class:`EquilibriumSensitivity` on ``sh`` (with their fields z,
+    q_z = Q z and δā), made once per Shell: the forward products' ∂g/∂ā·δā (stretch form in
+    φ, bending form in q) and the adjoint's ∂(g·z)/∂ā per ā component (DG0 test)."""
+    got = _FORMS.get(sh)
+    if got is not None:
+        return got
+    pt = sh.patches
+    v = ufl.TestFunction(sh.Q)
+    z = dolfinx.fem.Function(sh.V)
+    qz = dolfinx.fem.Function(pt.Vq)
+    dabar = [dolfinx.fem.Function(sh.Q) for _ in range(3)]
+    g_s = ufl.derivative(sh.stretch_form, sh.w, ufl.TestFunction(sh.V))
+    g_b = ufl.derivative(sh.bend_form, pt.q, ufl.TestFunction(pt.Vq))
+    fwd_s = compat.form(sum(ufl.derivative(g_s, a, d) for a, d in zip(sh.abar_fn, dabar)))
+    fwd_b = compat.form(sum(ufl.derivative(g_b, a, d) for a, d in zip(sh.abar_fn, dabar)))
+    gz = ufl.derivative(sh.stretch_form, sh.w, z) + ufl.derivative(sh.bend_form, pt.q, qz)
+    adj = [compat.form(ufl.derivative(gz, a, v)) for a in sh.abar_fn]
+    got = (z, qz, dabar, fwd_s, fwd_b, adj)
+    _FORMS[sh] = got
+    return got
+
+
+def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
+          tol: float = REFINE_CG_TOL) -> tuple:
     """min ‖J x + r‖² + damp ‖x‖² by CGLS (one forward and one adjoint product per iteration);
-    stops when the normal residual fell by 1e-3 (in norm). Returns (x, iterations)."""
+    stops when the normal residual ‖Jᵀ(Jx + r) + damp x‖ fell to ``tol`` of its start (‖Jᵀr‖)
+    or after ``iterations``. Returns (x, iterations, J x, the normal residual's fall): J x the
+    linearised change of the equilibrium, −r minus the least-squares residual CGLS updates
+    (no product more)."""
     x = np.zeros(J.sh.n_cells)
-    res = -np.asarray(r, float)
+    r = np.asarray(r, float)
+    res = -r
     sv = J.adjoint(res)
     p = sv.copy()
     gam = g0 = dot(sv, sv)
     if g0 == 0:
-        return x, 0
-    it = 0
+        return x, 0, np.zeros_like(r), 0.0
+    it, gnew = 0, g0
     while it < iterations:
         it += 1
         q = J.forward(p)
@@ -312,11 +351,11 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot) -> tu
         res -= alpha * q
         sv = J.adjoint(res) - damp * x
         gnew = dot(sv, sv)
-        if gnew < 1e-6 * g0:
+        if gnew < tol * tol * g0:
             break
         p = sv + (gnew / gam) * p
         gam = gnew
-    return x, it
+    return x, it, -r - res, math.sqrt(gnew / g0)
 
 
 def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
@@ -331,8 +370,10 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     Levenberg–Marquardt damping μ: each step solves (JᵀJ + μ I) δs = −Jᵀ r by CGLS with the
     sensitivity J = dy/ds of :class:`EquilibriumSensitivity` (the Hessian at y factorised once,
     then two solves per CGLS iteration), limits max|δs| to REFINE_STEP, re-solves the
-    equilibrium by Newton from the current state (the branch the sheet is on), and accepts the
-    step if D fell (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps
+    equilibrium by Newton on the same Shell (its direct solver's analysis kept) started at the
+    Gauss–Newton prediction y + J δs (the tangent of the branch the sheet is on; from y itself
+    if Newton fails from there), and accepts the step if D fell (μ × 0.3), else restores the
+    state (μ × 10). Stops after ``max_it`` steps
     or when two accepted steps in a row cut D by less than REFINE_STALL (from step
     REFINE_MIN_STEPS on); a step whose re-solve does not converge, raises D or lands on a
     state with negative Hessian eigenvalues is rejected. Returns ``s``, ``rms`` (√(2D), absolute,
@@ -370,19 +411,31 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = J.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
-            x, its = _cgls(J, r, mu, REFINE_CG, dot)
+            x, its, dy, cg_res = _cgls(J, r, mu, REFINE_CG, dot)
             big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
+                dy *= REFINE_STEP / big
             state = sh.problem.state_vector()
             J.set_lam(s + x)
+            predicted = state.copy()  # y + J δs, the equilibrium's linear prediction
+            predicted.getArray()[:] += dy.ravel()
+            sh.problem.set_state(predicted)
+            predicted.destroy()
             res = minimise.minimise(sh.problem, opt)
+            newton, restarted = res.iterations, False
+            if not res.converged:  # the prediction overshot: Newton from y itself
+                sh.problem.set_state(state)
+                res = minimise.minimise(sh.problem, opt)
+                newton, restarted = newton + res.iterations, True
             r2, D2 = residual()
             neg2 = J.factorise() if res.converged else -1
             ok = res.converged and D2 < D and neg2 == 0
-            hist.append({"step": k, "rms": math.sqrt(2 * D2), "cg": its, "mu": mu,
-                         "max_ds": min(big, REFINE_STEP), "newton": res.iterations,
-                         "negative_pivots": neg2, "accepted": bool(ok)})
+            hist.append({"step": k, "rms": math.sqrt(2 * D2), "cg": its, "cg_res": cg_res,
+                         "mu": mu,
+                         "max_ds": min(big, REFINE_STEP), "newton": newton,
+                         "newton_from_state": restarted, "negative_pivots": neg2,
+                         "accepted": bool(ok)})
             if ok:
                 small = small + 1 if D2 > (1 - REFINE_STALL) * D else 0
                 s, r, D = s + x, r2, D2
@@ -392,7 +445,8 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             else:  # back to the last accepted state (a converged minimum of its λ)
                 sh.problem.set_state(state)
                 J.set_lam(s)
-                minimise.minimise(sh.problem, opt)
+                back = minimise.minimise(sh.problem, opt)
+                hist[-1]["newton_restore"] = back.iterations
                 neg = J.factorise()
                 mu *= 10.0
             state.destroy()
@@ -454,13 +508,20 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         t_inv = time.process_time() - t0
     t1 = time.process_time()
     fs = flat_sheet(target, inv, director)
-    B_T = second_form_on(fs.mesh, fs.target_of, thickness)
+    akw = dict(activate_kw or {})
+    # one Shell of the flat sheet for the b̄ pull-back, the activation from flat, the
+    # refinement and the refined design's activation (forms compiled once); not when the
+    # activation's model is set by keywords (the Shell is then activate's own)
+    sh = None
+    if not {"options", "bending", "stretch", "shell"} & akw.keys():
+        sh = shell.Shell(fs.mesh, thickness, programmed_curvature=lever == "bbar")
+        akw["shell"] = sh
+    B_T = second_form_on(fs.mesh, fs.target_of, thickness, sh=sh)
     sheet = dataclasses.replace(fs, bbar=B_T if lever == "bbar" else None)
     t_bbar = time.process_time() - t1
     stats = dict(inv.stats)
     stats.update(cpu_inverse_s=t_inv, cpu_bbar_s=t_bbar,
                  bbar_max=comm.allreduce(float(np.abs(B_T).max(initial=0.0)), op=MPI.MAX))
-    akw = dict(activate_kw or {})
     if lever == "lam":  # the start bowed to the target's side (b̄ = 0 has no side of its own)
         h = comm.allreduce(float(np.sum(B_T[:, 0, 0] + B_T[:, 1, 1])), op=MPI.SUM)
         side = -1.0 if h < 0 else 1.0
@@ -474,10 +535,12 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         out.reason = f"λ-inverse: {inv.reason}; not checked by activation (check=False)"
         return out
     t2 = time.process_time()
-    act, dist, stable = check_sheet(sheet, nu, thickness, **akw)
+    refining = bool(refine)
+    act, dist, stable = check_sheet(sheet, nu, thickness, keep_factor=refining, **akw)
     stats["cpu_activation_s"] = time.process_time() - t2
     if refine and act.converged:
         t3 = time.process_time()
+        unrefined_state = act.shell.problem.state_vector()
         ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine)
         lam_ref = np.exp(ref["s"])
         stats["cpu_refine_s"] = time.process_time() - t3
@@ -488,6 +551,7 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         keep = act2.converged and dist2["rms"] < dist["rms"]
         stats["refine"] = {"kept": bool(keep), "steps": len(ref["history"]) - 1,
                            "accepted": sum(h["accepted"] for h in ref["history"][1:]),
+                           "history": ref["history"],
                            "solves": ref["solves"], "rms_equilibrium": ref["rms"],
                            "rms_rel_unrefined": dist["rms_rel"], "unrefined": dict(dist),
                            "stable_unrefined": stable,
@@ -495,12 +559,22 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
                            "max_dlog_lam": comm.allreduce(float(np.abs(
                                ref["s"] - np.log(sheet.lam)).max(initial=0.0)), op=MPI.MAX)}
         if keep:  # the result's activation keeps its Shell (to write fields on it)
-            act.close()
+            if act.shell is not act2.shell:
+                act.close()
+            act.shell = None
             sheet, act, dist, stable = refined, act2, dist2, stable2
             out.sheet = sheet
             out.lam_cells = _to_target_cells(target, sheet.mesh, lam_ref)
         else:
+            if act2.shell is act.shell:  # one Shell: back to the unrefined design's state
+                act2.shell = None
+                act.shell.problem.set_state(unrefined_state)
+                act.shell.set_abar(nematic_abar(cell_psi(sheet.director, act.shell),
+                                                np.asarray(sheet.lam, float), nu))
             act2.close()
+        unrefined_state.destroy()
+    elif refining:
+        act.shell.problem.release()
     out.activation, out.distance, out.stable = act, dist, stable
     why = []
     if not inv.solved:

@@ -365,6 +365,7 @@ def _lower_branch(res, case, opt, t_clock):
                        f"{BRANCH_START:g}, thinned), this one's Π = {alt.energy:.6g} is "
                        f"{100 * (1 - alt.energy / res.energy):.1f} % below the other's "
                        f"({res.energy:.6g}): kept")
+        alt.negative_curvature = 0  # its saddle check, just above
         out = alt
     else:
         sh.problem.set_state(first)
