@@ -340,9 +340,10 @@ def test_abar_derivative_in_log_lam_is_the_difference_of_abar(nu):
 def test_check_sheet_reports_a_saddle_as_unstable(twister_design):
     """check_sheet's ``stable`` is the Hessian inertia at the state reached: the τ = 0.75
     design (600 cells) activated from flat by the default path reads the activation's own
-    saddle check and agrees with a fresh LDLᵀ inertia (minimise.negative_curvature); the same
-    sheet started with a 1e-9 perturbation and no saddle check stays on the flat saddle (every
-    curved target's), which has negative directions, and is reported unstable."""
+    saddle check and agrees with a fresh LDLᵀ inertia (minimise.negative_curvature). A
+    600-cell azimuthal disk (λ = 0.85) started with a 1e-9 perturbation and no saddle check
+    stays on the flat saddle (measured: 142 negative directions, |z| ≤ 5e-10) and is reported
+    unstable."""
     from fem_morph import inverse, minimise
 
     tg, inv = twister_design
@@ -351,9 +352,13 @@ def test_check_sheet_reports_a_saddle_as_unstable(twister_design):
     assert act.converged and act.negative_curvature == 0
     assert stable == (minimise.negative_curvature(act.shell.problem) == 0) is True
     act.close()
-    flat, _, stable = inverse.check_sheet(sheet, 0.5, 0.01, perturbation=1e-9,
+    disk = meshing.disk(1.0, n_triangles=600, comm=MPI.COMM_SELF)
+    n = meshing.cell_vertices(disk.mesh).shape[0]
+    fs = inverse.FlatSheet(disk.mesh, np.full(n, 0.85), directors.azimuthal(),
+                           lambda X: np.column_stack([X, np.zeros(len(X))]))
+    flat, _, stable = inverse.check_sheet(fs, 0.5, 0.01, perturbation=1e-9,
                                           check_minimum=False, branches=1)
-    assert flat.negative_curvature is None  # (no saddle check ran: counted afresh)
+    assert flat.converged and flat.negative_curvature is None  # (no saddle check ran)
     assert np.abs(flat.positions[:, 2]).max() < 1e-6  # still flat
     assert minimise.negative_curvature(flat.shell.problem) > 0 and stable is False
     flat.close()

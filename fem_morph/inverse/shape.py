@@ -54,6 +54,8 @@ REFINE_MIN_STEPS = 6    # ... but not before this step (the damping μ starts la
 REFINE_STEP = 0.05      # largest change of s = log λ in one cell per step
 REFINE_CG = 30          # CGLS iterations per step (each one forward and one adjoint solve)
 REFINE_CG_TOL = 1e-3    # ... or fewer, once the normal residual fell to this fraction
+REFINE_FORCING = None   # CGLS's tolerance: None REFINE_CG_TOL, "ew" Eisenstat–Walker's
+EW_GAMMA, EW_ETA_MAX = 0.9, 0.1  # forcing="ew": Eisenstat–Walker's tolerance, at most EW_ETA_MAX
 
 
 class ShapeInputError(InputError):
@@ -328,20 +330,22 @@ def _sensitivity_forms(sh: shell.Shell) -> tuple:
 
 
 def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
-          tol: float = REFINE_CG_TOL) -> tuple:
+          tol=REFINE_CG_TOL) -> tuple:
     """min ‖J x + r‖² + damp ‖x‖² by CGLS (one forward and one adjoint product per iteration);
-    stops when the normal residual ‖Jᵀ(Jx + r) + damp x‖ fell to ``tol`` of its start (‖Jᵀr‖)
-    or after ``iterations``. Returns (x, iterations, J x, the normal residual's fall): J x the
+    stops when the normal residual ‖Jᵀ(Jx + r) + damp x‖ fell to ``tol`` of its start (‖Jᵀr‖;
+    ``tol`` a number or a function of ‖Jᵀr‖) or after ``iterations``. Returns (x, iterations, J x, the normal residual's fall): J x the
     linearised change of the equilibrium, −r minus the least-squares residual CGLS updates
-    (no product more)."""
+    (no product more); ‖Jᵀr‖."""
     x = np.zeros(J.sh.n_cells)
     r = np.asarray(r, float)
     res = -r
     sv = J.adjoint(res)
     p = sv.copy()
     gam = g0 = dot(sv, sv)
+    if callable(tol):  # a tolerance chosen from ‖Jᵀr‖
+        tol = tol(math.sqrt(g0))
     if g0 == 0:
-        return x, 0, np.zeros_like(r), 0.0
+        return x, 0, np.zeros_like(r), 0.0, 0.0
     it, gnew = 0, g0
     while it < iterations:
         it += 1
@@ -355,11 +359,12 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
             break
         p = sv + (gnew / gam) * p
         gam = gnew
-    return x, it, -r - res, math.sqrt(gnew / g0)
+    return x, it, -r - res, math.sqrt(gnew / g0), math.sqrt(g0)
 
 
 def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
-               options: minimise.MinimiseOptions | None = None) -> dict:
+               options: minimise.MinimiseOptions | None = None,
+               forcing: str | None = "default") -> dict:
     """The bilevel design on ``act``'s shell (an activation of ``sheet`` from flat, its Shell in
     the state reached): s = log λ per cell minimising the distance of the *simulated*
     equilibrium to the target,
@@ -380,6 +385,7 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     the last accepted), ``history`` (one dict per step). Collective."""
     sh = act.shell
     comm = sh.comm
+    forcing = REFINE_FORCING if forcing == "default" else forcing
     opt = options or minimise.MinimiseOptions(gtol=1e-10, rtol=1e-8)
     psi = cell_psi(sheet.director, sh)
     J = EquilibriumSensitivity(sh, psi, nu)
@@ -401,6 +407,22 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     r, D = residual()
     hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations, "accepted": True}]
     mu, small = None, 0
+    eta, g_left = EW_ETA_MAX, None
+
+    def tolerance(g_norm):
+        """CGLS's relative tolerance at a state of ‖Jᵀr‖ = g_norm: REFINE_CG_TOL, or with
+        ``forcing="ew"`` Eisenstat–Walker's choice 2, η = γ (‖Jᵀr‖/‖Jᵀr‖ₚᵣₑᵥ)², safeguarded
+        by γ η_prev² when that exceeds 0.1, within [REFINE_CG_TOL, EW_ETA_MAX]."""
+        nonlocal eta
+        if forcing != "ew":
+            return REFINE_CG_TOL
+        if g_left is not None:
+            e = EW_GAMMA * (g_norm / g_left) ** 2
+            if EW_GAMMA * eta ** 2 > 0.1:
+                e = max(e, EW_GAMMA * eta ** 2)
+            eta = min(EW_ETA_MAX, max(REFINE_CG_TOL, e))
+        return eta
+
     try:
         neg = J.factorise()
         if neg:
@@ -411,7 +433,7 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = J.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
-            x, its, dy, cg_res = _cgls(J, r, mu, REFINE_CG, dot)
+            x, its, dy, cg_res, g_norm = _cgls(J, r, mu, REFINE_CG, dot, tolerance)
             big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
@@ -432,11 +454,13 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             neg2 = J.factorise() if res.converged else -1
             ok = res.converged and D2 < D and neg2 == 0
             hist.append({"step": k, "rms": math.sqrt(2 * D2), "cg": its, "cg_res": cg_res,
-                         "mu": mu,
+                         "cg_tol": eta if forcing == "ew" else REFINE_CG_TOL,
+                         "grad": g_norm, "mu": mu,
                          "max_ds": min(big, REFINE_STEP), "newton": newton,
                          "newton_from_state": restarted, "negative_pivots": neg2,
                          "accepted": bool(ok)})
             if ok:
+                g_left = g_norm  # ‖Jᵀr‖ of the state left, for the next forcing term
                 small = small + 1 if D2 > (1 - REFINE_STALL) * D else 0
                 s, r, D = s + x, r2, D2
                 mu *= 0.3
