@@ -364,7 +364,7 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
 
 def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
                options: minimise.MinimiseOptions | None = None,
-               forcing: str | None = "default") -> dict:
+               forcing: str | None = "default", predict: bool = True) -> dict:
     """The bilevel design on ``act``'s shell (an activation of ``sheet`` from flat, its Shell in
     the state reached): s = log λ per cell minimising the distance of the *simulated*
     equilibrium to the target,
@@ -377,8 +377,8 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     then two solves per CGLS iteration), limits max|δs| to REFINE_STEP, re-solves the
     equilibrium by Newton on the same Shell (its direct solver's analysis kept) started at the
     Gauss–Newton prediction y + J δs (the tangent of the branch the sheet is on; from y itself
-    if Newton fails from there), and accepts the step if D fell (μ × 0.3), else restores the
-    state (μ × 10). Stops after ``max_it`` steps
+    if Newton fails from there; ``predict=False``: from y), and accepts the step if D fell
+    (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps
     or when two accepted steps in a row cut D by less than REFINE_STALL (from step
     REFINE_MIN_STEPS on); a step whose re-solve does not converge, raises D or lands on a
     state with negative Hessian eigenvalues is rejected. Returns ``s``, ``rms`` (√(2D), absolute,
@@ -440,13 +440,14 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
                 dy *= REFINE_STEP / big
             state = sh.problem.state_vector()
             J.set_lam(s + x)
-            predicted = state.copy()  # y + J δs, the equilibrium's linear prediction
-            predicted.getArray()[:] += dy.ravel()
-            sh.problem.set_state(predicted)
-            predicted.destroy()
+            if predict:
+                predicted = state.copy()  # y + J δs, the equilibrium's linear prediction
+                predicted.getArray()[:] += dy.ravel()
+                sh.problem.set_state(predicted)
+                predicted.destroy()
             res = minimise.minimise(sh.problem, opt)
             newton, restarted = res.iterations, False
-            if not res.converged:  # the prediction overshot: Newton from y itself
+            if not res.converged and predict:  # the prediction overshot: Newton from y
                 sh.problem.set_state(state)
                 res = minimise.minimise(sh.problem, opt)
                 newton, restarted = newton + res.iterations, True
@@ -565,7 +566,12 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
     if refine and act.converged:
         t3 = time.process_time()
         unrefined_state = act.shell.problem.state_vector()
-        ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine)
+        # the re-solves start at the Gauss–Newton prediction with b̄; with λ alone at the state
+        # (measured, docs/shape.md §4a: with the prediction the 600-cell τ = 0.75 λ-alone
+        # design, activated from flat, landed on a neighbouring state 10.5 % of the size from
+        # the target, not closer than the unrefined design)
+        ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine,
+                         predict=lever == "bbar")
         lam_ref = np.exp(ref["s"])
         stats["cpu_refine_s"] = time.process_time() - t3
         t4 = time.process_time()
