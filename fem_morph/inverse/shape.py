@@ -333,9 +333,9 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
           tol=REFINE_CG_TOL) -> tuple:
     """min ‖J x + r‖² + damp ‖x‖² by CGLS (one forward and one adjoint product per iteration);
     stops when the normal residual ‖Jᵀ(Jx + r) + damp x‖ fell to ``tol`` of its start (‖Jᵀr‖;
-    ``tol`` a number or a function of ‖Jᵀr‖) or after ``iterations``. Returns (x, iterations, J x, the normal residual's fall): J x the
-    linearised change of the equilibrium, −r minus the least-squares residual CGLS updates
-    (no product more); ‖Jᵀr‖."""
+    ``tol`` a number or a function of ‖Jᵀr‖) or after ``iterations``. Returns (x, iterations,
+    J x, the normal residual's fall, ‖Jᵀr‖): J x is the linearised change of the equilibrium,
+    −r minus the least-squares residual CGLS updates (no product more)."""
     x = np.zeros(J.sh.n_cells)
     r = np.asarray(r, float)
     res = -r
