@@ -441,13 +441,18 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             state = sh.problem.state_vector()
             J.set_lam(s + x)
             if predict:
-                predicted = state.copy()  # y + J δs, the equilibrium's linear prediction
+                y_pred = sh.positions() + dy  # y + J δs, the equilibrium's linear prediction
+                predicted = state.copy()
                 predicted.getArray()[:] += dy.ravel()
                 sh.problem.set_state(predicted)
                 predicted.destroy()
             res = minimise.minimise(sh.problem, opt)
             newton, restarted = res.iterations, False
-            if not res.converged and predict:  # the prediction overshot: Newton from y
+            # Newton from the prediction must correct it, not leave it: a state farther from
+            # y + Jδs than Jδs itself is another equilibrium than the branch's continuation
+            left = predict and res.converged and \
+                dot(sh.positions() - y_pred, sh.positions() - y_pred) > dot(dy, dy)
+            if predict and (left or not res.converged):  # Newton from y instead
                 sh.problem.set_state(state)
                 res = minimise.minimise(sh.problem, opt)
                 newton, restarted = newton + res.iterations, True
