@@ -375,7 +375,7 @@ def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_desig
     followed — docs/shape.md §4a; with the shell's earlier serial Hessian, equal to 3e-15, it
     landed at 0.59 %: the path from flat is this sensitive here), on the target's side (the
     start bowed to it), a stable state. With b̄ (lever="bbar"): within SOLVED_RMS (0.2 %) of
-    the target (measured 2.29 % unrefined → 0.124 %)."""
+    the target (measured 2.29 % unrefined → 0.113 %; 0.124 % with the re-solves started at the state)."""
     from fem_morph import inverse
 
     tg, inv = twister_design
