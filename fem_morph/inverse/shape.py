@@ -377,7 +377,8 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     then two solves per CGLS iteration), limits max|δs| to REFINE_STEP, re-solves the
     equilibrium by Newton on the same Shell (its direct solver's analysis kept) started at the
     Gauss–Newton prediction y + J δs (the tangent of the branch the sheet is on; from y itself
-    if Newton fails from there; ``predict=False``: from y), and accepts the step if D fell
+    if Newton fails from there or lands farther from y + J δs than J δs; ``predict=False``:
+    from y), and accepts the step if D fell
     (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps
     or when two accepted steps in a row cut D by less than REFINE_STALL (from step
     REFINE_MIN_STEPS on); a step whose re-solve does not converge, raises D or lands on a
