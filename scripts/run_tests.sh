@@ -6,13 +6,13 @@
 # balanced for the fast tests.
 # The default split balances make test's serial pass by measured cost (docs/testing.md):
 # the demos and scenes (CPU 553 s, run one after the other) were short of the rest (930 s);
-# test_run_store (≈ 14.6 % of the rest's time) and test_director_inverse (≈ 5.5 %) move to
-# the first process, ≈ 740 s each.
+# test_run_store (≈ 135 CPU s), test_director_inverse (≈ 51 s) and test_cli (≈ 55 s) move to
+# the first process, ≈ 760 s each.
 set -uo pipefail
 PY=${1:-.venv/bin/python}
 export OPENBLAS_NUM_THREADS=1
 common=(-q --color=no -m "${MARK:-not unverified}" -p no:cacheprovider)
-read -r -a group <<< "${GROUP_A:-tests/test_demos.py tests/test_scenes.py tests/test_run_store.py tests/test_director_inverse.py}"
+read -r -a group <<< "${GROUP_A:-tests/test_demos.py tests/test_scenes.py tests/test_run_store.py tests/test_director_inverse.py tests/test_cli.py}"
 ignore=()
 for f in "${group[@]}"; do ignore+=("--ignore=$f"); done
 log=$(mktemp)
