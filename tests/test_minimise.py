@@ -289,3 +289,68 @@ def test_follow_path_through_given_values():
     assert path.converged
     assert [tv for tv, _ in seen][-1] == 3.0 and {tv for tv, _ in seen} >= {0.5, 1.0, 3.0}
     assert np.allclose(u.x.array, cubic_root(3.0), atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- quadratic energies
+
+
+def _quadratic(sign=1.0, comm=MPI.COMM_WORLD):
+    """Π(u) = ∫ ½|∇u|² + sign·½u² − f u dx (quadratic; convex for sign = +1) and its unknown."""
+    mesh = dolfinx.mesh.create_unit_square(comm, N, N)
+    V = compat.function_space(mesh, "CG", 1)
+    u = dolfinx.fem.Function(V)
+    u.x.array[:] = 0.3  # the exact step's answer does not depend on where it starts
+    x = ufl.SpatialCoordinate(mesh)
+    f = 1.0 + x[0] * x[1]
+    energy = (0.5 * ufl.inner(ufl.grad(u), ufl.grad(u)) + sign * 0.5 * u**2 - f * u) * DX
+    return mn.EnergyProblem(energy, u), u, f
+
+
+def test_solve_quadratic_is_the_linear_solve_of_the_euler_lagrange_equation():
+    """One exact step lands on the minimiser that dolfinx's LinearProblem (its own LU) finds for
+    (∇u, ∇v) + (u, v) = (f, v): both are the same linear system solved directly, so they agree
+    to round-off (1e-12 on values of order 1); the energy reported is Π there."""
+    problem, u, f = _quadratic()
+    res = mn.solve_quadratic(problem)
+    V = u.function_space
+    a_, v_ = ufl.TrialFunction(V), ufl.TestFunction(V)
+    ref = dolfinx.fem.petsc.LinearProblem(
+        (ufl.inner(ufl.grad(a_), ufl.grad(v_)) + a_ * v_) * DX, f * v_ * DX,
+        petsc_options={"ksp_type": "preonly", "pc_type": "lu"}).solve()
+    assert res.converged and res.iterations == 1 and res.inertia == 0
+    assert max_diff(u, ref, MPI.COMM_WORLD) < 1e-12
+    assert res.energy == pytest.approx(problem.energy(), rel=1e-14)
+    problem.release()
+
+
+def test_solve_quadratic_of_another_energy_on_the_same_unknown():
+    """A QuadraticEnergy given by its forms is minimised in the problem's unknown (its Hessian
+    in the problem's matrix): the same minimiser as that energy's own problem (1e-12)."""
+    host, u, f = _quadratic(sign=-1.0)   # the host's own energy is not even convex
+    own, u_own, _ = _quadratic()
+    ref = mn.solve_quadratic(own)
+    V = u.function_space
+    E = (0.5 * ufl.inner(ufl.grad(u), ufl.grad(u)) + 0.5 * u**2 - f * u) * DX
+    R = ufl.derivative(E, u, ufl.TestFunction(V))
+    H = ufl.derivative(R, u, ufl.TrialFunction(V))
+    res = mn.solve_quadratic(host, energy=mn.QuadraticEnergy(
+        compat.form(E), compat.form(R), compat.form(H), []))
+    assert res.converged and ref.converged
+    n = V.dofmap.index_map.size_local
+    assert np.max(np.abs(u.x.array[:n] - u_own.x.array[:n])) < 1e-12
+    assert res.energy == pytest.approx(ref.energy, rel=1e-12)
+    host.release()
+    own.release()
+
+
+def test_solve_quadratic_refuses_an_indefinite_energy():
+    """Π with −½u² has negative eigenvalues on this mesh (the smallest stiffness eigenvalue, 0
+    for the constant, minus the mass): the step is not a minimiser; not converged, the state
+    left where it was."""
+    problem, u, _ = _quadratic(sign=-1.0)
+    before = u.x.array.copy()
+    res = mn.solve_quadratic(problem)
+    assert not res.converged and res.inertia and res.inertia > 0
+    assert "not positive definite" in res.reason
+    assert np.array_equal(u.x.array, before)
+    problem.release()

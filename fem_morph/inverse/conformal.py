@@ -13,7 +13,7 @@ flat triangles take relative to the cells' vertex order. E_C = 0 exactly when u 
 orientation-preserving; it is invariant under rigid motions of the plane and scales as c² under
 u → c u, so its minimiser is fixed up to a similarity by two held nodes (translation, rotation
 and scale); the rest is one sparse symmetric positive definite solve (one exact Newton step on
-the quadratic energy, by the shared minimisation layer's LDLᵀ factorisation).
+the quadratic energy, :func:`fem_morph.minimise.solve_quadratic`).
 
 From u, the λ per cell follows from areas: where W_s = 0, √det ā = λ^(1−ν) maps flat area onto
 target area, so λ = (A_target / A_flat)^(1/(1−ν)) (for ν = −1 the conformal factor). A uniform
@@ -23,12 +23,10 @@ scale of the flat sheet leaves E_C's minimiser a minimiser and, for ν = −1, l
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import dolfinx
-import dolfinx.fem.petsc
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -36,7 +34,7 @@ from petsc4py import PETSc
 
 from .. import compat, meshing
 from ..errors import InputError
-from ..minimise import EnergyProblem, MinimiseError, MinimiseOptions, MinimiseResult
+from ..minimise import EnergyProblem, QuadraticEnergy, solve_quadratic
 
 
 class ConformalInputError(InputError):
@@ -111,7 +109,7 @@ def flatten(mesh, start_xy, orientation: float = 1.0, host=None) -> ConformalFla
         g.x.array[:] = u.x.array
         problem = EnergyProblem(E, u, bcs=[dolfinx.fem.dirichletbc(g, held)])
         try:
-            res = _solve_quadratic(problem)
+            res = solve_quadratic(problem)
         finally:
             problem.release()
         xy = np.column_stack([u.x.array[ux], u.x.array[uy]])
@@ -177,81 +175,8 @@ class ConformalHost:
         if n_held != 4:
             raise ConformalInputError("the two held nodes of the conformal flattening did not "
                                       "match two nodes of the mesh")
-        res = _solve_quadratic(problem, R, H, bcs, E_C)
+        res = solve_quadratic(problem, energy=QuadraticEnergy(E_C, R, H, bcs))
         return res, np.column_stack([w.x.array[self.node_ux], w.x.array[self.node_uy]])
-
-
-def _solve_quadratic(problem: EnergyProblem, R=None, H=None, bcs=None,
-                     E=None) -> MinimiseResult:
-    """The minimiser of a quadratic energy from the problem's state: one Newton step
-    w − H⁻¹ ∇E by the problem's own LDLᵀ factorisation (:meth:`EnergyProblem.factorise`:
-    MUMPS, its condensed form for a condensing problem), no line search (the step is exact).
-    The energy is the problem's own, or the compiled forms ``R`` (its gradient), ``H`` (its
-    Hessian, assembled into ``problem.A``: its sparsity must lie in the problem's) and ``E``
-    (the energy reported) with Dirichlet conditions ``bcs`` on the problem's unknown.
-    Converged when H has no negative pivot, the solve succeeded and ‖∇E‖ after the step meets
-    the Newton tolerances of :class:`MinimiseOptions` (``gtol`` absolute or ``rtol`` relative
-    to the start's, as the Newton run it replaces: measured ≈ 1e-14 after the step at
-    4.5k–18k cells). Collective."""
-    opt = MinimiseOptions()
-    t0 = time.perf_counter()
-    own = R is None
-    bcs = problem.bcs if own else list(bcs)
-    w = problem.w
-    A = problem.A
-
-    def gradient(b):
-        if own:
-            problem.gradient(b)
-            return
-        with b.localForm() as loc:
-            loc.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, R)
-        dolfinx.fem.petsc.apply_lifting(b, [H], bcs=[bcs], x0=[w.vector], scale=-1.0)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        dolfinx.fem.petsc.set_bc(b, bcs, w.vector, -1.0)
-
-    x, g, d = w.vector.copy(), problem.b.duplicate(), problem.b.duplicate()
-    try:
-        gradient(g)
-        g0 = g.norm()
-        if own:
-            problem.hessian(A)
-        else:
-            A.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A, H, bcs=bcs)
-            A.assemble()
-        try:
-            n_neg = problem.factorise(A)
-            ok = problem.solve_factorised(g, d)
-        except MinimiseError as e:
-            n_neg, ok, why = None, False, str(e)
-        else:
-            why = ("the matrix of the energy is not positive definite" if n_neg
-                   else "the direct solve failed")
-        if ok and n_neg == 0:
-            x.axpy(-1.0, d)
-            problem.set_state(x)
-            gradient(g)
-            gn = g.norm()
-            converged = math.isfinite(gn) and (gn <= opt.gtol or gn <= opt.rtol * g0)
-            reason = ("gradient norm below tolerance" if converged
-                      else f"gradient {gn:.3g} after the exact step (start {g0:.3g})")
-        else:
-            converged, gn, reason = False, math.nan, why
-        if not converged:
-            energy = math.nan
-        elif own:
-            energy = problem.energy()
-        else:
-            energy = problem.comm.allreduce(dolfinx.fem.assemble_scalar(E), op=MPI.SUM)
-        out = MinimiseResult(converged, reason, 1, energy, gn, time.perf_counter() - t0,
-                             "ldlt")
-        out.linear_solves, out.inertia = 1, n_neg
-        return out
-    finally:
-        for v in (x, g, d):
-            v.destroy()
 
 
 def area_lambda(mesh, xy, nu: float) -> np.ndarray:

@@ -1,6 +1,7 @@
 """One energy-minimisation layer for every solver in fem-morph: an :class:`EnergyProblem`
 (Π, its gradient and Hessian compiled once, one direct LDLᵀ solver; :mod:`.problem`),
 :func:`minimise` by Newton methods, TAO or damped dynamics (:mod:`.newton`, :mod:`.dynamics`),
+:func:`solve_quadratic`, the one exact step of a quadratic energy (:mod:`.quadratic`),
 saddle checks and escapes (:mod:`.saddle`), and :func:`follow_path`, the continuation driver
 shared by the forward activation and by families of inverse problems (:mod:`.paths`)."""
 from .condensation import Condensation, CondensationError
@@ -17,6 +18,7 @@ from .problem import (
     MinimiseResult,
     releasing,
 )
+from .quadratic import QuadraticEnergy, solve_quadratic
 from .saddle import escape_saddle, negative_curvature, negative_direction, newton_inertia
 
 __all__ = [
@@ -24,5 +26,5 @@ __all__ = [
     "MinimiseOptionsError", "METHODS", "LDLT_ABOVE", "KRYLOV_ABOVE", "krylov_defaults",
     "linear_options", "minimise", "releasing", "damped_dynamics", "lumped_mass",
     "follow_path", "PathStep", "PathResult", "negative_curvature", "negative_direction",
-    "escape_saddle", "newton_inertia", "Condensation", "CondensationError",
+    "escape_saddle", "newton_inertia", "QuadraticEnergy", "solve_quadratic", "Condensation", "CondensationError",
 ]

@@ -168,6 +168,26 @@ class MinimiseResult:
 
 
 
+def assemble_gradient(b: PETSc.Vec, R, H, bcs, x: PETSc.Vec) -> None:
+    """b = ∂Π/∂w from the compiled gradient form ``R`` at the state ``x``, with the Dirichlet
+    conditions ``bcs`` (lifting by the Hessian form ``H``): zero on held dofs at their values,
+    ``x − value`` where the state is off them. Collective."""
+    with b.localForm() as loc:
+        loc.set(0.0)
+    assemble_vector(b, R)
+    apply_lifting(b, [H], bcs=[bcs], x0=[x], scale=-1.0)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    set_bc(b, bcs, x, -1.0)
+
+
+def assemble_hessian(A: PETSc.Mat, H, bcs) -> None:
+    """A = ∂²Π/∂w² from the compiled Hessian form ``H``, identity rows on the dofs held by
+    ``bcs``. Collective."""
+    A.zeroEntries()
+    assemble_matrix(A, H, bcs=bcs)
+    A.assemble()
+
+
 class EnergyProblem:
     """Π(w) with gradient and Hessian forms compiled once.
 
@@ -225,18 +245,11 @@ class EnergyProblem:
 
     def gradient(self, b: PETSc.Vec) -> None:
         self.n_grad += 1
-        with b.localForm() as loc:
-            loc.set(0.0)
-        assemble_vector(b, self.R)
-        apply_lifting(b, [self.H], bcs=[self.bcs], x0=[self.w.vector], scale=-1.0)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        set_bc(b, self.bcs, self.w.vector, -1.0)
+        assemble_gradient(b, self.R, self.H, self.bcs, self.w.vector)
 
     def hessian(self, A: PETSc.Mat) -> None:
         self.n_hess += 1
-        A.zeroEntries()
-        assemble_matrix(A, self.H, bcs=self.bcs)
-        A.assemble()
+        assemble_hessian(A, self.H, self.bcs)
 
     def state_vector(self) -> PETSc.Vec:
         return self.w.vector.copy()
