@@ -27,7 +27,10 @@ block ``bench_director_representations``. With --lam-bounds: the λ-inverse on t
 --lam-rests (block ``bench_director_lam_bounds``). With --defect: the director at the cone's
 apex (the exact director sampled on the mesh, Γ unweighted, at the --gammas too, and Γ weighted
 at the cone point) and the twister centre (τ = ½ and 1, λ from the λ-inverse) (block
-``bench_director_defect``).
+``bench_director_defect``; also, per row, the cells with W_s ≥ 1e-3 and the farthest of
+them from the cone point in mean edge lengths, and the mean |Δψ| over flat r > 0.5). With
+--defect-radii k1,k2,...: the cone at the first size with Γ weighted within k mean edge lengths
+of the cone point, for each k (block ``bench_director_defect_radius``).
 
 Usage:
   .venv/bin/python benchmarks/bench_director.py --doc docs/director.md
@@ -35,6 +38,8 @@ Usage:
       --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 18000 --lam-bounds --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 3000,12000,48000 --defect \\
+      --doc docs/director.md
+  .venv/bin/python benchmarks/bench_director.py --sizes 3000 --defect-radii 2,4,6,8,10,12,16 \\
       --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500      # quick
 """
@@ -53,7 +58,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from fem_morph import directors, inverse, meshing, revolution, targets  # noqa: E402
+from fem_morph import compat, directors, inverse, meshing, revolution, targets  # noqa: E402
+from fem_morph.inverse import director  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import provenance  # noqa: E402
@@ -216,20 +222,35 @@ def table_lam_bounds(rows) -> str:
 
 
 def _cone_psi(res):
-    """|Δψ| (deg) against e_θ over flat r > 0.3: (mean, 99th percentile)."""
+    """|Δψ| (deg) against e_θ: (mean over flat r > 0.3, its 99th percentile, mean over flat
+    r > 0.5)."""
     c = res.flat_centroids
     r = np.hypot(c[:, 0], c[:, 1])
     e = np.degrees(np.abs(_wrap(res.psi_cells - np.arctan2(c[:, 1], c[:, 0]) - math.pi / 2)))
-    e = e[r > 0.3]
-    return float(e.mean()), float(np.percentile(e, 99))
+    return (float(e[r > 0.3].mean()), float(np.percentile(e[r > 0.3], 99)),
+            float(e[r > 0.5].mean()))
 
 
-def _defect_row(case, n_cells, weight, Gamma, t, res, psi, radius):
+def _missing(target, ws, defects):
+    """The cells with W_s ≥ 1e-3: (how many, the largest distance of their target centroid
+    from the nearest defect point in mean edge lengths; nan without defects or misses)."""
+    mesh = target.mesh
+    miss = np.asarray(ws) >= 1e-3
+    if not miss.any() or len(defects) == 0:
+        return int(miss.sum()), float("nan")
+    n = compat.owned_cells(mesh)
+    Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]].mean(axis=1)[miss]
+    d = np.min(np.linalg.norm(Y[:, None, :] - np.asarray(defects)[None], axis=2), axis=1)
+    return int(miss.sum()), float(d.max() / director.mean_edge(mesh))
+
+
+def _defect_row(case, n_cells, weight, Gamma, t, res, psi, radius, missing=(0, float("nan"))):
     st = res.stats
     return {"case": case, "n_cells": n_cells, "weight": weight, "Gamma": Gamma, "time_s": t,
             "iterations": res.iterations, "converged": res.converged, "solved": res.solved,
             "frac_ws_lt_1e-3": st["frac_ws_lt_1e-3"], "frac_ws_lt_1e-2": st["frac_ws_lt_1e-2"],
-            "psi_mean_deg": psi[0], "psi_p99_deg": psi[1], "defect_radius": radius,
+            "psi_mean_deg": psi[0], "psi_p99_deg": psi[1], "psi_far_deg": psi[2],
+            "defect_radius": radius, "n_missing": missing[0], "missing_reach": missing[1],
             "reason": res.reason}
 
 
@@ -246,10 +267,12 @@ def run_defect(sizes, gammas, twister_n):
         prob.reset(flat_xy=t.X, psi=lambda c: np.arctan2(c[:, 1], c[:, 0]) + math.pi / 2)
         ws = prob._ws_cells()
         cells = len(ws)
+        miss = _missing(t, ws, prob.defects)
         rows.append({"case": "cone", "n_cells": cells, "weight": "exact director", "Gamma": 0,
                      "frac_ws_lt_1e-3": float(np.mean(ws < 1e-3)),
                      "frac_ws_lt_1e-2": float(np.mean(ws < 1e-2)),
-                     "defect_radius": prob.defect_radius})
+                     "defect_radius": prob.defect_radius, "n_missing": miss[0],
+                     "missing_reach": miss[1]})
         runs = [(None, 5e-4), ("auto", 5e-4)]
         if k == 0:
             runs[1:1] = [(None, g) for g in gammas]
@@ -259,7 +282,8 @@ def run_defect(sizes, gammas, twister_n):
             dt = time.perf_counter() - t0
             rows.append(_defect_row("cone", res.stats["n_cells"],
                                     "none" if defects is None else "at the cone point", G, dt,
-                                    res, _cone_psi(res), res.stats["defect_radius"]))
+                                    res, _cone_psi(res), res.stats["defect_radius"],
+                                    _missing(t, res.ws_cells, prob.defects)))
             print(f"cone {res.stats['n_cells']} {rows[-1]['weight']} Γ = {G:g}: {dt:.1f} s, "
                   f"W_s < 1e-3 {100 * rows[-1]['frac_ws_lt_1e-3']:.2f} %", flush=True)
     for tau in (0.5, 1.0):
@@ -271,28 +295,74 @@ def run_defect(sizes, gammas, twister_n):
             dt = time.perf_counter() - t0
             rows.append(_defect_row(f"twister τ = {tau:g}", res.stats["n_cells"],
                                     "none" if defects is None else "at the cone point", 5e-4,
-                                    dt, res, _cone_psi(res), res.stats["defect_radius"]))
+                                    dt, res, _cone_psi(res), res.stats["defect_radius"],
+                                    _missing(t, res.ws_cells, director.cone_points(t.mesh))))
             print(f"twister {tau} {rows[-1]['weight']}: {dt:.1f} s", flush=True)
     return rows
 
 
+def _reach(r):
+    return f"{r['n_missing']}" + ("" if math.isnan(r["missing_reach"])
+                                   else f" ({r['missing_reach']:.1f})")
+
+
 def table_defect(rows) -> str:
     lines = ["| target | cells | Γ weight | Γ | time (s) | its | converged | solved | "
-             "W_s < 1e-3 | W_s < 1e-2 | mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
-             "defect radius |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
+             "mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
+             "mean \\|Δψ\\| r > 0.5 (°) | defect radius |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["weight"] == "exact director":
             lines.append(f"| {r['case']} | {r['n_cells']} | exact director (u = X) | - | - | - | "
                          f"- | - | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                         f"{100 * r['frac_ws_lt_1e-2']:.2f} % | 0 | 0 | - |")
+                         f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | 0 | 0 | 0 | - |")
             continue
         rad = f"{r['defect_radius']:.3f}" if r["weight"] != "none" else "-"
         lines.append(f"| {r['case']} | {r['n_cells']} | {r['weight']} | {r['Gamma']:g} | "
                      f"{r['time_s']:.1f} | {r['iterations']} | {r['converged']} | "
                      f"{r['solved']} | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {r['psi_mean_deg']:.2f} | "
-                     f"{r['psi_p99_deg']:.2f} | {rad} |")
+                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | "
+                     f"{r['psi_mean_deg']:.2f} | {r['psi_p99_deg']:.2f} | "
+                     f"{r['psi_far_deg']:.2f} | {rad} |")
+    return "\n".join(lines)
+
+
+def run_defect_radii(n, radii):
+    """The cone at ``n`` cells with Γ weighted at the cone point within ``defect_radius`` =
+    k mean edge lengths, for each k of ``radii``: what the radius trades (the tip cells' W_s
+    against ψ about it)."""
+    Lam, rows = 0.85, []
+    t = targets.cone(Lam, NU, n_triangles=n, embed_center=False)
+    h = director.mean_edge(t.mesh)
+    for k in radii:
+        prob = inverse.DirectorProblem(t, Lam, NU, defect_radius=k * h)
+        t0 = time.perf_counter()
+        res = prob.solve()
+        dt = time.perf_counter() - t0
+        row = _defect_row("cone", res.stats["n_cells"], "at the cone point", 5e-4, dt, res,
+                          _cone_psi(res), res.stats["defect_radius"],
+                          _missing(t, res.ws_cells, prob.defects))
+        row["radius_edges"] = k
+        rows.append(row)
+        print(f"cone {row['n_cells']} radius {k:g} edges: {dt:.1f} s, W_s < 1e-3 "
+              f"{100 * row['frac_ws_lt_1e-3']:.2f} %", flush=True)
+    return rows
+
+
+def table_defect_radii(rows) -> str:
+    lines = ["| cells | defect radius (edges) | defect radius | time (s) | its | converged | "
+             "solved | W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
+             "mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
+             "mean \\|Δψ\\| r > 0.5 (°) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['n_cells']} | {r['radius_edges']:g} | {r['defect_radius']:.3f} | "
+                     f"{r['time_s']:.1f} | {r['iterations']} | {r['converged']} | "
+                     f"{r['solved']} | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
+                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | "
+                     f"{r['psi_mean_deg']:.2f} | {r['psi_p99_deg']:.2f} | "
+                     f"{r['psi_far_deg']:.2f} |")
     return "\n".join(lines)
 
 
@@ -325,6 +395,9 @@ def main():
     p.add_argument("--gammas", default="5e-5,5e-6",
                    help="with --defect: unweighted Γ also tried at the first size")
     p.add_argument("--twister-n", type=int, default=3000)
+    p.add_argument("--defect-radii", default="",
+                   help="comma-separated defect radii in mean edge lengths: the cone at the "
+                   "first size with Γ weighted within each (block bench_director_defect_radius)")
     p.add_argument("--representations", action="store_true",
                    help="compare the director representations instead (block "
                    "bench_director_representations)")
@@ -333,8 +406,11 @@ def main():
     flag = (" --representations" if args.representations else
             f" --lam-bounds --lam-rests {args.lam_rests}" if args.lam_bounds else
             f" --defect --gammas {args.gammas} --twister-n {args.twister_n}" if args.defect
-            else "")
-    if args.defect:
+            else f" --defect-radii {args.defect_radii}" if args.defect_radii else "")
+    if args.defect_radii:
+        rows = run_defect_radii(sizes[0], [float(k) for k in args.defect_radii.split(",")])
+        body, key = table_defect_radii(rows), "director_defect_radius"
+    elif args.defect:
         rows = run_defect(sizes, [float(g) for g in args.gammas.split(",") if g],
                           args.twister_n)
         body, key = table_defect(rows), "director_defect"
