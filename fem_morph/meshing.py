@@ -14,7 +14,8 @@ The constructors return a :class:`Sheet`; what takes a flat sheet (``shell.Shell
 
 Sizes are given by ``h`` (target edge length) or by an approximate triangle count: for
 near-equilateral triangles n ≈ 4 A / (√3 h²); one correcting remesh brings the count within
-~10 % of the request.
+~10 % of the request. A :class:`Grading` makes the edge length grow from a point (e.g. finer
+cells at a director defect), the count still the request.
 """
 from __future__ import annotations
 
@@ -235,6 +236,36 @@ class Polygon(Domain):
 
 
 # --------------------------------------------------------------------------- sheets
+@dataclass(frozen=True)
+class Grading:
+    """An edge length graded about ``center``: h(X) = h (ratio + (1 − ratio) min(1, |X −
+    center| / radius)), ``ratio`` h at the centre growing linearly to h at ``radius`` and
+    beyond (h the sheet's edge length, set from the triangle count when one is asked for).
+    0 < ratio ≤ 1, radius > 0."""
+
+    ratio: float
+    radius: float
+    center: tuple = (0.0, 0.0)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.ratio) and 0 < self.ratio <= 1):
+            raise MeshQualityError(f"the grading ratio must be in (0, 1]; got {self.ratio!r}")
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise MeshQualityError(f"the grading radius must be finite and > 0; got "
+                                   f"{self.radius!r}")
+        c = tuple(float(v) for v in self.center)
+        if len(c) != 2 or not all(map(math.isfinite, c)):
+            raise MeshQualityError(f"the grading centre must be a finite (x, y); got "
+                                   f"{self.center!r}")
+        object.__setattr__(self, "center", c)
+
+    def size_expression(self, h: float) -> str:
+        """h(X) as a gmsh MathEval expression of x, y."""
+        (cx, cy), r = self.center, self.radius
+        return (f"{h!r}*({self.ratio!r}+(1-{self.ratio!r})*Min(1,"
+                f"Sqrt((x-({cx!r}))*(x-({cx!r}))+(y-({cy!r}))*(y-({cy!r})))/{r!r}))")
+
+
 @dataclass(frozen=True, eq=False)
 class Sheet:
     """A flat sheet: its triangle mesh and what is known of where the mesh came from.
@@ -245,7 +276,8 @@ class Sheet:
     ``facet_tags``: dolfinx MeshTags of its boundary facets, 1 = outer boundary, 2 = inner
     (an annulus's hole); a mesh from elsewhere has every exterior facet tagged 1 (what pinning
     a boundary reads). ``h``: the target edge length the mesh was made with (for
-    :func:`disk_in_metric`, measured in the metric), None if unknown.
+    :func:`disk_in_metric`, measured in the metric), None if unknown; ``grading``: the
+    :class:`Grading` of that edge length, None for a uniform one.
 
     The constructors of this module return a Sheet; a function that takes a flat sheet takes
     a Sheet or a bare dolfinx mesh and reads it through :func:`as_sheet`. ``comm``,
@@ -259,6 +291,7 @@ class Sheet:
     domain: Domain | None = None
     facet_tags: object | None = None   # dolfinx MeshTags (int32) of dimension tdim − 1
     h: float | None = None
+    grading: Grading | None = None
 
     @property
     def comm(self):
@@ -301,7 +334,7 @@ def h_for_count(area: float, n_triangles: int) -> float:
     return math.sqrt(4 * area / (math.sqrt(3) * n_triangles))
 
 
-def _gmsh_mesh(domain: Domain, h: float, embed) -> int:
+def _gmsh_mesh(domain: Domain, h: float, embed, grading: Grading | None = None) -> int:
     """Build and mesh the domain in the current gmsh model; return the triangle count."""
     gmsh.model.add("fem_morph")
     occ = gmsh.model.occ
@@ -326,10 +359,21 @@ def _gmsh_mesh(domain: Domain, h: float, embed) -> int:
     gmsh.model.addPhysicalGroup(1, outer, 1)
     if inner:
         gmsh.model.addPhysicalGroup(1, inner, 2)
-    gmsh.option.setNumber("Mesh.MeshSizeMin", 0.7 * h)
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
+    if grading is None:
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.7 * h)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 1)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
+    else:
+        # the size is the field's alone (boundary and points do not extend into the domain)
+        fields = gmsh.model.mesh.field
+        tag = fields.add("MathEval")
+        fields.setString(tag, "F", grading.size_expression(h))
+        fields.setAsBackgroundMesh(tag)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.7 * grading.ratio * h)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
     gmsh.option.setNumber("Mesh.Algorithm", 6)  # Frontal-Delaunay: near-equilateral triangles
     gmsh.model.mesh.generate(2)
     types, tags, _ = gmsh.model.mesh.getElements(2)
@@ -347,10 +391,13 @@ def _gmsh_init():
 
 
 def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None = None,
-                gdim: int = 2, embed=(), comm=MPI.COMM_WORLD) -> Sheet:
+                gdim: int = 2, embed=(), comm=MPI.COMM_WORLD,
+                grading: Grading | None = None) -> Sheet:
     """Mesh ``domain`` on rank 0 and distribute it. Give ``n_triangles`` or ``h``.
 
     ``embed``: points that must be mesh nodes (e.g. a director defect, a pin point).
+    ``grading``: a :class:`Grading` of the edge length (h is then its value far from the
+    centre; with ``n_triangles`` the correcting remesh scales it to the count).
     Returns a :class:`Sheet`: the dolfinx mesh (gdim 2, or 3 with z = 0 for mapping to a
     surface), its boundary tags (1 = outer, 2 = inner), ``domain`` and the edge length ``h``
     it was meshed with (from ``n_triangles``: after the correcting remesh).
@@ -365,11 +412,11 @@ def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None 
     err = None
     if comm.rank == 0:
         try:
-            count = _gmsh_mesh(domain, h_target, embed)
+            count = _gmsh_mesh(domain, h_target, embed, grading)
             if n_triangles is not None and abs(count / n_triangles - 1) > 0.1:
                 h_target *= math.sqrt(count / n_triangles)
                 gmsh.model.remove()
-                _gmsh_mesh(domain, h_target, embed)
+                _gmsh_mesh(domain, h_target, embed, grading)
         except Exception as e:  # gmsh's error: raised on every rank (none waits for rank 0)
             err = e
     msg = None if err is None else f"gmsh could not mesh {domain}: {err}"
@@ -379,7 +426,7 @@ def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None 
         raise MeshQualityError(msg) from err
     h_target = comm.bcast(h_target, root=0)
     mesh, facet_tags = compat.mesh_from_gmsh(gmsh.model, comm, gdim)
-    return Sheet(mesh, domain, facet_tags, h_target)
+    return Sheet(mesh, domain, facet_tags, h_target, grading)
 
 
 def disk(radius: float = 1.0, n_triangles: int | None = None, h: float | None = None,

@@ -59,9 +59,12 @@ class Target:
 
 def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None,
              h: float | None = None, name: str = "mapped", params: dict | None = None,
-             embed=(), comm=MPI.COMM_WORLD) -> Target:
-    """Mesh ``domain`` in the plane and map every node by ``R(X) -> (n, 3)``."""
-    sheet = meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed, comm=comm)
+             embed=(), comm=MPI.COMM_WORLD, grading: meshing.Grading | None = None) -> Target:
+    """Mesh ``domain`` in the plane and map every node by ``R(X) -> (n, 3)``; ``grading``: a
+    :class:`meshing.Grading` of the edge length in the reference plane (kept on
+    ``target.sheet``, and by :func:`at_resolution`)."""
+    sheet = meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed, comm=comm,
+                                grading=grading)
     mesh = sheet.mesh
     X = mesh.geometry.x[:, :2].copy()
     Y = np.asarray(R(X), dtype=float)
@@ -79,7 +82,8 @@ def at_resolution(target: Target, n_triangles: int, comm=None) -> Target:
     if target.R is None or target.reference is None:
         raise TargetError(f"target '{target.name}' has no reference domain and map to re-mesh")
     return from_map(target.reference, target.R, n_triangles, name=target.name,
-                    params=target.params, embed=target.embed, comm=comm or target.mesh.comm)
+                    params=target.params, embed=target.embed, comm=comm or target.mesh.comm,
+                    grading=target.sheet.grading)
 
 
 def _polar(X):
@@ -104,7 +108,9 @@ def cone_semi_angle(Lambda: float, nu: float) -> float:
 def cone(Lambda: float, nu: float, n_triangles: int = 4000, radius: float = 1.0,
          **kw) -> Target:
     """The cone that a disk of ``radius`` with the azimuthal director takes at λ = Λ:
-    ρ = Λ R, z = −Λ R / tan β, φ = Θ, β = arcsin Λ^(1+ν) (Sec 7.1, eqs. below eq. twister)."""
+    ρ = Λ R, z = −Λ R / tan β, φ = Θ, β = arcsin Λ^(1+ν) (Sec 7.1, eqs. below eq. twister).
+    ``grading=meshing.Grading(ratio, r)``: cells finer towards the apex (the director's +1
+    defect; docs/director.md, "The director at a defect")."""
     return twister(0.0, Lambda, nu, n_triangles, radius=radius, **kw)
 
 

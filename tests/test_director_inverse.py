@@ -183,16 +183,53 @@ def test_cone_points_find_the_apex():
     assert director.cone_points(target.mesh).shape == (0, 3)
 
 
+def _misses(target, ws, point):
+    """The cells with W_s ≥ 1e-3 (all ranks): (how many, the largest distance of their target
+    centroid from ``point`` in mean edge lengths; 0 without misses)."""
+    from fem_morph import compat
+    from fem_morph.inverse import director
+    mesh = target.mesh
+    n = compat.owned_cells(mesh)
+    Y = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]].mean(axis=1)
+    d = _all(np.linalg.norm(Y - point, axis=1)[np.asarray(ws) >= 1e-3])
+    return len(d), float(d.max(initial=0.0)) / director.mean_edge(mesh)
+
+
+def test_cone_exact_director_misses_only_at_the_tip():
+    """The exact director sampled on the mesh (u = X, ψ = θ + π/2) is no discrete solution at
+    the cone's apex only: W_s ≥ 1e-3 in cells within 4 mean edge lengths of the cone point, and
+    their number does not fall with refinement — the cone is scale-free about its apex, so the
+    cells within k edge lengths of it carry the same discrete geometry at every h (measured: 66
+    cells within 3.99 edges on 3k cells, 56 within 4.00 on 12k, 63 within 4.00 on 48k). Its own
+    fraction is thus ≈ 1 − 60/N, below the 99 % at 3k (97.84 %): there the criterion is reached
+    only by relaxing the tip (the next test). Bounds: 4.5 edges (half an edge above the
+    measured reach); 40–90 cells at both sizes (the measured 56–66 ± a third: a count that
+    scaled with N would be 4× apart)."""
+    counts = []
+    for n in (3000, 12000):
+        t = targets.cone(LAMBDA, NU, n_triangles=n, embed_center=False)
+        prob = inverse.DirectorProblem(t, LAMBDA, NU)
+        assert prob.defects.shape == (1, 3)
+        prob.reset(flat_xy=t.X, psi=lambda c: np.arctan2(c[:, 1], c[:, 0]) + math.pi / 2)
+        ws = prob._ws_cells()
+        count, reach = _misses(t, ws, prob.defects[0])
+        assert reach < 4.5, (n, reach)
+        assert 40 <= count <= 90, (n, count)
+        counts.append((count, COMM.allreduce(len(ws))))
+    assert 1 - counts[0][0] / counts[0][1] < 0.99, counts
+
+
 def test_cone_tip_cells_reach_ws_below_1e_3():
     """At the cone's apex the exact director (e_θ about a +1 defect) sampled on the mesh is no
     solution of the discrete problem: u = X with ψ = θ + π/2 leaves W_s ≥ 1e-3 in 2.2 % of the
-    3k cells, all within three edge lengths of the apex (measured), and with Γ = 5e-4 everywhere
+    3k cells, all within four edge lengths of the apex (the test above), and with Γ = 5e-4 everywhere
     the regulariser holds ψ there (W_s < 1e-3 in 97.58 % of the cells; 98.10 % at Γ = 5e-5,
     99.67 % at Γ = 5e-6, docs/director.md). Γ weighted by ``DEFECT_WEIGHT`` within
     ``defect_radius`` of the cone point found lets the tip cells relax: W_s < 1e-3 in ≥ 99 % of
-    the cells (the criterion; measured 99.64 %).
+    the cells (the criterion; measured 99.64 %), the cells still missing it at the tip
+    (measured 11 cells, within 1.9 mean edge lengths of the cone point; bound 3 edges).
 
-    ψ away from the apex (flat r > 0.3, outside the weighted disk of radius ≈ 0.47): mean
+    ψ away from the apex (flat r > 0.3; at 3k the weighted disk, radius ≈ 0.47, reaches it): mean
     |Δψ| against e_θ must stay below 1.5° — measured 1.34° weighted, 1.72° with Γ unweighted,
     so the bound fails if the weighting costs accuracy beyond today's (the quartic soft mode
     sets this error, see the 1.5k test; 0.57° on 12k cells)."""
@@ -200,6 +237,10 @@ def test_cone_tip_cells_reach_ws_below_1e_3():
     res = inverse.solve_director(target, LAMBDA, NU)
     assert res.converged and res.solved, res.reason
     assert res.stats["frac_ws_lt_1e-3"] >= 0.99, res.stats["frac_ws_lt_1e-3"]
+    pts = np.asarray(res.stats["defects"])
+    assert pts.shape == (1, 3)
+    count, reach = _misses(target, res.ws_cells, pts[0])
+    assert reach < 3.0, (count, reach)
     alpha, r = _alpha_cells(res)
     err = _all(np.abs(_wrap(alpha - math.pi / 2))[r > 0.3])
     assert np.degrees(err.mean()) < 1.5, np.degrees(err.mean())
