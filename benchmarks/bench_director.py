@@ -30,7 +30,10 @@ at the cone point) and the twister centre (τ = ½ and 1, λ from the λ-inverse
 ``bench_director_defect``; also, per row, the cells with W_s ≥ 1e-3 and the farthest of
 them from the cone point in mean edge lengths, and the mean |Δψ| over flat r > 0.5). With
 --defect-radii k1,k2,...: the cone at the first size with Γ weighted within k mean edge lengths
-of the cone point, for each k (block ``bench_director_defect_radius``).
+of the cone point, for each k (block ``bench_director_defect_radius``). With
+--defect-gradings g1,g2,...: the cone meshed finer towards its apex (``meshing.Grading``,
+"ratio:radius", or "uniform"), at every size the exact director and the default solve (block
+``bench_director_defect_grading``).
 
 Usage:
   .venv/bin/python benchmarks/bench_director.py --doc docs/director.md
@@ -41,6 +44,8 @@ Usage:
       --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 3000 --defect-radii 2,4,6,8,10,12,16 \\
       --doc docs/director.md
+  .venv/bin/python benchmarks/bench_director.py --sizes 3000,12000,48000 \\
+      --defect-gradings uniform,0.7:1,0.6:0.5,0.5:1,0.33:0.8 --doc docs/director.md
   .venv/bin/python benchmarks/bench_director.py --sizes 1500      # quick
 """
 from __future__ import annotations
@@ -350,6 +355,68 @@ def run_defect_radii(n, radii):
     return rows
 
 
+def _grading(spec):
+    """``"uniform"`` → None, ``"ratio:radius"`` → meshing.Grading about the origin."""
+    if spec == "uniform":
+        return None
+    ratio, radius = (float(v) for v in spec.split(":"))
+    return meshing.Grading(ratio, radius)
+
+
+def run_defect_gradings(sizes, specs):
+    """The cone meshed with its cells graded towards the apex (``meshing.Grading(ratio,
+    radius)``: edge length ratio·h at the apex growing linearly to h at flat radius
+    ``radius``; "uniform" none), for each size and grading: the exact director sampled on the
+    mesh and the default solve (Γ weighted at the cone point)."""
+    Lam, rows = 0.85, []
+    for n in sizes:
+        for spec in specs:
+            g = _grading(spec)
+            t = targets.cone(Lam, NU, n_triangles=n, embed_center=False, grading=g)
+            prob = inverse.DirectorProblem(t, Lam, NU)
+            prob.reset(flat_xy=t.X, psi=lambda c: np.arctan2(c[:, 1], c[:, 0]) + math.pi / 2)
+            ws = prob._ws_cells()
+            miss = _missing(t, ws, prob.defects)
+            rows.append({"case": "cone", "grading": spec, "n_cells": len(ws),
+                         "weight": "exact director", "frac_ws_lt_1e-3": float(np.mean(ws < 1e-3)),
+                         "frac_ws_lt_1e-2": float(np.mean(ws < 1e-2)), "n_missing": miss[0],
+                         "missing_reach": miss[1], "defect_radius": prob.defect_radius})
+            t0 = time.perf_counter()
+            res = inverse.solve_director(t, Lam, NU)
+            dt = time.perf_counter() - t0
+            row = _defect_row("cone", res.stats["n_cells"], "at the cone point", 5e-4, dt, res,
+                              _cone_psi(res), res.stats["defect_radius"],
+                              _missing(t, res.ws_cells, prob.defects))
+            row["grading"] = spec
+            rows.append(row)
+            print(f"cone {row['n_cells']} grading {spec}: {dt:.1f} s, W_s < 1e-3 "
+                  f"{100 * row['frac_ws_lt_1e-3']:.2f} %, mean |Δψ| r > 0.3 "
+                  f"{row['psi_mean_deg']:.2f}°", flush=True)
+    return rows
+
+
+def table_defect_gradings(rows) -> str:
+    lines = ["| cells | grading (ratio : radius) | director | time (s) | its | converged | "
+             "solved | W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
+             "mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
+             "mean \\|Δψ\\| r > 0.5 (°) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        g = r["grading"].replace(":", " : ")
+        if r["weight"] == "exact director":
+            lines.append(f"| {r['n_cells']} | {g} | exact (u = X) | - | - | - | - | "
+                         f"{100 * r['frac_ws_lt_1e-3']:.2f} % | "
+                         f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | 0 | 0 | 0 |")
+            continue
+        lines.append(f"| {r['n_cells']} | {g} | solved | {r['time_s']:.1f} | "
+                     f"{r['iterations']} | {r['converged']} | {r['solved']} | "
+                     f"{100 * r['frac_ws_lt_1e-3']:.2f} % | "
+                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | "
+                     f"{r['psi_mean_deg']:.2f} | {r['psi_p99_deg']:.2f} | "
+                     f"{r['psi_far_deg']:.2f} |")
+    return "\n".join(lines)
+
+
 def table_defect_radii(rows) -> str:
     lines = ["| cells | defect radius (edges) | defect radius | time (s) | its | converged | "
              "solved | W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
@@ -395,6 +462,10 @@ def main():
     p.add_argument("--gammas", default="5e-5,5e-6",
                    help="with --defect: unweighted Γ also tried at the first size")
     p.add_argument("--twister-n", type=int, default=3000)
+    p.add_argument("--defect-gradings", default="",
+                   help="comma-separated gradings of the cone's mesh towards its apex, "
+                   "'uniform' or ratio:radius (meshing.Grading), each at every size (block "
+                   "bench_director_defect_grading)")
     p.add_argument("--defect-radii", default="",
                    help="comma-separated defect radii in mean edge lengths: the cone at the "
                    "first size with Γ weighted within each (block bench_director_defect_radius)")
@@ -406,8 +477,12 @@ def main():
     flag = (" --representations" if args.representations else
             f" --lam-bounds --lam-rests {args.lam_rests}" if args.lam_bounds else
             f" --defect --gammas {args.gammas} --twister-n {args.twister_n}" if args.defect
-            else f" --defect-radii {args.defect_radii}" if args.defect_radii else "")
-    if args.defect_radii:
+            else f" --defect-radii {args.defect_radii}" if args.defect_radii
+            else f" --defect-gradings {args.defect_gradings}" if args.defect_gradings else "")
+    if args.defect_gradings:
+        rows = run_defect_gradings(sizes, args.defect_gradings.split(","))
+        body, key = table_defect_gradings(rows), "director_defect_grading"
+    elif args.defect_radii:
         rows = run_defect_radii(sizes[0], [float(k) for k in args.defect_radii.split(",")])
         body, key = table_defect_radii(rows), "director_defect_radius"
     elif args.defect:
