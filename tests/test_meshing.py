@@ -180,6 +180,37 @@ def test_bad_sizes_and_shapes_are_refused():
         meshing.Polygon([(0, 0), (1, 1)])
 
 
+@pytest.mark.parametrize("center", [(0.0, 0.0), (0.3, -0.2)])
+def test_graded_mesh_follows_its_edge_length(center):
+    """A Grading(ratio, radius) about ``center``: the edge length h (ratio + (1 − ratio) min(1,
+    |X − c|/radius)). Each cell's equilateral edge √(4A/√3) against that function at its
+    centroid must average 1 near the centre (|X − c| < 0.1) and far from it (> 0.6) within 10 %
+    (Frontal-Delaunay triangles are near-equilateral, not exactly of the asked size: measured
+    0.98–1.01 on 3k cells of this grading, 0.98–1.00 uniform), the count within the 10 % of
+    the request (the correcting remesh), and the sheet keeps its grading."""
+    g = meshing.Grading(0.5, 0.5, center=center)
+    sheet = meshing.mesh_domain(meshing.Disk(1.0), n_triangles=3000, grading=g)
+    assert sheet.grading == g
+    mesh = sheet.mesh
+    assert abs(n_cells(mesh) / 3000 - 1) <= 0.1
+    n = compat.owned_cells(mesh)
+    P = mesh.geometry.x[compat.cell_geometry_nodes(mesh)[:n]][:, :, :2]
+    edge = np.sqrt(4 * np.abs(meshing.signed_areas(P)) / math.sqrt(3))
+    d = np.hypot(*(P.mean(axis=1) - np.array(center)).T)
+    rel = edge / (sheet.h * (0.5 + 0.5 * np.minimum(1, d / 0.5)))
+    for sel in (d < 0.1, d > 0.6):
+        s_, k = mesh.comm.allreduce(float(rel[sel].sum())), mesh.comm.allreduce(int(sel.sum()))
+        assert k > 0 and abs(s_ / k - 1) < 0.1, (center, s_ / k)
+
+
+def test_bad_gradings_are_refused():
+    for ratio, radius, center, match in [(0.0, 0.5, (0, 0), "ratio"), (1.5, 0.5, (0, 0), "ratio"),
+                                         (0.5, -1.0, (0, 0), "radius"),
+                                         (0.5, 0.5, (0, math.nan), "centre")]:
+        with pytest.raises(meshing.MeshQualityError, match=match):
+            meshing.Grading(ratio, radius, center)
+
+
 # ----------------------------------------------------------------------------- sheets
 
 
