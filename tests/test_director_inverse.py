@@ -246,6 +246,26 @@ def test_cone_tip_cells_reach_ws_below_1e_3():
     assert np.degrees(err.mean()) < 1.5, np.degrees(err.mean())
 
 
+def test_cone_graded_towards_its_tip_meets_both_criteria_at_3k():
+    """On the uniform 3k cone ψ misses 1° (mean |Δψ| over flat r > 0.3: 1.34°, 1.16° over r >
+    0.5, the previous test) though the weighted disk ends at r ≈ 0.47: that error is set by the
+    resolution at the tip, not in the bulk (docs/director.md, the grading table). The same
+    cone meshed finer towards its apex, ``meshing.Grading(0.6, 0.5)`` (edge 0.6 h at the apex
+    growing to h at flat radius 0.5, ≈ 3k cells), with the default solve must reach both:
+    W_s < 1e-3 in ≥ 99 % of the cells (measured 99.14 %: a finer tip leaves more of its cells
+    above 1e-3, 26 against 11) and mean |Δψ| over flat r > 0.3 below 1° (measured 0.82°; the
+    99th percentile 3.68°). Both are the goal's own bounds; neither holds on the uniform mesh
+    (ψ) nor on the steeper grading 0.33 : 0.8 (98.79 %)."""
+    target = targets.cone(LAMBDA, NU, n_triangles=3000, embed_center=False,
+                          grading=meshing.Grading(0.6, 0.5))
+    res = inverse.solve_director(target, LAMBDA, NU)
+    assert res.converged and res.solved, res.reason
+    assert res.stats["frac_ws_lt_1e-3"] >= 0.99, res.stats["frac_ws_lt_1e-3"]
+    alpha, r = _alpha_cells(res)
+    err = _all(np.abs(_wrap(alpha - math.pi / 2))[r > 0.3])
+    assert np.degrees(err.mean()) < 1.0, np.degrees(err.mean())
+
+
 @pytest.mark.slow
 def test_twister_centre_with_the_defect_weight():
     """The twister's centre is a cone point too (its map is a cone at R → 0). λ taken from the
