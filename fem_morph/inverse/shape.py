@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -54,8 +53,6 @@ REFINE_MIN_STEPS = 6    # ... but not before this step (the damping μ starts la
 REFINE_STEP = 0.05      # largest change of s = log λ in one cell per step
 REFINE_CG = 30          # CGLS iterations per step (each one forward and one adjoint solve)
 REFINE_CG_TOL = 1e-3    # ... or fewer, once the normal residual fell to this fraction
-REFINE_FORCING = None   # CGLS's tolerance: None REFINE_CG_TOL, "ew" Eisenstat–Walker's
-EW_GAMMA, EW_ETA_MAX = 0.9, 0.1  # forcing="ew": Eisenstat–Walker's tolerance, at most EW_ETA_MAX
 
 
 class ShapeInputError(InputError):
@@ -303,16 +300,10 @@ class EquilibriumSensitivity:
             obj.destroy()
 
 
-_FORMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _sensitivity_forms(sh: shell.Shell) -> tuple:
     """The compiled forms of :class:`EquilibriumSensitivity` on ``sh`` (with their fields z,
-    q_z = Q z and δā), made once per Shell: the forward products' ∂g/∂ā·δā (stretch form in
-    φ, bending form in q) and the adjoint's ∂(g·z)/∂ā per ā component (DG0 test)."""
-    got = _FORMS.get(sh)
-    if got is not None:
-        return got
+    q_z = Q z and δā): the forward products' ∂g/∂ā·δā (stretch form in φ, bending form in q)
+    and the adjoint's ∂(g·z)/∂ā per ā component (DG0 test)."""
     pt = sh.patches
     v = ufl.TestFunction(sh.Q)
     z = dolfinx.fem.Function(sh.V)
@@ -324,16 +315,14 @@ def _sensitivity_forms(sh: shell.Shell) -> tuple:
     fwd_b = compat.form(sum(ufl.derivative(g_b, a, d) for a, d in zip(sh.abar_fn, dabar)))
     gz = ufl.derivative(sh.stretch_form, sh.w, z) + ufl.derivative(sh.bend_form, pt.q, qz)
     adj = [compat.form(ufl.derivative(gz, a, v)) for a in sh.abar_fn]
-    got = (z, qz, dabar, fwd_s, fwd_b, adj)
-    _FORMS[sh] = got
-    return got
+    return z, qz, dabar, fwd_s, fwd_b, adj
 
 
 def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
           tol=REFINE_CG_TOL) -> tuple:
     """min ‖J x + r‖² + damp ‖x‖² by CGLS (one forward and one adjoint product per iteration);
     stops when the normal residual ‖Jᵀ(Jx + r) + damp x‖ fell to ``tol`` of its start (‖Jᵀr‖;
-    ``tol`` a number or a function of ‖Jᵀr‖) or after ``iterations``. Returns (x, iterations,
+    a number) or after ``iterations``. Returns (x, iterations,
     J x, the normal residual's fall, ‖Jᵀr‖): J x is the linearised change of the equilibrium,
     −r minus the least-squares residual CGLS updates (no product more)."""
     x = np.zeros(J.sh.n_cells)
@@ -342,8 +331,6 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
     sv = J.adjoint(res)
     p = sv.copy()
     gam = g0 = dot(sv, sv)
-    if callable(tol):  # a tolerance chosen from ‖Jᵀr‖
-        tol = tol(math.sqrt(g0))
     if g0 == 0:
         return x, 0, np.zeros_like(r), 0.0, 0.0
     it, gnew = 0, g0
@@ -364,7 +351,7 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
 
 def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
                options: minimise.MinimiseOptions | None = None,
-               forcing: str | None = "default", predict: bool = True) -> dict:
+               predict: bool = True) -> dict:
     """The bilevel design on ``act``'s shell (an activation of ``sheet`` from flat, its Shell in
     the state reached): s = log λ per cell minimising the distance of the *simulated*
     equilibrium to the target,
@@ -386,7 +373,6 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     the last accepted), ``history`` (one dict per step). Collective."""
     sh = act.shell
     comm = sh.comm
-    forcing = REFINE_FORCING if forcing == "default" else forcing
     opt = options or minimise.MinimiseOptions(gtol=1e-10, rtol=1e-8)
     psi = cell_psi(sheet.director, sh)
     J = EquilibriumSensitivity(sh, psi, nu)
@@ -408,21 +394,6 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     r, D = residual()
     hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations, "accepted": True}]
     mu, small = None, 0
-    eta, g_left = EW_ETA_MAX, None
-
-    def tolerance(g_norm):
-        """CGLS's relative tolerance at a state of ‖Jᵀr‖ = g_norm: REFINE_CG_TOL, or with
-        ``forcing="ew"`` Eisenstat–Walker's choice 2, η = γ (‖Jᵀr‖/‖Jᵀr‖ₚᵣₑᵥ)², safeguarded
-        by γ η_prev² when that exceeds 0.1, within [REFINE_CG_TOL, EW_ETA_MAX]."""
-        nonlocal eta
-        if forcing != "ew":
-            return REFINE_CG_TOL
-        if g_left is not None:
-            e = EW_GAMMA * (g_norm / g_left) ** 2
-            if EW_GAMMA * eta ** 2 > 0.1:
-                e = max(e, EW_GAMMA * eta ** 2)
-            eta = min(EW_ETA_MAX, max(REFINE_CG_TOL, e))
-        return eta
 
     try:
         neg = J.factorise()
@@ -434,7 +405,7 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = J.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
-            x, its, dy, cg_res, g_norm = _cgls(J, r, mu, REFINE_CG, dot, tolerance)
+            x, its, dy, cg_res, g_norm = _cgls(J, r, mu, REFINE_CG, dot)
             big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
@@ -461,13 +432,11 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             neg2 = J.factorise() if res.converged else -1
             ok = res.converged and D2 < D and neg2 == 0
             hist.append({"step": k, "rms": math.sqrt(2 * D2), "cg": its, "cg_res": cg_res,
-                         "cg_tol": eta if forcing == "ew" else REFINE_CG_TOL,
                          "grad": g_norm, "mu": mu,
                          "max_ds": min(big, REFINE_STEP), "newton": newton,
                          "newton_from_state": restarted, "negative_pivots": neg2,
                          "accepted": bool(ok)})
             if ok:
-                g_left = g_norm  # ‖Jᵀr‖ of the state left, for the next forcing term
                 small = small + 1 if D2 > (1 - REFINE_STALL) * D else 0
                 s, r, D = s + x, r2, D2
                 mu *= 0.3
