@@ -1,4 +1,5 @@
-"""Moving fields between flat meshes of one sheet: per-cell data by nearest centroid, node
+"""Moving fields between flat meshes of one sheet: per-cell data by nearest centroid (or
+restricted to a coarser mesh by area-weighted means), node
 positions by a C¹ interpolant, and the start of a path from a curved shape.
 
 Everything works on arrays of the nodes and cells a rank owns and is collective: the source is
@@ -54,6 +55,37 @@ def sample_cells(values, centroids, xy, comm) -> np.ndarray:
     C = np.vstack(comm.allgather(np.asarray(centroids, float)))
     V = np.concatenate(comm.allgather(np.asarray(values, float)))
     return V[cKDTree(C).query(np.asarray(xy, float))[1]]
+
+
+def average_cells(values, centroids, areas, xy, comm) -> np.ndarray:
+    """Per-cell ``values`` (n, ...) of a fine mesh (owned cells with ``centroids`` and
+    ``areas``) restricted to the cells of a coarser mesh of the same sheet (this rank's owned
+    cells, centroids ``xy``): each fine cell belongs to the coarse cell with the nearest
+    centroid, and a coarse cell takes the area-weighted mean of its fine cells, so the integral
+    Σ A v is kept; a coarse cell with no fine cell of its own takes the nearest fine cell's
+    value (:func:`sample_cells`). The restriction of a λ or b̄ pattern for mesh sequencing:
+    a quadratic energy in v − v̄ over a coarse cell is least, for v constant there, at this
+    mean. Collective; the same on any number of ranks."""
+    xy = np.asarray(xy, float)
+    C = np.vstack(comm.allgather(np.asarray(centroids, float)))
+    V = np.concatenate(comm.allgather(np.asarray(values, float)))
+    A = np.concatenate(comm.allgather(np.asarray(areas, float)))
+    counts = comm.allgather(len(xy))
+    XY = np.vstack(comm.allgather(xy)) if sum(counts) else xy
+    start = sum(counts[: comm.rank])
+    own = np.arange(start, start + len(xy))
+    if len(XY) == 0:
+        return V[:0]
+    near = cKDTree(XY).query(C)[1]
+    flat = V.reshape(len(V), -1)
+    weight = np.bincount(near, A, minlength=len(XY))[own]
+    total = np.stack([np.bincount(near, A * flat[:, k], minlength=len(XY))[own]
+                      for k in range(flat.shape[1])], -1)
+    out = total / np.where(weight > 0, weight, 1.0)[:, None]
+    empty = weight <= 0
+    if empty.any():
+        out[empty] = flat[cKDTree(C).query(xy[empty])[1]]
+    return out.reshape((len(xy),) + V.shape[1:])
 
 
 def prolong(source, xy, comm, smooth: bool = True, positions=None) -> np.ndarray:

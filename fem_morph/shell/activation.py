@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from .. import analysis, compat, directors, meshing, userdata
 from ..metric import abar, check_nu
 from ..minimise import MinimiseOptions, escape_saddle, minimise, negative_curvature, newton_inertia
-from ..transfer import prolong, sample_cells
+from ..transfer import average_cells, prolong, sample_cells
 from .energy import (
     ActivationResult,
     RelaxOptions,
@@ -655,8 +655,22 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     lam_path, newton = opt.lam_path, opt.minimise
     lam_fine = lam_at(1.0) if lam_path is None else None
 
+    fine_areas = 0.5 * sh._flat_area2
+
+    def restrict(values, cent):
+        """Per-cell data of the fine cells on a level with centroids ``cent``: area-weighted
+        means (:func:`transfer.average_cells`) on a coarser level, nearest centroid on a finer
+        one. Measured (docs/shell.md "Mesh sequencing"): on the refined six-lobe b̄ design
+        (6 071 cells, 1 024-cell path) the nearest-centroid samples of λ and b̄ led Newton on
+        the 6 071 cells to a stable state 1.10 % of the size from the target, 4.2 % above
+        in Π; the means to the whole path's state."""
+        if sh.comm.allreduce(len(cent), op=MPI.SUM) < sh.n_cells_global:
+            return average_cells(values, sh.centroids, fine_areas, cent, sh.comm)
+        return sample_cells(values, sh.centroids, cent, sh.comm)
+
     def on_level(m):
-        """(director, λ) for the level mesh m: per-cell data sampled from the fine cells."""
+        """(director, λ) for the level mesh m: ψ per cell sampled from the fine cells (an
+        angle: not averaged), per-cell λ restricted (``restrict``)."""
         cent = meshing.cell_vertices(m).mean(axis=1)
         d = director
         if getattr(director, "cell_values", None) is not None:
@@ -667,19 +681,17 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
             lm = cell_lambda(lambda xy: lam_path(1.0, xy), cent, sh.comm)
             #   (only checked: the path gives λ)
         elif np.ndim(lam) != 0 and not callable(lam):
-            lm = sample_cells(lam_fine, sh.centroids, cent, sh.comm)
+            lm = restrict(lam_fine, cent)
         return d, lm
 
     bbar_fine = _bbar_cells(opt.bbar, sh)
 
     def bbar_on(m):
-        """b̄ on the level mesh m: a callable evaluated there, per-cell data sampled."""
+        """b̄ on the level mesh m: a callable evaluated there, per-cell data restricted
+        (``restrict``: b̄ enters the bending energy quadratically, in b − b̄)."""
         if opt.bbar is None or callable(opt.bbar):
             return opt.bbar
-        cent = meshing.cell_vertices(m).mean(axis=1)
-        return np.stack([np.stack([sample_cells(bbar_fine[:, i, j], sh.centroids, cent,
-                                                sh.comm) for j in range(2)], -1)
-                         for i in range(2)], -2)
+        return restrict(bbar_fine, meshing.cell_vertices(m).mean(axis=1))
 
     # the levels below the mesh asked for only start the next level's Newton solve: solved to
     # path_rtol of their first gradient, like the path's steps before t = 1 (docs/shell.md)
