@@ -61,9 +61,10 @@ def average_cells(values, centroids, areas, xy, comm) -> np.ndarray:
     """Per-cell ``values`` (n, ...) of a fine mesh (owned cells with ``centroids`` and
     ``areas``) restricted to the cells of a coarser mesh of the same sheet (this rank's owned
     cells, centroids ``xy``): each fine cell belongs to the coarse cell with the nearest
-    centroid, and a coarse cell takes the area-weighted mean of its fine cells, so the integral
-    Σ A v is kept; a coarse cell with no fine cell of its own takes the nearest fine cell's
-    value (:func:`sample_cells`). The restriction of a λ or b̄ pattern for mesh sequencing:
+    centroid, and a coarse cell takes the area-weighted mean of its fine cells (each fine cell
+    counted in one mean, so Σ over coarse cells of their fine area times the mean is the fine
+    Σ A v); a coarse cell with no fine cell of its own takes the nearest fine cell's value
+    (:func:`sample_cells`). The restriction of a λ or b̄ pattern for mesh sequencing:
     a quadratic energy in v − v̄ over a coarse cell is least, for v constant there, at this
     mean. Collective; the same on any number of ranks."""
     xy = np.asarray(xy, float)

@@ -120,6 +120,42 @@ def test_auto_levels():
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, coarse=[10])
 
 
+def test_average_cells_restricts_a_pattern_to_a_coarser_mesh():
+    """transfer.average_cells, the restriction of per-cell λ and b̄ to mesh sequencing's coarse
+    levels: a constant stays exactly constant, every mean lies within the fine values it
+    averages, the fine area is shared out once (the coarse means weighted by the fine cells'
+    areas give Σ A v to round-off), and cell-to-cell noise is averaged down where a
+    nearest-centroid sample keeps it: i.i.d. noise over ≈ 6 fine cells per coarse cell keeps
+    ≈ 1/6 of its variance (measured 0.18–0.22 for three seeds, 2 449 → 431 cells; bound 0.4),
+    a sample all of it (1.00–1.07; bound 0.6)."""
+    fine = meshing.disk(1.0, n_triangles=2400)
+    coarse = meshing.disk(1.0, n_triangles=400)
+    comm = fine.comm
+    C = meshing.cell_vertices(fine).mean(axis=1)
+    A = np.abs(meshing.signed_areas(meshing.cell_vertices(fine)))
+    xy = meshing.cell_vertices(coarse).mean(axis=1)
+    n_c = comm.allreduce(len(xy))
+    const = transfer.average_cells(np.full((len(C), 2, 2), 0.7), C, A, xy, comm)
+    assert const.shape == (len(xy), 2, 2) and np.allclose(const, 0.7, rtol=0, atol=1e-15)
+    rng = np.random.default_rng(3 + comm.rank)
+    noise = rng.standard_normal(len(C))
+    avg = transfer.average_cells(noise, C, A, xy, comm)
+    smp = transfer.sample_cells(noise, C, xy, comm)
+    assert comm.allreduce(float(np.abs(avg).max())) <= comm.allreduce(float(np.abs(noise).max()))
+    var = lambda v, n: comm.allreduce(float(np.sum(v**2))) / n
+    n_f = comm.allreduce(len(C))
+    assert var(avg, n_c) < 0.4 * var(noise, n_f), (var(avg, n_c), var(noise, n_f))
+    assert var(smp, n_c) > 0.6 * var(noise, n_f)
+    # the area shared out once: weights of the coarse cells = fine area nearest to them
+    from scipy.spatial import cKDTree
+    XY = np.vstack(comm.allgather(xy))
+    near = cKDTree(XY).query(np.vstack(comm.allgather(C)))[1]
+    W = np.bincount(near, np.concatenate(comm.allgather(A)), minlength=len(XY))
+    total = float(np.sum(W * np.concatenate(comm.allgather(avg))))
+    exact = comm.allreduce(float(np.sum(A * noise)))
+    assert abs(total - exact) < 1e-12 * comm.allreduce(float(np.sum(A * np.abs(noise))))
+
+
 def test_sequencing_with_per_cell_data_on_a_mesh_without_a_domain():
     """A sheet given as bare arrays (no meshing.Domain: coarse levels are meshed from its
     outline), ψ and λ as per-cell data (sampled onto the coarse level): the azimuthal disk
