@@ -122,8 +122,8 @@ def test_auto_levels():
 
 def test_average_cells_restricts_a_pattern_to_a_coarser_mesh():
     """transfer.average_cells, the restriction of per-cell λ and b̄ to mesh sequencing's coarse
-    levels: a constant stays exactly constant, every mean lies within the fine values it
-    averages, the fine area is shared out once (the coarse means weighted by the fine cells'
+    levels: a constant stays exactly constant, no mean is larger in size than the largest fine
+    value, the fine area is shared out once (the coarse means weighted by the fine cells'
     areas give Σ A v to round-off), and cell-to-cell noise is averaged down where a
     nearest-centroid sample keeps it: i.i.d. noise over ≈ 6 fine cells per coarse cell keeps
     ≈ 1/6 of its variance (measured 0.18–0.22 for three seeds, 2 449 → 431 cells; bound 0.4),
