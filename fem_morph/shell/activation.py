@@ -475,8 +475,9 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     ``flat_mesh``. A triangle count, a coarse mesh, or a list of them (coarsest first): these
     levels. ``"auto"`` (default): :func:`auto_levels` (none up to AUTO_LEVELS_ABOVE cells;
     18k cells → [600, 3286]) — but none when states are kept (kept states are equilibria of
-    ``flat_mesh`` itself) or when ``start`` is an array. Per-cell λ and ψ are moved to the
-    coarse levels by :func:`sample_cells`; a sheet not made by fem_morph.meshing is remeshed
+    ``flat_mesh`` itself) or when ``start`` is an array. Per-cell λ and b̄ are restricted to
+    the coarse levels by area-weighted means (:func:`average_cells`), per-cell ψ sampled at the
+    nearest centroid (:func:`sample_cells`); a sheet not made by fem_morph.meshing is remeshed
     from its outline. With explicit levels, kept states are the coarse path's, interpolated
     onto ``flat_mesh``. A level that does not converge falls back to the whole
     path on ``flat_mesh`` (the result's reason says so).
