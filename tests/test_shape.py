@@ -439,3 +439,22 @@ def test_shape_design_on_two_ranks_is_the_serial_one():
     # agreement (measured: Π 1e-15, λ range 6e-8, |b̄| max 1.2e-10)
     for a, b, tol in zip(out["world"], out["self"], (1e-8, 1e-6, 1e-6, 1e-6)):
         assert math.isclose(a, b, rel_tol=tol), out
+
+
+@pytest.mark.slow
+def test_six_lobe_bbar_design_lands_on_the_target_by_the_default_path():
+    """The six-lobe twister of Fig S2 (τ = 1, 6k cells, t = 0.01, Γ = 0.005), b̄ with λ
+    refined, activated from flat by the default path: mesh sequencing (the λ path on a 1 024-cell
+    coarse level, Newton on the 6 071 cells) must land on the target, as the whole path does.
+    Measured: 0.0444 % of the size (RMS), the whole path's state (node RMS 1.7e-10); with λ and
+    b̄ sampled at the nearest centroid on the coarse level instead of restricted by means, the
+    default path landed on a neighbouring stable state 1.10 % away (Π 4.2 % higher), not
+    solved. Bound: SOLVED_RMS (0.2 %), the design's goal, between the two (≈ 100 CPU s)."""
+    from fem_morph import inverse, targets
+
+    tg = targets.twister(1.0, n_triangles=6000, lobes=6)
+    res = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="bbar")
+    assert res.activation.levels, res.activation.reason  # the sequenced path ran
+    assert res.stats["refine"]["kept"], res.stats["refine"]
+    assert res.solved, res.reason
+    assert res.distance["branch"] == "target" and res.stable
