@@ -449,7 +449,8 @@ def test_six_lobe_bbar_design_lands_on_the_target_by_the_default_path():
     Measured: 0.0444 % of the size (RMS), the whole path's state (node RMS 1.7e-10); with λ and
     b̄ sampled at the nearest centroid on the coarse level instead of restricted by means, the
     default path landed on a neighbouring stable state 1.10 % away (Π 4.2 % higher), not
-    solved. Bound: SOLVED_RMS (0.2 %), the design's goal, between the two (≈ 100 CPU s)."""
+    solved. Bound: SOLVED_RMS (0.2 %), the design's goal, between the two (the solve ≈ 93 CPU s; at the code
+    with samples this test fails: 1.10e-2)."""
     from fem_morph import inverse, targets
 
     tg = targets.twister(1.0, n_triangles=6000, lobes=6)
