@@ -350,6 +350,50 @@ def _lm_solve(ksp, A, g, d, lagged) -> bool:
     return ok
 
 
+def _pcg(problem: EnergyProblem, A: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec, rtol: float,
+         max_it: int, work) -> tuple[bool, int]:
+    """Solve A x = b by conjugate gradients preconditioned with the problem's last LDLᵀ
+    factorisation M (:meth:`EnergyProblem.solve_factorised`, kept as it is: the matrix A may
+    hold another Hessian since), from x₀ = M⁻¹ b, until ‖b − A x‖ ≤ rtol ‖b‖. Returns
+    (converged, CG iterations); not converged after ``max_it`` iterations, on a direction of
+    non-positive curvature (A is not positive definite there) or a failed solve. Collective."""
+    r, z, p, Ap = work
+    pc = problem._direct.getPC() if problem._direct is not None else None
+    if pc is None:
+        return False, 0
+    pc.setReusePreconditioner(True)  # a solve must not refactorise A's new values
+    try:
+        if not problem.solve_factorised(b, x):
+            return False, 0
+        A.mult(x, Ap)
+        b.copy(r)
+        r.axpy(-1.0, Ap)
+        bound = rtol * b.norm()
+        if r.norm() <= bound:
+            return True, 0
+        if not problem.solve_factorised(r, z):
+            return False, 0
+        z.copy(p)
+        rz = r.dot(z)
+        for k in range(1, max_it + 1):
+            A.mult(p, Ap)
+            pAp = p.dot(Ap)
+            if not (pAp > 0 and math.isfinite(pAp)):
+                return False, k
+            alpha = rz / pAp
+            x.axpy(alpha, p)
+            r.axpy(-alpha, Ap)
+            if r.norm() <= bound:
+                return True, k
+            if not problem.solve_factorised(r, z):
+                return False, k
+            rz, rz_old = r.dot(z), rz
+            p.aypx(rz / rz_old, z)
+        return False, max_it
+    finally:
+        pc.setReusePreconditioner(False)
+
+
 def _krylov_solve(ksp, A, g, d, lin: _Linear) -> bool:
     """Solve A d = g by the Krylov method of ``lin``; True only if the KSP converged (a
     positive converged reason). Every solve's reason and iterations are recorded."""
@@ -393,6 +437,11 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     # the inertia of the last unshifted factorisation (problem.factorise) and the largest
     # change of an unknown since: a saddle check can read it instead of factorising again
     inertia, inertia_step = None, math.inf
+    # reuse: CG preconditioned by the last factorisation (positive definite, this run's);
+    # factor_age counts the accepted steps since it, refactor asks for a fresh one
+    reuse = int(opt.reuse) if shared else 0
+    pcg_work = [problem.b.duplicate() for _ in range(4)] if reuse else []
+    factor_ok, factor_age, refactor = False, 0, True
     problem.gradient(g)
     gn = g0 = g.norm()
     it = 0
@@ -447,12 +496,19 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         (lin.iterations, lin.solves, lin.reasons, lin.fallbacks) = counts
                         lin.label, fallback = label, " then direct"
             elif shared:
-                try:
-                    n_neg = problem.factorise(A)
-                    ok = problem.solve_factorised(g, d)
-                except MinimiseError:
-                    n_neg, ok = None, False  # released: the next (shifted) try analyses afresh
-                inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
+                ok = False
+                if reuse and mu == 0 and factor_ok and not refactor:
+                    ok, its = _pcg(problem, A, g, d, opt.reuse_rtol, reuse, pcg_work)
+                    lin.record("CG preconditioned by an earlier LDLᵀ" if ok else
+                               "CG not converged: refactorised", its)
+                if not ok:
+                    try:
+                        n_neg = problem.factorise(A)
+                        ok = problem.solve_factorised(g, d)
+                    except MinimiseError:
+                        n_neg, ok = None, False  # released: the next try analyses afresh
+                    inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
+                    factor_ok, factor_age, refactor = n_neg == 0, 0, False
                 lin.solves += 1
             else:
                 ok = _lm_solve(ksp, A, g, d, lagged)
@@ -488,6 +544,8 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     mu = 0.0 if mu <= mu_min else mu / 4
                 elif t < 0.5:
                     mu = max(4 * mu, 1e-4)
+                factor_age += 1
+                refactor = t < 1.0  # a cut step: the model is poor, refresh the Hessian's
                 break
             problem.set_state(x)
             mu = max(10 * mu, mu_min)
@@ -504,16 +562,19 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             print(f"  lm {it:3d}  E = {E:.12e}  |g| = {gn:.3e}  mu = {mu:.1e}  t = {t:.3g}"
                   + (f"  ksp its {lin.iterations}" if lin.krylov else ""), flush=True)
     problem.set_state(x)
-    if converged and inertia is not None:  # read by saddle.newton_inertia while Π is this E
+    # read by saddle.newton_inertia while Π is this E: only a factorisation of the Hessian at
+    # the final state or at the iterate before the last step (not one reused for longer)
+    if converged and inertia is not None and factor_age <= 1:
         problem.newton_inertia = (inertia, E, inertia_step)
     lin.cleanup()
     if ksp is not None:
         ksp.destroy()
-    for v in (x, g, d, diag, xt, absdiag):
+    for v in (x, g, d, diag, xt, absdiag, *pcg_work):
         if v is not None:
             v.destroy()
     out = MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")
-    out.inertia, out.inertia_step = inertia, inertia_step
+    if factor_age <= 1:
+        out.inertia, out.inertia_step = inertia, inertia_step
     return lin.report(out, fallback)
 
 

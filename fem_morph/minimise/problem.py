@@ -88,16 +88,25 @@ class MinimiseOptions:
     # "minres", "pc_type": "hypre"}), or the prefix (str) of options set in PETSc.Options()
     petsc_options: object = None
     krylov_failures: int = 3    # lm: failed Krylov solves in one Newton step before direct
+    # lm with the problem's own LDLᵀ solver: solve a Newton step H d = −g by CG preconditioned
+    # with the last LDLᵀ factorisation (of an earlier Hessian of the same run, no negative
+    # pivot), to reuse_rtol of ‖g‖ in at most `reuse` CG iterations; the Hessian is factorised
+    # afresh when CG needs more, meets negative curvature, or the line search cut the last
+    # step. 0: factorise every step (exact Newton steps)
+    reuse: int = 0
+    reuse_rtol: float = 1e-8
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise MinimiseOptionsError(f"unknown method '{self.method}'; choose from {', '.join(METHODS)}")
-        for name in ("gtol", "rtol", "dt", "vtol"):
+        for name in ("gtol", "rtol", "dt", "vtol", "reuse_rtol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise MinimiseOptionsError(f"option {name} must be a finite number ≥ 0; got {v!r}")
         if int(self.max_it) < 1:
             raise MinimiseOptionsError(f"max_it must be ≥ 1; got {self.max_it}")
+        if int(self.reuse) < 0:
+            raise MinimiseOptionsError(f"reuse must be ≥ 0; got {self.reuse}")
         po = self.petsc_options
         if po is not None and not isinstance(po, (dict, str)):
             raise MinimiseOptionsError("petsc_options must be a dict of PETSc options or an options "
