@@ -183,8 +183,10 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
         acc[key] = acc.get(key, 0.0) + time.process_time() - t0
         calls[key] = calls.get(key, 0) + 1
         n_ = self.A.getSize()[0]
+        k = fill.get(n_, {}).get("factorisations", 0) + 1
         fill[n_] = {"n": n_, "nnz_A": self.A.getInfo()["nz_used"],
-                    "nnz_L": F.getMumpsInfog(29), "mumps_MB": F.getMumpsInfog(19)}
+                    "nnz_L": F.getMumpsInfog(29), "mumps_MB": F.getMumpsInfog(19),
+                    "factorisations": k}
         return out
     mproblem.EnergyProblem.factorise = factorise
     wrap(koiter.PatchEnergyProblem, "_assemble_parts", "assembly (cell form + H_q)")
@@ -198,6 +200,17 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
     wrap(activation, "_lower_branch", "second branch")
     wrap(activation, "run_path", "path on the coarsest level")
     wrap(activation, "minimise", "Newton on the finer levels")
+    from fem_morph.minimise import newton
+    if hasattr(newton, "_pcg"):
+        wrap(newton, "_pcg", "CG preconditioned by an earlier LDLᵀ")
+    solves = {}
+    orig_solve = mproblem.EnergyProblem.solve_factorised
+
+    def solve_factorised(self, b, x):
+        n_ = self.A.getSize()[0]
+        solves[n_] = solves.get(n_, 0) + 1
+        return orig_solve(self, b, x)
+    mproblem.EnergyProblem.solve_factorised = solve_factorised
     rss = {}
     sheet = meshing.disk(1.0, n_triangles=n)
     rss["mesh"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -207,8 +220,11 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
     cpu = time.process_time() - t0
     wall = time.perf_counter() - w0
     rss["activate"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    for owner, name in ((mproblem.EnergyProblem, "factorise"),):
-        setattr(owner, name, orig_fact)
+    mproblem.EnergyProblem.factorise = orig_fact
+    mproblem.EnergyProblem.solve_factorised = orig_solve
+    for n_, k in solves.items():
+        if n_ in fill:
+            fill[n_]["solves"] = k
     h = acc.get("hessian (assembly + Qᵀ H_q Q)", 0) - acc.get("assembly (cell form + H_q)", 0)
     acc["Qᵀ H_q Q (hessian − assembly)"] = h
     out = {"n_cells": r.shell.n_cells_global if r.shell else n, "cpu_s": cpu, "wall_s": wall,

@@ -501,6 +501,9 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     ok, its = _pcg(problem, A, g, d, opt.reuse_rtol, reuse, pcg_work)
                     lin.record("CG preconditioned by an earlier LDLᵀ" if ok else
                                "CG not converged: refactorised", its)
+                    # the factor ages: after a slow CG (more than half the bound) the next
+                    # step factorises instead of failing at the bound
+                    refactor = 2 * its > reuse
                 if not ok:
                     try:
                         n_neg = problem.factorise(A)
@@ -545,7 +548,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 elif t < 0.5:
                     mu = max(4 * mu, 1e-4)
                 factor_age += 1
-                refactor = t < 1.0  # a cut step: the model is poor, refresh the Hessian's
+                refactor = refactor or t < 1.0  # a cut step: factorise the next Hessian
                 break
             problem.set_state(x)
             mu = max(10 * mu, mu_min)

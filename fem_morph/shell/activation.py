@@ -49,6 +49,15 @@ from .energy import (
 )
 
 
+# the Newton solves from a given state (finer levels, escapes, thinning): a step solves
+# H d = −g by CG preconditioned with the LDLᵀ of an earlier Hessian of the solve, to REUSE_RTOL
+# of ‖g‖ in ≤ REUSE_CG iterations, else (or after a slow CG or a cut step) factorises afresh.
+# Measured on the 18k cone (docs/shell.md "Reusing factorisations"): a CG iteration costs
+# ≈ 1/15 of a factorisation at every level size, and the 18 129-cell level's 10 Newton steps
+# took 3 factorisations (one the saddle check) instead of 10, with 2–10 CG iterations a step
+REUSE_CG, REUSE_RTOL = 15, 0.1
+
+
 @dataclass(frozen=True)
 class ActivationOptions:
     """How :func:`activate` reaches the activated state (defaults in brackets).
@@ -72,7 +81,11 @@ class ActivationOptions:
     ``on_step(t, result)`` is called after every accepted step.
 
     ``minimise``: the Newton solves of every step (:class:`minimise.MinimiseOptions`)
-    [method "auto", max_it 100, gtol 1e-10, rtol 1e-8, the rest MinimiseOptions' defaults].
+    [method "auto", max_it 100, gtol 1e-10, rtol 1e-8, ``reuse`` REUSE_CG and ``reuse_rtol``
+    REUSE_RTOL, the rest MinimiseOptions' defaults]. ``reuse`` (CG preconditioned by an
+    earlier LDLᵀ, :class:`minimise.MinimiseOptions`) serves the Newton solves from a given
+    state (the finer levels of mesh sequencing, saddle escapes, thinning); the path's steps
+    always factorise every Hessian (``reuse=0``: the path picks the branch).
 
     The model: ``bending`` ("koiter" or "hinge") and ``stretch`` [shell.BENDING and its
     stretch]; ``bbar`` a programmed curvature b̄ (Koiter only): per owned cell (cells, 3) as
@@ -103,7 +116,8 @@ class ActivationOptions:
     path_rtol: float | None = 1e-4
     on_step: Callable | None = None
     minimise: MinimiseOptions = field(
-        default_factory=lambda: MinimiseOptions(gtol=1e-10, rtol=1e-8))
+        default_factory=lambda: MinimiseOptions(gtol=1e-10, rtol=1e-8, reuse=REUSE_CG,
+                                                reuse_rtol=REUSE_RTOL))
     bending: str | None = None
     stretch: str | None = None
     bbar: object = None
@@ -548,10 +562,12 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
 
     set_abar_at(0.0)
     sh.set_positions(start, _bbar_side(bbar_target, sh) * opt.perturbation, opt.seed)
+    # the path picks the branch: its Newton steps factorise every Hessian (reuse off)
+    exact = opt.minimise.but(reuse=0)
     inner = None if opt.path_rtol is None or opt.keep_states else \
-        opt.minimise.but(rtol=max(opt.minimise.rtol, opt.path_rtol))
+        exact.but(rtol=max(exact.rtol, opt.path_rtol))
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
-                   opt.minimise, opt.predictor, inner)
+                   exact, opt.predictor, inner)
     res.reason = fallback + res.reason
     res.keep_factor = opt.keep_factor
     return res
