@@ -548,3 +548,101 @@ def test_tangent_predictor_is_second_order_in_the_step():
     (p1, z1), (p2, z2) = errs
     assert p1 < 0.2 * z1 and p2 < 0.2 * z2
     assert p1 / p2 > 3.0 and 1.5 < z1 / z2 < 2.5
+
+
+def _activated_cone(n, **kw):
+    mesh = meshing.disk(1.0, n_triangles=n)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1, **kw)
+    assert r.converged, r.reason
+    return r
+
+
+def test_cg_on_an_earlier_ldlt_solves_the_newton_system():
+    """minimise's CG preconditioned by the LDLᵀ of an earlier Hessian (``reuse``): H₀ the
+    Hessian of the activated 600-cell cone, factorised; H₁ the Hessian of the same state at
+    thickness 1.05 t (the bending block 10 % stiffer), not factorised; g the gradient there.
+    CG on H₀'s factor must solve H₁ d = g: its residual, recomputed here with H₁, within the
+    asked 1e-11 ‖g‖ (measured 5e-13 after 7 iterations), and d equal to the solve by H₁'s own
+    LDLᵀ to 1e-9 relative (measured 2.3e-12; the bound leaves the residual's 1e-11 times a
+    condition number of 100); with no CG iteration allowed it must report failure (H₀ ≠ H₁:
+    the first preconditioned step alone does not solve it)."""
+    from fem_morph.minimise import newton
+
+    r = _activated_cone(600, keep_factor=True)
+    p = r.shell.problem
+    p.hessian(p.A)
+    assert p.factorise(p.A) == 0                      # H₀, the preconditioner
+    r.shell.set_thickness(1.05 * T)
+    g, d, d_direct, res = (p.b.duplicate() for _ in range(4))
+    p.gradient(g)
+    assert g.norm() > 0
+    p.hessian(p.A)                                    # H₁ in the matrix, H₀ in the factor
+    work = [g.duplicate() for _ in range(4)]
+    ok0, _ = newton._pcg(p, p.A, g, d, 1e-11, 0, work)
+    assert not ok0
+    ok, its = newton._pcg(p, p.A, g, d, 1e-11, 200, work)
+    assert ok and its > 1, its
+    p.A.mult(d, res)
+    res.axpy(-1.0, g)
+    assert res.norm() <= 1e-11 * g.norm(), res.norm() / g.norm()
+    assert p.factorise(p.A) == 0                      # H₁'s own factorisation
+    assert p.solve_factorised(g, d_direct)
+    d.axpy(-1.0, d_direct)
+    assert d.norm() <= 1e-9 * d_direct.norm(), d.norm() / d_direct.norm()
+    r.close()
+
+
+def test_reused_factorisations_reach_the_exact_newton_shape_and_stay_honest(monkeypatch):
+    """The 4.5k-cell cone sequenced (path on 1245 cells, Newton on 4571) with the default
+    Newton solves from a given state (``reuse``: CG on an earlier LDLᵀ) against exact Newton
+    (``reuse=0``, a factorisation per step): the same shape (node RMS ≤ 1e-6 of the radius;
+    both stop at ‖g‖ ≤ 1e-8 of the level's first gradient, measured 2.7e-8) and energy
+    (1e-12 relative, measured 2e-15), CG used on the fine level, fewer factorisations there,
+    and the saddle check honest: a re-solve (thickness +2 %) that ends more than one step
+    after its last factorisation (measured: 3 steps, the last two by CG) has no Newton inertia
+    (None), so a check factorises; exact Newton leaves its last factor's inertia, 0."""
+    from fem_morph.minimise import newton, newton_inertia
+    from fem_morph.minimise import problem as mproblem
+
+    calls = {"cg": 0, "fact": 0}
+    pcg, fact = newton._pcg, mproblem.EnergyProblem.factorise
+
+    def count_pcg(*a, **k):
+        ok, its = pcg(*a, **k)
+        calls["cg"] += bool(ok)
+        return ok, its
+
+    def count_fact(self, A=None):
+        calls["fact"] += self.A.getSize()[0] > 4000
+        return fact(self, A)
+    monkeypatch.setattr(newton, "_pcg", count_pcg)
+    monkeypatch.setattr(mproblem.EnergyProblem, "factorise", count_fact)
+    mesh = meshing.disk(1.0, n_triangles=4500)
+    out = {}
+    for name, mo in (("reuse", None), ("exact", MinimiseOptions(gtol=1e-10, rtol=1e-8))):
+        calls.update(cg=0, fact=0)
+        kw = {} if mo is None else {"minimise": mo}
+        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, keep_factor=True, **kw)
+        assert r.converged and len(r.levels) == 2, (r.reason, r.levels)
+        assert r.negative_curvature == 0
+        out[name] = (r, dict(calls))
+    (rr, cr), (re, ce) = out["reuse"], out["exact"]
+    assert cr["cg"] > 0 and ce["cg"] == 0, (cr, ce)
+    assert cr["fact"] < ce["fact"], (cr, ce)
+    rms = float(np.sqrt(np.mean(np.sum((rr.positions - re.positions) ** 2, axis=1))))
+    assert rms <= 1e-6, rms
+    assert abs(rr.energy - re.energy) <= 1e-12 * re.energy, (rr.energy, re.energy)
+    # the inertia rule: a re-solve that ends more than one step after its factorisation
+    # leaves no Newton inertia; exact Newton leaves the inertia of its last step's factor
+    for r, reuse in ((rr, 15), (re, 0)):
+        r.shell.set_thickness(1.02 * T)
+        m = minimise(r.shell.problem, MinimiseOptions(gtol=1e-10, rtol=1e-8, reuse=reuse))
+        assert m.converged
+        known = newton_inertia(r.shell.problem)
+        if reuse:
+            assert m.factor_age > 1, m.factor_age
+        if m.factor_age > 1:
+            assert known is None and m.inertia is None
+        else:
+            assert known == 0
+        r.close()

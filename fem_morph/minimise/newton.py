@@ -576,6 +576,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         if v is not None:
             v.destroy()
     out = MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")
+    out.factor_age = factor_age
     if factor_age <= 1:
         out.inertia, out.inertia_step = inertia, inertia_step
     return lin.report(out, fallback)

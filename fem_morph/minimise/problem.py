@@ -165,12 +165,16 @@ class MinimiseResult:
     # the largest change of an unknown since that factorisation (0: the state it factorised)
     inertia: int | None = None
     inertia_step: float = math.inf
+    # lm with the problem's own LDLᵀ solver: accepted steps since its last factorisation (> 1
+    # only with ``reuse``: the inertia then reports None, the factor being of an older state)
+    factor_age: int = 0
 
     def summary(self) -> dict:
         return {"converged": self.converged, "reason": self.reason, "iterations": self.iterations,
                 "energy": self.energy, "grad_norm": self.grad_norm, "time_s": self.time,
                 "method": self.method, "attempts": self.attempts,
                 "inertia": self.inertia, "inertia_step": self.inertia_step,
+                "factor_age": self.factor_age,
                 "linear": {"solver": self.linear_solver, "iterations": self.linear_iterations,
                            "solves": self.linear_solves, "reasons": dict(self.linear_reasons),
                            "fallbacks": self.linear_fallbacks}}
