@@ -547,7 +547,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     mu = 0.0 if mu <= mu_min else mu / 4
                 elif t < 0.5:
                     mu = max(4 * mu, 1e-4)
-                factor_age += 1
+                factor_age += shared
                 refactor = refactor or t < 1.0  # a cut step: factorise the next Hessian
                 break
             problem.set_state(x)
