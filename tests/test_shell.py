@@ -601,8 +601,7 @@ def test_reused_factorisations_reach_the_exact_newton_shape_and_stay_honest(monk
     and the saddle check honest: a re-solve (thickness +2 %) that ends more than one step
     after its last factorisation (measured: 3 steps, the last two by CG) has no Newton inertia
     (None), so a check factorises; exact Newton leaves its last factor's inertia, 0."""
-    from fem_morph.minimise import newton, newton_inertia
-    from fem_morph.minimise import problem as mproblem
+    from fem_morph.minimise import newton, newton_inertia, problem as mproblem
 
     calls = {"cg": 0, "fact": 0}
     pcg, fact = newton._pcg, mproblem.EnergyProblem.factorise

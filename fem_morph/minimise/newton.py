@@ -33,6 +33,15 @@ Eisenstat–Walker forcing term sets its relative tolerance unless the options s
 a solve that fails (negative KSP converged reason) is never accepted: ``lm`` raises its shift
 and, after ``krylov_failures`` failures in one Newton step, factorises directly for the rest of
 the run. The inertia of a saddle check (:mod:`.saddle`) always factorises directly.
+
+Reusing factorisations (``MinimiseOptions.reuse``, ``lm`` with the problem's own LDLᵀ solver):
+a Newton step solves H d = −g by conjugate gradients preconditioned with the LDLᵀ of an
+earlier Hessian of the same run (no negative pivot), to ``reuse_rtol`` ‖g‖ (inexact Newton),
+and factorises H afresh when CG needs more than ``reuse`` iterations or meets non-positive
+curvature, after a CG that needed more than half of them, and after a step the line search
+cut. The inertia of a factorisation (``saddle.newton_inertia``, ``MinimiseResult.inertia``) is
+reported only when the final state is the factorised one or one step from it
+(``MinimiseResult.factor_age`` ≤ 1); otherwise a saddle check factorises the final Hessian.
 """
 from __future__ import annotations
 

@@ -48,14 +48,14 @@ from .energy import (
     run_path,
 )
 
-
 # the Newton solves from a given state (finer levels, escapes, thinning): a step solves
 # H d = −g by CG preconditioned with the LDLᵀ of an earlier Hessian of the solve, to REUSE_RTOL
 # of ‖g‖ in ≤ REUSE_CG iterations, else (or after a slow CG or a cut step) factorises afresh.
-# Measured on the 18k cone (docs/shell.md "Reusing factorisations"): a CG iteration costs
-# ≈ 1/15 of a factorisation at every level size, and the 18 129-cell level's 10 Newton steps
-# took 3 factorisations (one the saddle check) instead of 10, with 2–10 CG iterations a step
-REUSE_CG, REUSE_RTOL = 15, 0.1
+# Measured on the 18k and 72k cones (docs/shell.md "Reusing factorisations"): a CG iteration
+# costs 1/12–1/15 of a factorisation at every level size; with 1e-2 the levels take the same
+# Newton steps as with exact ones (0.1 took up to 4 more), the finest 3–4 factorisations (one
+# the saddle check) instead of 8–10, with 2–10 CG iterations a step
+REUSE_CG, REUSE_RTOL = 15, 1e-2
 
 
 @dataclass(frozen=True)
