@@ -596,7 +596,7 @@ def test_reused_factorisations_reach_the_exact_newton_shape_and_stay_honest(monk
     """The 4.5k-cell cone sequenced (path on 1245 cells, Newton on 4571) with the default
     Newton solves from a given state (``reuse``: CG on an earlier LDLᵀ) against exact Newton
     (``reuse=0``, a factorisation per step): the same shape (node RMS ≤ 1e-6 of the radius;
-    both stop at ‖g‖ ≤ 1e-8 of the level's first gradient, measured 2.7e-8) and energy
+    both stop at ‖g‖ ≤ 1e-8 of the level's first gradient, measured 7.8e-11) and energy
     (1e-12 relative, measured 2e-15), CG used on the fine level, fewer factorisations there,
     and the saddle check honest: a re-solve (thickness +2 %) that ends more than one step
     after its last factorisation (measured: 3 steps, the last two by CG) has no Newton inertia
