@@ -91,8 +91,9 @@ class MinimiseOptions:
     # lm with the problem's own LDLᵀ solver: solve a Newton step H d = −g by CG preconditioned
     # with the last LDLᵀ factorisation (of an earlier Hessian of the same run, no negative
     # pivot), to reuse_rtol of ‖g‖ in at most `reuse` CG iterations; the Hessian is factorised
-    # afresh when CG needs more, meets negative curvature, or the line search cut the last
-    # step. 0: factorise every step (exact Newton steps)
+    # afresh when CG needs more or meets negative curvature, after a CG that needed more than
+    # half of them, after a step the line search cut, and for shifted steps. 0: factorise
+    # every step (exact Newton steps)
     reuse: int = 0
     reuse_rtol: float = 1e-8
 
