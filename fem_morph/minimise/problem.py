@@ -88,16 +88,26 @@ class MinimiseOptions:
     # "minres", "pc_type": "hypre"}), or the prefix (str) of options set in PETSc.Options()
     petsc_options: object = None
     krylov_failures: int = 3    # lm: failed Krylov solves in one Newton step before direct
+    # lm with the problem's own LDLᵀ solver: solve a Newton step H d = −g by CG preconditioned
+    # with the last LDLᵀ factorisation (of an earlier Hessian of the same run, no negative
+    # pivot), to reuse_rtol of ‖g‖ in at most `reuse` CG iterations; the Hessian is factorised
+    # afresh when CG needs more or meets negative curvature, after a CG that needed more than
+    # half of them, after a step the line search cut, and for shifted steps. 0: factorise
+    # every step (exact Newton steps)
+    reuse: int = 0
+    reuse_rtol: float = 1e-8
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise MinimiseOptionsError(f"unknown method '{self.method}'; choose from {', '.join(METHODS)}")
-        for name in ("gtol", "rtol", "dt", "vtol"):
+        for name in ("gtol", "rtol", "dt", "vtol", "reuse_rtol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise MinimiseOptionsError(f"option {name} must be a finite number ≥ 0; got {v!r}")
         if int(self.max_it) < 1:
             raise MinimiseOptionsError(f"max_it must be ≥ 1; got {self.max_it}")
+        if int(self.reuse) < 0:
+            raise MinimiseOptionsError(f"reuse must be ≥ 0; got {self.reuse}")
         po = self.petsc_options
         if po is not None and not isinstance(po, (dict, str)):
             raise MinimiseOptionsError("petsc_options must be a dict of PETSc options or an options "
@@ -156,12 +166,16 @@ class MinimiseResult:
     # the largest change of an unknown since that factorisation (0: the state it factorised)
     inertia: int | None = None
     inertia_step: float = math.inf
+    # lm with the problem's own LDLᵀ solver: accepted steps since its last factorisation (> 1
+    # only with ``reuse``: the inertia then reports None, the factor being of an older state)
+    factor_age: int = 0
 
     def summary(self) -> dict:
         return {"converged": self.converged, "reason": self.reason, "iterations": self.iterations,
                 "energy": self.energy, "grad_norm": self.grad_norm, "time_s": self.time,
                 "method": self.method, "attempts": self.attempts,
                 "inertia": self.inertia, "inertia_step": self.inertia_step,
+                "factor_age": self.factor_age,
                 "linear": {"solver": self.linear_solver, "iterations": self.linear_iterations,
                            "solves": self.linear_solves, "reasons": dict(self.linear_reasons),
                            "fallbacks": self.linear_fallbacks}}
