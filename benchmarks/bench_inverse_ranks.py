@@ -17,20 +17,47 @@ import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from fem_morph import directors, inverse, targets
+from fem_morph import directors, inverse, meshing, shell, targets
+
+_CHANNEL = {}
+
+
+def channel(tau: float, n: int, comm):
+    """Fig 7's bent channel member ``tau`` (ψ = π cos(6x)/4 on the 4 × 2 pill, Λ = 0.7,
+    ν = −½; the τ = 0 channel activated at t = 0.01 on 2 000 cells by every rank alone, so
+    that the target is the same on any rank count), meshed at ``n`` cells on ``comm``."""
+    if "family" not in _CHANNEL:
+        mesh = meshing.mesh_domain(meshing.Pill(4.0, 2.0), 2000, comm=MPI.COMM_SELF)
+        ch = shell.activate(mesh, directors.cosine(np.pi / 4, 6.0), -0.5, 0.7, 0.01)
+        if not ch.converged:
+            raise SystemExit(f"the τ = 0 channel did not activate: {ch.reason}")
+        _CHANNEL["family"] = targets.BentChannel(ch, MPI.COMM_SELF, c=1.5)
+    return targets.from_map(meshing.Pill(4.0, 2.0), _CHANNEL["family"].map(tau),
+                            n_triangles=n, name="channel", comm=comm)
+
 
 CASES = {
     "twister τ=1 Λ=0.85 ν=½": (lambda n, c: targets.twister(1.0, 0.85, 0.5, n_triangles=n,
                                                             embed_center=False, comm=c), 0.5),
     "cone Λ=0.8 ν=0.3": (lambda n, c: targets.cone(0.8, 0.3, n_triangles=n,
                                                    embed_center=False, comm=c), 0.3),
+    "channel τ=1 ν=−½ pinned": (lambda n, c: channel(1.0, n, c), -0.5),
 }
 
 
-def run(make, nu, n, comm):
+def _director(name):
+    return directors.cosine(np.pi / 4, 6.0) if name.startswith("channel") else \
+        directors.azimuthal()
+
+
+def _pin(name):
+    return inverse.Pin(meshing.Pill(4.0, 2.0)) if name.startswith("channel") else None
+
+
+def run(name, make, nu, n, comm):
     t = make(n, comm)
     t0 = time.perf_counter()
-    r = inverse.solve(t, directors.azimuthal(), nu, Gamma=5e-3)
+    r = inverse.solve(t, _director(name), nu, Gamma=5e-3, pin=_pin(name))
     s = time.perf_counter() - t0
     k = len(r.lam_cells)
     geom = t.mesh.geometry.dofmap.array.reshape(-1, 3)[:k]
@@ -55,8 +82,15 @@ def main():
     for n in (int(v) for v in args.n.split(",")):
         for name in args.cases.split(","):
             make, nu = CASES[name]
-            rw, sw, cw, lw = run(make, nu, n, world)
-            rs, ss, cs, ls = run(make, nu, n, MPI.COMM_SELF)
+            rw, sw, cw, lw = run(name, make, nu, n, world)
+            rs, ss, cs, ls = run(name, make, nu, n, MPI.COMM_SELF)
+            if world.rank == 0:
+                for label, r in (("ranks", rw), ("1 rank", rs)):
+                    print(f"  {name} {n} {label}: " + "; ".join(
+                        f"{d['start']} {d['energy']:.12e}"
+                        f"{' (joined ' + d['joined'] + ')' if 'joined' in d else ''}"
+                        f"{'' if d['converged'] else ' failed'}"
+                        for d in r.stats.get("starts", [])), flush=True)
             dist, idx = cKDTree(cs).query(cw)
             dE = abs(rw.energy - rs.energy) / abs(rs.energy)
             dl = float(np.max(np.abs(lw / ls[idx] - 1)))

@@ -141,6 +141,7 @@ class InverseProblem(InverseStrategy):
         self._dx = dx
         self._all_s = self._cell_s = None  # dofs of s: every local cell, owned cells
         self.conformal = None  # the last conformal flattening (reset_conformal)
+        self._twin = None      # the serial twin (_serial_twin): None not built, False impossible
         self._setup_indices()
         self.reset()
         self.bcs = self._rigid_bcs(_zero_mode_pins(director, nu, pin))
@@ -412,8 +413,12 @@ class InverseProblem(InverseStrategy):
                             "mesh sequencing starts each level from the coarser one, the "
                             "coarsest from the reference flattening: a conformal start solves "
                             "on this mesh (coarse=None)")
-                    out = (self._solve_sequenced(levels, opt) if levels
-                           else self._solve_here(opt))
+                    twin = self._serial_twin() if begun == "reference" and self._fresh else None
+                    if twin is not None:
+                        out = self._solve_on_twin(twin, opt)
+                    else:
+                        out = (self._solve_sequenced(levels, opt) if levels
+                               else self._solve_here(opt))
             finally:
                 self._origin = "solved"  # the state is the solve's (a warm start for the next)
         out.stats["start"] = begun
@@ -521,6 +526,97 @@ class InverseProblem(InverseStrategy):
             prob.lam_rest.value = self.lam_rest.value
         prob.reset()
         return prob
+
+    def _serial_twin(self):
+        """This problem on the same mesh held whole by every rank (``MPI.COMM_SELF``), with the
+        maps of this rank's geometry nodes and cells to the twin's: (twin, node map, cell map);
+        None when it does not apply. It applies to a partitioned problem of fewer than
+        ``SERIAL_LEVELS_BELOW`` cells whose target can be meshed again (an analytic target and
+        director, :meth:`_not_sequenceable`; the edge length ``sheet.h`` it was meshed with)
+        and without ``lam_bounds``: gmsh meshes the reference domain at that h into the same
+        mesh (checked: every node and cell of this rank found in the twin at its reference
+        position, to 1e-12 of the domain's size; else None). Built once and kept, moved to the
+        target's current map and parameters on every call. Collective."""
+        comm = self.mesh.comm
+        n = comm.allreduce(compat.owned_cells(self.mesh))
+        t = self.target
+        if (comm.size == 1 or n >= SERIAL_LEVELS_BELOW or self._not_sequenceable()
+                or t.sheet.h is None or self.lam_bounds is not None):
+            return None
+        twin = self._twin
+        if twin is None:
+            tw = targets.from_map(t.reference, t.R, h=t.sheet.h, name=t.name, params=t.params,
+                                  embed=t.embed, comm=MPI.COMM_SELF)
+            prob = InverseProblem(tw, self.director, self.nu, float(self.Gamma.value),
+                                  self.pin, self.quadrature_degree, self.criteria,
+                                  float(self.lam_rest.value))
+            prob._verdict = False
+            nodes, cells = self._twin_maps(prob)
+            twin = self._twin = False if nodes is None else (prob, nodes, cells)
+        if twin is False:
+            return None
+        prob = twin[0]
+        if prob.target.R is not t.R:
+            targets.remap(prob.target, t.R)
+        prob.Gamma.value = self.Gamma.value
+        prob.lam_rest.value = self.lam_rest.value
+        prob.reset()
+        return twin
+
+    def _twin_maps(self, twin) -> tuple:
+        """(index in ``twin`` of each local geometry node, of each local cell) matched by the
+        reference position X of the nodes and of the cell centroids, or (None, None) when some
+        node or cell of some rank has no twin within 1e-12 of the domain's size. Collective."""
+        from scipy.spatial import cKDTree
+        X, Xt = self.target.X, twin.target.X
+        tol = 1e-12 * max(1.0, float(np.abs(Xt).max(initial=1.0)))
+        dn, nodes = cKDTree(Xt).query(X)
+        c = X[compat.cell_geometry_nodes(self.mesh)].mean(axis=1)
+        ct = Xt[compat.cell_geometry_nodes(twin.mesh)].mean(axis=1)
+        dc, cells = cKDTree(ct).query(c)
+        n_own = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
+        ok = (n_own == compat.owned_cells(twin.mesh)
+              and float(np.max(dn, initial=0.0)) <= tol and float(np.max(dc, initial=0.0)) <= tol)
+        if not self.mesh.comm.allreduce(ok, op=MPI.LAND):
+            return None, None
+        return nodes, cells
+
+    def _solve_on_twin(self, twin, opt: InverseOptions) -> InverseResult:
+        """The solve of :meth:`solve` made by every rank alone on the serial twin
+        (:meth:`_serial_twin`) — the multistart, mesh sequencing, saddle checks: every decision
+        and Newton path the serial run's, bit for bit — then its state copied node by node and
+        cell by cell onto this partitioned mesh and minimised there (:meth:`_minimise`: a
+        converged state, so Newton stops at once or after a step of round-off) and judged.
+        Measured: with the fine mesh partitioned, a start's fine Newton path (the twister
+        τ = 1 at 4.5k with its centre node, the shifted start) ended 0.15 % apart in Π on 1
+        and 2 ranks (docs/inverse.md, "One answer on any rank count")."""
+        t0 = time.perf_counter()
+        prob, nodes, cells = twin
+        with releasing(*prob._energy_problems()):
+            levels = prob._levels(opt.coarse)
+            tout = prob._solve_sequenced(levels, opt) if levels else prob._solve_here(opt)
+            b = prob.w.x.array
+            a = self.w.x.array
+            a[self._node_ux] = b[prob._node_ux][nodes]
+            a[self._node_uy] = b[prob._node_uy][nodes]
+            a[self._all_s] = b[prob._all_s][cells]
+        self.w.x.scatter_forward()
+        self._refresh_bcs()
+        polish = self._minimise(opt)
+        n = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
+        out = self.result(bool(tout.converged and polish.converged),
+                          f"{tout.reason}; solved by every rank alone on the same {n}-cell "
+                          f"mesh, then {polish.iterations} Newton step(s) on the partitioned "
+                          f"mesh: {polish.reason}", tout.iterations + polish.iterations,
+                          polish.energy)
+        out.minimiser = {**tout.minimiser, "partitioned": polish.summary()}
+        for key in ("levels", "starts", "start_spread"):
+            if key in tout.stats:
+                out.stats[key] = tout.stats[key]
+        out.stats["serial_twin"] = {"energy": tout.energy, "iterations": polish.iterations}
+        out.time = time.perf_counter() - t0
+        self._fresh = False
+        return self.judge(out)
 
     def _cell_state(self) -> np.ndarray:
         """log λ per owned cell, (n, 1)."""

@@ -200,6 +200,8 @@ class InverseStrategy(abc.ABC):
         self._orientation = 1.0       # the sign of the flat triangles' areas (reset)
         self._fresh = True            # the state is the default start (reset without arguments)
         self._origin = "reference"    # how the state was made: reference, given, conformal, solved
+        self._verdict = True          # judge() writes its verdict (False: a serial twin's solve,
+        #                               judged on the partitioned problem it is copied to)
         # dofs of u: per owned cell (n, 3) and per geometry node, set by _setup_indices
         self._cell_ux = self._cell_uy = self._node_ux = self._node_uy = None
         self._ws_form = self._area_form = self._Q = None   # cell averages of W_s (_cell_forms)
@@ -764,7 +766,11 @@ class InverseStrategy(abc.ABC):
         defined) and a pinned boundary on its curve (else ``converged=False``); W_s below
         ``criteria.ws_tol`` in ``criteria.min_fraction`` of the cells (else the minimum is not a
         solution). ``out.solved`` is True only when it converged and every criterion holds;
-        ``out.reason`` names each criterion that fails."""
+        ``out.reason`` names each criterion that fails. A problem with ``_verdict`` False (the
+        serial twin of a partitioned one, :meth:`.lam.InverseProblem._serial_twin`) returns
+        ``out`` as it is: the verdict is made on the partitioned problem."""
+        if not self._verdict:
+            return out
         crit = self.criteria
         msg = self._admissible(self.w)
         if msg is not None:
