@@ -583,19 +583,29 @@ def test_reading_newtons_inertia_leaves_the_answer_unchanged(monkeypatch):
 
 
 @pytest.mark.mpi
-@pytest.mark.parametrize("case", ["twister", "cone nu=0.3"])
+@pytest.mark.parametrize("case", ["twister", "twister with centre node", "cone nu=0.3"])
 def test_the_same_minimum_on_any_rank_count(case, request):
     """The default solve (mesh sequencing from 600 cells, multistart, saddle checks) on
-    COMM_WORLD and on COMM_SELF: the twister τ = 1 (Λ = 0.85, ν = ½) and the cone Λ = 0.8,
-    ν = 0.3 at 4.5k cells. Before the coarse levels were solved by every rank alone the
-    twister's partitioned coarse Newton paths amplified round-off onto minima 0.2 % apart.
-    Energy to 1e-8 relative, λ per cell to 1e-6 matched by the target cell's centroid (the
-    partition renumbers cells); the fine Newton stops at gtol 1e-9 from the same start, so
-    the two differ by round-off amplified by the conditioning, far below both."""
+    COMM_WORLD and on COMM_SELF: the twister τ = 1 (Λ = 0.85, ν = ½) without and with a node
+    at the centre and the cone Λ = 0.8, ν = 0.3 at 4.5k cells. Every start takes the same
+    Newton iterations (every rank solves the serial twin: the serial run's paths) and ends at
+    the same energy (relative 1e-8), the same start is kept, and the kept minimum has the same
+    λ per cell (relative 1e-6, matched by the target cell's centroid: the partition renumbers
+    cells). Before the coarse levels were solved by every rank alone the twister's partitioned
+    coarse Newton paths amplified round-off onto minima 0.2 % apart; before the fine mesh was
+    (its serial twin), a start of the twister with a centre node (the given one, or the
+    shifted one, from run to run) ended up to 0.15 % apart and every 2-rank run took other
+    iteration counts than the serial one.
+    The tolerances: the partitioned mesh only polishes the serial state (Newton from a
+    converged state), so the two differ by round-off amplified by the conditioning, far below
+    both; any two distinct minima measured differ by more than 1e-5."""
     from scipy.spatial import cKDTree
-    if case == "twister":
+    if case == "twister with centre node" and COMM.size == 1:
+        pytest.skip("compares a partitioned solve with a serial one (mpirun -n 2)")
+    if case.startswith("twister"):
+        embed = case == "twister with centre node"
         make = lambda comm: targets.twister(1.0, 0.85, 0.5, n_triangles=4500,  # noqa: E731
-                                            embed_center=False, comm=comm)
+                                            embed_center=embed, comm=comm)
         nu = 0.5
     else:
         make = lambda comm: targets.cone(0.8, 0.3, n_triangles=4500,  # noqa: E731
@@ -617,8 +627,14 @@ def test_the_same_minimum_on_any_rank_count(case, request):
             lam = np.concatenate(COMM.allgather(r.lam_cells))
         else:
             lam = r.lam_cells
-        out[name] = (r.energy, cent, lam)
-    (e_w, c_w, l_w), (e_s, c_s, l_s) = out["world"], out["self"]
+        starts = [(d["start"], d["energy"], (d["converged"], d["iterations"]))
+                  for d in r.stats["starts"]]
+        kept = r.reason.split("converged starts: ")[1].split(" ")[0].rstrip(";")
+        out[name] = (r.energy, cent, lam, starts, kept)
+    (e_w, c_w, l_w, s_w, k_w), (e_s, c_s, l_s, s_s, k_s) = out["world"], out["self"]
+    assert k_w == k_s and [s[::2] for s in s_w] == [s[::2] for s in s_s], (s_w, s_s)
+    for (name, a, _), (_, b, _) in zip(s_w, s_s):
+        assert a == pytest.approx(b, rel=1e-8, nan_ok=True), (name, a, b)
     assert e_w == pytest.approx(e_s, rel=1e-8)
     dist, idx = cKDTree(c_s).query(c_w)
     assert len(l_w) == len(l_s) and dist.max() < 1e-12
