@@ -54,6 +54,14 @@ def _pin(name):
     return inverse.Pin(meshing.Pill(4.0, 2.0)) if name.startswith("channel") else None
 
 
+def _kept(r) -> str:
+    """The kept start and how many converged, from the reason."""
+    text = r.reason.split("lowest of ")[-1]
+    k, rest = text.split(" converged starts: ", 1)
+    kept = rest.split(";")[0].split(" (")[0].rstrip(")")
+    return f"{kept} ({k} converged)"
+
+
 def run(name, make, nu, n, comm):
     t = make(n, comm)
     t0 = time.perf_counter()
@@ -90,13 +98,15 @@ def main():
                         f"{d['start']} {d['energy']:.12e}"
                         f"{' (joined ' + d['joined'] + ')' if 'joined' in d else ''}"
                         f"{'' if d['converged'] else ' failed'}"
-                        for d in r.stats.get("starts", [])), flush=True)
+                        for d in r.stats.get("starts", []))
+                          + (f"; polished on the partition in {r.stats['serial_twin']['iterations']}"
+                             " Newton steps" if "serial_twin" in r.stats else ""), flush=True)
             dist, idx = cKDTree(cs).query(cw)
             dE = abs(rw.energy - rs.energy) / abs(rs.energy)
             dl = float(np.max(np.abs(lw / ls[idx] - 1)))
             rows.append(f"| {name} | {rw.stats['n_cells']} | {world.size} | {sw:.1f} | {ss:.1f} | "
                         f"{rw.energy:.10e} | {rs.energy:.10e} | {dE:.1e} | {dl:.1e} | "
-                        f"{dist.max():.0e} | {rw.reason.split('lowest of ')[-1].split(')')[0]} |")
+                        f"{dist.max():.0e} | {_kept(rw)} |")
             if world.rank == 0:
                 print(rows[-1], flush=True)
     if world.rank == 0:

@@ -629,7 +629,7 @@ def test_the_same_minimum_on_any_rank_count(case, request):
             lam = r.lam_cells
         starts = [(d["start"], d["energy"], (d["converged"], d["iterations"]))
                   for d in r.stats["starts"]]
-        kept = r.reason.split("converged starts: ")[1].split(" ")[0].rstrip(";")
+        kept = r.reason.split("converged starts: ")[1].split(" ")[0].rstrip(";)")
         out[name] = (r.energy, cent, lam, starts, kept)
     (e_w, c_w, l_w, s_w, k_w), (e_s, c_s, l_s, s_s, k_s) = out["world"], out["self"]
     assert k_w == k_s and [s[::2] for s in s_w] == [s[::2] for s in s_s], (s_w, s_s)
