@@ -58,10 +58,12 @@ def test_cone_lambda_recovers_Lambda_and_error_shrinks_with_Gamma(cone_problem):
 
 
 @pytest.mark.mpi
-def test_parallel_cone_equals_serial():
+def test_parallel_cone_equals_serial(monkeypatch):
     """The same gmsh mesh solved on COMM_WORLD and on COMM_SELF must give the same energy and
     the same multiset of λ values (partitioning only reorders cells): relative 1e-8, far above
-    round-off differences of a converged Newton solve."""
+    round-off differences of a converged Newton solve. The partitioned Newton path itself
+    (the serial twin off, as for a mesh of SERIAL_LEVELS_BELOW cells or more)."""
+    monkeypatch.setattr(inverse.InverseProblem, "_serial_twin", lambda self: None)
     # Solve to gtol = 1e-12 (the decrement test stops at round-off): the soft modes make λ
     # sensitive to the stopping point, and 1e-9 left differences ~1e-7 between the two runs.
     t_world = targets.cone(LAMBDA, NU, n_triangles=1500, embed_center=False)
@@ -335,12 +337,14 @@ def test_a_saddle_is_not_reported_as_a_minimum():
 
 
 @pytest.mark.mpi
-def test_parallel_sequenced_solve_equals_serial():
+def test_parallel_sequenced_solve_equals_serial(monkeypatch):
     """The default solve with mesh sequencing, the multistart and the saddle checks (the
     cone Λ = 0.85, ν = ½ at 4.5k cells: one minimum, every start reaches it) must give the
     same answer on COMM_WORLD as on COMM_SELF: energy to 1e-8 relative (Newton to gtol 1e-9;
     partitioning only reorders the sums) and the same λ values to 1e-6 (the twister:
-    test_the_same_minimum_on_any_rank_count)."""
+    test_the_same_minimum_on_any_rank_count). The fine mesh partitioned (the serial twin off,
+    as for a fine mesh of SERIAL_LEVELS_BELOW cells or more), the coarse level solved alone."""
+    monkeypatch.setattr(inverse.InverseProblem, "_serial_twin", lambda self: None)
     t_world = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False)
     r_world = inverse.solve(t_world, directors.azimuthal(), 0.5, Gamma=0.005)
     t_self = targets.cone(0.85, 0.5, n_triangles=4500, embed_center=False,
@@ -631,6 +635,8 @@ def test_the_same_minimum_on_any_rank_count(case, request):
                   for d in r.stats["starts"]]
         kept = r.reason.split("converged starts: ")[1].split(" ")[0].rstrip(";)")
         out[name] = (r.energy, cent, lam, starts, kept)
+        if name == "world" and COMM.size > 1:
+            assert "serial_twin" in r.stats and "solved by every rank alone" in r.reason
     (e_w, c_w, l_w, s_w, k_w), (e_s, c_s, l_s, s_s, k_s) = out["world"], out["self"]
     assert k_w == k_s and [s[::2] for s in s_w] == [s[::2] for s in s_s], (s_w, s_s)
     for (name, a, _), (_, b, _) in zip(s_w, s_s):
@@ -639,6 +645,25 @@ def test_the_same_minimum_on_any_rank_count(case, request):
     dist, idx = cKDTree(c_s).query(c_w)
     assert len(l_w) == len(l_s) and dist.max() < 1e-12
     assert np.allclose(l_w, l_s[idx], rtol=1e-6, atol=0.0), np.abs(l_w / l_s[idx] - 1).max()
+
+
+def test_the_serial_twin_is_the_same_mesh_or_none():
+    """The serial twin's maps (InverseProblem._twin_maps) match every node and cell of the
+    problem by its reference position: the target meshed again at the edge length it was
+    meshed with is the same mesh (every node found to 1e-12, the maps a permutation, λ and u
+    carried exactly); a mesh of another size is refused (None), so the partitioned solve
+    runs instead of a solve on another mesh."""
+    t = targets.twister(1.0, 0.85, 0.5, n_triangles=600, comm=MPI.COMM_SELF)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
+    again = targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed, comm=MPI.COMM_SELF)
+    twin = inverse.InverseProblem(again, directors.azimuthal(), 0.5, Gamma=5e-3)
+    nodes, cells = prob._twin_maps(twin)
+    assert nodes is not None
+    assert sorted(nodes) == list(range(len(again.X))) and len(set(cells)) == len(cells)
+    assert np.array_equal(again.X[nodes], t.X)
+    other = targets.at_resolution(t, 700, comm=MPI.COMM_SELF)
+    far = inverse.InverseProblem(other, directors.azimuthal(), 0.5, Gamma=5e-3)
+    assert prob._twin_maps(far) == (None, None)
 
 
 def test_a_start_joins_only_an_earlier_minimum_of_equal_energy():
