@@ -6,6 +6,8 @@ matched by the target cell's centroid (the partition renumbers cells; largest re
 difference), wall times, the kept start. Run under ``mpirun -n 2``.
 
   mpirun -n 2 .venv/bin/python benchmarks/bench_inverse_ranks.py --n 4500,18000
+  mpirun -n 2 .venv/bin/python benchmarks/bench_inverse_ranks.py --n 4500 --no-twin \
+      --cases "twister τ=1 centre node"
 """
 from __future__ import annotations
 
@@ -41,6 +43,7 @@ CASES = {
                                                             embed_center=False, comm=c), 0.5),
     "cone Λ=0.8 ν=0.3": (lambda n, c: targets.cone(0.8, 0.3, n_triangles=n,
                                                    embed_center=False, comm=c), 0.3),
+    "twister τ=1 centre node": (lambda n, c: targets.twister(1.0, n_triangles=n, comm=c), 0.5),
     "channel τ=1 ν=−½ pinned": (lambda n, c: channel(1.0, n, c), -0.5),
 }
 
@@ -83,7 +86,12 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--n", default="4500")
     p.add_argument("--cases", default=",".join(CASES))
+    p.add_argument("--no-twin", action="store_true",
+                   help="solve the fine mesh partitioned below SERIAL_LEVELS_BELOW cells too "
+                        "(the serial twin off: the solve as it was before the twin)")
     args = p.parse_args()
+    if args.no_twin:
+        inverse.InverseProblem._serial_twin = lambda self: None
     world = MPI.COMM_WORLD
     rows = []
     load0 = os.getloadavg()
