@@ -396,6 +396,11 @@ class InverseProblem(InverseStrategy):
         from the transferred start, the direct solve is run and the reason says so.
         ``stats["levels"]`` records every level (cells, iterations, energy, time).
 
+        On more than one rank, a problem of fewer than ``SERIAL_LEVELS_BELOW`` cells solved
+        from the default start without ``lam_bounds`` is solved by every rank alone on the same
+        mesh and its minimum copied onto the partition (:meth:`_solve_on_twin`): the answer,
+        and every decision on the way, is the serial run's.
+
         With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`. The direct solvers
         are freed at the end (:func:`minimise.releasing`); the problem keeps its state, a warm
         start for the next solve."""

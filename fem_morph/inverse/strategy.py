@@ -53,7 +53,8 @@ COARSE_CELLS = 600       # cells of the coarsest level
 LEVEL_FACTOR = 6         # cell-count ratio between levels
 SERIAL_LEVELS_BELOW = 25000  # coarse levels of fewer cells are solved by every rank alone
                              # (MPI.COMM_SELF): the same numbers, so the same decisions, on any
-                             # rank count
+                             # rank count; so is a λ-inverse's fine mesh of fewer cells (its
+                             # serial twin, lam.InverseProblem._serial_twin)
 
 
 def _spread(energies) -> float:
