@@ -651,16 +651,19 @@ def test_the_serial_twin_is_the_same_mesh_or_none():
     """The serial twin's maps (InverseProblem._twin_maps) match every node and cell of the
     problem by its reference position: the target meshed again at the edge length it was
     meshed with is the same mesh (every node found to 1e-12, the maps a permutation, λ and u
-    carried exactly); a mesh of another size is refused (None), so the partitioned solve
-    runs instead of a solve on another mesh."""
-    t = targets.twister(1.0, 0.85, 0.5, n_triangles=600, comm=MPI.COMM_SELF)
-    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
-    again = targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed, comm=MPI.COMM_SELF)
-    twin = inverse.InverseProblem(again, directors.azimuthal(), 0.5, Gamma=5e-3)
-    nodes, cells = prob._twin_maps(twin)
-    assert nodes is not None
-    assert sorted(nodes) == list(range(len(again.X))) and len(set(cells)) == len(cells)
-    assert np.array_equal(again.X[nodes], t.X)
+    carried exactly), graded or not; a mesh of another size is refused (None), so the
+    partitioned solve runs instead of a solve on another mesh."""
+    for grading in (None, meshing.Grading(0.6, 0.5)):
+        t = targets.twister(1.0, 0.85, 0.5, n_triangles=600, comm=MPI.COMM_SELF,
+                            grading=grading)
+        prob = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
+        again = targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed,
+                                 comm=MPI.COMM_SELF, grading=t.sheet.grading)
+        twin = inverse.InverseProblem(again, directors.azimuthal(), 0.5, Gamma=5e-3)
+        nodes, cells = prob._twin_maps(twin)
+        assert nodes is not None, grading
+        assert sorted(nodes) == list(range(len(again.X))) and len(set(cells)) == len(cells)
+        assert np.array_equal(again.X[nodes], t.X)
     other = targets.at_resolution(t, 700, comm=MPI.COMM_SELF)
     far = inverse.InverseProblem(other, directors.azimuthal(), 0.5, Gamma=5e-3)
     assert prob._twin_maps(far) == (None, None)

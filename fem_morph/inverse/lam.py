@@ -537,11 +537,12 @@ class InverseProblem(InverseStrategy):
         maps of this rank's geometry nodes and cells to the twin's: (twin, node map, cell map);
         None when it does not apply. It applies to a partitioned problem of fewer than
         ``SERIAL_LEVELS_BELOW`` cells whose target can be meshed again (an analytic target and
-        director, :meth:`_not_sequenceable`; the edge length ``sheet.h`` it was meshed with)
-        and without ``lam_bounds``: gmsh meshes the reference domain at that h into the same
-        mesh (checked: every node and cell of this rank found in the twin at its reference
-        position, to 1e-12 of the domain's size; else None). Built once and kept, moved to the
-        target's current map and parameters on every call. Collective."""
+        director, :meth:`_not_sequenceable`; the edge length ``sheet.h`` and the grading it
+        was meshed with) and without ``lam_bounds``: gmsh meshes the reference domain at that
+        h and grading into the same mesh (checked: every node and cell of this rank found in
+        the twin at its reference position, to 1e-12 of the domain's size; else None). Built
+        once and kept, moved to the target's current map and parameters on every call.
+        Collective."""
         comm = self.mesh.comm
         n = comm.allreduce(compat.owned_cells(self.mesh))
         t = self.target
@@ -551,7 +552,7 @@ class InverseProblem(InverseStrategy):
         twin = self._twin
         if twin is None:
             tw = targets.from_map(t.reference, t.R, h=t.sheet.h, name=t.name, params=t.params,
-                                  embed=t.embed, comm=MPI.COMM_SELF)
+                                  embed=t.embed, comm=MPI.COMM_SELF, grading=t.sheet.grading)
             prob = InverseProblem(tw, self.director, self.nu, float(self.Gamma.value),
                                   self.pin, self.quadrature_degree, self.criteria,
                                   float(self.lam_rest.value))
