@@ -64,9 +64,11 @@ def average_cells(values, centroids, areas, xy, comm) -> np.ndarray:
     centroid, and a coarse cell takes the area-weighted mean of its fine cells (each fine cell
     counted in one mean, so Σ over coarse cells of their fine area times the mean is the fine
     Σ A v); a coarse cell with no fine cell of its own takes the nearest fine cell's value
-    (:func:`sample_cells`). The restriction of a λ or b̄ pattern for mesh sequencing:
-    a quadratic energy in v − v̄ over a coarse cell is least, for v constant there, at this
-    mean. Collective; the same on any number of ranks."""
+    (:func:`sample_cells`). The restriction of a λ or b̄ pattern for mesh sequencing: for b̄,
+    which enters the bending energy quadratically through b − b̄, the constant on a coarse
+    cell closest to the fine pattern in that energy's (area-weighted) least squares is this
+    mean; for λ it is the area-weighted mean, not a minimiser of W_s. Collective; the same
+    on any number of ranks up to the round-off of the sums' order."""
     xy = np.asarray(xy, float)
     C = np.vstack(comm.allgather(np.asarray(centroids, float)))
     V = np.concatenate(comm.allgather(np.asarray(values, float)))

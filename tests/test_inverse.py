@@ -667,6 +667,13 @@ def test_the_serial_twin_is_the_same_mesh_or_none():
     other = targets.at_resolution(t, 700, comm=MPI.COMM_SELF)
     far = inverse.InverseProblem(other, directors.azimuthal(), 0.5, Gamma=5e-3)
     assert prob._twin_maps(far) == (None, None)
+    # the same cells, one node moved by 1e-9 (above the 1e-12 match): refused by position
+    moved = inverse.InverseProblem(
+        targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed, comm=MPI.COMM_SELF,
+                         grading=t.sheet.grading), directors.azimuthal(), 0.5, Gamma=5e-3)
+    assert prob._twin_maps(moved)[0] is not None
+    moved.target.X[len(moved.target.X) // 2] += 1e-9
+    assert prob._twin_maps(moved) == (None, None)
 
 
 def test_a_start_joins_only_an_earlier_minimum_of_equal_energy():

@@ -354,3 +354,32 @@ def test_solve_quadratic_refuses_an_indefinite_energy():
     assert "not positive definite" in res.reason
     assert np.array_equal(u.x.array, before)
     problem.release()
+
+
+# ----------------------------------------------------------------------------- reused factorisations
+
+
+def test_reuse_options_are_validated():
+    for bad in ({"reuse": 1.5}, {"reuse": -1}, {"reuse": True}, {"reuse_rtol": 0.0},
+                {"reuse_rtol": 1.0}):
+        with pytest.raises(mn.MinimiseOptionsError):
+            mn.MinimiseOptions(**bad)
+
+
+def test_reuse_stops_on_the_newton_decrement_of_an_exact_step_only(monkeypatch, reference):
+    """With CG steps on an earlier factorisation to a loose tolerance (½ of ‖g‖) and the gradient
+    tests off, only the Newton decrement can stop the run: a CG step's decrement bounds nothing
+    (its error is up to the CG tolerance), so the stop must come on a freshly factorised step
+    (``factor_age`` 0), and then the state is within the decrement's bound of the minimiser:
+    ½ gᵀH⁻¹g ≤ dtol |Π| gives ‖e‖_H ≤ √(2 dtol |Π|), and ‖e‖_∞ ≤ ‖e‖_H / √λ_min(H) with
+    λ_min(H) ≥ h²/12 ≈ 2e-3 (the mass term; see the method tests above)."""
+    monkeypatch.setattr(mn.problem, "LDLT_ABOVE", 10)  # this 49-dof problem on its own LDLᵀ
+    problem, u, _ = make_problem()
+    res = mn.minimise(problem, mn.MinimiseOptions(method="lm", reuse=15, reuse_rtol=0.5,
+                                                  gtol=0.0, rtol=0.0))
+    assert res.converged and "decrement" in res.reason
+    assert res.linear_iterations > 0  # CG steps were taken
+    assert res.factor_age == 0
+    bound = math.sqrt(2 * mn.MinimiseOptions().dtol * abs(res.energy) / 2e-3)
+    assert max_diff(u, reference, MPI.COMM_WORLD) < bound
+    problem.release()

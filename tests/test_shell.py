@@ -141,7 +141,8 @@ def test_average_cells_restricts_a_pattern_to_a_coarser_mesh():
     noise = rng.standard_normal(len(C))
     avg = transfer.average_cells(noise, C, A, xy, comm)
     smp = transfer.sample_cells(noise, C, xy, comm)
-    assert comm.allreduce(float(np.abs(avg).max())) <= comm.allreduce(float(np.abs(noise).max()))
+    assert (comm.allreduce(float(np.abs(avg).max()), op=MPI.MAX)
+            <= comm.allreduce(float(np.abs(noise).max()), op=MPI.MAX))
     var = lambda v, n: comm.allreduce(float(np.sum(v**2))) / n
     n_f = comm.allreduce(len(C))
     assert var(avg, n_c) < 0.4 * var(noise, n_f), (var(avg, n_c), var(noise, n_f))
@@ -669,9 +670,12 @@ def test_reused_factorisations_reach_the_exact_newton_shape_and_stay_honest(monk
     assert abs(rr.energy - re.energy) <= 1e-12 * re.energy, (rr.energy, re.energy)
     # the inertia rule: a re-solve that ends more than one step after its factorisation
     # leaves no Newton inertia; exact Newton leaves the inertia of its last step's factor
+    # (dtol 0: the gradient tests stop it, so it may end on CG steps; a stop on the Newton
+    # decrement is taken only after a fresh factorisation)
     for r, reuse in ((rr, 15), (re, 0)):
         r.shell.set_thickness(1.02 * T)
-        m = minimise(r.shell.problem, MinimiseOptions(gtol=1e-10, rtol=1e-8, reuse=reuse))
+        m = minimise(r.shell.problem, MinimiseOptions(gtol=1e-10, rtol=1e-8, reuse=reuse,
+                                                      dtol=0.0))
         assert m.converged
         known = newton_inertia(r.shell.problem)
         if reuse:

@@ -398,8 +398,9 @@ class InverseProblem(InverseStrategy):
 
         On more than one rank, a problem of fewer than ``SERIAL_LEVELS_BELOW`` cells solved
         from the default start without ``lam_bounds`` is solved by every rank alone on the same
-        mesh and its minimum copied onto the partition (:meth:`_solve_on_twin`): the answer,
-        and every decision on the way, is the serial run's.
+        mesh and its minimum copied onto the partition (:meth:`_solve_on_twin`): every
+        decision on the way is the serial run's, and the answer its minimum, polished and
+        judged on the partition.
 
         With ``lam_bounds`` (see :func:`solve`): :meth:`_solve_bounded`. The direct solvers
         are freed at the end (:func:`minimise.releasing`); the problem keeps its state, a warm
@@ -419,9 +420,8 @@ class InverseProblem(InverseStrategy):
                             "coarsest from the reference flattening: a conformal start solves "
                             "on this mesh (coarse=None)")
                     twin = self._serial_twin() if begun == "reference" and self._fresh else None
-                    if twin is not None:
-                        out = self._solve_on_twin(twin, opt)
-                    else:
+                    out = self._solve_on_twin(twin, opt) if twin is not None else None
+                    if out is None:
                         out = (self._solve_sequenced(levels, opt) if levels
                                else self._solve_here(opt))
             finally:
@@ -520,15 +520,24 @@ class InverseProblem(InverseStrategy):
         prob = self._levels_cache.get(n)
         if prob is None:
             comm = MPI.COMM_SELF if n < SERIAL_LEVELS_BELOW else self.mesh.comm
-            prob = self._levels_cache[n] = InverseProblem(
-                targets.at_resolution(self.target, n, comm=comm), self.director, self.nu,
-                float(self.Gamma.value), self.pin, self.quadrature_degree, self.criteria,
-                float(self.lam_rest.value))
-        else:
-            if prob.target.R is not self.target.R:
-                targets.remap(prob.target, self.target.R)
-            prob.Gamma.value = self.Gamma.value
-            prob.lam_rest.value = self.lam_rest.value
+            prob = self._levels_cache[n] = self._sibling(
+                targets.at_resolution(self.target, n, comm=comm))
+        return self._follow(prob)
+
+    def _sibling(self, target) -> InverseProblem:
+        """This problem (director, ν, Γ, pin, quadrature, criteria, λ_rest) on another mesh of
+        its target."""
+        return InverseProblem(target, self.director, self.nu, float(self.Gamma.value),
+                              self.pin, self.quadrature_degree, self.criteria,
+                              float(self.lam_rest.value))
+
+    def _follow(self, prob: InverseProblem) -> InverseProblem:
+        """``prob`` (a :meth:`_sibling`) moved to this problem's current target map, Γ and
+        λ_rest, and reset to its start."""
+        if prob.target.R is not self.target.R:
+            targets.remap(prob.target, self.target.R)
+        prob.Gamma.value = self.Gamma.value
+        prob.lam_rest.value = self.lam_rest.value
         prob.reset()
         return prob
 
@@ -551,22 +560,21 @@ class InverseProblem(InverseStrategy):
             return None
         twin = self._twin
         if twin is None:
-            tw = targets.from_map(t.reference, t.R, h=t.sheet.h, name=t.name, params=t.params,
-                                  embed=t.embed, comm=MPI.COMM_SELF, grading=t.sheet.grading)
-            prob = InverseProblem(tw, self.director, self.nu, float(self.Gamma.value),
-                                  self.pin, self.quadrature_degree, self.criteria,
-                                  float(self.lam_rest.value))
-            prob._verdict = False
+            try:
+                prob = self._sibling(targets.from_map(
+                    t.reference, t.R, h=t.sheet.h, name=t.name, params=t.params, embed=t.embed,
+                    comm=MPI.COMM_SELF, grading=t.sheet.grading))
+                prob._verdict = False
+            except Exception:  # noqa: BLE001 - meshing alone failed on this rank: no twin
+                prob = None
+            if not comm.allreduce(prob is not None, op=MPI.LAND):
+                self._twin = False
+                return None
             nodes, cells = self._twin_maps(prob)
             twin = self._twin = False if nodes is None else (prob, nodes, cells)
         if twin is False:
             return None
-        prob = twin[0]
-        if prob.target.R is not t.R:
-            targets.remap(prob.target, t.R)
-        prob.Gamma.value = self.Gamma.value
-        prob.lam_rest.value = self.lam_rest.value
-        prob.reset()
+        self._follow(twin[0])
         return twin
 
     def _twin_maps(self, twin) -> tuple:
@@ -587,20 +595,28 @@ class InverseProblem(InverseStrategy):
             return None, None
         return nodes, cells
 
-    def _solve_on_twin(self, twin, opt: InverseOptions) -> InverseResult:
+    def _solve_on_twin(self, twin, opt: InverseOptions) -> InverseResult | None:
         """The solve of :meth:`solve` made by every rank alone on the serial twin
         (:meth:`_serial_twin`) — the multistart, mesh sequencing, saddle checks: every decision
-        and Newton path the serial run's, bit for bit — then its state copied node by node and
-        cell by cell onto this partitioned mesh and minimised there (:meth:`_minimise`: a
-        converged state, so Newton stops at once or after a step of round-off) and judged.
-        Measured: with the fine mesh partitioned, a start's fine Newton path (the twister
-        τ = 1 at 4.5k with its centre node, the shifted start) ended 0.15 % apart in Π on 1
-        and 2 ranks (docs/inverse.md, "One answer on any rank count")."""
+        and Newton path the serial run's — then its state copied node by node and cell by cell
+        onto this partitioned mesh, minimised there (:meth:`_minimise`: from a converged state,
+        so Newton stops at once or after a step of round-off) and judged there. The ranks'
+        solves must agree exactly (energy and Newton steps, compared by allgather): if they do
+        not, or one failed, None, and the caller solves on the partition. Collective."""
         t0 = time.perf_counter()
         prob, nodes, cells = twin
+        comm = self.mesh.comm
         with releasing(*prob._energy_problems()):
             levels = prob._levels(opt.coarse)
-            tout = prob._solve_sequenced(levels, opt) if levels else prob._solve_here(opt)
+            try:
+                tout = prob._solve_sequenced(levels, opt) if levels else prob._solve_here(opt)
+                mine = (float(tout.energy), int(tout.iterations))
+            except Exception:  # noqa: BLE001 - judged with the other ranks below
+                tout, mine = None, None
+            # every rank solved the same problem alone: they must agree to the bit, else the
+            # partition would receive a patchwork of their states (None: solve partitioned)
+            if len(set(map(repr, comm.allgather(mine)))) != 1 or mine is None:
+                return None
             b = prob.w.x.array
             a = self.w.x.array
             a[self._node_ux] = b[prob._node_ux][nodes]

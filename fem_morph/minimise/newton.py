@@ -36,7 +36,8 @@ the run. The inertia of a saddle check (:mod:`.saddle`) always factorises direct
 
 Reusing factorisations (``MinimiseOptions.reuse``, ``lm`` with the problem's own LDLᵀ solver):
 a Newton step solves H d = −g by conjugate gradients preconditioned with the LDLᵀ of an
-earlier Hessian of the same run (no negative pivot), to ``reuse_rtol`` ‖g‖ (inexact Newton),
+earlier Hessian of the same run (possibly shifted, without a negative pivot), to ``reuse_rtol``
+‖g‖ (inexact Newton; the stop on the Newton decrement is taken only on an exact step),
 and factorises H afresh when CG needs more than ``reuse`` iterations or meets non-positive
 curvature, after a CG that needed more than half of them, and after a step the line search
 cut. The inertia of a factorisation (``saddle.newton_inertia``, ``MinimiseResult.inertia``) is
@@ -446,7 +447,8 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     # the inertia of the last unshifted factorisation (problem.factorise) and the largest
     # change of an unknown since: a saddle check can read it instead of factorising again
     inertia, inertia_step = None, math.inf
-    # reuse: CG preconditioned by the last factorisation (positive definite, this run's);
+    # reuse: CG preconditioned by the last factorisation (this run's, possibly shifted,
+    # without a negative pivot);
     # factor_age counts the accepted steps since it, refactor asks for a fresh one
     reuse = int(opt.reuse) if shared else 0
     pcg_work = [problem.b.duplicate() for _ in range(4)] if reuse else []
@@ -480,6 +482,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             if not lin.user_rtol:
                 ksp.setTolerances(rtol=eta, atol=0.0)
         while mu <= mu_max:
+            by_cg = False  # whether this try's step is CG's (inexact) rather than the factor's
             if mu > 0:
                 shifted = diag.copy()
                 shifted.axpy(mu, absdiag)
@@ -513,6 +516,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     # the factor ages: after a slow CG (more than half the bound) the next
                     # step factorises instead of failing at the bound
                     refactor = 2 * its > reuse
+                    by_cg = ok
                 if not ok:
                     try:
                         n_neg = problem.factorise(A)
@@ -521,7 +525,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         n_neg, ok = None, False  # released: the next try analyses afresh
                     inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
                     factor_ok, factor_age, refactor = n_neg == 0, 0, False
-                lin.solves += 1
+                    lin.solves += 1  # a converged CG counted its solve in lin.record
             else:
                 ok = _lm_solve(ksp, A, g, d, lagged)
                 lin.solves += 1
@@ -533,6 +537,10 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 mu = max(10 * mu, mu_min)
                 continue
             if -0.5 * slope <= opt.dtol * max(abs(E), 1e-300):
+                if by_cg:
+                    # an inexact (CG) step's decrement bounds nothing: the exact step decides
+                    by_cg, refactor = False, True
+                    continue
                 accepted = True
                 reason, converged = "Newton decrement at round-off level", True
                 break

@@ -75,6 +75,7 @@ class MinimiseOptions:
     linear_solver: str = "mumps"
     lag: int = 1                # lm: refactorise the Hessian every `lag` iterations; between,
                                 # GMRES preconditioned by the last LU (cheap when H varies slowly)
+                                # (a separate LU; `reuse` below: CG on the problem's own LDLᵀ)
     # damped dynamics (baseline): time step, damping rate γ, stop when max |v| < vtol
     dt: float = 0.05
     damping: float = 1.0
@@ -89,8 +90,8 @@ class MinimiseOptions:
     petsc_options: object = None
     krylov_failures: int = 3    # lm: failed Krylov solves in one Newton step before direct
     # lm with the problem's own LDLᵀ solver: solve a Newton step H d = −g by CG preconditioned
-    # with the last LDLᵀ factorisation (of an earlier Hessian of the same run, no negative
-    # pivot), to reuse_rtol of ‖g‖ in at most `reuse` CG iterations; the Hessian is factorised
+    # with the last LDLᵀ factorisation (of an earlier Hessian of the same run, possibly
+    # shifted, without a negative pivot), to reuse_rtol of ‖g‖ in at most `reuse` CG iterations; the Hessian is factorised
     # afresh when CG needs more or meets negative curvature, after a CG that needed more than
     # half of them, after a step the line search cut, and for shifted steps. 0: factorise
     # every step (exact Newton steps)
@@ -106,8 +107,11 @@ class MinimiseOptions:
                 raise MinimiseOptionsError(f"option {name} must be a finite number ≥ 0; got {v!r}")
         if int(self.max_it) < 1:
             raise MinimiseOptionsError(f"max_it must be ≥ 1; got {self.max_it}")
-        if int(self.reuse) < 0:
-            raise MinimiseOptionsError(f"reuse must be ≥ 0; got {self.reuse}")
+        if isinstance(self.reuse, bool) or not isinstance(self.reuse, int) or self.reuse < 0:
+            raise MinimiseOptionsError(f"reuse must be an integer ≥ 0; got {self.reuse!r}")
+        if not 0 < self.reuse_rtol < 1:
+            raise MinimiseOptionsError("reuse_rtol must lie in (0, 1) (the CG tolerance relative "
+                                       f"to ‖g‖); got {self.reuse_rtol!r}")
         po = self.petsc_options
         if po is not None and not isinstance(po, (dict, str)):
             raise MinimiseOptionsError("petsc_options must be a dict of PETSc options or an options "

@@ -677,11 +677,7 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     def restrict(values, cent):
         """Per-cell data of the fine cells on a level with centroids ``cent``: area-weighted
         means (:func:`transfer.average_cells`) on a coarser level, nearest centroid on a finer
-        one. Measured (docs/shell.md "Mesh sequencing"): on the refined six-lobe b̄ design
-        (6 071 cells, 1 024-cell path) the nearest-centroid samples of λ and b̄ led Newton on
-        the 6 071 cells to a stable state 1.10 % of the size from the target, 4.2 % above
-        the whole path's in Π; the means to a minimum 0.047 % from it (Π 6e-7 below the whole
-        path's), and on the design remade with them to the whole path's state."""
+        one (why means: docs/shell.md "Mesh sequencing")."""
         if sh.comm.allreduce(len(cent), op=MPI.SUM) < sh.n_cells_global:
             return average_cells(values, sh.centroids, fine_areas, cent, sh.comm)
         return sample_cells(values, sh.centroids, cent, sh.comm)
