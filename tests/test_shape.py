@@ -443,19 +443,32 @@ def test_shape_design_on_two_ranks_is_the_serial_one():
 
 @pytest.mark.slow
 def test_six_lobe_bbar_design_lands_on_the_target_by_the_default_path():
-    """The six-lobe twister of Fig S2 (τ = 1, 6k cells, t = 0.01, Γ = 0.005), b̄ with λ
-    refined, activated from flat by the default path: mesh sequencing (the λ path on a 1 024-cell
+    """The six-lobe twister of Fig S2 (τ = 1, 6k cells, t = 0.01, Γ = 0.005), b̄ with λ refined,
+    activated from flat by the default path: mesh sequencing (the λ path on a 1 024-cell
     coarse level, Newton on the 6 071 cells) must land on the target, as the whole path does.
-    Measured: 0.0444 % of the size (RMS), the whole path's state (node RMS 1.7e-10); with λ and
-    b̄ sampled at the nearest centroid on the coarse level instead of restricted by means, the
-    default path landed on a neighbouring stable state 1.10 % away (Π 4.2 % higher), not
-    solved. Bound: SOLVED_RMS (0.2 %), the design's goal, between the two (the solve ≈ 93 CPU s; at the code
-    with samples this test fails: 1.10e-2)."""
-    from fem_morph import inverse, targets
+    The design is a fixture (tests/data/six_lobe_bbar_design.npz: the flat sheet's nodes P and
+    triangles T, the target's positions Yg at the nodes, λ and b̄ per cell), made by
+    ``inverse.solve_shape(targets.twister(1.0, n_triangles=6000, lobes=6),
+    directors.azimuthal(), 0.5, 0.01, lever="bbar")`` (docs/shape.md §8); the design itself is
+    benchmarked there (bench_shape_six). Measured: 0.0444 % of the size (RMS), the whole path's
+    state (node RMS 1.7e-10). With λ and b̄ sampled at the nearest coarse centroid instead of
+    restricted by means, the Newton on 6 071 cells does not converge from the coarse state in
+    its 100 steps on this design and the whole path runs instead (measured; the levels are then
+    empty), and on the design made with samples the default path landed on a neighbouring
+    stable state 1.10 % away. Bound: SOLVED_RMS (0.2 %), the design's goal."""
+    from scipy.spatial import cKDTree
 
-    tg = targets.twister(1.0, n_triangles=6000, lobes=6)
-    res = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, lever="bbar")
-    assert res.activation.levels, res.activation.reason  # the sequenced path ran
-    assert res.stats["refine"]["kept"], res.stats["refine"]
-    assert res.solved, res.reason
-    assert res.distance["branch"] == "target" and res.stable
+    from fem_morph import analysis, compat, inverse, userdata
+
+    z = np.load(Path(__file__).parent / "data" / "six_lobe_bbar_design.npz")
+    comm = MPI.COMM_WORLD
+    mesh = userdata.mesh_from_arrays(z["P"], z["T"], comm)
+    cells = np.asarray(mesh.topology.original_cell_index[: compat.owned_cells(mesh)])
+    act = shell.activate(mesh, directors.azimuthal(), 0.5, z["lam"][cells], 0.01,
+                         bbar=z["bbar"][cells])
+    assert act.converged and act.levels, act.reason  # the sequenced path ran
+    target = z["Yg"][cKDTree(z["P"]).query(np.asarray(act.reference)[:, :2])[1]]
+    d = analysis.distance(act.positions, target, comm, allow_reflection=False)
+    size = float(np.ptp(z["Yg"], axis=0).max())
+    assert d["rms"] / size < inverse.SOLVED_RMS, d["rms"] / size
+    assert act.negative_curvature == 0
