@@ -87,7 +87,9 @@ def reference():
 @pytest.mark.parametrize("method,kw,tol", [
     ("auto", {}, 1e-8),
     ("lm", {}, 1e-8),
-    ("lm", {"lag": 4}, 1e-8),  # GMRES preconditioned by a lagged LU: same minimiser
+    # Newton steps by CG on an earlier LDLᵀ (on the problem's own LDLᵀ: see the test body);
+    # dtol 0: stopped on the gradient like the others (the decrement stop: tested below)
+    ("lm", {"reuse": 15, "reuse_rtol": 1e-2, "dtol": 0.0}, 1e-8),
     ("newton", {}, 1e-8),
     ("newtontr", {}, 1e-8),
     ("tao", {}, 1e-8),
@@ -95,10 +97,14 @@ def reference():
     # with κ the mass-scaled stiffness; 1e-6 at the 1e-9 velocity stop measured well inside
     ("dynamics", {"dt": 0.5, "damping": 1.0, "vtol": 1e-9, "gtol": 0.0}, 1e-6),
 ])
-def test_every_method_reaches_the_same_minimiser(method, kw, tol, reference):
+def test_every_method_reaches_the_same_minimiser(method, kw, tol, reference, monkeypatch):
+    if kw.get("reuse"):
+        monkeypatch.setattr(mn.problem, "LDLT_ABOVE", 10)  # 49 dofs on the problem's LDLᵀ
     problem, u, f = make_problem()
     res = mn.minimise(problem, method=method, **kw)
     assert res.converged, res.summary()
+    if kw.get("reuse"):
+        assert res.linear_iterations > 0, res.summary()  # CG steps were taken
     assert res.iterations >= 1 and res.time > 0 and math.isfinite(res.energy)
     assert res.grad_norm <= (1e-9 if method != "dynamics" else 1e-5)
     assert max_diff(u, reference, u.function_space.mesh.comm) < tol
@@ -382,4 +388,124 @@ def test_reuse_stops_on_the_newton_decrement_of_an_exact_step_only(monkeypatch, 
     assert res.factor_age == 0
     bound = math.sqrt(2 * mn.MinimiseOptions().dtol * abs(res.energy) / 2e-3)
     assert max_diff(u, reference, MPI.COMM_WORLD) < bound
+    problem.release()
+
+
+def _factorised_start(monkeypatch):
+    """The 49-dof problem at its start u = 0 on its own LDLᵀ, H₀ = its Hessian factorised (no
+    negative pivot), g its gradient: (problem, g)."""
+    monkeypatch.setattr(mn.problem, "LDLT_ABOVE", 10)
+    problem, u, _ = make_problem()
+    problem.hessian(problem.A)
+    assert problem.factorise(problem.A) == 0
+    g = problem.b.duplicate()
+    problem.gradient(g)
+    assert g.norm() > 0
+    return problem, g
+
+
+@pytest.mark.mpi
+def test_factor_cg_solves_in_one_iteration_on_a_multiple_of_the_factorised_matrix(monkeypatch):
+    """KSPCG preconditioned by the LDLᵀ of H₀ on A = 2 H₀: M⁻¹A = 2 I, so from x₀ = H₀⁻¹ g
+    (residual −g, not below 1e-10 ‖g‖) one CG iteration gives A⁻¹ g = ½ H₀⁻¹ g exactly in
+    exact arithmetic (α = ½); to 1e-12 relative (round-off of two factor solves; the system
+    is well conditioned relative to M)."""
+    problem, g = _factorised_start(monkeypatch)
+    x, ref = g.duplicate(), g.duplicate()
+    assert problem.solve_factorised(g, ref)
+    ref.scale(0.5)
+    problem.A.scale(2.0)
+    cg = newton.factor_cg(problem, 1e-10, 5)
+    ok, its = newton._pcg(problem, cg, problem.A, g, x)
+    assert ok and its == 1, (ok, its, cg.getConvergedReason())
+    x.axpy(-1.0, ref)
+    assert x.norm() <= 1e-12 * ref.norm(), x.norm() / ref.norm()
+    cg.destroy()
+    problem.release()
+
+
+@pytest.mark.mpi
+def test_factor_cg_refuses_negative_curvature_that_kspcg_accepts(monkeypatch):
+    """A = −H₀ with the LDLᵀ of H₀ as preconditioner: M⁻¹A = −I, every pᵀAp < 0. KSPCG's own
+    test (a change of sign of pᵀAp, or pᵀAp = 0) lets it converge in one iteration (to
+    A⁻¹ g = −H₀⁻¹ g, α = −1); the step must still be refused (non-positive curvature: its
+    Ritz value is −1), so that the Newton step factorises."""
+    problem, g = _factorised_start(monkeypatch)
+    problem.A.scale(-1.0)
+    x = g.duplicate()
+    cg = newton.factor_cg(problem, 1e-10, 5)
+    ok, its = newton._pcg(problem, cg, problem.A, g, x)
+    assert cg.getConvergedReason() > 0 and its == 1   # KSPCG alone accepts it
+    assert not ok
+    assert cg.computeEigenvalues().real == pytest.approx([-1.0], rel=1e-10)
+    cg.destroy()
+    problem.release()
+
+
+def _condensable(comm=MPI.COMM_WORLD, condense=True):
+    """Π(u, s) = ∫ ½|∇u|² + ½u² + ¼u⁴ + ½s² + ¼s⁴ + ½us − f u dx, u ∈ CG1, s ∈ DG0 (the s block
+    of the Hessian is diagonal, and positive: 1 + 3s² per cell), f as in the module's
+    problem; strictly convex (the pointwise Hessian [[1 + 3u², ½], [½, 1 + 3s²]] is positive
+    definite). With ``condense`` the direct steps factorise the Schur complement on u."""
+    mesh = dolfinx.mesh.create_unit_square(comm, N, N)
+    cell = mesh.ufl_cell()
+    W = compat.mixed_space(mesh, [compat.element("CG", cell, 1), compat.element("DG", cell, 0)])
+    w = dolfinx.fem.Function(W)
+    u, s = ufl.split(w)
+    x = ufl.SpatialCoordinate(mesh)
+    us = u_star(x)
+    f = 2 * math.pi**2 * us + us + us**3
+    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": QDEG})
+    E = (0.5 * ufl.inner(ufl.grad(u), ufl.grad(u)) + 0.5 * u**2 + 0.25 * u**4 + 0.5 * s**2
+         + 0.25 * s**4 + 0.5 * u * s - f * u) * dx
+    dofs = compat.cell_dofs(W.sub(1)).ravel() if condense else None
+    return mn.EnergyProblem(E, w, condense=dofs), w
+
+
+@pytest.mark.mpi
+def test_reuse_through_the_condensed_solve_reaches_the_uncondensed_minimiser(monkeypatch):
+    """CG steps whose preconditioner is the condensed factorisation (Schur complement on u,
+    :mod:`condensation`) against exact Newton on the whole Hessian (a private LU, no
+    condensation, no reuse): the same minimiser. Each stops at ‖g‖ ≤ 1e-9 or on the Newton
+    decrement of a factorised step, so the two states differ by at most (‖g₁‖ + ‖g₀‖) /
+    λ_min(H) to first order, λ_min(H) = 0.0118 at the minimiser (measured, dense
+    eigenvalues; 0.01 taken). (A tighter gtol with dtol 0 is below what the line search on Π
+    resolves: a step's decrease ½ gᵀH⁻¹g is then under Π's round-off and the run may stall.)"""
+    pcg, used = newton._pcg, {"cg": 0}
+
+    def count(*a, **k):
+        ok, its = pcg(*a, **k)
+        used["cg"] += bool(ok)
+        return ok, its
+    monkeypatch.setattr(newton, "_pcg", count)
+    runs = {}
+    for name, condense, kw in (("reuse", True, {"reuse": 15, "reuse_rtol": 1e-2}),
+                               ("exact", False, {})):
+        problem, w = _condensable(condense=condense)
+        res = mn.minimise(problem, method="lm", rtol=0.0, **kw)
+        assert res.converged, res.summary()
+        if condense:
+            assert problem._direct_of == "condensed"
+        runs[name] = (w, res)
+        problem.release()
+    assert used["cg"] > 0 and runs["reuse"][1].linear_iterations > 0, used
+    (w1, r1), (w0, r0) = runs["reuse"], runs["exact"]
+    n = w0.function_space.dofmap.index_map.size_local * w0.function_space.dofmap.index_map_bs
+    diff = MPI.COMM_WORLD.allreduce(float(np.max(np.abs(w1.x.array[:n] - w0.x.array[:n]),
+                                                 initial=0)), op=MPI.MAX)
+    assert diff <= (r1.grad_norm + r0.grad_norm) / 0.01, (diff, r1.grad_norm, r0.grad_norm)
+    assert r1.energy == pytest.approx(r0.energy, rel=1e-12)
+
+
+@pytest.mark.mpi
+def test_parallel_reuse_matches_parallel_reference(comm, monkeypatch):
+    """Under MPI: the CG steps on an earlier LDLᵀ (``reuse``) reach the reference minimiser
+    of the same distributed problem: within ‖g‖ / λ_min(H) of it (λ_min(H) ≥ h²/12 ≈ 2e-3,
+    as above; the reference's own error, ≤ 1e-13 / 2e-3, is added)."""
+    monkeypatch.setattr(mn.problem, "LDLT_ABOVE", 10)
+    problem, u, f = make_problem(comm)
+    ref = reference_solution(u, f)
+    res = mn.minimise(problem, method="lm", reuse=15, reuse_rtol=1e-2)
+    assert res.converged and res.linear_iterations > 0, res.summary()
+    assert max_diff(u, ref, comm) <= (res.grad_norm + 1e-13) / 2e-3
     problem.release()

@@ -601,8 +601,8 @@ def test_cg_on_an_earlier_ldlt_solves_the_newton_system():
     CG on H₀'s factor must solve H₁ d = g: its residual, recomputed here with H₁, within the
     asked 1e-11 ‖g‖ (measured 5e-13 after 7 iterations), and d equal to the solve by H₁'s own
     LDLᵀ to 1e-9 relative (measured 2.3e-12; the bound leaves the residual's 1e-11 times a
-    condition number of 100); with no CG iteration allowed it must report failure (H₀ ≠ H₁:
-    the first preconditioned step alone does not solve it)."""
+    condition number of 100); with one CG iteration allowed it must report failure (H₀ ≠ H₁:
+    the preconditioned start and one step do not solve it)."""
     from fem_morph.minimise import newton
 
     r = _activated_cone(600, keep_factor=True)
@@ -614,11 +614,13 @@ def test_cg_on_an_earlier_ldlt_solves_the_newton_system():
     p.gradient(g)
     assert g.norm() > 0
     p.hessian(p.A)                                    # H₁ in the matrix, H₀ in the factor
-    work = [g.duplicate() for _ in range(4)]
-    ok0, _ = newton._pcg(p, p.A, g, d, 1e-11, 0, work)
-    assert not ok0
-    ok, its = newton._pcg(p, p.A, g, d, 1e-11, 200, work)
+    one, cg = newton.factor_cg(p, 1e-11, 1), newton.factor_cg(p, 1e-11, 200)
+    ok1, its1 = newton._pcg(p, one, p.A, g, d)
+    assert not ok1 and its1 == 1, (ok1, its1)
+    ok, its = newton._pcg(p, cg, p.A, g, d)
     assert ok and its > 1, its
+    one.destroy()
+    cg.destroy()
     p.A.mult(d, res)
     res.axpy(-1.0, g)
     assert res.norm() <= 1e-11 * g.norm(), res.norm() / g.norm()

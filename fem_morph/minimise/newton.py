@@ -35,9 +35,10 @@ and, after ``krylov_failures`` failures in one Newton step, factorises directly 
 the run. The inertia of a saddle check (:mod:`.saddle`) always factorises directly.
 
 Reusing factorisations (``MinimiseOptions.reuse``, ``lm`` with the problem's own LDLᵀ solver):
-a Newton step solves H d = −g by conjugate gradients preconditioned with the LDLᵀ of an
-earlier Hessian of the same run (possibly shifted, without a negative pivot), to ``reuse_rtol``
-‖g‖ (inexact Newton; the stop on the Newton decrement is taken only on an exact step),
+a Newton step solves H d = −g by conjugate gradients (PETSc KSPCG, :func:`factor_cg`) with
+the LDLᵀ of an earlier Hessian of the same run (possibly shifted, without a negative pivot) as
+a shell preconditioner, to ``reuse_rtol`` ‖g‖ in the unpreconditioned residual (inexact
+Newton; the stop on the Newton decrement is taken only on an exact step),
 and factorises H afresh when CG needs more than ``reuse`` iterations or meets non-positive
 curvature, after a CG that needed more than half of them, and after a step the line search
 cut. The inertia of a factorisation (``saddle.newton_inertia``, ``MinimiseResult.inertia``) is
@@ -328,46 +329,66 @@ def _tao(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     return res
 
 
-def _lm_solve(ksp, A, g, d, lagged) -> bool:
-    """Solve A d = g: a fresh LU (lagged None), or GMRES preconditioned by the LU of an
-    earlier Hessian, refactorising when that LU is too old or GMRES does not converge."""
-    def attempt(refactor):
-        if lagged is None:
-            ksp.setOperators(A)
-        else:
-            if refactor:
-                if lagged["P"] is None:
-                    lagged["P"] = A.copy()
-                else:
-                    A.copy(lagged["P"], structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-                lagged["age"] = 0
-            ksp.setOperators(A, lagged["P"])
-            ksp.getPC().setReusePreconditioner(not refactor)
-        try:
-            ksp.solve(g, d)
-            return ksp.getConvergedReason() > 0 or (lagged is None and
-                                                    ksp.getConvergedReason() >= 0)
-        except PETSc.Error:
-            return False
-
-    if lagged is None:
-        return attempt(True)
-    fresh = lagged["P"] is None or lagged["age"] >= lagged["lag"]
-    ok = attempt(fresh)
-    if not ok and not fresh:
-        ok = attempt(True)
-    lagged["age"] += 1
-    return ok
+def _lm_solve(ksp, A, g, d) -> bool:
+    """Solve A d = g by a fresh factorisation of A (the run's own preonly KSP); False on a
+    failed factorisation or solve."""
+    ksp.setOperators(A)
+    try:
+        ksp.solve(g, d)
+        return ksp.getConvergedReason() >= 0
+    except PETSc.Error:
+        return False
 
 
-def _pcg(problem: EnergyProblem, A: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec, rtol: float,
-         max_it: int, work) -> tuple[bool, int]:
-    """Solve A x = b by conjugate gradients preconditioned with the problem's last LDLᵀ
-    factorisation M (:meth:`EnergyProblem.solve_factorised`, kept as it is: the matrix A may
-    hold another Hessian since), from x₀ = M⁻¹ b, until ‖b − A x‖ ≤ rtol ‖b‖. Returns
-    (converged, CG iterations); not converged after ``max_it`` iterations, on a direction of
-    non-positive curvature (A is not positive definite there) or a failed solve. Collective."""
-    r, z, p, Ap = work
+class _FactorPC:
+    """The shell preconditioner (PETSc PC type ``python``, petsc4py's PCSHELL) of
+    :func:`factor_cg`: z = M⁻¹ r by the problem's last factorisation M,
+    :meth:`EnergyProblem.solve_factorised` (through the condensed system where the problem
+    condenses). A failed solve fills z with NaN, so that KSPCG stops with
+    DIVERGED_NANORINF on every rank."""
+
+    def __init__(self, problem: EnergyProblem):
+        self.problem = problem
+
+    def apply(self, pc, r, z):
+        if not self.problem.solve_factorised(r, z):
+            z.set(math.nan)
+
+
+def factor_cg(problem: EnergyProblem, rtol: float, max_it: int) -> PETSc.KSP:
+    """The KSP of :func:`_pcg`: PETSc KSPCG on the Hessian, preconditioned by a shell PC that
+    applies the problem's last LDLᵀ factorisation (:class:`_FactorPC`), stopped when the
+    unpreconditioned residual ‖b − A x‖ ≤ rtol ‖b‖ (KSPSetNormType UNPRECONDITIONED, so that
+    the test is on the true residual and not on KSPCG's default preconditioned one; with a
+    nonzero initial guess PETSc's default test measures against ‖b‖; no divergence test), in
+    at most ``max_it`` ≥ 1 iterations. It records the Lanczos coefficients (Ritz values) of
+    each solve, which :func:`_pcg` reads for the curvature. Collective; destroy it after use."""
+    if int(max_it) < 1:
+        raise ValueError(f"factor_cg needs max_it ≥ 1; got {max_it!r}")
+    ksp = PETSc.KSP().create(problem.comm)
+    ksp.setType("cg")
+    ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+    ksp.setTolerances(rtol=float(rtol), atol=0.0, divtol=1e300, max_it=int(max_it))
+    ksp.setInitialGuessNonzero(True)
+    ksp.setComputeEigenvalues(True)
+    pc = ksp.getPC()
+    pc.setType("python")
+    pc.setPythonContext(_FactorPC(problem))
+    return ksp
+
+
+def _pcg(problem: EnergyProblem, cg: PETSc.KSP, A: PETSc.Mat, b: PETSc.Vec,
+         x: PETSc.Vec) -> tuple[bool, int]:
+    """Solve A x = b by the KSPCG ``cg`` of :func:`factor_cg` (preconditioned with the problem's
+    last LDLᵀ factorisation M, kept as it is: the matrix A may hold another Hessian since),
+    from x₀ = M⁻¹ b, until ‖b − A x‖ ≤ rtol ‖b‖. Returns (converged, CG iterations); not
+    converged after ``max_it`` iterations, on non-positive curvature or a failed solve.
+
+    Non-positive curvature: KSPCG stops with DIVERGED_INDEFINITE_MAT when pᵀAp is 0 or
+    changes sign from its first iteration's, and DIVERGED_INDEFINITE_PC when rᵀM⁻¹r does; a
+    pᵀAp of one sign in every iteration is accepted by KSPCG, so a converged solve whose
+    Lanczos matrix (its Ritz values, the same on every rank) is not positive definite — some
+    pᵀAp ≤ 0, as M is positive definite — is reported not converged too. Collective."""
     pc = problem._direct.getPC() if problem._direct is not None else None
     if pc is None:
         return False, 0
@@ -375,31 +396,16 @@ def _pcg(problem: EnergyProblem, A: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec, rtol:
     try:
         if not problem.solve_factorised(b, x):
             return False, 0
-        A.mult(x, Ap)
-        b.copy(r)
-        r.axpy(-1.0, Ap)
-        bound = rtol * b.norm()
-        if r.norm() <= bound:
-            return True, 0
-        if not problem.solve_factorised(r, z):
-            return False, 0
-        z.copy(p)
-        rz = r.dot(z)
-        for k in range(1, max_it + 1):
-            A.mult(p, Ap)
-            pAp = p.dot(Ap)
-            if not (pAp > 0 and math.isfinite(pAp)):
-                return False, k
-            alpha = rz / pAp
-            x.axpy(alpha, p)
-            r.axpy(-alpha, Ap)
-            if r.norm() <= bound:
-                return True, k
-            if not problem.solve_factorised(r, z):
-                return False, k
-            rz, rz_old = r.dot(z), rz
-            p.aypx(rz / rz_old, z)
-        return False, max_it
+        cg.setOperators(A)
+        try:
+            cg.solve(b, x)
+        except PETSc.Error:
+            return False, cg.getIterationNumber()
+        its = cg.getIterationNumber()
+        ok = cg.getConvergedReason() > 0
+        if ok and its > 0:
+            ok = bool(min(e.real for e in cg.computeEigenvalues()) > 0)
+        return ok, its
     finally:
         pc.setReusePreconditioner(False)
 
@@ -431,18 +437,13 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     g, d, diag, xt = (problem.b.duplicate() for _ in range(4))
     absdiag = None
     # the problem's own LDLᵀ solver where the steps factorise by LDLᵀ: its analysis is reused
-    shared = (opt.lag <= 1 and linear_options(problem, opt) is None
+    shared = (linear_options(problem, opt) is None
               and problem.shared_direct(opt.linear_solver))
     ksp = None if shared else PETSc.KSP().create(problem.comm)
     lin = _Linear(problem, ksp, opt, shared=shared)
     fallback = ""
     A = problem.A
-    lagged = None
     gn_prev = eta = None
-    if opt.lag > 1 and not lin.krylov:
-        ksp.setType("gmres")
-        ksp.setTolerances(rtol=1e-10, atol=0.0, max_it=40)
-        lagged = {"P": None, "age": 0, "lag": int(opt.lag)}
     mu, mu_min, mu_max = 0.0, 1e-8, 1e12
     # the inertia of the last unshifted factorisation (problem.factorise) and the largest
     # change of an unknown since: a saddle check can read it instead of factorising again
@@ -451,7 +452,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     # without a negative pivot);
     # factor_age counts the accepted steps since it, refactor asks for a fresh one
     reuse = int(opt.reuse) if shared else 0
-    pcg_work = [problem.b.duplicate() for _ in range(4)] if reuse else []
+    cg = factor_cg(problem, opt.reuse_rtol, reuse) if reuse else None
     factor_ok, factor_age, refactor = False, 0, True
     problem.gradient(g)
     gn = g0 = g.norm()
@@ -500,7 +501,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         lin.cleanup()
                         ksp.destroy()
                         # the problem's own (condensed) factorisation where it has one
-                        shared = opt.lag <= 1 and problem.shared_direct(opt.linear_solver)
+                        shared = problem.shared_direct(opt.linear_solver)
                         ksp = None if shared else PETSc.KSP().create(problem.comm)
                         counts = (lin.iterations, lin.solves, lin.reasons, lin.fallbacks + 1)
                         label = lin.label
@@ -510,7 +511,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             elif shared:
                 ok = False
                 if reuse and mu == 0 and factor_ok and not refactor:
-                    ok, its = _pcg(problem, A, g, d, opt.reuse_rtol, reuse, pcg_work)
+                    ok, its = _pcg(problem, cg, A, g, d)
                     lin.record("CG preconditioned by an earlier LDLᵀ" if ok else
                                "CG not converged: refactorised", its)
                     # the factor ages: after a slow CG (more than half the bound) the next
@@ -527,7 +528,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     factor_ok, factor_age, refactor = n_neg == 0, 0, False
                     lin.solves += 1  # a converged CG counted its solve in lin.record
             else:
-                ok = _lm_solve(ksp, A, g, d, lagged)
+                ok = _lm_solve(ksp, A, g, d)
                 lin.solves += 1
             d.scale(-1.0)
             slope = g.dot(d) if ok else math.inf
@@ -587,9 +588,10 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
     if converged and inertia is not None and factor_age <= 1:
         problem.newton_inertia = (inertia, E, inertia_step)
     lin.cleanup()
-    if ksp is not None:
-        ksp.destroy()
-    for v in (x, g, d, diag, xt, absdiag, *pcg_work):
+    for solver in (ksp, cg):
+        if solver is not None:
+            solver.destroy()
+    for v in (x, g, d, diag, xt, absdiag):
         if v is not None:
             v.destroy()
     out = MinimiseResult(converged, reason, it, E, gn, time.perf_counter() - t0, "lm")

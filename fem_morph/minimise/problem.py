@@ -73,9 +73,6 @@ class MinimiseOptions:
     dtol: float = 1e-14         # ... or (lm) Newton decrement² / 2 ≤ dtol · max(|Π|, tiny)
     max_it: int = 100
     linear_solver: str = "mumps"
-    lag: int = 1                # lm: refactorise the Hessian every `lag` iterations; between,
-                                # GMRES preconditioned by the last LU (cheap when H varies slowly)
-                                # (a separate LU; `reuse` below: CG on the problem's own LDLᵀ)
     # damped dynamics (baseline): time step, damping rate γ, stop when max |v| < vtol
     dt: float = 0.05
     damping: float = 1.0
@@ -89,12 +86,13 @@ class MinimiseOptions:
     # "minres", "pc_type": "hypre"}), or the prefix (str) of options set in PETSc.Options()
     petsc_options: object = None
     krylov_failures: int = 3    # lm: failed Krylov solves in one Newton step before direct
-    # lm with the problem's own LDLᵀ solver: solve a Newton step H d = −g by CG preconditioned
-    # with the last LDLᵀ factorisation (of an earlier Hessian of the same run, possibly
-    # shifted, without a negative pivot), to reuse_rtol of ‖g‖ in at most `reuse` CG iterations; the Hessian is factorised
-    # afresh when CG needs more or meets negative curvature, after a CG that needed more than
-    # half of them, after a step the line search cut, and for shifted steps. 0: factorise
-    # every step (exact Newton steps)
+    # lm with the problem's own LDLᵀ solver: solve a Newton step H d = −g by CG (PETSc KSPCG)
+    # preconditioned with the last LDLᵀ factorisation (of an earlier Hessian of the same run,
+    # possibly shifted, without a negative pivot), to reuse_rtol of ‖g‖ (the unpreconditioned
+    # residual) in at most `reuse` CG iterations; the Hessian is factorised afresh when CG
+    # needs more or meets non-positive curvature, after a CG that needed more than half of
+    # them, after a step the line search cut, and for shifted steps. 0: factorise every step
+    # (exact Newton steps)
     reuse: int = 0
     reuse_rtol: float = 1e-8
 
