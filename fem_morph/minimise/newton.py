@@ -381,11 +381,12 @@ def _pcg(problem: EnergyProblem, cg: PETSc.KSP, A: PETSc.Mat, b: PETSc.Vec,
          x: PETSc.Vec) -> tuple[bool, int]:
     """Solve A x = b by the KSPCG ``cg`` of :func:`factor_cg` (preconditioned with the problem's
     last LDLᵀ factorisation M, kept as it is: the matrix A may hold another Hessian since),
-    from x₀ = M⁻¹ b, until ‖b − A x‖ ≤ rtol ‖b‖. Returns (converged, CG iterations); not
-    converged after ``max_it`` iterations, on non-positive curvature or a failed solve.
+    from x₀ = M⁻¹ b, until ‖b − A x‖ ≤ rtol ‖b‖ (the unpreconditioned residual; ``cg``'s
+    rtol and max_it). Returns (converged, CG iterations); not converged after max_it
+    iterations, on non-positive curvature or a failed solve.
 
     Non-positive curvature: KSPCG stops with DIVERGED_INDEFINITE_MAT when pᵀAp is 0 or
-    changes sign from its first iteration's, and DIVERGED_INDEFINITE_PC when rᵀM⁻¹r does; a
+    changes sign from the iteration before, and DIVERGED_INDEFINITE_PC when rᵀM⁻¹r does; a
     pᵀAp of one sign in every iteration is accepted by KSPCG, so a converged solve whose
     Lanczos matrix (its Ritz values, the same on every rank) is not positive definite — some
     pᵀAp ≤ 0, as M is positive definite — is reported not converged too. Collective."""
