@@ -176,15 +176,13 @@ def run_representations(sizes, cases):
 
 
 def table_representations(rows) -> str:
-    lines = ["| target | cells | representation | solve (s) | its | converged | solved | "
-             "W_s < 1e-2 | mean \\|Δψ\\| (rad) | energy |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['case']} | {r['n_cells']} | {r['representation']} | "
-                     f"{r['solve_s']:.2f} | {r['iterations']} | {r['converged']} | "
-                     f"{r['solved']} | {100 * r['frac_ws_lt_1e-2']:.2f} % | "
-                     f"{r['psi_err_mean']:.3f} | {r['energy']:.6g} |")
-    return "\n".join(lines)
+    return "\n".join(provenance.markdown_table(
+        ("target", "cells", "representation", "solve (s)", "its", "converged", "solved",
+         "W_s < 1e-2", "mean \\|Δψ\\| (rad)", "energy"), rows,
+        lambda r: (r["case"], r["n_cells"], r["representation"], f"{r['solve_s']:.2f}",
+                   r["iterations"], r["converged"], r["solved"],
+                   f"{100 * r['frac_ws_lt_1e-2']:.2f} %", f"{r['psi_err_mean']:.3f}",
+                   f"{r['energy']:.6g}")))
 
 
 def run_lam_bounds(sizes, lam_rests, tau=1.0):
@@ -213,17 +211,14 @@ def run_lam_bounds(sizes, lam_rests, tau=1.0):
 
 
 def table_lam_bounds(rows) -> str:
-    lines = ["| cells | λ₀ | λ bounds | time (s) | its | converged | solved | W_s < 1e-2 | "
-             "W_s < 1e-3 | λ min | λ max | cells on a bound |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        b = "none" if r["bounds"] is None else "λ ≤ 1"
-        lines.append(f"| {r['n_cells']} | {r['lam_rest']:g} | {b} | {r['time_s']:.1f} | "
-                     f"{r['iterations']} | {r['converged']} | {r['solved']} | "
-                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                     f"{r['lam_min']:.3f} | {r['lam_max']:.3f} | "
-                     f"{100 * r['frac_at_bounds']:.2f} % |")
-    return "\n".join(lines)
+    return "\n".join(provenance.markdown_table(
+        ("cells", "λ₀", "λ bounds", "time (s)", "its", "converged", "solved", "W_s < 1e-2",
+         "W_s < 1e-3", "λ min", "λ max", "cells on a bound"), rows,
+        lambda r: (r["n_cells"], f"{r['lam_rest']:g}", "none" if r["bounds"] is None else "λ ≤ 1",
+                   f"{r['time_s']:.1f}", r["iterations"], r["converged"], r["solved"],
+                   f"{100 * r['frac_ws_lt_1e-2']:.2f} %", f"{100 * r['frac_ws_lt_1e-3']:.2f} %",
+                   f"{r['lam_min']:.3f}", f"{r['lam_max']:.3f}",
+                   f"{100 * r['frac_at_bounds']:.2f} %")))
 
 
 def _cone_psi(res):
@@ -311,26 +306,43 @@ def _reach(r):
                                    else f" ({r['missing_reach']:.1f})")
 
 
+#: the columns the defect tables share after their first ones (:func:`_defect_cells`)
+_DEFECT_COLUMNS = ("time (s)", "its", "converged", "solved", "W_s < 1e-3", "W_s < 1e-2",
+                   "cells W_s ≥ 1e-3 (farthest, edges)", "mean \\|Δψ\\| r > 0.3 (°)",
+                   "99 % \\|Δψ\\| r > 0.3 (°)", "mean \\|Δψ\\| r > 0.5 (°)")
+
+
+def _defect_cells(r) -> tuple:
+    """The cells of :data:`_DEFECT_COLUMNS` of a row: a solve's, or the exact director's (no
+    solve, its ψ error 0)."""
+    ws = (f"{100 * r['frac_ws_lt_1e-3']:.2f} %", f"{100 * r['frac_ws_lt_1e-2']:.2f} %",
+          _reach(r))
+    if r["weight"] == "exact director":
+        return ("-",) * 4 + ws + ("0",) * 3
+    return (f"{r['time_s']:.1f}", r["iterations"], r["converged"], r["solved"], *ws,
+            f"{r['psi_mean_deg']:.2f}", f"{r['psi_p99_deg']:.2f}", f"{r['psi_far_deg']:.2f}")
+
+
 def table_defect(rows) -> str:
-    lines = ["| target | cells | Γ weight | Γ | time (s) | its | converged | solved | "
-             "W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
-             "mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
-             "mean \\|Δψ\\| r > 0.5 (°) | defect radius |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        if r["weight"] == "exact director":
-            lines.append(f"| {r['case']} | {r['n_cells']} | exact director (u = X) | - | - | - | "
-                         f"- | - | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                         f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | 0 | 0 | 0 | - |")
-            continue
-        rad = f"{r['defect_radius']:.3f}" if r["weight"] != "none" else "-"
-        lines.append(f"| {r['case']} | {r['n_cells']} | {r['weight']} | {r['Gamma']:g} | "
-                     f"{r['time_s']:.1f} | {r['iterations']} | {r['converged']} | "
-                     f"{r['solved']} | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | "
-                     f"{r['psi_mean_deg']:.2f} | {r['psi_p99_deg']:.2f} | "
-                     f"{r['psi_far_deg']:.2f} | {rad} |")
-    return "\n".join(lines)
+    def cells(r):
+        exact = r["weight"] == "exact director"
+        return (r["case"], r["n_cells"], "exact director (u = X)" if exact else r["weight"],
+                "-" if exact else f"{r['Gamma']:g}", *_defect_cells(r),
+                "-" if exact or r["weight"] == "none" else f"{r['defect_radius']:.3f}")
+
+    return "\n".join(provenance.markdown_table(
+        ("target", "cells", "Γ weight", "Γ", *_DEFECT_COLUMNS, "defect radius"), rows, cells))
+
+
+def _cone_solve(t, solve, defects, **extra) -> dict:
+    """The row (:func:`_defect_row`, then ``extra``) of ``solve()``, timed: the director inverse
+    of the cone ``t`` with Γ = 5e-4 weighted at its cone point (``defects``)."""
+    t0 = time.perf_counter()
+    res = solve()
+    dt = time.perf_counter() - t0
+    return {**_defect_row("cone", res.stats["n_cells"], "at the cone point", 5e-4, dt, res,
+                          _cone_psi(res), res.stats["defect_radius"],
+                          _missing(t, res.ws_cells, defects)), **extra}
 
 
 def run_defect_radii(n, radii):
@@ -342,15 +354,9 @@ def run_defect_radii(n, radii):
     h = director.mean_edge(t.mesh)
     for k in radii:
         prob = inverse.DirectorProblem(t, Lam, NU, defect_radius=k * h)
-        t0 = time.perf_counter()
-        res = prob.solve()
-        dt = time.perf_counter() - t0
-        row = _defect_row("cone", res.stats["n_cells"], "at the cone point", 5e-4, dt, res,
-                          _cone_psi(res), res.stats["defect_radius"],
-                          _missing(t, res.ws_cells, prob.defects))
-        row["radius_edges"] = k
+        row = _cone_solve(t, prob.solve, prob.defects, radius_edges=k)
         rows.append(row)
-        print(f"cone {row['n_cells']} radius {k:g} edges: {dt:.1f} s, W_s < 1e-3 "
+        print(f"cone {row['n_cells']} radius {k:g} edges: {row['time_s']:.1f} s, W_s < 1e-3 "
               f"{100 * row['frac_ws_lt_1e-3']:.2f} %", flush=True)
     return rows
 
@@ -381,70 +387,42 @@ def run_defect_gradings(sizes, specs):
                          "weight": "exact director", "frac_ws_lt_1e-3": float(np.mean(ws < 1e-3)),
                          "frac_ws_lt_1e-2": float(np.mean(ws < 1e-2)), "n_missing": miss[0],
                          "missing_reach": miss[1], "defect_radius": prob.defect_radius})
-            t0 = time.perf_counter()
-            res = inverse.solve_director(t, Lam, NU)
-            dt = time.perf_counter() - t0
-            row = _defect_row("cone", res.stats["n_cells"], "at the cone point", 5e-4, dt, res,
-                              _cone_psi(res), res.stats["defect_radius"],
-                              _missing(t, res.ws_cells, prob.defects))
-            row["grading"] = spec
+            row = _cone_solve(t, lambda: inverse.solve_director(t, Lam, NU), prob.defects,
+                              grading=spec)
             rows.append(row)
-            print(f"cone {row['n_cells']} grading {spec}: {dt:.1f} s, W_s < 1e-3 "
+            print(f"cone {row['n_cells']} grading {spec}: {row['time_s']:.1f} s, W_s < 1e-3 "
                   f"{100 * row['frac_ws_lt_1e-3']:.2f} %, mean |Δψ| r > 0.3 "
                   f"{row['psi_mean_deg']:.2f}°", flush=True)
     return rows
 
 
 def table_defect_gradings(rows) -> str:
-    lines = ["| cells | grading (ratio : radius) | director | time (s) | its | converged | "
-             "solved | W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
-             "mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
-             "mean \\|Δψ\\| r > 0.5 (°) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        g = r["grading"].replace(":", " : ")
-        if r["weight"] == "exact director":
-            lines.append(f"| {r['n_cells']} | {g} | exact (u = X) | - | - | - | - | "
-                         f"{100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                         f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | 0 | 0 | 0 |")
-            continue
-        lines.append(f"| {r['n_cells']} | {g} | solved | {r['time_s']:.1f} | "
-                     f"{r['iterations']} | {r['converged']} | {r['solved']} | "
-                     f"{100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | "
-                     f"{r['psi_mean_deg']:.2f} | {r['psi_p99_deg']:.2f} | "
-                     f"{r['psi_far_deg']:.2f} |")
-    return "\n".join(lines)
+    return "\n".join(provenance.markdown_table(
+        ("cells", "grading (ratio : radius)", "director", *_DEFECT_COLUMNS), rows,
+        lambda r: (r["n_cells"], r["grading"].replace(":", " : "),
+                   "exact (u = X)" if r["weight"] == "exact director" else "solved",
+                   *_defect_cells(r))))
 
 
 def table_defect_radii(rows) -> str:
-    lines = ["| cells | defect radius (edges) | defect radius | time (s) | its | converged | "
-             "solved | W_s < 1e-3 | W_s < 1e-2 | cells W_s ≥ 1e-3 (farthest, edges) | "
-             "mean \\|Δψ\\| r > 0.3 (°) | 99 % \\|Δψ\\| r > 0.3 (°) | "
-             "mean \\|Δψ\\| r > 0.5 (°) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['n_cells']} | {r['radius_edges']:g} | {r['defect_radius']:.3f} | "
-                     f"{r['time_s']:.1f} | {r['iterations']} | {r['converged']} | "
-                     f"{r['solved']} | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
-                     f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {_reach(r)} | "
-                     f"{r['psi_mean_deg']:.2f} | {r['psi_p99_deg']:.2f} | "
-                     f"{r['psi_far_deg']:.2f} |")
-    return "\n".join(lines)
+    return "\n".join(provenance.markdown_table(
+        ("cells", "defect radius (edges)", "defect radius", *_DEFECT_COLUMNS), rows,
+        lambda r: (r["n_cells"], f"{r['radius_edges']:g}", f"{r['defect_radius']:.3f}",
+                   *_defect_cells(r))))
 
 
 def table(rows) -> str:
-    head = ("| target | cells | λ-inverse solve (s) | its | solved | director solve (s) | its | "
-            "solved | W_s < 1e-2 | mean \\|Δψ\\| (rad) | director / λ (solve) | "
-            "director / λ (setup + solve) |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
-    lines = [head]
-    for r in rows:
-        a, d = r["lambda_inverse"], r["director_inverse"]
-        lines.append(f"| {r['case']} | {r['n_cells']} | {a['solve_s']:.2f} | {a['iterations']} | "
-                     f"{a['solved']} | {d['solve_s']:.2f} | {d['iterations']} | {d['solved']} | "
-                     f"{100 * d['frac_ws_lt_1e-2']:.2f} % | {d['psi_err_mean']:.3f} | "
-                     f"{r['ratio_solve']:.2f} | {r['ratio_total']:.2f} |")
-    return "\n".join(lines)
+    return "\n".join(provenance.markdown_table(
+        ("target", "cells", "λ-inverse solve (s)", "its", "solved", "director solve (s)", "its",
+         "solved", "W_s < 1e-2", "mean \\|Δψ\\| (rad)", "director / λ (solve)",
+         "director / λ (setup + solve)"), rows,
+        lambda r: (r["case"], r["n_cells"], f"{r['lambda_inverse']['solve_s']:.2f}",
+                   r["lambda_inverse"]["iterations"], r["lambda_inverse"]["solved"],
+                   f"{r['director_inverse']['solve_s']:.2f}",
+                   r["director_inverse"]["iterations"], r["director_inverse"]["solved"],
+                   f"{100 * r['director_inverse']['frac_ws_lt_1e-2']:.2f} %",
+                   f"{r['director_inverse']['psi_err_mean']:.3f}", f"{r['ratio_solve']:.2f}",
+                   f"{r['ratio_total']:.2f}")))
 
 
 def main():

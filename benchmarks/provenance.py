@@ -11,6 +11,8 @@ markdown document: it writes ``body`` between the markers ``<!-- name -->`` and
 ``<!-- /name -->`` of ``doc`` (appended when absent) and the sidecar ``docs/tables/<name>.json``,
 which also records the document and a hash of the block's text (``block_hash``), so that a
 block edited by hand after it was made is reported too.
+
+``markdown_table(columns, rows, cells)`` writes the lines of such a table.
 """
 from __future__ import annotations
 
@@ -24,6 +26,13 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def markdown_table(columns, rows, cells) -> list:
+    """The lines of a markdown table: the header of ``columns``, its separator, then one line
+    per row of ``rows`` with the cells ``cells(row)`` (each written by ``str``)."""
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns),
+            *("| " + " | ".join(map(str, cells(r))) + " |" for r in rows)]
 
 
 def _git(*args, root=ROOT):
