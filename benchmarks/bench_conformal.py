@@ -208,41 +208,43 @@ def _fmt(v, spec):
 
 
 def table(iso, other, drift=()) -> str:
+    tables = [
+        provenance.markdown_table(
+            ("cells", "Γ", "method", "time s", "Newton its", "Π", "mean σ₁/σ₂−1", "max σ₁/σ₂−1"),
+            [{**r, "Gamma": ratios["Gamma"]} for rows, ratios in iso for r in rows],
+            lambda r: (r["n_cells"], f"{r['Gamma']:g}", r["method"], f"{r['s']:.3f}", r["its"],
+                       _fmt(r["energy"], ".8e"), f"{r['dist_mean']:.2e}",
+                       f"{r['dist_max']:.2e}")),
+        provenance.markdown_table(
+            ("cells", "Γ", "inverse / LSCM (fem_morph)", "inverse / LSCM (libigl)",
+             "LSCM fem_morph / libigl", "LSCM node diff", "reference / conformal start",
+             "Π rel. diff"), [q for _, q in iso],
+            lambda q: (q["n_cells"], f"{q['Gamma']:g}", f"{q['inverse/lscm (fem_morph)']:.2f}",
+                       _fmt(q.get("inverse/lscm (libigl)"), ".2f"),
+                       _fmt(q.get("lscm fem_morph/libigl"), ".2f"),
+                       _fmt(q.get("node diff"), ".1e"), f"{q['reference/conformal start']:.2f}",
+                       f"{q['energy rel. diff']:.1e}"))]
+    if other:
+        tables.append(provenance.markdown_table(
+            ("case", "cells", "start", "time s", "Newton its", "Π", "above the lower", "solved",
+             "start spread"), other,
+            lambda r: (r["case"], r["n_cells"], r["start"], f"{r['s']:.2f}", r["its"],
+                       f"{r['energy']:.8e}",
+                       _fmt(None if r["above_best"] is None else 100 * r["above_best"], ".3f")
+                       + " %", r["solved"], _fmt(r["spread"], ".2g"))))
+    if drift:
+        tables.append(provenance.markdown_table(
+            ("cells", "Γ", "Newton its", "last move", "last inertia", "μ₁ at x₀", "μ₁ at x",
+             "relative change"), drift,
+            lambda d: (d["n_cells"], f"{d['Gamma']:g}", d["its"], f"{d['move']:.2e}",
+                       d["inertia"], f"{d['mu0']:.6e}", f"{d['mu1']:.6e}",
+                       f"{abs(d['mu1'] - d['mu0']) / abs(d['mu1']):.1e}")))
     out = [f"Machine: {platform.processor() or platform.machine()}, serial, "
            f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; "
            f"{'CPU (process) time' if CLOCK['name'] == 'cpu' else 'wall time'}, load average "
-           f"(1 min) {os.getloadavg()[0]:.1f} at the end.", "",
-           "| cells | Γ | method | time s | Newton its | Π | mean σ₁/σ₂−1 | max σ₁/σ₂−1 |",
-           "|---|---|---|---|---|---|---|---|"]
-    for rows, ratios in iso:
-        for r in rows:
-            out.append(f"| {r['n_cells']} | {ratios['Gamma']:g} | {r['method']} | {r['s']:.3f} | "
-                       f"{r['its']} | {_fmt(r['energy'], '.8e')} | {r['dist_mean']:.2e} | "
-                       f"{r['dist_max']:.2e} |")
-    out += ["", "| cells | Γ | inverse / LSCM (fem_morph) | inverse / LSCM (libigl) | "
-                "LSCM fem_morph / libigl | LSCM node diff | reference / conformal start | Π rel. diff |",
-            "|---|---|---|---|---|---|---|---|"]
-    for _, q in iso:
-        out.append(f"| {q['n_cells']} | {q['Gamma']:g} | {q['inverse/lscm (fem_morph)']:.2f} | "
-                   f"{_fmt(q.get('inverse/lscm (libigl)'), '.2f')} | "
-                   f"{_fmt(q.get('lscm fem_morph/libigl'), '.2f')} | "
-                   f"{_fmt(q.get('node diff'), '.1e')} | "
-                   f"{q['reference/conformal start']:.2f} | {q['energy rel. diff']:.1e} |")
-    if other:
-        out += ["", "| case | cells | start | time s | Newton its | Π | above the lower | "
-                    "solved | start spread |", "|---|---|---|---|---|---|---|---|---|"]
-        for r in other:
-            out.append(f"| {r['case']} | {r['n_cells']} | {r['start']} | {r['s']:.2f} | "
-                       f"{r['its']} | {r['energy']:.8e} | "
-                       f"{_fmt(None if r['above_best'] is None else 100 * r['above_best'], '.3f')}"
-                       f" % | {r['solved']} | {_fmt(r['spread'], '.2g')} |")
-    if drift:
-        out += ["", "| cells | Γ | Newton its | last move | last inertia | μ₁ at x₀ | μ₁ at x | "
-                    "relative change |", "|---|---|---|---|---|---|---|---|"]
-        for d in drift:
-            out.append(f"| {d['n_cells']} | {d['Gamma']:g} | {d['its']} | {d['move']:.2e} | "
-                       f"{d['inertia']} | {d['mu0']:.6e} | {d['mu1']:.6e} | "
-                       f"{abs(d['mu1'] - d['mu0']) / abs(d['mu1']):.1e} |")
+           f"(1 min) {os.getloadavg()[0]:.1f} at the end."]
+    for lines in tables:
+        out += ["", *lines]
     return "\n".join(out) + "\n"
 
 
