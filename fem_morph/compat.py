@@ -141,7 +141,6 @@ def mesh_from_gmsh(model, comm, gdim: int):
         if comm.rank == 0:
             model.remove()
         return mesh, facet_tags
-    cell_perm_array, ufl_mesh = gmshio.cell_perm_array, gmshio.ufl_mesh
     extract_geometry = gmshio.extract_geometry
     extract_topology = gmshio.extract_topology_and_markers
     tri, line = 2, 1  # gmsh element types: 3-node triangle, 2-node line
@@ -156,16 +155,60 @@ def mesh_from_gmsh(model, comm, gdim: int):
     else:
         cells, x = np.empty((0, 3), np.int64), np.empty((0, 3))
         facets, facet_values = np.empty((0, 2), np.int64), np.empty((0,), np.int32)
+    return mesh_from_arrays(comm, cells, x, gdim, facets, facet_values)
+
+
+def mesh_from_arrays(comm, cells, x, gdim: int, facets, facet_values):
+    """The triangle mesh of the nodes ``x`` (n, ≥ gdim) and ``cells`` (m, 3, node indices in
+    gmsh's order) given by the ranks of ``comm`` (rank 0 alone, as :func:`mesh_from_gmsh`
+    gives them) as a dolfinx mesh, with the MeshTags of the boundary ``facets`` (k, 2, node
+    indices) valued ``facet_values``. Collective."""
+    cell_perm_array, ufl_mesh = gmshio.cell_perm_array, gmshio.ufl_mesh
+    tri = 2  # gmsh element type: 3-node triangle
     domain = ufl_mesh(tri, gdim)
     cell_type = _cpp.mesh.to_type(str(domain.ufl_cell()))
-    mesh = create_mesh(comm, cells[:, cell_perm_array(cell_type, 3)], x[:, :gdim], domain)
-    del cells, x
+    mesh = create_mesh(comm, np.asarray(cells, np.int64)[:, cell_perm_array(cell_type, 3)],
+                       np.asarray(x, float)[:, :gdim], domain)
     tdim = mesh.topology.dim
     facet_type = _cpp.mesh.cell_entity_type(cell_type, tdim - 1, 0)
     entities, values = _cpp.io.distribute_entity_data(
-        mesh._mesh, tdim - 1, facets[:, cell_perm_array(facet_type, 2)], facet_values)
+        mesh._mesh, tdim - 1, np.asarray(facets, np.int64)[:, cell_perm_array(facet_type, 2)],
+        np.asarray(facet_values, np.int32))
     mesh.topology.create_connectivity(tdim - 1, tdim)
     facet_tags = meshtags_from_entities(mesh, tdim - 1, _cpp.graph.AdjacencyList_int32(entities),
                                         values.astype(np.int32))
     facet_tags.name = "Facet tags"
     return mesh, facet_tags
+
+
+def input_arrays(mesh, facet_tags, x=None) -> dict:
+    """The arrays ``mesh`` was made from (:func:`mesh_from_arrays`), gathered from its
+    partition onto every rank, in their input order (rank 0's, before the distribution):
+    ``cells`` (m, 3, input node indices), ``x`` (one row per input node: the rows ``x`` given
+    per local geometry node, default the mesh's coordinates), ``facets`` (k, 2, input node
+    indices, each sorted, rows sorted) with their ``facet_values`` from ``facet_tags``; and the
+    input index of each local geometry node (``node_index``) and of each local cell, ghosts
+    included (``cell_index``). Collective."""
+    comm, tdim = mesh.comm, mesh.topology.dim
+    x = mesh.geometry.x if x is None else np.asarray(x)
+    node_index = np.asarray(mesh.geometry.input_global_indices, np.int64)
+    n_own = owned_cells(mesh)
+    cell_index = np.asarray(mesh.topology.original_cell_index, np.int64)
+    mesh.topology.create_connectivity(tdim - 1, 0)
+    f2v = mesh.topology.connectivity(tdim - 1, 0)
+    v2n = vertex_to_node(mesh)
+    fv = np.array([f2v.links(f) for f in facet_tags.indices], np.int64).reshape(-1, 2)
+    parts = comm.allgather((node_index, x, cell_index[:n_own],
+                            node_index[cell_geometry_nodes(mesh)[:n_own]],
+                            np.sort(node_index[v2n[fv]], axis=1), facet_tags.values))
+    n_nodes = 1 + max(int(p[0].max(initial=-1)) for p in parts)
+    n_cells = 1 + max(int(p[2].max(initial=-1)) for p in parts)
+    X = np.zeros((n_nodes, x.shape[1]), x.dtype)
+    cells = np.zeros((n_cells, 3), np.int64)
+    for nodes, xp, cidx, cnodes, _, _ in parts:
+        X[nodes] = xp
+        cells[cidx] = cnodes
+    facets, first = np.unique(np.vstack([p[4] for p in parts]), axis=0, return_index=True)
+    facet_values = np.concatenate([p[5] for p in parts])[first]
+    return {"cells": cells, "x": X, "facets": facets, "facet_values": facet_values,
+            "node_index": node_index, "cell_index": cell_index}

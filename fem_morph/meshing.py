@@ -429,6 +429,27 @@ def mesh_domain(domain: Domain, n_triangles: int | None = None, h: float | None 
     return Sheet(mesh, domain, facet_tags, h_target, grading)
 
 
+def serial_copy(sheet: Sheet, x=None) -> tuple:
+    """The mesh of ``sheet`` held whole by each rank alone (``MPI.COMM_SELF``), made from the
+    arrays rank 0 distributed it from, gathered from the partition in their input order
+    (:func:`compat.input_arrays`), as :func:`mesh_domain` makes it from gmsh's: the mesh a
+    serial :func:`mesh_domain` call makes, node for node and cell for cell, without meshing
+    again. ``x``: the node coordinates it takes, one row per local geometry node of ``sheet``
+    (default the mesh's). Returns (the :class:`Sheet`, with the domain, h and grading of
+    ``sheet``; the index in it of each local geometry node of ``sheet``; of each local cell,
+    ghosts included). Collective."""
+    a = compat.input_arrays(sheet.mesh, sheet.facet_tags, x)
+    mesh, facet_tags = compat.mesh_from_arrays(MPI.COMM_SELF, a["cells"], a["x"],
+                                               sheet.mesh.geometry.dim, a["facets"],
+                                               a["facet_values"])
+    node_at = np.empty(len(a["x"]), np.int64)
+    node_at[mesh.geometry.input_global_indices] = np.arange(len(mesh.geometry.x))
+    cell_at = np.empty(len(a["cells"]), np.int64)
+    cell_at[mesh.topology.original_cell_index] = np.arange(len(a["cells"]))
+    return (Sheet(mesh, sheet.domain, facet_tags, sheet.h, sheet.grading),
+            node_at[a["node_index"]], cell_at[a["cell_index"]])
+
+
 def disk(radius: float = 1.0, n_triangles: int | None = None, h: float | None = None,
          embed_center: bool = True, **kw) -> Sheet:
     """A disk of ``radius`` about the origin, with a node at the centre (a defect's place)."""

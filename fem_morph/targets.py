@@ -63,8 +63,16 @@ def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None
     """Mesh ``domain`` in the plane and map every node by ``R(X) -> (n, 3)``; ``grading``: a
     :class:`meshing.Grading` of the edge length in the reference plane (kept on
     ``target.sheet``, and by :func:`at_resolution`)."""
-    sheet = meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed, comm=comm,
-                                grading=grading)
+    return from_sheet(meshing.mesh_domain(domain, n_triangles, h, gdim=3, embed=embed,
+                                          comm=comm, grading=grading),
+                      R, name, params, embed)
+
+
+def from_sheet(sheet: meshing.Sheet, R: Callable, name: str = "mapped",
+               params: dict | None = None, embed=()) -> Target:
+    """The target of a flat ``sheet`` (gdim 3, z = 0; meshed from its ``domain``, the
+    reference domain, with ``embed`` as nodes) with every node mapped by ``R(X) -> (n, 3)``:
+    what :func:`from_map` makes of the mesh it meshes."""
     mesh = sheet.mesh
     X = mesh.geometry.x[:, :2].copy()
     Y = np.asarray(R(X), dtype=float)
@@ -73,7 +81,22 @@ def from_map(domain: meshing.Domain, R: Callable, n_triangles: int | None = None
                           f"shape {Y.shape}")
     mesh.geometry.x[:] = Y
     meshing.check_mesh(mesh)
-    return Target(mesh, name, dict(params or {}), X, domain, R, tuple(map(tuple, embed)), sheet)
+    return Target(mesh, name, dict(params or {}), X, sheet.domain, R, tuple(map(tuple, embed)),
+                  sheet)
+
+
+def serial_copy(target: Target) -> tuple:
+    """An analytic ``target`` held whole by each rank alone (``MPI.COMM_SELF``): its mesh as
+    rank 0 distributed it (:func:`meshing.serial_copy`, nodes at the reference X), mapped by
+    its R as :func:`from_map` maps it, so the target a serial :func:`from_map` call makes,
+    without meshing again. Returns (the Target, the index in it of each local geometry node of
+    ``target``, of each local cell). Collective."""
+    if target.R is None or target.X is None:
+        raise TargetError(f"target '{target.name}' has no reference coordinates and map")
+    X = np.zeros((len(target.X), 3))
+    X[:, :2] = target.X
+    sheet, nodes, cells = meshing.serial_copy(target.sheet, X)
+    return from_sheet(sheet, target.R, target.name, target.params, target.embed), nodes, cells
 
 
 def at_resolution(target: Target, n_triangles: int, comm=None) -> Target:

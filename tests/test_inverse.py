@@ -647,33 +647,38 @@ def test_the_same_minimum_on_any_rank_count(case, request):
     assert np.allclose(l_w, l_s[idx], rtol=1e-6, atol=0.0), np.abs(l_w / l_s[idx] - 1).max()
 
 
-def test_the_serial_twin_is_the_same_mesh_or_none():
-    """The serial twin's maps (InverseProblem._twin_maps) match every node and cell of the
-    problem by its reference position: the target meshed again at the edge length it was
-    meshed with is the same mesh (every node found to 1e-12, the maps a permutation, λ and u
-    carried exactly), graded or not; a mesh of another size is refused (None), so the
-    partitioned solve runs instead of a solve on another mesh."""
-    for grading in (None, meshing.Grading(0.6, 0.5)):
-        t = targets.twister(1.0, 0.85, 0.5, n_triangles=600, comm=MPI.COMM_SELF,
-                            grading=grading)
-        prob = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
-        again = targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed,
-                                 comm=MPI.COMM_SELF, grading=t.sheet.grading)
-        twin = inverse.InverseProblem(again, directors.azimuthal(), 0.5, Gamma=5e-3)
-        nodes, cells = prob._twin_maps(twin)
-        assert nodes is not None, grading
-        assert sorted(nodes) == list(range(len(again.X))) and len(set(cells)) == len(cells)
-        assert np.array_equal(again.X[nodes], t.X)
-    other = targets.at_resolution(t, 700, comm=MPI.COMM_SELF)
-    far = inverse.InverseProblem(other, directors.azimuthal(), 0.5, Gamma=5e-3)
-    assert prob._twin_maps(far) == (None, None)
-    # the same cells, one node moved by 1e-9 (above the 1e-12 match): refused by position
-    moved = inverse.InverseProblem(
-        targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed, comm=MPI.COMM_SELF,
-                         grading=t.sheet.grading), directors.azimuthal(), 0.5, Gamma=5e-3)
-    assert prob._twin_maps(moved)[0] is not None
-    moved.target.X[len(moved.target.X) // 2] += 1e-9
-    assert prob._twin_maps(moved) == (None, None)
+@pytest.mark.mpi
+def test_the_serial_twin_is_the_serial_mesh():
+    """The serial twin's target (targets.serial_copy: the mesh rank 0 distributed, gathered
+    from the partition) is the mesh that gmsh makes of the same domain, edge length and grading
+    on one rank, bit for bit: node coordinates, reference X, cells, boundary tags (an inner
+    boundary, tag 2, too), graded or not, on any rank count. Its maps carry X and the cells
+    exactly (InverseProblem._twin_matches); one node moved by one ulp, or the cells permuted,
+    is refused, so the partitioned solve runs instead of a solve on another mesh."""
+    makes = [lambda g: targets.twister(1.0, 0.85, 0.5, n_triangles=600, grading=g),
+             lambda g: targets.paraboloid(1.0, 1.0, n_triangles=600, hole=0.3, grading=g)]
+    for make in makes:
+        for grading in (None, meshing.Grading(0.6, 0.5)):
+            t = make(grading)
+            copy, nodes, cells = targets.serial_copy(t)
+            again = targets.from_map(t.reference, t.R, h=t.sheet.h, embed=t.embed,
+                                     comm=MPI.COMM_SELF, grading=t.sheet.grading)
+            for a, b in ((copy.mesh.geometry.x, again.mesh.geometry.x), (copy.X, again.X),
+                         (copy.mesh.geometry.dofmap.array, again.mesh.geometry.dofmap.array),
+                         (copy.sheet.facet_tags.indices, again.sheet.facet_tags.indices),
+                         (copy.sheet.facet_tags.values, again.sheet.facet_tags.values)):
+                assert np.array_equal(a, b), (t.reference, grading)
+            assert (copy.sheet.h, copy.sheet.grading, copy.embed) == (t.sheet.h, grading, t.embed)
+            assert set(np.unique(copy.sheet.facet_tags.values)) == (
+                {1, 2} if isinstance(t.reference, meshing.Annulus) else {1})
+            assert np.array_equal(copy.X[nodes], t.X)
+    prob = inverse.InverseProblem(t, directors.azimuthal(), 0.5, Gamma=5e-3)
+    twin = inverse.InverseProblem(again, directors.azimuthal(), 0.5, Gamma=5e-3)
+    assert prob._twin_matches(twin, nodes, cells)
+    assert not prob._twin_matches(twin, nodes, np.roll(cells, 1))
+    k = len(again.X) // 2
+    again.X[k, 0] = np.nextafter(again.X[k, 0], np.inf)
+    assert not prob._twin_matches(twin, nodes, cells)
 
 
 def test_a_start_joins_only_an_earlier_minimum_of_equal_energy():

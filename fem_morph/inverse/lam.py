@@ -545,55 +545,46 @@ class InverseProblem(InverseStrategy):
         """This problem on the same mesh held whole by every rank (``MPI.COMM_SELF``), with the
         maps of this rank's geometry nodes and cells to the twin's: (twin, node map, cell map);
         None when it does not apply. It applies to a partitioned problem of fewer than
-        ``SERIAL_LEVELS_BELOW`` cells whose target can be meshed again (an analytic target and
-        director, :meth:`_not_sequenceable`; the edge length ``sheet.h`` and the grading it
-        was meshed with) and without ``lam_bounds``: gmsh meshes the reference domain at that
-        h and grading into the same mesh (checked: every node and cell of this rank found in
-        the twin at its reference position, to 1e-12 of the domain's size; else None). Built
-        once and kept, moved to the target's current map and parameters on every call.
-        Collective."""
+        ``SERIAL_LEVELS_BELOW`` cells of an analytic target and director
+        (:meth:`_not_sequenceable`) without ``lam_bounds``: the mesh rank 0 distributed, its
+        nodes and cells gathered from the partition in their input order and mapped by the
+        target's R (:func:`targets.serial_copy`), is the mesh a serial run meshes, node for
+        node (checked, :meth:`_twin_matches`; else None). Built once and kept, moved to the
+        target's current map and parameters on every call. Collective."""
         comm = self.mesh.comm
         n = comm.allreduce(compat.owned_cells(self.mesh))
-        t = self.target
         if (comm.size == 1 or n >= SERIAL_LEVELS_BELOW or self._not_sequenceable()
-                or t.sheet.h is None or self.lam_bounds is not None):
+                or self.lam_bounds is not None):
             return None
         twin = self._twin
         if twin is None:
             try:
-                prob = self._sibling(targets.from_map(
-                    t.reference, t.R, h=t.sheet.h, name=t.name, params=t.params, embed=t.embed,
-                    comm=MPI.COMM_SELF, grading=t.sheet.grading))
+                target, nodes, cells = targets.serial_copy(self.target)
+                prob = self._sibling(target)
                 prob._verdict = False
-            except Exception:  # noqa: BLE001 - meshing alone failed on this rank: no twin
+            except Exception:  # noqa: BLE001 - the copy failed on this rank: no twin
                 prob = None
             if not comm.allreduce(prob is not None, op=MPI.LAND):
                 self._twin = False
                 return None
-            nodes, cells = self._twin_maps(prob)
-            twin = self._twin = False if nodes is None else (prob, nodes, cells)
+            ok = self._twin_matches(prob, nodes, cells)
+            twin = self._twin = (prob, nodes, cells) if ok else False
         if twin is False:
             return None
         self._follow(twin[0])
         return twin
 
-    def _twin_maps(self, twin) -> tuple:
-        """(index in ``twin`` of each local geometry node, of each local cell) matched by the
-        reference position X of the nodes and of the cell centroids, or (None, None) when some
-        node or cell of some rank has no twin within 1e-12 of the domain's size. Collective."""
-        from scipy.spatial import cKDTree
-        X, Xt = self.target.X, twin.target.X
-        tol = 1e-12 * max(1.0, float(np.abs(Xt).max(initial=1.0)))
-        dn, nodes = cKDTree(Xt).query(X)
-        c = X[compat.cell_geometry_nodes(self.mesh)].mean(axis=1)
-        ct = Xt[compat.cell_geometry_nodes(twin.mesh)].mean(axis=1)
-        dc, cells = cKDTree(ct).query(c)
-        n_own = self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
-        ok = (n_own == compat.owned_cells(twin.mesh)
-              and float(np.max(dn, initial=0.0)) <= tol and float(np.max(dc, initial=0.0)) <= tol)
-        if not self.mesh.comm.allreduce(ok, op=MPI.LAND):
-            return None, None
-        return nodes, cells
+    def _twin_matches(self, twin, nodes, cells) -> bool:
+        """Whether ``nodes`` and ``cells`` (the index in ``twin`` of each local geometry node
+        and local cell) carry this mesh onto the twin's exactly: every node at the same
+        reference position X, bit for bit, and every cell with the same nodes in the same
+        order, on every rank; the twin has no other cells. Collective."""
+        ok = (self.mesh.comm.allreduce(compat.owned_cells(self.mesh))
+              == compat.owned_cells(twin.mesh)
+              and np.array_equal(twin.target.X[nodes], self.target.X)
+              and np.array_equal(compat.cell_geometry_nodes(twin.mesh)[cells],
+                                 nodes[compat.cell_geometry_nodes(self.mesh)]))
+        return self.mesh.comm.allreduce(bool(ok), op=MPI.LAND)
 
     def _solve_on_twin(self, twin, opt: InverseOptions) -> InverseResult | None:
         """The solve of :meth:`solve` made by every rank alone on the serial twin
