@@ -155,10 +155,10 @@ def mesh_from_gmsh(model, comm, gdim: int):
     else:
         cells, x = np.empty((0, 3), np.int64), np.empty((0, 3))
         facets, facet_values = np.empty((0, 2), np.int64), np.empty((0,), np.int32)
-    return mesh_from_arrays(comm, cells, x, gdim, facets, facet_values)
+    return mesh_from_gmsh_arrays(comm, cells, x, gdim, facets, facet_values)
 
 
-def mesh_from_arrays(comm, cells, x, gdim: int, facets, facet_values):
+def mesh_from_gmsh_arrays(comm, cells, x, gdim: int, facets, facet_values):
     """The triangle mesh of the nodes ``x`` (n, ≥ gdim) and ``cells`` (m, 3, node indices in
     gmsh's order) given by the ranks of ``comm`` (rank 0 alone, as :func:`mesh_from_gmsh`
     gives them) as a dolfinx mesh, with the MeshTags of the boundary ``facets`` (k, 2, node
@@ -182,7 +182,7 @@ def mesh_from_arrays(comm, cells, x, gdim: int, facets, facet_values):
 
 
 def input_arrays(mesh, facet_tags, x=None) -> dict:
-    """The arrays ``mesh`` was made from (:func:`mesh_from_arrays`), gathered from its
+    """The arrays ``mesh`` was made from (:func:`mesh_from_gmsh_arrays`), gathered from its
     partition onto every rank, in their input order (rank 0's, before the distribution):
     ``cells`` (m, 3, input node indices), ``x`` (one row per input node: the rows ``x`` given
     per local geometry node, default the mesh's coordinates), ``facets`` (k, 2, input node

@@ -439,9 +439,9 @@ def serial_copy(sheet: Sheet, x=None) -> tuple:
     ``sheet``; the index in it of each local geometry node of ``sheet``; of each local cell,
     ghosts included). Collective."""
     a = compat.input_arrays(sheet.mesh, sheet.facet_tags, x)
-    mesh, facet_tags = compat.mesh_from_arrays(MPI.COMM_SELF, a["cells"], a["x"],
-                                               sheet.mesh.geometry.dim, a["facets"],
-                                               a["facet_values"])
+    mesh, facet_tags = compat.mesh_from_gmsh_arrays(MPI.COMM_SELF, a["cells"], a["x"],
+                                                    sheet.mesh.geometry.dim, a["facets"],
+                                                    a["facet_values"])
     node_at = np.empty(len(a["x"]), np.int64)
     node_at[mesh.geometry.input_global_indices] = np.arange(len(mesh.geometry.x))
     cell_at = np.empty(len(a["cells"]), np.int64)
