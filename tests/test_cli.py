@@ -1,6 +1,7 @@
-"""The fem-morph command line end to end (subprocesses): a small scene serially and under
-mpirun -n 2 with every promised output, list/show, bad scenes, and a family run that is
-interrupted and resumed without recomputing finished members."""
+"""The fem-morph command line end to end: a small scene serially and under mpirun -n 2 with
+every promised output, a family run that is interrupted and resumed without recomputing
+finished members, and its progress lines (subprocesses: the process's exit status and stderr);
+list/show and bad scenes (in this process, ``fem_morph_cli``)."""
 import json
 import os
 import re
@@ -118,8 +119,8 @@ def check_chain_outputs(out):
     return d
 
 
-def test_list_names_every_bundled_scene():
-    p = run(CLI + ["list"])
+def test_list_names_every_bundled_scene(fem_morph_cli):
+    p = fem_morph_cli(["list"])
     assert p.returncode == 0, p.stderr
     for name in ("quickstart_cone", "twister_family", "paraboloid_family", "curved_to_curved",
                  "cone_activation"):
@@ -224,23 +225,23 @@ def test_family_killed_mid_run_keeps_finished_members(tmp_path):
     ("solve = ['inverse']\n[target]\nkind = 'file'\nfile = 'missing.obj'\n",
      "file 'missing.obj' not found"),
 ])
-def test_bad_scene_exits_1_with_message(tmp_path, text, message):
+def test_bad_scene_exits_1_with_message(tmp_path, text, message, fem_morph_cli):
     s = scene(tmp_path, text)
-    p = run(CLI + ["run", str(s), "--out", str(tmp_path / "o")])
+    p = fem_morph_cli(["run", str(s), "--out", str(tmp_path / "o")])
     assert p.returncode == 1
     assert message in p.stderr and "Traceback" not in p.stderr
 
 
-def test_bad_data_file_exits_1_with_message(tmp_path):
+def test_bad_data_file_exits_1_with_message(tmp_path, fem_morph_cli):
     (tmp_path / "flip.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 4 3\n")
     s = scene(tmp_path, "solve = ['inverse']\n[target]\nkind = 'file'\nfile = 'flip.obj'\n")
-    p = run(CLI + ["run", str(s), "--out", str(tmp_path / "o")])
+    p = fem_morph_cli(["run", str(s), "--out", str(tmp_path / "o")])
     assert p.returncode == 1
     assert "inconsistent orientation" in p.stderr and "Traceback" not in p.stderr
 
 
-def test_show_refuses_a_non_run_folder(tmp_path):
-    p = run(CLI + ["show", str(tmp_path)])
+def test_show_refuses_a_non_run_folder(tmp_path, fem_morph_cli):
+    p = fem_morph_cli(["show", str(tmp_path)])
     assert p.returncode == 1 and "no summary.json" in p.stderr
 
 

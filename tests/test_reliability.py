@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_run_store import run as run_store_run, scene, summary
+from test_run_store import scene, summary
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "fem_morph.cli"]
@@ -54,50 +54,46 @@ lambda_grid = 0
 """
 
 
-def run(args, timeout=300, env=ENV, cwd=ROOT):
-    return run_store_run(args, timeout=timeout, env=env, cwd=cwd)
-
-
 # ----------------------------------------------------------------------------- exit statuses
 @pytest.mark.parametrize("argv", [[], ["run"], ["run", "x.toml", "--stop-after", "two"],
                                   ["frobnicate"]])
-def test_command_line_errors_exit_1(argv):
-    p = run(CLI + argv, timeout=60)
+def test_command_line_errors_exit_1(argv, fem_morph_cli):
+    p = fem_morph_cli(argv)
     assert p.returncode == 1, (p.returncode, p.stderr)
     assert "error:" in p.stderr and "Traceback" not in p.stderr
 
 
-def test_quiet_is_silent_on_a_stop(tmp_path):
+def test_quiet_is_silent_on_a_stop(tmp_path, fem_morph_cli):
     s = scene(tmp_path, REV)
-    p = run(CLI + ["run", str(s), "--out", str(tmp_path / "o"), "-q", "--stop-after", "1"])
+    p = fem_morph_cli(["run", str(s), "--out", str(tmp_path / "o"), "-q", "--stop-after", "1"])
     assert p.returncode == 3, p.stderr
     assert p.stderr == "" and p.stdout == ""
 
 
-def test_show_on_a_stopped_family_does_not_say_solved(tmp_path):
+def test_show_on_a_stopped_family_does_not_say_solved(tmp_path, fem_morph_cli):
     s = scene(tmp_path, REV)
     out = tmp_path / "o"
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--stop-after", "1"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--stop-after", "1"])
     assert p.returncode == 3, p.stderr
     assert summary(out)["solved"] is None
-    text = run(CLI + ["show", str(out)]).stdout
+    text = fem_morph_cli(["show", str(out)]).stdout
     assert "status: stopped" in text
     assert "solved: True" not in text and "solved: not known (stopped: 1 of 2 members " \
         "finished)" in text, text
 
 
-def test_show_points_to_partial_folders(tmp_path):
+def test_show_points_to_partial_folders(tmp_path, fem_morph_cli):
     s = scene(tmp_path, REV)
     out = tmp_path / "o"
-    assert run(CLI + ["run", str(s), "--out", str(out), "-q", "--stop-after", "1"]).returncode \
+    assert fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--stop-after", "1"]).returncode \
         == 3
     (out / "members" / ".tau=1.0.partial").mkdir()          # a member being written, killed
-    text = run(CLI + ["show", str(out)]).stdout
+    text = fem_morph_cli(["show", str(out)]).stdout
     assert "members/.tau=1.0.partial" in text and "interrupted" in text, text
     # a first single run killed before its move: only the partial folder beside exists
     (tmp_path / ".first.partial").mkdir()
     (tmp_path / ".first.partial" / "run.log").write_text("started\n")
-    p = run(CLI + ["show", str(tmp_path / "first")])
+    p = fem_morph_cli(["show", str(tmp_path / "first")])
     assert p.returncode == 1
     assert str(tmp_path / ".first.partial") in p.stderr, p.stderr
 
@@ -135,7 +131,7 @@ def test_binary_stl_size_checked_against_its_header(tmp_path, n_header, n_data, 
     assert userdata.read_stl(good)[1].shape == (10, 3)
 
 
-def test_truncated_stl_target_exits_1_in_check_and_run(tmp_path):
+def test_truncated_stl_target_exits_1_in_check_and_run(tmp_path, fem_morph_cli):
     _binary_stl(tmp_path / "t.stl", 431, 10)
     s = scene(tmp_path, """
         name = "stl"
@@ -147,7 +143,7 @@ def test_truncated_stl_target_exits_1_in_check_and_run(tmp_path):
         png = false
         """)
     for cmd in (["check", str(s)], ["run", str(s), "--out", str(tmp_path / "o")]):
-        p = run(CLI + cmd)
+        p = fem_morph_cli(cmd)
         assert p.returncode == 1, (cmd, p.returncode, p.stderr[-1500:])
         assert "header gives 431 triangles" in p.stderr
 
@@ -157,7 +153,7 @@ def _lock(out):
     return out.parent / f".{out.name}.lock"
 
 
-def test_second_run_into_a_busy_folder_exits_1_naming_the_holder(tmp_path):
+def test_second_run_into_a_busy_folder_exits_1_naming_the_holder(tmp_path, fem_morph_cli):
     """Two processes: the second run into the folder of a running family is refused at once
     (exit 1, the holder's pid named) and touches nothing; a lock left by a killed run is
     stale: the next run says so, removes it, resumes the family and releases its own lock."""
@@ -177,20 +173,26 @@ def test_second_run_into_a_busy_folder_exits_1_naming_the_holder(tmp_path):
         before = sorted(p.name for p in (out / "members").iterdir()) \
             if (out / "members").exists() else []
         t1 = time.time()
-        b = run(CLI + ["run", str(s), "--out", str(out)] + many)
+        b = fem_morph_cli(["run", str(s), "--out", str(out)] + many)
         assert a.poll() is None, "the first run ended before the second was refused"
         assert b.returncode == 1, b.stderr[-2000:]
         assert f"pid {a.pid} on host {holder['host']}" in b.stderr and "is in use" in b.stderr
         assert "Traceback" not in b.stderr and time.time() - t1 < 60
         for p in before:  # the refused run removed nothing (members the first one wrote)
             assert (out / "members" / p).exists() or p.startswith(".")
-        c = run(CLI + ["run", str(s), "--out", str(out), "--set", "domain.n_triangles=9"])
+        c = fem_morph_cli(["run", str(s), "--out", str(out), "--set", "domain.n_triangles=9"])
         assert c.returncode == 1 and "is in use" in c.stderr, c.stderr[-2000:]
+        # the first run killed after a member is finished (moved out of its .partial folder):
+        # the stale-lock rerun below has one to skip
+        while a.poll() is None and time.time() - t0 < 120 and not any(
+                not q.name.startswith(".") for q in (out / "members").glob("*")):
+            time.sleep(0.1)
+        assert a.poll() is None, "the first run ended before it was killed"
     finally:
         a.kill()
         a.wait(timeout=60)
     assert _lock(out).exists()                      # a killed run leaves its lock: stale
-    d = run(CLI + ["run", str(s), "--out", str(out), "--stop-after", "1"] + many)
+    d = fem_morph_cli(["run", str(s), "--out", str(out), "--stop-after", "1"] + many)
     assert d.returncode == 3, d.stderr[-2000:]
     assert f"a stale lock of pid {a.pid} on host {holder['host']}" in d.stderr
     assert "(no such process) was removed" in d.stderr
@@ -198,11 +200,11 @@ def test_second_run_into_a_busy_folder_exits_1_naming_the_holder(tmp_path):
     assert not _lock(out).exists()                  # released at the end
 
 
-def test_a_lock_held_on_another_host_refuses_the_run(tmp_path):
+def test_a_lock_held_on_another_host_refuses_the_run(tmp_path, fem_morph_cli):
     s = scene(tmp_path, SINGLE)
     out = tmp_path / "o"
     _lock(out).write_text(json.dumps({"host": "node-elsewhere", "pid": 1, "argv": ["x"]}))
-    p = run(CLI + ["run", str(s), "--out", str(out)])
+    p = fem_morph_cli(["run", str(s), "--out", str(out)])
     assert p.returncode == 1, p.stderr[-2000:]
     assert "pid 1 on host node-elsewhere" in p.stderr and str(_lock(out)) in p.stderr
     assert not out.exists() and not (tmp_path / ".o.partial").exists()
@@ -210,35 +212,35 @@ def test_a_lock_held_on_another_host_refuses_the_run(tmp_path):
 
 
 # ----------------------------------------------------------------------------- what a rerun removes
-def test_a_rerun_keeps_a_run_nested_in_its_folder(tmp_path):
+def test_a_rerun_keeps_a_run_nested_in_its_folder(tmp_path, fem_morph_cli):
     """run A → nest; run B → nest/inner; run A → nest again: refused (exit 1), inner kept."""
     a = scene(tmp_path, SINGLE, "a.toml")
     b = scene(tmp_path, REV, "b.toml")
     nest = tmp_path / "nest"
-    p = run(CLI + ["run", str(a), "--out", str(nest), "-q"])
+    p = fem_morph_cli(["run", str(a), "--out", str(nest), "-q"])
     assert p.returncode == 0, p.stderr[-2000:]
     assert set(json.loads((nest / "manifest.json").read_text())["written"]) >= {
         "manifest.json", "summary.json", "run.log"}
-    p = run(CLI + ["run", str(b), "--out", str(nest / "inner"), "-q"])
+    p = fem_morph_cli(["run", str(b), "--out", str(nest / "inner"), "-q"])
     assert p.returncode == 0, p.stderr[-2000:]
     inner = sorted(q.name for q in (nest / "inner").rglob("*"))
     for extra in ([], ["--overwrite"], ["--set", "activate.thickness=0.06", "--overwrite"]):
-        p = run(CLI + ["run", str(a), "--out", str(nest), "-q"] + extra)
+        p = fem_morph_cli(["run", str(a), "--out", str(nest), "-q"] + extra)
         assert p.returncode == 1, (extra, p.stderr[-2000:])
         assert "holds inner, which no run into this folder wrote" in p.stderr
         assert sorted(q.name for q in (nest / "inner").rglob("*")) == inner
     shutil.move(str(nest / "inner"), str(tmp_path / "inner"))
-    p = run(CLI + ["run", str(a), "--out", str(nest), "-q"])
+    p = fem_morph_cli(["run", str(a), "--out", str(nest), "-q"])
     assert p.returncode == 0, p.stderr[-2000:]
 
 
-def test_overwrite_of_a_family_leaves_foreign_entries_or_refuses(tmp_path):
+def test_overwrite_of_a_family_leaves_foreign_entries_or_refuses(tmp_path, fem_morph_cli):
     s = scene(tmp_path, REV)
     out = tmp_path / "fam"
-    assert run(CLI + ["run", str(s), "--out", str(out), "-q"]).returncode == 0
+    assert fem_morph_cli(["run", str(s), "--out", str(out), "-q"]).returncode == 0
     (out / "notes.txt").write_text("mine")
     (out / "members" / "mine").mkdir()
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite", "--set",
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--overwrite", "--set",
                    "revolution.n_r=120"])
     assert p.returncode == 1, p.stderr[-2000:]
     assert "notes.txt, members/mine, which no run" in p.stderr
@@ -247,12 +249,12 @@ def test_overwrite_of_a_family_leaves_foreign_entries_or_refuses(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["", ".", "..", "../escape", "a/b", ".hidden"])
-def test_name_cannot_escape_or_equal_the_output_root(tmp_path, name):
+def test_name_cannot_escape_or_equal_the_output_root(tmp_path, name, fem_morph_cli):
     s = scene(tmp_path, REV)
     (tmp_path / "output" / "b").mkdir(parents=True)
     (tmp_path / "output" / "b" / "keep").write_text("x")
     for cmd in ("check", "run"):
-        p = run(CLI + [cmd, str(s), "--set", f"name={json.dumps(name)}"], cwd=tmp_path)
+        p = fem_morph_cli([cmd, str(s), "--set", f"name={json.dumps(name)}"], cwd=tmp_path)
         assert p.returncode == 1, (cmd, p.stderr[-2000:])
         assert "cannot be a run folder's name" in p.stderr
     assert (tmp_path / "output" / "b" / "keep").exists()
@@ -284,13 +286,13 @@ xdmf = false
     (SINGLE, "domain.radius=-1", "[domain] radius must be > 0 for shape = 'disk'; got -1"),
     (SINGLE, "domain.radius=0", "[domain] radius must be > 0"),
 ])
-def test_check_and_run_refuse_before_any_solve(tmp_path, text, setting, message):
+def test_check_and_run_refuse_before_any_solve(tmp_path, text, setting, message, fem_morph_cli):
     s = scene(tmp_path, text)
-    c = run(CLI + ["check", str(s), "--set", setting, "--out", str(tmp_path / "o")])
+    c = fem_morph_cli(["check", str(s), "--set", setting, "--out", str(tmp_path / "o")])
     assert c.returncode == 1, c.stdout[-1500:] + c.stderr[-1500:]
     assert message in c.stderr, c.stderr
     t0 = time.time()
-    r = run(CLI + ["run", str(s), "--set", setting, "--out", str(tmp_path / "o")])
+    r = fem_morph_cli(["run", str(s), "--set", setting, "--out", str(tmp_path / "o")])
     assert r.returncode == 1, r.stderr[-2000:]
     assert message in r.stderr and "Traceback" not in r.stderr
     assert time.time() - t0 < 60
@@ -309,11 +311,11 @@ def _octahedron_stl(path):
             f.write(struct.pack("<12fH", 0, 0, 0, *[c for i in t for c in V[i]], 0))
 
 
-def test_a_closed_surface_is_refused_by_check_and_run(tmp_path):
+def test_a_closed_surface_is_refused_by_check_and_run(tmp_path, fem_morph_cli):
     _octahedron_stl(tmp_path / "closed.stl")
     s = scene(tmp_path, INV.replace('kind = "cone"', 'kind = "file"\nfile = "closed.stl"'))
     for cmd in (["check", str(s)], ["run", str(s), "--out", str(tmp_path / "o")]):
-        p = run(CLI + cmd)
+        p = fem_morph_cli(cmd)
         assert p.returncode == 1, (cmd, p.stderr[-1500:])
         assert "a closed surface (no boundary edges)" in p.stderr
 
@@ -329,14 +331,14 @@ def _unwritable_folders(tmp_path):
     return out, imm
 
 
-def test_an_unwritable_output_folder_exits_1_before_any_solve(tmp_path):
+def test_an_unwritable_output_folder_exits_1_before_any_solve(tmp_path, fem_morph_cli):
     s = scene(tmp_path, SINGLE)
     folders, imm = _unwritable_folders(tmp_path)
     try:
         for out in folders:
-            c = run(CLI + ["check", str(s), "--out", str(out)])
+            c = fem_morph_cli(["check", str(s), "--out", str(out)])
             assert c.returncode == 1 and "cannot write into" in c.stderr, c.stderr[-1500:]
-            r = run(CLI + ["run", str(s), "--out", str(out)])
+            r = fem_morph_cli(["run", str(s), "--out", str(out)])
             assert r.returncode == 1, r.stderr[-2000:]
             assert "cannot write into" in r.stderr and "activat" not in r.stderr
     finally:
@@ -450,14 +452,14 @@ def test_an_error_on_one_rank_alone_ends_the_job(tmp_path):
     assert time.time() - t0 < 90
 
 
-def test_a_killed_rerun_does_not_make_earlier_outputs_foreign(tmp_path):
+def test_a_killed_rerun_does_not_make_earlier_outputs_foreign(tmp_path, fem_morph_cli):
     """A family's top-level outputs (lambda_family.png) survive a resume killed after it
     started (its manifest carries what earlier runs wrote): the next run is not refused."""
     s = scene(tmp_path, REV.replace("png = false", "png = true"))
     out = tmp_path / "o"
     many = ["--set", "family.values=[" + ", ".join(f"{0.025 * k:g}" for k in range(1, 41))
             + "]", "--set", "revolution.n_r=400"]
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--stop-after", "1"] + many)
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--stop-after", "1"] + many)
     assert p.returncode == 3 and (out / "lambda_family.png").exists(), p.stderr[-2000:]
     p = subprocess.Popen(CLI + ["run", str(s), "--out", str(out)] + many, cwd=ROOT, env=ENV,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -469,5 +471,5 @@ def test_a_killed_rerun_does_not_make_earlier_outputs_foreign(tmp_path):
     assert p.returncode != 0
     assert json.loads((out / "summary.json").read_text())["status"] == "running"
     assert "lambda_family.png" in json.loads((out / "manifest.json").read_text())["written"]
-    q = run(CLI + ["run", str(s), "--out", str(out), "-q", "--stop-after", "1"] + many)
+    q = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--stop-after", "1"] + many)
     assert q.returncode == 3, q.stderr[-2000:]

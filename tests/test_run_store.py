@@ -123,24 +123,24 @@ def target_stl(path, tg):
 
 # ----------------------------------------------------------------------------- the store
 @pytest.mark.slow
-def test_rerun_with_other_parameters_refused_unless_overwrite(tmp_path):
+def test_rerun_with_other_parameters_refused_unless_overwrite(tmp_path, fem_morph_cli):
     s = scene(tmp_path, FAMILY)
     out = tmp_path / "out"
-    first = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    first = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     assert first.returncode == NOT_SOLVED, first.stderr[-2000:]
     man = json.loads((out / "manifest.json").read_text())
     assert man["fingerprint"] == summary(out)["fingerprint"]
     assert man["resolved"]["scene"]["domain"]["n_triangles"] == 300
     before = stamps(out)
     # other parameters: refused, the differing key named, nothing touched
-    p = run(CLI + ["run", str(s), "--out", str(out), "--set", "domain.n_triangles=200"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "--set", "domain.n_triangles=200"])
     assert p.returncode == 1 and "Traceback" not in p.stderr
     assert "domain.n_triangles: 300 → 200" in p.stderr and "--overwrite" in p.stderr
-    p = run(CLI + ["run", str(s), "--out", str(out), "--set", "family.values=[0.0, 0.25, 0.5]"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "--set", "family.values=[0.0, 0.25, 0.5]"])
     assert p.returncode == 1 and "family.values: [0.0, 0.25] → [0.0, 0.25, 0.5]" in p.stderr
     assert stamps(out) == before
     # --overwrite with one member more: the two made with the same parameters are reused
-    p = run(CLI + ["run", str(s), "--out", str(out), "--set", "family.values=[0.0, 0.25, 0.5]",
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "--set", "family.values=[0.0, 0.25, 0.5]",
                    "--overwrite"])
     assert p.returncode == NOT_SOLVED, p.stderr[-2000:]
     assert "tau=0.0: finished before" in p.stderr and "tau=0.25: finished before" in p.stderr
@@ -152,7 +152,7 @@ def test_rerun_with_other_parameters_refused_unless_overwrite(tmp_path):
     assert len({m["fingerprint"] for m in fams}) == 3
     assert d["scene"]["family"]["values"] == [0.0, 0.25, 0.5]
     # --overwrite with another mesh: every member is made again, none of the old ones is left
-    p = run(CLI + ["run", str(s), "--out", str(out), "--set", "family.values=[0.0, 0.25]",
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "--set", "family.values=[0.0, 0.25]",
                    "--set", "domain.n_triangles=200", "--overwrite"])
     assert p.returncode in (0, NOT_SOLVED), p.stderr[-2000:]
     assert sorted(q.name for q in (out / "members").iterdir()) == ["tau=0.0", "tau=0.25"]
@@ -188,14 +188,14 @@ def test_resumed_family_equals_uninterrupted(tmp_path):
 
 
 @pytest.mark.slow
-def test_single_run_is_atomic(tmp_path):
+def test_single_run_is_atomic(tmp_path, fem_morph_cli):
     """A successful rerun leaves no file of the previous run (an inverse-only rerun after an
     inverse + activation); a run killed mid-way leaves the folder as it was."""
     s = scene(tmp_path, SINGLE)
     out = tmp_path / "out"
-    assert run(CLI + ["run", str(s), "--out", str(out), "-q"]).returncode in (0, NOT_SOLVED)
+    assert fem_morph_cli(["run", str(s), "--out", str(out), "-q"]).returncode in (0, NOT_SOLVED)
     assert (out / "activated.xdmf").exists() and (out / "positions.npz").exists()
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite", "--set",
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--overwrite", "--set",
                    "solve=['inverse']"])
     assert p.returncode in (0, NOT_SOLVED), p.stderr[-2000:]
     d = summary(out)
@@ -207,17 +207,18 @@ def test_single_run_is_atomic(tmp_path):
     kill_when(CLI + ["run", str(s), "--out", str(out), "--overwrite"], "activation:")
     assert stamps(out) == before
     assert (tmp_path / ".out.partial").is_dir()
-    assert "a later run into this folder was interrupted" in run(CLI + ["show", str(out)]).stdout
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite"])
+    shown = fem_morph_cli(["show", str(out)]).stdout
+    assert "a later run into this folder was interrupted" in shown
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--overwrite"])
     assert p.returncode in (0, NOT_SOLVED), p.stderr[-2000:]
     assert not (tmp_path / ".out.partial").exists() and (out / "activated.xdmf").exists()
     assert summary(out)["scene"]["solve"] == ["inverse", "activate"]
-    assert run(CLI + ["run", str(s), "--out", str(out), "-q"]).returncode in (0, NOT_SOLVED)
+    assert fem_morph_cli(["run", str(s), "--out", str(out), "-q"]).returncode in (0, NOT_SOLVED)
     log = (out / "run.log").read_text()  # one log across the reruns (the killed one too)
     assert log.count("scene 'single'") == 5
 
 
-def test_failed_run_records_the_error_and_keeps_the_last_results(tmp_path):
+def test_failed_run_records_the_error_and_keeps_the_last_results(tmp_path, fem_morph_cli):
     """A run that fails (an annulus pinned onto one outline: refused when the pin is built)
     into a finished folder: status failed, the error and step in summary.json and run.log,
     the finished results moved to previous/ (kept there across a second failure)."""
@@ -233,13 +234,13 @@ def test_failed_run_records_the_error_and_keeps_the_last_results(tmp_path):
               'file = "ann.stl"\n[director]\nname = "uniform"\n[output]\npng = false\n'
               'lambda_grid = 0\n')
     out = tmp_path / "out"
-    ok = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    ok = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     assert ok.returncode in (0, NOT_SOLVED), ok.stderr[-2000:]
     good = summary(out)
     assert good["status"] == "finished" and "flat.xdmf" in good["files"]
     pin = ["--set", "inverse.pin=true", "--set", "inverse.pin_outline='outline.csv'"]
     for _attempt in (1, 2):
-        p = run(CLI + ["run", str(s), "--out", str(out), "-q", "--overwrite"] + pin)
+        p = fem_morph_cli(["run", str(s), "--out", str(out), "-q", "--overwrite"] + pin)
         assert p.returncode == 1 and "2 boundary loops" in p.stderr, p.stderr[-2000:]
         assert "Traceback" not in p.stderr
         d = summary(out)
@@ -250,13 +251,14 @@ def test_failed_run_records_the_error_and_keeps_the_last_results(tmp_path):
         assert prev["status"] == "finished" and prev["fingerprint"] == good["fingerprint"]
         assert (out / "previous" / "flat.xdmf").exists() and not (out / "flat.xdmf").exists()
         assert "FAILED in step 'build inverse forms'" in (out / "run.log").read_text()
-    shown = run(CLI + ["show", str(out)])
+    shown = fem_morph_cli(["show", str(out)])
     assert shown.returncode == 0
     assert "status: failed" in shown.stdout and "2 boundary loops" in shown.stdout
     assert "previous/" in shown.stdout
 
 
-def test_a_bad_data_file_is_refused_before_the_run_and_a_changed_one_is_a_new_scene(tmp_path):
+def test_a_bad_data_file_is_refused_before_the_run_and_a_changed_one_is_a_new_scene(
+        tmp_path, fem_morph_cli):
     """A family of activations whose λ file has a negative value is refused before anything is
     written or solved (exit 1, no folder); with the file fixed it runs, and after the file is
     changed the rerun is refused (its contents are part of the fingerprint) until
@@ -267,29 +269,29 @@ def test_a_bad_data_file_is_refused_before_the_run_and_a_changed_one_is_a_new_sc
               'parameter = "thickness"\nvalues = [0.05, 0.1]\n[output]\npng = false\n'
               'xdmf = false\nlambda_grid = 0\n')
     out = tmp_path / "out"
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     assert p.returncode == 1 and "λ must be > 0" in p.stderr, p.stderr[-2000:]
     assert not out.exists()
     (tmp_path / "lam.csv").write_text("x,y,lambda\n0,0,0.9\n1,0,0.9\n0,1,0.9\n-1,-1,0.9\n")
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     assert p.returncode in (0, 2), p.stderr[-2000:]
     assert summary(out)["status"] == "finished"
     (tmp_path / "lam.csv").write_text("x,y,lambda\n0,0,0.8\n1,0,0.8\n0,1,0.8\n-1,-1,0.8\n")
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     assert p.returncode == 1 and "activate.lam_file (contents): changed" in p.stderr
 
 
-def test_show_reads_an_interrupted_family(tmp_path):
+def test_show_reads_an_interrupted_family(tmp_path, fem_morph_cli):
     s = scene(tmp_path, FAMILY)
     out = tmp_path / "out"
     kill_when(CLI + ["run", str(s), "--out", str(out)], "] 1/2 ")
-    p = run(CLI + ["show", str(out)])
+    p = fem_morph_cli(["show", str(out)])
     assert p.returncode == 0, p.stderr[-2000:]
     assert "interrupted" in p.stdout and "members/tau=0.0: converged=True" in p.stdout
 
 
 # ----------------------------------------------------------------------------- verdicts
-def test_unsolved_inverse_does_not_exit_0(tmp_path):
+def test_unsolved_inverse_does_not_exit_0(tmp_path, fem_morph_cli):
     """A sphere cap of radius 0.6 asked at 10 cells (7 made) from the azimuthal director: the
     minimisation converges, but W_s ≥ 0.01 in every cell (measured 0.043 in each): exit 4,
     said on stderr even with -q, in summary.json's warnings and in the inverse's verdict."""
@@ -297,7 +299,7 @@ def test_unsolved_inverse_does_not_exit_0(tmp_path):
               'kind = "sphere_cap"\nparams = {radius = 0.6, s_max = 1.0}\n[domain]\n'
               'n_triangles = 10\n[output]\npng = false\nxdmf = false\nlambda_grid = 0\n')
     out = tmp_path / "out"
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     d = summary(out)
     inv = d["results"]["inverse"]
     assert inv["stats"]["n_cells"] <= 10 and inv["stats"]["frac_ws_lt_1e-2"] == 0.0
@@ -306,44 +308,44 @@ def test_unsolved_inverse_does_not_exit_0(tmp_path):
     assert "not a solution" in p.stderr
     assert d["solved"] is False and d["steps"]["inverse"].startswith("not a solution")
     assert any("not a solution" in w for w in d["warnings"])
-    shown = run(CLI + ["show", str(out)]).stdout
+    shown = fem_morph_cli(["show", str(out)]).stdout
     assert "solved=False" in shown and "WARNING: the inverse minimum is not a solution" in shown
 
 
-def test_unconverged_solve_says_so_under_quiet(tmp_path):
+def test_unconverged_solve_says_so_under_quiet(tmp_path, fem_morph_cli):
     """An inverse solve stopped after one iteration: exit 2, and one line on stderr even with
     -q (a run that did not converge used to print nothing under -q)."""
     s = scene(tmp_path, FAMILY.replace("[family]\nvalues = [0.0, 0.25]\n", "")
               + "[inverse]\nmethod = 'lm'\nmax_it = 1\n")
     out = tmp_path / "out"
-    p = run(CLI + ["run", str(s), "--out", str(out), "-q"])
+    p = fem_morph_cli(["run", str(s), "--out", str(out), "-q"])
     assert p.returncode == 2, p.stderr
     assert "a solve did not converge: inverse: not converged (max_it 1 reached" in p.stderr
     d = summary(out)
     assert d["converged"] is False and d["steps"]["inverse"].startswith("not converged")
 
 
-def test_help_documents_exit_statuses_and_version():
-    p = run(CLI + ["--help"])
+def test_help_documents_exit_statuses_and_version(fem_morph_cli):
+    p = fem_morph_cli(["--help"])
     assert p.returncode == 0
     for code in ("0  finished", "1  bad scene", "2  a solve did not converge", "3  stopped",
                  "4  finished, but an inverse minimum is not a solution"):
         assert code in p.stdout, code
-    v = run(CLI + ["--version"])
+    v = fem_morph_cli(["--version"])
     import fem_morph
 
     assert v.returncode == 0 and v.stdout.strip() == f"fem-morph {fem_morph.__version__}"
 
 
-def test_check_prints_the_resolved_scene_and_chain(tmp_path):
+def test_check_prints_the_resolved_scene_and_chain(tmp_path, fem_morph_cli):
     s = scene(tmp_path, FAMILY)
-    p = run(CLI + ["check", str(s), "--set", "family.values=[0.0, 0.90001, 0.9]"])
+    p = fem_morph_cli(["check", str(s), "--set", "family.values=[0.0, 0.90001, 0.9]"])
     assert p.returncode == 0, p.stderr
     assert "valid" in p.stdout and "fingerprint:" in p.stdout
     assert "members/tau=0.9, members/tau=0.90001" in p.stdout
     assert "inverse: λ(x, y) for the target twister" in p.stdout
     assert '"n_triangles": 300' in p.stdout and '"Gamma": 0.005' in p.stdout  # defaults filled
-    bad = run(CLI + ["check", str(s), "--set", "material.nu=0.7"])
+    bad = fem_morph_cli(["check", str(s), "--set", "material.nu=0.7"])
     assert bad.returncode == 1 and "nu = 0.7 is outside [−1, ½]" in bad.stderr
 
 
@@ -383,7 +385,7 @@ def _nan_obj(path):
     ("overhang", "the target's projection on its best-fit plane folds"),
     ("not_run_folder", "is not empty and is not a fem-morph run folder"),
 ])
-def test_bad_input_gives_a_scene_level_message(tmp_path, case, expected):
+def test_bad_input_gives_a_scene_level_message(tmp_path, case, expected, fem_morph_cli):
     text = 'name = "bad"\nsolve = ["inverse"]\n[target]\nkind = "cone"\n[domain]\n' \
         'n_triangles = 40\n[output]\npng = false\nxdmf = false\nlambda_grid = 0\n'
     out = tmp_path / "out"
@@ -413,7 +415,7 @@ def test_bad_input_gives_a_scene_level_message(tmp_path, case, expected):
         (out / "thesis.tex").write_text("keep me")
     if target is None:
         target = scene(tmp_path, text)
-    p = run(CLI + ["run", str(target), "--out", str(out), "-q"])
+    p = fem_morph_cli(["run", str(target), "--out", str(out), "-q"])
     assert p.returncode == 1, (p.returncode, p.stderr[-2000:])
     assert expected in p.stderr, p.stderr[-2000:]
     assert "Traceback" not in p.stderr and "flat_xy" not in p.stderr
@@ -421,8 +423,8 @@ def test_bad_input_gives_a_scene_level_message(tmp_path, case, expected):
     if case == "not_run_folder":
         assert (out / "thesis.tex").read_text() == "keep me"
     if case in ("two_pieces", "nan_obj"):  # fem-morph check reads the mesh as a run would
-        q = run(CLI + ["check", str(target)])
+        q = fem_morph_cli(["check", str(target)])
         assert q.returncode == 1 and expected in q.stderr, q.stderr[-2000:]
     if case == "nu":  # meant: accepted
-        q = run(CLI + ["check", str(target), "--set", "material.nu_outside_range=true"])
+        q = fem_morph_cli(["check", str(target), "--set", "material.nu_outside_range=true"])
         assert q.returncode == 0, q.stderr
