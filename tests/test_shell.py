@@ -447,7 +447,7 @@ def test_options_hold_the_newton_options_and_keywords_are_checked(small_mesh):
         a.step = 0.1
     o = options_of(shell.ActivationOptions, a, dict(max_it=7, step=0.1))
     assert (o.minimise.max_it, o.minimise.gtol, o.step) == (7, 1e-10, 0.1)
-    assert (a.minimise.max_it, a.step) == (100, 0.25)  # the defaults untouched
+    assert (a.minimise.max_it, a.step) == (100, shell.activation.PATH_STEP)  # defaults untouched
     args = (small_mesh, directors.azimuthal(), 0.5, 0.9, T)
     with pytest.raises(shell.ShellInputError, match="'stepp'"):
         shell.activate(*args, stepp=0.1)

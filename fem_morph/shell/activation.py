@@ -56,6 +56,14 @@ from .energy import (
 # Newton steps as with exact ones (0.1 took up to 4 more), the finest 3–4 factorisations (one
 # the saddle check) instead of 8–10, with 2–10 CG iterations a step
 REUSE_CG, REUSE_RTOL = 15, 1e-2
+# the path from flat: first step in t, largest step (the step grows by 1.5× after easy steps).
+# The first step leaves the flat saddle and the path picks the branch: with 0.25 / 0.5 the
+# 3 054-cell τ = 0.75 twister b̄ design's first step failed (100 Newton steps, then TAO) and the
+# activation took 31 CPU s, with 0.05 / 0.25 11.8 s to the same state; on 600–2 400-cell cones
+# and caps the same or a lower minimum (Λ = 0.6, ν = ½: Π 1.9 % lower at 1 200 cells), in up to
+# 4× less time (docs/shell.md "Activation path"). On the coarsest level of mesh sequencing
+# 0.05 (was 0.1) found the lower of two states of the ν = 0, Λ = 0.7 cone
+PATH_STEP, PATH_STEP_MAX = 0.05, 0.25
 
 
 @dataclass(frozen=True)
@@ -67,9 +75,10 @@ class ActivationOptions:
     start shape (callable R(xy) → (n, 3) or an (n_owned, 3) array) instead of flat [None];
     ``perturbation``/``seed`` the symmetry-breaking z perturbation added to the start (0 to
     disable) [0.01, 0]; ``keep_states`` keeps every accepted state [False];
-    ``step``/``step_min``/``step_max`` the adaptive step in t [0.25, 1e-3, 0.5], ``t_values`` a
-    fixed list of t instead; ``easy_iterations`` a step that converged in fewer Newton
-    iterations grows the step [8]; ``predictor`` starts each step from a prediction: True
+    ``step``/``step_min``/``step_max`` the adaptive step in t [PATH_STEP = 0.05, 1e-3,
+    PATH_STEP_MAX = 0.25]: the path from flat starts short (it picks the branch, and its first
+    step leaves the flat saddle), ``t_values`` a fixed list of t instead; ``easy_iterations``
+    a step that converged in fewer Newton iterations grows the step by 1.5× [8]; ``predictor`` starts each step from a prediction: True
     the Euler tangent of the first accepted state for the second step (−H⁻¹ ∂g/∂t, one
     factorisation: :func:`shell.energy.tangent_predict`), then the secant of the last two
     accepted states; "tangent" or "secant" one of them throughout; False none [True];
@@ -107,9 +116,9 @@ class ActivationOptions:
     perturbation: float = 0.01
     seed: int = 0
     keep_states: bool = False
-    step: float = 0.25
+    step: float = PATH_STEP
     step_min: float = 1e-3
-    step_max: float = 0.5
+    step_max: float = PATH_STEP_MAX
     t_values: list | None = None
     easy_iterations: int = 8
     predictor: object = True
@@ -154,10 +163,6 @@ AUTO_COARSEST = 600  # ... starting from a path on about this many triangles
 # iterations); from 1 245 cells it reached the whole path's state in 7 iterations
 AUTO_COARSEST_KOITER = 1200
 AUTO_RATIO = 6.0  # ... refining by at most this factor in cell count per level
-# path steps on the coarsest level (first, largest): from 0.1 to 0.05, the 1 245-cell ν = 0,
-# Λ = 0.7 cone (t = 0.01) reached the lower of two states (Π 27 % lower, 7 instead of 40 Newton
-# steps on 4.5k cells) and the 18k cone and the ν = −1 cap took fewer steps (docs/shell.md)
-COARSE_STEP, COARSE_STEP_MAX = 0.05, 0.25
 
 
 def auto_levels(n_cells: int, coarsest: int = AUTO_COARSEST) -> list[int]:
@@ -217,6 +222,11 @@ def _cell_areas(mesh) -> np.ndarray:
 # ----------------------------------------------------------------------------- activation
 POOR_ANGLE_DEG = 10.0  # activate() warns (in the reason) on flat meshes with smaller angles
 SADDLE_ESCAPES = 3  # an activation that ends at a saddle leaves it along a negative direction
+# ... when the saddle has at most this many negative directions; more mean the path never left
+# the flat state, and the path is rerun from flat instead (measured: saddles the path nearly
+# passed had 1–2; the 600-cell disk's flat saddle, perturbation 1e-9, has 142, and leaving it
+# along one of them at t = 1 reached a stable state 51.6° off the cone, Π 3.1× the cone's)
+SADDLE_ESCAPE_MAX = 10
 SADDLE_TRIES = 2  # ... then path restarts (new perturbation)
 
 
@@ -259,10 +269,12 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     (:func:`minimise.negative_curvature`, one LDLᵀ factorisation). Newton stops on a small
     gradient, so it can stop at a saddle — measured: a 600-cell azimuthal disk started with a
     perturbation of 1e-9 stays on the flat saddle (121 negative directions) and "converges".
-    Then the state leaves the saddle along its direction of negative curvature and is
-    minimised again (:func:`minimise.escape_saddle`, up to SADDLE_ESCAPES times); if that
-    fails, the path is run again from flat with a perturbation of at least 0.01 and a new
-    seed, up to SADDLE_TRIES times; a state that is still a saddle is marked not converged.
+    Then, if the saddle has at most SADDLE_ESCAPE_MAX negative directions, the state leaves
+    it along its direction of negative curvature and is minimised again
+    (:func:`minimise.escape_saddle`, up to SADDLE_ESCAPES times); if that fails, or the saddle
+    has more (the path never left the flat state), the path is run again from flat with a
+    perturbation of at least 0.01 and a new seed, up to SADDLE_TRIES times; a state that is
+    still a saddle is marked not converged.
 
     ``branches``: the path from flat can end on a metastable branch, a true minimum that the
     saddle check cannot see — measured: oval cones 7° off with Π 14–23 % above the circular
@@ -434,7 +446,7 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
     if n_neg != 0:
         n_neg = negative_curvature(res.shell.problem)
     found, tries, escapes = n_neg, 0, 0
-    if n_neg > 0:
+    if 0 < n_neg <= SADDLE_ESCAPE_MAX:
         n_neg, escapes = _escape(res, opt)
     while n_neg > 0 and tries < SADDLE_TRIES:
         tries += 1
@@ -712,12 +724,8 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
     below = newton if opt.path_rtol is None else newton.but(rtol=max(newton.rtol,
                                                                      opt.path_rtol))
     d0, lam0 = on_level(levels[0])
-    # the branch is chosen on the coarse path, and steps there are cheap: take them short
-    # (a 600-cell azimuthal disk with λ = 0.85 + 0.05 r² reaches a 2.3× higher-energy state,
-    # β = 62.8° instead of 56.1°, with step 0.25 from flat; step 0.1 finds the lower one)
-    coarse_opt = opt.but(step=min(opt.step, COARSE_STEP),
-                         step_max=min(opt.step_max, COARSE_STEP_MAX),
-                         coarse=None, bending=sh.bending, stretch=sh.stretch,
+    # the branch is chosen on the coarse path (its steps: ``opt``'s, short by default)
+    coarse_opt = opt.but(coarse=None, bending=sh.bending, stretch=sh.stretch,
                          bbar=bbar_on(levels[0]), keep_factor=False, minimise=below)
     cres = activate_path(levels[0], d0, nu, lam0, thickness, coarse_opt)  # (factor freed)
     info = [{"n_cells": cres.shell.n_cells_global, "path": True, "iterations": cres.iterations,
