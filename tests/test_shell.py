@@ -326,15 +326,18 @@ def test_thin_sheet_follows_the_path_thick_then_thins():
 @pytest.mark.parametrize("Lambda", [0.8, 0.7])
 def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     """An azimuthal disk (830 cells) at Λ = 0.8 or 0.7, ν = ½, t = 0.01. With the hinge model
-    the λ path followed at t = 0.01 itself (``branches=1``) ends on a metastable state, a true
-    minimum that the saddle check cannot see: measured Π 22.7 % / 14.1 % above the state
-    followed at t = 0.03 and thinned (``auto_thickness_path(0.01, start=0.03)``), both circular
-    cones (0.15° / 0.10° and 0.15° / 0.19° below arcsin Λ^(3/2); they differ at the tip). With
-    the Koiter model both paths end circular too (0.02° / 0.04° and 0.04° / 0.03° off), the
-    second 4.6 % / 3.8 % lower in Π; the default follows both and keeps the lower (measured
-    again: hinge 0.15° / 0.15° and 0.10° / 0.19°, the Koiter default 0.044° and 0.033°).
-    Tolerances: 0.4° on the hinge's angles, 0.15° on the default's, the hinge's energy gap asserted > 10 % so that the test sees the
-    metastable state, the kept state lower by > BRANCH_MARGIN."""
+    and long path steps (first 0.25, at most 0.5) the λ path followed at t = 0.01 itself
+    (``branches=1``) ends on a metastable state, a true minimum that the saddle check cannot
+    see: measured Π 22.7 % / 14.1 % above the state followed at t = 0.03 and thinned
+    (``auto_thickness_path(0.01, start=0.03)``), both circular cones (0.15° / 0.10° and 0.15° /
+    0.19° below arcsin Λ^(3/2); they differ at the tip). With the default short steps (first
+    0.05, at most 0.25) the path at t = 0.01 reaches the thinned path's state (Π equal to 2e-14
+    at both Λ). With the Koiter model the default follows both paths and keeps the lower:
+    measured, at Λ = 0.8 the first path already reaches it (the two equal to 4e-16), at 0.7
+    the second is 1.8 % lower (0.044° and 0.033° off). Tolerances: 0.4° on the hinge's angles,
+    0.15° on the default's; the long-step energy gap asserted > 10 % so that the test sees the
+    metastable state; the short-step state equal to the thinned one to 1e-9 (Newton's
+    tolerance, far below the 14–23 % gap); the kept state the lower of the two."""
     mesh = meshing.disk(1.0, n_triangles=800, embed_center=True)
     beta = float(rv.cone_angle(Lambda, 0.5))
     assert shell.auto_thickness_path(0.01, start=0.03) == pytest.approx([0.03, 0.01])
@@ -342,17 +345,23 @@ def test_strong_cone_from_a_thicker_path_is_circular(Lambda):
     def err(r):
         return math.degrees(abs(analysis.cone_angle(r.positions, mesh.comm) - beta))
 
-    one = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=1,
-                         bending="hinge")
-    thick = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, bending="hinge",
+    args = (mesh, directors.azimuthal(), 0.5, Lambda, 0.01)
+    long = shell.activate(*args, branches=1, bending="hinge", step=0.25, step_max=0.5)
+    one = shell.activate(*args, branches=1, bending="hinge")
+    thick = shell.activate(*args, bending="hinge",
                            thickness_path=shell.auto_thickness_path(0.01, start=0.03))
-    assert one.converged and thick.converged, (one.reason, thick.reason)
-    assert one.energy > 1.1 * thick.energy, (one.energy, thick.energy)
-    assert err(one) < 0.4 and err(thick) < 0.4, (err(one), err(thick))
+    assert long.converged and one.converged and thick.converged, \
+        (long.reason, one.reason, thick.reason)
+    assert long.energy > 1.1 * thick.energy, (long.energy, thick.energy)
+    assert one.energy == pytest.approx(thick.energy, rel=1e-9), (one.energy, thick.energy)
+    assert err(long) < 0.4 and err(thick) < 0.4, (err(long), err(thick))
     # the default (Koiter; branches="auto" → 2 on a direct path) follows both, keeps the lower
-    d = shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01)
-    assert d.converged and d.branches["kept"] == "second", (d.reason, d.branches)
-    assert d.branches["first"]["energy"] > (1 + shell.BRANCH_MARGIN) * d.energy
+    d = shell.activate(*args)
+    assert d.converged, d.reason
+    first, second = d.branches["first"]["energy"], d.branches["second"]["energy"]
+    assert d.energy <= min(first, second) * (1 + 1e-12), (d.energy, d.branches)
+    if d.branches["kept"] == "second":
+        assert first > (1 + shell.BRANCH_MARGIN) * d.energy, d.branches
     assert err(d) < 0.15, err(d)
     with pytest.raises(shell.ShellInputError, match="branches must be 1, 2 or 'auto'"):
         shell.activate(mesh, directors.azimuthal(), 0.5, Lambda, 0.01, branches=3)
