@@ -59,10 +59,11 @@ REUSE_CG, REUSE_RTOL = 15, 1e-2
 # the path from flat: first step in t, largest step (the step grows by 1.5× after easy steps).
 # The first step leaves the flat saddle and the path picks the branch: with 0.25 / 0.5 the
 # 3 054-cell τ = 0.75 twister b̄ design's first step failed (100 Newton steps, then TAO) and the
-# activation took 31 CPU s, with 0.05 / 0.25 11.8 s to the same state; on 600–2 400-cell cones
-# and caps the same or a lower minimum (Λ = 0.6, ν = ½: Π 1.9 % lower at 1 200 cells), in up to
-# 4× less time (docs/shell.md "Activation path"). On the coarsest level of mesh sequencing
-# 0.05 (was 0.1) found the lower of two states of the ν = 0, Λ = 0.7 cone
+# activation took 31 CPU s, with 0.05 / 0.25 12–13 s to the same state; on 600–2 400-cell cones
+# and caps and the 3k twister designs the same or a lower minimum (Λ = 0.7, ν = 0: Π 8.7 %
+# lower at 2 400 cells), in the same or up to 11× less time (docs/shell.md "The path's first
+# step"). On the coarsest level of mesh sequencing 0.05 (was 0.1) found the lower of two
+# states of the ν = 0, Λ = 0.7 cone
 PATH_STEP, PATH_STEP_MAX = 0.05, 0.25
 
 
