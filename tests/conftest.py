@@ -86,3 +86,20 @@ def fem_morph_cli(capfd, monkeypatch):
         return subprocess.CompletedProcess(["fem-morph"] + argv, status, out, err)
 
     return call
+
+
+@pytest.fixture
+def cg_steps(monkeypatch):
+    """A counter of the Newton steps solved by CG on an earlier factorisation
+    (``minimise.newton._pcg`` calls that converged): ``cg_steps["n"]``, reset by the test at
+    will."""
+    from fem_morph.minimise import newton
+
+    pcg, used = newton._pcg, {"n": 0}
+
+    def count(*a, **k):
+        ok, its = pcg(*a, **k)
+        used["n"] += bool(ok)
+        return ok, its
+    monkeypatch.setattr(newton, "_pcg", count)
+    return used

@@ -463,7 +463,7 @@ def _condensable(comm=MPI.COMM_WORLD, condense=True):
 
 
 @pytest.mark.mpi
-def test_reuse_through_the_condensed_solve_reaches_the_uncondensed_minimiser(monkeypatch):
+def test_reuse_through_the_condensed_solve_reaches_the_uncondensed_minimiser(cg_steps):
     """CG steps whose preconditioner is the condensed factorisation (Schur complement on u,
     :mod:`condensation`) against exact Newton on the whole Hessian (a private LU, no
     condensation, no reuse): the same minimiser. Each stops at ‖g‖ ≤ 1e-9 or on the Newton
@@ -471,13 +471,6 @@ def test_reuse_through_the_condensed_solve_reaches_the_uncondensed_minimiser(mon
     λ_min(H) to first order, λ_min(H) = 0.0118 at the minimiser (measured, dense
     eigenvalues; 0.01 taken). (A tighter gtol with dtol 0 is below what the line search on Π
     resolves: a step's decrease ½ gᵀH⁻¹g is then under Π's round-off and the run may stall.)"""
-    pcg, used = newton._pcg, {"cg": 0}
-
-    def count(*a, **k):
-        ok, its = pcg(*a, **k)
-        used["cg"] += bool(ok)
-        return ok, its
-    monkeypatch.setattr(newton, "_pcg", count)
     runs = {}
     for name, condense, kw in (("reuse", True, {"reuse": 15, "reuse_rtol": 1e-2}),
                                ("exact", False, {})):
@@ -488,7 +481,7 @@ def test_reuse_through_the_condensed_solve_reaches_the_uncondensed_minimiser(mon
             assert problem._direct_of == "condensed"
         runs[name] = (w, res)
         problem.release()
-    assert used["cg"] > 0 and runs["reuse"][1].linear_iterations > 0, used
+    assert cg_steps["n"] > 0 and runs["reuse"][1].linear_iterations > 0, cg_steps
     (w1, r1), (w0, r0) = runs["reuse"], runs["exact"]
     n = w0.function_space.dofmap.index_map.size_local * w0.function_space.dofmap.index_map_bs
     diff = MPI.COMM_WORLD.allreduce(float(np.max(np.abs(w1.x.array[:n] - w0.x.array[:n]),

@@ -699,29 +699,19 @@ def test_reused_factorisations_reach_the_exact_newton_shape_and_stay_honest(monk
 
 
 @pytest.mark.mpi
-def test_reused_factorisations_under_mpi_match_serial(monkeypatch):
+def test_reused_factorisations_under_mpi_match_serial(cg_steps):
     """Under mpirun -n 2: the Koiter cone on 4.5k cells (path on 1245, Newton on 4571 with CG
     on an earlier LDLᵀ, ``reuse``) on 2 ranks and on COMM_SELF reach the same state: energies
     equal to 1e-9 relative and β to 1e-3° (the tolerances of the hinge test above; both solves
     stop at ‖g‖ ≤ 1e-8 of the level's first gradient), CG used on both."""
-    from fem_morph.minimise import newton
-
-    used = {"n": 0}
-    pcg = newton._pcg
-
-    def count(*a, **k):
-        ok, its = pcg(*a, **k)
-        used["n"] += bool(ok)
-        return ok, its
-    monkeypatch.setattr(newton, "_pcg", count)
     out = {}
     for name, c in (("world", MPI.COMM_WORLD), ("self", MPI.COMM_SELF)):
-        used["n"] = 0
+        cg_steps["n"] = 0
         mesh = meshing.disk(1.0, n_triangles=4500, comm=c)
         r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T)
         assert r.converged and len(r.levels) == 2, (r.reason, r.levels)
         assert r.negative_curvature == 0
-        out[name] = (r.energy, analysis.cone_angle(r.positions, c), used["n"])
+        out[name] = (r.energy, analysis.cone_angle(r.positions, c), cg_steps["n"])
         r.close()
     (e_w, b_w, n_w), (e_s, b_s, n_s) = out["world"], out["self"]
     assert n_w > 0 and n_s > 0, (n_w, n_s)
