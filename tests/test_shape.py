@@ -315,6 +315,71 @@ def test_equilibrium_sensitivity_is_the_derivative_of_the_equilibrium(twister_de
     J.release()
 
 
+def test_sensitivity_columns_are_the_assembled_derivative(twister_design):
+    """The products' per-cell columns (S, the stretch part as a matrix against a DG0 trial
+    function; B_q, the bending part's 15-vectors from one vector assembled with δs = 1) against
+    the derivatives assembled afresh for each direction: ∂g/∂ā·δā as vectors of φ and q (q
+    mapped by Q_fᵀ) for J δs, and ∂(g·z)/∂ā_k against a DG0 test function for Jᵀw. Guards the
+    argument that ā and q are cell-local (a B_q read from a space whose test functions spread
+    over several cells would mix columns). The state is the target with b̄ = ½ b_T: off
+    equilibrium and κ = ā⁻¹(b − b̄) ≠ 0, so every term of both forms is present (at b̄ = b_T
+    the bending form's gradient and its ā-derivative vanish with κ). Round-off: the same sums
+    in another order, bound 1e-10 relative (measured ≈ 2e-13 at 600 cells)."""
+    import dolfinx
+    import ufl
+    from dolfinx.fem.petsc import assemble_vector
+    from petsc4py import PETSc
+
+    from fem_morph import compat, inverse
+
+    tg, inv = twister_design
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal())
+    sh = shell.Shell(sheet.mesh, 0.01, programmed_curvature=True)
+    sh.set_bbar(0.5 * np.asarray(sheet.bbar))
+    sh.set_positions(sheet.target_of)
+    psi = shell.energy.cell_psi(sheet.director, sh)
+    J = inverse.EquilibriumSensitivity(sh, psi, 0.5)
+    s = np.log(np.asarray(sheet.lam, float))
+    J.set_lam(s)
+    J.factorise()
+    # the bending part is there to check: measured ‖B_q‖ = 1.7e-5 ‖S‖ (its t²/12 scale), and
+    # a wrong B_q moves the products by ≈ that, far above the 1e-10 bound below
+    assert np.linalg.norm(J._Bq) > 1e-7 * J._S.norm()
+    rng = np.random.default_rng(7)
+    ds = rng.standard_normal(len(s))
+    w = rng.standard_normal((sh.n_nodes, 3))
+    dA = J.dabar_ds(s)
+    pt = sh.patches
+    fields = [dolfinx.fem.Function(sh.Q) for _ in range(3)]
+    g_s = ufl.derivative(sh.stretch_form, sh.w, ufl.TestFunction(sh.V))
+    g_b = ufl.derivative(sh.bend_form, pt.q, ufl.TestFunction(pt.Vq))
+    for k, f in enumerate(fields):
+        f.x.array[sh._dg0] = dA[:, k] * ds
+    pt.update(sh.w)
+    F = assemble_vector(compat.form(sum(ufl.derivative(g_s, a, f)
+                                        for a, f in zip(sh.abar_fn, fields))))
+    bq = assemble_vector(compat.form(sum(ufl.derivative(g_b, a, f)
+                                         for a, f in zip(sh.abar_fn, fields))))
+    pt.add_transpose(bq, F)
+    direct = -J._solve(F.getArray()).reshape(-1, 3)
+    fwd = J.forward(ds)
+    assert np.linalg.norm(fwd - direct) < 1e-10 * np.linalg.norm(direct)
+    z = dolfinx.fem.Function(sh.V)
+    qz = dolfinx.fem.Function(pt.Vq)
+    z.vector.array[:] = J._solve(w.ravel())
+    z.x.scatter_forward()
+    pt.apply(z, qz)
+    gz = ufl.derivative(sh.stretch_form, sh.w, z) + ufl.derivative(sh.bend_form, pt.q, qz)
+    G = np.zeros(sh.n_cells)
+    for k, a in enumerate(sh.abar_fn):
+        vec = assemble_vector(compat.form(ufl.derivative(gz, a, ufl.TestFunction(sh.Q))))
+        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        G += vec.getArray()[sh._dg0] * dA[:, k]
+    adj = J.adjoint(w)
+    assert np.linalg.norm(adj + G) < 1e-10 * np.linalg.norm(G)
+    J.release()
+
+
 @pytest.mark.parametrize("nu", [0.5, 0.0, -0.5, -1.0])
 def test_abar_derivative_in_log_lam_is_the_difference_of_abar(nu):
     """metric.abar_components_dlog_lam against central differences of abar_components in

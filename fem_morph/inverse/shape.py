@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import dolfinx
 import numpy as np
 import ufl
-from dolfinx.fem.petsc import assemble_vector
+from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_matrix
 from mpi4py import MPI
 from petsc4py import PETSc
 from scipy.sparse import csr_matrix
@@ -41,6 +41,7 @@ from .. import analysis, compat, meshing, minimise, shell
 from ..errors import InputError
 from ..metric import abar as nematic_abar, abar_components_dlog_lam
 from ..shell.energy import cell_psi
+from ..shell.koiter import NQ
 from .common import InverseResult
 from .flat import FlatSheet, flat_sheet
 from .lam import solve as solve_lam
@@ -218,10 +219,15 @@ class EquilibriumSensitivity:
         J = dy/ds = −H⁻¹ ∂g/∂s,   Jᵀw = −(∂g/∂s)ᵀ H⁻¹ w,
 
     H the Hessian at y (factorised once per design step, :meth:`factorise`). ∂g/∂s enters
-    through ā only (eq. nematic metric, ψ fixed): ∂ā/∂s = 2λ² n⊗n − 2ν λ^(−2ν) n⊥⊗n⊥, and the
-    products are exact UFL derivatives of the shell's own two forms (the stretch form in φ,
-    the bending form in the patch field q = Q φ, :mod:`shell.koiter`): the forward product
-    assembles ∂g/∂ā·δā as a vector of φ, the adjoint one ∂(g·z)/∂ā per cell (DG0 test).
+    through ā only (eq. nematic metric, ψ fixed): ∂ā/∂s = 2λ² n⊗n − 2ν λ^(−2ν) n⊥⊗n⊥, and
+    ∂g/∂s is the exact UFL derivative of the shell's own two forms (the stretch form in φ, the
+    bending form in the patch field q = Q φ, :mod:`shell.koiter`). s and ā are constant on each
+    cell, so ∂g/∂s is one column per cell: the stretch part a sparse matrix S (φ dofs × cells,
+    the form's derivative against a DG0 trial function), the bending part one 15-vector per
+    cell B_q (the bending form's q-gradient differentiated along ∂ā/∂s; q is DG0, so the
+    vector assembled with δs = 1 holds every cell's column apart), mapped by Q_fᵀ. Both are
+    made with the Hessian (:meth:`factorise`), so each product is one solve with H and no
+    assembly: J δs = −H⁻¹(S δs + Q_fᵀ(B_q δs)), Jᵀw = −(Sᵀz + Σ_j (Q z)_j B_q,j), H z = w.
     Pinned dofs carry no sensitivity (rows and columns of H fixed). Collective."""
 
     def __init__(self, sh: shell.Shell, psi, nu: float):
@@ -229,14 +235,17 @@ class EquilibriumSensitivity:
             raise ShapeInputError("the λ refinement needs the Koiter shell (bending='koiter')")
         self.sh, self.psi, self.nu = sh, np.asarray(psi, float), float(nu)
         pt = sh.patches
-        (self.z, self.qz, self.dabar, self._fwd_s, self._fwd_b,
-         self._adj) = _sensitivity_forms(sh)
+        self.z, self.qz, self.dabar, self._S_form, self._Bq_form = _sensitivity_forms(sh)
         prob = sh.problem
         self._rhs = prob.A.createVecRight()
         self._x = self._rhs.duplicate()
         self._bq = pt.q.vector.duplicate()
+        self._S = create_matrix(self._S_form)
+        self._ds = self._S.createVecRight()
+        self._Sz = self._ds.duplicate()
         n_own = self._rhs.getLocalSize()
         self._pinned = pt.bc_local[pt.bc_local < n_own]
+        self._Bq = None
         self.n_solves = 0
 
     def set_lam(self, s) -> None:
@@ -250,9 +259,22 @@ class EquilibriumSensitivity:
                                                  self.nu), axis=1)
 
     def factorise(self) -> int:
-        """LDLᵀ of the Hessian at the current state; returns its negative pivots."""
-        prob = self.sh.problem
+        """LDLᵀ of the Hessian at the current state, and ∂g/∂s there (S, B_q); returns the
+        factor's negative pivots."""
+        prob, sh = self.sh.problem, self.sh
         prob.hessian(prob.A)
+        for k, f in enumerate(self.dabar):
+            f.x.array[sh._dg0] = self._dA[:, k]
+            f.x.scatter_forward()
+        sh.patches.update(sh.w)
+        self._S.zeroEntries()
+        assemble_matrix(self._S, self._S_form)
+        self._S.assemble()
+        with self._bq.localForm() as loc:
+            loc.set(0.0)
+        assemble_vector(self._bq, self._Bq_form)
+        self._bq.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._Bq = self._bq.getArray(readonly=True).reshape(-1, NQ)[sh._dg0].copy()
         return prob.factorise()
 
     def _solve(self, arr) -> np.ndarray:
@@ -265,16 +287,13 @@ class EquilibriumSensitivity:
 
     def forward(self, ds) -> np.ndarray:
         """J δs = dy/ds · δs, (n_owned, 3)."""
-        sh = self.sh
-        for k, f in enumerate(self.dabar):
-            f.x.array[sh._dg0] = self._dA[:, k] * ds
-            f.x.scatter_forward()
-        F = assemble_vector(self._fwd_s)
-        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        with self._bq.localForm() as loc:
-            loc.set(0.0)
-        assemble_vector(self._bq, self._fwd_b)
-        self._bq.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        sh, ds = self.sh, np.asarray(ds, float)
+        self._ds.getArray()[sh._dg0] = ds
+        F = self._rhs.duplicate()
+        self._S.mult(self._ds, F)
+        bq = self._bq.getArray()
+        bq[:] = 0.0
+        bq.reshape(-1, NQ)[sh._dg0] = self._Bq * ds[:, None]
         sh.patches.add_transpose(self._bq, F)
         out = -self._solve(F.getArray()).reshape(-1, 3)
         F.destroy()
@@ -286,36 +305,31 @@ class EquilibriumSensitivity:
         self.z.vector.array[:] = self._solve(np.asarray(w, float).ravel())
         self.z.x.scatter_forward()
         sh.patches.apply(self.z, self.qz)  # Q z = Q_f z: z vanishes on the pinned dofs
-        sh.patches.update(sh.w)
-        G = np.zeros(sh.n_cells)
-        for k, f in enumerate(self._adj):
-            vec = assemble_vector(f)
-            vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            G += vec.getArray()[sh._dg0] * self._dA[:, k]
-            vec.destroy()
+        self._S.multTranspose(self.z.vector, self._Sz)
+        G = self._Sz.getArray(readonly=True)[sh._dg0] \
+            + np.einsum("cj,cj->c", self.qz.x.array.reshape(-1, NQ)[sh._dg0], self._Bq)
         return -G
 
     def release(self) -> None:
-        for obj in (self._rhs, self._x, self._bq):
+        for obj in (self._rhs, self._x, self._bq, self._S, self._ds, self._Sz):
             obj.destroy()
 
 
 def _sensitivity_forms(sh: shell.Shell) -> tuple:
     """The compiled forms of :class:`EquilibriumSensitivity` on ``sh`` (with their fields z,
-    q_z = Q z and δā): the forward products' ∂g/∂ā·δā (stretch form in φ, bending form in q)
-    and the adjoint's ∂(g·z)/∂ā per ā component (DG0 test)."""
+    q_z = Q z and δā = ∂ā/∂s): S, the stretch form's φ-gradient differentiated along δā u
+    (u the DG0 trial function: one column per cell), and B_q, the bending form's q-gradient
+    differentiated along δā."""
     pt = sh.patches
-    v = ufl.TestFunction(sh.Q)
+    u = ufl.TrialFunction(sh.Q)
     z = dolfinx.fem.Function(sh.V)
     qz = dolfinx.fem.Function(pt.Vq)
     dabar = [dolfinx.fem.Function(sh.Q) for _ in range(3)]
     g_s = ufl.derivative(sh.stretch_form, sh.w, ufl.TestFunction(sh.V))
     g_b = ufl.derivative(sh.bend_form, pt.q, ufl.TestFunction(pt.Vq))
-    fwd_s = compat.form(sum(ufl.derivative(g_s, a, d) for a, d in zip(sh.abar_fn, dabar)))
-    fwd_b = compat.form(sum(ufl.derivative(g_b, a, d) for a, d in zip(sh.abar_fn, dabar)))
-    gz = ufl.derivative(sh.stretch_form, sh.w, z) + ufl.derivative(sh.bend_form, pt.q, qz)
-    adj = [compat.form(ufl.derivative(gz, a, v)) for a in sh.abar_fn]
-    return z, qz, dabar, fwd_s, fwd_b, adj
+    S = compat.form(sum(ufl.derivative(g_s, a, d * u) for a, d in zip(sh.abar_fn, dabar)))
+    Bq = compat.form(sum(ufl.derivative(g_b, a, d) for a, d in zip(sh.abar_fn, dabar)))
+    return z, qz, dabar, S, Bq
 
 
 def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
