@@ -324,7 +324,7 @@ def test_sensitivity_columns_are_the_assembled_derivative(twister_design):
     over several cells would mix columns). The state is the target with b̄ = ½ b_T: off
     equilibrium and κ = ā⁻¹(b − b̄) ≠ 0, so every term of both forms is present (at b̄ = b_T
     the bending form's gradient and its ā-derivative vanish with κ). Round-off: the same sums
-    in another order, bound 1e-10 relative (measured ≈ 2e-13 at 600 cells)."""
+    in another order, bound 1e-10 relative (measured 3.4e-13 for J δs, 1.2e-14 for Jᵀw)."""
     import dolfinx
     import ufl
     from dolfinx.fem.petsc import assemble_vector
