@@ -429,6 +429,28 @@ def test_check_sheet_reports_a_saddle_as_unstable(twister_design):
     flat.close()
 
 
+def test_refinement_refuses_a_start_that_is_not_an_equilibrium(twister_design):
+    """refine_lam follows the branch of the state it is given, so that state must be an
+    equilibrium of its own λ: the τ = 0.75 design's activation (600 cells), moved off its
+    equilibrium (z + 1e-3 sin(3x)) and re-solved with one Newton step allowed, is refined no
+    further: one history entry, not accepted, with the reason, λ as given, no solve."""
+    from fem_morph import inverse, minimise
+
+    tg, inv = twister_design
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
+    act, _, _ = inverse.check_sheet(sheet, 0.5, 0.01)
+    sh = act.shell
+    P = sh.positions()
+    sh.set_positions(P + np.column_stack([0 * P[:, :2], 1e-3 * np.sin(3 * P[:, 0])]))
+    s0 = np.log(np.asarray(sheet.lam, float))
+    ref = inverse.refine_lam(act, sheet, 0.5, s0, 3,
+                             options=minimise.MinimiseOptions(max_it=1, gtol=1e-10, rtol=1e-8))
+    h = ref["history"]
+    assert len(h) == 1 and not h[0]["accepted"] and "does not re-converge" in h[0]["reason"], h
+    assert np.array_equal(ref["s"], s0) and ref["solves"] == 0
+    act.close()
+
+
 @pytest.mark.slow
 def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_design,
                                                                    bbar_design):

@@ -603,6 +603,31 @@ def _activated_cone(n, **kw):
     return r
 
 
+def test_a_state_set_back_on_its_shell_is_its_equilibrium_again():
+    """The rigid-mode pins follow a state set on the Shell's problem (``set_state``): a
+    converged activation's state, set back after the Shell held another one (a rigidly moved
+    copy, then the flat start of a new path, each of which moves the pins' values), is the
+    same equilibrium again: Newton stops at once (≤ 1 step) on the same Π (1e-12 relative,
+    round-off) and nodes (1e-10 of the radius 1). With the pins left at the other state's
+    values the gradient pulls the pinned nodes there and Newton finds no descent step
+    (measured on an 18k-cell twister design restored after a second path on its Shell)."""
+    r = _activated_cone(600)
+    sh, pr = r.shell, r.shell.problem
+    x, P0, E0 = pr.state_vector(), sh.positions(), pr.energy()
+    c, s_ = math.cos(0.5), math.sin(0.5)
+    R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ \
+        np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
+    for other in (P0 @ R.T + [0.3, -0.2, 0.1], None):
+        sh.set_positions(other)
+        pr.set_state(x)
+        m = minimise(pr, MinimiseOptions(gtol=1e-10, rtol=1e-8))
+        assert m.converged and m.iterations <= 1, (m.reason, m.iterations)
+        assert abs(pr.energy() - E0) <= 1e-12 * E0
+        assert np.abs(sh.positions() - P0).max() < 1e-10
+    x.destroy()
+    r.close()
+
+
 def test_cg_on_an_earlier_ldlt_solves_the_newton_system():
     """minimise's CG preconditioned by the LDLᵀ of an earlier Hessian (``reuse``): H₀ the
     Hessian of the activated 600-cell cone, factorised; H₁ the Hessian of the same state at

@@ -383,8 +383,10 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps
     or when two accepted steps in a row cut D by less than REFINE_STALL (from step
     REFINE_MIN_STEPS on); a step whose re-solve does not converge, raises D or lands on a
-    state with negative Hessian eigenvalues is rejected. Returns ``s``, ``rms`` (√(2D), absolute,
-    the last accepted), ``history`` (one dict per step). Collective."""
+    state with negative Hessian eigenvalues is rejected. A start state that is not an
+    equilibrium of its own λ (Newton from it does not converge) is refined no further (the
+    first history entry says why). Returns ``s``, ``rms`` (√(2D), absolute, the last accepted),
+    ``history`` (one dict per step). Collective."""
     sh = act.shell
     comm = sh.comm
     opt = options or minimise.MinimiseOptions(gtol=1e-10, rtol=1e-8)
@@ -406,10 +408,14 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     J.set_lam(s)
     first = minimise.minimise(sh.problem, opt)   # the state of act at its own λ: ≈ 0 steps
     r, D = residual()
-    hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations, "accepted": True}]
+    hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations,
+             "accepted": first.converged}]
     mu, small = None, 0
 
     try:
+        if not first.converged:  # not an equilibrium of its own λ: no branch to follow
+            hist[0]["reason"] = f"the start state does not re-converge: {first.reason}"
+            return {"s": s, "rms": math.sqrt(2 * D), "history": hist, "solves": 0}
         neg = J.factorise()
         if neg:
             hist[0]["negative_pivots"] = neg

@@ -214,14 +214,18 @@ class EnergyProblem:
     line searches back off; it must be collective (same answer on every rank). ``condense``
     (optional): local dof indices whose block of the Hessian is diagonal (a DG0 field entering
     Π cell by cell); the direct Newton steps and the inertia then factorise the Schur complement
-    on the other dofs (:mod:`condensation`) instead of H.
+    on the other dofs (:mod:`condensation`) instead of H. ``on_state`` (optional): called after
+    every :meth:`set_state`, for data that follow the state — a shell's rigid-mode pins, whose
+    Dirichlet values must be the pinned dofs' values in the state set (else the gradient and
+    the Newton step pull those dofs to values of another state); collective.
     """
 
     def __init__(self, energy, w: dolfinx.fem.Function, bcs=(), admissible: Callable = None,
-                 hessian=None, condense=None):
+                 hessian=None, condense=None, on_state: Callable | None = None):
         self.w = w
         self.bcs = list(bcs)
         self.admissible = admissible
+        self.on_state = on_state
         self.comm = w.function_space.mesh.comm
         t0 = time.perf_counter()
         dw = ufl.TestFunction(w.function_space)
@@ -251,6 +255,8 @@ class EnergyProblem:
     def set_state(self, x: PETSc.Vec) -> None:
         x.copy(self.w.vector)
         self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        if self.on_state is not None:
+            self.on_state()
 
     def energy(self) -> float:
         self.n_energy += 1

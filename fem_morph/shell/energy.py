@@ -307,11 +307,13 @@ class Shell:
         if bending == "koiter":
             self._build_koiter_forms(quadrature_degree)
             self.problem = PatchEnergyProblem(self.stretch_form, self.bend_form, self.w,
-                                              self.patches, bcs=bcs, admissible=self.admissible)
+                                              self.patches, bcs=bcs, admissible=self.admissible,
+                                              on_state=self._refresh_pins)
         else:
             self._build_forms(quadrature_degree)
             self.problem = EnergyProblem(self.energy_form, self.w, bcs=bcs,
-                                         admissible=self.admissible)
+                                         admissible=self.admissible,
+                                         on_state=self._refresh_pins)
         self.setup_time = time.perf_counter() - t0
 
     # -- forms -----------------------------------------------------------------------
@@ -416,7 +418,12 @@ class Shell:
         return pins
 
     def _refresh_pins(self):
-        """Pin values := the current positions of the pinned dofs (call after changing w)."""
+        """Pin values := the current positions of the pinned dofs: after every change of w
+        from outside a Newton step (:meth:`set_positions`, and the problem's ``set_state``
+        through its ``on_state``). The pins only remove rigid motions; with values of another
+        state (e.g. a state restored after a second path on this Shell) the gradient and the
+        Newton step would pull the pinned nodes to that state's places, so that an equilibrium
+        set back on the Shell would no longer be one."""
         for _bc, val, (dofs, _i) in getattr(self, "_pins", []):
             arr = self.w.x.array
             loc = arr[dofs] if len(dofs) else np.array([])

@@ -307,8 +307,8 @@ class PatchEnergyProblem(EnergyProblem):
     against 0.96 s for MUMPS LU with its default ordering)."""
 
     def __init__(self, cell_energy, patch_energy, w, patches: PatchBending, bcs=(),
-                 admissible=None):
-        super().__init__(cell_energy, w, bcs=bcs, admissible=admissible)
+                 admissible=None, on_state=None):
+        super().__init__(cell_energy, w, bcs=bcs, admissible=admissible, on_state=on_state)
         self.patches = patches
         q = patches.q
         dq, ddq = ufl.TestFunction(q.function_space), ufl.TrialFunction(q.function_space)
