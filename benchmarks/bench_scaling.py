@@ -13,7 +13,8 @@ Cases (each in a fresh process, so that peak memory is the case's own):
 For each: wall time of the mesh (gmsh + distribution), of the solve and in total, Newton steps,
 the linear solver and its inner (Krylov) iterations, peak memory per rank (ru_maxrss), the
 energy (to compare solvers: a run with --petsc-options is compared with the direct run of the
-same case, size and ranks). Serial runs and ``mpirun -n 2`` runs (--ranks) are child processes
+same case, size and ranks); for forward_cone also the resident memory by stage on every rank
+(:func:`memory_stages`: the fine Shell's patch operators and patch problem, the MUMPS factor). Serial runs and ``mpirun -n 2`` runs (--ranks) are child processes
 of this script, each cut at --timeout seconds.
 
 Writes a markdown table to stdout and bench-results/scaling.md, every number to
@@ -83,6 +84,59 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def rss_mb() -> float:
+    """Resident memory now (MB), from /proc/self/statm."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def memory_stages():
+    """Resident memory of the forward shell's stages on this rank: the growth while the first
+    Shell (the fine level's, built first) makes its patch operators (``PatchBending``) and its
+    patch problem (serial: the fixed Hessian pattern; parallel: H_q, H, Qᵀ H_q Q, Q, Q_f as
+    PETSc matrices), and MUMPS INFO(16) (MB of the factor on this rank) of the largest
+    factorisation. ``finish()`` restores the wrapped methods and returns the figures."""
+    from fem_morph.minimise import problem as mproblem
+    from fem_morph.shell import koiter
+
+    rec = {"start_MB": rss_mb()}
+    saved = []
+
+    def grow(owner, name, label):
+        f = getattr(owner, name)
+        saved.append((owner, name, f))
+
+        def g(*a, **k):
+            r0 = rss_mb()
+            out = f(*a, **k)
+            rec.setdefault(label, rss_mb() - r0)  # the first call: the fine level's Shell
+            return out
+        setattr(owner, name, g)
+
+    grow(koiter.PatchBending, "__init__", "patch_operators_MB")
+    grow(koiter.PatchEnergyProblem, "__init__", "patch_problem_MB")
+    fact = mproblem.EnergyProblem.factorise
+    saved.append((mproblem.EnergyProblem, "factorise", fact))
+
+    def factorise(self, A=None):
+        n_neg = fact(self, A)
+        rows = self.A.getSize()[0]
+        if rows > rec.get("factor_rows", 0):
+            F = self._direct.getPC().getFactorMatrix()
+            rec.update(factor_rows=rows, mumps_factor_MB=int(F.getMumpsInfo(16)))
+        return n_neg
+    mproblem.EnergyProblem.factorise = factorise
+
+    class Stages:
+        @staticmethod
+        def finish() -> dict:
+            for owner, name, f in saved:
+                setattr(owner, name, f)
+            rec["peak_MB"] = peak_mb()
+            return rec
+    return Stages
+
+
 # ----------------------------------------------------------------------------- child
 def run_case(case: str, n: int, petsc_options) -> dict:
     from mpi4py import MPI
@@ -148,11 +202,13 @@ def run_case(case: str, n: int, petsc_options) -> dict:
     elif case == "forward_cone":
         mesh = meshing.disk(1.0, n_triangles=n)
         out["mesh_s"] = time.perf_counter() - t0
+        stages = memory_stages()
         t1 = time.perf_counter()
         r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
                            petsc_options=petsc_options,
                            on_step=lambda t, res: add_linear(res))
         out["solve_s"] = time.perf_counter() - t1
+        out["memory_stages"] = comm.allgather(stages.finish())
         out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
                    energy=float(r.energy), cells=mesh.topology.index_map(2).size_global,
                    cone_angle=float(analysis.cone_angle(r.positions, comm)))
@@ -291,6 +347,21 @@ def render(rows: list, probe=None) -> str:
             ratios.append(f"| {case} | {n // 4} → {n} | {ranks} | "
                           f"{r['total_s'] / small['total_s']:.2f} | "
                           f"{r.get('solve_s', 0) / max(small.get('solve_s', 1e-9), 1e-9):.2f} |")
+    stage_rows = [r for r in rows if r.get("memory_stages")]
+    if stage_rows:
+        lines += ["", "Forward shell, resident memory by stage (MB per rank; the fine level's "
+                  "Shell is built first; the growth while it builds its patch operators and its patch "
+                  "problem; MUMPS INFO(16) of the finest factorisation):", "",
+                  "| triangles | ranks | mesh | patch operators | patch problem | MUMPS factor "
+                  "| peak | code |", "|---|---|---|---|---|---|---|---|"]
+        for r in sorted(stage_rows, key=lambda r: (r["n"], r["ranks"])):
+            st = r["memory_stages"]
+
+            def col(k, st=st):
+                return " / ".join(f"{d.get(k, float('nan')):.0f}" for d in st)
+            lines.append(f"| {r.get('cells') or r['n']} | {r['ranks']} | {col('start_MB')} | "
+                         f"{col('patch_operators_MB')} | {col('patch_problem_MB')} | "
+                         f"{col('mumps_factor_MB')} | {col('peak_MB')} | {code[id(r)]} |")
     versions = sorted(set(code.values()))
     text = "\n".join(lines)
     if len(versions) > 1:
