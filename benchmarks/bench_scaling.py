@@ -94,8 +94,8 @@ def memory_stages():
     """Resident memory of the forward shell's stages on this rank: the growth while the first
     Shell (the fine level's, built first) makes its patch operators (``PatchBending``) and its
     patch problem (serial: the fixed Hessian pattern; parallel: H_q, H, Qᵀ H_q Q, Q, Q_f as
-    PETSc matrices), and MUMPS INFO(16) (MB of the factor on this rank) of the largest
-    factorisation. ``finish()`` restores the wrapped methods and returns the figures."""
+    PETSc matrices), and MUMPS INFO(16) (MB of the factor on this rank) and the rank's matrices
+    (MB of values and column indices) at the largest factorisation. ``finish()`` restores the wrapped methods and returns the figures."""
     from fem_morph.minimise import problem as mproblem
     from fem_morph.shell import koiter
 
@@ -124,6 +124,13 @@ def memory_stages():
         if rows > rec.get("factor_rows", 0):
             F = self._direct.getPC().getFactorMatrix()
             rec.update(factor_rows=rows, mumps_factor_MB=int(F.getMumpsInfo(16)))
+            # the matrices of this rank (values and column indices, 12 bytes per nonzero)
+            mats = {"H": self.A, "H_cell": getattr(self, "As", None),
+                    "H_q": getattr(self, "Hp", None), "QtHqQ": getattr(self, "Hb", None)}
+            if getattr(self, "Hp", None) is not None:
+                mats.update(Q=self.patches.Q, Q_f=self.patches.Qf)
+            rec["matrices_MB"] = {k: M.getInfo(M.InfoType.LOCAL)["nz_allocated"] * 12 / 2**20
+                                  for k, M in mats.items() if M is not None}
         return n_neg
     mproblem.EnergyProblem.factorise = factorise
 
