@@ -299,9 +299,13 @@ def plot(part, csv_path, png_path):
     fig, axes = plt.subplots(1, len(panels), figsize=(11.5, 5.2))
     markers = {"dynamics": "s-", "morphoshell": "D-", "director": "s-"}
     for ax, (ykey, ylabel) in zip(axes, panels):
+        zero = []  # methods whose every value is 0: no point on a log axis, said in the panel
         for k, (method, label) in enumerate(LABELS[part].items()):
-            rs = sorted((r for r in rows if r["method"] == method and r.get(ykey) not in
-                         ("", None) and float(r[ykey]) > 0), key=lambda r: int(r["n_cells"]))
+            given = [r for r in rows if r["method"] == method and r.get(ykey) not in ("", None)]
+            rs = sorted((r for r in given if float(r[ykey]) > 0),
+                        key=lambda r: int(r["n_cells"]))
+            if given and not rs:
+                zero.append((f"C{k}", label.split(" (")[0]))
             if not rs:
                 continue
             x = [float(r["cpu_s"]) for r in rs]
@@ -311,6 +315,9 @@ def plot(part, csv_path, png_path):
                 ax.annotate(f"{int(r['n_cells']) / 1000:.1f}k", (xi, yi),
                             textcoords="offset points", color=line.get_color(),
                             xytext=(4, 4 if k % 2 == 0 else -11), fontsize=7)
+        for i, (colour, label) in enumerate(zero):
+            ax.text(0.03, 0.04 + 0.07 * i, f"{label}: 0 at every size (none drawn)",
+                    transform=ax.transAxes, color=colour, fontsize=8)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set(xlabel=XLABELS[part], ylabel=ylabel)
