@@ -95,7 +95,8 @@ def memory_stages():
     Shell (the fine level's, built first) makes its patch operators (``PatchBending``) and its
     patch problem (serial: the fixed Hessian pattern; parallel: H_q, H, Qᵀ H_q Q, Q, Q_f as
     PETSc matrices), and MUMPS INFO(16) (MB of the factor on this rank) and the rank's matrices
-    (MB of values and column indices) at the largest factorisation. ``finish()`` restores the wrapped methods and returns the figures."""
+    (MB of values and column indices) at the largest factorisation. Returns ``finish``, which
+    restores the wrapped methods and returns the figures."""
     from fem_morph.minimise import problem as mproblem
     from fem_morph.shell import koiter
 
@@ -134,14 +135,12 @@ def memory_stages():
         return n_neg
     mproblem.EnergyProblem.factorise = factorise
 
-    class Stages:
-        @staticmethod
-        def finish() -> dict:
-            for owner, name, f in saved:
-                setattr(owner, name, f)
-            rec["peak_MB"] = peak_mb()
-            return rec
-    return Stages
+    def finish() -> dict:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+        rec["peak_MB"] = peak_mb()
+        return rec
+    return finish
 
 
 # ----------------------------------------------------------------------------- child
@@ -209,13 +208,13 @@ def run_case(case: str, n: int, petsc_options) -> dict:
     elif case == "forward_cone":
         mesh = meshing.disk(1.0, n_triangles=n)
         out["mesh_s"] = time.perf_counter() - t0
-        stages = memory_stages()
+        stages_done = memory_stages()
         t1 = time.perf_counter()
         r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
                            petsc_options=petsc_options,
                            on_step=lambda t, res: add_linear(res))
         out["solve_s"] = time.perf_counter() - t1
-        out["memory_stages"] = comm.allgather(stages.finish())
+        out["memory_stages"] = comm.allgather(stages_done())
         out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
                    energy=float(r.energy), cells=mesh.topology.index_map(2).size_global,
                    cone_angle=float(analysis.cone_angle(r.positions, comm)))
