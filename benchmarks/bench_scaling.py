@@ -14,8 +14,9 @@ For each: wall time of the mesh (gmsh + distribution), of the solve and in total
 the linear solver and its inner (Krylov) iterations, peak memory per rank (ru_maxrss), the
 energy (to compare solvers: a run with --petsc-options is compared with the direct run of the
 same case, size and ranks); for forward_cone also the resident memory by stage on every rank
-(:func:`memory_stages`: the fine Shell's patch operators and patch problem, the MUMPS factor). Serial runs and ``mpirun -n 2`` runs (--ranks) are child processes
-of this script, each cut at --timeout seconds.
+(:func:`memory_stages`: the fine Shell's patch operators and patch problem, the MUMPS factor).
+Serial runs and ``mpirun -n 2`` runs (--ranks) are child processes of this script, each cut at
+--timeout seconds.
 
 Writes a markdown table to stdout and bench-results/scaling.md, every number to
 bench-results/scaling.json (runs accumulate there: a later run replaces the same row; each row
@@ -356,8 +357,8 @@ def render(rows: list, probe=None) -> str:
     stage_rows = [r for r in rows if r.get("memory_stages")]
     if stage_rows:
         lines += ["", "Forward shell, resident memory by stage (MB per rank; the fine level's "
-                  "Shell is built first; the growth while it builds its patch operators and its patch "
-                  "problem; MUMPS INFO(16) of the finest factorisation):", "",
+                  "Shell is built first; the growth while it builds its patch operators and its "
+                  "patch problem; MUMPS INFO(16) of the finest factorisation):", "",
                   "| triangles | ranks | mesh | patch operators | patch problem | MUMPS factor "
                   "| peak | code |", "|---|---|---|---|---|---|---|---|"]
         for r in sorted(stage_rows, key=lambda r: (r["n"], r["ranks"])):

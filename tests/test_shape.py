@@ -441,7 +441,8 @@ def test_refinement_refuses_a_start_that_is_not_an_equilibrium(twister_design):
     act, _, _ = inverse.check_sheet(sheet, 0.5, 0.01)
     sh = act.shell
     P = sh.positions()
-    sh.set_positions(P + np.column_stack([0 * P[:, :2], 1e-3 * np.sin(3 * P[:, 0])]))
+    P[:, 2] += 1e-3 * np.sin(3 * P[:, 0])
+    sh.set_positions(P)
     s0 = np.log(np.asarray(sheet.lam, float))
     ref = inverse.refine_lam(act, sheet, 0.5, s0, 3,
                              options=minimise.MinimiseOptions(max_it=1, gtol=1e-10, rtol=1e-8))
