@@ -32,7 +32,7 @@ import math
 import dolfinx
 import numpy as np
 import ufl
-from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_matrix, create_vector
+from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_vector
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -134,12 +134,15 @@ NQ = 15  # per cell: φ,ₓ, φ,ᵧ, φ,ₓₓ, φ,ₓᵧ, φ,ᵧᵧ (3 componen
 
 class PatchBending:
     """The per-cell field q = (φ,ₓ, φ,ᵧ, φ,ₓₓ, φ,ₓᵧ, φ,ᵧᵧ) of the patch fits (DG0, 15
-    components), q = Q φ with Q the sparse patch-operator matrix, and b(q) in UFL.
+    components), q = Q φ with Q the patch operators, and b(q) in UFL.
 
     ``V``: the P1³ position space, ``bc_dofs``: local (unrolled) pinned dofs of V; Q_f is Q
-    without the pinned columns (used for the gradient and Hessian). In serial Q is applied
-    cell by cell from ``nodes`` and ``ops``; in parallel (patches cross partitions) Q and Q_f
-    are stored as PETSc matrices."""
+    without the pinned columns (used for the gradient and Hessian). Q is never stored as a
+    matrix: it is applied cell by cell from ``nodes`` (global node numbers) and ``ops``. Each
+    rank fits the patches of its own triangles; a patch reaches two rings of nodes, beyond
+    the partition's ghosts, so under MPI the positions of every node of the rank's patches
+    (``patch_nodes``) are gathered by a scatter from the position vector, and Q_fᵀ g_q is
+    added back by the reverse scatter. In serial the patch nodes are the local nodes."""
 
     def __init__(self, mesh, V, bc_dofs):
         comm = mesh.comm
@@ -150,72 +153,82 @@ class PatchBending:
         cell_dofs = compat.cell_dofs(V)
         X_loc = V.tabulate_dof_coordinates()[:, :2]
         g_all = imap.local_to_global(np.arange(n_own + imap.num_ghosts, dtype=np.int32))
-        # the whole flat mesh on every rank, in global node numbers (patches cross partitions)
-        gid = np.concatenate(comm.allgather(g_all[:n_own]))
-        Xg = np.empty((imap.size_global, 2))
-        Xg[gid] = np.vstack(comm.allgather(X_loc[:n_own]))
+        self.serial = comm.size == 1
         own_cells = g_all[cell_dofs[:n_cells]]
-        all_cells = np.vstack(comm.allgather(own_cells))
-        offset = comm.exscan(n_cells) or 0
-        nodes, ops, kind = patch_operators(Xg, all_cells, offset + np.arange(n_cells))
+        if self.serial:
+            Xg, cells, which = X_loc, own_cells, np.arange(n_cells)
+        else:
+            # the flat mesh of the cells within three rings of the own ones, in global node
+            # numbers (from the whole mesh gathered once: 40 bytes per cell)
+            gid = np.concatenate(comm.allgather(g_all[:n_own]))
+            Xg = np.empty((imap.size_global, 2))
+            Xg[gid] = np.vstack(comm.allgather(X_loc[:n_own]))
+            del gid
+            all_cells = np.vstack(comm.allgather(own_cells))
+            offset = comm.exscan(n_cells) or 0
+            near = np.zeros(imap.size_global, bool)
+            near[own_cells] = True
+            for _ in range(3):
+                ring = np.any(near[all_cells], axis=1)
+                near[all_cells[ring]] = True
+            sub = np.flatnonzero(ring)
+            cells = all_cells[sub]
+            which = np.searchsorted(sub, offset + np.arange(n_cells))
+            del all_cells, near, ring
+        nodes, ops, kind = patch_operators(Xg, cells, which)
+        del cells
         self.nodes, self.ops, self.kind = nodes, ops, kind
         self.n_least_squares = comm.allreduce(int(np.count_nonzero(kind)), op=MPI.SUM)
         self.Vq = compat.function_space(mesh, "DG", 0, dim=NQ)
         self.q = dolfinx.fem.Function(self.Vq, name="patch_derivatives")
-        qmap = self.Vq.dofmap.index_map
         qblk = compat.cell_dofs(self.Vq)[:n_cells, 0]  # DG0: one block per cell
         self.bc_local = np.asarray(bc_dofs, np.int64)
         tri = Xg[own_cells]
         d1, d2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
         self.cell_area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])  # flat |T|
-        self.serial = comm.size == 1
+        self._qblk = None if np.array_equal(qblk, np.arange(n_cells)) else qblk
+        # the patch nodes (global numbers, increasing) and the pinned dofs among them
         if self.serial:
-            # q = Q φ and Q_fᵀ g_q cell by cell from (nodes, ops): no sparse Q is stored
-            n_dof = 3 * (n_own + imap.num_ghosts)
-            self._nodes0 = np.maximum(nodes, 0)
-            self._qblk = None if np.array_equal(qblk, np.arange(n_cells)) else qblk
-            dof = 3 * self._nodes0[:, :, None] + np.arange(3)           # (m, K, 3)
-            free = np.ones(n_dof + 1, bool)
-            free[self.bc_local] = False
-            keep = (nodes >= 0)[:, :, None] & free[dof]
-            itype = np.int32 if n_dof < np.iinfo(np.int32).max else np.int64
-            self._gdof = np.where(keep, dof, n_dof).reshape(-1).astype(itype)  # spare bin
-            self._n_dof = n_dof
-            return
-        # entry (cell, j, i, k): row NQ·cell + 3j + i, column 3·node_k + i, value ops[cell, j, k];
-        # each patch's nodes in increasing order, so that the triplets come row by row with
-        # increasing columns (no sort of the whole matrix when the DG0 blocks follow the cells)
-        K = nodes.shape[1]
-        by_node = np.argsort(nodes, axis=1, kind="stable")  # unused slots (−1) first
-        nodes_s = np.take_along_axis(nodes, by_node, axis=1)
-        ops_s = np.take_along_axis(ops, by_node[:, None, :], axis=2)
-        rows = ((qmap.local_range[0] + qblk)[:, None, None, None] * NQ
-                + 3 * np.arange(5)[None, :, None, None] + np.arange(3)[None, None, :, None])
-        rows = np.broadcast_to(rows, (n_cells, 5, 3, K))
-        cols = np.broadcast_to(3 * nodes_s[:, None, None, :] + np.arange(3)[None, None, :, None],
-                               (n_cells, 5, 3, K))
-        vals = np.broadcast_to(ops_s[:, :, None, :], (n_cells, 5, 3, K))
-        used = np.broadcast_to(nodes_s[:, None, None, :] >= 0, (n_cells, 5, 3, K))
-        bc = np.asarray(bc_dofs, np.int64)
-        bc_glob = np.unique(np.concatenate(comm.allgather(3 * g_all[bc // 3] + bc % 3)))
-        r_, c_, v_ = rows[used], cols[used], vals[used]
-        free = ~np.isin(c_, bc_glob)
-        sizes = ((NQ * n_cells, NQ * qmap.size_global), (3 * n_own, 3 * imap.size_global))
-        self.Q = self._matrix(sizes, r_, c_, v_)
-        self.Qf = self._matrix(sizes, r_[free], c_[free], v_[free])
+            self.patch_nodes = g_all
+            pinned = self.bc_local
+            self._scatter = self._gathered = None
+        else:
+            self.patch_nodes = np.unique(nodes[nodes >= 0])
+            bc = self.bc_local
+            bc_glob = np.unique(np.concatenate(comm.allgather(3 * g_all[bc // 3] + bc % 3)))
+            at = np.searchsorted(self.patch_nodes, bc_glob // 3)
+            hit = at < len(self.patch_nodes)
+            hit[hit] = self.patch_nodes[at[hit]] == bc_glob[hit] // 3
+            pinned = 3 * at[hit] + bc_glob[hit] % 3
+            nodes = np.where(nodes >= 0, np.searchsorted(self.patch_nodes, nodes), -1)
+            dofs = (3 * self.patch_nodes[:, None] + np.arange(3)).reshape(-1)
+            self._gathered = PETSc.Vec().createSeq(len(dofs), comm=MPI.COMM_SELF)
+            src = PETSc.IS().createGeneral(dofs.astype(PETSc.IntType), comm=MPI.COMM_SELF)
+            template = PETSc.Vec().createMPI((3 * n_own, 3 * imap.size_global), comm=comm)
+            self._scatter = PETSc.Scatter().create(template, src, self._gathered, None)
+            template.destroy()
+            src.destroy()
+        # q = Q φ and Q_fᵀ g_q cell by cell: each cell's patch slots as patch-node indices and
+        # as patch dofs, pinned dofs and unused slots sent to a spare bin
+        n_dof = 3 * len(self.patch_nodes)
+        self.local_nodes = nodes                    # patch slots as patch-node indices (−1 unused)
+        self._nodes0 = np.maximum(nodes, 0)
+        dof = 3 * self._nodes0[:, :, None] + np.arange(3)           # (m, K, 3)
+        free = np.ones(n_dof + 1, bool)
+        free[pinned] = False
+        self.free = free[:n_dof]                    # the patch dofs that are not pinned
+        keep = (nodes >= 0)[:, :, None] & free[dof]
+        itype = np.int32 if n_dof < np.iinfo(np.int32).max else np.int64
+        self._gdof = np.where(keep, dof, n_dof).reshape(-1).astype(itype)  # spare bin
+        self._n_dof = n_dof
 
-    def _matrix(self, sizes, rows, cols, vals):
-        """AIJ matrix from (global row, global column, value) triplets (rows owned here)."""
-        r0 = int(self.comm.exscan(sizes[0][0]) or 0)
-        key = rows.astype(np.int64) * (int(cols.max(initial=0)) + 1) + cols
-        if len(key) > 1 and not np.all(key[1:] > key[:-1]):  # not already row by row
-            order = np.lexsort((cols, rows))
-            rows, cols, vals = rows[order], cols[order], vals[order]
-        indptr = np.searchsorted(rows - r0, np.arange(sizes[0][0] + 1)).astype(PETSc.IntType)
-        P = PETSc.Mat().createAIJ(sizes, csr=(indptr, cols.astype(PETSc.IntType),
-                                              vals.astype(PETSc.ScalarType)), comm=self.comm)
-        P.assemble()
-        return P
+    def positions_at_patch_nodes(self, w) -> np.ndarray:
+        """The values of the position-space function ``w`` at the patch nodes, (n, 3)."""
+        if self.serial:
+            return w.x.array.reshape(-1, 3)
+        self._scatter.scatter(w.vector, self._gathered, addv=PETSc.InsertMode.INSERT,
+                              mode=PETSc.ScatterMode.FORWARD)
+        return self._gathered.getArray(readonly=True).reshape(-1, 3)
 
     def update(self, w) -> None:
         """q := Q φ (the patch derivatives of every owned triangle)."""
@@ -224,27 +237,27 @@ class PatchBending:
     def apply(self, w, q) -> None:
         """q := Q w for a function ``w`` of the position space and ``q`` of the patch field's
         (the patch derivatives of any field of positions, e.g. a direction)."""
-        if not self.serial:
-            self.Q.mult(w.vector, q.vector)
-            q.x.scatter_forward()
-            return
-        qc = np.matmul(self.ops, w.x.array.reshape(-1, 3)[self._nodes0])  # (m, 5, 3)
+        qc = np.matmul(self.ops, self.positions_at_patch_nodes(w)[self._nodes0])  # (m, 5, 3)
         qa = q.x.array.reshape(-1, NQ)
         if self._qblk is None:
             qa[: len(qc)] = qc.reshape(len(qc), NQ)
         else:
             qa[self._qblk] = qc.reshape(len(qc), NQ)
+        if not self.serial:
+            q.x.scatter_forward()
 
     def add_transpose(self, gq, b: PETSc.Vec) -> None:
         """b += Q_fᵀ g_q (``gq`` the patch field's gradient, a DG0 vector of 15 components)."""
-        if not self.serial:
-            self.Qf.multTransposeAdd(gq, b, b)
-            return
         g = gq.getArray(readonly=True).reshape(-1, NQ)
         g = g[: len(self.ops)] if self._qblk is None else g[self._qblk]
         G = np.matmul(self.ops.transpose(0, 2, 1), g.reshape(-1, 5, 3))  # (m, K, 3)
         add = np.bincount(self._gdof, weights=G.reshape(-1), minlength=self._n_dof + 1)
-        b.setArray(b.getArray(readonly=True) + add[: b.getLocalSize()])
+        if self.serial:
+            b.setArray(b.getArray(readonly=True) + add[: b.getLocalSize()])
+            return
+        self._gathered.setArray(add[: self._n_dof])
+        self._scatter.scatter(self._gathered, b, addv=PETSc.InsertMode.ADD,
+                              mode=PETSc.ScatterMode.REVERSE)
 
     def second_form(self):
         """(b (2x2 UFL), n): b_ij = n·φ,ᵢⱼ, n = φ,ₓ × φ,ᵧ / |·| from the patch fit."""
@@ -273,6 +286,11 @@ def koiter_stretch_density(a, abar_):
     return 0.5 * (ufl.tr(e) ** 2 + ufl.tr(e * e))
 
 
+def _displs(counts) -> np.ndarray:
+    """Displacements of an MPI exchange of ``counts`` items per rank."""
+    return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+
+
 def _cell_hessian(patch_energy, q):
     """Expression of the 15 × 15 second derivative of the integrand of ``patch_energy`` (one
     integral over the cells) in the DG0 patch field q, at the centroid: (cells, 225), row by
@@ -297,12 +315,12 @@ class PatchEnergyProblem(EnergyProblem):
     form of the patch field q (bending), combined with the exact chain rule (see the module
     docstring). Used by :func:`minimise.minimise` like any :class:`EnergyProblem`.
 
-    Hessian: H = H_cell + Q_fᵀ H_q Q_f. In serial, H_q's 15x15 cell blocks are evaluated a
-    batch of cells at a time (a compiled expression of the integrand's second derivative times
-    the cell area, no matrix of H_q), contracted with each cell's patch operator (numpy) and
-    summed into a fixed CSR pattern (2-3× faster than a PETSc PtAP); q = Q φ and Q_fᵀ g_q are
-    made cell by cell from the patch operators, so no sparse Q is stored. In parallel, H_q is
-    assembled as a PETSc matrix and contracted by PtAP with Q_f. Linear solves: MUMPS LDLᵀ with the SCOTCH ordering (the
+    Hessian: H = H_cell + Q_fᵀ H_q Q_f. H_q's 15x15 cell blocks are evaluated a batch of cells
+    at a time (a compiled expression of the integrand's second derivative times the cell area,
+    no matrix of H_q), contracted with each cell's patch operator (numpy) and summed into a
+    fixed CSR pattern of the rank's rows (2-3× faster than a PETSc PtAP); under MPI the blocks
+    of rows another rank owns (patch nodes beyond the partition) are summed per node pair and
+    sent to it, once per Hessian. Linear solves: MUMPS LDLᵀ with the SCOTCH ordering (the
     patch stencil couples two rings of nodes; at 18k cells one factorisation took 0.47 s
     against 0.96 s for MUMPS LU with its default ordering)."""
 
@@ -311,69 +329,65 @@ class PatchEnergyProblem(EnergyProblem):
         super().__init__(cell_energy, w, bcs=bcs, admissible=admissible, on_state=on_state)
         self.patches = patches
         q = patches.q
-        dq, ddq = ufl.TestFunction(q.function_space), ufl.TrialFunction(q.function_space)
+        dq = ufl.TestFunction(q.function_space)
         g = ufl.derivative(patch_energy, q, dq)
         self.Ep = compat.form(patch_energy)
         self.Rp = compat.form(g)
         self.bp = create_vector(self.Rp)
         self.As = self.A  # the cell form's matrix (its sparsity)
-        self.serial = self.comm.size == 1
-        if self.serial:
-            self.Hp = None
-            self._Hq_expr = _cell_hessian(patch_energy, q)
-            self._hq = np.empty((CHUNK, NQ * NQ))
-            self._assemble_parts()
-            self._setup_serial()
-        else:
-            self.Hp_form = compat.form(ufl.derivative(g, q, ddq))
-            self.Hp = create_matrix(self.Hp_form)
-            self._assemble_parts()
-            # union sparsity: Q_fᵀ H_q Q_f covers every pair of nodes in one patch (each
-            # triangle is in its own patch, so it contains the cell form's pattern too)
-            self.Hb = self.Hp.PtAP(patches.Qf)
-            A = self.Hb.duplicate(copy=True)
-            A.axpy(1.0, self.As, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-            A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-            self.A = A
+        self._Hq_expr = _cell_hessian(patch_energy, q)
+        self._hq = np.empty((CHUNK, NQ * NQ))
+        self._assemble_parts()
+        self._setup_pattern()
 
-    def _setup_serial(self):
-        """The fixed CSR pattern of H = H_cell + Q_fᵀ H_q Q_f and where each contribution goes.
+    def _setup_pattern(self):
+        """The fixed CSR pattern of the rank's rows of H = H_cell + Q_fᵀ H_q Q_f, where each
+        contribution goes, and (under MPI) which node pairs go to the rank owning their row.
 
         Every pair of nodes in one patch (or one cell) couples all 3 × 3 of their dofs, so the
         pattern is built on nodes and expanded: in the dof CSR the row of dof 3a + i holds the
         3 m_a columns 3b + j of the m_a nodes b coupled to node a, in order, so the entry
         (3a + i, 3b + j) sits at 9 p_a + 3 m_a i + 3 r_ab + j (p_a: node a's first entry in the
-        node pattern, r_ab: b's rank in a's row). Pinned dofs keep their pattern entries; their
-        patch contributions are dropped (the spare bin at the end)."""
-        pt = self.patches
-        n = self.As.getSize()[0]
-        nn = n // 3
-        free = np.ones(n, bool)
-        free[pt.bc_local] = False
+        node pattern, r_ab: b's rank in a's row; a the rank's own node, b global). Pinned dofs
+        keep their pattern entries; their patch contributions are dropped (the spare bin at the
+        end)."""
+        pt, comm = self.patches, self.comm
+        n = self.As.getLocalSize()[0]
+        nn = n // 3                                   # the rank's own nodes ...
+        NN = self.As.getSize()[0] // 3                # ... of all nodes
+        r0 = self.As.getOwnershipRange()[0] // 3      # (global numbers r0, …, r0 + nn − 1)
         si, sj, _ = self.As.getValuesCSR()
         s_rows = np.repeat(np.arange(n), np.diff(si))
+        pnodes = pt.patch_nodes
+        own_pn = (pnodes >= r0) & (pnodes < r0 + nn)  # patch nodes whose rows are the rank's
         groups = []
         K = pt.nodes.shape[1]
         short = np.all(pt.nodes[:, K_EXACT:] < 0, axis=1)
         for cells, k in ((np.flatnonzero(short), K_EXACT), (np.flatnonzero(~short), K)):
             if len(cells) == 0:
                 continue
-            nd = pt.nodes[cells, :k]
+            nd = pt.local_nodes[cells, :k]
             used = nd >= 0
             pair = used[:, :, None] & used[:, None, :]
-            na = np.broadcast_to(nd[:, :, None], pair.shape)
-            nb = np.broadcast_to(nd[:, None, :], pair.shape)
-            groups.append([cells, k, nd, pair, na, nb])
+            na = np.broadcast_to(pnodes[np.maximum(nd, 0)][:, :, None], pair.shape)
+            nb = np.broadcast_to(pnodes[np.maximum(nd, 0)][:, None, :], pair.shape)
+            own_row = pair & own_pn[np.maximum(nd, 0)][:, :, None]
+            groups.append([cells, k, nd, own_row, pair & ~own_row, na, nb])
+        remote = np.unique(np.concatenate(
+            [np.zeros(0, np.int64)]
+            + [g[5][g[4]].astype(np.int64) * NN + g[6][g[4]] for g in groups]))
+        received = self._exchange_pairs(remote, NN)
         node_keys = np.unique(np.concatenate(
-            [(s_rows // 3).astype(np.int64) * nn + sj // 3]
-            + [g[4][g[3]].astype(np.int64) * nn + g[5][g[3]] for g in groups]))
-        a_of, b_of = node_keys // nn, node_keys % nn
+            [(s_rows // 3).astype(np.int64) * NN + sj // 3, received - r0 * NN]
+            + [(g[5][g[3]].astype(np.int64) - r0) * NN + g[6][g[3]] for g in groups]))
+        a_of, b_of = node_keys // NN, node_keys % NN
         p_node = np.searchsorted(a_of, np.arange(nn + 1))
         m = np.diff(p_node)                                   # node-pattern row lengths
 
         def dof_pos(a, i, b, j):
-            """Position in the dof CSR of (3a + i, 3b + j) for node pairs in the pattern."""
-            r_ab = np.searchsorted(node_keys, a.astype(np.int64) * nn + b) - p_node[a]
+            """Position in the dof CSR of (3a + i, 3b + j) for node pairs in the pattern (a
+            the rank's own node, b global)."""
+            r_ab = np.searchsorted(node_keys, a.astype(np.int64) * NN + b) - p_node[a]
             return 9 * p_node[a] + 3 * m[a] * i + 3 * r_ab + j
 
         # dof CSR: row 3a + i has the columns 3b + j of a's nodes b, j = 0, 1, 2
@@ -386,27 +400,69 @@ class PatchEnergyProblem(EnergyProblem):
         cols_dof = cols[np.repeat(3 * p_node[:-1][node_of_row], lengths) + within]
         self._csr = (indptr.astype(PETSc.IntType), cols_dof.astype(PETSc.IntType))
         self._pos_s = dof_pos(s_rows // 3, s_rows % 3, sj // 3, sj % 3)
+        itype = np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64
+        # the pattern row length of each patch node's row (0 for another rank's row)
+        self._m = np.zeros(len(pnodes), itype)
+        self._m[own_pn] = m[pnodes[own_pn] - r0]
+        self._free = pt.free
+        self._row_own = own_pn
+        # the received pairs' positions (at i = j = 0) and their rows' lengths
+        ra = (received // NN - r0).astype(np.int64)
+        self._recv_pos = (dof_pos(ra, 0, received % NN, 0)[:, None, None]
+                          + (3 * m[ra])[:, None, None] * np.arange(3)[:, None]
+                          + np.arange(3)).reshape(-1)
         # per group: each cell's node-pair positions at i = j = 0 (int32; the 3 × 3 dofs of a
         # pair follow by arithmetic in hessian()); an unused slot points at the cell's first
-        # vertex, its contributions are masked like those of pinned dofs
+        # vertex, its contributions are masked like those of pinned dofs; a pair of another
+        # rank's row points inside its batch's span and is masked too, its block is summed
+        # into the pair's slot of the send buffer (``remote``: the pairs in the order sent)
         self._groups = []
-        self._m = m.astype(np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64)
-        self._free = free
-        itype = np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64
-        for cells, k, nd, pair, _, _ in groups:
+        for cells, k, nd, own_row, rem_pair, na, nb in groups:
             nd0 = np.where(nd >= 0, nd, nd[:, :1])
-            base = dof_pos(np.broadcast_to(nd0[:, :, None], pair.shape),
-                           0, np.broadcast_to(nd0[:, None, :], pair.shape), 0)
+            row_own = own_pn[nd0]
+            a_loc = np.where(row_own, pnodes[nd0] - r0, 0)
+            base = dof_pos(np.broadcast_to(a_loc[:, :, None], own_row.shape), 0,
+                           np.broadcast_to(pnodes[nd0][:, None, :], own_row.shape), 0)
+            base = np.where(row_own[:, :, None], base, -1)
             dof = 3 * np.maximum(nd, 0)[:, :, None] + np.arange(3)
-            masked = np.any((nd < 0)[:, :, None] | ~free[dof], axis=(1, 2))
-            self._groups.append((cells, k, base.astype(itype), masked))
-        keys = cols_dof  # (the number of pattern entries below)
-        self._nnz = len(keys)
-        A = PETSc.Mat().createAIJ((n, n), csr=(self._csr[0], self._csr[1], np.zeros(len(keys))),
-                                  comm=self.comm)
+            masked = np.any((nd < 0)[:, :, None] | ~self._free[dof], axis=(1, 2)) \
+                | ~np.all(row_own, axis=1)
+            rem = None
+            if rem_pair.any():
+                c_r, k_r = np.nonzero(np.any(rem_pair, axis=2))       # cells, row slots
+                slot = np.searchsorted(remote, na[c_r, k_r].astype(np.int64) * NN
+                                       + nb[c_r, k_r])                # (r, k) pair slots
+                slot = np.where(rem_pair[c_r, k_r], slot, len(remote))  # unused: spare slot
+                rem = (c_r, k_r, slot)
+            for c0 in range(0, len(cells), CHUNK):  # a pair of another rank's row: in span
+                blk = base[c0:c0 + CHUNK]
+                ok = blk >= 0
+                blk[~ok] = blk[ok].min() if ok.any() else 0
+            self._groups.append((cells, k, base.astype(itype), masked, rem))
+        self._n_remote = len(remote)
+        self._nnz = len(cols_dof)
+        A = PETSc.Mat().createAIJ(((n, 3 * NN), (n, 3 * NN)),
+                                  csr=(self._csr[0], self._csr[1], np.zeros(self._nnz)),
+                                  comm=comm)
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.A = A
+
+    def _exchange_pairs(self, remote, NN):
+        """Send the node pairs ``remote`` (keys a·NN + b, increasing) to the ranks owning their
+        rows a; returns the keys this rank receives (in the order of the senders' ranks), and
+        keeps the counts for :meth:`hessian`'s exchange of their 3 × 3 blocks."""
+        comm = self.comm
+        starts = np.asarray(comm.allgather(self.As.getOwnershipRange()[0] // 3), np.int64)
+        owner = np.searchsorted(starts, remote // NN, side="right") - 1
+        send = np.bincount(owner, minlength=comm.size).astype(np.int64)
+        recv = np.asarray(comm.alltoall(list(send)), np.int64)
+        self._counts = (send, recv)
+        out = np.empty(int(recv.sum()), np.int64)
+        if comm.size > 1:
+            comm.Alltoallv([remote.astype(np.int64), (send, _displs(send)), MPI.INT64_T],
+                           [out, (recv, _displs(recv)), MPI.INT64_T])
+        return out
 
     def _ldlt(self, solver: str) -> bool:
         return solver == "mumps"
@@ -427,10 +483,6 @@ class PatchEnergyProblem(EnergyProblem):
         assemble_matrix(self.As, self.H, bcs=self.bcs)
         self.As.assemble()
         self.patches.update(self.w)
-        if self.Hp is not None:
-            self.Hp.zeroEntries()
-            assemble_matrix(self.Hp, self.Hp_form)
-            self.Hp.assemble()
 
     def patch_energy(self) -> float:
         self.patches.update(self.w)
@@ -456,18 +508,12 @@ class PatchEnergyProblem(EnergyProblem):
     def hessian(self, A: PETSc.Mat) -> None:
         self.n_hess += 1
         self._assemble_parts()
-        if not self.serial:
-            self.Hp.PtAP(self.patches.Qf, result=self.Hb)
-            A.zeroEntries()
-            A.axpy(1.0, self.Hb, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-            A.axpy(1.0, self.As, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-            A.assemble()
-            return
         _, _, sv = self.As.getValuesCSR()
         data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
+        send = np.zeros(9 * self._n_remote + 9)  # the 3 × 3 blocks of other ranks' rows
         area = self.patches.cell_area
         ar3 = np.arange(3, dtype=self._m.dtype)
-        for cells, k, pos, masked in self._groups:
+        for cells, k, pos, masked, rem in self._groups:
             for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
                 cc = cells[c0:c0 + CHUNK]
                 S = self.patches.ops[cc, :, :k]  # (c, 5, k)
@@ -481,19 +527,38 @@ class PatchEnergyProblem(EnergyProblem):
                 T = np.matmul(S.transpose(0, 2, 1), Hq.reshape(nc, 5, 45))  # (c, k, (i l m))
                 T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
                 Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
-                nd0 = np.maximum(self.patches.nodes[cc, :k], 0)
+                nd0 = np.maximum(self.patches.local_nodes[cc, :k], 0)
                 Hc = Hc.reshape(nc, k, 3, 3, k)
-                d = np.flatnonzero(masked[c0:c0 + nc])  # cells with pinned dofs / unused slots
-                if len(d):
-                    nd = self.patches.nodes[cc[d], :k]
+                d = np.flatnonzero(masked[c0:c0 + nc])  # cells with pinned dofs, unused slots
+                if len(d):                              # or rows of another rank
+                    nd = self.patches.local_nodes[cc[d], :k]
                     ok = (nd >= 0)[:, :, None] & self._free[3 * nd0[d, :, None] + ar3]
-                    Hc[d] *= ok[:, :, :, None, None] & ok.transpose(0, 2, 1)[:, None, None]
+                    ok_col = ok.transpose(0, 2, 1)[:, None, None]
+                    if rem is not None:
+                        r = np.flatnonzero((rem[0] >= c0) & (rem[0] < c0 + nc))
+                        if len(r):
+                            c_r, k_r = rem[0][r] - c0, rem[1][r]
+                            okr = ok[np.searchsorted(d, c_r)]              # (r, k, 3)
+                            blocks = (Hc[c_r, k_r] * okr[np.arange(len(r)), k_r][:, :, None, None]
+                                      * okr.transpose(0, 2, 1)[:, None])    # (r, i, m, q)
+                            at = 9 * rem[2][r][:, None, None, :] + 3 * ar3[:, None, None] \
+                                + ar3[:, None]                               # (r, i, m, q)
+                            send += np.bincount(at.reshape(-1), weights=blocks.reshape(-1),
+                                                minlength=len(send))
+                        ok = ok & self._row_own[nd0[d]][:, :, None]
+                    Hc[d] *= ok[:, :, :, None, None] & ok_col
                 b = pos[c0:c0 + nc]                                       # (c, k, q)
                 lo = int(b.min())
                 off = (3 * self._m[nd0])[:, :, None, None] * ar3[:, None] + ar3  # (c, k, i, m)
                 p = (b - lo)[:, :, None, None, :] + off[..., None]        # (c, k, i, m, q)
                 add = np.bincount(p.reshape(-1), weights=Hc.reshape(-1))
                 data[lo:lo + len(add)] += add
+        if self.comm.size > 1:
+            send_n, recv_n = self._counts
+            got = np.empty(9 * int(recv_n.sum()))
+            self.comm.Alltoallv([send[:-9], (9 * send_n, _displs(9 * send_n)), MPI.DOUBLE],
+                                [got, (9 * recv_n, _displs(9 * recv_n)), MPI.DOUBLE])
+            np.add.at(data, self._recv_pos, got)
         indptr, indices = self._csr
         A.zeroEntries()
         A.setValuesCSR(indptr, indices, data[: self._nnz])
