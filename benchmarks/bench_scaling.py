@@ -28,6 +28,8 @@ Usage:
   .venv/bin/python benchmarks/bench_scaling.py --problems inverse_cone --sizes 72000 \\
       --ranks 1 --petsc-options '{"ksp_type": "minres", "pc_type": "hypre"}'
   .venv/bin/python benchmarks/bench_scaling.py --problems mesh --sizes 288000 --ranks 1,2
+  .venv/bin/python benchmarks/bench_scaling.py --problems forward_cone --sizes 1150000 \
+      --ranks 2 --out-of-core --timeout 2400          # factors in files (MUMPS_OOC_TMPDIR)
   .venv/bin/python benchmarks/bench_scaling.py --linear-probe 72000  # one Hessian, each solver
   .venv/bin/python benchmarks/bench_scaling.py --render             # re-write the table only
 """
@@ -55,6 +57,9 @@ def parse():
     p.add_argument("--petsc-options", default=None,
                    help="JSON dict of PETSc options for the Newton steps' linear solves")
     p.add_argument("--timeout", type=float, default=600, help="seconds per run")
+    p.add_argument("--out-of-core", action="store_true",
+                   help="forward_cone: the shell's LDLᵀ factors in files (MUMPS out-of-core, "
+                        "in MUMPS_OOC_TMPDIR, else /tmp)")
     p.add_argument("--out", default="bench-results/scaling.md")
     p.add_argument("--json", default="bench-results/scaling.json")
     p.add_argument("--render", action="store_true", help="re-write the table from the JSON")
@@ -94,8 +99,7 @@ def rss_mb() -> float:
 def memory_stages():
     """Resident memory of the forward shell's stages on this rank: the growth while the first
     Shell (the fine level's, built first) makes its patch operators (``PatchBending``) and its
-    patch problem (serial: the fixed Hessian pattern; parallel: H_q, H, Qᵀ H_q Q, Q, Q_f as
-    PETSc matrices), and MUMPS INFO(16) (MB of the factor on this rank) and the rank's matrices
+    patch problem (the fixed pattern of the rank's Hessian rows), and MUMPS INFO(16) (MB of the factor on this rank) and the rank's matrices
     (MB of values and column indices) at the largest factorisation. Returns ``finish``, which
     restores the wrapped methods and returns the figures."""
     from fem_morph.minimise import problem as mproblem
@@ -127,10 +131,7 @@ def memory_stages():
             F = self._direct.getPC().getFactorMatrix()
             rec.update(factor_rows=rows, mumps_factor_MB=int(F.getMumpsInfo(16)))
             # the matrices of this rank (values and column indices, 12 bytes per nonzero)
-            mats = {"H": self.A, "H_cell": getattr(self, "As", None),
-                    "H_q": getattr(self, "Hp", None), "QtHqQ": getattr(self, "Hb", None)}
-            if getattr(self, "Hp", None) is not None:
-                mats.update(Q=self.patches.Q, Q_f=self.patches.Qf)
+            mats = {"H": self.A, "H_cell": getattr(self, "As", None)}
             rec["matrices_MB"] = {k: M.getInfo(M.InfoType.LOCAL)["nz_allocated"] * 12 / 2**20
                                   for k, M in mats.items() if M is not None}
         return n_neg
@@ -145,7 +146,7 @@ def memory_stages():
 
 
 # ----------------------------------------------------------------------------- child
-def run_case(case: str, n: int, petsc_options) -> dict:
+def run_case(case: str, n: int, petsc_options, out_of_core: bool = False) -> dict:
     from mpi4py import MPI
 
     import fem_morph  # noqa: F401  (before dolfinx)
@@ -212,7 +213,7 @@ def run_case(case: str, n: int, petsc_options) -> dict:
         stages_done = memory_stages()
         t1 = time.perf_counter()
         r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
-                           petsc_options=petsc_options,
+                           petsc_options=petsc_options, out_of_core=out_of_core,
                            on_step=lambda t, res: add_linear(res))
         out["solve_s"] = time.perf_counter() - t1
         out["memory_stages"] = comm.allgather(stages_done())
@@ -396,7 +397,7 @@ def main():
     if a.case:
         from mpi4py import MPI
 
-        res = run_case(a.case, a.n, po)
+        res = run_case(a.case, a.n, po, a.out_of_core)
         if MPI.COMM_WORLD.rank == 0:
             Path(a.result).write_text(json.dumps(res))
         return
@@ -407,6 +408,8 @@ def main():
     elif not a.render:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
         label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
+        if a.out_of_core:
+            label = "out-of-core" if label == "default" else f"{label}, out-of-core"
         version = code_version()
         for case in a.problems.split(","):
             for n in (int(s) for s in a.sizes.split(",")):
@@ -416,6 +419,8 @@ def main():
                            "--result", str(tmp)]
                     if a.petsc_options:
                         cmd += ["--petsc-options", a.petsc_options]
+                    if a.out_of_core:
+                        cmd += ["--out-of-core"]
                     if ranks > 1:
                         cmd = MPIRUN + [str(ranks)] + cmd
                     t0 = time.perf_counter()

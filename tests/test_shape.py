@@ -300,6 +300,8 @@ def test_equilibrium_sensitivity_is_the_derivative_of_the_equilibrium(twister_de
         return sh.positions()
 
     y0 = y_at(s0)
+    with pytest.raises(inverse.ShapeInputError, match="factorise"):   # no Hessian yet
+        J.forward(np.zeros(len(s0)))
     assert J.factorise() == 0
     rng = np.random.default_rng(3)
     ds = rng.standard_normal(len(s0))

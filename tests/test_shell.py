@@ -742,3 +742,24 @@ def test_reused_factorisations_under_mpi_match_serial(cg_steps):
     assert n_w > 0 and n_s > 0, (n_w, n_s)
     assert abs(e_w - e_s) < 1e-9 * e_s, (e_w, e_s)
     assert abs(math.degrees(b_w - b_s)) < 1e-3, (math.degrees(b_w), math.degrees(b_s))
+
+
+def test_out_of_core_factors_go_to_files_and_change_nothing(tmp_path, monkeypatch):
+    """``out_of_core=True`` (MUMPS ICNTL(22) = 1): the LDLᵀ factors of the Newton steps are
+    written to files in MUMPS_OOC_TMPDIR, and the activation is the in-core one — the same
+    factorisation, so the same Newton steps (measured on this 1.5k-cell cone: energies equal to
+    1.4e-16 relative, nodes to 2e-16; tolerances 1e-12 and 1e-10 leave room for the order of
+    the out-of-core solve's sums). Fails if the option does not reach the factorisation (no
+    file) or changes the factor."""
+    monkeypatch.setenv("MUMPS_OOC_TMPDIR", str(tmp_path))
+    mesh = meshing.disk(1.0, n_triangles=1500, comm=MPI.COMM_SELF)
+    a = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.02, branches=1)
+    assert not any(tmp_path.iterdir())
+    b = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.02, branches=1,
+                       out_of_core=True, keep_factor=True)
+    assert a.converged and b.converged, (a.reason, b.reason)
+    files = list(tmp_path.iterdir())
+    assert files and sum(f.stat().st_size for f in files) > 0   # the kept factor, on disk
+    assert b.iterations == a.iterations
+    assert abs(a.energy - b.energy) <= 1e-12 * a.energy
+    assert np.abs(np.asarray(a.positions) - np.asarray(b.positions)).max() < 1e-10

@@ -239,6 +239,7 @@ class EquilibriumSensitivity:
         prob = sh.problem
         self._rhs = prob.A.createVecRight()
         self._x = self._rhs.duplicate()
+        self._F = self._rhs.duplicate()
         self._bq = pt.q.vector.duplicate()
         self._S = create_matrix(self._S_form)
         self._ds = self._S.createVecRight()
@@ -266,7 +267,6 @@ class EquilibriumSensitivity:
         for k, f in enumerate(self.dabar):
             f.x.array[sh._dg0] = self._dA[:, k]
             f.x.scatter_forward()
-        sh.patches.update(sh.w)
         self._S.zeroEntries()
         assemble_matrix(self._S, self._S_form)
         self._S.assemble()
@@ -285,22 +285,27 @@ class EquilibriumSensitivity:
         self.n_solves += 1
         return self._x.getArray().copy()
 
+    def _factorised(self) -> None:
+        if self._Bq is None:
+            raise ShapeInputError("EquilibriumSensitivity: factorise() before the products "
+                                  "(forward, adjoint)")
+
     def forward(self, ds) -> np.ndarray:
         """J δs = dy/ds · δs, (n_owned, 3)."""
+        self._factorised()
         sh, ds = self.sh, np.asarray(ds, float)
         self._ds.getArray()[sh._dg0] = ds
-        F = self._rhs.duplicate()
+        F = self._F
         self._S.mult(self._ds, F)
         bq = self._bq.getArray()
         bq[:] = 0.0
         bq.reshape(-1, NQ)[sh._dg0] = self._Bq * ds[:, None]
         sh.patches.add_transpose(self._bq, F)
-        out = -self._solve(F.getArray()).reshape(-1, 3)
-        F.destroy()
-        return out
+        return -self._solve(F.getArray()).reshape(-1, 3)
 
     def adjoint(self, w) -> np.ndarray:
         """Jᵀ w per owned cell, for w (n_owned, 3)."""
+        self._factorised()
         sh = self.sh
         self.z.vector.array[:] = self._solve(np.asarray(w, float).ravel())
         self.z.x.scatter_forward()
@@ -311,7 +316,7 @@ class EquilibriumSensitivity:
         return -G
 
     def release(self) -> None:
-        for obj in (self._rhs, self._x, self._bq, self._S, self._ds, self._Sz):
+        for obj in (self._rhs, self._x, self._F, self._bq, self._S, self._ds, self._Sz):
             obj.destroy()
 
 
@@ -413,14 +418,13 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     mu, small = None, 0
 
     try:
+        neg = J.factorise() if first.converged else -1
         if not first.converged:  # not an equilibrium of its own λ: no branch to follow
             hist[0]["reason"] = f"the start state does not re-converge: {first.reason}"
-            return {"s": s, "rms": math.sqrt(2 * D), "history": hist, "solves": 0}
-        neg = J.factorise()
-        if neg:
+        elif neg:
             hist[0]["negative_pivots"] = neg
         for k in range(1, max_it + 1):
-            if neg:  # the state is not a minimum: no sensitivity to follow
+            if neg:  # not a minimum (or no equilibrium): no sensitivity to follow
                 break
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = J.adjoint(r)

@@ -217,12 +217,18 @@ class EnergyProblem:
     on the other dofs (:mod:`condensation`) instead of H. ``on_state`` (optional): called after
     every :meth:`set_state`, for data that follow the state — a shell's rigid-mode pins, whose
     Dirichlet values must be the pinned dofs' values in the state set (else the gradient and
-    the Newton step pull those dofs to values of another state); collective.
+    the Newton step pull those dofs to values of another state); collective. ``out_of_core``:
+    the direct solver's factors are written to files (MUMPS ICNTL(22) = 1, in the directory
+    ``MUMPS_OOC_TMPDIR`` names, else /tmp) and memory holds only what the factorisation and
+    each solve work on: the same factorisation, for the memory of a mesh whose factor does not
+    fit (docs/scaling.md).
     """
 
     def __init__(self, energy, w: dolfinx.fem.Function, bcs=(), admissible: Callable = None,
-                 hessian=None, condense=None, on_state: Callable | None = None):
+                 hessian=None, condense=None, on_state: Callable | None = None,
+                 out_of_core: bool = False):
         self.w = w
+        self.out_of_core = bool(out_of_core)
         self.bcs = list(bcs)
         self.admissible = admissible
         self.on_state = on_state
@@ -290,8 +296,9 @@ class EnergyProblem:
         per problem: the sparsity never changes, so the symbolic analysis of its first
         factorisation serves every later one — the Newton steps' and the inertia of every
         saddle check. ICNTL(13) = 1 keeps the root node off ScaLAPACK, without which MUMPS does
-        not count the negative pivots of a parallel factorisation. Set the operator
-        (``setOperators``) before each use; :meth:`factorise` does."""
+        not count the negative pivots of a parallel factorisation; ICNTL(22) = 1 with
+        ``out_of_core``. Set the operator (``setOperators``) before each use; :meth:`factorise`
+        does."""
         if self._direct is None:
             M = self.A if M is None else M
             ksp = PETSc.KSP().create(self.comm)
@@ -305,6 +312,8 @@ class EnergyProblem:
             F = pc.getFactorMatrix()
             F.setMumpsIcntl(7, 3)
             F.setMumpsIcntl(13, 1)
+            if self.out_of_core:
+                F.setMumpsIcntl(22, 1)
             self._direct = ksp
         return self._direct
 

@@ -109,7 +109,9 @@ class ActivationOptions:
     final Hessian for that check even where the last Newton step's inertia already showed a
     minimum [False], ``branches`` ["auto"]; see :func:`activate_path` and :func:`activate`.
     ``keep_factor``: the result's Shell keeps its direct solver (the symbolic analysis of the
-    last factorisation) for :meth:`ActivationResult.resolve` [False: freed].
+    last factorisation) for :meth:`ActivationResult.resolve` [False: freed]. ``out_of_core``:
+    the Shells made here keep their LDLᵀ factors in files, not in memory (MUMPS out-of-core,
+    :class:`minimise.EnergyProblem`; for meshes whose factor does not fit) [False].
     """
 
     lam_path: Callable | None = None
@@ -137,6 +139,7 @@ class ActivationOptions:
     recheck_minimum: bool = False
     branches: object = "auto"
     keep_factor: bool = False
+    out_of_core: bool = False
 
     def __post_init__(self):
         if self.branches not in (1, 2, "auto"):
@@ -531,7 +534,8 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
                               "converged); give perturbation ≠ 0 or a start shape")
     sh = shell if shell is not None else Shell(flat_mesh, thickness, bending=opt.bending,
                                                stretch=opt.stretch,
-                                               programmed_curvature=opt.bbar is not None)
+                                               programmed_curvature=opt.bbar is not None,
+                                               out_of_core=opt.out_of_core)
     sh.set_thickness(thickness)
     psi = cell_psi(director, sh)
     lam_target = cell_lambda(lam, sh.centroids, sh.comm)
@@ -740,7 +744,8 @@ def _activate_levels(levels, sh, case, lam_at, opt, t_clock) -> ActivationResult
             break
         t0 = time.perf_counter()
         s = sh if m is None else Shell(m, thickness, bending=sh.bending, stretch=sh.stretch,
-                                       programmed_curvature=bbar_fine is not None)
+                                       programmed_curvature=bbar_fine is not None,
+                                       out_of_core=sh.problem.out_of_core)
         dm, lm = (director, lam) if m is None else on_level(m)
         lam1 = lam_at(1.0) if m is None else (
             cell_lambda(lambda xy: lam_path(1.0, xy), s.centroids, s.comm)

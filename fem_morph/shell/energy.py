@@ -241,12 +241,14 @@ class Shell:
     ``self.sheet`` is that sheet, ``self.mesh`` its dolfinx mesh. ``pin_distance`` (None): twice
     the sheet's h, or for a sheet of unknown h twice √(2 × the mean cell area).
     ``programmed_curvature``: the Koiter bending measures κ = ā⁻¹(b − b̄) with b̄ per cell
-    (:meth:`set_bbar`, zero until set; docs/shape.md); without it the forms have no b̄ at all."""
+    (:meth:`set_bbar`, zero until set; docs/shape.md); without it the forms have no b̄ at all.
+    ``out_of_core``: the Newton steps' LDLᵀ factors are kept in files, not in memory
+    (:class:`minimise.EnergyProblem`)."""
 
     def __init__(self, flat_mesh, thickness: float, quadrature_degree: int = QUAD_DEGREE,
                  pin_distance: float | None = None, bend_lengths: str = "programmed",
                  bending: str | None = None, stretch: str | None = None,
-                 programmed_curvature: bool = False):
+                 programmed_curvature: bool = False, out_of_core: bool = False):
         self.sheet = meshing.as_sheet(flat_mesh)
         flat_mesh = self.sheet.mesh
         if flat_mesh.geometry.dim != 2 or flat_mesh.topology.dim != 2:
@@ -303,17 +305,19 @@ class Shell:
         self.set_abar(np.broadcast_to(np.eye(2), (self.n_cells, 2, 2)))
         self.set_positions(None)
         self._pins = self._make_pins(pin_distance)
+        self._refresh_pins()
         bcs = [b for b, _, _ in self._pins]
         if bending == "koiter":
             self._build_koiter_forms(quadrature_degree)
             self.problem = PatchEnergyProblem(self.stretch_form, self.bend_form, self.w,
                                               self.patches, bcs=bcs, admissible=self.admissible,
-                                              on_state=self._refresh_pins)
+                                              on_state=self._refresh_pins,
+                                              out_of_core=out_of_core)
         else:
             self._build_forms(quadrature_degree)
             self.problem = EnergyProblem(self.energy_form, self.w, bcs=bcs,
                                          admissible=self.admissible,
-                                         on_state=self._refresh_pins)
+                                         on_state=self._refresh_pins, out_of_core=out_of_core)
         self.setup_time = time.perf_counter() - t0
 
     # -- forms -----------------------------------------------------------------------
@@ -414,7 +418,6 @@ class Shell:
                 val = dolfinx.fem.Constant(self.mesh, PETSc.ScalarType(0.0))
                 pins.append((dolfinx.fem.dirichletbc(val, dofs, self.V.sub(i)), val, (dofs, i)))
         self.pin_nodes = (A, B, C)
-        self._refresh_pins()
         return pins
 
     def _refresh_pins(self):

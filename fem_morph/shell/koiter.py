@@ -325,8 +325,9 @@ class PatchEnergyProblem(EnergyProblem):
     against 0.96 s for MUMPS LU with its default ordering)."""
 
     def __init__(self, cell_energy, patch_energy, w, patches: PatchBending, bcs=(),
-                 admissible=None, on_state=None):
-        super().__init__(cell_energy, w, bcs=bcs, admissible=admissible, on_state=on_state)
+                 admissible=None, on_state=None, out_of_core=False):
+        super().__init__(cell_energy, w, bcs=bcs, admissible=admissible, on_state=on_state,
+                         out_of_core=out_of_core)
         self.patches = patches
         q = patches.q
         dq = ufl.TestFunction(q.function_space)
