@@ -194,7 +194,7 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
     wrap(koiter.PatchEnergyProblem, "energy", "energy")
     wrap(koiter.PatchEnergyProblem, "gradient", "gradient")
     wrap(koiter.PatchBending, "__init__", "patch operators Q")
-    wrap(koiter.PatchEnergyProblem, "_setup_serial", "Hessian pattern")
+    wrap(koiter.PatchEnergyProblem, "_setup_pattern", "Hessian pattern")
     wrap(energy.Shell, "__init__", "Shell (all levels)")
     wrap(activation, "negative_curvature", "saddle checks")
     wrap(activation, "_lower_branch", "second branch")
