@@ -28,7 +28,7 @@ Usage:
   .venv/bin/python benchmarks/bench_scaling.py --problems inverse_cone --sizes 72000 \\
       --ranks 1 --petsc-options '{"ksp_type": "minres", "pc_type": "hypre"}'
   .venv/bin/python benchmarks/bench_scaling.py --problems mesh --sizes 288000 --ranks 1,2
-  .venv/bin/python benchmarks/bench_scaling.py --problems forward_cone --sizes 1150000 \
+  .venv/bin/python benchmarks/bench_scaling.py --problems forward_cone --sizes 1150000 \\
       --ranks 2 --out-of-core --timeout 2400          # factors in files (MUMPS_OOC_TMPDIR)
   .venv/bin/python benchmarks/bench_scaling.py --linear-probe 72000  # one Hessian, each solver
   .venv/bin/python benchmarks/bench_scaling.py --render             # re-write the table only
@@ -99,8 +99,9 @@ def rss_mb() -> float:
 def memory_stages():
     """Resident memory of the forward shell's stages on this rank: the growth while the first
     Shell (the fine level's, built first) makes its patch operators (``PatchBending``) and its
-    patch problem (the fixed pattern of the rank's Hessian rows), and MUMPS INFO(16) (MB of the factor on this rank) and the rank's matrices
-    (MB of values and column indices) at the largest factorisation. Returns ``finish``, which
+    patch problem (the fixed pattern of the rank's Hessian rows), and MUMPS INFO(16) (MB of
+    the factor on this rank) and the rank's matrices (MB of values and column indices) at the
+    largest factorisation. Returns ``finish``, which
     restores the wrapped methods and returns the figures."""
     from fem_morph.minimise import problem as mproblem
     from fem_morph.shell import koiter
