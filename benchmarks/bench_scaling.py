@@ -101,8 +101,8 @@ def memory_stages():
     Shell (the fine level's, built first) makes its patch operators (``PatchBending``) and its
     patch problem (the fixed pattern of the rank's Hessian rows), and MUMPS INFO(16) (MB of
     the factor on this rank) and the rank's matrices (MB of values and column indices) at the
-    largest factorisation. Returns ``finish``, which
-    restores the wrapped methods and returns the figures."""
+    largest factorisation. Returns ``finish``, which restores the wrapped methods and returns
+    the figures."""
     from fem_morph.minimise import problem as mproblem
     from fem_morph.shell import koiter
 
