@@ -138,7 +138,8 @@ class PatchBending:
 
     ``V``: the P1³ position space, ``bc_dofs``: local (unrolled) pinned dofs of V; Q_f is Q
     without the pinned columns (used for the gradient and Hessian). Q is never stored as a
-    matrix: it is applied cell by cell from ``nodes`` (global node numbers) and ``ops``. Each
+    matrix: it is applied cell by cell from ``local_nodes`` (each cell's patch slots as indices
+    of ``patch_nodes``, −1 unused; ``nodes0`` with the unused ones at 0) and ``ops``. Each
     rank fits the patches of its own triangles; a patch reaches two rings of nodes, beyond
     the partition's ghosts, so under MPI the positions of every node of the rank's patches
     (``patch_nodes``) are gathered by a scatter from the position vector, and Q_fᵀ g_q is
@@ -177,7 +178,7 @@ class PatchBending:
             del all_cells, near, ring
         nodes, ops, kind = patch_operators(Xg, cells, which)
         del cells
-        self.nodes, self.ops, self.kind = nodes, ops, kind
+        self.ops, self.kind = ops, kind
         self.n_least_squares = comm.allreduce(int(np.count_nonzero(kind)), op=MPI.SUM)
         self.Vq = compat.function_space(mesh, "DG", 0, dim=NQ)
         self.q = dolfinx.fem.Function(self.Vq, name="patch_derivatives")
@@ -212,8 +213,8 @@ class PatchBending:
         # as patch dofs, pinned dofs and unused slots sent to a spare bin
         n_dof = 3 * len(self.patch_nodes)
         self.local_nodes = nodes                    # patch slots as patch-node indices (−1 unused)
-        self._nodes0 = np.maximum(nodes, 0)
-        dof = 3 * self._nodes0[:, :, None] + np.arange(3)           # (m, K, 3)
+        self.nodes0 = np.maximum(nodes, 0)
+        dof = 3 * self.nodes0[:, :, None] + np.arange(3)            # (m, K, 3)
         free = np.ones(n_dof + 1, bool)
         free[pinned] = False
         self.free = free[:n_dof]                    # the patch dofs that are not pinned
@@ -237,7 +238,7 @@ class PatchBending:
     def apply(self, w, q) -> None:
         """q := Q w for a function ``w`` of the position space and ``q`` of the patch field's
         (the patch derivatives of any field of positions, e.g. a direction)."""
-        qc = np.matmul(self.ops, self.positions_at_patch_nodes(w)[self._nodes0])  # (m, 5, 3)
+        qc = np.matmul(self.ops, self.positions_at_patch_nodes(w)[self.nodes0])  # (m, 5, 3)
         qa = q.x.array.reshape(-1, NQ)
         if self._qblk is None:
             qa[: len(qc)] = qc.reshape(len(qc), NQ)
@@ -362,8 +363,8 @@ class PatchEnergyProblem(EnergyProblem):
         pnodes = pt.patch_nodes
         own_pn = (pnodes >= r0) & (pnodes < r0 + nn)  # patch nodes whose rows are the rank's
         groups = []
-        K = pt.nodes.shape[1]
-        short = np.all(pt.nodes[:, K_EXACT:] < 0, axis=1)
+        K = pt.local_nodes.shape[1]
+        short = np.all(pt.local_nodes[:, K_EXACT:] < 0, axis=1)
         for cells, k in ((np.flatnonzero(short), K_EXACT), (np.flatnonzero(~short), K)):
             if len(cells) == 0:
                 continue
@@ -372,8 +373,8 @@ class PatchEnergyProblem(EnergyProblem):
             pair = used[:, :, None] & used[:, None, :]
             na = np.broadcast_to(pnodes[np.maximum(nd, 0)][:, :, None], pair.shape)
             nb = np.broadcast_to(pnodes[np.maximum(nd, 0)][:, None, :], pair.shape)
-            own_row = pair & own_pn[np.maximum(nd, 0)][:, :, None]
-            groups.append([cells, k, nd, own_row, pair & ~own_row, na, nb])
+            own_pair = pair & own_pn[np.maximum(nd, 0)][:, :, None]
+            groups.append([cells, k, nd, own_pair, pair & ~own_pair, na, nb])
         remote = np.unique(np.concatenate(
             [np.zeros(0, np.int64)]
             + [g[5][g[4]].astype(np.int64) * NN + g[6][g[4]] for g in groups]))
@@ -406,7 +407,7 @@ class PatchEnergyProblem(EnergyProblem):
         self._m = np.zeros(len(pnodes), itype)
         self._m[own_pn] = m[pnodes[own_pn] - r0]
         self._free = pt.free
-        self._row_own = own_pn
+        self._own_node = own_pn
         # the received pairs' positions (at i = j = 0) and their rows' lengths
         ra = (received // NN - r0).astype(np.int64)
         self._recv_pos = (dof_pos(ra, 0, received % NN, 0)[:, None, None]
@@ -418,16 +419,16 @@ class PatchEnergyProblem(EnergyProblem):
         # rank's row points inside its batch's span and is masked too, its block is summed
         # into the pair's slot of the send buffer (``remote``: the pairs in the order sent)
         self._groups = []
-        for cells, k, nd, own_row, rem_pair, na, nb in groups:
+        for cells, k, nd, own_pair, rem_pair, na, nb in groups:
             nd0 = np.where(nd >= 0, nd, nd[:, :1])
-            row_own = own_pn[nd0]
-            a_loc = np.where(row_own, pnodes[nd0] - r0, 0)
-            base = dof_pos(np.broadcast_to(a_loc[:, :, None], own_row.shape), 0,
-                           np.broadcast_to(pnodes[nd0][:, None, :], own_row.shape), 0)
-            base = np.where(row_own[:, :, None], base, -1)
+            own_slot = own_pn[nd0]
+            a_loc = np.where(own_slot, pnodes[nd0] - r0, 0)
+            base = dof_pos(np.broadcast_to(a_loc[:, :, None], own_pair.shape), 0,
+                           np.broadcast_to(pnodes[nd0][:, None, :], own_pair.shape), 0)
+            base = np.where(own_slot[:, :, None], base, -1)
             dof = 3 * np.maximum(nd, 0)[:, :, None] + np.arange(3)
             masked = np.any((nd < 0)[:, :, None] | ~self._free[dof], axis=(1, 2)) \
-                | ~np.all(row_own, axis=1)
+                | ~np.all(own_slot, axis=1)
             rem = None
             if rem_pair.any():
                 c_r, k_r = np.nonzero(np.any(rem_pair, axis=2))       # cells, row slots
@@ -454,7 +455,7 @@ class PatchEnergyProblem(EnergyProblem):
         rows a; returns the keys this rank receives (in the order of the senders' ranks), and
         keeps the counts for :meth:`hessian`'s exchange of their 3 × 3 blocks."""
         comm = self.comm
-        starts = np.asarray(comm.allgather(self.As.getOwnershipRange()[0] // 3), np.int64)
+        starts = np.asarray(self.As.getOwnershipRanges()[:-1], np.int64) // 3
         owner = np.searchsorted(starts, remote // NN, side="right") - 1
         send = np.bincount(owner, minlength=comm.size).astype(np.int64)
         recv = np.asarray(comm.alltoall(list(send)), np.int64)
@@ -528,7 +529,7 @@ class PatchEnergyProblem(EnergyProblem):
                 T = np.matmul(S.transpose(0, 2, 1), Hq.reshape(nc, 5, 45))  # (c, k, (i l m))
                 T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
                 Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
-                nd0 = np.maximum(self.patches.local_nodes[cc, :k], 0)
+                nd0 = self.patches.nodes0[cc, :k]
                 Hc = Hc.reshape(nc, k, 3, 3, k)
                 d = np.flatnonzero(masked[c0:c0 + nc])  # cells with pinned dofs, unused slots
                 if len(d):                              # or rows of another rank
@@ -546,7 +547,7 @@ class PatchEnergyProblem(EnergyProblem):
                                 + ar3[:, None]                               # (r, i, m, q)
                             send += np.bincount(at.reshape(-1), weights=blocks.reshape(-1),
                                                 minlength=len(send))
-                        ok = ok & self._row_own[nd0[d]][:, :, None]
+                        ok = ok & self._own_node[nd0[d]][:, :, None]
                     Hc[d] *= ok[:, :, :, None, None] & ok_col
                 b = pos[c0:c0 + nc]                                       # (c, k, q)
                 lo = int(b.min())
