@@ -189,7 +189,7 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
                     "factorisations": k}
         return out
     mproblem.EnergyProblem.factorise = factorise
-    wrap(koiter.PatchEnergyProblem, "_assemble_parts", "assembly (cell form + H_q)")
+    wrap(koiter, "assemble_matrix", "assembly of the cell form")
     wrap(koiter.PatchEnergyProblem, "hessian", "hessian (assembly + Qᵀ H_q Q)")
     wrap(koiter.PatchEnergyProblem, "energy", "energy")
     wrap(koiter.PatchEnergyProblem, "gradient", "gradient")
@@ -225,7 +225,7 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
     for n_, k in solves.items():
         if n_ in fill:
             fill[n_]["solves"] = k
-    h = acc.get("hessian (assembly + Qᵀ H_q Q)", 0) - acc.get("assembly (cell form + H_q)", 0)
+    h = acc.get("hessian (assembly + Qᵀ H_q Q)", 0) - acc.get("assembly of the cell form", 0)
     acc["Qᵀ H_q Q (hessian − assembly)"] = h
     out = {"n_cells": r.shell.n_cells_global if r.shell else n, "cpu_s": cpu, "wall_s": wall,
            "converged": r.converged, "reason": r.reason, "newton": r.iterations,

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from conftest import cone_on_world_and_self
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from fem_morph import analysis, directors, meshing, metric, revolution as rv, shell
-from fem_morph.minimise import minimise
+from fem_morph.minimise import EnergyProblem, minimise
 from fem_morph.shell.koiter import patch_operators
 
 
@@ -99,7 +100,9 @@ def test_koiter_gradient_and_hessian_are_exact():
     sh._refresh_pins()
     pr = sh.problem
     pr.hessian(pr.A)
-    H = pr.A.convert("dense").getDenseArray()
+    Hd = pr.A.convert("dense", PETSc.Mat())  # (a dense copy: without out= convert is in place)
+    H = Hd.getDenseArray().copy()
+    Hd.destroy()
     g = pr.b.duplicate()
     pr.gradient(g)
     g0 = g.getArray().copy()
@@ -120,6 +123,25 @@ def test_koiter_gradient_and_hessian_are_exact():
         col = (res[0][1] - res[1][1]) / (2 * eps)
         assert np.abs(col - H[:, i])[free].max() < 1e-6 * np.abs(H[:, i]).max()
     sh.w.x.array[:] = x0
+    # the cell (stretch) form's Hessian alone, as a matrix of its own: central differences of
+    # the cell form's gradient (the base class's), same bound; the bending part is what H adds
+    Hc = pr.cell_form_hessian()
+    Hs = Hc.convert("dense").getDenseArray().copy()  # (Hc made dense in place)
+    Hc.destroy()
+    assert np.abs(H - Hs)[np.ix_(free, free)].max() > 1e-3 * np.abs(H).max()
+    for i in rng.choice(free, 3, replace=False):
+        gs = []
+        for s in (1, -1):
+            sh.w.x.array[:] = x0
+            sh.w.x.array[i] += s * eps
+            EnergyProblem.gradient(pr, g)
+            gs.append(g.getArray().copy())
+        col = (gs[0] - gs[1]) / (2 * eps)
+        assert np.abs(col - Hs[:, i])[free].max() < 1e-6 * np.abs(Hs[:, i]).max()
+    sh.w.x.array[:] = x0
+    # H is assembled into the problem's own matrix (its pattern holds the patch couplings)
+    with pytest.raises(ValueError, match="its own matrix"):
+        pr.hessian(pr.A.duplicate())
 
 
 def test_koiter_cone_small():

@@ -661,9 +661,10 @@ def flex_analysis(sheet: FlatSheet, nu: float, thickness: float, rel_tol: float 
     # the stretching Hessian at ā = a_T (stress-free)
     sh.set_abar(aT)
     sh.set_bbar(np.zeros_like(bT))
-    prob._assemble_parts()
-    indptr, indices, vals = prob.As.getValuesCSR()
-    H = csr_matrix((vals, indices, indptr), shape=prob.As.getSize()).toarray()[np.ix_(free, free)]
+    M = prob.cell_form_hessian()
+    indptr, indices, vals = M.getValuesCSR()
+    H = csr_matrix((vals, indices, indptr), shape=M.getSize()).toarray()[np.ix_(free, free)]
+    M.destroy()
     w, V = np.linalg.eigh(0.5 * (H + H.T))
     lam_max = float(w[-1])
     null = w < rel_tol * lam_max

@@ -32,12 +32,13 @@ import math
 import dolfinx
 import numpy as np
 import ufl
-from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_vector
+from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_matrix, create_vector
 from mpi4py import MPI
 from petsc4py import PETSc
 
 from .. import compat
 from ..minimise import EnergyProblem
+from ..minimise.problem import assemble_hessian
 
 K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
 K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes
@@ -318,12 +319,14 @@ class PatchEnergyProblem(EnergyProblem):
 
     Hessian: H = H_cell + Q_fᵀ H_q Q_f. H_q's 15x15 cell blocks are evaluated a batch of cells
     at a time (a compiled expression of the integrand's second derivative times the cell area,
-    no matrix of H_q), contracted with each cell's patch operator (numpy) and summed into a
-    fixed CSR pattern of the rank's rows (2-3× faster than a PETSc PtAP); under MPI the blocks
-    of rows another rank owns (patch nodes beyond the partition) are summed per node pair and
-    sent to it, once per Hessian. Linear solves: MUMPS LDLᵀ with the SCOTCH ordering (the
-    patch stencil couples two rings of nodes; at 18k cells one factorisation took 0.47 s
-    against 0.96 s for MUMPS LU with its default ordering)."""
+    no matrix of H_q), contracted with each cell's patch operator (numpy) and added into the
+    one matrix of H, whose fixed CSR pattern of the rank's rows holds the cell form's entries
+    too: dolfinx assembles H_cell into it (2-3× faster than a PETSc PtAP, no matrix of H_cell
+    kept); under MPI the blocks of rows another rank owns (patch nodes beyond the partition)
+    are summed per node pair and sent to it, once per Hessian. Linear solves: MUMPS LDLᵀ
+    (the SCOTCH ordering asked for, PORD where MUMPS has no SCOTCH, docs/shell.md; the patch
+    stencil couples two rings of nodes; at 18k cells one factorisation took 0.47 s against
+    0.96 s for MUMPS LU with its default ordering)."""
 
     def __init__(self, cell_energy, patch_energy, w, patches: PatchBending, bcs=(),
                  admissible=None, on_state=None, out_of_core=False):
@@ -336,29 +339,32 @@ class PatchEnergyProblem(EnergyProblem):
         self.Ep = compat.form(patch_energy)
         self.Rp = compat.form(g)
         self.bp = create_vector(self.Rp)
-        self.As = self.A  # the cell form's matrix (its sparsity)
         self._Hq_expr = _cell_hessian(patch_energy, q)
         self._hq = np.empty((CHUNK, NQ * NQ))
-        self._assemble_parts()
-        self._setup_pattern()
+        assemble_hessian(self.A, self.H, self.bcs)  # the cell form's matrix: its sparsity ...
+        self._setup_pattern(self.A)                 # ... becomes part of H's pattern
 
-    def _setup_pattern(self):
+    def _setup_pattern(self, cell: PETSc.Mat):
         """The fixed CSR pattern of the rank's rows of H = H_cell + Q_fᵀ H_q Q_f, where each
-        contribution goes, and (under MPI) which node pairs go to the rank owning their row.
+        contribution goes, and (under MPI) which node pairs go to the rank owning their row;
+        ``self.A`` becomes the matrix of that pattern (``cell``, the cell form's assembled
+        matrix, gives its entries, block size and local-to-global map, and is destroyed).
+        In serial the matrix holds its values in the array ``self._values``, into which the
+        Hessian adds the patch blocks in place.
 
         Every pair of nodes in one patch (or one cell) couples all 3 × 3 of their dofs, so the
         pattern is built on nodes and expanded: in the dof CSR the row of dof 3a + i holds the
         3 m_a columns 3b + j of the m_a nodes b coupled to node a, in order, so the entry
         (3a + i, 3b + j) sits at 9 p_a + 3 m_a i + 3 r_ab + j (p_a: node a's first entry in the
         node pattern, r_ab: b's rank in a's row; a the rank's own node, b global). Pinned dofs
-        keep their pattern entries; their patch contributions are dropped (the spare bin at the
-        end)."""
+        keep their pattern entries; their patch contributions are zeroed."""
         pt, comm = self.patches, self.comm
-        n = self.As.getLocalSize()[0]
+        n = cell.getLocalSize()[0]
         nn = n // 3                                   # the rank's own nodes ...
-        NN = self.As.getSize()[0] // 3                # ... of all nodes
-        r0 = self.As.getOwnershipRange()[0] // 3      # (global numbers r0, …, r0 + nn − 1)
-        si, sj, _ = self.As.getValuesCSR()
+        NN = cell.getSize()[0] // 3                   # ... of all nodes
+        r0 = cell.getOwnershipRange()[0] // 3         # (global numbers r0, …, r0 + nn − 1)
+        starts = np.asarray(cell.getOwnershipRanges()[:-1], np.int64) // 3
+        si, sj, _ = cell.getValuesCSR()
         s_rows = np.repeat(np.arange(n), np.diff(si))
         pnodes = pt.patch_nodes
         own_pn = (pnodes >= r0) & (pnodes < r0 + nn)  # patch nodes whose rows are the rank's
@@ -378,10 +384,11 @@ class PatchEnergyProblem(EnergyProblem):
         remote = np.unique(np.concatenate(
             [np.zeros(0, np.int64)]
             + [g[5][g[4]].astype(np.int64) * NN + g[6][g[4]] for g in groups]))
-        received = self._exchange_pairs(remote, NN)
+        received = self._exchange_pairs(remote, NN, starts)
         node_keys = np.unique(np.concatenate(
             [(s_rows // 3).astype(np.int64) * NN + sj // 3, received - r0 * NN]
             + [(g[5][g[3]].astype(np.int64) - r0) * NN + g[6][g[3]] for g in groups]))
+        del s_rows, si, sj
         a_of, b_of = node_keys // NN, node_keys % NN
         p_node = np.searchsorted(a_of, np.arange(nn + 1))
         m = np.diff(p_node)                                   # node-pattern row lengths
@@ -401,7 +408,6 @@ class PatchEnergyProblem(EnergyProblem):
         within = np.arange(indptr[-1]) - np.repeat(indptr[:-1], lengths)
         cols_dof = cols[np.repeat(3 * p_node[:-1][node_of_row], lengths) + within]
         self._csr = (indptr.astype(PETSc.IntType), cols_dof.astype(PETSc.IntType))
-        self._pos_s = dof_pos(s_rows // 3, s_rows % 3, sj // 3, sj % 3)
         itype = np.int32 if len(cols_dof) < np.iinfo(np.int32).max else np.int64
         # the pattern row length of each patch node's row (0 for another rank's row)
         self._m = np.zeros(len(pnodes), itype)
@@ -443,19 +449,27 @@ class PatchEnergyProblem(EnergyProblem):
             self._groups.append((cells, k, base.astype(itype), masked, rem))
         self._n_remote = len(remote)
         self._nnz = len(cols_dof)
-        A = PETSc.Mat().createAIJ(((n, 3 * NN), (n, 3 * NN)),
-                                  csr=(self._csr[0], self._csr[1], np.zeros(self._nnz)),
-                                  comm=comm)
+        sizes = ((n, 3 * NN), (n, 3 * NN))
+        if comm.size == 1:  # the matrix's values are this array (not copied)
+            self._values = np.zeros(self._nnz)
+            A = PETSc.Mat().createAIJWithArrays(sizes, (*self._csr, self._values), comm=comm)
+            A.setBlockSizes(*cell.getBlockSizes())  # (createAIJWithArrays does not set them)
+        else:
+            self._values = None
+            A = PETSc.Mat().createAIJ(sizes, bsize=cell.getBlockSizes(),
+                                      csr=(*self._csr, np.zeros(self._nnz)), comm=comm)
+        A.setLGMap(*cell.getLGMap())  # the cell form is assembled into it by local dofs
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        cell.destroy()
         self.A = A
 
-    def _exchange_pairs(self, remote, NN):
+    def _exchange_pairs(self, remote, NN, starts):
         """Send the node pairs ``remote`` (keys a·NN + b, increasing) to the ranks owning their
-        rows a; returns the keys this rank receives (in the order of the senders' ranks), and
-        keeps the counts for :meth:`hessian`'s exchange of their 3 × 3 blocks."""
+        rows a (rank r owns the nodes from ``starts[r]`` on); returns the keys this rank
+        receives (in the order of the senders' ranks), and keeps the counts for
+        :meth:`hessian`'s exchange of their 3 × 3 blocks."""
         comm = self.comm
-        starts = np.asarray(self.As.getOwnershipRanges()[:-1], np.int64) // 3
         owner = np.searchsorted(starts, remote // NN, side="right") - 1
         send = np.bincount(owner, minlength=comm.size).astype(np.int64)
         recv = np.asarray(comm.alltoall(list(send)), np.int64)
@@ -469,6 +483,20 @@ class PatchEnergyProblem(EnergyProblem):
     def _ldlt(self, solver: str) -> bool:
         return solver == "mumps"
 
+    def direct_ksp(self, M: PETSc.Mat | None = None) -> PETSc.KSP:
+        """The problem's LDLᵀ solver (:meth:`EnergyProblem.direct_ksp`), without the 3 × 3
+        block compression MUMPS would make of H for its analysis from the matrix's block size
+        (ICNTL(15) = −3; PETSc sets it at the analysis, so it is undone through the options of
+        the factor): PORD fills less without it (8.31M against 8.49M entries of L at 18k,
+        docs/shell.md)."""
+        new = self._direct is None
+        ksp = super().direct_ksp(M)
+        if new:
+            prefix = f"fem_morph_patch_{id(self)}_"
+            ksp.getPC().getFactorMatrix().setOptionsPrefix(prefix)
+            PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_15", 0)
+        return ksp
+
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         if solver != "mumps":
             return super()._lu(ksp, solver)
@@ -480,11 +508,12 @@ class PatchEnergyProblem(EnergyProblem):
         pc.setType("cholesky")
         pc.setFactorSolverType("mumps")
 
-    def _assemble_parts(self):
-        self.As.zeroEntries()
-        assemble_matrix(self.As, self.H, bcs=self.bcs)
-        self.As.assemble()
-        self.patches.update(self.w)
+    def cell_form_hessian(self) -> PETSc.Mat:
+        """A new matrix of H_cell alone, the cell form's Hessian at the current state (identity
+        rows and columns on the pinned dofs). Collective."""
+        M = create_matrix(self.H)
+        assemble_hessian(M, self.H, self.bcs)
+        return M
 
     def patch_energy(self) -> float:
         self.patches.update(self.w)
@@ -508,10 +537,18 @@ class PatchEnergyProblem(EnergyProblem):
         self.patches.add_transpose(self.bp, b)
 
     def hessian(self, A: PETSc.Mat) -> None:
+        """A := H at the current state; ``A`` must be the problem's own matrix ``self.A``
+        (its pattern). The cell form is assembled into it by dolfinx (pinned rows and columns
+        identity), then the patch blocks Q_fᵀ H_q Q_f are added: in serial straight into the
+        matrix's value array, under MPI by one CSR addition of the rank's rows."""
+        if A.handle != self.A.handle:
+            raise ValueError("PatchEnergyProblem.hessian assembles into its own matrix "
+                             "(problem.A), whose pattern holds the patch couplings")
         self.n_hess += 1
-        self._assemble_parts()
-        _, _, sv = self.As.getValuesCSR()
-        data = np.bincount(self._pos_s, weights=sv, minlength=self._nnz + 1)
+        A.zeroEntries()
+        assemble_matrix(A, self.H, bcs=self.bcs)  # H_cell, with a flush: its entries are in A
+        self.patches.update(self.w)
+        data = self._values if self._values is not None else np.zeros(self._nnz)
         send = np.zeros(9 * self._n_remote + 9)  # the 3 × 3 blocks of other ranks' rows
         area = self.patches.cell_area
         ar3 = np.arange(3, dtype=self._m.dtype)
@@ -561,7 +598,7 @@ class PatchEnergyProblem(EnergyProblem):
             self.comm.Alltoallv([send[:-9], (9 * send_n, _displs(9 * send_n)), MPI.DOUBLE],
                                 [got, (9 * recv_n, _displs(9 * recv_n)), MPI.DOUBLE])
             np.add.at(data, self._recv_pos, got)
-        indptr, indices = self._csr
-        A.zeroEntries()
-        A.setValuesCSR(indptr, indices, data[: self._nnz])
+        if self._values is None:  # (the flush ends the cell form's insertion of the diagonal)
+            A.assemble(PETSc.Mat.AssemblyType.FLUSH)
+            A.setValuesCSR(*self._csr, data, addv=PETSc.InsertMode.ADD_VALUES)
         A.assemble()
