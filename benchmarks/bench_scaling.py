@@ -131,10 +131,10 @@ def memory_stages():
         if rows > rec.get("factor_rows", 0):
             F = self._direct.getPC().getFactorMatrix()
             rec.update(factor_rows=rows, mumps_factor_MB=int(F.getMumpsInfo(16)))
-            # the matrices of this rank (values and column indices, 12 bytes per nonzero)
-            mats = {"H": self.A, "H_cell": getattr(self, "As", None)}
-            rec["matrices_MB"] = {k: M.getInfo(M.InfoType.LOCAL)["nz_allocated"] * 12 / 2**20
-                                  for k, M in mats.items() if M is not None}
+            # the matrix of this rank (values and column indices, 12 bytes per nonzero): H
+            # (the cell form is assembled into it; a serial H holds exactly its entries)
+            rec["matrices_MB"] = {"H": self.A.getInfo(self.A.InfoType.LOCAL)["nz_used"]
+                                  * 12 / 2**20}
         return n_neg
     mproblem.EnergyProblem.factorise = factorise
 
