@@ -30,6 +30,8 @@ Usage:
   .venv/bin/python benchmarks/bench_scaling.py --problems mesh --sizes 288000 --ranks 1,2
   .venv/bin/python benchmarks/bench_scaling.py --problems forward_cone --sizes 1150000 \\
       --ranks 2 --out-of-core --timeout 2400          # factors in files (MUMPS_OOC_TMPDIR)
+  .venv/bin/python benchmarks/bench_scaling.py --problems forward_cone --sizes 1150000 \\
+      --ranks 2 --out-of-core --reuse 0 --log         # every step factorised, steps logged
   .venv/bin/python benchmarks/bench_scaling.py --linear-probe 72000  # one Hessian, each solver
   .venv/bin/python benchmarks/bench_scaling.py --render             # re-write the table only
 """
@@ -60,6 +62,12 @@ def parse():
     p.add_argument("--out-of-core", action="store_true",
                    help="forward_cone: the shell's LDLᵀ factors in files (MUMPS out-of-core, "
                         "in MUMPS_OOC_TMPDIR, else /tmp)")
+    p.add_argument("--reuse", type=int, default=None, metavar="N",
+                   help="forward_cone: CG iterations on an earlier LDLᵀ allowed per Newton step "
+                        "(MinimiseOptions.reuse; 0: every step factorises) [the activation's]")
+    p.add_argument("--log", action="store_true",
+                   help="forward_cone: every Newton step (rank 0) written, as it is taken, to "
+                        "bench-results/scaling_<case>_<n>_<ranks>.log (kept when a run is cut)")
     p.add_argument("--out", default="bench-results/scaling.md")
     p.add_argument("--json", default="bench-results/scaling.json")
     p.add_argument("--render", action="store_true", help="re-write the table from the JSON")
@@ -68,6 +76,7 @@ def parse():
     p.add_argument("--case", default=None, help=argparse.SUPPRESS)  # child
     p.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--result", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--log-file", default=None, help=argparse.SUPPRESS)
     return p.parse_args()
 
 
@@ -147,7 +156,8 @@ def memory_stages():
 
 
 # ----------------------------------------------------------------------------- child
-def run_case(case: str, n: int, petsc_options, out_of_core: bool = False) -> dict:
+def run_case(case: str, n: int, petsc_options, out_of_core: bool = False, reuse=None,
+             log_file=None) -> dict:
     from mpi4py import MPI
 
     import fem_morph  # noqa: F401  (before dolfinx)
@@ -212,10 +222,28 @@ def run_case(case: str, n: int, petsc_options, out_of_core: bool = False) -> dic
         mesh = meshing.disk(1.0, n_triangles=n)
         out["mesh_s"] = time.perf_counter() - t0
         stages_done = memory_stages()
+        newton = shell.ActivationOptions().minimise
+        if reuse is not None:
+            newton = newton.but(reuse=reuse)
+        log = None
+        if log_file is not None:
+            newton = newton.but(verbose=True)  # the Newton steps print on rank 0 ...
+            if comm.rank == 0:                 # ... into the log, line by line
+                log = open(log_file, "a", buffering=1)
+                sys.stdout = log
         t1 = time.perf_counter()
+
+        def on_step(t, res):
+            add_linear(res)
+            if log is not None:
+                print(f"[{time.perf_counter() - t1:8.1f} s] t = {t:.4g}: {res.iterations} "
+                      f"Newton steps, {res.time:.1f} s, {res.reason}")
         r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
                            petsc_options=petsc_options, out_of_core=out_of_core,
-                           on_step=lambda t, res: add_linear(res))
+                           minimise=newton, on_step=on_step)
+        if log is not None:
+            sys.stdout = sys.__stdout__
+            log.close()
         out["solve_s"] = time.perf_counter() - t1
         out["memory_stages"] = comm.allgather(stages_done())
         out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
@@ -398,7 +426,7 @@ def main():
     if a.case:
         from mpi4py import MPI
 
-        res = run_case(a.case, a.n, po, a.out_of_core)
+        res = run_case(a.case, a.n, po, a.out_of_core, a.reuse, a.log_file)
         if MPI.COMM_WORLD.rank == 0:
             Path(a.result).write_text(json.dumps(res))
         return
@@ -411,6 +439,8 @@ def main():
         label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
         if a.out_of_core:
             label = "out-of-core" if label == "default" else f"{label}, out-of-core"
+        if a.reuse is not None:
+            label = f"reuse={a.reuse}" if label == "default" else f"{label}, reuse={a.reuse}"
         version = code_version()
         for case in a.problems.split(","):
             for n in (int(s) for s in a.sizes.split(",")):
@@ -422,6 +452,12 @@ def main():
                         cmd += ["--petsc-options", a.petsc_options]
                     if a.out_of_core:
                         cmd += ["--out-of-core"]
+                    if a.reuse is not None:
+                        cmd += ["--reuse", str(a.reuse)]
+                    if a.log:
+                        log = ROOT / "bench-results" / f"scaling_{case}_{n}_{ranks}.log"
+                        log.parent.mkdir(exist_ok=True)
+                        cmd += ["--log-file", str(log)]
                     if ranks > 1:
                         cmd = MPIRUN + [str(ranks)] + cmd
                     t0 = time.perf_counter()
