@@ -38,6 +38,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -225,25 +226,21 @@ def run_case(case: str, n: int, petsc_options, out_of_core: bool = False, reuse=
         newton = shell.ActivationOptions().minimise
         if reuse is not None:
             newton = newton.but(reuse=reuse)
-        log = None
         if log_file is not None:
-            newton = newton.but(verbose=True)  # the Newton steps print on rank 0 ...
-            if comm.rank == 0:                 # ... into the log, line by line
-                log = open(log_file, "a", buffering=1)
-                sys.stdout = log
+            newton = newton.but(verbose=True)  # the Newton steps print on rank 0, into the log
+        to_log = log_file is not None and comm.rank == 0
+        log = open(log_file, "a", buffering=1) if to_log else contextlib.nullcontext(sys.stdout)
         t1 = time.perf_counter()
 
         def on_step(t, res):
             add_linear(res)
-            if log is not None:
+            if to_log:
                 print(f"[{time.perf_counter() - t1:8.1f} s] t = {t:.4g}: {res.iterations} "
                       f"Newton steps, {res.time:.1f} s, {res.reason}")
-        r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
-                           petsc_options=petsc_options, out_of_core=out_of_core,
-                           minimise=newton, on_step=on_step)
-        if log is not None:
-            sys.stdout = sys.__stdout__
-            log.close()
+        with log as stream, contextlib.redirect_stdout(stream):  # restored however it ends
+            r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.01,
+                               petsc_options=petsc_options, out_of_core=out_of_core,
+                               minimise=newton, on_step=on_step)
         out["solve_s"] = time.perf_counter() - t1
         out["memory_stages"] = comm.allgather(stages_done())
         out.update(converged=bool(r.converged), reason=r.reason[:200], newton=r.iterations,
