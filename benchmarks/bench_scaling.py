@@ -433,6 +433,7 @@ def main():
         store["probe"] = [*linear_probe(a.linear_probe), code_version()]
     elif not a.render:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        (ROOT / "bench-results").mkdir(exist_ok=True)  # the children write their results there
         label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
         if a.out_of_core:
             label = "out-of-core" if label == "default" else f"{label}, out-of-core"
