@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench-results"  # the children's results and logs, the table and its JSON
 PROBLEMS = ("inverse_cone", "twister", "forward_cone", "mesh")
 MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n"]
 
@@ -208,7 +209,7 @@ def run_case(case: str, n: int, petsc_options, out_of_core: bool = False, reuse=
                    lam_min=float(r.stats.get("lam_min", float("nan"))),
                    lam_max=float(r.stats.get("lam_max", float("nan"))))
         # the parallel output of a scene's inverse step: the target mesh with λ and W_s
-        folder = ROOT / "bench-results" / f".xdmf_{case}_{n}_{comm.size}"
+        folder = RESULTS / f".xdmf_{case}_{n}_{comm.size}"
         comm.barrier()
         t2 = time.perf_counter()
         io.write_xdmf(folder / "target.xdmf", tg.mesh, {"lambda": r.lam_cells, "W_s": r.ws_cells})
@@ -428,12 +429,13 @@ def main():
             Path(a.result).write_text(json.dumps(res))
         return
     jpath = ROOT / a.json
+    RESULTS.mkdir(exist_ok=True)
+    jpath.parent.mkdir(parents=True, exist_ok=True)
     store = json.loads(jpath.read_text()) if jpath.exists() else {"rows": {}, "probe": None}
     if a.linear_probe:
         store["probe"] = [*linear_probe(a.linear_probe), code_version()]
     elif not a.render:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-        (ROOT / "bench-results").mkdir(exist_ok=True)  # the children write their results there
         label = (", ".join(f"{k}={v}" for k, v in po.items()) if po else "default")
         if a.out_of_core:
             label = "out-of-core" if label == "default" else f"{label}, out-of-core"
@@ -443,7 +445,7 @@ def main():
         for case in a.problems.split(","):
             for n in (int(s) for s in a.sizes.split(",")):
                 for ranks in (int(s) for s in a.ranks.split(",")):
-                    tmp = ROOT / "bench-results" / f".scaling_{case}_{n}_{ranks}.json"
+                    tmp = RESULTS / f".scaling_{case}_{n}_{ranks}.json"
                     cmd = [sys.executable, __file__, "--case", case, "--n", str(n),
                            "--result", str(tmp)]
                     if a.petsc_options:
@@ -453,8 +455,7 @@ def main():
                     if a.reuse is not None:
                         cmd += ["--reuse", str(a.reuse)]
                     if a.log:
-                        log = ROOT / "bench-results" / f"scaling_{case}_{n}_{ranks}.log"
-                        log.parent.mkdir(exist_ok=True)
+                        log = RESULTS / f"scaling_{case}_{n}_{ranks}.log"
                         cmd += ["--log-file", str(log)]
                     if ranks > 1:
                         cmd = MPIRUN + [str(ranks)] + cmd
@@ -478,9 +479,7 @@ def main():
                     r["date"] = time.strftime("%Y-%m-%d %H:%M")
                     store["rows"][key(r)] = r
                     print(json.dumps(r), flush=True)
-                    jpath.parent.mkdir(exist_ok=True)
                     jpath.write_text(json.dumps(store, indent=1))
-    jpath.parent.mkdir(exist_ok=True)
     jpath.write_text(json.dumps(store, indent=1))
     text = render(list(store["rows"].values()), store.get("probe"))
     (ROOT / a.out).write_text("# Scaling benchmark\n\n" + text)
