@@ -14,6 +14,7 @@ from pathlib import Path
 from .. import directors, userdata
 from ..errors import InputError
 from ..minimise import METHODS
+from ..shell.activation import PATH_STEP, PATH_STEP_MAX
 
 SOLVE_CHAINS = (("revolution",), ("inverse",), ("activate",), ("relax",), ("inverse", "activate"),
                 ("inverse", "relax", "activate"))
@@ -156,9 +157,9 @@ class ActivateSpec:
     t_values: list = field(default_factory=list)  # fixed path parameters (empty: adaptive)
     method: str = "auto"
     max_it: int = 100
-    step: float = 0.25        # the adaptive path step in t (TOML keys `dt`, `dt_min`,
-    step_min: float = 1e-3    # `dt_max` read too: RENAMED_KEYS)
-    step_max: float = 0.5
+    step: float = PATH_STEP   # the adaptive path step in t, shell.activate's defaults (TOML
+    step_min: float = 1e-3    # keys `dt`, `dt_min`, `dt_max` read too: RENAMED_KEYS)
+    step_max: float = PATH_STEP_MAX
     perturbation: float = 0.01
     seed: int = 0
     keep_states: bool = True  # every path state in positions.npz (turns mesh sequencing off)
