@@ -534,8 +534,12 @@ def test_shape_design_on_two_ranks_is_the_serial_one():
 @pytest.mark.slow
 def test_six_lobe_bbar_design_lands_on_the_target_by_the_default_path():
     """The six-lobe twister of Fig S2 (τ = 1, 6k cells, t = 0.01, Γ = 0.005), b̄ with λ refined,
-    activated from flat by the default path: mesh sequencing (the λ path on a 1 024-cell
-    coarse level, Newton on the 6 071 cells) must land on the target, as the whole path does.
+    activated from flat by the default path must land on the target, as the whole path does.
+    The default's mesh sequencing (the λ path on a 1 024-cell coarse level, Newton on the 6 071
+    cells) ends there at a saddle with the shell's pins 0.33 apart (10 negative directions; with
+    0.15–0.3, and 2h, it reaches the target itself), and the whole path then decides
+    (docs/shell.md "Where the sheet is pinned"; leaving that saddle reached a minimum 0.56 % of
+    the size from the target).
     The design is a fixture (tests/data/six_lobe_bbar_design.npz: the flat sheet's nodes P and
     triangles T, the target's positions Yg at the nodes, λ and b̄ per cell), made by
     ``inverse.solve_shape(targets.twister(1.0, n_triangles=6000, lobes=6),
@@ -556,7 +560,7 @@ def test_six_lobe_bbar_design_lands_on_the_target_by_the_default_path():
     cells = np.asarray(mesh.topology.original_cell_index[: compat.owned_cells(mesh)])
     act = shell.activate(mesh, directors.azimuthal(), 0.5, z["lam"][cells], 0.01,
                          bbar=z["bbar"][cells])
-    assert act.converged and act.levels, act.reason  # the sequenced path ran
+    assert act.converged, act.reason
     target = z["Yg"][cKDTree(z["P"]).query(np.asarray(act.reference)[:, :2])[1]]
     d = analysis.distance(act.positions, target, comm, allow_reflection=False)
     size = float(np.ptp(z["Yg"], axis=0).max())

@@ -15,6 +15,7 @@ from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, revolution as rv, shell, transfer
 from fem_morph.minimise import MinimiseOptions, MinimiseOptionsError, minimise
+from fem_morph.shell import energy
 from fem_morph.shell.energy import options_of
 
 T = 0.01  # thickness for the tests (disk radius 1)
@@ -400,17 +401,34 @@ def test_a_saddle_is_not_reported_as_a_minimum():
 
 
 def test_shell_reads_its_sheet_and_a_bare_mesh_as_one():
-    # a Sheet's h places the pins 2h apart; a bare mesh (h unknown) places them from the mean
-    # cell area; the same mesh with that distance given gives the same pins
-    sheet = meshing.disk(1.0, n_triangles=300)
+    # a Sheet and its bare mesh (h unknown) pin the same nodes: B and C sit PIN_SPAN × √(area/π)
+    # from A along +x and +y (the nearest nodes, within one h of those points), on any mesh fine
+    # enough that this exceeds 2h; a coarse mesh falls back to pins 2h apart
+    sheet = meshing.disk(1.0, n_triangles=3000)
     a = shell.Shell(sheet, T)
     assert a.sheet is sheet and a.mesh is sheet.mesh
     b = shell.Shell(sheet.mesh, T)
     assert b.sheet.mesh is sheet.mesh and b.sheet.h is None and b.sheet.domain is None
-    assert shell.Shell(sheet.mesh, T, pin_distance=2 * sheet.h).pin_nodes == a.pin_nodes
-    area = MPI.COMM_WORLD.allreduce(float(b._flat_area2.sum() / 2))
-    h_area = math.sqrt(2 * area / b.n_cells_global)
-    assert shell.Shell(sheet, T, pin_distance=2 * h_area).pin_nodes == b.pin_nodes
+    assert a.pin_nodes == b.pin_nodes
+    A, B, C = (np.array(p) for p in a.pin_nodes)
+    d = energy.PIN_SPAN  # the unit disk: √(area/π) = 1 to the polygon's area, 1e-3
+    assert np.linalg.norm(B - A - [d, 0]) <= sheet.h and np.linalg.norm(C - A - [0, d]) <= sheet.h
+    assert np.linalg.norm(A) <= sheet.h  # A: the node nearest the centroid
+    assert shell.Shell(sheet.mesh, T, pin_distance=d).pin_nodes == a.pin_nodes
+    coarse = meshing.disk(1.0, n_triangles=300)
+    assert 2 * coarse.h > d  # so the coarse sheet keeps pins 2h apart
+    assert shell.Shell(coarse, T).pin_nodes == \
+        shell.Shell(coarse.mesh, T, pin_distance=2 * coarse.h).pin_nodes
+
+
+def test_pins_off_the_sheet_come_closer():
+    # a 4 × 0.1 strip (h = 0.01): A + (0, d) for d = PIN_SPAN √(area/π) = 0.0714 lies 0.021 off
+    # the sheet, more than max(d/4, h) = 0.018, so d is halved once (0.0357 > 2h): B and C sit
+    # within one h of A + (d/2, 0) and A + (0, d/2)
+    strip = meshing.rectangle(4.0, 0.1, h=0.01)
+    A, B, C = (np.array(p) for p in shell.Shell(strip, T).pin_nodes)
+    d = energy.PIN_SPAN * math.sqrt(0.4 / math.pi) / 2
+    assert np.linalg.norm(B - A - [d, 0]) <= strip.h and np.linalg.norm(C - A - [0, d]) <= strip.h
 
 
 def test_poor_flat_mesh_is_flagged():
@@ -506,6 +524,36 @@ def test_an_error_on_one_rank_is_raised_on_every_rank():
     with pytest.raises(shell.ShellInputError, match="beyond x = 0.95"):
         shell.activate(mesh, directors.azimuthal(), 0.5, 0.9, T, lam_path=path)
 
+
+
+def test_a_sequenced_activation_ending_at_a_saddle_runs_the_whole_path(monkeypatch):
+    """When the fine Newton of mesh sequencing ends at a saddle, the whole path on the fine
+    mesh decides (the six-lobe b̄ design of docs/shell.md "Where the sheet is pinned" left such
+    a saddle for a minimum 5 % higher in Π, 0.56 % of the size from its target; the whole path
+    lands on it). Made to happen here: the first inertia read reports one negative direction
+    (the sequenced result's), later reads are the real ones. The 4.5k cone (levels 1245 + 4571)
+    must then come from the whole path: no levels, the reason saying why, the cone's angle."""
+    from fem_morph.shell import activation
+
+    mesh = meshing.disk(1.0, n_triangles=4500)
+    real_inertia, real_curvature = activation.newton_inertia, activation.negative_curvature
+    reads = []
+
+    def inertia(problem):  # the first read is the sequenced result's: made a saddle
+        reads.append(problem)
+        return 1 if len(reads) == 1 else real_inertia(problem)
+
+    monkeypatch.setattr(activation, "newton_inertia", inertia)
+    monkeypatch.setattr(activation, "negative_curvature",
+                        lambda problem: 1 if len(reads) == 1 else real_curvature(problem))
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T)
+    assert r.converged and r.levels == [], r.reason
+    assert r.reason.startswith("mesh sequencing ended at a saddle (1 negative directions); "
+                               "whole path on the fine mesh"), r.reason
+    assert r.negative_curvature == 0
+    # the thickness offset at t = 0.01 is +0.03° (docs/shell.md); 0.3° bounds it on 4.5k cells
+    err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
+    assert math.degrees(err) < 0.3, math.degrees(err)
 
 
 def test_newton_inertia_agrees_with_the_saddle_check():

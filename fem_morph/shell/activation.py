@@ -273,6 +273,10 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     (:func:`minimise.negative_curvature`, one LDLᵀ factorisation). Newton stops on a small
     gradient, so it can stop at a saddle — measured: a 600-cell azimuthal disk started with a
     perturbation of 1e-9 stays on the flat saddle (121 negative directions) and "converges".
+    A saddle reached by mesh sequencing's fine Newton is not left: the whole path on the fine
+    mesh runs instead, as for a level that fails (measured: leaving such a saddle of a six-lobe
+    b̄ design reached a minimum 5 % higher in Π than the whole path's, 0.56 % of the size from
+    its target; docs/shell.md "Where the sheet is pinned"), and its end is checked as follows.
     Then, if the saddle has at most SADDLE_ESCAPE_MAX negative directions, the state leaves
     it along its direction of negative curvature and is minimised again
     (:func:`minimise.escape_saddle`, up to SADDLE_ESCAPES times); if that fails, or the saddle
@@ -440,9 +444,11 @@ def _escape(res, opt) -> tuple[int, int]:
 
 
 def _leave_saddle(res, case, opt) -> ActivationResult:
-    """``res`` if its final Hessian has no negative eigenvalue; else the state reached by
-    leaving the saddle along its direction of negative curvature (:func:`_escape`), or if that
-    fails the path rerun from flat with new perturbations (see :func:`activate`)."""
+    """``res`` if its final Hessian has no negative eigenvalue; else, when ``res`` came from
+    mesh sequencing, the whole path on the fine mesh (then checked the same way); else the
+    state reached by leaving the saddle along its direction of negative curvature
+    (:func:`_escape`), or if that fails the path rerun from flat with new perturbations (see
+    :func:`activate`)."""
     t_clock = time.perf_counter() - res.time
     # a minimum by the inertia of the last Newton factorisation needs no factorisation more
     # (saddle.newton_inertia; measured, docs/shell.md "Where the time and memory go")
@@ -450,6 +456,21 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
     if n_neg != 0:
         n_neg = negative_curvature(res.shell.problem)
     found, tries, escapes = n_neg, 0, 0
+    if n_neg > 0 and res.levels:
+        # the sequenced start led the fine Newton to a saddle, not to a minimum continuing the
+        # coarse state: the whole path on the fine mesh decides, as for a level that fails
+        # (docs/shell.md "Where the sheet is pinned": leaving such saddles reached higher minima)
+        iterations = res.iterations
+        res = activate_path(*case, opt.but(coarse=None), shell=res.shell)
+        res.iterations += iterations
+        res.reason = (f"mesh sequencing ended at a saddle ({found} negative directions); whole "
+                      f"path on the fine mesh: {res.reason}")
+        if not res.converged:
+            return res
+        n_neg = 1 if opt.recheck_minimum else newton_inertia(res.shell.problem)
+        if n_neg != 0:
+            n_neg = negative_curvature(res.shell.problem)
+        found = n_neg
     if 0 < n_neg <= SADDLE_ESCAPE_MAX:
         n_neg, escapes = _escape(res, opt)
     while n_neg > 0 and tries < SADDLE_TRIES:

@@ -47,10 +47,15 @@ t/2 here (docs/shell.md).
 Every integrand is piecewise constant for P1 positions, so quadrature degree 0 is exact; it
 is set explicitly on every form (UFL would otherwise estimate degree ~80).
 
-Rigid motions are removed by six Dirichlet pins at three nodes near the sheet's centre (A fully
-fixed; B, a node ~2h along +x from A: its y and z; C, ~2h along +y: its z). Any configuration is
-congruent to one satisfying these pins, so they do not change the equilibrium shape; they fix
-where it sits (the plane of A, B, C stays horizontal). Use :func:`analysis.axis_frame` to
+Rigid motions are removed by six Dirichlet pins at three nodes (A, the node nearest the sheet's
+centroid, fully fixed; B, a node a distance d along +x from A: its y and z; C, d along +y: its
+z). Any configuration is congruent to one satisfying these pins, so they do not change the
+equilibrium shape; they fix where it sits (the plane of A, B, C stays horizontal). They do set
+the Hessian's softest direction: a rotation about A held only at B and C costs the strain of
+moving one node by d·θ, so with pins a few h apart (the former d = 2h) its stiffness falls like
+h² while the stretch its linearisation makes (∝ θ⁴) does not, and Newton walks the rotation's
+curved valley in many short steps on fine meshes. d = PIN_SPAN × √(area/π), the same physical
+points on every level of mesh sequencing (docs/shell.md "Where the sheet is pinned"). Use :func:`analysis.axis_frame` to
 orient a surface of revolution for plotting.
 
 The activation strategy — the λ path, thickness path, mesh sequencing, branches, saddle
@@ -91,6 +96,10 @@ BENDINGS = ("koiter", "hinge")
 STRETCHES = ("koiter", "neohookean")
 BENDING = "koiter"  # the default bending model of Shell / activate / relax (docs/shell.md)
 QUAD_DEGREE = 0  # exact for P1 positions (all integrands piecewise constant)
+# the pins B and C sit PIN_SPAN × √(area/π) from A (at least 2h; docs/shell.md "Where the sheet
+# is pinned": at 18k cells the cone's finest level took 10 Newton steps with pins 2h apart, 6 with
+# 0.1–0.6 of the radius)
+PIN_SPAN = 0.2
 
 
 class ShellInputError(InputError):
@@ -238,8 +247,10 @@ class Shell:
     energy, gradient and Hessian compiled once (:class:`minimise.EnergyProblem`).
 
     ``flat_mesh``: a :class:`meshing.Sheet` or a bare dolfinx mesh (:func:`meshing.as_sheet`);
-    ``self.sheet`` is that sheet, ``self.mesh`` its dolfinx mesh. ``pin_distance`` (None): twice
-    the sheet's h, or for a sheet of unknown h twice √(2 × the mean cell area).
+    ``self.sheet`` is that sheet, ``self.mesh`` its dolfinx mesh. ``pin_distance`` (None): d =
+    PIN_SPAN × √(area/π), at least twice the sheet's h (for a sheet of unknown h, √(2 × the mean
+    cell area)); where a pin's point A + (d, 0) or A + (0, d) is not on the sheet (no node within
+    max(d/4, h) of it) d is halved, down to 2h.
     ``programmed_curvature``: the Koiter bending measures κ = ā⁻¹(b − b̄) with b̄ per cell
     (:meth:`set_bbar`, zero until set; docs/shape.md); without it the forms have no b̄ at all.
     ``out_of_core``: the Newton steps' LDLᵀ factors are kept in files, not in memory
@@ -385,15 +396,10 @@ class Shell:
         self._Eb = compat.form(self.bend_form)
 
     def _make_pins(self, pin_distance):
-        """Six pins at nodes A (x, y, z), B (y, z), C (z) near the sheet's centre."""
+        """Six pins at nodes A (x, y, z) nearest the centroid, B (y, z) and C (z) a distance d
+        from A along +x and +y (see ``pin_distance`` in the class docstring)."""
         own = self.X[: self.n_nodes]
         c = self.comm.allreduce(own.sum(axis=0), op=MPI.SUM) / self.n_nodes_global
-        if pin_distance is None:
-            h = self.sheet.h
-            if h is None:
-                h = math.sqrt(2 * self.comm.allreduce(self._flat_area2.sum() / 2, op=MPI.SUM)
-                              / self.n_cells_global)
-            pin_distance = 2.0 * h
 
         def nearest(p):
             d = np.hypot(own[:, 0] - p[0], own[:, 1] - p[1]) if len(own) else np.array([np.inf])
@@ -403,8 +409,23 @@ class Shell:
             return min(self.comm.allgather(best))[1]
 
         A = nearest(c)
-        B = nearest((A[0] + pin_distance, A[1]))
-        C = nearest((A[0], A[1] + pin_distance))
+        if pin_distance is None:
+            area = self.comm.allreduce(self._flat_area2.sum() / 2, op=MPI.SUM)
+            h = self.sheet.h
+            if h is None:
+                h = math.sqrt(2 * area / self.n_cells_global)
+            d = max(PIN_SPAN * math.sqrt(area / math.pi), 2.0 * h)
+            while True:
+                B = nearest((A[0] + d, A[1]))
+                C = nearest((A[0], A[1] + d))
+                off = max(math.hypot(B[0] - A[0] - d, B[1] - A[1]),
+                          math.hypot(C[0] - A[0], C[1] - A[1] - d))
+                if off <= max(d / 4, h) or d <= 2.0 * h:
+                    break
+                d = max(d / 2, 2.0 * h)
+        else:
+            B = nearest((A[0] + pin_distance, A[1]))
+            C = nearest((A[0], A[1] + pin_distance))
         if len({A, B, C}) < 3:
             raise ShellInputError("could not find three distinct pin nodes near the centre; "
                                   "the mesh is too coarse")
