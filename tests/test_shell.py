@@ -400,6 +400,36 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert math.degrees(err) < 0.3, math.degrees(err)
 
 
+def test_every_kept_state_of_a_path_is_a_minimum():
+    """Fig 2a's log-spiral disk (α₀ = 49.77°, R = 1.0574, ν = ½; 400 cells, t = 0.05, the scene
+    test's size) dialled λ 1 → 0.8 with the states kept: flat at both ends, and in between its
+    flat state is a saddle (one negative direction at λ = 0.9, 0.95: measured) that a path of
+    short steps (0.05) stays on, heights 0.0105–0.0108 at every kept t. Each kept state must be
+    a minimum: set back on a Shell at its λ(t) = 1 + t (0.8 − 1), the Hessian has no negative
+    direction, and the middle of the path is a cone (measured 0.15–0.21 high; the ideal cone at
+    λ = 0.9 is 0.172, the flat saddle 0.011: the bound 0.08 lies between)."""
+    from fem_morph.metric import abar
+    from fem_morph.minimise import negative_curvature
+    from fem_morph.shell.energy import cell_psi
+
+    sheet = meshing.disk(1.057371263440564, n_triangles=400, embed_center=True)
+    spiral = directors.log_spiral(alpha0=0.8686890872869892)
+    r = shell.activate(sheet, spiral, 0.5, 0.8, 0.05, keep_states=True)
+    assert r.converged and "saddles" not in r.reason, r.reason
+    sh = shell.Shell(sheet, 0.05)
+    psi = cell_psi(spiral, sh)
+    heights = {}
+    for t, P in r.states:
+        sh.set_abar(abar(psi, np.full(sh.n_cells, 1.0 + t * (0.8 - 1.0)), 0.5))
+        sh.set_positions(P)
+        assert negative_curvature(sh.problem) == 0, t
+        z = P[:, 2] if len(P) else np.array([np.nan])
+        heights[t] = (MPI.COMM_WORLD.allreduce(float(np.nanmax(z)), op=MPI.MAX)
+                      - MPI.COMM_WORLD.allreduce(float(np.nanmin(z)), op=MPI.MIN))
+    middle = [h for t, h in heights.items() if 0.3 <= t <= 0.7]
+    assert middle and min(middle) > 0.08, heights
+
+
 def test_shell_reads_its_sheet_and_a_bare_mesh_as_one():
     # a Sheet and its bare mesh (h unknown) pin the same nodes: B and C sit PIN_SPAN × √(area/π)
     # from A along +x and +y (the nearest nodes, within one h of those points), on any mesh fine

@@ -38,7 +38,8 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
                 t_start: float = 0.0, step: float = 0.1, step_min: float = 1e-4,
                 step_max: float = 0.5, easy_iterations: int = 6, keep_states: bool = False,
                 options: MinimiseOptions | None = None, on_step: Callable = None,
-                t_values=None, inner_options: MinimiseOptions | None = None) -> PathResult:
+                t_values=None, inner_options: MinimiseOptions | None = None,
+                settle: Callable | None = None) -> PathResult:
     """Continuation in a parameter t from ``t_start`` to ``t_end``: at each step set t (through
     ``set_param``, which updates Constants/Functions), minimise from the previous solution (warm
     start), and accept; a failed step is undone (state restored) and retried with half the step;
@@ -50,6 +51,11 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
 
     ``inner_options``: the Newton options of the steps before the end (a looser tolerance:
     those states only start the next step); the end's step uses ``options``.
+
+    ``settle``: called as ``settle(t, res)`` after a converged step, before it is accepted; it
+    may move the state (a path that keeps its states leaves the saddles it reaches there) and
+    returns the :class:`MinimiseResult` that stands for the step (``res`` when it did not move;
+    one not converged fails the step).
     """
     t0 = time.perf_counter()
     opt = options or MinimiseOptions()
@@ -72,6 +78,8 @@ def follow_path(problem: EnergyProblem, set_param: Callable[[float], None], t_en
         end = (abs(t_next - t_end) <= 1e-14 if targets is None
                else len(targets) == 1 and abs(t_next - targets[0]) < 1e-15)
         res = minimise(problem, opt if end or inner_options is None else inner_options)
+        if res.converged and settle is not None:
+            res = settle(t_next, res)
         if res.converged:
             good = problem.state_vector()
             state = problem.w.x.array.copy() if keep_states else None

@@ -75,7 +75,9 @@ class ActivationOptions:
     instead of the linear 1 + t(λ − 1) (``lam`` is then only checked) [None]; ``start`` a
     start shape (callable R(xy) → (n, 3) or an (n_owned, 3) array) instead of flat [None];
     ``perturbation``/``seed`` the symmetry-breaking z perturbation added to the start (0 to
-    disable) [0.01, 0]; ``keep_states`` keeps every accepted state [False];
+    disable) [0.01, 0]; ``keep_states`` keeps every accepted state, each checked to be a minimum (a
+    saddle with at most SADDLE_ESCAPE_MAX negative directions left as at the path's end; one
+    that stays is named in the reason) [False];
     ``step``/``step_min``/``step_max`` the adaptive step in t [PATH_STEP = 0.05, 1e-3,
     PATH_STEP_MAX = 0.25]: the path from flat starts short (it picks the branch, and its first
     step leaves the flat saddle), ``t_values`` a fixed list of t instead; ``easy_iterations``
@@ -415,32 +417,63 @@ def _lower_branch(res, case, opt, t_clock):
     return out
 
 
-def _escape(res, opt) -> tuple[int, int]:
-    """Leave the saddle ``res`` ends at along its direction of negative curvature and minimise
-    again (:func:`minimise.escape_saddle`), up to SADDLE_ESCAPES times: (negative directions
-    left, escapes made). ``res`` is updated to the state reached (the saddle's if none)."""
-    sh = res.shell
-    n_neg, k = negative_curvature(sh.problem), 0
-    saddle = sh.problem.state_vector()
-    while n_neg > 0 and k < SADDLE_ESCAPES:
-        if not escape_saddle(sh.problem):
+def _descend(problem, options: MinimiseOptions) -> tuple[int, list]:
+    """Leave the saddle the state of ``problem`` sits at along its direction of negative
+    curvature and minimise again (:func:`minimise.escape_saddle`), up to SADDLE_ESCAPES times:
+    (negative directions left, the minimisations made). When some are left the state is set
+    back to the saddle's."""
+    n_neg, runs = negative_curvature(problem), []
+    saddle = problem.state_vector()
+    while n_neg > 0 and len(runs) < SADDLE_ESCAPES:
+        if not escape_saddle(problem):
             break
-        k += 1
-        m = minimise(sh.problem, opt.minimise)
+        runs.append(minimise(problem, options))
+        if not runs[-1].converged:
+            break
+        n_neg = negative_curvature(problem)
+    if n_neg > 0:
+        problem.set_state(saddle)
+    saddle.destroy()
+    return n_neg, runs
+
+
+def _escape(res, opt) -> tuple[int, int]:
+    """Leave the saddle ``res`` ends at (:func:`_descend`): (negative directions left, escapes
+    made). ``res`` is updated to the state reached (the saddle's if none)."""
+    sh = res.shell
+    n_neg, runs = _descend(sh.problem, opt.minimise)
+    for k, m in enumerate(runs, 1):
         res.iterations += m.iterations
         res.steps.append({"t": res.t_reached, "iterations": m.iterations, "method": m.method,
                           "time_s": m.time, "energy": m.energy, "escape": k})
-        if not m.converged:
-            break
-        n_neg = negative_curvature(sh.problem)
-    if n_neg > 0:
-        sh.problem.set_state(saddle)
-    else:
+    if n_neg == 0:
         res.positions = sh.positions()
         es, eb = sh.energies()
         res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
-    saddle.destroy()
-    return n_neg, k
+    return n_neg, len(runs)
+
+
+def _settle_at_minima(problem, options: MinimiseOptions, saddles: list) -> Callable:
+    """The ``settle`` of a path that keeps its states (:func:`minimise.follow_path`): a step
+    whose state is a saddle (the inertia of its last Newton factorisation, else
+    :func:`minimise.negative_curvature`) with at most SADDLE_ESCAPE_MAX negative directions
+    leaves it (:func:`_descend`), so that each kept state is a minimum; ``saddles`` collects
+    (t, negative directions) of the steps that stay at a saddle."""
+    def settle(t, res):
+        if newton_inertia(problem) == 0:
+            return res
+        n_neg = negative_curvature(problem)
+        runs = []
+        if 0 < n_neg <= SADDLE_ESCAPE_MAX:
+            n_neg, runs = _descend(problem, options)
+        if n_neg > 0:
+            saddles.append((t, n_neg))
+        if not runs or n_neg > 0:
+            return res
+        last = runs[-1]
+        return dataclasses.replace(last, iterations=res.iterations + sum(m.iterations for m in runs),
+                                   time=res.time + sum(m.time for m in runs))
+    return settle
 
 
 def _leave_saddle(res, case, opt) -> ActivationResult:
@@ -605,9 +638,14 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     exact = opt.minimise.but(reuse=0)
     inner = None if opt.path_rtol is None or opt.keep_states else \
         exact.but(rtol=max(exact.rtol, opt.path_rtol))
+    saddles = []  # kept states: each a minimum (a saddle left on the way), or named here
+    settle = _settle_at_minima(sh.problem, exact, saddles) if opt.keep_states else None
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
-                   exact, opt.predictor, inner)
+                   exact, opt.predictor, inner, settle)
     res.reason = fallback + res.reason
+    if saddles:
+        res.reason += ("; kept states at saddles (t, negative directions): "
+                       + ", ".join(f"({t:.4g}, {n})" for t, n in saddles))
     res.keep_factor = opt.keep_factor
     return res
 

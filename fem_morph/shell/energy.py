@@ -708,12 +708,14 @@ def tangent_predict(problem, set_param: Callable, t: float) -> bool:
 
 def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_kw: dict,
              opt: MinimiseOptions, predictor: bool = False,
-             inner_opt: MinimiseOptions | None = None) -> ActivationResult:
+             inner_opt: MinimiseOptions | None = None,
+             settle: Callable | None = None) -> ActivationResult:
     """Follow ``set_param(t)``, t: 0 → 1, on ``sh`` (:func:`minimise.follow_path` with the step
     control ``path_kw``; ``predictor``: "tangent" (or True) the Euler tangent of the last
     accepted state (:func:`tangent_predict`), "secant" the secant of the last two, False none,
-    starts each step; ``inner_opt``: the Newton options of the steps before t = 1), the clock started at
-    ``t0``; every accepted state kept if ``keep_states``."""
+    starts each step; ``inner_opt``: the Newton options of the steps before t = 1; ``settle``:
+    :func:`minimise.follow_path`'s, run on each converged step before it is accepted), the clock
+    started at ``t0``; every accepted state kept if ``keep_states``."""
     states = [(0.0, sh.positions())] if keep_states else []
     inner = path_kw.pop("on_step", None)
     hist = []  # the last two accepted (t, local state) for the secant predictor
@@ -740,7 +742,7 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
             sh.w.x.array[:] = wb + (t - tb) / (tb - ta) * (wb - wa)
 
     path = follow_path(sh.problem, set_and_predict, t_end=1.0, options=opt, on_step=on_step,
-                       inner_options=inner_opt, **path_kw)
+                       inner_options=inner_opt, settle=settle, **path_kw)
     es, eb = sh.energies()
     steps = [{"t": s.t, "iterations": s.result.iterations, "method": s.result.method,
               "time_s": s.result.time, "energy": s.result.energy,
