@@ -3,14 +3,19 @@ triangles: wall time, path steps, Newton iterations, cone-angle error; a converg
 Each size then continues in thickness (t = 0.005, 0.0025, warm-started on the same branch), to
 separate the mesh error from the finite-thickness error. ``--compare-direct N`` also runs the
 whole path on the N-cell mesh (no mesh sequencing) for the speed ratio in the same run.
+``--morphoshell DIR ...`` instead times the Koiter shell against MorphoShell on the inputs of
+MorphoShell's runs (``against_morphoshell``; the table block ``bench_shell_morphoshell`` of
+docs/shell.md).
 
     .venv/bin/python benchmarks/bench_shell.py [--sizes 2000 4500 9000 18000 36000 70000]
+    .venv/bin/python benchmarks/bench_shell.py --morphoshell RUN_DIR [--repeat 3]
 
 Writes bench-results/shell.md, bench-results/shell.json and bench-results/shell_speed_error.png.
 """
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -47,6 +52,12 @@ p.add_argument("--grid", type=int, default=None,
 p.add_argument("--grid-out", default="bench-results/shell_grid.jsonl")
 p.add_argument("--grid-timeout", type=float, default=300.0)
 p.add_argument("--case", default=None, help=argparse.SUPPRESS)  # one grid case: Λ,ν,t,n
+p.add_argument("--morphoshell", nargs="*", default=[],
+               help="only fem-morph against MorphoShell on the inputs of these MorphoShell run "
+                    "folders (shared/morphoshell/run_case.py; the cone, Λ = 0.85, ν = 1/2), "
+                    "a table block written into --doc; exit")
+p.add_argument("--repeat", type=int, default=3, help="(--morphoshell) fem-morph runs per case")
+p.add_argument("--doc", default="docs/shell.md", help="(--morphoshell) the doc of the table")
 args = p.parse_args()
 comm = MPI.COMM_WORLD
 
@@ -239,6 +250,69 @@ def profile(n, lam_=Lambda, nu_=nu, t_=t):
 if args.profile is not None:
     for n in args.profile:
         profile(n, args.profile_lam, args.profile_nu, args.profile_t)
+    raise SystemExit
+
+
+def against_morphoshell(dirs, repeat, doc):
+    """fem-morph against MorphoShell on MorphoShell's own cone inputs (Λ = 0.85, ν = ½): for
+    each run folder of ``shared/morphoshell/run_case.py`` (``input.vtk``, its outputs,
+    ``time_v.txt``) the Koiter shell's ``MorphoShellCase.activate`` with the defaults, ``repeat``
+    times (process CPU s, forms compiled before), the node RMS to MorphoShell's equilibrium
+    after rigid alignment, reflections allowed (with b̄ = 0 the energy is even in the normal,
+    so a shape and its mirror image are equilibria together: the cone pointing up and down,
+    as the start picks), both fitted cone angles, MorphoShell's CPU s (GNU
+    time, user + sys) and the ratio to the median fem-morph time. Writes the table block
+    ``bench_shell_morphoshell`` of ``doc`` with its sidecar."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_speed_error import run_morphoshell  # the run's equilibrium output and CPU s
+
+    from fem_morph.shell import morphoshell
+    shell.activate(meshing.disk(1.0, n_triangles=300), directors.azimuthal(), nu, Lambda, t)
+    rows = []
+    for d in dirs:
+        ms, (_, P_ms) = run_morphoshell(d, MPI.COMM_SELF)
+        case = morphoshell.read_input(Path(d) / "input.vtk")
+        if not np.allclose(case.director_and_lam(nu)[1], Lambda, rtol=0, atol=1e-9):
+            raise SystemExit(f"{d}: not the cone's ā (λ = {Lambda} at ν = {nu})")
+        cpus = []
+        for _ in range(repeat):
+            t0 = time.process_time()
+            r = case.activate(nu)
+            cpus.append(time.process_time() - t0)
+            if not r.converged:
+                raise SystemExit(f"{d}: the activation did not converge: {r.reason}")
+        dist = analysis.distance(r.input_positions, P_ms, MPI.COMM_SELF,
+                                allow_reflection=not np.any(case.bbar))
+        beta = math.degrees(analysis.cone_angle(r.input_positions, MPI.COMM_SELF))
+        row = {"case": str(d), "n_cells": ms["n_cells"], "n_nodes": len(case.points),
+               "koiter_thickness": case.koiter_thickness, "cpu_s": cpus,
+               "iterations": r.iterations, "reason": r.reason, "beta_deg": beta,
+               "ms_cpu_s": ms["cpu_s"], "ms_wall_s": ms["wall_s"], "ms_steps": ms["iterations"],
+               "ms_beta_deg": ms["beta_deg"], "rms": dist["rms"], "max": dist["max"],
+               "ratio": ms["cpu_s"] / float(np.median(cpus))}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+        r.close()
+    exact = math.degrees(float(cone_angle(Lambda, nu)))
+    table = provenance.markdown_table(
+        ["triangles", "fem-morph CPU s", "Newton its", "MorphoShell CPU s (steps)",
+         "MorphoShell / fem-morph", "node RMS (max)", "β − exact: fem-morph, MorphoShell"],
+        rows, lambda r: [f"{r['n_cells']:,}".replace(",", " "),
+                         ", ".join(f"{c:.2f}" for c in r["cpu_s"]), r["iterations"],
+                         f"{r['ms_cpu_s']:.1f} ({r['ms_steps']:,})".replace(",", " "),
+                         f"**{r['ratio']:.0f}×**", f"{r['rms']:.2e} ({r['max']:.2e})",
+                         f"{r['beta_deg'] - exact:+.4f}°, {r['ms_beta_deg'] - exact:+.4f}°"])
+    if doc:
+        provenance.write_block(doc, "bench_shell_morphoshell", "\n".join(table),
+                               ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
+                                "fem_morph/analysis.py", "fem_morph/directors.py",
+                                "fem_morph/meshing.py", "benchmarks/bench_shell.py",
+                                "benchmarks/bench_speed_error.py"])
+    print("\n".join(table))
+
+
+if args.morphoshell:
+    against_morphoshell(args.morphoshell, args.repeat, args.doc)
     raise SystemExit
 beta_exact = float(cone_angle(Lambda, nu))
 rows = []
