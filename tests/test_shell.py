@@ -578,12 +578,94 @@ def test_a_sequenced_activation_ending_at_a_saddle_runs_the_whole_path(monkeypat
                         lambda problem: 1 if len(reads) == 1 else real_curvature(problem))
     r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T)
     assert r.converged and r.levels == [], r.reason
-    assert r.reason.startswith("mesh sequencing ended at a saddle (1 negative directions); "
-                               "whole path on the fine mesh"), r.reason
+    assert r.reason.startswith("the sequenced activation ended at a saddle (1 negative "
+                               "directions); whole path on the fine mesh"), r.reason
     assert r.negative_curvature == 0
     # the thickness offset at t = 0.01 is +0.03° (docs/shell.md); 0.3° bounds it on 4.5k cells
     err = abs(analysis.cone_angle(r.positions, mesh.comm) - float(rv.cone_angle(0.85, 0.5)))
     assert math.degrees(err) < 0.3, math.degrees(err)
+
+
+def test_a_failed_whole_path_after_a_sequenced_saddle_leaves_the_sequenced_state(monkeypatch):
+    """When the whole path that follows a sequenced saddle does not converge, the sequenced
+    state is the one handed on (to be left along its negative direction, else restarted), not
+    the failed path's last state. Made to happen on the 4.5k cone: the first inertia read and
+    the first saddle check report one negative direction, and the whole path on the fine mesh
+    is given one Newton step per t (it fails). The state the escape starts from must be the
+    sequenced cone of a plain run (same path, same code: equal up to round-off, 1e-10), and
+    the result converges and says what happened."""
+    from fem_morph.shell import activation
+
+    mesh = meshing.disk(1.0, n_triangles=4500)
+    ref = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, check_minimum=False,
+                         branches=1)
+    assert ref.converged and ref.levels, ref.reason
+    calls = {}
+
+    def once(real):  # the first call reports a saddle, the others are real
+        def read(problem):
+            calls[real] = calls.get(real, 0) + 1
+            return 1 if calls[real] == 1 else real(problem)
+        return read
+
+    monkeypatch.setattr(activation, "newton_inertia", once(activation.newton_inertia))
+    monkeypatch.setattr(activation, "negative_curvature", once(activation.negative_curvature))
+    real_path, real_escape, real_snapshot = (activation.activate_path, activation._escape,
+                                             activation._snapshot)
+    armed = []  # the sequenced state was just saved: the next whole path is the one to fail
+
+    def snapshot(sh):
+        armed.append(True)
+        return real_snapshot(sh)
+
+    def path(*case, **kw):
+        opt = case[5]
+        if armed and opt.coarse is None:  # the whole path on the fine mesh: made to fail
+            armed.clear()
+            opt = opt.but(minimise=opt.minimise.but(max_it=1), step_min=0.02)
+        return real_path(*case[:5], opt, **kw)
+
+    left = []
+
+    def escape(res, opt, n_neg):
+        left.append(res.positions.copy())
+        return real_escape(res, opt, n_neg)
+
+    monkeypatch.setattr(activation, "_snapshot", snapshot)
+    monkeypatch.setattr(activation, "activate_path", path)
+    monkeypatch.setattr(activation, "_escape", escape)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1)
+    assert "the whole path on the fine mesh did not converge" in r.reason, r.reason
+    assert left and np.allclose(left[0], ref.positions, rtol=0, atol=1e-10)
+    assert r.converged, r.reason
+    assert r.time >= ref.time * 0.5  # the sequenced run is counted in the time
+
+
+def test_a_kept_last_state_left_at_the_end_is_the_minimum_reached(monkeypatch):
+    """With kept states, a path whose last state is a saddle that the per-step check did not
+    leave is left at the end (activate's saddle check); the last kept state is then the
+    minimum reached, not the saddle. Made to happen by turning the per-step check off on Fig
+    2a's spiral disk dialled to λ = 0.9 (400 cells, t = 0.05): its path of short steps stays
+    on the flat saddle (heights 0.0105–0.0108 measured; one negative direction at λ = 0.9),
+    left at t = 1 for a cone (the ideal cone at λ = 0.9 is 0.172 high; 0.08 lies between)."""
+    from fem_morph.shell import activation
+
+    def no_settle(problem, options, saddles):
+        return lambda t, res: res
+
+    sheet = meshing.disk(1.057371263440564, n_triangles=400, embed_center=True)
+    spiral = directors.log_spiral(alpha0=0.8686890872869892)
+    monkeypatch.setattr(activation, "_settle_at_minima", no_settle)
+    r = shell.activate(sheet, spiral, 0.5, 0.9, 0.05, keep_states=True)
+    assert r.converged and "left along its direction of negative curvature" in r.reason, r.reason
+
+    def height(P):
+        z = P[:, 2] if len(P) else np.array([np.nan])
+        return (MPI.COMM_WORLD.allreduce(float(np.nanmax(z)), op=MPI.MAX)
+                - MPI.COMM_WORLD.allreduce(float(np.nanmin(z)), op=MPI.MIN))
+    assert height(r.states[-2][1]) < 0.02  # the path stayed on the flat saddle
+    assert np.array_equal(r.states[-1][1], r.positions) and height(r.positions) > 0.08
+    assert "the last kept state is the minimum its saddle was left for" in r.reason
 
 
 def test_newton_inertia_agrees_with_the_saddle_check():

@@ -278,7 +278,8 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     A saddle reached by mesh sequencing's fine Newton is not left: the whole path on the fine
     mesh runs instead, as for a level that fails (measured: leaving such a saddle of a six-lobe
     b̄ design reached a minimum 5 % higher in Π than the whole path's, 0.56 % of the size from
-    its target; docs/shell.md "Where the sheet is pinned"), and its end is checked as follows.
+    its target; docs/shell.md "Where the sheet is pinned"), and its end is checked as follows
+    (when that path does not converge, the sequenced state is the one checked).
     Then, if the saddle has at most SADDLE_ESCAPE_MAX negative directions, the state leaves
     it along its direction of negative curvature and is minimised again
     (:func:`minimise.escape_saddle`, up to SADDLE_ESCAPES times); if that fails, or the saddle
@@ -297,7 +298,10 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     about one more activation. ``"auto"`` (default): 2 when the path runs on ``flat_mesh``
     itself (no mesh sequencing: up to AUTO_LEVELS_ABOVE cells, or ``coarse=None``), 1 when it
     runs on a coarse level, whose short steps found the circular cone where the direct path
-    did not (18k cells, Λ = 0.7: 0.25° off either way; the second path cost 4× the first), and
+    did not (18k cells, Λ = 0.7: 0.25° off either way; the second path cost 4× the first), 1
+    when sequencing was tried and the whole path ran after it (the result's ``fallback``
+    says why; measured: on the 18k cone Λ = 0.6, ν = ½ the second path's Π was 53 % above
+    the first's, at the cost of a third path on the fine mesh), and
     1 when states are kept (the path at the thickness asked for is then the result; the second
     path's states would be at t = 0.03). ``1``: one path. The result's ``branches`` says what
     was compared.
@@ -320,8 +324,8 @@ def activate(flat_mesh, director, nu, lam, thickness, options: ActivationOptions
     if opt.check_minimum and res.converged:
         res = _leave_saddle(res, case, opt)
     branches = opt.branches
-    if branches == "auto":  # (levels: mesh sequencing ran; kept states: the path is the result)
-        branches = 1 if res.levels or opt.keep_states else 2
+    if branches == "auto":  # (mesh sequencing ran, or failed; kept states: the path is the result)
+        branches = 1 if res.levels or res.fallback or opt.keep_states else 2
     if branches > 1 and res.converged and opt.start is None and \
             opt.thickness_path == "auto" and thickness < BRANCH_START:
         res = _lower_branch(res, case, opt, t_clock)
@@ -385,9 +389,7 @@ def _lower_branch(res, case, opt, t_clock):
     """The second path of ``branches=2`` (see :func:`activate`): followed at BRANCH_START and
     thinned, on the same Shell; the lower-energy minimum of the two is returned."""
     sh = res.shell
-    first = sh.problem.state_vector()  # (a copy)
-    abar_first = [f.x.array.copy() for f in sh.abar_fn]  # (a failed path leaves ā at its t)
-    bbar_first = [f.x.array.copy() for f in sh.bbar_fn or []]
+    back_to_first = _snapshot(sh)
     thickness = case[4]
     alt = activate_path(*case, opt.but(thickness_path=auto_thickness_path(
         thickness, start=BRANCH_START)), shell=sh)
@@ -406,10 +408,7 @@ def _lower_branch(res, case, opt, t_clock):
         alt.negative_curvature = 0  # its saddle check, just above
         out = alt
     else:
-        sh.problem.set_state(first)
-        for f, a in zip(sh.abar_fn + (sh.bbar_fn or []), abar_first + bbar_first):
-            f.x.array[:] = a
-        sh.set_thickness(thickness)
+        back_to_first(thickness)
         out = res
     out.iterations = its
     out.branches = info
@@ -417,12 +416,27 @@ def _lower_branch(res, case, opt, t_clock):
     return out
 
 
-def _descend(problem, options: MinimiseOptions) -> tuple[int, list]:
-    """Leave the saddle the state of ``problem`` sits at along its direction of negative
-    curvature and minimise again (:func:`minimise.escape_saddle`), up to SADDLE_ESCAPES times:
-    (negative directions left, the minimisations made). When some are left the state is set
-    back to the saddle's."""
-    n_neg, runs = negative_curvature(problem), []
+def _snapshot(sh: Shell) -> Callable:
+    """A function ``restore(thickness)`` that sets ``sh`` back to its state now: the positions,
+    ā and b̄ per cell (a path that fails leaves them at the t it reached) and the thickness."""
+    state = sh.problem.state_vector()  # (a copy)
+    fields = [(f, f.x.array.copy()) for f in sh.abar_fn + (sh.bbar_fn or [])]
+
+    def restore(thickness):
+        sh.problem.set_state(state)
+        for f, a in fields:
+            f.x.array[:] = a
+        sh.set_thickness(thickness)
+    return restore
+
+
+def _descend(problem, options: MinimiseOptions, n_neg: int | None = None) -> tuple[int, list]:
+    """Leave the saddle the state of ``problem`` sits at (``n_neg`` negative directions, counted
+    here when None) along its direction of negative curvature and minimise again
+    (:func:`minimise.escape_saddle`), up to SADDLE_ESCAPES times: (negative directions left,
+    the minimisations made). When some are left the state is set back to the saddle's."""
+    n_neg = negative_curvature(problem) if n_neg is None else n_neg
+    runs = []
     saddle = problem.state_vector()
     while n_neg > 0 and len(runs) < SADDLE_ESCAPES:
         if not escape_saddle(problem):
@@ -437,19 +451,26 @@ def _descend(problem, options: MinimiseOptions) -> tuple[int, list]:
     return n_neg, runs
 
 
-def _escape(res, opt) -> tuple[int, int]:
-    """Leave the saddle ``res`` ends at (:func:`_descend`): (negative directions left, escapes
-    made). ``res`` is updated to the state reached (the saddle's if none)."""
+def _escape(res, opt, n_neg: int) -> tuple[int, int]:
+    """Leave the saddle ``res`` ends at, ``n_neg`` negative directions (:func:`_descend`):
+    (negative directions left, escapes made). ``res`` is updated to the state reached (the
+    saddle's if none); a kept state that is the saddle (the path's last, when no thinning
+    followed it) is replaced by that state."""
     sh = res.shell
-    n_neg, runs = _descend(sh.problem, opt.minimise)
+    saddle = res.positions
+    n_neg, runs = _descend(sh.problem, opt.minimise, n_neg)
     for k, m in enumerate(runs, 1):
         res.iterations += m.iterations
         res.steps.append({"t": res.t_reached, "iterations": m.iterations, "method": m.method,
                           "time_s": m.time, "energy": m.energy, "escape": k})
-    if n_neg == 0:
+    if n_neg == 0 and runs:
         res.positions = sh.positions()
         es, eb = sh.energies()
         res.energy, res.stretch_energy, res.bend_energy = es + eb, es, eb
+        if res.states and sh.comm.allreduce(bool(np.array_equal(res.states[-1][1], saddle)),
+                                            op=MPI.LAND):
+            res.states[-1] = (res.states[-1][0], res.positions.copy())
+            res.reason += "; the last kept state is the minimum its saddle was left for"
     return n_neg, len(runs)
 
 
@@ -465,7 +486,7 @@ def _settle_at_minima(problem, options: MinimiseOptions, saddles: list) -> Calla
         n_neg = negative_curvature(problem)
         runs = []
         if 0 < n_neg <= SADDLE_ESCAPE_MAX:
-            n_neg, runs = _descend(problem, options)
+            n_neg, runs = _descend(problem, options, n_neg)
         if n_neg > 0:
             saddles.append((t, n_neg))
         if not runs or n_neg > 0:
@@ -489,23 +510,33 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
     if n_neg != 0:
         n_neg = negative_curvature(res.shell.problem)
     found, tries, escapes = n_neg, 0, 0
+    sequenced = ""  # what became of a sequenced saddle, said before every later reason
     if n_neg > 0 and res.levels:
         # the sequenced start led the fine Newton to a saddle, not to a minimum continuing the
         # coarse state: the whole path on the fine mesh decides, as for a level that fails
         # (docs/shell.md "Where the sheet is pinned": leaving such saddles reached higher minima)
-        iterations = res.iterations
-        res = activate_path(*case, opt.but(coarse=None), shell=res.shell)
-        res.iterations += iterations
-        res.reason = (f"mesh sequencing ended at a saddle ({found} negative directions); whole "
-                      f"path on the fine mesh: {res.reason}")
-        if not res.converged:
-            return res
-        n_neg = 1 if opt.recheck_minimum else newton_inertia(res.shell.problem)
-        if n_neg != 0:
-            n_neg = negative_curvature(res.shell.problem)
-        found = n_neg
+        back_to_sequenced = _snapshot(res.shell)
+        whole = activate_path(*case, opt.but(coarse=None), shell=res.shell)
+        whole.iterations += res.iterations
+        if whole.converged:
+            sequenced = (f"the sequenced activation ended at a saddle ({found} negative "
+                         f"directions); whole path on the fine mesh: ")
+            whole.reason = sequenced + whole.reason
+            whole.fallback = "the sequenced activation ended at a saddle"
+            res = whole
+            n_neg = 1 if opt.recheck_minimum else newton_inertia(res.shell.problem)
+            if n_neg != 0:
+                n_neg = negative_curvature(res.shell.problem)
+            found = n_neg
+        else:  # the sequenced state is the one to leave
+            back_to_sequenced(case[4])
+            res.iterations = whole.iterations
+            sequenced = (f"the sequenced activation ended at a saddle ({found} negative "
+                         f"directions) and the whole path on the fine mesh did not converge "
+                         f"({whole.reason}); the sequenced state: ")
+            res.reason = sequenced + res.reason
     if 0 < n_neg <= SADDLE_ESCAPE_MAX:
-        n_neg, escapes = _escape(res, opt)
+        n_neg, escapes = _escape(res, opt, n_neg)
     while n_neg > 0 and tries < SADDLE_TRIES:
         tries += 1
         p = opt.perturbation
@@ -513,6 +544,7 @@ def _leave_saddle(res, case, opt) -> ActivationResult:
         res = activate_path(*case, opt.but(perturbation=math.copysign(max(abs(p), 0.01), p or 1.0),
                                            seed=opt.seed + 1000 * tries), shell=res.shell)
         res.iterations += iterations
+        res.reason = sequenced + res.reason
         if not res.converged:
             break
         n_neg = negative_curvature(res.shell.problem)
@@ -643,6 +675,7 @@ def activate_path(flat_mesh, director, nu, lam, thickness,
     res = run_path(sh, set_abar_at, opt.keep_states, t_start_clock, opt.path_steps(),
                    exact, opt.predictor, inner, settle)
     res.reason = fallback + res.reason
+    res.fallback = "mesh sequencing failed" if fallback else ""
     if saddles:
         res.reason += ("; kept states at saddles (t, negative directions): "
                        + ", ".join(f"({t:.4g}, {n})" for t, n in saddles))

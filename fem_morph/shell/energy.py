@@ -140,6 +140,7 @@ class ActivationResult:
     shell: Shell = None
     branches: dict = field(default_factory=dict)  # activate(branches=2): the two paths' Π
     levels: list = field(default_factory=list)    # mesh sequencing: one dict per level
+    fallback: str = ""                            # why the whole path ran after sequencing
     negative_curvature: int | None = None         # the saddle check's count, if it ran
     design: tuple | None = None                   # activate: (director, nu) of the sheet
     keep_factor: bool = False                     # activate(keep_factor=True): factor kept
@@ -714,13 +715,23 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
     control ``path_kw``; ``predictor``: "tangent" (or True) the Euler tangent of the last
     accepted state (:func:`tangent_predict`), "secant" the secant of the last two, False none,
     starts each step; ``inner_opt``: the Newton options of the steps before t = 1; ``settle``:
-    :func:`minimise.follow_path`'s, run on each converged step before it is accepted), the clock
-    started at ``t0``; every accepted state kept if ``keep_states``."""
+    :func:`minimise.follow_path`'s, run on each converged step before it is accepted; a step it
+    moves off a saddle starts the predictor anew, with the tangent), the clock started at
+    ``t0``; every accepted state kept if ``keep_states``."""
     states = [(0.0, sh.positions())] if keep_states else []
     inner = path_kw.pop("on_step", None)
     hist = []  # the last two accepted (t, local state) for the secant predictor
+    settled = [False]  # the step's state was moved by ``settle`` (off a saddle)
+
+    def settle_step(t, res):
+        out = settle(t, res)
+        settled[0] = out is not res
+        return out
 
     def on_step(t, res):
+        if settled[0]:  # no secant across the jump off a saddle: the tangent starts anew
+            hist.clear()
+            settled[0] = False
         hist.append((t, sh.w.x.array.copy()))
         del hist[:-2]
         if keep_states:
@@ -742,7 +753,7 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
             sh.w.x.array[:] = wb + (t - tb) / (tb - ta) * (wb - wa)
 
     path = follow_path(sh.problem, set_and_predict, t_end=1.0, options=opt, on_step=on_step,
-                       inner_options=inner_opt, settle=settle, **path_kw)
+                       inner_options=inner_opt, settle=settle and settle_step, **path_kw)
     es, eb = sh.energies()
     steps = [{"t": s.t, "iterations": s.result.iterations, "method": s.result.method,
               "time_s": s.result.time, "energy": s.result.energy,
