@@ -283,6 +283,38 @@ def test_follow_path_marks_not_converged_and_keeps_last_good_state():
     assert np.allclose(u.x.array, cubic_root(path.t_reached), atol=1e-10)
 
 
+def test_follow_path_settle_decides_each_step_before_it_is_accepted():
+    """``settle(t, res)`` sees each converged step before it is accepted, and what it returns
+    decides: a result marked not converged (here every step beyond t = 0.55) fails the step
+    like a failed Newton (halved, then the last good state kept); a settle that moves the state
+    (pushed by 0.1, then minimised again) hands on the state it reached, which is what
+    ``on_step`` and the kept states see (the analytic root c + c³ = t, to round-off)."""
+    problem, u, t = constant_load_problem()
+    opt = mn.MinimiseOptions(gtol=1e-11)
+    offered, accepted = [], []
+
+    def set_t(value):
+        t.value = value
+
+    def settle(tv, res):
+        offered.append(tv)
+        if tv > 0.55:
+            return dataclasses.replace(res, converged=False)
+        u.x.array[:] += 0.1
+        u.x.scatter_forward()
+        return mn.minimise(problem, opt)
+
+    path = mn.follow_path(problem, set_t, t_end=1.0, step=0.2, step_min=1e-3, keep_states=True,
+                          options=opt, settle=settle,
+                          on_step=lambda tv, res: accepted.append(tv))
+    assert not path.converged and 0.4 <= path.t_reached <= 0.55
+    assert any(tv > 0.55 for tv in offered) and set(accepted) <= set(offered)
+    assert accepted == [s.t for s in path.steps] and max(accepted) <= 0.55
+    for s in path.steps:
+        assert np.allclose(s.state, cubic_root(s.t), atol=1e-10), s.t
+    assert np.allclose(u.x.array, cubic_root(path.t_reached), atol=1e-10)
+
+
 def test_follow_path_through_given_values():
     problem, u, t = constant_load_problem()
     seen = []

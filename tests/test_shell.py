@@ -444,7 +444,12 @@ def test_shell_reads_its_sheet_and_a_bare_mesh_as_one():
     d = energy.PIN_SPAN  # the unit disk: √(area/π) = 1 to the polygon's area, 1e-3
     assert np.linalg.norm(B - A - [d, 0]) <= sheet.h and np.linalg.norm(C - A - [0, d]) <= sheet.h
     assert np.linalg.norm(A) <= sheet.h  # A: the node nearest the centroid
-    assert shell.Shell(sheet.mesh, T, pin_distance=d).pin_nodes == a.pin_nodes
+    V = a.cell_vertices()  # d as the rule computes it: the polygon's area, not π
+    e1, e2 = V[:, 1] - V[:, 0], V[:, 2] - V[:, 0]
+    area = MPI.COMM_WORLD.allreduce(float(np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
+                                    / 2, op=MPI.SUM)
+    assert shell.Shell(sheet.mesh, T, pin_distance=d * math.sqrt(area / math.pi)).pin_nodes \
+        == a.pin_nodes
     coarse = meshing.disk(1.0, n_triangles=300)
     assert 2 * coarse.h > d  # so the coarse sheet keeps pins 2h apart
     assert shell.Shell(coarse, T).pin_nodes == \
