@@ -34,7 +34,6 @@
 # - activation along a λ path from a curved shape (`[activate] start = "base"`).
 
 import argparse
-import math
 from pathlib import Path
 
 from mpi4py import MPI
@@ -105,8 +104,9 @@ for tau, m in sorted(runs["base"].items()):
 
 
 # ## The table
-def _fmt(x):
-    return "-" if x is None else f"{x:.1e}"
+def _fmt(x, spec=".1e"):
+    """A value of the table, "-" where it was not measured (no --from-flat run)."""
+    return "-" if x is None else format(x, spec)
 
 
 table = ("| τ | converged | its | time (s) | W_s<0.01 | W_s<0.001 | max W_s | λ min | λ max | "
@@ -117,9 +117,9 @@ for r in rows:
               f"{100 * r['frac_ws_lt_1e-2']:.2f} % | {100 * r['frac_ws_lt_1e-3']:.2f} % | "
               f"{r['ws_max']:.3g} | {r['lam_min']:.3f} | {r['lam_max']:.3f} | "
               f"{_fmt(r['pin_distance_max'])} | "
-              f"{r.get('act_its', '-')} | {r.get('rms_3v2', math.nan):.2e} | "
-              f"{r.get('max_3v2', math.nan):.2e} | {r.get('flat_rms_3v2', math.nan):.2e} | "
-              f"{r.get('flat_max_3v2', math.nan):.2e} |\n")
+              f"{r.get('act_its', '-')} | {_fmt(r.get('rms_3v2'), '.2e')} | "
+              f"{_fmt(r.get('max_3v2'), '.2e')} | {_fmt(r.get('flat_rms_3v2'), '.2e')} | "
+              f"{_fmt(r.get('flat_max_3v2'), '.2e')} |\n")
 if comm.rank == 0:
     io.atomic_write_text(out / "channel_family_table.md", table)
     print(table)
