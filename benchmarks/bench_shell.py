@@ -275,12 +275,14 @@ def against_morphoshell(dirs, repeat, doc):
         if not np.allclose(case.director_and_lam(nu)[1], Lambda, rtol=0, atol=1e-9):
             raise SystemExit(f"{d}: not the cone's ā (λ = {Lambda} at ν = {nu})")
         cpus = []
-        for _ in range(repeat):
+        for k in range(repeat):
             t0 = time.process_time()
             r = case.activate(nu)
             cpus.append(time.process_time() - t0)
             if not r.converged:
                 raise SystemExit(f"{d}: the activation did not converge: {r.reason}")
+            if k < repeat - 1:
+                r.close()  # only the last run's shape is measured
         dist = analysis.distance(r.input_positions, P_ms, MPI.COMM_SELF,
                                 allow_reflection=not np.any(case.bbar))
         beta = math.degrees(analysis.cone_angle(r.input_positions, MPI.COMM_SELF))

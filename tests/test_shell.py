@@ -400,6 +400,13 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert math.degrees(err) < 0.3, math.degrees(err)
 
 
+def _height(P):
+    """The z extent of the owned positions P of all ranks (a rank may own none)."""
+    z = P[:, 2] if len(P) else np.array([np.nan])
+    return (MPI.COMM_WORLD.allreduce(float(np.nanmax(z)), op=MPI.MAX)
+            - MPI.COMM_WORLD.allreduce(float(np.nanmin(z)), op=MPI.MIN))
+
+
 def test_every_kept_state_of_a_path_is_a_minimum():
     """Fig 2a's log-spiral disk (α₀ = 49.77°, R = 1.0574, ν = ½; 400 cells, t = 0.05, the scene
     test's size) dialled λ 1 → 0.8 with the states kept: flat at both ends, and in between its
@@ -423,9 +430,7 @@ def test_every_kept_state_of_a_path_is_a_minimum():
         sh.set_abar(abar(psi, np.full(sh.n_cells, 1.0 + t * (0.8 - 1.0)), 0.5))
         sh.set_positions(P)
         assert negative_curvature(sh.problem) == 0, t
-        z = P[:, 2] if len(P) else np.array([np.nan])
-        heights[t] = (MPI.COMM_WORLD.allreduce(float(np.nanmax(z)), op=MPI.MAX)
-                      - MPI.COMM_WORLD.allreduce(float(np.nanmin(z)), op=MPI.MIN))
+        heights[t] = _height(P)
     middle = [h for t, h in heights.items() if 0.3 <= t <= 0.7]
     assert middle and min(middle) > 0.08, heights
 
@@ -663,13 +668,8 @@ def test_a_kept_last_state_left_at_the_end_is_the_minimum_reached(monkeypatch):
     monkeypatch.setattr(activation, "_settle_at_minima", no_settle)
     r = shell.activate(sheet, spiral, 0.5, 0.9, 0.05, keep_states=True)
     assert r.converged and "left along its direction of negative curvature" in r.reason, r.reason
-
-    def height(P):
-        z = P[:, 2] if len(P) else np.array([np.nan])
-        return (MPI.COMM_WORLD.allreduce(float(np.nanmax(z)), op=MPI.MAX)
-                - MPI.COMM_WORLD.allreduce(float(np.nanmin(z)), op=MPI.MIN))
-    assert height(r.states[-2][1]) < 0.02  # the path stayed on the flat saddle
-    assert np.array_equal(r.states[-1][1], r.positions) and height(r.positions) > 0.08
+    assert _height(r.states[-2][1]) < 0.02  # the path stayed on the flat saddle
+    assert np.array_equal(r.states[-1][1], r.positions) and _height(r.positions) > 0.08
     assert "the last kept state is the minimum its saddle was left for" in r.reason
 
 
