@@ -18,8 +18,9 @@ Per τ: the λ-inverse (:func:`inverse.solve`, Γ, its default start) once; then
 Distances after rigid alignment (rotation and translation only), RMS and max relative to the
 target's size (largest extent), the branch reached (the closer of target and mirror image),
 stability (Hessian inertia), CPU seconds (process time): the inverse, the design (b̄ pull-back,
-refinement with its first activation), the check activation, and the whole design against
-the inverse ("× inverse").
+the refinement and its start — with b̄ Newton at the target, whose unrefined row is then the
+same design activated from flat with ``refine=0``; with λ alone the first activation from
+flat), the check activation, and the whole design against the inverse ("× inverse").
 
 Writes the markdown table (with the λ-inverse's W_s median and 99th percentile) to stdout,
 bench-results/<block>.md, every number to bench-results/<block>.json (block: --block, default
@@ -78,14 +79,22 @@ def channel_family(n_cells, comm):
     return pill, d, targets.BentChannel(ch, comm, c["rho_c"])
 
 
-def shape_rows(res) -> list:
-    """The unrefined and refined rows of one :func:`inverse.solve_shape` result."""
+def shape_rows(res, unrefined=None) -> list:
+    """The unrefined and refined rows of one :func:`inverse.solve_shape` result; ``unrefined``:
+    the same design with ``refine=0``, for the unrefined row of a refinement started at the
+    target (which activates the unrefined design from flat only when it needs it)."""
     ref = res.stats.get("refine", {})
     st = res.stats
-    design_s = st["cpu_bbar_s"] + st["cpu_activation_s"] + st.get("cpu_refine_s", 0.0)
+    design_s = st["cpu_bbar_s"] + sum(st.get(f"cpu_{k}_s", 0.0)
+                                      for k in ("start", "activation", "refine"))
     name = {"lam": "λ", "bbar": "b̄"}[res.lever]
     rows = []
-    if ref:
+    if ref and ref["unrefined"] is None and unrefined is not None:
+        u = unrefined.stats
+        rows.append({"design": f"{name}, unrefined", **unrefined.distance,
+                     "stable": unrefined.stable, "converged": unrefined.activation.converged,
+                     "cpu_design_s": u["cpu_bbar_s"], "cpu_activation_s": u["cpu_activation_s"]})
+    elif ref and ref["unrefined"] is not None:
         rows.append({"design": f"{name}, unrefined", **ref["unrefined"],
                      "stable": ref["stable_unrefined"], "converged": True,
                      "cpu_design_s": st["cpu_bbar_s"], "cpu_activation_s": st["cpu_activation_s"]})
@@ -94,7 +103,7 @@ def shape_rows(res) -> list:
                  "solved": res.solved, "reason": res.reason, "refine": {
                      k: v for k, v in ref.items() if k != "unrefined"},
                  "cpu_design_s": design_s,
-                 "cpu_activation_s": st.get("cpu_refined_activation_s", st["cpu_activation_s"])})
+                 "cpu_activation_s": st.get("cpu_refined_activation_s", st.get("cpu_activation_s"))})
     return rows
 
 
@@ -129,7 +138,11 @@ def one(tau, n_cells, comm, Gamma=GAMMA, designs=DESIGNS, lobes=3, channel=None)
         if lever not in designs:
             continue
         res = inverse.solve_shape(tg, d, nu, T, lever=lever, start=inv, pin=pin)
-        row["designs"] += shape_rows(res)
+        un = None
+        if res.stats.get("refine", {}).get("unrefined", {}) is None:
+            un = inverse.solve_shape(tg, d, nu, T, lever=lever, start=inv, pin=pin, refine=0)
+            un.activation.close()
+        row["designs"] += shape_rows(res, un)
         shapes[f"{row['designs'][-1]['design']}, activated from flat"] = (
             res.activation.reference, res.activation.positions)
     return row, shapes, metric

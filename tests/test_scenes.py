@@ -562,7 +562,8 @@ def test_bundled_shape_twister_lands_on_its_target(small_run):
     RMS to the target measured 1.0e-3 → 3.1e-4 (the cone) and 1.1e-2 → 7.4e-4 (τ = 0.75; the
     unrefined miss is the nematic ā's residual, docs/shape.md §6; the metric-only design of the
     same inverse lands on the mirror image, 30.6 % from the target at 1.2k cells). Bounds: the
-    solved criterion 2e-3, and at τ = 0.75 the refinement's cut ≥ 5× (measured 15×).
+    solved criterion 2e-3, and at τ = 0.75 the refinement's cut ≥ 5× from the state it starts
+    at (the design's equilibrium next to the target; measured 15× from the activation from flat).
     design.npz is checked independently: the RMS of its aligned activation against its target
     is the summary's; b̄ is the target's second fundamental form: the cone is developable,
     det b̄ ≈ 0 (median |det b̄|/|b̄|² measured 0.022, bound 0.05; the twister's 0.27, bound
@@ -594,7 +595,7 @@ def test_bundled_shape_twister_lands_on_its_target(small_run):
         assert gauss < 0.05 if tau == 0 else gauss > 0.1, (tau, gauss)
         assert (out / fam[tau]["dir"] / "positions.npz").exists()
     ref = fam[0.75]["activate"]["shape"]["refine"]
-    assert ref["rms_rel_refined"] < ref["rms_rel_unrefined"] / 5, ref
+    assert ref["rms_rel_refined"] < ref["rms_rel_start"] / 5, ref
     assert fam[0.0]["activate"]["shape"]["solved"] is True
     steps = json.loads((out / "summary.json").read_text())["steps"]
     assert steps["shape"]["ok"] == 2 and steps["shape"]["of"] == 2, steps

@@ -454,18 +454,148 @@ def test_refinement_refuses_a_start_that_is_not_an_equilibrium(twister_design):
     act.close()
 
 
+def test_the_refinement_ends_at_its_goal(twister_design):
+    """refine_lam(goal=g) stops at the first accepted step whose equilibrium is within g of the
+    target (RMS, absolute), and a start already within g takes no step. The τ = 0.75 b̄ design
+    (600 cells, t = 0.01), activated from flat: its equilibrium starts 2.2 % of the size from the
+    target and reaches 0.36 % at the refinement's fourth step (measured); with g = 0.5 % of the
+    size every accepted step before the last is above g, the last within it, and the same
+    refinement without a goal, from the same state, goes on past it; with g = 100 % of the size
+    it takes no step (λ as given, no solve). Fails if the goal is ignored or tested before the
+    step is accepted."""
+    from fem_morph import inverse
+
+    tg, inv = twister_design
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
+    assert sheet.bbar is not None
+    act, dist, _ = inverse.check_sheet(sheet, 0.5, 0.01)
+    s0 = np.log(np.asarray(sheet.lam, float))
+    state = act.shell.problem.state_vector()
+    g = 5e-3 * dist["size"]
+    ref = inverse.refine_lam(act, sheet, 0.5, s0, 20, goal=g)
+    acc = [h for h in ref["history"][1:] if h["accepted"]]
+    assert acc and acc[-1].get("goal") and acc[-1]["rms"] <= g, ref["history"]
+    assert all(h["rms"] > g for h in acc[:-1]), ref["history"]
+    assert ref["rms"] == acc[-1]["rms"] and not np.array_equal(ref["s"], s0)
+    steps = len(ref["history"])
+    act.shell.problem.set_state(state)  # the unrefined equilibrium again (refine_lam sets λ)
+    full = inverse.refine_lam(act, sheet, 0.5, s0, steps + 1)
+    assert len(full["history"]) > steps, (full["history"], ref["history"])
+    act.shell.problem.set_state(state)
+    none = inverse.refine_lam(act, sheet, 0.5, s0, 20, goal=dist["size"])
+    assert len(none["history"]) == 1 and none["history"][0].get("goal"), none["history"]
+    assert np.array_equal(none["s"], s0) and none["solves"] == 0
+    state.destroy()
+    act.close()
+
+
+def test_the_refinement_does_not_see_where_the_sheet_is_pinned(twister_design):
+    """The distance is measured after a rigid alignment, so the Gauss–Newton model must not see
+    the rigid placement of the state (the pins fix it): the sensitivity with the rigid motions
+    projected out of its range (``_RigidFree``, what refine_lam uses) is the same for the
+    τ = 0.75 b̄ design's equilibrium next to the target (600 cells) and for that state turned
+    by 0.3 rad about (1, 2, 3) and moved — P J δs turned with it, Jᵀ P w of the turned w equal —
+    to 1e-6 relative (measured 2.4e-9 and 1.2e-8: the Newton tolerance of the two states),
+    while the bare J δs differs by more than 1 % (measured 11 %: the rigid motion each
+    placement's pins impose)."""
+    from scipy.spatial.transform import Rotation
+
+    from fem_morph import inverse, minimise, shell
+    from fem_morph.inverse import shape
+    from fem_morph.shell.energy import cell_psi
+
+    tg, inv = twister_design
+    sheet = inverse.shape_sheet(tg, inv, directors.azimuthal(), 0.01)
+    sh = shell.Shell(sheet.mesh, 0.01, programmed_curvature=True)
+    begin = shape._equilibrium_at_target(sheet, 0.5, 0.01, sh)
+    assert begin.converged, begin.reason
+    y0 = sh.positions()
+    s0 = np.log(np.asarray(sheet.lam, float))
+    R = Rotation.from_rotvec(0.3 * np.array([1.0, 2.0, 3.0]) / math.sqrt(14)).as_matrix()
+    rng = np.random.default_rng(0)
+    ds, w = rng.standard_normal(sh.n_cells), rng.standard_normal(y0.shape)
+    out = []
+    for turned in (False, True):
+        if turned:
+            sh.set_positions(y0 @ R.T + np.array([0.3, -0.2, 0.5]))
+            assert minimise.minimise(sh.problem, shape.AT_TARGET_NEWTON).converged
+        J = shape.EquilibriumSensitivity(sh, cell_psi(sheet.director, sh), 0.5)
+        J.set_lam(s0)
+        J.factorise()
+        Jp = shape._RigidFree(J, sh.positions(), lambda a, b: float(np.dot(np.ravel(a),
+                                                                           np.ravel(b))))
+        out.append((Jp.forward(ds), J.forward(ds), Jp.adjoint(w @ R.T if turned else w)))
+        J.release()
+    (v1, raw1, a1), (v2, raw2, a2) = out
+    rel = lambda a, b: np.linalg.norm(a - b) / np.linalg.norm(b)  # noqa: E731
+    assert rel(v2, v1 @ R.T) < 1e-6 and rel(a2, a1) < 1e-6, (rel(v2, v1 @ R.T), rel(a2, a1))
+    assert rel(raw2, raw1 @ R.T) > 1e-2
+    begin.close()
+
+
+def test_bbar_refinement_starts_at_the_target_and_is_judged_from_flat(twister_design,
+                                                                     bbar_design):
+    """With b̄ the refinement starts at the design's equilibrium next to the target (Newton from
+    the target), and what is reported is still the refined design activated from flat: the
+    result's sheet, activated from flat again, lands at the reported distance (to 1e-6: the
+    same path, the same Newton tolerances), within SOLVED_RMS. The 600-cell τ = 0.75 design:
+    its equilibrium next to the target is 1.99 % of the size from it, its activation from flat
+    2.20 % (measured: two states; the refinement from the first lands from flat at 0.099 %)."""
+    from fem_morph import inverse
+
+    tg, inv = twister_design
+    ref = bbar_design.stats["refine"]
+    assert ref["start"] == "target" and ref["kept"] and ref["unrefined"] is None, ref
+    assert bbar_design.distance["rms_rel"] == ref["rms_rel_refined"] < inverse.SOLVED_RMS
+    fs = inverse.shape_sheet(tg, bbar_design)
+    _, d, stable = inverse.check_sheet(fs, 0.5, 0.01)
+    assert stable and d["rms_rel"] == pytest.approx(bbar_design.distance["rms_rel"], rel=1e-6)
+    assert ref["rms_rel_refined"] < ref["rms_rel_start"] / 5, ref
+
+
+def test_bbar_refinement_falls_back_to_flat_and_to_the_unrefined_design(twister_design,
+                                                                        monkeypatch):
+    """The two fall-backs of the refinement's start at the target: (a) Newton from the target
+    does not converge (one step allowed) → the unrefined design is activated from flat and the
+    refinement starts there (``start`` "flat", its distance the unrefined one); (b) the refined
+    design activated from flat misses the goal (SOLVED_RMS made 1e-9 here) → the unrefined
+    design is activated from flat on a Shell of its own and the closer of the two is kept,
+    each result's activation still holding a usable Shell."""
+    from fem_morph import inverse, minimise
+    from fem_morph.inverse import shape
+
+    tg, inv = twister_design
+    monkeypatch.setattr(shape, "AT_TARGET_NEWTON", minimise.MinimiseOptions(max_it=1))
+    a = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv, refine=2)
+    ra = a.stats["refine"]
+    assert ra["start"] == "flat" and ra["rms_rel_start"] == ra["rms_rel_unrefined"], ra
+    assert ra["unrefined"] is not None and a.activation.converged
+    monkeypatch.undo()
+    monkeypatch.setattr(shape, "SOLVED_RMS", 1e-9)
+    b = inverse.solve_shape(tg, directors.azimuthal(), 0.5, 0.01, start=inv, refine=2)
+    rb = b.stats["refine"]
+    assert rb["start"] == "target" and rb["unrefined"] is not None, rb
+    assert rb["kept"] == (rb["rms_rel_refined"] < rb["rms_rel_unrefined"]), rb
+    assert b.distance["rms_rel"] == min(rb["rms_rel_refined"], rb["rms_rel_unrefined"])
+    P = b.activation.shell.positions()  # the kept activation's Shell is alive and in its state
+    assert np.allclose(P, b.activation.positions)
+    assert not b.solved
+    a.activation.close()
+    b.activation.close()
+
+
 @pytest.mark.slow
 def test_refined_lam_brings_the_activation_from_flat_to_the_target(twister_design,
                                                                    bbar_design):
     """The τ = 0.75 twister (600 cells, t = 0.01), activated from flat by the default path. λ
     alone (lever="lam"): the bilevel refinement brings the equilibrium it follows at least 5×
-    closer to the target than the unrefined activation (measured 0.30 % against 4.70 % of the
-    size, 15×), and the refined design, activated from flat, is kept only because it lands
-    closer (measured 2.86 %: from flat the sheet lands on a neighbouring state, not the one
-    followed — docs/shape.md §4a; with the shell's earlier serial Hessian, equal to 3e-15, it
-    landed at 0.59 %: the path from flat is this sensitive here), on the target's side (the
-    start bowed to it), a stable state. With b̄ (lever="bbar"): within SOLVED_RMS (0.2 %) of
-    the target (measured 2.29 % unrefined → 0.113 %; 0.124 % with the re-solves started at the state)."""
+    closer to the target than the unrefined activation (measured 0.345 % against 4.70 % of the
+    size, 14×), and the refined design, activated from flat, is kept only because it lands
+    closer (measured 0.412 %: from flat the sheet lands on a neighbouring state, not the one
+    followed — docs/shape.md §4a; with earlier codes at 2.86 % and 0.59 %: the path from flat
+    is this sensitive here), on the target's side (the start bowed to it), a stable state.
+    With b̄ (lever="bbar"): within SOLVED_RMS (0.2 %) of the target (measured 1.99 % at the
+    refinement's start next to the target → 0.099 % from flat)."""
     from fem_morph import inverse
 
     tg, inv = twister_design

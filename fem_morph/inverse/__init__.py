@@ -20,6 +20,7 @@ from .flat import CarriedPattern, FlatSheet, carry_pattern, flat_sheet
 from .lam import LAM_BOUND_PENALTY, InverseProblem, solve
 from .shape import (
     LEVERS,
+    REFINE_GOAL,
     REFINE_ITERATIONS,
     SOLVED_RMS,
     EquilibriumSensitivity,
@@ -60,5 +61,5 @@ __all__ = [
     "SPREAD_WARN", "sequence_levels", "axisym", "conformal",
     "solve_shape", "ShapeResult", "ShapeInputError", "LEVERS", "SOLVED_RMS", "second_form_on",
     "shape_sheet", "check_sheet", "target_distance", "flex_analysis", "refine_lam",
-    "EquilibriumSensitivity", "REFINE_ITERATIONS",
+    "EquilibriumSensitivity", "REFINE_GOAL", "REFINE_ITERATIONS",
 ]

@@ -54,6 +54,12 @@ REFINE_MIN_STEPS = 6    # ... but not before this step (the damping μ starts la
 REFINE_STEP = 0.05      # largest change of s = log λ in one cell per step
 REFINE_CG = 30          # CGLS iterations per step (each one forward and one adjoint solve)
 REFINE_CG_TOL = 1e-3    # ... or fewer, once the normal residual fell to this fraction
+REFINE_RIGID_FREE = True
+REFINE_GOAL = 0.5 * SOLVED_RMS  # with b̄: refined until the followed equilibrium is within this
+#                                 fraction of the size (RMS), half the solved criterion
+
+
+AT_TARGET_NEWTON = minimise.MinimiseOptions(gtol=1e-10, rtol=1e-8)  # Newton from the target
 
 
 class ShapeInputError(InputError):
@@ -320,6 +326,43 @@ class EquilibriumSensitivity:
             obj.destroy()
 
 
+class _RigidFree:
+    """J with the rigid motions of y projected out of its range, P J (P the ℓ²-orthogonal
+    projector onto the complement of the six infinitesimal rigid motions of the nodes at y).
+    The distance D is measured after the rigid alignment, which to first order sees no rigid
+    motion of y (at the Kabsch optimum r ⟂ them), so the Gauss–Newton model of D is
+    ‖r + P J δs‖², not ‖r + J δs‖²: J δs carries the rigid motion the pins impose, which the
+    aligned distance does not see, and whose cancellation would cost the unprojected model
+    steps. Products: P J δs and Jᵀ P w. Collective."""
+
+    def __init__(self, J: EquilibriumSensitivity, y, dot):
+        self.J, self.sh, self.dot = J, J.sh, dot
+        n = J.sh.n_nodes_global
+        c = J.sh.comm.allreduce(np.asarray(y, float).sum(axis=0), op=MPI.SUM) / n
+        d = np.asarray(y, float) - c
+        modes = [np.broadcast_to(e, d.shape).copy() for e in np.eye(3)] + \
+            [np.cross(e, d) for e in np.eye(3)]
+        basis = []
+        for m in modes:  # Gram–Schmidt, twice for round-off
+            for _ in range(2):
+                for b in basis:
+                    m = m - dot(m, b) * b
+            basis.append(m / math.sqrt(dot(m, m)))
+        self.basis = basis
+
+    def project(self, v) -> np.ndarray:
+        v = np.asarray(v, float).reshape(-1, 3).copy()
+        for b in self.basis:
+            v -= self.dot(v, b) * b
+        return v
+
+    def forward(self, ds) -> np.ndarray:
+        return self.project(self.J.forward(ds))
+
+    def adjoint(self, w) -> np.ndarray:
+        return self.J.adjoint(self.project(w))
+
+
 def _sensitivity_forms(sh: shell.Shell) -> tuple:
     """The compiled forms of :class:`EquilibriumSensitivity` on ``sh`` (with their fields z,
     q_z = Q z and δā = ∂ā/∂s): S, the stretch form's φ-gradient differentiated along δā u
@@ -370,7 +413,7 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
 
 def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
                options: minimise.MinimiseOptions | None = None,
-               predict: bool = True) -> dict:
+               predict: bool = True, goal: float = 0.0) -> dict:
     """The bilevel design on ``act``'s shell (an activation of ``sheet`` from flat, its Shell in
     the state reached): s = log λ per cell minimising the distance of the *simulated*
     equilibrium to the target,
@@ -385,9 +428,10 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     Gauss–Newton prediction y + J δs (the tangent of the branch the sheet is on; from y itself
     if Newton fails from there or lands farther from y + J δs than J δs; ``predict=False``:
     from y), and accepts the step if D fell
-    (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps
-    or when two accepted steps in a row cut D by less than REFINE_STALL (from step
-    REFINE_MIN_STEPS on); a step whose re-solve does not converge, raises D or lands on a
+    (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps, when two
+    accepted steps in a row cut D by less than REFINE_STALL (from step REFINE_MIN_STEPS on),
+    or as soon as the equilibrium is within ``goal`` of the target (√(2D) ≤ goal, absolute;
+    a start already within it takes no step); a step whose re-solve does not converge, raises D or lands on a
     state with negative Hessian eigenvalues is rejected. A start state that is not an
     equilibrium of its own λ (Newton from it does not converge) is refined no further (the
     first history entry says why). Returns ``s``, ``rms`` (√(2D), absolute, the last accepted),
@@ -416,24 +460,30 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     hist = [{"step": 0, "rms": math.sqrt(2 * D), "newton": first.iterations,
              "accepted": first.converged}]
     mu, small = None, 0
+    within = first.converged and math.sqrt(2 * D) <= goal  # within the goal already: no step
+    if within:
+        hist[0]["goal"] = True
 
     try:
-        neg = J.factorise() if first.converged else -1
+        neg = J.factorise() if first.converged and not within else -1
         if not first.converged:  # not an equilibrium of its own λ: no branch to follow
             hist[0]["reason"] = f"the start state does not re-converge: {first.reason}"
-        elif neg:
+        elif neg > 0:
             hist[0]["negative_pivots"] = neg
-        for k in range(1, max_it + 1):
+        for k in range(1, (0 if within else max_it) + 1):
             if neg:  # not a minimum (or no equilibrium): no sensitivity to follow
                 break
+            Jp = _RigidFree(J, sh.positions(), dot) if REFINE_RIGID_FREE else J
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
-                g = J.adjoint(r)
+                g = Jp.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
-            x, its, dy, cg_res, g_norm = _cgls(J, r, mu, REFINE_CG, dot)
+            x, its, dy, cg_res, g_norm = _cgls(Jp, r, mu, REFINE_CG, dot, REFINE_CG_TOL)
             big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
                 dy *= REFINE_STEP / big
+            if REFINE_RIGID_FREE and predict:  # the prediction in the pins' frame: J δs itself
+                dy = J.forward(x)
             state = sh.problem.state_vector()
             J.set_lam(s + x)
             if predict:
@@ -464,6 +514,9 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
                 small = small + 1 if D2 > (1 - REFINE_STALL) * D else 0
                 s, r, D = s + x, r2, D2
                 mu *= 0.3
+                if math.sqrt(2 * D) <= goal:
+                    hist[-1]["goal"] = True
+                    break
                 if small >= 2 and k >= REFINE_MIN_STEPS:
                     break
             else:  # back to the last accepted state (a converged minimum of its λ)
@@ -480,10 +533,61 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
 
 
 # ----------------------------------------------------------------------------- the design
+def _equilibrium_at_target(sheet: FlatSheet, nu: float, thickness: float,
+                           sh: shell.Shell, options: minimise.MinimiseOptions | None = None):
+    """The design's equilibrium next to the target: the Shell ``sh`` of the sheet at the whole
+    design (ā of its λ, eq. nematic metric; its b̄) and thickness, Newton started at the target
+    itself (no path from flat; ``options`` default AT_TARGET_NEWTON: max_it 100, gtol 1e-10,
+    rtol 1e-8, a factorisation every step, as the activation's last Newton solve). With
+    b̄ = b_T the target is an equilibrium up to the stretching residual of ā − a_T; Newton from
+    it need not reach the state the path from flat reaches (measured, docs/shape.md §4a: the
+    same state at 18k cells, a neighbouring one at 600). Returns an :class:`shell.ActivationResult` (t_reached 1, no path steps).
+    Collective."""
+    t0 = time.perf_counter()
+    sh.set_thickness(thickness)
+    sh.set_abar(nematic_abar(cell_psi(sheet.director, sh), np.asarray(sheet.lam, float), nu))
+    if sheet.bbar is not None:
+        sh.set_bbar(sheet.bbar)
+    sh.set_positions(sheet.target_of)
+    r = minimise.minimise(sh.problem, options or AT_TARGET_NEWTON)
+    es, eb = sh.energies()
+    out = shell.ActivationResult(bool(r.converged), f"Newton from the target: {r.reason}",
+                                 sh.positions(), sh.X[: sh.n_nodes].copy(), 1.0, [], 0,
+                                 r.iterations, time.perf_counter() - t0, es + eb, es, eb, [], sh)
+    out.design = (sheet.director, nu)
+    return out
+
+
+def _refine_from(act, sheet: FlatSheet, nu: float, refine: int, lever: str, goal: float,
+                 stats: dict) -> dict:
+    """:func:`refine_lam` from the state of ``act`` (its CPU s added to ``stats``). The
+    re-solves start at the Gauss–Newton prediction with b̄; with λ alone at the state
+    (measured, docs/shape.md §4a: with the prediction the 600-cell τ = 0.75 λ-alone design,
+    activated from flat, landed on a neighbouring state 10.5 % of the size from the target, not
+    closer than the unrefined design)."""
+    t0 = time.process_time()
+    ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine,
+                     predict=lever == "bbar", goal=goal)
+    stats["cpu_refine_s"] = stats.get("cpu_refine_s", 0.0) + time.process_time() - t0
+    return ref
+
+
+def _usable_start(ref: dict) -> bool:
+    """Whether the refinement's start was an equilibrium without a negative direction."""
+    h0 = ref["history"][0]
+    return bool(h0["accepted"]) and not h0.get("negative_pivots")
+
+
+def _reaches(dist: dict, stable: bool) -> bool:
+    """The shape criterion of ``solved`` (beside the λ-inverse's): within SOLVED_RMS of the
+    size, not on the mirror image, a stable state."""
+    return dist["rms_rel"] <= SOLVED_RMS and dist["branch"] != "mirror" and bool(stable)
+
+
 def solve_shape(target, director, nu: float, thickness: float, lever: str = "bbar",
                 Gamma: float = 0.005, pin=None, start=None, *, check: bool = True,
-                refine: int | None = None, inverse_kw: dict | None = None,
-                activate_kw: dict | None = None) -> ShapeResult:
+                refine: int | None = None, refine_goal: float | None = None,
+                inverse_kw: dict | None = None, activate_kw: dict | None = None) -> ShapeResult:
     """A pattern whose activation from flat is ``target`` (docs/shape.md).
 
     The metric design first: ā from the λ-inverse (:func:`inverse.solve` with ``Gamma``,
@@ -500,9 +604,22 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
     ``refine`` (default REFINE_ITERATIONS; 0: none): with either lever, λ (per cell, on the
     same flat sheet) is then refined so that the *simulated* equilibrium is as close as possible
     to the target (:func:`refine_lam`, Gauss–Newton on the distance, the adjoint of the shell's
-    Hessian), from the state the activation from flat reached; the refined design is activated
-    from flat again and kept if it lands closer to the target than the unrefined one (else the
-    unrefined design is the result; ``stats["refine"]`` says what happened).
+    Hessian). It starts, with b̄, at the design's equilibrium next to the target (Newton from
+    the target itself, :func:`_equilibrium_at_target`; at 18k cells the state the path from
+    flat reaches, in fewer steps, at 600 cells a neighbouring one: docs/shape.md §4a), and from
+    the activation from flat when that Newton
+    does not converge or ends off a minimum, and always with λ alone (b̄ = 0: the branch is the
+    one the sheet takes from flat). The refined design is activated from flat. Started at the
+    target it is kept when it reaches the target from flat (SOLVED_RMS, the target's branch, a
+    stable state); otherwise the unrefined design is activated from flat too and the closer of
+    the two kept. Started from flat it is kept if it lands closer than the unrefined design.
+    ``stats["refine"]`` says what happened (``start``, ``kept``, the steps; ``unrefined``: the
+    unrefined design's activation from flat, None where it was not needed).
+    ``refine_goal`` (RMS relative to the target's size): the refinement ends once the
+    equilibrium it follows is that close (a design already that close is not refined); default
+    REFINE_GOAL (half of SOLVED_RMS) with b̄, whose activation from flat returns to the state
+    followed, and 0 (until it stalls) with λ alone, whose activation from flat lands on a
+    neighbouring state (docs/shape.md §4a).
 
     ``check`` (default): activate the design from flat at ``thickness`` by the default path
     (``activate_kw`` go to :func:`shell.activate`) and measure the distance to the target and
@@ -519,6 +636,12 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
     if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
         raise ShapeInputError(f"refine must be a whole number ≥ 0 of Gauss–Newton steps; got "
                               f"{refine!r}")
+    if refine_goal is None:
+        refine_goal = REFINE_GOAL if lever == "bbar" else 0.0
+    if isinstance(refine_goal, bool) or not isinstance(refine_goal, (int, float, np.floating)) \
+            or not math.isfinite(refine_goal) or refine_goal < 0:
+        raise ShapeInputError(f"refine_goal must be a finite number ≥ 0 (RMS relative to the "
+                              f"target's size); got {refine_goal!r}")
     comm = target.mesh.comm
     t0 = time.process_time()
     if isinstance(start, InverseResult):
@@ -558,42 +681,80 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
     if not check:
         out.reason = f"λ-inverse: {inv.reason}; not checked by activation (check=False)"
         return out
-    t2 = time.process_time()
     refining = bool(refine)
-    act, dist, stable = check_sheet(sheet, nu, thickness, keep_factor=refining, **akw)
-    stats["cpu_activation_s"] = time.process_time() - t2
-    if refine and act.converged:
-        t3 = time.process_time()
-        unrefined_state = act.shell.problem.state_vector()
-        # the re-solves start at the Gauss–Newton prediction with b̄; with λ alone at the state
-        # (measured, docs/shape.md §4a: with the prediction the 600-cell τ = 0.75 λ-alone
-        # design, activated from flat, landed on a neighbouring state 10.5 % of the size from
-        # the target, not closer than the unrefined design)
-        ref = refine_lam(act, sheet, nu, np.log(np.asarray(sheet.lam, float)), refine,
-                         predict=lever == "bbar")
+    ref = None
+    begin = None  # the refinement's start: the design's equilibrium next to the target (b̄)
+    if refining and lever == "bbar" and sh is not None:
+        t2 = time.process_time()
+        newton = {f.name for f in dataclasses.fields(minimise.MinimiseOptions)} - {"dt"}
+        begin = _equilibrium_at_target(sheet, nu, thickness, sh, AT_TARGET_NEWTON.but(
+            **{k: v for k, v in akw.items() if k in newton}))  # the activation's Newton keys
+        start_dist = target_distance(begin.positions, begin.reference, sheet.target_of, comm)
+        stats["cpu_start_s"] = time.process_time() - t2
+        if begin.converged:
+            ref = _refine_from(begin, sheet, nu, refine, lever, refine_goal * start_dist["size"],
+                               stats)
+        if ref is None or not _usable_start(ref):  # no minimum there: start from flat
+            ref, begin = None, None
+    act = dist = stable = None
+    if begin is None:  # the unrefined design activated from flat (and the refinement's start)
+        t2 = time.process_time()
+        act, dist, stable = check_sheet(sheet, nu, thickness, keep_factor=refining, **akw)
+        stats["cpu_activation_s"] = time.process_time() - t2
+        start_dist = dist
+        if refining and act.converged:
+            unrefined_state = act.shell.problem.state_vector()
+            ref = _refine_from(act, sheet, nu, refine, lever, refine_goal * dist["size"], stats)
+        elif refining:
+            act.shell.problem.release()
+    if ref is not None:
         lam_ref = np.exp(ref["s"])
-        stats["cpu_refine_s"] = time.process_time() - t3
+        accepted = sum(h["accepted"] for h in ref["history"][1:])
         t4 = time.process_time()
         refined = dataclasses.replace(sheet, lam=lam_ref)
-        act2, dist2, stable2 = check_sheet(refined, nu, thickness, **akw)
+        if accepted:
+            act2, dist2, stable2 = check_sheet(refined, nu, thickness, **akw)
+        else:  # λ unchanged: the unrefined design is the result, not activated again
+            act2, dist2, stable2 = None, dist, stable
         stats["cpu_refined_activation_s"] = time.process_time() - t4
-        keep = act2.converged and dist2["rms"] < dist["rms"]
+        if begin is None:  # started from flat: kept if closer than the unrefined design
+            keep = act2 is not None and act2.converged and dist2["rms"] < dist["rms"]
+        else:
+            # started at the target: the refined design is kept when it reaches the target
+            # from flat; otherwise the unrefined design is activated from flat too (on a Shell
+            # of its own when act2 holds the one Shell) and the closer of the two is kept
+            begin.shell = None  # the one Shell is act2's, or goes on to that activation
+            keep = act2 is not None and act2.converged and _reaches(dist2, stable2)
+            if not keep:
+                t2 = time.process_time()
+                act, dist, stable = check_sheet(
+                    sheet, nu, thickness, **({**akw, "shell": None} if act2 is not None else akw))
+                stats["cpu_activation_s"] = time.process_time() - t2
+                keep = act2 is not None and act2.converged and dist2["rms"] < dist["rms"]
         stats["refine"] = {"kept": bool(keep), "steps": len(ref["history"]) - 1,
-                           "accepted": sum(h["accepted"] for h in ref["history"][1:]),
+                           "accepted": accepted, "goal": refine_goal,
+                           "start": "target" if begin is not None else "flat",
+                           "rms_rel_start": start_dist["rms_rel"],
                            "history": ref["history"],
                            "solves": ref["solves"], "rms_equilibrium": ref["rms"],
-                           "rms_rel_unrefined": dist["rms_rel"], "unrefined": dict(dist),
+                           "rms_rel_unrefined": dist["rms_rel"] if dist else None,
+                           "unrefined": dict(dist) if dist else None,
                            "stable_unrefined": stable,
-                           "rms_rel_refined": dist2["rms_rel"],
+                           "rms_rel_refined": dist2["rms_rel"] if dist2 else None,
                            "max_dlog_lam": comm.allreduce(float(np.abs(
                                ref["s"] - np.log(sheet.lam)).max(initial=0.0)), op=MPI.MAX)}
         if keep:  # the result's activation keeps its Shell (to write fields on it)
-            if act.shell is not act2.shell:
-                act.close()
-            act.shell = None
+            if act is not None:
+                if act.shell is not act2.shell:
+                    act.close()
+                act.shell = None
             sheet, act, dist, stable = refined, act2, dist2, stable2
             out.sheet = sheet
             out.lam_cells = _to_target_cells(target, sheet.mesh, lam_ref)
+        elif act2 is None:  # nothing to undo but the factor kept for the refinement
+            act.shell.problem.release()
+        elif begin is not None:  # the unrefined design's activation has a Shell of its own
+            act2.close()
         else:
             if act2.shell is act.shell:  # one Shell: back to the unrefined design's state
                 act2.shell = None
@@ -601,9 +762,8 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
                 act.shell.set_abar(nematic_abar(cell_psi(sheet.director, act.shell),
                                                 np.asarray(sheet.lam, float), nu))
             act2.close()
-        unrefined_state.destroy()
-    elif refining:
-        act.shell.problem.release()
+        if begin is None:
+            unrefined_state.destroy()
     out.activation, out.distance, out.stable = act, dist, stable
     why = []
     if not inv.solved:
