@@ -54,7 +54,6 @@ REFINE_MIN_STEPS = 6    # ... but not before this step (the damping μ starts la
 REFINE_STEP = 0.05      # largest change of s = log λ in one cell per step
 REFINE_CG = 30          # CGLS iterations per step (each one forward and one adjoint solve)
 REFINE_CG_TOL = 1e-3    # ... or fewer, once the normal residual fell to this fraction
-REFINE_RIGID_FREE = True
 REFINE_GOAL = 0.5 * SOLVED_RMS  # with b̄: refined until the followed equilibrium is within this
 #                                 fraction of the size (RMS), half the solved criterion
 
@@ -421,9 +420,11 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
         D(s) = ½ Σ_nodes |y(s) − (R φ_T + c)|² / N,   g(y(s), s) = 0,
 
     R, c the rigid alignment (rotation, translation) of the target onto y. Gauss–Newton with
-    Levenberg–Marquardt damping μ: each step solves (JᵀJ + μ I) δs = −Jᵀ r by CGLS with the
+    Levenberg–Marquardt damping μ: each step solves (JᵀPJ + μ I) δs = −JᵀP r by CGLS with the
     sensitivity J = dy/ds of :class:`EquilibriumSensitivity` (the Hessian at y factorised once,
-    then two solves per CGLS iteration), limits max|δs| to REFINE_STEP, re-solves the
+    then two solves per CGLS iteration) and P the projector off the rigid motions of y
+    (:class:`_RigidFree`: the aligned distance does not see them, the pins' frame does), limits
+    max|δs| to REFINE_STEP, re-solves the
     equilibrium by Newton on the same Shell (its direct solver's analysis kept) started at the
     Gauss–Newton prediction y + J δs (the tangent of the branch the sheet is on; from y itself
     if Newton fails from there or lands farther from y + J δs than J δs; ``predict=False``:
@@ -431,8 +432,8 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     (μ × 0.3), else restores the state (μ × 10). Stops after ``max_it`` steps, when two
     accepted steps in a row cut D by less than REFINE_STALL (from step REFINE_MIN_STEPS on),
     or as soon as the equilibrium is within ``goal`` of the target (√(2D) ≤ goal, absolute;
-    a start already within it takes no step); a step whose re-solve does not converge, raises D or lands on a
-    state with negative Hessian eigenvalues is rejected. A start state that is not an
+    a start already within it takes no step); a step whose re-solve does not converge, raises
+    D or lands on a state with negative Hessian eigenvalues is rejected. A start state that is not an
     equilibrium of its own λ (Newton from it does not converge) is refined no further (the
     first history entry says why). Returns ``s``, ``rms`` (√(2D), absolute, the last accepted),
     ``history`` (one dict per step). Collective."""
@@ -473,7 +474,7 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
         for k in range(1, (0 if within else max_it) + 1):
             if neg:  # not a minimum (or no equilibrium): no sensitivity to follow
                 break
-            Jp = _RigidFree(J, sh.positions(), dot) if REFINE_RIGID_FREE else J
+            Jp = _RigidFree(J, sh.positions(), dot)  # the model of the aligned distance
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = Jp.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
@@ -482,7 +483,7 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
                 dy *= REFINE_STEP / big
-            if REFINE_RIGID_FREE and predict:  # the prediction in the pins' frame: J δs itself
+            if predict:  # the prediction in the pins' frame: J δs itself
                 dy = J.forward(x)
             state = sh.problem.state_vector()
             J.set_lam(s + x)
