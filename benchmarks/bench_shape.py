@@ -85,9 +85,19 @@ def shape_rows(res, unrefined=None) -> list:
     target (which activates the unrefined design from flat only when it needs it)."""
     ref = res.stats.get("refine", {})
     st = res.stats
-    design_s = st["cpu_bbar_s"] + sum(st.get(f"cpu_{k}_s", 0.0)
-                                      for k in ("start", "activation", "refine"))
+    # the design: b̄'s pull-back, the refinement and its start (Newton at the target, or the
+    # unrefined design activated from flat); the check: the result's design from flat
+    design_s = st["cpu_bbar_s"] + st.get("cpu_start_s", 0.0) + st.get("cpu_refine_s", 0.0) \
+        + (st.get("cpu_activation_s", 0.0) if ref.get("start") == "flat" else 0.0)
+    check_s = st.get("cpu_refined_activation_s") if ref.get("kept") else \
+        st.get("cpu_activation_s")
     name = {"lam": "λ", "bbar": "b̄"}[res.lever]
+    if ref.get("kept"):
+        label = f"{name} refined"
+    elif ref.get("accepted") == 0 and ref.get("history", [{}])[0].get("goal"):
+        label = f"{name} (unrefined: within the goal)"
+    else:
+        label = f"{name} (refinement not kept)"
     rows = []
     if ref and ref["unrefined"] is None and unrefined is not None:
         u = unrefined.stats
@@ -98,12 +108,11 @@ def shape_rows(res, unrefined=None) -> list:
         rows.append({"design": f"{name}, unrefined", **ref["unrefined"],
                      "stable": ref["stable_unrefined"], "converged": True,
                      "cpu_design_s": st["cpu_bbar_s"], "cpu_activation_s": st["cpu_activation_s"]})
-    rows.append({"design": f"{name} refined" if ref.get("kept") else f"{name} (refinement not kept)",
-                 **res.distance, "stable": res.stable, "converged": res.activation.converged,
-                 "solved": res.solved, "reason": res.reason, "refine": {
-                     k: v for k, v in ref.items() if k != "unrefined"},
-                 "cpu_design_s": design_s,
-                 "cpu_activation_s": st.get("cpu_refined_activation_s", st.get("cpu_activation_s"))})
+    rows.append({"design": label, **res.distance, "stable": res.stable,
+                 "converged": res.activation.converged, "solved": res.solved,
+                 "reason": res.reason,
+                 "refine": {k: v for k, v in ref.items() if k != "unrefined"},
+                 "cpu_design_s": design_s, "cpu_activation_s": check_s})
     return rows
 
 
