@@ -559,11 +559,11 @@ def test_bundled_shape_twister_lands_on_its_target(small_run):
     """[inverse] shape = "bbar" (shape_twister at 1.5k cells, τ = 0 and 0.75, t = 0.01, λ
     refined by the bilevel design): each member's activation from flat is on the target's side
     (its mirror image ≥ 10 % of the size away: measured 19 % and 31 %), stable, and solved:
-    RMS to the target measured 1.0e-3 → 3.1e-4 (the cone) and 1.1e-2 → 7.4e-4 (τ = 0.75; the
+    RMS to the target measured 1.0e-3 → 2.8e-4 (the cone) and 1.1e-2 → 7.7e-4 (τ = 0.75; the
     unrefined miss is the nematic ā's residual, docs/shape.md §6; the metric-only design of the
     same inverse lands on the mirror image, 30.6 % from the target at 1.2k cells). Bounds: the
     solved criterion 2e-3, and at τ = 0.75 the refinement's cut ≥ 5× from the state it starts
-    at (the design's equilibrium next to the target; measured 15× from the activation from flat).
+    at (the design's equilibrium next to the target; measured 13.8×, in two Gauss–Newton steps).
     design.npz is checked independently: the RMS of its aligned activation against its target
     is the summary's; b̄ is the target's second fundamental form: the cone is developable,
     det b̄ ≈ 0 (median |det b̄|/|b̄|² measured 0.022, bound 0.05; the twister's 0.27, bound
