@@ -423,6 +423,24 @@ def test_reuse_stops_on_the_newton_decrement_of_an_exact_step_only(monkeypatch, 
     problem.release()
 
 
+def test_a_shifted_step_s_decrement_does_not_stop_lm_at_a_kink():
+    """Π = ∫ 10⁻³|u − 1| + ½·10⁻⁴ u² + 10⁶ dx has its minimiser at the kink u = 1, where the
+    gradient does not vanish (±10⁻³ per unit area on either side) and the Hessian (the u² term)
+    predicts steps far past it. The line search cuts them and the LM shift μ grows until a
+    shifted step's gᵀ(H + μD)⁻¹g/2 falls below dtol |Π| (10⁻⁸ with the 10⁶): that says nothing
+    of g, and |g| stays ≈ 2·10⁻⁴ (rtol 10⁻⁸ of the start's). Only an unshifted decrement may
+    stop the run: not converged, with the gradient left in the result."""
+    mesh = dolfinx.mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    u = dolfinx.fem.Function(compat.function_space(mesh, "CG", 1))
+    u.x.array[:] = 1.3
+    dx = ufl.dx(metadata={"quadrature_degree": 2})
+    problem = mn.EnergyProblem((1e-3 * abs(u - 1.0) + 0.5e-4 * u**2 + 1e6) * dx, u)
+    res = mn.minimise(problem, mn.MinimiseOptions(method="lm", max_it=60))
+    assert abs(u.x.array - 1.0).max() < 1e-3  # it went to the kink ...
+    assert res.grad_norm > 1e-4               # ... where the gradient is not small
+    assert not res.converged and "decrement" not in res.reason
+
+
 def _factorised_start(monkeypatch):
     """The 49-dof problem at its start u = 0 on its own LDLᵀ, H₀ = its Hessian factorised (no
     negative pivot), g its gradient: (problem, g)."""

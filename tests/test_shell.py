@@ -400,6 +400,49 @@ def test_a_saddle_is_not_reported_as_a_minimum():
     assert math.degrees(err) < 0.3, math.degrees(err)
 
 
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="moves the nodes of one patch (serial)")
+def test_a_folded_patch_is_inadmissible():
+    """The Koiter patch normal n = φ,ₓ × φ,ᵧ/|·| (the fitted tangents at the centroid) is
+    ill-defined where the tangents are parallel, and the bending energy jumps with any small
+    motion there: Newton on an 18k twister design stopped at such a cell (|φ,ₓ × φ,ᵧ| 4e-8 of
+    √det a, the energy 30 % higher 1e-8 away; docs/shell.md "Folded patches"). Here the three
+    outer nodes of one interior patch of a flat disk are moved in the plane so that the fitted
+    φ,ᵧ vanishes (the fit is linear in the positions: the least-norm move) while every
+    triangle keeps a positive area: the state is refused (Π = +∞) with the reason; half the
+    move leaves that patch's tangent area at ½ of √det a (above PATCH_FOLD, though the large
+    move folds neighbouring patches), and a smooth strongly curved state (the disk wrapped on
+    a sphere of radius 0.8, tangent areas ≥ 0.98 of √det a) is admissible."""
+    from fem_morph.shell import koiter
+
+    sh = shell.Shell(meshing.disk(1.0, n_triangles=300), T)
+    pb = sh.patches
+    exact = np.flatnonzero(pb.kind == 0)
+    c = exact[np.argmin(np.linalg.norm(sh.centroids[exact], axis=1))]
+    nodes = pb.local_nodes[c]
+    outer = [k for k, nd in enumerate(nodes) if nd >= 0 and nd not in set(sh.cell_dofs[c])]
+    a = pb.ops[c, 1, outer]  # ∂(φ,ᵧ)_y / ∂y of the outer nodes
+    flat = np.column_stack([sh.X, np.zeros(len(sh.X))])
+    area = {}
+    for share in (0.5, 1.0):
+        P = flat.copy()
+        P[nodes[outer], 1] -= share * a / (a @ a)
+        sh.w.x.array[:] = P.reshape(-1)
+        tri = P[sh.cell_dofs[: sh.n_cells]]
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        sqrt_det_a = np.linalg.norm(np.cross(e1, e2), axis=1) / sh._flat_area2
+        assert sqrt_det_a.min() > 1e-2                  # no triangle degenerates
+        area[share] = pb.tangent_area(sh.w)[c] / sqrt_det_a[c]
+    assert area[0.5] == pytest.approx(0.5, rel=1e-9) and area[0.5] > koiter.PATCH_FOLD
+    assert area[1.0] < 1e-12
+    assert "folded patches" in sh.admissible(sh.w)
+    assert sh.problem.energy() == math.inf
+    R = 0.8  # the disk of radius 1 on a sphere: polar angle r/R up to 72°
+    r, th = np.hypot(*sh.X.T), np.arctan2(sh.X[:, 1], sh.X[:, 0])
+    sh.w.x.array[:] = np.column_stack([R * np.sin(r / R) * np.cos(th), R * np.sin(r / R)
+                                       * np.sin(th), R * (1 - np.cos(r / R))]).reshape(-1)
+    assert sh.admissible(sh.w) is None and math.isfinite(sh.problem.energy())
+
+
 def _height(P):
     """The z extent of the owned positions P of all ranks (a rank may own none)."""
     z = P[:, 2] if len(P) else np.array([np.nan])

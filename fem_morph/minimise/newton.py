@@ -4,7 +4,9 @@
 ``"lm"``           Newton with a Levenberg–Marquardt shift H + μ|diag H| (μ raised until the
                    step is a descent direction, lowered after full steps) and an Armijo
                    backtracking line search on Π, stopped on the gradient norm or when the
-                   Newton decrement g·H⁻¹g/2 falls to round-off; PETSc KSP/LU does the algebra.
+                   Newton decrement g·H⁻¹g/2 of an unshifted step falls to round-off (a shifted
+                   step's decrement tends to 0 with μ whatever g is: it stops nothing);
+                   PETSc KSP/LU does the algebra.
                    Needed because these energies have indefinite Hessians away from the
                    minimiser (soft modes, defects), where plain Newton steps go uphill;
 ``"newton"``       PETSc SNES ``newtonls`` with the energy as SNES objective, so the backtracking
@@ -479,6 +481,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
         arr[arr == 0] = 1.0
         accepted = False
         failures = 0
+        exact_tried, stalled = False, ""  # an unshifted factorised step tried at this iterate
         if lin.krylov:
             eta = _forcing(gn, gn_prev, eta)
             if not lin.user_rtol:
@@ -526,11 +529,13 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     except MinimiseError:
                         n_neg, ok = None, False  # released: the next try analyses afresh
                     inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
+                    exact_tried = exact_tried or mu == 0
                     factor_ok, factor_age, refactor = n_neg == 0, 0, False
                     lin.solves += 1  # a converged CG counted its solve in lin.record
             else:
                 ok = _lm_solve(ksp, A, g, d)
                 lin.solves += 1
+                exact_tried = exact_tried or mu == 0
             d.scale(-1.0)
             slope = g.dot(d) if ok else math.inf
             if mu > 0:
@@ -543,6 +548,16 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                     # an inexact (CG) step's decrement bounds nothing: the exact step decides
                     by_cg, refactor = False, True
                     continue
+                if mu > 0:
+                    # nor does a shifted one's (gᵀ(H + μD)⁻¹g → 0 as μ grows, whatever g is):
+                    # the unshifted step decides; tried already at this iterate, it gave no
+                    # descent, and Π cannot be lowered by a step it resolves
+                    if not exact_tried:
+                        mu = 0.0
+                        continue
+                    stalled = (f"no descent step: the shifted steps' decrease is below round-off "
+                               f"of Π while |g| = {gn:.3e} (a non-smooth or ill-defined Π)")
+                    break
                 accepted = True
                 reason, converged = "Newton decrement at round-off level", True
                 break
@@ -572,7 +587,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
             problem.set_state(x)
             mu = max(10 * mu, mu_min)
         if not accepted:
-            reason = "no descent step found even with the largest shift"
+            reason = stalled or "no descent step found even with the largest shift"
             break
         if converged:
             break

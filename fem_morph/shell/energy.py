@@ -85,6 +85,7 @@ from ..metric import W_membrane, check_lam
 from ..minimise import EnergyProblem, MinimiseError, MinimiseOptions, follow_path
 from ..transfer import NodalShape
 from .koiter import (
+    PATCH_FOLD,
     PatchBending,
     PatchEnergyProblem,
     koiter_bending_density,
@@ -556,13 +557,20 @@ class Shell:
         return W_membrane(self.cell_metric(), A)
 
     def admissible(self, w) -> str | None:
-        """None, or a message when a triangle is degenerate (det a ≤ 0 relative to flat)."""
+        """None, or a message when a triangle is degenerate (det a ≤ 0 relative to flat) or,
+        with Koiter bending, a patch is folded (its fitted tangents span less than
+        koiter.PATCH_FOLD of the triangle's area element √det a, where the patch normal and
+        with it the bending energy are ill-defined: docs/shell.md "Folded patches")."""
         P = w.x.array.reshape(-1, 3)[self.cell_dofs[: self.n_cells]]
         cr = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-        ratio = np.linalg.norm(cr, axis=1) / self._flat_area2
-        bad = int(np.count_nonzero(~(ratio > 1e-8)))
+        ratio = np.linalg.norm(cr, axis=1) / self._flat_area2  # √det a
+        bad = np.array([np.count_nonzero(~(ratio > 1e-8)), 0])
+        if self.bending == "koiter":
+            bad[1] = np.count_nonzero(~(self.patches.tangent_area(w) > PATCH_FOLD * ratio))
         bad = self.comm.allreduce(bad, op=MPI.SUM)
-        return None if bad == 0 else f"{bad} degenerate triangles (det a ≤ 0)"
+        if bad[0]:
+            return f"{bad[0]} degenerate triangles (det a ≤ 0)"
+        return None if bad[1] == 0 else f"{bad[1]} folded patches (bending normal ill-defined)"
 
     def energies(self) -> tuple[float, float]:
         """(stretch, bend) energies in units of μ (Π, not Π/(μt))."""

@@ -45,6 +45,11 @@ K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this man
 COND_MAX = 1e3  # 6-node patches with a scaled Vandermonde condition number above this are refitted
 CHUNK = 2048  # cells per batch of the serial Hessian's contraction (bounds its temporaries)
 TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
+# a patch is folded where its fitted tangents span less than this fraction of the triangle's own
+# area element, |φ,ₓ × φ,ᵧ| < PATCH_FOLD √det a: n = φ,ₓ × φ,ᵧ/|·| turns with any small motion
+# there and the bending energy jumps; such states are inadmissible (Shell.admissible). Activated
+# cones and spheres have 0.73–0.99 at their worst cell (docs/shell.md "Folded patches")
+PATCH_FOLD = 0.25
 
 
 def _vandermonde(xi):
@@ -247,6 +252,12 @@ class PatchBending:
             qa[self._qblk] = qc.reshape(len(qc), NQ)
         if not self.serial:
             q.x.scatter_forward()
+
+    def tangent_area(self, w) -> np.ndarray:
+        """|φ,ₓ × φ,ᵧ| of the patch fits of the owned triangles for positions ``w``: the area
+        element of the fitted tangents, √det a of the patch (q's first two rows, not stored)."""
+        t = np.matmul(self.ops[:, :2], self.positions_at_patch_nodes(w)[self.nodes0])
+        return np.linalg.norm(np.cross(t[:, 0], t[:, 1]), axis=1)
 
     def add_transpose(self, gq, b: PETSc.Vec) -> None:
         """b += Q_fᵀ g_q (``gq`` the patch field's gradient, a DG0 vector of 15 components)."""
