@@ -58,7 +58,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import provenance  # noqa: E402
 
-MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+MEASURES = [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
             "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/directors.py",
             "benchmarks/bench_conformal.py"]
 

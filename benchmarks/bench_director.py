@@ -70,7 +70,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import provenance  # noqa: E402
 
 NU = 0.5
-MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+MEASURES = [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
             "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
             "fem_morph/directors.py", "fem_morph/revolution", "benchmarks/bench_director.py"]
 ROOT = Path(__file__).resolve().parents[1]

@@ -54,9 +54,6 @@ from pathlib import Path
 
 SIZES = (2000, 4500, 9000, 18000, 36000, 70000)
 LAMBDA, NU, GAMMA, TAU = 0.85, 0.5, 0.005, 1.0
-MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py", "fem_morph/targets.py",
-            "fem_morph/meshing.py", "fem_morph/transfer.py", "fem_morph/directors.py",
-            "benchmarks/bench_inverse.py"]  # what the numbers measure
 R_ERR = 0.3   # error of λ against Λ over flat r > R_ERR (the tip region is a defect)
 
 
@@ -118,6 +115,10 @@ if not (ARGS.warm_jit or ARGS.mpi_only or ARGS.render):
 
 import numpy as np  # noqa: E402
 import provenance  # noqa: E402  (benchmarks/provenance.py: the sidecars scripts/stale.py reads)
+
+MEASURES = [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
+            "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
+            "fem_morph/directors.py", "benchmarks/bench_inverse.py"]  # what the numbers measure
 from mpi4py import MPI  # noqa: E402
 
 from fem_morph import (  # noqa: E402

@@ -44,7 +44,7 @@ from fem_morph import directors, inverse, revolution, targets  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import provenance  # noqa: E402
 
-MEASURES = ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+MEASURES = [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
             "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
             "fem_morph/directors.py", "fem_morph/revolution", "benchmarks/bench_inverse_minima.py"]
 

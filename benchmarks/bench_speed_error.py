@@ -59,13 +59,13 @@ GAMMA_DIRECTOR = 5e-4
 R_ERR = 0.3
 DOC = "docs/speed-error.md"
 BLOCK = "director_speed_error"
-MEASURES = {"inverse": ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+MEASURES = {"inverse": [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
                         "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
                         "fem_morph/directors.py", "benchmarks/bench_speed_error.py"],
             "shell": ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
                       "fem_morph/analysis.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
                       "fem_morph/directors.py", "benchmarks/bench_speed_error.py"],
-            "director": ["fem_morph/inverse", "fem_morph/minimise", "fem_morph/metric.py",
+            "director": [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
                          "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
                          "fem_morph/directors.py", "benchmarks/bench_speed_error.py"]}
 LABELS = {"inverse": {"default": "default (multistart, sequencing, condensed Newton)",

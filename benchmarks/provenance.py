@@ -26,6 +26,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+# fem_morph/inverse without the shape design (inverse/shape.py): the shape design calls the
+# λ-inverse, which never calls it, so the λ-inverse's and the director inverse's figures do not
+# measure it
+LAM_INVERSE = sorted(p.relative_to(ROOT).as_posix()
+                     for p in (ROOT / "fem_morph" / "inverse").glob("*.py") if p.name != "shape.py")
 
 
 def markdown_table(columns, rows, cells) -> list:

@@ -433,8 +433,8 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
     accepted steps in a row cut D by less than REFINE_STALL (from step REFINE_MIN_STEPS on),
     or as soon as the equilibrium is within ``goal`` of the target (√(2D) ≤ goal, absolute;
     a start already within it takes no step); a step whose re-solve does not converge, raises
-    D or lands on a state with negative Hessian eigenvalues is rejected. A start state that is not an
-    equilibrium of its own λ (Newton from it does not converge) is refined no further (the
+    D or lands on a state with negative Hessian eigenvalues is rejected. A start state that is
+    not an equilibrium of its own λ (Newton from it does not converge) is refined no further (the
     first history entry says why). Returns ``s``, ``rms`` (√(2D), absolute, the last accepted),
     ``history`` (one dict per step). Collective."""
     sh = act.shell
@@ -478,13 +478,11 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = Jp.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
-            x, its, dy, cg_res, g_norm = _cgls(Jp, r, mu, REFINE_CG, dot, REFINE_CG_TOL)
+            x, its, _, cg_res, g_norm = _cgls(Jp, r, mu, REFINE_CG, dot, REFINE_CG_TOL)
             big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
-                dy *= REFINE_STEP / big
-            if predict:  # the prediction in the pins' frame: J δs itself
-                dy = J.forward(x)
+            dy = J.forward(x) if predict else None  # the prediction in the pins' frame: J δs
             state = sh.problem.state_vector()
             J.set_lam(s + x)
             if predict:
@@ -542,8 +540,8 @@ def _equilibrium_at_target(sheet: FlatSheet, nu: float, thickness: float,
     rtol 1e-8, a factorisation every step, as the activation's last Newton solve). With
     b̄ = b_T the target is an equilibrium up to the stretching residual of ā − a_T; Newton from
     it need not reach the state the path from flat reaches (measured, docs/shape.md §4a: the
-    same state at 18k cells, a neighbouring one at 600). Returns an :class:`shell.ActivationResult` (t_reached 1, no path steps).
-    Collective."""
+    same state at 18k cells, a neighbouring one at 600). Returns an
+    :class:`shell.ActivationResult` (t_reached 1, no path steps). Collective."""
     t0 = time.perf_counter()
     sh.set_thickness(thickness)
     sh.set_abar(nematic_abar(cell_psi(sheet.director, sh), np.asarray(sheet.lam, float), nu))
@@ -579,10 +577,20 @@ def _usable_start(ref: dict) -> bool:
     return bool(h0["accepted"]) and not h0.get("negative_pivots")
 
 
-def _reaches(dist: dict, stable: bool) -> bool:
-    """The shape criterion of ``solved`` (beside the λ-inverse's): within SOLVED_RMS of the
-    size, not on the mirror image, a stable state."""
-    return dist["rms_rel"] <= SOLVED_RMS and dist["branch"] != "mirror" and bool(stable)
+def _shape_misses(dist: dict, stable: bool) -> list[str]:
+    """Why an activation does not reach the target, the shape criterion of ``solved`` (beside
+    the λ-inverse's and the activation's convergence): on the mirror image, farther than
+    SOLVED_RMS of the size, not a stable state. Empty when it reaches the target."""
+    why = []
+    if dist["branch"] == "mirror":
+        why.append(f"the activation reached the mirror image (RMS {dist['mirror_rms_rel']:.2e} "
+                   f"of the size from it, {dist['rms_rel']:.2e} from the target)")
+    if not dist["rms_rel"] <= SOLVED_RMS:
+        why.append(f"the activation from flat is {dist['rms_rel']:.2e} of the size (RMS) from "
+                   f"the target (> {SOLVED_RMS:g})")
+    if not stable:
+        why.append("the state reached is not a minimum (negative Hessian eigenvalues)")
+    return why
 
 
 def solve_shape(target, director, nu: float, thickness: float, lever: str = "bbar",
@@ -725,7 +733,7 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
             # from flat; otherwise the unrefined design is activated from flat too (on a Shell
             # of its own when act2 holds the one Shell) and the closer of the two is kept
             begin.shell = None  # the one Shell is act2's, or goes on to that activation
-            keep = act2 is not None and act2.converged and _reaches(dist2, stable2)
+            keep = act2 is not None and act2.converged and not _shape_misses(dist2, stable2)
             if not keep:
                 t2 = time.process_time()
                 act, dist, stable = check_sheet(
@@ -771,14 +779,7 @@ def solve_shape(target, director, nu: float, thickness: float, lever: str = "bba
         why.append(f"the λ-inverse did not solve the metric ({inv.reason})")
     if not act.converged:
         why.append(f"the activation from flat did not converge ({act.reason})")
-    if dist["branch"] == "mirror":
-        why.append(f"the activation reached the mirror image (RMS {dist['mirror_rms_rel']:.2e} "
-                   f"of the size from it, {dist['rms_rel']:.2e} from the target)")
-    if not dist["rms_rel"] <= SOLVED_RMS:
-        why.append(f"the activation from flat is {dist['rms_rel']:.2e} of the size (RMS) from "
-                   f"the target (> {SOLVED_RMS:g})")
-    if not stable:
-        why.append("the state reached is not a minimum (negative Hessian eigenvalues)")
+    why += _shape_misses(dist, stable)
     out.solved = not why
     out.reason = ("the activation from flat reaches the target: RMS "
                   f"{dist['rms_rel']:.2e}, max {dist['max_rel']:.2e} of the size, "
