@@ -47,9 +47,10 @@ CHUNK = 2048  # cells per batch of the serial Hessian's contraction (bounds its 
 TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
 # a patch is folded where its fitted tangents span less than this fraction of the triangle's own
 # area element, |φ,ₓ × φ,ᵧ| < PATCH_FOLD √det a: n = φ,ₓ × φ,ᵧ/|·| turns with any small motion
-# there and the bending energy jumps; such states are inadmissible (Shell.admissible). Activated
-# cones and spheres have 0.73–0.99 at their worst cell (docs/shell.md "Folded patches")
-PATCH_FOLD = 0.25
+# there and the bending energy jumps; such states are inadmissible (Shell.admissible). Measured
+# (docs/shell.md "Folded patches"): activated cones and spheres 0.73–0.99 at their worst cell,
+# line-search trials of a converging design activation down to 0.22 (0.25 refused one of them)
+PATCH_FOLD = 0.1
 
 
 def _vandermonde(xi):
