@@ -67,6 +67,12 @@ from .problem import (
 
 log = logging.getLogger("fem_morph.minimise")
 
+# lm: an exact Newton step on a positive definite Hessian whose decrease Π does not resolve at
+# any step length ends the run when the decrease is at most this fraction of |Π| (1e4 × dtol:
+# the round-off of Π summed over ~10⁴ cells; measured on a 2 000-cell cone of the λ-inverse:
+# 2.2e-13 |Π| at its floor, docs/inverse.md)
+ROUNDOFF_DECREMENT = 1e-10
+
 # Above this many global unknowns the Newton steps of ``lm`` use KRYLOV_DEFAULTS instead of the
 # direct factorisation when petsc_options is not given. None: always direct. Measured on the
 # inverse cone (145k unknowns, docs/scaling.md) one MUMPS factorisation and solve took 1.0–1.6 s,
@@ -488,6 +494,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 ksp.setTolerances(rtol=eta, atol=0.0)
         while mu <= mu_max:
             by_cg = False  # whether this try's step is CG's (inexact) rather than the factor's
+            exact_pd = False  # ... the exact step on a factorisation without negative pivots
             if mu > 0:
                 shifted = diag.copy()
                 shifted.axpy(mu, absdiag)
@@ -530,6 +537,7 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                         n_neg, ok = None, False  # released: the next try analyses afresh
                     inertia, inertia_step = (n_neg, 0.0) if mu == 0 else (None, math.inf)
                     exact_tried = exact_tried or mu == 0
+                    exact_pd = mu == 0 and n_neg == 0
                     factor_ok, factor_age, refactor = n_neg == 0, 0, False
                     lin.solves += 1  # a converged CG counted its solve in lin.record
             else:
@@ -585,6 +593,13 @@ def _lm(problem: EnergyProblem, opt: MinimiseOptions) -> MinimiseResult:
                 refactor = refactor or t < 1.0  # a cut step: factorise the next Hessian
                 break
             problem.set_state(x)
+            if exact_pd and -0.5 * slope <= ROUNDOFF_DECREMENT * max(abs(E), 1e-300):
+                # the exact step of a positive definite Hessian predicts a decrease that Π does
+                # not resolve at any step length: Π is at its round-off floor
+                accepted = True
+                reason, converged = ("Newton decrement at round-off level (Π does not resolve "
+                                     "the exact step's decrease)"), True
+                break
             mu = max(10 * mu, mu_min)
         if not accepted:
             reason = stalled or "no descent step found even with the largest shift"
