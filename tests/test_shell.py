@@ -770,6 +770,81 @@ def test_resolve_returns_to_the_state_when_the_change_is_undone():
             r.resolve(thickness=T)
 
 
+def test_resolve_from_the_predicted_state_reaches_the_same_state():
+    """ActivationResult.resolve with the kept factor starts Newton from the Euler predictor
+    (energy.predict_step) and ends at the state Newton reaches from the activated state
+    without it (node RMS ≤ 1e-8 of the radius: both stop at gtol 1e-10 on the same minimum),
+    in no more steps, for a 1 % change of λ in a patch and of the thickness; without a held
+    factorisation (the activation's freed) the first re-solve has no predictor."""
+    mesh = meshing.disk(1.0, n_triangles=800)
+
+    def patch(xy):
+        return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.99 * 0.85, 0.85)
+
+    for change in ({"lam": patch}, {"thickness": 1.01 * T}):
+        got = {}
+        for predict in (False, True):
+            r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1,
+                               keep_factor=True)
+            assert r.shell.problem.has_factor()
+            m = r.resolve(predict=predict, **change)
+            assert m.converged, m.reason
+            assert ("from the predicted state" in r.reason) == predict, r.reason
+            got[predict] = (m.iterations, r.positions.copy())
+            r.close()
+        rms = float(np.sqrt(np.mean(np.sum((got[True][1] - got[False][1]) ** 2, axis=1))))
+        assert rms < 1e-8, (change, rms)
+        assert got[True][0] <= got[False][0], (change, got[True][0], got[False][0])
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1)
+    assert not r.shell.problem.has_factor()  # freed at the end of activate
+    r.resolve(thickness=1.01 * T)
+    assert "from the predicted state" not in r.reason
+    r.close()
+
+
+def test_the_resolve_predictor_is_second_order_in_the_change():
+    """energy.predict_step from the activated 800-cell cone with the activation's own factor
+    (the Hessian of its last factorisation, at or next to the state): the Euler step
+    w − H⁻¹[g(w; new) − g(w; old)] is first-order exact in the change, so its distance to the
+    converged state falls like the change squared (×4 for half of it; measured 3.99 for the
+    thickness, 3.8 for λ) where the unpredicted state's falls like the change (×2); the bounds
+    3 and 1.5 leave room for the next order's share. A sign error or a wrong gradient
+    difference would leave the error first order (or be refused by the energy test)."""
+    from fem_morph import metric
+    from fem_morph.shell.energy import cell_lambda, cell_psi, predict_step
+
+    mesh = meshing.disk(1.0, n_triangles=800)
+
+    def patch(xy, f):
+        return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.85 * (1 - 0.01 * f), 0.85)
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+    for what in ("thickness", "lam"):
+        err = {}
+        for f in (1.0, 0.5):
+            r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1,
+                               keep_factor=True)
+            sh, pr = r.shell, r.shell.problem
+            P0 = sh.positions().copy()
+            g0 = pr.b.duplicate()
+            pr.gradient(g0)
+            if what == "thickness":
+                sh.set_thickness((1 + 0.01 * f) * T)
+            else:
+                lam = cell_lambda(lambda xy, f=f: patch(xy, f), sh.centroids, sh.comm)
+                sh.set_abar(metric.abar(cell_psi(directors.azimuthal(), sh), lam, 0.5))
+            assert predict_step(pr, g0)
+            P1 = sh.positions().copy()
+            assert minimise(pr, MinimiseOptions(gtol=1e-13, rtol=1e-13)).converged
+            err[f] = (rms(P0, sh.positions()), rms(P1, sh.positions()))
+            r.close()
+        old, pred = err[1.0][0] / err[0.5][0], err[1.0][1] / err[0.5][1]
+        assert old > 1.5 and pred > 3.0, (what, old, pred)
+        assert err[1.0][1] < 0.2 * err[1.0][0], (what, err)
+
+
 def test_tangent_predictor_is_second_order_in_the_step():
     """energy.tangent_predict from the converged 600-cell cone at λ = 0.85: the Euler tangent
     w − H⁻¹[g(w; λ₁) − g(w; λ₀)] is first-order exact in Δλ, so its distance to the converged

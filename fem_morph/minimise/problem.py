@@ -346,6 +346,12 @@ class EnergyProblem:
         raise MinimiseError("the LDLᵀ factorisation of the Hessian failed twice (MUMPS "
                             "INFOG(1) < 0): the step and the inertia are unknown")
 
+    def has_factor(self) -> bool:
+        """Whether the problem holds a factorisation of :meth:`factorise` that
+        :meth:`solve_factorised` can solve with (made, not failed, not released)."""
+        return self._direct is not None and self._direct_of is not None \
+            and not self.direct_failed()
+
     def solve_factorised(self, b: PETSc.Vec, x: PETSc.Vec) -> bool:
         """x = H⁻¹ b with the factorisation of the last :meth:`factorise`; False if the solve
         failed (a negative KSP converged reason or a PETSc error). Collective."""

@@ -183,7 +183,7 @@ class ActivationResult:
         self.close()
 
     def resolve(self, lam=None, thickness=None, bbar=None,
-                options: MinimiseOptions | None = None):
+                options: MinimiseOptions | None = None, predict: bool = True):
         """Re-solve the activated state in place after a change of the design: ``lam`` (a
         number, one value per owned cell or a callable λ(xy), as in :func:`activate`),
         ``thickness``, ``bbar`` (Koiter with programmed curvature: per owned cell or
@@ -192,14 +192,23 @@ class ActivationResult:
         small change converges in a few steps on the same branch. The Shell's direct solver
         is reused: with ``activate(..., keep_factor=True)`` the symbolic analysis of the
         activation's last factorisation serves every re-solve, otherwise the first re-solve
-        analyses again and the later ones reuse it. The result's positions, energies and
-        ``iterations`` (of this re-solve) are updated; returns the
-        :class:`minimise.MinimiseResult`. Collective."""
+        analyses again and the later ones reuse it. ``predict`` (default): where the Shell
+        still holds a factorisation (``keep_factor=True``, or a re-solve before), Newton starts
+        from the Euler step of the equilibrium along the change, w − H⁻¹[g(w; new) −
+        g(w; old)] with that factor (:func:`predict_step`: one solve, no factorisation; H the
+        Hessian of the last factorisation, at or next to w), kept when it lowers the energy.
+        The result's positions, energies and ``iterations`` (of this re-solve) are updated;
+        returns the :class:`minimise.MinimiseResult`. Collective."""
         from ..metric import abar  # (metric ← shell would be circular at import)
         from ..minimise import minimise
         sh = self.shell
         if sh is None:
             raise ShellInputError("the result has no Shell (closed): nothing to re-solve")
+        g0 = None
+        if predict and any(v is not None for v in (lam, thickness, bbar)) \
+                and sh.problem.has_factor():
+            g0 = sh.problem.b.duplicate()
+            sh.problem.gradient(g0)  # under the design before the change
         if lam is not None:
             if self.design is None:
                 raise ShellInputError("this result has no design (director, ν) to change λ "
@@ -213,13 +222,17 @@ class ActivationResult:
             sh.set_thickness(thickness)
         opt = options or MinimiseOptions(gtol=1e-10, rtol=1e-8)
         t0 = time.perf_counter()
+        predicted = False
+        if g0 is not None:
+            predicted = predict_step(sh.problem, g0)
+            g0.destroy()
         r = minimise(sh.problem, opt)
         self.positions = sh.positions()
         es, eb = sh.energies()
         self.stretch_energy, self.bend_energy, self.energy = es, eb, es + eb
         self.converged, self.iterations = r.converged, r.iterations
         self.time = time.perf_counter() - t0
-        self.reason = f"re-solved: {r.reason}"
+        self.reason = f"re-solved{' from the predicted state' if predicted else ''}: {r.reason}"
         return r
 
     @property
@@ -683,9 +696,8 @@ def tangent_predict(problem, set_param: Callable, t: float) -> bool:
     (g(w) = 0), w + Δt dw/dt with dw/dt = −H⁻¹ ∂g/∂t, i.e. w − H⁻¹ [g(w; t) − g(w; t_now)]
     with H the Hessian at w (one factorisation); the parameter is left at t. Kept only when H
     has no negative pivot and the predicted state is admissible with a finite energy lower
-    than w's at t; else the state stays w and False is returned."""
-    x = problem.state_vector()
-    g0, g1, d = (problem.b.duplicate() for _ in range(3))
+    than w's at t (:func:`predict_step`); else the state stays w and False is returned."""
+    g0 = problem.b.duplicate()
     try:
         problem.gradient(g0)
         problem.hessian(problem.A)
@@ -694,24 +706,35 @@ def tangent_predict(problem, set_param: Callable, t: float) -> bool:
         except MinimiseError:
             n_neg = None
         set_param(t)
-        if n_neg != 0:
-            return False
+        return n_neg == 0 and predict_step(problem, g0)
+    finally:
+        g0.destroy()
+
+
+def predict_step(problem, g0: PETSc.Vec) -> bool:
+    """The state w − H⁻¹ [g(w) − g0] from the current state w, ``g0`` its gradient under the
+    parameters before a change (the energy's are now the changed ones), H⁻¹ by the
+    factorisation the problem holds (:meth:`minimise.EnergyProblem.solve_factorised`): the
+    Euler step of the equilibrium along the change, first-order exact in it when w was an
+    equilibrium and H its Hessian. Kept only when admissible with a finite energy lower than
+    w's; else the state stays w and False is returned. Collective."""
+    x = problem.state_vector()
+    g1, d = problem.b.duplicate(), problem.b.duplicate()
+    try:
         problem.gradient(g1)
         g1.axpy(-1.0, g0)
         if not problem.solve_factorised(g1, d):
             return False
         e0 = problem.energy()
-        xp = x.copy()
-        xp.axpy(-1.0, d)
-        problem.set_state(xp)
+        d.aypx(-1.0, x)  # d := x − d, the predicted state
+        problem.set_state(d)
         e1 = problem.energy()
-        xp.destroy()
         if math.isfinite(e1) and e1 < e0:
             return True
         problem.set_state(x)
         return False
     finally:
-        for v in (x, g0, g1, d):
+        for v in (x, g1, d):
             v.destroy()
 
 
