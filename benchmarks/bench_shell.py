@@ -118,11 +118,12 @@ def resolves(n):
     """Warm re-solves of the activated n-cell cone (``ActivationResult.resolve``): λ lowered
     by 1 % in the cells within 0.2 of (0.5, 0), then the thickness raised by 1 %, each from
     the state before, with the activation's factor kept (``keep_factor=True``: the symbolic
-    analysis reused) and, for comparison, freed (analysis again). Newton steps and CPU s of
-    each re-solve against the activation; the shape change as node RMS."""
+    analysis reused, the predictor made with the factor) and without the predictor, and with
+    the factor freed (analysis again; the first re-solve without a predictor). Newton steps
+    and CPU s of each re-solve against the activation; the shape change as node RMS."""
     out = []
     sheet = meshing.disk(1.0, n_triangles=n)
-    for keep in (True, False):
+    for keep, predict in ((True, True), (True, False), (False, True)):
         t0 = time.process_time()
         r = shell.activate(sheet, directors.azimuthal(), nu, Lambda, t, keep_factor=keep)
         cpu_act = time.process_time() - t0
@@ -136,12 +137,14 @@ def resolves(n):
                          ("thickness +1 %", {"thickness": 1.01 * t})):
             P = r.positions.copy()
             t0 = time.process_time()
-            m = r.resolve(**kw)
+            m = r.resolve(predict=predict, **kw)
             rows.append({"change": what, "newton": m.iterations, "converged": m.converged,
+                         "predicted": "from the predicted state" in r.reason,
                          "cpu_s": time.process_time() - t0, "energy": r.energy,
                          "rms_change": float(np.sqrt(np.mean(np.sum((r.positions - P) ** 2,
                                                                      axis=1))))})
-        out.append({"n_cells": r.n_cells, "keep_factor": keep, "activate_cpu_s": cpu_act,
+        out.append({"n_cells": r.n_cells, "keep_factor": keep, "predict": predict,
+                    "activate_cpu_s": cpu_act,
                      "resolves": rows,
                      "rms_total": float(np.sqrt(np.mean(np.sum((r.positions - P0) ** 2,
                                                                axis=1))))})

@@ -383,9 +383,8 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
           tol=REFINE_CG_TOL) -> tuple:
     """min ‖J x + r‖² + damp ‖x‖² by CGLS (one forward and one adjoint product per iteration);
     stops when the normal residual ‖Jᵀ(Jx + r) + damp x‖ fell to ``tol`` of its start (‖Jᵀr‖;
-    a number) or after ``iterations``. Returns (x, iterations,
-    J x, the normal residual's fall, ‖Jᵀr‖): J x is the linearised change of the equilibrium,
-    −r minus the least-squares residual CGLS updates (no product more)."""
+    a number) or after ``iterations``. Returns (x, iterations, the normal residual's fall,
+    ‖Jᵀr‖)."""
     x = np.zeros(J.sh.n_cells)
     r = np.asarray(r, float)
     res = -r
@@ -393,7 +392,7 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
     p = sv.copy()
     gam = g0 = dot(sv, sv)
     if g0 == 0:
-        return x, 0, np.zeros_like(r), 0.0, 0.0
+        return x, 0, 0.0, 0.0
     it, gnew = 0, g0
     while it < iterations:
         it += 1
@@ -407,7 +406,7 @@ def _cgls(J: EquilibriumSensitivity, r, damp: float, iterations: int, dot,
             break
         p = sv + (gnew / gam) * p
         gam = gnew
-    return x, it, -r - res, math.sqrt(gnew / g0), math.sqrt(g0)
+    return x, it, math.sqrt(gnew / g0), math.sqrt(g0)
 
 
 def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERATIONS,
@@ -478,7 +477,7 @@ def refine_lam(act, sheet: FlatSheet, nu: float, s0, max_it: int = REFINE_ITERAT
             if mu is None:  # the first damping: 1 % of the mean normal-equation scale
                 g = Jp.adjoint(r)
                 mu = 1e-2 * math.sqrt(dot(g, g) / sh.n_cells_global) / REFINE_STEP
-            x, its, _, cg_res, g_norm = _cgls(Jp, r, mu, REFINE_CG, dot, REFINE_CG_TOL)
+            x, its, cg_res, g_norm = _cgls(Jp, r, mu, REFINE_CG, dot, REFINE_CG_TOL)
             big = comm.allreduce(float(np.abs(x).max(initial=0.0)), op=MPI.MAX)
             if big > REFINE_STEP:
                 x *= REFINE_STEP / big
