@@ -214,10 +214,21 @@ def test_activate_takes_a_flat_mesh_as_arrays():
 def test_koiter_mpi_matches_serial():
     # under mpirun -n 2 the patches cross the partition (Q is a parallel matrix, the Hessian a
     # PtAP): the 2-rank activation and a serial one on COMM_SELF reach the same state
-    # (measured: energies equal to 4e-16 relative, β to 2e-9°)
-    out = cone_on_world_and_self(800, 0.01, bending="koiter", branches=1)
+    # (measured: energies equal to 4e-16 relative, β to 2e-9°); so does a warm re-solve from
+    # the predicted state (ActivationResult.resolve with the kept factor: the predictor's
+    # solve and energy test are collective), the same Newton steps on both
+    out = cone_on_world_and_self(800, 0.01, bending="koiter", branches=1, keep_factor=True)
     assert abs(out["world"][0] - out["self"][0]) < 1e-8 * out["self"][0]
     assert abs(math.degrees(out["world"][1] - out["self"][1])) < 1e-4
+    steps = {}
+    for name in ("world", "self"):
+        r = out[name][2]
+        m = r.resolve(thickness=0.0101)
+        assert m.converged and "from the predicted state" in r.reason, r.reason
+        steps[name] = (m.iterations, r.energy)
+        r.close()
+    assert steps["world"][0] == steps["self"][0], steps
+    assert abs(steps["world"][1] - steps["self"][1]) < 1e-8 * steps["self"][1], steps
 
 
 def _hessian_action_errors(r, epsilons, seed=3):
