@@ -836,6 +836,7 @@ def test_the_resolve_predictor_is_second_order_in_the_change():
                 lam = cell_lambda(lambda xy, f=f: patch(xy, f), sh.centroids, sh.comm)
                 sh.set_abar(metric.abar(cell_psi(directors.azimuthal(), sh), lam, 0.5))
             assert predict_step(pr, g0)
+            g0.destroy()
             P1 = sh.positions().copy()
             assert minimise(pr, MinimiseOptions(gtol=1e-13, rtol=1e-13)).converged
             err[f] = (rms(P0, sh.positions()), rms(P1, sh.positions()))
