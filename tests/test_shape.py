@@ -495,9 +495,12 @@ def test_the_refinement_does_not_see_where_the_sheet_is_pinned(twister_design):
     projected out of its range (``_RigidFree``, what refine_lam uses) is the same for the
     τ = 0.75 b̄ design's equilibrium next to the target (600 cells) and for that state turned
     by 0.3 rad about (1, 2, 3) and moved — P J δs turned with it, Jᵀ P w of the turned w equal —
-    to 1e-6 relative (measured 2.4e-9 and 1.2e-8: the Newton tolerance of the two states),
-    while the bare J δs differs by more than 1 % (measured 11 %: the rigid motion each
-    placement's pins impose)."""
+    to 1e-6 relative (measured 2e-11 and 4e-11: the gradient left at the two states),
+    while the bare J δs differs by more than 1 % (measured 10 %: the rigid motion each
+    placement's pins impose). Both states are polished by exact Newton steps to |g| ≤ 1e-11
+    first: Newton from the target stops where Π no longer resolves its decrease, which on this
+    soft state has left |g| between 3e-11 and 1e-8 depending on the round-off of its ~50 steps,
+    and the invariance holds at an equilibrium, to the gradient left there."""
     from scipy.spatial.transform import Rotation
 
     from fem_morph import inverse, minimise, shell
@@ -509,6 +512,24 @@ def test_the_refinement_does_not_see_where_the_sheet_is_pinned(twister_design):
     sh = shell.Shell(sheet.mesh, 0.01, programmed_curvature=True)
     begin = shape._equilibrium_at_target(sheet, 0.5, 0.01, sh)
     assert begin.converged, begin.reason
+
+    def polish():  # exact Newton steps, no line search: |g| falls quadratically near a minimum
+        pr = sh.problem
+        x, g, d = pr.state_vector(), pr.b.duplicate(), pr.b.duplicate()
+        for _ in range(4):
+            pr.gradient(g)
+            if g.norm() <= 1e-11:
+                break
+            pr.hessian(pr.A)
+            assert pr.factorise(pr.A) == 0 and pr.solve_factorised(g, d)
+            x.axpy(-1.0, d)
+            pr.set_state(x)
+        pr.gradient(g)
+        assert g.norm() <= 1e-11, g.norm()
+        for v in (x, g, d):
+            v.destroy()
+
+    polish()
     y0 = sh.positions()
     s0 = np.log(np.asarray(sheet.lam, float))
     R = Rotation.from_rotvec(0.3 * np.array([1.0, 2.0, 3.0]) / math.sqrt(14)).as_matrix()
@@ -519,6 +540,7 @@ def test_the_refinement_does_not_see_where_the_sheet_is_pinned(twister_design):
         if turned:
             sh.set_positions(y0 @ R.T + np.array([0.3, -0.2, 0.5]))
             assert minimise.minimise(sh.problem, shape.AT_TARGET_NEWTON).converged
+            polish()
         J = shape.EquilibriumSensitivity(sh, cell_psi(sheet.director, sh), 0.5)
         J.set_lam(s0)
         J.factorise()

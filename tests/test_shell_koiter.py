@@ -144,6 +144,42 @@ def test_koiter_gradient_and_hessian_are_exact():
         pr.hessian(pr.A.duplicate())
 
 
+def test_koiter_hessian_equals_the_dense_chain_rule():
+    # every entry of H (the C kernel's contraction, pinned dofs and unused patch slots masked)
+    # against H_cell + Q_fᵀ H_q Q_f formed densely here from the patch operators and the cell
+    # blocks of H_q: the same sums in another order, so round-off apart (bound 1e-12 of max |H|)
+    mesh = meshing.disk(1.0, n_triangles=300)
+    sh = shell.Shell(mesh, 0.05, bending="koiter")
+    sh.set_abar(metric.abar(directors.azimuthal().psi(sh.centroids), 0.85, 0.5))
+    sh.set_positions(None, 0.2)
+    sh.w.x.array[:] += 0.01 * np.random.default_rng(2).standard_normal(sh.w.x.array.size)
+    sh._refresh_pins()
+    pr, pt = sh.problem, sh.problem.patches
+    pr.hessian(pr.A)
+    H = pr.A.convert("dense", PETSc.Mat()).getDenseArray().copy()
+    Hc = pr.cell_form_hessian()
+    expected = Hc.convert("dense").getDenseArray().copy()
+    Hc.destroy()
+    pt.update(sh.w)
+    n_cells, n_dof = len(pt.ops), H.shape[0]
+    hq = np.empty((n_cells, 225))
+    pr._Hq_expr.eval(np.arange(n_cells, dtype=np.int32), hq)
+    Q = np.zeros((15 * n_cells, n_dof))  # q[c, 3j + i] = Σ_k ops[c, j, k] φ[node k, i]
+    for c in range(n_cells):
+        for slot, node in enumerate(pt.local_nodes[c]):
+            if node >= 0:
+                for j in range(5):
+                    for i in range(3):
+                        Q[15 * c + 3 * j + i, 3 * node + i] += pt.ops[c, j, slot]
+    Q[:, ~pt.free] = 0.0  # Q_f: pinned dofs left out
+    Hq = np.zeros((15 * n_cells, 15 * n_cells))
+    for c in range(n_cells):
+        Hq[15 * c:15 * c + 15, 15 * c:15 * c + 15] = pt.cell_area[c] * hq[c].reshape(15, 15)
+    expected += Q.T @ Hq @ Q
+    assert np.any(pt.local_nodes < 0) and not pt.free.all()  # both masks are exercised
+    assert np.abs(H - expected).max() <= 1e-12 * np.abs(H).max()
+
+
 def test_koiter_cone_small():
     # 1.2k-cell azimuthal disk, Λ = 0.85, ν = ½, t = 0.01: measured 0.07° from arcsin Λ^(3/2)
     # (the hinge model: 0.4°); the rim flares outward from the bulk cone, as in Koiter's model

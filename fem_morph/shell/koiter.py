@@ -36,14 +36,14 @@ from dolfinx.fem.petsc import assemble_matrix, assemble_vector, create_matrix, c
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from .. import compat
+from .. import compat, jit
 from ..minimise import EnergyProblem
 from ..minimise.problem import assemble_hessian
 
 K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
 K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes
 COND_MAX = 1e3  # 6-node patches with a scaled Vandermonde condition number above this are refitted
-CHUNK = 2048  # cells per batch of the serial Hessian's contraction (bounds its temporaries)
+CHUNK = 2048  # cells per batch of the Hessian's H_q blocks (bounds their buffer)
 TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
 # a patch is folded where its fitted tangents span less than this fraction of the triangle's own
 # area element, |φ,ₓ × φ,ᵧ| < PATCH_FOLD √det a: n = φ,ₓ × φ,ᵧ/|·| turns with any small motion
@@ -216,19 +216,23 @@ class PatchBending:
             self._scatter = PETSc.Scatter().create(template, src, self._gathered, None)
             template.destroy()
             src.destroy()
-        # q = Q φ and Q_fᵀ g_q cell by cell: each cell's patch slots as patch-node indices and
-        # as patch dofs, pinned dofs and unused slots sent to a spare bin
+        # q = Q φ and Q_fᵀ g_q cell by cell (C kernels) from each cell's patch slots as
+        # patch-node indices and the patch dofs that are not pinned
         n_dof = 3 * len(self.patch_nodes)
         self.local_nodes = nodes                    # patch slots as patch-node indices (−1 unused)
-        self.nodes0 = np.maximum(nodes, 0)
-        dof = 3 * self.nodes0[:, :, None] + np.arange(3)            # (m, K, 3)
-        free = np.ones(n_dof + 1, bool)
+        free = np.ones(n_dof, bool)
         free[pinned] = False
-        self.free = free[:n_dof]                    # the patch dofs that are not pinned
-        keep = (nodes >= 0)[:, :, None] & free[dof]
-        itype = np.int32 if n_dof < np.iinfo(np.int32).max else np.int64
-        self._gdof = np.where(keep, dof, n_dof).reshape(-1).astype(itype)  # spare bin
+        self.free = free                            # the patch dofs that are not pinned
+        self._free8 = free.view(np.uint8)
         self._n_dof = n_dof
+        self._ffi, self._lib = _library()
+        self._qblk64 = None if self._qblk is None else np.ascontiguousarray(self._qblk, np.int64)
+
+    def _ptr(self, a, ctype="double"):
+        return jit.ptr(self._ffi, a, ctype)
+
+    def _qblk_ptr(self):
+        return self._ffi.NULL if self._qblk64 is None else self._ptr(self._qblk64, "int64_t")
 
     def positions_at_patch_nodes(self, w) -> np.ndarray:
         """The values of the position-space function ``w`` at the patch nodes, (n, 3)."""
@@ -245,31 +249,35 @@ class PatchBending:
     def apply(self, w, q) -> None:
         """q := Q w for a function ``w`` of the position space and ``q`` of the patch field's
         (the patch derivatives of any field of positions, e.g. a direction)."""
-        qc = np.matmul(self.ops, self.positions_at_patch_nodes(w)[self.nodes0])  # (m, 5, 3)
-        qa = q.x.array.reshape(-1, NQ)
-        if self._qblk is None:
-            qa[: len(qc)] = qc.reshape(len(qc), NQ)
-        else:
-            qa[self._qblk] = qc.reshape(len(qc), NQ)
+        x = self.positions_at_patch_nodes(w)
+        self._lib.koiter_apply(len(self.ops), 5, self._ptr(self.ops),
+                               self._ptr(self.local_nodes, "int64_t"), self._ptr(x),
+                               self._qblk_ptr(), self._ptr(q.x.array))
         if not self.serial:
             q.x.scatter_forward()
 
     def tangent_area(self, w) -> np.ndarray:
         """|φ,ₓ × φ,ᵧ| of the patch fits of the owned triangles for positions ``w``: the area
         element of the fitted tangents, √det a of the patch (q's first two rows, not stored)."""
-        t = np.matmul(self.ops[:, :2], self.positions_at_patch_nodes(w)[self.nodes0])
-        return np.linalg.norm(np.cross(t[:, 0], t[:, 1]), axis=1)
+        x = self.positions_at_patch_nodes(w)
+        t = np.empty((len(self.ops), NQ))
+        self._lib.koiter_apply(len(self.ops), 2, self._ptr(self.ops),
+                               self._ptr(self.local_nodes, "int64_t"), self._ptr(x),
+                               self._ffi.NULL, self._ptr(t))
+        return np.linalg.norm(np.cross(t[:, 0:3], t[:, 3:6]), axis=1)
 
     def add_transpose(self, gq, b: PETSc.Vec) -> None:
         """b += Q_fᵀ g_q (``gq`` the patch field's gradient, a DG0 vector of 15 components)."""
-        g = gq.getArray(readonly=True).reshape(-1, NQ)
-        g = g[: len(self.ops)] if self._qblk is None else g[self._qblk]
-        G = np.matmul(self.ops.transpose(0, 2, 1), g.reshape(-1, 5, 3))  # (m, K, 3)
-        add = np.bincount(self._gdof, weights=G.reshape(-1), minlength=self._n_dof + 1)
+        g = gq.getArray(readonly=True)
+        add = np.zeros(self._n_dof)
+        self._lib.koiter_add_transpose(len(self.ops), self._ptr(self.ops),
+                                       self._ptr(self.local_nodes, "int64_t"),
+                                       self._ptr(self._free8, "uint8_t"), self._ptr(g),
+                                       self._qblk_ptr(), self._ptr(add))
         if self.serial:
             b.setArray(b.getArray(readonly=True) + add[: b.getLocalSize()])
             return
-        self._gathered.setArray(add[: self._n_dof])
+        self._gathered.setArray(add)
         self._scatter.scatter(self._gathered, b, addv=PETSc.InsertMode.ADD,
                               mode=PETSc.ScatterMode.REVERSE)
 
@@ -324,6 +332,194 @@ def _cell_hessian(patch_energy, q):
     return compat.expression(H, np.array([[1.0 / 3.0, 1.0 / 3.0]]))
 
 
+# ------------------------------------------------------------------ the Hessian's C kernel
+# H_φ += Q_fᵀ H_q Q_f cell by cell: the block of a cell couples its k patch nodes; with S the
+# cell's patch operator (5 × k, rows φ,ₓ … φ,ᵧᵧ of the fit) and H_q its 15 × 15 block
+# (component 3j + i: row j of S, coordinate i), the entry of (slot k1, coordinate i) and
+# (slot k2, coordinate m) is |T| Σ_jl S[j, k1] H_q[3j + i, 3l + m] S[l, k2]. Own rows are added
+# into the CSR values at pos[k1, k2] + 3 m_a i + m (the pattern of _setup_pattern); rows of
+# another rank into the send buffer at 9 slot + 3 i + m. Pinned dofs (free = 0) and unused
+# slots (node < 0) add nothing. One function per patch size k (K_EXACT, K_MAX) and position
+# type: the loops' bounds are constants the compiler unrolls.
+_KERNEL_CDEF_UNTYPED = """
+void koiter_apply(int64_t nc, int rows, const double *ops, const int64_t *nodes,
+                  const double *x, const int64_t *qblk, double *q);
+void koiter_add_transpose(int64_t nc, const double *ops, const int64_t *nodes,
+                          const uint8_t *free_, const double *g, const int64_t *qblk,
+                          double *out);
+"""
+_KERNEL_CDEF = """
+void koiter_add_own_{IT}_{k}(int64_t nc, const int64_t *cells, const double *ops,
+    const double *hq, const double *area, const {IT}_t *pos, const int64_t *nodes,
+    const {IT}_t *m, const uint8_t *free_, const uint8_t *own, double *data);
+void koiter_add_send_{IT}_{k}(int64_t nr, const int64_t *cells, const int64_t *chunk,
+    const int64_t *row, const int64_t *slot, const double *ops, const double *hq,
+    const double *area, const int64_t *nodes, const uint8_t *free_, double *send);
+"""
+_KERNEL_BODY = r"""
+#include <stdint.h>
+#define NQ 15
+
+/* The cell's block for the rows k1 in [r0, r1): B[i][k1][m][k2] = |T| Σ_jl S[j][k1]
+   hq[3j + i][3l + m] S[l][k2], in two passes of contiguous inner loops (U = Sᵀ hq by rows,
+   then U S); S is the cell's row of ops (5 × K, stride K), k ≤ KMAX slots used. */
+static inline void cell_block(int r0, int r1, int k, int K, const double *S, const double *hq,
+                       double area, double B[3][KMAX][3][KMAX])
+{
+    double U[3][KMAX][NQ];
+    for (int i = 0; i < 3; ++i)
+        for (int k1 = r0; k1 < r1; ++k1) {
+            double *u = U[i][k1];
+            for (int q = 0; q < NQ; ++q)
+                u[q] = 0.0;
+            for (int j = 0; j < 5; ++j) {
+                const double s = area * S[j * K + k1];
+                const double *h = hq + (3 * j + i) * NQ;
+                for (int q = 0; q < NQ; ++q)
+                    u[q] += s * h[q];
+            }
+        }
+    for (int i = 0; i < 3; ++i)
+        for (int k1 = r0; k1 < r1; ++k1)
+            for (int m = 0; m < 3; ++m) {
+                double *b = B[i][k1][m];
+                for (int k2 = 0; k2 < k; ++k2)
+                    b[k2] = 0.0;
+                for (int l = 0; l < 5; ++l) {
+                    const double u = U[i][k1][3 * l + m];
+                    const double *sl = S + l * K;
+                    for (int k2 = 0; k2 < k; ++k2)
+                        b[k2] += u * sl[k2];
+                }
+            }
+}
+
+/* q[qblk(c)][3j + i] = Σ_k S[j][k] x[node k][i] for the operator rows j < rows (q = Q φ;
+   rows = 2: the tangents alone); qblk NULL: block c */
+void koiter_apply(int64_t nc, int rows, const double *ops, const int64_t *nodes,
+                  const double *x, const int64_t *qblk, double *q)
+{
+    for (int64_t c = 0; c < nc; ++c) {
+        const double *S = ops + c * 5 * KMAX;
+        const int64_t *nd = nodes + c * KMAX;
+        double *out = q + (qblk ? qblk[c] : c) * NQ;
+        for (int j = 0; j < rows; ++j)
+            for (int i = 0; i < 3; ++i) {
+                double s = 0.0;
+                for (int a = 0; a < KMAX; ++a)
+                    if (nd[a] >= 0)
+                        s += S[j * KMAX + a] * x[3 * nd[a] + i];
+                out[3 * j + i] = s;
+            }
+    }
+}
+
+/* out[3 node + i] += Σ_j S[j][k] g[qblk(c)][3j + i] over the cells' slots k (Q_fᵀ g: pinned
+   dofs and unused slots add nothing) */
+void koiter_add_transpose(int64_t nc, const double *ops, const int64_t *nodes,
+                          const uint8_t *free_, const double *g, const int64_t *qblk,
+                          double *out)
+{
+    for (int64_t c = 0; c < nc; ++c) {
+        const double *S = ops + c * 5 * KMAX;
+        const int64_t *nd = nodes + c * KMAX;
+        const double *gc = g + (qblk ? qblk[c] : c) * NQ;
+        for (int a = 0; a < KMAX; ++a) {
+            if (nd[a] < 0)
+                continue;
+            for (int i = 0; i < 3; ++i) {
+                const int64_t dof = 3 * nd[a] + i;
+                if (!free_[dof])
+                    continue;
+                double s = 0.0;
+                for (int j = 0; j < 5; ++j)
+                    s += S[j * KMAX + a] * gc[3 * j + i];
+                out[dof] += s;
+            }
+        }
+    }
+}
+
+/* free[3 node + i] of the cell's slots (0 for an unused slot) */
+static inline void dof_free(int k, const int64_t *nd, const uint8_t *free_, uint8_t ok[][3])
+{
+    for (int a = 0; a < k; ++a)
+        for (int i = 0; i < 3; ++i)
+            ok[a][i] = nd[a] >= 0 && free_[3 * nd[a] + i];
+}
+"""
+_KERNEL_TYPED = r"""
+#define k {k}
+#define K KMAX
+void koiter_add_own_{IT}_{k}(int64_t nc, const int64_t *cells, const double *ops,
+    const double *hq, const double *area, const {IT}_t *pos, const int64_t *nodes,
+    const {IT}_t *m, const uint8_t *free_, const uint8_t *own, double *data)
+{
+    double B[3][KMAX][3][KMAX];
+    uint8_t ok[KMAX][3];
+    for (int64_t c = 0; c < nc; ++c) {
+        const int64_t cell = cells[c];
+        const int64_t *nd = nodes + cell * K;
+        dof_free(k, nd, free_, ok);
+        cell_block(0, k, k, K, ops + cell * 5 * K, hq + c * NQ * NQ, area[cell], B);
+        for (int k1 = 0; k1 < k; ++k1) {
+            if (nd[k1] < 0 || !own[nd[k1]])
+                continue;
+            const int64_t stride = 3 * (int64_t)m[nd[k1]];
+            const {IT}_t *pk = pos + (c * k + k1) * k;
+            for (int i = 0; i < 3; ++i) {
+                if (!ok[k1][i])
+                    continue;
+                for (int k2 = 0; k2 < k; ++k2) {
+                    double *d = data + (int64_t)pk[k2] + stride * i;
+                    for (int mm = 0; mm < 3; ++mm)
+                        if (ok[k2][mm])
+                            d[mm] += B[i][k1][mm][k2];
+                }
+            }
+        }
+    }
+}
+
+void koiter_add_send_{IT}_{k}(int64_t nr, const int64_t *cells, const int64_t *chunk,
+    const int64_t *row, const int64_t *slot, const double *ops, const double *hq,
+    const double *area, const int64_t *nodes, const uint8_t *free_, double *send)
+{
+    double B[3][KMAX][3][KMAX];
+    uint8_t ok[KMAX][3];
+    for (int64_t r = 0; r < nr; ++r) {
+        const int64_t cell = cells[r];
+        const int k1 = (int)row[r];
+        dof_free(k, nodes + cell * K, free_, ok);
+        cell_block(k1, k1 + 1, k, K, ops + cell * 5 * K, hq + chunk[r] * NQ * NQ, area[cell], B);
+        for (int i = 0; i < 3; ++i) {
+            if (!ok[k1][i])
+                continue;
+            for (int k2 = 0; k2 < k; ++k2)
+                for (int mm = 0; mm < 3; ++mm)
+                    if (ok[k2][mm])
+                        send[9 * slot[r * k + k2] + 3 * i + mm] += B[i][k1][mm][k2];
+        }
+    }
+}
+#undef k
+#undef K
+"""
+
+def _library():
+    """(ffi, lib) of the patch kernels (q = Q φ, Q_fᵀ g and the Hessian's contraction, the
+    latter per position type int32/int64 and patch size k = K_EXACT, K_MAX), compiled on first
+    use (:mod:`fem_morph.jit`)."""
+    variants = [(t, str(k)) for t in ("int32", "int64") for k in (K_EXACT, K_MAX)]
+
+    def fill(text, t, k):
+        return text.replace("{IT}", t).replace("{k}", k)
+
+    return jit.load("koiter_patches",
+                    _KERNEL_CDEF_UNTYPED + "".join(fill(_KERNEL_CDEF, *v) for v in variants),
+                    f"#define KMAX {K_MAX}\n" + _KERNEL_BODY
+                    + "".join(fill(_KERNEL_TYPED, *v) for v in variants))
+
 class PatchEnergyProblem(EnergyProblem):
     """Π(φ) = Π_cell(φ) + Π_patch(Q φ): the first a UFL form of φ (stretch), the second a UFL
     form of the patch field q (bending), combined with the exact chain rule (see the module
@@ -331,8 +527,8 @@ class PatchEnergyProblem(EnergyProblem):
 
     Hessian: H = H_cell + Q_fᵀ H_q Q_f. H_q's 15x15 cell blocks are evaluated a batch of cells
     at a time (a compiled expression of the integrand's second derivative times the cell area,
-    no matrix of H_q), contracted with each cell's patch operator (numpy) and added into the
-    one matrix of H, whose fixed CSR pattern of the rank's rows holds the cell form's entries
+    no matrix of H_q), contracted with each cell's patch operator and added into the one
+    matrix of H by a C kernel (one pass over the cells, no temporaries beyond a cell's block), whose fixed CSR pattern of the rank's rows holds the cell form's entries
     too: dolfinx assembles H_cell into it (2-3× faster than a PETSc PtAP, no matrix of H_cell
     kept); under MPI the blocks of rows another rank owns (patch nodes beyond the partition)
     are summed per node pair and sent to it, once per Hessian. Linear solves: MUMPS LDLᵀ
@@ -424,18 +620,21 @@ class PatchEnergyProblem(EnergyProblem):
         # the pattern row length of each patch node's row (0 for another rank's row)
         self._m = np.zeros(len(pnodes), itype)
         self._m[own_pn] = m[pnodes[own_pn] - r0]
-        self._free = pt.free
-        self._own_node = own_pn
+        self._itype = "int32_t" if itype == np.int32 else "int64_t"
+        it = np.dtype(itype).name
+        lib = pt._lib
+        self._kernel = {k: (getattr(lib, f"koiter_add_own_{it}_{k}"),
+                            getattr(lib, f"koiter_add_send_{it}_{k}")) for k in (K_EXACT, K_MAX)}
+        self._own8 = np.ascontiguousarray(own_pn).view(np.uint8)
         # the received pairs' positions (at i = j = 0) and their rows' lengths
         ra = (received // NN - r0).astype(np.int64)
         self._recv_pos = (dof_pos(ra, 0, received % NN, 0)[:, None, None]
                           + (3 * m[ra])[:, None, None] * np.arange(3)[:, None]
                           + np.arange(3)).reshape(-1)
-        # per group: each cell's node-pair positions at i = j = 0 (int32; the 3 × 3 dofs of a
-        # pair follow by arithmetic in hessian()); an unused slot points at the cell's first
-        # vertex, its contributions are masked like those of pinned dofs; a pair of another
-        # rank's row points inside its batch's span and is masked too, its block is summed
-        # into the pair's slot of the send buffer (``remote``: the pairs in the order sent)
+        # per group: each cell's node-pair positions at i = j = 0 (int32 where they fit; the
+        # 3 × 3 dofs of a pair follow by arithmetic in the kernel); an unused slot or a row of
+        # another rank is skipped by the kernel, which sums the block of such a row into the
+        # pair's slot of the send buffer (``remote``: the pairs in the order sent)
         self._groups = []
         for cells, k, nd, own_pair, rem_pair, na, nb in groups:
             nd0 = np.where(nd >= 0, nd, nd[:, :1])
@@ -444,21 +643,16 @@ class PatchEnergyProblem(EnergyProblem):
             base = dof_pos(np.broadcast_to(a_loc[:, :, None], own_pair.shape), 0,
                            np.broadcast_to(pnodes[nd0][:, None, :], own_pair.shape), 0)
             base = np.where(own_slot[:, :, None], base, -1)
-            dof = 3 * np.maximum(nd, 0)[:, :, None] + np.arange(3)
-            masked = np.any((nd < 0)[:, :, None] | ~self._free[dof], axis=(1, 2)) \
-                | ~np.all(own_slot, axis=1)
             rem = None
             if rem_pair.any():
                 c_r, k_r = np.nonzero(np.any(rem_pair, axis=2))       # cells, row slots
                 slot = np.searchsorted(remote, na[c_r, k_r].astype(np.int64) * NN
                                        + nb[c_r, k_r])                # (r, k) pair slots
                 slot = np.where(rem_pair[c_r, k_r], slot, len(remote))  # unused: spare slot
-                rem = (c_r, k_r, slot)
-            for c0 in range(0, len(cells), CHUNK):  # a pair of another rank's row: in span
-                blk = base[c0:c0 + CHUNK]
-                ok = blk >= 0
-                blk[~ok] = blk[ok].min() if ok.any() else 0
-            self._groups.append((cells, k, base.astype(itype), masked, rem))
+                rem = (c_r.astype(np.int64), k_r.astype(np.int64),
+                       np.ascontiguousarray(slot, np.int64))
+            self._groups.append((np.ascontiguousarray(cells, np.int64), k,
+                                 np.ascontiguousarray(base, itype), rem))
         self._n_remote = len(remote)
         self._nnz = len(cols_dof)
         sizes = ((n, 3 * NN), (n, 3 * NN))
@@ -562,48 +756,29 @@ class PatchEnergyProblem(EnergyProblem):
         self.patches.update(self.w)
         data = self._values if self._values is not None else np.zeros(self._nnz)
         send = np.zeros(9 * self._n_remote + 9)  # the 3 × 3 blocks of other ranks' rows
-        area = self.patches.cell_area
-        ar3 = np.arange(3, dtype=self._m.dtype)
-        for cells, k, pos, masked, rem in self._groups:
-            for c0 in range(0, len(cells), CHUNK):  # bounded temporaries: CHUNK cells at once
+        pt = self.patches
+        p = pt._ptr
+        shared = (p(pt.ops), p(self._hq), p(pt.cell_area))
+        nodes, free, own = p(pt.local_nodes, "int64_t"), p(pt._free8, "uint8_t"), \
+            p(self._own8, "uint8_t")
+        for cells, k, pos, rem in self._groups:
+            for c0 in range(0, len(cells), CHUNK):  # H_q of CHUNK cells at once
                 cc = cells[c0:c0 + CHUNK]
-                S = self.patches.ops[cc, :, :k]  # (c, 5, k)
                 nc = len(cc)
-                # H_q's 15 × 15 blocks of these cells: ∫_T ∂²e/∂q² = |T| ∂²e/∂q² (e constant
-                # on T: q and every coefficient of e are DG0)
-                Hq = self._hq[:nc]
-                self._Hq_expr.eval(cc.astype(np.int32), Hq)
-                Hq *= area[cc, None]
-                # Σ_jl S[c, j, k] H[c, j, i, l, m] S[c, l, q] (batched matmuls)
-                T = np.matmul(S.transpose(0, 2, 1), Hq.reshape(nc, 5, 45))  # (c, k, (i l m))
-                T = T.reshape(nc, k, 3, 5, 3).transpose(0, 1, 2, 4, 3).reshape(nc, 9 * k, 5)
-                Hc = np.matmul(T, S)  # (c, k, i, m, q) = Hc[c, k, i, q, m], q the column node
-                nd0 = self.patches.nodes0[cc, :k]
-                Hc = Hc.reshape(nc, k, 3, 3, k)
-                d = np.flatnonzero(masked[c0:c0 + nc])  # cells with pinned dofs, unused slots
-                if len(d):                              # or rows of another rank
-                    nd = self.patches.local_nodes[cc[d], :k]
-                    ok = (nd >= 0)[:, :, None] & self._free[3 * nd0[d, :, None] + ar3]
-                    ok_col = ok.transpose(0, 2, 1)[:, None, None]
-                    if rem is not None:
-                        r = np.flatnonzero((rem[0] >= c0) & (rem[0] < c0 + nc))
-                        if len(r):
-                            c_r, k_r = rem[0][r] - c0, rem[1][r]
-                            okr = ok[np.searchsorted(d, c_r)]              # (r, k, 3)
-                            blocks = (Hc[c_r, k_r] * okr[np.arange(len(r)), k_r][:, :, None, None]
-                                      * okr.transpose(0, 2, 1)[:, None])    # (r, i, m, q)
-                            at = 9 * rem[2][r][:, None, None, :] + 3 * ar3[:, None, None] \
-                                + ar3[:, None]                               # (r, i, m, q)
-                            send += np.bincount(at.reshape(-1), weights=blocks.reshape(-1),
-                                                minlength=len(send))
-                        ok = ok & self._own_node[nd0[d]][:, :, None]
-                    Hc[d] *= ok[:, :, :, None, None] & ok_col
-                b = pos[c0:c0 + nc]                                       # (c, k, q)
-                lo = int(b.min())
-                off = (3 * self._m[nd0])[:, :, None, None] * ar3[:, None] + ar3  # (c, k, i, m)
-                p = (b - lo)[:, :, None, None, :] + off[..., None]        # (c, k, i, m, q)
-                add = np.bincount(p.reshape(-1), weights=Hc.reshape(-1))
-                data[lo:lo + len(add)] += add
+                # H_q's 15 × 15 blocks of these cells (∫_T ∂²e/∂q² = |T| ∂²e/∂q², e constant
+                # on T: q and every coefficient of e are DG0; the kernel multiplies by |T|)
+                self._Hq_expr.eval(cc.astype(np.int32), self._hq[:nc])
+                add_own, add_send = self._kernel[k]
+                add_own(nc, p(cc, "int64_t"), *shared, p(pos[c0:c0 + nc], self._itype),
+                        nodes, p(self._m, self._itype), free, own, p(data))
+                if rem is not None:
+                    r0, r1 = np.searchsorted(rem[0], (c0, c0 + nc))
+                    if r1 > r0:  # (the arguments' arrays held while the kernel runs)
+                        at = rem[0][r0:r1]
+                        cr, chunk = cells[at], at - c0
+                        add_send(r1 - r0, p(cr, "int64_t"), p(chunk, "int64_t"),
+                                    p(rem[1][r0:r1], "int64_t"), p(rem[2][r0:r1], "int64_t"),
+                                    *shared, nodes, free, p(send))
         if self.comm.size > 1:
             send_n, recv_n = self._counts
             got = np.empty(9 * int(recv_n.sum()))
