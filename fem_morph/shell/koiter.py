@@ -54,9 +54,9 @@ PATCH_FOLD = 0.1
 
 
 def _vandermonde(xi):
-    """Rows [1, ξ, η, ξ²/2, ξη, η²/2] at the points xi (k, 2)."""
-    x, y = xi[:, 0], xi[:, 1]
-    return np.column_stack([np.ones_like(x), x, y, 0.5 * x * x, x * y, 0.5 * y * y])
+    """Rows [1, ξ, η, ξ²/2, ξη, η²/2] at the points xi (..., k, 2): (..., k, 6)."""
+    x, y = xi[..., 0], xi[..., 1]
+    return np.stack([np.ones_like(x), x, y, 0.5 * x * x, x * y, 0.5 * y * y], axis=-1)
 
 
 def patch_operators(X, cells, which=None):
@@ -103,8 +103,7 @@ def patch_operators(X, cells, which=None):
     if len(full):
         base = np.concatenate([tri_all[full], opp[full]], axis=1)  # (f, 6)
         xi = (X[base] - cen_all[full, None]) / h_all[full, None, None]
-        V = np.stack([np.ones(xi.shape[:2]), xi[..., 0], xi[..., 1], 0.5 * xi[..., 0] ** 2,
-                      xi[..., 0] * xi[..., 1], 0.5 * xi[..., 1] ** 2], axis=-1)
+        V = _vandermonde(xi)
         good = np.linalg.cond(V) < COND_MAX
         g = full[good]
         inv = np.linalg.inv(V[good])  # (g, 6, 6): coefficients c = inv φ (scaled)
@@ -113,21 +112,25 @@ def patch_operators(X, cells, which=None):
         nodes[g, :K_EXACT] = base[good]
         ops[g, :, :K_EXACT] = inv[:, 1:, :] * scale[:, :, None]
         kind[g] = 0
-    for r in np.flatnonzero(kind):  # free edge / ill-conditioned: least squares, one by one
+    by_size = {}  # free edge / ill-conditioned: least squares, the patches chosen one by one
+    for r in np.flatnonzero(kind):
         c = which[r]
         tri = cells[c]
-        cen, h = cen_all[r], h_all[r]
+        cen = cen_all[r]
         base = list(tri) + [int(o) for o in opposite[c] if o >= 0]
         ring = {int(v) for t in tri for cc in node_cells[t] for v in cells[cc]}
         ring |= {int(v) for t in ring for cc in node_cells[t] for v in cells[cc]}
         rest = sorted(ring - set(base), key=lambda v: float(np.sum((X[v] - cen) ** 2)))
         sel = base + rest[: K_MAX - len(base)]
-        xi = X[sel] - cen
-        S = np.diag([1.0, 1 / h, 1 / h, 1 / h**2, 1 / h**2, 1 / h**2])
-        pinv = S @ np.linalg.pinv(_vandermonde(xi / h))  # (6, k): coefficients c = pinv φ
-        k = len(sel)
-        nodes[r, :k] = sel
-        ops[r, :, :k] = pinv[1:]
+        nodes[r, :len(sel)] = sel
+        by_size.setdefault(len(sel), []).append(r)
+    for k, rows in by_size.items():  # ... and fitted at once per patch size k
+        rows = np.asarray(rows)
+        h = h_all[rows][:, None]
+        xi = (X[nodes[rows, :k]] - cen_all[rows, None]) / h[:, :, None]
+        V = _vandermonde(xi)  # (r, k, 6)
+        scale = np.concatenate([1 / h, 1 / h, 1 / h**2, 1 / h**2, 1 / h**2], axis=1)
+        ops[rows, :, :k] = np.linalg.pinv(V)[:, 1:, :] * scale[:, :, None]  # c = pinv φ
     if TANGENTS == "triangle":  # the P1 gradient: rows 1, 2 of [1 ξ η]⁻¹ on the vertices
         L = np.linalg.inv(np.concatenate([np.ones((m, 3, 1)), X[tri_all] - cen_all[:, None]],
                                          axis=2))
