@@ -510,7 +510,7 @@ def main(argv=None):
     out.write_text(md)
     out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=float))
     for f in (out, out.with_suffix(".json")):
-        provenance.write(f, ["fem_morph/inverse", "fem_morph/shell", "fem_morph/minimise",
+        provenance.write(f, ["fem_morph/inverse", "fem_morph/shell", "fem_morph/jit.py", "fem_morph/minimise",
                              "fem_morph/metric.py", "fem_morph/analysis.py", "fem_morph/cases.py",
                              "fem_morph/revolution", "fem_morph/targets.py", "fem_morph/meshing.py",
                              "benchmarks/bench_hard_cases.py"])

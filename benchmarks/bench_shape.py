@@ -56,7 +56,7 @@ NU, GAMMA, T = 0.5, 0.005, 0.01
 DESIGNS = ("metric", "lam", "bbar")
 CHANNEL = {"nu": -0.5, "Lambda": 0.7, "b": 0.7853981633974483, "c": 6.0, "rho_c": 1.5,
            "length": 4.0, "height": 2.0}  # Fig 7 (fem_morph/scenes/bundled/fig7_channel_family)
-MEASURES = ["benchmarks/bench_shape.py", "fem_morph/inverse", "fem_morph/shell",
+MEASURES = ["benchmarks/bench_shape.py", "fem_morph/inverse", "fem_morph/shell", "fem_morph/jit.py",
             "fem_morph/minimise", "fem_morph/targets.py", "fem_morph/directors.py",
             "fem_morph/meshing.py", "fem_morph/metric.py", "fem_morph/analysis.py",
             "fem_morph/transfer.py"]

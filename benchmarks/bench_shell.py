@@ -309,8 +309,8 @@ def against_morphoshell(dirs, repeat, doc):
                          f"{r['beta_deg'] - exact:+.4f}°, {r['ms_beta_deg'] - exact:+.4f}°"])
     if doc:
         provenance.write_block(doc, "bench_shell_morphoshell", "\n".join(table),
-                               ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
-                                "fem_morph/analysis.py", "fem_morph/directors.py",
+                               ["fem_morph/shell", "fem_morph/jit.py", "fem_morph/minimise",
+                                "fem_morph/metric.py", "fem_morph/analysis.py", "fem_morph/directors.py",
                                 "fem_morph/meshing.py", "benchmarks/bench_shell.py",
                                 "benchmarks/bench_speed_error.py"])
     print("\n".join(table))
@@ -449,7 +449,7 @@ if comm.rank == 0:
                        xlabel="wall time of the activation (s)", ylabel="cone-angle error (deg)",
                        logx=True, logy=True, markers=True, title="cone Λ=0.85, ν=1/2")
     for f in ("shell.json", "shell.md", "shell_speed_error.png"):
-        provenance.write(out / f, ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
-                                   "fem_morph/analysis.py", "fem_morph/meshing.py",
+        provenance.write(out / f, ["fem_morph/shell", "fem_morph/jit.py", "fem_morph/minimise",
+                                   "fem_morph/metric.py", "fem_morph/analysis.py", "fem_morph/meshing.py",
                                    "fem_morph/transfer.py", "benchmarks/bench_shell.py"])
     print("\n".join(lines))

@@ -62,7 +62,7 @@ BLOCK = "director_speed_error"
 MEASURES = {"inverse": [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",
                         "fem_morph/targets.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
                         "fem_morph/directors.py", "benchmarks/bench_speed_error.py"],
-            "shell": ["fem_morph/shell", "fem_morph/minimise", "fem_morph/metric.py",
+            "shell": ["fem_morph/shell", "fem_morph/jit.py", "fem_morph/minimise", "fem_morph/metric.py",
                       "fem_morph/analysis.py", "fem_morph/meshing.py", "fem_morph/transfer.py",
                       "fem_morph/directors.py", "benchmarks/bench_speed_error.py"],
             "director": [*provenance.LAM_INVERSE, "fem_morph/minimise", "fem_morph/metric.py",

@@ -149,7 +149,7 @@ class PatchBending:
     ``V``: the P1³ position space, ``bc_dofs``: local (unrolled) pinned dofs of V; Q_f is Q
     without the pinned columns (used for the gradient and Hessian). Q is never stored as a
     matrix: it is applied cell by cell from ``local_nodes`` (each cell's patch slots as indices
-    of ``patch_nodes``, −1 unused; ``nodes0`` with the unused ones at 0) and ``ops``. Each
+    of ``patch_nodes``, −1 unused) and ``ops`` by C kernels (:func:`_library`). Each
     rank fits the patches of its own triangles; a patch reaches two rings of nodes, beyond
     the partition's ghosts, so under MPI the positions of every node of the rank's patches
     (``patch_nodes``) are gathered by a scatter from the position vector, and Q_fᵀ g_q is
@@ -335,7 +335,8 @@ def _cell_hessian(patch_energy, q):
     return compat.expression(H, np.array([[1.0 / 3.0, 1.0 / 3.0]]))
 
 
-# ------------------------------------------------------------------ the Hessian's C kernel
+# ------------------------------------------------------------------ the patch kernels in C
+# q = Q φ and Q_fᵀ g_q cell by cell (koiter_apply, koiter_add_transpose), and the Hessian's
 # H_φ += Q_fᵀ H_q Q_f cell by cell: the block of a cell couples its k patch nodes; with S the
 # cell's patch operator (5 × k, rows φ,ₓ … φ,ᵧᵧ of the fit) and H_q its 15 × 15 block
 # (component 3j + i: row j of S, coordinate i), the entry of (slot k1, coordinate i) and
@@ -508,6 +509,7 @@ void koiter_add_send_{IT}_{k}(int64_t nr, const int64_t *cells, const int64_t *c
 #undef k
 #undef K
 """
+
 
 def _library():
     """(ffi, lib) of the patch kernels (q = Q φ, Q_fᵀ g and the Hessian's contraction, the
