@@ -14,6 +14,7 @@ from conftest import cone_on_world_and_self
 from mpi4py import MPI
 
 from fem_morph import analysis, directors, meshing, revolution as rv, shell, transfer
+from fem_morph.errors import InputError
 from fem_morph.minimise import MinimiseOptions, MinimiseOptionsError, minimise
 from fem_morph.shell import energy
 from fem_morph.shell.energy import options_of
@@ -769,6 +770,23 @@ def test_resolve_returns_to_the_state_when_the_change_is_undone():
         with pytest.raises(shell.ShellInputError):
             r.resolve(thickness=T)
 
+
+def test_resolve_refuses_a_bad_change_before_it_changes_anything():
+    """A re-solve whose change is invalid (here a valid λ patch with a thickness ≤ 0) raises
+    before any part of it is set: the Shell keeps its design, so a re-solve without a change
+    then stays at the activated state (node RMS ≤ 1e-12: no step taken) and Π is unchanged."""
+    mesh = meshing.disk(1.0, n_triangles=800)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1, keep_factor=True)
+    P0, E0 = r.positions.copy(), r.energy
+    with pytest.raises(shell.ShellInputError, match="thickness"):
+        r.resolve(lam=lambda xy: np.full(len(xy), 0.8), thickness=-T)
+    with pytest.raises(InputError):
+        r.resolve(lam=-1.0)
+    m = r.resolve(thickness=T)
+    assert m.converged, m.reason
+    assert float(np.sqrt(np.mean(np.sum((r.positions - P0) ** 2, axis=1)))) < 1e-12
+    assert abs(r.energy - E0) <= 1e-12 * E0
+    r.close()
 
 def test_resolve_from_the_predicted_state_reaches_the_same_state():
     """ActivationResult.resolve with the kept factor starts Newton from the Euler predictor

@@ -204,28 +204,37 @@ class ActivationResult:
         sh = self.shell
         if sh is None:
             raise ShellInputError("the result has no Shell (closed): nothing to re-solve")
-        g0 = None
-        if predict and any(v is not None for v in (lam, thickness, bbar)) \
-                and sh.problem.has_factor():
-            g0 = sh.problem.b.duplicate()
-            sh.problem.gradient(g0)  # under the design before the change
+        # the change, validated before anything is set or allocated
+        new_abar = new_bbar = new_t = None
         if lam is not None:
             if self.design is None:
                 raise ShellInputError("this result has no design (director, ν) to change λ "
                                       "of; give a result of shell.activate")
             director, nu = self.design
-            sh.set_abar(abar(cell_psi(director, sh), cell_lambda(lam, sh.centroids, sh.comm),
-                             nu))
+            new_abar = abar(cell_psi(director, sh), cell_lambda(lam, sh.centroids, sh.comm), nu)
         if bbar is not None:
-            sh.set_bbar(cell_bbar(bbar, sh.centroids, sh.comm))
+            new_bbar = cell_bbar(bbar, sh.centroids, sh.comm)
         if thickness is not None:
-            sh.set_thickness(thickness)
+            new_t = check_thickness(thickness)
         opt = options or MinimiseOptions(gtol=1e-10, rtol=1e-8)
+        g0 = None
+        if predict and any(v is not None for v in (lam, thickness, bbar)) \
+                and sh.problem.has_factor():
+            g0 = sh.problem.b.duplicate()
+            sh.problem.gradient(g0)  # under the design before the change
+        if new_abar is not None:
+            sh.set_abar(new_abar)
+        if new_bbar is not None:
+            sh.set_bbar(new_bbar)
+        if new_t is not None:
+            sh.set_thickness(new_t)
         t0 = time.perf_counter()
         predicted = False
         if g0 is not None:
-            predicted = predict_step(sh.problem, g0)
-            g0.destroy()
+            try:
+                predicted = predict_step(sh.problem, g0)
+            finally:
+                g0.destroy()
         r = minimise(sh.problem, opt)
         self.positions = sh.positions()
         es, eb = sh.energies()
@@ -713,7 +722,7 @@ def tangent_predict(problem, set_param: Callable, t: float) -> bool:
 
 def predict_step(problem, g0: PETSc.Vec) -> bool:
     """The state w − H⁻¹ [g(w) − g0] from the current state w, ``g0`` its gradient under the
-    parameters before a change (the energy's are now the changed ones), H⁻¹ by the
+    parameters before a change (the problem's energy now has the changed parameters), H⁻¹ by the
     factorisation the problem holds (:meth:`minimise.EnergyProblem.solve_factorised`): the
     Euler step of the equilibrium along the change, first-order exact in it when w was an
     equilibrium and H its Hessian. Kept only when admissible with a finite energy lower than
