@@ -788,6 +788,7 @@ def test_resolve_refuses_a_bad_change_before_it_changes_anything():
     assert abs(r.energy - E0) <= 1e-12 * E0
     r.close()
 
+
 def test_resolve_from_the_predicted_state_reaches_the_same_state():
     """ActivationResult.resolve with the kept factor starts Newton from the Euler predictor
     (energy.predict_step) and ends at the state Newton reaches from the activated state
