@@ -156,7 +156,9 @@ def test_koiter_hessian_equals_the_dense_chain_rule():
     sh._refresh_pins()
     pr, pt = sh.problem, sh.problem.patches
     pr.hessian(pr.A)
-    H = pr.A.convert("dense", PETSc.Mat()).getDenseArray().copy()
+    Hd = pr.A.convert("dense", PETSc.Mat())  # (a dense copy, freed once read)
+    H = Hd.getDenseArray().copy()
+    Hd.destroy()
     Hc = pr.cell_form_hessian()
     expected = Hc.convert("dense").getDenseArray().copy()
     Hc.destroy()
