@@ -739,6 +739,11 @@ def test_newton_inertia_agrees_with_the_saddle_check():
     assert newton_inertia(r.shell.problem) is None
 
 
+def _lam_patch(xy, f=1.0):
+    """λ = 0.85 lowered by f % in the cells within 0.3 of (0.5, 0): the re-solves' change."""
+    return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.85 * (1 - 0.01 * f), 0.85)
+
+
 def test_resolve_returns_to_the_state_when_the_change_is_undone():
     """ActivationResult.resolve: λ lowered by 1 % in a patch of cells, then restored, must
     come back to the activated state (same minimum: node RMS ≤ 1e-8 of the radius 1, Newton
@@ -754,10 +759,7 @@ def test_resolve_returns_to_the_state_when_the_change_is_undone():
         def rms(P):
             return float(np.sqrt(np.mean(np.sum((P - P0) ** 2, axis=1))))
 
-        def patch(xy):
-            return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.99 * 0.85, 0.85)
-
-        for change, undo in (({"lam": patch}, {"lam": 0.85}),
+        for change, undo in (({"lam": _lam_patch}, {"lam": 0.85}),
                              ({"thickness": 1.01 * T}, {"thickness": T})):
             m = r.resolve(**change)
             assert m.converged and r.converged, m.reason
@@ -796,11 +798,7 @@ def test_resolve_from_the_predicted_state_reaches_the_same_state():
     in no more steps, for a 1 % change of λ in a patch and of the thickness; without a held
     factorisation (the activation's freed) the first re-solve has no predictor."""
     mesh = meshing.disk(1.0, n_triangles=800)
-
-    def patch(xy):
-        return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.99 * 0.85, 0.85)
-
-    for change in ({"lam": patch}, {"thickness": 1.01 * T}):
+    for change in ({"lam": _lam_patch}, {"thickness": 1.01 * T}):
         got = {}
         for predict in (False, True):
             r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1,
@@ -834,9 +832,6 @@ def test_the_resolve_predictor_is_second_order_in_the_change():
 
     mesh = meshing.disk(1.0, n_triangles=800)
 
-    def patch(xy, f):
-        return np.where(np.hypot(xy[:, 0] - 0.5, xy[:, 1]) < 0.3, 0.85 * (1 - 0.01 * f), 0.85)
-
     def rms(a, b):
         return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
 
@@ -852,7 +847,7 @@ def test_the_resolve_predictor_is_second_order_in_the_change():
             if what == "thickness":
                 sh.set_thickness((1 + 0.01 * f) * T)
             else:
-                lam = cell_lambda(lambda xy, f=f: patch(xy, f), sh.centroids, sh.comm)
+                lam = cell_lambda(lambda xy, f=f: _lam_patch(xy, f), sh.centroids, sh.comm)
                 sh.set_abar(metric.abar(cell_psi(directors.azimuthal(), sh), lam, 0.5))
             assert predict_step(pr, g0)
             g0.destroy()
