@@ -182,6 +182,26 @@ def test_koiter_hessian_equals_the_dense_chain_rule():
     assert np.abs(H - expected).max() <= 1e-12 * np.abs(H).max()
 
 
+
+def test_a_shell_leaves_no_entry_in_the_options_database():
+    # the Shell's factor gets ICNTL(15) = 0 (no 3 × 3 block compression) through an entry of the
+    # PETSc options database, which the analysis reads; the entry is then deleted. PETSc holds at
+    # most 512 entries: with one left behind per Shell, the 517th Shell of a process failed to
+    # factorise (measured: PETSc error 55, "Number of options 512"). Fails if one is left.
+    before = len(PETSc.Options().getAll())
+    mesh = meshing.disk(1.0, n_triangles=60)
+    for _ in range(3):
+        sh = shell.Shell(mesh, 0.05, bending="koiter")
+        sh.set_abar(metric.abar(directors.azimuthal().psi(sh.centroids), 0.85, 0.5))
+        sh.set_positions(None, 0.2)
+        pr = sh.problem
+        pr.hessian(pr.A)
+        pr.factorise()
+        assert pr.direct_ksp().getPC().getFactorMatrix().getMumpsIcntl(15) == 0  # it was read
+        pr.factorise()  # a later factorisation of the same analysis needs no entry
+        pr.release()
+    assert len(PETSc.Options().getAll()) == before
+
 def test_koiter_cone_small():
     # 1.2k-cell azimuthal disk, Λ = 0.85, ν = ½, t = 0.01: measured 0.07° from arcsin Λ^(3/2)
     # (the hinge model: 0.4°); the rim flares outward from the bulk cone, as in Koiter's model

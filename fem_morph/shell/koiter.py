@@ -708,6 +708,16 @@ class PatchEnergyProblem(EnergyProblem):
             PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_15", 0)
         return ksp
 
+    def factorise(self, A: PETSc.Mat | None = None) -> int:
+        """:meth:`EnergyProblem.factorise`; then the options-database entry of
+        :meth:`direct_ksp` is deleted, read by the analysis of its first factorisation (PETSc
+        holds at most 512 entries: left in place, the 517th Shell of a process could not
+        factorise)."""
+        try:
+            return super().factorise(A)
+        finally:
+            PETSc.Options().delValue(f"fem_morph_patch_{id(self)}_mat_mumps_icntl_15")
+
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
         if solver != "mumps":
             return super()._lu(ksp, solver)
