@@ -182,7 +182,6 @@ def test_koiter_hessian_equals_the_dense_chain_rule():
     assert np.abs(H - expected).max() <= 1e-12 * np.abs(H).max()
 
 
-
 def test_a_shell_leaves_no_entry_in_the_options_database():
     # the Shell's factor gets ICNTL(15) = 0 (no 3 × 3 block compression) through an entry of the
     # PETSc options database, which the analysis reads; the entry is then deleted. PETSc holds at
@@ -201,6 +200,7 @@ def test_a_shell_leaves_no_entry_in_the_options_database():
         pr.factorise()  # a later factorisation of the same analysis needs no entry
         pr.release()
     assert len(PETSc.Options().getAll()) == before
+
 
 def test_koiter_cone_small():
     # 1.2k-cell azimuthal disk, Λ = 0.85, ν = ½, t = 0.01: measured 0.07° from arcsin Λ^(3/2)
