@@ -272,9 +272,10 @@ def test_twister_centre_with_the_defect_weight():
     λ-inverse with the azimuthal director (so e_θ is the design) and held fixed, the director
     inverse with Γ weighted at the centre must do at least as well as with Γ unweighted on the
     same problem: τ = ½ (measured W_s < 1e-3 in 98.56 % of 3k cells against 97.05 %, both
-    solved), and τ = 1, where the solve at the full defect weight fails its first line search
-    and the continuation in the weight ends solved (W_s < 1e-2 in 99.64 % of the cells; 98.53 %
-    unweighted, not solved)."""
+    solved), and τ = 1 (W_s < 1e-2 in 99.64 % of the cells; 98.53 % unweighted, not solved).
+    Whether the τ = 1 solve at the full defect weight converges by itself or through the
+    continuation in the weight depends on round-off in the factorisations (both measured, the
+    same fractions to 1e-4): the continuation itself is tested below."""
     from fem_morph import directors
     for tau in (0.5, 1.0):
         t = targets.twister(tau, LAMBDA, NU, n_triangles=3000)
@@ -285,5 +286,31 @@ def test_twister_centre_with_the_defect_weight():
         assert res.solved, res.reason
         for key in ("frac_ws_lt_1e-3", "frac_ws_lt_1e-2"):
             assert res.stats[key] >= plain.stats[key], (key, res.stats[key], plain.stats[key])
-        if tau == 1.0:
-            assert "continuation in the defect weight" in res.reason, res.reason
+
+
+def test_a_failed_solve_at_the_defect_weight_is_continued_in_the_weight(monkeypatch):
+    """When the minimisation at the full defect weight does not converge, the solve starts
+    again from the same state with the weights DEFECT_CONTINUATION and then DEFECT_WEIGHT, each
+    from the previous minimum, and says so. The first minimisation is made to fail here (its
+    result marked not converged); the continuation must end converged at DEFECT_WEIGHT, at the
+    energy of the direct solve (one minimum on this cone: relative 1e-8, both to gtol) and
+    with the weights' record in the statistics."""
+    from fem_morph.inverse import director as dmod
+    target = targets.cone(LAMBDA, NU, n_triangles=800)
+    direct = inverse.solve_director(target, LAMBDA, NU)
+    assert direct.converged and "continuation" not in direct.reason, direct.reason
+    original, calls = dmod.DirectorProblem._minimise, []
+
+    def first_fails(self, opt):
+        r = original(self, opt)
+        calls.append(r.converged)
+        if len(calls) == 1:
+            r.converged, r.reason = False, "made to fail"
+        return r
+    monkeypatch.setattr(dmod.DirectorProblem, "_minimise", first_fails)
+    res = inverse.solve_director(target, LAMBDA, NU)
+    assert len(calls) == 2 + len(dmod.DEFECT_CONTINUATION), calls
+    assert res.converged and "continuation in the defect weight" in res.reason, res.reason
+    assert [d["weight"] for d in res.stats["defect_weights"]] == \
+        [dmod.DEFECT_WEIGHT, *dmod.DEFECT_CONTINUATION, dmod.DEFECT_WEIGHT]
+    assert res.energy == pytest.approx(direct.energy, rel=1e-8)

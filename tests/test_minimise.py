@@ -114,6 +114,26 @@ def test_every_method_reaches_the_same_minimiser(method, kw, tol, reference, mon
     assert set(res.summary()) >= {"converged", "reason", "iterations", "energy", "time_s"}
 
 
+@pytest.mark.parametrize("ordering,out_of_core", [(None, False), (0, False), (None, True)])
+def test_the_ldlt_factor_has_the_controls_it_is_given(ordering, out_of_core, monkeypatch):
+    # direct_ksp's factor is analysed with mumps_controls: the ordering MUMPS_ORDERING (4,
+    # PORD; and 0, AMD: both in every MUMPS), used as asked (INFOG(7)) — an ICNTL(7) set by
+    # MatMumpsSetIcntl before the analysis is reset by PETSc to 7, MUMPS's own choice, which
+    # is AMF on this 49-unknown matrix: that fails here; ICNTL(13) = 1 (negative pivots
+    # counted under MPI too); the factor in files with out_of_core
+    if ordering is not None:
+        monkeypatch.setattr(mn.problem, "MUMPS_ORDERING", ordering)
+    problem, u, f = make_problem()
+    problem.out_of_core = out_of_core
+    problem.hessian(problem.A)
+    assert problem.factorise() == 0  # a convex energy: no negative pivot
+    F = problem.direct_ksp().getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(7) == mn.problem.MUMPS_ORDERING == F.getMumpsInfog(7)
+    assert F.getMumpsIcntl(13) == 1
+    assert F.getMumpsIcntl(22) == int(out_of_core)
+    problem.release()
+
+
 def test_discrete_minimiser_is_within_O_h2_of_the_manufactured_solution(reference):
     xy = reference.function_space.tabulate_dof_coordinates()
     err = np.max(np.abs(reference.x.array - u_star(xy.T, np)))

@@ -695,6 +695,27 @@ def test_a_failed_whole_path_after_a_sequenced_saddle_leaves_the_sequenced_state
     assert r.time >= ref.time * 0.5  # the sequenced run is counted in the time
 
 
+def test_a_step_ending_at_a_saddle_it_cannot_leave_is_retried_shorter(monkeypatch):
+    """With kept states, a step whose state is a saddle that its escapes do not leave fails,
+    and the path retries it with half the step, SADDLE_REJECTS times in the path; later ones
+    are kept and named in the reason. Made to happen by declaring every state a saddle with one
+    negative direction that no escape leaves: the first accepted step is then the first step
+    halved SADDLE_REJECTS times, and every accepted step is named."""
+    from fem_morph.shell import activation
+
+    monkeypatch.setattr(activation, "newton_inertia", lambda problem: 1)
+    monkeypatch.setattr(activation, "negative_curvature", lambda problem: 1)
+    monkeypatch.setattr(activation, "_descend", lambda problem, options, n_neg=None: (n_neg, []))
+    mesh = meshing.disk(1.0, n_triangles=300)
+    r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, 0.05, keep_states=True,
+                       check_minimum=False, branches=1)
+    assert r.converged, r.reason
+    first = activation.PATH_STEP / 2 ** activation.SADDLE_REJECTS
+    assert r.steps[0]["t"] == pytest.approx(first, rel=1e-12), r.steps[0]
+    named = r.reason.split("kept states at saddles (t, negative directions): ")[1]
+    assert named.count(", 1)") == len(r.steps), (named, len(r.steps))
+
+
 def test_a_kept_last_state_left_at_the_end_is_the_minimum_reached(monkeypatch):
     """With kept states, a path whose last state is a saddle that the per-step check did not
     leave is left at the end (activate's saddle check); the last kept state is then the
@@ -774,14 +795,17 @@ def test_resolve_returns_to_the_state_when_the_change_is_undone():
 
 
 def test_resolve_refuses_a_bad_change_before_it_changes_anything():
-    """A re-solve whose change is invalid (here a valid λ patch with a thickness ≤ 0) raises
-    before any part of it is set: the Shell keeps its design, so a re-solve without a change
-    then stays at the activated state (node RMS ≤ 1e-12: no step taken) and Π is unchanged."""
+    """A re-solve whose change is invalid (here a valid λ patch with a thickness ≤ 0, or with
+    a b̄ for a Shell without programmed curvature) raises before any part of it is set: the
+    Shell keeps its design, so a re-solve without a change then stays at the activated state
+    (node RMS ≤ 1e-12: no step taken) and Π is unchanged."""
     mesh = meshing.disk(1.0, n_triangles=800)
     r = shell.activate(mesh, directors.azimuthal(), 0.5, 0.85, T, branches=1, keep_factor=True)
     P0, E0 = r.positions.copy(), r.energy
     with pytest.raises(shell.ShellInputError, match="thickness"):
         r.resolve(lam=lambda xy: np.full(len(xy), 0.8), thickness=-T)
+    with pytest.raises(shell.ShellInputError, match="programmed curvature"):
+        r.resolve(lam=lambda xy: np.full(len(xy), 0.8), bbar=np.zeros((len(r.shell.centroids), 3)))
     with pytest.raises(InputError):
         r.resolve(lam=-1.0)
     m = r.resolve(thickness=T)

@@ -182,6 +182,24 @@ def test_koiter_hessian_equals_the_dense_chain_rule():
     assert np.abs(H - expected).max() <= 1e-12 * np.abs(H).max()
 
 
+def test_the_shell_factor_has_the_controls_it_is_given():
+    # the Shell's LDLᵀ factor is analysed with its mumps_controls: the base problem's (the
+    # ordering MUMPS_ORDERING, ICNTL(13) = 1) and no 3 × 3 block compression (ICNTL(15) = 0,
+    # where PETSc would set −3 from the block size, and fills more with it, docs/shell.md)
+    from fem_morph.minimise.problem import MUMPS_ORDERING
+    sh = shell.Shell(meshing.disk(1.0, n_triangles=300), 0.05, bending="koiter")
+    sh.set_abar(metric.abar(directors.azimuthal().psi(sh.centroids), 0.85, 0.5))
+    sh.set_positions(None, 0.2)
+    pr = sh.problem
+    pr.hessian(pr.A)
+    pr.factorise()
+    F = pr.direct_ksp().getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(7) == MUMPS_ORDERING == F.getMumpsInfog(7)
+    assert F.getMumpsIcntl(13) == 1
+    assert F.getMumpsIcntl(15) == 0
+
+
+
 def test_a_shell_leaves_no_entry_in_the_options_database():
     # the Shell's factor gets ICNTL(15) = 0 (no 3 × 3 block compression) through an entry of the
     # PETSc options database, which the analysis reads; the entry is then deleted. PETSc holds at

@@ -79,10 +79,6 @@ ROUNDOFF_DECREMENT = 1e-10
 # BoomerAMG-preconditioned MINRES/GMRES 14–18 s (127–159 iterations) on the LM-shifted Hessian
 # and did not converge in 1000 iterations on the unshifted one; no crossover was found.
 KRYLOV_ABOVE = None
-# Above this many global unknowns the direct solve is MUMPS LDLᵀ (SCOTCH ordering) instead of
-# MUMPS LU (its default ordering): measured on the inverse cone at 145k unknowns, analysis 1.9 s
-# against 3.2 s, each later factorisation and solve 0.81 s against 1.0 s. Below it, LU as before.
-LDLT_ABOVE = 20000
 
 
 def krylov_defaults(comm=None) -> dict:

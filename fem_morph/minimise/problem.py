@@ -41,10 +41,19 @@ from .condensation import Condensation
 
 METHODS = ("auto", "lm", "newton", "newtontr", "tao", "dynamics")
 
-# Above this many global unknowns the direct solve is MUMPS LDLᵀ (SCOTCH ordering) instead of
-# MUMPS LU (its default ordering): measured on the inverse cone at 145k unknowns, analysis 1.9 s
-# against 3.2 s, each later factorisation and solve 0.81 s against 1.0 s. Below it, LU as before.
+# Above this many global unknowns the direct solve is MUMPS LDLᵀ instead of MUMPS LU (its
+# default ordering): measured on the inverse cone at 145k unknowns, analysis 1.9 s against
+# 3.2 s, each later factorisation and solve 0.81 s against 1.0 s. Below it, LU as before.
 LDLT_ABOVE = 20000
+# The fill-reducing ordering of every MUMPS LDLᵀ factorisation (ICNTL(7)): 4, PORD. The MUMPS
+# of the stack has no SCOTCH and no METIS (asked for either, it makes its own choice); of the
+# orderings it has, PORD fills least on the shell's, the λ-inverse's and the conformal
+# flattening's Hessians at every size measured, where MUMPS's own choice (7) takes AMF on the
+# small ones (the shell's coarse path: 25 % more entries in L, 64 % more flops) and PORD on
+# the large (docs/scaling.md, "The direct solver's ordering"). Given through the factor's
+# options database entries: PETSc resets an ICNTL(7) set by MatMumpsSetIcntl before the
+# analysis to 7.
+MUMPS_ORDERING = 4
 
 
 _KSP_TYPES = {v for k, v in PETSc.KSP.Type.__dict__.items() if not k.startswith("_")}
@@ -292,13 +301,12 @@ class EnergyProblem:
         return solver == "mumps" and (self.condensation is not None or self._ldlt(solver))
 
     def direct_ksp(self, M: PETSc.Mat | None = None) -> PETSc.KSP:
-        """MUMPS LDLᵀ (SCOTCH ordering) of ``M`` (default the Hessian matrix ``A``), made once
-        per problem: the sparsity never changes, so the symbolic analysis of its first
-        factorisation serves every later one — the Newton steps' and the inertia of every
-        saddle check. ICNTL(13) = 1 keeps the root node off ScaLAPACK, without which MUMPS does
-        not count the negative pivots of a parallel factorisation; ICNTL(22) = 1 with
-        ``out_of_core``. Set the operator (``setOperators``) before each use; :meth:`factorise`
-        does."""
+        """MUMPS LDLᵀ of ``M`` (default the Hessian matrix ``A``), made once per problem: the
+        sparsity never changes, so the symbolic analysis of its first factorisation serves
+        every later one — the Newton steps' and the inertia of every saddle check. Its MUMPS
+        controls are :meth:`mumps_controls`, given to the factor through its own entries of the
+        options database (read at the analysis). Set the operator (``setOperators``) before
+        each use; :meth:`factorise` does."""
         if self._direct is None:
             M = self.A if M is None else M
             ksp = PETSc.KSP().create(self.comm)
@@ -309,13 +317,34 @@ class EnergyProblem:
             M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
             ksp.setOperators(M)
             pc.setFactorSetUpSolverType()
-            F = pc.getFactorMatrix()
-            F.setMumpsIcntl(7, 3)
-            F.setMumpsIcntl(13, 1)
-            if self.out_of_core:
-                F.setMumpsIcntl(22, 1)
+            prefix = f"fem_morph_ldlt_{id(self)}_"
+            pc.getFactorMatrix().setOptionsPrefix(prefix)
+            opts = PETSc.Options()
+            self._direct_options = [f"{prefix}mat_mumps_{key}"
+                                    for key in self.mumps_controls()]
+            for name, value in zip(self._direct_options, self.mumps_controls().values()):
+                opts.setValue(name, value)
             self._direct = ksp
         return self._direct
+
+    def _drop_direct_options(self) -> None:
+        """Delete the options-database entries of :meth:`direct_ksp` once its analysis has
+        read them (PETSc holds at most 512 entries in all: left in place, every problem's would
+        stay for good)."""
+        opts = PETSc.Options()
+        for name in getattr(self, "_direct_options", ()):
+            opts.delValue(name)
+        self._direct_options = []
+
+    def mumps_controls(self) -> dict:
+        """The MUMPS controls of :meth:`direct_ksp`'s factor, ``{"icntl_7": 4, ...}``: the
+        ordering ``MUMPS_ORDERING`` (PORD); ICNTL(13) = 1, which keeps the root node off
+        ScaLAPACK, without which MUMPS does not count the negative pivots of a parallel
+        factorisation; ICNTL(22) = 1 (the factor in files) with ``out_of_core``."""
+        out = {"icntl_7": MUMPS_ORDERING, "icntl_13": 1}
+        if self.out_of_core:
+            out["icntl_22"] = 1
+        return out
 
     def factorise(self, A: PETSc.Mat | None = None) -> int:
         """LDLᵀ-factorise the Hessian matrix (``A``, default the problem's, with its values as
@@ -340,6 +369,8 @@ class EnergyProblem:
                 ksp.setUp()
             except PETSc.Error:
                 pass
+            finally:
+                self._drop_direct_options()  # read by the analysis of the first setUp
             if not self.direct_failed():
                 return int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
             self._release_ksp()
@@ -404,17 +435,10 @@ class EnergyProblem:
             return False
 
     def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
+        """``ksp`` made a direct LU solve by ``solver`` (a minimisation's own, used where the
+        steps do not take the problem's LDLᵀ solver: :meth:`shared_direct` false)."""
         ksp.setType("preonly")
         pc = ksp.getPC()
-        if self._ldlt(solver):
-            # large: MUMPS LDLᵀ of the symmetric Hessian with the SCOTCH ordering
-            prefix = f"fem_morph_direct_{id(self)}_"
-            ksp.setOptionsPrefix(prefix)
-            PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_7", 3)
-            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-            pc.setType("cholesky")
-            pc.setFactorSolverType("mumps")
-            return
         pc.setType("lu")
         if self.comm.size > 1 or solver == "mumps":
             pc.setFactorSolverType(solver)

@@ -234,6 +234,12 @@ SADDLE_ESCAPES = 3  # an activation that ends at a saddle leaves it along a nega
 # along one of them at t = 1 reached a stable state 51.6° off the cone, Π 3.1× the cone's)
 SADDLE_ESCAPE_MAX = 10
 SADDLE_TRIES = 2  # ... then path restarts (new perturbation)
+# A path that keeps its states retries a step whose saddle it cannot leave with half the step,
+# at most this many times (then keeps the saddle and names it). Measured on Fig 2c's hyperbolic
+# disk (ν = −1, 728 cells, step 0.1): its step to t = 0.05 can end at a saddle with one
+# negative direction whose escape does not converge in 150 Newton steps, and no step from it
+# converges down to step_min; the step to t = 0.025 reaches a minimum.
+SADDLE_REJECTS = 3
 
 
 BRANCH_START = 0.03   # branches=2: the second path is followed at this thickness, then thinned
@@ -478,8 +484,12 @@ def _settle_at_minima(problem, options: MinimiseOptions, saddles: list) -> Calla
     """The ``settle`` of a path that keeps its states (:func:`minimise.follow_path`): a step
     whose state is a saddle (the inertia of its last Newton factorisation, else
     :func:`minimise.negative_curvature`) with at most SADDLE_ESCAPE_MAX negative directions
-    leaves it (:func:`_descend`), so that each kept state is a minimum; ``saddles`` collects
+    leaves it (:func:`_descend`), so that each kept state is a minimum. A step whose saddle is
+    not left fails (the path retries it with half the step from the state before), up to
+    SADDLE_REJECTS times in the path; after those it is kept, and ``saddles`` collects
     (t, negative directions) of the steps that stay at a saddle."""
+    rejected = [0]
+
     def settle(t, res):
         if newton_inertia(problem) == 0:
             return res
@@ -487,6 +497,11 @@ def _settle_at_minima(problem, options: MinimiseOptions, saddles: list) -> Calla
         runs = []
         if 0 < n_neg <= SADDLE_ESCAPE_MAX:
             n_neg, runs = _descend(problem, options, n_neg)
+            if n_neg > 0 and rejected[0] < SADDLE_REJECTS:
+                rejected[0] += 1
+                return dataclasses.replace(
+                    res, converged=False,
+                    reason=f"a saddle ({n_neg} negative directions) its escapes did not leave")
         if n_neg > 0:
             saddles.append((t, n_neg))
         if not runs or n_neg > 0:

@@ -213,6 +213,9 @@ class ActivationResult:
             director, nu = self.design
             new_abar = abar(cell_psi(director, sh), cell_lambda(lam, sh.centroids, sh.comm), nu)
         if bbar is not None:
+            if sh.bbar_fn is None:
+                raise ShellInputError("this result's Shell has no programmed curvature to "
+                                      "change; activate with bbar= to re-solve with a new one")
             new_bbar = cell_bbar(bbar, sh.centroids, sh.comm)
         if thickness is not None:
             new_t = check_thickness(thickness)

@@ -536,10 +536,10 @@ class PatchEnergyProblem(EnergyProblem):
     matrix of H by a C kernel (one pass over the cells, no temporaries beyond a cell's block), whose fixed CSR pattern of the rank's rows holds the cell form's entries
     too: dolfinx assembles H_cell into it (2-3× faster than a PETSc PtAP, no matrix of H_cell
     kept); under MPI the blocks of rows another rank owns (patch nodes beyond the partition)
-    are summed per node pair and sent to it, once per Hessian. Linear solves: MUMPS LDLᵀ
-    (the SCOTCH ordering asked for, PORD where MUMPS has no SCOTCH, docs/shell.md; the patch
-    stencil couples two rings of nodes; at 18k cells one factorisation took 0.47 s against
-    0.96 s for MUMPS LU with its default ordering)."""
+    are summed per node pair and sent to it, once per Hessian. Linear solves: MUMPS LDLᵀ,
+    ordered by PORD (:meth:`mumps_controls`; the patch stencil couples two rings of nodes; at
+    18k cells one factorisation took 0.47 s against 0.96 s for MUMPS LU with its default
+    ordering)."""
 
     def __init__(self, cell_energy, patch_energy, w, patches: PatchBending, bcs=(),
                  admissible=None, on_state=None, out_of_core=False):
@@ -694,40 +694,12 @@ class PatchEnergyProblem(EnergyProblem):
     def _ldlt(self, solver: str) -> bool:
         return solver == "mumps"
 
-    def direct_ksp(self, M: PETSc.Mat | None = None) -> PETSc.KSP:
-        """The problem's LDLᵀ solver (:meth:`EnergyProblem.direct_ksp`), without the 3 × 3
-        block compression MUMPS would make of H for its analysis from the matrix's block size
-        (ICNTL(15) = −3; PETSc sets it at the analysis, so it is undone through the options of
-        the factor): PORD fills less without it (8.31M against 8.49M entries of L at 18k,
+    def mumps_controls(self) -> dict:
+        """:meth:`EnergyProblem.mumps_controls` and ICNTL(15) = 0: no 3 × 3 block compression
+        of H for the analysis, which PETSc would set from the matrix's block size (ICNTL(15) =
+        −3): PORD fills less without it (8.31M against 8.49M entries of L at 18k,
         docs/shell.md)."""
-        new = self._direct is None
-        ksp = super().direct_ksp(M)
-        if new:
-            prefix = f"fem_morph_patch_{id(self)}_"
-            ksp.getPC().getFactorMatrix().setOptionsPrefix(prefix)
-            PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_15", 0)
-        return ksp
-
-    def factorise(self, A: PETSc.Mat | None = None) -> int:
-        """:meth:`EnergyProblem.factorise`; then the options-database entry of
-        :meth:`direct_ksp` is deleted, read by the analysis of its first factorisation (PETSc
-        holds at most 512 entries: left in place, the 517th Shell of a process could not
-        factorise)."""
-        try:
-            return super().factorise(A)
-        finally:
-            PETSc.Options().delValue(f"fem_morph_patch_{id(self)}_mat_mumps_icntl_15")
-
-    def _lu(self, ksp: PETSc.KSP, solver: str) -> None:
-        if solver != "mumps":
-            return super()._lu(ksp, solver)
-        ksp.setType("preonly")
-        prefix = f"fem_morph_patch_{id(self)}_"
-        ksp.setOptionsPrefix(prefix)
-        PETSc.Options().setValue(f"{prefix}mat_mumps_icntl_7", 3)  # SCOTCH ordering
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
+        return {**super().mumps_controls(), "icntl_15": 0}
 
     def cell_form_hessian(self) -> PETSc.Mat:
         """A new matrix of H_cell alone, the cell form's Hessian at the current state (identity
