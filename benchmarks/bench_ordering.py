@@ -39,8 +39,6 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from petsc4py import PETSc  # noqa: E402
-
 from fem_morph import directors, inverse, meshing, shell, targets  # noqa: E402
 from fem_morph.minimise import problem as mproblem  # noqa: E402
 
@@ -89,23 +87,13 @@ class Captured:
 
 def factor_costs(M, controls, ordering, tag):
     """One ordering on one matrix: INFOG(7), INFOG(29), RINFOG(3), analysis s, refactor s."""
-    ksp = PETSc.KSP().create(M.getComm())
-    ksp.setType("preonly")
-    pc = ksp.getPC()
-    pc.setType("cholesky")
-    pc.setFactorSolverType("mumps")
-    M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    ksp.setOperators(M)
-    prefix = f"bench_ordering_{tag}_{ordering}_"
-    ksp.setOptionsPrefix(prefix)
-    opts = PETSc.Options()
-    for key, value in {**controls, "icntl_7": ordering}.items():
-        opts.setValue(f"{prefix}mat_mumps_{key}", value)
-    ksp.setFromOptions()
+    ksp, names = mproblem.ldlt_ksp(M, {**controls, "icntl_7": ordering},
+                                   f"bench_ordering_{tag}_{ordering}_")
     t0 = time.process_time()
     ksp.setUp()
     first = time.process_time() - t0
-    F = pc.getFactorMatrix()
+    mproblem.drop_options(names)
+    F = ksp.getPC().getFactorMatrix()
     out = {"used": int(F.getMumpsInfog(7)), "nnz_L": int(F.getMumpsInfog(29)),
            "flops": float(F.getMumpsRinfog(3)), "first_s": first}
     refac = []

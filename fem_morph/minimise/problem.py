@@ -56,6 +56,38 @@ LDLT_ABOVE = 20000
 MUMPS_ORDERING = 4
 
 
+def ldlt_ksp(M: PETSc.Mat, controls: dict, prefix: str) -> tuple[PETSc.KSP, list[str]]:
+    """A MUMPS LDLᵀ solver (KSP preonly, PC Cholesky) of the symmetric matrix ``M`` on its
+    communicator, its factor's MUMPS ``controls`` (``{"icntl_7": 4, ...}``) given through
+    entries of the options database under ``prefix``, which the analysis reads at the first
+    ``setUp`` (an ICNTL(7) set by MatMumpsSetIcntl before it is reset by PETSc to 7, MUMPS's
+    own choice). Returns the KSP and the names of those entries, for :func:`drop_options`
+    once the analysis has read them."""
+    ksp = PETSc.KSP().create(M.getComm())
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("cholesky")
+    pc.setFactorSolverType("mumps")
+    M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    ksp.setOperators(M)
+    pc.setFactorSetUpSolverType()
+    pc.getFactorMatrix().setOptionsPrefix(prefix)
+    opts = PETSc.Options()
+    names = []
+    for key, value in controls.items():
+        names.append(f"{prefix}mat_mumps_{key}")
+        opts.setValue(names[-1], value)
+    return ksp, names
+
+
+def drop_options(names) -> None:
+    """Delete these entries of the PETSc options database (it holds at most 512 in all: an
+    entry per solver left in place would stay for good)."""
+    opts = PETSc.Options()
+    for name in names:
+        opts.delValue(name)
+
+
 _KSP_TYPES = {v for k, v in PETSc.KSP.Type.__dict__.items() if not k.startswith("_")}
 _PC_TYPES = {v for k, v in PETSc.PC.Type.__dict__.items() if not k.startswith("_")}
 
@@ -309,31 +341,14 @@ class EnergyProblem:
         each use; :meth:`factorise` does."""
         if self._direct is None:
             M = self.A if M is None else M
-            ksp = PETSc.KSP().create(self.comm)
-            ksp.setType("preonly")
-            pc = ksp.getPC()
-            pc.setType("cholesky")
-            pc.setFactorSolverType("mumps")
-            M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-            ksp.setOperators(M)
-            pc.setFactorSetUpSolverType()
-            prefix = f"fem_morph_ldlt_{id(self)}_"
-            pc.getFactorMatrix().setOptionsPrefix(prefix)
-            opts = PETSc.Options()
-            self._direct_options = [f"{prefix}mat_mumps_{key}"
-                                    for key in self.mumps_controls()]
-            for name, value in zip(self._direct_options, self.mumps_controls().values()):
-                opts.setValue(name, value)
-            self._direct = ksp
+            self._direct, self._direct_options = ldlt_ksp(M, self.mumps_controls(),
+                                                          f"fem_morph_ldlt_{id(self)}_")
         return self._direct
 
     def _drop_direct_options(self) -> None:
         """Delete the options-database entries of :meth:`direct_ksp` once its analysis has
-        read them (PETSc holds at most 512 entries in all: left in place, every problem's would
-        stay for good)."""
-        opts = PETSc.Options()
-        for name in getattr(self, "_direct_options", ()):
-            opts.delValue(name)
+        read them (:func:`drop_options`)."""
+        drop_options(getattr(self, "_direct_options", ()))
         self._direct_options = []
 
     def mumps_controls(self) -> dict:
