@@ -768,7 +768,7 @@ def run_path(sh: Shell, set_param: Callable, keep_states: bool, t0: float, path_
 
     def settle_step(t, res):
         out = settle(t, res)
-        settled[0] = out is not res
+        settled[0] = out is not res and out.converged  # (a failed step moves nothing kept)
         return out
 
     def on_step(t, res):
