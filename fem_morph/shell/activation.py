@@ -238,7 +238,7 @@ SADDLE_TRIES = 2  # ... then path restarts (new perturbation)
 # at most this many times (then keeps the saddle and names it). Measured on Fig 2c's hyperbolic
 # disk (ν = −1, 728 cells, step 0.1): its step to t = 0.05 can end at a saddle with one
 # negative direction whose escape does not converge in 150 Newton steps, and no step from it
-# converges down to step_min; the step to t = 0.025 reaches a minimum.
+# converges down to step_min; from flat again, the step to t = 0.0125 reaches a minimum.
 SADDLE_REJECTS = 3
 
 
