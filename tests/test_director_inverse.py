@@ -274,8 +274,9 @@ def test_twister_centre_with_the_defect_weight():
     same problem: τ = ½ (measured W_s < 1e-3 in 98.56 % of 3k cells against 97.05 %, both
     solved), and τ = 1 (W_s < 1e-2 in 99.64 % of the cells; 98.53 % unweighted, not solved).
     Whether the τ = 1 solve at the full defect weight converges by itself or through the
-    continuation in the weight depends on round-off in the factorisations (both measured, the
-    same fractions to 1e-4): the continuation itself is tested below."""
+    continuation in the weight depends on round-off in the factorisations (measured: with one
+    fill-reducing ordering it needed the continuation, with another not; solved with both):
+    the continuation itself is tested below."""
     from fem_morph import directors
     for tau in (0.5, 1.0):
         t = targets.twister(tau, LAMBDA, NU, n_triangles=3000)

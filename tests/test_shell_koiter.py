@@ -199,7 +199,6 @@ def test_the_shell_factor_has_the_controls_it_is_given():
     assert F.getMumpsIcntl(15) == 0
 
 
-
 def test_a_shell_leaves_no_entry_in_the_options_database():
     # the Shell's factor gets ICNTL(15) = 0 (no 3 × 3 block compression) through an entry of the
     # PETSc options database, which the analysis reads; the entry is then deleted. PETSc holds at
