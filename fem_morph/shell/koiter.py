@@ -59,6 +59,36 @@ def _vandermonde(xi):
     return np.stack([np.ones_like(x), x, y, 0.5 * x * x, x * y, 0.5 * y * y], axis=-1)
 
 
+def _cond(X, cen, h, sel) -> float:
+    """Condition number of the scaled Vandermonde matrix of the patch nodes ``sel``."""
+    return float(np.linalg.cond(_vandermonde((X[sel] - cen) / h)))
+
+
+def _conditioned(X, cen, h, base, rest) -> list:
+    """A least-squares patch: ``base`` (the triangle's vertices and opposite vertices) and the
+    nearest of ``rest`` up to K_MAX nodes; where those leave the fit ill-conditioned (the
+    scaled Vandermonde's condition number at least COND_MAX: the nodes near a conic, so that
+    the fitted tangents and second derivatives are set by round-off, and the patch can fold),
+    one added node at a time is swapped for a further one of ``rest`` while that lowers the
+    condition number, until it is below COND_MAX."""
+    k = K_MAX - len(base)
+    sel, spare = base + rest[:k], rest[k:]
+    c = _cond(X, cen, h, sel)
+    while c >= COND_MAX and spare:
+        best = None
+        for i in range(len(base), len(sel)):
+            for j, v in enumerate(spare):
+                trial = sel[:i] + [v] + sel[i + 1:]
+                ct = _cond(X, cen, h, trial)
+                if ct < c and (best is None or ct < best[0]):
+                    best = (ct, i, j)
+        if best is None:
+            break
+        c, i, j = best
+        sel[i], spare[j] = spare[j], sel[i]
+    return sel
+
+
 def patch_operators(X, cells, which=None):
     """Patches and their derivative operators for the triangles ``which`` (default all) of the
     flat mesh (X (N, 2) node coordinates, cells (M, 3) node ids, any numbering).
@@ -121,7 +151,7 @@ def patch_operators(X, cells, which=None):
         ring = {int(v) for t in tri for cc in node_cells[t] for v in cells[cc]}
         ring |= {int(v) for t in ring for cc in node_cells[t] for v in cells[cc]}
         rest = sorted(ring - set(base), key=lambda v: float(np.sum((X[v] - cen) ** 2)))
-        sel = base + rest[: K_MAX - len(base)]
+        sel = _conditioned(X, cen, h_all[r], base, rest)
         nodes[r, :len(sel)] = sel
         by_size.setdefault(len(sel), []).append(r)
     for k, rows in by_size.items():  # ... and fitted at once per patch size k
