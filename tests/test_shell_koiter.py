@@ -42,6 +42,31 @@ def test_patch_operators_exact_for_quadratics():
     assert np.allclose(d[:, 2:], c[3:], atol=1e-8)  # second derivatives: exact on every patch
 
 
+def test_a_least_squares_patch_on_a_conic_takes_other_nodes():
+    """A least-squares patch whose nearest nodes lie on a conic has no unique quadratic fit (the
+    scaled Vandermonde matrix is singular: here 1 − ξ² − η² = 0 on the unit circle), so its
+    fitted tangents are round-off and the patch can fold; measured on a design's flat sheet
+    (18k cells, one patch of 313 at condition number 5.6e3, where its activation stalled). The
+    patch must swap added nodes for further ones until the condition number is below COND_MAX,
+    keep the triangle's own and opposite vertices, and then be exact for quadratics."""
+    from fem_morph.shell import koiter
+    a = np.linspace(0.0, 2 * np.pi, 10, endpoint=False)
+    on = np.column_stack([np.cos(a), np.sin(a)])               # 10 nodes on the unit circle
+    off = np.array([[1.6, 0.3], [-0.2, 1.7], [-1.5, -0.9]])   # further nodes, off it
+    X = np.vstack([on, off])
+    base, rest = [0, 1, 2, 3], list(range(4, 13))             # triangle + one opposite vertex
+    cen = X[:3].mean(axis=0)
+    h = 1.0
+    nearest = base + rest[: koiter.K_MAX - len(base)]         # all nine on the circle
+    assert koiter._cond(X, cen, h, nearest) > 1e12
+    sel = koiter._conditioned(X, cen, h, base, rest)
+    assert sel[:4] == base and len(sel) == koiter.K_MAX == len(set(sel))
+    assert koiter._cond(X, cen, h, sel) < koiter.COND_MAX
+    ops = np.linalg.pinv(koiter._vandermonde((X[sel] - cen) / h))
+    c = np.array([0.3, -1.1, 0.7, 2.0, -0.5, 1.3])           # a quadratic, about the centroid
+    assert np.allclose(ops @ (koiter._vandermonde((X[sel] - cen) / h) @ c), c, atol=1e-10)
+
+
 @pytest.mark.parametrize("lam", [1.0, 0.8])
 def test_cylinder_bending_energy_matches_koiter(lam):
     # the cylinder of radius R over ā = diag(λ², λ^-1) (director along x), an exact isometry:

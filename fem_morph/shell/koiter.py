@@ -4,7 +4,8 @@ For every triangle T of the flat mesh a *patch* of K nodes is chosen: T's three 
 the vertex opposite each of its edges in the neighbouring triangle (6 nodes, interpolated
 exactly), or, where that set is short (free edge) or ill-conditioned, T's vertices, the
 opposite vertices it has, and the nearest further nodes of the triangles around T's vertices
-(up to K_MAX = 9 nodes, fitted by least squares). The quadratic
+(up to K_MAX = 9 nodes, fitted by least squares; where the nearest lie near a conic, which
+leaves the fit ill-conditioned, further ones instead). The quadratic
 
     φ(x) ≈ c₀ + c₁ ξ + c₂ η + c₃ ξ²/2 + c₄ ξη + c₅ η²/2,   (ξ, η) = x − x_T (x_T the centroid),
 
@@ -42,7 +43,9 @@ from ..minimise.problem import assemble_hessian
 
 K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
 K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes
-COND_MAX = 1e3  # 6-node patches with a scaled Vandermonde condition number above this are refitted
+# 6-node patches with a scaled Vandermonde condition number above this are refitted by least
+# squares, and a least-squares patch above it takes other nodes (:func:`_conditioned`)
+COND_MAX = 1e3
 CHUNK = 2048  # cells per batch of the Hessian's H_q blocks (bounds their buffer)
 TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
 # a patch is folded where its fitted tangents span less than this fraction of the triangle's own
