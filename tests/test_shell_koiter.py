@@ -47,7 +47,8 @@ def test_a_least_squares_patch_on_a_conic_takes_other_nodes():
     scaled Vandermonde matrix is singular: here 1 − ξ² − η² = 0 on the unit circle), so its
     fitted tangents are round-off and the patch can fold; measured on a design's flat sheet
     (18k cells, one patch of 313 at condition number 5.6e3, where its activation stalled). The
-    patch must swap added nodes for further ones until the condition number is below COND_MAX,
+    patch must swap added nodes for further ones until the condition number is below
+    LS_COND_MAX,
     keep the triangle's own and opposite vertices, and then be exact for quadratics."""
     from fem_morph.shell import koiter
     a = np.linspace(0.0, 2 * np.pi, 10, endpoint=False)
@@ -61,7 +62,7 @@ def test_a_least_squares_patch_on_a_conic_takes_other_nodes():
     assert koiter._cond(X, cen, h, nearest) > 1e12
     sel = koiter._conditioned(X, cen, h, base, rest)
     assert sel[:4] == base and len(sel) == koiter.K_MAX == len(set(sel))
-    assert koiter._cond(X, cen, h, sel) < koiter.COND_MAX
+    assert koiter._cond(X, cen, h, sel) < koiter.LS_COND_MAX
     ops = np.linalg.pinv(koiter._vandermonde((X[sel] - cen) / h))
     c = np.array([0.3, -1.1, 0.7, 2.0, -0.5, 1.3])           # a quadratic, about the centroid
     assert np.allclose(ops @ (koiter._vandermonde((X[sel] - cen) / h) @ c), c, atol=1e-10)

@@ -43,9 +43,13 @@ from ..minimise.problem import assemble_hessian
 
 K_EXACT = 6  # interior patch: 3 vertices + 3 opposite vertices, exact interpolation
 K_MAX = 9  # boundary / ill-conditioned patch: least squares over up to this many nodes
-# 6-node patches with a scaled Vandermonde condition number above this are refitted by least
-# squares, and a least-squares patch above it takes other nodes (:func:`_conditioned`)
-COND_MAX = 1e3
+COND_MAX = 1e3  # 6-node patches with a scaled Vandermonde condition number above this are refitted
+# a least-squares patch whose nearest nodes leave a condition number above this takes other nodes
+# (:func:`_conditioned`). Measured (docs/shell.md "Folded patches"): well-shaped patches 5–50
+# (every disk mesh ≤ 14); a design's flat sheet with one at 5.6e3 folded it, one with 872 made
+# a fine level fail its line search; with 300 that level converges on the same state, with 100
+# the path took another one
+LS_COND_MAX = 300.0
 CHUNK = 2048  # cells per batch of the Hessian's H_q blocks (bounds their buffer)
 TANGENTS = "patch"  # φ,ₓ, φ,ᵧ (hence n) from the P1 triangle itself; "patch": from the fit
 # a patch is folded where its fitted tangents span less than this fraction of the triangle's own
@@ -70,14 +74,14 @@ def _cond(X, cen, h, sel) -> float:
 def _conditioned(X, cen, h, base, rest) -> list:
     """A least-squares patch: ``base`` (the triangle's vertices and opposite vertices) and the
     nearest of ``rest`` up to K_MAX nodes; where those leave the fit ill-conditioned (the
-    scaled Vandermonde's condition number at least COND_MAX: the nodes near a conic, so that
+    scaled Vandermonde's condition number at least LS_COND_MAX: the nodes near a conic, so that
     the fitted tangents and second derivatives are set by round-off, and the patch can fold),
     one added node at a time is swapped for a further one of ``rest`` while that lowers the
-    condition number, until it is below COND_MAX."""
+    condition number, until it is below LS_COND_MAX."""
     k = K_MAX - len(base)
     sel, spare = base + rest[:k], rest[k:]
     c = _cond(X, cen, h, sel)
-    while c >= COND_MAX and spare:
+    while c >= LS_COND_MAX and spare:
         best = None
         for i in range(len(base), len(sel)):
             for j, v in enumerate(spare):
