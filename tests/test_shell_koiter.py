@@ -48,8 +48,8 @@ def test_a_least_squares_patch_on_a_conic_takes_other_nodes():
     fitted tangents are round-off and the patch can fold; measured on a design's flat sheet
     (18k cells, one patch of 313 at condition number 5.6e3, where its activation stalled). The
     patch must swap added nodes for further ones until the condition number is below
-    LS_COND_MAX,
-    keep the triangle's own and opposite vertices, and then be exact for quadratics."""
+    LS_COND_MAX, keep the triangle's own and opposite vertices, and then be exact for
+    quadratics."""
     from fem_morph.shell import koiter
     a = np.linspace(0.0, 2 * np.pi, 10, endpoint=False)
     on = np.column_stack([np.cos(a), np.sin(a)])               # 10 nodes on the unit circle
@@ -208,17 +208,24 @@ def test_koiter_hessian_equals_the_dense_chain_rule():
     assert np.abs(H - expected).max() <= 1e-12 * np.abs(H).max()
 
 
-def test_the_shell_factor_has_the_controls_it_is_given():
-    # the Shell's LDLᵀ factor is analysed with its mumps_controls: the base problem's (the
-    # ordering MUMPS_ORDERING, ICNTL(13) = 1) and no 3 × 3 block compression (ICNTL(15) = 0,
-    # where PETSc would set −3 from the block size, and fills more with it, docs/shell.md)
-    from fem_morph.minimise.problem import MUMPS_ORDERING
-    sh = shell.Shell(meshing.disk(1.0, n_triangles=300), 0.05, bending="koiter")
+def _factorised_cone_problem(mesh):
+    """The Koiter Shell's problem on ``mesh`` (t = 0.05, the cone's ā, a bowl start), its
+    Hessian assembled and factorised once."""
+    sh = shell.Shell(mesh, 0.05, bending="koiter")
     sh.set_abar(metric.abar(directors.azimuthal().psi(sh.centroids), 0.85, 0.5))
     sh.set_positions(None, 0.2)
     pr = sh.problem
     pr.hessian(pr.A)
     pr.factorise()
+    return pr
+
+
+def test_the_shell_factor_has_the_controls_it_is_given():
+    # the Shell's LDLᵀ factor is analysed with its mumps_controls: the base problem's (the
+    # ordering MUMPS_ORDERING, ICNTL(13) = 1) and no 3 × 3 block compression (ICNTL(15) = 0,
+    # where PETSc would set −3 from the block size, and fills more with it, docs/shell.md)
+    from fem_morph.minimise.problem import MUMPS_ORDERING
+    pr = _factorised_cone_problem(meshing.disk(1.0, n_triangles=300))
     F = pr.direct_ksp().getPC().getFactorMatrix()
     assert F.getMumpsIcntl(7) == MUMPS_ORDERING == F.getMumpsInfog(7)
     assert F.getMumpsIcntl(13) == 1
@@ -226,19 +233,15 @@ def test_the_shell_factor_has_the_controls_it_is_given():
 
 
 def test_a_shell_leaves_no_entry_in_the_options_database():
-    # the Shell's factor gets ICNTL(15) = 0 (no 3 × 3 block compression) through an entry of the
-    # PETSc options database, which the analysis reads; the entry is then deleted. PETSc holds at
-    # most 512 entries: with one left behind per Shell, the 517th Shell of a process failed to
-    # factorise (measured: PETSc error 55, "Number of options 512"). Fails if one is left.
+    # the Shell's factor gets its MUMPS controls (ICNTL(15) = 0 among them: no 3 × 3 block
+    # compression) through entries of the PETSc options database, which the analysis reads; the
+    # entries are then deleted. PETSc holds at most 512 entries: with one left behind per Shell,
+    # the 517th Shell of a process failed to factorise (measured: PETSc error 55, "Number of
+    # options 512"). Fails if one is left.
     before = len(PETSc.Options().getAll())
     mesh = meshing.disk(1.0, n_triangles=60)
     for _ in range(3):
-        sh = shell.Shell(mesh, 0.05, bending="koiter")
-        sh.set_abar(metric.abar(directors.azimuthal().psi(sh.centroids), 0.85, 0.5))
-        sh.set_positions(None, 0.2)
-        pr = sh.problem
-        pr.hessian(pr.A)
-        pr.factorise()
+        pr = _factorised_cone_problem(mesh)
         assert pr.direct_ksp().getPC().getFactorMatrix().getMumpsIcntl(15) == 0  # it was read
         pr.factorise()  # a later factorisation of the same analysis needs no entry
         pr.release()
