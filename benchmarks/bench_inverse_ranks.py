@@ -8,6 +8,8 @@ difference), wall times, the kept start. Run under ``mpirun -n 2``.
   mpirun -n 2 .venv/bin/python benchmarks/bench_inverse_ranks.py --n 4500,18000
   mpirun -n 2 .venv/bin/python benchmarks/bench_inverse_ranks.py --n 4500 --no-twin \
       --cases "twister τ=1 centre node"
+  mpirun -n 2 .venv/bin/python benchmarks/bench_inverse_ranks.py --n 4500 \
+      --cases "channel τ=0 ν=−½ pinned,channel τ=0.5 ν=−½ pinned,channel τ=-0.5 ν=−½ pinned,channel τ=-1 ν=−½ pinned"
 """
 from __future__ import annotations
 
@@ -46,6 +48,9 @@ CASES = {
     "twister τ=1 centre node": (lambda n, c: targets.twister(1.0, n_triangles=n, comm=c), 0.5),
     "channel τ=1 ν=−½ pinned": (lambda n, c: channel(1.0, n, c), -0.5),
 }
+# the rest of Fig 7's family (``--cases "channel τ=0 ν=−½ pinned,..."``)
+CASES.update({f"channel τ={tau:g} ν=−½ pinned": (lambda n, c, tau=tau: channel(tau, n, c), -0.5)
+              for tau in (0.0, 0.5, -0.5, -1.0)})
 
 
 def _director(name):
