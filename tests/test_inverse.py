@@ -588,12 +588,31 @@ def test_reading_newtons_inertia_leaves_the_answer_unchanged(monkeypatch):
         assert np.array_equal(a.lam_cells, b.lam_cells)
 
 
+_CHANNEL = {}
+
+
+def _channel_member(tau, n, comm):
+    """Fig 7's bent channel member ``tau`` (ψ = π cos(6x)/4 on the 4 × 2 pill, Λ = 0.7, ν = −½),
+    bent from the τ = 0 channel activated at t = 0.01 on 2 000 cells by every rank alone (the
+    same target on any rank count), meshed at ``n`` cells on ``comm``."""
+    from fem_morph import shell
+    if "family" not in _CHANNEL:
+        mesh = meshing.mesh_domain(meshing.Pill(4.0, 2.0), 2000, comm=MPI.COMM_SELF)
+        ch = shell.activate(mesh, directors.cosine(np.pi / 4, 6.0), -0.5, 0.7, 0.01)
+        assert ch.converged, ch.reason
+        _CHANNEL["family"] = targets.BentChannel(ch, MPI.COMM_SELF, c=1.5)
+    return targets.from_map(meshing.Pill(4.0, 2.0), _CHANNEL["family"].map(tau),
+                            n_triangles=n, name="channel", comm=comm)
+
+
 @pytest.mark.mpi
-@pytest.mark.parametrize("case", ["twister", "twister with centre node", "cone nu=0.3"])
+@pytest.mark.parametrize("case", ["twister", "twister with centre node", "cone nu=0.3",
+                                  "channel tau=-1"])
 def test_the_same_minimum_on_any_rank_count(case, request):
     """The default solve (mesh sequencing from 600 cells, multistart, saddle checks) on
     COMM_WORLD and on COMM_SELF: the twister τ = 1 (Λ = 0.85, ν = ½) without and with a node
-    at the centre and the cone Λ = 0.8, ν = 0.3 at 4.5k cells. Every start takes the same
+    at the centre, the cone Λ = 0.8, ν = 0.3 and Fig 7's channel member τ = −1 (ν = −½, pinned
+    to the pill) at 4.5k cells. Every start takes the same
     Newton iterations (every rank solves the serial twin: the serial run's paths) and ends at
     the same energy (relative 1e-8), the same start is kept, and the kept minimum has the same
     λ per cell (relative 1e-6, matched by the target cell's centroid: the partition renumbers
@@ -608,11 +627,15 @@ def test_the_same_minimum_on_any_rank_count(case, request):
     from scipy.spatial import cKDTree
     if case == "twister with centre node" and COMM.size == 1:
         pytest.skip("compares a partitioned solve with a serial one (mpirun -n 2)")
+    d, pin = directors.azimuthal(), None
     if case.startswith("twister"):
         embed = case == "twister with centre node"
         make = lambda comm: targets.twister(1.0, 0.85, 0.5, n_triangles=4500,  # noqa: E731
                                             embed_center=embed, comm=comm)
         nu = 0.5
+    elif case.startswith("channel"):
+        make = lambda comm: _channel_member(-1.0, 4500, comm)  # noqa: E731
+        nu, d, pin = -0.5, directors.cosine(np.pi / 4, 6.0), inverse.Pin(meshing.Pill(4.0, 2.0))
     else:
         make = lambda comm: targets.cone(0.8, 0.3, n_triangles=4500,  # noqa: E731
                                          embed_center=False, comm=comm)
@@ -623,7 +646,7 @@ def test_the_same_minimum_on_any_rank_count(case, request):
             t, r = request.getfixturevalue("twister_self")
         else:
             t = make(comm)
-            r = inverse.solve(t, directors.azimuthal(), nu, Gamma=5e-3)
+            r = inverse.solve(t, d, nu, Gamma=5e-3, pin=pin)
         assert r.converged, r.reason
         n = len(r.lam_cells)
         geom = t.mesh.geometry.dofmap.array.reshape(-1, 3)[:n]
