@@ -588,21 +588,20 @@ def test_reading_newtons_inertia_leaves_the_answer_unchanged(monkeypatch):
         assert np.array_equal(a.lam_cells, b.lam_cells)
 
 
-_CHANNEL = {}
+PILL = meshing.Pill(4.0, 2.0)  # Fig 7's domain
 
 
-def _channel_member(tau, n, comm):
-    """Fig 7's bent channel member ``tau`` (ψ = π cos(6x)/4 on the 4 × 2 pill, Λ = 0.7, ν = −½),
-    bent from the τ = 0 channel activated at t = 0.01 on 2 000 cells by every rank alone (the
-    same target on any rank count), meshed at ``n`` cells on ``comm``."""
+@pytest.fixture(scope="module")
+def channel_family():
+    """Fig 7's family of bent channels (ψ = π cos(6x)/4 on the 4 × 2 pill, Λ = 0.7, ν = −½):
+    the τ = 0 channel activated at t = 0.01 on 2 000 cells by every rank alone (the same
+    targets on any rank count), as a :class:`targets.BentChannel`; built once, for the tests
+    that need it."""
     from fem_morph import shell
-    if "family" not in _CHANNEL:
-        mesh = meshing.mesh_domain(meshing.Pill(4.0, 2.0), 2000, comm=MPI.COMM_SELF)
-        ch = shell.activate(mesh, directors.cosine(np.pi / 4, 6.0), -0.5, 0.7, 0.01)
-        assert ch.converged, ch.reason
-        _CHANNEL["family"] = targets.BentChannel(ch, MPI.COMM_SELF, c=1.5)
-    return targets.from_map(meshing.Pill(4.0, 2.0), _CHANNEL["family"].map(tau),
-                            n_triangles=n, name="channel", comm=comm)
+    mesh = meshing.mesh_domain(PILL, 2000, comm=MPI.COMM_SELF)
+    ch = shell.activate(mesh, directors.cosine(np.pi / 4, 6.0), -0.5, 0.7, 0.01)
+    assert ch.converged, ch.reason
+    return targets.BentChannel(ch, MPI.COMM_SELF, c=1.5)
 
 
 @pytest.mark.mpi
@@ -634,8 +633,10 @@ def test_the_same_minimum_on_any_rank_count(case, request):
                                             embed_center=embed, comm=comm)
         nu = 0.5
     elif case.startswith("channel"):
-        make = lambda comm: _channel_member(-1.0, 4500, comm)  # noqa: E731
-        nu, d, pin = -0.5, directors.cosine(np.pi / 4, 6.0), inverse.Pin(meshing.Pill(4.0, 2.0))
+        bent = request.getfixturevalue("channel_family").map(-1.0)
+        make = lambda comm: targets.from_map(PILL, bent, n_triangles=4500,  # noqa: E731
+                                             name="channel", comm=comm)
+        nu, d, pin = -0.5, directors.cosine(np.pi / 4, 6.0), inverse.Pin(PILL)
     else:
         make = lambda comm: targets.cone(0.8, 0.3, n_triangles=4500,  # noqa: E731
                                          embed_center=False, comm=comm)
